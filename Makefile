@@ -1,0 +1,44 @@
+# The two commands of the README: `make demo` (main job) and `make test` (tests).
+# Everything else is set up from nothing by `make setup`, which both run first.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+PACKAGES := positioner_msgs positioner_sim positioner_controller positioner_autotune positioner_lab positioner_bringup
+# Every file colcon installs from; a change to any of them rebuilds.
+SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -name '*.pyc' 2>/dev/null)
+BUILD_STAMP := install/.positioner_build_stamp
+VENV_STAMP := $(VENV)/.positioner_requirements_stamp
+RUN := source ./env.sh &&
+
+.PHONY: setup demo test bench clean distclean
+
+setup: $(BUILD_STAMP)
+
+$(VENV_STAMP): requirements.txt scripts/fix_ros_cmake_paths.py
+	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install --quiet --disable-pip-version-check --no-input -r requirements.txt
+	$(VPY) scripts/fix_ros_cmake_paths.py $(VENV)
+	touch $@
+
+$(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
+	source $(VENV)/bin/activate && \
+	  export AMENT_PREFIX_PATH=$$VIRTUAL_ENV CMAKE_PREFIX_PATH=$$VIRTUAL_ENV && \
+	  colcon --log-base log build --base-paths $(PACKAGES) --event-handlers console_direct- \
+	    --cmake-args -DPython3_EXECUTABLE=$$VIRTUAL_ENV/bin/python -DBUILD_TESTING=OFF
+	touch $@
+
+demo: setup
+	$(RUN) positioner demo
+
+test: setup
+	$(RUN) pytest test
+
+bench: setup
+	$(RUN) python benchmarks/run_all.py
+
+clean:
+	rm -rf build install log demo_output
+
+distclean: clean
+	rm -rf $(VENV)

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>positioner_bringup</name>
+  <version>0.1.0</version>
+  <description>Cell runner, bag recorder, parameter files, launch file and the positioner command line.</description>
+  <maintainer email="positioner@example.org">positioner maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>positioner_msgs</exec_depend>
+  <exec_depend>positioner_sim</exec_depend>
+  <exec_depend>positioner_controller</exec_depend>
+  <exec_depend>positioner_autotune</exec_depend>
+  <exec_depend>positioner_lab</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""Subcommands of the positioner command line, one module each."""

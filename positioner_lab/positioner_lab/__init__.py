@@ -1,0 +1,1 @@
+"""Offline laboratory: closed-loop simulation in virtual time, the simulated expert, step tests, bag analysis and plots."""

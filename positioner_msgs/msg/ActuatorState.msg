@@ -1,0 +1,14 @@
+# State of one single-action pneumatic actuator as its sensors report it.
+# Published by actuator_sim (or a real positioner's I/O) at the control rate, sensor-data QoS.
+
+uint8 CONTROLLER=0   # drive follows actuator/drive (the positioner controller)
+uint8 CHARGE=1       # drive forced to +1 by the actuator/charge service
+uint8 DISCHARGE=2    # drive forced to -1 by the actuator/discharge service
+uint8 HOLD=3         # both I/P paths closed by the actuator/hold service
+
+std_msgs/Header header
+float64 travel_mm             # stem position sensor, mm
+float64 chamber_pressure_kpa  # chamber pressure, kPa gauge
+float64 supply_pressure_kpa   # supply pressure, kPa gauge
+float64 drive                 # I/P drive actually applied: -1 full discharge .. +1 full charge
+uint8 drive_source            # which of the constants above is in force
