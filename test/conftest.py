@@ -3,9 +3,85 @@ from __future__ import annotations
 
 import os
 import random
+import signal
+import subprocess
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
 
 # Before rclpy loads: discovery on localhost only, and a domain of this session's own so that
 # concurrent test runs (and any other ROS graph on the machine) never see each other's topics.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 200)))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+
+def wait_for(predicate, timeout_s: float = 10.0, poll_s: float = 0.01) -> bool:
+    """Poll ``predicate`` until true or ``timeout_s``; its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return bool(predicate())
+
+
+@pytest.fixture
+def namespace() -> str:
+    """A namespace no other test uses, so parallel graphs never mix."""
+    return f'/t_{uuid.uuid4().hex[:8]}'
+
+
+@pytest.fixture
+def probe():
+    """An rclpy node of the test, spun in a background thread (multi-threaded executor)."""
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f'probe_{uuid.uuid4().hex[:6]}', context=context)
+    executor = MultiThreadedExecutor(num_threads=3, context=context)
+    executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    yield node
+    executor.shutdown(timeout_sec=2.0)
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    thread.join(timeout=5.0)
+
+
+@pytest.fixture
+def launch():
+    """Start installed executables (``lib/<package>/<executable>``); all are stopped at the end."""
+    from ament_index_python.packages import get_package_prefix
+
+    started: list[subprocess.Popen] = []
+
+    def start(package: str, executable: str, *ros_args: str, namespace: str = '/') -> subprocess.Popen:
+        path = Path(get_package_prefix(package)) / 'lib' / package / executable
+        process = subprocess.Popen([str(path), '--ros-args', '-r', f'__ns:={namespace}', *ros_args],
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    for process in started:
+        try:
+            process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+@pytest.fixture
+def wait():
+    """``wait(predicate, timeout_s=10)``: poll until true; the predicate's last value."""
+    return wait_for

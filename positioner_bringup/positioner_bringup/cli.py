@@ -12,6 +12,12 @@ from collections.abc import Sequence
 
 # Subcommand modules, in the order `positioner --help` lists them.
 COMMANDS: tuple[str, ...] = (
+    'cell',
+    'autotune',
+    'identify',
+    'record',
+    'fit_rules',
+    'presets',
 )
 
 

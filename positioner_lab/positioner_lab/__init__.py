@@ -1,1 +1,1 @@
-"""Offline laboratory: closed-loop simulation in virtual time, the simulated expert, step tests, bag analysis and plots."""
+"""Offline laboratory: the cores of simulator, controller and autotune together in virtual time."""

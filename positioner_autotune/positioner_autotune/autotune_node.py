@@ -1,0 +1,326 @@
+"""positioner_autotune: Algorithm 1 through the simulator's (or a real positioner's) drive services.
+
+The node only wires ROS to two cores: :class:`~positioner_autotune.identification.Identifier`, fed
+from the ``actuator/state`` subscription and answered through ``actuator/charge|discharge|hold|release``,
+and :class:`~positioner_autotune.rules.Rules`, which turns the identified time constants into settings.
+Around them it keeps the controller safe: manual mode during the experiment, the new settings pushed
+in one atomic SetParameters call, and on any failure or cancel the controller left as it was.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import rclpy
+import yaml
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, ParameterValue, SetParametersResult
+from rcl_interfaces.srv import GetParameters, SetParametersAtomically
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from std_srvs.srv import Trigger
+
+from positioner_autotune.identification import DriveRequest, IdentificationError, IdentificationResult, Identifier
+from positioner_autotune.rules import BASES, Rules, RulesError, default_rules, load_rules
+from positioner_msgs.action import Autotune as AutotuneAction
+from positioner_msgs.msg import ActuatorState
+from positioner_runtime.node_main import run_node
+from positioner_msgs.srv import Autotune
+
+# The controller settings the autotune owns, pushed together; the mode is switched separately.
+TUNED_PARAMETERS = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
+SERVICE_OF_REQUEST = {DriveRequest.CHARGE: 'charge', DriveRequest.DISCHARGE: 'discharge',
+                      DriveRequest.HOLD: 'hold', DriveRequest.RELEASE: 'release'}
+
+
+class AutotuneNodeError(RuntimeError):
+    """A step around the identification failed (a service down, the controller refusing settings)."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What one autotune run produced; becomes the service response and the action result."""
+
+    success: bool
+    message: str
+    result: IdentificationResult | None = None
+    settings: dict[str, float] | None = None
+    duration_s: float = 0.0
+
+    def fill(self, response):
+        response.success, response.message, response.duration_s = self.success, self.message, self.duration_s
+        if self.result is not None:
+            response.x1_mm, response.x2_mm = self.result.x1_mm, self.result.x2_mm
+            response.t_up_s, response.t_down_s = self.result.t_up_s, self.result.t_down_s
+        for name, value in (self.settings or {}).items():
+            setattr(response, name, value)
+        return response
+
+
+class _Experiment:
+    """One run of the identifier, fed by the state callback, watched by the request's thread."""
+
+    def __init__(self, identifier: Identifier) -> None:
+        self.identifier = identifier
+        self.finished = threading.Event()
+        self.transport_error: str | None = None
+        self.last_sample_wall_s = time.monotonic()
+        self.last_sample_t_s = 0.0
+
+
+class AutotuneNode(Node):
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__('positioner_autotune', **node_kwargs)
+        self.declare_parameter('controller_node', 'positioner_controller', ParameterDescriptor(
+            description='name of the positioner_controller node, relative to this namespace or absolute'))
+        self.declare_parameter('basis', 'both', ParameterDescriptor(
+            description="default basis of the rules: 'up' (T_up), 'down' (T_down) or 'both'"))
+        self.declare_parameter('rules_file', '', ParameterDescriptor(
+            description="rules YAML for this positioner model; '' = the packaged default rules"))
+        self.declare_parameter('save_to', '', ParameterDescriptor(
+            description="after an applied autotune, write the controller's new settings as a params YAML here"))
+        self.declare_parameter('stale_input_s', 1.0, ParameterDescriptor(
+            description='fail when no actuator/state arrives for this long during the experiment'))
+        self.declare_parameter('service_timeout_s', 2.0, ParameterDescriptor(
+            description='timeout of each call to the actuator and controller services'))
+        self._rules = self._load_rules(self.get_parameter('rules_file').value)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+
+        self._busy = threading.Lock()
+        self._experiment: _Experiment | None = None
+        self._latest: ActuatorState | None = None
+        self._latest_wall_s = 0.0
+        samples = MutuallyExclusiveCallbackGroup()
+        requests = ReentrantCallbackGroup()
+        self._client_group = ReentrantCallbackGroup()
+        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data,
+                                 callback_group=samples)
+        self._drive = {name: self.create_client(Trigger, f'actuator/{name}', callback_group=self._client_group)
+                       for name in SERVICE_OF_REQUEST.values()}
+        controller = self.get_parameter('controller_node').value
+        self._get_params = self.create_client(GetParameters, f'{controller}/get_parameters', callback_group=self._client_group)
+        self._set_params = self.create_client(SetParametersAtomically, f'{controller}/set_parameters_atomically',
+                                              callback_group=self._client_group)
+        self.create_service(Autotune, 'autotune', self._on_service, callback_group=requests)
+        self._action = ActionServer(self, AutotuneAction, 'autotune', execute_callback=self._on_goal,
+                                    goal_callback=lambda _goal: GoalResponse.ACCEPT,
+                                    cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=requests)
+        self.get_logger().info(f'ready; rules {self._rules.model!r}, controller {controller!r}')
+
+    # --- parameters -------------------------------------------------------------------------
+    def _load_rules(self, path: str) -> Rules:
+        return load_rules(Path(path)) if path else default_rules()
+
+    def _validate_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            try:
+                if parameter.name == 'rules_file':
+                    self._rules = self._load_rules(parameter.value)
+                elif parameter.name == 'basis' and parameter.value not in BASES:
+                    raise ValueError(f"basis must be one of {', '.join(BASES)}, got {parameter.value!r}")
+                elif parameter.name in ('stale_input_s', 'service_timeout_s') and not (
+                        isinstance(parameter.value, float) and math.isfinite(parameter.value) and parameter.value > 0):
+                    raise ValueError(f'{parameter.name} must be a positive number of seconds, got {parameter.value!r}')
+                elif parameter.name == 'controller_node':
+                    raise ValueError('controller_node is fixed at start-up')
+            except (RulesError, OSError, ValueError) as err:
+                return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    # --- samples ----------------------------------------------------------------------------
+    def _on_state(self, msg: ActuatorState) -> None:
+        self._latest, self._latest_wall_s = msg, time.monotonic()
+        experiment = self._experiment
+        if experiment is None or experiment.finished.is_set():
+            return
+        experiment.last_sample_wall_s = self._latest_wall_s
+        t_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        experiment.last_sample_t_s = t_s
+        request = experiment.identifier.update(t_s, msg.travel_mm, msg.chamber_pressure_kpa)
+        if request is not None:
+            self._request_drive(experiment, request)
+        if experiment.identifier.done:
+            experiment.finished.set()
+
+    def _request_drive(self, experiment: _Experiment, request: DriveRequest) -> None:
+        """Ask the actuator for ``request`` without blocking the sample callback."""
+        name = SERVICE_OF_REQUEST[request]
+        client = self._drive[name]
+        if not client.service_is_ready():
+            experiment.transport_error = f'actuator/{name} service not available'
+            experiment.finished.set()
+            return
+
+        def done(future) -> None:
+            response = future.result()
+            if response is None or not response.success:
+                experiment.transport_error = f'actuator/{name} failed: {getattr(response, "message", "no response")}'
+                experiment.finished.set()
+        client.call_async(Trigger.Request()).add_done_callback(done)
+
+    # --- requests ---------------------------------------------------------------------------
+    def _on_service(self, request: Autotune.Request, response: Autotune.Response) -> Autotune.Response:
+        return self._autotune(request.apply, request.basis).fill(response)
+
+    def _on_goal(self, goal_handle) -> AutotuneAction.Result:
+        def feedback(step: int, step_name: str, travel_pct: float, elapsed_s: float) -> None:
+            goal_handle.publish_feedback(AutotuneAction.Feedback(step=step, step_name=step_name,
+                                                                 travel_pct=travel_pct, elapsed_s=elapsed_s))
+        outcome = self._autotune(goal_handle.request.apply, goal_handle.request.basis, feedback,
+                                 lambda: goal_handle.is_cancel_requested)
+        if goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif outcome.success:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+        return outcome.fill(AutotuneAction.Result())
+
+    def _autotune(self, apply: bool, basis: str, feedback: Callable[..., None] | None = None,
+                  cancelled: Callable[[], bool] = lambda: False) -> Outcome:
+        """The whole procedure; whatever happens, the actuator is released and the controller restored."""
+        basis = basis or self.get_parameter('basis').value
+        if basis not in BASES:
+            return Outcome(False, f"basis must be one of {', '.join(BASES)} or empty, got {basis!r}")
+        if not self._busy.acquire(blocking=False):
+            return Outcome(False, 'refused: an autotune is already running in this cell')
+        started = time.monotonic()
+        try:
+            try:
+                previous = self._controller_parameters(TUNED_PARAMETERS + ('mode',))
+            except AutotuneNodeError as err:
+                return Outcome(False, f'controller not reachable, nothing changed: {err}')
+            try:
+                self._set_controller({'mode': 'manual'})
+                result = self._identify(feedback, cancelled)
+                settings = asdict(self._rules.settings(result.t_up_s, result.t_down_s, basis))
+                if apply:
+                    self._set_controller({**settings, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm})
+                    self._set_controller({'mode': 'auto'})
+                    self._save(settings, result)
+                else:
+                    self._set_controller({'mode': previous['mode']})
+            except (IdentificationError, AutotuneNodeError) as err:
+                self._restore(previous)
+                return Outcome(False, f'autotune failed: {err}; controller restored', duration_s=time.monotonic() - started)
+            verb = 'applied' if apply else 'not applied (apply: false)'
+            message = (f'identified T_up {result.t_up_s:.3f} s, T_down {result.t_down_s:.3f} s; settings '
+                       + ', '.join(f'{k} {v:.4g}' for k, v in settings.items()) + f' {verb}')
+            self.get_logger().info(message)
+            return Outcome(True, message, result, settings, time.monotonic() - started)
+        finally:
+            self._busy.release()
+
+    def _identify(self, feedback, cancelled) -> IdentificationResult:
+        """Run Algorithm 1 on the live samples; the actuator is released whatever happens."""
+        if self._latest is None or time.monotonic() - self._latest_wall_s > self.get_parameter('stale_input_s').value:
+            raise AutotuneNodeError('no actuator/state received: is the actuator (simulator) running?')
+        stamp = self._latest.header.stamp
+        experiment = _Experiment(Identifier())
+        experiment.last_sample_t_s = stamp.sec + stamp.nanosec * 1e-9
+        first_request = experiment.identifier.start(experiment.last_sample_t_s)
+        self._experiment = experiment  # from here on the sample callback feeds it
+        try:
+            self._request_drive(experiment, first_request)
+            last_step, last_feedback = None, 0.0
+            stale_s = self.get_parameter('stale_input_s').value
+            while not experiment.finished.wait(0.05):
+                identifier = experiment.identifier
+                now = time.monotonic()
+                if feedback and (identifier.step != last_step or now - last_feedback >= 0.5):
+                    travel = identifier.travel_fraction
+                    feedback(identifier.step, identifier.step_name, 100.0 * travel if travel is not None else math.nan,
+                             identifier.elapsed_s)
+                    last_step, last_feedback = identifier.step, now
+                if cancelled():
+                    identifier.cancel(experiment.last_sample_t_s)
+                    break
+                if now - experiment.last_sample_wall_s > stale_s:
+                    raise AutotuneNodeError(f'no actuator/state for {stale_s:g} s during step {identifier.step} '
+                                            f'({identifier.step_name}): actuator or its sensor lost')
+            if experiment.transport_error:
+                raise AutotuneNodeError(experiment.transport_error)
+            if experiment.identifier.error is not None:
+                raise experiment.identifier.error
+            return experiment.identifier.result
+        finally:
+            self._experiment = None
+            experiment.finished.set()
+            self._release()
+
+    def _release(self) -> None:
+        try:
+            self._call(self._drive['release'], Trigger.Request())
+        except AutotuneNodeError as err:
+            self.get_logger().error(f'could not release the actuator: {err}')
+
+    def _restore(self, previous: dict[str, object]) -> None:
+        try:
+            self._set_controller(previous)
+        except AutotuneNodeError as err:
+            self.get_logger().error(f'could not restore the controller: {err}')
+
+    def _save(self, settings: dict[str, float], result: IdentificationResult) -> None:
+        path = self.get_parameter('save_to').value
+        if not path:
+            return
+        controller = self._set_params.srv_name.rsplit('/', 1)[0]
+        values = {**settings, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm}
+        Path(path).write_text(yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False))
+        self.get_logger().info(f'saved the autotuned settings to {path}')
+
+    # --- controller parameters --------------------------------------------------------------
+    def _controller_parameters(self, names: Sequence[str]) -> dict[str, object]:
+        response = self._call(self._get_params, GetParameters.Request(names=list(names)))
+        values = {name: _from_parameter_value(value) for name, value in zip(names, response.values)}
+        missing = [name for name, value in values.items() if value is None]
+        if missing:
+            raise AutotuneNodeError(f"controller has no parameter(s) {', '.join(missing)}")
+        return values
+
+    def _set_controller(self, values: dict[str, object]) -> None:
+        request = SetParametersAtomically.Request(parameters=[
+            ParameterMsg(name=name, value=_to_parameter_value(value)) for name, value in values.items()])
+        result = self._call(self._set_params, request).result
+        if not result.successful:
+            raise AutotuneNodeError(f'controller refused {sorted(values)}: {result.reason}')
+
+    def _call(self, client, request):
+        """Call a service from a request thread (never from the executor's sample callback)."""
+        timeout_s = self.get_parameter('service_timeout_s').value
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            raise AutotuneNodeError(f'service {client.srv_name} not available')
+        done = threading.Event()
+        future = client.call_async(request)
+        future.add_done_callback(lambda _f: done.set())
+        if not done.wait(timeout_s):
+            client.remove_pending_request(future)
+            raise AutotuneNodeError(f'service {client.srv_name} did not answer within {timeout_s:g} s')
+        return future.result()
+
+
+def _to_parameter_value(value: object) -> ParameterValue:
+    if isinstance(value, str):
+        return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    return ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=float(value))
+
+
+def _from_parameter_value(value: ParameterValue) -> object:
+    return {ParameterType.PARAMETER_STRING: value.string_value, ParameterType.PARAMETER_DOUBLE: value.double_value,
+            ParameterType.PARAMETER_INTEGER: value.integer_value}.get(value.type)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the node; a multi-threaded executor, as a 20-80 s request must not block the samples."""
+    return run_node(AutotuneNode, argv, executor='multi', errors=(RulesError, OSError, ValueError))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""The cell runner: what ``ros2 launch positioner_bringup cell.launch.py`` does, without ``launch``.
+
+Each node runs as its own process, started from its installed executable
+(``<prefix>/lib/<package>/<executable>``, exactly what ``ros2 run`` starts) with ``--ros-args``, so the
+processes, names, namespaces and parameters are the same as under a full Jazzy install.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+
+class CellError(RuntimeError):
+    """A node of the cell could not be started or died."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node process: which executable, and its ROS arguments."""
+
+    package: str
+    executable: str
+    parameters: dict[str, object] = field(default_factory=dict)
+    params_file: str | None = None  # file name in positioner_bringup/config
+
+    def command(self, namespace: str, use_sim_time: bool) -> list[str]:
+        executable = Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
+        if not executable.is_file():
+            raise CellError(f'{self.package}/{self.executable} is not installed at {executable} (run make setup)')
+        args = [str(executable), '--ros-args', '-r', f'__ns:={namespace_path(namespace)}']
+        if self.params_file:
+            args += ['--params-file', str(Path(get_package_share_directory('positioner_bringup')) / 'config' / self.params_file)]
+        for name, value in {**self.parameters, **({'use_sim_time': True} if use_sim_time else {})}.items():
+            args += ['-p', f'{name}:={ros_arg_value(value)}']
+        return args
+
+
+def namespace_path(namespace: str) -> str:
+    """``valve_01`` -> ``/valve_01``; '' -> ``/``."""
+    return '/' + namespace.strip('/')
+
+
+def ros_arg_value(value: object) -> str:
+    """A parameter value as ``-p name:=value`` parses it (YAML)."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ','.join(ros_arg_value(v) for v in value) + ']'
+    if isinstance(value, str):
+        return "'" + value.replace("'", "''") + "'"
+    return repr(value)
+
+
+def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, use_sim_time: bool = False,
+               record: str | None = None) -> list[NodeSpec]:
+    """The nodes of one cell: simulator, controller, autotune (and the recorder with ``record``)."""
+    sim_parameters = {**actuator, 'real_time_factor': real_time_factor, 'publish_clock': use_sim_time}
+    nodes = [
+        NodeSpec('positioner_sim', 'actuator_sim', sim_parameters, 'actuator_sim.yaml'),
+        NodeSpec('positioner_controller', 'positioner_controller', {}, 'positioner_controller.yaml'),
+        NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml'),
+    ]
+    if record:
+        nodes.append(NodeSpec('positioner_bringup', 'bag_recorder', {'output': record}))
+    return nodes
+
+
+class Cell:
+    """The running processes of one cell; a context manager that always stops what it started."""
+
+    def __init__(self, nodes: Sequence[NodeSpec], *, namespace: str = '', use_sim_time: bool = False,
+                 env: dict[str, str] | None = None) -> None:
+        self._commands = [(f'{n.package}/{n.executable}', n.command(namespace, use_sim_time and n.executable != 'actuator_sim'))
+                          for n in nodes]
+        self._env = {**os.environ, **(env or {})}
+        self.processes: dict[str, subprocess.Popen] = {}
+
+    def __enter__(self) -> Cell:
+        try:
+            for name, command in self._commands:
+                self.processes[name] = subprocess.Popen(command, env=self._env, start_new_session=True)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
+    def dead(self) -> list[tuple[str, int]]:
+        """Nodes that have exited, with their exit status."""
+        return [(name, p.returncode) for name, p in self.processes.items() if p.poll() is not None]
+
+    def wait(self, poll_s: float = 0.2) -> None:
+        """Block until a node exits (then raise) or the caller is interrupted."""
+        while True:
+            dead = self.dead()
+            if dead:
+                raise CellError('node(s) exited: ' + ', '.join(f'{n} (status {rc})' for n, rc in dead))
+            time.sleep(poll_s)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """SIGINT every node (they close cleanly: the recorder finishes its bag), then SIGKILL stragglers."""
+        live = [p for p in self.processes.values() if p.poll() is None]
+        _signal_all(live, signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        for process in live:
+            try:
+                process.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+def _signal_all(processes: Iterable[subprocess.Popen], signum: int) -> None:
+    for process in processes:
+        try:
+            process.send_signal(signum)
+        except ProcessLookupError:
+            pass

@@ -1,0 +1,39 @@
+"""``positioner cell``: actuator_sim, positioner_controller and positioner_autotune until Ctrl-C."""
+from __future__ import annotations
+
+import argparse
+import signal
+
+from positioner_bringup.cell import Cell, CellError, cell_nodes
+from positioner_bringup.cli import CommandError
+from positioner_bringup.commands.actuator_options import actuator_node_parameters, add_actuator_options
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser('cell', help='run a simulated cell (simulator, controller, autotune) until Ctrl-C',
+                                   description='Start the nodes of one cell, each as its own process as '
+                                               '`ros2 launch positioner_bringup cell.launch.py` would.')
+    add_actuator_options(parser)
+    parser.add_argument('-n', '--namespace', default='', help='namespace of the cell, e.g. valve_01')
+    parser.add_argument('--real-time-factor', type=float, default=1.0, help='simulated seconds per wall second')
+    parser.add_argument('--use-sim-time', action='store_true', help='simulator publishes /clock; the others follow it')
+    parser.add_argument('--record', metavar='BAG', help='also record the cell into this rosbag2 (MCAP)')
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 0.01 <= args.real_time_factor <= 20.0:
+        raise CommandError(f'--real-time-factor must be in [0.01, 20], got {args.real_time_factor:g}')
+    nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
+                       use_sim_time=args.use_sim_time, record=args.record)
+    # SIGTERM ends the cell like Ctrl-C: every node gets SIGINT and closes cleanly.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        with Cell(nodes, namespace=args.namespace, use_sim_time=args.use_sim_time) as cell:
+            print(f"cell /{args.namespace.strip('/')} running: " + ', '.join(cell.processes) + ' (Ctrl-C stops)', flush=True)
+            cell.wait()
+    except CellError as err:
+        raise CommandError(str(err)) from err
+    except KeyboardInterrupt:
+        pass
+    return 0

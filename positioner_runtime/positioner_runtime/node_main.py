@@ -1,0 +1,72 @@
+"""One ``main()`` for every node of the suite.
+
+Two findings with rclpy 7.1.6 (Jazzy) shape it. ``rclpy.experimental.EventsExecutor`` costs about a
+fifth of the CPU of the default executors at 400 Hz, but its ``spin()`` returns neither on SIGINT nor
+on a shutdown from another thread, and a KeyboardInterrupt raised inside one of its callbacks is
+logged as a FATAL callback exception. So signals only set an event, and the executor spins in
+``spin_once`` slices until the event is set or the context shuts down: under any executor the node
+then stops between callbacks, and whatever it must close (a bag) is closed outside any exception.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+
+EXECUTORS: dict[str, Callable[[Context], Executor]] = {
+    'events': lambda context: EventsExecutor(context=context),
+    'single': lambda context: SingleThreadedExecutor(context=context),
+    'multi': lambda context: MultiThreadedExecutor(num_threads=4, context=context),
+}
+
+
+def spin_until_stopped(executor: Executor, context: Context, stop: threading.Event) -> None:
+    """Spin until ``stop`` is set or ``context`` shuts down, under any rclpy executor."""
+    while context.ok() and not stop.is_set():
+        executor.spin_once(timeout_sec=0.1)
+
+
+def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *, executor: str = 'events',
+             errors: tuple[type[Exception], ...] = (ValueError,)) -> int:
+    """Init rclpy, build the node, spin it until SIGINT/SIGTERM, clean up; the exit status.
+
+    ``--executor events|single|multi`` on the command line overrides the node's default;
+    ``errors`` raised while building the node (a bad parameter) print as one line, status 1.
+    """
+    args = list(sys.argv if argv is None else argv)
+    prog = Path(args[0]).name if args else 'node'
+    parser = argparse.ArgumentParser(prog=prog)
+    parser.add_argument('--executor', choices=EXECUTORS, default=executor)
+    options = parser.parse_args(remove_ros_args(args)[1:])
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    context = rclpy.get_default_context()
+    node = None
+    try:
+        node = make_node()
+        spinner = EXECUTORS[options.executor](context)
+        spinner.add_node(node)
+        spin_until_stopped(spinner, context, stop)
+    except errors as err:
+        print(f'{prog}: {err}', file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0

@@ -1,0 +1,224 @@
+"""actuator_sim: the simulated actuator behind ROS topics and services.
+
+It owns an :class:`~positioner_sim.model.ActuatorSim` and only feeds it: drive from ``actuator/drive``
+or from the charge/discharge/hold/release services, time from a steady wall timer scaled by
+``real_time_factor``; it publishes the sensor reading on ``actuator/state`` and, with
+``publish_clock``, the simulated time on ``/clock`` so the other nodes can run on ``use_sim_time``.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from positioner_msgs.msg import ActuatorState
+from positioner_runtime.node_main import run_node
+from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
+from positioner_sim.presets import DEFAULT_PRESET
+from positioner_sim.selection import select_actuator
+
+# Wall-clock catch-up is capped so that a long stall (a debugger, a suspended laptop) does not make the
+# simulator burst thousands of states at once; the lag beyond this is dropped and counted.
+_MAX_CATCH_UP_STEPS = 40
+_DIAGNOSTICS_PERIOD_S = 1.0
+
+
+def _float_range(lo: float, hi: float) -> FloatingPointRange:
+    return FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)
+
+
+def _descriptor(text: str, *, lo: float | None = None, hi: float | None = None,
+                integer: bool = False, read_only: bool = False) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(description=text, read_only=read_only)
+    if lo is not None and hi is not None:
+        if integer:
+            descriptor.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        else:
+            descriptor.floating_point_range = [_float_range(lo, hi)]
+    return descriptor
+
+
+def stamp_from_seconds(t_s: float) -> Time:
+    """builtin_interfaces/Time of a simulated time in seconds."""
+    sec = math.floor(t_s)
+    return Time(sec=int(sec), nanosec=min(int(round((t_s - sec) * 1e9)), 999_999_999))
+
+
+class ActuatorSimNode(Node):
+    """Publishes ``actuator/state`` at ``publish_rate_hz`` of simulated time; see the module docstring."""
+
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__('actuator_sim', **node_kwargs)
+        self._declare_parameters()
+        self._sim = ActuatorSim(self._actuator_params(), seed=self.get_parameter('seed').value,
+                                noise=self.get_parameter('noise').value)
+        self._faults = self._faults_from(self._parameter_values())
+        self._sim.set_faults(self._faults)
+        self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
+        self._real_time_factor = float(self.get_parameter('real_time_factor').value)
+        self._publish_clock = bool(self.get_parameter('publish_clock').value)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._state_pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
+        self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self._publish_clock else None
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Float64, 'actuator/drive', self._on_drive, 10)
+        for name, source in (('charge', DriveSource.CHARGE), ('discharge', DriveSource.DISCHARGE),
+                             ('hold', DriveSource.HOLD), ('release', DriveSource.CONTROLLER)):
+            self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, source))
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._wall_origin_s = time.monotonic()
+        self._sim_origin_s = self._sim.time_s
+        self._steps_dropped = 0
+        self._bad_drive_count = 0
+        self._timer = self._create_step_timer()
+        self._diagnostics_timer = self.create_timer(_DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
+                                                    clock=self._steady)
+        self.get_logger().info(
+            f'simulating {self._sim.params.name!r} ({self._sim.params.action} action) at '
+            f'{self._rate_hz:g} Hz, real-time factor {self._real_time_factor:g}'
+            + (', publishing /clock' if self._publish_clock else ''))
+
+    # --- parameters -------------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        self.declare_parameter('actuator', DEFAULT_PRESET, _descriptor(
+            "Table 1 preset name (case-insensitive); '' to build the actuator from the geometry parameters",
+            read_only=True))
+        for name, text in (('stroke_mm', 'rated stroke, mm'), ('area_cm2', 'effective diaphragm area, cm2'),
+                           ('volume_dm3', 'chamber volume, dm3'), ('supply_kpa', 'supply pressure, kPa gauge')):
+            self.declare_parameter(name, 0.0, _descriptor(f"{text}; with actuator '' (0 = not given)", read_only=True))
+        self.declare_parameter('bench_kpa', [20.0, 100.0], _descriptor(
+            'spring bench range [lo, hi], kPa gauge (geometry actuators only)', read_only=True))
+        self.declare_parameter('action', 'normal', _descriptor(
+            "'normal' (air-to-close) or 'reverse' (air-to-open) (geometry actuators only)", read_only=True))
+        self.declare_parameter('seed', 0, _descriptor('noise seed', lo=0, hi=2**31 - 1, integer=True, read_only=True))
+        self.declare_parameter('noise', True, _descriptor('sensor noise on (false: noise-free sensors)', read_only=True))
+        self.declare_parameter('publish_rate_hz', 400.0, _descriptor('state rate, Hz of simulated time', lo=1.0, hi=2000.0))
+        self.declare_parameter('real_time_factor', 1.0, _descriptor('simulated seconds per wall second', lo=0.01, hi=20.0))
+        self.declare_parameter('publish_clock', False, _descriptor('publish /clock from the simulated time', read_only=True))
+        self.declare_parameter('fault_supply_factor', 1.0, _descriptor('supply pressure as a fraction of nominal (0 = lost)', lo=0.0, hi=1.0))
+        self.declare_parameter('fault_stuck', False, _descriptor('stem stuck (friction jump)'))
+        self.declare_parameter('fault_frozen_sensor', False, _descriptor('travel sensor holds its last value'))
+        self.declare_parameter('fault_noise_factor', 1.0, _descriptor('sensor noise multiplier (noise burst)', lo=0.0, hi=1000.0))
+        self.declare_parameter('fault_leak_dm3_s_bar', 0.0, _descriptor('chamber leak to atmosphere, ISO 6358 conductance dm3/(s bar)', lo=0.0, hi=10.0))
+
+    def _parameter_values(self) -> dict[str, object]:
+        return {name: parameter.value for name, parameter in self.get_parameters_by_prefix('').items()}
+
+    def _actuator_params(self) -> ActuatorParams:
+        """The preset named by ``actuator``, or with ``actuator: ''`` the geometry parameters."""
+        values = self._parameter_values()
+        preset = str(values['actuator']).strip()
+        if preset:
+            return select_actuator(preset)
+        geometry = {key: float(values[key]) or None for key in ('stroke_mm', 'area_cm2', 'volume_dm3', 'supply_kpa')}
+        return select_actuator(None, **geometry, bench_kpa=tuple(float(v) for v in values['bench_kpa']),
+                               action=str(values['action']))
+
+    @staticmethod
+    def _faults_from(values: dict[str, object]) -> Faults:
+        return Faults(supply_factor=float(values['fault_supply_factor']), stuck=bool(values['fault_stuck']),
+                      frozen_sensor=bool(values['fault_frozen_sensor']),
+                      noise_factor=float(values['fault_noise_factor']),
+                      leak_conductance_dm3_s_bar=float(values['fault_leak_dm3_s_bar']))
+
+    def _validate_parameters(self, parameters: Sequence[Parameter]) -> SetParametersResult:
+        """Reject non-finite values here; ranges and read-only are enforced by the descriptors."""
+        for parameter in parameters:
+            if isinstance(parameter.value, float) and not math.isfinite(parameter.value):
+                return SetParametersResult(successful=False, reason=f'{parameter.name} must be finite, got {parameter.value}')
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: Sequence[Parameter]) -> None:
+        names = {p.name for p in parameters}
+        if any(name.startswith('fault_') for name in names):
+            self._faults = self._faults_from(self._parameter_values())
+            self._sim.set_faults(self._faults)
+            self.get_logger().warning(f'faults now {self._faults}')
+        if names & {'publish_rate_hz', 'real_time_factor'}:
+            self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
+            self._real_time_factor = float(self.get_parameter('real_time_factor').value)
+            self._wall_origin_s, self._sim_origin_s = time.monotonic(), self._sim.time_s
+            self.destroy_timer(self._timer)
+            self._timer = self._create_step_timer()
+
+    # --- drive ------------------------------------------------------------------------------
+    def _on_drive(self, msg: Float64) -> None:
+        if not math.isfinite(msg.data):
+            self._bad_drive_count += 1
+            self.get_logger().warning(f'ignoring non-finite drive {msg.data}', throttle_duration_sec=1.0)
+            return
+        self._sim.set_drive(min(1.0, max(-1.0, msg.data)))
+
+    def _drive_source_service(self, name: str, source: DriveSource):
+        def serve(_request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            self._sim.set_drive_source(source)
+            response.success = True
+            response.message = f'{name}: drive source {source.name}'
+            return response
+        return serve
+
+    # --- time -------------------------------------------------------------------------------
+    def _create_step_timer(self):
+        return self.create_timer(1.0 / (self._rate_hz * self._real_time_factor), self._on_step, clock=self._steady)
+
+    def _on_step(self) -> None:
+        """Advance the model by as many output periods as wall time (scaled) asks for, publishing each."""
+        period_s = 1.0 / self._rate_hz
+        target_s = self._sim_origin_s + (time.monotonic() - self._wall_origin_s) * self._real_time_factor
+        due = int((target_s - self._sim.time_s) / period_s + 1e-9)
+        if due > _MAX_CATCH_UP_STEPS:
+            self._steps_dropped += due - _MAX_CATCH_UP_STEPS
+            self._sim_origin_s += (due - _MAX_CATCH_UP_STEPS) * period_s
+            due = _MAX_CATCH_UP_STEPS
+        for _ in range(due):
+            reading = self._sim.advance(period_s)
+            stamp = stamp_from_seconds(self._sim.time_s) if self._publish_clock else self.get_clock().now().to_msg()
+            if self._clock_pub is not None:
+                self._clock_pub.publish(ClockMsg(clock=stamp))
+            msg = ActuatorState(travel_mm=reading.travel_mm, chamber_pressure_kpa=reading.chamber_pressure_kpa,
+                                supply_pressure_kpa=reading.supply_pressure_kpa, drive=reading.drive,
+                                drive_source=int(reading.drive_source))
+            msg.header.stamp = stamp
+            msg.header.frame_id = 'stem'
+            self._state_pub.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        reading = self._sim.read()
+        status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: actuator', hardware_id=self._sim.params.name)
+        faults = self._faults
+        active = [name for name, on in (('supply', faults.supply_factor < 1.0), ('stuck', faults.stuck),
+                                        ('frozen_sensor', faults.frozen_sensor), ('noise', faults.noise_factor > 1.0),
+                                        ('leak', faults.leak_conductance_dm3_s_bar > 0.0)) if on]
+        status.level = DiagnosticStatus.WARN if active else DiagnosticStatus.OK
+        status.message = f"faults injected: {', '.join(active)}" if active else 'simulating'
+        status.values = [KeyValue(key=k, value=v) for k, v in (
+            ('sim_time_s', f'{self._sim.time_s:.3f}'), ('travel_mm', f'{reading.travel_mm:.3f}'),
+            ('chamber_pressure_kpa', f'{reading.chamber_pressure_kpa:.1f}'), ('drive_source', reading.drive_source.name),
+            ('steps_dropped', str(self._steps_dropped)), ('bad_drive_messages', str(self._bad_drive_count)))]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(array)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run actuator_sim alone (``ros2 run positioner_sim actuator_sim``); no callback blocks, so the events executor."""
+    return run_node(ActuatorSimNode, argv, executor='events')
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""actuator_sim as users run it: the installed executable, its topics, services and parameters."""
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
+
+from positioner_msgs.msg import ActuatorState
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def sim(launch, probe, namespace, wait):
+    """A running actuator_sim (R1-400 Polna, reverse action) and the states it publishes."""
+    launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
+    states: list[tuple[float, ActuatorState]] = []
+    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
+                              lambda msg: states.append((time.monotonic(), msg)), qos_profile_sensor_data)
+    assert wait(lambda: len(states) > 10, 20.0), 'actuator_sim published nothing'
+    return states
+
+
+def call(probe, wait, srv_type, name, request):
+    client = probe.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=10.0), f'{name} not available'
+    future = client.call_async(request)
+    assert wait(future.done, 10.0)
+    return future.result()
+
+
+def test_state_is_published_at_400_hz_measured_over_5_s(sim):
+    time.sleep(0.5)
+    start = len(sim)
+    time.sleep(5.0)
+    received = sim[start:]
+    rate_hz = (len(received) - 1) / (received[-1][0] - received[0][0])
+    assert rate_hz == pytest.approx(400.0, abs=4.0)
+    stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for _, s in received]
+    assert all(b > a for a, b in zip(stamps, stamps[1:])), 'stamps must increase'
+
+
+def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim, probe, namespace, wait):
+    resting = sim[-1][1]
+    assert resting.drive_source == ActuatorState.CONTROLLER and resting.chamber_pressure_kpa < 5.0
+    response = call(probe, wait, Trigger, f'{namespace}/actuator/charge', Trigger.Request())
+    assert response.success
+    # Reverse action (air-to-open): charging raises the chamber pressure and opens the valve.
+    assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CHARGE and sim[-1][1].drive == 1.0)
+    assert wait(lambda: sim[-1][1].travel_mm > resting.travel_mm + 10.0, 20.0)
+    charged = sim[-1][1]
+    assert charged.chamber_pressure_kpa > 150.0
+
+    drive = probe.create_publisher(Float64, f'{namespace}/actuator/drive', 10)
+    assert call(probe, wait, Trigger, f'{namespace}/actuator/release', Trigger.Request()).success
+    assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CONTROLLER)
+    for value in (math.nan, -1.0):  # NaN is ignored; -1 discharges
+        drive.publish(Float64(data=value))
+    assert wait(lambda: sim[-1][1].drive == -1.0)
+    assert wait(lambda: sim[-1][1].travel_mm < charged.travel_mm - 5.0, 20.0)
+
+
+def test_a_fault_out_of_range_is_rejected_and_a_read_only_actuator_cannot_change(sim, probe, namespace, wait):
+    def set_parameter(name: str, value: ParameterValue):
+        request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)])
+        return call(probe, wait, SetParameters, f'{namespace}/actuator_sim/set_parameters', request).results[0]
+
+    too_high = set_parameter('fault_supply_factor', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=2.0))
+    assert not too_high.successful
+    renamed = set_parameter('actuator', ParameterValue(type=ParameterType.PARAMETER_STRING, string_value='R250 Polna'))
+    assert not renamed.successful and 'read-only' in renamed.reason
+    lost = set_parameter('fault_supply_factor', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0))
+    assert lost.successful
+    assert wait(lambda: sim[-1][1].supply_pressure_kpa < 10.0)
