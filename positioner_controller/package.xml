@@ -12,6 +12,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>positioner_msgs</exec_depend>
+  <exec_depend>positioner_runtime</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -47,4 +47,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    # Run the imported module's main, so that `python -m` raises the same CommandError class it catches.
+    from positioner_bringup.cli import main as installed_main
+    sys.exit(installed_main())

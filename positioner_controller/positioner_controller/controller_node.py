@@ -1,0 +1,256 @@
+"""The ``positioner_controller`` node: feeds the PID core from topics and parameters, on ROS time.
+
+Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` and
+applied in the post-set callback, so parameter and controller never disagree. A SetParameters call
+is handled in one executor callback, so all its parameters reach the core before the next cycle.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.time import Time
+from std_msgs.msg import Float64
+
+from positioner_controller.pid import (
+    ACTIONS, FIELD_RANGES, ControlOutput, ControllerError, ControllerInputError, Mode, PidSettings,
+    PositionerController, check_command)
+from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.node_main import run_node
+
+#: Reliable keep-last publishers: compatible with reliable and best-effort subscribers alike.
+OUTPUT_QOS = QoSProfile(depth=10)
+COMMAND_QOS = QoSProfile(depth=10)
+STATE_QOS = qos_profile_sensor_data
+#: Control periods without actuator/state after which the input is stale.
+STALE_PERIODS = 20
+DIAGNOSTICS_PERIOD_S = 1.0
+WARN_THROTTLE_S = 5.0
+MODES = {mode.name.lower(): mode for mode in Mode}
+#: The PidSettings fields that are node parameters, with their descriptions.
+SETTING_PARAMETERS = {
+    'kp': 'proportional gain on travel fractions (drive per fraction of x1..x2)',
+    'ti_s': 'integral time, s',
+    'td_s': 'derivative time, s (derivative on the filtered measurement)',
+    'tr_s': 'ramp time: a 100 % CV step moves the setpoint 100 % in tr_s; 0 = no ramp',
+    'x1_mm': 'travel after full discharge, mm',
+    'x2_mm': 'travel after full charge, mm (x2 < x1 is legal)',
+    'action': "'direct': CV 0..100 % is x1..x2; 'reverse': x2..x1",
+    'derivative_filter_n': 'derivative filter time constant is td_s / N',
+    'integral_deadband': 'integral holds while |error| is within this fraction of x1..x2',
+}
+DEFAULT_SETTINGS = PidSettings(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=15.2, x1_mm=0.0, x2_mm=20.0)
+
+
+def _float_descriptor(description: str, limits: tuple[float, float], read_only: bool = False) -> ParameterDescriptor:
+    low, high = limits
+    return ParameterDescriptor(description=description, read_only=read_only,
+                               floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
+
+
+class PositionerControllerNode(Node):
+    """Owns a :class:`PositionerController` and runs it at ``rate_hz`` on the node's clock."""
+
+    def __init__(self, node_name: str = 'positioner_controller', **node_options: Any) -> None:
+        super().__init__(node_name, **node_options)
+        for name, description in SETTING_PARAMETERS.items():
+            default = getattr(DEFAULT_SETTINGS, name)
+            descriptor = (ParameterDescriptor(description=description, additional_constraints=' | '.join(ACTIONS))
+                          if name == 'action' else _float_descriptor(description, FIELD_RANGES[name]))
+            self.declare_parameter(name, default, descriptor)
+        self.declare_parameter('mode', 'auto', ParameterDescriptor(
+            description='auto: PID drives; manual, out_of_service: no drive, tracks the stem',
+            additional_constraints=' | '.join(MODES)))
+        rate_hz = self.declare_parameter('rate_hz', 400.0, _float_descriptor(
+            'control rate on the node clock (ROS time)', (1.0, 2000.0), read_only=True)).value
+        status_rate_hz = self.declare_parameter('status_rate_hz', 0.0, _float_descriptor(
+            'positioner/status rate; 0 = every control cycle', (0.0, 2000.0), read_only=True)).value
+
+        settings, mode = self._candidate([])
+        self._core = PositionerController(settings, mode)
+        self._period_s = 1.0 / rate_hz
+        self._status_every = 1 if status_rate_hz == 0.0 else max(1, round(rate_hz / status_rate_hz))
+        self._command_pct: float | None = None
+        self._travel_mm: float | None = None
+        self._cycles_since_state = STALE_PERIODS + 1  # stale until the first actuator/state
+        self._restart = True  # the core restarts from the next fresh measurement
+        self._last_cycle: Time | None = None
+        self._output: ControlOutput | None = None
+        self._cycle = 0
+        self._window = _Window()
+
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._drive_pub = self.create_publisher(Float64, 'actuator/drive', OUTPUT_QOS)
+        self._status_pub = self.create_publisher(PositionerStatus, 'positioner/status', OUTPUT_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS)
+        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, STATE_QOS)
+        self.create_subscription(Float64, 'positioner/command', self._on_command, COMMAND_QOS)
+        self.create_timer(self._period_s, self._on_cycle)
+        self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+
+    @property
+    def controller(self) -> PositionerController:
+        return self._core
+
+    def _candidate(self, changed: Sequence[Parameter]) -> tuple[PidSettings, Mode]:
+        """Settings and mode from the current parameters with ``changed`` applied; validated."""
+        values = {name: self.get_parameter(name).value for name in (*SETTING_PARAMETERS, 'mode')}
+        values.update((p.name, p.value) for p in changed if p.name in values)
+        mode_name = values.pop('mode')
+        if mode_name not in MODES:
+            raise ControllerError(f'mode={mode_name!r} not one of {tuple(MODES)}')
+        return PidSettings(**values).validate(), MODES[mode_name]
+
+    def _check_parameters(self, changed: list[Parameter]) -> SetParametersResult:
+        try:
+            self._candidate(changed)
+        except ControllerError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, changed: list[Parameter]) -> None:
+        settings, mode = self._candidate([])  # the parameters now hold the checked values
+        if settings != self._core.settings:
+            self._core.set_settings(settings)
+        if mode is not self._core.mode:
+            self._core.set_mode(mode)
+
+    def _on_state(self, msg: ActuatorState) -> None:
+        if not math.isfinite(msg.travel_mm):
+            self._window.rejected_states += 1
+            self.get_logger().warning(f'actuator/state travel_mm={msg.travel_mm} ignored',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self._travel_mm = msg.travel_mm
+        self._cycles_since_state = 0
+
+    def _on_command(self, msg: Float64) -> None:
+        try:
+            self._command_pct = check_command(msg.data)
+        except ControllerInputError as err:
+            self._window.rejected_commands += 1
+            self.get_logger().warning(f'positioner/command rejected: {err}; keeping {self._command_pct} %',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _on_cycle(self) -> None:
+        started = time.perf_counter()
+        now = self.get_clock().now()
+        dt_s = self._period_s if self._last_cycle is None else (now - self._last_cycle).nanoseconds * 1e-9
+        self._last_cycle = now
+        if not 0.0 < dt_s <= STALE_PERIODS * self._period_s:  # clock reset or long pause: restart
+            self._window.time_jumps += 1
+            dt_s, self._restart = self._period_s, True
+        self._window.add_period(dt_s, self._period_s)
+        self._cycles_since_state += 1
+        stale = self._cycles_since_state > STALE_PERIODS
+        if stale:
+            self._restart = True
+            drive = 0.0 if self._core.mode is Mode.AUTO else None
+        else:
+            assert self._travel_mm is not None
+            if self._restart:
+                self._core.reset(self._travel_mm)
+                self._restart = False
+            self._output = self._core.update(dt_s, self._command_pct, self._travel_mm)
+            drive = self._output.drive
+            self._window.add_output(self._output)
+        if drive is not None:
+            self._drive_pub.publish(Float64(data=drive))
+        if self._cycle % self._status_every == 0:
+            self._publish_status(now, drive, stale)
+        self._cycle += 1
+        self._window.busy_s.append(time.perf_counter() - started)
+
+    def _publish_status(self, now: Time, drive: float | None, stale: bool) -> None:
+        s, out = self._core.settings, self._output
+        msg = PositionerStatus(
+            mode=int(self._core.mode),
+            command_pct=math.nan if self._command_pct is None else self._command_pct,
+            setpoint_pct=math.nan if out is None else out.setpoint_pct,
+            travel_pct=math.nan if out is None else out.travel_pct,
+            error_pct=math.nan if out is None else out.error_pct,
+            drive=math.nan if drive is None else drive,
+            kp=s.kp, ti_s=s.ti_s, td_s=s.td_s, tr_s=s.tr_s, stale_input=stale)
+        msg.header.stamp = now.to_msg()
+        self._status_pub.publish(msg)
+
+    def _publish_diagnostics(self) -> None:
+        stale = self._cycles_since_state > STALE_PERIODS
+        window, self._window = self._window, _Window()
+        if stale:
+            level = DiagnosticStatus.ERROR
+            message = f'stale input: no actuator/state for over {STALE_PERIODS} periods'
+        elif window.missed_cycles or window.time_jumps:
+            level = DiagnosticStatus.WARN
+            message = f'{window.missed_cycles} missed cycles, {window.time_jumps} time jumps'
+        else:
+            level, message = DiagnosticStatus.OK, 'running'
+        name = self.get_fully_qualified_name()
+        values = {'mode': self._core.mode.name.lower(), 'stale_input': str(stale),
+                  'rate_hz': f'{1.0 / self._period_s:g}', **window.figures()}
+        msg = DiagnosticArray(status=[DiagnosticStatus(
+            level=level, name=f'{name}: control loop', message=message, hardware_id=name,
+            values=[KeyValue(key=key, value=value) for key, value in values.items()])])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics_pub.publish(msg)
+
+
+class _Window:
+    """Loop figures gathered between two diagnostics messages."""
+
+    def __init__(self) -> None:
+        self.periods_s: list[float] = []
+        self.busy_s: list[float] = []
+        self.missed_cycles = self.time_jumps = self.rejected_states = self.rejected_commands = 0
+        self.saturated = self.outputs = 0
+        self.max_abs_error_pct = 0.0
+        self.last_error_pct = math.nan
+
+    def add_period(self, dt_s: float, period_s: float) -> None:
+        self.periods_s.append(dt_s)
+        self.missed_cycles += max(0, round(dt_s / period_s) - 1)
+
+    def add_output(self, out: ControlOutput) -> None:
+        self.outputs += 1
+        self.saturated += out.saturated
+        self.last_error_pct = out.error_pct
+        self.max_abs_error_pct = max(self.max_abs_error_pct, abs(out.error_pct))
+
+    def figures(self) -> dict[str, str]:
+        periods_ms = 1e3 * np.array(self.periods_s or [math.nan])
+        busy_us = 1e6 * np.array(self.busy_s or [math.nan])
+        return {
+            'cycles': str(len(self.periods_s)),
+            'missed_cycles': str(self.missed_cycles),
+            'time_jumps': str(self.time_jumps),
+            'period_mean_ms': f'{periods_ms.mean():.4f}',
+            'period_min_ms': f'{periods_ms.min():.4f}',
+            'period_max_ms': f'{periods_ms.max():.4f}',
+            'period_std_ms': f'{periods_ms.std():.4f}',
+            'cycle_time_mean_us': f'{busy_us.mean():.1f}',
+            'cycle_time_max_us': f'{busy_us.max():.1f}',
+            'saturated_fraction': f'{self.saturated / self.outputs if self.outputs else 0.0:.3f}',
+            'error_pct': f'{self.last_error_pct:.4f}',
+            'max_abs_error_pct': f'{self.max_abs_error_pct:.4f}',
+            'rejected_commands': str(self.rejected_commands),
+            'rejected_states': str(self.rejected_states),
+        }
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one controller node (``--executor events|single``); ROS arguments pass through to rclpy."""
+    return run_node(PositionerControllerNode, argv, executor='events', errors=(ControllerError,))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

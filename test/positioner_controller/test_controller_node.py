@@ -1,0 +1,278 @@
+"""The positioner_controller node in-process: parameters, modes, stale input, status, closed loop."""
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+
+import pytest
+import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+
+from positioner_controller.controller_node import COMMAND_QOS, OUTPUT_QOS, PositionerControllerNode
+from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
+
+pytestmark = pytest.mark.ros
+RATE_HZ = 400.0
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+class Probe(Node):
+    """The rest of the cell as the controller sees it: state and command in, drive and status out."""
+
+    def __init__(self, namespace: str, context: rclpy.Context) -> None:
+        super().__init__('probe', namespace=namespace, context=context)
+        self.travel_mm: float | None = 5.0  # None: publish no actuator/state
+        self.drives: list[float] = []
+        self.statuses: list[PositionerStatus] = []
+        self.diagnostics: list[DiagnosticStatus] = []
+        self.state_pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
+        self.command_pub = self.create_publisher(Float64, 'positioner/command', COMMAND_QOS)
+        self.clock_pub = self.create_publisher(Clock, 'clock', OUTPUT_QOS)
+        self.create_subscription(Float64, 'actuator/drive', lambda m: self.drives.append(m.data), OUTPUT_QOS)
+        self.create_subscription(PositionerStatus, 'positioner/status', self.statuses.append, OUTPUT_QOS)
+        controller_name = f'{namespace}/positioner_controller'
+        self.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diagnostics.extend(
+            s for s in m.status if s.hardware_id == controller_name), OUTPUT_QOS)
+        self.params = AsyncParameterClient(self, controller_name)
+        self.create_timer(1.0 / RATE_HZ, self._publish_state)
+
+    def _publish_state(self) -> None:
+        if self.travel_mm is not None:
+            self.state_pub.publish(ActuatorState(travel_mm=self.travel_mm))
+
+    def command(self, pct: float) -> None:
+        self.command_pub.publish(Float64(data=pct))
+
+    def status(self) -> PositionerStatus | None:
+        return self.statuses[-1] if self.statuses else None
+
+    def set_parameters(self, atomically: bool = False, **values: float | str):
+        params = [Parameter(name, value=value) for name, value in values.items()]
+        assert self.params.wait_for_services(timeout_sec=5.0)
+        future = (self.params.set_parameters_atomically if atomically else self.params.set_parameters)(params)
+        assert wait_for(future.done)
+        return future.result().results if not atomically else [future.result().result]
+
+    def get_parameter_values(self, *names: str) -> list:
+        future = self.params.get_parameters(list(names))
+        assert wait_for(future.done)
+        return [parameter_value_to_python(value) for value in future.result().values]
+
+
+class FirstOrderPlant(Node):
+    """y' = (drive - y) / T on a 20 mm stroke, published at 400 Hz: the smallest plant that closes the loop."""
+
+    def __init__(self, namespace: str, context: rclpy.Context, time_constant_s: float = 0.2) -> None:
+        super().__init__('plant', namespace=namespace, context=context)
+        self.y, self.drive, self.time_constant_s = 0.1, 0.0, time_constant_s
+        self.pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
+        self.create_subscription(Float64, 'actuator/drive', lambda m: setattr(self, 'drive', m.data), OUTPUT_QOS)
+        self.create_timer(1.0 / RATE_HZ, self._step)
+
+    def _step(self) -> None:
+        self.y += (self.drive - self.y) / (RATE_HZ * self.time_constant_s)
+        self.pub.publish(ActuatorState(travel_mm=20.0 * self.y, drive=self.drive))
+
+
+@pytest.fixture
+def start() -> Iterator[Callable[..., tuple[PositionerControllerNode, Node]]]:
+    """Start a controller (own Context, unique namespace) with a Probe or a plant, spinning in a thread."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    stop, threads, nodes = threading.Event(), [], []
+
+    def _start(*, plant: bool = False, executor: str = 'events', cli_args: list[str] | None = None,
+               **overrides: float | str):
+        namespace = f'/pc_{uuid.uuid4().hex[:8]}'
+        controller = PositionerControllerNode(
+            context=context, namespace=namespace, cli_args=cli_args,
+            parameter_overrides=[Parameter(name, value=value) for name, value in overrides.items()])
+        other = FirstOrderPlant(namespace, context) if plant else Probe(namespace, context)
+        nodes.extend((controller, other))
+        spinner = EXECUTORS[executor](context)
+        for node in (controller, other):
+            spinner.add_node(node)
+        thread = threading.Thread(target=spin_until_stopped, args=(spinner, context, stop), daemon=True)
+        thread.start()
+        threads.append((thread, spinner))
+        return controller, other
+
+    yield _start
+    stop.set()
+    for thread, spinner in threads:
+        thread.join(timeout=5.0)
+        spinner.shutdown()
+    for node in nodes:
+        node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def test_each_bad_parameter_value_is_rejected_with_a_reason_and_the_old_value_kept(start):
+    _, probe = start()
+    bad = [('kp', math.nan), ('kp', -1.0), ('ti_s', -5.0), ('td_s', math.inf), ('tr_s', -1.0),
+           ('x2_mm', 0.0), ('action', 'sideways'), ('mode', 'automatic'), ('rate_hz', 100.0)]
+    for name, value in bad:
+        (result,) = probe.set_parameters(**{name: value})
+        assert not result.successful and result.reason, (name, value)
+    assert probe.get_parameter_values('kp', 'ti_s', 'td_s', 'tr_s', 'x2_mm', 'action', 'mode', 'rate_hz') \
+        == [9.6, 61.0, 0.07, 15.2, 20.0, 'direct', 'auto', 400.0]
+    (result,) = probe.set_parameters(x1_mm=20.0)
+    assert 'x1_mm=20.0 and x2_mm=20.0 span less than 0.1 mm' in result.reason
+
+
+def test_parameters_set_in_one_call_reach_the_controller_at_the_same_cycle(start):
+    controller, probe = start()
+    assert wait_for(lambda: probe.status() is not None)
+    results = probe.set_parameters(kp=2.0, ti_s=3.0, td_s=0.5, tr_s=4.0, x1_mm=18.0, x2_mm=1.0)
+    assert all(r.successful for r in results)
+    assert wait_for(lambda: probe.status().kp == 2.0)
+    time.sleep(0.05)
+    seen = {(s.kp, s.ti_s, s.td_s, s.tr_s) for s in probe.statuses}
+    assert seen == {(9.6, 61.0, 0.07, 15.2), (2.0, 3.0, 0.5, 4.0)}
+    assert (controller.controller.settings.x1_mm, controller.controller.settings.x2_mm) == (18.0, 1.0)
+
+
+def test_an_atomic_set_with_one_bad_value_changes_nothing(start):
+    _, probe = start()
+    (result,) = probe.set_parameters(atomically=True, kp=2.0, ti_s=3.0, x1_mm=5.0, x2_mm=5.0)
+    assert not result.successful and 'span less than' in result.reason
+    assert probe.get_parameter_values('kp', 'ti_s', 'x1_mm') == [9.6, 61.0, 0.0]
+
+
+def test_swapping_x1_and_x2_takes_an_atomic_set(start):
+    controller, probe = start()
+    # SetParameters checks one parameter at a time: x1_mm=20 against x2_mm=20 is refused, then x2_mm=0
+    # against x1_mm=0. SetParametersAtomically checks the pair together.
+    assert [r.successful for r in probe.set_parameters(x1_mm=20.0, x2_mm=0.0)] == [False, False]
+    assert probe.set_parameters(atomically=True, x1_mm=20.0, x2_mm=0.0)[0].successful
+    assert (controller.controller.settings.x1_mm, controller.controller.settings.x2_mm) == (20.0, 0.0)
+
+
+def test_manual_mode_publishes_no_drive_and_the_return_to_auto_is_bumpless(start):
+    _, probe = start()
+    probe.command(80.0)  # from 25 %: the setpoint ramps up at 100 % per 15.2 s, the drive saturates
+    assert wait_for(lambda: len(probe.drives) > 10)
+    assert probe.set_parameters(mode='manual')[0].successful
+    assert wait_for(lambda: probe.status().mode == PositionerStatus.MANUAL)
+    probe.drives.clear()
+    probe.travel_mm = 10.0  # someone else moves the stem to 50 %
+    time.sleep(0.3)
+    assert probe.drives == []
+    assert math.isnan(probe.status().drive) and probe.status().setpoint_pct == pytest.approx(50.0)
+    assert probe.set_parameters(mode='auto')[0].successful
+    assert wait_for(lambda: len(probe.drives) > 5)
+    # The setpoint restarts at 50 % and ramps 0.016 % a cycle: P = 9.6 * 0.00016 per cycle, no jump.
+    assert max(abs(d) for d in probe.drives[:5]) < 0.02
+    assert probe.status().setpoint_pct == pytest.approx(50.0, abs=1.0)
+
+
+def test_stale_input_publishes_drive_zero_and_error_then_recovers(start):
+    _, probe = start()
+    probe.command(80.0)
+    assert wait_for(lambda: probe.drives and probe.drives[-1] == 1.0)  # far below 80 %: saturated
+    probe.travel_mm = None
+    assert wait_for(lambda: probe.status().stale_input)
+    probe.drives.clear()
+    assert wait_for(lambda: len(probe.drives) > 20)
+    assert set(probe.drives) == {0.0}
+    assert wait_for(lambda: probe.diagnostics and probe.diagnostics[-1].level == DiagnosticStatus.ERROR, 3.0)
+    assert 'stale input' in probe.diagnostics[-1].message
+    probe.travel_mm = 5.0
+    assert wait_for(lambda: not probe.status().stale_input)
+    assert wait_for(lambda: probe.diagnostics[-1].level != DiagnosticStatus.ERROR, 3.0)
+    assert abs(probe.drives[-1]) > 0.0
+
+
+def test_status_comes_every_cycle_and_bad_commands_keep_the_last_good_one(start):
+    _, probe = start()
+    probe.command(30.0)
+    assert wait_for(lambda: probe.status() is not None and probe.status().command_pct == 30.0)
+    for bad in (math.nan, math.inf, 100.5, -1.0):
+        probe.command(bad)
+    count = len(probe.statuses)
+    time.sleep(1.0)
+    assert len(probe.statuses) - count > 0.5 * RATE_HZ  # every cycle, allowing for a loaded machine
+    last = probe.status()
+    assert (last.command_pct, last.kp, last.ti_s, last.td_s, last.tr_s, last.mode, last.stale_input) \
+        == (30.0, 9.6, 61.0, 0.07, 15.2, PositionerStatus.AUTO, False)
+    assert last.travel_pct == pytest.approx(25.0) and last.error_pct == pytest.approx(last.setpoint_pct - 25.0)
+    assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_commands'])
+                                for d in probe.diagnostics) == 4, 3.0)
+
+
+def test_status_rate_hz_thins_the_status_stream(start):
+    _, probe = start(status_rate_hz=50.0)
+    assert wait_for(lambda: probe.status() is not None)
+    count = len(probe.statuses)
+    time.sleep(1.0)
+    assert 25 <= len(probe.statuses) - count <= 55
+
+
+@pytest.mark.parametrize('executor', ['events', 'single'])
+def test_closed_loop_on_a_first_order_plant_settles_at_the_command(start, executor):
+    _, plant = start(plant=True, executor=executor, kp=5.0, ti_s=0.2, td_s=0.0, tr_s=0.0)
+    command = plant.create_publisher(Float64, 'positioner/command', COMMAND_QOS)
+    assert wait_for(lambda: (command.publish(Float64(data=50.0)), abs(plant.y - 0.5) < 0.002)[1], 4.0)
+    time.sleep(0.5)
+    assert 20.0 * plant.y == pytest.approx(10.0, abs=0.05)
+
+
+def test_control_timer_runs_on_sim_time(start):
+    controller, probe = start(use_sim_time=True, cli_args=['--ros-args', '-r', '/clock:=clock'])
+    start_ns = 1_000 * 10**9
+    sent = []
+    for k in range(200):
+        stamp_ns = start_ns + k * 2_500_000
+        probe.clock_pub.publish(Clock(clock=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)))
+        sent.append(stamp_ns)
+        time.sleep(0.004)
+    time.sleep(0.1)
+    stamps = [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in probe.statuses]
+    assert stamps and min(stamps) >= start_ns and max(stamps) <= sent[-1]
+    assert len(stamps) >= 100  # one cycle per 2.5 ms of sim time, less what discovery swallowed
+
+
+def run_main(*ros_args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, '-m', 'positioner_controller.controller_node', '--ros-args',
+         '-r', f'__ns:=/pc_{uuid.uuid4().hex[:8]}', *ros_args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_main_exits_cleanly_on_sigint():
+    process = run_main('-p', 'kp:=4.0')
+    time.sleep(1.5)
+    assert process.poll() is None
+    process.send_signal(signal.SIGINT)
+    _, stderr = process.communicate(timeout=5.0)
+    assert process.returncode == 0
+    assert 'Traceback' not in stderr and 'FATAL' not in stderr
+
+
+def test_main_refuses_invalid_parameters_with_the_reason():
+    process = run_main('-p', 'x2_mm:=0.0')
+    _, stderr = process.communicate(timeout=10.0)
+    assert process.returncode == 1
+    assert 'x1_mm=0.0 and x2_mm=0.0 span less than 0.1 mm' in stderr
