@@ -29,12 +29,13 @@ class NodeSpec:
     executable: str
     parameters: dict[str, object] = field(default_factory=dict)
     params_file: str | None = None  # file name in positioner_bringup/config
+    arguments: tuple[str, ...] = ()  # the node's own options, before --ros-args (e.g. --executor single)
 
     def command(self, namespace: str, use_sim_time: bool) -> list[str]:
         executable = Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
         if not executable.is_file():
             raise CellError(f'{self.package}/{self.executable} is not installed at {executable} (run make setup)')
-        args = [str(executable), '--ros-args', '-r', f'__ns:={namespace_path(namespace)}']
+        args = [str(executable), *self.arguments, '--ros-args', '-r', f'__ns:={namespace_path(namespace)}']
         if self.params_file:
             args += ['--params-file', str(Path(get_package_share_directory('positioner_bringup')) / 'config' / self.params_file)]
         for name, value in {**self.parameters, **({'use_sim_time': True} if use_sim_time else {})}.items():
