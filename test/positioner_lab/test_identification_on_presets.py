@@ -1,0 +1,39 @@
+"""Algorithm 1 (the autotune core) on every Table 1 preset of the simulator, in virtual time."""
+from __future__ import annotations
+
+import pytest
+
+from positioner_lab.reference import fig21_tuning_time_s
+from positioner_lab.virtual import identify_actuator
+from positioner_sim.presets import load_preset, preset_table
+
+PRESETS = {info.name: info for info in preset_table()}
+SEEDS = (1, 2, 3)
+
+
+@pytest.fixture(scope='module')
+def noise_free():
+    return {name: identify_actuator(load_preset(name), noise=False) for name in PRESETS}
+
+
+@pytest.mark.parametrize('name', PRESETS)
+def test_noise_free_time_constants_match_table_2_within_5_pct(noise_free, name):
+    result, table = noise_free[name], PRESETS[name]
+    assert result.t_up_s == pytest.approx(table.t_up_s, rel=0.05)
+    assert result.t_down_s == pytest.approx(table.t_down_s, rel=0.05)
+    assert result.t_down_s / result.t_up_s >= 1.0  # Rule 6
+
+
+@pytest.mark.parametrize('name', PRESETS)
+def test_time_constants_with_sensor_noise_stay_within_3_pct_of_the_noise_free_ones(noise_free, name):
+    for seed in SEEDS:
+        noisy = identify_actuator(load_preset(name), seed=seed)
+        assert noisy.t_up_s == pytest.approx(noise_free[name].t_up_s, rel=0.03), seed
+        assert noisy.t_down_s == pytest.approx(noise_free[name].t_down_s, rel=0.03), seed
+        assert noisy.x1_mm == pytest.approx(noise_free[name].x1_mm, abs=0.1)
+        assert noisy.x2_mm == pytest.approx(noise_free[name].x2_mm, abs=0.1)
+
+
+@pytest.mark.parametrize('name', PRESETS)
+def test_autotune_takes_no_longer_than_the_fig_21_line(noise_free, name):
+    assert noise_free[name].duration_s <= fig21_tuning_time_s(PRESETS[name].volume_dm3)
