@@ -16,6 +16,7 @@ COMMANDS: tuple[str, ...] = (
     'autotune',
     'identify',
     'record',
+    'analyze',
     'fit_rules',
     'presets',
 )

@@ -26,8 +26,10 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f'--real-time-factor must be in [0.01, 20], got {args.real_time_factor:g}')
     nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
                        use_sim_time=args.use_sim_time, record=args.record)
-    # SIGTERM ends the cell like Ctrl-C: every node gets SIGINT and closes cleanly.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # SIGTERM ends the cell like Ctrl-C: every node gets SIGINT and closes cleanly. SIGINT is set
+    # explicitly too, as a shell starting the cell in the background (`&`) leaves it ignored.
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.default_int_handler)
     try:
         with Cell(nodes, namespace=args.namespace, use_sim_time=args.use_sim_time) as cell:
             print(f"cell /{args.namespace.strip('/')} running: " + ', '.join(cell.processes) + ' (Ctrl-C stops)', flush=True)

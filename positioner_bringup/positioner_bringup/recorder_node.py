@@ -1,0 +1,267 @@
+"""The bag_recorder node: records the cell's topics, as the serialized messages it receives, into a rosbag2 bag.
+
+``BagRecorder`` composes into any executor and has a ``close()``; ``record()`` runs one on its own
+until SIGINT or SIGTERM, as ``bag_recorder`` (what ``positioner cell --record`` starts) and
+``positioner record`` do.
+"""
+from __future__ import annotations
+
+import functools
+import importlib
+import signal
+import sys
+import threading
+from dataclasses import dataclass
+from datetime import datetime
+from typing import TYPE_CHECKING, Any
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.exceptions import NameValidationException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
+                       qos_check_compatible)
+from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+from positioner_bringup.bag import BagError, Recording, TopicStats, format_stats
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from rclpy.duration import Duration
+    from rclpy.subscription import Subscription
+    from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+DEFAULT_TOPICS = ('actuator/state', 'actuator/drive', 'positioner/command', 'positioner/status', '/diagnostics')
+# Subscribed before any publisher shows up (type given): the cell's sensor topic is best effort, the rest reliable.
+BEST_EFFORT_TOPICS = ('actuator/state',)
+# Messages the middleware keeps per topic while the executor is busy: 2.5 s at 400 Hz.
+HISTORY_DEPTH = 1000
+RELIABLE_RECORDING = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
+                                reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+BEST_EFFORT_RECORDING = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
+                                   reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+# How often the graph is searched for new topics and publishers (as `ros2 bag record` polls).
+DISCOVERY_PERIOD_S = 0.1
+# record(): how long a spin waits, which bounds how late a signal is noticed.
+SPIN_TIMEOUT_S = 0.1
+# record(): after a stop request, spins that bring no message before the bag is closed.
+DRAIN_IDLE_SPINS = 3
+
+
+@dataclass
+class _Topic:
+    """What the recorder knows of one topic: its type once given or discovered, and its subscription."""
+
+    msgtype: str | None
+    message_class: Any = None
+    subscription: Subscription | None = None
+    single_publisher: bool = False
+    skipped: bool = False
+
+
+def parse_topic(spec: str) -> tuple[str, str | None]:
+    """``NAME`` or ``NAME:TYPE`` (``actuator/state:positioner_msgs/msg/ActuatorState``) as (name, type or None)."""
+    name, _, msgtype = spec.partition(':')
+    if not name or (msgtype and msgtype.count('/') != 2):
+        raise BagError(f'topic {spec!r} is not NAME or NAME:package/msg/Type')
+    return name, msgtype or None
+
+
+def message_class(msgtype: str) -> Any:
+    """The rclpy class of ``package/kind/Name``, also for service and action parts (``Autotune_Request``)."""
+    package, kind, name = msgtype.split('/')
+    try:
+        interface = getattr(importlib.import_module(f'{package}.{kind}'), name.split('_', 1)[0])
+        return getattr(sys.modules[interface.__module__], name)
+    except (ImportError, AttributeError) as err:
+        raise BagError(f'type {msgtype!r} has no Python message class here: {err}') from err
+
+
+def recording_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
+    """A subscription every publisher can serve: reliable and transient-local only if all of them are."""
+    def every(policy: str, value: object) -> bool:
+        return all(getattr(publisher.qos_profile, policy) == value for publisher in publishers)
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if every('reliability', ReliabilityPolicy.RELIABLE) else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if every('durability', DurabilityPolicy.TRANSIENT_LOCAL) else DurabilityPolicy.VOLATILE)
+
+
+def bag_qos(profile: QoSProfile) -> Qos:
+    """A publisher's QoS as the bag stores it (``offered_qos_profiles``), for replay with the same QoS."""
+    def span(duration: Duration) -> QosTime:
+        return QosTime(*divmod(duration.nanoseconds, 10**9))
+
+    return Qos(QosHistory[profile.history.name], profile.depth, QosReliability[profile.reliability.name],
+               QosDurability[profile.durability.name], span(profile.deadline), span(profile.lifespan),
+               QosLiveliness[profile.liveliness.name], span(profile.liveliness_lease_duration),
+               profile.avoid_ros_namespace_conventions)
+
+
+class BagRecorder(Node):
+    """Records topics into a bag as serialized messages, without deserialising them.
+
+    A topic is subscribed once its type is known: given (``NAME:TYPE``, subscribed at once) or taken
+    from its publishers, with a QoS they can all serve; topics that appear later are found by a
+    timer. Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
+    directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3), ``compress``, ``overwrite``.
+    """
+
+    def __init__(self, *, output: str = '', topics: Sequence[str] = DEFAULT_TOPICS, storage: str = 'mcap',
+                 compress: bool = False, overwrite: bool = False, **node_kwargs: Any) -> None:
+        super().__init__('bag_recorder', **node_kwargs)
+        read_only = ParameterDescriptor(read_only=True)
+        output = self.declare_parameter('output', output, read_only).value or datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        specs = self.declare_parameter('topics', list(topics), ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True)).value
+        storage = self.declare_parameter('storage', storage, read_only).value
+        compress = self.declare_parameter('compress', compress, read_only).value
+        overwrite = self.declare_parameter('overwrite', overwrite, read_only).value
+
+        self._topics: dict[str, _Topic] = {}
+        for spec in specs:
+            name, msgtype = parse_topic(spec)
+            try:
+                self._topics[self.resolve_topic_name(name)] = _Topic(msgtype)
+            except (NameValidationException, RuntimeError) as err:
+                raise BagError(f'topic {name!r} is not a valid topic name: {err}') from err
+        self._best_effort = {self.resolve_topic_name(name) for name in BEST_EFFORT_TOPICS}
+        self._recording = Recording(output, storage=storage, compress=compress, overwrite=overwrite)
+        self.bag_path = self._recording.writer.path
+        self.get_logger().info(f'recording {", ".join(self._topics)} into {self.bag_path} '
+                               f'({storage}{", zstd" if compress else ""})')
+        for name, topic in self._topics.items():
+            if topic.msgtype is not None:
+                self._subscribe(name, topic, ())
+        self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._discover)
+
+    @property
+    def received(self) -> int:
+        """Messages received on all topics so far."""
+        return self._recording.received
+
+    def stats(self) -> tuple[TopicStats, ...]:
+        """Received, written and dropped messages per recorded topic."""
+        return self._recording.stats()
+
+    def close(self) -> tuple[TopicStats, ...]:
+        """Stop recording and finalise the bag; returns the counts. Call once no executor spins this node."""
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+            for topic in self._topics.values():
+                if topic.subscription is not None:
+                    self.destroy_subscription(topic.subscription)
+                    topic.subscription = None
+            self.get_logger().info(f'closing {self.bag_path}')
+        return self._recording.close()
+
+    def destroy_node(self) -> None:
+        try:
+            self.close()
+        finally:
+            super().destroy_node()
+
+    def _discover(self) -> None:
+        """Subscribe to topics whose publishers appeared; resubscribe where a publisher cannot serve our QoS."""
+        for name, topic in self._topics.items():
+            if topic.skipped:
+                continue
+            publishers = self.get_publishers_info_by_topic(name)
+            topic.single_publisher = len(publishers) == 1
+            if not publishers:
+                continue
+            types = sorted({publisher.topic_type for publisher in publishers})
+            if topic.msgtype is None and len(types) == 1:
+                topic.msgtype = types[0]
+            if topic.msgtype not in types:
+                self.get_logger().warn(f'not recording {name}: its publishers send {", ".join(types)}'
+                                       + (f', not {topic.msgtype}' if topic.msgtype else ''))
+                topic.skipped = True
+            elif topic.subscription is None:
+                self._subscribe(name, topic, publishers)
+            elif any(qos_check_compatible(publisher.qos_profile, topic.subscription.qos_profile)[0]
+                     == QoSCompatibility.ERROR for publisher in publishers):
+                self.get_logger().info(f'resubscribing to {name} with a QoS all its publishers serve')
+                self._subscribe(name, topic, publishers)
+
+    def _subscribe(self, name: str, topic: _Topic, publishers: Sequence[TopicEndpointInfo]) -> None:
+        if topic.message_class is None:
+            try:
+                topic.message_class = message_class(topic.msgtype)
+                self._recording.add_topic(name, topic.msgtype, [bag_qos(publisher.qos_profile) for publisher in publishers])
+            except BagError as err:
+                self.get_logger().warn(f'not recording {name}: {err}')
+                topic.skipped = True
+                return
+            self.get_logger().info(f'recording {name} ({topic.msgtype})')
+        if topic.subscription is not None:
+            self.destroy_subscription(topic.subscription)
+        default = BEST_EFFORT_RECORDING if name in self._best_effort else RELIABLE_RECORDING
+        topic.subscription = self.create_subscription(
+            topic.message_class, name, functools.partial(self._receive, name),
+            recording_qos(publishers) if publishers else default, raw=True)
+
+    def _receive(self, name: str, data: bytes, info: dict[str, Any]) -> None:
+        """Hand one serialized message to the bag, stamped with its arrival (or the ROS clock under sim time)."""
+        clock = self.get_clock()
+        received_ns = info.get('received_timestamp') or 0
+        stamp_ns = clock.now().nanoseconds if clock.ros_time_is_active or not received_ns else received_ns
+        sequence = info.get('publication_sequence_number') if self._topics[name].single_publisher else None
+        self._recording.receive(name, data, stamp_ns, sequence)
+
+
+def _drain(executor: SingleThreadedExecutor, recorder: BagRecorder) -> None:
+    """Take what the middleware holds already: spin without waiting until a few spins bring no message."""
+    idle = 0
+    while idle < DRAIN_IDLE_SPINS:
+        before = recorder.received
+        executor.spin_once(timeout_sec=0.0)
+        idle = idle + 1 if recorder.received == before else 0
+
+
+def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tuple[TopicStats, ...]:
+    """Record with a ``BagRecorder(**recorder_kwargs)`` until SIGINT or SIGTERM, then close the bag.
+
+    The signals only request the stop: spinning ends normally, what the middleware already
+    holds is taken, and the bag is finalised outside any exception path.
+    """
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    context = rclpy.Context()
+    try:
+        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+        executor = SingleThreadedExecutor(context=context)
+        recorder = BagRecorder(context=context, **recorder_kwargs)
+        try:
+            executor.add_node(recorder)
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+            _drain(executor, recorder)
+        finally:
+            executor.shutdown()
+            recorder.destroy_node()  # closes the bag
+    finally:
+        rclpy.try_shutdown(context=context)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return recorder.stats()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """``bag_recorder [--ros-args -p output:=BAG -p storage:=sqlite3 -p compress:=true -p topics:="[a, b]" -r __ns:=/cell]``."""
+    try:
+        stats = record(args=args)
+    except BagError as err:
+        print(f'bag_recorder: {err}', file=sys.stderr)
+        return 1
+    print(format_stats(stats))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

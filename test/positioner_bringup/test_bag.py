@@ -1,0 +1,256 @@
+"""Bags written by the bag core read back, field for field, in rosbags and in the mcap reader."""
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.serialization import serialize_message
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import Reader
+from std_msgs.msg import Float64
+
+from positioner_bringup.bag import (BagError, BagWriter, Recording, TopicStats, format_stats, jazzy_typestore,
+                                    share_directory)
+from positioner_msgs.action import Autotune as AutotuneAction
+from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_msgs.srv import Autotune
+
+STORAGE_OPTIONS = [('mcap', False), ('mcap', True), ('sqlite3', False), ('sqlite3', True)]
+
+
+def sample_messages() -> dict[str, tuple[str, object]]:
+    """One rclpy message of every positioner_msgs type, plus two standard ones, with no field at its default."""
+    state = ActuatorState(travel_mm=12.5, chamber_pressure_kpa=143.25, supply_pressure_kpa=400.0, drive=-0.25,
+                          drive_source=ActuatorState.HOLD)
+    state.header.stamp.sec, state.header.stamp.nanosec, state.header.frame_id = 1_700_000_000, 123_456_789, 'stem'
+    status = PositionerStatus(mode=PositionerStatus.MANUAL, command_pct=40.0, setpoint_pct=39.5, travel_pct=38.75,
+                              error_pct=0.75, drive=0.5, kp=9.6, ti_s=2.4, td_s=0.3, tr_s=15.2, stale_input=True)
+    status.header.stamp.sec, status.header.frame_id = 17, 'valve_01'
+    response = Autotune.Response(success=True, message='identified', x1_mm=1.5, x2_mm=20.25, t_up_s=2.4,
+                                 t_down_s=5.13, kp=9.6, ti_s=2.5, td_s=0.4, tr_s=15.2, duration_s=42.0)
+    result = AutotuneAction.Result(success=False, message='cancelled', x1_mm=0.5, x2_mm=19.75, t_up_s=3.1,
+                                   t_down_s=4.2, kp=1.5, ti_s=6.5, td_s=0.125, tr_s=9.0, duration_s=12.5)
+    diagnostics = DiagnosticArray(status=[
+        DiagnosticStatus(level=DiagnosticStatus.WARN, name='actuator_sim', message='supply low',
+                         hardware_id='valve_01', values=[KeyValue(key='supply_kpa', value='310.5')]),
+        DiagnosticStatus(level=DiagnosticStatus.OK, name='positioner_controller', message='auto')])
+    diagnostics.header.stamp.sec = 99
+    return {
+        '/state': ('positioner_msgs/msg/ActuatorState', state),
+        '/status': ('positioner_msgs/msg/PositionerStatus', status),
+        '/autotune/request': ('positioner_msgs/srv/Autotune_Request', Autotune.Request(apply=True, basis='down')),
+        '/autotune/response': ('positioner_msgs/srv/Autotune_Response', response),
+        '/autotune/goal': ('positioner_msgs/action/Autotune_Goal', AutotuneAction.Goal(apply=True, basis='both')),
+        '/autotune/result': ('positioner_msgs/action/Autotune_Result', result),
+        '/autotune/feedback': ('positioner_msgs/action/Autotune_Feedback',
+                               AutotuneAction.Feedback(step=4, step_name='discharge', travel_pct=62.5, elapsed_s=3.75)),
+        '/command': ('std_msgs/msg/Float64', Float64(data=42.125)),
+        '/diagnostics': ('diagnostic_msgs/msg/DiagnosticArray', diagnostics),
+    }
+
+
+def assert_fields_equal(expected: object, got: object, path: str = 'msg') -> None:
+    """Every field of the rclpy message ``expected`` equals the same-named field of ``got``, recursively."""
+    if hasattr(expected, 'get_fields_and_field_types'):
+        for name in expected.get_fields_and_field_types():
+            assert_fields_equal(getattr(expected, name), getattr(got, name), f'{path}.{name}')
+    elif isinstance(expected, list):
+        assert len(got) == len(expected), path
+        for index, (item, got_item) in enumerate(zip(expected, got)):
+            assert_fields_equal(item, got_item, f'{path}[{index}]')
+    else:
+        # rclpy holds a `byte` field as one byte, the readers as an int.
+        expected, got = (value[0] if isinstance(value, bytes) else value for value in (expected, got))
+        assert got == expected, f'{path}: {got!r} != {expected!r}'
+
+
+def write_samples(path: Path, **options: object) -> dict[str, bytes]:
+    """A bag holding one sample of every type, one topic each; returns the bytes written per topic.
+
+    (rclpy leaves CDR padding uninitialised: serializing twice need not give the same bytes.)
+    """
+    written = {}
+    with BagWriter(path, **options) as writer:
+        for stamp_ns, (topic, (msgtype, message)) in enumerate(sample_messages().items(), start=1):
+            writer.add_topic(topic, msgtype)
+            written[topic] = serialize_message(message)
+            writer.write(topic, written[topic], stamp_ns)
+    return written
+
+
+@pytest.fixture(scope='module', params=STORAGE_OPTIONS, ids=lambda option: f'{option[0]}{"-zstd" * option[1]}')
+def bag(request, tmp_path_factory) -> tuple[Path, dict[str, bytes]]:
+    storage, compress = request.param
+    path = tmp_path_factory.mktemp('bags') / f'samples_{storage}_{compress}'
+    return path, write_samples(path, storage=storage, compress=compress)
+
+
+def test_the_bag_type_hashes_are_those_rosidl_computed_for_the_installed_types():
+    """Against the hashes in the installed type descriptions (``share/<pkg>/*/*.json``)."""
+    store = jazzy_typestore()
+    expected = {}
+    for package in ('positioner_msgs', 'std_msgs', 'diagnostic_msgs'):
+        for path in share_directory(package).glob('*/*.json'):
+            expected.update((entry['type_name'], entry['hash_string'])
+                            for entry in json.loads(path.read_text())['type_hashes'])
+    hashed = {name for name in expected if name in store.fielddefs}
+    assert {msgtype for msgtype, _ in sample_messages().values()} <= hashed
+    # A .msg `char` is uint8 to rosidl but char to rosbags' hash: the two such types differ.
+    assert {name for name in hashed if store.hash_rihs01(name) != expected[name]} == {
+        'std_msgs/msg/Char', 'service_msgs/msg/ServiceEventInfo'}
+
+
+def test_every_type_reads_back_equal_with_the_definitions_the_bag_carries(bag):
+    path, _ = bag
+    samples = sample_messages()
+    with AnyReader([path]) as reader:
+        got = {connection.topic: (connection.msgtype, reader.deserialize(raw, connection.msgtype))
+               for connection, _, raw in reader.messages()}
+    assert set(got) == set(samples)
+    for topic, (msgtype, message) in samples.items():
+        assert got[topic][0] == msgtype
+        assert_fields_equal(message, got[topic][1], topic)
+
+
+def test_every_type_reads_back_byte_for_byte_and_decodes_with_the_jazzy_typestore(bag):
+    """AnyReader ignores a default type store when the bag carries definitions: decode with ours directly."""
+    path, written = bag
+    samples, store = sample_messages(), jazzy_typestore()
+    with AnyReader([path], default_typestore=store) as reader:
+        raws = {connection.topic: bytes(raw) for connection, _, raw in reader.messages()}
+    assert raws == written
+    for topic, (msgtype, message) in samples.items():
+        assert_fields_equal(message, store.deserialize_cdr(raws[topic], msgtype), topic)
+
+
+@pytest.mark.parametrize('compress', [False, True], ids=['plain', 'zstd'])
+def test_mcap_bags_decode_in_the_mcap_reader(tmp_path, compress):
+    """Messages and actions as ros2msg schemas (decoded by mcap_ros2), services as ros2idl (raw bytes)."""
+    samples, decoders = sample_messages(), DecoderFactory()
+    written = write_samples(tmp_path / 'bag', compress=compress)
+    with (tmp_path / 'bag' / 'bag.mcap').open('rb') as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        got = {channel.topic: (schema, message.data) for schema, channel, message in reader.iter_messages()}
+    assert {chunk.compression for chunk in summary.chunk_indexes} == {'zstd' if compress else ''}
+    assert set(got) == set(samples)
+    for topic, (msgtype, message) in samples.items():
+        schema, data = got[topic]
+        assert (schema.name, data) == (msgtype, written[topic])
+        if '/srv/' in msgtype:
+            assert schema.encoding == 'ros2idl'
+        else:
+            assert_fields_equal(message, decoders.decoder_for('cdr', schema)(data), topic)
+
+
+def test_compressed_sqlite3_bags_compress_each_message(tmp_path):
+    written = write_samples(tmp_path / 'bag', storage='sqlite3', compress=True)
+    with Reader(tmp_path / 'bag') as reader:
+        assert (reader.compression_mode, reader.compression_format) == ('message', 'zstd')
+        assert {connection.topic: bytes(raw) for connection, _, raw in reader.messages()} == written
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_bag_left_by_an_exception_keeps_what_was_written(tmp_path, storage):
+    with pytest.raises(KeyboardInterrupt), BagWriter(tmp_path / 'bag', storage=storage) as writer:
+        writer.add_topic('/command', 'std_msgs/msg/Float64')
+        for value in range(3):
+            writer.write('/command', serialize_message(Float64(data=float(value))), value + 1)
+        raise KeyboardInterrupt
+    with AnyReader([tmp_path / 'bag']) as reader:
+        assert [reader.deserialize(raw, 'std_msgs/msg/Float64').data for _, _, raw in reader.messages()] == [0.0, 1.0, 2.0]
+
+
+def test_an_existing_bag_is_not_overwritten_unless_asked(tmp_path):
+    BagWriter(tmp_path / 'bag').close()
+    with pytest.raises(BagError, match=r'bag exists already; not overwriting it unless told to'):
+        BagWriter(tmp_path / 'bag')
+    with BagWriter(tmp_path / 'bag', storage='sqlite3', overwrite=True):
+        pass
+    assert sorted(path.name for path in (tmp_path / 'bag').iterdir()) == ['bag.db3', 'metadata.yaml']
+
+
+def test_overwrite_leaves_a_directory_that_is_not_a_bag_alone(tmp_path):
+    (tmp_path / 'thesis').mkdir()
+    (tmp_path / 'thesis' / 'chapter1.tex').write_text('keep me')
+    with pytest.raises(BagError, match=r'thesis is not a rosbag2 bag directory.*not removing it'):
+        BagWriter(tmp_path / 'thesis', overwrite=True)
+    assert (tmp_path / 'thesis' / 'chapter1.tex').read_text() == 'keep me'
+
+
+def test_a_type_without_definition_is_refused_with_its_name(tmp_path):
+    with BagWriter(tmp_path / 'bag') as writer:
+        with pytest.raises(BagError, match=r"'positioner_msgs/action/Autotune_FeedbackMessage' is neither"):
+            writer.add_topic('/autotune/_action/feedback', 'positioner_msgs/action/Autotune_FeedbackMessage')
+        with pytest.raises(BagError, match=r"interface package 'no_such_msgs' is not installed"):
+            writer.add_topic('/x', 'no_such_msgs/msg/Thing')
+        with pytest.raises(BagError, match=r'unknown storage'):
+            BagWriter(tmp_path / 'other', storage='rosbag1')
+
+
+def test_a_types_package_is_registered_on_first_sight(tmp_path):
+    store = jazzy_typestore()
+    assert 'std_srvs/srv/SetBool_Request' not in store.fielddefs
+    with BagWriter(tmp_path / 'bag', typestore=store) as writer:
+        writer.add_topic('/enable', 'std_srvs/srv/SetBool_Request')
+    assert 'std_srvs/srv/SetBool_Request' in store.fielddefs
+
+
+def test_recording_counts_gaps_in_the_publishers_sequence_numbers_as_dropped(tmp_path):
+    recording = Recording(tmp_path / 'bag')
+    recording.add_topic('/state', 'std_msgs/msg/Float64')
+    recording.add_topic('/diagnostics', 'std_msgs/msg/Float64')
+    data = serialize_message(Float64(data=1.0))
+    for stamp_ns, sequence in enumerate([1, 2, 5, 6, 1, 2, 4], start=1):  # 3, 4 lost; restart; 3 lost
+        recording.receive('/state', data, stamp_ns, sequence)
+    for stamp_ns in range(1, 4):  # several publishers: no sequence to judge by
+        recording.receive('/diagnostics', data, stamp_ns, None)
+    assert recording.close() == (TopicStats('/state', 'std_msgs/msg/Float64', 7, 7, 3),
+                                 TopicStats('/diagnostics', 'std_msgs/msg/Float64', 3, 3, 0))
+    with Reader(tmp_path / 'bag') as reader:
+        assert reader.message_count == 10
+
+
+def test_recording_writes_everything_queued_from_other_threads_before_closing(tmp_path):
+    recording = Recording(tmp_path / 'bag', storage='sqlite3')
+    topics = ('/a', '/b')
+    for topic in topics:
+        recording.add_topic(topic, 'std_msgs/msg/Float64')
+
+    def publish(topic: str) -> None:
+        for value in range(5000):
+            recording.receive(topic, serialize_message(Float64(data=float(value))), value + 1, value + 1)
+
+    threads = [threading.Thread(target=publish, args=(topic,)) for topic in topics]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert [(s.received, s.written, s.dropped) for s in recording.close()] == [(5000, 5000, 0)] * 2
+    with AnyReader([tmp_path / 'bag']) as reader:
+        values = [reader.deserialize(raw, 'std_msgs/msg/Float64').data for c, _, raw in reader.messages() if c.topic == '/a']
+    assert values == [float(value) for value in range(5000)]
+
+
+def test_a_failed_write_is_reported_when_the_recording_closes(tmp_path):
+    recording = Recording(tmp_path / 'bag')
+    recording.add_topic('/a', 'std_msgs/msg/Float64')
+    recording.writer.close()  # an MCAP storage (not bound to a thread) that fails from here on
+    recording.receive('/a', serialize_message(Float64()), 1)
+    with pytest.raises(BagError, match=r'writing .*bag failed after 0 of 1 messages'):
+        recording.close()
+
+
+def test_stats_print_as_an_aligned_table():
+    table = format_stats([TopicStats('/valve_01/actuator/state', 'positioner_msgs/msg/ActuatorState', 24000, 24000, 2),
+                          TopicStats('/diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', 60, 60, 0)])
+    assert table.splitlines() == [
+        'topic                     type                                 received  written  dropped',
+        '/valve_01/actuator/state  positioner_msgs/msg/ActuatorState       24000    24000        2',
+        '/diagnostics              diagnostic_msgs/msg/DiagnosticArray        60       60        0',
+    ]

@@ -1,0 +1,185 @@
+"""The recorder keeps every message it received: stopped by SIGINT or SIGTERM, or closed in a shared executor."""
+from __future__ import annotations
+
+import signal
+import subprocess
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+import rclpy
+from ament_index_python.packages import get_package_prefix
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import qos_profile_sensor_data
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosReliability
+from std_msgs.msg import Float64
+
+from positioner_bringup.bag import TopicStats
+from positioner_bringup.recorder_node import BagRecorder
+from positioner_msgs.msg import ActuatorState
+
+pytestmark = pytest.mark.ros
+
+PUBLISH_PERIOD_S = 0.005
+
+
+def unique_namespace() -> str:
+    return f'/recorder_test_{uuid.uuid4().hex[:8]}'
+
+
+def wait_for(predicate, timeout_s: float = 20.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()
+
+
+def recorded_values(bag: Path) -> dict[str, list[float]]:
+    """Per topic, the number each message carries (travel_mm of a state, data of a Float64), in bag order."""
+    values: dict[str, list[float]] = {}
+    with AnyReader([bag]) as reader:
+        for connection, _, raw in reader.messages():
+            message = reader.deserialize(raw, connection.msgtype)
+            values.setdefault(connection.topic, []).append(getattr(message, 'travel_mm', getattr(message, 'data', None)))
+    return values
+
+
+@pytest.fixture
+def context():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+class NumberedPublisher:
+    """Publishes 0, 1, 2, ... every 5 ms from a thread, as the cell does: actuator/state (sensor QoS,
+    the number in travel_mm) and positioner/command (reliable)."""
+
+    def __init__(self, context: rclpy.Context, namespace: str) -> None:
+        self.node = rclpy.create_node('numbers', namespace=namespace, context=context)
+        self.publishers = [self.node.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data),
+                           self.node.create_publisher(Float64, 'positioner/command', 10)]
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._publish, daemon=True)
+
+    def subscribed(self) -> bool:
+        return all(publisher.get_subscription_count() == 1 for publisher in self.publishers)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.node.destroy_node()
+
+    def _publish(self) -> None:
+        state, command = self.publishers
+        while not self._stop.is_set():
+            state.publish(ActuatorState(travel_mm=float(self.sent)))
+            command.publish(Float64(data=float(self.sent)))
+            self.sent += 1
+            time.sleep(PUBLISH_PERIOD_S)
+
+
+def installed(executable: str) -> str:
+    """An executable of positioner_bringup as `ros2 run` finds it."""
+    return str(Path(get_package_prefix('positioner_bringup')) / 'lib' / 'positioner_bringup' / executable)
+
+
+def recorder_command(entry: str, namespace: str, bag: Path) -> list[str]:
+    if entry == 'positioner record':
+        return [installed('positioner'), 'record', '-o', str(bag), '-n', namespace, 'actuator/state', 'positioner/command']
+    return [installed('bag_recorder'), '--ros-args', '-r', f'__ns:={namespace}', '-p', f'output:={bag}',
+            '-p', 'topics:=[actuator/state, positioner/command]', '-p', 'storage:=sqlite3']
+
+
+@pytest.mark.parametrize(('entry', 'stop_signal'), [('positioner record', signal.SIGINT),
+                                                    ('bag_recorder', signal.SIGTERM)])
+def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signal(tmp_path, context, entry, stop_signal):
+    namespace, bag = unique_namespace(), tmp_path / 'bag'
+    publisher = NumberedPublisher(context, namespace)
+    process = subprocess.Popen(recorder_command(entry, namespace, bag), stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait_for(publisher.subscribed), 'the recorder never subscribed to both topics'
+        publisher.start()
+        time.sleep(1.0)
+        sent_before_signal = publisher.sent
+        time.sleep(0.05)  # for those messages to arrive; publishing goes on through the signal
+        process.send_signal(stop_signal)
+        time.sleep(0.2)
+        publisher.stop()
+        out, err = process.communicate(timeout=20)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, err
+
+    values = recorded_values(bag)
+    assert set(values) == {f'{namespace}/actuator/state', f'{namespace}/positioner/command'}
+    printed = {line.split()[0]: [int(count) for count in line.split()[2:]] for line in out.splitlines()[1:]}
+    for topic, numbers in values.items():
+        assert len(numbers) >= sent_before_signal > 100
+        assert numbers == [float(number) for number in range(len(numbers))], f'{topic} has gaps'
+        assert printed[topic] == [len(numbers), len(numbers), 0]
+
+
+def test_a_composed_recorder_records_given_and_later_published_topics_until_closed(tmp_path, context):
+    namespace = unique_namespace()
+    recorder = BagRecorder(output=str(tmp_path / 'bag'), namespace=namespace, context=context,
+                           topics=['chatter:std_msgs/msg/Float64', 'sensor:std_msgs/msg/Float64', 'late'])
+    talker = rclpy.create_node('talker', namespace=namespace, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder)
+    executor.add_node(talker)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        # Given types are subscribed at once, reliably: a reliable publisher matches before any discovery.
+        chatter = talker.create_publisher(Float64, 'chatter', 10)
+        assert wait_for(lambda: chatter.get_subscription_count() == 1)
+        # A best-effort publisher cannot serve that subscription: the recorder subscribes again, best effort.
+        sensor = talker.create_publisher(Float64, 'sensor', qos_profile_sensor_data)
+        assert wait_for(lambda: sensor.get_subscription_count() == 1)
+        # A topic without a type is subscribed once its publisher appears.
+        late = talker.create_publisher(ActuatorState, 'late', 10)
+        assert wait_for(lambda: late.get_subscription_count() == 1)
+        for number in range(20):
+            chatter.publish(Float64(data=float(number)))
+            sensor.publish(Float64(data=float(-number)))
+            late.publish(ActuatorState(travel_mm=float(number)))
+        assert wait_for(lambda: recorder.received == 60)
+    finally:
+        executor.shutdown()
+        spinner.join()
+    stats = recorder.close()
+    recorder.destroy_node()
+    talker.destroy_node()
+
+    assert stats == (TopicStats(f'{namespace}/chatter', 'std_msgs/msg/Float64', 20, 20, 0),
+                     TopicStats(f'{namespace}/sensor', 'std_msgs/msg/Float64', 20, 20, 0),
+                     TopicStats(f'{namespace}/late', 'positioner_msgs/msg/ActuatorState', 20, 20, 0))
+    assert recorded_values(tmp_path / 'bag') == {
+        f'{namespace}/chatter': [float(number) for number in range(20)],
+        f'{namespace}/sensor': [float(-number) for number in range(20)],
+        f'{namespace}/late': [float(number) for number in range(20)]}
+    with AnyReader([tmp_path / 'bag']) as reader:
+        offered = {connection.topic: connection.ext.offered_qos_profiles for connection in reader.connections}
+    assert offered[f'{namespace}/chatter'] == []  # subscribed before any publisher was known
+    assert [qos.reliability for qos in offered[f'{namespace}/late']] == [QosReliability.RELIABLE]
+
+
+def test_record_refuses_to_overwrite_an_existing_bag(tmp_path):
+    (tmp_path / 'bag').mkdir()
+    result = subprocess.run([installed('positioner'), 'record', '-o', str(tmp_path / 'bag'), '-n', unique_namespace()],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    assert 'bag exists already; not overwriting it unless told to (--overwrite)' in result.stderr
