@@ -1,0 +1,560 @@
+"""Algorithm 1 of the heterogenic autotuner: identify T_up and T_down from the stem travel alone.
+
+An event-driven state machine: the caller feeds ``(t_s, travel_mm[, chamber_pressure_kpa])`` samples
+and applies the :class:`DriveRequest` each update returns. The same object runs live (the autotune
+node), in virtual time (the lab) and offline over a recording (:func:`identify_samples`).
+
+Steps: 1 discharge; 2 wait until the stem stops -> x1; 3 charge, wait until it stops -> x2 and
+normalise travel f = (x - x1) / (x2 - x1) (x1 > x2 is legal); 4 discharge to f = 0.95; 5 T_down =
+time from 0.95 to 0.35; 6 on to 0.05; 7 charge at once, T_up = time from the charge to f = 0.65.
+By eq. (12) of the paper, 0.05 -> 0.65 of a first-order response toward x2 takes
+T ln(0.95 / 0.35) = 0.9985 T, so T_up is the effective time constant itself.
+
+Robustness (the paper's Rule 2): the stem "moved" when it left its reference by ten noise std
+(noise estimated from first differences, floored by the sensor resolution); it "stopped" when a
+line fitted over a sliding window moves less than two across it and the smoothed travel stays
+near that line, the window a fraction of the time since the motion began, so it scales with the
+actuator. Threshold crossings are detected on a short
+trailing mean and timed by a local line fit (sub-sample resolution). Every step has a deadline
+scaled from what was measured before it.
+
+The stem may start anywhere. A stem resting charged does not move on discharge until the chamber
+has vented down to the spring bench: with the pressure given, step 2 also waits for the pressure
+to settle; without it, a step 3 that sees no motion after a step 2 that saw none repeats step 2
+once, waiting for the motion this time.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, fields
+from enum import Enum
+
+import numpy as np
+
+from positioner_autotune.errors import AutotuneError, FailureReason, IdentificationError
+
+__all__ = ['DriveRequest', 'FailureReason', 'IdentificationConfig', 'IdentificationError', 'IdentificationResult',
+           'Identifier', 'STEP_NAMES', 'identify_samples']
+
+
+class DriveRequest(Enum):
+    """What the identifier wants done to the actuator's I/P transducer."""
+
+    CHARGE = 'charge'        # full supply into the chamber
+    DISCHARGE = 'discharge'  # chamber to exhaust
+    HOLD = 'hold'            # both paths closed (for callers that freeze the actuator; Algorithm 1 never asks)
+    RELEASE = 'release'      # hand the actuator back to its controller: the experiment is over
+
+
+STEP_NAMES = (
+    'initialise: discharge',
+    'find x1: wait for the discharged stem to stop',
+    'find x2: charge, wait for the stem to stop',
+    'discharge to 95 %',
+    'time T_down: 95 % -> 35 %',
+    'discharge to 5 %',
+    'time T_up: charge, 5 % -> 65 %',
+)
+
+
+@dataclass(frozen=True)
+class IdentificationConfig:
+    """Thresholds, detector settings and time limits of Algorithm 1 (fractions of x1..x2 are 0..1)."""
+
+    down_start_fraction: float = 0.95   # T_down timer starts here ...
+    down_end_fraction: float = 0.35     # ... and stops here, while discharging
+    up_start_fraction: float = 0.05     # charge starts here (step 6 -> 7) ...
+    up_end_fraction: float = 0.65       # ... and the T_up timer stops here
+    resolution_mm: float = 0.02         # floor under every noise estimate: the sensor's quantisation
+    min_motion_mm: float = 0.1          # the stem "moved" when it left its reference by more than this ...
+    motion_noise_factor: float = 10.0   # ... or by this many noise standard deviations, if larger
+    settle_noise_factor: float = 2.0    # "stopped": the window's line fit moves less than this many noise std
+    settle_fraction: float = 0.1        # settle window = this fraction of the time since the motion started ...
+    settle_min_s: float = 0.1           # ... but at least this
+    settle_max_s: float = 1.5           # ... and at most this
+    quiet_s: float = 2.0                # step 2 without motion: the stem is already discharged after this long
+    pressure_settled_kpa: float = 2.0   # ... and (pressure given) once the pressure moves less than this in quiet_s
+    crossing_filter_s: float = 0.01     # trailing mean that detects a threshold crossing
+    crossing_fit_s: float = 0.01        # least half-width of the line fit that times a crossing
+    min_range_mm: float = 2.0           # smallest acceptable |x2 - x1|
+    motion_start_timeout_s: float = 20.0  # step 3: the charged stem must start moving within this
+    timeout_factor: float = 8.0         # steps 4-7: deadline = this times the duration they are scaled from ...
+    min_timeout_s: float = 5.0          # ... but at least this
+    step_timeout_s: float = 180.0       # absolute cap of every step
+    frozen_window_s: float = 0.25       # bit-identical readings this long after noise was seen: sensor frozen
+    supply_rise_kpa: float = 5.0        # on charge the chamber pressure must rise this much ...
+    supply_check_s: float = 3.0         # ... within this (only checked when the pressure is given)
+
+    def validate(self) -> None:
+        """Raise :class:`AutotuneError` naming the first inconsistent value."""
+        for field in fields(self):
+            value = getattr(self, field.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise AutotuneError(f'IdentificationConfig.{field.name} must be a finite number >= 0, got {value!r}')
+        if not 0 < self.up_start_fraction < self.down_end_fraction < self.down_start_fraction < 1:
+            raise AutotuneError(
+                'IdentificationConfig needs 0 < up_start_fraction < down_end_fraction < down_start_fraction < 1, '
+                f'got {self.up_start_fraction}, {self.down_end_fraction}, {self.down_start_fraction}')
+        if not self.up_start_fraction < self.up_end_fraction < 1:
+            raise AutotuneError('IdentificationConfig needs up_start_fraction < up_end_fraction < 1, '
+                                f'got {self.up_start_fraction}, {self.up_end_fraction}')
+        if not 0 < self.settle_min_s <= self.settle_max_s:
+            raise AutotuneError('IdentificationConfig needs 0 < settle_min_s <= settle_max_s, '
+                                f'got {self.settle_min_s}, {self.settle_max_s}')
+        for name in ('resolution_mm', 'settle_fraction', 'quiet_s', 'timeout_factor', 'step_timeout_s',
+                     'motion_start_timeout_s', 'frozen_window_s'):
+            if getattr(self, name) <= 0:
+                raise AutotuneError(f'IdentificationConfig.{name} must be > 0, got {getattr(self, name)!r}')
+
+
+@dataclass(frozen=True)
+class IdentificationResult:
+    """What Algorithm 1 measured: the travel range and the two effective time constants."""
+
+    x1_mm: float       # stem position after full discharge (0 %)
+    x2_mm: float       # stem position after full charge (100 %)
+    t_up_s: float      # charge command at 5 % -> 65 % crossing
+    t_down_s: float    # 95 % -> 35 % crossing while discharging
+    duration_s: float  # whole experiment, start() to RELEASE
+    step_durations_s: tuple[float, ...]  # steps 1..7
+
+
+_MIN_WINDOW_SAMPLES = 8
+
+
+class _Trace:
+    """The experiment's samples in growing arrays (amortised O(1) append, O(log n) time look-up)."""
+
+    def __init__(self) -> None:
+        self._data = np.empty((3, 4096))
+        self.n = 0
+
+    def append(self, t_s: float, travel_mm: float, pressure_kpa: float) -> None:
+        if self.n == self._data.shape[1]:
+            self._data = np.concatenate((self._data, np.empty_like(self._data)), axis=1)
+        self._data[:, self.n] = (t_s, travel_mm, pressure_kpa)
+        self.n += 1
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._data[0, :self.n]
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._data[1, :self.n]
+
+    @property
+    def p(self) -> np.ndarray:
+        return self._data[2, :self.n]
+
+    def after(self, t_s: float) -> int:
+        """Index of the first sample later than ``t_s``."""
+        return int(np.searchsorted(self.t, t_s, side='right'))
+
+
+def _line(t: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares line through (t, y) as (slope, mean t, mean y)."""
+    t_mean, y_mean = float(t.mean()), float(y.mean())
+    dt = t - t_mean
+    denominator = float(dt @ dt)
+    slope = float(dt @ (y - y_mean)) / denominator if denominator > 0 else 0.0
+    return slope, t_mean, y_mean
+
+
+def _noise_std(x: np.ndarray) -> float:
+    """Noise std from first differences (robust MAD): blind to a smooth trend across the window."""
+    d = np.diff(x)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
+
+
+def _dithers(x: np.ndarray) -> bool:
+    """Readings of a resting stem that show sensor noise: >= 3 levels, most consecutive readings differ."""
+    return len(np.unique(x)) >= 3 and np.count_nonzero(np.diff(x)) >= 0.5 * (len(x) - 1)
+
+
+class Identifier:
+    """Algorithm 1 as a state machine: :meth:`start`, then :meth:`update` for every sample until :attr:`done`."""
+
+    def __init__(self, config: IdentificationConfig | None = None) -> None:
+        self.config = config if config is not None else IdentificationConfig()
+        self.config.validate()
+        self.step = 0
+        self.result: IdentificationResult | None = None
+        self.error: IdentificationError | None = None
+        self._trace = _Trace()
+        self._t0: float | None = None
+        self._last_t = -math.inf
+        self._entry_t = 0.0  # when the present step began
+        self._durations = [0.0] * len(STEP_NAMES)  # time spent in each step so far
+        self._rest_x1 = False  # x1 was taken from a stem that never moved in step 2
+        self._retried = False  # step 2 was repeated because the stem may have rested charged
+        self._noise_mm = 0.0
+        self._noise_seen = False
+        self._run_value = math.nan  # current run of bit-identical readings
+        self._run_start_t = 0.0
+        self._last_p: float | None = None
+        self._x1: float | None = None
+        self._x2: float | None = None
+        self._crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
+
+    # --- public state ---------------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self.result is not None or self.error is not None
+
+    @property
+    def step_name(self) -> str:
+        return STEP_NAMES[self.step - 1] if self.step else 'not started'
+
+    @property
+    def elapsed_s(self) -> float:
+        return max(0.0, self._last_t - self._t0) if self._t0 is not None else 0.0
+
+    @property
+    def travel_fraction(self) -> float | None:
+        """Present travel in fractions of x1..x2 (0 = discharged, 1 = charged) once both are known."""
+        if self._x2 is None or not self._trace.n:
+            return None
+        return (self._filtered(self._last_t) - self._x1) / (self._x2 - self._x1)
+
+    # --- driving it -----------------------------------------------------------------------------
+    def start(self, t_s: float) -> DriveRequest:
+        """Step 1: begin at ``t_s``; the caller discharges the chamber."""
+        if self._t0 is not None:
+            raise AutotuneError('Identifier.start() called twice; use a new Identifier for a new experiment')
+        self._t0 = self._last_t = t_s
+        self._enter(1, t_s)
+        return DriveRequest.DISCHARGE
+
+    def update(self, t_s: float, travel_mm: float,
+               chamber_pressure_kpa: float | None = None) -> DriveRequest | None:
+        """Feed one sample; return the new drive request when it changes, else None.
+
+        Samples older than the last one (or than start) are ignored; a non-finite travel only
+        advances time. On failure the error is kept in :attr:`error` and RELEASE is returned.
+        """
+        if self._t0 is None:
+            raise AutotuneError('Identifier.update() before start()')
+        if self.done or not t_s > self._last_t:
+            return None
+        self._last_t = t_s
+        if chamber_pressure_kpa is not None and math.isfinite(chamber_pressure_kpa):
+            self._last_p = chamber_pressure_kpa
+            self._p_max = max(self._p_max, chamber_pressure_kpa)
+        try:
+            request = None
+            if math.isfinite(travel_mm):
+                self._record(t_s, travel_mm)
+                request = self._advance(t_s)
+            if not self.done and t_s > self._step_limit():
+                if self._moved or not self._may_rest_charged():
+                    raise self._deadline_error(t_s)
+                request = self._retry_discharge(t_s)
+        except IdentificationError as err:
+            self.error = err
+            return DriveRequest.RELEASE
+        return request
+
+    def cancel(self, t_s: float) -> None:
+        """Stop the experiment at ``t_s``; :attr:`error` becomes CANCELLED (the caller releases the actuator)."""
+        if self._t0 is None or self.done:
+            return
+        self._last_t = max(self._last_t, t_s)
+        self.error = self._error(FailureReason.CANCELLED, f'cancelled after {self.elapsed_s:.2f} s')
+
+    # --- the steps ------------------------------------------------------------------------------
+    def _advance(self, t_s: float) -> DriveRequest | None:
+        if self._noise_seen and t_s - self._run_start_t >= self.config.frozen_window_s:
+            raise self._error(FailureReason.SENSOR_FROZEN,
+                              f'travel reads exactly {self._run_value!r} mm for {t_s - self._run_start_t:.2f} s '
+                              f'although it was noisy (std {self._noise_mm:.4f} mm) before')
+        cfg = self.config
+        x = self._filtered(t_s)
+        if not self._moved and abs(x - self._ref_mm) > self._motion_threshold_mm() and self._confirm_motion(t_s, x):
+            self._moved, self._onset_t, self._detected_t = True, self._onset(), t_s
+        if self.step == 1:
+            self._enter(2, t_s)
+        elif self.step == 2:
+            x1 = self._stopped_at(t_s, quiet=not self._retried)
+            if x1 is not None:
+                self._x1, self._rest_x1 = x1, not self._moved
+                self._enter(3, t_s)
+                return DriveRequest.CHARGE
+        elif self.step == 3:
+            self._check_supply(t_s)
+            x2 = self._stopped_at(t_s, quiet=False)
+            if x2 is not None:
+                if abs(x2 - self._x1) < cfg.min_range_mm:
+                    if self._may_rest_charged():
+                        return self._retry_discharge(t_s)
+                    raise self._error(FailureReason.RANGE_TOO_SMALL,
+                                      f'x1 {self._x1:.3f} mm, x2 {x2:.3f} mm: range {abs(x2 - self._x1):.3f} mm '
+                                      f'< min_range_mm {cfg.min_range_mm:g}')
+                self._x2 = x2
+                self._enter(4, t_s)
+                return DriveRequest.DISCHARGE
+        else:
+            f = (x - self._x1) / (self._x2 - self._x1)
+            if self.step == 4 and f <= cfg.down_start_fraction:
+                self._crossings['down_start'] = t_s
+                self._enter(5, t_s)
+            elif self.step == 5 and f <= cfg.down_end_fraction:
+                self._crossings['down_end'] = t_s
+                self._enter(6, t_s)
+            elif self.step == 6 and f <= cfg.up_start_fraction:
+                self._crossings['charge'] = t_s
+                self._enter(7, t_s)
+                return DriveRequest.CHARGE
+            elif self.step == 7:
+                self._check_supply(t_s)
+                if 'up_end' not in self._crossings and f >= cfg.up_end_fraction:
+                    self._crossings['up_end'] = t_s
+                if 'up_end' in self._crossings and t_s >= self._crossings['up_end'] + self._fit_half_width_s('up'):
+                    self._finish(t_s)
+                    return DriveRequest.RELEASE
+        return None
+
+    def _book(self, t_s: float) -> None:
+        """Add the time since the present step began to its duration."""
+        if self.step:
+            self._durations[self.step - 1] += t_s - self._entry_t
+        self._entry_t = t_s
+
+    def _enter(self, step: int, t_s: float) -> None:
+        self._book(t_s)
+        self.step = step
+        self._ref_mm = self._filtered(t_s) if self._trace.n else math.nan
+        self._moved = False
+        self._onset_t = self._detected_t = t_s
+        self._entry_index = self._trace.n
+        self._next_check_t = t_s
+        self._p_entry = self._last_p
+        self._p_max = -math.inf if self._last_p is None else self._last_p
+        cfg = self.config
+        if step in (1, 2, 3):
+            self._limit_s = cfg.step_timeout_s
+        elif step in (4, 5, 7):  # scaled from the discharge (step 2) and the charge (step 3)
+            self._limit_s = self._scaled(max(self._durations[1], self._durations[2]))
+        else:  # step 6: 35 % -> 5 % takes about as long as 95 % -> 35 %
+            self._limit_s = self._scaled(self._crossings['down_end'] - self._crossings['down_start'])
+
+    def _scaled(self, expected_s: float) -> float:
+        cfg = self.config
+        return min(max(cfg.timeout_factor * expected_s, cfg.min_timeout_s), cfg.step_timeout_s)
+
+    def _step_limit(self) -> float:
+        limit = self._entry_t + self._limit_s
+        if self.step == 3 and not self._moved:
+            limit = min(limit, self._entry_t + self.config.motion_start_timeout_s)
+        return limit
+
+    def _may_rest_charged(self) -> bool:
+        """Step 3 found no range (no motion, or back to x1) after a step 2 that saw no motion, and no
+        pressure tells why: the stem may have rested at the charged stop all along, its discharge
+        dead time longer than quiet_s."""
+        return self.step == 3 and self._rest_x1 and self._p_entry is None and not self._retried
+
+    def _retry_discharge(self, t_s: float) -> DriveRequest:
+        """Repeat step 2 once, this time waiting (up to step_timeout_s) for a motion."""
+        self._retried = True
+        self._enter(2, t_s)
+        return DriveRequest.DISCHARGE
+
+    def _finish(self, t_s: float) -> None:
+        cfg = self.config
+        t95 = self._crossing_time('down_start', cfg.down_start_fraction, 'down')
+        t35 = self._crossing_time('down_end', cfg.down_end_fraction, 'down')
+        t65 = self._crossing_time('up_end', cfg.up_end_fraction, 'up')
+        self._book(t_s)
+        self.result = IdentificationResult(
+            x1_mm=self._x1, x2_mm=self._x2, t_up_s=float(t65 - self._crossings['charge']), t_down_s=float(t35 - t95),
+            duration_s=float(t_s - self._t0), step_durations_s=tuple(float(d) for d in self._durations))
+
+    # --- detectors ------------------------------------------------------------------------------
+    def _record(self, t_s: float, travel_mm: float) -> None:
+        self._trace.append(t_s, travel_mm, self._last_p if self._last_p is not None else math.nan)
+        if travel_mm != self._run_value:
+            self._run_value, self._run_start_t = travel_mm, t_s
+
+    def _filtered(self, t_s: float) -> float:
+        """Trailing mean over crossing_filter_s (at least the last sample)."""
+        trace = self._trace
+        start = min(trace.after(t_s - self.config.crossing_filter_s), trace.n - 1)
+        return float(trace.x[start:].mean())
+
+    def _confirm_motion(self, t_s: float, x: float) -> bool:
+        """A candidate motion stands only against the noise of the step's own recent readings.
+
+        The threshold may rest on an older (or no) noise estimate; a noisier sensor than assumed
+        must not fake a motion, so re-estimate from up to settle_max_s of this step first.
+        """
+        trace = self._trace
+        start = max(trace.after(t_s - self.config.settle_max_s), self._entry_index)
+        if trace.n - start < _MIN_WINDOW_SAMPLES:
+            return False
+        self._noise_mm = _noise_std(trace.x[start:])
+        return abs(x - self._ref_mm) > self._motion_threshold_mm()
+
+    def _onset(self) -> float:
+        """When the motion just detected began: the last reading of the step still within noise of the reference."""
+        trace = self._trace
+        band_mm = 3.0 * max(self._noise_mm, self.config.resolution_mm)
+        near = np.flatnonzero(np.abs(trace.x[self._entry_index:] - self._ref_mm) <= band_mm)
+        return float(trace.t[self._entry_index + near[-1]]) if len(near) else self._entry_t
+
+    def _motion_threshold_mm(self) -> float:
+        cfg = self.config
+        return max(cfg.min_motion_mm, cfg.motion_noise_factor * max(self._noise_mm, cfg.resolution_mm))
+
+    def _stopped_at(self, t_s: float, quiet: bool) -> float | None:
+        """Travel where the stem has come to rest, or None while it moves (checked ten times a window).
+
+        After a motion the window is settle_fraction of the time since its onset, and at least the
+        time the stem took to cover the motion threshold (>> the settle threshold), so slow motions
+        are judged over long enough windows. Without motion (``quiet``, step 2 only) the stem
+        counts as resting after quiet_s, and, when the pressure is known, once it has stopped too.
+        """
+        cfg = self.config
+        if self._moved:
+            window_s = min(max(cfg.settle_fraction * (t_s - self._onset_t), self._detected_t - self._onset_t,
+                               cfg.settle_min_s), cfg.settle_max_s)
+        elif quiet and t_s - self._entry_t >= cfg.quiet_s:
+            window_s = cfg.quiet_s
+        else:
+            return None
+        if t_s < self._next_check_t:
+            return None
+        self._next_check_t = t_s + 0.1 * window_s
+        trace = self._trace
+        start = trace.after(t_s - window_s)
+        t, x = trace.t[start:], trace.x[start:]
+        if len(t) < _MIN_WINDOW_SAMPLES or t[-1] - t[0] < 0.8 * window_s:
+            return None
+        slope, t_mean, x_mean = _line(t, x)
+        self._noise_mm = _noise_std(x)
+        if abs(slope) * (t[-1] - t[0]) > max(cfg.settle_noise_factor * self._noise_mm, cfg.resolution_mm):
+            return None
+        # A line also fits a dip-and-return or a motion just starting at the window's end: the
+        # smoothed travel must stay near it everywhere.
+        k = max(1, trace.n - trace.after(t_s - cfg.crossing_filter_s))  # samples of the trailing mean
+        smoothed = np.convolve(x, np.full(k, 1.0 / k), mode='valid')
+        line = x_mean + slope * (t[k - 1:] - t_mean)
+        if np.max(np.abs(smoothed - line)) > 0.5 * self._motion_threshold_mm():
+            return None
+        if not self._moved:
+            p = trace.p[start:]
+            known = np.isfinite(p)
+            if np.count_nonzero(known) >= 2 and abs(_line(t[known], p[known])[0]) * window_s > cfg.pressure_settled_kpa:
+                return None
+        self._noise_seen = self._noise_seen or _dithers(x)
+        return float(x_mean + slope * (t[-1] - t_mean))
+
+    def _check_supply(self, t_s: float) -> None:
+        """Charging that neither raises the chamber pressure nor moves the stem: the supply is lost."""
+        cfg = self.config
+        if self._p_entry is None or t_s - self._entry_t < cfg.supply_check_s:
+            return
+        if self._p_max < self._p_entry + cfg.supply_rise_kpa and not self._moved_toward_x2():
+            raise self._error(FailureReason.SUPPLY_LOST,
+                              f'chamber pressure rose from {self._p_entry:.1f} kPa to at most {self._p_max:.1f} kPa '
+                              f'in {t_s - self._entry_t:.2f} s of charging (< {cfg.supply_rise_kpa:g} kPa)')
+
+    def _moved_toward_x2(self) -> bool:
+        if self._x2 is None:  # step 3: x2 unknown, any motion counts
+            return self._moved
+        x = self._filtered(self._last_t)
+        return (x - self._ref_mm) * (self._x2 - self._x1) > self._motion_threshold_mm()
+
+    def _fit_half_width_s(self, direction: str) -> float:
+        """Half-width of the line fit that times a crossing: enough travel to beat noise and quantisation.
+
+        The travel speed comes from the two rough crossings of the same motion; the window is capped
+        at a tenth of the time between them.
+        """
+        cfg = self.config
+        if direction == 'down':
+            span_s = self._crossings['down_end'] - self._crossings['down_start']
+            travel = cfg.down_start_fraction - cfg.down_end_fraction
+        else:
+            span_s = self._crossings['up_end'] - self._crossings['charge']
+            travel = cfg.up_end_fraction - cfg.up_start_fraction
+        speed_mm_s = travel * abs(self._x2 - self._x1) / max(span_s, 1e-9)
+        band_mm = 2.0 * cfg.settle_noise_factor * max(self._noise_mm, cfg.resolution_mm)
+        return max(cfg.crossing_fit_s, min(band_mm / speed_mm_s, 0.1 * span_s))
+
+    def _crossing_time(self, event: str, fraction: float, direction: str) -> float:
+        """Time the travel crossed ``fraction``: a line fitted around the rough detection, solved for the level."""
+        half_s = self._fit_half_width_s(direction)
+        centre = self._crossings[event] - 0.5 * self.config.crossing_filter_s
+        trace = self._trace
+        lo, hi = trace.after(centre - half_s), trace.after(centre + half_s)
+        if hi - lo < 2:
+            return self._crossings[event]
+        slope, t_mean, x_mean = _line(trace.t[lo:hi], trace.x[lo:hi])
+        if slope == 0.0:
+            return centre
+        level_mm = self._x1 + fraction * (self._x2 - self._x1)
+        return min(max(t_mean + (level_mm - x_mean) / slope, centre - half_s), centre + half_s)
+
+    # --- failures -------------------------------------------------------------------------------
+    def _error(self, reason: FailureReason, detail: str) -> IdentificationError:
+        return IdentificationError(reason, f'step {self.step} ({self.step_name}): {detail}')
+
+    def _at_rest(self, t_s: float) -> bool:
+        """The stem moved less than the motion threshold over the last settle_max_s (a stem stuck mid-travel)."""
+        trace = self._trace
+        start = max(trace.after(t_s - self.config.settle_max_s), self._entry_index)
+        if trace.n - start < _MIN_WINDOW_SAMPLES:
+            return False
+        t = trace.t[start:]
+        return abs(_line(t, trace.x[start:])[0]) * (t[-1] - t[0]) <= self._motion_threshold_mm()
+
+    def _deadline_error(self, t_s: float) -> IdentificationError:
+        """Classify a missed deadline: a stem that does not move (or no pressure on charge) versus one too slow."""
+        waited_s = t_s - self._entry_t
+        x = self._filtered(t_s) if self._trace.n else math.nan
+        where = (f'travel {100.0 * (x - self._x1) / (self._x2 - self._x1):.1f} %' if self._x2 is not None
+                 else f'travel {x:.3f} mm')
+        if (self.step >= 3 or self._retried) and (not self._moved or self._at_rest(t_s)):
+            charging = self.step in (3, 7)
+            if charging and self._p_entry is not None and self._p_max < self._p_entry + self.config.supply_rise_kpa:
+                return self._error(FailureReason.SUPPLY_LOST,
+                                   f'no pressure rise ({self._p_entry:.1f} -> {self._p_max:.1f} kPa) and no motion '
+                                   f'in {waited_s:.2f} s of charging')
+            unchanged_s = t_s - self._run_start_t
+            hint = (f'the reading did not change at all for {unchanged_s:.2f} s: frozen sensor?'
+                    if unchanged_s >= waited_s else 'stuck stem?')
+            return self._error(FailureReason.NO_MOTION,
+                               f'the stem did not move on {"charge" if charging else "discharge"} in {waited_s:.2f} s: '
+                               f'{where}, moved less than {self._motion_threshold_mm():.3f} mm ({hint})')
+        return self._error(FailureReason.TIMEOUT, f'not finished after {waited_s:.2f} s '
+                           f'(limit {self._step_limit() - self._entry_t:.2f} s), {where}')
+
+
+def identify_samples(samples: Iterable[Sequence[float]], config: IdentificationConfig | None = None, *,
+                     start_s: float | None = None) -> IdentificationResult:
+    """Replay a recorded experiment through the same :class:`Identifier` and return its result.
+
+    ``samples`` are rows ``(t_s, travel_mm)`` or ``(t_s, travel_mm, chamber_pressure_kpa)`` (tuples or a
+    2-D array), in time order, recorded while the identifier's own requests drove the actuator; pass
+    the pressure if the live run had it and ``start_s`` if it started before the first sample, so
+    that every decision repeats. Raises the identifier's :class:`IdentificationError`, or INCOMPLETE
+    when the recording ends first.
+    """
+    identifier = Identifier(config)
+    for row in samples:
+        t_s, travel_mm, *rest = row
+        if identifier.step == 0:
+            identifier.start(float(t_s) if start_s is None else start_s)
+        pressure = float(rest[0]) if rest and rest[0] is not None else None
+        identifier.update(float(t_s), float(travel_mm), pressure)
+        if identifier.done:
+            break
+    if identifier.error is not None:
+        raise identifier.error
+    if identifier.result is None:
+        raise IdentificationError(FailureReason.INCOMPLETE,
+                                  f'the recording ends in step {identifier.step} ({identifier.step_name}) '
+                                  f'after {identifier.elapsed_s:.2f} s')
+    return identifier.result

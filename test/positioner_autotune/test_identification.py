@@ -1,0 +1,435 @@
+"""Algorithm 1 against synthetic plants whose T_up and T_down are known in closed form."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from positioner_autotune.errors import AutotuneError
+from positioner_autotune.identification import (STEP_NAMES, DriveRequest, FailureReason, IdentificationConfig,
+                                                IdentificationError, Identifier, identify_samples)
+
+PERIOD_S = 0.0025  # the positioner's sample time
+QUIET_S = IdentificationConfig().quiet_s  # step 2 without motion ends after this
+LN_95_35 = math.log(0.95 / 0.35)
+
+
+@dataclass
+class Plant:
+    """Chamber pressure as a first-order lag toward supply (charge) or exhaust (discharge); the stem
+    follows the pressure through the spring bench, stops at both ends, optionally rate-limited; the
+    sensor adds gaussian noise and 12-bit quantisation over its span. Exact between samples.
+    """
+
+    tau_up_s: float
+    tau_down_s: float
+    supply_kpa: float = 400.0
+    bench_kpa: tuple[float, float] = (80.0, 240.0)
+    x_discharged_mm: float = 3.0
+    stroke_mm: float = 20.0            # signed: < 0 when the travel reading decreases on charge
+    pressure_kpa: float = 0.0
+    rate_limit_per_s: float = math.inf  # stem speed limit in fractions of the stroke per second
+    noise_mm: float = 0.02
+    span_mm: float = 30.0              # sensor span, 4096 levels
+    stuck: bool = False
+    frozen_after_s: float = math.inf
+    seed: int = 0
+    t_s: float = 0.0
+    drive: DriveRequest = DriveRequest.RELEASE
+    requests: list[tuple[float, DriveRequest, float]] = field(default_factory=list)  # (t_s, request, pressure)
+    history: list[tuple[float, float]] = field(default_factory=list)  # (t_s, true stem fraction)
+
+    def __post_init__(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+        self.fraction = self._target_fraction()
+        self.frozen_reading: float | None = None
+
+    def _target_fraction(self) -> float:
+        lo, hi = self.bench_kpa
+        return min(max((self.pressure_kpa - lo) / (hi - lo), 0.0), 1.0)
+
+    def apply(self, request: DriveRequest | None) -> None:
+        if request is not None:
+            self.drive = request
+            self.requests.append((self.t_s, request, self.pressure_kpa))
+
+    def advance(self, dt_s: float) -> tuple[float, float, float]:
+        """Move time by dt_s; return (t_s, travel reading mm, chamber pressure kPa)."""
+        self.t_s += dt_s
+        if self.drive is DriveRequest.CHARGE:
+            target, tau = self.supply_kpa, self.tau_up_s
+        elif self.drive is DriveRequest.DISCHARGE:
+            target, tau = 0.0, self.tau_down_s
+        else:
+            target, tau = self.pressure_kpa, 1.0
+        self.pressure_kpa = target + (self.pressure_kpa - target) * math.exp(-dt_s / tau)
+        if not self.stuck:
+            step = self._target_fraction() - self.fraction
+            limit = self.rate_limit_per_s * dt_s
+            self.fraction += min(max(step, -limit), limit)
+        self.history.append((self.t_s, self.fraction))
+        return self.t_s, self.reading(), self.pressure_kpa
+
+    def travel_mm(self, fraction: float) -> float:
+        return self.x_discharged_mm + self.stroke_mm * fraction
+
+    def reading(self) -> float:
+        if self.t_s >= self.frozen_after_s:
+            if self.frozen_reading is None:
+                self.frozen_reading = self.reading_of(self.travel_mm(self.fraction))
+            return self.frozen_reading
+        return self.reading_of(self.travel_mm(self.fraction))
+
+    def reading_of(self, travel_mm: float) -> float:
+        lsb = self.span_mm / 4096
+        return round((travel_mm + self.noise_mm * self.rng.standard_normal()) / lsb) * lsb
+
+    def pressure_at(self, fraction: float) -> float:
+        lo, hi = self.bench_kpa
+        return lo + fraction * (hi - lo)
+
+    def true_t_down_s(self) -> float:
+        """Exponential decay toward 0 kPa from the 95 % pressure to the 35 % pressure."""
+        return self.tau_down_s * math.log(self.pressure_at(0.95) / self.pressure_at(0.35))
+
+    def true_t_up_s(self) -> float:
+        """From the last charge command (at whatever pressure the stem had) to the 65 % pressure."""
+        _, _, p_charge = self.requests[-2]
+        return self.tau_up_s * math.log((self.supply_kpa - p_charge) / (self.supply_kpa - self.pressure_at(0.65)))
+
+
+def plant_for(t_up_s: float, t_down_s: float, **kwargs) -> Plant:
+    """A plant whose Algorithm-1 time constants are about t_up_s and t_down_s."""
+    plant = Plant(tau_up_s=1.0, tau_down_s=1.0, **kwargs)
+    p5, p35, p65, p95 = (plant.pressure_at(f) for f in (0.05, 0.35, 0.65, 0.95))
+    plant.tau_down_s = t_down_s / math.log(p95 / p35)
+    plant.tau_up_s = t_up_s / math.log((plant.supply_kpa - p5) / (plant.supply_kpa - p65))
+    return plant
+
+
+def run(plant: Plant, config: IdentificationConfig | None = None, *, with_pressure: bool = True,
+        cancel_at_s: float | None = None, period_s: float = PERIOD_S, max_s: float = 1000.0):
+    """Drive an Identifier with the plant in virtual time; return (identifier, recorded samples)."""
+    identifier = Identifier(config)
+    plant.apply(identifier.start(plant.t_s))
+    samples = []
+    while not identifier.done and plant.t_s < max_s:
+        t_s, travel_mm, pressure_kpa = plant.advance(period_s)
+        pressure = pressure_kpa if with_pressure else None
+        samples.append((t_s, travel_mm, pressure))
+        if cancel_at_s is not None and t_s >= cancel_at_s:
+            identifier.cancel(t_s)
+            break
+        plant.apply(identifier.update(t_s, travel_mm, pressure))
+    return identifier, samples
+
+
+def crossing_s(plant: Plant, after_s: float, fraction: float, rising: bool) -> float:
+    """When the plant's true (noise-free) stem fraction first crossed ``fraction`` after ``after_s``."""
+    t, f = np.array([row for row in plant.history if row[0] > after_s]).T
+    beyond = (f >= fraction) if rising else (f <= fraction)
+    i = int(np.argmax(beyond))
+    return float(np.interp(fraction, *((f[i - 1:i + 1], t[i - 1:i + 1]) if rising else (f[i:i - 2:-1], t[i:i - 2:-1]))))
+
+
+TABLE_2 = [  # actuator, T_up s, T_down s (paper, Table 2)
+    ('AT63SR5', 0.11, 0.25), ('F79E003M', 0.24, 0.28), ('3271', 0.14, 0.69), ('37-9', 0.93, 2.07),
+    ('R250', 0.68, 2.40), ('271', 0.93, 2.23), ('R1-400', 2.40, 5.13), ('38-13', 5.79, 9.95),
+    ('37-13', 5.70, 16.51), ('R1000', 7.88, 23.98),
+]
+
+
+# --- accuracy -------------------------------------------------------------------------------------
+@pytest.mark.parametrize(('name', 't_up_s', 't_down_s'), TABLE_2[:7] + [TABLE_2[9]])
+def test_identify_recovers_table_2_time_constants_within_half_a_percent(name, t_up_s, t_down_s):
+    plant = plant_for(t_up_s, t_down_s, seed=len(name))
+    identifier, _ = run(plant)
+    result = identifier.result
+    assert identifier.error is None
+    np.testing.assert_allclose(result.t_up_s, plant.true_t_up_s(), rtol=5e-3)
+    np.testing.assert_allclose(result.t_down_s, plant.true_t_down_s(), rtol=5e-3)
+    np.testing.assert_allclose((result.x1_mm, result.x2_mm), (3.0, 23.0), atol=0.03)
+
+
+@pytest.mark.parametrize('stroke_mm', [20.0, -20.0])
+@pytest.mark.parametrize('start_kpa', [0.0, 160.0, 400.0])
+def test_identify_works_in_both_directions_from_any_start(stroke_mm, start_kpa):
+    plant = plant_for(0.93, 2.07, stroke_mm=stroke_mm, pressure_kpa=start_kpa, seed=7)
+    identifier, _ = run(plant)
+    result = identifier.result
+    assert identifier.error is None
+    np.testing.assert_allclose((result.x1_mm, result.x2_mm), (3.0, 3.0 + stroke_mm), atol=0.03)
+    np.testing.assert_allclose(result.t_up_s, plant.true_t_up_s(), rtol=5e-3)
+    np.testing.assert_allclose(result.t_down_s, plant.true_t_down_s(), rtol=5e-3)
+
+
+@settings(max_examples=25, deadline=None)
+@given(t_up_s=st.floats(0.11, 1.0), gamma=st.floats(1.17, 4.93), start_kpa=st.floats(0.0, 400.0),
+       stroke_mm=st.sampled_from([12.7, -12.7, 38.1, -38.1]), x_discharged_mm=st.floats(-5.0, 5.0),
+       seed=st.integers(0, 2**16))
+def test_identify_is_accurate_for_any_actuator_start_and_orientation(t_up_s, gamma, start_kpa, stroke_mm,
+                                                                     x_discharged_mm, seed):
+    plant = plant_for(t_up_s, gamma * t_up_s, pressure_kpa=start_kpa, stroke_mm=stroke_mm,
+                      x_discharged_mm=x_discharged_mm, span_mm=60.0, seed=seed)
+    identifier, _ = run(plant)
+    assert identifier.error is None
+    np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), rtol=1e-2)
+    np.testing.assert_allclose(identifier.result.t_down_s, plant.true_t_down_s(), rtol=1e-2)
+
+
+def test_identify_times_crossings_to_a_fraction_of_the_sample_period():
+    # T_up 0.11 s is 44 samples of 2.5 ms: sample-quantised timing would err by up to 2.3 %.
+    errors_s = []
+    for phase in range(5):
+        plant = plant_for(0.11, 0.25, noise_mm=0.0, t_s=phase * PERIOD_S / 5)
+        identifier, _ = run(plant)
+        errors_s += [identifier.result.t_up_s - plant.true_t_up_s(), identifier.result.t_down_s - plant.true_t_down_s()]
+    assert max(abs(e) for e in errors_s) < PERIOD_S / 20
+
+
+def test_identify_follows_a_rate_limited_stem():
+    # The stem speed limit (2 strokes/s) binds while charging: T_up is then longer than the pressure lag's.
+    plant = plant_for(0.11, 0.25, rate_limit_per_s=2.0, seed=3)
+    identifier, _ = run(plant)
+    t_charge, _, _ = plant.requests[-2]
+    t_discharge, _, _ = plant.requests[-3]
+    true_up_s = crossing_s(plant, t_charge, 0.65, rising=True) - t_charge
+    true_down_s = crossing_s(plant, t_discharge, 0.35, False) - crossing_s(plant, t_discharge, 0.95, False)
+    assert true_up_s > 1.2 * plant.true_t_up_s()
+    np.testing.assert_allclose(identifier.result.t_up_s, true_up_s, rtol=1e-2)
+    np.testing.assert_allclose(identifier.result.t_down_s, true_down_s, rtol=1e-2)
+
+
+def test_identify_drives_discharge_charge_discharge_charge_release():
+    plant = plant_for(0.24, 0.28)
+    run(plant)
+    assert [request for _, request, _ in plant.requests] == [
+        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.RELEASE]
+    t_charge, _, p_charge = plant.requests[-2]
+    assert abs(p_charge - plant.pressure_at(0.05)) < 0.01 * (plant.bench_kpa[1] - plant.bench_kpa[0])
+
+
+def test_identify_reports_seven_step_durations_that_add_up_to_the_duration():
+    identifier, _ = run(plant_for(0.68, 2.40))
+    result = identifier.result
+    assert len(result.step_durations_s) == len(STEP_NAMES) == 7
+    assert all(type(value) is float for value in dataclasses.astuple(result)[:5] + result.step_durations_s)
+    np.testing.assert_allclose(sum(result.step_durations_s), result.duration_s, rtol=1e-12)
+    np.testing.assert_allclose(result.step_durations_s[4], result.t_down_s, rtol=2e-2)  # step 5 is the T_down timer
+
+
+@pytest.mark.parametrize(('t_up_s', 't_down_s', 'max_duration_s'), [(0.11, 0.25, 20.0), (7.88, 23.98, 100.0)])
+def test_identify_from_rest_takes_about_as_long_as_the_paper_reports(t_up_s, t_down_s, max_duration_s):
+    identifier, _ = run(plant_for(t_up_s, t_down_s))
+    assert identifier.result.duration_s < max_duration_s
+
+
+def test_identify_without_pressure_repeats_step_2_when_the_stem_rested_charged():
+    # Discharge dead time from 400 kPa to the 240 kPa bench top is about 3.5 s > quiet_s (3 s).
+    plant = plant_for(2.40, 5.13, pressure_kpa=400.0)
+    identifier, _ = run(plant, with_pressure=False)
+    assert identifier.error is None
+    assert [request for _, request, _ in plant.requests][:4] == [
+        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.CHARGE]
+    np.testing.assert_allclose((identifier.result.x1_mm, identifier.result.x2_mm), (3.0, 23.0), atol=0.03)
+    np.testing.assert_allclose(identifier.result.t_down_s, plant.true_t_down_s(), rtol=5e-3)
+
+
+def test_identify_keeps_progress_visible():
+    plant = plant_for(0.24, 0.28)
+    identifier = Identifier()
+    assert (identifier.step, identifier.step_name, identifier.travel_fraction) == (0, 'not started', None)
+    plant.apply(identifier.start(0.0))
+    seen = {}
+    while not identifier.done:
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+        seen.setdefault(identifier.step, (identifier.travel_fraction, identifier.elapsed_s))
+    assert sorted(seen) == [2, 3, 4, 5, 6, 7]
+    assert seen[2][0] is None and seen[3][0] is None
+    np.testing.assert_allclose([seen[k][0] for k in (5, 6, 7)], [0.95, 0.35, 0.05], atol=0.03)
+    np.testing.assert_allclose(identifier.elapsed_s, identifier.result.duration_s, atol=PERIOD_S)
+    assert 0.65 <= identifier.travel_fraction < 0.75
+
+
+# --- replay ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize('with_pressure', [True, False])
+def test_offline_replay_equals_the_live_result(with_pressure):
+    identifier, samples = run(plant_for(0.93, 2.23, pressure_kpa=150.0, seed=5), with_pressure=with_pressure)
+    rows = samples if with_pressure else [(t, x) for t, x, _ in samples]
+    assert identify_samples(rows, start_s=0.0) == identifier.result
+    assert identify_samples(np.array(samples, dtype=float) if with_pressure else np.array(rows), start_s=0.0) \
+        == identifier.result
+
+
+def test_offline_replay_of_a_truncated_recording_fails_as_incomplete():
+    _, samples = run(plant_for(0.24, 0.28))
+    cut_s = QUIET_S + 0.25  # step 2 rests quiet_s, then the charge of step 3 takes longer than 0.25 s
+    with pytest.raises(IdentificationError, match=rf'incomplete: the recording ends in step 3 .* after {cut_s:.2f} s') as err:
+        identify_samples(samples[:int(cut_s / PERIOD_S)], start_s=0.0)
+    assert err.value.reason is FailureReason.INCOMPLETE
+
+
+def test_offline_replay_raises_the_failure_of_the_recorded_run():
+    identifier, samples = run(plant_for(0.24, 0.28, stuck=True))
+    with pytest.raises(IdentificationError) as err:
+        identify_samples(samples, start_s=0.0)
+    assert err.value.reason is identifier.error.reason is FailureReason.NO_MOTION
+
+
+# --- failures -------------------------------------------------------------------------------------
+def fail(plant: Plant, config: IdentificationConfig | None = None, **kwargs) -> tuple[IdentificationError, Plant]:
+    identifier, _ = run(plant, config, **kwargs)
+    assert identifier.result is None and identifier.done
+    if identifier.error.reason is not FailureReason.CANCELLED:
+        assert plant.requests[-1][1] is DriveRequest.RELEASE
+    return identifier.error, plant
+
+
+def test_identify_fails_when_stem_does_not_move():
+    error, plant = fail(plant_for(0.24, 0.28, stuck=True))
+    assert error.reason is FailureReason.NO_MOTION
+    assert 'step 3' in str(error) and 'did not move on charge' in str(error) and 'stuck stem?' in str(error)
+    np.testing.assert_allclose(plant.t_s, QUIET_S + 20.0, atol=0.1)  # quiet_s, then motion_start_timeout_s
+
+
+def test_identify_fails_as_no_motion_with_a_hint_when_the_sensor_is_frozen_from_the_start():
+    error, _ = fail(plant_for(0.24, 0.28, frozen_after_s=0.0))
+    assert error.reason is FailureReason.NO_MOTION
+    assert re.search(r'did not change at all for 2\d\.\d\d s: frozen sensor\?', str(error))
+
+
+def test_identify_without_pressure_fails_on_a_stuck_stem_after_retrying_the_discharge():
+    config = IdentificationConfig(motion_start_timeout_s=2.0, step_timeout_s=10.0)
+    error, plant = fail(plant_for(0.24, 0.28, stuck=True), config, with_pressure=False)
+    assert error.reason is FailureReason.NO_MOTION
+    assert 'step 2' in str(error) and 'did not move on discharge' in str(error)
+    np.testing.assert_allclose(plant.t_s, QUIET_S + 2.0 + 10.0, atol=0.1)
+
+
+def test_identify_fails_when_stem_sticks_mid_travel():
+    plant = plant_for(0.24, 0.28)
+    identifier = Identifier()
+    plant.apply(identifier.start(0.0))
+    while not identifier.done:
+        t_s, travel_mm, _ = plant.advance(PERIOD_S)
+        plant.stuck = identifier.step == 5
+        plant.apply(identifier.update(t_s, travel_mm))
+    assert identifier.error.reason is FailureReason.NO_MOTION
+    assert 'step 5' in str(identifier.error) and 'did not move on discharge' in str(identifier.error)
+
+
+def test_identify_fails_when_range_is_too_small():
+    error, _ = fail(plant_for(0.24, 0.28, stroke_mm=1.5))
+    assert error.reason is FailureReason.RANGE_TOO_SMALL
+    assert 'range 1.5' in str(error) and 'min_range_mm 2' in str(error)
+
+
+def test_identify_fails_when_supply_is_lost_before_the_charge():
+    error, plant = fail(plant_for(0.24, 0.28, supply_kpa=0.0))
+    assert error.reason is FailureReason.SUPPLY_LOST and 'step 3' in str(error)
+    np.testing.assert_allclose(plant.t_s, QUIET_S + 3.0, atol=0.1)  # quiet_s, then supply_check_s
+
+
+def test_identify_fails_when_supply_is_lost_during_the_last_charge():
+    plant = plant_for(0.24, 0.28)
+    identifier = Identifier()
+    plant.apply(identifier.start(0.0))
+    while not identifier.done:
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        if identifier.step == 6:
+            plant.supply_kpa = 0.0
+        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+    assert identifier.error.reason is FailureReason.SUPPLY_LOST
+    assert 'step 7' in str(identifier.error)
+
+
+def test_identify_fails_when_the_sensor_freezes_after_showing_noise():
+    plant = plant_for(0.68, 2.40)
+    identifier = Identifier()
+    plant.apply(identifier.start(0.0))
+    while not identifier.done:
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        if identifier.step == 5 and math.isinf(plant.frozen_after_s):
+            plant.frozen_after_s = t_s + 0.5  # frozen in step 5
+        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+    error = identifier.error
+    assert error.reason is FailureReason.SENSOR_FROZEN and 'step 5' in str(error)
+    np.testing.assert_allclose(plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01)
+
+
+def test_identify_does_not_call_a_noiseless_sensor_frozen():
+    identifier, _ = run(plant_for(0.68, 2.40, noise_mm=0.0))
+    assert identifier.error is None
+
+
+def test_identify_times_out_when_the_discharge_is_far_too_slow():
+    plant = plant_for(0.24, 0.28)
+    identifier = Identifier()
+    plant.apply(identifier.start(0.0))
+    while not identifier.done:
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        if identifier.step == 5:
+            plant.tau_down_s = 80.0  # 95 % -> 35 % now takes far longer than the limit
+        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+    assert identifier.error.reason is FailureReason.TIMEOUT
+    # limit: timeout_factor x the longer of step 2 (quiet_s) and step 3
+    limit_s = IdentificationConfig().timeout_factor * QUIET_S
+    assert re.search(rf'step 5 .* not finished after {limit_s:.1f}\d s \(limit {limit_s:.1f}\d s\), travel \d+\.\d %',
+                     str(identifier.error))
+
+
+def test_cancel_ends_the_experiment_as_cancelled():
+    cancel_s = QUIET_S + 0.5  # during the charge of step 3
+    error, plant = fail(plant_for(0.68, 2.40), cancel_at_s=cancel_s)
+    assert error.reason is FailureReason.CANCELLED
+    assert 'step 3' in str(error) and f'after {cancel_s:.2f} s' in str(error)
+
+
+def test_update_after_the_end_is_ignored():
+    identifier, samples = run(plant_for(0.24, 0.28))
+    result = identifier.result
+    assert identifier.update(samples[-1][0] + 1.0, 0.0) is None
+    identifier.cancel(samples[-1][0] + 2.0)
+    assert identifier.result is result and identifier.error is None
+
+
+def test_update_ignores_stale_and_non_finite_samples():
+    identifier = Identifier()
+    identifier.start(1.0)
+    assert identifier.update(0.5, 3.0) is None  # before start
+    assert identifier.update(1.1, math.nan) is None
+    assert identifier.step == 1
+    identifier.update(1.2, 3.0)
+    assert identifier.update(1.2, 9.0) is None and identifier.step == 2  # not later than the last sample
+    np.testing.assert_allclose(identifier.elapsed_s, 0.2)
+
+
+def test_update_before_start_is_refused():
+    with pytest.raises(AutotuneError, match=r'update\(\) before start\(\)'):
+        Identifier().update(0.0, 1.0)
+
+
+def test_start_twice_is_refused():
+    identifier = Identifier()
+    identifier.start(0.0)
+    with pytest.raises(AutotuneError, match='called twice'):
+        identifier.start(1.0)
+
+
+@pytest.mark.parametrize(('changes', 'message'), [
+    ({'down_end_fraction': 0.99}, 'up_start_fraction < down_end_fraction < down_start_fraction'),
+    ({'up_end_fraction': 0.01}, 'up_start_fraction < up_end_fraction'),
+    ({'quiet_s': math.inf}, r'quiet_s must be a finite number >= 0, got inf'),
+    ({'timeout_factor': 0.0}, r'timeout_factor must be > 0'),
+    ({'settle_min_s': 6.0}, r'settle_min_s <= settle_max_s'),
+])
+def test_invalid_config_is_refused_naming_the_value(changes, message):
+    with pytest.raises(AutotuneError, match=message):
+        Identifier(replace(IdentificationConfig(), **changes))
