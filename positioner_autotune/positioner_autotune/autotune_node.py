@@ -21,16 +21,16 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, ParameterValue, SetParametersResult
 from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from positioner_autotune.identification import DriveRequest, IdentificationError, IdentificationResult, Identifier
 from positioner_autotune.rules import BASES, Rules, RulesError, default_rules, load_rules
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
-from positioner_runtime.node_main import run_node
+from positioner_runtime.node_main import EXECUTORS, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
 # The controller settings the autotune owns, pushed together; the mode is switched separately.
@@ -74,7 +74,74 @@ class _Experiment:
         self.last_sample_t_s = 0.0
 
 
+# Deep enough that a busy moment never drops a sample (1 s at 400 Hz); best effort like the publisher.
+SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400, reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+
+
+class _Sampler(Node):
+    """The 400 Hz half of the autotune: actuator/state in, drive requests out.
+
+    It spins on its own events executor thread, so that the identifier sees every sample within a
+    fraction of a millisecond; rclpy's multi-threaded executor, which the long requests need, drops
+    about a quarter of a 400 Hz stream and delays the rest by up to 15 ms (measured here), which is
+    several per cent of the fastest actuators' T_up.
+    """
+
+    def __init__(self, name: str, namespace: str, context) -> None:
+        super().__init__(name, namespace=namespace, context=context)
+        self.experiment: _Experiment | None = None
+        self.latest: ActuatorState | None = None
+        self.latest_wall_s = 0.0
+        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, SAMPLE_QOS)
+        self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in SERVICE_OF_REQUEST.values()}
+        self._stop = threading.Event()
+        self._executor = EXECUTORS['events'](context)
+        self._executor.add_node(self)
+        self._thread = threading.Thread(target=spin_until_stopped, args=(self._executor, context, self._stop),
+                                        name=name, daemon=True)
+        self._thread.start()
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        super().destroy_node()
+
+    def _on_state(self, msg: ActuatorState) -> None:
+        self.latest, self.latest_wall_s = msg, time.monotonic()
+        experiment = self.experiment
+        if experiment is None or experiment.finished.is_set():
+            return
+        experiment.last_sample_wall_s = self.latest_wall_s
+        t_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        experiment.last_sample_t_s = t_s
+        request = experiment.identifier.update(t_s, msg.travel_mm, msg.chamber_pressure_kpa,
+                                               msg.drive_source == ActuatorState.CHARGE)
+        if request is not None:
+            self.request_drive(experiment, request)
+        if experiment.identifier.done:
+            experiment.finished.set()
+
+    def request_drive(self, experiment: _Experiment, request: DriveRequest) -> None:
+        """Ask the actuator for ``request`` without waiting for the answer."""
+        name = SERVICE_OF_REQUEST[request]
+        client = self.drive[name]
+        if not client.service_is_ready():
+            experiment.transport_error = f'actuator/{name} service not available'
+            experiment.finished.set()
+            return
+
+        def done(future) -> None:
+            response = future.result()
+            if response is None or not response.success:
+                experiment.transport_error = f'actuator/{name} failed: {getattr(response, "message", "no response")}'
+                experiment.finished.set()
+        client.call_async(Trigger.Request()).add_done_callback(done)
+
+
 class AutotuneNode(Node):
+    """Service and action ``autotune``; see the module docstring."""
+
     def __init__(self, **node_kwargs) -> None:
         super().__init__('positioner_autotune', **node_kwargs)
         self.declare_parameter('controller_node', 'positioner_controller', ParameterDescriptor(
@@ -90,19 +157,14 @@ class AutotuneNode(Node):
         self.declare_parameter('service_timeout_s', 2.0, ParameterDescriptor(
             description='timeout of each call to the actuator and controller services'))
         self._rules = self._load_rules(self.get_parameter('rules_file').value)
+        self._pending_rules: Rules | None = None
         self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._busy = threading.Lock()
-        self._experiment: _Experiment | None = None
-        self._latest: ActuatorState | None = None
-        self._latest_wall_s = 0.0
-        samples = MutuallyExclusiveCallbackGroup()
+        self._sampler = _Sampler(f'{self.get_name()}_sampler', self.get_namespace(), self.context)
         requests = ReentrantCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
-        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data,
-                                 callback_group=samples)
-        self._drive = {name: self.create_client(Trigger, f'actuator/{name}', callback_group=self._client_group)
-                       for name in SERVICE_OF_REQUEST.values()}
         controller = self.get_parameter('controller_node').value
         self._get_params = self.create_client(GetParameters, f'{controller}/get_parameters', callback_group=self._client_group)
         self._set_params = self.create_client(SetParametersAtomically, f'{controller}/set_parameters_atomically',
@@ -113,6 +175,10 @@ class AutotuneNode(Node):
                                     cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=requests)
         self.get_logger().info(f'ready; rules {self._rules.model!r}, controller {controller!r}')
 
+    def destroy_node(self) -> None:
+        self._sampler.destroy_node()
+        super().destroy_node()
+
     # --- parameters -------------------------------------------------------------------------
     def _load_rules(self, path: str) -> Rules:
         return load_rules(Path(path)) if path else default_rules()
@@ -121,7 +187,7 @@ class AutotuneNode(Node):
         for parameter in parameters:
             try:
                 if parameter.name == 'rules_file':
-                    self._rules = self._load_rules(parameter.value)
+                    self._pending_rules = self._load_rules(parameter.value)  # applied once all are accepted
                 elif parameter.name == 'basis' and parameter.value not in BASES:
                     raise ValueError(f"basis must be one of {', '.join(BASES)}, got {parameter.value!r}")
                 elif parameter.name in ('stale_input_s', 'service_timeout_s') and not (
@@ -133,36 +199,10 @@ class AutotuneNode(Node):
                 return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
-    # --- samples ----------------------------------------------------------------------------
-    def _on_state(self, msg: ActuatorState) -> None:
-        self._latest, self._latest_wall_s = msg, time.monotonic()
-        experiment = self._experiment
-        if experiment is None or experiment.finished.is_set():
-            return
-        experiment.last_sample_wall_s = self._latest_wall_s
-        t_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        experiment.last_sample_t_s = t_s
-        request = experiment.identifier.update(t_s, msg.travel_mm, msg.chamber_pressure_kpa)
-        if request is not None:
-            self._request_drive(experiment, request)
-        if experiment.identifier.done:
-            experiment.finished.set()
-
-    def _request_drive(self, experiment: _Experiment, request: DriveRequest) -> None:
-        """Ask the actuator for ``request`` without blocking the sample callback."""
-        name = SERVICE_OF_REQUEST[request]
-        client = self._drive[name]
-        if not client.service_is_ready():
-            experiment.transport_error = f'actuator/{name} service not available'
-            experiment.finished.set()
-            return
-
-        def done(future) -> None:
-            response = future.result()
-            if response is None or not response.success:
-                experiment.transport_error = f'actuator/{name} failed: {getattr(response, "message", "no response")}'
-                experiment.finished.set()
-        client.call_async(Trigger.Request()).add_done_callback(done)
+    def _apply_parameters(self, _parameters) -> None:
+        if self._pending_rules is not None:
+            self._rules, self._pending_rules = self._pending_rules, None
+            self.get_logger().info(f'rules now {self._rules.model!r} from {self.get_parameter("rules_file").value!r}')
 
     # --- requests ---------------------------------------------------------------------------
     def _on_service(self, request: Autotune.Request, response: Autotune.Response) -> Autotune.Response:
@@ -219,15 +259,16 @@ class AutotuneNode(Node):
 
     def _identify(self, feedback, cancelled) -> IdentificationResult:
         """Run Algorithm 1 on the live samples; the actuator is released whatever happens."""
-        if self._latest is None or time.monotonic() - self._latest_wall_s > self.get_parameter('stale_input_s').value:
+        sampler = self._sampler
+        if sampler.latest is None or time.monotonic() - sampler.latest_wall_s > self.get_parameter('stale_input_s').value:
             raise AutotuneNodeError('no actuator/state received: is the actuator (simulator) running?')
-        stamp = self._latest.header.stamp
+        stamp = sampler.latest.header.stamp
         experiment = _Experiment(Identifier())
         experiment.last_sample_t_s = stamp.sec + stamp.nanosec * 1e-9
         first_request = experiment.identifier.start(experiment.last_sample_t_s)
-        self._experiment = experiment  # from here on the sample callback feeds it
+        sampler.experiment = experiment  # from here on the sample callback feeds it
         try:
-            self._request_drive(experiment, first_request)
+            sampler.request_drive(experiment, first_request)
             last_step, last_feedback = None, 0.0
             stale_s = self.get_parameter('stale_input_s').value
             while not experiment.finished.wait(0.05):
@@ -250,13 +291,13 @@ class AutotuneNode(Node):
                 raise experiment.identifier.error
             return experiment.identifier.result
         finally:
-            self._experiment = None
+            sampler.experiment = None
             experiment.finished.set()
             self._release()
 
     def _release(self) -> None:
         try:
-            self._call(self._drive['release'], Trigger.Request())
+            self._call(self._sampler.drive['release'], Trigger.Request())
         except AutotuneNodeError as err:
             self.get_logger().error(f'could not release the actuator: {err}')
 

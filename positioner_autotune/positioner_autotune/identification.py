@@ -197,6 +197,7 @@ class Identifier:
         self._x1: float | None = None
         self._x2: float | None = None
         self._crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
+        self._charge_seen = False  # the actuator reported the charge of step 7 in force
 
     # --- public state ---------------------------------------------------------------------------
     @property
@@ -227,17 +228,24 @@ class Identifier:
         self._enter(1, t_s)
         return DriveRequest.DISCHARGE
 
-    def update(self, t_s: float, travel_mm: float,
-               chamber_pressure_kpa: float | None = None) -> DriveRequest | None:
+    def update(self, t_s: float, travel_mm: float, chamber_pressure_kpa: float | None = None,
+               charging: bool | None = None) -> DriveRequest | None:
         """Feed one sample; return the new drive request when it changes, else None.
 
-        Samples older than the last one (or than start) are ignored; a non-finite travel only
-        advances time. On failure the error is kept in :attr:`error` and RELEASE is returned.
+        ``charging``, when the actuator reports it (ActuatorState.drive_source == CHARGE), says whether
+        the charge was in force over the period this sample ends: the T_up timer then starts at the
+        last sample before the charge of step 7 took effect, not at the request, so the latency of a
+        remote actuator (a service call) does not count into T_up. Samples older than the last one
+        (or than start) are ignored; a non-finite travel only advances time. On failure the error
+        is kept in :attr:`error` and RELEASE is returned.
         """
         if self._t0 is None:
             raise AutotuneError('Identifier.update() before start()')
         if self.done or not t_s > self._last_t:
             return None
+        if charging and self.step == 7 and not self._charge_seen:
+            self._charge_seen = True
+            self._crossings['charge'] = self._last_t
         self._last_t = t_s
         if chamber_pressure_kpa is not None and math.isfinite(chamber_pressure_kpa):
             self._last_p = chamber_pressure_kpa
@@ -303,7 +311,7 @@ class Identifier:
                 self._crossings['down_end'] = t_s
                 self._enter(6, t_s)
             elif self.step == 6 and f <= cfg.up_start_fraction:
-                self._crossings['charge'] = t_s
+                self._crossings['charge'] = t_s  # until the actuator reports the charge in force
                 self._enter(7, t_s)
                 return DriveRequest.CHARGE
             elif self.step == 7:
@@ -536,8 +544,8 @@ def identify_samples(samples: Iterable[Sequence[float]], config: IdentificationC
                      start_s: float | None = None) -> IdentificationResult:
     """Replay a recorded experiment through the same :class:`Identifier` and return its result.
 
-    ``samples`` are rows ``(t_s, travel_mm)`` or ``(t_s, travel_mm, chamber_pressure_kpa)`` (tuples or a
-    2-D array), in time order, recorded while the identifier's own requests drove the actuator; pass
+    ``samples`` are rows ``(t_s, travel_mm)``, ``(t_s, travel_mm, chamber_pressure_kpa)`` or
+    ``(t_s, travel_mm, chamber_pressure_kpa, charging)`` (tuples or a 2-D array; nan for no pressure), in time order, recorded while the identifier's own requests drove the actuator; pass
     the pressure if the live run had it and ``start_s`` if it started before the first sample, so
     that every decision repeats. Raises the identifier's :class:`IdentificationError`, or INCOMPLETE
     when the recording ends first.
@@ -547,8 +555,9 @@ def identify_samples(samples: Iterable[Sequence[float]], config: IdentificationC
         t_s, travel_mm, *rest = row
         if identifier.step == 0:
             identifier.start(float(t_s) if start_s is None else start_s)
-        pressure = float(rest[0]) if rest and rest[0] is not None else None
-        identifier.update(float(t_s), float(travel_mm), pressure)
+        pressure = float(rest[0]) if rest and rest[0] is not None and math.isfinite(rest[0]) else None
+        charging = bool(rest[1]) if len(rest) > 1 else None
+        identifier.update(float(t_s), float(travel_mm), pressure, charging)
         if identifier.done:
             break
     if identifier.error is not None:

@@ -12,13 +12,14 @@ from collections.abc import Sequence
 
 # Subcommand modules, in the order `positioner --help` lists them.
 COMMANDS: tuple[str, ...] = (
+    'demo',
     'cell',
     'autotune',
-    'identify',
     'record',
     'analyze',
-    'fit_rules',
+    'identify',
     'presets',
+    'fit_rules',
 )
 
 
@@ -45,6 +46,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # `positioner ... | head`: the reader left; not an error of ours
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == '__main__':

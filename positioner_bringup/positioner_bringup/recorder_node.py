@@ -25,7 +25,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSPro
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from positioner_bringup.bag import BagError, Recording, TopicStats, format_stats
+from positioner_lab.bags import BagError, Recording, TopicStats, format_stats
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -34,7 +34,10 @@ if TYPE_CHECKING:
     from rclpy.subscription import Subscription
     from rclpy.topic_endpoint_info import TopicEndpointInfo
 
-DEFAULT_TOPICS = ('actuator/state', 'actuator/drive', 'positioner/command', 'positioner/status', '/diagnostics')
+# The cell's topics, typed so that they are subscribed at once, before their publishers are discovered.
+DEFAULT_TOPICS = ('actuator/state:positioner_msgs/msg/ActuatorState', 'actuator/drive:std_msgs/msg/Float64',
+                  'positioner/command:std_msgs/msg/Float64', 'positioner/status:positioner_msgs/msg/PositionerStatus',
+                  '/diagnostics:diagnostic_msgs/msg/DiagnosticArray')
 # Subscribed before any publisher shows up (type given): the cell's sensor topic is best effort, the rest reliable.
 BEST_EFFORT_TOPICS = ('actuator/state',)
 # Messages the middleware keeps per topic while the executor is busy: 2.5 s at 400 Hz.

@@ -26,7 +26,8 @@ def identify(sim: ActuatorSim, config: IdentificationConfig | None = None,
     sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
     while not identifier.done:
         reading = sim.advance(period_s)
-        request = identifier.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa)
+        request = identifier.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
+                                     reading.drive_source == DriveSource.CHARGE)
         if request is not None:
             sim.set_drive_source(SOURCE_OF_REQUEST[request])
     if identifier.error is not None:

@@ -433,3 +433,31 @@ def test_start_twice_is_refused():
 def test_invalid_config_is_refused_naming_the_value(changes, message):
     with pytest.raises(AutotuneError, match=message):
         Identifier(replace(IdentificationConfig(), **changes))
+
+
+@pytest.mark.parametrize('reported', [True, False])
+def test_t_up_starts_when_the_actuator_reports_the_charge_in_force_not_at_the_request(reported):
+    """A remote actuator (ROS service) applies a request some periods late; with its drive source
+    reported, that latency does not count into T_up."""
+    latency = 8  # periods, 20 ms
+    plant = plant_for(0.24, 0.28)
+    identifier = Identifier()
+    pending = [(0, identifier.start(0.0))]
+    applied_at: dict[DriveRequest, float] = {}
+    k = 0
+    while not identifier.done:
+        k += 1
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        charging = plant.drive is DriveRequest.CHARGE  # in force over the period just simulated
+        while pending and pending[0][0] + latency <= k:
+            request = pending.pop(0)[1]
+            plant.apply(request)
+            applied_at[request] = t_s
+        request = identifier.update(t_s, travel_mm, pressure_kpa, charging if reported else None)
+        if request is not None:
+            pending.append((k, request))
+    t65 = next(t for t, f in plant.history if t > applied_at[DriveRequest.CHARGE] and f >= 0.65)
+    from_applied_s = t65 - applied_at[DriveRequest.CHARGE]
+    late_s = latency * PERIOD_S
+    expected = from_applied_s if reported else from_applied_s + late_s
+    np.testing.assert_allclose(identifier.result.t_up_s, expected, atol=1.5 * PERIOD_S)

@@ -17,7 +17,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosReliability
 from std_msgs.msg import Float64
 
-from positioner_bringup.bag import TopicStats
+from positioner_lab.bags import TopicStats
 from positioner_bringup.recorder_node import BagRecorder
 from positioner_msgs.msg import ActuatorState
 

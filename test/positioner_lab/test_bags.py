@@ -14,7 +14,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64
 
-from positioner_bringup.bag import (BagError, BagWriter, Recording, TopicStats, format_stats, jazzy_typestore,
+from positioner_lab.bags import (BagError, BagWriter, Recording, TopicStats, format_stats, jazzy_typestore,
                                     share_directory)
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus

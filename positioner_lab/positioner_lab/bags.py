@@ -27,6 +27,8 @@ from rosbags.interfaces import Nodetype
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_from_msg, get_typestore
 
+from positioner_lab.errors import LabError
+
 if TYPE_CHECKING:
     from collections.abc import Callable, Iterable, Iterator, Sequence
     from types import TracebackType
@@ -51,7 +53,7 @@ IDL_SEPARATOR = '=' * 80 + '\n'
 IDL_INCLUDE = re.compile(r'^#include .*$', re.MULTILINE)
 
 
-class BagError(Exception):
+class BagError(LabError):
     """A bag cannot be written as asked; the message names the path, topic or type."""
 
 

@@ -1,0 +1,138 @@
+"""The main job (``make demo``): commission a simulated valve the way a user would, then analyse the bag.
+
+Start the cell on the default actuator while recording, autotune it, run a staircase of 10 % steps
+across the range and one large step, stop, analyse the recorded bag with the same identification
+core, and write the summary and plots under the output folder.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+
+from positioner_bringup.cell import Cell, cell_nodes
+from positioner_lab.bag_analysis import analyze_recording, load_recording
+from positioner_lab.plots import write_figures
+from positioner_lab.reference import fig21_tuning_time_s
+from positioner_sim.presets import DEFAULT_PRESET, preset_table
+
+STAIRCASE_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
+LARGE_STEP_PCT = 10.0  # from the top of the staircase
+
+
+def hold_time_s(step_pct: float, tr_s: float, t_up_s: float) -> float:
+    """How long to hold a command: the ramp (``step_pct`` of ``tr_s``), then a few T_up to settle."""
+    return step_pct / 100.0 * tr_s + 3.0 * t_up_s + 1.0
+
+
+def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: float = 1.0,
+             say: Callable[[str], None] = print) -> dict:
+    """Run the whole demo into ``output`` (its previous contents are replaced); the summary."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64
+
+    from positioner_bringup.commands.autotune import call_autotune, print_progress
+    from positioner_msgs.action import Autotune
+    from positioner_msgs.msg import PositionerStatus
+
+    if output.exists():
+        shutil.rmtree(output)
+    output.mkdir(parents=True)
+    bag = output / 'bag'
+    namespace = f'demo_{uuid.uuid4().hex[:6]}'
+    started = time.monotonic()
+    nodes = cell_nodes({'actuator': actuator}, real_time_factor=real_time_factor, record=str(bag))
+    with Cell(nodes, namespace=namespace):
+        rclpy.init(args=['--ros-args', '-r', f'__ns:=/{namespace}'])
+        try:
+            node = rclpy.create_node('demo')
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            command = node.create_publisher(Float64, 'positioner/command', 10)
+            # Controller, autotune and recorder must all hear the actuator before the experiment starts.
+            deadline = time.monotonic() + 30.0
+            while node.count_subscribers('actuator/state') < 3 and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=1.0)
+            say(f'cell /{namespace} up ({actuator}); autotuning')
+            result = call_autotune(node, executor, Autotune.Goal(apply=True), print_progress, 300.0)
+            if not result.success:
+                raise RuntimeError(f'autotune failed: {result.message}')
+            say(result.message)
+
+            def hold(pct: float, seconds: float) -> None:
+                command.publish(Float64(data=pct))
+                say(f'  command {pct:5.1f} % for {seconds:.1f} s')
+                time.sleep(seconds / real_time_factor)
+
+            latest: list[PositionerStatus] = []  # where the autotune left the stem: the first step's size
+            status = node.create_subscription(PositionerStatus, 'positioner/status', latest.append, 10)
+            deadline = time.monotonic() + 5.0
+            while not latest and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.1)
+            node.destroy_subscription(status)
+            previous = latest[-1].travel_pct if latest else 100.0 - STAIRCASE_PCT[0]
+            for pct in STAIRCASE_PCT:
+                hold(pct, hold_time_s(abs(pct - previous), result.tr_s, result.t_up_s))
+                previous = pct
+            hold(LARGE_STEP_PCT, hold_time_s(abs(previous - LARGE_STEP_PCT), result.tr_s, result.t_up_s))
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+    say(f'cell stopped after {time.monotonic() - started:.0f} s; analysing {bag}')
+    recording = load_recording(bag)
+    report = analyze_recording(recording)
+    figures = write_figures(recording, report, output / 'steps.png')
+    summary = summarise(report, actuator, result, [str(f) for f in figures])
+    (output / 'summary.json').write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def summarise(report, actuator: str, live, figures: list[str]) -> dict:
+    """The demo's figures: identification live and from the bag against Table 2, steps, Fig. 21."""
+    table = {info.name: info for info in preset_table()}.get(actuator)
+    analysed = report.as_dict()
+    offline = next((e for e in analysed['experiments'] if e['ok']), None)
+    return {
+        'actuator': actuator,
+        'live': {name: getattr(live, name) for name in ('x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s', 'td_s',
+                                                         'tr_s', 'duration_s')},
+        'offline': None if offline is None else {k: offline[k] for k in ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')},
+        'table2': None if table is None else {'t_up_s': table.t_up_s, 't_down_s': table.t_down_s},
+        'fig21_duration_s': None if table is None else fig21_tuning_time_s(table.volume_dm3),
+        'steps': analysed['steps'],
+        'static': analysed['static'],
+        'messages': analysed['messages'],
+        'figures': figures,
+    }
+
+
+def format_summary(summary: dict) -> str:
+    """The summary as the table the demo prints."""
+    live, offline, table = summary['live'], summary['offline'], summary['table2']
+    lines = [f"positioner demo: {summary['actuator']}", '',
+             f"{'':10} {'live':>9} {'from bag':>9} {'Table 2':>9} {'live/T2':>8}"]
+    for key, label in (('t_up_s', 'T_up s'), ('t_down_s', 'T_down s')):
+        ref = table[key] if table else float('nan')
+        bag_value = offline[key] if offline else float('nan')
+        lines.append(f'{label:10} {live[key]:9.3f} {bag_value:9.3f} {ref:9.3f} {live[key] / ref:8.3f}')
+    lines.append(f"{'x1, x2 mm':10} {live['x1_mm']:9.3f} {live['x2_mm']:9.3f}")
+    lines.append('settings   ' + ', '.join(f'{k} {live[k]:.4g}' for k in ('kp', 'ti_s', 'td_s', 'tr_s')))
+    fig21 = summary['fig21_duration_s']
+    lines.append(f"autotune   {live['duration_s']:.1f} s (Fig. 21 line: {fig21:.1f} s)" if fig21 else
+                 f"autotune   {live['duration_s']:.1f} s")
+    lines += ['', f"{'step %':>13} {'overshoot %':>11} {'ss error %':>10} {'T63 s':>7} {'settle s':>8} {'aperiodic':>9}"]
+    for s in summary['steps']:
+        lines.append(f"{s['from_pct']:5.1f} -> {s['to_pct']:5.1f} {_figure(s['overshoot_pct'], 11, 3)} "
+                     f"{_figure(s['ss_error_pct'], 10, 3)} {_figure(s['t63_s'], 7, 2)} {_figure(s['settle_s'], 8, 2)} "
+                     f"{str(s['aperiodic']):>9}")
+    return '\n'.join(lines)
+
+
+def _figure(value: float | None, width: int, decimals: int) -> str:
+    """A figure of the table; '-' where it was never reached (None in the JSON)."""
+    return f'{value:{width}.{decimals}f}' if value is not None else f'{"-":>{width}}'

@@ -1,0 +1,127 @@
+"""PNG figures of a recorded (or virtual) cell session, after the paper's Figs. 5, 18, 19 and 20.
+
+Drawn on matplotlib's Agg canvas directly, without pyplot: no display needed, no global figure
+state, so they are safe to draw from any thread.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from positioner_lab.bag_analysis import (BagAnalysisError, BagReport, ExperimentReport, Recording, find_experiments,
+                                         normalised_responses, static_characteristic)
+from positioner_lab.metrics import SS_ERROR_LIMIT_PCT
+
+SP_COLOUR, PV_COLOUR = 'green', 'red'  # Figs. 19 and 20
+CHARGE_COLOUR, DISCHARGE_COLOUR = 'tab:blue', 'tab:red'
+RISING_COLOUR, FALLING_COLOUR = 'tab:blue', 'tab:orange'
+DPI = 100
+
+
+def _title(rec: Recording) -> str:
+    source = rec.path.name if rec.path is not None else 'virtual session'
+    return f'{source}, namespace {rec.namespace}' if rec.namespace else source
+
+
+def _save(fig: Figure, png: str | Path) -> Path:
+    png = Path(png)
+    FigureCanvasAgg(fig)
+    fig.savefig(png, format='png', dpi=DPI)
+    return png
+
+
+def plot_time_series(rec: Recording, png: str | Path) -> Path:
+    """Setpoint (green) and travel (red) over time, autotune experiments shaded (Figs. 19, 20).
+
+    Without ``positioner/status`` in the recording: the stem travel in mm.
+    """
+    fig = Figure(figsize=(10, 4.5), layout='constrained')
+    ax = fig.add_subplot()
+    t0, st = rec.start_s, rec.status
+    if len(st):
+        ax.plot(st.t_s - t0, st.command_pct, color='0.6', lw=0.8, ls='--', label='command (CV)')
+        ax.plot(st.t_s - t0, st.setpoint_pct, color=SP_COLOUR, lw=1.2, label='SP (setpoint after ramp)')
+        ax.plot(st.t_s - t0, st.travel_pct, color=PV_COLOUR, lw=1.0, label='PV (travel)')
+        ax.set_ylabel('% of the travel range x1..x2')
+    else:
+        ax.plot(rec.states.t_s - t0, rec.states.travel_mm, color=PV_COLOUR, lw=1.0, label='travel')
+        ax.set_ylabel('travel, mm')
+    for index, experiment in enumerate(find_experiments(rec)):
+        ax.axvspan(experiment.t_start_s - t0, experiment.t_end_s - t0, color=CHARGE_COLOUR, alpha=0.12,
+                   label='autotune experiment' if index == 0 else None)
+    ax.set_xlabel(f'time since {t0:.3f} s, s')
+    ax.set_title(_title(rec))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='best', fontsize='small')
+    return _save(fig, png)
+
+
+def plot_normalised_responses(rec: Recording, experiment: ExperimentReport, png: str | Path) -> Path:
+    """Charge and discharge responses of one experiment over x1..x2, both from their onset (Fig. 5)."""
+    charge, discharge = normalised_responses(rec, experiment)
+    result = experiment.result
+    fig = Figure(figsize=(8, 4.5), layout='constrained')
+    ax = fig.add_subplot()
+    ax.plot(charge.t_s, charge.fraction, color=CHARGE_COLOUR,
+            label=f'charge: T_up {result.t_up_s:.3f} s (dead time {charge.dead_time_s:.3f} s)')
+    ax.plot(discharge.t_s, discharge.fraction, color=DISCHARGE_COLOUR,
+            label=f'discharge: T_down {result.t_down_s:.3f} s (dead time {discharge.dead_time_s:.3f} s)')
+    ax.set_xlim(-0.05 * charge.t_s[-1], max(charge.t_s[-1], discharge.t_s[-1]))
+    ax.set_ylim(-0.05, 1.1)
+    ax.set_xlabel('time since the stem left its start by 1 % of x1..x2, s')
+    ax.set_ylabel('travel, fraction of x1..x2 from the start')
+    ax.set_title(f'{_title(rec)}: directionality (x1 {result.x1_mm:.2f} mm, x2 {result.x2_mm:.2f} mm)')
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc='lower right', fontsize='small')
+    return _save(fig, png)
+
+
+def plot_static(rec: Recording, png: str | Path) -> Path:
+    """Travel against command, rising and falling, and below it their deviation from the ideal line (Fig. 18)."""
+    static = static_characteristic(rec)
+    if static is None:
+        raise BagAnalysisError(f'{_title(rec)} holds no sweep of the command up and down: '
+                               'no static characteristic to plot')
+    fig = Figure(figsize=(7, 7), layout='constrained')
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
+    top.plot([0, 100], [0, 100], color='k', lw=0.8, ls='--', label='ideal')
+    for command, travel, colour, label in ((static.command_up_pct, static.travel_up_pct, RISING_COLOUR, 'rising'),
+                                           (static.command_down_pct, static.travel_down_pct, FALLING_COLOUR,
+                                            'falling')):
+        top.plot(command, travel, color=colour, marker='.', ms=3, lw=1.0, label=f'command {label}')
+        bottom.plot(command, travel - command, color=colour, marker='.', ms=3, lw=1.0)
+    for level in (-SS_ERROR_LIMIT_PCT, SS_ERROR_LIMIT_PCT):
+        bottom.axhline(level, color='0.5', lw=0.8, ls=':')
+    low = min(static.command_up_pct[0], static.command_down_pct[0])
+    high = max(static.command_up_pct[-1], static.command_down_pct[-1])
+    top.set_xlim(low - 2, high + 2)
+    top.set_ylim(low - 2, high + 2)
+    top.set_ylabel('travel, %')
+    top.set_title(f'{_title(rec)}: hysteresis {static.hysteresis_pct:.2f} % (at {static.hysteresis_at_pct:.1f} %), '
+                  f'max deviation {static.max_deviation_pct:.2f} %', fontsize='medium')
+    top.legend(loc='upper left', fontsize='small')
+    bottom.set_xlabel('command (CV), %')
+    bottom.set_ylabel(f'travel - command, %\n(dotted: +-{SS_ERROR_LIMIT_PCT:g} %)')
+    for ax in (top, bottom):
+        ax.grid(True, alpha=0.3)
+    return _save(fig, png)
+
+
+def write_figures(rec: Recording, report: BagReport, png: str | Path) -> list[Path]:
+    """The time series at ``png``; beside it ``<stem>_responses[_N].png`` per identified experiment
+    and ``<stem>_static.png`` when there is a sweep."""
+    png = Path(png)
+
+    def beside(suffix: str) -> Path:
+        return png.with_name(f'{png.stem}_{suffix}{png.suffix}')
+
+    paths = [plot_time_series(rec, png)]
+    identified = [experiment for experiment in report.experiments if experiment.ok]
+    for number, experiment in enumerate(identified, start=1):
+        paths.append(plot_normalised_responses(rec, experiment,
+                                               beside('responses' if number == 1 else f'responses_{number}')))
+    if report.static is not None:
+        paths.append(plot_static(rec, beside('static')))
+    return paths

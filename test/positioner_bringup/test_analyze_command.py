@@ -1,0 +1,92 @@
+"""``positioner analyze``: the report of a virtual-time cell bag, as text and JSON, and its one-line errors."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from rosbags.highlevel import AnyReader
+
+from positioner_autotune.rules import TunedSettings
+from positioner_lab.bags import BagWriter
+from positioner_bringup.cli import main
+from positioner_lab.bag_analysis import write_recording
+from positioner_lab.session import simulate_session
+from positioner_sim.presets import load_preset
+
+STEPS = [(50.0, 1.5), (60.0, 1.5), (45.0, 1.5)]
+SWEEP = [(float(c), 0.15) for c in range(46, 71)] + [(float(c), 0.15) for c in range(69, 44, -1)]
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory) -> Path:
+    session = simulate_session(load_preset('3271 Samson'), STEPS + SWEEP,
+                               settings=TunedSettings(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=0.0))
+    return write_recording(session.recording, tmp_path_factory.mktemp('bags') / 'cell')
+
+
+def analyze_json(capsys, *args: str) -> dict:
+    assert main(['analyze', *args, '--json']) == 0
+    out = capsys.readouterr().out
+    assert 'NaN' not in out  # strict JSON: figures never reached are null
+    return json.loads(out)
+
+
+def test_analyze_prints_json_with_the_expected_keys(bag, capsys):
+    document = analyze_json(capsys, str(bag))
+    assert set(document) == {'bag', 'namespace', 'start_s', 'duration_s', 'messages', 'experiments', 'steps',
+                             'static'}
+    assert document['bag'] == str(bag) and document['namespace'] == '/'
+    assert set(document['messages']) == {'actuator/state', 'positioner/status', 'positioner/command',
+                                         'actuator/drive'}
+    (experiment,) = document['experiments']
+    assert {'t_start_s', 'ok', 'failure', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s'} <= set(experiment)
+    assert experiment['ok'] and experiment['t_up_s'] == pytest.approx(0.14, rel=0.05)  # Table 2: 0.14 s
+    assert [(step['from_pct'], step['to_pct']) for step in document['steps']] == [(50.0, 60.0), (60.0, 45.0)]
+    assert {'overshoot_pct', 'ss_error_pct', 't63_s', 'settle_s', 'aperiodic', 'passes'} <= set(document['steps'][0])
+    assert {'hysteresis_pct', 'max_deviation_pct', 'levels_up', 'levels_down'} <= set(document['static'])
+
+
+def test_analyze_prints_a_readable_report(bag, capsys):
+    assert main(['analyze', str(bag)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any('T_up 0.1' in line and 'x1 ' in line and 'x2 ' in line for line in lines)
+    header = next(number for number, line in enumerate(lines) if 'overshoot %' in line)
+    rows = [line.split() for line in lines[header + 1:header + 3]]
+    assert [row[2:5] for row in rows] == [['50.0', '->', '60.0'], ['60.0', '->', '45.0']]
+    assert any(line.strip().startswith('hysteresis') for line in lines)
+
+
+def test_analyze_plot_writes_the_figures_beside_the_path_given(bag, capsys, tmp_path):
+    document = analyze_json(capsys, str(bag), '--plot', str(tmp_path / 'cell.png'))
+    assert document['figures'] == [str(tmp_path / name) for name in ('cell.png', 'cell_responses.png',
+                                                                     'cell_static.png')]
+    assert all(Path(path).stat().st_size > 10_000 for path in document['figures'])
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_bag_the_recorders_writer_compressed_analyses_like_the_plain_one(bag, capsys, tmp_path, storage):
+    compressed = tmp_path / 'zstd'
+    with AnyReader([bag]) as reader, BagWriter(compressed, storage=storage, compress=True) as writer:
+        for connection in reader.connections:
+            writer.add_topic(connection.topic, connection.msgtype)
+        for connection, timestamp_ns, raw in reader.messages():
+            writer.write(connection.topic, raw, timestamp_ns)
+    plain, packed = analyze_json(capsys, str(bag)), analyze_json(capsys, str(compressed))
+    assert {**packed, 'bag': None} == {**plain, 'bag': None}
+
+
+def test_bad_bags_exit_2_with_one_line_naming_the_problem(bag, capsys, tmp_path):
+    assert main(['analyze', str(tmp_path / 'missing')]) == 2
+    assert capsys.readouterr().err == f'positioner analyze: no bag at {tmp_path / "missing"}\n'
+    truncated = tmp_path / 'truncated'
+    truncated.mkdir()
+    for source in bag.iterdir():
+        data = source.read_bytes()
+        (truncated / source.name).write_bytes(data[:len(data) // 2] if source.suffix == '.mcap' else data)
+    assert main(['analyze', str(truncated)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f'positioner analyze: {truncated} is not a readable rosbag2 bag (truncated or corrupt?)')
+    assert err.count('\n') == 1
+    assert main(['analyze', str(bag), '--namespace', 'elsewhere']) == 2
+    assert "no cell in namespace '/elsewhere'" in capsys.readouterr().err
