@@ -56,6 +56,28 @@ def probe():
 
 
 @pytest.fixture
+def fast_probe():
+    """Like ``probe``, on the events executor: keeps up with a 400 Hz stream on a loaded machine."""
+    import rclpy
+
+    from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f'fast_probe_{uuid.uuid4().hex[:6]}', context=context)
+    executor = EXECUTORS['events'](context)
+    executor.add_node(node)
+    stop = threading.Event()
+    thread = threading.Thread(target=spin_until_stopped, args=(executor, context, stop), daemon=True)
+    thread.start()
+    yield node
+    stop.set()
+    thread.join(timeout=5.0)
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
 def launch():
     """Start installed executables (``lib/<package>/<executable>``); all are stopped at the end."""
     from ament_index_python.packages import get_package_prefix

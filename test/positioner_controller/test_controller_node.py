@@ -254,16 +254,16 @@ def test_control_timer_runs_on_sim_time(start):
     assert len(stamps) >= 100  # one cycle per 2.5 ms of sim time, less what discovery swallowed
 
 
-def run_main(*ros_args: str) -> subprocess.Popen:
+def run_main(*ros_args: str, namespace: str | None = None) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, '-m', 'positioner_controller.controller_node', '--ros-args',
-         '-r', f'__ns:=/pc_{uuid.uuid4().hex[:8]}', *ros_args],
+         '-r', f'__ns:={namespace or "/pc_" + uuid.uuid4().hex[:8]}', *ros_args],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def test_main_exits_cleanly_on_sigint():
-    process = run_main('-p', 'kp:=4.0')
-    time.sleep(1.5)
+def test_main_exits_cleanly_on_sigint(probe, wait, namespace):
+    process = run_main('-p', 'kp:=4.0', namespace=namespace)
+    assert wait(lambda: probe.count_publishers(f'{namespace}/positioner/status') > 0, 30.0), 'the node never came up'
     assert process.poll() is None
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=5.0)

@@ -36,11 +36,16 @@ def call(probe, wait, srv_type, name, request):
     return future.result()
 
 
-def test_state_is_published_at_400_hz_measured_over_5_s(sim):
+def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
+    launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
+    states: list[tuple[float, ActuatorState]] = []
+    fast_probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
+                                   lambda msg: states.append((time.monotonic(), msg)), qos_profile_sensor_data)
+    assert wait(lambda: len(states) > 10, 20.0), 'actuator_sim published nothing'
     time.sleep(0.5)
-    start = len(sim)
+    start = len(states)
     time.sleep(5.0)
-    received = sim[start:]
+    received = states[start:]
     rate_hz = (len(received) - 1) / (received[-1][0] - received[0][0])
     assert rate_hz == pytest.approx(400.0, abs=4.0)
     stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for _, s in received]
