@@ -313,7 +313,11 @@ class AutotuneNode(Node):
             return
         controller = self._set_params.srv_name.rsplit('/', 1)[0]
         values = {**settings, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm}
-        Path(path).write_text(yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False))
+        try:
+            Path(path).write_text(yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False))
+        except OSError as err:  # the settings are applied all the same; only their copy is missing
+            self.get_logger().error(f'could not save the autotuned settings to {path}: {err}')
+            return
         self.get_logger().info(f'saved the autotuned settings to {path}')
 
     # --- controller parameters --------------------------------------------------------------
