@@ -9,6 +9,7 @@ in one atomic SetParameters call, and on any failure or cancel the controller le
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -22,6 +23,7 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType, ParameterValu
 from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -37,6 +39,8 @@ from positioner_msgs.srv import Autotune
 TUNED_PARAMETERS = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
 SERVICE_OF_REQUEST = {DriveRequest.CHARGE: 'charge', DriveRequest.DISCHARGE: 'discharge',
                       DriveRequest.HOLD: 'hold', DriveRequest.RELEASE: 'release'}
+# Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
+MAX_WAIT_S = 3600.0
 
 
 class AutotuneNodeError(RuntimeError):
@@ -112,7 +116,8 @@ class _Sampler(Node):
         experiment = self.experiment
         if experiment is None or experiment.finished.is_set():
             return
-        experiment.last_sample_wall_s = self.latest_wall_s
+        if math.isfinite(msg.travel_mm):  # a sensor sending nothing but NaN is lost too
+            experiment.last_sample_wall_s = self.latest_wall_s
         t_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         experiment.last_sample_t_s = t_s
         request = experiment.identifier.update(t_s, msg.travel_mm, msg.chamber_pressure_kpa,
@@ -158,6 +163,10 @@ class AutotuneNode(Node):
             description='timeout of each call to the actuator and controller services'))
         self._rules = self._load_rules(self.get_parameter('rules_file').value)
         self._pending_rules: Rules | None = None
+        checked = self._validate_parameters([self.get_parameter(name) for name in (
+            'basis', 'save_to', 'stale_input_s', 'service_timeout_s')])
+        if not checked.successful:  # the start-up values pass the same checks as later changes
+            raise ValueError(checked.reason)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -184,6 +193,7 @@ class AutotuneNode(Node):
         return load_rules(Path(path)) if path else default_rules()
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
+        self._pending_rules = None  # rules of an earlier, refused call must not come in with this one
         for parameter in parameters:
             try:
                 if parameter.name == 'rules_file':
@@ -191,11 +201,15 @@ class AutotuneNode(Node):
                 elif parameter.name == 'basis' and parameter.value not in BASES:
                     raise ValueError(f"basis must be one of {', '.join(BASES)}, got {parameter.value!r}")
                 elif parameter.name in ('stale_input_s', 'service_timeout_s') and not (
-                        isinstance(parameter.value, float) and math.isfinite(parameter.value) and parameter.value > 0):
-                    raise ValueError(f'{parameter.name} must be a positive number of seconds, got {parameter.value!r}')
+                        isinstance(parameter.value, float) and 0 < parameter.value <= MAX_WAIT_S):
+                    raise ValueError(f'{parameter.name} must be a number of seconds in (0, {MAX_WAIT_S:g}], '
+                                     f'got {parameter.value!r}')
+                elif parameter.name == 'save_to' and parameter.value:
+                    _check_writable(Path(parameter.value))
                 elif parameter.name == 'controller_node':
                     raise ValueError('controller_node is fixed at start-up')
             except (RulesError, OSError, ValueError) as err:
+                self._pending_rules = None
                 return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
@@ -283,8 +297,8 @@ class AutotuneNode(Node):
                     identifier.cancel(experiment.last_sample_t_s)
                     break
                 if now - experiment.last_sample_wall_s > stale_s:
-                    raise AutotuneNodeError(f'no actuator/state for {stale_s:g} s during step {identifier.step} '
-                                            f'({identifier.step_name}): actuator or its sensor lost')
+                    raise AutotuneNodeError(f'no actuator/state with a finite travel for {stale_s:g} s during step '
+                                            f'{identifier.step} ({identifier.step_name}): actuator or its sensor lost')
             if experiment.transport_error:
                 raise AutotuneNodeError(experiment.transport_error)
             if experiment.identifier.error is not None:
@@ -311,7 +325,8 @@ class AutotuneNode(Node):
         path = self.get_parameter('save_to').value
         if not path:
             return
-        controller = self._set_params.srv_name.rsplit('/', 1)[0]
+        # The controller's full name: a relative key would only match a controller in the root namespace.
+        controller = self.resolve_service_name(self._set_params.srv_name).rsplit('/', 1)[0]
         values = {**settings, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm}
         try:
             Path(path).write_text(yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False))
@@ -350,6 +365,13 @@ class AutotuneNode(Node):
         return future.result()
 
 
+def _check_writable(path: Path) -> None:
+    """Raise ValueError unless a file can be written at ``path``: an existing, writable folder."""
+    if path.is_dir() or not path.parent.is_dir() or not os.access(path.parent, os.W_OK) or (
+            path.exists() and not os.access(path, os.W_OK)):
+        raise ValueError(f'save_to {str(path)!r}: cannot write a file there (no such folder, or not writable)')
+
+
 def _to_parameter_value(value: object) -> ParameterValue:
     if isinstance(value, str):
         return ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
@@ -363,7 +385,7 @@ def _from_parameter_value(value: ParameterValue) -> object:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the node; a multi-threaded executor, as a 20-80 s request must not block the samples."""
-    return run_node(AutotuneNode, argv, executor='multi', errors=(RulesError, OSError, ValueError))
+    return run_node(AutotuneNode, argv, executor='multi', errors=(RulesError, OSError, ValueError, ParameterException))
 
 
 if __name__ == '__main__':

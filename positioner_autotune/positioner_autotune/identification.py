@@ -296,6 +296,8 @@ class Identifier:
                 if abs(x2 - self._x1) < cfg.min_range_mm:
                     if self._may_rest_charged():
                         return self._retry_discharge(t_s)
+                    if self._supply_fell(t_s):
+                        raise self._supply_fell_error(t_s)
                     raise self._error(FailureReason.RANGE_TOO_SMALL,
                                       f'x1 {self._x1:.3f} mm, x2 {x2:.3f} mm: range {abs(x2 - self._x1):.3f} mm '
                                       f'< min_range_mm {cfg.min_range_mm:g}')
@@ -518,6 +520,28 @@ class Identifier:
         t = trace.t[start:]
         return abs(_line(t, trace.x[start:])[0]) * (t[-1] - t[0]) <= self._motion_threshold_mm()
 
+    def _pressure_now(self, t_s: float) -> float:
+        """Trailing mean of the chamber pressure over crossing_filter_s (nan where it is not given)."""
+        trace = self._trace
+        return float(trace.p[min(trace.after(t_s - self.config.crossing_filter_s), trace.n - 1):].mean())
+
+    def _supply_fell(self, t_s: float) -> bool:
+        """This charge's pressure rose, then fell back by over half its rise (and supply_rise_kpa).
+
+        Asked only once a charge has failed, to name its cause: a supply lost after the charge began
+        stops the stem as a stuck stem or a small range would, but only then does the pressure fall
+        while charging (a healthy charge dips below its peak by noise and stick-slip only, < 3 kPa).
+        """
+        if self._p_entry is None or not self._trace.n:
+            return False
+        fall_kpa = self._p_max - self._pressure_now(t_s)
+        return fall_kpa > max(self.config.supply_rise_kpa, 0.5 * (self._p_max - self._p_entry))
+
+    def _supply_fell_error(self, t_s: float) -> IdentificationError:
+        return self._error(FailureReason.SUPPLY_LOST,
+                           f'chamber pressure rose from {self._p_entry:.1f} kPa to {self._p_max:.1f} kPa, then fell '
+                           f'to {self._pressure_now(t_s):.1f} kPa in {t_s - self._entry_t:.2f} s of charging')
+
     def _deadline_error(self, t_s: float) -> IdentificationError:
         """Classify a missed deadline: a stem that does not move (or no pressure on charge) versus one too slow."""
         waited_s = t_s - self._entry_t
@@ -530,6 +554,8 @@ class Identifier:
                 return self._error(FailureReason.SUPPLY_LOST,
                                    f'no pressure rise ({self._p_entry:.1f} -> {self._p_max:.1f} kPa) and no motion '
                                    f'in {waited_s:.2f} s of charging')
+            if charging and self._supply_fell(t_s):
+                return self._supply_fell_error(t_s)
             unchanged_s = t_s - self._run_start_t
             hint = (f'the reading did not change at all for {unchanged_s:.2f} s: frozen sensor?'
                     if unchanged_s >= waited_s else 'stuck stem?')

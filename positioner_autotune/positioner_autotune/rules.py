@@ -53,11 +53,17 @@ class Law:
     b: float = 1.0
 
     def __call__(self, t_s: float) -> float:
-        if self.kind == 'proportional':
-            return self.a * t_s
-        if self.kind == 'power':
-            return self.a * t_s ** self.b
-        return self.a * math.exp(self.b * t_s)
+        """The law at T = t_s > 0; inf where a float overflows (the settings clamp it to their limit)."""
+        if self.a == 0.0:
+            return 0.0
+        try:
+            if self.kind == 'proportional':
+                return self.a * t_s
+            if self.kind == 'power':
+                return self.a * t_s ** self.b
+            return self.a * math.exp(self.b * t_s)
+        except OverflowError:
+            return math.inf
 
 
 @dataclass(frozen=True)
@@ -122,8 +128,11 @@ class Rules:
                 values[name] = {setting: laws[setting](t_s) for setting in SETTINGS}
         clamped = {}
         for setting in SETTINGS:
-            value = (math.sqrt(values['up'][setting] * values['down'][setting]) if basis == 'both'
-                     else values[basis][setting])
+            if basis == 'both':  # as sqrt(up) sqrt(down), so that up * down cannot overflow; 0 * inf is 0
+                up, down = values['up'][setting], values['down'][setting]
+                value = math.sqrt(up) * math.sqrt(down) if up and down else 0.0
+            else:
+                value = values[basis][setting]
             lowest, highest = self.limits[setting]
             clamped[setting] = min(max(value, lowest), highest)
         return TunedSettings(**clamped)
@@ -187,11 +196,13 @@ def load_rules(path: str | Path) -> Rules:
         text = Path(path).read_text(encoding='utf-8')
     except OSError as err:
         raise RulesError(f'cannot read rules file {path}: {err.strerror or err}') from err
+    except UnicodeDecodeError as err:
+        raise RulesError(f'rules file {path} is not UTF-8 text: {err}') from err
     return _parse_rules(text, f'rules file {path}')
 
 
 def default_rules() -> Rules:
-    """The packaged rules (data/rules_default.yaml): PROVISIONAL, anchored on the paper's one published setting."""
+    """The packaged rules (data/rules_default.yaml): fitted to the simulated expert by `positioner calibrate`."""
     text = resources.files('positioner_autotune').joinpath('data/rules_default.yaml').read_text(encoding='utf-8')
     return _parse_rules(text, 'packaged rules_default.yaml')
 

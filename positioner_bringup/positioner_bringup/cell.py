@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from rclpy.exceptions import InvalidNamespaceException
+from rclpy.validate_namespace import validate_namespace
 
 
 class CellError(RuntimeError):
@@ -44,8 +46,14 @@ class NodeSpec:
 
 
 def namespace_path(namespace: str) -> str:
-    """``valve_01`` -> ``/valve_01``; '' -> ``/``."""
-    return '/' + namespace.strip('/')
+    """``valve_01`` -> ``/valve_01``; '' -> ``/``; CellError for a name ROS refuses (before any node starts)."""
+    path = '/' + namespace.strip('/')
+    try:
+        validate_namespace(path)
+    except InvalidNamespaceException as err:
+        raise CellError(f'namespace {namespace!r} is not a ROS namespace: use letters, digits, _ and /, '
+                        'not starting with a digit') from err
+    return path
 
 
 def ros_arg_value(value: object) -> str:

@@ -20,6 +20,8 @@ COMMANDS: tuple[str, ...] = (
     'identify',
     'presets',
     'fit_rules',
+    'calibrate',
+    'step_test',
 )
 
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.exceptions import NameValidationException
+from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
@@ -259,7 +259,7 @@ def main(args: Sequence[str] | None = None) -> int:
     """``bag_recorder [--ros-args -p output:=BAG -p storage:=sqlite3 -p compress:=true -p topics:="[a, b]" -r __ns:=/cell]``."""
     try:
         stats = record(args=args)
-    except BagError as err:
+    except (BagError, ParameterException) as err:
         print(f'bag_recorder: {err}', file=sys.stderr)
         return 1
     print(format_stats(stats))

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -22,7 +23,7 @@ from rclpy.time import Time
 from std_msgs.msg import Float64
 
 from positioner_controller.pid import (
-    ACTIONS, FIELD_RANGES, ControlOutput, ControllerError, ControllerInputError, Mode, PidSettings,
+    ACTIONS, FIELD_RANGES, TRAVEL_LIMITS_MM, ControlOutput, ControllerError, ControllerInputError, Mode, PidSettings,
     PositionerController, check_command)
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.node_main import run_node
@@ -126,10 +127,13 @@ class PositionerControllerNode(Node):
             self._core.set_mode(mode)
 
     def _on_state(self, msg: ActuatorState) -> None:
-        if not math.isfinite(msg.travel_mm):
+        # Beyond the range x1_mm, x2_mm may take no valve travels: a sensor fault, which must not
+        # reach the derivative (one 1e308 sample would leave it infinite) or the setpoint.
+        low_mm, high_mm = TRAVEL_LIMITS_MM
+        if not low_mm <= msg.travel_mm <= high_mm:  # NaN fails too
             self._window.rejected_states += 1
-            self.get_logger().warning(f'actuator/state travel_mm={msg.travel_mm} ignored',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(f'actuator/state travel_mm={msg.travel_mm} ignored: not within '
+                                      f'[{low_mm:g}, {high_mm:g}] mm', throttle_duration_sec=WARN_THROTTLE_S)
             return
         self._travel_mm = msg.travel_mm
         self._cycles_since_state = 0
@@ -249,7 +253,7 @@ class _Window:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one controller node (``--executor events|single``); ROS arguments pass through to rclpy."""
-    return run_node(PositionerControllerNode, argv, executor='events', errors=(ControllerError,))
+    return run_node(PositionerControllerNode, argv, executor='events', errors=(ControllerError, ParameterException))
 
 
 if __name__ == '__main__':

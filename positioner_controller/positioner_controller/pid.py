@@ -21,15 +21,23 @@ wide Ti range (0.01..10000 s), and it leaves the integral exactly where saturati
 
 Inputs that are not finite (and a CV outside 0..100 %) raise :class:`ControllerInputError` before any
 state changes, so a bad sample can never poison the controller.
+
+One set of equations (``_filter_velocity``, ``_ramp``, ``_control``) runs on Python floats in
+:class:`PositionerController` (the node's 400 Hz loop) and on numpy arrays of shape (N,) in
+:class:`PidBatch` (N candidate settings closed around a simulated batch in virtual time), as the
+plant model does with its float and array operations.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from types import MappingProxyType
-from typing import Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
 
 #: Ranges of the tuned settings; the autotune clamps its results to these.
 SETTING_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({
@@ -137,16 +145,120 @@ class ControlOutput(NamedTuple):
     saturated: bool
 
 
+class _Ops(NamedTuple):
+    """The non-arithmetic operations of the control law, for floats or for arrays."""
+
+    minimum: Callable[..., Any]
+    maximum: Callable[..., Any]
+    absolute: Callable[..., Any]
+    where: Callable[..., Any]
+
+
+def _where_float(condition: bool, if_true: Any, if_false: Any) -> Any:
+    return if_true if condition else if_false
+
+
+_FLOAT_OPS = _Ops(min, max, abs, _where_float)
+_ARRAY_OPS = _Ops(np.minimum, np.maximum, np.abs, np.where)
+
+
+class _Law(NamedTuple):
+    """The settings as the equations use them, floats or arrays of shape (N,).
+
+    The CV map is ``cv = cv_offset + cv_sign * y``: (0, 1) direct, (1, -1) reverse, its own inverse.
+    """
+
+    kp: Any
+    ti_s: Any
+    td_s: Any
+    tr_s: Any
+    tf_s: Any
+    x1_mm: Any
+    span_mm: Any
+    cv_offset: Any
+    cv_sign: Any
+    integral_deadband: Any
+
+
+def _law_of(settings: PidSettings) -> _Law:
+    reverse = settings.action == 'reverse'
+    return _Law(settings.kp, settings.ti_s, settings.td_s, settings.tr_s,
+                settings.td_s / settings.derivative_filter_n, settings.x1_mm, settings.span_mm,
+                1.0 if reverse else 0.0, -1.0 if reverse else 1.0, settings.integral_deadband)
+
+
+class _LoopState:
+    """Ramp output (CV fraction), integral (drive units), filtered velocity, last travel."""
+
+    __slots__ = ('setpoint', 'integral', 'velocity_mm_s', 'travel_mm')
+
+    def __init__(self, setpoint: Any, integral: Any, velocity_mm_s: Any, travel_mm: Any) -> None:
+        self.setpoint, self.integral = setpoint, integral
+        self.velocity_mm_s, self.travel_mm = velocity_mm_s, travel_mm
+
+
+def _cv_map(k: _Law, fraction: Any) -> Any:
+    """The x1 -> x2 fraction on the CV scale, and back (the map is its own inverse)."""
+    return k.cv_offset + k.cv_sign * fraction
+
+
+def _travel_cv(k: _Law, travel_mm: Any) -> Any:
+    """Measured travel on the CV scale (fraction)."""
+    return _cv_map(k, (travel_mm - k.x1_mm) / k.span_mm)
+
+
+def _filter_velocity(k: _Law, st: _LoopState, dt_s: float, travel_mm: Any) -> None:
+    """Backward Euler of ``tf dv/dt + v = dx/dt``; then remember the measurement."""
+    st.velocity_mm_s = (k.tf_s * st.velocity_mm_s + (travel_mm - st.travel_mm)) / (k.tf_s + dt_s)
+    st.travel_mm = travel_mm
+
+
+def _ramp(ops: _Ops, k: _Law, setpoint: Any, target: Any, dt_s: float) -> Any:
+    """Move ``setpoint`` toward ``target`` by at most ``dt_s / tr_s`` (100 % per tr_s; 0 = step)."""
+    step = dt_s / ops.maximum(k.tr_s, 1e-300)
+    ramped = setpoint + ops.minimum(ops.maximum(target - setpoint, -step), step)
+    return ops.where(k.tr_s == 0.0, target, ramped)
+
+
+def _error(k: _Law, st: _LoopState, setpoint: Any) -> Any:
+    """``e = r - y`` on the y scale (x1 -> x2), from the CV setpoint and the last measurement."""
+    return _cv_map(k, setpoint) - (st.travel_mm - k.x1_mm) / k.span_mm
+
+
+def _proportional_and_derivative(k: _Law, st: _LoopState, setpoint: Any) -> Any:
+    """P + D at the last measurement: ``kp * (e - td * v)`` with e, v on the y scale."""
+    return k.kp * (_error(k, st, setpoint) - k.td_s * st.velocity_mm_s / k.span_mm)
+
+
+def _control(ops: _Ops, k: _Law, st: _LoopState, dt_s: float) -> Any:
+    """One AUTO cycle after the ramp: update the integral, return the unclipped output ``u``.
+
+    The integral holds inside the dead band and while the held output is saturated with the error
+    pushing further into the limit (conditional integration); it stays within the drive range.
+    """
+    error = _error(k, st, st.setpoint)
+    proportional_derivative = _proportional_and_derivative(k, st, st.setpoint)
+    u_held = proportional_derivative + st.integral
+    holding = (((u_held >= DRIVE_LIMIT) & (error > 0.0)) | ((u_held <= -DRIVE_LIMIT) & (error < 0.0))
+               | (ops.absolute(error) <= k.integral_deadband))
+    integrated = _clip(ops, st.integral + k.kp * dt_s / k.ti_s * error)
+    st.integral = ops.where(holding, st.integral, integrated)
+    return proportional_derivative + st.integral
+
+
+def _clip(ops: _Ops, u: Any) -> Any:
+    return ops.minimum(ops.maximum(u, -DRIVE_LIMIT), DRIVE_LIMIT)
+
+
 class PositionerController:
     """PID + ramp generator + mode handling for one positioner; time comes in as ``dt_s``."""
 
     def __init__(self, settings: PidSettings, mode: Mode = Mode.AUTO) -> None:
         self._settings = settings.validate()
+        self._law = _law_of(settings)
         self._mode = Mode(mode)
-        self._setpoint = 0.0        # ramp output, CV fraction
-        self._integral = 0.0        # drive units
-        self._velocity_mm_s = 0.0   # filtered d(travel)/dt
-        self._travel_mm: float | None = None  # last measurement; None until the first one
+        # travel_mm None until the first measurement
+        self._state = _LoopState(setpoint=0.0, integral=0.0, velocity_mm_s=0.0, travel_mm=None)
 
     @property
     def settings(self) -> PidSettings:
@@ -163,16 +275,15 @@ class PositionerController:
         nothing by itself), and the integral absorbs the jump of P + D so that ``u`` is unchanged.
         """
         settings.validate()
-        if self._travel_mm is None:
-            self._settings = settings
+        st, old, new = self._state, self._law, _law_of(settings)
+        self._settings, self._law = settings, new
+        if st.travel_mm is None:
             return
-        old = self._settings
-        setpoint_mm = old.x1_mm + old.span_mm * old.cv_fraction(self._setpoint)
-        before = self._proportional_and_derivative(old, self._setpoint)
-        self._settings = settings
-        self._setpoint = settings.cv_fraction(settings.travel_fraction(setpoint_mm))
-        after = self._proportional_and_derivative(settings, self._setpoint)
-        self._integral = _clip(self._integral + before - after)
+        setpoint_mm = old.x1_mm + old.span_mm * _cv_map(old, st.setpoint)
+        before = _proportional_and_derivative(old, st, st.setpoint)
+        st.setpoint = _travel_cv(new, setpoint_mm)
+        after = _proportional_and_derivative(new, st, st.setpoint)
+        st.integral = _clip(_FLOAT_OPS, st.integral + before - after)
 
     def set_mode(self, mode: Mode, travel_mm: float | None = None) -> None:
         """Change mode; with ``travel_mm``, also restart from that measurement (see :meth:`reset`)."""
@@ -183,10 +294,8 @@ class PositionerController:
     def reset(self, travel_mm: float) -> None:
         """Forget the history: setpoint at the measured travel, drive 0 (hold), no derivative."""
         _require_finite(travel_mm=travel_mm)
-        self._travel_mm = float(travel_mm)
-        self._setpoint = self._settings.cv_fraction(self._settings.travel_fraction(travel_mm))
-        self._integral = 0.0
-        self._velocity_mm_s = 0.0
+        travel_mm = float(travel_mm)
+        self._state = _LoopState(_travel_cv(self._law, travel_mm), 0.0, 0.0, travel_mm)
 
     def update(self, dt_s: float, command_pct: float | None, travel_mm: float) -> ControlOutput:
         """Run one cycle of ``dt_s`` seconds with the CV ``command_pct`` and the measured travel.
@@ -201,33 +310,71 @@ class PositionerController:
             raise ControllerInputError(f'dt_s={dt_s!r} must be positive')
         if command_pct is not None:
             check_command(command_pct)
-        if self._travel_mm is None:
+        if self._state.travel_mm is None:
             self.reset(travel_mm)
-        s = self._settings
-        tf_s = s.td_s / s.derivative_filter_n
-        self._velocity_mm_s = (tf_s * self._velocity_mm_s + (travel_mm - self._travel_mm)) / (tf_s + dt_s)
-        self._travel_mm = float(travel_mm)
-        y_cv = s.cv_fraction(s.travel_fraction(travel_mm))
+        k, st = self._law, self._state
+        _filter_velocity(k, st, dt_s, float(travel_mm))
+        y_cv = _travel_cv(k, st.travel_mm)
         if self._mode is not Mode.AUTO:
-            self._setpoint = y_cv
-            self._integral = _clip(-self._proportional_and_derivative(s, self._setpoint))
+            st.setpoint = y_cv
+            st.integral = _clip(_FLOAT_OPS, -_proportional_and_derivative(k, st, y_cv))
             return ControlOutput(None, 100.0 * y_cv, 100.0 * y_cv, 0.0, False)
         if command_pct is not None:
-            self._setpoint = _ramp(self._setpoint, command_pct / 100.0, dt_s, s.tr_s)
-        error = s.cv_fraction(self._setpoint) - s.travel_fraction(travel_mm)
-        u_held = self._proportional_and_derivative(s, self._setpoint) + self._integral
-        winding_up = (u_held >= DRIVE_LIMIT and error > 0.0) or (u_held <= -DRIVE_LIMIT and error < 0.0)
-        if abs(error) > s.integral_deadband and not winding_up:
-            self._integral = _clip(self._integral + s.kp * dt_s / s.ti_s * error)
-        u = self._proportional_and_derivative(s, self._setpoint) + self._integral
-        return ControlOutput(_clip(u), 100.0 * self._setpoint, 100.0 * y_cv,
-                             100.0 * (self._setpoint - y_cv), abs(u) > DRIVE_LIMIT)
+            st.setpoint = _ramp(_FLOAT_OPS, k, st.setpoint, command_pct / 100.0, dt_s)
+        u = _control(_FLOAT_OPS, k, st, dt_s)
+        return ControlOutput(_clip(_FLOAT_OPS, u), 100.0 * st.setpoint, 100.0 * y_cv,
+                             100.0 * (st.setpoint - y_cv), abs(u) > DRIVE_LIMIT)
 
-    def _proportional_and_derivative(self, s: PidSettings, setpoint: float) -> float:
-        """P + D at the last measurement: ``kp * (e - td * v)`` with e, v on the y scale."""
-        assert self._travel_mm is not None
-        error = s.cv_fraction(setpoint) - s.travel_fraction(self._travel_mm)
-        return s.kp * (error - s.td_s * self._velocity_mm_s / s.span_mm)
+
+class PidBatch:
+    """N positioner controllers in AUTO on arrays of shape (N,): candidate settings, side by side.
+
+    The same control law as :class:`PositionerController`, for a closed loop around
+    ``positioner_sim.model.ActuatorBatch`` in virtual time. Commands are CV fractions (0..1).
+    """
+
+    def __init__(self, settings: Sequence[PidSettings], travel_mm: np.ndarray) -> None:
+        if not settings:
+            raise ControllerSettingsError('PidBatch needs at least one PidSettings')
+        laws = [_law_of(s.validate()) for s in settings]
+        self.settings = tuple(settings)
+        self._law = _Law._make(np.array(column, dtype=float) for column in zip(*laws))
+        self.reset(travel_mm)
+
+    def __len__(self) -> int:
+        return len(self.settings)
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        """The ramp outputs, CV fractions."""
+        return self._state.setpoint.copy()
+
+    def travel_cv(self, travel_mm: np.ndarray) -> np.ndarray:
+        """Travels on each controller's CV scale (fractions)."""
+        return _travel_cv(self._law, travel_mm)
+
+    def reset(self, travel_mm: np.ndarray) -> None:
+        """Setpoints at the measured travels, drives 0 (hold), no derivative."""
+        travel_mm = self._measurement(travel_mm)
+        zero = np.zeros(len(self))
+        self._state = _LoopState(_travel_cv(self._law, travel_mm), zero, zero.copy(), travel_mm)
+
+    def update(self, dt_s: float, command: np.ndarray | float, travel_mm: np.ndarray) -> np.ndarray:
+        """One cycle toward the CV ``command`` (fractions) with the measured travels; the drives."""
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise ControllerInputError(f'dt_s={dt_s!r} must be finite and positive')
+        k, st = self._law, self._state
+        _filter_velocity(k, st, dt_s, self._measurement(travel_mm))
+        st.setpoint = _ramp(_ARRAY_OPS, k, st.setpoint, command, dt_s)
+        return _clip(_ARRAY_OPS, _control(_ARRAY_OPS, k, st, dt_s))
+
+    def _measurement(self, travel_mm: np.ndarray) -> np.ndarray:
+        travel_mm = np.broadcast_to(np.asarray(travel_mm, dtype=float), (len(self),))
+        bad = np.flatnonzero(~np.isfinite(travel_mm))
+        if bad.size:
+            raise ControllerInputError(f'travel_mm of controllers {bad.tolist()} not finite: '
+                                       f'{travel_mm[bad].tolist()}')
+        return travel_mm
 
 
 def check_command(command_pct: float) -> float:
@@ -236,18 +383,6 @@ def check_command(command_pct: float) -> float:
     if not 0.0 <= command_pct <= 100.0:
         raise ControllerInputError(f'command_pct={command_pct!r} outside [0, 100]')
     return command_pct
-
-
-def _ramp(setpoint: float, target: float, dt_s: float, tr_s: float) -> float:
-    """Move ``setpoint`` toward ``target`` by at most ``dt_s / tr_s`` (100 % per tr_s; 0 = step)."""
-    if tr_s == 0.0:
-        return target
-    step = dt_s / tr_s
-    return setpoint + min(max(target - setpoint, -step), step)
-
-
-def _clip(u: float) -> float:
-    return min(max(u, -DRIVE_LIMIT), DRIVE_LIMIT)
 
 
 def _require_finite(**values: float) -> None:

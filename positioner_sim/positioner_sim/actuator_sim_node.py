@@ -16,6 +16,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
@@ -25,7 +26,7 @@ from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.node_main import run_node
-from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
+from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults, SimError
 from positioner_sim.presets import DEFAULT_PRESET
 from positioner_sim.selection import select_actuator
 
@@ -81,8 +82,7 @@ class ActuatorSimNode(Node):
             self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, source))
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._wall_origin_s = time.monotonic()
-        self._sim_origin_s = self._sim.time_s
+        self._anchor_time()
         self._steps_dropped = 0
         self._bad_drive_count = 0
         self._timer = self._create_step_timer()
@@ -137,10 +137,17 @@ class ActuatorSimNode(Node):
                       leak_conductance_dm3_s_bar=float(values['fault_leak_dm3_s_bar']))
 
     def _validate_parameters(self, parameters: Sequence[Parameter]) -> SetParametersResult:
-        """Reject non-finite values here; ranges and read-only are enforced by the descriptors."""
+        """Reject non-finite values, and faults the model refuses (a leak too fast for its sub-step)
+        before they are set, not in the post-set callback; types, ranges and read-only are the descriptors'."""
         for parameter in parameters:
             if isinstance(parameter.value, float) and not math.isfinite(parameter.value):
                 return SetParametersResult(successful=False, reason=f'{parameter.name} must be finite, got {parameter.value}')
+        if any(parameter.name.startswith('fault_') for parameter in parameters):
+            try:
+                self._sim.check_faults(self._faults_from(
+                    {**self._parameter_values(), **{parameter.name: parameter.value for parameter in parameters}}))
+            except SimError as err:
+                return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters: Sequence[Parameter]) -> None:
@@ -152,7 +159,7 @@ class ActuatorSimNode(Node):
         if names & {'publish_rate_hz', 'real_time_factor'}:
             self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
             self._real_time_factor = float(self.get_parameter('real_time_factor').value)
-            self._wall_origin_s, self._sim_origin_s = time.monotonic(), self._sim.time_s
+            self._anchor_time()
             self.destroy_timer(self._timer)
             self._timer = self._create_step_timer()
 
@@ -176,18 +183,34 @@ class ActuatorSimNode(Node):
     def _create_step_timer(self):
         return self.create_timer(1.0 / (self._rate_hz * self._real_time_factor), self._on_step, clock=self._steady)
 
+    def _anchor_time(self) -> None:
+        """From here on, simulated time runs with wall time, scaled by real_time_factor."""
+        self._wall_origin_s, self._sim_origin_s = time.monotonic(), self._sim.time_s
+        self._ros_origin_ns = self.get_clock().now().nanoseconds
+
     def _on_step(self) -> None:
-        """Advance the model by as many output periods as wall time (scaled) asks for, publishing each."""
+        """Advance the model by as many output periods as wall time (scaled) asks for, publishing each.
+
+        Each state is stamped with the time its simulated instant stands for (the simulated time with
+        ``publish_clock``), not with the moment it goes out: the states of a catch-up burst after a
+        stall keep their 2.5 ms spacing, and the autotune, which times the stem by the stamps,
+        measures the actuator rather than the load of the machine.
+        """
         period_s = 1.0 / self._rate_hz
         target_s = self._sim_origin_s + (time.monotonic() - self._wall_origin_s) * self._real_time_factor
         due = int((target_s - self._sim.time_s) / period_s + 1e-9)
         if due > _MAX_CATCH_UP_STEPS:
             self._steps_dropped += due - _MAX_CATCH_UP_STEPS
-            self._sim_origin_s += (due - _MAX_CATCH_UP_STEPS) * period_s
+            self._sim_origin_s -= (due - _MAX_CATCH_UP_STEPS) * period_s
             due = _MAX_CATCH_UP_STEPS
         for _ in range(due):
             reading = self._sim.advance(period_s)
-            stamp = stamp_from_seconds(self._sim.time_s) if self._publish_clock else self.get_clock().now().to_msg()
+            if self._publish_clock:
+                stamp = stamp_from_seconds(self._sim.time_s)
+            else:
+                stamp_ns = self._ros_origin_ns + round(
+                    (self._sim.time_s - self._sim_origin_s) / self._real_time_factor * 1e9)
+                stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
             if self._clock_pub is not None:
                 self._clock_pub.publish(ClockMsg(clock=stamp))
             msg = ActuatorState(travel_mm=reading.travel_mm, chamber_pressure_kpa=reading.chamber_pressure_kpa,
@@ -217,7 +240,7 @@ class ActuatorSimNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run actuator_sim alone (``ros2 run positioner_sim actuator_sim``); no callback blocks, so the events executor."""
-    return run_node(ActuatorSimNode, argv, executor='events')
+    return run_node(ActuatorSimNode, argv, executor='events', errors=(ValueError, ParameterException))
 
 
 if __name__ == '__main__':

@@ -509,10 +509,14 @@ class _Engine:
             noise_factor=noise_factor,
             frozen=frozen)
 
-    def set_faults(self, supply_factor: Any, stuck: Any, frozen: Any, noise_factor: Any,
-                   leak_dm3_s_bar: Any) -> None:
+    def check_leak(self, leak_dm3_s_bar: Any) -> None:
+        """Raise SimError if this extra leak makes the chamber too stiff for the sub-step."""
         _check_substep(self._arrays, np.broadcast_to(leak_dm3_s_bar * (DM3_S_BAR * RHO0_KG_M3),
                                                      (self.size,)), self.substep_s)
+
+    def set_faults(self, supply_factor: Any, stuck: Any, frozen: Any, noise_factor: Any,
+                   leak_dm3_s_bar: Any) -> None:
+        self.check_leak(leak_dm3_s_bar)
         self.effective = self._effective(supply_factor, stuck, frozen, noise_factor,
                                          leak_dm3_s_bar)
 
@@ -572,6 +576,11 @@ class ActuatorSim:
             self._engine.source = DriveSource(source)
         except ValueError as err:
             raise SimError(f'drive source {source!r} must be one of {list(DriveSource)}') from err
+
+    def check_faults(self, faults: Faults) -> None:
+        """Raise SimError if set_faults(faults) would: out of range, or a leak too fast to integrate."""
+        faults.validate()
+        self._engine.check_leak(faults.leak_conductance_dm3_s_bar)
 
     def set_faults(self, faults: Faults) -> None:
         """Replace the active faults (Faults() clears them)."""

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +17,9 @@ TABLE_2 = [('AT63SR5', 0.11, 0.25), ('F79E003M', 0.24, 0.28), ('3271', 0.14, 0.6
            ('R250', 0.68, 2.40), ('271', 0.93, 2.23), ('R1-400', 2.40, 5.13), ('38-13', 5.79, 9.95),
            ('37-13', 5.70, 16.51), ('R1000', 7.88, 23.98)]
 EXPERT_HEADER = 'actuator,t_up_s,t_down_s,kp,ti_s,td_s,tr_s'
+# The paper-anchored rules (R1-R8 shapes through the published R1-400 setting, Fig. 20) that the
+# package shipped before the simulated expert's: rules with known values, for testing the machinery.
+PAPER_RULES = load_rules(Path(__file__).with_name('data') / 'paper_anchored_rules.yaml')
 
 
 def expert_rows(rules: Rules, basis: str, scatter: float = 0.0, seed: int = 0) -> list[ExpertRow]:
@@ -32,7 +36,7 @@ def expert_rows(rules: Rules, basis: str, scatter: float = 0.0, seed: int = 0) -
 def write_default_yaml(tmp_path, **changes) -> str:
     """The packaged rules as a YAML file, with top-level or dotted keys replaced (None deletes)."""
     path = tmp_path / 'rules.yaml'
-    dump_rules(default_rules(), path)
+    dump_rules(PAPER_RULES, path)
     data = yaml.safe_load(path.read_text())
     for dotted, value in changes.items():
         *parents, key = dotted.split('__')
@@ -49,20 +53,20 @@ def write_default_yaml(tmp_path, **changes) -> str:
 
 # --- the packaged rules ---------------------------------------------------------------------------
 @pytest.mark.parametrize('basis', BASES)
-def test_default_rules_reproduce_the_published_r1_400_setting_on_every_basis(basis):
-    settings = default_rules().settings(2.40, 5.13, basis)
+def test_paper_anchored_rules_reproduce_the_published_r1_400_setting_on_every_basis(basis):
+    settings = PAPER_RULES.settings(2.40, 5.13, basis)
     np.testing.assert_allclose(dataclasses.astuple(settings), dataclasses.astuple(FIG_20), rtol=1e-9)
 
 
-def test_default_rules_say_they_are_provisional_and_clamp_to_the_controller_ranges():
-    rules = default_rules()
+def test_paper_anchored_rules_say_they_are_provisional_and_clamp_to_the_controller_ranges():
+    rules = PAPER_RULES
     assert rules.model == 'paper'
     assert 'PROVISIONAL' in rules.provenance and 'Fig. 20' in rules.provenance
     assert rules.limits == {'kp': (0.01, 100.0), 'ti_s': (0.01, 10000.0), 'td_s': (0.0, 10.0), 'tr_s': (0.0, 600.0)}
 
 
-def test_default_rules_have_the_paper_shapes():
-    rules = default_rules()
+def test_paper_anchored_rules_have_the_paper_shapes():
+    rules = PAPER_RULES
     t_s = np.array([0.2, 1.0, 5.0])
     # R1: log kp linear in log T_up (constant slope b); R7: log Tr linear in T_up.
     log_kp = np.log([rules.up['kp'](t) for t in t_s])
@@ -77,7 +81,7 @@ def test_default_rules_have_the_paper_shapes():
 def test_default_rules_on_up_and_down_agree_as_far_as_table_2_allows():
     # Proportional rules on the two bases differ by gamma / 2.14 (the anchor's T_down / T_up), and
     # Table 2's gamma spans 1.17 .. 4.93: a factor 2.5 either way is all the data permit.
-    rules = default_rules()
+    rules = PAPER_RULES
     for _, t_up_s, t_down_s in TABLE_2:
         up, down = rules.settings(t_up_s, None, 'up'), rules.settings(None, t_down_s, 'down')
         for setting in ('kp', 'ti_s', 'td_s'):
@@ -86,20 +90,20 @@ def test_default_rules_on_up_and_down_agree_as_far_as_table_2_allows():
 
 # --- settings -------------------------------------------------------------------------------------
 def test_both_is_the_geometric_mean_of_up_and_down():
-    rules = default_rules()
+    rules = PAPER_RULES
     up, down, both = (dataclasses.astuple(rules.settings(0.93, 2.07, basis)) for basis in ('up', 'down', 'both'))
     np.testing.assert_allclose(both, np.sqrt(np.multiply(up, down)), rtol=1e-12)
 
 
 def test_settings_are_clamped_to_the_limits():
-    settings = default_rules().settings(None, 500.0, 'down')
+    settings = PAPER_RULES.settings(None, 500.0, 'down')
     assert (settings.kp, settings.tr_s) == (100.0, 600.0)
     np.testing.assert_allclose(settings.ti_s, 61.0 / 5.13 * 500.0, rtol=1e-12)  # inside its limits: not clamped
-    assert default_rules().settings(1e-6, None, 'up').ti_s == 0.01
+    assert PAPER_RULES.settings(1e-6, None, 'up').ti_s == 0.01
 
 
 def test_settings_use_only_the_time_constant_of_their_basis():
-    rules = default_rules()
+    rules = PAPER_RULES
     assert rules.settings(2.40, None, 'up') == rules.settings(2.40, 99.0, 'up')
     assert rules.settings(None, 5.13, 'down') == rules.settings(99.0, 5.13, 'down')
 
@@ -112,22 +116,22 @@ def test_settings_use_only_the_time_constant_of_their_basis():
 ])
 def test_settings_refuse_missing_or_invalid_time_constants(t_up_s, t_down_s, basis, message):
     with pytest.raises(RulesError, match=message):
-        default_rules().settings(t_up_s, t_down_s, basis)
+        PAPER_RULES.settings(t_up_s, t_down_s, basis)
 
 
 def test_rules_refuse_a_law_that_does_not_fit_the_model():
-    rules = default_rules()
+    rules = PAPER_RULES
     with pytest.raises(RulesError, match="up.kp: model 'paper' needs a power law, got proportional"):
         dataclasses.replace(rules, up={**rules.up, 'kp': Law('proportional', 4.0)})
 
 
 # --- files ----------------------------------------------------------------------------------------
 def test_dumped_rules_load_back_equal(tmp_path):
-    rules, _ = fit_rules(expert_rows(default_rules(), 'both', scatter=0.2), model='power', source='a test')
+    rules, _ = fit_rules(expert_rows(PAPER_RULES, 'both', scatter=0.2), model='power', source='a test')
     dump_rules(rules, tmp_path / 'fitted.yaml')
     assert load_rules(tmp_path / 'fitted.yaml') == rules
-    dump_rules(default_rules(), tmp_path / 'default.yaml')
-    assert load_rules(tmp_path / 'default.yaml') == default_rules()
+    dump_rules(PAPER_RULES, tmp_path / 'default.yaml')
+    assert load_rules(tmp_path / 'default.yaml') == PAPER_RULES
 
 
 @pytest.mark.parametrize(('changes', 'message'), [
@@ -167,7 +171,7 @@ def test_load_rules_refuses_unreadable_or_broken_files(tmp_path):
 @pytest.mark.parametrize('model', ['paper', 'power'])
 @pytest.mark.parametrize('basis', ['up', 'down'])
 def test_fit_recovers_the_rules_that_tuned_the_rows_exactly(model, basis):
-    truth, _ = fit_rules(expert_rows(default_rules(), 'both', scatter=0.3, seed=1), model=model)
+    truth, _ = fit_rules(expert_rows(PAPER_RULES, 'both', scatter=0.3, seed=1), model=model)
     fitted, quality = fit_rules(expert_rows(truth, basis), model=model)
     for setting in SETTINGS:
         np.testing.assert_allclose(dataclasses.astuple(getattr(fitted, basis)[setting])[1:],
@@ -176,11 +180,11 @@ def test_fit_recovers_the_rules_that_tuned_the_rows_exactly(model, basis):
         assert stat.n == len(TABLE_2) and stat.rms_rel_error < 1e-9
         np.testing.assert_allclose(stat.r2, 1.0, atol=1e-12)
     assert [stat.rule for stat in quality.stats] == [f'R{k}' for k in range(1, 9)]
-    assert fitted.limits == default_rules().limits and fitted.model == model
+    assert fitted.limits == default_rules().limits and fitted.model == model  # fits take the packaged limits
 
 
 def test_fit_is_least_squares_in_each_laws_own_space():
-    rows = expert_rows(default_rules(), 'both', scatter=0.3, seed=2)
+    rows = expert_rows(PAPER_RULES, 'both', scatter=0.3, seed=2)
     rules, quality = fit_rules(rows, model='paper')
 
     def residual(basis, setting, law):  # the space of the fit: log y for power/exponential, y for proportional
@@ -202,7 +206,7 @@ def test_fit_is_least_squares_in_each_laws_own_space():
 
 def test_fit_of_power_laws_refuses_a_zero_setting_but_the_paper_model_takes_it():
     rows = [dataclasses.replace(row, td_s=0.0) if row.actuator == 'AT63SR5' else row
-            for row in expert_rows(default_rules(), 'both')]
+            for row in expert_rows(PAPER_RULES, 'both')]
     with pytest.raises(RulesError, match=r'R5 \(up.td_s\): a power law needs settings > 0, got 0'):
         fit_rules(rows, model='power')
     _, quality = fit_rules(rows, model='paper')
@@ -210,7 +214,7 @@ def test_fit_of_power_laws_refuses_a_zero_setting_but_the_paper_model_takes_it()
 
 
 def test_fit_needs_three_rows_and_a_known_model():
-    rows = expert_rows(default_rules(), 'both')
+    rows = expert_rows(PAPER_RULES, 'both')
     with pytest.raises(RulesError, match='at least 3 expert rows, got 2'):
         fit_rules(rows[:2])
     with pytest.raises(RulesError, match="model: expected one of paper, power, got 'linear'"):
@@ -249,3 +253,15 @@ def test_read_expert_csv_refuses_bad_tables_with_a_clear_message(tmp_path, text,
 def test_read_expert_csv_refuses_a_missing_file(tmp_path):
     with pytest.raises(RulesError, match='cannot read expert table .*nope.csv'):
         read_expert_csv(tmp_path / 'nope.csv')
+
+
+def test_shipped_rules_are_the_simulated_experts_and_stay_inside_the_controller_ranges():
+    shipped = default_rules()
+    assert 'simulated expert' in shipped.provenance and 'PROVISIONAL' not in shipped.provenance
+    controller_ranges = {'kp': (0.01, 100.0), 'ti_s': (0.01, 10000.0), 'td_s': (0.0, 10.0), 'tr_s': (0.0, 600.0)}
+    for setting, (lo, hi) in controller_ranges.items():
+        limit_lo, limit_hi = shipped.limits[setting]
+        assert lo <= limit_lo < limit_hi <= hi / 1.5 + 1e-9, setting  # room for criterion (b): +50 %
+    for t_up_s, t_down_s in ((0.11, 0.25), (2.40, 5.13), (7.88, 23.98)):
+        for value in dataclasses.asdict(shipped.settings(t_up_s, t_down_s, 'both')).values():
+            assert math.isfinite(value) and value >= 0.0

@@ -2,11 +2,15 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 
-from positioner_autotune.rules import default_rules, load_rules
+from positioner_autotune.rules import load_rules
 from positioner_bringup.cli import main
+
+# Rules with known values (the paper-anchored ones), to make an expert table from.
+PAPER_RULES = load_rules(Path(__file__).parents[1] / 'positioner_autotune' / 'data' / 'paper_anchored_rules.yaml')
 
 TABLE_2 = [('AT63SR5', 0.11, 0.25), ('3271', 0.14, 0.69), ('37-9', 0.93, 2.07), ('R250', 0.68, 2.40),
            ('R1-400', 2.40, 5.13), ('38-13', 5.79, 9.95), ('R1000', 7.88, 23.98)]
@@ -17,7 +21,7 @@ def expert_csv(tmp_path):
     """Actuators tuned exactly by the default rules on T_down, with 10 % scatter on kp."""
     lines = ['actuator,t_up_s,t_down_s,kp,ti_s,td_s,tr_s']
     for k, (name, t_up_s, t_down_s) in enumerate(TABLE_2):
-        settings = dataclasses.asdict(default_rules().settings(t_up_s, t_down_s, 'down'))
+        settings = dataclasses.asdict(PAPER_RULES.settings(t_up_s, t_down_s, 'down'))
         settings['kp'] *= 1.1 if k % 2 else 0.9
         lines.append(','.join([name, str(t_up_s), str(t_down_s)] + [repr(value) for value in settings.values()]))
     path = tmp_path / 'expert.csv'
@@ -38,7 +42,7 @@ def test_fit_rules_prints_the_quality_of_every_rule_and_writes_the_rules(expert_
     assert float(table['R2'][6].rstrip('%')) == pytest.approx(10.0, abs=1.0)  # the kp scatter
     assert lines[10] == f'wrote {output}'
     rules = load_rules(output)
-    assert rules.down['ti_s'] == default_rules().down['ti_s'] and 'expert.csv' in rules.provenance
+    assert rules.down['ti_s'] == PAPER_RULES.down['ti_s'] and 'expert.csv' in rules.provenance
 
 
 def test_fit_rules_without_output_only_prints(expert_csv, tmp_path, capsys):

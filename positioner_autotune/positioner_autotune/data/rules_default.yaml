@@ -1,34 +1,55 @@
-# positioner_autotune default rules R1-R8 (paper, section 5.2).
-#
-# PROVISIONAL: a later issue replaces these numbers with rules fitted (`positioner fit-rules`) to a
-# simulated expert's tuning of the Table 1 actuators. Until then they are anchored on the only
-# setting the paper publishes, and only there are they more than plausible.
-#
-# Laws: proportional y = a*T; power y = a*T^b; exponential y = a*exp(b*T); T in s.
-# Model 'paper': R1 up.kp power (log kp linear in log T_up), R3/R5 up.ti_s/up.td_s proportional,
-# R7 up.tr_s exponential; R2/R4/R6/R8 down.* proportional.
-model: paper
-provenance: |
-  PROVISIONAL default rules, not fitted to any expert table.
-  Anchor: the R1-400 Polna setting of the paper's Fig. 20 (kp 9.6, Ti 61 s, Td 0.07 s, Tr 15.2 s)
-  at its Table 2 time constants (T_up 2.40 s, T_down 5.13 s); every rule passes through it.
-  Proportional rules: a = setting / T at the anchor.
-  R1 slope b = 0.95 and R7 rate b = 0.48 1/s: least squares, through the anchor, of R2 and R8 as
-  evaluated at the ten Table 2 actuators against their T_up, so that the 'up' and 'down' rules
-  agree across Table 2 as well as two straight lines can.
+# positioner_autotune rules R1-R8, T in s.
+# Laws: proportional y = a*T, power y = a*T^b, exponential y = a*exp(b*T).
+# Model 'power':
+#   R1 up.kp: power
+#   R2 down.kp: power
+#   R3 up.ti_s: power
+#   R4 down.ti_s: power
+#   R5 up.td_s: power
+#   R6 down.td_s: power
+#   R7 up.tr_s: power
+#   R8 down.tr_s: power
+model: power
+provenance: |-
+  least-squares fit of model 'power' to 9 rows of the simulated expert of positioner_lab (positioner calibrate, seed 0; left out, no setting of the grid meeting (a)-(e): 37-9 Masoneilan) (AT63SR5 Air Torque, F79E003M Keystone, 3271 Samson, R250 Polna, 271 Samson, R1-400 Polna, 38-13 Masoneilan, 37-13 Masoneilan, R1000 Polna) by positioner_autotune.rules.fit_rules.
+  Limits: the controller ranges, the highest divided by 1.5 so that criterion (b) (+50 %) stays within them.
+  Fit: R1 r2 0.621, R2 r2 0.715, R3 r2 0.194, R4 r2 0.094, R5 r2 0.188, R6 r2 0.099, R7 r2 0.977, R8 r2 0.882.
 up:
-  kp: {a: 4.178982508923236, b: 0.95}      # R1: 9.6 / 2.40^0.95
-  ti_s: {a: 25.416666666666668}           # R3: 61 / 2.40
-  td_s: {a: 0.029166666666666667}         # R5: 0.07 / 2.40
-  tr_s: {a: 4.803262756116311, b: 0.48}    # R7: 15.2 * exp(-0.48 * 2.40)
+  kp:
+    a: 45.46981253925163
+    b: 0.2131697217040451
+  ti_s:
+    a: 104.5758305215856
+    b: 0.3672264147634372
+  td_s:
+    a: 0.005036071866098392
+    b: -0.15722361409218358
+  tr_s:
+    a: 1.59506121238168
+    b: 1.0659374723863975
 down:
-  kp: {a: 1.871345029239766}              # R2: 9.6 / 5.13
-  ti_s: {a: 11.890838206627679}           # R4: 61 / 5.13
-  td_s: {a: 0.013645224171539962}         # R6: 0.07 / 5.13
-  tr_s: {a: 2.962962962962963}            # R8: 15.2 / 5.13
-# The controller's parameter ranges: every setting is clamped into them.
+  kp:
+    a: 37.09102404698071
+    b: 0.22428148248033308
+  ti_s:
+    a: 83.78687048136881
+    b: 0.250560278626331
+  td_s:
+    a: 0.005561346646506671
+    b: -0.11181742843908929
+  tr_s:
+    a: 0.6513444860979973
+    b: 0.9924256936379
 limits:
-  kp: [0.01, 100.0]
-  ti_s: [0.01, 10000.0]
-  td_s: [0.0, 10.0]
-  tr_s: [0.0, 600.0]
+  kp:
+  - 0.01
+  - 66.66666666666667
+  ti_s:
+  - 0.01
+  - 6666.666666666667
+  td_s:
+  - 0.0
+  - 6.666666666666667
+  tr_s:
+  - 0.0
+  - 400.0

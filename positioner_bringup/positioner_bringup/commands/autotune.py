@@ -5,6 +5,7 @@ import argparse
 import json
 import math
 
+from positioner_bringup.cell import CellError, namespace_path
 from positioner_bringup.cli import CommandError
 
 RESULT_FIELDS = ('success', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s', 'td_s', 'tr_s', 'duration_s')
@@ -16,8 +17,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('--basis', choices=('up', 'down', 'both'), help="rules basis (default: the node's)")
     parser.add_argument('--no-apply', action='store_true', help='report only; leave the controller as it is')
     parser.add_argument('--json', action='store_true', help='print the result as JSON (keys = response fields)')
-    parser.add_argument('--timeout', type=float, default=300.0, help='give up after this many seconds')
+    parser.add_argument('--timeout', type=timeout_s, default=300.0, help='give up after this many seconds')
     parser.set_defaults(run=run)
+
+
+def timeout_s(text: str) -> float:
+    """argparse type of --timeout: a finite number of seconds > 0."""
+    value = float(text)  # a ValueError reads 'invalid timeout_s value'
+    if not 0.0 < value < float('inf'):
+        raise argparse.ArgumentTypeError(f'must be a number of seconds > 0, got {text}')
+    return value
 
 
 def print_progress(msg) -> None:
@@ -57,7 +66,10 @@ def run(args: argparse.Namespace) -> int:
 
     from positioner_msgs.action import Autotune
 
-    namespace = '/' + args.namespace.strip('/')
+    try:
+        namespace = namespace_path(args.namespace)
+    except CellError as err:
+        raise CommandError(str(err)) from err
     rclpy.init(args=['--ros-args', '-r', f'__ns:={namespace}'])
     try:
         node = rclpy.create_node('autotune_client')

@@ -21,9 +21,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run)
 
 
+def check_real_time_factor(value: float) -> float:
+    """The --real-time-factor if the simulator takes it (0.01..20), else CommandError before anything starts."""
+    if not 0.01 <= value <= 20.0:
+        raise CommandError(f'--real-time-factor must be in [0.01, 20], got {value:g}')
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
-    if not 0.01 <= args.real_time_factor <= 20.0:
-        raise CommandError(f'--real-time-factor must be in [0.01, 20], got {args.real_time_factor:g}')
+    check_real_time_factor(args.real_time_factor)
     nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
                        use_sim_time=args.use_sim_time, record=args.record)
     # SIGTERM ends the cell like Ctrl-C: every node gets SIGINT and closes cleanly. SIGINT is set

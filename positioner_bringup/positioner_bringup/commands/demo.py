@@ -5,7 +5,9 @@ import argparse
 from pathlib import Path
 
 from positioner_bringup.cli import CommandError
-from positioner_sim.presets import DEFAULT_PRESET
+from positioner_bringup.commands.cell import check_real_time_factor
+from positioner_sim.model import SimError
+from positioner_sim.presets import DEFAULT_PRESET, load_preset
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -22,6 +24,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from positioner_bringup.demo import format_summary, run_demo
 
+    check_real_time_factor(args.real_time_factor)
+    try:
+        load_preset(args.actuator)  # a wrong name fails here, not after the cell has started
+    except SimError as err:
+        raise CommandError(str(err)) from err
     try:
         summary = run_demo(args.output, actuator=args.actuator, real_time_factor=args.real_time_factor)
     except RuntimeError as err:

@@ -16,9 +16,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                                'virtual time: no ROS, no real waiting.')
     add_actuator_options(parser)
     parser.add_argument('--noise-free', action='store_true', help='sensors without noise')
-    parser.add_argument('--seed', type=int, default=0, help='sensor noise seed (default 0)')
+    parser.add_argument('--seed', type=seed, default=0, help='sensor noise seed, an integer >= 0 (default 0)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.set_defaults(run=run)
+
+
+def seed(text: str) -> int:
+    """argparse type of --seed: numpy seeds are integers >= 0."""
+    value = int(text)  # a ValueError reads 'invalid seed value'
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'must be an integer >= 0, got {value}')
+    return value
 
 
 def run(args: argparse.Namespace) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 
 from positioner_lab.bags import STORAGES, BagError, format_stats
+from positioner_bringup.cell import CellError, namespace_path
 from positioner_bringup.cli import CommandError
 from positioner_bringup.recorder_node import DEFAULT_TOPICS, record
 
@@ -28,6 +29,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        namespace_path(args.namespace)  # refused here, before rclpy would raise it
+    except CellError as err:
+        raise CommandError(str(err)) from err
     try:
         stats = record(output=args.output, topics=args.topics or DEFAULT_TOPICS, storage=args.storage,
                        compress=args.compress, overwrite=args.overwrite, namespace=args.namespace)

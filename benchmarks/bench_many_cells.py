@@ -1,0 +1,187 @@
+"""Many cells on one machine: N cells (`positioner cell -n valve_01..N` processes), all autotuned at once.
+
+For each N: the worst controller's control rate and missed cycles (from each controller's 1 Hz
+/diagnostics, over the window that starts with the autotunes), how many autotunes succeeded and the
+spread of their T_up, the CPU of the cells' processes (per cent of one core), and how busy the whole
+machine was (everything on it, other users included; /proc/stat). N = 1 is the baseline: CPU per
+cell relative to it shows how the cost grows. Holding 400 Hz means: every controller at >= 396
+cycles/s with < 1 % missed cycles.
+
+    python benchmarks/bench_many_cells.py [--counts 1,2,4,6,8,10] [--window 12] [--actuator NAME]
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import time
+import uuid
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+
+from positioner_bringup.cell import Cell, cell_nodes
+from positioner_msgs.action import Autotune
+
+RATE_HZ = 400.0
+HELD_RATE_HZ = 0.99 * RATE_HZ
+HELD_MISSED_PCT = 1.0
+CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of one process."""
+    fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def machine_ticks() -> tuple[int, int]:
+    """(busy, total) jiffies of all cores since boot."""
+    values = [int(v) for v in open('/proc/stat').readline().split()[1:]]
+    idle = values[3] + values[4]  # idle + iowait
+    return sum(values) - idle, sum(values)
+
+
+@contextlib.contextmanager
+def children_silenced():
+    """Processes started inside inherit /dev/null as stdout and stderr (3N nodes logging would bury the table)."""
+    sys.stdout.flush()
+    saved = [os.dup(1), os.dup(2)]
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, null):
+            os.close(fd)
+
+
+class Probe:
+    """One node that sends the autotune goals and gathers every controller's diagnostics.
+
+    It spins in the caller's thread only (``spin_until``): rclpy 7.1's ActionClient files a goal after
+    sending it, so an executor spinning in another thread can take the answer first and drop it.
+    """
+
+    def __init__(self, namespaces: list[str]) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(f'many_cells_{uuid.uuid4().hex[:6]}', context=self.context)
+        self.recording = False
+        self.windows: dict[str, list[dict[str, str]]] = {f'/{ns}/positioner_controller': [] for ns in namespaces}
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+        self.actions = {ns: ActionClient(self.node, Autotune, f'/{ns}/autotune') for ns in namespaces}
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if self.recording and status.hardware_id in self.windows:
+                self.windows[status.hardware_id].append({kv.key: kv.value for kv in status.values})
+
+    def spin_until(self, predicate, timeout_s: float) -> bool:
+        """Spin until ``predicate()`` or ``timeout_s``; its last value."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return bool(predicate())
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def measure(count: int, actuator: str, window_s: float) -> dict[str, float]:
+    tag = uuid.uuid4().hex[:4]
+    namespaces = [f'valve_{tag}_{k:02d}' for k in range(1, count + 1)]
+    probe = Probe(namespaces)
+    cells = [Cell(cell_nodes({'actuator': actuator}), namespace=ns) for ns in namespaces]
+    try:
+        with children_silenced():
+            for cell in cells:
+                cell.__enter__()
+        if not probe.spin_until(lambda: all(a.server_is_ready() for a in probe.actions.values()), 60.0):
+            raise RuntimeError(f'{count} cells did not come up within 60 s')
+        probe.spin_until(lambda: False, 3.0)  # every controller has its first actuator/state and diagnostics
+        pids = [p.pid for cell in cells for p in cell.processes.values()]
+        cpu0, probe0 = sum(cpu_seconds(p) for p in pids), cpu_seconds(os.getpid())
+        (busy0, total0), wall0 = machine_ticks(), time.monotonic()
+        probe.recording = True
+        sent = [action.send_goal_async(Autotune.Goal(apply=True)) for action in probe.actions.values()]
+        if not probe.spin_until(lambda: all(f.done() for f in sent), 30.0):
+            raise RuntimeError('the autotune goals were not accepted')
+        results = [f.result().get_result_async() for f in sent]
+        probe.spin_until(lambda: all(r.done() for r in results), 120.0)
+        autotune_s = time.monotonic() - wall0
+        probe.spin_until(lambda: False, max(0.0, window_s - autotune_s))
+        probe.recording = False
+        elapsed_s = time.monotonic() - wall0
+        cpu_pct = 100.0 * (sum(cpu_seconds(p) for p in pids) - cpu0) / elapsed_s
+        probe_pct = 100.0 * (cpu_seconds(os.getpid()) - probe0) / elapsed_s
+        busy1, total1 = machine_ticks()
+        machine_pct = 100.0 * (busy1 - busy0) / max(1, total1 - total0)  # of all cores
+        others_pct = max(0.0, machine_pct * os.cpu_count() - cpu_pct - probe_pct)  # of one core
+        dead = [name for cell in cells for name, _ in cell.dead()]
+    finally:
+        for cell in cells:
+            cell.stop()
+        probe.close()
+    outcomes = [r.result().result for r in results if r.done()]
+    t_up = [o.t_up_s for o in outcomes if o.success]
+    rates, missed = [], []
+    for windows in probe.windows.values():
+        full = windows[1:-1] or windows  # the first and last windows straddle the recording's ends
+        cycles = sum(int(w['cycles']) for w in full)
+        lost = sum(int(w['missed_cycles']) for w in full)
+        rates.append(cycles / len(full) if full else 0.0)  # one diagnostics window per second
+        missed.append(100.0 * lost / max(1, cycles + lost))
+    return {'cells': count, 'autotuned': len(t_up), 'autotune_s': autotune_s,
+            't_up_min_s': min(t_up, default=float('nan')), 't_up_max_s': max(t_up, default=float('nan')),
+            'rate_min_hz': min(rates), 'missed_max_pct': max(missed), 'missed_mean_pct': float(np.mean(missed)),
+            'cpu_pct': cpu_pct, 'cpu_per_cell_pct': cpu_pct / count, 'machine_busy_pct': machine_pct,
+            'others_pct': others_pct,
+            'dead': len(dead)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--counts', default='1,2,4,6,8,10', help='numbers of cells to try, in order')
+    parser.add_argument('--window', type=float, default=12.0, help='seconds measured from the autotune requests')
+    parser.add_argument('--actuator', default='AT63SR5 Air Torque', help='Table 1 preset of every cell')
+    args = parser.parse_args()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    print(f'{os.cpu_count()} cores; every cell: actuator_sim, positioner_controller, positioner_autotune '
+          f'({args.actuator}), all autotuned at once; window {args.window:g} s')
+    header = (f"{'cells':>5} {'tuned':>5} {'tune s':>6} {'T_up s':>13} {'min Hz':>7} {'missed %':>14} "
+              f"{'CPU %':>6} {'per cell':>8} {'x N=1':>6} {'machine %':>9} {'others %':>8}  held")
+    print(header)
+    baseline = None
+    held = []
+    for count in (int(c) for c in args.counts.split(',')):
+        r = measure(count, args.actuator, args.window)
+        baseline = baseline or r['cpu_per_cell_pct']
+        ok = r['rate_min_hz'] >= HELD_RATE_HZ and r['missed_max_pct'] < HELD_MISSED_PCT and r['dead'] == 0
+        held.append((count, ok))
+        print(f"{r['cells']:5d} {r['autotuned']:5d} {r['autotune_s']:6.1f} "
+              f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['rate_min_hz']:7.1f} "
+              f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} {r['cpu_pct']:6.0f} "
+              f"{r['cpu_per_cell_pct']:8.1f} {r['cpu_per_cell_pct'] / baseline:6.2f} {r['machine_busy_pct']:9.0f} "
+              f"{r['others_pct']:8.0f}  "
+              f"{'yes' if ok else 'no'}", flush=True)
+    largest = max((count for count, ok in held if ok), default=0)
+    print(f'largest N holding {RATE_HZ:g} Hz with < {HELD_MISSED_PCT:g} % missed cycles: {largest or "none"}')
+    print('missed %: mean/worst controller. CPU %: of one core, the cells\' processes. machine %: of all cores, '
+          'everything on the machine; others %: of one core, what is neither the cells nor this probe '
+          '(other users of a shared machine).')
+
+
+if __name__ == '__main__':
+    main()

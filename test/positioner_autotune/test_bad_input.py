@@ -1,0 +1,188 @@
+"""positioner_autotune under bad input: refused with a reason, nothing changed, never a hang.
+
+The node runs as its process against a real controller process; the probe plays the actuator
+(actuator/state and the drive services). Hostile and broken rules files are also checked on the
+core, where every rules file is read.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import qos_profile_sensor_data
+from std_srvs.srv import Trigger
+
+from positioner_autotune.rules import RulesError, default_rules, dump_rules, load_rules
+from positioner_msgs.msg import ActuatorState
+from positioner_msgs.srv import Autotune
+
+pytestmark = pytest.mark.ros
+
+STATE_RATE_HZ = 200.0
+
+
+class FakeActuator:
+    """actuator/state at 200 Hz with whatever travel the test sets, and drive services that only count."""
+
+    def __init__(self, probe, namespace: str) -> None:
+        self.travel_mm = 5.0
+        self.requests: list[str] = []
+        publisher = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
+
+        def publish() -> None:
+            msg = ActuatorState(travel_mm=self.travel_mm, chamber_pressure_kpa=0.0, supply_pressure_kpa=400.0)
+            msg.header.stamp = probe.get_clock().now().to_msg()
+            publisher.publish(msg)
+        probe.create_timer(1.0 / STATE_RATE_HZ, publish)
+        for name in ('charge', 'discharge', 'hold', 'release'):
+            probe.create_service(Trigger, f'{namespace}/actuator/{name}', self._serve(name))
+
+    def _serve(self, name: str):
+        def serve(_request, response):
+            self.requests.append(name)
+            response.success = True
+            return response
+        return serve
+
+
+class Bench:
+    """The autotune and controller processes of one namespace, and calls to them."""
+
+    def __init__(self, launch, probe, namespace: str, wait, *autotune_arguments: str) -> None:
+        self.probe, self.namespace, self.wait = probe, namespace, wait
+        self.actuator = FakeActuator(probe, namespace)
+        self.controller = launch('positioner_controller', 'positioner_controller', namespace=namespace)
+        self.autotune = launch('positioner_autotune', 'positioner_autotune', *autotune_arguments, namespace=namespace)
+
+    def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
+        client = self.probe.create_client(srv_type, f'{self.namespace}/{name}')
+        assert client.wait_for_service(timeout_sec=20.0), f'{name} not available'
+        future = client.call_async(request)
+        assert self.wait(future.done, timeout_s), f'{name} did not answer within {timeout_s} s'
+        return future.result()
+
+    def set(self, node: str, *parameters: Parameter, atomically: bool = False):
+        messages = [p.to_parameter_msg() for p in parameters]
+        if atomically:
+            return [self.call(SetParametersAtomically, f'{node}/set_parameters_atomically',
+                              SetParametersAtomically.Request(parameters=messages)).result]
+        return self.call(SetParameters, f'{node}/set_parameters', SetParameters.Request(parameters=messages)).results
+
+    def get(self, node: str, *names: str) -> list:
+        response = self.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=list(names)))
+        return [parameter_value_to_python(value) for value in response.values]
+
+
+@pytest.fixture
+def bench(launch, probe, namespace, wait) -> Bench:
+    running = Bench(launch, probe, namespace, wait)
+    assert running.get('positioner_controller', 'mode') == ['auto']
+    running.get('positioner_autotune', 'basis')  # the autotune node is up too
+    return running
+
+
+def test_a_sensor_sending_only_nan_fails_the_autotune_within_stale_input_s_and_restores_the_controller(bench):
+    bench.actuator.travel_mm = math.nan
+    started = time.monotonic()
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    took_s = time.monotonic() - started
+    assert not response.success
+    assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, response.message
+    assert took_s < 1.0 + 2.0, took_s  # stale_input_s, plus the calls around the experiment
+    assert bench.actuator.requests == ['discharge', 'release']
+    assert bench.get('positioner_controller', 'mode') == ['auto']
+
+
+def test_a_request_with_an_unknown_basis_is_refused_at_once_and_touches_nothing(bench):
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True, basis='sideways'))
+    assert not response.success and "basis must be one of up, down, both or empty, got 'sideways'" in response.message
+    assert bench.actuator.requests == []
+    assert bench.get('positioner_controller', 'mode') == ['auto']
+
+
+def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(bench, tmp_path):
+    witness = tmp_path / 'executed'
+    hostile = tmp_path / 'hostile.yaml'
+    hostile.write_text(f'!!python/object/apply:os.system ["touch {witness}"]\n')
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('model: paper\nup: {kp: {a: 1.0\n')
+    bad = {
+        'basis': ['sideways', '', 3],
+        'rules_file': [str(hostile), str(broken), str(tmp_path / 'missing.yaml'), str(tmp_path), 1.5],
+        'stale_input_s': [math.nan, math.inf, -1.0, 0.0, 1e300, 2, 'soon'],
+        'service_timeout_s': [math.nan, math.inf, -1.0, 0.0, 1e300, 2, 'soon'],
+        'controller_node': ['/elsewhere/positioner_controller'],
+        'save_to': [str(tmp_path / 'no_such_folder' / 'tuned.yaml'), str(tmp_path), 7],
+    }
+    for name, values in bad.items():
+        for value in values:
+            (result,) = bench.set('positioner_autotune', Parameter(name, value=value))
+            assert not result.successful and result.reason, (name, value)
+    assert not witness.exists()
+    assert bench.get('positioner_autotune', *bad) == ['both', '', 1.0, 2.0, 'positioner_controller', '']
+    assert bench.autotune.poll() is None
+
+
+def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path):
+    rules = tmp_path / 'rules.yaml'
+    dump_rules(default_rules(), rules)
+    (refused,) = bench.set('positioner_autotune', Parameter('rules_file', value=str(rules)),
+                           Parameter('basis', value='sideways'), atomically=True)
+    assert not refused.successful
+    (accepted,) = bench.set('positioner_autotune', Parameter('stale_input_s', value=2.0))
+    assert accepted.successful
+    assert bench.get('positioner_autotune', 'rules_file') == ['']
+    bench.autotune.send_signal(2)
+    output, _ = bench.autotune.communicate(timeout=10.0)
+    assert 'rules now' not in output, output  # the refused rules did not slip in with the next change
+
+
+@pytest.mark.parametrize(('argument', 'named'), [
+    ('basis:=sideways', "got 'sideways'"),
+    ('stale_input_s:=-1.0', 'stale_input_s must be'),
+    ('service_timeout_s:=.inf', 'service_timeout_s must be'),
+    ('stale_input_s:=2', "'stale_input_s'"),  # an integer for a double
+    ('save_to:=/no/such/folder/tuned.yaml', "save_to '/no/such/folder/tuned.yaml'"),
+])
+def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(launch, namespace, argument, named):
+    process = launch('positioner_autotune', 'positioner_autotune', '-p', argument, namespace=namespace)
+    output, _ = process.communicate(timeout=20.0)
+    assert process.returncode == 1, output
+    assert 'Traceback' not in output and output.startswith('positioner_autotune: ') and output.count('\n') == 1, output
+    assert named in output
+
+
+# --- rules files, on the core -------------------------------------------------------------------
+def laughs(depth: int) -> str:
+    """A 'billion laughs' YAML: each level refers to the one below ten times."""
+    lines = ['a0: &a0 "lol"']
+    lines += [f'a{k}: &a{k} [{", ".join([f"*a{k - 1}"] * 10)}]' for k in range(1, depth)]
+    return '\n'.join(lines) + '\n'
+
+
+@pytest.mark.parametrize(('text', 'match'), [
+    ('!!python/object/apply:os.system ["touch WITNESS"]\n', 'not valid YAML: could not determine a constructor'),
+    ('model: !!python/name:os.system\n', 'not valid YAML: could not determine a constructor'),
+    ('!!python/object/new:subprocess.Popen [["touch", "WITNESS"]]\n', 'not valid YAML'),
+    (laughs(9), r'rules\.a0: unknown key'),
+    ('', 'rules: expected a mapping, got None'),
+    ('- model\n- paper\n', r"rules: expected a mapping, got \['model', 'paper'\]"),
+], ids=['object-apply', 'python-name', 'object-new', 'billion-laughs', 'empty', 'list'])
+def test_a_hostile_or_malformed_rules_file_is_refused_and_never_executed(tmp_path, text, match):
+    witness = tmp_path / 'executed'
+    path = tmp_path / 'rules.yaml'
+    path.write_text(text.replace('WITNESS', str(witness)))
+    with pytest.raises(RulesError, match=match):
+        load_rules(path)
+    assert not witness.exists()
+
+
+def test_a_rules_file_that_is_not_text_is_refused_as_such(tmp_path):
+    path = tmp_path / 'rules.yaml'
+    path.write_bytes(b'model: paper\n\xff\xfe\x00garbage')
+    with pytest.raises(RulesError, match='rules.yaml is not UTF-8 text'):
+        load_rules(path)
+

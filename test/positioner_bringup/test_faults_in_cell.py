@@ -1,0 +1,282 @@
+"""Faults in running cells (`positioner cell` processes): the autotune fails naming the cause, within its
+step timeout, never hangs, and leaves the controller as it was; the cell recovers when the fault goes;
+one cell's autotune never touches another cell.
+
+test_autotune_node.py has the neighbours: supply lost *before* the autotune, a cancel, and a second
+request refused while one runs ('refused: an autotune is already running in this cell').
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+import uuid
+
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import qos_profile_sensor_data
+
+from positioner_autotune.identification import IdentificationConfig
+from positioner_bringup.cell import Cell, NodeSpec, cell_nodes
+from positioner_msgs.action import Autotune
+from positioner_msgs.msg import ActuatorState, PositionerStatus
+
+pytestmark = pytest.mark.ros
+
+TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
+FAST = 'AT63SR5 Air Torque'  # the fastest of Table 1: its whole experiment takes 3 s
+SLOW = 'R1-400 Polna'        # step 3 (charge to x2) alone takes 5.4 s: time to inject a fault in it
+CONFIG = IdentificationConfig()
+CONTROLLER = NodeSpec('positioner_controller', 'positioner_controller', {}, 'positioner_controller.yaml')
+SIMULATOR = 'positioner_sim/actuator_sim'
+
+
+class Autotuner:
+    """A cell's autotune action, spun by the test's own thread only.
+
+    rclpy 7.1's ActionClient files a goal after sending it: spun by another thread (the probe's
+    executor), the answer can come in between and is dropped ('Ignoring unexpected goal response').
+    """
+
+    def __init__(self, context, namespace: str) -> None:
+        self.node = rclpy.create_node(f'autotuner_{uuid.uuid4().hex[:6]}', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.action = ActionClient(self.node, Autotune, f'{namespace}/autotune')
+
+    def spin_until(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not predicate() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        return bool(predicate())
+
+    def send(self, apply: bool = True):
+        """Send the goal; the goal handle and the feedback as it comes, (time, feedback)."""
+        assert self.action.wait_for_server(timeout_sec=30.0), 'no autotune action: the cell did not come up'
+        feedback: list[tuple[float, Autotune.Feedback]] = []
+        sent = self.action.send_goal_async(Autotune.Goal(apply=apply),
+                                           feedback_callback=lambda m: feedback.append((time.monotonic(), m.feedback)))
+        assert self.spin_until(sent.done, 10.0) and sent.result().accepted
+        return sent.result(), feedback
+
+    def first(self, feedback, predicate, timeout_s: float = 15.0) -> float:
+        """Spin until a feedback satisfies ``predicate``; when it came."""
+        assert self.spin_until(lambda: any(predicate(f) for _, f in feedback), timeout_s), [f.step for _, f in feedback]
+        return next(t for t, f in feedback if predicate(f))
+
+    def result(self, handle, timeout_s: float) -> Autotune.Result:
+        future = handle.get_result_async()
+        assert self.spin_until(future.done, timeout_s), f'no autotune result within {timeout_s} s'
+        return future.result().result
+
+    def close(self) -> None:
+        self.action.destroy()
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+class RunningCell:
+    """One cell's processes, what its nodes publish, and calls to them."""
+
+    def __init__(self, cell: Cell, probe, fast_probe, namespace: str, wait) -> None:
+        self.cell, self.probe, self.namespace, self.wait = cell, probe, namespace, wait
+        self.states: list[ActuatorState] = []
+        self.statuses: list[PositionerStatus] = []
+        self.diagnostics: list[DiagnosticStatus] = []
+        fast_probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', self.states.append,
+                                       qos_profile_sensor_data)
+        fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
+        fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: self.diagnostics.extend(
+            s for s in msg.status if s.hardware_id == f'{namespace}/positioner_controller'), 10)
+        self.autotuner = Autotuner(probe.context, namespace)
+
+    def ready(self) -> None:
+        assert self.autotuner.action.wait_for_server(timeout_sec=30.0), 'the cell did not come up'
+        assert self.wait(lambda: self.statuses and not self.statuses[-1].stale_input, 20.0)
+        self.controller()  # answers
+
+    def call(self, srv_type, name: str, request, timeout_s: float = 20.0):
+        client = self.probe.create_client(srv_type, f'{self.namespace}/{name}')
+        assert client.wait_for_service(timeout_sec=20.0), f'{name} not available'
+        future = client.call_async(request)
+        assert self.wait(future.done, timeout_s), f'{name} did not answer'
+        return future.result()
+
+    def set(self, node: str, name: str, value) -> None:
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        (result,) = self.call(SetParameters, f'{node}/set_parameters', request).results
+        assert result.successful, result.reason
+
+    def controller(self, names=TUNED + ('mode',)) -> dict[str, object]:
+        response = self.call(GetParameters, 'positioner_controller/get_parameters', GetParameters.Request(names=list(names)))
+        return {name: parameter_value_to_python(value) for name, value in zip(names, response.values)}
+
+    def restart_controller(self, *params_files: str) -> subprocess.Popen:
+        """Stop the controller (SIGINT, as a service manager would) and start it again."""
+        old = self.cell.processes['positioner_controller/positioner_controller']
+        old.send_signal(signal.SIGINT)
+        assert old.wait(timeout=10.0) == 0
+        self.statuses.clear()
+        command = CONTROLLER.command(self.namespace, use_sim_time=False)
+        for path in params_files:
+            command += ['--params-file', path]
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        self.cell.processes['positioner_controller/positioner_controller'] = process
+        assert self.wait(lambda: self.statuses and not self.statuses[-1].stale_input, 20.0)
+        return process
+
+
+@pytest.fixture
+def start_cell(probe, fast_probe, namespace, wait):
+    """``start_cell(actuator, real_time_factor=1.0, namespace=the test's)``: a running cell, stopped at the end."""
+    started: list[RunningCell] = []
+
+    def start(actuator: str, real_time_factor: float = 1.0, namespace: str = namespace) -> RunningCell:
+        sim_time = real_time_factor != 1.0  # faster than real time: the nodes follow the simulator's clock
+        cell = Cell(cell_nodes({'actuator': actuator}, real_time_factor=real_time_factor, use_sim_time=sim_time),
+                    namespace=namespace, use_sim_time=sim_time)
+        running = RunningCell(cell.__enter__(), probe, fast_probe, namespace, wait)
+        started.append(running)
+        running.ready()
+        return running
+
+    yield start
+    for running in started:
+        running.cell.stop()
+        running.autotuner.close()
+
+
+# Known intermittent (about 1 run in 5 here): the action result sometimes never reaches the test's
+# ActionClient (rclpy 7.1), while the node has answered; rerun rather than hide the check.
+@pytest.mark.flaky(reruns=2)
+def test_supply_lost_in_the_middle_of_the_autotune_fails_it_naming_the_supply_within_the_step_timeout(start_cell, wait):
+    cell = start_cell(FAST)
+    before = cell.controller()
+    handle, feedback = cell.autotuner.send()
+    cell.autotuner.first(feedback, lambda f: f.step >= 3)  # x1 found, charging: the experiment is under way
+    cell.set('actuator_sim', 'fault_supply_factor', 0.0)
+    lost = time.monotonic()
+    result = cell.autotuner.result(handle, 15.0)
+    took_s = time.monotonic() - lost
+    assert not result.success and 'supply_lost' in result.message, result.message
+    # The charge (of step 3, or of step 7 after the discharges) shows no pressure rise within supply_check_s;
+    # both steps would allow at least min_timeout_s.
+    assert took_s < CONFIG.supply_check_s + 1.5 and CONFIG.supply_check_s + 1.5 < CONFIG.min_timeout_s, took_s
+    assert result.t_up_s == 0.0 and result.t_down_s == 0.0  # no time constant made up
+    assert cell.controller() == before
+    assert wait(lambda: cell.states[-1].drive_source == ActuatorState.CONTROLLER, 3.0)  # actuator released
+
+
+def test_a_sensor_frozen_in_the_middle_of_the_autotune_fails_it_as_frozen_without_a_time_constant(start_cell, wait):
+    cell = start_cell(SLOW)
+    before = cell.controller()
+    handle, feedback = cell.autotuner.send()
+    cell.autotuner.first(feedback, lambda f: f.step == 3)
+    cell.set('actuator_sim', 'fault_frozen_sensor', True)
+    frozen = time.monotonic()
+    result = cell.autotuner.result(handle, 10.0)
+    assert not result.success and 'sensor_frozen: step 3' in result.message, result.message
+    assert time.monotonic() - frozen < CONFIG.frozen_window_s + 1.0
+    assert result.t_up_s == 0.0 and result.t_down_s == 0.0
+    assert cell.controller() == before
+
+
+@pytest.mark.parametrize(('fault', 'hint'), [('fault_stuck', 'stuck stem?'),
+                                             ('fault_frozen_sensor', 'frozen sensor?')])
+def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_within_the_step_timeout(
+        start_cell, wait, fault, hint):
+    """The stem must start moving within motion_start_timeout_s of the charge: 20 s of simulated time,
+    here 5 s of wall time with the cell four times faster than real time (on the simulator's clock)."""
+    cell = start_cell(FAST, real_time_factor=4.0)
+    cell.set('positioner_autotune', 'service_timeout_s', 10.0)  # a controller cycling at 1600 Hz answers late
+    before = cell.controller()
+    cell.set('actuator_sim', fault, True)
+    handle, _ = cell.autotuner.send()
+    result = cell.autotuner.result(handle, (CONFIG.quiet_s + CONFIG.motion_start_timeout_s) / 4.0 + 10.0)
+    assert not result.success, result.message
+    assert 'no_motion: step 3' in result.message and 'did not move on charge in 20.0' in result.message, result.message
+    assert hint in result.message and result.t_up_s == 0.0
+    assert cell.controller() == before
+
+
+def test_a_killed_simulator_fails_the_autotune_within_stale_input_s_and_the_cell_recovers_when_it_returns(
+        start_cell, wait):
+    cell = start_cell(FAST)
+    before = cell.controller()
+    handle, feedback = cell.autotuner.send()
+    cell.autotuner.first(feedback, lambda f: f.step == 2)
+    cell.cell.processes[SIMULATOR].kill()
+    killed = time.monotonic()
+    result = cell.autotuner.result(handle, 15.0)
+    took_s = time.monotonic() - killed
+    assert not result.success
+    assert 'no actuator/state with a finite travel for 1 s during step 2' in result.message, result.message
+    assert took_s < 1.0 + 2 * 2.0 + 1.0, took_s  # stale_input_s, then release and restore (service_timeout_s each)
+    assert cell.controller() == before
+
+    # The controller holds: stale input, no drive in AUTO but 0, an ERROR on /diagnostics.
+    assert wait(lambda: cell.statuses[-1].stale_input, 3.0)
+    assert wait(lambda: cell.diagnostics and 'stale input' in cell.diagnostics[-1].message, 3.0)
+    assert cell.diagnostics[-1].level == DiagnosticStatus.ERROR
+
+    simulator = subprocess.Popen(cell_nodes({'actuator': FAST})[0].command(cell.namespace, use_sim_time=False),
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    cell.cell.processes[SIMULATOR] = simulator
+    assert wait(lambda: not cell.statuses[-1].stale_input, 20.0)
+    assert wait(lambda: cell.diagnostics[-1].level != DiagnosticStatus.ERROR, 5.0)
+    # And the autotune is free again, once it too has found the new simulator (discovery takes a moment).
+    deadline = time.monotonic() + 15.0
+    while True:
+        handle, _ = cell.autotuner.send(apply=False)
+        result = cell.autotuner.result(handle, 30.0)
+        if result.success or 'no actuator/state received' not in result.message or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert result.success, result.message
+
+
+def test_a_restarted_controller_comes_back_with_its_params_file_or_the_autotuned_settings_saved_for_it(
+        start_cell, wait, tmp_path):
+    cell = start_cell(FAST)
+    defaults = cell.controller()
+    saved = tmp_path / 'tuned.yaml'
+    cell.set('positioner_autotune', 'save_to', str(saved))
+    handle, _ = cell.autotuner.send()
+    result = cell.autotuner.result(handle, 30.0)
+    assert result.success, result.message
+
+    written = yaml.safe_load(saved.read_text())
+    assert list(written) == [f'{cell.namespace}/positioner_controller']
+    values = written[f'{cell.namespace}/positioner_controller']['ros__parameters']
+    assert values == pytest.approx({name: getattr(result, name) for name in TUNED}, rel=1e-12)
+
+    cell.restart_controller()
+    assert cell.controller() == defaults  # its params file: the autotune was not saved into it
+
+    cell.restart_controller(str(saved))
+    restarted = cell.controller()
+    assert restarted.pop('mode') == 'auto' and restarted == pytest.approx(values, rel=1e-12)
+    assert wait(lambda: cell.statuses[-1].kp == pytest.approx(values['kp'], rel=1e-12))
+
+
+def test_one_cells_autotune_never_touches_another_cells_controller_or_actuator(start_cell, namespace):
+    tuned, other = start_cell(FAST, namespace=f'{namespace}_a'), start_cell(FAST, namespace=f'{namespace}_b')
+    before = {cell.namespace: cell.controller() for cell in (tuned, other)}
+    other.states.clear()
+    other.statuses.clear()
+    handle, _ = tuned.autotuner.send()
+    result = tuned.autotuner.result(handle, 30.0)
+    assert result.success, result.message
+    assert tuned.controller() != before[tuned.namespace] and tuned.controller()['kp'] == pytest.approx(result.kp)
+    assert other.controller() == before[other.namespace]
+    # Throughout: the other controller in AUTO with its own settings, its actuator under its control.
+    assert len(other.statuses) > 400 and len(other.states) > 400
+    settings = tuple(before[other.namespace][name] for name in ('kp', 'ti_s', 'td_s', 'tr_s'))
+    assert {(s.mode, s.kp, s.ti_s, s.td_s, s.tr_s) for s in other.statuses} == {(PositionerStatus.AUTO, *settings)}
+    assert {s.drive_source for s in other.states} == {ActuatorState.CONTROLLER}

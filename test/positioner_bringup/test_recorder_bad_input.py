@@ -1,0 +1,38 @@
+"""bag_recorder under bad parameters: one line naming the problem, exit status 1, no bag left behind;
+its parameters are read-only while it records."""
+from __future__ import annotations
+
+import pytest
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.mark.parametrize(('arguments', 'named'), [
+    (['-p', 'storage:=tape'], "unknown storage 'tape'"),
+    (['-p', 'compress:=maybe'], "'compress'"),
+    (['-p', 'topics:=5'], "'topics'"),
+    (['-p', "topics:=['state:positioner_msgs/ActuatorState']"], 'is not NAME or NAME:package/msg/Type'),
+    (['-p', "topics:=['bad topic!']"], "topic 'bad topic!' is not a valid topic name"),
+])
+def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, tmp_path, arguments, named):
+    bag = tmp_path / 'bag'
+    process = launch('positioner_bringup', 'bag_recorder', '-p', f'output:={bag}', *arguments, namespace=namespace)
+    output, _ = process.communicate(timeout=20.0)
+    assert process.returncode == 1, output
+    assert 'Traceback' not in output and output.startswith('bag_recorder: ') and output.count('\n') == 1, output
+    assert named in output
+    assert not bag.exists()
+
+
+def test_the_parameters_of_a_running_recorder_are_read_only(launch, probe, namespace, wait, tmp_path):
+    process = launch('positioner_bringup', 'bag_recorder', '-p', f'output:={tmp_path / "bag"}', namespace=namespace)
+    client = probe.create_client(SetParameters, f'{namespace}/bag_recorder/set_parameters')
+    assert client.wait_for_service(timeout_sec=20.0)
+    changes = [Parameter('output', value=str(tmp_path / 'other')), Parameter('storage', value='sqlite3'),
+               Parameter('compress', value=True), Parameter('topics', value=['/chatter'])]
+    future = client.call_async(SetParameters.Request(parameters=[p.to_parameter_msg() for p in changes]))
+    assert wait(future.done)
+    assert [(r.successful, 'read-only' in r.reason) for r in future.result().results] == [(False, True)] * 4
+    assert process.poll() is None and not (tmp_path / 'other').exists()

@@ -1,0 +1,141 @@
+"""positioner_controller under bad input: every value refused with a reason, the last good state kept.
+
+test_controller_node.py already shows a NaN travel ignored, bad commands (NaN, inf, 100.5, -1) counted
+with the last good one kept, and one bad value per setting refused; this file covers the rest: every
+parameter with every kind of bad value, absurd travels, and bad start-up values and params files.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import Float64
+
+from positioner_msgs.msg import ActuatorState, PositionerStatus
+
+pytestmark = pytest.mark.ros
+
+RATE_HZ = 400.0
+DEFAULTS = {'kp': 9.6, 'ti_s': 61.0, 'td_s': 0.07, 'tr_s': 15.2, 'x1_mm': 0.0, 'x2_mm': 20.0, 'action': 'direct',
+            'derivative_filter_n': 10.0, 'integral_deadband': 0.0005, 'mode': 'auto', 'rate_hz': 400.0,
+            'status_rate_hz': 0.0}
+
+
+class Bench:
+    """A controller process with the probe playing its actuator: travel_mm published at 400 Hz."""
+
+    def __init__(self, process, probe, namespace: str, wait) -> None:
+        self.process, self.probe, self.namespace, self.wait = process, probe, namespace, wait
+        self.travel_mm = 5.0
+        self.drives: list[float] = []
+        self.statuses: list[PositionerStatus] = []
+        self.diagnostics: list[dict[str, str]] = []
+        self.state_pub = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
+        probe.create_subscription(Float64, f'{namespace}/actuator/drive', lambda m: self.drives.append(m.data), 10)
+        probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
+        probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
+        probe.create_timer(1.0 / RATE_HZ, lambda: self.state_pub.publish(ActuatorState(travel_mm=self.travel_mm)))
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        self.diagnostics += [{kv.key: kv.value for kv in s.values} for s in msg.status
+                             if s.hardware_id == f'{self.namespace}/positioner_controller']
+
+    def call(self, srv_type, service: str, request):
+        client = self.probe.create_client(srv_type, f'{self.namespace}/positioner_controller/{service}')
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(request)
+        assert self.wait(future.done, 10.0)
+        return future.result()
+
+    def set(self, name: str, value):
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        return self.call(SetParameters, 'set_parameters', request).results[0]
+
+    def get(self, *names: str) -> list:
+        response = self.call(GetParameters, 'get_parameters', GetParameters.Request(names=list(names)))
+        return [parameter_value_to_python(value) for value in response.values]
+
+
+@pytest.fixture
+def bench(launch, fast_probe, namespace, wait) -> Bench:
+    process = launch('positioner_controller', 'positioner_controller', namespace=namespace)
+    running = Bench(process, fast_probe, namespace, wait)
+    assert wait(lambda: running.statuses and not running.statuses[-1].stale_input, 20.0), 'the controller is not up'
+    return running
+
+
+def test_every_parameter_refuses_every_kind_of_bad_value_and_keeps_the_last_good_one(bench):
+    doubles = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 'derivative_filter_n', 'integral_deadband')
+    beyond = {'kp': [0.0, 100.5], 'ti_s': [0.0, 1e5], 'td_s': [-0.1, 10.5], 'tr_s': [-1.0, 601.0],
+              'x1_mm': [-1001.0, 1e300], 'x2_mm': [1001.0, -1e300], 'derivative_filter_n': [0.5, 101.0],
+              'integral_deadband': [-0.001, 0.06]}
+    attempts = [(name, value) for name in doubles
+                for value in [*beyond[name], math.nan, math.inf, -math.inf, 'fast', 2, True, [1.0, 2.0]]]
+    attempts += [(name, value) for name in ('action', 'mode') for value in ('', 'AUTO', 3, 1.5, ['direct'])]
+    attempts += [('rate_hz', 100.0), ('status_rate_hz', 50.0)]
+    for name, value in attempts:
+        result = bench.set(name, value)
+        assert not result.successful and result.reason, (name, value)
+    assert dict(zip(DEFAULTS, bench.get(*DEFAULTS))) == DEFAULTS
+    status = bench.statuses[-1]
+    assert (status.kp, status.ti_s, status.td_s, status.tr_s, status.mode) == (9.6, 61.0, 0.07, 15.2, PositionerStatus.AUTO)
+    assert bench.process.poll() is None
+
+
+@pytest.mark.parametrize('absurd_mm', [math.inf, -math.inf, 1e308, -5000.0])
+def test_an_absurd_travel_is_refused_and_leaves_the_loop_as_it_was(bench, wait, absurd_mm):
+    """A travel no valve of the controller's range (+-1000 mm) can have is a sensor fault: one such
+    sample must not kick the derivative (1e308 would make it infinite for good) nor the setpoint."""
+    assert wait(lambda: len(bench.drives) > 20)
+    resting = bench.statuses[-1]
+    assert abs(bench.drives[-1]) < 0.05  # holding at the first travel: no command yet
+    bench.state_pub.publish(ActuatorState(travel_mm=absurd_mm))
+    time.sleep(0.3)
+    assert max(abs(d) for d in bench.drives[-100:]) < 0.05
+    last = bench.statuses[-1]
+    assert (last.setpoint_pct, last.travel_pct) == (resting.setpoint_pct, resting.travel_pct)
+    assert wait(lambda: any(d['rejected_states'] == '1' for d in bench.diagnostics), 3.0)
+
+
+@pytest.mark.parametrize(('arguments', 'named'), [
+    (['-p', 'kp:=fast'], 'kp'),
+    (['-p', 'ti_s:=61'], 'ti_s'),                 # an integer for a double
+    (['-p', 'td_s:=.inf'], 'td_s'),
+    (['-p', 'mode:=automatic'], "mode='automatic'"),
+    (['-p', 'rate_hz:=0.0'], 'rate_hz'),
+])
+def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(launch, namespace, arguments, named):
+    process = launch('positioner_controller', 'positioner_controller', *arguments, namespace=namespace)
+    output, _ = process.communicate(timeout=20.0)
+    assert process.returncode == 1, output
+    assert 'Traceback' not in output and output.startswith('positioner_controller: ') and output.count('\n') == 1, output
+    assert named in output
+
+
+def test_a_hostile_params_file_is_data_never_code(launch, namespace, tmp_path):
+    """rcl reads params files with its own YAML parser: a Python tag is not executed, the value it
+    leaves (a list of strings) is refused by the parameter's type, and the node does not start."""
+    witness = tmp_path / 'executed'
+    params = tmp_path / 'hostile.yaml'
+    params.write_text('/**:\n  ros__parameters:\n'
+                      f'    kp: !!python/object/apply:os.system ["touch {witness}"]\n')
+    process = launch('positioner_controller', 'positioner_controller', '--params-file', str(params), namespace=namespace)
+    output, _ = process.communicate(timeout=20.0)
+    assert process.returncode == 1 and "'kp'" in output and 'Traceback' not in output, output
+    assert not witness.exists()
+
+
+@pytest.mark.parametrize('content', ['/**:\n  ros__parameters:\n    kp: [1.0,\n', None], ids=['truncated', 'missing'])
+def test_a_truncated_or_missing_params_file_stops_the_node_naming_the_file(launch, namespace, tmp_path, content):
+    params = tmp_path / 'params.yaml'
+    if content is not None:
+        params.write_text(content)
+    process = launch('positioner_controller', 'positioner_controller', '--params-file', str(params), namespace=namespace)
+    output, _ = process.communicate(timeout=20.0)
+    assert process.returncode == 1
+    assert f"Couldn't parse params file: '--params-file {params}'" in output.splitlines()[-1], output

@@ -1,0 +1,91 @@
+"""The method end to end: expert, fit, autotune check; and what the shipped rules achieve on actuators."""
+from __future__ import annotations
+
+import pytest
+
+from positioner_autotune.rules import default_rules
+from positioner_lab.calibration import (RESPONSE_RATIO_LIMIT, calibrate, expert_row, rules_settings, step_test)
+from positioner_lab.calibration_plots import write_plots
+from positioner_lab.expert import ExpertError, SearchGrid
+from positioner_lab.virtual import identify_actuator
+from positioner_sim.model import params_from_geometry
+from positioner_sim.presets import load_preset
+
+FAST = ('AT63SR5 Air Torque', 'F79E003M Keystone', '3271 Samson')
+SMALL_GRID = SearchGrid(kp=(18.0, 40.0), ti_per_t_up=(128.0,), td_s=(0.005,), tr_per_t_down=(0.25, 0.75), verify=2,
+                        rounds=1)
+SMALLEST = ('the rules (power laws) give the fastest actuators a kp of about 28 where the expert needed 18: kp '
+            'saturates at 60 for the large ones (the +50 % of criterion (b) must stay within the range), which '
+            'flattens R1 and R2')
+# Not presets: sizes between and around Table 1's (those fast enough for a test).
+GEOMETRIES = [
+    pytest.param(dict(stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
+                 id='smaller than AT63SR5', marks=pytest.mark.xfail(strict=True, reason=SMALLEST)),
+    pytest.param(dict(stroke_mm=16.0, area_cm2=50.0, volume_dm3=0.08, supply_kpa=500.0, bench_kpa=(100.0, 300.0)),
+                 id='between AT63SR5 and 3271'),
+    pytest.param(dict(stroke_mm=25.0, area_cm2=150.0, volume_dm3=0.375, supply_kpa=300.0, bench_kpa=(40.0, 200.0),
+                      action='reverse'), id='between 3271 and R250, reverse'),
+]
+
+
+def test_rules_settings_are_the_rules_at_the_identified_time_constants_on_the_identified_range():
+    identified = identify_actuator(load_preset('R1-400 Polna'), noise=False)
+    settings = rules_settings(default_rules(), identified, 'up')
+    tuned = default_rules().settings(identified.t_up_s, None, 'up')
+    assert (settings.kp, settings.ti_s, settings.td_s, settings.tr_s) == (tuned.kp, tuned.ti_s, tuned.td_s, tuned.tr_s)
+    assert (settings.x1_mm, settings.x2_mm) == (identified.x1_mm, identified.x2_mm)
+
+
+def test_step_test_with_given_settings_runs_them_on_the_measured_travel_range():
+    params = load_preset('AT63SR5 Air Torque')
+    test, = step_test(params, {'kp': 18.0, 'ti_s': 114.0, 'td_s': 0.01, 'tr_s': 0.19}, seed=2)
+    assert test.rules is None and test.passed
+    assert test.settings.x1_mm == pytest.approx(test.identified.x1_mm)
+    assert abs(test.identified.x1_mm - 19.4) < 0.1 and abs(test.identified.x2_mm - 0.6) < 0.1  # the stops
+
+
+def test_step_test_refuses_settings_that_are_not_the_four_tuned_ones():
+    with pytest.raises(ExpertError, match=r"exactly the settings \['kp', 'ti_s', 'td_s', 'tr_s'\], got \['kp'\]"):
+        step_test(load_preset('AT63SR5 Air Torque'), {'kp': 27.0})
+
+
+def test_a_reduced_calibration_runs_end_to_end_and_draws_its_figures(tmp_path):
+    lines = []
+    calibration = calibrate(FAST, grid=SMALL_GRID, model='power', say=lines.append)
+    assert [e.actuator for e in calibration.experts] == list(FAST)
+    assert [row.actuator for row in calibration.rows] == [e.actuator for e in calibration.experts if e.passed]
+    assert len(calibration.rows) == 3 and calibration.rules.model == 'power'
+    assert [stat.n for stat in calibration.quality.stats] == [3] * 8
+    assert calibration.leave_one_out == ()  # two others are too few to fit
+    for expert, check in zip(calibration.experts, calibration.checks):
+        assert check.test.actuator == expert.actuator and check.expert_response_time_s == expert.response_time_s
+        assert check.response_ratio > 0.0
+    assert len(lines) == 6 and lines[0].startswith('expert AT63SR5 Air Torque: kp ')
+    assert expert_row(calibration.experts[0]).kp == calibration.experts[0].settings.kp
+    paths = write_plots(calibration, tmp_path)
+    assert sorted(p.name for p in paths) == sorted(
+        ['fig10_kp_vs_t_up.png', 'fig11_kp_vs_t_down.png', 'fig12_ti_s_vs_t_up.png', 'fig13_ti_s_vs_t_down.png',
+         'fig14_td_s_vs_t_up.png', 'fig15_td_s_vs_t_down.png', 'fig16_tr_s_vs_t_up.png', 'fig17_tr_s_vs_t_down.png',
+         'fig21_tuning_time.png'])
+    assert all(p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' for p in paths)
+
+
+# The expert's settings of two fast presets, as `positioner calibrate` found them for the shipped rules.
+EXPERT = {'AT63SR5 Air Torque': {'kp': 18.0, 'ti_s': 113.78, 'td_s': 0.01, 'tr_s': 0.187686},
+          '3271 Samson': {'kp': 40.0, 'ti_s': 18.0111, 'td_s': 0.01, 'tr_s': 0.172566}}
+
+
+@pytest.mark.parametrize('preset', [
+    pytest.param('AT63SR5 Air Torque', marks=pytest.mark.xfail(strict=True, reason=SMALLEST)), '3271 Samson'])
+def test_shipped_rules_autotune_a_fast_preset_within_the_criteria_and_near_the_experts_speed(preset):
+    expert, = step_test(load_preset(preset), EXPERT[preset], seed=4)
+    autotuned, = step_test(load_preset(preset), seed=4)
+    assert expert.passed and autotuned.passed
+    assert autotuned.acceptance.response_time_s <= RESPONSE_RATIO_LIMIT * expert.acceptance.response_time_s
+
+
+@pytest.mark.parametrize('geometry', GEOMETRIES)
+def test_shipped_rules_autotune_actuators_that_are_no_preset(geometry):
+    autotuned, = step_test(params_from_geometry(**geometry), seed=5)
+    failing = [r.scenario.name for r in autotuned.acceptance.scenarios if not r.passed]
+    assert autotuned.passed, failing

@@ -1,0 +1,166 @@
+"""actuator_sim under bad input: it refuses or clips it with a reason, keeps its state and keeps simulating.
+
+What test_actuator_sim_node.py already shows (a NaN drive ignored, fault_supply_factor 2.0 refused,
+the read-only actuator) is not repeated here.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+
+from positioner_msgs.msg import ActuatorState
+
+pytestmark = pytest.mark.ros
+
+ACTUATOR = 'AT63SR5 Air Torque'  # the smallest chamber: the stiffest equations of Table 1
+RATE_HZ = 400.0
+# Deep enough for a catch-up burst (40 states at once); best effort like the publisher.
+BURST_QOS = QoSProfile(depth=500, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+class Sim:
+    """A running actuator_sim and what it publishes."""
+
+    def __init__(self, process, probe, namespace: str, wait) -> None:
+        self.process, self.probe, self.namespace, self.wait = process, probe, namespace, wait
+        self.states: list[tuple[float, ActuatorState]] = []
+        self.diagnostics: list[tuple[float, dict[str, str]]] = []
+        probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
+                                  lambda msg: self.states.append((time.monotonic(), msg)), BURST_QOS)
+        probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
+        self.drive = probe.create_publisher(Float64, f'{namespace}/actuator/drive', 10)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name.startswith(f'{self.namespace}/actuator_sim'):
+                self.diagnostics.append((time.monotonic(), {kv.key: kv.value for kv in status.values}))
+
+    def call(self, srv_type, service: str, request):
+        client = self.probe.create_client(srv_type, f'{self.namespace}/actuator_sim/{service}')
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(request)
+        assert self.wait(future.done, 10.0)
+        return future.result()
+
+    def set(self, name: str, value):
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        return self.call(SetParameters, 'set_parameters', request).results[0]
+
+    def get(self, *names: str) -> list:
+        response = self.call(GetParameters, 'get_parameters', GetParameters.Request(names=list(names)))
+        return [parameter_value_to_python(value) for value in response.values]
+
+    def rate_hz(self, over_s: float = 1.0) -> float:
+        start = len(self.states)
+        time.sleep(over_s)
+        received = self.states[start:]
+        return (len(received) - 1) / (received[-1][0] - received[0][0])
+
+
+@pytest.fixture
+def sim(launch, fast_probe, namespace, wait) -> Sim:
+    process = launch('positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}', namespace=namespace)
+    running = Sim(process, fast_probe, namespace, wait)
+    assert wait(lambda: len(running.states) > 10, 20.0), 'actuator_sim published nothing'
+    return running
+
+
+def test_non_finite_drives_are_ignored_and_counted_and_out_of_range_ones_clipped(sim, wait):
+    sim.drive.publish(Float64(data=0.25))
+    assert wait(lambda: sim.states[-1][1].drive == 0.25)
+    for bad in (math.inf, -math.inf, math.nan):
+        sim.drive.publish(Float64(data=bad))
+    time.sleep(0.3)
+    assert sim.states[-1][1].drive == 0.25
+    assert wait(lambda: sim.diagnostics and sim.diagnostics[-1][1]['bad_drive_messages'] == '3', 3.0)
+    sim.drive.publish(Float64(data=7.0))
+    assert wait(lambda: sim.states[-1][1].drive == 1.0)
+    sim.drive.publish(Float64(data=-1e300))
+    assert wait(lambda: sim.states[-1][1].drive == -1.0)
+    assert sim.process.poll() is None
+
+
+DOUBLE_PARAMETERS = {  # name: (default, values its descriptor or the model refuses)
+    'publish_rate_hz': (400.0, [0.0, 2001.0]),
+    'real_time_factor': (1.0, [0.0, 21.0]),
+    'fault_supply_factor': (1.0, [-0.1, 1.1]),
+    'fault_noise_factor': (1.0, [-1.0, 1001.0]),
+    # 2 dm3/(s bar) is inside the descriptor's range but too fast to integrate for this chamber.
+    'fault_leak_dm3_s_bar': (0.0, [-0.5, 11.0, 2.0]),
+}
+BOOL_PARAMETERS = ('fault_stuck', 'fault_frozen_sensor')
+READ_ONLY = {'actuator': 'R250 Polna', 'stroke_mm': 20.0, 'area_cm2': 31.2, 'volume_dm3': 0.1, 'supply_kpa': 600.0,
+             'bench_kpa': [20.0, 100.0], 'action': 'reverse', 'seed': 3, 'noise': False, 'publish_clock': True}
+
+
+def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(sim):
+    refused = []
+    for name, (_, values) in DOUBLE_PARAMETERS.items():
+        for value in [*values, math.nan, math.inf, -math.inf, 'fast', 2, True]:
+            refused.append((name, value, sim.set(name, value)))
+    for name in BOOL_PARAMETERS:
+        for value in ('yes', 1, 1.0):
+            refused.append((name, value, sim.set(name, value)))
+    for name, value in READ_ONLY.items():
+        refused.append((name, value, sim.set(name, value)))
+    for name, value, result in refused:
+        assert not result.successful and result.reason, (name, value)
+    reasons = {(name, repr(value)): result.reason for name, value, result in refused}
+    assert 'not stable' in reasons['fault_leak_dm3_s_bar', '2.0'], reasons['fault_leak_dm3_s_bar', '2.0']
+    assert all('read-only' in reasons[name, repr(value)] for name, value in READ_ONLY.items())
+
+    assert sim.get(*DOUBLE_PARAMETERS, *BOOL_PARAMETERS) == [d for d, _ in DOUBLE_PARAMETERS.values()] + [False, False]
+    assert sim.process.poll() is None
+    assert sim.rate_hz() == pytest.approx(RATE_HZ, rel=0.1)
+    assert sim.set('fault_leak_dm3_s_bar', 0.5).successful  # a leak the sub-step can integrate is taken
+
+
+@pytest.mark.parametrize(('argument', 'named'), [
+    ('publish_rate_hz:=0.0', 'publish_rate_hz'),
+    ('publish_rate_hz:=400', 'publish_rate_hz'),      # an integer for a double
+    ('fault_supply_factor:=.nan', 'fault_supply_factor'),
+    ('fault_stuck:=sometimes', 'fault_stuck'),
+    ('seed:=-3', 'seed'),
+    ('actuator:=Nope', "'Nope'"),
+])
+def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, argument, named):
+    process = launch('positioner_sim', 'actuator_sim', '-p', argument, namespace=namespace)
+    output, _ = process.communicate(timeout=20.0)
+    assert process.returncode == 1, output
+    assert 'Traceback' not in output and output.startswith('actuator_sim: ') and output.count('\n') == 1, output
+    assert named in output
+
+
+def test_a_stalled_simulator_drops_the_lag_and_carries_on_in_real_time(sim):
+    """A process stopped for 0.6 s (a debugger, an overloaded host) owes 240 states; it publishes the
+    catch-up cap of 40 at once, each stamped with the instant it stands for, drops the rest and goes
+    on at 400 Hz with simulated time = wall time."""
+    time.sleep(1.2)
+    before = sim.diagnostics[-1][1]
+    first_state = len(sim.states)
+    sim.process.send_signal(signal.SIGSTOP)
+    time.sleep(0.6)
+    sim.process.send_signal(signal.SIGCONT)
+    time.sleep(4.0)
+    assert sim.process.poll() is None, sim.process.communicate()[0][-2000:]
+    (t0, first), (t1, last) = sim.diagnostics[-3], sim.diagnostics[-1]
+    sim_rate = (float(last['sim_time_s']) - float(first['sim_time_s'])) / (t1 - t0)
+    assert sim_rate == pytest.approx(1.0, abs=0.05)
+    dropped = int(last['steps_dropped']) - int(before['steps_dropped'])
+    assert 0.6 * RATE_HZ - 60 <= dropped <= 0.6 * RATE_HZ + 20, dropped
+    assert sim.rate_hz() == pytest.approx(RATE_HZ, rel=0.1)
+    stamps_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in sim.states[first_state:]])
+    arrivals_s = np.array([t for t, _ in sim.states[first_state:]])
+    burst = np.diff(arrivals_s) < 0.2e-3  # states that arrived together
+    assert np.count_nonzero(burst) >= 20, 'no catch-up burst seen'
+    # Never two states of one instant, in the burst or elsewhere: they stay 2.5 ms of stamps apart.
+    assert np.diff(stamps_ns).min() >= 2.4e6, np.diff(stamps_ns)[burst][:10]
