@@ -12,6 +12,8 @@
   <exec_depend>positioner_autotune</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- rosbags (bag reading and writing) has no rosdep key: it comes from PyPI (requirements.in). -->
 
   <test_depend>python3-pytest</test_depend>
 
