@@ -21,8 +21,8 @@ import yaml
 from positioner_autotune.errors import RulesError
 
 __all__ = ['BASES', 'ExpertRow', 'FitQuality', 'FitStat', 'LAWS', 'Law', 'MODELS', 'RULE_NAMES', 'Rules',
-           'RulesError', 'SETTINGS', 'TunedSettings', 'default_rules', 'dump_rules', 'fit_rules', 'load_rules',
-           'read_expert_csv']
+           'RulesError', 'SETTINGS', 'TunedSettings', 'default_expert_rows', 'default_rules', 'dump_rules',
+           'fit_rules', 'load_rules', 'read_expert_csv']
 
 SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s')
 BASES = ('up', 'down', 'both')  # which identified time constant(s) the settings come from
@@ -205,6 +205,14 @@ def default_rules() -> Rules:
     """The packaged rules (data/rules_default.yaml): fitted to the simulated expert by `positioner calibrate`."""
     text = resources.files('positioner_autotune').joinpath('data/rules_default.yaml').read_text(encoding='utf-8')
     return _parse_rules(text, 'packaged rules_default.yaml')
+
+
+def default_expert_rows() -> list[ExpertRow]:
+    """The expert table the packaged rules were fitted to (data/expert_default.csv, written by
+    `positioner calibrate --expert-csv` in the same run): the packaged rules' evidence, and a start
+    for fitting other rule shapes with `positioner fit-rules`."""
+    with resources.as_file(resources.files('positioner_autotune').joinpath('data/expert_default.csv')) as path:
+        return read_expert_csv(path)
 
 
 class _Dumper(yaml.SafeDumper):

@@ -14,9 +14,10 @@ with the supply +-20 % from nominal. Here the same task runs in virtual time on 
   settings it must also be aperiodic with overshoot below 0.5 % (c) and end within +-0.1 % (d).
   The response time (:func:`response_time_s`) is the geometric mean of the settling times into
   +-0.5 % of the nominal steps: settling into +-0.1 % (``settle_s``, printed too) is no pass criterion
-  and no measure of speed here, because stick-slip hops of the stem about as large as that band, and
-  the sensor noise at its edge, decide whether the travel stays in it (replicas differ by up to 40 %,
-  against 1 % for +-0.5 %); (d) holds the final error to +-0.1 % instead.
+  and no measure of speed here, because stick-slip hops of the stem (up to 0.08 % of the range on the
+  presets) and the sensor noise at its edge decide whether the travel stays in it (replicas differed
+  by up to 40 %, against 1 % for +-0.5 %, when the model's hops were 0.3 %); (d) holds the final error
+  to +-0.1 % instead.
 * :func:`expert_search` is the expert: a grid of candidates at nominal supply in one batch, ranked by
   the steps they miss and then by response time; then the first in that order go through
   :func:`accept` with the :data:`RESERVE_SCENARIOS` (any one setting 20 % off must still meet (c) and

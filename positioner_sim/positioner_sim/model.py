@@ -188,8 +188,10 @@ def params_from_geometry(*, stroke_mm: float, area_cm2: float, volume_dm3: float
         'polytropic_exponent': 1.3,
         # Piezo pilot plus booster respond in ~10 ms; a 2 % spool overlap keeps the I/P tight at 0.
         'ip_lag_s': 0.01, 'ip_dead_band': 0.02,
-        # Packing and diaphragm friction of a healthy valve; break-away 20 % above sliding.
-        'hysteresis': 0.02, 'stiction_ratio': 1.2,
+        # Packing and diaphragm friction of a healthy valve. Break-away 5 % above sliding: the slip
+        # jump it gives stays within the +-0.1 % band on all ten presets, as it must for the
+        # paper's assemblies to have met criterion (d) (Fig. 18: even with a 10 % hysteresis).
+        'hysteresis': 0.02, 'stiction_ratio': 1.05,
         # Stem, plate, plug and a share of the springs: grows with the diaphragm area.
         'moving_mass_kg': 0.3 + 120.0 * area_cm2 * 1e-4,
         'damping_n_s_per_m': 0.0,  # replaced below: damping ratio 0.6 on the validated spring
@@ -531,6 +533,10 @@ class _Engine:
         self.reading = self.sense(u)
         return self.reading
 
+    def stem_travel_mm(self) -> Any:
+        """Where the stem is, on the travel sensor's scale, before noise and quantisation."""
+        return self.k.travel_offset_mm + self.k.travel_mm_per_m * self.state.y_m
+
     def sense(self, u: Any) -> tuple[Any, ...]:
         """Sensor values now: travel with noise and 12-bit quantisation, pressures with noise."""
         ops, k, e = self.ops, self.k, self.effective
@@ -539,8 +545,7 @@ class _Engine:
             z_travel, z_chamber, z_supply = z.tolist() if self.scalar else z
         else:
             z_travel = z_chamber = z_supply = 0.0
-        true_mm = k.travel_offset_mm + k.travel_mm_per_m * self.state.y_m
-        noisy_mm = ops.clip(true_mm + z_travel * e.noise_factor * k.travel_noise_mm,
+        noisy_mm = ops.clip(self.stem_travel_mm() + z_travel * e.noise_factor * k.travel_noise_mm,
                             0.0, k.span_mm)
         travel_mm = ops.where(e.frozen, self.last_travel_mm,
                               ops.rint(noisy_mm / k.quantum_mm) * k.quantum_mm)
@@ -595,6 +600,12 @@ class ActuatorSim:
     def read(self) -> Reading:
         """The reading taken at the end of the last advance (or at construction)."""
         return Reading(*self._engine.reading)
+
+    @property
+    def stem_travel_mm(self) -> float:
+        """The true stem travel the sensor reads, without its noise and 12-bit steps: the ground
+        truth a real cell cannot give, for measuring the model itself (e.g. its slip jumps)."""
+        return self._engine.stem_travel_mm()
 
 
 class ActuatorBatch:

@@ -19,7 +19,7 @@ from positioner_lab.bag_analysis import (BagAnalysisError, Recording, StateSerie
                                          static_characteristic, write_recording)
 from positioner_lab.session import simulate_session
 from positioner_lab.metrics import step_metrics
-from positioner_sim.model import DriveSource, Faults
+from positioner_sim.model import SENSOR_BITS, DriveSource, Faults
 from positioner_sim.presets import load_preset
 
 ACTUATOR = load_preset('AT63SR5 Air Torque')
@@ -174,8 +174,9 @@ def test_identification_from_a_bag_equals_identify_samples_on_the_same_samples_a
     assert experiments[0].result == identify_samples(samples)
     assert (experiments[0].t_start_s, experiments[0].t_end_s) == (s.t_s[first], s.t_s[stop - 1])
     got, live = experiments[0].result, session.result
-    np.testing.assert_allclose([got.t_up_s, got.t_down_s, got.x1_mm, got.x2_mm],
-                               [live.t_up_s, live.t_down_s, live.x1_mm, live.x2_mm], rtol=0.01)
+    np.testing.assert_allclose([got.t_up_s, got.t_down_s], [live.t_up_s, live.t_down_s], rtol=0.01)
+    quantum_mm = ACTUATOR.sensor_span_mm / 2 ** SENSOR_BITS  # the ends are travel readings: within 2 ADC steps
+    np.testing.assert_allclose([got.x1_mm, got.x2_mm], [live.x1_mm, live.x2_mm], rtol=0, atol=2 * quantum_mm)
 
 
 def test_a_failed_experiment_reports_the_reason_and_message_of_the_live_identifier():

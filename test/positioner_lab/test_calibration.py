@@ -3,20 +3,20 @@ from __future__ import annotations
 
 import pytest
 
-from positioner_autotune.rules import default_rules
-from positioner_lab.calibration import (RESPONSE_RATIO_LIMIT, calibrate, expert_row, rules_settings, step_test)
+from positioner_autotune.rules import default_expert_rows, default_rules
+from positioner_lab.calibration import RESPONSE_RATIO_LIMIT, calibrate, expert_row, fit, rules_settings, step_test
 from positioner_lab.calibration_plots import write_plots
 from positioner_lab.expert import ExpertError, SearchGrid
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import params_from_geometry
-from positioner_sim.presets import load_preset
+from positioner_sim.presets import load_preset, preset_names
 
 FAST = ('AT63SR5 Air Torque', 'F79E003M Keystone', '3271 Samson')
 SMALL_GRID = SearchGrid(kp=(18.0, 40.0), ti_per_t_up=(128.0,), td_s=(0.005,), tr_per_t_down=(0.25, 0.75), verify=2,
                         rounds=1)
-SMALLEST = ('the rules (power laws) give the fastest actuators a kp of about 28 where the expert needed 18: kp '
-            'saturates at 60 for the large ones (the +50 % of criterion (b) must stay within the range), which '
-            'flattens R1 and R2')
+SMALLEST = ('an actuator with half the T_up of the smallest in Table 1 (0.057 s against 0.11 s) lies outside the '
+            'range the rules were fitted on: they give it kp 28, Td 10 ms, and of a grid around them only kp 14, '
+            'Td 5.6 ms, Tr 0.2 s pass: near the I/P lag and the sample time, kp must fall faster than R1, R2 do')
 # Not presets: sizes between and around Table 1's (those fast enough for a test).
 GEOMETRIES = [
     pytest.param(dict(stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
@@ -25,6 +25,8 @@ GEOMETRIES = [
                  id='between AT63SR5 and 3271'),
     pytest.param(dict(stroke_mm=25.0, area_cm2=150.0, volume_dm3=0.375, supply_kpa=300.0, bench_kpa=(40.0, 200.0),
                       action='reverse'), id='between 3271 and R250, reverse'),
+    pytest.param(dict(stroke_mm=25.0, area_cm2=400.0, volume_dm3=1.0, supply_kpa=400.0, bench_kpa=(80.0, 240.0)),
+                 id='between 271 and R1-400'),
 ]
 
 
@@ -70,17 +72,26 @@ def test_a_reduced_calibration_runs_end_to_end_and_draws_its_figures(tmp_path):
     assert all(p.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' for p in paths)
 
 
-# The expert's settings of two fast presets, as `positioner calibrate` found them for the shipped rules.
-EXPERT = {'AT63SR5 Air Torque': {'kp': 18.0, 'ti_s': 113.78, 'td_s': 0.01, 'tr_s': 0.187686},
-          '3271 Samson': {'kp': 40.0, 'ti_s': 18.0111, 'td_s': 0.01, 'tr_s': 0.172566}}
+def test_the_shipped_rules_are_the_fit_of_the_shipped_expert_table():
+    rules, _ = fit(default_expert_rows(), 'power', 'the shipped table')
+    shipped = default_rules()
+    assert rules.limits == shipped.limits
+    for basis in ('up', 'down'):
+        for setting, law in getattr(shipped, basis).items():
+            refitted = getattr(rules, basis)[setting]
+            assert (refitted.a, refitted.b) == pytest.approx((law.a, law.b), rel=1e-4), (basis, setting)
 
 
-@pytest.mark.parametrize('preset', [
-    pytest.param('AT63SR5 Air Torque', marks=pytest.mark.xfail(strict=True, reason=SMALLEST)), '3271 Samson'])
-def test_shipped_rules_autotune_a_fast_preset_within_the_criteria_and_near_the_experts_speed(preset):
-    expert, = step_test(load_preset(preset), EXPERT[preset], seed=4)
+EXPERT = {row.actuator: row for row in default_expert_rows()}
+
+
+@pytest.mark.parametrize('preset', preset_names())
+def test_shipped_rules_autotune_every_preset_within_the_criteria_and_near_the_experts_speed(preset):
+    row = EXPERT[preset]
+    expert, = step_test(load_preset(preset), {'kp': row.kp, 'ti_s': row.ti_s, 'td_s': row.td_s, 'tr_s': row.tr_s},
+                        seed=4)
     autotuned, = step_test(load_preset(preset), seed=4)
-    assert expert.passed and autotuned.passed
+    assert expert.passed and autotuned.passed, [r.scenario.name for r in autotuned.acceptance.scenarios if not r.passed]
     assert autotuned.acceptance.response_time_s <= RESPONSE_RATIO_LIMIT * expert.acceptance.response_time_s
 
 

@@ -98,10 +98,10 @@ def test_the_expert_on_a_small_grid_takes_an_accepted_candidate_of_the_grid():
 
 
 def test_without_any_passing_candidate_the_expert_reports_the_least_failing_one():
-    grid = SearchGrid(kp=(1.0, 2.0), ti_per_t_up=(1024.0,), td_s=(0.005,), tr_per_t_down=(0.5,), verify=2, rounds=1)
+    grid = SearchGrid(kp=(1.0, 4.0), ti_per_t_up=(1024.0,), td_s=(0.005,), tr_per_t_down=(0.5,), verify=2, rounds=1)
     result = expert_search(AT63, grid, identified=AT63_ID)
     assert not result.passed and result.acceptance.failures > 0
-    assert result.settings.kp == 2.0  # the stronger of two weak P controllers misses fewer steps
+    assert result.settings.kp == 4.0  # the stronger of two weak P controllers misses fewer steps (kp 1 misses all)
 
 
 def test_accept_refuses_nothing_to_test():

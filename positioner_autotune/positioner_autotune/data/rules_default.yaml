@@ -11,35 +11,35 @@
 #   R8 down.tr_s: power
 model: power
 provenance: |-
-  least-squares fit of model 'power' to 9 rows of the simulated expert of positioner_lab (positioner calibrate, seed 0; left out, no setting of the grid meeting (a)-(e): 37-9 Masoneilan) (AT63SR5 Air Torque, F79E003M Keystone, 3271 Samson, R250 Polna, 271 Samson, R1-400 Polna, 38-13 Masoneilan, 37-13 Masoneilan, R1000 Polna) by positioner_autotune.rules.fit_rules.
+  least-squares fit of model 'power' to 10 rows of the simulated expert of positioner_lab (positioner calibrate, seed 0) (AT63SR5 Air Torque, F79E003M Keystone, 3271 Samson, 37-9 Masoneilan, R250 Polna, 271 Samson, R1-400 Polna, 38-13 Masoneilan, 37-13 Masoneilan, R1000 Polna) by positioner_autotune.rules.fit_rules.
   Limits: the controller ranges, the highest divided by 1.5 so that criterion (b) (+50 %) stays within them.
-  Fit: R1 r2 0.621, R2 r2 0.715, R3 r2 0.194, R4 r2 0.094, R5 r2 0.188, R6 r2 0.099, R7 r2 0.977, R8 r2 0.882.
+  Fit: R1 r2 0.553, R2 r2 0.563, R3 r2 0.263, R4 r2 0.225, R5 r2 0.434, R6 r2 0.425, R7 r2 0.990, R8 r2 0.908.
 up:
   kp:
-    a: 45.46981253925163
-    b: 0.2131697217040451
+    a: 48.771947362915796
+    b: 0.18548087583569486
   ti_s:
-    a: 104.5758305215856
-    b: 0.3672264147634372
+    a: 160.00304550705863
+    b: 0.5046943423317007
   td_s:
-    a: 0.005036071866098392
-    b: -0.15722361409218358
+    a: 0.004393224266904114
+    b: -0.3012152306564505
   tr_s:
-    a: 1.59506121238168
-    b: 1.0659374723863975
+    a: 1.77499401769616
+    b: 1.0429831109537286
 down:
   kp:
-    a: 37.09102404698071
-    b: 0.22428148248033308
+    a: 41.3571333344269
+    b: 0.18367604938219298
   ti_s:
-    a: 83.78687048136881
-    b: 0.250560278626331
+    a: 106.16782586922726
+    b: 0.4582807185960131
   td_s:
-    a: 0.005561346646506671
-    b: -0.11181742843908929
+    a: 0.0057125953078390945
+    b: -0.29268668293720906
   tr_s:
-    a: 0.6513444860979973
-    b: 0.9924256936379
+    a: 0.7372655849803839
+    b: 0.9803954414994943
 limits:
   kp:
   - 0.01

@@ -21,8 +21,8 @@ presets:
       stop_discharged_mm: 0.6     # real travel limits of this assembly, inside the rated stroke
       stop_charged_mm: 19.4
     calibration:
-      charge_conductance_dm3_s_bar: 0.3162
-      discharge_conductance_dm3_s_bar: 0.2032
+      charge_conductance_dm3_s_bar: 0.3196
+      discharge_conductance_dm3_s_bar: 0.2035
   - name: F79E003M Keystone
     table1: {stroke_mm: 20.0, diameter_mm: 63, area_cm2: 31.2, volume_dm3: 0.063, supply_kpa: 600, action: normal}
     table2: {t_up_s: 0.24, t_down_s: 0.28}
@@ -32,7 +32,7 @@ presets:
       stop_discharged_mm: 0.8
       stop_charged_mm: 19.0
     calibration:
-      charge_conductance_dm3_s_bar: 0.1679
+      charge_conductance_dm3_s_bar: 0.1701
       discharge_conductance_dm3_s_bar: 0.1655
   - name: 3271 Samson
     table1: {stroke_mm: 15.0, diameter_mm: 100, area_cm2: 80.0, volume_dm3: 0.120, supply_kpa: 600, action: normal}
@@ -43,8 +43,8 @@ presets:
       stop_discharged_mm: 0.3
       stop_charged_mm: 14.6
     calibration:
-      charge_conductance_dm3_s_bar: 0.178
-      discharge_conductance_dm3_s_bar: 0.1419
+      charge_conductance_dm3_s_bar: 0.1792
+      discharge_conductance_dm3_s_bar: 0.142
   - name: 37-9 Masoneilan
     table1: {stroke_mm: 12.7, diameter_mm: 192, area_cm2: 290, volume_dm3: 0.368, supply_kpa: 140, action: normal}
     table2: {t_up_s: 0.93, t_down_s: 2.07}
@@ -54,8 +54,8 @@ presets:
       stop_discharged_mm: 0.4
       stop_charged_mm: 12.2
     calibration:
-      charge_conductance_dm3_s_bar: 0.2159
-      discharge_conductance_dm3_s_bar: 0.1499
+      charge_conductance_dm3_s_bar: 0.2171
+      discharge_conductance_dm3_s_bar: 0.1502
   - name: R250 Polna
     table1: {stroke_mm: 20.0, diameter_mm: 178, area_cm2: 250, volume_dm3: 0.500, supply_kpa: 240, action: reverse}
     table2: {t_up_s: 0.68, t_down_s: 2.40}
@@ -65,8 +65,8 @@ presets:
       stop_discharged_mm: 0.6
       stop_charged_mm: 19.2
     calibration:
-      charge_conductance_dm3_s_bar: 0.3979
-      discharge_conductance_dm3_s_bar: 0.177
+      charge_conductance_dm3_s_bar: 0.3996
+      discharge_conductance_dm3_s_bar: 0.1771
   - name: 271 Samson
     table1: {stroke_mm: 15.0, diameter_mm: 211, area_cm2: 350, volume_dm3: 0.525, supply_kpa: 140, action: normal}
     table2: {t_up_s: 0.93, t_down_s: 2.23}
@@ -76,8 +76,8 @@ presets:
       stop_discharged_mm: 0.5
       stop_charged_mm: 14.4
     calibration:
-      charge_conductance_dm3_s_bar: 0.2946
-      discharge_conductance_dm3_s_bar: 0.1951
+      charge_conductance_dm3_s_bar: 0.2956
+      discharge_conductance_dm3_s_bar: 0.1953
   - name: R1-400 Polna
     table1: {stroke_mm: 20.0, diameter_mm: 226, area_cm2: 400, volume_dm3: 0.800, supply_kpa: 400, action: reverse}
     table2: {t_up_s: 2.40, t_down_s: 5.13}
@@ -87,8 +87,8 @@ presets:
       stop_discharged_mm: 0.6
       stop_charged_mm: 19.2
     calibration:
-      charge_conductance_dm3_s_bar: 0.1269
-      discharge_conductance_dm3_s_bar: 0.1241
+      charge_conductance_dm3_s_bar: 0.1274
+      discharge_conductance_dm3_s_bar: 0.1242
   - name: 38-13 Masoneilan
     table1: {stroke_mm: 38.1, diameter_mm: 320, area_cm2: 677, volume_dm3: 2.581, supply_kpa: 140, action: reverse}
     table2: {t_up_s: 5.79, t_down_s: 9.95}
