@@ -107,3 +107,56 @@ def launch():
 def wait():
     """``wait(predicate, timeout_s=10)``: poll until true; the predicate's last value."""
     return wait_for
+
+
+class Services:
+    """The probe's calls to the services under ``prefix`` (a namespace), each awaited: the parameter
+    services of any node there by its name, and any other service by its name."""
+
+    def __init__(self, probe, prefix: str) -> None:
+        self.probe, self.prefix = probe, prefix
+
+    def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
+        client = self.probe.create_client(srv_type, f'{self.prefix}/{name}')
+        assert client.wait_for_service(timeout_sec=20.0), f'{name} not available'
+        future = client.call_async(request)
+        assert wait_for(future.done, timeout_s), f'{name} did not answer within {timeout_s} s'
+        return future.result()
+
+    def set_parameters(self, node: str, *parameters, atomically: bool = False) -> list:
+        """The SetParametersResult of each parameter (rclpy Parameter), or the one of an atomic set."""
+        from rcl_interfaces.srv import SetParameters, SetParametersAtomically
+
+        messages = [p.to_parameter_msg() for p in parameters]
+        if atomically:
+            return [self.call(SetParametersAtomically, f'{node}/set_parameters_atomically',
+                              SetParametersAtomically.Request(parameters=messages)).result]
+        return self.call(SetParameters, f'{node}/set_parameters', SetParameters.Request(parameters=messages)).results
+
+    def get_parameters(self, node: str, *names: str) -> list:
+        """The values, as Python values."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        response = self.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=list(names)))
+        return [parameter_value_to_python(value) for value in response.values]
+
+
+@pytest.fixture
+def services():
+    """``services(probe, namespace)``: a :class:`Services`."""
+    return Services
+
+
+@pytest.fixture
+def one_line_exit():
+    """``one_line_exit(process, returncode=1)``: wait for a node that must refuse to start; assert it
+    exits with ``returncode`` and one line of output starting with its name, no traceback; the line."""
+    def check(process: subprocess.Popen, returncode: int = 1) -> str:
+        output, _ = process.communicate(timeout=20.0)
+        prog = Path(process.args[0]).name
+        assert process.returncode == returncode, output
+        assert 'Traceback' not in output and output.startswith(f'{prog}: ') and output.count('\n') == 1, output
+        return output
+
+    return check

@@ -20,6 +20,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
@@ -48,7 +49,11 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
     prog = Path(args[0]).name if args else 'node'
     parser = argparse.ArgumentParser(prog=prog)
     parser.add_argument('--executor', choices=EXECUTORS, default=executor)
-    options = parser.parse_args(remove_ros_args(args)[1:])
+    try:
+        options = parser.parse_args(remove_ros_args(args)[1:])
+    except _rclpy.RCLInvalidROSArgsError as err:  # a bad remap, a missing or broken --params-file
+        print(f'{prog}: {str(err).split(", at ")[0]}', file=sys.stderr)
+        return 2
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())

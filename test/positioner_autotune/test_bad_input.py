@@ -10,8 +10,7 @@ import math
 import time
 
 import pytest
-from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
@@ -51,34 +50,17 @@ class FakeActuator:
 class Bench:
     """The autotune and controller processes of one namespace, and calls to them."""
 
-    def __init__(self, launch, probe, namespace: str, wait, *autotune_arguments: str) -> None:
-        self.probe, self.namespace, self.wait = probe, namespace, wait
+    def __init__(self, launch, probe, namespace: str, services, *autotune_arguments: str) -> None:
         self.actuator = FakeActuator(probe, namespace)
         self.controller = launch('positioner_controller', 'positioner_controller', namespace=namespace)
         self.autotune = launch('positioner_autotune', 'positioner_autotune', *autotune_arguments, namespace=namespace)
-
-    def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
-        client = self.probe.create_client(srv_type, f'{self.namespace}/{name}')
-        assert client.wait_for_service(timeout_sec=20.0), f'{name} not available'
-        future = client.call_async(request)
-        assert self.wait(future.done, timeout_s), f'{name} did not answer within {timeout_s} s'
-        return future.result()
-
-    def set(self, node: str, *parameters: Parameter, atomically: bool = False):
-        messages = [p.to_parameter_msg() for p in parameters]
-        if atomically:
-            return [self.call(SetParametersAtomically, f'{node}/set_parameters_atomically',
-                              SetParametersAtomically.Request(parameters=messages)).result]
-        return self.call(SetParameters, f'{node}/set_parameters', SetParameters.Request(parameters=messages)).results
-
-    def get(self, node: str, *names: str) -> list:
-        response = self.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=list(names)))
-        return [parameter_value_to_python(value) for value in response.values]
+        calls = services(probe, namespace)
+        self.call, self.set, self.get = calls.call, calls.set_parameters, calls.get_parameters
 
 
 @pytest.fixture
-def bench(launch, probe, namespace, wait) -> Bench:
-    running = Bench(launch, probe, namespace, wait)
+def bench(launch, probe, namespace, services) -> Bench:
+    running = Bench(launch, probe, namespace, services)
     assert running.get('positioner_controller', 'mode') == ['auto']
     running.get('positioner_autotune', 'basis')  # the autotune node is up too
     return running
@@ -147,12 +129,9 @@ def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path)
     ('stale_input_s:=2', "'stale_input_s'"),  # an integer for a double
     ('save_to:=/no/such/folder/tuned.yaml', "save_to '/no/such/folder/tuned.yaml'"),
 ])
-def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(launch, namespace, argument, named):
-    process = launch('positioner_autotune', 'positioner_autotune', '-p', argument, namespace=namespace)
-    output, _ = process.communicate(timeout=20.0)
-    assert process.returncode == 1, output
-    assert 'Traceback' not in output and output.startswith('positioner_autotune: ') and output.count('\n') == 1, output
-    assert named in output
+def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(launch, namespace, one_line_exit, argument, named):
+    assert named in one_line_exit(launch('positioner_autotune', 'positioner_autotune', '-p', argument,
+                                         namespace=namespace))
 
 
 # --- rules files, on the core -------------------------------------------------------------------

@@ -16,13 +16,11 @@ pytestmark = pytest.mark.ros
     (['-p', "topics:=['state:positioner_msgs/ActuatorState']"], 'is not NAME or NAME:package/msg/Type'),
     (['-p', "topics:=['bad topic!']"], "topic 'bad topic!' is not a valid topic name"),
 ])
-def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, tmp_path, arguments, named):
+def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, one_line_exit, tmp_path, arguments,
+                                                               named):
     bag = tmp_path / 'bag'
     process = launch('positioner_bringup', 'bag_recorder', '-p', f'output:={bag}', *arguments, namespace=namespace)
-    output, _ = process.communicate(timeout=20.0)
-    assert process.returncode == 1, output
-    assert 'Traceback' not in output and output.startswith('bag_recorder: ') and output.count('\n') == 1, output
-    assert named in output
+    assert named in one_line_exit(process)
     assert not bag.exists()
 
 

@@ -11,8 +11,7 @@ import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
 
@@ -29,8 +28,8 @@ DEFAULTS = {'kp': 9.6, 'ti_s': 61.0, 'td_s': 0.07, 'tr_s': 15.2, 'x1_mm': 0.0, '
 class Bench:
     """A controller process with the probe playing its actuator: travel_mm published at 400 Hz."""
 
-    def __init__(self, process, probe, namespace: str, wait) -> None:
-        self.process, self.probe, self.namespace, self.wait = process, probe, namespace, wait
+    def __init__(self, process, probe, namespace: str, services) -> None:
+        self.process, self.namespace, self.services = process, namespace, services(probe, namespace)
         self.travel_mm = 5.0
         self.drives: list[float] = []
         self.statuses: list[PositionerStatus] = []
@@ -45,26 +44,17 @@ class Bench:
         self.diagnostics += [{kv.key: kv.value for kv in s.values} for s in msg.status
                              if s.hardware_id == f'{self.namespace}/positioner_controller']
 
-    def call(self, srv_type, service: str, request):
-        client = self.probe.create_client(srv_type, f'{self.namespace}/positioner_controller/{service}')
-        assert client.wait_for_service(timeout_sec=10.0)
-        future = client.call_async(request)
-        assert self.wait(future.done, 10.0)
-        return future.result()
-
     def set(self, name: str, value):
-        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        return self.call(SetParameters, 'set_parameters', request).results[0]
+        return self.services.set_parameters('positioner_controller', Parameter(name, value=value))[0]
 
     def get(self, *names: str) -> list:
-        response = self.call(GetParameters, 'get_parameters', GetParameters.Request(names=list(names)))
-        return [parameter_value_to_python(value) for value in response.values]
+        return self.services.get_parameters('positioner_controller', *names)
 
 
 @pytest.fixture
-def bench(launch, fast_probe, namespace, wait) -> Bench:
+def bench(launch, fast_probe, namespace, wait, services) -> Bench:
     process = launch('positioner_controller', 'positioner_controller', namespace=namespace)
-    running = Bench(process, fast_probe, namespace, wait)
+    running = Bench(process, fast_probe, namespace, services)
     assert wait(lambda: running.statuses and not running.statuses[-1].stale_input, 20.0), 'the controller is not up'
     return running
 
@@ -109,12 +99,9 @@ def test_an_absurd_travel_is_refused_and_leaves_the_loop_as_it_was(bench, wait, 
     (['-p', 'mode:=automatic'], "mode='automatic'"),
     (['-p', 'rate_hz:=0.0'], 'rate_hz'),
 ])
-def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(launch, namespace, arguments, named):
-    process = launch('positioner_controller', 'positioner_controller', *arguments, namespace=namespace)
-    output, _ = process.communicate(timeout=20.0)
-    assert process.returncode == 1, output
-    assert 'Traceback' not in output and output.startswith('positioner_controller: ') and output.count('\n') == 1, output
-    assert named in output
+def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(launch, namespace, one_line_exit, arguments, named):
+    assert named in one_line_exit(launch('positioner_controller', 'positioner_controller', *arguments,
+                                         namespace=namespace))
 
 
 def test_a_hostile_params_file_is_data_never_code(launch, namespace, tmp_path):
@@ -131,11 +118,16 @@ def test_a_hostile_params_file_is_data_never_code(launch, namespace, tmp_path):
 
 
 @pytest.mark.parametrize('content', ['/**:\n  ros__parameters:\n    kp: [1.0,\n', None], ids=['truncated', 'missing'])
-def test_a_truncated_or_missing_params_file_stops_the_node_naming_the_file(launch, namespace, tmp_path, content):
+def test_a_truncated_or_missing_params_file_stops_the_node_naming_the_file(launch, namespace, one_line_exit, tmp_path,
+                                                                         content):
     params = tmp_path / 'params.yaml'
     if content is not None:
         params.write_text(content)
     process = launch('positioner_controller', 'positioner_controller', '--params-file', str(params), namespace=namespace)
-    output, _ = process.communicate(timeout=20.0)
-    assert process.returncode == 1
-    assert f"Couldn't parse params file: '--params-file {params}'" in output.splitlines()[-1], output
+    output = one_line_exit(process, returncode=2)  # a usage error, as argparse's
+    assert f"Couldn't parse params file: '--params-file {params}'" in output, output
+
+
+def test_a_malformed_remap_stops_the_node_with_one_line(launch, namespace, one_line_exit):
+    process = launch('positioner_controller', 'positioner_controller', '-r', 'no rule', namespace=namespace)
+    assert "Couldn't parse remap rule: '-r no rule'" in one_line_exit(process, returncode=2)

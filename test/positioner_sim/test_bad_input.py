@@ -12,8 +12,7 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
@@ -30,8 +29,8 @@ BURST_QOS = QoSProfile(depth=500, reliability=ReliabilityPolicy.BEST_EFFORT)
 class Sim:
     """A running actuator_sim and what it publishes."""
 
-    def __init__(self, process, probe, namespace: str, wait) -> None:
-        self.process, self.probe, self.namespace, self.wait = process, probe, namespace, wait
+    def __init__(self, process, probe, namespace: str, services) -> None:
+        self.process, self.namespace, self.services = process, namespace, services(probe, namespace)
         self.states: list[tuple[float, ActuatorState]] = []
         self.diagnostics: list[tuple[float, dict[str, str]]] = []
         probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
@@ -44,20 +43,11 @@ class Sim:
             if status.name.startswith(f'{self.namespace}/actuator_sim'):
                 self.diagnostics.append((time.monotonic(), {kv.key: kv.value for kv in status.values}))
 
-    def call(self, srv_type, service: str, request):
-        client = self.probe.create_client(srv_type, f'{self.namespace}/actuator_sim/{service}')
-        assert client.wait_for_service(timeout_sec=10.0)
-        future = client.call_async(request)
-        assert self.wait(future.done, 10.0)
-        return future.result()
-
     def set(self, name: str, value):
-        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        return self.call(SetParameters, 'set_parameters', request).results[0]
+        return self.services.set_parameters('actuator_sim', Parameter(name, value=value))[0]
 
     def get(self, *names: str) -> list:
-        response = self.call(GetParameters, 'get_parameters', GetParameters.Request(names=list(names)))
-        return [parameter_value_to_python(value) for value in response.values]
+        return self.services.get_parameters('actuator_sim', *names)
 
     def rate_hz(self, over_s: float = 1.0) -> float:
         start = len(self.states)
@@ -67,9 +57,9 @@ class Sim:
 
 
 @pytest.fixture
-def sim(launch, fast_probe, namespace, wait) -> Sim:
+def sim(launch, fast_probe, namespace, wait, services) -> Sim:
     process = launch('positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}', namespace=namespace)
-    running = Sim(process, fast_probe, namespace, wait)
+    running = Sim(process, fast_probe, namespace, services)
     assert wait(lambda: len(running.states) > 10, 20.0), 'actuator_sim published nothing'
     return running
 
@@ -132,12 +122,8 @@ def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(sim)
     ('seed:=-3', 'seed'),
     ('actuator:=Nope', "'Nope'"),
 ])
-def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, argument, named):
-    process = launch('positioner_sim', 'actuator_sim', '-p', argument, namespace=namespace)
-    output, _ = process.communicate(timeout=20.0)
-    assert process.returncode == 1, output
-    assert 'Traceback' not in output and output.startswith('actuator_sim: ') and output.count('\n') == 1, output
-    assert named in output
+def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, one_line_exit, argument, named):
+    assert named in one_line_exit(launch('positioner_sim', 'actuator_sim', '-p', argument, namespace=namespace))
 
 
 def test_a_stalled_simulator_drops_the_lag_and_carries_on_in_real_time(sim):
