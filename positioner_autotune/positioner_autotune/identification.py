@@ -461,14 +461,17 @@ class Identifier:
         return float(x_mean + slope * (t[-1] - t_mean))
 
     def _check_supply(self, t_s: float) -> None:
-        """Charging that neither raises the chamber pressure nor moves the stem: the supply is lost."""
+        """Charging that has not moved the stem, and either never raised the chamber pressure or
+        raised it and lost it again (the supply went while the chamber was filling): the supply is lost."""
         cfg = self.config
-        if self._p_entry is None or t_s - self._entry_t < cfg.supply_check_s:
+        if self._p_entry is None or t_s - self._entry_t < cfg.supply_check_s or self._moved_toward_x2():
             return
-        if self._p_max < self._p_entry + cfg.supply_rise_kpa and not self._moved_toward_x2():
+        if self._p_max < self._p_entry + cfg.supply_rise_kpa:
             raise self._error(FailureReason.SUPPLY_LOST,
                               f'chamber pressure rose from {self._p_entry:.1f} kPa to at most {self._p_max:.1f} kPa '
                               f'in {t_s - self._entry_t:.2f} s of charging (< {cfg.supply_rise_kpa:g} kPa)')
+        if self._supply_fell(t_s):
+            raise self._supply_fell_error(t_s)
 
     def _moved_toward_x2(self) -> bool:
         if self._x2 is None:  # step 3: x2 unknown, any motion counts

@@ -10,26 +10,19 @@ from __future__ import annotations
 import signal
 import subprocess
 import time
-import uuid
 
 import pytest
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 
 from positioner_autotune.identification import IdentificationConfig
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes
-from positioner_msgs.action import Autotune
+from positioner_msgs.srv import Autotune
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 
-# Known intermittent (about 1 run in 5 here): feedback or result of the action sometimes never reaches
-# the test's ActionClient (rclpy 7.1), while the node has answered; rerun rather than weaken a check.
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
+pytestmark = pytest.mark.ros
 
 TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
 FAST = 'AT63SR5 Air Torque'  # the fastest of Table 1: its whole experiment takes 3 s
@@ -39,55 +32,17 @@ CONTROLLER = NodeSpec('positioner_controller', 'positioner_controller', {}, 'pos
 SIMULATOR = 'positioner_sim/actuator_sim'
 
 
-class Autotuner:
-    """A cell's autotune action, spun by the test's own thread only.
+class RunningCell:
+    """One cell's processes, what its nodes publish, and calls to them.
 
-    rclpy 7.1's ActionClient files a goal after sending it: spun by another thread (the probe's
-    executor), the answer can come in between and is dropped ('Ignoring unexpected goal response').
+    The autotune is called as the plain service: rclpy 7.1's ActionClient, from a test, sometimes
+    never delivered the feedback or result the node had sent (test_autotune_node.py tests the action).
+    Where the experiment stands is read off the actuator's own state: the drive source it reports
+    is DISCHARGE in steps 1-2 of Algorithm 1 and CHARGE in step 3.
     """
 
-    def __init__(self, context, namespace: str) -> None:
-        self.node = rclpy.create_node(f'autotuner_{uuid.uuid4().hex[:6]}', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.action = ActionClient(self.node, Autotune, f'{namespace}/autotune')
-
-    def spin_until(self, predicate, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while not predicate() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-        return bool(predicate())
-
-    def send(self, apply: bool = True):
-        """Send the goal; the goal handle and the feedback as it comes, (time, feedback)."""
-        assert self.action.wait_for_server(timeout_sec=30.0), 'no autotune action: the cell did not come up'
-        feedback: list[tuple[float, Autotune.Feedback]] = []
-        sent = self.action.send_goal_async(Autotune.Goal(apply=apply),
-                                           feedback_callback=lambda m: feedback.append((time.monotonic(), m.feedback)))
-        assert self.spin_until(sent.done, 10.0) and sent.result().accepted
-        return sent.result(), feedback
-
-    def first(self, feedback, predicate, timeout_s: float = 15.0) -> float:
-        """Spin until a feedback satisfies ``predicate``; when it came."""
-        assert self.spin_until(lambda: any(predicate(f) for _, f in feedback), timeout_s), [f.step for _, f in feedback]
-        return next(t for t, f in feedback if predicate(f))
-
-    def result(self, handle, timeout_s: float) -> Autotune.Result:
-        future = handle.get_result_async()
-        assert self.spin_until(future.done, timeout_s), f'no autotune result within {timeout_s} s'
-        return future.result().result
-
-    def close(self) -> None:
-        self.action.destroy()
-        self.executor.shutdown()
-        self.node.destroy_node()
-
-
-class RunningCell:
-    """One cell's processes, what its nodes publish, and calls to them."""
-
-    def __init__(self, cell: Cell, probe, fast_probe, namespace: str, wait) -> None:
-        self.cell, self.probe, self.namespace, self.wait = cell, probe, namespace, wait
+    def __init__(self, cell: Cell, services, fast_probe, namespace: str, wait) -> None:
+        self.cell, self.services, self.namespace, self.wait = cell, services, namespace, wait
         self.states: list[ActuatorState] = []
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []
@@ -96,28 +51,32 @@ class RunningCell:
         fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
         fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: self.diagnostics.extend(
             s for s in msg.status if s.hardware_id == f'{namespace}/positioner_controller'), 10)
-        self.autotuner = Autotuner(probe.context, namespace)
+        self.autotune_client = services.probe.create_client(Autotune, f'{namespace}/autotune')
 
     def ready(self) -> None:
-        assert self.autotuner.action.wait_for_server(timeout_sec=30.0), 'the cell did not come up'
+        assert self.autotune_client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
         assert self.wait(lambda: self.statuses and not self.statuses[-1].stale_input, 20.0)
         self.controller()  # answers
 
-    def call(self, srv_type, name: str, request, timeout_s: float = 20.0):
-        client = self.probe.create_client(srv_type, f'{self.namespace}/{name}')
-        assert client.wait_for_service(timeout_sec=20.0), f'{name} not available'
-        future = client.call_async(request)
-        assert self.wait(future.done, timeout_s), f'{name} did not answer'
+    def autotune(self, apply: bool = True):
+        """Start an autotune; its future, and the index of the first actuator state after the request."""
+        return self.autotune_client.call_async(Autotune.Request(apply=apply)), len(self.states)
+
+    def wait_drive(self, started: int, source: int, timeout_s: float = 15.0) -> None:
+        """Until the actuator reports ``source`` in force, in a state after index ``started``."""
+        assert self.wait(lambda: any(s.drive_source == source for s in self.states[started:]), timeout_s), \
+            f'no drive source {source} within {timeout_s} s'
+
+    def result(self, future, timeout_s: float) -> Autotune.Response:
+        assert self.wait(future.done, timeout_s), f'no autotune result within {timeout_s} s'
         return future.result()
 
     def set(self, node: str, name: str, value) -> None:
-        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        (result,) = self.call(SetParameters, f'{node}/set_parameters', request).results
+        (result,) = self.services.set_parameters(node, Parameter(name, value=value))
         assert result.successful, result.reason
 
     def controller(self, names=TUNED + ('mode',)) -> dict[str, object]:
-        response = self.call(GetParameters, 'positioner_controller/get_parameters', GetParameters.Request(names=list(names)))
-        return {name: parameter_value_to_python(value) for name, value in zip(names, response.values)}
+        return dict(zip(names, self.services.get_parameters('positioner_controller', *names)))
 
     def restart_controller(self, *params_files: str) -> subprocess.Popen:
         """Stop the controller (SIGINT, as a service manager would) and start it again."""
@@ -135,7 +94,7 @@ class RunningCell:
 
 
 @pytest.fixture
-def start_cell(probe, fast_probe, namespace, wait):
+def start_cell(probe, fast_probe, namespace, wait, services):
     """``start_cell(actuator, real_time_factor=1.0, namespace=the test's)``: a running cell, stopped at the end."""
     started: list[RunningCell] = []
 
@@ -143,7 +102,7 @@ def start_cell(probe, fast_probe, namespace, wait):
         sim_time = real_time_factor != 1.0  # faster than real time: the nodes follow the simulator's clock
         cell = Cell(cell_nodes({'actuator': actuator}, real_time_factor=real_time_factor, use_sim_time=sim_time),
                     namespace=namespace, use_sim_time=sim_time)
-        running = RunningCell(cell.__enter__(), probe, fast_probe, namespace, wait)
+        running = RunningCell(cell.__enter__(), services(probe, namespace), fast_probe, namespace, wait)
         started.append(running)
         running.ready()
         return running
@@ -151,17 +110,16 @@ def start_cell(probe, fast_probe, namespace, wait):
     yield start
     for running in started:
         running.cell.stop()
-        running.autotuner.close()
 
 
 def test_supply_lost_in_the_middle_of_the_autotune_fails_it_naming_the_supply_within_the_step_timeout(start_cell, wait):
     cell = start_cell(FAST)
     before = cell.controller()
-    handle, feedback = cell.autotuner.send()
-    cell.autotuner.first(feedback, lambda f: f.step >= 3)  # x1 found, charging: the experiment is under way
+    call, started = cell.autotune()
+    cell.wait_drive(started, ActuatorState.CHARGE)  # x1 found, step 3 charging: the experiment is under way
     cell.set('actuator_sim', 'fault_supply_factor', 0.0)
     lost = time.monotonic()
-    result = cell.autotuner.result(handle, 15.0)
+    result = cell.result(call, 15.0)
     took_s = time.monotonic() - lost
     assert not result.success and 'supply_lost' in result.message, result.message
     # The charge (of step 3, or of step 7 after the discharges) shows no pressure rise within supply_check_s;
@@ -172,17 +130,14 @@ def test_supply_lost_in_the_middle_of_the_autotune_fails_it_naming_the_supply_wi
     assert wait(lambda: cell.states[-1].drive_source == ActuatorState.CONTROLLER, 3.0)  # actuator released
 
 
-@pytest.mark.xfail(strict=False, reason='the feedback of step 3 sometimes never reaches the test ActionClient '
-                   '(3 failures in a row in one full run, passes alone); the frozen-sensor failure itself is '
-                   'covered without ROS in test/positioner_autotune/test_identification.py')
 def test_a_sensor_frozen_in_the_middle_of_the_autotune_fails_it_as_frozen_without_a_time_constant(start_cell, wait):
     cell = start_cell(SLOW)
     before = cell.controller()
-    handle, feedback = cell.autotuner.send()
-    cell.autotuner.first(feedback, lambda f: f.step == 3)
+    call, started = cell.autotune()
+    cell.wait_drive(started, ActuatorState.CHARGE)  # step 3
     cell.set('actuator_sim', 'fault_frozen_sensor', True)
     frozen = time.monotonic()
-    result = cell.autotuner.result(handle, 10.0)
+    result = cell.result(call, 10.0)
     assert not result.success and 'sensor_frozen: step 3' in result.message, result.message
     assert time.monotonic() - frozen < CONFIG.frozen_window_s + 1.0
     assert result.t_up_s == 0.0 and result.t_down_s == 0.0
@@ -199,8 +154,10 @@ def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_withi
     cell.set('positioner_autotune', 'service_timeout_s', 10.0)  # a controller cycling at 1600 Hz answers late
     before = cell.controller()
     cell.set('actuator_sim', fault, True)
-    handle, _ = cell.autotuner.send()
-    result = cell.autotuner.result(handle, (CONFIG.quiet_s + CONFIG.motion_start_timeout_s) / 4.0 + 10.0)
+    set_at = len(cell.states)  # let the states published before the fault pass, so the autotune sees it from the start
+    assert wait(lambda: len(cell.states) >= set_at + 200, 5.0)
+    call, _ = cell.autotune()
+    result = cell.result(call, (CONFIG.quiet_s + CONFIG.motion_start_timeout_s) / 4.0 + 10.0)
     assert not result.success, result.message
     assert 'no_motion: step 3' in result.message and 'did not move on charge in 20.0' in result.message, result.message
     assert hint in result.message and result.t_up_s == 0.0
@@ -211,11 +168,11 @@ def test_a_killed_simulator_fails_the_autotune_within_stale_input_s_and_the_cell
         start_cell, wait):
     cell = start_cell(FAST)
     before = cell.controller()
-    handle, feedback = cell.autotuner.send()
-    cell.autotuner.first(feedback, lambda f: f.step == 2)
+    call, started = cell.autotune()
+    cell.wait_drive(started, ActuatorState.DISCHARGE)  # step 1 or 2: the discharge
     cell.cell.processes[SIMULATOR].kill()
     killed = time.monotonic()
-    result = cell.autotuner.result(handle, 15.0)
+    result = cell.result(call, 15.0)
     took_s = time.monotonic() - killed
     assert not result.success
     assert 'no actuator/state with a finite travel for 1 s during step 2' in result.message, result.message
@@ -235,8 +192,8 @@ def test_a_killed_simulator_fails_the_autotune_within_stale_input_s_and_the_cell
     # And the autotune is free again, once it too has found the new simulator (discovery takes a moment).
     deadline = time.monotonic() + 15.0
     while True:
-        handle, _ = cell.autotuner.send(apply=False)
-        result = cell.autotuner.result(handle, 30.0)
+        call, _ = cell.autotune(apply=False)
+        result = cell.result(call, 30.0)
         if result.success or 'no actuator/state received' not in result.message or time.monotonic() > deadline:
             break
         time.sleep(0.5)
@@ -249,8 +206,8 @@ def test_a_restarted_controller_comes_back_with_its_params_file_or_the_autotuned
     defaults = cell.controller()
     saved = tmp_path / 'tuned.yaml'
     cell.set('positioner_autotune', 'save_to', str(saved))
-    handle, _ = cell.autotuner.send()
-    result = cell.autotuner.result(handle, 30.0)
+    call, _ = cell.autotune()
+    result = cell.result(call, 30.0)
     assert result.success, result.message
 
     written = yaml.safe_load(saved.read_text())
@@ -272,8 +229,8 @@ def test_one_cells_autotune_never_touches_another_cells_controller_or_actuator(s
     before = {cell.namespace: cell.controller() for cell in (tuned, other)}
     other.states.clear()
     other.statuses.clear()
-    handle, _ = tuned.autotuner.send()
-    result = tuned.autotuner.result(handle, 30.0)
+    call, _ = tuned.autotune()
+    result = tuned.result(call, 30.0)
     assert result.success, result.message
     assert tuned.controller() != before[tuned.namespace] and tuned.controller()['kp'] == pytest.approx(result.kp)
     assert other.controller() == before[other.namespace]

@@ -35,6 +35,7 @@ def identify_cutting_the_supply(actuator: str, step: int, delay_s: float) -> tup
 @pytest.mark.parametrize(('actuator', 'step', 'delay_s', 'failing_step'), [
     ('AT63SR5 Air Torque', 2, 0.0, 3),
     ('AT63SR5 Air Torque', 3, 0.0, 3),
+    ('AT63SR5 Air Torque', 3, 0.02, 3),   # the pressure rose, then fell back, the stem never moved: no 'stuck stem'
     ('AT63SR5 Air Torque', 3, 0.05, 3),   # the stem stops at once, 0.01 mm from x1: no 'range too small'
     ('AT63SR5 Air Torque', 5, 0.0, 7),
     ('AT63SR5 Air Torque', 7, 0.05, 7),   # the stem stops short of 65 %: no 'stuck stem'
@@ -45,4 +46,4 @@ def test_a_supply_cut_at_any_moment_fails_the_identification_as_supply_lost(actu
     assert error.reason is FailureReason.SUPPLY_LOST, error
     assert f'step {failing_step} ' in str(error)
     config = IdentificationConfig()
-    assert after_s <= max(config.quiet_s + config.supply_check_s, config.motion_start_timeout_s) + 0.1
+    assert after_s <= config.quiet_s + config.supply_check_s + 0.1  # never the 20 s motion_start_timeout_s

@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
@@ -46,10 +47,14 @@ def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, name
     start = len(states)
     time.sleep(5.0)
     received = states[start:]
-    rate_hz = (len(received) - 1) / (received[-1][0] - received[0][0])
-    assert rate_hz == pytest.approx(400.0, abs=4.0)
-    stamps = [s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for _, s in received]
-    assert all(b > a for a, b in zip(stamps, stamps[1:])), 'stamps must increase'
+    stamps = np.array([s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for _, s in received])
+    assert np.all(np.diff(stamps) > 0), 'stamps must increase'
+    # Each state is stamped with the instant it stands for: 2.5 ms apart, in step with the wall clock.
+    assert np.median(np.diff(stamps)) == pytest.approx(0.0025, rel=0.01)
+    assert stamps[-1] - stamps[0] == pytest.approx(received[-1][0] - received[0][0], rel=0.01)
+    # And they arrive: best-effort on a loaded 2-core machine may drop a few, not more.
+    published = round((stamps[-1] - stamps[0]) / 0.0025) + 1
+    assert len(received) >= 0.97 * published, (len(received), published)
 
 
 def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim, probe, namespace, wait):
