@@ -44,14 +44,15 @@ def identify_actuator(params: ActuatorParams, *, seed: int = 0, noise: bool = Tr
     return identify(sim, config)
 
 
-def slip_jumps_pct(params: ActuatorParams, *, creep_drive: float = 0.0203, duration_s: float = 100.0) -> list[float]:
+def slip_jumps_pct(params: ActuatorParams, *, creep_opening: float = 3e-4, duration_s: float = 100.0) -> list[float]:
     """The stick-slip jumps of the stem while the chamber creeps up through the middle of the range.
 
     The noise-free actuator is charged to 40 % of its travel, rested, then driven just past the I/P
-    dead band (``creep_drive``), so that the pressure rises far slower than the stem could follow:
-    it sticks, breaks away and slips, again and again. Each jump is the stem's true travel over one
-    run of motion between two rests, in % of the travel between the stops, up to 60 % of the travel
-    or ``duration_s``. A jump wider than the +-0.1 % band of criterion (d) is one no tuning can hold.
+    dead band (by ``creep_opening`` of the drive range), so that the pressure rises far slower than
+    the stem could follow: it sticks, breaks away and slips, again and again. Each jump is the stem's
+    true travel over one run of motion between two rests, in % of the travel between the stops, up to
+    60 % of the travel or ``duration_s``. A jump wider than the +-0.1 % band of criterion (d) is one
+    no tuning can hold.
     """
     sim = ActuatorSim(params, noise=False)
     start_mm = sim.stem_travel_mm
@@ -61,7 +62,7 @@ def slip_jumps_pct(params: ActuatorParams, *, creep_drive: float = 0.0203, durat
         sim.advance(CONTROL_PERIOD_S)
     sim.set_drive(0.0)
     sim.advance(0.1)
-    sim.set_drive(creep_drive)
+    sim.set_drive(params.ip_dead_band + creep_opening)
     jumps, moved_mm, last_mm = [], 0.0, sim.stem_travel_mm
     while sim.time_s < duration_s and abs(last_mm - start_mm) < 0.6 * range_mm:
         sim.advance(CONTROL_PERIOD_S)
