@@ -22,6 +22,7 @@ class FailureReason(Enum):
     TIMEOUT = 'timeout'                  # a step took longer than its limit while the stem kept moving
     CANCELLED = 'cancelled'              # the caller cancelled
     INCOMPLETE = 'incomplete'            # an offline recording ends before the experiment does
+    IMPLAUSIBLE = 'implausible'          # the crossings time no positive T_up / T_down (spikes in the travel?)
 
 
 class IdentificationError(AutotuneError):

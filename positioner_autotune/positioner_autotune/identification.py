@@ -376,9 +376,13 @@ class Identifier:
         t95 = self._crossing_time('down_start', cfg.down_start_fraction, 'down')
         t35 = self._crossing_time('down_end', cfg.down_end_fraction, 'down')
         t65 = self._crossing_time('up_end', cfg.up_end_fraction, 'up')
+        t_up_s, t_down_s = float(t65 - self._crossings['charge']), float(t35 - t95)
+        if not (t_up_s > 0.0 and t_down_s > 0.0):  # readings that jump about can time crossings out of order
+            raise self._error(FailureReason.IMPLAUSIBLE, f'T_up {t_up_s:.6g} s, T_down {t_down_s:.6g} s: a time '
+                              'constant must be positive; spikes or dropouts in the travel reading?')
         self._book(t_s)
         self.result = IdentificationResult(
-            x1_mm=self._x1, x2_mm=self._x2, t_up_s=float(t65 - self._crossings['charge']), t_down_s=float(t35 - t95),
+            x1_mm=self._x1, x2_mm=self._x2, t_up_s=t_up_s, t_down_s=t_down_s,
             duration_s=float(t_s - self._t0), step_durations_s=tuple(float(d) for d in self._durations))
 
     # --- detectors ------------------------------------------------------------------------------

@@ -302,8 +302,8 @@ class PositionerController:
 
         ``command_pct`` None (no command received yet) holds the setpoint. The first measurement
         initialises the setpoint to the measured travel, so a start in AUTO is bumpless. In MANUAL and
-        OUT_OF_SERVICE the setpoint and integral track the measurement (output 0, hold), so the
-        return to AUTO starts where the stem is and ramps from there.
+        OUT_OF_SERVICE the setpoint tracks the measurement and the integral the held output (0), so
+        the return to AUTO starts where the stem is and ramps from there.
         """
         _require_finite(dt_s=dt_s, travel_mm=travel_mm)
         if dt_s <= 0.0:
@@ -316,8 +316,10 @@ class PositionerController:
         _filter_velocity(k, st, dt_s, float(travel_mm))
         y_cv = _travel_cv(k, st.travel_mm)
         if self._mode is not Mode.AUTO:
-            st.setpoint = y_cv
-            st.integral = _clip(_FLOAT_OPS, -_proportional_and_derivative(k, st, y_cv))
+            # Setpoint at the stem, so P is 0, and the integral at the held output, 0. Not at -D, which
+            # would make a return while the stem moves (the end of an autotune) drive-free for one
+            # cycle only to leave -D in the integral for good: with Ti of minutes, a lasting offset.
+            st.setpoint, st.integral = y_cv, 0.0
             return ControlOutput(None, 100.0 * y_cv, 100.0 * y_cv, 0.0, False)
         if command_pct is not None:
             st.setpoint = _ramp(_FLOAT_OPS, k, st.setpoint, command_pct / 100.0, dt_s)

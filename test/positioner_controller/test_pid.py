@@ -201,8 +201,23 @@ def test_return_to_auto_starts_at_hold_and_ramps_from_the_measured_travel():
     out = controller.update(DT_S, 80.0, travel_mm)
     step_pct = 100.0 * DT_S / PAPER.tr_s
     assert out.setpoint_pct == pytest.approx(100.0 * (travel_mm - 4.0 * DT_S) / 20.0 + step_pct, abs=1e-9)
-    # Drive 0 at the transfer, plus the new P and the derivative of one step's change.
-    assert abs(out.drive) < 0.05
+    # No integral carried over: the drive is P of one ramp step plus D braking the moving stem.
+    velocity = 4.0 / 20.0  # of the range per s
+    assert out.drive == pytest.approx(PAPER.kp * (step_pct / 100.0 - PAPER.td_s * velocity), rel=0.05)
+
+
+def test_a_return_to_auto_while_the_stem_moves_leaves_no_offset_once_it_rests():
+    """The end of an autotune: released while charging. Once the stem stands at the setpoint the
+    drive is 0 again; an integral that had absorbed the derivative would hold -D for Ti's minutes."""
+    slow = PAPER.replace(ti_s=5000.0)
+    controller = PositionerController(slow, Mode.MANUAL)
+    for k in range(400):
+        controller.update(DT_S, None, 4.0 + 4.0 * DT_S * k)
+    controller.set_mode(Mode.AUTO)
+    for _ in range(400):  # the stem stops where it was released (one sample on); the setpoint holds
+        out = controller.update(DT_S, None, 4.0 + 4.0 * DT_S * 400)
+    assert abs(out.error_pct) <= 0.05 + 1e-9  # inside the integral dead band: P alone remains
+    assert out.drive == pytest.approx(slow.kp * out.error_pct / 100.0, abs=1e-5)  # D had left 0.13
 
 
 def test_gain_change_is_bumpless():
