@@ -113,12 +113,12 @@ class Services:
     """The probe's calls to the services under ``prefix`` (a namespace), each awaited: the parameter
     services of any node there by its name, and any other service by its name."""
 
-    def __init__(self, probe, prefix: str) -> None:
-        self.probe, self.prefix = probe, prefix
+    def __init__(self, probe, prefix: str, available_s: float = 20.0) -> None:
+        self.probe, self.prefix, self.available_s = probe, prefix, available_s  # available_s: discovery
 
     def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
         client = self.probe.create_client(srv_type, f'{self.prefix}/{name}')
-        assert client.wait_for_service(timeout_sec=20.0), f'{name} not available'
+        assert client.wait_for_service(timeout_sec=self.available_s), f'{name} not available'
         future = client.call_async(request)
         assert wait_for(future.done, timeout_s), f'{name} did not answer within {timeout_s} s'
         return future.result()
@@ -144,7 +144,7 @@ class Services:
 
 @pytest.fixture
 def services():
-    """``services(probe, namespace)``: a :class:`Services`."""
+    """``services(probe, namespace, available_s=20.0)``: a :class:`Services`."""
     return Services
 
 

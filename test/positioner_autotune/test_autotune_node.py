@@ -6,10 +6,8 @@ import subprocess
 import sys
 
 import pytest
-from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import ParameterType, ParameterValue
-from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.action import ActionClient
+from rclpy.parameter import Parameter
 
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.srv import Autotune
@@ -25,7 +23,13 @@ def positioner(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProc
 
 
 @pytest.fixture
-def cell(namespace, wait, probe):
+def calls(probe, namespace, services):
+    """Service calls into the test's namespace (each service found within 10 s)."""
+    return services(probe, namespace, available_s=10.0)
+
+
+@pytest.fixture
+def cell(namespace, wait, probe, calls):
     """`positioner cell` running in ``namespace``; yields a function that starts it with options."""
     processes: list[subprocess.Popen] = []
 
@@ -34,7 +38,7 @@ def cell(namespace, wait, probe):
                                            *options], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
         client = probe.create_client(Autotune, f'{namespace}/autotune')
         assert client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
-        assert wait(lambda: controller_parameters(probe, namespace, wait, ('mode',)) is not None, 10.0)
+        assert wait(lambda: controller_parameters(calls, ('mode',)) is not None, 10.0)
 
     yield start
     for process in processes:
@@ -42,57 +46,44 @@ def cell(namespace, wait, probe):
         process.wait(timeout=20)
 
 
-def call(probe, wait, srv_type, name, request, timeout_s: float = 10.0):
-    client = probe.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=10.0), f'{name} not available'
-    future = client.call_async(request)
-    assert wait(future.done, timeout_s), f'{name} did not answer'
-    return future.result()
+def controller_parameters(calls, names=TUNED + ('mode',)):
+    values = calls.get_parameters('positioner_controller', *names)
+    return dict(zip(names, values)) if len(values) == len(names) else None
 
 
-def controller_parameters(probe, namespace, wait, names=TUNED + ('mode',)):
-    response = call(probe, wait, GetParameters, f'{namespace}/positioner_controller/get_parameters',
-                    GetParameters.Request(names=list(names)))
-    if len(response.values) != len(names):
-        return None
-    return {name: (v.string_value if v.type == ParameterType.PARAMETER_STRING else v.double_value)
-            for name, v in zip(names, response.values)}
-
-
-def set_sim_parameter(probe, namespace, wait, name, value: float) -> None:
-    request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=ParameterValue(
-        type=ParameterType.PARAMETER_DOUBLE, double_value=value))])
-    assert call(probe, wait, SetParameters, f'{namespace}/actuator_sim/set_parameters', request).results[0].successful
+def set_sim_parameter(calls, name, value: float) -> None:
+    (result,) = calls.set_parameters('actuator_sim', Parameter(name, value=value))
+    assert result.successful, result.reason
 
 
 @pytest.mark.parametrize('actuator', ['AT63SR5 Air Torque', '3271 Samson'])
-def test_autotune_command_applies_what_it_reports(cell, probe, namespace, wait, actuator):
+def test_autotune_command_applies_what_it_reports(cell, calls, probe, namespace, wait, actuator):
     cell('--actuator', actuator)
     done = positioner('autotune', '-n', namespace, '--json')
     assert done.returncode == 0, done.stdout + done.stderr
     response = json.loads(done.stdout)
     assert response['success'] and set(response) >= {'message', 't_up_s', 't_down_s', 'duration_s', *TUNED}
-    after = controller_parameters(probe, namespace, wait)
+    after = controller_parameters(calls)
     for name in TUNED:
         assert after[name] == pytest.approx(response[name], rel=1e-9), name
     assert after['mode'] == 'auto'
     assert response['duration_s'] < 20.0  # Fig. 21: 20 s at the smallest chamber volumes
 
 
-def test_lost_supply_fails_the_autotune_with_its_cause_and_leaves_the_controller_as_it_was(cell, probe, namespace, wait):
+def test_lost_supply_fails_the_autotune_with_its_cause_and_leaves_the_controller_as_it_was(cell, calls, probe, namespace, wait):
     cell('--actuator', 'AT63SR5 Air Torque')
-    before = controller_parameters(probe, namespace, wait)
-    set_sim_parameter(probe, namespace, wait, 'fault_supply_factor', 0.0)
+    before = controller_parameters(calls)
+    set_sim_parameter(calls, 'fault_supply_factor', 0.0)
     done = positioner('autotune', '-n', namespace, '--json')
     response = json.loads(done.stdout)
     assert done.returncode == 1 and not response['success']
     assert 'supply' in response['message'] or 'no_motion' in response['message'], response['message']
-    assert controller_parameters(probe, namespace, wait) == before
+    assert controller_parameters(calls) == before
 
 
-def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_request_is_refused(cell, probe, namespace, wait):
+def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_request_is_refused(cell, calls, probe, namespace, wait):
     cell('--actuator', 'R1-400 Polna')
-    before = controller_parameters(probe, namespace, wait)
+    before = controller_parameters(calls)
     action = ActionClient(probe, AutotuneAction, f'{namespace}/autotune')
     assert action.wait_for_server(timeout_sec=10.0)
     feedback = []
@@ -100,9 +91,9 @@ def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_reque
     assert wait(goal.done)
     handle = goal.result()
     assert handle.accepted and wait(lambda: len(feedback) >= 2, 10.0)
-    assert controller_parameters(probe, namespace, wait)['mode'] == 'manual'
+    assert controller_parameters(calls)['mode'] == 'manual'
 
-    second = call(probe, wait, Autotune, f'{namespace}/autotune', Autotune.Request(apply=True))
+    second = calls.call(Autotune, 'autotune', Autotune.Request(apply=True))
     assert not second.success and 'already running' in second.message
 
     cancel = handle.cancel_goal_async()
@@ -110,7 +101,7 @@ def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_reque
     result = handle.get_result_async()
     assert wait(result.done, 15.0)
     assert not result.result().result.success and 'cancel' in result.result().result.message
-    assert controller_parameters(probe, namespace, wait) == before
+    assert controller_parameters(calls) == before
     stamps = [f.elapsed_s for f in feedback]
     assert max(b - a for a, b in zip(stamps, stamps[1:])) <= 0.6  # feedback at least every 0.5 s
 

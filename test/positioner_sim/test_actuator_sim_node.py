@@ -18,31 +18,29 @@ from positioner_msgs.msg import ActuatorState
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture
-def sim(launch, probe, namespace, wait):
-    """A running actuator_sim (R1-400 Polna, reverse action) and the states it publishes."""
+def start_sim(launch, node, namespace: str, wait) -> list[tuple[float, ActuatorState]]:
+    """A running actuator_sim (R1-400 Polna, reverse action); the states ``node`` receives, with their arrival."""
     launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
     states: list[tuple[float, ActuatorState]] = []
-    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
-                              lambda msg: states.append((time.monotonic(), msg)), qos_profile_sensor_data)
+    node.create_subscription(ActuatorState, f'{namespace}/actuator/state',
+                             lambda msg: states.append((time.monotonic(), msg)), qos_profile_sensor_data)
     assert wait(lambda: len(states) > 10, 20.0), 'actuator_sim published nothing'
     return states
 
 
-def call(probe, wait, srv_type, name, request):
-    client = probe.create_client(srv_type, name)
-    assert client.wait_for_service(timeout_sec=10.0), f'{name} not available'
-    future = client.call_async(request)
-    assert wait(future.done, 10.0)
-    return future.result()
+@pytest.fixture
+def sim(launch, probe, namespace, wait):
+    return start_sim(launch, probe, namespace, wait)
+
+
+@pytest.fixture
+def calls(probe, namespace, services):
+    """Service calls into the test's namespace (each service found within 10 s)."""
+    return services(probe, namespace, available_s=10.0)
 
 
 def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
-    launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
-    states: list[tuple[float, ActuatorState]] = []
-    fast_probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
-                                   lambda msg: states.append((time.monotonic(), msg)), qos_profile_sensor_data)
-    assert wait(lambda: len(states) > 10, 20.0), 'actuator_sim published nothing'
+    states = start_sim(launch, fast_probe, namespace, wait)
     time.sleep(0.5)
     start = len(states)
     time.sleep(5.0)
@@ -57,10 +55,10 @@ def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, name
     assert len(received) >= 0.97 * published, (len(received), published)
 
 
-def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim, probe, namespace, wait):
+def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim, calls, probe, namespace, wait):
     resting = sim[-1][1]
     assert resting.drive_source == ActuatorState.CONTROLLER and resting.chamber_pressure_kpa < 5.0
-    response = call(probe, wait, Trigger, f'{namespace}/actuator/charge', Trigger.Request())
+    response = calls.call(Trigger, 'actuator/charge', Trigger.Request())
     assert response.success
     # Reverse action (air-to-open): charging raises the chamber pressure and opens the valve.
     assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CHARGE and sim[-1][1].drive == 1.0)
@@ -69,7 +67,7 @@ def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim,
     assert charged.chamber_pressure_kpa > 150.0
 
     drive = probe.create_publisher(Float64, f'{namespace}/actuator/drive', 10)
-    assert call(probe, wait, Trigger, f'{namespace}/actuator/release', Trigger.Request()).success
+    assert calls.call(Trigger, 'actuator/release', Trigger.Request()).success
     assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CONTROLLER)
     for value in (math.nan, -1.0):  # NaN is ignored; -1 discharges
         drive.publish(Float64(data=value))
@@ -77,10 +75,10 @@ def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim,
     assert wait(lambda: sim[-1][1].travel_mm < charged.travel_mm - 5.0, 20.0)
 
 
-def test_a_fault_out_of_range_is_rejected_and_a_read_only_actuator_cannot_change(sim, probe, namespace, wait):
+def test_a_fault_out_of_range_is_rejected_and_a_read_only_actuator_cannot_change(sim, calls, wait):
     def set_parameter(name: str, value: ParameterValue):
         request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)])
-        return call(probe, wait, SetParameters, f'{namespace}/actuator_sim/set_parameters', request).results[0]
+        return calls.call(SetParameters, 'actuator_sim/set_parameters', request).results[0]
 
     too_high = set_parameter('fault_supply_factor', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=2.0))
     assert not too_high.successful
