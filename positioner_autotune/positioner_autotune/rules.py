@@ -26,12 +26,15 @@ __all__ = ['BASES', 'ExpertRow', 'FitQuality', 'FitStat', 'LAWS', 'Law', 'MODELS
 
 SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s')
 BASES = ('up', 'down', 'both')  # which identified time constant(s) the settings come from
-LAWS = ('proportional', 'power', 'exponential')
-# The law of every rule, per model: 'paper' is section 5.2; 'power' fits every rule log-log.
+LAWS = ('proportional', 'power', 'exponential', 'saturating')
+# The law of every rule, per model: 'paper' is section 5.2; 'power' fits every rule log-log;
+# 'saturating' is 'power' with kp proportional to T below a corner time and level above it.
+_SATURATING_KP = {'kp': 'saturating', 'ti_s': 'power', 'td_s': 'power', 'tr_s': 'power'}
 MODELS: dict[str, dict[str, dict[str, str]]] = {
     'paper': {'up': {'kp': 'power', 'ti_s': 'proportional', 'td_s': 'proportional', 'tr_s': 'exponential'},
               'down': dict.fromkeys(SETTINGS, 'proportional')},
     'power': {'up': dict.fromkeys(SETTINGS, 'power'), 'down': dict.fromkeys(SETTINGS, 'power')},
+    'saturating': {'up': dict(_SATURATING_KP), 'down': dict(_SATURATING_KP)},
 }
 RULE_NAMES = {('up', 'kp'): 'R1', ('down', 'kp'): 'R2', ('up', 'ti_s'): 'R3', ('down', 'ti_s'): 'R4',
               ('up', 'td_s'): 'R5', ('down', 'td_s'): 'R6', ('up', 'tr_s'): 'R7', ('down', 'tr_s'): 'R8'}
@@ -46,7 +49,8 @@ def _check_model(model: object) -> None:
 
 @dataclass(frozen=True)
 class Law:
-    """One rule: proportional y = a T, power y = a T^b, exponential y = a exp(b T) (T in s)."""
+    """One rule: proportional y = a T, power y = a T^b, exponential y = a exp(b T), saturating
+    y = a T / (T + b) (T in s): a saturating law is a at T >> b and falls as (a / b) T below the corner b."""
 
     kind: str
     a: float
@@ -61,6 +65,8 @@ class Law:
                 return self.a * t_s
             if self.kind == 'power':
                 return self.a * t_s ** self.b
+            if self.kind == 'saturating':
+                return self.a * (t_s / (t_s + self.b))
             return self.a * math.exp(self.b * t_s)
         except OverflowError:
             return math.inf
@@ -104,6 +110,8 @@ class Rules:
                     raise RulesError(f'{basis}.{setting}: coefficients must be finite with a >= 0, got {law}')
                 if law.kind == 'proportional' and law.b != 1.0:
                     raise RulesError(f'{basis}.{setting}: a proportional law has no b, got b = {law.b}')
+                if law.kind == 'saturating' and not law.b > 0:
+                    raise RulesError(f'{basis}.{setting}: a saturating law needs a corner time b > 0 s, got {law.b}')
         if sorted(self.limits) != sorted(SETTINGS):
             raise RulesError(f"limits: expected the settings {', '.join(SETTINGS)}, got {', '.join(self.limits)}")
         for setting, (lowest, highest) in self.limits.items():
@@ -233,7 +241,8 @@ def dump_rules(rules: Rules, path: str | Path) -> None:
             'down': {setting: law(rules.down[setting]) for setting in SETTINGS},
             'limits': {setting: list(rules.limits[setting]) for setting in SETTINGS}}
     header = ''.join(['# positioner_autotune rules R1-R8, T in s.\n',
-                      '# Laws: proportional y = a*T, power y = a*T^b, exponential y = a*exp(b*T).\n',
+                      '# Laws: proportional y = a*T, power y = a*T^b, exponential y = a*exp(b*T), '
+                      'saturating y = a*T/(T+b).\n',
                       f'# Model {rules.model!r}:\n'] + [
         f'#   {RULE_NAMES[basis, setting]} {basis}.{setting}: {MODELS[rules.model][basis][setting]}\n'
         for setting in SETTINGS for basis in ('up', 'down')])
@@ -285,11 +294,39 @@ class FitQuality:
         raise RulesError(f'no fit statistic for basis {basis!r}, setting {setting!r}')
 
 
+def _fit_saturating(t: np.ndarray, log_y: np.ndarray) -> tuple[float, float]:
+    """Least squares of log y = log a + log T - log(T + b): for each corner b the best log a is a mean,
+    so only b is searched, on a log grid around the data's times and then by golden section."""
+    def fitted(log_b: float) -> tuple[float, np.ndarray]:
+        shape = np.log(t) - np.log(t + math.exp(log_b))
+        log_a = float(np.mean(log_y - shape))
+        return log_a, log_a + shape
+
+    def cost(log_b: float) -> float:
+        return float(np.sum((log_y - fitted(log_b)[1]) ** 2))
+
+    grid = np.linspace(math.log(t.min()) - 6.0, math.log(t.max()) + 6.0, 241)
+    best = int(np.argmin([cost(value) for value in grid]))
+    low, high = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(60):
+        left, right = high - ratio * (high - low), low + ratio * (high - low)
+        low, high = (low, right) if cost(left) < cost(right) else (left, high)
+    log_b = (low + high) / 2.0
+    return math.exp(fitted(log_b)[0]), math.exp(log_b)
+
+
 def _fit_law(kind: str, t: np.ndarray, y: np.ndarray, what: str) -> tuple[Law, float]:
     """Least squares in the law's own space; return the law and r2 in that space."""
     if kind == 'proportional':  # through the origin: a = sum(t y) / sum(t^2)
         law = Law(kind, float(t @ y / (t @ t)))
         fitted, observed = law.a * t, y
+    elif kind == 'saturating':
+        if np.any(y <= 0):
+            raise RulesError(f'{what}: a {kind} law needs settings > 0, got {y[y <= 0][0]:g}')
+        law = Law(kind, *_fit_saturating(t, np.log(y)))
+        observed = np.log(y)
+        fitted = np.log([law(value) for value in t])
     else:
         if np.any(y <= 0):
             raise RulesError(f'{what}: a {kind} law needs settings > 0, got {y[y <= 0][0]:g}')

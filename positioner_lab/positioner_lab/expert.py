@@ -21,7 +21,8 @@ with the supply +-20 % from nominal. Here the same task runs in virtual time on 
 * :func:`expert_search` is the expert: a grid of candidates at nominal supply in one batch, ranked by
   the steps they miss and then by response time; then the first in that order go through
   :func:`accept` with the :data:`RESERVE_SCENARIOS` (any one setting 20 % off must still meet (c) and
-  (d)) a batch at a time, until one passes keeping :data:`RESERVE` of the (c), (d) limits unused.
+  (d), at nominal and at +20 % supply) a batch at a time, until one passes keeping :data:`RESERVE` of
+  the (c), (d) limits unused.
   Of those, among the ones within :data:`TIE_TOLERANCE` of the fastest, the expert takes the one in
   the middle of the tied settings (:func:`_choice`). The ramp is his other lever: without one the
   10 % steps are quickest, but a ramp the stem can follow keeps the drive out of saturation on large
@@ -89,10 +90,14 @@ SCENARIOS: tuple[Scenario, ...] = tuple(
                      *(Scenario(supply, name, factor) for name in TUNED for factor in ROBUSTNESS_FACTORS)))
 
 
+RESERVE_SUPPLY_FACTORS = (1.0, 1.2)
 RESERVE_SCENARIOS: tuple[Scenario, ...] = tuple(
-    Scenario(1.0, name, factor, reserve=True) for name in TUNED for factor in RESERVE_FACTORS)
+    Scenario(supply, name, factor, reserve=True)
+    for supply in RESERVE_SUPPLY_FACTORS for name in TUNED for factor in RESERVE_FACTORS)
 """The expert's reserve against the rules' error: (c) and (d) must also hold with any one setting
-20 % off, which is about how closely rules R1-R8 reproduce his settings."""
+20 % off, which is about how closely rules R1-R8 reproduce his settings; at nominal supply and at
++20 %, where charging is fastest and the overshoot largest (with the reserve at nominal supply only, the
+rules fitted without AT63SR5 gave it a kp whose up-steps at +20 % overshot by 0.57 %)."""
 
 
 def acceptance_programme(t_down_s: float, tr_max_s: float) -> Programme:

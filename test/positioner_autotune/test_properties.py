@@ -119,8 +119,9 @@ def any_rules(draw) -> Rules:
     model = draw(st.sampled_from(sorted(MODELS)))
     coefficient = st.floats(0.0, 1e6)
     exponent = st.floats(-20.0, 20.0)
+    corner_s = st.floats(5e-324, 1e6)
     laws = {basis: {setting: (Law('proportional', draw(coefficient)) if kind == 'proportional'
-                              else Law(kind, draw(coefficient), draw(exponent)))
+                              else Law(kind, draw(coefficient), draw(corner_s if kind == 'saturating' else exponent)))
                     for setting, kind in MODELS[model][basis].items()} for basis in ('up', 'down')}
     limits = {}
     for setting in SETTINGS:

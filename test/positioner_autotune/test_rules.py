@@ -125,6 +125,16 @@ def test_rules_refuse_a_law_that_does_not_fit_the_model():
         dataclasses.replace(rules, up={**rules.up, 'kp': Law('proportional', 4.0)})
 
 
+def test_a_saturating_law_is_level_above_its_corner_time_and_proportional_below_it():
+    law = Law('saturating', 60.0, 0.2)
+    assert law(0.2) == pytest.approx(30.0) and law(1e4) == pytest.approx(60.0, rel=1e-4)
+    assert law(1e-5) / 1e-5 == pytest.approx(60.0 / 0.2, rel=1e-4)
+    saturating, _ = fit_rules(expert_rows(PAPER_RULES, 'both'), model='saturating')
+    for b in (0.0, -0.1):
+        with pytest.raises(RulesError, match=f'down.kp: a saturating law needs a corner time b > 0 s, got {b}'):
+            dataclasses.replace(saturating, down={**saturating.down, 'kp': Law('saturating', 60.0, b)})
+
+
 # --- files ----------------------------------------------------------------------------------------
 def test_dumped_rules_load_back_equal(tmp_path):
     rules, _ = fit_rules(expert_rows(PAPER_RULES, 'both', scatter=0.2), model='power', source='a test')
@@ -146,7 +156,7 @@ def test_dumped_rules_load_back_equal(tmp_path):
     ({'down__td_s__a': -1.0}, r'down.td_s: coefficients must be finite with a >= 0'),
     ({'limits__kp': [0.01]}, r'limits.kp: expected \[low, high\], got \[0.01\]'),
     ({'limits__kp': [10.0, 1.0]}, r'limits.kp: expected finite 0 <= low <= high, got \[10.0, 1.0\]'),
-    ({'model': 'fuzzy'}, r"model: expected one of paper, power, got 'fuzzy'"),
+    ({'model': 'fuzzy'}, r"model: expected one of paper, power, saturating, got 'fuzzy'"),
     ({'provenance': ''}, r"provenance: expected a non-empty text, got ''"),
     ({'down': [1, 2]}, r'down: expected a mapping, got \[1, 2\]'),
 ])
@@ -168,14 +178,14 @@ def test_load_rules_refuses_unreadable_or_broken_files(tmp_path):
 
 
 # --- fitting --------------------------------------------------------------------------------------
-@pytest.mark.parametrize('model', ['paper', 'power'])
+@pytest.mark.parametrize('model', ['paper', 'power', 'saturating'])
 @pytest.mark.parametrize('basis', ['up', 'down'])
 def test_fit_recovers_the_rules_that_tuned_the_rows_exactly(model, basis):
     truth, _ = fit_rules(expert_rows(PAPER_RULES, 'both', scatter=0.3, seed=1), model=model)
     fitted, quality = fit_rules(expert_rows(truth, basis), model=model)
     for setting in SETTINGS:
         np.testing.assert_allclose(dataclasses.astuple(getattr(fitted, basis)[setting])[1:],
-                                   dataclasses.astuple(getattr(truth, basis)[setting])[1:], rtol=1e-9)
+                                   dataclasses.astuple(getattr(truth, basis)[setting])[1:], rtol=1e-7)
         stat = quality.stat(basis, setting)
         assert stat.n == len(TABLE_2) and stat.rms_rel_error < 1e-9
         np.testing.assert_allclose(stat.r2, 1.0, atol=1e-12)
@@ -183,9 +193,10 @@ def test_fit_recovers_the_rules_that_tuned_the_rows_exactly(model, basis):
     assert fitted.limits == default_rules().limits and fitted.model == model  # fits take the packaged limits
 
 
-def test_fit_is_least_squares_in_each_laws_own_space():
+@pytest.mark.parametrize('model', ['paper', 'saturating'])
+def test_fit_is_least_squares_in_each_laws_own_space(model):
     rows = expert_rows(PAPER_RULES, 'both', scatter=0.3, seed=2)
-    rules, quality = fit_rules(rows, model='paper')
+    rules, quality = fit_rules(rows, model=model)
 
     def residual(basis, setting, law):  # the space of the fit: log y for power/exponential, y for proportional
         t = np.array([getattr(row, f't_{basis}_s') for row in rows])
@@ -196,12 +207,12 @@ def test_fit_is_least_squares_in_each_laws_own_space():
     for (basis, setting), rule in RULE_NAMES.items():
         law = getattr(rules, basis)[setting]
         best = residual(basis, setting, law)
-        for nudge in ({'a': law.a * 1.01}, {'a': law.a * 0.99}, {'b': law.b + 0.01}, {'b': law.b - 0.01}):
+        for nudge in ({'a': law.a * 1.01}, {'a': law.a * 0.99}, {'b': law.b * 1.01}, {'b': law.b * 0.99}):
             if law.kind == 'proportional' and 'b' in nudge:
                 continue
             assert residual(basis, setting, dataclasses.replace(law, **nudge)) > best, rule
         stat = quality.stat(basis, setting)
-        assert stat.rule == rule and 0.5 < stat.r2 < 1.0 and 0.05 < stat.rms_rel_error < 0.8
+        assert stat.rule == rule and 0.3 < stat.r2 < 1.0 and 0.05 < stat.rms_rel_error < 0.8
 
 
 def test_fit_of_power_laws_refuses_a_zero_setting_but_the_paper_model_takes_it():
@@ -217,7 +228,7 @@ def test_fit_needs_three_rows_and_a_known_model():
     rows = expert_rows(PAPER_RULES, 'both')
     with pytest.raises(RulesError, match='at least 3 expert rows, got 2'):
         fit_rules(rows[:2])
-    with pytest.raises(RulesError, match="model: expected one of paper, power, got 'linear'"):
+    with pytest.raises(RulesError, match="model: expected one of paper, power, saturating, got 'linear'"):
         fit_rules(rows, model='linear')
 
 

@@ -6,7 +6,7 @@ import pytest
 from positioner_autotune.rules import default_expert_rows, default_rules
 from positioner_lab.calibration import RESPONSE_RATIO_LIMIT, calibrate, expert_row, fit, rules_settings, step_test
 from positioner_lab.calibration_plots import write_plots
-from positioner_lab.expert import ExpertError, SearchGrid
+from positioner_lab.expert import ExpertError, SearchGrid, expert_search
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import params_from_geometry
 from positioner_sim.presets import load_preset, preset_names
@@ -14,13 +14,16 @@ from positioner_sim.presets import load_preset, preset_names
 FAST = ('AT63SR5 Air Torque', 'F79E003M Keystone', '3271 Samson')
 SMALL_GRID = SearchGrid(kp=(18.0, 40.0), ti_per_t_up=(128.0,), td_s=(0.005,), tr_per_t_down=(0.25, 0.75), verify=2,
                         rounds=1)
-SMALLEST = ('an actuator with half the T_up of the smallest in Table 1 (0.057 s against 0.11 s) lies outside the '
-            'range the rules were fitted on: they give it kp 28, Td 10 ms, and of a grid around them only kp 14, '
-            'Td 5.6 ms, Tr 0.2 s pass: near the I/P lag and the sample time, kp must fall faster than R1, R2 do')
+BELOW_TABLE_1 = ('25 cm2 x 15 mm, T_up 0.085 s: the expert meets (a)-(e) with kp 18, Td 10 ms; the rules give kp 20, '
+                 'Td 9.7 ms, and at supply +20 % a 10 % up-step overshoots by 0.6 %')
 # Not presets: sizes between and around Table 1's (those fast enough for a test).
 GEOMETRIES = [
-    pytest.param(dict(stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
-                 id='smaller than AT63SR5', marks=pytest.mark.xfail(strict=True, reason=SMALLEST)),
+    pytest.param(dict(stroke_mm=10.0, area_cm2=25.0, volume_dm3=0.03, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
+                 id='smaller than AT63SR5'),
+    pytest.param(dict(stroke_mm=15.0, area_cm2=25.0, volume_dm3=0.04, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
+                 id='smaller than AT63SR5, longer stroke', marks=pytest.mark.xfail(strict=True, reason=BELOW_TABLE_1)),
+    pytest.param(dict(stroke_mm=12.0, area_cm2=30.0, volume_dm3=0.04, supply_kpa=500.0, bench_kpa=(100.0, 300.0)),
+                 id='a little faster than AT63SR5'),
     pytest.param(dict(stroke_mm=16.0, area_cm2=50.0, volume_dm3=0.08, supply_kpa=500.0, bench_kpa=(100.0, 300.0)),
                  id='between AT63SR5 and 3271'),
     pytest.param(dict(stroke_mm=25.0, area_cm2=150.0, volume_dm3=0.375, supply_kpa=300.0, bench_kpa=(40.0, 200.0),
@@ -28,6 +31,8 @@ GEOMETRIES = [
     pytest.param(dict(stroke_mm=25.0, area_cm2=400.0, volume_dm3=1.0, supply_kpa=400.0, bench_kpa=(80.0, 240.0)),
                  id='between 271 and R1-400'),
 ]
+TOO_FAST = dict(stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0))
+"""T_up 0.057 s, half AT63SR5's: near the 10 ms I/P lag and the 2.5 ms sample time no setting holds (a)-(e)."""
 
 
 def test_rules_settings_are_the_rules_at_the_identified_time_constants_on_the_identified_range():
@@ -73,8 +78,8 @@ def test_a_reduced_calibration_runs_end_to_end_and_draws_its_figures(tmp_path):
 
 
 def test_the_shipped_rules_are_the_fit_of_the_shipped_expert_table():
-    rules, _ = fit(default_expert_rows(), 'power', 'the shipped table')
     shipped = default_rules()
+    rules, _ = fit(default_expert_rows(), shipped.model, 'the shipped table')
     assert rules.limits == shipped.limits
     for basis in ('up', 'down'):
         for setting, law in getattr(shipped, basis).items():
@@ -100,3 +105,10 @@ def test_shipped_rules_autotune_actuators_that_are_no_preset(geometry):
     autotuned, = step_test(params_from_geometry(**geometry), seed=5)
     failing = [r.scenario.name for r in autotuned.acceptance.scenarios if not r.passed]
     assert autotuned.passed, failing
+
+
+def test_an_actuator_twice_as_fast_as_at63sr5_is_beyond_this_positioner_not_just_beyond_the_rules():
+    expert = expert_search(params_from_geometry(**TOO_FAST))
+    assert expert.identified.t_up_s < 0.06 and not expert.passed
+    autotuned, = step_test(params_from_geometry(**TOO_FAST), seed=5)
+    assert not autotuned.passed

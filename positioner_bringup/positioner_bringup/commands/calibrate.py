@@ -16,7 +16,7 @@ from positioner_lab.expert import ExpertError
 from positioner_sim.model import SimError
 from positioner_sim.presets import preset_names
 
-DEFAULT_MODEL = 'power'
+DEFAULT_MODEL = 'saturating'
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help='write the expert table here (the input of positioner fit-rules)')
     parser.add_argument('--presets', nargs='+', metavar='NAME', help='presets to calibrate on (default: all ten)')
     parser.add_argument('--model', choices=tuple(MODELS), default=DEFAULT_MODEL,
-                        help=f"rule shapes (default {DEFAULT_MODEL!r}; 'paper' is section 5.2's)")
+                        help=f"rule shapes (default {DEFAULT_MODEL!r}: power laws, kp level above a corner time and "
+                             "proportional to T below it; 'paper' is section 5.2's)")
     parser.add_argument('--basis', choices=BASES, default='both',
                         help="rules basis of the autotune checks (default 'both')")
     parser.add_argument('--no-check', action='store_true', help='skip the autotune checks')

@@ -18,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('expert_csv', type=Path, metavar='EXPERT.csv', help='the expert tuning table')
     parser.add_argument('-o', '--output', type=Path, metavar='RULES.yaml', help='write the fitted rules here')
     parser.add_argument('--model', choices=tuple(MODELS), default='paper',
-                        help="rule shapes: 'paper' (section 5.2, default) or 'power' (every rule a power law)")
+                        help="rule shapes: 'paper' (section 5.2, default), 'power' (every rule a power law) or "
+                             "'saturating' (the shipped rules' shapes: 'power' with kp level above a corner time)")
     parser.set_defaults(run=run)
 
 
