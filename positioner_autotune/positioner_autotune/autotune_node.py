@@ -244,6 +244,7 @@ class AutotuneNode(Node):
             return Outcome(False, f"basis must be one of {', '.join(BASES)} or empty, got {basis!r}")
         if not self._busy.acquire(blocking=False):
             return Outcome(False, 'refused: an autotune is already running in this cell')
+        self.get_logger().info(f'autotune started (apply {apply}, basis {basis!r})')
         started = time.monotonic()
         try:
             try:

@@ -321,19 +321,18 @@ def _fit_law(kind: str, t: np.ndarray, y: np.ndarray, what: str) -> tuple[Law, f
     if kind == 'proportional':  # through the origin: a = sum(t y) / sum(t^2)
         law = Law(kind, float(t @ y / (t @ t)))
         fitted, observed = law.a * t, y
-    elif kind == 'saturating':
-        if np.any(y <= 0):
-            raise RulesError(f'{what}: a {kind} law needs settings > 0, got {y[y <= 0][0]:g}')
-        law = Law(kind, *_fit_saturating(t, np.log(y)))
-        observed = np.log(y)
-        fitted = np.log([law(value) for value in t])
     else:
         if np.any(y <= 0):
             raise RulesError(f'{what}: a {kind} law needs settings > 0, got {y[y <= 0][0]:g}')
-        u = np.log(t) if kind == 'power' else t  # log y = log a + b u
-        b, log_a = np.polyfit(u, np.log(y), 1)
-        law = Law(kind, float(math.exp(log_a)), float(b))
-        fitted, observed = log_a + b * u, np.log(y)
+        observed = np.log(y)
+        if kind == 'saturating':
+            law = Law(kind, *_fit_saturating(t, observed))
+            fitted = np.log([law(value) for value in t])
+        else:
+            u = np.log(t) if kind == 'power' else t  # log y = log a + b u
+            b, log_a = np.polyfit(u, observed, 1)
+            law = Law(kind, float(math.exp(log_a)), float(b))
+            fitted = log_a + b * u
     total = float(np.sum((observed - observed.mean()) ** 2))
     r2 = 1.0 - float(np.sum((observed - fitted) ** 2)) / total if total > 0 else math.nan
     return law, r2

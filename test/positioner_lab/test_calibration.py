@@ -16,7 +16,7 @@ SMALL_GRID = SearchGrid(kp=(18.0, 40.0), ti_per_t_up=(128.0,), td_s=(0.005,), tr
                         rounds=1)
 BELOW_TABLE_1 = ('25 cm2 x 15 mm, T_up 0.085 s: the expert meets (a)-(e) with kp 18, Td 10 ms; the rules give kp 20, '
                  'Td 9.7 ms, and at supply +20 % a 10 % up-step overshoots by 0.6 %')
-# Not presets: sizes between and around Table 1's (those fast enough for a test).
+# Not presets: sizes between and around Table 1's.
 GEOMETRIES = [
     pytest.param(dict(stroke_mm=10.0, area_cm2=25.0, volume_dm3=0.03, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
                  id='smaller than AT63SR5'),
@@ -30,6 +30,8 @@ GEOMETRIES = [
                       action='reverse'), id='between 3271 and R250, reverse'),
     pytest.param(dict(stroke_mm=25.0, area_cm2=400.0, volume_dm3=1.0, supply_kpa=400.0, bench_kpa=(80.0, 240.0)),
                  id='between 271 and R1-400'),
+    pytest.param(dict(stroke_mm=60.0, area_cm2=1200.0, volume_dm3=6.0, supply_kpa=400.0, bench_kpa=(80.0, 240.0)),
+                 id='larger than R1000'),
 ]
 TOO_FAST = dict(stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0))
 """T_up 0.057 s, half AT63SR5's: near the 10 ms I/P lag and the 2.5 ms sample time no setting holds (a)-(e)."""
