@@ -275,8 +275,13 @@ class AutotuneNode(Node):
     def _identify(self, feedback, cancelled) -> IdentificationResult:
         """Run Algorithm 1 on the live samples; the actuator is released whatever happens."""
         sampler = self._sampler
-        if sampler.latest is None or time.monotonic() - sampler.latest_wall_s > self.get_parameter('stale_input_s').value:
-            raise AutotuneNodeError('no actuator/state received: is the actuator (simulator) running?')
+        stale_s = self.get_parameter('stale_input_s').value
+        deadline = time.monotonic() + stale_s  # a cell just started may still be matching its state stream
+        while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
+            if time.monotonic() >= deadline:
+                raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
+                                        'is the actuator (simulator) running?')
+            time.sleep(0.01)
         stamp = sampler.latest.header.stamp
         experiment = _Experiment(Identifier())
         experiment.last_sample_t_s = stamp.sec + stamp.nanosec * 1e-9
@@ -285,7 +290,6 @@ class AutotuneNode(Node):
         try:
             sampler.request_drive(experiment, first_request)
             last_step, last_feedback = None, 0.0
-            stale_s = self.get_parameter('stale_input_s').value
             while not experiment.finished.wait(0.05):
                 identifier = experiment.identifier
                 now = time.monotonic()

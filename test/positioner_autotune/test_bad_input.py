@@ -24,14 +24,18 @@ STATE_RATE_HZ = 200.0
 
 
 class FakeActuator:
-    """actuator/state at 200 Hz with whatever travel the test sets, and drive services that only count."""
+    """actuator/state at 200 Hz (unless paused) with whatever travel the test sets, and drive services that
+    only count."""
 
     def __init__(self, probe, namespace: str) -> None:
         self.travel_mm = 5.0
+        self.publishing = True
         self.requests: list[str] = []
         publisher = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
 
         def publish() -> None:
+            if not self.publishing:
+                return
             msg = ActuatorState(travel_mm=self.travel_mm, chamber_pressure_kpa=0.0, supply_pressure_kpa=400.0)
             msg.header.stamp = probe.get_clock().now().to_msg()
             publisher.publish(msg)
@@ -64,6 +68,19 @@ def bench(launch, probe, namespace, services) -> Bench:
     assert running.get('positioner_controller', 'mode') == ['auto']
     running.get('positioner_autotune', 'basis')  # the autotune node is up too
     return running
+
+
+def test_no_actuator_state_fails_the_autotune_after_waiting_stale_input_s_and_drives_nothing(bench):
+    bench.actuator.publishing = False
+    time.sleep(1.5)  # older than stale_input_s (1 s)
+    started = time.monotonic()
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    took_s = time.monotonic() - started
+    assert not response.success
+    assert 'no actuator/state received within 1 s: is the actuator (simulator) running?' in response.message
+    assert 1.0 <= took_s < 1.0 + 2.0, took_s  # it waited stale_input_s for the stream, plus the calls around it
+    assert bench.actuator.requests == []
+    assert bench.get('positioner_controller', 'mode') == ['auto']
 
 
 def test_a_sensor_sending_only_nan_fails_the_autotune_within_stale_input_s_and_restores_the_controller(bench):

@@ -56,6 +56,7 @@ class RunningCell:
     def ready(self) -> None:
         assert self.autotune_client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
         assert self.wait(lambda: self.statuses and not self.statuses[-1].stale_input, 20.0)
+        assert self.wait(lambda: self.states, 20.0), 'no actuator/state reached the test'  # matched later than status
         self.controller()  # answers
 
     def autotune(self, apply: bool = True):
