@@ -470,12 +470,16 @@ class Identifier:
         cfg = self.config
         if self._p_entry is None or t_s - self._entry_t < cfg.supply_check_s or self._moved_toward_x2():
             return
-        if self._p_max < self._p_entry + cfg.supply_rise_kpa:
+        if self._pressure_never_rose():
             raise self._error(FailureReason.SUPPLY_LOST,
                               f'chamber pressure rose from {self._p_entry:.1f} kPa to at most {self._p_max:.1f} kPa '
                               f'in {t_s - self._entry_t:.2f} s of charging (< {cfg.supply_rise_kpa:g} kPa)')
         if self._supply_fell(t_s):
             raise self._supply_fell_error(t_s)
+
+    def _pressure_never_rose(self) -> bool:
+        """This charge has not raised the chamber pressure by supply_rise_kpa (False before a charge)."""
+        return self._p_entry is not None and self._p_max < self._p_entry + self.config.supply_rise_kpa
 
     def _moved_toward_x2(self) -> bool:
         if self._x2 is None:  # step 3: x2 unknown, any motion counts
@@ -557,7 +561,7 @@ class Identifier:
                  else f'travel {x:.3f} mm')
         if (self.step >= 3 or self._retried) and (not self._moved or self._at_rest(t_s)):
             charging = self.step in (3, 7)
-            if charging and self._p_entry is not None and self._p_max < self._p_entry + self.config.supply_rise_kpa:
+            if charging and self._pressure_never_rose():
                 return self._error(FailureReason.SUPPLY_LOST,
                                    f'no pressure rise ({self._p_entry:.1f} -> {self._p_max:.1f} kPa) and no motion '
                                    f'in {waited_s:.2f} s of charging')

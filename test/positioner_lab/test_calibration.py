@@ -111,7 +111,8 @@ def test_shipped_rules_autotune_actuators_that_are_no_preset(geometry):
 
 
 def test_an_actuator_twice_as_fast_as_at63sr5_is_beyond_this_positioner_not_just_beyond_the_rules():
-    expert = expert_search(params_from_geometry(**TOO_FAST))
+    params = params_from_geometry(**TOO_FAST)
+    expert = expert_search(params)
     assert expert.identified.t_up_s < 0.06 and not expert.passed
-    autotuned, = step_test(params_from_geometry(**TOO_FAST), seed=5)
+    autotuned, = step_test(params, seed=5)
     assert not autotuned.passed
