@@ -1,10 +1,22 @@
-"""Timing of the 400 Hz loop: actuator_sim + positioner_controller as processes, as a cell runs them.
+"""Timing and cost of one cell's 400 Hz loop, seen from outside: actuator_sim, positioner_controller and
+positioner_autotune as processes, as ``positioner cell`` runs them.
 
-Prints, for the events executor (the nodes' default) and for the single-threaded executor (the
-baseline, same run): control period p50/p99, |period - 2.5 ms| p99, missed cycles, sensor-to-drive
-latency p50/p99 and the CPU of both nodes. Goals: jitter p99 <= 0.3 ms, missed < 0.1 %, CPU <= 50 %.
+A probe on the events executor takes every ``actuator/state`` and ``actuator/drive``. Figures:
 
-    python benchmarks/bench_cell_timing.py [--duration 60]
+* state period p99 and |state period - 2.5 ms| p99: how even the sensor clock is;
+* state-to-drive latency p50/p99: from a state's arrival to the next drive's arrival at the probe
+  (both cross the same transport, so this is the controller's reaction, not the probe's);
+* drive period |dev| p99 and missed cycles (drives fewer than 2.5 ms periods of the window);
+* CPU, % of one core: the idle cell (AUTO, no command) per node and in all, and the cell during a
+  staircase of 10 % command steps every 2 s.
+
+The loop as the controller runs it by default (``trigger: sample``, status at 25 Hz) is measured;
+``--baseline`` also measures, in the same run, the loop of a free-running 400 Hz controller timer with
+a status every cycle (``trigger: timer``, ``status_rate_hz: 0``), and prints the ratios.
+Goals (issue 13): latency p99 <= 0.5 ms, drive |dev| p99 <= 0.3 ms, missed < 0.1 %, idle cell <= 15 %
+of a core, stepping <= 20 %, idle autotune <= 1 %.
+
+    python benchmarks/bench_cell_timing.py [--duration 30] [--idle 10] [--baseline]
 """
 from __future__ import annotations
 
@@ -21,11 +33,13 @@ from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
 
 from positioner_bringup.cell import Cell, NodeSpec
-from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_msgs.msg import ActuatorState
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 
 PERIOD_S = 0.0025
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
+LOOPS = {'sample': {'trigger': 'sample'}, 'timer': {'trigger': 'timer', 'status_rate_hz': 0.0}}
+NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
 
 
 def cpu_seconds(pid: int) -> float:
@@ -33,78 +47,114 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
 
 
-def measure(executor: str, duration_s: float, actuator: str) -> dict[str, float]:
+class _Probe:
+    """Arrival times of states and drives, taken on the events executor in a thread of its own."""
+
+    def __init__(self, namespace: str) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('timing_probe', namespace=namespace, context=self.context)
+        self.states: list[float] = []
+        self.drives: list[float] = []
+        self.recording = threading.Event()
+        self.node.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data)
+        self.node.create_subscription(Float64, 'actuator/drive', self._on_drive, 50)
+        self.command = self.node.create_publisher(Float64, 'positioner/command', 10)
+        self._executor = EXECUTORS['events'](self.context)
+        self._executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=spin_until_stopped, args=(self._executor, self.context, self._stop),
+                                        daemon=True)
+        self._thread.start()
+
+    def _on_state(self, _msg: ActuatorState) -> None:
+        if self.recording.is_set():
+            self.states.append(time.perf_counter())
+
+    def _on_drive(self, _msg: Float64) -> None:
+        if self.recording.is_set():
+            self.drives.append(time.perf_counter())
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _cpu_pct(pids: dict[str, int], seconds: float, during=None) -> dict[str, float]:
+    """CPU of each process over ``seconds`` (running ``during()`` meanwhile, if given), % of one core."""
+    before, wall = {n: cpu_seconds(p) for n, p in pids.items()}, time.monotonic()
+    end = wall + seconds
+    while time.monotonic() < end:
+        if during is not None:
+            during()
+        time.sleep(min(2.0, max(0.0, end - time.monotonic())))
+    elapsed = time.monotonic() - wall
+    return {n: 100.0 * (cpu_seconds(p) - before[n]) / elapsed for n, p in pids.items()}
+
+
+def measure(loop: str, duration_s: float, idle_s: float, actuator: str) -> dict[str, float]:
     namespace = f'bench_{uuid.uuid4().hex[:6]}'
-    choice = ('--executor', executor)
-    cell = Cell([NodeSpec('positioner_sim', 'actuator_sim', {'actuator': actuator}, 'actuator_sim.yaml', choice),
-                 NodeSpec('positioner_controller', 'positioner_controller', {}, 'positioner_controller.yaml', choice)],
-                namespace=namespace)
-    status_stamps: list[float] = []
-    state_arrivals: list[float] = []
-    latencies: list[float] = []
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    probe = rclpy.create_node('timing_probe', namespace=namespace, context=context)
-    recording = threading.Event()
-
-    def on_status(msg: PositionerStatus) -> None:
-        if recording.is_set():
-            status_stamps.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
-
-    def on_state(_msg: ActuatorState) -> None:
-        state_arrivals.append(time.monotonic())
-
-    def on_drive(_msg: Float64) -> None:
-        if recording.is_set() and state_arrivals:
-            latencies.append(time.monotonic() - state_arrivals[-1])
-
-    probe.create_subscription(PositionerStatus, 'positioner/status', on_status, 50)
-    probe.create_subscription(ActuatorState, 'actuator/state', on_state, qos_profile_sensor_data)
-    probe.create_subscription(Float64, 'actuator/drive', on_drive, 50)
-    command = probe.create_publisher(Float64, 'positioner/command', 10)
-    spinner = EXECUTORS['events'](context)  # the cheapest probe, so that it does not itself drop messages
-    spinner.add_node(probe)
-    stop = threading.Event()
-    thread = threading.Thread(target=spin_until_stopped, args=(spinner, context, stop), daemon=True)
-    thread.start()
+    nodes = [NodeSpec('positioner_sim', 'actuator_sim', {'actuator': actuator}, 'actuator_sim.yaml'),
+             NodeSpec('positioner_controller', 'positioner_controller', LOOPS[loop], 'positioner_controller.yaml'),
+             NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml')]
+    probe = _Probe(namespace)
     try:
-        with cell:
+        with Cell(nodes, namespace=namespace) as cell:
+            deadline = time.monotonic() + 30.0
+            while probe.node.count_publishers('actuator/drive') < 1 and time.monotonic() < deadline:
+                time.sleep(0.1)
             time.sleep(3.0)
-            pids = [p.pid for p in cell.processes.values()]
-            cpu0, wall0 = sum(cpu_seconds(p) for p in pids), time.monotonic()
-            recording.set()
-            end = time.monotonic() + duration_s
-            while time.monotonic() < end:  # a 10 % staircase keeps the loop working
-                command.publish(Float64(data=random.choice((30.0, 40.0, 50.0, 60.0))))
-                time.sleep(2.0)
-            recording.clear()
-            cpu = (sum(cpu_seconds(p) for p in pids) - cpu0) / (time.monotonic() - wall0)
+            pids = {name.split('/')[1]: p.pid for name, p in cell.processes.items()}
+            idle = _cpu_pct(pids, idle_s)
+
+            def step() -> None:
+                probe.command.publish(Float64(data=random.choice((30.0, 40.0, 50.0, 60.0))))
+            probe.recording.set()
+            stepping = _cpu_pct(pids, duration_s, during=step)
+            probe.recording.clear()
     finally:
-        stop.set()
-        thread.join(timeout=5.0)
-        probe.destroy_node()
-        rclpy.try_shutdown(context=context)
-    periods = np.diff(np.asarray(status_stamps))
-    expected = round((status_stamps[-1] - status_stamps[0]) / PERIOD_S)
-    return {'period_p50_ms': 1e3 * np.percentile(periods, 50), 'period_p99_ms': 1e3 * np.percentile(periods, 99),
-            'jitter_p99_ms': 1e3 * np.percentile(np.abs(periods - PERIOD_S), 99),
-            'missed_pct': 100.0 * max(0, expected - len(periods)) / expected,
-            'latency_p50_ms': 1e3 * np.percentile(latencies, 50), 'latency_p99_ms': 1e3 * np.percentile(latencies, 99),
-            'cpu_pct_of_core': 100.0 * cpu}
+        probe.close()
+    states, drives = np.asarray(probe.states), np.asarray(probe.drives)
+    state_periods, drive_periods = np.diff(states), np.diff(drives)
+    # each drive answers the latest state that arrived before it
+    answered = np.searchsorted(states, drives, side='right') - 1
+    latencies = (drives - states[np.maximum(answered, 0)])[answered >= 0]
+    expected = round((drives[-1] - drives[0]) / PERIOD_S)
+    ms = 1e3
+    return {
+        'state_period_p99_ms': ms * np.percentile(state_periods, 99),
+        'state_dev_p99_ms': ms * np.percentile(np.abs(state_periods - PERIOD_S), 99),
+        'state_gap_max_ms': ms * state_periods.max(),
+        'latency_p50_ms': ms * np.percentile(latencies, 50),
+        'latency_p99_ms': ms * np.percentile(latencies, 99),
+        'drive_dev_p99_ms': ms * np.percentile(np.abs(drive_periods - PERIOD_S), 99),
+        'missed_pct': 100.0 * max(0, expected - len(drive_periods)) / expected,
+        **{f'idle_cpu_{name}_pct': idle[name] for name in NODES},
+        'idle_cpu_cell_pct': sum(idle.values()),
+        'stepping_cpu_cell_pct': sum(stepping.values()),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--duration', type=float, default=60.0, help='seconds per executor (default 60)')
+    parser.add_argument('--duration', type=float, default=30.0, help='seconds of steps per loop (default 30)')
+    parser.add_argument('--idle', type=float, default=10.0, help='seconds idle per loop (default 10)')
     parser.add_argument('--actuator', default='R1-400 Polna')
+    parser.add_argument('--baseline', action='store_true',
+                        help='also measure the free-running timer loop with a status every cycle, same run')
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    results = {name: measure(name, args.duration, args.actuator) for name in ('events', 'single')}
-    print(f'actuator_sim + positioner_controller, {args.duration:g} s each, {args.actuator}')
-    print(f"{'figure':18} {'events':>10} {'single':>10} {'events/single':>14}")
-    for key in results['events']:
-        e, s = results['events'][key], results['single'][key]
-        print(f'{key:18} {e:10.3f} {s:10.3f} {e / s if s else float("nan"):14.2f}')
+    loops = ('sample', 'timer') if args.baseline else ('sample',)
+    results = {loop: measure(loop, args.duration, args.idle, args.actuator) for loop in loops}
+    print(f'one cell ({args.actuator}): {args.idle:g} s idle, then {args.duration:g} s of steps, per loop; '
+          f'load average {os.getloadavg()[0]:.2f}')
+    print(f"{'figure':28}" + ''.join(f'{loop:>10}' for loop in loops) + ('  sample/timer' if args.baseline else ''))
+    for key in results['sample']:
+        row = [results[loop][key] for loop in loops]
+        ratio = f'{row[0] / row[1]:14.2f}' if args.baseline and row[1] else ''
+        print(f'{key:28}' + ''.join(f'{value:10.3f}' for value in row) + ratio)
 
 
 if __name__ == '__main__':

@@ -84,20 +84,23 @@ SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400, reliability=
 
 
 class _Sampler(Node):
-    """The 400 Hz half of the autotune: actuator/state in, drive requests out.
+    """The 400 Hz half of the autotune: actuator/state in, drive requests out, only during an experiment.
 
     It spins on its own events executor thread, so that the identifier sees every sample within a
     fraction of a millisecond; rclpy's multi-threaded executor, which the long requests need, drops
     about a quarter of a 400 Hz stream and delays the rest by up to 15 ms (measured here), which is
-    several per cent of the fastest actuators' T_up.
+    several per cent of the fastest actuators' T_up. It subscribes to the state stream only between
+    :meth:`start_stream` and :meth:`stop_stream`, so an idle autotune costs the cell nothing, and its
+    name starts with ``_``, which makes it a hidden node (``ros2 node list`` shows it with ``-a`` only):
+    it is a part of the autotune node, not a node of its own.
     """
 
     def __init__(self, name: str, namespace: str, context) -> None:
-        super().__init__(name, namespace=namespace, context=context)
+        super().__init__(f'_{name}_sampler', namespace=namespace, context=context)
         self.experiment: _Experiment | None = None
         self.latest: ActuatorState | None = None
         self.latest_wall_s = 0.0
-        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, SAMPLE_QOS)
+        self._subscription = None
         self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in SERVICE_OF_REQUEST.values()}
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
@@ -105,6 +108,21 @@ class _Sampler(Node):
         self._thread = threading.Thread(target=spin_until_stopped, args=(self._executor, context, self._stop),
                                         name=name, daemon=True)
         self._thread.start()
+
+    def start_stream(self) -> None:
+        """Subscribe to actuator/state (a fresh sample is then awaited by the caller)."""
+        self.latest = None
+        if self._subscription is None:
+            self._subscription = self.create_subscription(ActuatorState, 'actuator/state', self._on_state, SAMPLE_QOS)
+
+    def stop_stream(self) -> None:
+        if self._subscription is not None:
+            self.destroy_subscription(self._subscription)
+            self._subscription = None
+
+    @property
+    def streaming(self) -> bool:
+        return self._subscription is not None
 
     def destroy_node(self) -> None:
         self._stop.set()
@@ -273,21 +291,24 @@ class AutotuneNode(Node):
             self._busy.release()
 
     def _identify(self, feedback, cancelled) -> IdentificationResult:
-        """Run Algorithm 1 on the live samples; the actuator is released whatever happens."""
+        """Run Algorithm 1 on the live samples; once driven, the actuator is released whatever happens."""
         sampler = self._sampler
         stale_s = self.get_parameter('stale_input_s').value
-        deadline = time.monotonic() + stale_s  # a cell just started may still be matching its state stream
-        while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
-            if time.monotonic() >= deadline:
-                raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
-                                        'is the actuator (simulator) running?')
-            time.sleep(0.01)
-        stamp = sampler.latest.header.stamp
         experiment = _Experiment(Identifier())
-        experiment.last_sample_t_s = stamp.sec + stamp.nanosec * 1e-9
-        first_request = experiment.identifier.start(experiment.last_sample_t_s)
-        sampler.experiment = experiment  # from here on the sample callback feeds it
+        driven = False  # nothing to release before the first drive request
+        sampler.start_stream()
         try:
+            deadline = time.monotonic() + stale_s  # the new subscription must match the state stream first
+            while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
+                if time.monotonic() >= deadline:
+                    raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
+                                            'is the actuator (simulator) running?')
+                time.sleep(0.01)
+            stamp = sampler.latest.header.stamp
+            experiment.last_sample_t_s = stamp.sec + stamp.nanosec * 1e-9
+            first_request = experiment.identifier.start(experiment.last_sample_t_s)
+            sampler.experiment = experiment  # from here on the sample callback feeds it
+            driven = True
             sampler.request_drive(experiment, first_request)
             last_step, last_feedback = None, 0.0
             while not experiment.finished.wait(0.05):
@@ -312,7 +333,9 @@ class AutotuneNode(Node):
         finally:
             sampler.experiment = None
             experiment.finished.set()
-            self._release()
+            sampler.stop_stream()
+            if driven:
+                self._release()
 
     def _release(self) -> None:
         try:

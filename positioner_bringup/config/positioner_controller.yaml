@@ -13,5 +13,6 @@
     derivative_filter_n: 10.0   # derivative filter time constant td_s / N
     integral_deadband: 0.0005   # integral holds within 0.05 % of the setpoint (criterion (d): 0.1 %)
     mode: auto                  # auto | manual | out_of_service
-    rate_hz: 400.0              # 2.5 ms, the paper's PID sample time (read-only)
-    status_rate_hz: 0.0         # 0: positioner/status every control cycle (read-only)
+    rate_hz: 400.0              # 2.5 ms, the paper's PID sample time: the actuator/state rate (read-only)
+    trigger: sample             # sample: a cycle on each fresh actuator/state; timer: on a rate_hz timer (read-only)
+    status_rate_hz: 25.0        # positioner/status rate, plus one at each command or mode change; 0: every cycle (read-only)

@@ -2,7 +2,10 @@
 
 Start the cell on the default actuator while recording, autotune it, run a staircase of 10 % steps
 across the range and one large step, stop, analyse the recorded bag with the same identification
-core, and write the summary and plots under the output folder.
+core, and write the summary and plots under the output folder. The same programme then runs in
+virtual time (``positioner_lab.session``: the same cores, the drive of each sample applied over the
+next period as the live simulator applies it) under the live settings, and the step figures of both
+are set side by side: the simulated expert's world and the live cell must agree.
 """
 from __future__ import annotations
 
@@ -14,10 +17,12 @@ from collections.abc import Callable
 from pathlib import Path
 
 from positioner_bringup.cell import Cell, cell_nodes
+from positioner_autotune.rules import TunedSettings
 from positioner_lab.bag_analysis import analyze_recording, load_recording
 from positioner_lab.plots import write_figures
 from positioner_lab.reference import fig21_tuning_time_s
-from positioner_sim.presets import DEFAULT_PRESET, preset_table
+from positioner_lab.session import simulate_session
+from positioner_sim.presets import DEFAULT_PRESET, load_preset, preset_table
 
 STAIRCASE_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
 LARGE_STEP_PCT = 10.0  # from the top of the staircase
@@ -64,7 +69,10 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
                 raise RuntimeError(f'autotune failed: {result.message}')
             say(result.message)
 
+            programme: list[tuple[float, float]] = []  # (command %, hold s) as held: the virtual run's too
+
             def hold(pct: float, seconds: float) -> None:
+                programme.append((pct, seconds))
                 command.publish(Float64(data=pct))
                 say(f'  command {pct:5.1f} % for {seconds:.1f} s')
                 time.sleep(seconds / real_time_factor)
@@ -87,13 +95,18 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
     recording = load_recording(bag)
     report = analyze_recording(recording)
     figures = write_figures(recording, report, output / 'steps.png')
-    summary = summarise(report, actuator, result, [str(f) for f in figures])
+    say('running the same programme in virtual time')
+    virtual = simulate_session(load_preset(actuator), programme,
+                               settings=TunedSettings(result.kp, result.ti_s, result.td_s, result.tr_s))
+    virtual_steps = analyze_recording(virtual.recording).as_dict()['steps']
+    summary = summarise(report, actuator, result, [str(f) for f in figures], virtual_steps)
     (output / 'summary.json').write_text(json.dumps(summary, indent=2))
     return summary
 
 
-def summarise(report, actuator: str, live, figures: list[str]) -> dict:
-    """The demo's figures: identification live and from the bag against Table 2, steps, Fig. 21."""
+def summarise(report, actuator: str, live, figures: list[str], virtual_steps: list[dict]) -> dict:
+    """The demo's figures: identification live and from the bag against Table 2, steps live and in
+    virtual time, Fig. 21."""
     table = {info.name: info for info in preset_table()}.get(actuator)
     analysed = report.as_dict()
     offline = next((e for e in analysed['experiments'] if e['ok']), None)
@@ -105,6 +118,7 @@ def summarise(report, actuator: str, live, figures: list[str]) -> dict:
         'table2': None if table is None else {'t_up_s': table.t_up_s, 't_down_s': table.t_down_s},
         'fig21_duration_s': None if table is None else fig21_tuning_time_s(table.volume_dm3),
         'steps': analysed['steps'],
+        'virtual_steps': virtual_steps,
         'static': analysed['static'],
         'messages': analysed['messages'],
         'figures': figures,
@@ -125,11 +139,17 @@ def format_summary(summary: dict) -> str:
     fig21 = summary['fig21_duration_s']
     lines.append(f"autotune   {live['duration_s']:.1f} s (Fig. 21 line: {fig21:.1f} s)" if fig21 else
                  f"autotune   {live['duration_s']:.1f} s")
-    lines += ['', f"{'step %':>13} {'overshoot %':>11} {'ss error %':>10} {'T63 s':>7} {'settle s':>8} {'aperiodic':>9}"]
+    lines += ['', f"{'step %':>13} {'overshoot %':>11} {'ss error %':>10} {'T63 s':>7} {'settle s':>8} {'aperiodic':>9}"
+                  f" {'virtual: overshoot %':>20} {'T63 s':>7} {'T63 live/virtual':>16}"]
+    # the same programme, so the same steps in the same order (the first from wherever each autotune ended)
+    virtual = iter(summary['virtual_steps'])
     for s in summary['steps']:
+        v = next((v for v in virtual if v['to_pct'] == s['to_pct']), None)
+        ratio = s['t63_s'] / v['t63_s'] if v and s['t63_s'] and v['t63_s'] else None
         lines.append(f"{s['from_pct']:5.1f} -> {s['to_pct']:5.1f} {_figure(s['overshoot_pct'], 11, 3)} "
                      f"{_figure(s['ss_error_pct'], 10, 3)} {_figure(s['t63_s'], 7, 2)} {_figure(s['settle_s'], 8, 2)} "
-                     f"{str(s['aperiodic']):>9}")
+                     f"{str(s['aperiodic']):>9} {_figure(v and v['overshoot_pct'], 20, 3)} "
+                     f"{_figure(v and v['t63_s'], 7, 2)} {_figure(ratio, 16, 3)}")
     return '\n'.join(lines)
 
 

@@ -1,5 +1,15 @@
 """The ``positioner_controller`` node: feeds the PID core from topics and parameters, on ROS time.
 
+The sample paces the loop (``trigger: sample``, the default), as a positioner's MCU computes in its
+sampling interrupt: each fresh ``actuator/state`` is one control cycle, its drive published at once,
+with ``dt`` from the sensor's header stamps. The loop delay is then the computation and the
+transport (a fraction of a millisecond), not the phase between two free-running 400 Hz clocks, and
+the simulator, which applies a drive from its next integration step on, sees the drive of sample k
+over step k + 1, exactly as the virtual-time loop of ``positioner_lab`` runs. A watchdog on the
+node clock keeps the stale-input behaviour when samples stop (drive 0 in AUTO, status and
+diagnostics ERROR). ``trigger: timer`` runs the cycle on a ``rate_hz`` timer on the latest sample
+instead, for a sensor that is not sampled at the control rate.
+
 Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` and
 applied in the post-set callback, so parameter and controller never disagree. A SetParameters call
 is handled in one executor callback, so all its parameters reach the core before the next cycle.
@@ -34,6 +44,10 @@ COMMAND_QOS = QoSProfile(depth=10)
 STATE_QOS = qos_profile_sensor_data
 #: Control periods without actuator/state after which the input is stale.
 STALE_PERIODS = 20
+#: Watchdog ticks per stale window: the input is stale 1 to 1 + 1/WATCHDOG_TICKS windows after the last sample.
+WATCHDOG_TICKS = 2
+#: What starts a control cycle: each fresh actuator/state, or a rate_hz timer on the latest one.
+TRIGGERS = ('sample', 'timer')
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
 MODES = {mode.name.lower(): mode for mode in Mode}
@@ -72,9 +86,16 @@ class PositionerControllerNode(Node):
             description='auto: PID drives; manual, out_of_service: no drive, tracks the stem',
             additional_constraints=' | '.join(MODES)))
         rate_hz = self.declare_parameter('rate_hz', 400.0, _float_descriptor(
-            'control rate on the node clock (ROS time)', (1.0, 2000.0), read_only=True)).value
-        status_rate_hz = self.declare_parameter('status_rate_hz', 0.0, _float_descriptor(
-            'positioner/status rate; 0 = every control cycle', (0.0, 2000.0), read_only=True)).value
+            'control rate: the actuator/state rate (trigger sample) or the timer rate on the node clock '
+            '(trigger timer); sets the stale-input window of 20 periods', (1.0, 2000.0), read_only=True)).value
+        self._trigger = self.declare_parameter('trigger', 'sample', ParameterDescriptor(
+            description='sample: a control cycle on each fresh actuator/state; timer: on a rate_hz timer',
+            additional_constraints=' | '.join(TRIGGERS), read_only=True)).value
+        if self._trigger not in TRIGGERS:
+            raise ControllerError(f'trigger={self._trigger!r} not one of {TRIGGERS}')
+        status_rate_hz = self.declare_parameter('status_rate_hz', 25.0, _float_descriptor(
+            'positioner/status rate (every control cycle when 0 or >= rate_hz); the 400 Hz detail is '
+            'actuator/state', (0.0, 2000.0), read_only=True)).value
 
         settings, mode = self._candidate([])
         self._core = PositionerController(settings, mode)
@@ -82,12 +103,19 @@ class PositionerControllerNode(Node):
         self._status_every = 1 if status_rate_hz == 0.0 else max(1, round(rate_hz / status_rate_hz))
         self._command_pct: float | None = None
         self._travel_mm: float | None = None
-        self._cycles_since_state = STALE_PERIODS + 1  # stale until the first actuator/state
+        self._stamp_ns: int | None = None  # header stamp of the last sample used
+        self._stale = True  # until the first actuator/state
+        self._samples = 0  # fresh samples so far; the watchdog compares it between its ticks
+        self._watched_samples = 0
+        self._quiet_ticks = WATCHDOG_TICKS + 1
         self._restart = True  # the core restarts from the next fresh measurement
-        self._last_cycle: Time | None = None
+        self._last_timer_cycle: Time | None = None
+        self._last_cycle_wall_s: float | None = None
         self._output: ControlOutput | None = None
         self._cycle = 0
+        self._status_due = True  # a status on the next cycle, whatever the rate: a change to show
         self._window = _Window()
+        self._drive_msg = Float64()
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -96,8 +124,14 @@ class PositionerControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS)
         self.create_subscription(ActuatorState, 'actuator/state', self._on_state, STATE_QOS)
         self.create_subscription(Float64, 'positioner/command', self._on_command, COMMAND_QOS)
-        self.create_timer(self._period_s, self._on_cycle)
+        if self._trigger == 'timer':
+            self.create_timer(self._period_s, self._on_timer)
+        self.create_timer(STALE_PERIODS * self._period_s / WATCHDOG_TICKS, self._on_watchdog)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        self.get_logger().info(
+            f'controlling on each {self._trigger} at {rate_hz:g} Hz, mode {mode.name.lower()}, kp {settings.kp:g}, '
+            f'travel {settings.x1_mm:g}..{settings.x2_mm:g} mm; status at '
+            f'{rate_hz / self._status_every:g} Hz')
 
     @property
     def controller(self) -> PositionerController:
@@ -123,8 +157,10 @@ class PositionerControllerNode(Node):
         settings, mode = self._candidate([])  # the parameters now hold the checked values
         if settings != self._core.settings:
             self._core.set_settings(settings)
+            self._status_due = True
         if mode is not self._core.mode:
             self._core.set_mode(mode)
+            self._status_due = True
 
     def _on_state(self, msg: ActuatorState) -> None:
         # Beyond the range x1_mm, x2_mm may take no valve travels: a sensor fault, which must not
@@ -135,47 +171,88 @@ class PositionerControllerNode(Node):
             self.get_logger().warning(f'actuator/state travel_mm={msg.travel_mm} ignored: not within '
                                       f'[{low_mm:g}, {high_mm:g}] mm', throttle_duration_sec=WARN_THROTTLE_S)
             return
+        stamp = msg.header.stamp
+        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        dt_s = math.nan if self._stamp_ns is None else (stamp_ns - self._stamp_ns) * 1e-9
+        if -STALE_PERIODS * self._period_s <= dt_s <= 0.0:  # a repeated or reordered sample: not fresh
+            self._window.rejected_states += 1
+            self.get_logger().warning(f'actuator/state stamped {stamp_ns} ns ignored: not later than the last '
+                                      f'sample ({self._stamp_ns} ns)', throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self._stamp_ns = stamp_ns  # (further back than the stale window: the sensor's clock was reset)
         self._travel_mm = msg.travel_mm
-        self._cycles_since_state = 0
+        self._samples += 1
+        if self._stale:
+            self._stale, self._restart = False, True
+        if self._trigger == 'sample':
+            self._cycle_once(dt_s, stamp)
 
     def _on_command(self, msg: Float64) -> None:
         try:
-            self._command_pct = check_command(msg.data)
+            command_pct = check_command(msg.data)
         except ControllerInputError as err:
             self._window.rejected_commands += 1
-            self.get_logger().warning(f'positioner/command rejected: {err}; keeping {self._command_pct} %',
+            kept = 'no command yet' if self._command_pct is None else f'keeping {self._command_pct} %'
+            self.get_logger().warning(f'positioner/command rejected: {err}; {kept}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        if command_pct != self._command_pct:
+            self._command_pct, self._status_due = command_pct, True
 
-    def _on_cycle(self) -> None:
-        started = time.perf_counter()
+    def _on_timer(self) -> None:
         now = self.get_clock().now()
-        dt_s = self._period_s if self._last_cycle is None else (now - self._last_cycle).nanoseconds * 1e-9
-        self._last_cycle = now
-        if not 0.0 < dt_s <= STALE_PERIODS * self._period_s:  # clock reset or long pause: restart
-            self._window.time_jumps += 1
-            dt_s, self._restart = self._period_s, True
-        self._window.add_period(dt_s, self._period_s)
-        self._cycles_since_state += 1
-        stale = self._cycles_since_state > STALE_PERIODS
-        if stale:
-            self._restart = True
-            drive = 0.0 if self._core.mode is Mode.AUTO else None
-        else:
-            assert self._travel_mm is not None
-            if self._restart:
-                self._core.reset(self._travel_mm)
-                self._restart = False
-            self._output = self._core.update(dt_s, self._command_pct, self._travel_mm)
-            drive = self._output.drive
-            self._window.add_output(self._output)
-        if drive is not None:
-            self._drive_pub.publish(Float64(data=drive))
-        if self._cycle % self._status_every == 0:
-            self._publish_status(now, drive, stale)
-        self._cycle += 1
-        self._window.busy_s.append(time.perf_counter() - started)
+        dt_s = math.nan if self._last_timer_cycle is None else (now - self._last_timer_cycle).nanoseconds * 1e-9
+        self._last_timer_cycle = now
+        if not self._stale:
+            self._cycle_once(dt_s, now.to_msg())
 
-    def _publish_status(self, now: Time, drive: float | None, stale: bool) -> None:
+    def _on_watchdog(self) -> None:
+        """Stale input when a whole stale window passed without a fresh sample: drive 0 in AUTO, ERROR."""
+        fresh, self._watched_samples = self._samples != self._watched_samples, self._samples
+        self._quiet_ticks = 0 if fresh else self._quiet_ticks + 1
+        if self._quiet_ticks < WATCHDOG_TICKS:
+            return
+        self._stale = self._restart = True
+        drive = None
+        if self._core.mode is Mode.AUTO:
+            drive = 0.0
+            self._publish_drive(drive)
+        self._publish_status(self.get_clock().now().to_msg(), drive)
+
+    def _cycle_once(self, dt_s: float, stamp) -> None:
+        """One control cycle on the latest sample: ``dt_s`` since the last one (nan: none before)."""
+        started = time.perf_counter()
+        window = self._window
+        if self._last_cycle_wall_s is not None:
+            window.periods_s.append(started - self._last_cycle_wall_s)
+        self._last_cycle_wall_s = started
+        if not 0.0 < dt_s <= STALE_PERIODS * self._period_s:  # first sample, clock reset or long pause
+            if not math.isnan(dt_s):
+                window.time_jumps += 1
+            dt_s, self._restart = self._period_s, True
+        else:
+            window.missed_cycles += max(0, round(dt_s / self._period_s) - 1)
+        travel_mm = self._travel_mm
+        if self._restart:
+            self._core.reset(travel_mm)
+            self._restart = False
+        output = self._output = self._core.update(dt_s, self._command_pct, travel_mm)
+        drive = output.drive
+        if drive is not None:
+            self._publish_drive(drive)
+        window.add_output(output)
+        if self._status_due or self._cycle % self._status_every == 0:
+            self._status_due = False
+            self._publish_status(stamp, drive)
+        self._cycle += 1
+        window.busy_s.append(time.perf_counter() - started)
+
+    def _publish_drive(self, drive: float) -> None:
+        self._drive_msg.data = drive
+        self._drive_pub.publish(self._drive_msg)
+
+    def _publish_status(self, stamp, drive: float | None) -> None:
+        """The controller's view at ``stamp`` (the sample's, or the watchdog's now when stale)."""
         s, out = self._core.settings, self._output
         msg = PositionerStatus(
             mode=int(self._core.mode),
@@ -184,12 +261,14 @@ class PositionerControllerNode(Node):
             travel_pct=math.nan if out is None else out.travel_pct,
             error_pct=math.nan if out is None else out.error_pct,
             drive=math.nan if drive is None else drive,
-            kp=s.kp, ti_s=s.ti_s, td_s=s.td_s, tr_s=s.tr_s, stale_input=stale)
-        msg.header.stamp = now.to_msg()
+            kp=s.kp, ti_s=s.ti_s, td_s=s.td_s, tr_s=s.tr_s, stale_input=self._stale,
+            x1_mm=s.x1_mm, x2_mm=s.x2_mm,
+            action=ACTIONS.index(s.action))
+        msg.header.stamp = stamp
         self._status_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
-        stale = self._cycles_since_state > STALE_PERIODS
+        stale = self._stale
         window, self._window = self._window, _Window()
         if stale:
             level = DiagnosticStatus.ERROR
@@ -200,7 +279,7 @@ class PositionerControllerNode(Node):
         else:
             level, message = DiagnosticStatus.OK, 'running'
         name = self.get_fully_qualified_name()
-        values = {'mode': self._core.mode.name.lower(), 'stale_input': str(stale),
+        values = {'mode': self._core.mode.name.lower(), 'stale_input': str(stale), 'trigger': self._trigger,
                   'rate_hz': f'{1.0 / self._period_s:g}', **window.figures()}
         msg = DiagnosticArray(status=[DiagnosticStatus(
             level=level, name=f'{name}: control loop', message=message, hardware_id=name,
@@ -210,7 +289,8 @@ class PositionerControllerNode(Node):
 
 
 class _Window:
-    """Loop figures gathered between two diagnostics messages."""
+    """Loop figures gathered between two diagnostics messages: wall-clock periods between cycles,
+    cycles missed (gaps in the sensor stamps, or timer overruns), time spent in each cycle."""
 
     def __init__(self) -> None:
         self.periods_s: list[float] = []
@@ -219,10 +299,6 @@ class _Window:
         self.saturated = self.outputs = 0
         self.max_abs_error_pct = 0.0
         self.last_error_pct = math.nan
-
-    def add_period(self, dt_s: float, period_s: float) -> None:
-        self.periods_s.append(dt_s)
-        self.missed_cycles += max(0, round(dt_s / period_s) - 1)
 
     def add_output(self, out: ControlOutput) -> None:
         self.outputs += 1

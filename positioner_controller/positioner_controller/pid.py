@@ -55,6 +55,7 @@ FIELD_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({
     **SETTING_RANGES, 'x1_mm': TRAVEL_LIMITS_MM, 'x2_mm': TRAVEL_LIMITS_MM,
     'derivative_filter_n': (1.0, 100.0), 'integral_deadband': (0.0, 0.05),
 })
+#: The actions, numbered as positioner_msgs/PositionerStatus (DIRECT 0, REVERSE 1).
 ACTIONS: tuple[str, ...] = ('direct', 'reverse')
 DRIVE_LIMIT = 1.0
 
@@ -123,13 +124,10 @@ class PidSettings:
         """Signed travel range x2 - x1."""
         return self.x2_mm - self.x1_mm
 
-    def travel_fraction(self, travel_mm: float) -> float:
-        """Travel on the x1 -> x2 scale (0 at x1, 1 at x2)."""
-        return (travel_mm - self.x1_mm) / self.span_mm
-
-    def cv_fraction(self, y: float) -> float:
-        """Map the x1 -> x2 fraction to the CV scale and back (the map is its own inverse)."""
-        return y if self.action == 'direct' else 1.0 - y
+    def travel_cv(self, travel_mm: Any) -> Any:
+        """Measured travel (a float or an array) on the CV scale, as a fraction: what the loop compares
+        with the setpoint, and what an offline analysis of the stem travel must use."""
+        return _travel_cv(_law_of(self), travel_mm)
 
 
 class ControlOutput(NamedTuple):

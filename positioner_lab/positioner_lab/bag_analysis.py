@@ -8,12 +8,15 @@ A rosbag2 bag (MCAP or sqlite3, as ``positioner record`` writes it) is read into
   drive, are replayed through the autotune's own :func:`identify_samples`, exactly as the live node
   fed them (header stamp, travel, chamber pressure, charge in force), so the offline figures are the live ones.
 * :func:`find_steps` - command steps in AUTO, measured by :func:`positioner_lab.metrics.step_metrics`
-  on the status travel, each up to the next command change.
+  on the travel of ``actuator/state`` (every sample) put on the CV scale by the travel range and
+  action the status carries, each from the first status showing the new command (the controller
+  publishes one at each change) up to the next change.
 * :func:`static_characteristic` - travel against command where the bag holds a sweep up and down.
 
 Times are header stamps on the stamped topics (the clock the nodes ran on) and the bag's receive
 time on ``std_msgs/Float64`` topics, which carry no stamp. The percentages are those of
-``positioner/status``: the CV scale, 0..100 % of the identified range x1..x2.
+``positioner/status``: the CV scale, 0..100 % of the identified range x1..x2 (by the controller's own
+:meth:`~positioner_controller.pid.PidSettings.travel_cv`).
 """
 from __future__ import annotations
 
@@ -30,7 +33,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from positioner_autotune.identification import (FailureReason, IdentificationConfig, IdentificationError,
                                                 IdentificationResult, identify_samples)
-from positioner_controller.pid import Mode
+from positioner_controller.pid import ACTIONS, Mode, PidSettings
 from positioner_lab.bags import BagError, BagWriter, jazzy_typestore
 from positioner_lab.errors import LabError
 from positioner_lab.metrics import StepMetrics, step_metrics
@@ -75,7 +78,8 @@ class StateSeries(_Series):
 
 @dataclass(frozen=True)
 class StatusSeries(_Series):
-    """``positioner/status``: the controller's view every cycle; ``t_s`` is the header stamp."""
+    """``positioner/status``: the controller's view at its status rate and at each change of command or
+    mode; ``t_s`` is the header stamp (that of the sample the cycle ran on)."""
 
     t_s: np.ndarray
     mode: np.ndarray  # Mode values
@@ -88,6 +92,9 @@ class StatusSeries(_Series):
     ti_s: np.ndarray
     td_s: np.ndarray
     tr_s: np.ndarray
+    x1_mm: np.ndarray
+    x2_mm: np.ndarray
+    action: np.ndarray  # PositionerStatus.DIRECT (0) or REVERSE (1): the index in pid.ACTIONS
     stale_input: np.ndarray
 
 
@@ -105,7 +112,7 @@ class _Topic(NamedTuple):
     field: str  # of Recording
 
 
-_DTYPES = {'drive_source': np.uint8, 'mode': np.uint8, 'stale_input': bool}
+_DTYPES = {'drive_source': np.uint8, 'mode': np.uint8, 'action': np.uint8, 'stale_input': bool}
 # Topics relative to the cell's namespace.
 _TOPICS = {STATE_TOPIC: _Topic(ACTUATOR_STATE, StateSeries, 'states'),
            STATUS_TOPIC: _Topic(POSITIONER_STATUS, StatusSeries, 'status'),
@@ -388,11 +395,29 @@ class StepReport:
     tr_s: float
 
 
+def _travel_pct(rec: Recording, index: int, t_from_s: float, t_to_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sample times and travel on the CV scale (%) of the states stamped in [t_from_s, t_to_s), by the
+    travel range and action of status ``index``."""
+    st, states = rec.status, rec.states
+    lo, hi = np.searchsorted(states.t_s, (t_from_s, t_to_s), side='left')
+    settings = PidSettings(**{name: float(getattr(st, name)[index]) for name in _STATUS_SETTINGS},
+                           action=ACTIONS[int(st.action[index])])
+    return states.t_s[lo:hi], 100.0 * settings.travel_cv(states.travel_mm[lo:hi])
+
+
+_STATUS_SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
+
+
+def _window_end_s(st: StatusSeries, stop: int) -> float:
+    """Where a run of one command ends: at the status that changed it, or with the recording."""
+    return float(st.t_s[stop]) if stop < len(st) else math.inf
+
+
 def find_steps(rec: Recording, *, min_step_pct: float = 1.0, min_hold_s: float = 1.0) -> list[StepReport]:
     """Every change of the command in AUTO by at least ``min_step_pct``, held at least ``min_hold_s``.
 
     Smaller or shorter changes (a sweep's stairs) are not steps. Each is measured by
-    :func:`step_metrics` on ``status.travel_pct`` from the first status showing the new command.
+    :func:`step_metrics` on the state travel from the first status showing the new command.
     """
     st = rec.status
     levels, valid = _levels(st)
@@ -401,11 +426,11 @@ def find_steps(rec: Recording, *, min_step_pct: float = 1.0, min_hold_s: float =
         if start == 0 or not valid[start - 1]:
             continue
         from_pct, to_pct = float(st.command_pct[start - 1]), float(st.command_pct[start])
-        t = st.t_s[start:stop]
-        # (a status published at a low rate may give a short window too few samples to measure)
-        if abs(to_pct - from_pct) < min_step_pct or t[-1] - t[0] < min_hold_s or len(t) < 3:
+        t0_s = float(st.t_s[start])
+        t, travel = _travel_pct(rec, start, t0_s, _window_end_s(st, stop))
+        if abs(to_pct - from_pct) < min_step_pct or len(t) < 3 or t[-1] - t0_s < min_hold_s:
             continue
-        metrics = step_metrics(t, st.travel_pct[start:stop], t0_s=float(t[0]), from_pct=from_pct, to_pct=to_pct)
+        metrics = step_metrics(t, travel, t0_s=t0_s, from_pct=from_pct, to_pct=to_pct)
         reports.append(StepReport(float(t[-1]), metrics, *(float(getattr(st, name)[start])
                                                            for name in ('kp', 'ti_s', 'td_s', 'tr_s'))))
     return reports
@@ -449,11 +474,15 @@ def static_characteristic(rec: Recording, *, min_levels: int = 10, min_span_pct:
         if start == 0 or not valid[start - 1]:
             continue
         command = float(st.command_pct[start])
-        settled = st.travel_pct[stop - max(1, round(settled_fraction * (stop - start))):stop]
+        t_from_s, t_to_s = float(st.t_s[start]), _window_end_s(st, stop)
+        t, travel = _travel_pct(rec, start, t_from_s, t_to_s)
+        if not len(t):
+            continue
+        settled = travel[t >= t[-1] - settled_fraction * (t[-1] - t_from_s)]
         commands, travels = points[command > st.command_pct[start - 1]]
         commands.append(command)
         travels.append(float(settled.mean()))
-        used.append((start, stop))
+        used.append((t_from_s, float(t[-1])))
     if min(len(points[True][0]), len(points[False][0])) < min_levels:
         return None
     (cu, xu), (cd, xd) = _branch(*points[True]), _branch(*points[False])
@@ -465,7 +494,7 @@ def static_characteristic(rec: Recording, *, min_levels: int = 10, min_span_pct:
     gap = np.abs(np.interp(grid, cu, xu) - np.interp(grid, cd, xd))
     deviation = np.abs(np.concatenate((xu - cu, xd - cd)))
     return StaticReport(cu, xu, cd, xd, float(gap.max()), float(grid[np.argmax(gap)]), float(deviation.max()),
-                        float(st.t_s[used[0][0]]), float(st.t_s[used[-1][1] - 1]))
+                        used[0][0], used[-1][1])
 
 
 # --- the whole report ----------------------------------------------------------------------------

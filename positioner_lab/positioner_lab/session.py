@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 from positioner_autotune.identification import IdentificationError, IdentificationResult, Identifier
 from positioner_autotune.rules import TunedSettings, default_rules
-from positioner_controller.pid import Mode, PidSettings, PositionerController
+from positioner_controller.pid import ACTIONS, Mode, PidSettings, PositionerController
 from positioner_lab.bag_analysis import Recording, StateSeries, StatusSeries, ValueSeries, series_of
 from positioner_lab.virtual import CONTROL_PERIOD_S, SOURCE_OF_REQUEST
 from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
@@ -56,7 +56,8 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
         out = controller.update(period_s, command_pct, reading.travel_mm)
         status.append((t_s, int(controller.mode), math.nan if command_pct is None else command_pct,
                        out.setpoint_pct, out.travel_pct, out.error_pct,
-                       math.nan if out.drive is None else out.drive, s.kp, s.ti_s, s.td_s, s.tr_s, False))
+                       math.nan if out.drive is None else out.drive, s.kp, s.ti_s, s.td_s, s.tr_s,
+                       s.x1_mm, s.x2_mm, ACTIONS.index(s.action), False))
         if out.drive is not None:
             sim.set_drive(out.drive)
             drives.append((t_s, out.drive))

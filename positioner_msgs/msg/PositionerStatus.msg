@@ -1,8 +1,13 @@
-# What the positioner controller is doing, published every control cycle or at a set rate.
+# What the positioner controller is doing, at status_rate_hz (the 400 Hz detail is actuator/state).
+# It carries the travel range and action, so that the stem travel of actuator/state can be put on the
+# CV scale at the full sample rate offline.
 
 uint8 AUTO=0            # PID follows positioner/command
 uint8 MANUAL=1          # no drive published; someone else (the autotune) owns the actuator
 uint8 OUT_OF_SERVICE=2  # no drive published
+
+uint8 DIRECT=0          # action: CV 0..100 % is x1_mm..x2_mm
+uint8 REVERSE=1         # action: CV 0..100 % is x2_mm..x1_mm
 
 std_msgs/Header header
 uint8 mode
@@ -15,4 +20,7 @@ float64 kp
 float64 ti_s
 float64 td_s
 float64 tr_s
+float64 x1_mm         # travel after full discharge, mm
+float64 x2_mm         # travel after full charge, mm
+uint8 action          # DIRECT or REVERSE
 bool stale_input      # no actuator/state for more than 20 control periods

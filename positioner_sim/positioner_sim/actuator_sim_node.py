@@ -1,14 +1,25 @@
 """actuator_sim: the simulated actuator behind ROS topics and services.
 
 It owns an :class:`~positioner_sim.model.ActuatorSim` and only feeds it: drive from ``actuator/drive``
-or from the charge/discharge/hold/release services, time from a steady wall timer scaled by
+or from the charge/discharge/hold/release services, time from the steady wall clock scaled by
 ``real_time_factor``; it publishes the sensor reading on ``actuator/state`` and, with
 ``publish_clock``, the simulated time on ``/clock`` so the other nodes can run on ``use_sim_time``.
+
+The sensor clock is a thread of its own that sleeps to absolute deadlines, as a positioner's sampling
+interrupt fires: each period it takes the newest ``actuator/drive`` (polled, so a drive wakes no
+executor), integrates one period under it and publishes the reading. A drive the controller computed
+from state k is therefore applied over step k + 1 when it arrives within the period, as the virtual
+loop of ``positioner_lab`` applies it; steps that ran on an older drive are counted (``late_drive_steps``
+in the diagnostics). An rclpy timer on the events executor costs about 5 % of a core at 400 Hz doing
+nothing, the thread a fraction of that, and it keeps the stream even while the executor serves
+services and parameters. Everything that touches the model holds one lock, so a service or a
+parameter change takes effect between two steps, never inside one.
 """
 from __future__ import annotations
 
 import math
 import sys
+import threading
 import time
 from collections.abc import Sequence
 
@@ -19,13 +30,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.node_main import run_node
+from positioner_runtime.polled import PolledSubscription
 from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults, SimError
 from positioner_sim.presets import DEFAULT_PRESET
 from positioner_sim.selection import select_actuator
@@ -34,6 +46,9 @@ from positioner_sim.selection import select_actuator
 # simulator burst thousands of states at once; the lag beyond this is dropped and counted.
 _MAX_CATCH_UP_STEPS = 40
 _DIAGNOSTICS_PERIOD_S = 1.0
+#: Steps after the last drive during which a controller counts as driving (its drive a step late if older).
+_DRIVING_STEPS = 20
+DRIVE_QOS = QoSProfile(depth=10)  # reliable keep-last, as the controller publishes the drive
 
 
 def _float_range(lo: float, hi: float) -> FloatingPointRange:
@@ -76,22 +91,36 @@ class ActuatorSimNode(Node):
         self._state_pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self._publish_clock else None
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Float64, 'actuator/drive', self._on_drive, 10)
+        self._drive_input = PolledSubscription(self, Float64, 'actuator/drive', DRIVE_QOS)
         for name, source in (('charge', DriveSource.CHARGE), ('discharge', DriveSource.DISCHARGE),
                              ('hold', DriveSource.HOLD), ('release', DriveSource.CONTROLLER)):
             self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, source))
 
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._lock = threading.Lock()  # the model, its time anchors and the figures below
+        self._state_msg = ActuatorState()
+        self._state_msg.header.frame_id = 'stem'
         self._anchor_time()
         self._steps_dropped = 0
         self._bad_drive_count = 0
-        self._timer = self._create_step_timer()
+        self._steps_since_drive = _DRIVING_STEPS + 1
+        self._late_drive_steps = 0
+        self._steps = 0
+        self._stopping = threading.Event()
+        self._sensor_clock = threading.Thread(target=self._run_sensor_clock, name='sensor_clock', daemon=True)
         self._diagnostics_timer = self.create_timer(_DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
-                                                    clock=self._steady)
+                                                    clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._sensor_clock.start()
         self.get_logger().info(
             f'simulating {self._sim.params.name!r} ({self._sim.params.action} action) at '
             f'{self._rate_hz:g} Hz, real-time factor {self._real_time_factor:g}'
             + (', publishing /clock' if self._publish_clock else ''))
+
+    def destroy_node(self) -> None:
+        self._stopping.set()
+        if self._sensor_clock.is_alive():
+            self._sensor_clock.join(timeout=5.0)
+        self._drive_input.destroy()
+        super().destroy_node()
 
     # --- parameters -------------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -154,47 +183,65 @@ class ActuatorSimNode(Node):
         names = {p.name for p in parameters}
         if any(name.startswith('fault_') for name in names):
             self._faults = self._faults_from(self._parameter_values())
-            self._sim.set_faults(self._faults)
+            with self._lock:
+                self._sim.set_faults(self._faults)
             self.get_logger().warning(f'faults now {self._faults}')
         if names & {'publish_rate_hz', 'real_time_factor'}:
-            self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
-            self._real_time_factor = float(self.get_parameter('real_time_factor').value)
-            self._anchor_time()
-            self.destroy_timer(self._timer)
-            self._timer = self._create_step_timer()
+            with self._lock:
+                self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
+                self._real_time_factor = float(self.get_parameter('real_time_factor').value)
+                self._anchor_time()
 
     # --- drive ------------------------------------------------------------------------------
-    def _on_drive(self, msg: Float64) -> None:
-        if not math.isfinite(msg.data):
-            self._bad_drive_count += 1
-            self.get_logger().warning(f'ignoring non-finite drive {msg.data}', throttle_duration_sec=1.0)
-            return
-        self._sim.set_drive(min(1.0, max(-1.0, msg.data)))
+    def _take_drive(self) -> None:
+        """Apply the newest finite actuator/drive that arrived since the last step, if any."""
+        drive = None
+        for msg in self._drive_input.take_all():
+            if math.isfinite(msg.data):
+                drive = msg.data
+            else:
+                self._bad_drive_count += 1
+                self.get_logger().warning(f'ignoring non-finite drive {msg.data}', throttle_duration_sec=1.0)
+        if drive is not None:
+            self._sim.set_drive(min(1.0, max(-1.0, drive)))
+            self._steps_since_drive = 0
+        elif self._steps_since_drive < _DRIVING_STEPS:  # a controller drives, but its drive is not in yet
+            self._late_drive_steps += 1
 
     def _drive_source_service(self, name: str, source: DriveSource):
         def serve(_request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-            self._sim.set_drive_source(source)
+            with self._lock:  # from the next step on
+                self._sim.set_drive_source(source)
             response.success = True
             response.message = f'{name}: drive source {source.name}'
             return response
         return serve
 
     # --- time -------------------------------------------------------------------------------
-    def _create_step_timer(self):
-        return self.create_timer(1.0 / (self._rate_hz * self._real_time_factor), self._on_step, clock=self._steady)
-
     def _anchor_time(self) -> None:
         """From here on, simulated time runs with wall time, scaled by real_time_factor."""
         self._wall_origin_s, self._sim_origin_s = time.monotonic(), self._sim.time_s
         self._ros_origin_ns = self.get_clock().now().nanoseconds
 
+    def _run_sensor_clock(self) -> None:
+        """Sleep to the wall time of the next state, then step; until the node is destroyed."""
+        while not self._stopping.is_set():
+            with self._lock:
+                next_s = self._sim.time_s + 1.0 / self._rate_hz - self._sim_origin_s
+                wake_s = self._wall_origin_s + next_s / self._real_time_factor
+            delay_s = wake_s - time.monotonic()
+            if delay_s > 0.0 and self._stopping.wait(delay_s):
+                return
+            with self._lock:
+                self._on_step()
+
     def _on_step(self) -> None:
         """Advance the model by as many output periods as wall time (scaled) asks for, publishing each.
 
         Each state is stamped with the time its simulated instant stands for (the simulated time with
-        ``publish_clock``), not with the moment it goes out: the states of a catch-up burst after a
-        stall keep their 2.5 ms spacing, and the autotune, which times the stem by the stamps,
-        measures the actuator rather than the load of the machine.
+        ``publish_clock``), not with the moment it goes out: the states of a catch-up after a stall
+        keep their 2.5 ms spacing, and the autotune, which times the stem by the stamps, measures the
+        actuator rather than the load of the machine.
         """
         period_s = 1.0 / self._rate_hz
         target_s = self._sim_origin_s + (time.monotonic() - self._wall_origin_s) * self._real_time_factor
@@ -203,8 +250,12 @@ class ActuatorSimNode(Node):
             self._steps_dropped += due - _MAX_CATCH_UP_STEPS
             self._sim_origin_s -= (due - _MAX_CATCH_UP_STEPS) * period_s
             due = _MAX_CATCH_UP_STEPS
+        msg = self._state_msg
         for _ in range(due):
+            self._take_drive()
             reading = self._sim.advance(period_s)
+            self._steps += 1
+            self._steps_since_drive += 1
             if self._publish_clock:
                 stamp = stamp_from_seconds(self._sim.time_s)
             else:
@@ -213,15 +264,16 @@ class ActuatorSimNode(Node):
                 stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
             if self._clock_pub is not None:
                 self._clock_pub.publish(ClockMsg(clock=stamp))
-            msg = ActuatorState(travel_mm=reading.travel_mm, chamber_pressure_kpa=reading.chamber_pressure_kpa,
-                                supply_pressure_kpa=reading.supply_pressure_kpa, drive=reading.drive,
-                                drive_source=int(reading.drive_source))
+            msg.travel_mm, msg.chamber_pressure_kpa = reading.travel_mm, reading.chamber_pressure_kpa
+            msg.supply_pressure_kpa, msg.drive = reading.supply_pressure_kpa, reading.drive
+            msg.drive_source = int(reading.drive_source)
             msg.header.stamp = stamp
-            msg.header.frame_id = 'stem'
             self._state_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
-        reading = self._sim.read()
+        with self._lock:
+            reading, sim_time_s, steps, late = self._sim.read(), self._sim.time_s, self._steps, self._late_drive_steps
+            self._steps = self._late_drive_steps = 0
         status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: actuator', hardware_id=self._sim.params.name)
         faults = self._faults
         active = [name for name, on in (('supply', faults.supply_factor < 1.0), ('stuck', faults.stuck),
@@ -230,8 +282,9 @@ class ActuatorSimNode(Node):
         status.level = DiagnosticStatus.WARN if active else DiagnosticStatus.OK
         status.message = f"faults injected: {', '.join(active)}" if active else 'simulating'
         status.values = [KeyValue(key=k, value=v) for k, v in (
-            ('sim_time_s', f'{self._sim.time_s:.3f}'), ('travel_mm', f'{reading.travel_mm:.3f}'),
+            ('sim_time_s', f'{sim_time_s:.3f}'), ('travel_mm', f'{reading.travel_mm:.3f}'),
             ('chamber_pressure_kpa', f'{reading.chamber_pressure_kpa:.1f}'), ('drive_source', reading.drive_source.name),
+            ('steps', str(steps)), ('late_drive_steps', str(late)),
             ('steps_dropped', str(self._steps_dropped)), ('bad_drive_messages', str(self._bad_drive_count)))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
@@ -239,7 +292,8 @@ class ActuatorSimNode(Node):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run actuator_sim alone (``ros2 run positioner_sim actuator_sim``); no callback blocks, so the events executor."""
+    """Run actuator_sim alone (``ros2 run positioner_sim actuator_sim``); no callback blocks, so the events executor
+    (services, parameters, diagnostics; the sensor clock is the node's own thread)."""
     return run_node(ActuatorSimNode, argv, executor='events', errors=(ValueError, ParameterException))
 
 

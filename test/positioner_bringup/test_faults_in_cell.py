@@ -236,7 +236,7 @@ def test_one_cells_autotune_never_touches_another_cells_controller_or_actuator(s
     assert tuned.controller() != before[tuned.namespace] and tuned.controller()['kp'] == pytest.approx(result.kp)
     assert other.controller() == before[other.namespace]
     # Throughout: the other controller in AUTO with its own settings, its actuator under its control.
-    assert len(other.statuses) > 400 and len(other.states) > 400
+    assert len(other.statuses) > 25 and len(other.states) > 400  # over a second of each (status at 25 Hz)
     settings = tuple(before[other.namespace][name] for name in ('kp', 'ti_s', 'td_s', 'tr_s'))
     assert {(s.mode, s.kp, s.ti_s, s.td_s, s.tr_s) for s in other.statuses} == {(PositionerStatus.AUTO, *settings)}
     assert {s.drive_source for s in other.states} == {ActuatorState.CONTROLLER}

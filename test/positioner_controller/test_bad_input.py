@@ -22,7 +22,7 @@ pytestmark = pytest.mark.ros
 RATE_HZ = 400.0
 DEFAULTS = {'kp': 9.6, 'ti_s': 61.0, 'td_s': 0.07, 'tr_s': 15.2, 'x1_mm': 0.0, 'x2_mm': 20.0, 'action': 'direct',
             'derivative_filter_n': 10.0, 'integral_deadband': 0.0005, 'mode': 'auto', 'rate_hz': 400.0,
-            'status_rate_hz': 0.0}
+            'status_rate_hz': 25.0, 'trigger': 'sample'}
 
 
 class Bench:
@@ -38,7 +38,14 @@ class Bench:
         probe.create_subscription(Float64, f'{namespace}/actuator/drive', lambda m: self.drives.append(m.data), 10)
         probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
         probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
-        probe.create_timer(1.0 / RATE_HZ, lambda: self.state_pub.publish(ActuatorState(travel_mm=self.travel_mm)))
+        self._clock = probe.get_clock()
+        probe.create_timer(1.0 / RATE_HZ, lambda: self.publish_state(self.travel_mm))
+
+    def publish_state(self, travel_mm: float) -> None:
+        """A sample stamped now, as a sensor stamps it: the controller runs a cycle on each fresh one."""
+        msg = ActuatorState(travel_mm=travel_mm)
+        msg.header.stamp = self._clock.now().to_msg()
+        self.state_pub.publish(msg)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         self.diagnostics += [{kv.key: kv.value for kv in s.values} for s in msg.status
@@ -67,7 +74,7 @@ def test_every_parameter_refuses_every_kind_of_bad_value_and_keeps_the_last_good
     attempts = [(name, value) for name in doubles
                 for value in [*beyond[name], math.nan, math.inf, -math.inf, 'fast', 2, True, [1.0, 2.0]]]
     attempts += [(name, value) for name in ('action', 'mode') for value in ('', 'AUTO', 3, 1.5, ['direct'])]
-    attempts += [('rate_hz', 100.0), ('status_rate_hz', 50.0)]
+    attempts += [('rate_hz', 100.0), ('status_rate_hz', 50.0), ('trigger', 'timer')]
     for name, value in attempts:
         result = bench.set(name, value)
         assert not result.successful and result.reason, (name, value)
@@ -84,7 +91,7 @@ def test_an_absurd_travel_is_refused_and_leaves_the_loop_as_it_was(bench, wait, 
     assert wait(lambda: len(bench.drives) > 20)
     resting = bench.statuses[-1]
     assert abs(bench.drives[-1]) < 0.05  # holding at the first travel: no command yet
-    bench.state_pub.publish(ActuatorState(travel_mm=absurd_mm))
+    bench.publish_state(absurd_mm)
     time.sleep(0.3)
     assert max(abs(d) for d in bench.drives[-100:]) < 0.05
     last = bench.statuses[-1]

@@ -22,7 +22,7 @@ HAND_SET = {'kp': 24.0, 'ti_s': 20.0, 'td_s': 0.0056, 'tr_s': 2.0}  # settles in
 def test_a_10_pct_step_on_at63sr5_is_tracked_without_overshoot(launch, probe, namespace, wait):
     travel = identify_actuator(load_preset(ACTUATOR), noise=False)  # x1, x2 as the autotune would measure
     launch('positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}', namespace=namespace)
-    settings = {**HAND_SET, 'x1_mm': travel.x1_mm, 'x2_mm': travel.x2_mm}
+    settings = {**HAND_SET, 'x1_mm': travel.x1_mm, 'x2_mm': travel.x2_mm, 'status_rate_hz': 0.0}  # every cycle
     launch('positioner_controller', 'positioner_controller',
            *[arg for name, value in settings.items() for arg in ('-p', f'{name}:={float(value)!r}')], namespace=namespace)
     statuses: list[PositionerStatus] = []
@@ -36,7 +36,9 @@ def test_a_10_pct_step_on_at63sr5_is_tracked_without_overshoot(launch, probe, na
     start = len(statuses)
     command.publish(Float64(data=60.0))
     time.sleep(4.0)
-    window = statuses[start:]
+    # A status of the watchdog (a simulator stalled on a loaded machine) is stamped with the controller's
+    # clock, not the sensor's: the step is measured on the samples, as positioner analyze does.
+    window = [s for s in statuses[start:] if not s.stale_input]
     t = np.array([s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in window])
     travel_pct = np.array([s.travel_pct for s in window])
     t0 = next(ti for ti, s in zip(t, window) if s.command_pct == 60.0)

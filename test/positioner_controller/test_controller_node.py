@@ -38,6 +38,13 @@ def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
     return predicate()
 
 
+def stamped_state(node: Node, **fields: float) -> ActuatorState:
+    """A sample stamped with the node's clock now, as a sensor stamps it."""
+    msg = ActuatorState(**fields)
+    msg.header.stamp = node.get_clock().now().to_msg()
+    return msg
+
+
 class Probe(Node):
     """The rest of the cell as the controller sees it: state and command in, drive and status out."""
 
@@ -60,7 +67,7 @@ class Probe(Node):
 
     def _publish_state(self) -> None:
         if self.travel_mm is not None:
-            self.state_pub.publish(ActuatorState(travel_mm=self.travel_mm))
+            self.state_pub.publish(stamped_state(self, travel_mm=self.travel_mm))
 
     def command(self, pct: float) -> None:
         self.command_pub.publish(Float64(data=pct))
@@ -82,18 +89,28 @@ class Probe(Node):
 
 
 class FirstOrderPlant(Node):
-    """y' = (drive - y) / T on a 20 mm stroke, published at 400 Hz: the smallest plant that closes the loop."""
+    """y' = (drive - y) / T on a 20 mm stroke, sampled at 400 Hz: the smallest plant that closes the loop.
+
+    It integrates over the time that really passed since its last sample (a late timer on a loaded
+    machine), as the controller, which takes dt from the stamps, expects of a plant.
+    """
 
     def __init__(self, namespace: str, context: rclpy.Context, time_constant_s: float = 0.2) -> None:
         super().__init__('plant', namespace=namespace, context=context)
         self.y, self.drive, self.time_constant_s = 0.1, 0.0, time_constant_s
         self.pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
         self.create_subscription(Float64, 'actuator/drive', lambda m: setattr(self, 'drive', m.data), OUTPUT_QOS)
+        self._last_ns: int | None = None
         self.create_timer(1.0 / RATE_HZ, self._step)
 
     def _step(self) -> None:
-        self.y += (self.drive - self.y) / (RATE_HZ * self.time_constant_s)
-        self.pub.publish(ActuatorState(travel_mm=20.0 * self.y, drive=self.drive))
+        msg = stamped_state(self)
+        now_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        dt_s = 1.0 / RATE_HZ if self._last_ns is None else (now_ns - self._last_ns) * 1e-9
+        self._last_ns = now_ns
+        self.y += (self.drive - self.y) * (1.0 - math.exp(-dt_s / self.time_constant_s))
+        msg.travel_mm, msg.drive = 20.0 * self.y, self.drive
+        self.pub.publish(msg)
 
 
 @pytest.fixture
@@ -205,8 +222,8 @@ def test_stale_input_publishes_drive_zero_and_error_then_recovers(start):
     assert abs(probe.drives[-1]) > 0.0
 
 
-def test_status_comes_every_cycle_and_bad_commands_keep_the_last_good_one(start):
-    _, probe = start()
+def test_status_comes_every_cycle_at_rate_0_and_bad_commands_keep_the_last_good_one(start):
+    _, probe = start(status_rate_hz=0.0)
     probe.command(30.0)
     assert wait_for(lambda: probe.status() is not None and probe.status().command_pct == 30.0)
     for bad in (math.nan, math.inf, 100.5, -1.0):
@@ -217,8 +234,43 @@ def test_status_comes_every_cycle_and_bad_commands_keep_the_last_good_one(start)
     last = probe.status()
     assert (last.command_pct, last.kp, last.ti_s, last.td_s, last.tr_s, last.mode, last.stale_input) \
         == (30.0, 9.6, 61.0, 0.07, 15.2, PositionerStatus.AUTO, False)
+    assert (last.x1_mm, last.x2_mm, last.action) == (0.0, 20.0, PositionerStatus.DIRECT)
     assert last.travel_pct == pytest.approx(25.0) and last.error_pct == pytest.approx(last.setpoint_pct - 25.0)
     assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_commands'])
+                                for d in probe.diagnostics) == 4, 3.0)
+
+
+def test_the_default_status_rate_is_25_hz_with_one_more_at_each_command_change(start):
+    _, probe = start()
+    assert wait_for(lambda: probe.status() is not None)
+    count = len(probe.statuses)
+    time.sleep(1.0)
+    assert 10 <= len(probe.statuses) - count <= 30
+    # The first status showing a new command is stamped with the first sample after it arrived, not
+    # up to a status period later: the offline step analysis starts each step there.
+    before = len(probe.statuses)
+    sent_ns = probe.get_clock().now().nanoseconds
+    probe.command(55.0)
+    assert wait_for(lambda: any(s.command_pct == 55.0 for s in probe.statuses[before:]))
+    first = next(s for s in probe.statuses[before:] if s.command_pct == 55.0)
+    stamp_ns = first.header.stamp.sec * 10**9 + first.header.stamp.nanosec
+    assert 0 < stamp_ns - sent_ns < 0.02 * 10**9  # within a few samples, far less than 40 ms
+
+
+def test_a_repeated_or_reordered_sample_is_no_control_cycle(start):
+    controller, probe = start(status_rate_hz=0.0)
+    assert wait_for(lambda: probe.status() is not None)
+    probe.travel_mm = None  # the probe's stream stops; this test sends its own samples
+    assert wait_for(lambda: probe.status().stale_input)
+    sample = stamped_state(probe, travel_mm=6.0)
+    before = len(probe.statuses)
+    for _ in range(5):
+        probe.state_pub.publish(sample)
+    assert wait_for(lambda: len(probe.statuses) > before and not probe.status().stale_input)
+    time.sleep(0.1)
+    cycles = [s for s in probe.statuses[before:] if not s.stale_input]
+    assert len(cycles) == 1  # one fresh sample, one cycle; the four copies refused
+    assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_states'])
                                 for d in probe.diagnostics) == 4, 3.0)
 
 
@@ -239,19 +291,45 @@ def test_closed_loop_on_a_first_order_plant_settles_at_the_command(start, execut
     assert 20.0 * plant.y == pytest.approx(10.0, abs=0.05)
 
 
-def test_control_timer_runs_on_sim_time(start):
-    controller, probe = start(use_sim_time=True, cli_args=['--ros-args', '-r', '/clock:=clock'])
+@pytest.mark.parametrize('trigger', ['sample', 'timer'])
+def test_the_loop_runs_on_sim_time(start, trigger):
+    controller, probe = start(use_sim_time=True, trigger=trigger, status_rate_hz=0.0,
+                              cli_args=['--ros-args', '-r', '/clock:=clock'])
+    probe.travel_mm = None  # samples stamped in sim time below, not with the probe's wall clock
     start_ns = 1_000 * 10**9
     sent = []
     for k in range(200):
-        stamp_ns = start_ns + k * 2_500_000
-        probe.clock_pub.publish(Clock(clock=Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)))
-        sent.append(stamp_ns)
+        stamp = Time(sec=(start_ns + k * 2_500_000) // 10**9, nanosec=(start_ns + k * 2_500_000) % 10**9)
+        probe.clock_pub.publish(Clock(clock=stamp))
+        state = ActuatorState(travel_mm=5.0)
+        state.header.stamp = stamp
+        probe.state_pub.publish(state)
+        sent.append(start_ns + k * 2_500_000)
         time.sleep(0.004)
     time.sleep(0.1)
-    stamps = [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in probe.statuses]
+    running = [s for s in probe.statuses if not s.stale_input]
+    stamps = [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in running]
     assert stamps and min(stamps) >= start_ns and max(stamps) <= sent[-1]
     assert len(stamps) >= 100  # one cycle per 2.5 ms of sim time, less what discovery swallowed
+    if trigger == 'sample':
+        assert set(stamps) <= set(sent)  # each cycle carries the stamp of its sample
+
+
+def test_the_watchdog_runs_on_sim_time_too(start):
+    _, probe = start(use_sim_time=True, cli_args=['--ros-args', '-r', '/clock:=clock'])
+    probe.travel_mm = None  # no samples from here on: only the watchdog speaks, stale
+    start_ns, end_ns = 2_000 * 10**9, 2_000 * 10**9 + 99 * 2_500_000
+    time.sleep(0.1)  # what the probe's first (wall-clock) samples started is over
+    probe.drives.clear()
+    for k in range(100):
+        ns = start_ns + k * 2_500_000
+        probe.clock_pub.publish(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)))
+        time.sleep(0.004)
+    time.sleep(0.1)
+    on_sim_time = [s for s in probe.statuses if start_ns <= s.header.stamp.sec * 10**9 + s.header.stamp.nanosec <= end_ns]
+    assert len(on_sim_time) >= 3  # 250 ms of sim time, a watchdog tick every 25 ms, less discovery
+    assert all(s.stale_input for s in on_sim_time)
+    assert probe.drives and set(probe.drives) == {0.0}
 
 
 def run_main(*ros_args: str, namespace: str | None = None) -> subprocess.Popen:

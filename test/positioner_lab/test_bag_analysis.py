@@ -229,9 +229,17 @@ def test_step_metrics_of_the_recorded_steps_equal_step_metrics_on_the_arrays(rec
     assert all(step.metrics.aperiodic for step in steps)
 
 
-def test_a_status_published_at_1_hz_leaves_steps_it_cannot_measure_out(recording):
-    sparse = dataclasses.replace(recording, status=recording.status.select(slice(None, None, 400)))
-    assert find_steps(sparse) == []  # two samples a 2 s step
+def test_steps_are_measured_on_the_400_hz_states_whatever_the_status_rate(recording):
+    # As the controller publishes it by default: 25 Hz, and a status at each command change.
+    command = recording.status.command_pct
+    changed = np.flatnonzero(np.concatenate(([True], command[1:] != command[:-1])))
+    keep = np.union1d(np.arange(0, len(command), 16), changed)
+    sparse = dataclasses.replace(recording, status=recording.status.select(keep))
+    full, thinned = find_steps(recording), find_steps(sparse)
+    assert [s.metrics.to_pct for s in thinned] == [s.metrics.to_pct for s in full] == [60.0, 40.0, 45.0]
+    for a, b in zip(full, thinned):
+        assert b.metrics.t63_s == pytest.approx(a.metrics.t63_s, abs=0.0025)
+        assert b.metrics.overshoot_pct == pytest.approx(a.metrics.overshoot_pct, abs=1e-9)
 
 
 def stair_recording(hysteresis_pct: float, low: int = 20, high: int = 80) -> Recording:
@@ -246,7 +254,8 @@ def stair_recording(hysteresis_pct: float, low: int = 20, high: int = 80) -> Rec
     ones = np.ones_like(t)
     status = StatusSeries(t_s=t, mode=np.zeros(len(t), dtype=np.uint8), command_pct=command, setpoint_pct=command,
                           travel_pct=travel, error_pct=command - travel, drive=0 * ones, kp=ones, ti_s=ones,
-                          td_s=0 * ones, tr_s=0 * ones, stale_input=np.zeros(len(t), dtype=bool))
+                          td_s=0 * ones, tr_s=0 * ones, x1_mm=0 * ones, x2_mm=100 * ones,
+                          action=np.zeros(len(t), dtype=np.uint8), stale_input=np.zeros(len(t), dtype=bool))
     states = StateSeries(t_s=t, travel_mm=travel, chamber_pressure_kpa=ones, supply_pressure_kpa=ones,
                          drive=0 * ones, drive_source=np.zeros(len(t), dtype=np.uint8))
     no_values = ValueSeries(np.empty(0), np.empty(0))

@@ -58,7 +58,7 @@ def scalar_loop(settings: PidSettings, programme: Programme) -> np.ndarray:
         for _ in range(round(hold_s / CONTROL_PERIOD_S)):
             sim.set_drive(controller.update(CONTROL_PERIOD_S, 100.0 * level, sim.read().travel_mm).drive)
             travel_mm = sim.advance(CONTROL_PERIOD_S).travel_mm
-            travel.append(100.0 * settings.cv_fraction(settings.travel_fraction(travel_mm)))
+            travel.append(100.0 * settings.travel_cv(travel_mm))
     return np.array(travel)
 
 
