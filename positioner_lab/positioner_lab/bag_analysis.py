@@ -31,7 +31,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from positioner_autotune.identification import (FailureReason, IdentificationConfig, IdentificationError,
                                                 IdentificationResult, identify_samples)
 from positioner_controller.pid import Mode
-from positioner_lab.bags import BagError, BagWriter, jazzy_typestore
+from positioner_lab.bags import BagError, BagWriter, jazzy_typestore, open_reader
 from positioner_lab.errors import LabError
 from positioner_lab.metrics import StepMetrics, step_metrics
 from positioner_sim.model import DriveSource
@@ -169,10 +169,12 @@ def _normalise_namespace(namespace: str) -> str:
 
 @contextlib.contextmanager
 def _open(path: Path) -> Iterator[AnyReader]:
-    if not path.exists():
-        raise BagAnalysisError(f'no bag at {path}')
+    """The bag at ``path`` (its directory or storage file, whatever its name) open for reading."""
     try:
-        reader = AnyReader([path], default_typestore=_typestore())
+        reader = open_reader(path, default_typestore=_typestore())
+    except BagError as err:
+        raise BagAnalysisError(str(err)) from err
+    try:
         reader.open()
     except (AnyReaderError, OSError) as err:
         raise BagAnalysisError(f'{path} is not a readable rosbag2 bag (truncated or corrupt?): {err}') from err

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -10,7 +11,7 @@ from rosbags.highlevel import AnyReader
 from positioner_autotune.rules import TunedSettings
 from positioner_lab.bags import BagWriter
 from positioner_bringup.cli import main
-from positioner_lab.bag_analysis import write_recording
+from positioner_lab.bag_analysis import load_recording, write_recording
 from positioner_lab.session import simulate_session
 from positioner_sim.presets import load_preset
 
@@ -85,8 +86,20 @@ def test_bad_bags_exit_2_with_one_line_naming_the_problem(bag, capsys, tmp_path)
         data = source.read_bytes()
         (truncated / source.name).write_bytes(data[:len(data) // 2] if source.suffix == '.mcap' else data)
     assert main(['analyze', str(truncated)]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith(f'positioner analyze: {truncated} is not a readable rosbag2 bag (truncated or corrupt?)')
-    assert err.count('\n') == 1
+    assert capsys.readouterr().err == (f'positioner analyze: {truncated / "cell.mcap"} was not closed (a recorder '
+                                       f'that was killed?); `positioner bag repair {truncated}` completes it\n')
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_bag_opens_by_its_directory_or_storage_file_whatever_their_names(bag, capsys, tmp_path, storage):
+    """rosbags reads every path named *.bag as ROS 1; rosbag2 (and so the analysis) has no such rule."""
+    source = bag if storage == 'mcap' else write_recording(load_recording(bag), tmp_path / 'cell', storage='sqlite3')
+    plain = analyze_json(capsys, str(source))
+    named = shutil.copytree(source, tmp_path / 'run.bag')
+    storage_file = tmp_path / 'loose' / ('x.mcap' if storage == 'mcap' else 'y.db3')
+    storage_file.parent.mkdir()
+    shutil.copy(next(source.glob('cell.*[!l]')), storage_file)  # not metadata.yaml
+    for path in (named, storage_file):
+        assert {**analyze_json(capsys, str(path)), 'bag': None} == {**plain, 'bag': None}
     assert main(['analyze', str(bag), '--namespace', 'elsewhere']) == 2
     assert "no cell in namespace '/elsewhere'" in capsys.readouterr().err

@@ -144,13 +144,14 @@ def damage(storage: str, how: str):
 
 @pytest.mark.parametrize(('make', 'match'), [
     (None, r'no bag at .*nothing'),
-    (lambda path, rec: path.mkdir(), r'is not a readable rosbag2 bag .*metadata'),
+    (lambda path, rec: path.mkdir(), r'is not a rosbag2 bag: no metadata.yaml and no .mcap or .db3 file'),
     (lambda path, rec: write_empty(path), r'holds no messages'),
     (lambda path, rec: write_foreign(path),
      r'is not a positioner cell recording: no positioner_msgs/msg/ActuatorState topic NS/actuator/state; '
      r'it holds /chatter \(std_msgs/msg/String\)'),
     (write_without_states, r'/actuator/state holds no messages'),
-    (damage('mcap', 'cut'), r'not a readable rosbag2 bag \(truncated or corrupt\?\): File end magic is invalid'),
+    (damage('mcap', 'cut'), r'nothing\.mcap was not closed \(a recorder that was killed\?\); '
+                            r'`positioner bag repair .*nothing` completes it'),
     (damage('mcap', 'overwrite'), r'is truncated or corrupt: reading it failed with \w+'),
     (damage('sqlite3', 'cut'), r'not a readable rosbag2 bag \(truncated or corrupt\?\).*malformed'),
 ], ids=['missing', 'not-a-bag', 'empty', 'foreign', 'no-states', 'mcap-truncated', 'mcap-overwritten',
