@@ -3,14 +3,21 @@
 Each node runs as its own process, started from its installed executable
 (``<prefix>/lib/<package>/<executable>``, exactly what ``ros2 run`` starts) with ``--ros-args``, so the
 processes, names, namespaces and parameters are the same as under a full Jazzy install.
+
+The nodes die with the runner however it dies. Each runs in a session of its own (a Ctrl-C in the
+terminal reaches the runner only, which stops the nodes in order), so the terminal's signals do not
+reach them; instead the kernel sends each one SIGTERM when the runner ends, even by SIGKILL
+(Linux ``PR_SET_PDEATHSIG``), and they stop cleanly on it: the recorder still closes its bag.
 """
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
+import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,8 +75,8 @@ def ros_arg_value(value: object) -> str:
 
 
 def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, use_sim_time: bool = False,
-               record: str | None = None) -> list[NodeSpec]:
-    """The nodes of one cell: simulator, controller, autotune (and the recorder with ``record``)."""
+               record: str | None = None, storage: str = 'mcap') -> list[NodeSpec]:
+    """The nodes of one cell: simulator, controller, autotune (and the recorder with ``record``, into ``storage``)."""
     sim_parameters = {**actuator, 'real_time_factor': real_time_factor, 'publish_clock': use_sim_time}
     nodes = [
         NodeSpec('positioner_sim', 'actuator_sim', sim_parameters, 'actuator_sim.yaml'),
@@ -77,8 +84,32 @@ def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, us
         NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml'),
     ]
     if record:
-        nodes.append(NodeSpec('positioner_bringup', 'bag_recorder', {'output': record}))
+        nodes.append(NodeSpec('positioner_bringup', 'bag_recorder', {'output': record, 'storage': storage}))
     return nodes
+
+
+# prctl(2) option: the signal a process gets when the thread that started it ends.
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that has the child sent SIGTERM when its starter ends (Linux); None elsewhere.
+
+    It runs between fork and exec, so it only calls what was looked up before the fork. The
+    signal comes when the *thread* that started the child ends: start cells from a thread that
+    lives as long as they should.
+    """
+    if not sys.platform.startswith('linux'):
+        return None
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    parent, sigterm = os.getpid(), int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(PR_SET_PDEATHSIG, sigterm)
+        if os.getppid() != parent:  # the starter died before the request took effect
+            os.kill(os.getpid(), sigterm)
+
+    return preexec
 
 
 class Cell:
@@ -92,9 +123,11 @@ class Cell:
         self.processes: dict[str, subprocess.Popen] = {}
 
     def __enter__(self) -> Cell:
+        preexec = die_with_parent()
         try:
             for name, command in self._commands:
-                self.processes[name] = subprocess.Popen(command, env=self._env, start_new_session=True)
+                self.processes[name] = subprocess.Popen(command, env=self._env, start_new_session=True,
+                                                        preexec_fn=preexec)
         except BaseException:
             self.stop()
             raise

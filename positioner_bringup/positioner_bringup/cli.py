@@ -16,6 +16,7 @@ COMMANDS: tuple[str, ...] = (
     'cell',
     'autotune',
     'record',
+    'bag',
     'analyze',
     'identify',
     'presets',

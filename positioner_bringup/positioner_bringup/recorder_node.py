@@ -11,7 +11,7 @@ import importlib
 import signal
 import sys
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
@@ -56,13 +56,16 @@ DRAIN_IDLE_SPINS = 3
 
 @dataclass
 class _Topic:
-    """What the recorder knows of one topic: its type once given or discovered, and its subscription."""
+    """What the recorder knows of one topic: its type once given or discovered, its subscription, and
+    whether the bag has it yet (with its publishers' QoS) or holds its first messages back."""
 
     msgtype: str | None
     message_class: Any = None
     subscription: Subscription | None = None
     single_publisher: bool = False
     skipped: bool = False
+    in_bag: bool = False
+    held: list[tuple[bytes, int, int | None, int | None]] = field(default_factory=list)
 
 
 def parse_topic(spec: str) -> tuple[str, str | None]:
@@ -110,7 +113,10 @@ class BagRecorder(Node):
 
     A topic is subscribed once its type is known: given (``NAME:TYPE``, subscribed at once) or taken
     from its publishers, with a QoS they can all serve; topics that appear later are found by a
-    timer. Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
+    timer. A topic enters the bag once its publishers are known, with their QoS as the offered
+    profiles a replay uses (as ``ros2 bag record`` stores them); what a topic subscribed at once
+    receives before that is held back and written then. Each message is stamped with its receive
+    time (the ROS clock under sim time) and its publisher's send time, as Jazzy's recorder does. Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
     directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3), ``compress``, ``overwrite``.
     """
 
@@ -156,10 +162,12 @@ class BagRecorder(Node):
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self._timer = None
-            for topic in self._topics.values():
+            for name, topic in self._topics.items():
                 if topic.subscription is not None:
                     self.destroy_subscription(topic.subscription)
                     topic.subscription = None
+                if topic.held:  # publishers never seen in the graph: no offered QoS to store
+                    self._enter_bag(name, topic, ())
             self.get_logger().info(f'closing {self.bag_path}')
         return self._recording.close()
 
@@ -187,6 +195,8 @@ class BagRecorder(Node):
                 topic.skipped = True
             elif topic.subscription is None:
                 self._subscribe(name, topic, publishers)
+            elif not topic.in_bag:
+                self._enter_bag(name, topic, publishers)
             elif any(qos_check_compatible(publisher.qos_profile, topic.subscription.qos_profile)[0]
                      == QoSCompatibility.ERROR for publisher in publishers):
                 self.get_logger().info(f'resubscribing to {name} with a QoS all its publishers serve')
@@ -196,12 +206,14 @@ class BagRecorder(Node):
         if topic.message_class is None:
             try:
                 topic.message_class = message_class(topic.msgtype)
-                self._recording.add_topic(name, topic.msgtype, [bag_qos(publisher.qos_profile) for publisher in publishers])
             except BagError as err:
                 self.get_logger().warn(f'not recording {name}: {err}')
                 topic.skipped = True
                 return
-            self.get_logger().info(f'recording {name} ({topic.msgtype})')
+            if publishers:
+                self._enter_bag(name, topic, publishers)
+            if topic.skipped:
+                return
         if topic.subscription is not None:
             self.destroy_subscription(topic.subscription)
         default = BEST_EFFORT_RECORDING if name in self._best_effort else RELIABLE_RECORDING
@@ -209,13 +221,39 @@ class BagRecorder(Node):
             topic.message_class, name, functools.partial(self._receive, name),
             recording_qos(publishers) if publishers else default, raw=True)
 
+    def _enter_bag(self, name: str, topic: _Topic, publishers: Sequence[TopicEndpointInfo]) -> None:
+        """Add ``topic`` to the bag with its publishers' QoS, then write what was held back for it."""
+        try:
+            self._recording.add_topic(name, topic.msgtype, [bag_qos(publisher.qos_profile) for publisher in publishers])
+        except BagError as err:
+            self.get_logger().warn(f'not recording {name}: {err}')
+            topic.skipped = True
+            if topic.subscription is not None:
+                self.destroy_subscription(topic.subscription)
+                topic.subscription = None
+            return
+        topic.in_bag = True
+        self.get_logger().info(f'recording {name} ({topic.msgtype})')
+        held, topic.held = topic.held, []
+        for message in held:
+            self._recording.receive(name, *message)
+
     def _receive(self, name: str, data: bytes, info: dict[str, Any]) -> None:
-        """Hand one serialized message to the bag, stamped with its arrival (or the ROS clock under sim time)."""
+        """Hand one serialized message to the bag, stamped with its arrival (or the ROS clock under sim
+        time) and its publisher's send time; held back while the topic's publishers are unknown."""
+        topic = self._topics[name]
         clock = self.get_clock()
         received_ns = info.get('received_timestamp') or 0
         stamp_ns = clock.now().nanoseconds if clock.ros_time_is_active or not received_ns else received_ns
-        sequence = info.get('publication_sequence_number') if self._topics[name].single_publisher else None
-        self._recording.receive(name, data, stamp_ns, sequence)
+        sequence = info.get('publication_sequence_number') if topic.single_publisher else None
+        message = (data, stamp_ns, sequence, info.get('source_timestamp') or None)
+        if not topic.in_bag and not topic.skipped and (publishers := self.get_publishers_info_by_topic(name)):
+            topic.single_publisher = len(publishers) == 1
+            self._enter_bag(name, topic, publishers)
+        if topic.in_bag:
+            self._recording.receive(name, *message)
+        elif not topic.skipped:
+            topic.held.append(message)
 
 
 def _drain(executor: SingleThreadedExecutor, recorder: BagRecorder) -> None:

@@ -2,6 +2,11 @@
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
 from pathlib import Path
 
 import pytest
@@ -44,3 +49,49 @@ def test_sim_time_makes_the_simulator_publish_the_clock_and_the_others_follow_it
 def test_a_missing_executable_is_reported_with_its_path():
     with pytest.raises(CellError, match='not installed'):
         NodeSpec('positioner_sim', 'no_such_node').command('', use_sim_time=False)
+
+
+def children_of(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    children = []
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
+def running(pid: int) -> bool:
+    """``pid`` exists and is no zombie (a zombie has ended; its new parent may be slow to reap it)."""
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+@pytest.mark.ros
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='the nodes die with the runner by Linux prctl')
+def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes_the_bag(tmp_path, wait):
+    bag = tmp_path / 'cell.bag'
+    cell = subprocess.Popen(['positioner', 'cell', '-n', f'/kill_{uuid.uuid4().hex[:6]}', '--actuator',
+                             'AT63SR5 Air Torque', '--record', str(bag), '--storage', 'sqlite3'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert wait(lambda: len(children_of(cell.pid)) == 4, 30.0), 'the cell did not start its four nodes'
+        nodes = children_of(cell.pid)
+        assert wait(lambda: bag.exists(), 30.0), 'the recorder did not start'
+        cell.send_signal(signal.SIGKILL)
+        cell.wait(timeout=10)
+        killed = time.monotonic()
+        assert wait(lambda: not any(running(pid) for pid in nodes), 2.0), \
+            f'still running 2 s after the kill: {[pid for pid in nodes if running(pid)]}'
+        print(f'\nall four nodes ended {time.monotonic() - killed:.2f} s after the SIGKILL of the cell')
+    finally:
+        for pid in [cell.pid, *children_of(cell.pid)]:
+            if running(pid):
+                os.kill(pid, signal.SIGKILL)
+    # SIGTERM from the kernel let the recorder close its bag: complete, with metadata.
+    assert wait(lambda: (bag / 'metadata.yaml').exists(), 10.0)

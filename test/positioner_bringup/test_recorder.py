@@ -173,7 +173,9 @@ def test_a_composed_recorder_records_given_and_later_published_topics_until_clos
         f'{namespace}/late': [float(number) for number in range(20)]}
     with AnyReader([tmp_path / 'bag']) as reader:
         offered = {connection.topic: connection.ext.offered_qos_profiles for connection in reader.connections}
-    assert offered[f'{namespace}/chatter'] == []  # subscribed before any publisher was known
+    # Subscribed at once, entered in the bag with the QoS of the publishers found later, as a replay needs it.
+    assert [qos.reliability for qos in offered[f'{namespace}/chatter']] == [QosReliability.RELIABLE]
+    assert [qos.reliability for qos in offered[f'{namespace}/sensor']] == [QosReliability.BEST_EFFORT]
     assert [qos.reliability for qos in offered[f'{namespace}/late']] == [QosReliability.RELIABLE]
 
 

@@ -7,6 +7,7 @@ import signal
 from positioner_bringup.cell import Cell, CellError, cell_nodes
 from positioner_bringup.cli import CommandError
 from positioner_bringup.commands.actuator_options import actuator_node_parameters, add_actuator_options
+from positioner_bringup.commands.record import add_storage_option
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,7 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('-n', '--namespace', default='', help='namespace of the cell, e.g. valve_01')
     parser.add_argument('--real-time-factor', type=float, default=1.0, help='simulated seconds per wall second')
     parser.add_argument('--use-sim-time', action='store_true', help='simulator publishes /clock; the others follow it')
-    parser.add_argument('--record', metavar='BAG', help='also record the cell into this rosbag2 (MCAP)')
+    parser.add_argument('--record', metavar='BAG', help='also record the cell into this rosbag2 bag directory')
+    add_storage_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -31,7 +33,7 @@ def check_real_time_factor(value: float) -> float:
 def run(args: argparse.Namespace) -> int:
     check_real_time_factor(args.real_time_factor)
     nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
-                       use_sim_time=args.use_sim_time, record=args.record)
+                       use_sim_time=args.use_sim_time, record=args.record, storage=args.storage)
     # SIGTERM ends the cell like Ctrl-C: every node gets SIGINT and closes cleanly. SIGINT is set
     # explicitly too, as a shell starting the cell in the background (`&`) leaves it ignored.
     for signum in (signal.SIGINT, signal.SIGTERM):

@@ -20,12 +20,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              f'the publishers once they appear (default: {" ".join(DEFAULT_TOPICS)})')
     parser.add_argument('-o', '--output', metavar='BAG', default='',
                         help='bag directory to create (default: rosbag2_<date>-<time>)')
-    parser.add_argument('--storage', choices=tuple(STORAGES), default='mcap', help='storage format (default: mcap)')
+    add_storage_option(parser)
     parser.add_argument('--compress', action='store_true',
                         help='zstd: compressed MCAP chunks, or each message in sqlite3')
     parser.add_argument('--overwrite', action='store_true', help='replace an existing bag at BAG')
     parser.add_argument('-n', '--namespace', default='', help='namespace of the cell (default: the root)')
     parser.set_defaults(run=run)
+
+
+def add_storage_option(parser: argparse.ArgumentParser) -> None:
+    """``--storage``, for every command that records."""
+    parser.add_argument('--storage', choices=tuple(STORAGES), default='mcap',
+                        help='storage format of the bag (default: mcap)')
 
 
 def run(args: argparse.Namespace) -> int:
