@@ -7,7 +7,6 @@ core, and write the summary and plots under the output folder.
 from __future__ import annotations
 
 import json
-import shutil
 import time
 import uuid
 from collections.abc import Callable
@@ -15,11 +14,62 @@ from pathlib import Path
 
 from positioner_bringup.cell import Cell, cell_nodes
 from positioner_lab.bag_analysis import analyze_recording, load_recording
+from positioner_lab.bags import BagError, remove_bag
 from positioner_lab.plots import write_figures
 from positioner_lab.reference import fig21_tuning_time_s
 from positioner_sim.presets import DEFAULT_PRESET, preset_table
 
 STAIRCASE_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
+# In the output folder: the names of what the demo wrote there (a JSON list), written before each of them.
+OUTPUT_MARKER = '.positioner_demo'
+
+
+class DemoError(RuntimeError):
+    """The demo cannot run as asked; the message says why and what to do."""
+
+
+def _written(output: Path) -> set[str] | None:
+    """What the marker says the demo wrote in ``output``; None without a readable marker."""
+    try:
+        names = json.loads((output / OUTPUT_MARKER).read_text())
+    except (OSError, ValueError):
+        return None
+    return set(names) if isinstance(names, list) and all(isinstance(name, str) for name in names) else None
+
+
+def note_output(output: Path, *names: str) -> None:
+    """Add ``names`` to what the marker says the demo wrote in ``output`` (before writing them)."""
+    marker = output / OUTPUT_MARKER
+    temporary = marker.with_suffix('.tmp')
+    temporary.write_text(json.dumps(sorted((_written(output) or set()) | set(names))))
+    temporary.replace(marker)
+
+
+def prepare_output(output: Path) -> None:
+    """Create ``output``, or empty it of the demo's own previous output; refuse a folder holding anything else.
+
+    The demo deletes only what its marker file names, and only when the folder holds nothing more.
+    """
+    if output.is_symlink() or (output.exists() and not output.is_dir()):
+        raise DemoError(f'--output {output} exists and is not a folder; name another one')
+    entries = {entry.name for entry in output.iterdir()} if output.exists() else set()
+    if entries:
+        written = _written(output)
+        if written is None:
+            raise DemoError(f'--output {output} exists and positioner demo did not create it (no {OUTPUT_MARKER} '
+                            'in it); not touching it: name another folder, or empty it yourself')
+        if foreign := entries - written - {OUTPUT_MARKER}:
+            raise DemoError(f'--output {output} holds what positioner demo did not write ({", ".join(sorted(foreign))}); '
+                            'not touching it: name another folder, or remove those yourself')
+        for name in sorted(entries - {OUTPUT_MARKER}):
+            path = output / name
+            try:
+                remove_bag(path) if path.is_dir() else path.unlink()
+            except BagError as err:
+                raise DemoError(f'--output {output}: {err}') from err
+    output.mkdir(parents=True, exist_ok=True)
+    note_output(output)
+
 LARGE_STEP_PCT = 10.0  # from the top of the staircase
 
 
@@ -28,9 +78,9 @@ def hold_time_s(step_pct: float, tr_s: float, t_up_s: float) -> float:
     return step_pct / 100.0 * tr_s + 3.0 * t_up_s + 1.0
 
 
-def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: float = 1.0,
+def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: float = 1.0, storage: str = 'mcap',
              say: Callable[[str], None] = print) -> dict:
-    """Run the whole demo into ``output`` (its previous contents are replaced); the summary."""
+    """Run the whole demo into ``output`` (see :func:`prepare_output`), recording into ``storage``; the summary."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
@@ -39,13 +89,12 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
     from positioner_msgs.action import Autotune
     from positioner_msgs.msg import PositionerStatus
 
-    if output.exists():
-        shutil.rmtree(output)
-    output.mkdir(parents=True)
+    prepare_output(output)
     bag = output / 'bag'
+    note_output(output, bag.name)
     namespace = f'demo_{uuid.uuid4().hex[:6]}'
     started = time.monotonic()
-    nodes = cell_nodes({'actuator': actuator}, real_time_factor=real_time_factor, record=str(bag))
+    nodes = cell_nodes({'actuator': actuator}, real_time_factor=real_time_factor, record=str(bag), storage=storage)
     with Cell(nodes, namespace=namespace):
         rclpy.init(args=['--ros-args', '-r', f'__ns:=/{namespace}'])
         try:
@@ -61,7 +110,7 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
             say(f'cell /{namespace} up ({actuator}); autotuning')
             result = call_autotune(node, executor, Autotune.Goal(apply=True), print_progress, 300.0)
             if not result.success:
-                raise RuntimeError(f'autotune failed: {result.message}')
+                raise DemoError(f'autotune failed: {result.message}')
             say(result.message)
 
             def hold(pct: float, seconds: float) -> None:
@@ -86,7 +135,9 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
     say(f'cell stopped after {time.monotonic() - started:.0f} s; analysing {bag}')
     recording = load_recording(bag)
     report = analyze_recording(recording)
+    note_output(output, 'steps.png', 'summary.json')
     figures = write_figures(recording, report, output / 'steps.png')
+    note_output(output, *(figure.name for figure in figures))  # how many, write_figures decides
     summary = summarise(report, actuator, result, [str(f) for f in figures])
     (output / 'summary.json').write_text(json.dumps(summary, indent=2))
     return summary

@@ -6,7 +6,9 @@ import subprocess
 
 import pytest
 
+from positioner_bringup.demo import OUTPUT_MARKER, DemoError, note_output, prepare_output
 from positioner_lab.bag_analysis import analyze
+from positioner_lab.bags import BagWriter
 
 pytestmark = pytest.mark.ros
 
@@ -30,3 +32,48 @@ def test_demo_writes_bag_summary_and_plots_and_the_bag_agrees_with_the_live_auto
         assert open(figure, 'rb').read(8) == PNG_SIGNATURE
     report = analyze(output / 'bag')  # the bag itself opens and holds the whole session
     assert report.counts['actuator/state'] > 400 * 10 and report.experiments[0].ok
+    # Everything the demo wrote is in its marker: a second demo may replace it all.
+    prepare_output(output)
+    assert [path.name for path in output.iterdir()] == [OUTPUT_MARKER]
+
+
+def test_the_demo_refuses_an_output_folder_it_did_not_create_and_leaves_it_alone(tmp_path):
+    output = tmp_path / 'results'
+    output.mkdir()
+    (output / 'thesis.tex').write_text('years of work')
+    done = subprocess.run(['positioner', 'demo', '-o', str(output)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr == (f'positioner demo: --output {output} exists and positioner demo did not create it (no '
+                           f'{OUTPUT_MARKER} in it); not touching it: name another folder, or empty it yourself\n')
+    assert [path.name for path in output.iterdir()] == ['thesis.tex']
+
+
+def previous_output(output) -> None:
+    """What a demo leaves: its marker, a bag, the summary, a figure."""
+    output.mkdir()
+    note_output(output, 'bag', 'summary.json', 'steps.png')
+    BagWriter(output / 'bag').close()
+    (output / 'summary.json').write_text('{}')
+    (output / 'steps.png').write_bytes(PNG_SIGNATURE)
+
+
+def test_the_demo_replaces_its_own_previous_output_but_nothing_it_did_not_write(tmp_path):
+    output = tmp_path / 'demo_output'
+    previous_output(output)
+    prepare_output(output)
+    assert [path.name for path in output.iterdir()] == [OUTPUT_MARKER]
+
+    previous_output(mixed := tmp_path / 'mixed')
+    (mixed / 'notes.txt').write_text('mine')
+    (mixed / 'bag' / 'notes.txt').write_text('mine too')
+    with pytest.raises(DemoError, match=r'holds what positioner demo did not write \(notes\.txt\); not touching it'):
+        prepare_output(mixed)
+    (mixed / 'notes.txt').unlink()
+    with pytest.raises(DemoError, match=r'bag is not a rosbag2 bag directory .*; not removing it'):
+        prepare_output(mixed)
+    assert (mixed / 'bag' / 'notes.txt').read_text() == 'mine too'
+
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    prepare_output(empty)  # nothing to delete: taken
+    assert [path.name for path in empty.iterdir()] == [OUTPUT_MARKER]

@@ -6,6 +6,7 @@ from pathlib import Path
 
 from positioner_bringup.cli import CommandError
 from positioner_bringup.commands.cell import check_real_time_factor
+from positioner_bringup.commands.record import add_storage_option
 from positioner_sim.model import SimError
 from positioner_sim.presets import DEFAULT_PRESET, load_preset
 
@@ -16,7 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                                'analyse the recorded bag.')
     parser.add_argument('--actuator', default=DEFAULT_PRESET, help=f'Table 1 preset (default {DEFAULT_PRESET})')
     parser.add_argument('-o', '--output', type=Path, default=Path('demo_output'),
-                        help='folder for the bag, summary.json and plots (replaced; default demo_output)')
+                        help='folder for the bag, summary.json and plots (default demo_output): created, or emptied '
+                             'of the previous demo output; a folder holding anything else is refused')
+    add_storage_option(parser)
     parser.add_argument('--real-time-factor', type=float, default=1.0, help='simulated seconds per wall second')
     parser.set_defaults(run=run)
 
@@ -30,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
     except SimError as err:
         raise CommandError(str(err)) from err
     try:
-        summary = run_demo(args.output, actuator=args.actuator, real_time_factor=args.real_time_factor)
+        summary = run_demo(args.output, actuator=args.actuator, real_time_factor=args.real_time_factor,
+                           storage=args.storage)
     except RuntimeError as err:
         raise CommandError(str(err)) from err
     print()
