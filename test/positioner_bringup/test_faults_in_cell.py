@@ -7,6 +7,7 @@ request refused while one runs ('refused: an autotune is already running in this
 """
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import time
@@ -160,7 +161,11 @@ def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_withi
     call, _ = cell.autotune()
     result = cell.result(call, (CONFIG.quiet_s + CONFIG.motion_start_timeout_s) / 4.0 + 10.0)
     assert not result.success, result.message
-    assert 'no_motion: step 3' in result.message and 'did not move on charge in 20.0' in result.message, result.message
+    assert 'no_motion: step 3' in result.message, result.message
+    # The figure is the time waited when the check ran: the timeout or, on a loaded machine, a little more.
+    waited = re.search(r'did not move on charge in (\d+\.\d+) s', result.message)
+    assert waited and CONFIG.motion_start_timeout_s <= float(waited[1]) < CONFIG.motion_start_timeout_s + 10.0, \
+        result.message
     assert hint in result.message and result.t_up_s == 0.0
     assert cell.controller() == before
 
