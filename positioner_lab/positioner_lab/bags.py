@@ -235,8 +235,13 @@ def _offered_qos(stored: str) -> list[dict[str, Any]]:
 class _McapStorage(McapWriter):
     """rosbags' MCAP storage, with rosbag2's channel metadata and publish time, and ``flush``.
 
-    A chunk closes at 1 MiB (rosbags) or when flushed, whichever comes first.
+    A chunk closes at 1 MiB (rosbags) or when flushed, whichever comes first. The header is on the
+    disk from the start: a file killed at any moment is an MCAP file.
     """
+
+    def __init__(self, path: Path, compression: CompressionMode) -> None:
+        super().__init__(path, compression)
+        self.bio.flush()
 
     def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
         """A channel with both keys rosbag2 Jazzy writes and reads: offered_qos_profiles, topic_type_hash."""

@@ -69,8 +69,8 @@ class NumberedPublisher:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, daemon=True)
 
-    def subscribed(self) -> bool:
-        return all(publisher.get_subscription_count() == 1 for publisher in self.publishers)
+    def subscribed(self, count: int) -> bool:
+        return all(publisher.get_subscription_count() == count for publisher in self.publishers)
 
     def start(self) -> None:
         self._thread.start()
@@ -106,19 +106,33 @@ def recorder_command(entry: str, namespace: str, bag: Path) -> list[str]:
 def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signal(tmp_path, context, entry, stop_signal):
     namespace, bag = unique_namespace(), tmp_path / 'bag'
     publisher = NumberedPublisher(context, namespace)
+    # A listener beside the recorder: once it has heard a number, so (on this machine) has the recorder.
+    heard = {'actuator/state': -1.0, 'positioner/command': -1.0}
+    listener = rclpy.create_node('listener', namespace=namespace, context=context)
+    listener.create_subscription(ActuatorState, 'actuator/state',
+                                 lambda msg: heard.__setitem__('actuator/state', msg.travel_mm), qos_profile_sensor_data)
+    listener.create_subscription(Float64, 'positioner/command',
+                                 lambda msg: heard.__setitem__('positioner/command', msg.data), 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(listener)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     process = subprocess.Popen(recorder_command(entry, namespace, bag), stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, text=True)
     try:
-        assert wait_for(publisher.subscribed), 'the recorder never subscribed to both topics'
+        assert wait_for(lambda: publisher.subscribed(2)), 'the recorder never subscribed to both topics'
         publisher.start()
-        time.sleep(1.0)
+        assert wait_for(lambda: publisher.sent >= 200)
         sent_before_signal = publisher.sent
-        time.sleep(0.05)  # for those messages to arrive; publishing goes on through the signal
+        # Publishing goes on through the signal; the numbers sent before it must have arrived.
+        assert wait_for(lambda: min(heard.values()) >= sent_before_signal - 1)
         process.send_signal(stop_signal)
-        time.sleep(0.2)
-        publisher.stop()
         out, err = process.communicate(timeout=20)
     finally:
+        publisher.stop()
+        executor.shutdown()
+        spinner.join()
+        listener.destroy_node()
         if process.poll() is None:
             process.kill()
     assert process.returncode == 0, err

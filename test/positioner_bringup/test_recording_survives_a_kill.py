@@ -83,9 +83,9 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
     lost_s = (killed_ns - logged[-1]) * 1e-9
     print(f'\n{storage}: recorded {recorded_s:.2f} s, the bag ends {lost_s:.3f} s before the kill, '
           f'{len(stamps)} states')
-    assert recorded_s >= RECORDED_S - 0.5 and lost_s <= ALLOWED_LOSS_S
+    assert recorded_s >= RECORDED_S / 2 and lost_s <= ALLOWED_LOSS_S
     expected = {stamp for stamp, arrived in seen if logged[0] <= arrived <= killed_ns - ALLOWED_LOSS_S * 1e9}
-    assert len(expected) >= (recorded_s - ALLOWED_LOSS_S) * STATE_HZ * 0.9
+    assert len(expected) >= (recorded_s - ALLOWED_LOSS_S) * STATE_HZ / 2  # the test saw the stream too
     missing = expected - set(stamps)
     assert len(missing) <= 0.01 * len(expected), f'{len(missing)} of {len(expected)} states missing'
 

@@ -2,23 +2,39 @@
 from __future__ import annotations
 
 import json
+import shutil
+import sqlite3
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64
 
 from positioner_lab.bags import (BagError, BagWriter, Recording, TopicStats, format_stats, jazzy_typestore,
-                                    share_directory)
+                                    open_reader, repair_bag, share_directory)
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_msgs.srv import Autotune
+
+def wait_for(predicate, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return bool(predicate())
+
 
 STORAGE_OPTIONS = [('mcap', False), ('mcap', True), ('sqlite3', False), ('sqlite3', True)]
 
@@ -254,3 +270,147 @@ def test_stats_print_as_an_aligned_table():
         '/valve_01/actuator/state  positioner_msgs/msg/ActuatorState       24000    24000        2',
         '/diagnostics              diagnostic_msgs/msg/DiagnosticArray        60       60        0',
     ]
+
+
+# --- rosbag2's metadata, surviving a kill, repair ---------------------------------------------------
+def rosidl_hash(msgtype: str) -> str:
+    """The RIHS01 hash rosidl computed for an installed type (its type description JSON)."""
+    package, kind, name = msgtype.split('/')
+    document = json.loads((share_directory(package) / kind / f'{name}.json').read_text())
+    return next(entry['hash_string'] for entry in document['type_hashes'] if entry['type_name'] == msgtype)
+
+
+SENSOR_QOS = Qos(QosHistory.KEEP_LAST, 5, QosReliability.BEST_EFFORT, QosDurability.VOLATILE, QosTime(0, 0),
+                 QosTime(0, 0), QosLiveliness.AUTOMATIC, QosTime(0, 0), False)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_the_metadata_is_what_rosbag2_jazzy_writes(tmp_path, storage):
+    state = 'positioner_msgs/msg/ActuatorState'
+    with BagWriter(tmp_path / 'bag', storage=storage) as writer:
+        writer.add_topic('/state', state, [SENSOR_QOS])
+        writer.write('/state', serialize_message(ActuatorState()), 2_000, publish_time_ns=1_500)
+    information = yaml.safe_load((tmp_path / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert information['ros_distro'] == 'jazzy' and information['version'] == 9
+    (topic,) = information['topics_with_message_count']
+    assert topic['topic_metadata']['type_description_hash'] == rosidl_hash(state)
+    assert topic['topic_metadata']['offered_qos_profiles'] == [{
+        'history': 'keep_last', 'depth': 5, 'reliability': 'best_effort', 'durability': 'volatile',
+        'deadline': {'sec': 0, 'nsec': 0}, 'lifespan': {'sec': 0, 'nsec': 0}, 'liveliness': 'automatic',
+        'liveliness_lease_duration': {'sec': 0, 'nsec': 0}, 'avoid_ros_namespace_conventions': False}]
+    if storage == 'mcap':
+        with (tmp_path / 'bag' / 'bag.mcap').open('rb') as stream:
+            reader = make_reader(stream)
+            (channel,) = reader.get_summary().channels.values()
+            (_, _, message), = reader.iter_messages()
+            (metadata,) = reader.iter_metadata()
+        assert channel.metadata['topic_type_hash'] == rosidl_hash(state)  # as rosbag2 Jazzy writes and reads
+        assert (message.log_time, message.publish_time) == (2_000, 1_500)
+        inside = yaml.safe_load(metadata.metadata['serialized_metadata'])
+    else:
+        database = sqlite3.connect(tmp_path / 'bag' / 'bag.db3')
+        assert database.execute('SELECT ros_distro FROM schema').fetchone() == ('jazzy',)
+        inside = yaml.safe_load(database.execute('SELECT metadata FROM metadata').fetchone()[0])
+        database.close()
+    assert inside == information
+
+
+# A writer that stops in the middle: flushes the first half, writes the second, reports, then waits to be killed.
+KILLED_WRITER = '''
+import sys, time
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64
+from positioner_lab.bags import BagWriter, Recording
+path, storage, how = sys.argv[1:]
+if how == 'flush':
+    writer = BagWriter(path, storage=storage)
+    writer.add_topic('/n', 'std_msgs/msg/Float64')
+    for number in range(2000):
+        writer.write('/n', serialize_message(Float64(data=float(number))), number + 1)
+        if number == 999:
+            writer.flush()
+else:  # a recording flushes by itself, also when nothing more comes
+    writer = Recording(path, storage=storage, flush_period_s=0.2)
+    writer.add_topic('/n', 'std_msgs/msg/Float64')
+    for number in range(1000):
+        writer.receive('/n', serialize_message(Float64(data=float(number))), number + 1)
+print('written', flush=True)
+time.sleep(600)
+'''
+
+
+def kill_a_writer(tmp_path: Path, storage: str, how: str) -> Path:
+    bag = tmp_path / 'bag'
+    writer = subprocess.Popen([sys.executable, '-c', KILLED_WRITER, str(bag), storage, how], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert writer.stdout.readline() == 'written\n'
+        if how == 'recording':  # until the recording's own flush has brought all of it to the disk
+            assert wait_for(lambda: repaired_copy(bag, tmp_path / 'copy') == 1000, 10.0)
+    finally:
+        writer.kill()
+        writer.wait()
+    return bag
+
+
+def repaired_copy(bag: Path, copy: Path) -> int:
+    """The messages a repair finds in a copy of the bag as it is now."""
+    shutil.rmtree(copy, ignore_errors=True)
+    shutil.copytree(bag, copy)
+    try:
+        return repair_bag(copy).message_count
+    except BagError:  # the copy caught sqlite3 between the database file and its log
+        return -1
+
+
+def numbers(bag: Path) -> list[float]:
+    with AnyReader([bag]) as reader:
+        return [reader.deserialize(raw, 'std_msgs/msg/Float64').data for _, _, raw in reader.messages()]
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_killed_writer_keeps_what_it_flushed_and_repair_makes_it_a_complete_bag(tmp_path, storage):
+    bag = kill_a_writer(tmp_path, storage, 'flush')
+    with pytest.raises(BagError, match=r'has no metadata.yaml, as a recorder that was killed leaves it; '
+                                       r'`positioner bag repair .*bag` completes it'):
+        open_reader(bag)
+    report = repair_bag(bag)
+    assert (report.message_count, report.rewritten) == (1000, storage == 'mcap')
+    assert numbers(bag) == [float(number) for number in range(1000)]  # the flushed half, whole
+    with Reader(bag) as reader:
+        assert reader.message_count == 1000 and reader.ros_distro == 'jazzy'
+    assert sorted(path.name for path in bag.iterdir()) == ['bag.db3' if storage == 'sqlite3' else 'bag.mcap',
+                                                          'metadata.yaml']
+    metadata = (bag / 'metadata.yaml').read_text()
+    assert repair_bag(bag).message_count == 1000 and (bag / 'metadata.yaml').read_text() == metadata  # idempotent
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_recording_flushes_by_itself_while_nothing_comes(tmp_path, storage):
+    bag = kill_a_writer(tmp_path, storage, 'recording')
+    repair_bag(bag)
+    assert numbers(bag) == [float(number) for number in range(1000)]
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_repair_keeps_a_complete_bag_as_it_was(tmp_path, storage):
+    written = write_samples(tmp_path / 'bag', storage=storage, compress=True)
+    before = {path.name: path.read_bytes() for path in (tmp_path / 'bag').iterdir() if path.suffix != '.yaml'}
+    metadata = yaml.safe_load((tmp_path / 'bag' / 'metadata.yaml').read_text())
+    (tmp_path / 'bag' / 'metadata.yaml').unlink()
+    report = repair_bag(tmp_path / 'bag')
+    assert (report.message_count, report.rewritten) == (len(written), False)
+    assert yaml.safe_load((tmp_path / 'bag' / 'metadata.yaml').read_text()) == metadata
+    if storage == 'mcap':
+        assert {path.name: path.read_bytes() for path in (tmp_path / 'bag').iterdir() if path.suffix != '.yaml'} == before
+
+
+def test_repair_writes_only_inside_a_bag(tmp_path):
+    write_samples(tmp_path / 'bag')
+    shutil.copy(tmp_path / 'bag' / 'bag.mcap', tmp_path / 'x.mcap')
+    (tmp_path / 'notes.txt').write_text('mine')
+    with pytest.raises(BagError, match=r'x.mcap is not in a bag directory of its own .*notes.txt.*not writing'):
+        repair_bag(tmp_path / 'x.mcap')
+    assert not (tmp_path / 'metadata.yaml').exists()
+    with pytest.raises(BagError, match=r'no rosbag2 bag directory or storage file'):
+        repair_bag(tmp_path / 'notes.txt')
