@@ -45,7 +45,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.run(args) or 0)
     except CommandError as err:
-        print(f'positioner {args.command}: {err}', file=sys.stderr)
+        tool = getattr(args, 'tool', None)  # a command with tools of its own: `positioner bag repair`
+        print(f'positioner {args.command}{f" {tool}" if tool else ""}: {err}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -22,6 +22,9 @@ GEOMETRY = ['--area-cm2', '31.2', '--volume-dm3', '0.063', '--supply-kpa', '600'
     (['autotune', '--timeout', 'inf'], 'argument --timeout: must be a number of seconds > 0, got inf'),
     (['autotune', '--basis', 'sideways'], "argument --basis: invalid choice: 'sideways'"),
     (['record', '--storage', 'tape'], "argument --storage: invalid choice: 'tape'"),
+    (['cell', '--storage', 'tape'], "argument --storage: invalid choice: 'tape'"),
+    (['demo', '--storage', 'tape'], "argument --storage: invalid choice: 'tape'"),
+    (['bag'], 'the following arguments are required: TOOL'),
     (['cell', '--action', 'sideways'], "argument --action: invalid choice: 'sideways'"),
     (['calibrate-everything'], "argument COMMAND: invalid choice: 'calibrate-everything'"),
     ([], 'the following arguments are required: COMMAND'),
@@ -54,6 +57,8 @@ def test_a_value_of_the_wrong_form_is_an_argparse_error(capsys, argv, message):
     (['autotune', '-n', 'valve 01!'], "positioner autotune: namespace 'valve 01!' is not a ROS namespace"),
     (['record', '-n', 'valve 01!'], "positioner record: namespace 'valve 01!' is not a ROS namespace"),
     (['record', 'state:positioner_msgs/ActuatorState'], "is not NAME or NAME:package/msg/Type"),
+    (['bag', 'repair', '/nonexistent/run.bag'],
+     'positioner bag repair: no rosbag2 bag directory or storage file (.mcap, .db3) at /nonexistent/run.bag'),
 ], ids=lambda value: ' '.join(value) if isinstance(value, list) else None)
 def test_a_value_the_package_refuses_is_one_line_naming_it(capsys, argv, message):
     assert main(argv) == 2
