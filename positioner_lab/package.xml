@@ -13,9 +13,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <!-- rosbags (bag reading and writing) has no rosdep key: it comes from PyPI (requirements.in). -->
 
   <test_depend>python3-pytest</test_depend>
+  <!-- The tests read bags with outside oracles too, Foxglove's mcap and mcap-ros2-support (PyPI, requirements.in). -->
 
   <export>
     <build_type>ament_python</build_type>

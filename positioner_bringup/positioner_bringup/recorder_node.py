@@ -116,8 +116,9 @@ class BagRecorder(Node):
     timer. A topic enters the bag once its publishers are known, with their QoS as the offered
     profiles a replay uses (as ``ros2 bag record`` stores them); what a topic subscribed at once
     receives before that is held back and written then. Each message is stamped with its receive
-    time (the ROS clock under sim time) and its publisher's send time, as Jazzy's recorder does. Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
-    directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3), ``compress``, ``overwrite``.
+    time (the ROS clock under sim time) and its publisher's send time, as Jazzy's recorder does.
+    Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag directory,
+    empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3), ``compress``, ``overwrite``.
     """
 
     def __init__(self, *, output: str = '', topics: Sequence[str] = DEFAULT_TOPICS, storage: str = 'mcap',

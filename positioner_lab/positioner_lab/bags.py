@@ -40,8 +40,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import ConnectionExtRosbag2, Nodetype
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
-from rosbags.rosbag2.storage_mcap import (Channel, McapWriter, decompress, deserialize_hiqq, deserialize_qqqi, deserialize_uint16,
-                                          deserialize_uint64, read_bytes, read_exact, read_string,
+from rosbags.rosbag2.storage_mcap import (Channel, McapWriter, decompress, deserialize_hiqq, deserialize_qqqi,
+                                          deserialize_uint16, deserialize_uint64, read_bytes, read_exact, read_string,
                                           write_channel, write_record, write_string, write_uint16, write_uint32,
                                           write_uint64)
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
