@@ -1,32 +1,53 @@
-"""Autotune (Algorithm 1) duration per Table 1 preset against the paper's Fig. 21 line.
+"""Autotune (Algorithm 1) duration per actuator, full and quick, against the paper's Fig. 21 line.
 
-Simulated seconds of the experiment in virtual time (what a real valve would take), the Fig. 21 value
-for the chamber volume, their ratio (goal <= 1), and the wall time the virtual run took.
+For every Table 1 preset and the geometry actuators of the tests, over noise seeds: simulated
+seconds of the experiment in virtual time (what a real valve would take) for method 'full' and
+'quick', their ratio, the Fig. 21 value for the chamber volume, and how far quick's T_up and
+T_down lie from full's on the same seed (goal: within 3 %; quick <= 0.6 x full wherever
+T_down >= 1 s). 'bound' is the least any read-back of the first strokes could take, step 3's
+charge to x2 plus step 5's T_down, as a fraction of full.
 
-    python benchmarks/bench_autotune_duration.py [--seed 0]
+    python benchmarks/bench_autotune_duration.py [--seeds 0 1 2]
 """
 from __future__ import annotations
 
 import argparse
 import time
 
-from positioner_lab.reference import fig21_tuning_time_s
+from positioner_lab.reference import GEOMETRY_ACTUATORS, fig21_tuning_time_s
 from positioner_lab.virtual import identify_actuator
-from positioner_sim.presets import load_preset, preset_table
+from positioner_sim.model import params_from_geometry
+from positioner_sim.presets import load_preset, preset_names
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--seed', type=int, default=0, help='sensor noise seed')
+    parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2], help='sensor noise seeds')
     args = parser.parse_args()
-    print(f"{'actuator':22} {'V dm3':>6} {'duration s':>10} {'Fig.21 s':>9} {'ratio':>6} {'wall s':>7}")
-    for info in preset_table():
-        started = time.perf_counter()
-        result = identify_actuator(load_preset(info.name), seed=args.seed)
-        wall_s = time.perf_counter() - started
-        line_s = fig21_tuning_time_s(info.volume_dm3)
-        print(f'{info.name:22} {info.volume_dm3:6.3f} {result.duration_s:10.2f} {line_s:9.2f} '
-              f'{result.duration_s / line_s:6.2f} {wall_s:7.2f}')
+    actuators = [load_preset(name) for name in preset_names()]
+    actuators += [params_from_geometry(name=name, **geometry) for name, geometry in GEOMETRY_ACTUATORS.items()]
+    print(f"{'actuator':36} {'seed':>4} {'V dm3':>6} {'full s':>7} {'quick s':>7} {'ratio':>6} {'bound':>6} "
+          f"{'Fig.21 s':>8} {'T_up s':>7} {'dT_up %':>7} {'T_down s':>8} {'dT_dn %':>7} {'wall s':>6}")
+    worst_error, misses = 0.0, []
+    for params in actuators:
+        for seed in args.seeds:
+            started = time.perf_counter()
+            full = identify_actuator(params, seed=seed)
+            quick = identify_actuator(params, seed=seed, method='quick')
+            wall_s = time.perf_counter() - started
+            up_pct = 100.0 * (quick.t_up_s / full.t_up_s - 1.0)
+            down_pct = 100.0 * (quick.t_down_s / full.t_down_s - 1.0)
+            ratio = quick.duration_s / full.duration_s
+            bound = (full.step_durations_s[2] + full.step_durations_s[4]) / full.duration_s
+            worst_error = max(worst_error, abs(up_pct), abs(down_pct))
+            if quick.method != 'quick' or ratio >= 1.0 or (full.t_down_s >= 1.0 and ratio > 0.6):
+                misses.append(f'{params.name} seed {seed}: ratio {ratio:.3f}, method {quick.method}')
+            print(f'{params.name:36} {seed:4d} {params.volume_dm3:6.3f} {full.duration_s:7.2f} {quick.duration_s:7.2f} '
+                  f'{ratio:6.3f} {bound:6.3f} {fig21_tuning_time_s(params.volume_dm3):8.2f} {full.t_up_s:7.4f} '
+                  f'{up_pct:+7.2f} {full.t_down_s:8.4f} {down_pct:+7.2f} {wall_s:6.2f}')
+    print(f'largest |quick - full| of T_up, T_down: {worst_error:.2f} % (goal 3 %)')
+    print('duration goal (quick < full everywhere, <= 0.6 x full where T_down >= 1 s) missed by:'
+          + ''.join(f'\n  {miss}' for miss in misses) if misses else 'duration goal met everywhere')
 
 
 if __name__ == '__main__':

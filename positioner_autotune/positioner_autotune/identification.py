@@ -22,6 +22,20 @@ The stem may start anywhere. A stem resting charged does not move on discharge u
 has vented down to the spring bench: with the pressure given, step 2 also waits for the pressure
 to settle; without it, a step 3 that sees no motion after a step 2 that saw none repeats step 2
 once, waiting for the motion this time.
+
+Method ``quick`` (the paper's outlook: a shorter experiment) stops after step 5. T_down is step 5's,
+as in ``full``; T_up is read back from step 3's charge once x2 is known, its 5 % -> 65 % crossings
+timed as step 7's are. That charge passes 5 % already moving on the charging branch, whereas step 7
+starts at 5 % on the discharging branch: with the supply path open the chamber pressure obeys an
+autonomous equation, so from equal (pressure, travel) on the two runs take equal times, and step 7
+takes longer by (i) the time the charge needs to lift the pressure across the friction band
+dp_band = p_charging(35 %) - p_discharging(35 %) with the stem stuck, dp_band / (dp/dt), dp/dt the
+constant-volume charging rate step 3 showed just before the stem left x1, and (ii) the I/P
+transducer's reversal from full discharge to full charge, which a first-order spool of lag tau and
+overlap d delays by tau (1 + ln(2 / (1 - d))) (the flow still leaving during the reversal,
+< 0.3 tau, is neglected). Both need the chamber pressure: without it ``quick`` runs steps 6-7 as
+``full`` does. With the chamber pressure at exhaust (<= empty_chamber_kpa) and the stem at rest,
+``quick`` also ends step 2 after quick_quiet_s instead of quiet_s: an empty chamber cannot move it.
 """
 from __future__ import annotations
 
@@ -35,7 +49,7 @@ import numpy as np
 from positioner_autotune.errors import AutotuneError, FailureReason, IdentificationError
 
 __all__ = ['DriveRequest', 'FailureReason', 'IdentificationConfig', 'IdentificationError', 'IdentificationResult',
-           'Identifier', 'STEP_NAMES', 'identify_samples']
+           'Identifier', 'METHODS', 'STEP_NAMES', 'identify_samples', 'method_of']
 
 
 class DriveRequest(Enum):
@@ -45,6 +59,18 @@ class DriveRequest(Enum):
     DISCHARGE = 'discharge'  # chamber to exhaust
     HOLD = 'hold'            # both paths closed (for callers that freeze the actuator; Algorithm 1 never asks)
     RELEASE = 'release'      # hand the actuator back to its controller: the experiment is over
+
+
+METHODS = ('full', 'quick')
+"""Identification methods: Algorithm 1 as the paper gives it (the default), or the quick read-back."""
+
+
+def method_of(name: str) -> str:
+    """The method ``name`` selects ('' is the default, 'full'); AutotuneError for an unknown one."""
+    method = name or METHODS[0]
+    if method not in METHODS:
+        raise AutotuneError(f"method must be one of {', '.join(METHODS)} or empty, got {name!r}")
+    return method
 
 
 STEP_NAMES = (
@@ -85,6 +111,11 @@ class IdentificationConfig:
     frozen_window_s: float = 0.25       # bit-identical readings this long after noise was seen: sensor frozen
     supply_rise_kpa: float = 5.0        # on charge the chamber pressure must rise this much ...
     supply_check_s: float = 3.0         # ... within this (only checked when the pressure is given)
+    empty_chamber_kpa: float = 2.0      # quick: a chamber at or below this gauge pressure is discharged ...
+    quick_quiet_s: float = 0.25         # ... and a stem that stays at rest this long with it is at x1
+    quick_settle_max_s: float = 0.25    # quick: longest settle window (full: settle_max_s)
+    ip_lag_s: float = 0.01              # quick: the positioner's I/P transducer, spool lag ...
+    ip_dead_band: float = 0.02          # ... and overlap (fraction of the drive range): its reversal delay
 
     def validate(self) -> None:
         """Raise :class:`AutotuneError` naming the first inconsistent value."""
@@ -99,11 +130,13 @@ class IdentificationConfig:
         if not self.up_start_fraction < self.up_end_fraction < 1:
             raise AutotuneError('IdentificationConfig needs up_start_fraction < up_end_fraction < 1, '
                                 f'got {self.up_start_fraction}, {self.up_end_fraction}')
+        if not self.ip_dead_band < 1:
+            raise AutotuneError(f'IdentificationConfig.ip_dead_band must be < 1, got {self.ip_dead_band!r}')
         if not 0 < self.settle_min_s <= self.settle_max_s:
             raise AutotuneError('IdentificationConfig needs 0 < settle_min_s <= settle_max_s, '
                                 f'got {self.settle_min_s}, {self.settle_max_s}')
         for name in ('resolution_mm', 'settle_fraction', 'quiet_s', 'timeout_factor', 'step_timeout_s',
-                     'motion_start_timeout_s', 'frozen_window_s'):
+                     'motion_start_timeout_s', 'frozen_window_s', 'quick_quiet_s'):
             if getattr(self, name) <= 0:
                 raise AutotuneError(f'IdentificationConfig.{name} must be > 0, got {getattr(self, name)!r}')
 
@@ -114,10 +147,11 @@ class IdentificationResult:
 
     x1_mm: float       # stem position after full discharge (0 %)
     x2_mm: float       # stem position after full charge (100 %)
-    t_up_s: float      # charge command at 5 % -> 65 % crossing
+    t_up_s: float      # charge command at 5 % -> 65 % crossing (quick: read back from step 3, corrected)
     t_down_s: float    # 95 % -> 35 % crossing while discharging
     duration_s: float  # whole experiment, start() to RELEASE
-    step_durations_s: tuple[float, ...]  # steps 1..7
+    step_durations_s: tuple[float, ...]  # steps 1..7 (quick: 0 for steps 6 and 7)
+    method: str = 'full'  # what was run: 'quick' without the chamber pressure runs 'full'
 
 
 _MIN_WINDOW_SAMPLES = 8
@@ -168,6 +202,15 @@ def _noise_std(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0))
 
 
+def _trailing_mean(t: np.ndarray, x: np.ndarray, window_s: float) -> np.ndarray:
+    """For each sample, the mean of the samples later than ``window_s`` before it (at least itself):
+    :meth:`Identifier._filtered` over a whole array."""
+    start = np.minimum(np.searchsorted(t, t - window_s, side='right'), np.arange(len(t)))
+    cumulative = np.concatenate(([0.0], np.cumsum(x)))
+    stop = np.arange(1, len(t) + 1)
+    return (cumulative[stop] - cumulative[start]) / (stop - start)
+
+
 def _dithers(x: np.ndarray) -> bool:
     """Readings of a resting stem that show sensor noise: >= 3 levels, most consecutive readings differ."""
     return len(np.unique(x)) >= 3 and np.count_nonzero(np.diff(x)) >= 0.5 * (len(x) - 1)
@@ -176,9 +219,10 @@ def _dithers(x: np.ndarray) -> bool:
 class Identifier:
     """Algorithm 1 as a state machine: :meth:`start`, then :meth:`update` for every sample until :attr:`done`."""
 
-    def __init__(self, config: IdentificationConfig | None = None) -> None:
+    def __init__(self, config: IdentificationConfig | None = None, method: str = 'full') -> None:
         self.config = config if config is not None else IdentificationConfig()
         self.config.validate()
+        self.method = method_of(method)
         self.step = 0
         self.result: IdentificationResult | None = None
         self.error: IdentificationError | None = None
@@ -198,6 +242,7 @@ class Identifier:
         self._x2: float | None = None
         self._crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
         self._charge_seen = False  # the actuator reported the charge of step 7 in force
+        self._quick_up: tuple[float, float, float] | None = None  # quick: step 3's 5->65 % s, p(35 %), dp/dt
 
     # --- public state ---------------------------------------------------------------------------
     @property
@@ -243,7 +288,7 @@ class Identifier:
             raise AutotuneError('Identifier.update() before start()')
         if self.done or not t_s > self._last_t:
             return None
-        if charging and self.step == 7 and not self._charge_seen:
+        if charging and self.step in (3, 7) and not self._charge_seen:
             self._charge_seen = True
             self._crossings['charge'] = self._last_t
         self._last_t = t_s
@@ -288,6 +333,7 @@ class Identifier:
             if x1 is not None:
                 self._x1, self._rest_x1 = x1, not self._moved
                 self._enter(3, t_s)
+                self._crossings['charge'] = t_s  # until the actuator reports the charge in force
                 return DriveRequest.CHARGE
         elif self.step == 3:
             self._check_supply(t_s)
@@ -302,6 +348,8 @@ class Identifier:
                                       f'x1 {self._x1:.3f} mm, x2 {x2:.3f} mm: range {abs(x2 - self._x1):.3f} mm '
                                       f'< min_range_mm {cfg.min_range_mm:g}')
                 self._x2 = x2
+                if self.method == 'quick':
+                    self._quick_up = self._read_back_charge()
                 self._enter(4, t_s)
                 return DriveRequest.DISCHARGE
         else:
@@ -309,9 +357,14 @@ class Identifier:
             if self.step == 4 and f <= cfg.down_start_fraction:
                 self._crossings['down_start'] = t_s
                 self._enter(5, t_s)
-            elif self.step == 5 and f <= cfg.down_end_fraction:
+            elif self.step == 5 and 'down_end' not in self._crossings and f <= cfg.down_end_fraction:
                 self._crossings['down_end'] = t_s
-                self._enter(6, t_s)
+                if self._quick_up is None:
+                    self._enter(6, t_s)
+            elif self.step == 5 and 'down_end' in self._crossings:  # quick: done once the 35 % fit window passed
+                if t_s >= self._crossings['down_end'] + self._fit_half_width_s('down'):
+                    self._finish(t_s)
+                    return DriveRequest.RELEASE
             elif self.step == 6 and f <= cfg.up_start_fraction:
                 self._crossings['charge'] = t_s  # until the actuator reports the charge in force
                 self._enter(7, t_s)
@@ -341,6 +394,7 @@ class Identifier:
         self._next_check_t = t_s
         self._p_entry = self._last_p
         self._p_max = -math.inf if self._last_p is None else self._last_p
+        self._charge_seen = False
         cfg = self.config
         if step in (1, 2, 3):
             self._limit_s = cfg.step_timeout_s
@@ -375,15 +429,94 @@ class Identifier:
         cfg = self.config
         t95 = self._crossing_time('down_start', cfg.down_start_fraction, 'down')
         t35 = self._crossing_time('down_end', cfg.down_end_fraction, 'down')
-        t65 = self._crossing_time('up_end', cfg.up_end_fraction, 'up')
-        t_up_s, t_down_s = float(t65 - self._crossings['charge']), float(t35 - t95)
+        if self._quick_up is None:
+            t65 = self._crossing_time('up_end', cfg.up_end_fraction, 'up')
+            t_up_s = float(t65 - self._crossings['charge'])
+        else:
+            t_up_s = self._quick_t_up_s(t95, t35)
+        t_down_s = float(t35 - t95)
         if not (t_up_s > 0.0 and t_down_s > 0.0):  # readings that jump about can time crossings out of order
             raise self._error(FailureReason.IMPLAUSIBLE, f'T_up {t_up_s:.6g} s, T_down {t_down_s:.6g} s: a time '
                               'constant must be positive; spikes or dropouts in the travel reading?')
         self._book(t_s)
         self.result = IdentificationResult(
             x1_mm=self._x1, x2_mm=self._x2, t_up_s=t_up_s, t_down_s=t_down_s,
-            duration_s=float(t_s - self._t0), step_durations_s=tuple(float(d) for d in self._durations))
+            duration_s=float(t_s - self._t0), step_durations_s=tuple(float(d) for d in self._durations),
+            method='quick' if self._quick_up is not None else 'full')
+
+    # --- quick: T_up read back from step 3 --------------------------------------------------------
+    def _read_back_charge(self) -> tuple[float, float, float] | None:
+        """At the end of step 3: its 5 % -> 65 % time, the pressure at 35 % and the stuck charging rate.
+
+        None when the pressure is not given (or too sparse to fit): the experiment then goes on as full.
+        """
+        cfg, trace = self.config, self._trace
+        first = self._entry_index
+        t, x = trace.t[first:], trace.x[first:]
+        mean = _trailing_mean(t, x, cfg.crossing_filter_s)
+        f = (mean - self._x1) / (self._x2 - self._x1)
+        moving = t > self._onset_t
+        rough = {}
+        for event, fraction in (('quick_start', cfg.up_start_fraction), ('quick_end', cfg.up_end_fraction),
+                                ('quick_mid', cfg.down_end_fraction)):
+            beyond = np.flatnonzero(moving & (f >= fraction))
+            if not len(beyond):
+                return None
+            rough[event] = float(t[beyond[0]])
+        self._crossings.update(rough)
+        half_s = self._half_width_s(rough['quick_end'] - rough['quick_start'],
+                                    cfg.up_end_fraction - cfg.up_start_fraction)
+        t05 = self._crossing_time('quick_start', cfg.up_start_fraction, half_s=half_s)
+        t65 = self._crossing_time('quick_end', cfg.up_end_fraction, half_s=half_s)
+        p35 = self._pressure_fit(self._crossing_time('quick_mid', cfg.down_end_fraction, half_s=half_s), half_s)[0]
+        charge_t = self._crossings['charge']
+        stuck_s = self._onset_t - charge_t
+        rate = self._pressure_rate(charge_t + 0.7 * stuck_s, self._onset_t)
+        if not (math.isfinite(p35) and math.isfinite(rate) and rate > 0.0 and stuck_s > 0.0):
+            return None
+        return float(t65 - t05), p35, rate
+
+    def _quick_t_up_s(self, t95_s: float, t35_s: float) -> float:
+        """Step 3's 5 % -> 65 % time plus what step 7's start from the discharging branch adds (module doc).
+
+        Step 7's charge starts where its detector saw 5 %: the trailing mean lags the stem by half its
+        window, so the pressure is below the discharging branch's 5 % by that lag times the discharge
+        rate there (extrapolated in travel from the rates at 95 % and 35 %), one more climb at the
+        stuck charging rate.
+        """
+        cfg = self.config
+        up_s, p_charging_kpa, rate_kpa_s = self._quick_up
+        half_s = self._fit_half_width_s('down')
+        p_discharging_kpa, fall35_kpa_s = self._pressure_fit(t35_s, half_s)
+        fall95_kpa_s = self._pressure_fit(t95_s, half_s)[1]
+        if not (math.isfinite(p_discharging_kpa) and math.isfinite(fall95_kpa_s)):
+            raise self._error(FailureReason.INCOMPLETE, 'the chamber pressure stopped being reported')
+        band_kpa = max(p_charging_kpa - p_discharging_kpa, 0.0)
+        to_5 = (cfg.down_end_fraction - cfg.up_start_fraction) / (cfg.down_start_fraction - cfg.down_end_fraction)
+        fall5_kpa_s = min(fall35_kpa_s + to_5 * (fall35_kpa_s - fall95_kpa_s), 0.0)
+        detector_kpa = 0.5 * cfg.crossing_filter_s * -fall5_kpa_s
+        reversal_s = cfg.ip_lag_s * (1.0 + math.log(2.0 / (1.0 - cfg.ip_dead_band)))
+        return float(up_s + (band_kpa + detector_kpa) / rate_kpa_s + reversal_s)
+
+    def _pressure_fit(self, t_s: float, half_s: float) -> tuple[float, float]:
+        """Chamber pressure at ``t_s`` and its slope, from a line fitted over +-half_s (nan without readings)."""
+        trace = self._trace
+        lo, hi = trace.after(t_s - half_s), trace.after(t_s + half_s)
+        t, p = trace.t[lo:hi], trace.p[lo:hi]
+        known = np.isfinite(p)
+        if np.count_nonzero(known) < 2:
+            return math.nan, math.nan
+        slope, t_mean, p_mean = _line(t[known], p[known])
+        return p_mean + slope * (t_s - t_mean), slope
+
+    def _pressure_rate(self, start_s: float, end_s: float) -> float:
+        """Slope of the chamber pressure over [start_s, end_s] (at least three readings), nan without them."""
+        trace = self._trace
+        lo, hi = trace.after(start_s), trace.after(end_s)
+        lo = min(lo, max(hi - 3, 0))
+        t, p = trace.t[lo:hi], trace.p[lo:hi]
+        known = np.isfinite(p)
+        return _line(t[known], p[known])[0] if np.count_nonzero(known) >= 3 else math.nan
 
     # --- detectors ------------------------------------------------------------------------------
     def _record(self, t_s: float, travel_mm: float) -> None:
@@ -431,10 +564,11 @@ class Identifier:
         """
         cfg = self.config
         if self._moved:
+            settle_max_s = cfg.quick_settle_max_s if self.method == 'quick' else cfg.settle_max_s
             window_s = min(max(cfg.settle_fraction * (t_s - self._onset_t), self._detected_t - self._onset_t,
-                               cfg.settle_min_s), cfg.settle_max_s)
-        elif quiet and t_s - self._entry_t >= cfg.quiet_s:
-            window_s = cfg.quiet_s
+                               cfg.settle_min_s), settle_max_s)
+        elif quiet and t_s - self._entry_t >= self._quiet_window_s(t_s):
+            window_s = self._quiet_window_s(t_s)
         else:
             return None
         if t_s < self._next_check_t:
@@ -464,6 +598,13 @@ class Identifier:
         self._noise_seen = self._noise_seen or _dithers(x)
         return float(x_mean + slope * (t[-1] - t_mean))
 
+    def _quiet_window_s(self, t_s: float) -> float:
+        """How long step 2 waits without motion: quick_quiet_s in quick once the chamber is at exhaust, else quiet_s."""
+        cfg = self.config
+        if self.method == 'quick' and self._last_p is not None and self._pressure_now(t_s) <= cfg.empty_chamber_kpa:
+            return cfg.quick_quiet_s
+        return cfg.quiet_s
+
     def _check_supply(self, t_s: float) -> None:
         """Charging that has not moved the stem, and either never raised the chamber pressure or
         raised it and lost it again (the supply went while the chamber was filling): the supply is lost."""
@@ -488,25 +629,26 @@ class Identifier:
         return (x - self._ref_mm) * (self._x2 - self._x1) > self._motion_threshold_mm()
 
     def _fit_half_width_s(self, direction: str) -> float:
-        """Half-width of the line fit that times a crossing: enough travel to beat noise and quantisation.
-
-        The travel speed comes from the two rough crossings of the same motion; the window is capped
-        at a tenth of the time between them.
-        """
+        """Half-width of the line fit that times a crossing of the 'down' (steps 4-5) or 'up' (step 7) motion."""
         cfg = self.config
         if direction == 'down':
-            span_s = self._crossings['down_end'] - self._crossings['down_start']
-            travel = cfg.down_start_fraction - cfg.down_end_fraction
-        else:
-            span_s = self._crossings['up_end'] - self._crossings['charge']
-            travel = cfg.up_end_fraction - cfg.up_start_fraction
+            return self._half_width_s(self._crossings['down_end'] - self._crossings['down_start'],
+                                      cfg.down_start_fraction - cfg.down_end_fraction)
+        return self._half_width_s(self._crossings['up_end'] - self._crossings['charge'],
+                                  cfg.up_end_fraction - cfg.up_start_fraction)
+
+    def _half_width_s(self, span_s: float, travel: float) -> float:
+        """Enough travel to beat noise and quantisation, at the speed of ``travel`` (a fraction) in ``span_s``
+        between two rough crossings of the same motion; capped at a tenth of that time."""
+        cfg = self.config
         speed_mm_s = travel * abs(self._x2 - self._x1) / max(span_s, 1e-9)
         band_mm = 2.0 * cfg.settle_noise_factor * max(self._noise_mm, cfg.resolution_mm)
         return max(cfg.crossing_fit_s, min(band_mm / speed_mm_s, 0.1 * span_s))
 
-    def _crossing_time(self, event: str, fraction: float, direction: str) -> float:
+    def _crossing_time(self, event: str, fraction: float, direction: str = '', *, half_s: float | None = None) -> float:
         """Time the travel crossed ``fraction``: a line fitted around the rough detection, solved for the level."""
-        half_s = self._fit_half_width_s(direction)
+        if half_s is None:
+            half_s = self._fit_half_width_s(direction)
         centre = self._crossings[event] - 0.5 * self.config.crossing_filter_s
         trace = self._trace
         lo, hi = trace.after(centre - half_s), trace.after(centre + half_s)
@@ -578,16 +720,16 @@ class Identifier:
 
 
 def identify_samples(samples: Iterable[Sequence[float]], config: IdentificationConfig | None = None, *,
-                     start_s: float | None = None) -> IdentificationResult:
+                     start_s: float | None = None, method: str = 'full') -> IdentificationResult:
     """Replay a recorded experiment through the same :class:`Identifier` and return its result.
 
     ``samples`` are rows ``(t_s, travel_mm)``, ``(t_s, travel_mm, chamber_pressure_kpa)`` or
     ``(t_s, travel_mm, chamber_pressure_kpa, charging)`` (tuples or a 2-D array; nan for no pressure), in time order, recorded while the identifier's own requests drove the actuator; pass
-    the pressure if the live run had it and ``start_s`` if it started before the first sample, so
-    that every decision repeats. Raises the identifier's :class:`IdentificationError`, or INCOMPLETE
+    the pressure if the live run had it, ``start_s`` if it started before the first sample and the
+    live run's ``method``, so that every decision repeats. Raises the identifier's :class:`IdentificationError`, or INCOMPLETE
     when the recording ends first.
     """
-    identifier = Identifier(config)
+    identifier = Identifier(config, method)
     for row in samples:
         t_s, travel_mm, *rest = row
         if identifier.step == 0:

@@ -20,9 +20,10 @@ SOURCE_OF_REQUEST = {
 
 
 def identify(sim: ActuatorSim, config: IdentificationConfig | None = None,
-             period_s: float = CONTROL_PERIOD_S) -> IdentificationResult:
-    """Run Algorithm 1 on ``sim`` from its present state; raise the identifier's error on failure."""
-    identifier = Identifier(config)
+             period_s: float = CONTROL_PERIOD_S, method: str = 'full') -> IdentificationResult:
+    """Run Algorithm 1 (``method`` 'full' or 'quick') on ``sim`` from its present state; raise the
+    identifier's error on failure."""
+    identifier = Identifier(config, method)
     sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
     while not identifier.done:
         reading = sim.advance(period_s)
@@ -36,12 +37,12 @@ def identify(sim: ActuatorSim, config: IdentificationConfig | None = None,
 
 
 def identify_actuator(params: ActuatorParams, *, seed: int = 0, noise: bool = True, faults: Faults | None = None,
-                      config: IdentificationConfig | None = None) -> IdentificationResult:
+                      config: IdentificationConfig | None = None, method: str = 'full') -> IdentificationResult:
     """A fresh simulator of ``params`` (resting, discharged), then :func:`identify`."""
     sim = ActuatorSim(params, seed=seed, noise=noise)
     if faults is not None:
         sim.set_faults(faults)
-    return identify(sim, config)
+    return identify(sim, config, method=method)
 
 
 def slip_jumps_pct(params: ActuatorParams, *, creep_opening: float = 3e-4, duration_s: float = 100.0) -> list[float]:

@@ -23,8 +23,9 @@ LN_95_35 = math.log(0.95 / 0.35)
 @dataclass
 class Plant:
     """Chamber pressure as a first-order lag toward supply (charge) or exhaust (discharge); the stem
-    follows the pressure through the spring bench, stops at both ends, optionally rate-limited; the
-    sensor adds gaussian noise and 12-bit quantisation over its span. Exact between samples.
+    follows the pressure through the spring bench, stops at both ends, optionally rate-limited and with
+    a friction band (the stem sees the pressure through a backlash of band_kpa); the sensor adds
+    gaussian noise and 12-bit quantisation over its span. Exact between samples.
     """
 
     tau_up_s: float
@@ -39,6 +40,7 @@ class Plant:
     span_mm: float = 30.0              # sensor span, 4096 levels
     stuck: bool = False
     frozen_after_s: float = math.inf
+    band_kpa: float = 0.0              # friction: charging moves the stem at p - band/2, discharging at p + band/2
     seed: int = 0
     t_s: float = 0.0
     drive: DriveRequest = DriveRequest.RELEASE
@@ -47,12 +49,13 @@ class Plant:
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
+        self.stem_kpa = self.pressure_kpa  # the pressure the stem follows, behind the friction band
         self.fraction = self._target_fraction()
         self.frozen_reading: float | None = None
 
     def _target_fraction(self) -> float:
         lo, hi = self.bench_kpa
-        return min(max((self.pressure_kpa - lo) / (hi - lo), 0.0), 1.0)
+        return min(max((self.stem_kpa - lo) / (hi - lo), 0.0), 1.0)
 
     def apply(self, request: DriveRequest | None) -> None:
         if request is not None:
@@ -69,6 +72,8 @@ class Plant:
         else:
             target, tau = self.pressure_kpa, 1.0
         self.pressure_kpa = target + (self.pressure_kpa - target) * math.exp(-dt_s / tau)
+        half_kpa = 0.5 * self.band_kpa
+        self.stem_kpa = min(max(self.stem_kpa, self.pressure_kpa - half_kpa), self.pressure_kpa + half_kpa)
         if not self.stuck:
             step = self._target_fraction() - self.fraction
             limit = self.rate_limit_per_s * dt_s
@@ -114,9 +119,9 @@ def plant_for(t_up_s: float, t_down_s: float, **kwargs) -> Plant:
 
 
 def run(plant: Plant, config: IdentificationConfig | None = None, *, with_pressure: bool = True,
-        cancel_at_s: float | None = None, period_s: float = PERIOD_S, max_s: float = 1000.0):
+        cancel_at_s: float | None = None, period_s: float = PERIOD_S, max_s: float = 1000.0, method: str = 'full'):
     """Drive an Identifier with the plant in virtual time; return (identifier, recorded samples)."""
-    identifier = Identifier(config)
+    identifier = Identifier(config, method)
     plant.apply(identifier.start(plant.t_s))
     samples = []
     while not identifier.done and plant.t_s < max_s:
@@ -461,3 +466,83 @@ def test_t_up_starts_when_the_actuator_reports_the_charge_in_force_not_at_the_re
     late_s = latency * PERIOD_S
     expected = from_applied_s if reported else from_applied_s + late_s
     np.testing.assert_allclose(identifier.result.t_up_s, expected, atol=1.5 * PERIOD_S)
+
+
+# --- method quick ---------------------------------------------------------------------------------
+NO_IP_LAG = IdentificationConfig(ip_lag_s=0.0)  # the synthetic plant switches its pressure lag at once
+
+
+@pytest.mark.parametrize(('name', 't_up_s', 't_down_s'), TABLE_2)
+def test_quick_reads_t_up_back_from_the_first_charge_and_stops_after_t_down(name, t_up_s, t_down_s):
+    full, _ = run(plant_for(t_up_s, t_down_s, seed=len(name)), NO_IP_LAG)
+    plant = plant_for(t_up_s, t_down_s, seed=len(name))
+    quick, _ = run(plant, NO_IP_LAG, method='quick')
+    assert quick.error is None and quick.result.method == 'quick' and full.result.method == 'full'
+    assert [request for _, request, _ in plant.requests] == [
+        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.RELEASE]
+    np.testing.assert_allclose(quick.result.t_up_s, full.result.t_up_s, rtol=5e-3)
+    np.testing.assert_allclose(quick.result.t_down_s, plant.true_t_down_s(), rtol=5e-3)
+    np.testing.assert_allclose((quick.result.x1_mm, quick.result.x2_mm), (3.0, 23.0), atol=0.03)
+    assert quick.result.step_durations_s[5:] == (0.0, 0.0)
+    np.testing.assert_allclose(sum(quick.result.step_durations_s), quick.result.duration_s, rtol=1e-12)
+    assert quick.result.duration_s < full.result.duration_s - full.result.step_durations_s[5]
+
+
+@pytest.mark.parametrize('band_kpa', [8.0, 16.0])
+def test_quick_adds_the_time_to_charge_across_the_friction_band(band_kpa):
+    # Step 7 charges from the discharging branch at 5 %: band_kpa below where step 3's charge passed 5 %.
+    full, _ = run(plant_for(0.93, 2.07, band_kpa=band_kpa, seed=3), NO_IP_LAG)
+    quick, _ = run(plant_for(0.93, 2.07, band_kpa=band_kpa, seed=3), NO_IP_LAG, method='quick')
+    without_band, _ = run(plant_for(0.93, 2.07, seed=3), NO_IP_LAG)
+    assert full.result.t_up_s > 1.05 * without_band.result.t_up_s  # the band matters here ...
+    np.testing.assert_allclose(quick.result.t_up_s, full.result.t_up_s, rtol=5e-3)  # ... and quick accounts for it
+    np.testing.assert_allclose(quick.result.t_down_s, full.result.t_down_s, rtol=5e-3)
+
+
+def test_quick_adds_the_ip_transducers_reversal_delay():
+    config = IdentificationConfig(ip_lag_s=0.01, ip_dead_band=0.02)
+    plain, _ = run(plant_for(0.93, 2.07, seed=3), NO_IP_LAG, method='quick')
+    lagged, _ = run(plant_for(0.93, 2.07, seed=3), config, method='quick')
+    np.testing.assert_allclose(lagged.result.t_up_s - plain.result.t_up_s, 0.01 * (1.0 + math.log(2.0 / 0.98)),
+                               rtol=1e-9)
+
+
+def test_quick_without_the_chamber_pressure_runs_full():
+    plant = plant_for(0.93, 2.07, band_kpa=8.0, seed=4)
+    quick, _ = run(plant, NO_IP_LAG, with_pressure=False, method='quick')
+    full, _ = run(plant_for(0.93, 2.07, band_kpa=8.0, seed=4), NO_IP_LAG, with_pressure=False)
+    assert quick.result.method == 'full' and len(plant.requests) == 5
+    assert quick.result == full.result
+
+
+def test_quick_ends_step_2_early_only_when_the_chamber_is_at_exhaust():
+    config = replace(NO_IP_LAG, quick_quiet_s=0.25)
+    empty, _ = run(plant_for(0.24, 0.28, seed=2), config, method='quick')
+    assert 0.25 <= empty.result.step_durations_s[1] < 0.3 < QUIET_S
+    # Resting charged: the chamber vents for seconds before the stem moves; step 2 must wait for it.
+    plant = plant_for(2.40, 5.13, pressure_kpa=400.0, seed=2)
+    charged, _ = run(plant, config, method='quick')
+    np.testing.assert_allclose((charged.result.x1_mm, charged.result.x2_mm), (3.0, 23.0), atol=0.03)
+    assert [request for _, request, _ in plant.requests] == [
+        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.RELEASE]
+    # Resting below the bench but not empty: the stem cannot move, yet step 2 waits until the chamber has vented.
+    venting, _ = run(plant_for(0.93, 2.07, pressure_kpa=60.0, seed=2), config, method='quick')
+    full, _ = run(plant_for(0.93, 2.07, pressure_kpa=60.0, seed=2), config)
+    assert venting.result.step_durations_s[1] > 10.0  # 60 kPa -> 4 kPa, where full deems the pressure settled
+    np.testing.assert_allclose(venting.result.step_durations_s[1], full.result.step_durations_s[1], atol=0.1)
+
+
+def test_offline_replay_of_a_quick_run_equals_the_live_result():
+    identifier, samples = run(plant_for(0.93, 2.23, band_kpa=6.0, pressure_kpa=150.0, seed=5), method='quick')
+    assert identifier.result.method == 'quick'
+    assert identify_samples(samples, start_s=0.0, method='quick') == identifier.result
+
+
+@pytest.mark.parametrize('method', ['', 'full', 'quick'])
+def test_methods_by_name(method):
+    assert Identifier(method=method).method == (method or 'full')
+
+
+def test_an_unknown_method_is_refused_naming_the_valid_ones():
+    with pytest.raises(AutotuneError, match=r"method must be one of full, quick or empty, got 'fast'"):
+        Identifier(method='fast')

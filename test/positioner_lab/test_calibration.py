@@ -7,6 +7,7 @@ from positioner_autotune.rules import default_expert_rows, default_rules
 from positioner_lab.calibration import RESPONSE_RATIO_LIMIT, calibrate, expert_row, fit, rules_settings, step_test
 from positioner_lab.calibration_plots import write_plots
 from positioner_lab.expert import ExpertError, SearchGrid, expert_search
+from positioner_lab.reference import GEOMETRY_ACTUATORS
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import params_from_geometry
 from positioner_sim.presets import load_preset, preset_names
@@ -17,22 +18,9 @@ SMALL_GRID = SearchGrid(kp=(18.0, 40.0), ti_per_t_up=(128.0,), td_s=(0.005,), tr
 BELOW_TABLE_1 = ('25 cm2 x 15 mm, T_up 0.085 s: the expert meets (a)-(e) with kp 18, Td 10 ms; the rules give kp 20, '
                  'Td 9.7 ms, and at supply +20 % a 10 % up-step overshoots by 0.6 %')
 # Not presets: sizes between and around Table 1's.
-GEOMETRIES = [
-    pytest.param(dict(stroke_mm=10.0, area_cm2=25.0, volume_dm3=0.03, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
-                 id='smaller than AT63SR5'),
-    pytest.param(dict(stroke_mm=15.0, area_cm2=25.0, volume_dm3=0.04, supply_kpa=600.0, bench_kpa=(100.0, 300.0)),
-                 id='smaller than AT63SR5, longer stroke', marks=pytest.mark.xfail(strict=True, reason=BELOW_TABLE_1)),
-    pytest.param(dict(stroke_mm=12.0, area_cm2=30.0, volume_dm3=0.04, supply_kpa=500.0, bench_kpa=(100.0, 300.0)),
-                 id='a little faster than AT63SR5'),
-    pytest.param(dict(stroke_mm=16.0, area_cm2=50.0, volume_dm3=0.08, supply_kpa=500.0, bench_kpa=(100.0, 300.0)),
-                 id='between AT63SR5 and 3271'),
-    pytest.param(dict(stroke_mm=25.0, area_cm2=150.0, volume_dm3=0.375, supply_kpa=300.0, bench_kpa=(40.0, 200.0),
-                      action='reverse'), id='between 3271 and R250, reverse'),
-    pytest.param(dict(stroke_mm=25.0, area_cm2=400.0, volume_dm3=1.0, supply_kpa=400.0, bench_kpa=(80.0, 240.0)),
-                 id='between 271 and R1-400'),
-    pytest.param(dict(stroke_mm=60.0, area_cm2=1200.0, volume_dm3=6.0, supply_kpa=400.0, bench_kpa=(80.0, 240.0)),
-                 id='larger than R1000'),
-]
+GEOMETRIES = [pytest.param(geometry, id=name, marks=[pytest.mark.xfail(strict=True, reason=BELOW_TABLE_1)]
+                            if name == 'smaller than AT63SR5, longer stroke' else [])
+              for name, geometry in GEOMETRY_ACTUATORS.items()]
 TOO_FAST = dict(stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0))
 """T_up 0.057 s, half AT63SR5's: near the 10 ms I/P lag and the 2.5 ms sample time no setting of the expert's
 grid meets (a)-(e)."""

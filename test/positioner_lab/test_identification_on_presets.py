@@ -37,3 +37,22 @@ def test_time_constants_with_sensor_noise_stay_within_3_pct_of_the_noise_free_on
 @pytest.mark.parametrize('name', PRESETS)
 def test_autotune_takes_no_longer_than_the_fig_21_line(noise_free, name):
     assert noise_free[name].duration_s <= fig21_tuning_time_s(PRESETS[name].volume_dm3)
+
+
+# Where quick cannot reach 0.6 x full: its charge to x2 (step 3) and T_down (step 5) alone take more
+# than 0.6 x full's duration, or within a second of it (benchmarks/bench_autotune_duration.py prints
+# this bound beside the ratio).
+QUICK_RATIO_LIMIT = {'R1-400 Polna': 0.62, '38-13 Masoneilan': 0.62, '37-13 Masoneilan': 0.62, 'R1000 Polna': 0.65}
+
+
+@pytest.mark.parametrize('name', PRESETS)
+def test_quick_time_constants_stay_within_3_pct_of_full_algorithm_1_and_it_takes_less_time(name):
+    for seed in SEEDS:
+        full = identify_actuator(load_preset(name), seed=seed)
+        quick = identify_actuator(load_preset(name), seed=seed, method='quick')
+        assert quick.method == 'quick'
+        assert quick.t_up_s == pytest.approx(full.t_up_s, rel=0.03), seed
+        assert quick.t_down_s == pytest.approx(full.t_down_s, rel=0.03), seed
+        assert (quick.x1_mm, quick.x2_mm) == pytest.approx((full.x1_mm, full.x2_mm), abs=0.1)
+        limit = QUICK_RATIO_LIMIT.get(name, 0.6 if full.t_down_s >= 1.0 else 0.5)
+        assert quick.duration_s <= limit * full.duration_s, seed
