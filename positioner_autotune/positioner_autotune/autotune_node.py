@@ -28,7 +28,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from positioner_autotune.identification import DriveRequest, IdentificationError, IdentificationResult, Identifier
+from positioner_autotune.errors import AutotuneError
+from positioner_autotune.identification import (DriveRequest, IdentificationError, IdentificationResult, Identifier,
+                                                method_of)
 from positioner_autotune.rules import BASES, Rules, RulesError, default_rules, load_rules
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
@@ -220,14 +222,14 @@ class AutotuneNode(Node):
 
     # --- requests ---------------------------------------------------------------------------
     def _on_service(self, request: Autotune.Request, response: Autotune.Response) -> Autotune.Response:
-        return self._autotune(request.apply, request.basis).fill(response)
+        return self._autotune(request.apply, request.basis, method=request.method).fill(response)
 
     def _on_goal(self, goal_handle) -> AutotuneAction.Result:
         def feedback(step: int, step_name: str, travel_pct: float, elapsed_s: float) -> None:
             goal_handle.publish_feedback(AutotuneAction.Feedback(step=step, step_name=step_name,
                                                                  travel_pct=travel_pct, elapsed_s=elapsed_s))
         outcome = self._autotune(goal_handle.request.apply, goal_handle.request.basis, feedback,
-                                 lambda: goal_handle.is_cancel_requested)
+                                 lambda: goal_handle.is_cancel_requested, method=goal_handle.request.method)
         if goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif outcome.success:
@@ -237,14 +239,18 @@ class AutotuneNode(Node):
         return outcome.fill(AutotuneAction.Result())
 
     def _autotune(self, apply: bool, basis: str, feedback: Callable[..., None] | None = None,
-                  cancelled: Callable[[], bool] = lambda: False) -> Outcome:
+                  cancelled: Callable[[], bool] = lambda: False, *, method: str = '') -> Outcome:
         """The whole procedure; whatever happens, the actuator is released and the controller restored."""
         basis = basis or self.get_parameter('basis').value
         if basis not in BASES:
             return Outcome(False, f"basis must be one of {', '.join(BASES)} or empty, got {basis!r}")
+        try:
+            method = method_of(method)
+        except AutotuneError as err:
+            return Outcome(False, str(err))
         if not self._busy.acquire(blocking=False):
             return Outcome(False, 'refused: an autotune is already running in this cell')
-        self.get_logger().info(f'autotune started (apply {apply}, basis {basis!r})')
+        self.get_logger().info(f'autotune started (apply {apply}, basis {basis!r}, method {method!r})')
         started = time.monotonic()
         try:
             try:
@@ -253,7 +259,7 @@ class AutotuneNode(Node):
                 return Outcome(False, f'controller not reachable, nothing changed: {err}')
             try:
                 self._set_controller({'mode': 'manual'})
-                result = self._identify(feedback, cancelled)
+                result = self._identify(feedback, cancelled, method)
                 settings = asdict(self._rules.settings(result.t_up_s, result.t_down_s, basis))
                 if apply:
                     self._set_controller({**settings, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm})
@@ -265,14 +271,14 @@ class AutotuneNode(Node):
                 self._restore(previous)
                 return Outcome(False, f'autotune failed: {err}; controller restored', duration_s=time.monotonic() - started)
             verb = 'applied' if apply else 'not applied (apply: false)'
-            message = (f'identified T_up {result.t_up_s:.3f} s, T_down {result.t_down_s:.3f} s; settings '
+            message = (f'identified ({result.method}) T_up {result.t_up_s:.3f} s, T_down {result.t_down_s:.3f} s; settings '
                        + ', '.join(f'{k} {v:.4g}' for k, v in settings.items()) + f' {verb}')
             self.get_logger().info(message)
             return Outcome(True, message, result, settings, time.monotonic() - started)
         finally:
             self._busy.release()
 
-    def _identify(self, feedback, cancelled) -> IdentificationResult:
+    def _identify(self, feedback, cancelled, method: str) -> IdentificationResult:
         """Run Algorithm 1 on the live samples; the actuator is released whatever happens."""
         sampler = self._sampler
         stale_s = self.get_parameter('stale_input_s').value
@@ -283,7 +289,7 @@ class AutotuneNode(Node):
                                         'is the actuator (simulator) running?')
             time.sleep(0.01)
         stamp = sampler.latest.header.stamp
-        experiment = _Experiment(Identifier())
+        experiment = _Experiment(Identifier(method=method))
         experiment.last_sample_t_s = stamp.sec + stamp.nanosec * 1e-9
         first_request = experiment.identifier.start(experiment.last_sample_t_s)
         sampler.experiment = experiment  # from here on the sample callback feeds it

@@ -300,11 +300,35 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2].tolist(), edges[1::2].tolist()))
 
 
+_QUICK_ENDING = [DriveSource.DISCHARGE, DriveSource.CHARGE, DriveSource.DISCHARGE]
+
+
+def _quick_replay(samples: np.ndarray, sources: np.ndarray,
+                  config: IdentificationConfig | None) -> IdentificationResult | None:
+    """The result of a quick experiment recorded in ``samples`` (the sample before its span, then the
+    span, whose forced drives are ``sources``), or None if the span is no successful quick one."""
+    sequence = [int(v) for v in sources[np.concatenate(([True], np.diff(sources.astype(np.int64)) != 0))]]
+    if sequence[-3:] != _QUICK_ENDING:
+        return None
+    try:
+        result = identify_samples(samples, config, method='quick')
+    except IdentificationError:
+        return None
+    t_s = samples[:, 0]
+    period_s = float(np.median(np.diff(t_s)))
+    ends_with_span = abs(t_s[0] + result.duration_s - t_s[-1]) <= 3.0 * period_s
+    return result if result.method == 'quick' and ends_with_span else None
+
+
 def find_experiments(rec: Recording, config: IdentificationConfig | None = None) -> list[ExperimentReport]:
     """Replay every forced-drive span of ``rec.states`` through :func:`identify_samples`.
 
     The live identifier started at the last sample before its first request took effect, so the
-    replay starts at the sample before the span; a span at the very start of the bag has none.
+    replay starts at the sample before the span; a span at the very start of the bag has none. A
+    span whose forced drives end discharge, charge, discharge may be a quick experiment (a full one
+    ends on a charge unless it failed in steps 4-6): it is one if its quick replay succeeds and ends
+    where the span does. Anything else replays as full (a quick one that failed before its second
+    discharge too, which repeats it unless its step 2 ended early on an empty chamber).
     """
     s = rec.states
     samples = np.column_stack((s.t_s, s.travel_mm, s.chamber_pressure_kpa, s.drive_source == DriveSource.CHARGE))
@@ -314,6 +338,10 @@ def find_experiments(rec: Recording, config: IdentificationConfig | None = None)
         if start == 0:
             reports.append(ExperimentReport(*span, None, FailureReason.INCOMPLETE,
                                             'the bag starts during this experiment: its beginning is missing'))
+            continue
+        quick = _quick_replay(samples[start - 1:stop], s.drive_source[start:stop], config)
+        if quick is not None:
+            reports.append(ExperimentReport(*span, quick))
             continue
         try:
             reports.append(ExperimentReport(*span, identify_samples(samples[start - 1:stop], config)))

@@ -28,11 +28,11 @@ class Session(NamedTuple):
 
 def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, float]] = (), *, seed: int = 0,
                      noise: bool = True, faults: Faults | None = None, settings: TunedSettings | None = None,
-                     lead_s: float = 0.05, period_s: float = CONTROL_PERIOD_S) -> Session:
+                     lead_s: float = 0.05, period_s: float = CONTROL_PERIOD_S, method: str = 'full') -> Session:
     """The cell in virtual time, recorded as the bag of a live one would be: autotune, then steps.
 
     The controller core and the plant core run every ``period_s``; after ``lead_s`` in MANUAL the
-    autotune's Identifier runs on the states the autotune node would see, its requests taking
+    autotune's Identifier (``method`` 'full' or 'quick') runs on the states the autotune node would see, its requests taking
     effect from the next period. On success x1, x2 and ``settings`` (default: the default rules'
     settings for the identified T_up and T_down, basis 'both', as the autotune node applies them)
     go to the controller, which switches to AUTO and follows ``commands``, (command_pct, hold_s)
@@ -67,7 +67,7 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
     lead = round(lead_s / period_s)
     for _ in range(lead):
         cycle(None)
-    identifier = Identifier()
+    identifier = Identifier(method=method)
     sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
     while not identifier.done:
         cycle(None)

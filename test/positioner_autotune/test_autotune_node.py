@@ -70,6 +70,21 @@ def test_autotune_command_applies_what_it_reports(cell, calls, probe, namespace,
     assert response['duration_s'] < 20.0  # Fig. 21: 20 s at the smallest chamber volumes
 
 
+def test_the_quick_method_through_the_service_applies_what_it_reports_in_less_time(cell, calls, namespace):
+    cell('--actuator', '37-9 Masoneilan')
+    response = calls.call(Autotune, 'autotune', Autotune.Request(apply=True, method='quick'), timeout_s=60.0)
+    assert response.success, response.message
+    assert response.message.startswith('identified (quick) ')
+    # Table 2: T_up 0.93 s, T_down 2.07 s (full Algorithm 1 measures them within 0.2 % on this preset)
+    assert response.t_up_s == pytest.approx(0.93, rel=0.03) and response.t_down_s == pytest.approx(2.07, rel=0.03)
+    after = controller_parameters(calls)
+    for name in TUNED:
+        assert after[name] == pytest.approx(getattr(response, name), rel=1e-9), name
+    assert after['mode'] == 'auto'
+    # Full takes 8.7 s of simulated time here, quick 4.9 s; the wall clock adds the service round trips.
+    assert response.duration_s < 0.6 * 8.7 + 1.0
+
+
 def test_lost_supply_fails_the_autotune_with_its_cause_and_leaves_the_controller_as_it_was(cell, calls, probe, namespace, wait):
     cell('--actuator', 'AT63SR5 Air Torque')
     before = controller_parameters(calls)

@@ -102,6 +102,13 @@ def test_a_request_with_an_unknown_basis_is_refused_at_once_and_touches_nothing(
     assert bench.get('positioner_controller', 'mode') == ['auto']
 
 
+def test_a_request_with_an_unknown_method_is_refused_at_once_and_touches_nothing(bench):
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True, method='fast'))
+    assert not response.success and "method must be one of full, quick or empty, got 'fast'" in response.message
+    assert bench.actuator.requests == []
+    assert bench.get('positioner_controller', 'mode') == ['auto']
+
+
 def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(bench, tmp_path):
     witness = tmp_path / 'executed'
     hostile = tmp_path / 'hostile.yaml'

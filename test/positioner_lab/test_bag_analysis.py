@@ -179,6 +179,33 @@ def test_identification_from_a_bag_equals_identify_samples_on_the_same_samples_a
     np.testing.assert_allclose([got.x1_mm, got.x2_mm], [live.x1_mm, live.x2_mm], rtol=0, atol=2 * quantum_mm)
 
 
+def test_a_quick_experiment_in_a_bag_is_recognised_and_replayed_as_quick(tmp_path):
+    quick = simulate_session(ACTUATOR, STEPS, settings=SETTINGS, method='quick')
+    assert quick.result.method == 'quick'
+    recording = load_recording(write_recording(quick.recording, tmp_path / 'quick'))
+    (experiment,) = find_experiments(recording)
+    assert experiment.ok and experiment.result.method == 'quick'
+    first, stop = forced_span(recording)
+    s = recording.states
+    samples = np.column_stack((s.t_s, s.travel_mm, s.chamber_pressure_kpa))[first - 1:stop]
+    assert experiment.result == identify_samples(samples, method='quick')
+    got, live = experiment.result, quick.result
+    np.testing.assert_allclose([got.t_up_s, got.t_down_s, got.duration_s], [live.t_up_s, live.t_down_s,
+                                                                           live.duration_s], rtol=0.01)
+
+
+def test_a_full_experiment_released_while_discharging_is_not_taken_for_a_quick_one(session):
+    # Released in step 6 (35 % -> 5 %): its drives end discharge, charge, discharge as a quick one's do.
+    first, stop = forced_span(session.recording)
+    states = session.recording.states
+    t_release_s = states.t_s[first] + sum(session.result.step_durations_s[:5]) + 0.5 * session.result.step_durations_s[5]
+    sources = np.where(states.t_s > t_release_s, DriveSource.CONTROLLER, states.drive_source).astype(np.uint8)
+    released = dataclasses.replace(session.recording, states=dataclasses.replace(states, drive_source=sources))
+    (experiment,) = find_experiments(released)
+    assert not experiment.ok and experiment.failure is FailureReason.INCOMPLETE
+    assert 'ends in step 6' in experiment.message
+
+
 def test_a_failed_experiment_reports_the_reason_and_message_of_the_live_identifier():
     failed = simulate_session(ACTUATOR, faults=Faults(supply_factor=0.0))
     (experiment,) = find_experiments(failed.recording)

@@ -16,6 +16,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('-n', '--namespace', default='', help='namespace of the cell')
     parser.add_argument('--basis', choices=('up', 'down', 'both'), help="rules basis (default: the node's)")
     parser.add_argument('--no-apply', action='store_true', help='report only; leave the controller as it is')
+    parser.add_argument('--quick', action='store_true',
+                        help="identification method 'quick': T_up read back from the first charge, no second stroke")
     parser.add_argument('--json', action='store_true', help='print the result as JSON (keys = response fields)')
     parser.add_argument('--timeout', type=timeout_s, default=300.0, help='give up after this many seconds')
     parser.set_defaults(run=run)
@@ -75,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         node = rclpy.create_node('autotune_client')
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        result = call_autotune(node, executor, Autotune.Goal(apply=not args.no_apply, basis=args.basis or ''),
+        result = call_autotune(node, executor, Autotune.Goal(apply=not args.no_apply, basis=args.basis or '',
+                                                         method='quick' if args.quick else ''),
                                None if args.json else print_progress, args.timeout)
     finally:
         rclpy.try_shutdown()

@@ -17,6 +17,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_actuator_options(parser)
     parser.add_argument('--noise-free', action='store_true', help='sensors without noise')
     parser.add_argument('--seed', type=seed, default=0, help='sensor noise seed, an integer >= 0 (default 0)')
+    parser.add_argument('--quick', action='store_true',
+                        help="method 'quick': T_up read back from the first charge, no second stroke")
     parser.add_argument('--json', action='store_true', help='print one JSON object')
     parser.set_defaults(run=run)
 
@@ -32,7 +34,8 @@ def seed(text: str) -> int:
 def run(args: argparse.Namespace) -> int:
     params = actuator_from_args(args)
     try:
-        result = identify_actuator(params, seed=args.seed, noise=not args.noise_free)
+        result = identify_actuator(params, seed=args.seed, noise=not args.noise_free,
+                                   method='quick' if args.quick else 'full')
     except IdentificationError as err:
         raise CommandError(f'identification of {params.name!r} failed: {err}') from err
     fields = {'actuator': params.name, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm, 't_up_s': result.t_up_s,
