@@ -57,6 +57,17 @@ def test_analyze_prints_a_readable_report(bag, capsys):
     assert any(line.strip().startswith('hysteresis') for line in lines)
 
 
+def test_analyze_names_a_quick_experiment_quick(capsys, tmp_path):
+    session = simulate_session(load_preset('3271 Samson'), STEPS[:2], method='quick',
+                               settings=TunedSettings(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=0.0))
+    bag = write_recording(session.recording, tmp_path / 'quick')
+    (experiment,) = analyze_json(capsys, str(bag))['experiments']
+    assert experiment['ok'] and experiment['method'] == 'quick'
+    assert experiment['t_up_s'] == pytest.approx(session.result.t_up_s, rel=0.01)
+    assert main(['analyze', str(bag)]) == 0
+    assert any('T_up 0.1' in line and '(quick, ' in line for line in capsys.readouterr().out.splitlines())
+
+
 def test_analyze_plot_writes_the_figures_beside_the_path_given(bag, capsys, tmp_path):
     document = analyze_json(capsys, str(bag), '--plot', str(tmp_path / 'cell.png'))
     assert document['figures'] == [str(tmp_path / name) for name in ('cell.png', 'cell_responses.png',

@@ -65,7 +65,7 @@ def format_report(report: BagReport) -> list[str]:
         else:
             r = e.result
             lines.append(f'{where}  T_up {r.t_up_s:.4f} s  T_down {r.t_down_s:.4f} s  x1 {r.x1_mm:.3f} mm  '
-                         f'x2 {r.x2_mm:.3f} mm  ({r.duration_s:.2f} s)')
+                         f'x2 {r.x2_mm:.3f} mm  ({r.method}, {r.duration_s:.2f} s)')
     lines.append(f'steps in AUTO: {len(report.steps) or "none"}')
     if report.steps:
         lines.append(f'  (pass: aperiodic, overshoot < {OVERSHOOT_LIMIT_PCT:g} %, |ss error| <= '
