@@ -1,0 +1,381 @@
+"""Valve diagnostics from the positioner's operating data: a core without ROS, fed one sample a cycle.
+
+The same :class:`Diagnostics` is meant for the live cell (each 400 Hz cycle of the controller) and for
+a recording (the states and status of a bag, in time order); it only reads what a positioner has:
+travel, set point, drive, the controller's saturation flag, and the pressures when they are measured.
+
+Detectors (each one :class:`DetectorStatus`, OK / WARN / ERROR with a message naming the cause):
+
+* ``travel_deviation``: in AUTO, |set point - travel| beyond a band for longer than a time.
+* ``drive_saturation``: the drive pinned at a limit (or the controller's integrator clamped) that long.
+* ``supply_pressure``: the supply below a fraction of nominal (WARN), or nearly gone (ERROR).
+* ``travel_sensor``: a reading frozen bit-identical after it showed noise, outside the range, not
+  finite (ERROR), or far noisier than a healthy sensor (WARN).
+* ``leak``: holding a set point at rest takes a charging drive beyond the I/P transducer's closed
+  band, for a time: the chamber loses air that the controller keeps replacing.
+* ``stiction``: while the set point holds, the travel error reverses again and again with swings
+  wider than the band: stick-slip hunting.
+
+Counters: total travel (in strokes of x1..x2) and reversals, both past a dead band so that sensor
+noise does not count. Times that scale with the actuator come from the identified time constants
+(:meth:`DiagnosticThresholds.for_time_constants`).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, fields, replace
+from enum import IntEnum
+
+import numpy as np
+
+__all__ = ['ALARM_BITS', 'CellSample', 'DetectorStatus', 'Diagnostics', 'DiagnosticsError', 'DiagnosticThresholds',
+           'Level', 'noise_std']
+
+
+class DiagnosticsError(ValueError):
+    """Invalid thresholds or inputs of the diagnostics core."""
+
+
+class Level(IntEnum):
+    """Same numbers as diagnostic_msgs/DiagnosticStatus OK, WARN, ERROR."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+
+
+DETECTORS = ('travel_deviation', 'drive_saturation', 'supply_pressure', 'travel_sensor', 'leak', 'stiction')
+ALARM_BITS = {name: 1 << bit for bit, name in enumerate(DETECTORS)}
+"""One bit per detector in WARN or ERROR: the compact alarm field of a status message."""
+
+
+@dataclass(frozen=True)
+class DiagnosticThresholds:
+    """When each detector raises its alarm. Times in seconds, travel in % of x1..x2."""
+
+    deviation_band_pct: float = 2.0      # travel deviation: |set point - travel| beyond this ...
+    deviation_time_s: float = 10.0       # ... this long (in AUTO)
+    saturation_time_s: float = 10.0      # drive pinned at +-saturation_drive (or integrator clamped) this long
+    saturation_drive: float = 0.995
+    supply_low_fraction: float = 0.85    # supply below this fraction of nominal: WARN ...
+    supply_lost_fraction: float = 0.3    # ... below this: ERROR ...
+    supply_time_s: float = 0.2           # ... once it lasted this long
+    frozen_time_s: float = 0.5           # travel reading bit-identical this long after it showed noise
+    range_margin_pct: float = 5.0        # travel outside -margin .. 100 + margin % of x1..x2 ...
+    implausible_time_s: float = 0.05     # ... (or not finite) this long: implausible
+    noise_limit_pct: float = 0.2         # travel noise std beyond this: a noisy sensor (WARN)
+    noise_window_s: float = 0.25         # ... estimated over this window
+    hold_settle_s: float = 3.0           # a set point unchanged this long, travel within the band: holding
+    leak_drive: float = 0.035            # leak: holding takes a mean drive beyond this (the I/P closes within 0.02)
+    leak_time_s: float = 10.0            # ... over this long
+    stiction_swing_pct: float = 0.25     # stiction: while holding, error swings wider than this ...
+    stiction_reversals: int = 4          # ... reversing at least this many times ...
+    stiction_window_s: float = 20.0      # ... within this long
+    counter_dead_band_pct: float = 0.5   # total travel and reversals count past this
+
+    def validate(self) -> DiagnosticThresholds:
+        """Return self, or raise DiagnosticsError naming the first value out of range."""
+        for field in fields(self):
+            value = getattr(self, field.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise DiagnosticsError(f'DiagnosticThresholds.{field.name} must be a finite number > 0, got {value!r}')
+        if not self.supply_lost_fraction < self.supply_low_fraction < 1:
+            raise DiagnosticsError('DiagnosticThresholds needs supply_lost_fraction < supply_low_fraction < 1, '
+                                   f'got {self.supply_lost_fraction}, {self.supply_low_fraction}')
+        if not self.saturation_drive <= 1:
+            raise DiagnosticsError(f'DiagnosticThresholds.saturation_drive must be <= 1, got {self.saturation_drive}')
+        return self
+
+    @classmethod
+    def for_time_constants(cls, t_up_s: float, t_down_s: float, **overrides: float) -> DiagnosticThresholds:
+        """Defaults whose times scale with the actuator: a healthy full-range step settles within about
+        three times its slower time constant plus the ramp, so the time windows are multiples of that
+        (never below the defaults' floors for fast actuators)."""
+        if not (t_up_s > 0 and t_down_s > 0):
+            raise DiagnosticsError(f'time constants must be > 0, got T_up {t_up_s!r}, T_down {t_down_s!r}')
+        slow_s = max(t_up_s, t_down_s)
+        scaled = {'deviation_time_s': max(2.0, 4.0 * slow_s), 'saturation_time_s': max(2.0, 4.0 * slow_s),
+                  'hold_settle_s': max(1.0, 2.0 * slow_s), 'leak_time_s': max(3.0, 3.0 * slow_s),
+                  'stiction_window_s': max(5.0, 10.0 * slow_s)}
+        return replace(cls(), **{**scaled, **overrides}).validate()
+
+
+@dataclass(frozen=True, slots=True)
+class CellSample:
+    """What the positioner knows at one cycle. Travel and set point in % of x1..x2; nan where unknown."""
+
+    t_s: float
+    travel_mm: float               # the raw reading (for a frozen or implausible sensor)
+    travel_pct: float
+    setpoint_pct: float            # the ramped set point the PID follows
+    drive: float                   # -1 .. 1, +1 full charge; nan when the controller does not drive
+    saturated: bool = False        # the controller clamped its output or integrator
+    auto: bool = True
+    supply_kpa: float = math.nan
+    chamber_kpa: float = math.nan
+
+
+@dataclass(frozen=True)
+class DetectorStatus:
+    """One detector's verdict: its level, why, the values behind it, and since when (t_s) it holds."""
+
+    name: str
+    level: Level
+    message: str
+    values: tuple[tuple[str, str], ...] = ()
+    since_s: float = math.nan
+
+
+def noise_std(x: np.ndarray) -> float:
+    """Noise std from first differences (robust MAD): blind to a smooth trend across the window."""
+    d = np.diff(x)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0)) if len(d) >= 2 else 0.0
+
+
+class _Timer:
+    """How long a condition has held, continuously."""
+
+    def __init__(self) -> None:
+        self.since_s = math.nan
+
+    def held_s(self, condition: bool, t_s: float) -> float:
+        if not condition:
+            self.since_s = math.nan
+            return 0.0
+        if math.isnan(self.since_s):
+            self.since_s = t_s
+        return t_s - self.since_s
+
+
+class _Reversals:
+    """Runs of a signal that each go on past ``band`` from the last extreme: their total and reversals."""
+
+    def __init__(self, band: float) -> None:
+        self.band = band
+        self.total = 0.0
+        self.count = 0
+        self._extreme = math.nan
+        self._direction = 0
+
+    def update(self, x: float) -> tuple[float, bool]:
+        """Take ``x``; return how far it moved the count on and whether it reversed the direction."""
+        if math.isnan(self._extreme):
+            self._extreme = x
+            return 0.0, False
+        moved = x - self._extreme
+        if self._direction and moved * self._direction > 0:  # further the same way
+            self._extreme = x
+            self.total += abs(moved)
+            return abs(moved), False
+        if abs(moved) <= self.band:
+            return 0.0, False
+        reversed_ = self._direction != 0  # the first run is no reversal
+        self.count += reversed_
+        self._direction = 1 if moved > 0 else -1
+        self._extreme = x
+        self.total += abs(moved)
+        return abs(moved), reversed_
+
+
+class Diagnostics:
+    """All detectors and counters; :meth:`update` with each sample, read :meth:`statuses`."""
+
+    def __init__(self, thresholds: DiagnosticThresholds | None = None, *,
+                 nominal_supply_kpa: float | None = None) -> None:
+        self.thresholds = (thresholds or DiagnosticThresholds()).validate()
+        if nominal_supply_kpa is not None and not nominal_supply_kpa > 0:
+            raise DiagnosticsError(f'nominal_supply_kpa must be > 0, got {nominal_supply_kpa!r}')
+        self.nominal_supply_kpa = nominal_supply_kpa
+        self._status = {name: DetectorStatus(name, Level.OK, 'ok') for name in DETECTORS}
+        self._timers = {name: _Timer() for name in ('deviation', 'saturation', 'supply_low', 'supply_lost',
+                                                    'implausible', 'leak', 'hold')}
+        self._last_t = -math.inf
+        # sensor
+        self._run_value = math.nan
+        self._run_start_s = 0.0
+        self._recent: deque[tuple[float, float, float]] = deque()  # (t_s, travel_mm, travel_pct)
+        self._noise_seen = False
+        self._next_noise_s = -math.inf
+        self._noise_pct = 0.0
+        # holding
+        self._setpoint = math.nan
+        self._setpoint_since_s = 0.0
+        self._leak_drives: deque[tuple[float, float]] = deque()
+        self._reversal_times: deque[float] = deque()
+        self._swings = _Reversals(self.thresholds.stiction_swing_pct)
+        # counters
+        self._travel = _Reversals(self.thresholds.counter_dead_band_pct)
+
+    # --- reading it -------------------------------------------------------------------------------
+    def statuses(self) -> tuple[DetectorStatus, ...]:
+        return tuple(self._status[name] for name in DETECTORS)
+
+    def status(self, name: str) -> DetectorStatus:
+        return self._status[name]
+
+    @property
+    def alarm_bits(self) -> int:
+        """ALARM_BITS of every detector not OK."""
+        return sum(ALARM_BITS[name] for name, s in self._status.items() if s.level > Level.OK)
+
+    @property
+    def level(self) -> Level:
+        return max(s.level for s in self._status.values())
+
+    # --- feeding it -------------------------------------------------------------------------------
+    def update(self, sample: CellSample) -> list[DetectorStatus]:
+        """Take one sample (older than the last: ignored); return the statuses whose level changed."""
+        if not sample.t_s > self._last_t:
+            return []
+        self._last_t = sample.t_s
+        before = {name: s.level for name, s in self._status.items()}
+        self._sensor(sample)
+        finite = math.isfinite(sample.travel_pct)
+        if finite:
+            self._travel.update(sample.travel_pct)
+        self._supply(sample)
+        if finite and sample.auto and math.isfinite(sample.setpoint_pct):
+            self._deviation(sample)
+            self._hold(sample)
+        else:
+            for name in ('travel_deviation', 'leak', 'stiction'):
+                self._set(name, Level.OK, 'ok' if sample.auto else 'not in AUTO', since_s=sample.t_s)
+            self._setpoint = math.nan
+        self._saturation(sample)
+        return [s for name, s in self._status.items() if s.level != before[name]]
+
+    def _set(self, name: str, level: Level, message: str, values: dict[str, float] | None = None,
+             since_s: float = math.nan) -> None:
+        old = self._status[name]
+        if level == old.level and level == Level.OK:
+            return
+        since = old.since_s if level == old.level else since_s
+        self._status[name] = DetectorStatus(name, level, message,
+                                            tuple((k, f'{v:.4g}') for k, v in (values or {}).items()), since)
+
+    # --- detectors --------------------------------------------------------------------------------
+    def _deviation(self, s: CellSample) -> None:
+        th = self.thresholds
+        error = s.setpoint_pct - s.travel_pct
+        held = self._timers['deviation'].held_s(abs(error) > th.deviation_band_pct, s.t_s)
+        if held >= th.deviation_time_s:
+            self._set('travel_deviation', Level.WARN,
+                      f'travel {s.travel_pct:.1f} % is {error:+.1f} % off the set point {s.setpoint_pct:.1f} % '
+                      f'for {held:.1f} s (band {th.deviation_band_pct:g} %, {th.deviation_time_s:g} s)',
+                      {'error_pct': error, 'for_s': held}, s.t_s)
+        else:
+            self._set('travel_deviation', Level.OK, 'ok')
+
+    def _saturation(self, s: CellSample) -> None:
+        th = self.thresholds
+        pinned = math.isfinite(s.drive) and abs(s.drive) >= th.saturation_drive
+        held = self._timers['saturation'].held_s(s.auto and (pinned or s.saturated), s.t_s)
+        if held >= th.saturation_time_s:
+            side = 'charge' if s.drive > 0 else 'discharge'
+            self._set('drive_saturation', Level.WARN,
+                      f'drive saturated at full {side} for {held:.1f} s: the actuator cannot follow '
+                      '(supply, stuck stem, leak?)', {'drive': s.drive, 'for_s': held}, s.t_s)
+        else:
+            self._set('drive_saturation', Level.OK, 'ok')
+
+    def _supply(self, s: CellSample) -> None:
+        th, nominal = self.thresholds, self.nominal_supply_kpa
+        if nominal is None or not math.isfinite(s.supply_kpa):
+            return
+        fraction = s.supply_kpa / nominal
+        lost = self._timers['supply_lost'].held_s(fraction < th.supply_lost_fraction, s.t_s)
+        low = self._timers['supply_low'].held_s(fraction < th.supply_low_fraction, s.t_s)
+        values = {'supply_kpa': s.supply_kpa, 'nominal_kpa': nominal}
+        if lost >= th.supply_time_s:
+            self._set('supply_pressure', Level.ERROR, f'supply lost: {s.supply_kpa:.0f} kPa of nominal {nominal:.0f} kPa',
+                      values, s.t_s)
+        elif low >= th.supply_time_s:
+            self._set('supply_pressure', Level.WARN, f'supply low: {s.supply_kpa:.0f} kPa, {100 * fraction:.0f} % of '
+                      f'nominal {nominal:.0f} kPa (< {100 * th.supply_low_fraction:.0f} %)', values, s.t_s)
+        else:
+            self._set('supply_pressure', Level.OK, 'ok')
+
+    def _sensor(self, s: CellSample) -> None:
+        th = self.thresholds
+        x = s.travel_mm
+        if x != self._run_value:
+            self._run_value, self._run_start_s = x, s.t_s
+        recent = self._recent
+        recent.append((s.t_s, x, s.travel_pct))
+        while recent and recent[0][0] < s.t_s - th.noise_window_s:
+            recent.popleft()
+        if s.t_s >= self._next_noise_s and len(recent) >= 16:
+            self._next_noise_s = s.t_s + 0.25 * th.noise_window_s
+            values = np.array([(mm, pct) for _, mm, pct in recent])
+            if np.all(np.isfinite(values)):
+                mm = values[:, 0]
+                seen = len(np.unique(mm)) >= 3 and np.count_nonzero(np.diff(mm)) >= 0.5 * (len(mm) - 1)
+                self._noise_seen = self._noise_seen or seen
+                self._noise_pct = noise_std(values[:, 1])
+        implausible = not (math.isfinite(x) and math.isfinite(s.travel_pct)
+                           and -th.range_margin_pct <= s.travel_pct <= 100.0 + th.range_margin_pct)
+        bad_s = self._timers['implausible'].held_s(implausible, s.t_s)
+        frozen_s = s.t_s - self._run_start_s
+        if bad_s >= th.implausible_time_s:
+            self._set('travel_sensor', Level.ERROR, f'travel reading implausible: {x!r} mm, {s.travel_pct:.1f} % of x1..x2 '
+                      f'(allowed -{th.range_margin_pct:g} .. {100 + th.range_margin_pct:g} %)',
+                      {'travel_mm': x, 'travel_pct': s.travel_pct}, s.t_s)
+        elif self._noise_seen and frozen_s >= th.frozen_time_s:
+            self._set('travel_sensor', Level.ERROR, f'travel reading frozen at {x!r} mm for {frozen_s:.2f} s '
+                      'although it showed noise before', {'travel_mm': x, 'for_s': frozen_s}, s.t_s)
+        elif self._noise_pct > th.noise_limit_pct:
+            self._set('travel_sensor', Level.WARN, f'travel reading noisy: std {self._noise_pct:.3f} % '
+                      f'(> {th.noise_limit_pct:g} %)', {'noise_pct': self._noise_pct}, s.t_s)
+        else:
+            self._set('travel_sensor', Level.OK, 'ok')
+
+    def _hold(self, s: CellSample) -> None:
+        """Leak and stiction: both judged while the set point holds still."""
+        th = self.thresholds
+        if s.setpoint_pct != self._setpoint:
+            self._setpoint, self._setpoint_since_s = s.setpoint_pct, s.t_s
+            self._leak_drives.clear()
+            self._reversal_times.clear()
+            self._swings = _Reversals(th.stiction_swing_pct)
+        error = s.setpoint_pct - s.travel_pct
+        holding = s.t_s - self._setpoint_since_s >= th.hold_settle_s
+        if not holding:
+            return
+        # leak: the mean drive needed to hold, over leak_time_s
+        drives = self._leak_drives
+        if math.isfinite(s.drive) and abs(error) <= th.deviation_band_pct:
+            drives.append((s.t_s, s.drive))
+        while drives and drives[0][0] < s.t_s - th.leak_time_s:
+            drives.popleft()
+        covered = bool(drives) and drives[-1][0] - drives[0][0] >= 0.9 * th.leak_time_s
+        mean_drive = float(np.mean([d for _, d in drives])) if covered else 0.0
+        if covered and mean_drive > th.leak_drive:
+            self._set('leak', Level.WARN, f'holding {s.setpoint_pct:.1f} % takes a mean drive {mean_drive:.3f} '
+                      f'(> {th.leak_drive:g}) for {th.leak_time_s:g} s: the chamber loses air',
+                      {'mean_drive': mean_drive}, s.t_s)
+        elif covered:
+            self._set('leak', Level.OK, 'ok')
+        # stiction: reversals of the error with swings wider than stiction_swing_pct
+        if self._swings.update(error)[1]:
+            self._reversal_times.append(s.t_s)
+        times = self._reversal_times
+        while times and times[0] < s.t_s - th.stiction_window_s:
+            times.popleft()
+        if len(times) >= th.stiction_reversals:
+            self._set('stiction', Level.WARN, f'stick-slip: the travel hunts around {s.setpoint_pct:.1f} % with '
+                      f'{len(times)} reversals wider than {th.stiction_swing_pct:g} % in {th.stiction_window_s:g} s',
+                      {'reversals': len(times)}, s.t_s)
+        elif not times:
+            self._set('stiction', Level.OK, 'ok')
+
+    # --- counters ---------------------------------------------------------------------------------
+    @property
+    def total_travel_pct(self) -> float:
+        """Travel covered so far, in % of x1..x2 (100 = one stroke), runs shorter than the dead band left out."""
+        return self._travel.total
+
+    @property
+    def reversals(self) -> int:
+        """Direction changes of the travel, each past counter_dead_band_pct."""
+        return self._travel.count
