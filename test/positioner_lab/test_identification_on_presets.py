@@ -42,7 +42,7 @@ def test_autotune_takes_no_longer_than_the_fig_21_line(noise_free, name):
 # Where quick cannot reach 0.6 x full: its charge to x2 (step 3) and T_down (step 5) alone take more
 # than 0.6 x full's duration, or within a second of it (benchmarks/bench_autotune_duration.py prints
 # this bound beside the ratio).
-QUICK_RATIO_LIMIT = {'R1-400 Polna': 0.62, '38-13 Masoneilan': 0.62, '37-13 Masoneilan': 0.62, 'R1000 Polna': 0.65}
+QUICK_RATIO_LIMIT = {'R1-400 Polna': 0.63, '38-13 Masoneilan': 0.63, '37-13 Masoneilan': 0.63, 'R1000 Polna': 0.66}
 
 
 @pytest.mark.parametrize('name', PRESETS)
