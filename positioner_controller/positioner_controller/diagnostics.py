@@ -95,7 +95,7 @@ class DiagnosticThresholds:
         if not (t_up_s > 0 and t_down_s > 0):
             raise DiagnosticsError(f'time constants must be > 0, got T_up {t_up_s!r}, T_down {t_down_s!r}')
         slow_s = max(t_up_s, t_down_s)
-        scaled = {'deviation_time_s': max(2.0, 4.0 * slow_s), 'saturation_time_s': max(2.0, 4.0 * slow_s),
+        scaled = {'deviation_time_s': max(1.0, 4.0 * slow_s), 'saturation_time_s': max(1.0, 4.0 * slow_s),
                   'hold_settle_s': max(1.0, 2.0 * slow_s), 'leak_time_s': max(3.0, 3.0 * slow_s),
                   'stiction_window_s': max(5.0, 10.0 * slow_s)}
         return replace(cls(), **{**scaled, **overrides}).validate()
@@ -128,9 +128,10 @@ class DetectorStatus:
 
 
 def noise_std(x: np.ndarray) -> float:
-    """Noise std from first differences (robust MAD): blind to a smooth trend across the window."""
-    d = np.diff(x)
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2.0)) if len(d) >= 2 else 0.0
+    """White-noise std of ``x`` from its second differences (robust MAD, variance 6 sigma^2): blind to a
+    motion whose speed changes smoothly, as a stroke's does at the sample rate."""
+    d = np.diff(x, 2)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(6.0)) if len(d) >= 2 else 0.0
 
 
 class _Timer:
@@ -201,7 +202,10 @@ class Diagnostics:
         # holding
         self._setpoint = math.nan
         self._setpoint_since_s = 0.0
-        self._leak_drives: deque[tuple[float, float]] = deque()
+        self._leak_drives: deque[tuple[float, float]] = deque()  # (held s, drive * held s) of holding samples
+        self._leak_held_s = 0.0
+        self._leak_sum = 0.0
+        self._dt_s = 0.0
         self._reversal_times: deque[float] = deque()
         self._swings = _Reversals(self.thresholds.stiction_swing_pct)
         # counters
@@ -228,6 +232,7 @@ class Diagnostics:
         """Take one sample (older than the last: ignored); return the statuses whose level changed."""
         if not sample.t_s > self._last_t:
             return []
+        self._dt_s = min(sample.t_s - self._last_t, 0.1)
         self._last_t = sample.t_s
         before = {name: s.level for name, s in self._status.items()}
         self._sensor(sample)
@@ -335,24 +340,27 @@ class Diagnostics:
         th = self.thresholds
         if s.setpoint_pct != self._setpoint:
             self._setpoint, self._setpoint_since_s = s.setpoint_pct, s.t_s
-            self._leak_drives.clear()
             self._reversal_times.clear()
             self._swings = _Reversals(th.stiction_swing_pct)
         error = s.setpoint_pct - s.travel_pct
         holding = s.t_s - self._setpoint_since_s >= th.hold_settle_s
         if not holding:
             return
-        # leak: the mean drive needed to hold, over leak_time_s
+        # leak: the mean drive needed to hold, over the last leak_time_s spent holding (any set points)
         drives = self._leak_drives
-        if math.isfinite(s.drive) and abs(error) <= th.deviation_band_pct:
-            drives.append((s.t_s, s.drive))
-        while drives and drives[0][0] < s.t_s - th.leak_time_s:
-            drives.popleft()
-        covered = bool(drives) and drives[-1][0] - drives[0][0] >= 0.9 * th.leak_time_s
-        mean_drive = float(np.mean([d for _, d in drives])) if covered else 0.0
+        if math.isfinite(s.drive) and abs(error) <= th.deviation_band_pct and self._dt_s > 0:
+            drives.append((self._dt_s, s.drive * self._dt_s))
+            self._leak_held_s += self._dt_s
+            self._leak_sum += s.drive * self._dt_s
+        while drives and self._leak_held_s - drives[0][0] >= th.leak_time_s:
+            held_s, weighted = drives.popleft()
+            self._leak_held_s -= held_s
+            self._leak_sum -= weighted
+        covered = self._leak_held_s >= th.leak_time_s - 1e-9
+        mean_drive = self._leak_sum / self._leak_held_s if covered else 0.0
         if covered and mean_drive > th.leak_drive:
             self._set('leak', Level.WARN, f'holding {s.setpoint_pct:.1f} % takes a mean drive {mean_drive:.3f} '
-                      f'(> {th.leak_drive:g}) for {th.leak_time_s:g} s: the chamber loses air',
+                      f'(> {th.leak_drive:g}) over {th.leak_time_s:g} s of holding: the chamber loses air',
                       {'mean_drive': mean_drive}, s.t_s)
         elif covered:
             self._set('leak', Level.OK, 'ok')

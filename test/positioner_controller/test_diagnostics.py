@@ -126,7 +126,7 @@ def test_holding_with_a_charging_drive_is_a_leak_and_a_closed_drive_is_not():
     changes, _ = stream(leaking, 6.0, drive=0.08)
     ((t_s, name, level),) = changes
     assert (name, level) == ('leak', Level.WARN) and 'loses air' in leaking.status('leak').message
-    assert t_s == pytest.approx(1.0 + 0.9 * 3.0, abs=0.05)
+    assert t_s == pytest.approx(1.0 + 3.0, abs=0.01)
 
 
 def test_stick_slip_hunting_around_the_set_point_is_stiction_and_a_noisy_hold_is_not():
@@ -144,7 +144,7 @@ def test_stick_slip_hunting_around_the_set_point_is_stiction_and_a_noisy_hold_is
 def test_thresholds_scale_with_the_time_constants_and_refuse_bad_values():
     fast = DiagnosticThresholds.for_time_constants(0.11, 0.25)
     slow = DiagnosticThresholds.for_time_constants(7.88, 23.98)
-    assert fast.deviation_time_s == 2.0 and slow.deviation_time_s == pytest.approx(4 * 23.98)
+    assert fast.deviation_time_s == 1.0 and slow.deviation_time_s == pytest.approx(4 * 23.98)
     assert slow.leak_time_s > fast.leak_time_s and slow.stiction_window_s > fast.stiction_window_s
     assert DiagnosticThresholds.for_time_constants(1.0, 2.0, deviation_time_s=3.0).deviation_time_s == 3.0
     with pytest.raises(DiagnosticsError, match='deviation_band_pct must be a finite number > 0'):

@@ -1,0 +1,162 @@
+"""Fault campaign of the diagnostics core in virtual time: detection rate, time to detect, false alarms.
+
+Cells of several presets run a step programme under the autotuned settings (the rules at the
+noise-free identified T_up, T_down), the plant and controller cores at 400 Hz as in the live cell,
+and :class:`positioner_controller.diagnostics.Diagnostics` fed every cycle. Each fault of the
+simulator (supply loss and drop, stuck stem, frozen sensor, noise burst, leak) is injected at a random
+time; stiction is an assembly with a high break-away force from the start. Then: 10 minutes of
+fault-free steps spread over all ten presets, every alarm there a false one.
+
+    python benchmarks/bench_diagnostics.py [--injections 2] [--seed 0]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import asdict
+
+import numpy as np
+
+from positioner_autotune.rules import default_rules
+from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds, Level
+from positioner_controller.pid import Mode, PidSettings, PositionerController
+from positioner_lab.virtual import CONTROL_PERIOD_S, identify_actuator
+from positioner_sim.model import ActuatorParams, ActuatorSim, Faults, with_overrides
+from positioner_sim.presets import load_preset, preset_names
+
+CAMPAIGN_PRESETS = ('AT63SR5 Air Torque', '3271 Samson', '37-9 Masoneilan', 'R250 Polna')
+# fault: (how it is injected, the detector that must name it, the least level)
+FAULTS = {
+    'supply loss': (Faults(supply_factor=0.0), 'supply_pressure', Level.ERROR),
+    'supply drop': (Faults(supply_factor=0.7), 'supply_pressure', Level.WARN),
+    'stuck stem': (Faults(stuck=True), ('travel_deviation', 'drive_saturation'), Level.WARN),
+    'frozen sensor': (Faults(frozen_sensor=True), 'travel_sensor', Level.ERROR),
+    'noise burst': (Faults(noise_factor=20.0), 'travel_sensor', Level.WARN),
+    'leak': (Faults(leak_conductance_dm3_s_bar=0.01), 'leak', Level.WARN),
+    'stiction': (None, 'stiction', Level.WARN),
+}
+STICKY = {'stiction_ratio': 2.0}  # break-away twice the sliding friction: slip jumps beyond the band
+
+
+class Cell:
+    """One virtual cell: plant, controller in AUTO under the autotuned settings, diagnostics."""
+
+    def __init__(self, params: ActuatorParams, seed: int) -> None:
+        identified = identify_actuator(params, noise=False)
+        tuned = default_rules().settings(identified.t_up_s, identified.t_down_s, 'both')
+        self.t_up_s, self.t_down_s = identified.t_up_s, identified.t_down_s
+        self.sim = ActuatorSim(params, seed=seed)
+        self.controller = PositionerController(PidSettings(**asdict(tuned), x1_mm=identified.x1_mm,
+                                                           x2_mm=identified.x2_mm), Mode.AUTO)
+        self.diagnostics = Diagnostics(DiagnosticThresholds.for_time_constants(identified.t_up_s, identified.t_down_s),
+                                       nominal_supply_kpa=params.supply_kpa)
+        self.reading = self.sim.read()
+        self.controller.reset(self.reading.travel_mm)
+
+    def run(self, command_pct: float, duration_s: float, stop_on: tuple[str, ...] = (),
+            level: Level = Level.WARN) -> list[tuple[float, str, Level]]:
+        """Follow ``command_pct`` for ``duration_s``; return the alarms raised (t_s, detector, level),
+        stopping early once a detector of ``stop_on`` reaches ``level``."""
+        alarms = []
+        for _ in range(round(duration_s / CONTROL_PERIOD_S)):
+            out = self.controller.update(CONTROL_PERIOD_S, command_pct, self.reading.travel_mm)
+            self.sim.set_drive(out.drive)
+            self.reading = self.sim.advance(CONTROL_PERIOD_S)
+            changed = self.diagnostics.update(CellSample(
+                self.sim.time_s, self.reading.travel_mm, out.travel_pct, out.setpoint_pct, out.drive, out.saturated,
+                True, self.reading.supply_pressure_kpa, self.reading.chamber_pressure_kpa))
+            for status in changed:
+                if status.level > Level.OK:
+                    alarms.append((self.sim.time_s, status.name, status.level))
+                    if status.name in stop_on and status.level >= level:
+                        return alarms
+        return alarms
+
+
+def hold_time_s(cell: Cell) -> float:
+    """How long each step of the programme holds: long enough to settle and to hold a while."""
+    return max(2.0, 4.0 * max(cell.t_up_s, cell.t_down_s))
+
+
+def step_programme(rng: np.random.Generator, hold_s: float):
+    """Endless (command %, hold s): steps of 10-40 % between 15 % and 85 %."""
+    level = 50.0
+    while True:
+        level = float(np.clip(level + rng.choice([-1, 1]) * rng.uniform(10.0, 40.0), 15.0, 85.0))
+        yield level, hold_s
+
+
+def inject(name: str, preset: str, rng: np.random.Generator, seed: int) -> tuple[bool, float, float, list]:
+    """One injection: (detected, time to detect s, T_up s, false alarms before the fault)."""
+    faults, detectors, level = FAULTS[name]
+    detectors = detectors if isinstance(detectors, tuple) else (detectors,)
+    params = load_preset(preset)
+    if faults is None:
+        params = with_overrides(params, **STICKY)
+    cell = Cell(params, seed)
+    hold_s = hold_time_s(cell)
+    programme = step_programme(rng, hold_s)
+    warm_s = hold_s + rng.uniform(0.0, 2 * hold_s)  # a settled step, then a random moment
+    false_alarms, t_s = [], 0.0
+    while t_s < warm_s - CONTROL_PERIOD_S:
+        command, hold = next(programme)
+        false_alarms += [a for a in cell.run(command, min(hold, warm_s - t_s)) if faults is not None]
+        t_s = cell.sim.time_s
+    injected_s = cell.sim.time_s
+    if faults is not None:
+        cell.sim.set_faults(faults)
+    limit_s = max(30.0, 20.0 * cell.t_up_s, 3 * hold_s)
+    while cell.sim.time_s - injected_s < limit_s:
+        command, hold = next(programme)
+        alarms = cell.run(command, hold, detectors, level)
+        hit = [t for t, detector, lv in alarms if detector in detectors and lv >= level]
+        if hit:
+            return True, hit[0] - injected_s, cell.t_up_s, false_alarms
+    return False, math.nan, cell.t_up_s, false_alarms
+
+
+def fault_free(preset: str, minutes: float, seed: int) -> list[tuple[float, str, Level]]:
+    cell = Cell(load_preset(preset), seed)
+    programme = step_programme(np.random.default_rng(seed), hold_time_s(cell))
+    alarms = []
+    while cell.sim.time_s < 60.0 * minutes:
+        command, hold = next(programme)
+        alarms += cell.run(command, hold)
+    return alarms
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--injections', type=int, default=2, help='injections per fault type and preset')
+    parser.add_argument('--seed', type=int, default=0)
+    args = parser.parse_args()
+    rng = np.random.default_rng(args.seed)
+    started = time.perf_counter()
+    print(f"{'fault':14} {'detected':>9} {'rate':>6} {'t detect s (max)':>17} {'max / T_up':>10} {'false':>6}")
+    for name in FAULTS:
+        detected, times, ratios, false = 0, [], [], 0
+        for preset in CAMPAIGN_PRESETS:
+            for k in range(args.injections):
+                hit, took_s, t_up_s, false_alarms = inject(name, preset, rng, seed=args.seed * 1000 + k)
+                detected += hit
+                false += len(false_alarms)
+                if hit:
+                    times.append(took_s)
+                    ratios.append(took_s / t_up_s)
+        total = len(CAMPAIGN_PRESETS) * args.injections
+        print(f'{name:14} {detected:4d}/{total:<4d} {detected / total:6.0%} '
+              f'{np.median(times) if times else math.nan:8.2f} ({max(times) if times else math.nan:6.2f}) '
+              f'{max(ratios) if ratios else math.nan:10.1f} {false:6d}')
+    minutes = 10.0 / len(preset_names())
+    false = {preset: fault_free(preset, minutes, args.seed) for preset in preset_names()}
+    print(f'fault-free: {10.0:g} min of steps over {len(false)} presets, false alarms: '
+          f'{sum(len(a) for a in false.values())}')
+    for preset, alarms in false.items():
+        for t_s, detector, level in alarms[:3]:
+            print(f'  {preset}: {detector} {level.name} at {t_s:.2f} s')
+    print(f'wall {time.perf_counter() - started:.0f} s')
+
+
+if __name__ == '__main__':
+    main()
