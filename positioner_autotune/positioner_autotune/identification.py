@@ -30,12 +30,14 @@ starts at 5 % on the discharging branch: with the supply path open the chamber p
 autonomous equation, so from equal (pressure, travel) on the two runs take equal times, and step 7
 takes longer by (i) the time the charge needs to lift the pressure across the friction band
 dp_band = p_charging(35 %) - p_discharging(35 %) with the stem stuck, dp_band / (dp/dt), dp/dt the
-constant-volume charging rate step 3 showed just before the stem left x1, and (ii) the I/P
-transducer's reversal from full discharge to full charge, which a first-order spool of lag tau and
-overlap d delays by tau (1 + ln(2 / (1 - d))) (the flow still leaving during the reversal,
-< 0.3 tau, is neglected). Both need the chamber pressure: without it ``quick`` runs steps 6-7 as
-``full`` does. With the chamber pressure at exhaust (<= empty_chamber_kpa) and the stem at rest,
-``quick`` also ends step 2 after quick_quiet_s instead of quiet_s: an empty chamber cannot move it.
+constant-volume charging rate step 3 showed just before the stem left x1, plus the same climb
+over the pressure the discharge lost while step 6's detector lagged the stem (half its trailing
+window); and (ii) the I/P transducer's reversal from full discharge to full charge, which a
+first-order spool of lag tau and overlap d delays by tau (1 + ln(2 / (1 - d))) (the flow still
+leaving during the reversal, < 0.3 tau, is neglected). Both need the chamber pressure: without it
+``quick`` runs steps 6-7 as ``full`` does. With the chamber pressure at exhaust (<= empty_chamber_kpa)
+and the stem at rest, ``quick`` also ends step 2 after quick_quiet_s instead of quiet_s (an empty
+chamber cannot move it), and its settle window at x2 is at most quick_settle_max_s.
 """
 from __future__ import annotations
 
@@ -241,7 +243,7 @@ class Identifier:
         self._x1: float | None = None
         self._x2: float | None = None
         self._crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
-        self._charge_seen = False  # the actuator reported the charge of step 7 in force
+        self._charge_seen = False  # the actuator reported the charge of this step (3 or 7) in force
         self._quick_up: tuple[float, float, float] | None = None  # quick: step 3's 5->65 % s, p(35 %), dp/dt
 
     # --- public state ---------------------------------------------------------------------------
@@ -490,7 +492,8 @@ class Identifier:
         p_discharging_kpa, fall35_kpa_s = self._pressure_fit(t35_s, half_s)
         fall95_kpa_s = self._pressure_fit(t95_s, half_s)[1]
         if not (math.isfinite(p_discharging_kpa) and math.isfinite(fall95_kpa_s)):
-            raise self._error(FailureReason.INCOMPLETE, 'the chamber pressure stopped being reported')
+            raise self._error(FailureReason.IMPLAUSIBLE, 'no chamber pressure readings around the 95 % and 35 % '
+                              'crossings, which the quick T_up needs')
         band_kpa = max(p_charging_kpa - p_discharging_kpa, 0.0)
         to_5 = (cfg.down_end_fraction - cfg.up_start_fraction) / (cfg.down_start_fraction - cfg.down_end_fraction)
         fall5_kpa_s = min(fall35_kpa_s + to_5 * (fall35_kpa_s - fall95_kpa_s), 0.0)
@@ -724,10 +727,11 @@ def identify_samples(samples: Iterable[Sequence[float]], config: IdentificationC
     """Replay a recorded experiment through the same :class:`Identifier` and return its result.
 
     ``samples`` are rows ``(t_s, travel_mm)``, ``(t_s, travel_mm, chamber_pressure_kpa)`` or
-    ``(t_s, travel_mm, chamber_pressure_kpa, charging)`` (tuples or a 2-D array; nan for no pressure), in time order, recorded while the identifier's own requests drove the actuator; pass
-    the pressure if the live run had it, ``start_s`` if it started before the first sample and the
-    live run's ``method``, so that every decision repeats. Raises the identifier's :class:`IdentificationError`, or INCOMPLETE
-    when the recording ends first.
+    ``(t_s, travel_mm, chamber_pressure_kpa, charging)`` (tuples or a 2-D array; nan for no pressure), in
+    time order, recorded while the identifier's own requests drove the actuator; pass the pressure if
+    the live run had it, ``start_s`` if it started before the first sample and the live run's
+    ``method``, so that every decision repeats. Raises the identifier's :class:`IdentificationError`, or
+    INCOMPLETE when the recording ends first.
     """
     identifier = Identifier(config, method)
     for row in samples:

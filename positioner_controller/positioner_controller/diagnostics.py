@@ -67,7 +67,7 @@ class DiagnosticThresholds:
     noise_limit_pct: float = 0.2         # travel noise std beyond this: a noisy sensor (WARN)
     noise_window_s: float = 0.25         # ... estimated over this window
     hold_settle_s: float = 3.0           # a set point unchanged this long, travel within the band: holding
-    leak_drive: float = 0.035            # leak: holding takes a mean drive beyond this (the I/P closes within 0.02)
+    leak_drive: float = 0.02             # leak: holding takes a mean drive beyond the I/P's closed band (+-0.02)
     leak_time_s: float = 10.0            # ... over this long
     stiction_swing_pct: float = 0.25     # stiction: while holding, error swings wider than this ...
     stiction_reversals: int = 4          # ... reversing at least this many times ...
