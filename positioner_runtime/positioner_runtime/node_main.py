@@ -6,6 +6,12 @@ on a shutdown from another thread, and a KeyboardInterrupt raised inside one of 
 logged as a FATAL callback exception. So signals only set an event, and the executor spins in
 ``spin_once`` slices until the event is set or the context shuts down: under any executor the node
 then stops between callbacks, and whatever it must close (a bag) is closed outside any exception.
+
+More signals follow the first: a terminal's Ctrl-C reaches every process of the group and ``ros2
+launch`` forwards one more, then escalates to SIGTERM. Once the node is closed they are ignored,
+because the interpreter, as it finalises, puts the default action back for every signal that had a
+Python handler, and a SIGINT arriving then (middleware threads still joining) would end the process
+with status -2 instead of 0.
 """
 from __future__ import annotations
 
@@ -25,6 +31,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
 EXECUTORS: dict[str, Callable[[Context], Executor]] = {
     'events': lambda context: EventsExecutor(context=context),
     'single': lambda context: SingleThreadedExecutor(context=context),
@@ -38,13 +46,22 @@ def spin_until_stopped(executor: Executor, context: Context, stop: threading.Eve
         executor.spin_once(timeout_sec=0.1)
 
 
+def ignore_stop_signals() -> None:
+    """From here on SIGINT and SIGTERM do nothing: the process is ending on its own (see the module docstring)."""
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+
+
 def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *, executor: str = 'events',
              errors: tuple[type[Exception], ...] = (ValueError,)) -> int:
-    """Init rclpy, build the node, spin it until SIGINT/SIGTERM, clean up; the exit status.
+    """Init rclpy, build the node, spin it until SIGINT/SIGTERM, clean up; the exit status of the process.
 
     ``--executor events|single|multi`` on the command line overrides the node's default;
     ``errors`` raised while building the node (a bad parameter) print as one line, status 1.
     """
+    stop = threading.Event()
+    for signum in STOP_SIGNALS:
+        signal.signal(signum, lambda *_: stop.set())
     args = list(sys.argv if argv is None else argv)
     prog = Path(args[0]).name if args else 'node'
     parser = argparse.ArgumentParser(prog=prog)
@@ -54,9 +71,6 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
     except _rclpy.RCLInvalidROSArgsError as err:  # a bad remap, a missing or broken --params-file
         print(f'{prog}: {str(err).split(", at ")[0]}', file=sys.stderr)
         return 2
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     context = rclpy.get_default_context()
     node = None
@@ -74,4 +88,5 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        ignore_stop_signals()
     return 0
