@@ -3,11 +3,12 @@
 <package format="3">
   <name>positioner_runtime</name>
   <version>0.1.0</version>
-  <description>What every positioner node main() shares: executor choice and a clean stop on SIGINT/SIGTERM.</description>
+  <description>What every positioner node main() shares: executor choice, a clean stop on SIGINT/SIGTERM, /diagnostics.</description>
   <maintainer email="positioner@example.org">positioner maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

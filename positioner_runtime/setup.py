@@ -19,7 +19,7 @@ setup(
     zip_safe=True,
     maintainer='positioner maintainers',
     maintainer_email='positioner@example.org',
-    description='What every positioner node main() shares: executor choice and a clean stop on SIGINT/SIGTERM.',
+    description='What every positioner node main() shares: executor choice, a clean stop on SIGINT/SIGTERM, /diagnostics.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

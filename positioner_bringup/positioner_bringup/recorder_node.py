@@ -26,6 +26,8 @@ from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from positioner_lab.bags import BagError, Recording, TopicStats, format_stats
+from positioner_runtime import diagnostics
+from positioner_runtime.node_main import ignore_stop_signals
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -141,6 +143,8 @@ class BagRecorder(Node):
             if topic.msgtype is not None:
                 self._subscribe(name, topic, ())
         self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._discover)
+        self._diagnostics_pub = diagnostics.create_publisher(self)
+        self._diagnostics_timer = self.create_timer(diagnostics.PERIOD_S, self._publish_diagnostics)
 
     @property
     def received(self) -> int:
@@ -155,6 +159,7 @@ class BagRecorder(Node):
         """Stop recording and finalise the bag; returns the counts. Call once no executor spins this node."""
         if self._timer is not None:
             self.destroy_timer(self._timer)
+            self.destroy_timer(self._diagnostics_timer)
             self._timer = None
             for topic in self._topics.values():
                 if topic.subscription is not None:
@@ -168,6 +173,15 @@ class BagRecorder(Node):
             self.close()
         finally:
             super().destroy_node()
+
+    def _publish_diagnostics(self) -> None:
+        stats = self.stats()
+        dropped = sum(s.dropped for s in stats)
+        level, message = (diagnostics.WARN, f'{dropped} messages dropped before reaching the recorder') if dropped \
+            else (diagnostics.OK, f'recording {len(stats)} topics')
+        values = {'bag': self.bag_path, **{f'{s.topic} {count}': getattr(s, count) for s in stats
+                                           for count in ('received', 'written', 'dropped')}}
+        diagnostics.publish(self, self._diagnostics_pub, 'recording', level, message, values, hardware_id=str(self.bag_path))
 
     def _discover(self) -> None:
         """Subscribe to topics whose publishers appeared; resubscribe where a publisher cannot serve our QoS."""
@@ -262,6 +276,8 @@ def main(args: Sequence[str] | None = None) -> int:
     except (BagError, ParameterException) as err:
         print(f'bag_recorder: {err}', file=sys.stderr)
         return 1
+    finally:
+        ignore_stop_signals()  # the bag is closed; more signals of the same Ctrl-C must not kill the process
     print(format_stats(stats))
     return 0
 

@@ -1,1 +1,1 @@
-"""What every positioner node's main() shares: executor choice and a clean stop on SIGINT/SIGTERM."""
+"""What every positioner node's main() shares: executor choice, a clean stop on SIGINT/SIGTERM, /diagnostics."""
