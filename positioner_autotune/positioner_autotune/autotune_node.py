@@ -19,7 +19,7 @@ from pathlib import Path
 
 import yaml
 from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, ParameterValue, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, ParameterValue, SetParametersResult
 from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -32,6 +32,7 @@ from positioner_autotune.identification import DriveRequest, IdentificationError
 from positioner_autotune.rules import BASES, Rules, RulesError, default_rules, load_rules
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime import diagnostics
 from positioner_runtime.node_main import EXECUTORS, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
@@ -150,17 +151,19 @@ class AutotuneNode(Node):
     def __init__(self, **node_kwargs) -> None:
         super().__init__('positioner_autotune', **node_kwargs)
         self.declare_parameter('controller_node', 'positioner_controller', ParameterDescriptor(
-            description='name of the positioner_controller node, relative to this namespace or absolute'))
+            description='name of the positioner_controller node, relative to this namespace or absolute; '
+                        'fixed at start-up', read_only=True))
         self.declare_parameter('basis', 'both', ParameterDescriptor(
-            description="default basis of the rules: 'up' (T_up), 'down' (T_down) or 'both'"))
+            description="default basis of the rules: 'up' (T_up), 'down' (T_down) or 'both'",
+            additional_constraints=' | '.join(BASES)))
         self.declare_parameter('rules_file', '', ParameterDescriptor(
             description="rules YAML for this positioner model; '' = the packaged default rules"))
         self.declare_parameter('save_to', '', ParameterDescriptor(
             description="after an applied autotune, write the controller's new settings as a params YAML here"))
-        self.declare_parameter('stale_input_s', 1.0, ParameterDescriptor(
-            description='fail when no actuator/state arrives for this long during the experiment'))
-        self.declare_parameter('service_timeout_s', 2.0, ParameterDescriptor(
-            description='timeout of each call to the actuator and controller services'))
+        self.declare_parameter('stale_input_s', 1.0, _seconds_descriptor(
+            'fail when no actuator/state arrives for this long during the experiment'))
+        self.declare_parameter('service_timeout_s', 2.0, _seconds_descriptor(
+            'timeout of each call to the actuator and controller services'))
         self._rules = self._load_rules(self.get_parameter('rules_file').value)
         self._pending_rules: Rules | None = None
         checked = self._validate_parameters([self.get_parameter(name) for name in (
@@ -182,6 +185,10 @@ class AutotuneNode(Node):
         self._action = ActionServer(self, AutotuneAction, 'autotune', execute_callback=self._on_goal,
                                     goal_callback=lambda _goal: GoalResponse.ACCEPT,
                                     cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=requests)
+        self._last_outcome: Outcome | None = None
+        self._last_cancelled = False
+        self._diagnostics_pub = diagnostics.create_publisher(self)
+        self.create_timer(diagnostics.PERIOD_S, self._publish_diagnostics)
         self.get_logger().info(f'ready; rules {self._rules.model!r}, controller {controller!r}')
 
     def destroy_node(self) -> None:
@@ -206,8 +213,6 @@ class AutotuneNode(Node):
                                      f'got {parameter.value!r}')
                 elif parameter.name == 'save_to' and parameter.value:
                     _check_writable(Path(parameter.value))
-                elif parameter.name == 'controller_node':
-                    raise ValueError('controller_node is fixed at start-up')
             except (RulesError, OSError, ValueError) as err:
                 self._pending_rules = None
                 return SetParametersResult(successful=False, reason=str(err))
@@ -220,14 +225,15 @@ class AutotuneNode(Node):
 
     # --- requests ---------------------------------------------------------------------------
     def _on_service(self, request: Autotune.Request, response: Autotune.Response) -> Autotune.Response:
-        return self._autotune(request.apply, request.basis).fill(response)
+        return self._report(self._autotune(request.apply, request.basis), cancelled=False).fill(response)
 
     def _on_goal(self, goal_handle) -> AutotuneAction.Result:
         def feedback(step: int, step_name: str, travel_pct: float, elapsed_s: float) -> None:
             goal_handle.publish_feedback(AutotuneAction.Feedback(step=step, step_name=step_name,
                                                                  travel_pct=travel_pct, elapsed_s=elapsed_s))
-        outcome = self._autotune(goal_handle.request.apply, goal_handle.request.basis, feedback,
-                                 lambda: goal_handle.is_cancel_requested)
+        outcome = self._report(self._autotune(goal_handle.request.apply, goal_handle.request.basis, feedback,
+                                              lambda: goal_handle.is_cancel_requested),
+                               cancelled=goal_handle.is_cancel_requested)
         if goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif outcome.success:
@@ -235,6 +241,34 @@ class AutotuneNode(Node):
         else:
             goal_handle.abort()
         return outcome.fill(AutotuneAction.Result())
+
+    def _report(self, outcome: Outcome, *, cancelled: bool) -> Outcome:
+        """Log how a request ended unless it succeeded (its success is logged with the settings); keep it
+        for the diagnostics."""
+        if cancelled:
+            self.get_logger().info(f'autotune cancelled: {outcome.message}')
+        elif not outcome.success:
+            self.get_logger().warning(outcome.message)
+        self._last_outcome, self._last_cancelled = outcome, cancelled
+        return outcome
+
+    def _publish_diagnostics(self) -> None:
+        experiment, last = self._sampler.experiment, self._last_outcome
+        state_age_s = time.monotonic() - self._sampler.latest_wall_s if self._sampler.latest is not None else math.inf
+        values = {'rules': self._rules.model, 'controller': self.get_parameter('controller_node').value,
+                  'running': experiment is not None, 'actuator_state_age_s': f'{state_age_s:.3f}',
+                  'last_result': 'none' if last is None else ('cancelled: ' if self._last_cancelled else '') + last.message}
+        if experiment is not None:
+            values['step'] = f'{experiment.identifier.step} ({experiment.identifier.step_name})'
+        if state_age_s > self.get_parameter('stale_input_s').value:
+            level, message = diagnostics.WARN, 'no actuator/state: an autotune would fail'
+        elif experiment is not None:
+            level, message = diagnostics.OK, f"autotune running: step {values['step']}"
+        elif last is not None and not last.success and not self._last_cancelled:
+            level, message = diagnostics.WARN, 'last autotune failed'
+        else:
+            level, message = diagnostics.OK, 'ready'
+        diagnostics.publish(self, self._diagnostics_pub, 'autotune', level, message, values)
 
     def _autotune(self, apply: bool, basis: str, feedback: Callable[..., None] | None = None,
                   cancelled: Callable[[], bool] = lambda: False) -> Outcome:
@@ -368,6 +402,12 @@ class AutotuneNode(Node):
             client.remove_pending_request(future)
             raise AutotuneNodeError(f'service {client.srv_name} did not answer within {timeout_s:g} s')
         return future.result()
+
+
+def _seconds_descriptor(description: str) -> ParameterDescriptor:
+    """A duration in (0, MAX_WAIT_S] s; the range shows 0 inclusive, and the on-set check refuses it."""
+    return ParameterDescriptor(description=f'{description}, s in (0, {MAX_WAIT_S:g}]',
+                               floating_point_range=[FloatingPointRange(from_value=0.0, to_value=MAX_WAIT_S)])
 
 
 def _check_writable(path: Path) -> None:

@@ -141,8 +141,9 @@ def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path)
 
 @pytest.mark.parametrize(('argument', 'named'), [
     ('basis:=sideways', "got 'sideways'"),
-    ('stale_input_s:=-1.0', 'stale_input_s must be'),
-    ('service_timeout_s:=.inf', 'service_timeout_s must be'),
+    ('stale_input_s:=0.0', 'stale_input_s must be'),
+    ('stale_input_s:=-1.0', 'Parameter stale_input_s out of range'),
+    ('service_timeout_s:=.inf', 'Parameter service_timeout_s out of range'),
     ('stale_input_s:=2', "'stale_input_s'"),  # an integer for a double
     ('save_to:=/no/such/folder/tuned.yaml', "save_to '/no/such/folder/tuned.yaml'"),
 ])
