@@ -98,6 +98,11 @@ class PositionerControllerNode(Node):
         self.create_subscription(Float64, 'positioner/command', self._on_command, COMMAND_QOS)
         self.create_timer(self._period_s, self._on_cycle)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        s = settings
+        self.get_logger().info(
+            f'controlling at {rate_hz:g} Hz on {"/clock" if self.get_clock().ros_time_is_active else "system time"}, '
+            f'mode {mode.name.lower()}: kp {s.kp:g}, ti_s {s.ti_s:g}, td_s {s.td_s:g}, tr_s {s.tr_s:g}, '
+            f'travel {s.x1_mm:g}..{s.x2_mm:g} mm ({s.action})')
 
     @property
     def controller(self) -> PositionerController:
@@ -143,8 +148,8 @@ class PositionerControllerNode(Node):
             self._command_pct = check_command(msg.data)
         except ControllerInputError as err:
             self._window.rejected_commands += 1
-            self.get_logger().warning(f'positioner/command rejected: {err}; keeping {self._command_pct} %',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
+            kept = 'no command received yet' if self._command_pct is None else f'keeping {self._command_pct} %'
+            self.get_logger().warning(f'positioner/command rejected: {err}; {kept}', throttle_duration_sec=WARN_THROTTLE_S)
 
     def _on_cycle(self) -> None:
         started = time.perf_counter()
@@ -186,6 +191,7 @@ class PositionerControllerNode(Node):
             drive=math.nan if drive is None else drive,
             kp=s.kp, ti_s=s.ti_s, td_s=s.td_s, tr_s=s.tr_s, stale_input=stale)
         msg.header.stamp = now.to_msg()
+        msg.header.frame_id = ActuatorState.FRAME_ID
         self._status_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:

@@ -6,6 +6,9 @@ uint8 CHARGE=1       # drive forced to +1 by the actuator/charge service
 uint8 DISCHARGE=2    # drive forced to -1 by the actuator/discharge service
 uint8 HOLD=3         # both I/P paths closed by the actuator/hold service
 
+# header.frame_id of ActuatorState and PositionerStatus: travel is measured along the valve stem.
+string FRAME_ID="stem"
+
 std_msgs/Header header
 float64 travel_mm             # stem position sensor, mm
 float64 chamber_pressure_kpa  # chamber pressure, kPa gauge

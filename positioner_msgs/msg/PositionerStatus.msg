@@ -4,7 +4,7 @@ uint8 AUTO=0            # PID follows positioner/command
 uint8 MANUAL=1          # no drive published; someone else (the autotune) owns the actuator
 uint8 OUT_OF_SERVICE=2  # no drive published
 
-std_msgs/Header header
+std_msgs/Header header  # frame_id: ActuatorState.FRAME_ID (the stem)
 uint8 mode
 float64 command_pct   # CV from the external controller, %
 float64 setpoint_pct  # setpoint after the ramp generator, %

@@ -217,7 +217,7 @@ class ActuatorSimNode(Node):
                                 supply_pressure_kpa=reading.supply_pressure_kpa, drive=reading.drive,
                                 drive_source=int(reading.drive_source))
             msg.header.stamp = stamp
-            msg.header.frame_id = 'stem'
+            msg.header.frame_id = ActuatorState.FRAME_ID
             self._state_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
