@@ -8,12 +8,20 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <!-- not imported: the recorder loads the message classes of its DEFAULT_TOPICS by their type names -->
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>positioner_msgs</exec_depend>
+  <exec_depend>positioner_runtime</exec_depend>
   <exec_depend>positioner_sim</exec_depend>
   <exec_depend>positioner_controller</exec_depend>
   <exec_depend>positioner_autotune</exec_depend>
   <exec_depend>positioner_lab</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>  <!-- rosdep installs rosbags from PyPI (pip) -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -13,7 +13,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
-  <!-- rosbags (bag reading and writing) has no rosdep key: it comes from PyPI (requirements.in). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>  <!-- rosdep installs rosbags from PyPI (pip) -->
 
   <test_depend>python3-pytest</test_depend>
 
