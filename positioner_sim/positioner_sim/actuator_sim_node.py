@@ -98,11 +98,13 @@ class ActuatorSimNode(Node):
         self.declare_parameter('actuator', DEFAULT_PRESET, _descriptor(
             "Table 1 preset name (case-insensitive); '' to build the actuator from the geometry parameters",
             read_only=True))
-        for name, text in (('stroke_mm', 'rated stroke, mm'), ('area_cm2', 'effective diaphragm area, cm2'),
-                           ('volume_dm3', 'chamber volume, dm3'), ('supply_kpa', 'supply pressure, kPa gauge')):
-            self.declare_parameter(name, 0.0, _descriptor(f"{text}; with actuator '' (0 = not given)", read_only=True))
+        # Upper limits far beyond any valve actuator, so that a typo (mm for m, Pa for kPa) is refused at once.
+        for name, text, high in (('stroke_mm', 'rated stroke, mm', 1000.0), ('area_cm2', 'effective diaphragm area, cm2', 1e4),
+                                 ('volume_dm3', 'chamber volume, dm3', 1000.0), ('supply_kpa', 'supply pressure, kPa gauge', 1000.0)):
+            self.declare_parameter(name, 0.0, _descriptor(f"{text}; with actuator '' (0 = not given)", lo=0.0, hi=high,
+                                                          read_only=True))
         self.declare_parameter('bench_kpa', [20.0, 100.0], _descriptor(
-            'spring bench range [lo, hi], kPa gauge (geometry actuators only)', read_only=True))
+            'spring bench range [lo, hi], kPa gauge (geometry actuators only)', lo=0.0, hi=1000.0, read_only=True))
         self.declare_parameter('action', 'normal', _descriptor(
             "'normal' (air-to-close) or 'reverse' (air-to-open) (geometry actuators only)", read_only=True))
         self.declare_parameter('seed', 0, _descriptor('noise seed', lo=0, hi=2**31 - 1, integer=True, read_only=True))
