@@ -119,13 +119,17 @@ class BagRecorder(Node):
     def __init__(self, *, output: str = '', topics: Sequence[str] = DEFAULT_TOPICS, storage: str = 'mcap',
                  compress: bool = False, overwrite: bool = False, **node_kwargs: Any) -> None:
         super().__init__('bag_recorder', **node_kwargs)
-        read_only = ParameterDescriptor(read_only=True)
-        output = self.declare_parameter('output', output, read_only).value or datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
-        specs = self.declare_parameter('topics', list(topics), ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True)).value
-        storage = self.declare_parameter('storage', storage, read_only).value
-        compress = self.declare_parameter('compress', compress, read_only).value
-        overwrite = self.declare_parameter('overwrite', overwrite, read_only).value
+        def read_only(description: str, **fields: Any) -> ParameterDescriptor:  # one each: rclpy names it
+            return ParameterDescriptor(description=description, read_only=True, **fields)
+
+        output = self.declare_parameter('output', output, read_only(
+            "bag directory; '' = rosbag2_<date>-<time>")).value or datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        specs = self.declare_parameter('topics', list(topics), read_only(
+            'topics to record, NAME or NAME:package/msg/Type', type=ParameterType.PARAMETER_STRING_ARRAY)).value
+        storage = self.declare_parameter('storage', storage, read_only('mcap | sqlite3')).value
+        compress = self.declare_parameter('compress', compress, read_only('zstd-compress the messages')).value
+        overwrite = self.declare_parameter('overwrite', overwrite, read_only(
+            'replace a bag already at output (its metadata and storage files only)')).value
 
         self._topics: dict[str, _Topic] = {}
         for spec in specs:
