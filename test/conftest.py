@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+REPO = Path(__file__).resolve().parents[1]
 # Before rclpy loads: discovery on localhost only, and a domain of this session's own so that
 # concurrent test runs (and any other ROS graph on the machine) never see each other's topics.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -160,3 +161,55 @@ def one_line_exit():
         return output
 
     return check
+
+
+def outside_env() -> dict[str, str]:
+    """This environment without the project's venv and install space: what a new shell starts with.
+
+    The ROS wheels' bootstrap re-executes Python once with their libraries on LD_LIBRARY_PATH and marks
+    that in the environment; another venv's Python must do it again for its own."""
+    prefixes = tuple(str(p) for p in (REPO / '.venv', REPO / 'install', os.environ.get('VIRTUAL_ENV', REPO / '.venv')))
+    env = {key: value for key, value in os.environ.items() if key not in {
+        'PYTHONPATH', 'VIRTUAL_ENV', 'AMENT_PREFIX_PATH', 'CMAKE_PREFIX_PATH', 'LD_LIBRARY_PATH', 'COLCON_PREFIX_PATH',
+        '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}}
+    env['PATH'] = os.pathsep.join(d for d in env.get('PATH', '').split(os.pathsep) if not d.startswith(prefixes))
+    return env
+
+
+class Ros2Cli:
+    """The upstream ``ros2`` command line of ``env_sh`` (../shared/ros2cli/setup.sh), on this session's domain."""
+
+    def __init__(self, env_sh: Path) -> None:
+        self.env_sh = env_sh
+
+    def command(self, *args: str) -> list[str]:
+        return ['bash', '-c', 'set +u; . "$1" "$2" && shift 2 && exec ros2 "$@"', 'ros2', str(self.env_sh), str(REPO),
+                *args]
+
+    @staticmethod
+    def env() -> dict[str, str]:
+        return {**outside_env(), 'R2E_DOMAIN': os.environ['ROS_DOMAIN_ID']}
+
+    def run(self, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
+        return subprocess.run(self.command(*args), env=self.env(), capture_output=True, text=True, timeout=timeout_s)
+
+    def start(self, *args: str, output) -> subprocess.Popen:
+        """``ros2 ARGS`` in a process group of its own, as a terminal starts it (Ctrl-C: ``os.killpg``)."""
+        return subprocess.Popen(self.command(*args), env=self.env(), stdout=output, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+
+
+@pytest.fixture(scope='session')
+def ros2cli() -> Ros2Cli:
+    """The real Jazzy ``ros2`` CLI and ``ros2 launch``, built (once, then ~2 s) beside this checkout's install/.
+
+    Skipped only where ``../shared/ros2cli`` is not beside the checkout (a user's clone); CI has it.
+    """
+    setup = REPO.parent / 'shared' / 'ros2cli' / 'setup.sh'
+    if not setup.is_file():
+        pytest.skip(f'the upstream ros2 CLI is not beside this checkout: {setup} is absent')
+    root = REPO / 'build' / 'ros2cli'  # a cache: `make clean` removes it with the rest of build/
+    done = subprocess.run([str(setup), str(REPO)], env={**outside_env(), 'R2E_ROOT': str(root)}, capture_output=True,
+                          text=True, timeout=900)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return Ros2Cli(root / 'env.sh')

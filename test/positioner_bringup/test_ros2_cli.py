@@ -1,0 +1,114 @@
+"""The cell as a ROS user drives it: the upstream `ros2 launch` and `ros2` command line (../shared/ros2cli).
+
+One cell is launched for the module, with the arguments users type (``real_time_factor:=2``, an
+integer, for a double parameter), on simulated time and recording; the last test stops it as a
+terminal's Ctrl-C does.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import uuid
+
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import QoSProfile
+
+pytestmark = pytest.mark.ros
+
+NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune', 'bag_recorder')
+LAUNCH = ('launch', 'positioner_bringup', 'cell.launch.py')
+
+
+@pytest.fixture(scope='module')
+def launched(ros2cli, tmp_path_factory):
+    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG` in a namespace of its own."""
+    folder = tmp_path_factory.mktemp('launched')
+    namespace, log = f'/t_{uuid.uuid4().hex[:8]}', folder / 'launch.txt'
+    with log.open('w') as output:
+        process = ros2cli.start(*LAUNCH, f'namespace:={namespace}', 'real_time_factor:=2', 'use_sim_time:=true',
+                                f'record:={folder / "bag"}', output=output)
+    yield namespace, process, log, folder / 'bag'
+    if process.poll() is None:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+
+
+def ros2_until(ros2cli, wait, *args: str, expect: str, timeout_s: float = 60.0) -> str:
+    """Run ``ros2 ARGS`` until its output contains ``expect`` (nodes are still being discovered); the output."""
+    outputs = []
+
+    def attempt() -> bool:
+        done = ros2cli.run(*args, timeout_s=timeout_s)
+        outputs.append(done.stdout + done.stderr)
+        return expect in outputs[-1]
+
+    assert wait(attempt, timeout_s, poll_s=0.5), outputs[-1]
+    return outputs[-1]
+
+
+def test_every_launch_argument_has_a_description(ros2cli):
+    done = ros2cli.run(*LAUNCH, '--show-args')
+    assert done.returncode == 0, done.stdout + done.stderr
+    arguments = re.findall(r"^    '(\w+)':$", done.stdout, re.MULTILINE)
+    assert set(arguments) >= {'namespace', 'actuator', 'real_time_factor', 'use_sim_time', 'record',
+                              'sim_params_file', 'controller_params_file', 'autotune_params_file'}, done.stdout
+    assert 'no description given' not in done.stdout, done.stdout
+
+
+def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(launched, ros2cli, probe, wait):
+    namespace, process, log, _ = launched
+    node = f'{namespace}/actuator_sim'
+    spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
+    assert 'Double value is: 2.0' in ros2_until(ros2cli, wait, 'param', 'get', node, 'real_time_factor', *spin,
+                                                 expect='value is')
+    for name in ('positioner_controller', 'positioner_autotune'):
+        assert 'Boolean value is: True' in ros2_until(ros2cli, wait, 'param', 'get', f'{namespace}/{name}',
+                                                      'use_sim_time', *spin, expect='value is')
+    echoed = ros2_until(ros2cli, wait, 'topic', 'echo', '--once', '--no-daemon', f'{namespace}/positioner/status',
+                        'positioner_msgs/msg/PositionerStatus', expect='stale_input: false')
+    assert yaml.safe_load(echoed.split('---')[0])['header']['frame_id'] == 'stem', echoed
+
+    seen: set[str] = set()
+    probe.create_subscription(DiagnosticArray, '/diagnostics',
+                              lambda msg: seen.update(s.name.split(':')[0] for s in msg.status), QoSProfile(depth=50))
+    assert wait(lambda: {f'{namespace}/{name}' for name in NODES} <= seen, 20.0), seen
+
+    done = ros2cli.run('service', 'call', f'{namespace}/autotune', 'positioner_msgs/srv/Autotune', '{apply: true}',
+                       timeout_s=180.0)
+    assert 'success=True' in done.stdout, done.stdout + done.stderr
+    assert process.poll() is None, log.read_text()
+
+
+def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(launched, ros2cli, wait):
+    namespace = launched[0]
+    for name in NODES:
+        node = f'{namespace}/{name}'
+        listed = ros2_until(ros2cli, wait, 'param', 'list', node, '--no-daemon', '--spin-time', '3', expect='use_sim_time')
+        parameters = [line.strip() for line in listed.splitlines() if line.startswith('  ')]
+        described = ros2cli.run('param', 'describe', node, *parameters, '--no-daemon', '--spin-time', '3',
+                                '--timeout', '10').stdout
+        blocks = described.split('Parameter name: ')[1:]
+        assert sorted(block.split('\n')[0] for block in blocks) == sorted(parameters), described
+        numeric = [block for block in blocks if re.search(r'Type: (integer|double)', block)]
+        assert numeric or name == 'bag_recorder', described
+        for block in numeric:
+            assert 'Min value:' in block and 'Max value:' in block, f'{node}: {block}'
+
+
+def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished(launched, wait):
+    namespace, process, log, bag = launched
+    assert process.poll() is None, log.read_text()
+    os.killpg(process.pid, signal.SIGINT)  # as a terminal does: every process of the group, and launch forwards one
+    try:
+        process.wait(timeout=60.0)
+    except subprocess.TimeoutExpired:
+        pytest.fail(log.read_text())
+    output = log.read_text()
+    assert 'process has died' not in output and output.count('process has finished cleanly') == len(NODES), output
+    topics = {t['topic_metadata']['name']: t['message_count']
+              for t in yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['topics_with_message_count']}
+    assert topics.get(f'{namespace}/actuator/state', 0) > 0 and topics.get(f'{namespace}/positioner/status', 0) > 0, topics
