@@ -10,11 +10,14 @@ import math
 import time
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
 from positioner_autotune.rules import RulesError, default_rules, dump_rules, load_rules
+from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune
 
@@ -93,6 +96,39 @@ def test_a_sensor_sending_only_nan_fails_the_autotune_within_stale_input_s_and_r
     assert took_s < 1.0 + 2.0, took_s  # stale_input_s, plus the calls around the experiment
     assert bench.actuator.requests == ['discharge', 'release']
     assert bench.get('positioner_controller', 'mode') == ['auto']
+
+
+def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, namespace, wait):
+    statuses: list[DiagnosticStatus] = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
+        s for s in msg.status if s.hardware_id == f'{namespace}/positioner_autotune'), 10)
+    assert wait(lambda: statuses and statuses[-1].message == 'ready', 5.0), statuses
+    bench.actuator.travel_mm = math.nan
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    assert not response.success
+
+    def shown() -> bool:
+        values = {kv.key: kv.value for kv in statuses[-1].values}
+        return (statuses[-1].level, statuses[-1].message, values['last_result']) == (
+            DiagnosticStatus.WARN, 'last autotune failed', response.message)
+    assert wait(shown, 5.0), statuses[-1]
+    bench.autotune.send_signal(2)
+    output, _ = bench.autotune.communicate(timeout=10.0)
+    assert response.message in output, output
+
+
+def test_a_cancelled_autotune_is_logged(bench, probe, namespace, wait):
+    action = ActionClient(probe, AutotuneAction, f'{namespace}/autotune')
+    assert action.wait_for_server(timeout_sec=10.0)
+    feedback = []
+    goal = action.send_goal_async(AutotuneAction.Goal(apply=True), feedback_callback=feedback.append)
+    assert wait(goal.done) and goal.result().accepted and wait(lambda: feedback, 10.0)
+    assert wait(goal.result().cancel_goal_async().done)
+    result = goal.result().get_result_async()
+    assert wait(result.done, 15.0) and not result.result().result.success
+    bench.autotune.send_signal(2)
+    output, _ = bench.autotune.communicate(timeout=10.0)
+    assert f'autotune cancelled: {result.result().result.message}' in output, output
 
 
 def test_a_request_with_an_unknown_basis_is_refused_at_once_and_touches_nothing(bench):

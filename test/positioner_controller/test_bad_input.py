@@ -92,6 +92,19 @@ def test_an_absurd_travel_is_refused_and_leaves_the_loop_as_it_was(bench, wait, 
     assert wait(lambda: any(d['rejected_states'] == '1' for d in bench.diagnostics), 3.0)
 
 
+def test_the_start_up_is_logged_and_a_bad_first_command_keeps_no_command(bench, wait):
+    publisher = bench.services.probe.create_publisher(Float64, f'{bench.namespace}/positioner/command', 10)
+    assert wait(lambda: publisher.get_subscription_count() > 0, 10.0)
+    publisher.publish(Float64(data=math.nan))
+    assert wait(lambda: any(d['rejected_commands'] == '1' for d in bench.diagnostics), 5.0)
+    assert math.isnan(bench.statuses[-1].command_pct) and bench.statuses[-1].header.frame_id == 'stem'
+    bench.process.send_signal(2)
+    output, _ = bench.process.communicate(timeout=10.0)
+    assert 'controlling at 400 Hz' in output and 'kp 9.6' in output, output  # the settings it starts with
+    assert 'positioner/command rejected' in output and 'no command received yet' in output, output
+    assert 'keeping None' not in output, output
+
+
 @pytest.mark.parametrize(('arguments', 'named'), [
     (['-p', 'kp:=fast'], 'kp'),
     (['-p', 'ti_s:=61'], 'ti_s'),                 # an integer for a double
