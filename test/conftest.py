@@ -6,11 +6,11 @@ import random
 import signal
 import subprocess
 import threading
-import time
 import uuid
 from pathlib import Path
 
 import pytest
+from polling import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 # Before rclpy loads: discovery on localhost only, and a domain of this session's own so that
@@ -18,16 +18,6 @@ REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 200)))
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-
-
-def wait_for(predicate, timeout_s: float = 10.0, poll_s: float = 0.01) -> bool:
-    """Poll ``predicate`` until true or ``timeout_s``; its last value."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    return bool(predicate())
 
 
 @pytest.fixture

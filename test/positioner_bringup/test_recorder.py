@@ -1,6 +1,7 @@
 """The recorder keeps every message it received: stopped by SIGINT or SIGTERM, or closed in a shared executor."""
 from __future__ import annotations
 
+import functools
 import signal
 import subprocess
 import threading
@@ -16,6 +17,7 @@ from rclpy.qos import qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 from rosbags.interfaces import QosReliability
 from std_msgs.msg import Float64
+import polling
 
 from positioner_lab.bags import TopicStats
 from positioner_bringup.recorder_node import BagRecorder
@@ -30,13 +32,8 @@ def unique_namespace() -> str:
     return f'/recorder_test_{uuid.uuid4().hex[:8]}'
 
 
-def wait_for(predicate, timeout_s: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
+# The recorder discovers and subscribes more slowly than a node publishes on a loaded machine.
+wait_for = functools.partial(polling.wait_for, timeout_s=20.0)
 
 
 def recorded_values(bag: Path) -> dict[str, list[float]]:

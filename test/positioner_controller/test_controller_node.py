@@ -20,6 +20,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
+from polling import wait_for
 
 from positioner_controller.controller_node import COMMAND_QOS, OUTPUT_QOS, PositionerControllerNode
 from positioner_msgs.msg import ActuatorState, PositionerStatus
@@ -28,14 +29,6 @@ from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 pytestmark = pytest.mark.ros
 RATE_HZ = 400.0
 
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
 
 
 class Probe(Node):

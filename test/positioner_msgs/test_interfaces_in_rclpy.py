@@ -9,6 +9,7 @@ import rclpy
 from rclpy.action import ActionClient, ActionServer, CancelResponse
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
+from polling import wait_for
 
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus
@@ -36,14 +37,6 @@ def graph():
     rclpy.shutdown(context=context)
     thread.join(timeout=5)
 
-
-def wait_for(predicate, timeout_s: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def test_actuator_state_is_published_and_received_with_every_field(graph):
