@@ -29,7 +29,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import Trigger
 
 from positioner_autotune.identification import DriveRequest, IdentificationError, IdentificationResult, Identifier
-from positioner_autotune.rules import BASES, Rules, RulesError, default_rules, load_rules
+from positioner_autotune.rules import BASES, SETTINGS, Rules, RulesError, default_rules, load_rules
+from positioner_autotune.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
@@ -37,7 +38,7 @@ from positioner_runtime.node_main import EXECUTORS, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
 # The controller settings the autotune owns, pushed together; the mode is switched separately.
-TUNED_PARAMETERS = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
+TUNED_PARAMETERS = SETTINGS + ('x1_mm', 'x2_mm')
 SERVICE_OF_REQUEST = {DriveRequest.CHARGE: 'charge', DriveRequest.DISCHARGE: 'discharge',
                       DriveRequest.HOLD: 'hold', DriveRequest.RELEASE: 'release'}
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
@@ -119,7 +120,7 @@ class _Sampler(Node):
             return
         if math.isfinite(msg.travel_mm):  # a sensor sending nothing but NaN is lost too
             experiment.last_sample_wall_s = self.latest_wall_s
-        t_s = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        t_s = stamp_s(msg.header.stamp)
         experiment.last_sample_t_s = t_s
         request = experiment.identifier.update(t_s, msg.travel_mm, msg.chamber_pressure_kpa,
                                                msg.drive_source == ActuatorState.CHARGE)
@@ -316,9 +317,8 @@ class AutotuneNode(Node):
                 raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
                                         'is the actuator (simulator) running?')
             time.sleep(0.01)
-        stamp = sampler.latest.header.stamp
         experiment = _Experiment(Identifier())
-        experiment.last_sample_t_s = stamp.sec + stamp.nanosec * 1e-9
+        experiment.last_sample_t_s = stamp_s(sampler.latest.header.stamp)
         first_request = experiment.identifier.start(experiment.last_sample_t_s)
         sampler.experiment = experiment  # from here on the sample callback feeds it
         try:

@@ -20,11 +20,13 @@ import yaml
 
 from positioner_autotune.errors import RulesError
 
-__all__ = ['BASES', 'ExpertRow', 'FitQuality', 'FitStat', 'LAWS', 'Law', 'MODELS', 'RULE_NAMES', 'Rules',
+__all__ = ['BASES', 'DEFAULT_MODEL', 'ExpertRow', 'FitQuality', 'FitStat', 'LAWS', 'Law', 'MODELS', 'RULE_NAMES', 'Rules',
            'RulesError', 'SETTINGS', 'TunedSettings', 'default_expert_rows', 'default_rules', 'dump_rules',
            'fit_rules', 'load_rules', 'read_expert_csv']
 
 SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s')
+#: The model of the shipped rules, and what fitting and calibrating use unless told otherwise.
+DEFAULT_MODEL = 'saturating'
 BASES = ('up', 'down', 'both')  # which identified time constant(s) the settings come from
 LAWS = ('proportional', 'power', 'exponential', 'saturating')
 # The law of every rule, per model: 'paper' is section 5.2; 'power' fits every rule log-log;
@@ -338,8 +340,9 @@ def _fit_law(kind: str, t: np.ndarray, y: np.ndarray, what: str) -> tuple[Law, f
     return law, r2
 
 
-def fit_rules(rows: Sequence[ExpertRow], model: str = 'paper', source: str = 'expert rows') -> tuple[Rules, FitQuality]:
-    """Fit the eight rules of ``model`` to the expert's settings; the limits are the packaged ones."""
+def fit_rules(rows: Sequence[ExpertRow], *, limits: Mapping[str, tuple[float, float]], model: str = DEFAULT_MODEL,
+              source: str = 'expert rows') -> tuple[Rules, FitQuality]:
+    """Fit the eight rules of ``model`` to the expert's settings; the rules clamp their settings to ``limits``."""
     _check_model(model)
     if len(rows) < 3:
         raise RulesError(f'fitting needs at least 3 expert rows, got {len(rows)}')
@@ -361,7 +364,7 @@ def fit_rules(rows: Sequence[ExpertRow], model: str = 'paper', source: str = 'ex
     stats.sort(key=lambda entry: int(entry.rule[1:]))
     provenance = (f'least-squares fit of model {model!r} to {len(rows)} rows of {source} '
                   f"({', '.join(row.actuator for row in rows)}) by positioner_autotune.rules.fit_rules")
-    rules = Rules(model, laws['up'], laws['down'], dict(default_rules().limits), provenance)
+    rules = Rules(model, laws['up'], laws['down'], dict(limits), provenance)
     return rules, FitQuality(tuple(stats))
 
 

@@ -30,6 +30,8 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from positioner_autotune.identification import (FailureReason, IdentificationConfig, IdentificationError,
                                                 IdentificationResult, identify_samples)
+from positioner_autotune.rules import SETTINGS
+from positioner_autotune.timestamps import stamp_s
 from positioner_controller.pid import Mode
 from positioner_lab.bags import BagError, BagWriter, jazzy_typestore
 from positioner_lab.errors import LabError
@@ -223,8 +225,7 @@ def load_recording(path: str | Path, namespace: str | None = None) -> Recording:
             if cls is ValueSeries:
                 rows[topic].append((timestamp_ns * 1e-9, message.data))
             else:  # the time as the live nodes compute it
-                stamp = message.header.stamp
-                rows[topic].append((stamp.sec + stamp.nanosec * 1e-9,
+                rows[topic].append((stamp_s(message.header.stamp),
                                     *(getattr(message, f.name) for f in fields(cls)[1:])))
     if not rows[STATE_TOPIC]:
         raise BagAnalysisError(f'{path}: {namespace}/{STATE_TOPIC} holds no messages')
@@ -407,7 +408,7 @@ def find_steps(rec: Recording, *, min_step_pct: float = 1.0, min_hold_s: float =
             continue
         metrics = step_metrics(t, st.travel_pct[start:stop], t0_s=float(t[0]), from_pct=from_pct, to_pct=to_pct)
         reports.append(StepReport(float(t[-1]), metrics, *(float(getattr(st, name)[start])
-                                                           for name in ('kp', 'ti_s', 'td_s', 'tr_s'))))
+                                                           for name in SETTINGS)))
     return reports
 
 
@@ -489,7 +490,7 @@ class BagReport:
                         **(asdict(e.result) if e.result else dict.fromkeys(_RESULT_FIELDS))}
                        for e in self.experiments]
         steps = [{**asdict(s.metrics), 't_end_s': s.t_end_s, 'passes': s.metrics.passes(),
-                  'kp': s.kp, 'ti_s': s.ti_s, 'td_s': s.td_s, 'tr_s': s.tr_s} for s in self.steps]
+                  **{name: getattr(s, name) for name in SETTINGS}} for s in self.steps]
         static = None
         if self.static is not None:
             st = self.static

@@ -16,9 +16,9 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 from positioner_autotune.identification import IdentificationResult
-from positioner_autotune.rules import ExpertRow, FitQuality, Rules, default_rules, fit_rules
+from positioner_autotune.rules import DEFAULT_MODEL, SETTINGS, ExpertRow, FitQuality, Rules, default_rules, fit_rules
 from positioner_controller.pid import SETTING_RANGES, PidSettings
-from positioner_lab.expert import (ROBUSTNESS_FACTORS, TUNED, Acceptance, ExpertError, ExpertResult, SearchGrid, accept,
+from positioner_lab.expert import (ROBUSTNESS_FACTORS, Acceptance, ExpertError, ExpertResult, SearchGrid, accept,
                                    expert_search)
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import ActuatorParams
@@ -43,10 +43,15 @@ class StepTest:
         return self.acceptance.passed
 
 
+def controller_settings(tuned: Mapping[str, float], identified: IdentificationResult) -> PidSettings:
+    """The controller settings the autotune applies: kp, ti_s, td_s, tr_s on the identified travel range."""
+    return PidSettings(**tuned, x1_mm=float(identified.x1_mm), x2_mm=float(identified.x2_mm)).validate()
+
+
 def rules_settings(rules: Rules, identified: IdentificationResult, basis: str = 'both') -> PidSettings:
-    """The controller settings the autotune applies: the rules at the identified T_up, T_down and range."""
-    tuned = rules.settings(identified.t_up_s, identified.t_down_s, basis)
-    return PidSettings(**dataclasses.asdict(tuned), x1_mm=identified.x1_mm, x2_mm=identified.x2_mm).validate()
+    """The controller settings of ``rules`` at the identified T_up, T_down and range."""
+    return controller_settings(dataclasses.asdict(rules.settings(identified.t_up_s, identified.t_down_s, basis)),
+                               identified)
 
 
 def step_test(params: ActuatorParams, tuned: Mapping[str, float] | Sequence[Rules] | None = None, *,
@@ -56,10 +61,10 @@ def step_test(params: ActuatorParams, tuned: Mapping[str, float] | Sequence[Rule
     packaged default rules."""
     identified = identify_actuator(params, seed=seed, noise=noise)
     if isinstance(tuned, Mapping):
-        missing = [name for name in TUNED if name not in tuned]
-        if missing or len(tuned) != len(TUNED):
-            raise ExpertError(f'step_test needs exactly the settings {list(TUNED)}, got {sorted(tuned)}')
-        candidates = [(None, PidSettings(**tuned, x1_mm=identified.x1_mm, x2_mm=identified.x2_mm).validate())]
+        missing = [name for name in SETTINGS if name not in tuned]
+        if missing or len(tuned) != len(SETTINGS):
+            raise ExpertError(f'step_test needs exactly the settings {list(SETTINGS)}, got {sorted(tuned)}')
+        candidates = [(None, controller_settings(tuned, identified))]
     else:
         candidates = [(rules, rules_settings(rules, identified, basis)) for rules in (tuned or [default_rules()])]
     results = accept(params, [settings for _, settings in candidates], t_down_s=identified.t_down_s,
@@ -108,19 +113,23 @@ def expert_row(expert: ExpertResult) -> ExpertRow:
                      s.tr_s)
 
 
-def fit(rows: Sequence[ExpertRow], model: str, source: str) -> tuple[Rules, FitQuality]:
-    """:func:`~positioner_autotune.rules.fit_rules`, with each setting's upper limit lowered so that 150 %
-    of it is still a valid controller setting: criterion (b) must stay testable on every autotuned result."""
-    rules, quality = fit_rules(rows, model=model, source=source)
+def rule_limits() -> dict[str, tuple[float, float]]:
+    """The limits of fitted rules: the controller ranges, each highest lowered so that 150 % of it is still a
+    valid controller setting (criterion (b) must stay testable on every autotuned result)."""
     growth = max(ROBUSTNESS_FACTORS)
-    limits = {name: (low, min(high, SETTING_RANGES[name][1] / growth)) for name, (low, high) in rules.limits.items()}
+    return {name: (low, high / growth) for name, (low, high) in SETTING_RANGES.items()}
+
+
+def fit(rows: Sequence[ExpertRow], model: str, source: str) -> tuple[Rules, FitQuality]:
+    """:func:`~positioner_autotune.rules.fit_rules` within :func:`rule_limits`, the fit quality in the provenance."""
+    rules, quality = fit_rules(rows, limits=rule_limits(), model=model, source=source)
     provenance = (rules.provenance + '.\nLimits: the controller ranges, the highest divided by '
-                  f'{growth:g} so that criterion (b) (+50 %) stays within them.\nFit: '
+                  f'{max(ROBUSTNESS_FACTORS):g} so that criterion (b) (+50 %) stays within them.\nFit: '
                   + ', '.join(f'{s.rule} r2 {s.r2:.3f}' for s in quality.stats) + '.')
-    return dataclasses.replace(rules, limits=limits, provenance=provenance), quality
+    return dataclasses.replace(rules, provenance=provenance), quality
 
 
-def calibrate(presets: Sequence[str] | None = None, *, grid: SearchGrid = SearchGrid(), model: str = 'paper',
+def calibrate(presets: Sequence[str] | None = None, *, grid: SearchGrid = SearchGrid(), model: str = DEFAULT_MODEL,
               basis: str = 'both', seed: int = 0, check: bool = True,
               say: Callable[[str], None] = lambda line: None) -> Calibration:
     """The expert on each preset (Table 1 order by default), the fit of ``model``, and with ``check``

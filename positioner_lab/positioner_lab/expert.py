@@ -39,16 +39,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from positioner_autotune.identification import IdentificationResult
+from positioner_autotune.rules import SETTINGS
 from positioner_controller.pid import FIELD_RANGES, PidSettings
 from positioner_lab.closed_loop import Loop, Programme, run_closed_loop, search_substep_s
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, SS_ERROR_LIMIT_PCT, StepMetrics
-from positioner_lab.virtual import identify_actuator
+from positioner_lab.virtual import CONTROL_PERIOD_S, identify_actuator
 from positioner_sim.model import ActuatorParams, Faults, with_overrides
 
 SUPPLY_FACTORS = (0.8, 1.0, 1.2)       # criterion (e)
 ROBUSTNESS_FACTORS = (0.5, 1.5)        # criterion (b)
 RESERVE_FACTORS = (0.8, 1.2)           # the expert's reserve (RESERVE_SCENARIOS)
-TUNED = ('kp', 'ti_s', 'td_s', 'tr_s')
 REACH_MARGIN = 0.05                    # a target counts this far inside the reachable range: the last bit is
                                        # approached only asymptotically, as the chamber nears supply pressure
 RESERVE = 0.2                          # of the (c), (d) limits the expert keeps unused: his settings must
@@ -87,13 +87,13 @@ class Scenario:
 SCENARIOS: tuple[Scenario, ...] = tuple(
     scenario for supply in SUPPLY_FACTORS
     for scenario in (Scenario(supply),
-                     *(Scenario(supply, name, factor) for name in TUNED for factor in ROBUSTNESS_FACTORS)))
+                     *(Scenario(supply, name, factor) for name in SETTINGS for factor in ROBUSTNESS_FACTORS)))
 
 
 RESERVE_SUPPLY_FACTORS = (1.0, 1.2)
 RESERVE_SCENARIOS: tuple[Scenario, ...] = tuple(
     Scenario(supply, name, factor, reserve=True)
-    for supply in RESERVE_SUPPLY_FACTORS for name in TUNED for factor in RESERVE_FACTORS)
+    for supply in RESERVE_SUPPLY_FACTORS for name in SETTINGS for factor in RESERVE_FACTORS)
 """The expert's reserve against the rules' error: (c) and (d) must also hold with any one setting
 20 % off, which is about how closely rules R1-R8 reproduce his settings; at nominal supply and at
 +20 %, where charging is fastest and the overshoot largest (with the reserve at nominal supply only, the
@@ -310,7 +310,7 @@ def accept(params: ActuatorParams, candidates: Sequence[PidSettings], *, t_down_
 def record_every(t_down_s: float) -> int:
     """Control periods per recorded sample: 2.5 ms for the fastest actuators, at most 20 ms (the
     smoothing window of the step figures), about T_down / 1000."""
-    return int(min(8, max(1, round(t_down_s / 1000.0 / 0.0025))))
+    return int(min(8, max(1, round(t_down_s / 1000.0 / CONTROL_PERIOD_S))))
 
 
 @dataclass(frozen=True)
@@ -400,7 +400,7 @@ def _choice(results: Sequence[Acceptance]) -> Acceptance:
         return min(results, key=_rank)
     fastest = min(r.response_time_s for r in reserved)
     tied = [r for r in reserved if r.response_time_s <= TIE_TOLERANCE * fastest]
-    logs = np.log([[getattr(r.settings, name) for name in TUNED] for r in tied])
+    logs = np.log([[getattr(r.settings, name) for name in SETTINGS] for r in tied])
     low, high = logs.min(axis=0), logs.max(axis=0)
     distance = np.sum(((logs - (low + high) / 2) / np.maximum(high - low, 1e-9)) ** 2, axis=1)
     return min(zip(distance, tied), key=lambda pair: (pair[0], pair[1].response_time_s))[1]

@@ -14,6 +14,7 @@ from positioner_autotune.identification import IdentificationError, Identificati
 from positioner_autotune.rules import TunedSettings, default_rules
 from positioner_controller.pid import Mode, PidSettings, PositionerController
 from positioner_lab.bag_analysis import Recording, StateSeries, StatusSeries, ValueSeries, series_of
+from positioner_lab.calibration import controller_settings
 from positioner_lab.virtual import CONTROL_PERIOD_S, SOURCE_OF_REQUEST
 from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
 
@@ -81,7 +82,7 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
             cycle(None)
     else:
         tuned = settings or default_rules().settings(result.t_up_s, result.t_down_s, 'both')
-        controller.set_settings(PidSettings(**asdict(tuned), x1_mm=float(result.x1_mm), x2_mm=float(result.x2_mm)))
+        controller.set_settings(controller_settings(asdict(tuned), result))
         controller.set_mode(Mode.AUTO, travel_mm=reading.travel_mm)
         for command_pct, hold_s in commands:
             issued.append((sim.time_s, command_pct))

@@ -22,6 +22,11 @@ EXPERT_HEADER = 'actuator,t_up_s,t_down_s,kp,ti_s,td_s,tr_s'
 PAPER_RULES = load_rules(Path(__file__).with_name('data') / 'paper_anchored_rules.yaml')
 
 
+def fit(rows, **options):
+    """fit_rules within the paper-anchored rules' limits (these tests are about the laws, not the limits)."""
+    return fit_rules(rows, limits=PAPER_RULES.limits, **options)
+
+
 def expert_rows(rules: Rules, basis: str, scatter: float = 0.0, seed: int = 0) -> list[ExpertRow]:
     """Table 2 actuators 'tuned' by ``rules`` on ``basis``, each setting scattered by a log-normal factor."""
     rng = np.random.default_rng(seed)
@@ -129,7 +134,7 @@ def test_a_saturating_law_is_level_above_its_corner_time_and_proportional_below_
     law = Law('saturating', 60.0, 0.2)
     assert law(0.2) == pytest.approx(30.0) and law(1e4) == pytest.approx(60.0, rel=1e-4)
     assert law(1e-5) / 1e-5 == pytest.approx(60.0 / 0.2, rel=1e-4)
-    saturating, _ = fit_rules(expert_rows(PAPER_RULES, 'both'), model='saturating')
+    saturating, _ = fit(expert_rows(PAPER_RULES, 'both'), model='saturating')
     for b in (0.0, -0.1):
         with pytest.raises(RulesError, match=f'down.kp: a saturating law needs a corner time b > 0 s, got {b}'):
             dataclasses.replace(saturating, down={**saturating.down, 'kp': Law('saturating', 60.0, b)})
@@ -137,7 +142,7 @@ def test_a_saturating_law_is_level_above_its_corner_time_and_proportional_below_
 
 # --- files ----------------------------------------------------------------------------------------
 def test_dumped_rules_load_back_equal(tmp_path):
-    rules, _ = fit_rules(expert_rows(PAPER_RULES, 'both', scatter=0.2), model='power', source='a test')
+    rules, _ = fit(expert_rows(PAPER_RULES, 'both', scatter=0.2), model='power', source='a test')
     dump_rules(rules, tmp_path / 'fitted.yaml')
     assert load_rules(tmp_path / 'fitted.yaml') == rules
     dump_rules(PAPER_RULES, tmp_path / 'default.yaml')
@@ -181,8 +186,8 @@ def test_load_rules_refuses_unreadable_or_broken_files(tmp_path):
 @pytest.mark.parametrize('model', ['paper', 'power', 'saturating'])
 @pytest.mark.parametrize('basis', ['up', 'down'])
 def test_fit_recovers_the_rules_that_tuned_the_rows_exactly(model, basis):
-    truth, _ = fit_rules(expert_rows(PAPER_RULES, 'both', scatter=0.3, seed=1), model=model)
-    fitted, quality = fit_rules(expert_rows(truth, basis), model=model)
+    truth, _ = fit(expert_rows(PAPER_RULES, 'both', scatter=0.3, seed=1), model=model)
+    fitted, quality = fit(expert_rows(truth, basis), model=model)
     for setting in SETTINGS:
         np.testing.assert_allclose(dataclasses.astuple(getattr(fitted, basis)[setting])[1:],
                                    dataclasses.astuple(getattr(truth, basis)[setting])[1:], rtol=1e-7)
@@ -190,13 +195,13 @@ def test_fit_recovers_the_rules_that_tuned_the_rows_exactly(model, basis):
         assert stat.n == len(TABLE_2) and stat.rms_rel_error < 1e-9
         np.testing.assert_allclose(stat.r2, 1.0, atol=1e-12)
     assert [stat.rule for stat in quality.stats] == [f'R{k}' for k in range(1, 9)]
-    assert fitted.limits == default_rules().limits and fitted.model == model  # fits take the packaged limits
+    assert fitted.limits == PAPER_RULES.limits and fitted.model == model  # the limits given, whatever file shipped
 
 
 @pytest.mark.parametrize('model', ['paper', 'saturating'])
 def test_fit_is_least_squares_in_each_laws_own_space(model):
     rows = expert_rows(PAPER_RULES, 'both', scatter=0.3, seed=2)
-    rules, quality = fit_rules(rows, model=model)
+    rules, quality = fit(rows, model=model)
 
     def residual(basis, setting, law):  # the space of the fit: log y for power/exponential, y for proportional
         t = np.array([getattr(row, f't_{basis}_s') for row in rows])
@@ -219,17 +224,17 @@ def test_fit_of_power_laws_refuses_a_zero_setting_but_the_paper_model_takes_it()
     rows = [dataclasses.replace(row, td_s=0.0) if row.actuator == 'AT63SR5' else row
             for row in expert_rows(PAPER_RULES, 'both')]
     with pytest.raises(RulesError, match=r'R5 \(up.td_s\): a power law needs settings > 0, got 0'):
-        fit_rules(rows, model='power')
-    _, quality = fit_rules(rows, model='paper')
+        fit(rows, model='power')
+    _, quality = fit(rows, model='paper')
     assert quality.stat('down', 'td_s').n == 10
 
 
 def test_fit_needs_three_rows_and_a_known_model():
     rows = expert_rows(PAPER_RULES, 'both')
     with pytest.raises(RulesError, match='at least 3 expert rows, got 2'):
-        fit_rules(rows[:2])
+        fit(rows[:2])
     with pytest.raises(RulesError, match="model: expected one of paper, power, saturating, got 'linear'"):
-        fit_rules(rows, model='linear')
+        fit(rows, model='linear')
 
 
 # --- expert tables --------------------------------------------------------------------------------

@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import dataclasses
+from importlib import resources
 from pathlib import Path
 
 import pytest
 
-from positioner_autotune.rules import load_rules
+from positioner_autotune.rules import default_rules, load_rules
 from positioner_bringup.cli import main
 
 # Rules with known values (the paper-anchored ones), to make an expert table from.
@@ -31,7 +32,7 @@ def expert_csv(tmp_path):
 
 def test_fit_rules_prints_the_quality_of_every_rule_and_writes_the_rules(expert_csv, tmp_path, capsys):
     output = tmp_path / 'rules.yaml'
-    assert main(['fit-rules', str(expert_csv), '-o', str(output)]) == 0
+    assert main(['fit-rules', str(expert_csv), '-o', str(output), '--model', 'paper']) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == f"7 actuators from {expert_csv}, model 'paper'"
     assert lines[1].split() == ['rule', 'basis', 'setting', 'law', 'n', 'r2', 'rms', 'rel', 'err']
@@ -43,6 +44,19 @@ def test_fit_rules_prints_the_quality_of_every_rule_and_writes_the_rules(expert_
     assert lines[10] == f'wrote {output}'
     rules = load_rules(output)
     assert rules.down['ti_s'] == PAPER_RULES.down['ti_s'] and 'expert.csv' in rules.provenance
+
+
+def test_fit_rules_by_default_refits_the_shipped_table_to_the_shipped_rules(tmp_path, capsys):
+    """One default model for fit-rules, calibrate and the shipped rules, and the limits calibrate gives."""
+    shipped, output = default_rules(), tmp_path / 'rules.yaml'
+    with resources.as_file(resources.files('positioner_autotune') / 'data' / 'expert_default.csv') as table:
+        assert main(['fit-rules', str(table), '-o', str(output)]) == 0
+    rules = load_rules(output)
+    assert (rules.model, rules.limits) == (shipped.model, shipped.limits)
+    for basis in ('up', 'down'):
+        for setting, law in getattr(shipped, basis).items():
+            refitted = getattr(rules, basis)[setting]
+            assert (refitted.a, refitted.b) == pytest.approx((law.a, law.b), rel=1e-4), (basis, setting)
 
 
 def test_fit_rules_without_output_only_prints(expert_csv, tmp_path, capsys):

@@ -5,8 +5,9 @@ import argparse
 import math
 from pathlib import Path
 
-from positioner_autotune.rules import MODELS, FitQuality, RulesError, dump_rules, fit_rules, read_expert_csv
+from positioner_autotune.rules import DEFAULT_MODEL, MODELS, FitQuality, RulesError, dump_rules, fit_rules, read_expert_csv
 from positioner_bringup.cli import CommandError
+from positioner_lab.calibration import rule_limits
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -17,9 +18,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     'writes the rules file the autotune node loads (parameter rules_file).')
     parser.add_argument('expert_csv', type=Path, metavar='EXPERT.csv', help='the expert tuning table')
     parser.add_argument('-o', '--output', type=Path, metavar='RULES.yaml', help='write the fitted rules here')
-    parser.add_argument('--model', choices=tuple(MODELS), default='paper',
-                        help="rule shapes: 'paper' (section 5.2, default), 'power' (every rule a power law) or "
-                             "'saturating' (the shipped rules' shapes: 'power' with kp level above a corner time)")
+    parser.add_argument('--model', choices=tuple(MODELS), default=DEFAULT_MODEL,
+                        help=f"rule shapes (default {DEFAULT_MODEL!r}, the shipped rules' shapes: power laws, kp level "
+                             "above a corner time); 'paper' (section 5.2) or 'power' (every rule a power law)")
     parser.set_defaults(run=run)
 
 
@@ -36,7 +37,7 @@ def format_quality(quality: FitQuality) -> str:
 def run(args: argparse.Namespace) -> int:
     try:
         rows = read_expert_csv(args.expert_csv)
-        rules, quality = fit_rules(rows, model=args.model, source=args.expert_csv.name)
+        rules, quality = fit_rules(rows, limits=rule_limits(), model=args.model, source=args.expert_csv.name)
     except RulesError as err:
         raise CommandError(str(err)) from err
     print(f'{len(rows)} actuators from {args.expert_csv}, model {args.model!r}')

@@ -6,15 +6,15 @@ import json
 import math
 from pathlib import Path
 
-from positioner_autotune.rules import BASES, RulesError, load_rules
+from positioner_autotune.rules import BASES, SETTINGS, RulesError, load_rules
 from positioner_bringup.cli import CommandError
 from positioner_bringup.commands.actuator_options import actuator_from_args, add_actuator_options
 from positioner_controller.pid import ControllerError
 from positioner_lab.calibration import StepTest, step_test
-from positioner_lab.expert import SCENARIOS, TUNED, ExpertError
+from positioner_lab.expert import SCENARIOS, ExpertError
 from positioner_sim.model import SimError
 
-SETTING_OPTIONS = {'kp': '--kp', 'ti_s': '--ti-s', 'td_s': '--td-s', 'tr_s': '--tr-s'}
+SETTING_OPTIONS = {name: '--' + name.replace('_', '-') for name in SETTINGS}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _tuned(args: argparse.Namespace) -> dict[str, float] | None:
-    given = {name: getattr(args, name) for name in TUNED if getattr(args, name) is not None}
+    given = {name: getattr(args, name) for name in SETTINGS if getattr(args, name) is not None}
     if args.autotune:
         if given:
             dropped = ', '.join(SETTING_OPTIONS[name] for name in given)
@@ -51,7 +51,7 @@ def _tuned(args: argparse.Namespace) -> dict[str, float] | None:
         return None
     if args.rules is not None:
         raise CommandError('--rules needs --autotune')
-    missing = [SETTING_OPTIONS[name] for name in TUNED if name not in given]
+    missing = [SETTING_OPTIONS[name] for name in SETTINGS if name not in given]
     if missing:
         raise CommandError(f"give {', '.join(missing)} too, or --autotune")
     return given
@@ -78,7 +78,7 @@ def as_json(test: StepTest) -> dict:
     return {'actuator': test.actuator, 'autotune': test.rules is not None,
             'identified': {'x1_mm': identified.x1_mm, 'x2_mm': identified.x2_mm, 't_up_s': identified.t_up_s,
                            't_down_s': identified.t_down_s, 'duration_s': identified.duration_s},
-            'settings': {name: getattr(test.settings, name) for name in TUNED},
+            'settings': {name: getattr(test.settings, name) for name in SETTINGS},
             'scenarios': scenarios, 'response_time_s': acceptance.response_time_s,
             'margins': {name: _number(value) for name, value in vars(acceptance.margins).items()},
             'pass': acceptance.passed}
@@ -91,7 +91,7 @@ def format_test(test: StepTest) -> str:
     lines = [f'{test.actuator}: x1 {identified.x1_mm:.3f} mm, x2 {identified.x2_mm:.3f} mm, '
              f'T_up {identified.t_up_s:.3f} s, T_down {identified.t_down_s:.3f} s '
              f'(Algorithm 1, {identified.duration_s:.1f} s)',
-             f'settings ({how}): ' + ', '.join(f'{name} {getattr(test.settings, name):.4g}' for name in TUNED),
+             f'settings ({how}): ' + ', '.join(f'{name} {getattr(test.settings, name):.4g}' for name in SETTINGS),
              f"{'scenario':34}  {'overshoot_pct':>13}  {'ss_error_pct':>12}  {'settle_s':>8}  {'aperiodic':>9}  pass"]
     for result in acceptance.scenarios:
         settle = f'{result.settle_s:8.3f}' if math.isfinite(result.settle_s) else f"{'never':>8}"
