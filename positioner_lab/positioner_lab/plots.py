@@ -1,7 +1,8 @@
 """PNG figures of a recorded (or virtual) cell session, after the paper's Figs. 5, 18, 19 and 20.
 
 Drawn on matplotlib's Agg canvas directly, without pyplot: no display needed, no global figure
-state, so they are safe to draw from any thread.
+state, so they are safe to draw from any thread. They draw what the analysis found (a
+:class:`BagReport`) and never compute it again.
 """
 from __future__ import annotations
 
@@ -10,8 +11,7 @@ from pathlib import Path
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from positioner_lab.bag_analysis import (BagAnalysisError, BagReport, ExperimentReport, Recording, find_experiments,
-                                         normalised_responses, static_characteristic)
+from positioner_lab.bag_analysis import BagAnalysisError, BagReport, ExperimentReport, Recording, normalised_responses
 from positioner_lab.metrics import SS_ERROR_LIMIT_PCT
 
 SP_COLOUR, PV_COLOUR = 'green', 'red'  # Figs. 19 and 20
@@ -32,8 +32,8 @@ def _save(fig: Figure, png: str | Path) -> Path:
     return png
 
 
-def plot_time_series(rec: Recording, png: str | Path) -> Path:
-    """Setpoint (green) and travel (red) over time, autotune experiments shaded (Figs. 19, 20).
+def plot_time_series(rec: Recording, report: BagReport, png: str | Path) -> Path:
+    """Setpoint (green) and travel (red) over time, the report's autotune experiments shaded (Figs. 19, 20).
 
     Without ``positioner/status`` in the recording: the stem travel in mm.
     """
@@ -48,7 +48,7 @@ def plot_time_series(rec: Recording, png: str | Path) -> Path:
     else:
         ax.plot(rec.states.t_s - t0, rec.states.travel_mm, color=PV_COLOUR, lw=1.0, label='travel')
         ax.set_ylabel('travel, mm')
-    for index, experiment in enumerate(find_experiments(rec)):
+    for index, experiment in enumerate(report.experiments):
         ax.axvspan(experiment.t_start_s - t0, experiment.t_end_s - t0, color=CHARGE_COLOUR, alpha=0.12,
                    label='autotune experiment' if index == 0 else None)
     ax.set_xlabel(f'time since {t0:.3f} s, s')
@@ -78,9 +78,10 @@ def plot_normalised_responses(rec: Recording, experiment: ExperimentReport, png:
     return _save(fig, png)
 
 
-def plot_static(rec: Recording, png: str | Path) -> Path:
-    """Travel against command, rising and falling, and below it their deviation from the ideal line (Fig. 18)."""
-    static = static_characteristic(rec)
+def plot_static(rec: Recording, report: BagReport, png: str | Path) -> Path:
+    """The report's travel against command, rising and falling, and below it their deviation from the ideal
+    line (Fig. 18)."""
+    static = report.static
     if static is None:
         raise BagAnalysisError(f'{_title(rec)} holds no sweep of the command up and down: '
                                'no static characteristic to plot')
@@ -117,11 +118,11 @@ def write_figures(rec: Recording, report: BagReport, png: str | Path) -> list[Pa
     def beside(suffix: str) -> Path:
         return png.with_name(f'{png.stem}_{suffix}{png.suffix}')
 
-    paths = [plot_time_series(rec, png)]
+    paths = [plot_time_series(rec, report, png)]
     identified = [experiment for experiment in report.experiments if experiment.ok]
     for number, experiment in enumerate(identified, start=1):
         paths.append(plot_normalised_responses(rec, experiment,
                                                beside('responses' if number == 1 else f'responses_{number}')))
     if report.static is not None:
-        paths.append(plot_static(rec, beside('static')))
+        paths.append(plot_static(rec, report, beside('static')))
     return paths

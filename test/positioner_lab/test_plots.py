@@ -44,14 +44,15 @@ GREEN, RED, BLUE, ORANGE = (0, 128, 0), (255, 0, 0), (31, 119, 180), (255, 127, 
 
 
 def test_the_time_series_draws_setpoint_green_and_travel_red(session, tmp_path):
-    rgb = pixels(plot_time_series(session.recording, tmp_path / 'series.png'), (10, 4.5))
+    rgb = pixels(plot_time_series(session.recording, analyze_recording(session.recording), tmp_path / 'series.png'),
+                 (10, 4.5))
     assert share_of(rgb, GREEN) > 0.0005 and share_of(rgb, RED) > 0.002
     assert (tmp_path / 'series.png').stat().st_size > 20_000
 
 
 def test_the_time_series_of_a_recording_without_status_draws_the_travel(session, tmp_path):
     rec = dataclasses.replace(session.recording, status=session.recording.status.select(slice(0)))
-    rgb = pixels(plot_time_series(rec, tmp_path / 'travel.png'), (10, 4.5))
+    rgb = pixels(plot_time_series(rec, analyze_recording(rec), tmp_path / 'travel.png'), (10, 4.5))
     assert share_of(rgb, RED) > 0.002 and share_of(rgb, GREEN) == 0.0
 
 
@@ -62,14 +63,14 @@ def test_the_normalised_responses_draw_charge_and_discharge(session, tmp_path):
 
 
 def test_the_static_characteristic_draws_both_branches(session, tmp_path):
-    rgb = pixels(plot_static(session.recording, tmp_path / 'static.png'), (7, 7))
+    rgb = pixels(plot_static(session.recording, analyze_recording(session.recording), tmp_path / 'static.png'), (7, 7))
     assert share_of(rgb, BLUE) > 0.002 and share_of(rgb, ORANGE) > 0.002
 
 
 def test_figures_that_the_recording_cannot_give_raise_a_clear_error(session, tmp_path):
     steps_only = simulate_session(ACTUATOR, [(50.0, 0.5), (60.0, 0.5)], settings=SETTINGS).recording
     with pytest.raises(BagAnalysisError, match='no sweep of the command up and down'):
-        plot_static(steps_only, tmp_path / 'static.png')
+        plot_static(steps_only, analyze_recording(steps_only), tmp_path / 'static.png')
     failed = simulate_session(ACTUATOR, faults=Faults(supply_factor=0.0)).recording
     with pytest.raises(BagAnalysisError, match=r'failed \(supply_lost\)'):
         plot_normalised_responses(failed, find_experiments(failed)[0], tmp_path / 'responses.png')
