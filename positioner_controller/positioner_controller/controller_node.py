@@ -128,10 +128,12 @@ class PositionerControllerNode(Node):
             self.create_timer(self._period_s, self._on_timer)
         self.create_timer(STALE_PERIODS * self._period_s / WATCHDOG_TICKS, self._on_watchdog)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
+        s = settings
         self.get_logger().info(
-            f'controlling on each {self._trigger} at {rate_hz:g} Hz, mode {mode.name.lower()}, kp {settings.kp:g}, '
-            f'travel {settings.x1_mm:g}..{settings.x2_mm:g} mm; status at '
-            f'{rate_hz / self._status_every:g} Hz')
+            f'controlling on each {self._trigger} at {rate_hz:g} Hz on '
+            f'{"/clock" if self.get_clock().ros_time_is_active else "system time"}, '
+            f'mode {mode.name.lower()}: kp {s.kp:g}, ti_s {s.ti_s:g}, td_s {s.td_s:g}, tr_s {s.tr_s:g}, '
+            f'travel {s.x1_mm:g}..{s.x2_mm:g} mm ({s.action}); status at {rate_hz / self._status_every:g} Hz')
 
     @property
     def controller(self) -> PositionerController:
@@ -192,7 +194,7 @@ class PositionerControllerNode(Node):
             command_pct = check_command(msg.data)
         except ControllerInputError as err:
             self._window.rejected_commands += 1
-            kept = 'no command yet' if self._command_pct is None else f'keeping {self._command_pct} %'
+            kept = 'no command received yet' if self._command_pct is None else f'keeping {self._command_pct} %'
             self.get_logger().warning(f'positioner/command rejected: {err}; {kept}',
                                       throttle_duration_sec=WARN_THROTTLE_S)
             return
@@ -265,6 +267,7 @@ class PositionerControllerNode(Node):
             x1_mm=s.x1_mm, x2_mm=s.x2_mm,
             action=ACTIONS.index(s.action))
         msg.header.stamp = stamp
+        msg.header.frame_id = ActuatorState.FRAME_ID
         self._status_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:

@@ -33,6 +33,8 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from positioner_autotune.identification import (FailureReason, IdentificationConfig, IdentificationError,
                                                 IdentificationResult, identify_samples)
+from positioner_autotune.rules import SETTINGS
+from positioner_autotune.timestamps import stamp_s
 from positioner_controller.pid import ACTIONS, Mode, PidSettings
 from positioner_lab.bags import BagError, BagWriter, jazzy_typestore, open_reader
 from positioner_lab.errors import LabError
@@ -232,8 +234,7 @@ def load_recording(path: str | Path, namespace: str | None = None) -> Recording:
             if cls is ValueSeries:
                 rows[topic].append((timestamp_ns * 1e-9, message.data))
             else:  # the time as the live nodes compute it
-                stamp = message.header.stamp
-                rows[topic].append((stamp.sec + stamp.nanosec * 1e-9,
+                rows[topic].append((stamp_s(message.header.stamp),
                                     *(getattr(message, f.name) for f in fields(cls)[1:])))
     if not rows[STATE_TOPIC]:
         raise BagAnalysisError(f'{path}: {namespace}/{STATE_TOPIC} holds no messages')
@@ -430,12 +431,9 @@ def _travel_pct(rec: Recording, index: int, t_from_s: float, t_to_s: float) -> t
     travel range and action of status ``index``."""
     st, states = rec.status, rec.states
     lo, hi = np.searchsorted(states.t_s, (t_from_s, t_to_s), side='left')
-    settings = PidSettings(**{name: float(getattr(st, name)[index]) for name in _STATUS_SETTINGS},
+    settings = PidSettings(**{name: float(getattr(st, name)[index]) for name in (*SETTINGS, 'x1_mm', 'x2_mm')},
                            action=ACTIONS[int(st.action[index])])
     return states.t_s[lo:hi], 100.0 * settings.travel_cv(states.travel_mm[lo:hi])
-
-
-_STATUS_SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
 
 
 def _window_end_s(st: StatusSeries, stop: int) -> float:
@@ -462,7 +460,7 @@ def find_steps(rec: Recording, *, min_step_pct: float = 1.0, min_hold_s: float =
             continue
         metrics = step_metrics(t, travel, t0_s=t0_s, from_pct=from_pct, to_pct=to_pct)
         reports.append(StepReport(float(t[-1]), metrics, *(float(getattr(st, name)[start])
-                                                           for name in ('kp', 'ti_s', 'td_s', 'tr_s'))))
+                                                           for name in SETTINGS)))
     return reports
 
 
@@ -548,7 +546,7 @@ class BagReport:
                         **(asdict(e.result) if e.result else dict.fromkeys(_RESULT_FIELDS))}
                        for e in self.experiments]
         steps = [{**asdict(s.metrics), 't_end_s': s.t_end_s, 'passes': s.metrics.passes(),
-                  'kp': s.kp, 'ti_s': s.ti_s, 'td_s': s.td_s, 'tr_s': s.tr_s} for s in self.steps]
+                  **{name: getattr(s, name) for name in SETTINGS}} for s in self.steps]
         static = None
         if self.static is not None:
             st = self.static

@@ -9,7 +9,7 @@ uint8 OUT_OF_SERVICE=2  # no drive published
 uint8 DIRECT=0          # action: CV 0..100 % is x1_mm..x2_mm
 uint8 REVERSE=1         # action: CV 0..100 % is x2_mm..x1_mm
 
-std_msgs/Header header
+std_msgs/Header header  # frame_id: ActuatorState.FRAME_ID (the stem)
 uint8 mode
 float64 command_pct   # CV from the external controller, %
 float64 setpoint_pct  # setpoint after the ramp generator, %

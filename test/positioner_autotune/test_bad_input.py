@@ -10,11 +10,14 @@ import math
 import time
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
 from positioner_autotune.rules import RulesError, default_rules, dump_rules, load_rules
+from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune
 
@@ -95,6 +98,39 @@ def test_a_sensor_sending_only_nan_fails_the_autotune_within_stale_input_s_and_r
     assert bench.get('positioner_controller', 'mode') == ['auto']
 
 
+def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, namespace, wait):
+    statuses: list[DiagnosticStatus] = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
+        s for s in msg.status if s.hardware_id == f'{namespace}/positioner_autotune'), 10)
+    assert wait(lambda: statuses and statuses[-1].message == 'ready', 5.0), statuses
+    bench.actuator.travel_mm = math.nan
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    assert not response.success
+
+    def shown() -> bool:
+        values = {kv.key: kv.value for kv in statuses[-1].values}
+        return (statuses[-1].level, statuses[-1].message, values['last_result']) == (
+            DiagnosticStatus.WARN, 'last autotune failed', response.message)
+    assert wait(shown, 5.0), statuses[-1]
+    bench.autotune.send_signal(2)
+    output, _ = bench.autotune.communicate(timeout=10.0)
+    assert response.message in output, output
+
+
+def test_a_cancelled_autotune_is_logged(bench, probe, namespace, wait):
+    action = ActionClient(probe, AutotuneAction, f'{namespace}/autotune')
+    assert action.wait_for_server(timeout_sec=10.0)
+    feedback = []
+    goal = action.send_goal_async(AutotuneAction.Goal(apply=True), feedback_callback=feedback.append)
+    assert wait(goal.done) and goal.result().accepted and wait(lambda: feedback, 10.0)
+    assert wait(goal.result().cancel_goal_async().done)
+    result = goal.result().get_result_async()
+    assert wait(result.done, 15.0) and not result.result().result.success
+    bench.autotune.send_signal(2)
+    output, _ = bench.autotune.communicate(timeout=10.0)
+    assert f'autotune cancelled: {result.result().result.message}' in output, output
+
+
 def test_a_request_with_an_unknown_basis_is_refused_at_once_and_touches_nothing(bench):
     response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True, basis='sideways'))
     assert not response.success and "basis must be one of up, down, both or empty, got 'sideways'" in response.message
@@ -148,8 +184,9 @@ def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path)
 
 @pytest.mark.parametrize(('argument', 'named'), [
     ('basis:=sideways', "got 'sideways'"),
-    ('stale_input_s:=-1.0', 'stale_input_s must be'),
-    ('service_timeout_s:=.inf', 'service_timeout_s must be'),
+    ('stale_input_s:=0.0', 'stale_input_s must be'),
+    ('stale_input_s:=-1.0', 'Parameter stale_input_s out of range'),
+    ('service_timeout_s:=.inf', 'Parameter service_timeout_s out of range'),
     ('stale_input_s:=2', "'stale_input_s'"),  # an integer for a double
     ('save_to:=/no/such/folder/tuned.yaml', "save_to '/no/such/folder/tuned.yaml'"),
 ])
