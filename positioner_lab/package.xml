@@ -10,6 +10,7 @@
   <exec_depend>positioner_sim</exec_depend>
   <exec_depend>positioner_controller</exec_depend>
   <exec_depend>positioner_autotune</exec_depend>
+  <exec_depend>positioner_runtime</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

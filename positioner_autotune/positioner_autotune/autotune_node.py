@@ -36,18 +36,17 @@ from positioner_autotune.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
+from positioner_runtime.drive_services import DRIVE_SERVICES
 from positioner_runtime.node_main import EXECUTORS, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
 # The controller settings the autotune owns, pushed together; the mode is switched separately.
 TUNED_PARAMETERS = SETTINGS + ('x1_mm', 'x2_mm')
-SERVICE_OF_REQUEST = {DriveRequest.CHARGE: 'charge', DriveRequest.DISCHARGE: 'discharge',
-                      DriveRequest.HOLD: 'hold', DriveRequest.RELEASE: 'release'}
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
 MAX_WAIT_S = 3600.0
 
 
-class AutotuneNodeError(RuntimeError):
+class AutotuneNodeError(AutotuneError):
     """A step around the identification failed (a service down, the controller refusing settings)."""
 
 
@@ -105,7 +104,7 @@ class _Sampler(Node):
         self.latest: ActuatorState | None = None
         self.latest_wall_s = 0.0
         self._subscription = None
-        self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in SERVICE_OF_REQUEST.values()}
+        self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in DRIVE_SERVICES}
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self)
@@ -151,7 +150,7 @@ class _Sampler(Node):
 
     def request_drive(self, experiment: _Experiment, request: DriveRequest) -> None:
         """Ask the actuator for ``request`` without waiting for the answer."""
-        name = SERVICE_OF_REQUEST[request]
+        name = request.value  # the service's name (positioner_runtime.drive_services)
         client = self.drive[name]
         if not client.service_is_ready():
             experiment.transport_error = f'actuator/{name} service not available'
@@ -276,13 +275,22 @@ class AutotuneNode(Node):
 
     def _publish_diagnostics(self) -> None:
         experiment, last = self._sampler.experiment, self._last_outcome
-        state_age_s = time.monotonic() - self._sampler.latest_wall_s if self._sampler.latest is not None else math.inf
         values = {'rules': self._rules.model, 'controller': self.get_parameter('controller_node').value,
-                  'running': experiment is not None, 'actuator_state_age_s': f'{state_age_s:.3f}',
+                  'running': experiment is not None,
                   'last_result': 'none' if last is None else ('cancelled: ' if self._last_cancelled else '') + last.message}
+        # Idle, the node takes no samples (it subscribes only during an experiment): the graph says
+        # whether anything publishes actuator/state; during one, the age of the last sample.
+        if self._sampler.streaming:
+            state_age_s = time.monotonic() - self._sampler.latest_wall_s if self._sampler.latest is not None else math.inf
+            values['actuator_state_age_s'] = f'{state_age_s:.3f}'
+            no_state = state_age_s > self.get_parameter('stale_input_s').value
+        else:
+            publishers = self.count_publishers(self._sampler.resolve_topic_name('actuator/state'))
+            values['actuator_state_publishers'] = str(publishers)
+            no_state = publishers == 0
         if experiment is not None:
             values['step'] = f'{experiment.identifier.step} ({experiment.identifier.step_name})'
-        if state_age_s > self.get_parameter('stale_input_s').value:
+        if no_state:
             level, message = diagnostics.WARN, 'no actuator/state: an autotune would fail'
         elif experiment is not None:
             level, message = diagnostics.OK, f"autotune running: step {values['step']}"

@@ -130,7 +130,7 @@ class PositionerControllerNode(Node):
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         s = settings
         self.get_logger().info(
-            f'controlling on each {self._trigger} at {rate_hz:g} Hz on '
+            f'controlling at {rate_hz:g} Hz on each {self._trigger}, on '
             f'{"/clock" if self.get_clock().ros_time_is_active else "system time"}, '
             f'mode {mode.name.lower()}: kp {s.kp:g}, ti_s {s.ti_s:g}, td_s {s.td_s:g}, tr_s {s.tr_s:g}, '
             f'travel {s.x1_mm:g}..{s.x2_mm:g} mm ({s.action}); status at {rate_hz / self._status_every:g} Hz')

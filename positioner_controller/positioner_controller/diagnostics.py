@@ -29,11 +29,14 @@ from enum import IntEnum
 
 import numpy as np
 
+from positioner_controller.pid import ControllerError
+
+
 __all__ = ['ALARM_BITS', 'CellSample', 'DetectorStatus', 'Diagnostics', 'DiagnosticsError', 'DiagnosticThresholds',
            'Level', 'noise_std']
 
 
-class DiagnosticsError(ValueError):
+class DiagnosticsError(ControllerError):
     """Invalid thresholds or inputs of the diagnostics core."""
 
 

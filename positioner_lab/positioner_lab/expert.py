@@ -15,9 +15,9 @@ with the supply +-20 % from nominal. Here the same task runs in virtual time on 
   The response time (:func:`response_time_s`) is the geometric mean of the settling times into
   +-0.5 % of the nominal steps: settling into +-0.1 % (``settle_s``, printed too) is no pass criterion
   and no measure of speed here, because stick-slip hops of the stem (up to 0.08 % of the range on the
-  presets) and the sensor noise at its edge decide whether the travel stays in it (replicas differed
-  by up to 40 %, against 1 % for +-0.5 %, when the model's hops were 0.3 %); (d) holds the final error
-  to +-0.1 % instead.
+  presets) and the sensor noise at its edge decide whether the travel stays in it, so that settling
+  time scatters from one noise replica to the next far more than the one into +-0.5 %; (d) holds the
+  final error to +-0.1 % instead.
 * :func:`expert_search` is the expert: a grid of candidates at nominal supply in one batch, ranked by
   the steps they miss and then by response time; then the first in that order go through
   :func:`accept` with the :data:`RESERVE_SCENARIOS` (any one setting 20 % off must still meet (c) and
@@ -42,6 +42,7 @@ from positioner_autotune.identification import IdentificationResult
 from positioner_autotune.rules import SETTINGS
 from positioner_controller.pid import FIELD_RANGES, PidSettings
 from positioner_lab.closed_loop import Loop, Programme, run_closed_loop, search_substep_s
+from positioner_lab.errors import LabError
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, SS_ERROR_LIMIT_PCT, StepMetrics
 from positioner_lab.virtual import CONTROL_PERIOD_S, identify_actuator
 from positioner_sim.model import ActuatorParams, Faults, with_overrides
@@ -60,7 +61,7 @@ ACCEPTANCE_LEVELS = (0.1, 0.2, 0.9, 0.8, 0.9, 0.2, 0.1)
 10 % down at the low end: both ends of the range, where charging or venting is slowest, both ways."""
 
 
-class ExpertError(ValueError):
+class ExpertError(LabError, ValueError):
     """A search or test asked for with impossible values (no candidates, no replicas, wrong settings)."""
 
 

@@ -13,11 +13,14 @@ from typing import Any
 
 import numpy as np
 
+from positioner_lab.errors import LabError
+
+
 OVERSHOOT_LIMIT_PCT = 0.5  # criterion (c)
 SS_ERROR_LIMIT_PCT = 0.1   # criterion (d)
 
 
-class MetricsError(ValueError):
+class MetricsError(LabError, ValueError):
     """The samples cannot give the figure asked for (too few, not increasing in time, ...)."""
 
 

@@ -7,16 +7,13 @@ only the transport differs: here each drive request goes straight to the plant c
 from __future__ import annotations
 
 from positioner_autotune.identification import DriveRequest, IdentificationConfig, IdentificationResult, Identifier
+from positioner_runtime.drive_services import DRIVE_SERVICES
 from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
 
 CONTROL_PERIOD_S = 0.0025  # the positioner's sample time (paper, section 6)
 
-SOURCE_OF_REQUEST = {
-    DriveRequest.CHARGE: DriveSource.CHARGE,
-    DriveRequest.DISCHARGE: DriveSource.DISCHARGE,
-    DriveRequest.HOLD: DriveSource.HOLD,
-    DriveRequest.RELEASE: DriveSource.CONTROLLER,
-}
+#: The drive source each request of the identifier puts in force, as the simulator's services do.
+SOURCE_OF_REQUEST = {request: DriveSource(DRIVE_SERVICES[request.value]) for request in DriveRequest}
 
 
 def identify(sim: ActuatorSim, config: IdentificationConfig | None = None,

@@ -36,6 +36,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.drive_services import DRIVE_SERVICES
 from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
 from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults, SimError
@@ -92,9 +93,8 @@ class ActuatorSimNode(Node):
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self._publish_clock else None
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._drive_input = PolledSubscription(self, Float64, 'actuator/drive', DRIVE_QOS)
-        for name, source in (('charge', DriveSource.CHARGE), ('discharge', DriveSource.DISCHARGE),
-                             ('hold', DriveSource.HOLD), ('release', DriveSource.CONTROLLER)):
-            self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, source))
+        for name, source in DRIVE_SERVICES.items():
+            self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, DriveSource(source)))
 
         self._lock = threading.Lock()  # the model, its time anchors and the figures below
         self._state_msg = ActuatorState()

@@ -99,6 +99,20 @@ def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(
             assert 'Min value:' in block and 'Max value:' in block, f'{node}: {block}'
 
 
+def test_a_late_topic_echo_of_the_status_keeps_up_and_reports_no_lost_message(launched, ros2cli, wait, tmp_path):
+    namespace = launched[0]
+    log = tmp_path / 'echo.txt'
+    with log.open('w') as output:  # long after the cell came up, as a user looks in
+        echo = ros2cli.start('topic', 'echo', '--no-daemon', f'{namespace}/positioner/status',
+                             'positioner_msgs/msg/PositionerStatus', output=output)
+    try:
+        assert wait(lambda: log.read_text().count('stale_input:') >= 100, 90.0, poll_s=0.5), log.read_text()[-3000:]
+    finally:
+        os.killpg(echo.pid, signal.SIGINT)
+        echo.wait(timeout=30.0)
+    assert 'A message was lost' not in log.read_text(), log.read_text()[-3000:]
+
+
 def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished(launched, wait):
     namespace, process, log, bag = launched
     assert process.poll() is None, log.read_text()

@@ -279,9 +279,19 @@ def test_status_rate_hz_thins_the_status_stream(start):
 def test_closed_loop_on_a_first_order_plant_settles_at_the_command(start, executor):
     _, plant = start(plant=True, executor=executor, kp=5.0, ti_s=0.2, td_s=0.0, tr_s=0.0)
     command = plant.create_publisher(Float64, 'positioner/command', COMMAND_QOS)
-    assert wait_for(lambda: (command.publish(Float64(data=50.0)), abs(plant.y - 0.5) < 0.002)[1], 4.0)
-    time.sleep(0.5)
-    assert 20.0 * plant.y == pytest.approx(10.0, abs=0.05)
+    settled_since: list[float] = []  # when the travel last came within 0.05 mm of 10 mm and stayed
+
+    def settled_for_half_a_second() -> bool:
+        command.publish(Float64(data=50.0))
+        if abs(20.0 * plant.y - 10.0) > 0.05:
+            settled_since.clear()
+        elif not settled_since:
+            settled_since.append(time.monotonic())
+        return bool(settled_since) and time.monotonic() - settled_since[0] >= 0.5
+
+    # (on a loaded machine one executor for both may starve the samples past the stale window: the
+    # controller then restarts, and the loop must settle again)
+    assert wait_for(settled_for_half_a_second, 10.0), 20.0 * plant.y
 
 
 @pytest.mark.parametrize('trigger', ['sample', 'timer'])

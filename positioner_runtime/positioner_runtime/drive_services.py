@@ -1,0 +1,20 @@
+"""The actuator's drive services: the contract between a positioner's I/O (here the simulator) and its autotune.
+
+Each ``std_srvs/Trigger`` service ``actuator/<name>`` puts one drive source in force, numbered as
+``positioner_msgs/ActuatorState.drive_source``: the simulator serves them, the autotune calls them
+(its ``DriveRequest`` values are these names), and the virtual-time loop of ``positioner_lab`` maps
+requests to sources through the same table.
+"""
+from __future__ import annotations
+
+from types import MappingProxyType
+from typing import Mapping
+
+from positioner_msgs.msg import ActuatorState
+
+DRIVE_SERVICES: Mapping[str, int] = MappingProxyType({
+    'charge': ActuatorState.CHARGE,
+    'discharge': ActuatorState.DISCHARGE,
+    'hold': ActuatorState.HOLD,
+    'release': ActuatorState.CONTROLLER,  # the controller's drive again
+})
