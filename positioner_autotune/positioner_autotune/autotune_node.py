@@ -42,6 +42,8 @@ from positioner_msgs.srv import Autotune
 
 # The controller settings the autotune owns, pushed together; the mode is switched separately.
 TUNED_PARAMETERS = SETTINGS + ('x1_mm', 'x2_mm')
+# Longest wait for the state subscription of an experiment to match its publisher.
+MATCH_TIMEOUT_S = 10.0
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
 MAX_WAIT_S = 3600.0
 
@@ -126,6 +128,10 @@ class _Sampler(Node):
     @property
     def streaming(self) -> bool:
         return self._subscription is not None
+
+    def matched(self) -> bool:
+        """Whether the stream's subscription has matched a publisher (discovery takes a moment)."""
+        return self._subscription is not None and self._subscription.get_publisher_count() > 0
 
     def destroy_node(self) -> None:
         self._stop.set()
@@ -348,12 +354,7 @@ class AutotuneNode(Node):
         driven = False  # nothing to release before the first drive request
         sampler.start_stream()
         try:
-            deadline = time.monotonic() + stale_s  # the new subscription must match the state stream first
-            while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
-                if time.monotonic() >= deadline:
-                    raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
-                                            'is the actuator (simulator) running?')
-                time.sleep(0.01)
+            self._await_first_sample(stale_s)
             experiment.last_sample_t_s = stamp_s(sampler.latest.header.stamp)
             first_request = experiment.identifier.start(experiment.last_sample_t_s)
             sampler.experiment = experiment  # from here on the sample callback feeds it
@@ -385,6 +386,26 @@ class AutotuneNode(Node):
             sampler.stop_stream()
             if driven:
                 self._release()
+
+    def _await_first_sample(self, stale_s: float) -> None:
+        """Wait for a fresh actuator/state on the stream just subscribed to.
+
+        The subscription must first match the publisher, which on a loaded machine can take longer
+        than ``stale_input_s``: the wait for a sample starts once it has matched, or at once when no
+        publisher is on the graph at all; matching itself may take up to MATCH_TIMEOUT_S.
+        """
+        sampler, started = self._sampler, time.monotonic()
+        topic = sampler.resolve_topic_name('actuator/state')
+        waiting_since = None  # when the wait for a sample began
+        while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
+            now = time.monotonic()
+            if waiting_since is None and (sampler.matched() or not self.count_publishers(topic)
+                                          or now - started >= MATCH_TIMEOUT_S):
+                waiting_since = now
+            if waiting_since is not None and now - waiting_since >= stale_s:
+                raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
+                                        'is the actuator (simulator) running?')
+            time.sleep(0.01)
 
     def _release(self) -> None:
         try:

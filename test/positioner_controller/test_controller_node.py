@@ -299,6 +299,8 @@ def test_the_loop_runs_on_sim_time(start, trigger):
     controller, probe = start(use_sim_time=True, trigger=trigger, status_rate_hz=0.0,
                               cli_args=['--ros-args', '-r', '/clock:=clock'])
     probe.travel_mm = None  # samples stamped in sim time below, not with the probe's wall clock
+    time.sleep(0.1)  # what the probe's first (wall-clock) samples started is over
+    probe.statuses.clear()
     start_ns = 1_000 * 10**9
     sent = []
     for k in range(200):
