@@ -189,7 +189,7 @@ class AutotuneNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._busy = threading.Lock()
-        self._sampler = _Sampler(f'{self.get_name()}_sampler', self.get_namespace(), self.context)
+        self._sampler = _Sampler(self.get_name(), self.get_namespace(), self.context)
         requests = ReentrantCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
         controller = self.get_parameter('controller_node').value
@@ -411,9 +411,16 @@ def _from_parameter_value(value: ParameterValue) -> object:
             ParameterType.PARAMETER_INTEGER: value.integer_value}.get(value.type)
 
 
+# How a process runs this node, alone (main) or with others (positioner_bringup's plant_host): a
+# multi-threaded executor, as a 20-80 s request must not block the others.
+NODE = AutotuneNode
+EXECUTOR = 'multi'
+START_ERRORS: tuple[type[Exception], ...] = (RulesError, OSError, ValueError, ParameterException)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the node; a multi-threaded executor, as a 20-80 s request must not block the samples."""
-    return run_node(AutotuneNode, argv, executor='multi', errors=(RulesError, OSError, ValueError, ParameterException))
+    """Run the node alone (``ros2 run positioner_autotune positioner_autotune``)."""
+    return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 
 if __name__ == '__main__':

@@ -327,9 +327,15 @@ class _Window:
         }
 
 
+# How a process runs this node, alone (main) or with others (positioner_bringup's plant_host).
+NODE = PositionerControllerNode
+EXECUTOR = 'events'
+START_ERRORS: tuple[type[Exception], ...] = (ControllerError, ParameterException)  # one line, status 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one controller node (``--executor events|single``); ROS arguments pass through to rclpy."""
-    return run_node(PositionerControllerNode, argv, executor='events', errors=(ControllerError, ParameterException))
+    return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 
 if __name__ == '__main__':

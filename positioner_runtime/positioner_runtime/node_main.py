@@ -13,7 +13,7 @@ import argparse
 import signal
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 import rclpy
@@ -25,10 +25,12 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
-EXECUTORS: dict[str, Callable[[Context], Executor]] = {
-    'events': lambda context: EventsExecutor(context=context),
-    'single': lambda context: SingleThreadedExecutor(context=context),
-    'multi': lambda context: MultiThreadedExecutor(num_threads=4, context=context),
+# Each takes the context and the number of nodes it will spin: the multi-threaded executor keeps one
+# thread per node besides three, as each autotune holds one for the whole of a 20-80 s request.
+EXECUTORS: dict[str, Callable[..., Executor]] = {
+    'events': lambda context, nodes=1: EventsExecutor(context=context),
+    'single': lambda context, nodes=1: SingleThreadedExecutor(context=context),
+    'multi': lambda context, nodes=1: MultiThreadedExecutor(num_threads=3 + nodes, context=context),
 }
 
 
@@ -45,10 +47,22 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
     ``--executor events|single|multi`` on the command line overrides the node's default;
     ``errors`` raised while building the node (a bad parameter) print as one line, status 1.
     """
+    return run_nodes(lambda _options: [make_node()], argv, executor=executor, errors=errors)
+
+
+def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: Sequence[str] | None = None, *,
+              executor: str | Callable[[argparse.Namespace], str] = 'events',
+              errors: tuple[type[Exception], ...] = (ValueError,), parser: argparse.ArgumentParser | None = None) -> int:
+    """:func:`run_node` for several nodes in one process, on one executor.
+
+    ``parser`` may bring options of the program's own (``--executor`` is added to it); ``make_nodes``
+    gets the parsed options, and so does ``executor`` when it chooses the default from them and may yield the nodes one by one: those built before one that fails are
+    destroyed.
+    """
     args = list(sys.argv if argv is None else argv)
     prog = Path(args[0]).name if args else 'node'
-    parser = argparse.ArgumentParser(prog=prog)
-    parser.add_argument('--executor', choices=EXECUTORS, default=executor)
+    parser = parser or argparse.ArgumentParser(prog=prog)
+    parser.add_argument('--executor', choices=EXECUTORS, default=None)
     try:
         options = parser.parse_args(remove_ros_args(args)[1:])
     except _rclpy.RCLInvalidROSArgsError as err:  # a bad remap, a missing or broken --params-file
@@ -59,11 +73,14 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
         signal.signal(signum, lambda *_: stop.set())
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     context = rclpy.get_default_context()
-    node = None
+    nodes: list[Node] = []
     try:
-        node = make_node()
-        spinner = EXECUTORS[options.executor](context)
-        spinner.add_node(node)
+        for node in make_nodes(options):
+            nodes.append(node)
+        chosen = options.executor or (executor(options) if callable(executor) else executor)
+        spinner = EXECUTORS[chosen](context, len(nodes))
+        for node in nodes:
+            spinner.add_node(node)
         spin_until_stopped(spinner, context, stop)
     except errors as err:
         print(f'{prog}: {err}', file=sys.stderr)
@@ -71,7 +88,7 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

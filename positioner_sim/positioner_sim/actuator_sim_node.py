@@ -291,10 +291,16 @@ class ActuatorSimNode(Node):
         self._diagnostics_pub.publish(array)
 
 
+# How a process runs this node, alone (main) or with others (positioner_bringup's plant_host).
+NODE = ActuatorSimNode
+EXECUTOR = 'events'
+START_ERRORS: tuple[type[Exception], ...] = (ValueError, ParameterException)  # a bad parameter: one line, status 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run actuator_sim alone (``ros2 run positioner_sim actuator_sim``); no callback blocks, so the events executor
     (services, parameters, diagnostics; the sensor clock is the node's own thread)."""
-    return run_node(ActuatorSimNode, argv, executor='events', errors=(ValueError, ParameterException))
+    return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 
 if __name__ == '__main__':
