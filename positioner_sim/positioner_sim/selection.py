@@ -32,3 +32,12 @@ def select_actuator(preset: str | None = None, **geometry) -> ActuatorParams:
     params = params_from_geometry(name='custom', **given)
     params.validate()
     return params
+
+
+def node_parameters(preset: str | None = None, **geometry) -> dict[str, object]:
+    """The same choice as actuator_sim node parameters, checked first (:class:`SimError`) so errors come early."""
+    select_actuator(preset, **geometry)
+    given = {key: value for key, value in geometry.items() if value is not None}
+    if not given:
+        return {'actuator': preset} if preset else {}
+    return {'actuator': '', **{key: list(value) if isinstance(value, tuple) else value for key, value in given.items()}}

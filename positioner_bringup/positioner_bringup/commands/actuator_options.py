@@ -5,7 +5,7 @@ import argparse
 
 from positioner_bringup.cli import CommandError
 from positioner_sim.model import ActuatorParams, SimError
-from positioner_sim.selection import select_actuator
+from positioner_sim.selection import node_parameters, select_actuator
 
 
 def add_actuator_options(parser: argparse.ArgumentParser) -> None:
@@ -36,8 +36,7 @@ def actuator_from_args(args: argparse.Namespace) -> ActuatorParams:
 
 def actuator_node_parameters(args: argparse.Namespace) -> dict[str, object]:
     """The same choice as actuator_sim node parameters (validated here first, so errors come early)."""
-    actuator_from_args(args)
-    geometry = {k: v for k, v in geometry_from_args(args).items() if v is not None}
-    if not geometry:
-        return {'actuator': args.actuator} if args.actuator else {}
-    return {'actuator': '', **{k: list(v) if isinstance(v, tuple) else v for k, v in geometry.items()}}
+    try:
+        return node_parameters(args.actuator, **geometry_from_args(args))
+    except SimError as err:
+        raise CommandError(str(err)) from err
