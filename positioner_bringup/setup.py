@@ -24,7 +24,8 @@ setup(
     entry_points={
         'console_scripts': [
             'positioner = positioner_bringup.cli:main',
-            'bag_recorder = positioner_bringup.recorder_node:main'
+            'bag_recorder = positioner_bringup.recorder_node:main',
+            'plant_host = positioner_bringup.plant_host:main',
         ],
     },
 )

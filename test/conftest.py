@@ -160,3 +160,36 @@ def one_line_exit():
         return output
 
     return check
+
+
+def children_of(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    children = []
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
+def running(pid: int) -> bool:
+    """``pid`` exists and is no zombie (a zombie has ended; its new parent may be slow to reap it)."""
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+@pytest.fixture(name='children_of')
+def children_of_fixture():
+    """``children_of(pid)``: the processes whose parent is ``pid``."""
+    return children_of
+
+
+@pytest.fixture(name='running')
+def running_fixture():
+    """``running(pid)``: the process exists and is no zombie."""
+    return running

@@ -12,6 +12,7 @@ reach them; instead the kernel sends each one SIGTERM when the runner ends, even
 from __future__ import annotations
 
 import ctypes
+import json
 import os
 import signal
 import subprocess
@@ -39,17 +40,28 @@ class NodeSpec:
     parameters: dict[str, object] = field(default_factory=dict)
     params_file: str | None = None  # file name in positioner_bringup/config
     arguments: tuple[str, ...] = ()  # the node's own options, before --ros-args (e.g. --executor single)
+    label: str = ''  # the process's name in a Cell; default package/executable
 
-    def command(self, namespace: str, use_sim_time: bool) -> list[str]:
+    @property
+    def name(self) -> str:
+        return self.label or f'{self.package}/{self.executable}'
+
+    def command(self, namespace: str | None, use_sim_time: bool) -> list[str]:
+        """The process's command line; ``namespace`` None: no namespace remap (a plant host names each node's)."""
         executable = Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
         if not executable.is_file():
             raise CellError(f'{self.package}/{self.executable} is not installed at {executable} (run make setup)')
-        args = [str(executable), *self.arguments, '--ros-args', '-r', f'__ns:={namespace_path(namespace)}']
+        args = [str(executable), *self.arguments, '--ros-args']
+        if namespace is not None:
+            args += ['-r', f'__ns:={namespace_path(namespace)}']
         if self.params_file:
             args += ['--params-file', str(Path(get_package_share_directory('positioner_bringup')) / 'config' / self.params_file)]
-        for name, value in {**self.parameters, **({'use_sim_time': True} if use_sim_time else {})}.items():
-            args += ['-p', f'{name}:={ros_arg_value(value)}']
-        return args
+        return args + parameter_args({**self.parameters, **({'use_sim_time': True} if use_sim_time else {})})
+
+
+def parameter_args(parameters: dict[str, object]) -> list[str]:
+    """``-p name:=value`` for each parameter, as a node's ``--ros-args`` take them."""
+    return [arg for name, value in parameters.items() for arg in ('-p', f'{name}:={ros_arg_value(value)}')]
 
 
 def namespace_path(namespace: str) -> str:
@@ -88,6 +100,31 @@ def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, us
     return nodes
 
 
+def plant_nodes(cells: dict[str, dict[str, object]], *, record: str | None = None,
+                storage: str = 'mcap') -> list[NodeSpec]:
+    """The processes of a plant: one ``plant_host`` per node kind of a cell, hosting that node of every cell.
+
+    ``cells`` maps each namespace to its actuator_sim parameters (as :func:`cell_nodes` takes them), so
+    each hosted node has the parameters it would have in a cell of its own. With ``record``, one
+    recorder takes every cell's topics into one bag.
+    """
+    per_cell = {namespace: cell_nodes(actuator) for namespace, actuator in cells.items()}
+    hosts = []
+    for kind, node in enumerate(cell_nodes({})):
+        hosted = [arg for namespace, nodes in per_cell.items()
+                  for arg in ('--cell', namespace_path(namespace), json.dumps(nodes[kind].parameters))]
+        hosts.append(NodeSpec('positioner_bringup', 'plant_host', {}, node.params_file,
+                              (node.executable, *hosted), label=f'plant_host {node.executable}'))
+    if record:
+        from positioner_bringup.recorder_node import DEFAULT_TOPICS  # rosbags: only when recording
+
+        topics = [topic if topic.startswith('/') else f'{namespace_path(namespace)}/{topic}'
+                  for namespace in cells for topic in DEFAULT_TOPICS]
+        hosts.append(NodeSpec('positioner_bringup', 'bag_recorder', {
+            'output': record, 'storage': storage, 'topics': list(dict.fromkeys(topics))}))
+    return hosts
+
+
 # prctl(2) option: the signal a process gets when the thread that started it ends.
 PR_SET_PDEATHSIG = 1
 
@@ -115,9 +152,9 @@ def die_with_parent() -> Callable[[], None] | None:
 class Cell:
     """The running processes of one cell; a context manager that always stops what it started."""
 
-    def __init__(self, nodes: Sequence[NodeSpec], *, namespace: str = '', use_sim_time: bool = False,
+    def __init__(self, nodes: Sequence[NodeSpec], *, namespace: str | None = None, use_sim_time: bool = False,
                  env: dict[str, str] | None = None) -> None:
-        self._commands = [(f'{n.package}/{n.executable}', n.command(namespace, use_sim_time and n.executable != 'actuator_sim'))
+        self._commands = [(n.name, n.command(namespace, use_sim_time and n.executable != 'actuator_sim'))
                           for n in nodes]
         self._env = {**os.environ, **(env or {})}
         self.processes: dict[str, subprocess.Popen] = {}

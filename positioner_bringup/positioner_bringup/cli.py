@@ -14,6 +14,7 @@ from collections.abc import Sequence
 COMMANDS: tuple[str, ...] = (
     'demo',
     'cell',
+    'plant',
     'autotune',
     'record',
     'bag',

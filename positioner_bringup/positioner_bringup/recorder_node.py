@@ -139,7 +139,9 @@ class BagRecorder(Node):
                 self._topics[self.resolve_topic_name(name)] = _Topic(msgtype)
             except (NameValidationException, RuntimeError) as err:
                 raise BagError(f'topic {name!r} is not a valid topic name: {err}') from err
-        self._best_effort = {self.resolve_topic_name(name) for name in BEST_EFFORT_TOPICS}
+        # A cell's sensor topic in this namespace or, for a plant's recorder, under any cell's namespace.
+        self._best_effort = {name for name in self._topics for relative in BEST_EFFORT_TOPICS
+                             if name == self.resolve_topic_name(relative) or name.endswith(f'/{relative}')}
         self._recording = Recording(output, storage=storage, compress=compress, overwrite=overwrite)
         self.bag_path = self._recording.writer.path
         self.get_logger().info(f'recording {", ".join(self._topics)} into {self.bag_path} '

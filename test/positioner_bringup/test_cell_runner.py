@@ -51,30 +51,10 @@ def test_a_missing_executable_is_reported_with_its_path():
         NodeSpec('positioner_sim', 'no_such_node').command('', use_sim_time=False)
 
 
-def children_of(pid: int) -> list[int]:
-    """The processes whose parent is ``pid`` (from /proc)."""
-    children = []
-    for stat in Path('/proc').glob('[0-9]*/stat'):
-        try:
-            fields = stat.read_text().rsplit(')', 1)[1].split()
-        except OSError:  # ended meanwhile
-            continue
-        if int(fields[1]) == pid:
-            children.append(int(stat.parent.name))
-    return children
-
-
-def running(pid: int) -> bool:
-    """``pid`` exists and is no zombie (a zombie has ended; its new parent may be slow to reap it)."""
-    try:
-        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z'
-    except OSError:
-        return False
-
-
 @pytest.mark.ros
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='the nodes die with the runner by Linux prctl')
-def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes_the_bag(tmp_path, wait):
+def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes_the_bag(
+        tmp_path, wait, children_of, running):
     bag = tmp_path / 'cell.bag'
     cell = subprocess.Popen(['positioner', 'cell', '-n', f'/kill_{uuid.uuid4().hex[:6]}', '--actuator',
                              'AT63SR5 Air Torque', '--record', str(bag), '--storage', 'sqlite3'],

@@ -30,14 +30,18 @@ def check_real_time_factor(value: float) -> float:
     return value
 
 
+def stop_on_signals() -> None:
+    """SIGTERM ends the runner like Ctrl-C: every node gets SIGINT and closes cleanly. SIGINT is set
+    explicitly too, as a shell starting the runner in the background (`&`) leaves it ignored."""
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.default_int_handler)
+
+
 def run(args: argparse.Namespace) -> int:
     check_real_time_factor(args.real_time_factor)
     nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
                        use_sim_time=args.use_sim_time, record=args.record, storage=args.storage)
-    # SIGTERM ends the cell like Ctrl-C: every node gets SIGINT and closes cleanly. SIGINT is set
-    # explicitly too, as a shell starting the cell in the background (`&`) leaves it ignored.
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, signal.default_int_handler)
+    stop_on_signals()
     try:
         with Cell(nodes, namespace=args.namespace, use_sim_time=args.use_sim_time) as cell:
             print(f"cell /{args.namespace.strip('/')} running: " + ', '.join(cell.processes) + ' (Ctrl-C stops)', flush=True)

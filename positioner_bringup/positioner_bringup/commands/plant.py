@@ -1,0 +1,55 @@
+"""``positioner plant``: many cells on this host, in one process per node kind, until Ctrl-C."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from positioner_bringup.cell import Cell, CellError, plant_nodes
+from positioner_bringup.cli import CommandError
+from positioner_bringup.commands.cell import stop_on_signals
+from positioner_bringup.commands.record import add_storage_option
+from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        'plant', help='run many simulated cells (valve_01..) until Ctrl-C',
+        description='Start N cells, each its own namespace with the nodes, topics, services and parameters of '
+                    '`positioner cell`, hosted in one process per node kind (simulators, controllers, autotunes).')
+    parser.add_argument('--cells', type=int, default=None, metavar='N', help='number of cells valve_01..valve_N')
+    parser.add_argument('--actuators', metavar='"NAME,NAME,..."',
+                        help='Table 1 presets cycled over the cells (default: R1-400 Polna for all)')
+    parser.add_argument('--file', type=Path, metavar='PLANT.yaml',
+                        help='a plant file: namespace -> preset, or geometry, and seed (instead of --cells)')
+    parser.add_argument('--record', metavar='BAG', help="also record every cell's topics into this rosbag2 bag directory")
+    add_storage_option(parser)
+    parser.set_defaults(run=run)
+
+
+def plant_cells(args: argparse.Namespace) -> dict[str, dict[str, object]]:
+    """The cells the options describe, checked (CommandError before anything starts)."""
+    if (args.file is None) == (args.cells is None):
+        raise CommandError('give either --cells N or --file PLANT.yaml')
+    if args.file is not None and args.actuators:
+        raise CommandError('--actuators goes with --cells; a plant file names each cell\'s actuator')
+    try:
+        if args.file is not None:
+            return cells_from_file(args.file)
+        actuators = [name.strip() for name in (args.actuators or '').split(',') if name.strip()]
+        return cells_from_count(args.cells, actuators)
+    except PlantError as err:
+        raise CommandError(str(err)) from err
+
+
+def run(args: argparse.Namespace) -> int:
+    cells = plant_cells(args)
+    stop_on_signals()
+    try:
+        with Cell(plant_nodes(cells, record=args.record, storage=args.storage)) as plant:
+            print(f'plant of {len(cells)} cells running: {", ".join(cells)} (Ctrl-C stops)', flush=True)
+            plant.wait()
+    except CellError as err:
+        raise CommandError(str(err)) from err
+    except KeyboardInterrupt:
+        pass
+    return 0

@@ -1,0 +1,164 @@
+"""`positioner plant`: many cells in one process per node kind, each looking on the graph like a cell of its own."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import uuid
+from pathlib import Path
+
+import pytest
+
+from positioner_bringup.cell import plant_nodes
+from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
+
+CELL_NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
+
+
+def test_a_count_names_the_cells_valve_01_on_and_cycles_the_actuators():
+    cells = cells_from_count(5, ['R250 Polna', 'AT63SR5 Air Torque'])
+    assert list(cells) == ['valve_01', 'valve_02', 'valve_03', 'valve_04', 'valve_05']
+    assert [c['actuator'] for c in cells.values()] == ['R250 Polna', 'AT63SR5 Air Torque'] * 2 + ['R250 Polna']
+    assert cells_from_count(2) == {'valve_01': {}, 'valve_02': {}}  # the params file's default preset
+    with pytest.raises(PlantError, match="cell 'valve_02'.*No such"):
+        cells_from_count(2, ['R250 Polna', 'No such'])
+
+
+def test_a_plant_file_mixes_presets_geometry_and_seeds(tmp_path):
+    plant = tmp_path / 'plant.yaml'
+    plant.write_text('valve_a: R250 Polna\n'
+                     'valve_b: {actuator: AT63SR5 Air Torque, seed: 7}\n'
+                     'area/valve_c: {stroke_mm: 25, area_cm2: 150, volume_dm3: 0.3, supply_kpa: 300, bench_kpa: [20, 100]}\n')
+    assert cells_from_file(plant) == {
+        'valve_a': {'actuator': 'R250 Polna'},
+        'valve_b': {'actuator': 'AT63SR5 Air Torque', 'seed': 7},
+        # YAML integers become floats: the node's geometry parameters are doubles
+        'area/valve_c': {'actuator': '', 'stroke_mm': 25.0, 'area_cm2': 150.0, 'volume_dm3': 0.3,
+                         'supply_kpa': 300.0, 'bench_kpa': [20.0, 100.0]}}
+
+
+@pytest.mark.parametrize('text, reason', [
+    ('valve_a: No such preset\n', "cell 'valve_a'.*No such preset"),
+    ('valve_a: {actuator: R250 Polna, colour: red}\n', "cell 'valve_a': unknown key.*colour"),
+    ('valve_a: {stroke_mm: 25}\n', "cell 'valve_a': .*needs area_cm2"),
+    ('valve_a: {actuator: R250 Polna, seed: -1}\n', "cell 'valve_a': seed must be"),
+    ('1valve: R250 Polna\n', "cell '1valve': namespace"),
+    ('[a, b]\n', 'expected a mapping'),
+    ('valve_a: [1, 2]\n', "cell 'valve_a': expected a preset name or a mapping"),
+])
+def test_a_bad_plant_file_is_refused_naming_the_cell(tmp_path, text, reason):
+    plant = tmp_path / 'plant.yaml'
+    plant.write_text(text)
+    with pytest.raises(PlantError, match=reason):
+        cells_from_file(plant)
+
+
+def test_a_missing_plant_file_is_one_line(tmp_path):
+    with pytest.raises(PlantError, match='cannot read the plant file'):
+        cells_from_file(tmp_path / 'none.yaml')
+
+
+def test_a_plant_is_one_host_per_node_kind_each_node_with_its_cells_parameters():
+    hosts = plant_nodes({'valve_01': {'actuator': 'R250 Polna'}, 'valve_02': {}}, record='plant.bag')
+    assert [h.name for h in hosts] == [f'plant_host {kind}' for kind in CELL_NODES] + ['positioner_bringup/bag_recorder']
+    sim = hosts[0].command(None, use_sim_time=False)
+    assert '__ns:=/' not in ' '.join(sim)  # each hosted node has its own namespace; no process-wide remap
+    assert Path(sim[sim.index('--params-file') + 1]).name == 'actuator_sim.yaml'
+    cells = {sim[i + 1]: json.loads(sim[i + 2]) for i, arg in enumerate(sim) if arg == '--cell'}
+    assert cells == {'/valve_01': {'actuator': 'R250 Polna', 'real_time_factor': 1.0, 'publish_clock': False},
+                     '/valve_02': {'real_time_factor': 1.0, 'publish_clock': False}}
+    topics = hosts[-1].parameters['topics']
+    assert '/valve_02/actuator/state:positioner_msgs/msg/ActuatorState' in topics
+    assert sum(t.startswith('/diagnostics') for t in topics) == 1
+
+
+@pytest.fixture
+def plant_file(tmp_path):
+    """A mixed three-cell plant file in namespaces of the test's own."""
+    tag = uuid.uuid4().hex[:6]
+    names = [f'p{tag}_{k}' for k in (1, 2, 3)]
+    plant = tmp_path / 'plant.yaml'
+    plant.write_text(f'{names[0]}: AT63SR5 Air Torque\n'
+                     f'{names[1]}: {{actuator: R250 Polna, seed: 5}}\n'
+                     f'{names[2]}: {{stroke_mm: 25, area_cm2: 150, volume_dm3: 0.3, supply_kpa: 300}}\n')
+    return plant, names
+
+
+def start_plant(*options: str) -> subprocess.Popen:
+    return subprocess.Popen(['positioner', 'plant', *options], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def stop_plant(process: subprocess.Popen) -> str:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    output, _ = process.communicate(timeout=30)
+    return output
+
+
+def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters_in_three_processes(
+        plant_file, probe, services, wait, children_of):
+    plant, names = plant_file
+    process = start_plant('--file', str(plant))
+    try:
+        expected = {(node, f'/{ns}') for ns in names for node in CELL_NODES}
+        assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0), \
+            sorted(probe.get_node_names_and_namespaces())
+        # ros2 node list (which leaves hidden nodes out) shows exactly the cells' nodes; each autotune's
+        # hidden sampler is in its own cell's namespace
+        ours = {(n, ns) for n, ns in probe.get_node_names_and_namespaces() if ns.lstrip('/') in names}
+        assert {(n, ns) for n, ns in ours if not n.startswith('_')} == expected
+        assert {(n, ns) for n, ns in ours if n.startswith('_')} == {('_positioner_autotune_sampler', f'/{ns}')
+                                                                   for ns in names}
+        topics = {t for t, _ in probe.get_topic_names_and_types()}
+        assert {f'/{ns}/{t}' for ns in names for t in ('actuator/state', 'actuator/drive', 'positioner/status',
+                                                     'positioner/command')} <= topics
+        assert len(children_of(process.pid)) == 3
+        sims = [services(probe, f'/{ns}').get_parameters('actuator_sim', 'actuator', 'seed', 'stroke_mm', 'area_cm2')
+                for ns in names]
+        assert sims == [['AT63SR5 Air Torque', 0, 0.0, 0.0], ['R250 Polna', 5, 0.0, 0.0], ['', 0, 25.0, 150.0]]
+        # the params files of config/ reach every hosted node
+        assert services(probe, f'/{names[1]}').get_parameters('positioner_controller', 'kp', 'status_rate_hz') == [9.6, 25.0]
+        assert services(probe, f'/{names[2]}').get_parameters('positioner_autotune', 'basis') == ['both']
+    finally:
+        output = stop_plant(process)
+    assert process.returncode == 0, output
+    assert f'plant of 3 cells running: {", ".join(names)}' in output
+
+
+def test_plant_cells_n_names_them_valve_01_to_n(probe, wait):
+    process = start_plant('--cells', '2', '--actuators', 'AT63SR5 Air Torque')
+    try:
+        expected = {(node, f'/valve_0{k}') for k in (1, 2) for node in CELL_NODES}
+        assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0)
+    finally:
+        output = stop_plant(process)
+    assert process.returncode == 0, output
+
+
+@pytest.mark.parametrize('options, message', [
+    ((), 'give either --cells N or --file PLANT.yaml'),
+    (('--cells', '0'), 'at least one cell'),
+    (('--cells', '2', '--actuators', 'R250 Polna,Nope'), "cell 'valve_02'"),
+])
+def test_a_bad_plant_is_refused_before_anything_starts(options, message):
+    done = subprocess.run(['positioner', 'plant', *options], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and done.stderr.startswith('positioner plant: ') and message in done.stderr, done.stderr
+    assert 'Traceback' not in done.stderr
+
+
+def test_a_plant_killed_by_sigkill_leaves_no_host_running(plant_file, wait, children_of, running):
+    plant, _ = plant_file
+    process = start_plant('--file', str(plant))
+    try:
+        assert wait(lambda: len(children_of(process.pid)) == 3, 30.0), 'the plant did not start its three hosts'
+        hosts = children_of(process.pid)
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=10)
+        assert wait(lambda: not any(running(pid) for pid in hosts), 5.0), \
+            f'still running 5 s after the kill: {[pid for pid in hosts if running(pid)]}'
+    finally:
+        for pid in [process.pid, *children_of(process.pid)]:
+            if running(pid):
+                os.kill(pid, signal.SIGKILL)
+        process.communicate(timeout=10)
