@@ -1,23 +1,31 @@
-"""``positioner autotune``: call a running cell's autotune action and print the result."""
+"""``positioner autotune``: call a running cell's autotune action and print the result; or a fleet's."""
 from __future__ import annotations
 
 import argparse
 import json
 import math
+import time
+from pathlib import Path
 
 from positioner_bringup.cell import CellError, namespace_path
 from positioner_bringup.cli import CommandError
+from positioner_bringup.fleet import RESULT_FIELDS, CellRun, Fleet, Phase, discover_cells, table
+from positioner_bringup.plant import PlantError, cells_from_file
 
-RESULT_FIELDS = ('success', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s', 'td_s', 'tr_s', 'duration_s')
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser('autotune', help="autotune a running cell (its 'autotune' action)")
-    parser.add_argument('-n', '--namespace', default='', help='namespace of the cell')
+    parser.add_argument('-n', '--namespace', action='append', default=None,
+                        help='namespace of the cell; repeated: autotune these cells together')
+    fleet = parser.add_argument_group('fleet', 'autotune many cells at once (each its own goal; one failing touches no other)')
+    fleet.add_argument('--all', action='store_true', help='every cell on the graph (an autotune service of the type)')
+    fleet.add_argument('--file', type=Path, metavar='PLANT.yaml', help="the cells of a plant file")
+    fleet.add_argument('--concurrency', type=positive_int, metavar='K', help='at most K autotunes at once (default: all)')
     parser.add_argument('--basis', choices=('up', 'down', 'both'), help="rules basis (default: the node's)")
     parser.add_argument('--no-apply', action='store_true', help='report only; leave the controller as it is')
     parser.add_argument('--json', action='store_true', help='print the result as JSON (keys = response fields)')
-    parser.add_argument('--timeout', type=timeout_s, default=300.0, help='give up after this many seconds')
+    parser.add_argument('--timeout', type=timeout_s, default=300.0, help='give up on a cell after this many seconds')
     parser.set_defaults(run=run)
 
 
@@ -26,6 +34,14 @@ def timeout_s(text: str) -> float:
     value = float(text)  # a ValueError reads 'invalid timeout_s value'
     if not 0.0 < value < float('inf'):
         raise argparse.ArgumentTypeError(f'must be a number of seconds > 0, got {text}')
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type of --concurrency: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f'must be at least 1, got {text}')
     return value
 
 
@@ -61,16 +77,26 @@ def call_autotune(node, executor, goal, feedback, timeout_s: float):
 
 
 def run(args: argparse.Namespace) -> int:
+    """One cell as before, or a fleet. rclpy's signal handler is left out: it would shut the context down on
+    Ctrl-C before the goals could be cancelled; the KeyboardInterrupt cancels them instead."""
+    namespaces = args.namespace or ['']
+    if args.all or args.file or len(namespaces) > 1:
+        return run_fleet(args)
+    return run_one(args, namespaces[0])
+
+
+def run_one(args: argparse.Namespace, namespace: str) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from positioner_msgs.action import Autotune
 
     try:
-        namespace = namespace_path(args.namespace)
+        namespace = namespace_path(namespace)
     except CellError as err:
         raise CommandError(str(err)) from err
-    rclpy.init(args=['--ros-args', '-r', f'__ns:={namespace}'])
+    rclpy.init(args=['--ros-args', '-r', f'__ns:={namespace}'], signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = rclpy.create_node('autotune_client')
         executor = SingleThreadedExecutor()
@@ -87,3 +113,73 @@ def run(args: argparse.Namespace) -> int:
             value = fields[name]
             print(f'{name:11} {value:.4f}' if isinstance(value, float) else f'{name:11} {value}')
     return 0 if result.success else 1
+
+
+#: How long --all watches the graph for cells before it settles on those found.
+DISCOVERY_S = 3.0
+
+
+def fleet_namespaces(args: argparse.Namespace, node, executor) -> list[str]:
+    """The cells named (-n, --file), and with --all every cell discovered on the graph."""
+    named = []
+    try:
+        named += [namespace_path(ns) for ns in args.namespace or []]
+        if args.file:
+            named += [namespace_path(ns) for ns in cells_from_file(args.file)]
+    except (CellError, PlantError) as err:
+        raise CommandError(str(err)) from err
+    if args.all:
+        found, stable_since = [], time.monotonic()
+        deadline = time.monotonic() + 3 * DISCOVERY_S
+        while time.monotonic() < deadline and time.monotonic() - stable_since < DISCOVERY_S:
+            executor.spin_once(timeout_sec=0.1)
+            now_found = discover_cells(node)
+            if now_found != found:  # discovery still bringing cells in
+                found, stable_since = now_found, time.monotonic()
+        if not found:
+            raise CommandError('--all: no cell on the graph (no autotune service found): is a plant running?')
+        named += found
+    return list(dict.fromkeys(named))
+
+
+def run_fleet(args: argparse.Namespace) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    from positioner_msgs.action import Autotune
+
+    def progress(run: CellRun) -> None:
+        step = f' step {run.step}: {run.step_name}' if run.phase is Phase.RUNNING and run.step >= 0 else ''
+        ending = '' if run.phase is not Phase.DONE else (' ok' if run.success else f" FAILED: {run.result.get('message')}")
+        print(f'  {run.namespace:16} {run.phase.value}{step}{ending}', flush=True)
+
+    rclpy.init(args=['--ros-args'], signal_handler_options=SignalHandlerOptions.NO)
+    interrupted = False
+    try:
+        node = rclpy.create_node('fleet_autotune_client')
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        namespaces = fleet_namespaces(args, node, executor)
+        if not args.json:
+            print(f'autotuning {len(namespaces)} cells, at most {args.concurrency or len(namespaces)} at once', flush=True)
+        fleet = Fleet(node, executor, namespaces, goal=Autotune.Goal(apply=not args.no_apply, basis=args.basis or ''),
+                      concurrency=args.concurrency, timeout_s=args.timeout, on_change=None if args.json else progress)
+        started = time.monotonic()
+        try:
+            runs = fleet.run()
+        except KeyboardInterrupt:  # the fleet has cancelled its running goals and waited for them
+            runs, interrupted = fleet.runs, True
+        elapsed_s = time.monotonic() - started
+    finally:
+        rclpy.try_shutdown()
+    if args.json:
+        print(json.dumps([run.record() for run in runs]))
+    else:
+        print(table(runs))
+        failed = sum(not run.success for run in runs)
+        print(f'{len(runs) - failed} of {len(runs)} succeeded in {elapsed_s:.1f} s'
+              + (' (interrupted: running autotunes cancelled, their controllers restored)' if interrupted else ''))
+    if interrupted:
+        return 130
+    return 0 if all(run.success for run in runs) else 1

@@ -1,0 +1,173 @@
+"""Fleet commissioning: `positioner autotune --all | --file | -n A -n B`, and the Fleet behind it."""
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import uuid
+
+import pytest
+
+from positioner_bringup.cell import Cell, cell_nodes
+from positioner_bringup.fleet import RESULT_FIELDS, CellRun, Phase, discover_cells, table
+from positioner_sim.presets import preset_table
+
+FAST = 'AT63SR5 Air Torque'  # T_up 0.11 s: its autotune takes about 3 s
+SLOW = 'R1-400 Polna'  # T_up 2.4 s: its autotune about 20 s, time to act in the middle of it
+TABLE2_T_UP_S = {p.name: p.t_up_s for p in preset_table()}
+TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 'mode')
+
+
+def test_a_cell_that_never_ran_reports_the_response_defaults_and_its_reason():
+    run = CellRun('/valve_09', Phase.DONE, result={'success': False, 'message': 'no autotune action'})
+    record = run.record()
+    assert list(record) == ['namespace', *RESULT_FIELDS]
+    assert record['namespace'] == '/valve_09' and record['message'] == 'no autotune action' and record['kp'] == 0.0
+    lines = table([run, CellRun('/valve_10', Phase.DONE, result={'success': True, 't_up_s': 0.11})]).splitlines()
+    assert 'FAILED' in lines[1] and lines[1].endswith('no autotune action')
+    assert re.match(r'/valve_10 +ok +0\.110 ', lines[2]) and lines[2].rstrip().endswith('0.0')
+
+
+def test_discovery_takes_the_namespaces_with_an_autotune_service_of_its_type():
+    class Graph:
+        def get_service_names_and_types(self):
+            return [('/a/autotune', ['positioner_msgs/srv/Autotune']), ('/b/c/autotune', ['positioner_msgs/srv/Autotune']),
+                    ('/a/autotune/_action/send_goal', ['positioner_msgs/action/Autotune_SendGoal']),
+                    ('/d/autotune', ['std_srvs/srv/Trigger']), ('/autotune', ['positioner_msgs/srv/Autotune'])]
+    assert discover_cells(Graph()) == ['/', '/a', '/b/c']
+
+
+def write_plant(tmp_path, actuators: list[str]) -> tuple[str, list[str]]:
+    tag = uuid.uuid4().hex[:6]
+    names = [f'f{tag}_{k}' for k in range(1, len(actuators) + 1)]
+    plant = tmp_path / 'plant.yaml'
+    plant.write_text(''.join(f'{ns}: {{actuator: {actuator}, seed: {k}}}\n'
+                             for k, (ns, actuator) in enumerate(zip(names, actuators))))
+    return str(plant), names
+
+
+@pytest.fixture
+def plant(tmp_path, probe, wait):
+    """``plant(actuators)``: a running plant of these cells (namespaces of the test's own); stopped at the end."""
+    started = []
+
+    def start(actuators: list[str]) -> tuple[str, list[str]]:
+        path, names = write_plant(tmp_path, actuators)
+        process = subprocess.Popen(['positioner', 'plant', '--file', path], stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.STDOUT)
+        started.append(process)
+        expected = {(node, f'/{ns}') for ns in names for node in ('actuator_sim', 'positioner_controller', 'positioner_autotune')}
+        assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0), 'the plant did not come up'
+        return path, names
+
+    yield start
+    for process in started:
+        process.send_signal(signal.SIGINT)
+        process.wait(timeout=30)
+
+
+def autotune(*options: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess:
+    return subprocess.run(['positioner', 'autotune', *options], capture_output=True, text=True, timeout=timeout_s)
+
+
+def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, services, probe):
+    path, names = plant([FAST, 'R250 Polna', FAST])
+    done = autotune('--file', path, '--json')
+    assert done.returncode == 0, done.stdout + done.stderr
+    records = json.loads(done.stdout)
+    assert [r['namespace'] for r in records] == [f'/{ns}' for ns in names]
+    assert all(list(r) == ['namespace', *RESULT_FIELDS] for r in records)
+    for record, actuator in zip(records, [FAST, 'R250 Polna', FAST]):
+        assert record['success'], record['message']
+        # 3 % of Table 2 (the benchmark's goal), but at least 15 ms: on a loaded machine the state
+        # stream reaches the autotune late and in bursts, and 3 % of the fastest T_up is 1.3 samples
+        t_up_s = TABLE2_T_UP_S[actuator]
+        assert record['t_up_s'] == pytest.approx(t_up_s, abs=max(0.03 * t_up_s, 0.015)), records
+    # applied: each controller has its own cell's settings
+    for ns, record in zip(names, records):
+        kp, mode = services(probe, f'/{ns}').get_parameters('positioner_controller', 'kp', 'mode')
+        assert (kp, mode) == (pytest.approx(record['kp']), 'auto')
+
+
+def test_all_discovers_the_cells_and_concurrency_1_runs_them_one_after_another(plant):
+    _, names = plant([FAST, FAST])
+    done = autotune('--all', '--no-apply', '--concurrency', '1')
+    assert done.returncode == 0, done.stdout + done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0] == 'autotuning 2 cells, at most 1 at once', done.stdout
+    events = [(m.group(1), m.group(2)) for line in lines if (m := re.match(r'  (/\S+) +(waiting for server|done)', line))]
+    assert events == [(f'/{names[0]}', 'waiting for server'), (f'/{names[0]}', 'done'),
+                      (f'/{names[1]}', 'waiting for server'), (f'/{names[1]}', 'done')], done.stdout
+    assert re.search(rf'^/{names[1]} +ok ', done.stdout, re.M) and '2 of 2 succeeded' in done.stdout
+
+
+@pytest.fixture
+def fleet_client():
+    """A client node in a context of its own, spun only by the Fleet (in the test's thread)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f'fleet_{uuid.uuid4().hex[:6]}', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    yield node, executor
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def test_one_cell_lost_mid_run_and_one_missing_are_reported_failed_and_the_others_succeed(
+        plant, fleet_client, probe, services, namespace):
+    from positioner_bringup.fleet import Fleet
+    from positioner_msgs.action import Autotune
+
+    _, names = plant([FAST, FAST])
+    victim = f'{namespace}_victim'
+    with Cell(cell_nodes({'actuator': SLOW}), namespace=victim) as cell:  # processes of its own: one to kill
+        before = dict(zip(TUNED, services(probe, victim).get_parameters('positioner_controller', *TUNED)))
+        killed = []
+
+        def on_change(run: CellRun) -> None:
+            if run.namespace == victim and run.step >= 3 and not killed:  # mid-run: finding x2
+                cell.processes['positioner_sim/actuator_sim'].kill()
+                killed.append(run.step)
+
+        ghost = f'{namespace}_ghost'  # no such cell
+        node, executor = fleet_client
+        runs = Fleet(node, executor, [f'/{ns}' for ns in names] + [victim, ghost], goal=Autotune.Goal(apply=True),
+                     on_change=on_change).run()
+        assert killed, 'the victim never reached step 3'
+        by_namespace = {run.namespace: run for run in runs}
+        for ns in names:
+            assert by_namespace[f'/{ns}'].success, by_namespace[f'/{ns}'].result
+        assert not by_namespace[victim].success
+        assert 'no actuator/state' in by_namespace[victim].result['message'], by_namespace[victim].result
+        assert not by_namespace[ghost].success and 'no autotune action' in by_namespace[ghost].result['message']
+        # the victim's controller is as it was (the autotune node restored it)
+        after = dict(zip(TUNED, services(probe, victim).get_parameters('positioner_controller', *TUNED)))
+        assert after == before
+
+
+def test_ctrl_c_cancels_the_running_autotunes_and_their_controllers_are_restored(plant, probe, services, wait):
+    _, names = plant([SLOW, SLOW])
+    before = {ns: services(probe, f'/{ns}').get_parameters('positioner_controller', *TUNED) for ns in names}
+    fleet = subprocess.Popen(['positioner', 'autotune', *[a for ns in names for a in ('-n', ns)], '--json'],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        in_manual = lambda: all(services(probe, f'/{ns}').get_parameters('positioner_controller', 'mode') == ['manual']
+                                for ns in names)  # noqa: E731
+        assert wait(in_manual, 60.0, poll_s=0.2), 'the autotunes did not start'
+        fleet.send_signal(signal.SIGINT)
+        out, err = fleet.communicate(timeout=60)
+    finally:
+        if fleet.poll() is None:
+            fleet.kill()
+    assert fleet.returncode == 130, out + err
+    records = json.loads(out)
+    assert [r['namespace'] for r in records] == [f'/{ns}' for ns in names]
+    assert all(not r['success'] and r['message'].startswith('cancelled') for r in records), records
+    for ns in names:
+        assert services(probe, f'/{ns}').get_parameters('positioner_controller', *TUNED) == before[ns]
