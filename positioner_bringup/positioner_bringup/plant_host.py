@@ -10,7 +10,8 @@ name, topics, services, actions and parameters: the kind's params file (given to
         --ros-args --params-file .../config/actuator_sim.yaml
 
 All nodes share one executor of the kind's own choice (``EXECUTOR`` in its node module: the events
-executor for simulators and controllers, a multi-threaded one with a thread per autotune for autotunes).
+executor for simulators and controllers, a multi-threaded one with a thread per autotune for autotunes),
+and what the kind's ``HOST_SHARED`` gives (the simulators: one sensor clock thread for all).
 """
 from __future__ import annotations
 
@@ -51,10 +52,11 @@ def cell_overrides(text: str) -> dict[str, object]:
 def hosted_nodes(kind: str, cells: Sequence[tuple[str, dict[str, object]]]) -> Iterator[Node]:
     """The nodes of ``kind``, one per cell, each given its namespace and overrides as its own ROS arguments."""
     module = importlib.import_module(KINDS[kind])
+    shared = getattr(module, 'HOST_SHARED', dict)()  # e.g. the simulators' one sensor clock
     for namespace, parameters in cells:
         try:
             cli_args = ['--ros-args', '-r', f'__ns:={namespace_path(namespace)}', *parameter_args(parameters)]
-            yield module.NODE(cli_args=cli_args)
+            yield module.NODE(cli_args=cli_args, **shared)
         except (*module.START_ERRORS, RuntimeError) as err:
             raise HostError(f'cell {namespace}: {err}') from err
 

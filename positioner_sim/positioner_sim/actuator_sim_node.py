@@ -21,7 +21,7 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -72,10 +72,57 @@ def stamp_from_seconds(t_s: float) -> Time:
     return Time(sec=int(sec), nanosec=min(int(round((t_s - sec) * 1e9)), 999_999_999))
 
 
+class SensorClock:
+    """The thread that sleeps to each simulator's next absolute deadline and steps it.
+
+    One per simulator when it runs alone; one for all the simulators of a plant host, where a thread
+    per simulator would cost a wake-up each per period (a Python ``Event.wait`` costs about 90 us of
+    CPU here, a third of a whole simulator step): one wake then serves every simulator due.
+    """
+
+    def __init__(self) -> None:
+        self._members: list[ActuatorSimNode] = []
+        self._round = threading.Lock()  # the members, and one round of steps
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='sensor_clock', daemon=True)
+
+    def add(self, node: ActuatorSimNode) -> None:
+        with self._round:
+            self._members.append(node)
+        if not self._thread.is_alive() and not self._stopping.is_set():
+            self._thread.start()
+
+    def remove(self, node: ActuatorSimNode) -> None:
+        """Stop stepping ``node`` (at once: never again after this returns); the thread ends with the last one."""
+        with self._round:
+            self._members.remove(node)
+            last = not self._members
+        if last:
+            self._stopping.set()
+            if self._thread.is_alive() and self._thread is not threading.current_thread():
+                self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while not self._stopping.is_set():
+            with self._round:
+                wakes = [(member.next_state_wall_s(), member) for member in self._members]
+            if not wakes:
+                return
+            delay_s = min(wake for wake, _ in wakes) - time.monotonic()
+            if delay_s > 0.0 and self._stopping.wait(delay_s):
+                return
+            with self._round:
+                now = time.monotonic()
+                for member in self._members:
+                    if member.next_state_wall_s() <= now:
+                        member.step()
+
+
 class ActuatorSimNode(Node):
     """Publishes ``actuator/state`` at ``publish_rate_hz`` of simulated time; see the module docstring."""
 
-    def __init__(self, **node_kwargs) -> None:
+    def __init__(self, *, sensor_clock: SensorClock | None = None, **node_kwargs) -> None:
+        """``sensor_clock``: the thread that steps this simulator, shared with others (a plant host); own if None."""
         super().__init__('actuator_sim', **node_kwargs)
         self._declare_parameters()
         self._sim = ActuatorSim(self._actuator_params(), seed=self.get_parameter('seed').value,
@@ -105,20 +152,17 @@ class ActuatorSimNode(Node):
         self._steps_since_drive = _DRIVING_STEPS + 1
         self._late_drive_steps = 0
         self._steps = 0
-        self._stopping = threading.Event()
-        self._sensor_clock = threading.Thread(target=self._run_sensor_clock, name='sensor_clock', daemon=True)
         self._diagnostics_timer = self.create_timer(_DIAGNOSTICS_PERIOD_S, self._publish_diagnostics,
                                                     clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._sensor_clock.start()
+        self._sensor_clock = sensor_clock or SensorClock()
+        self._sensor_clock.add(self)
         self.get_logger().info(
             f'simulating {self._sim.params.name!r} ({self._sim.params.action} action) at '
             f'{self._rate_hz:g} Hz, real-time factor {self._real_time_factor:g}'
             + (', publishing /clock' if self._publish_clock else ''))
 
     def destroy_node(self) -> None:
-        self._stopping.set()
-        if self._sensor_clock.is_alive():
-            self._sensor_clock.join(timeout=5.0)
+        self._sensor_clock.remove(self)  # no step of this node after this
         self._drive_input.destroy()
         super().destroy_node()
 
@@ -223,17 +267,16 @@ class ActuatorSimNode(Node):
         self._wall_origin_s, self._sim_origin_s = time.monotonic(), self._sim.time_s
         self._ros_origin_ns = self.get_clock().now().nanoseconds
 
-    def _run_sensor_clock(self) -> None:
-        """Sleep to the wall time of the next state, then step; until the node is destroyed."""
-        while not self._stopping.is_set():
-            with self._lock:
-                next_s = self._sim.time_s + 1.0 / self._rate_hz - self._sim_origin_s
-                wake_s = self._wall_origin_s + next_s / self._real_time_factor
-            delay_s = wake_s - time.monotonic()
-            if delay_s > 0.0 and self._stopping.wait(delay_s):
-                return
-            with self._lock:
-                self._on_step()
+    def next_state_wall_s(self) -> float:
+        """The monotonic wall time at which the next state is due."""
+        with self._lock:
+            next_s = self._sim.time_s + 1.0 / self._rate_hz - self._sim_origin_s
+            return self._wall_origin_s + next_s / self._real_time_factor
+
+    def step(self) -> None:
+        """Publish the states due by now (called by the sensor clock)."""
+        with self._lock:
+            self._on_step()
 
     def _on_step(self) -> None:
         """Advance the model by as many output periods as wall time (scaled) asks for, publishing each.
@@ -293,6 +336,8 @@ class ActuatorSimNode(Node):
 
 # How a process runs this node, alone (main) or with others (positioner_bringup's plant_host).
 NODE = ActuatorSimNode
+#: What the simulators of one host share, as keyword arguments of NODE: one sensor clock thread.
+HOST_SHARED: Callable[[], dict[str, object]] = lambda: {'sensor_clock': SensorClock()}  # noqa: E731
 EXECUTOR = 'events'
 START_ERRORS: tuple[type[Exception], ...] = (ValueError, ParameterException)  # a bad parameter: one line, status 1
 

@@ -8,10 +8,13 @@ import subprocess
 import uuid
 from pathlib import Path
 
+import numpy as np
 import pytest
+from rclpy.qos import qos_profile_sensor_data
 
 from positioner_bringup.cell import plant_nodes
 from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
+from positioner_msgs.msg import ActuatorState
 
 CELL_NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
 
@@ -97,7 +100,7 @@ def stop_plant(process: subprocess.Popen) -> str:
 
 
 def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters_in_three_processes(
-        plant_file, probe, services, wait, children_of):
+        plant_file, probe, fast_probe, services, wait, children_of):
     plant, names = plant_file
     process = start_plant('--file', str(plant))
     try:
@@ -114,6 +117,14 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters_in_three_proc
         assert {f'/{ns}/{t}' for ns in names for t in ('actuator/state', 'actuator/drive', 'positioner/status',
                                                      'positioner/command')} <= topics
         assert len(children_of(process.pid)) == 3
+        # the simulators of the one host (one sensor clock thread) each stream at 400 Hz of their own stamps
+        stamps = {ns: [] for ns in names}
+        for ns in names:
+            fast_probe.create_subscription(ActuatorState, f'/{ns}/actuator/state', lambda m, ns=ns: stamps[ns].append(
+                m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), qos_profile_sensor_data)
+        assert wait(lambda: all(len(s) > 400 for s in stamps.values()), 30.0), {ns: len(s) for ns, s in stamps.items()}
+        for ns, series in stamps.items():
+            assert float(np.median(np.diff(series[-400:]))) == pytest.approx(0.0025, abs=1e-6), ns
         sims = [services(probe, f'/{ns}').get_parameters('actuator_sim', 'actuator', 'seed', 'stroke_mm', 'area_cm2')
                 for ns in names]
         assert sims == [['AT63SR5 Air Torque', 0, 0.0, 0.0], ['R250 Polna', 5, 0.0, 0.0], ['', 0, 25.0, 150.0]]
