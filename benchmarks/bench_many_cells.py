@@ -1,13 +1,15 @@
-"""Many cells on one machine: N cells (`positioner cell -n valve_01..N` processes), all autotuned at once.
+"""Many cells on one machine: N cells, all autotuned at once.
 
-For each N: the worst controller's control rate and missed cycles (from each controller's 1 Hz
-/diagnostics, over the window that starts with the autotunes), how many autotunes succeeded and the
-spread of their T_up, the CPU of the cells' processes (per cent of one core), and how busy the whole
-machine was (everything on it, other users included; /proc/stat). N = 1 is the baseline: CPU per
-cell relative to it shows how the cost grows. Holding 400 Hz means: every controller at >= 396
-cycles/s with < 1 % missed cycles.
+The cells run as `positioner plant` runs them (``--runner plant``: one plant_host process per node
+kind) or as N `positioner cell` (``--runner cells``: three processes per cell). For each N: the worst
+controller's control rate and missed cycles (from each controller's 1 Hz /diagnostics, over the
+window that starts with the autotunes), how many autotunes succeeded and their T_up against Table 2,
+the CPU of the cells' processes (per cent of one core), and how busy the whole machine was
+(everything on it, other users included; /proc/stat). N = 1 is the baseline: CPU per cell relative
+to it shows how the cost grows. Holding 400 Hz means: every controller at >= 396 cycles/s with < 1 %
+missed cycles, and every autotune succeeding with T_up within 3 % of Table 2.
 
-    python benchmarks/bench_many_cells.py [--counts 1,2,4,6,8,10] [--window 12] [--actuator NAME]
+    python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells] [--window 12] [--actuator NAME]
 """
 from __future__ import annotations
 
@@ -24,12 +26,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 
-from positioner_bringup.cell import Cell, cell_nodes
+from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
 from positioner_msgs.action import Autotune
+from positioner_sim.presets import preset_table
 
 RATE_HZ = 400.0
 HELD_RATE_HZ = 0.99 * RATE_HZ
 HELD_MISSED_PCT = 1.0
+HELD_T_UP_REL = 0.03  # every autotune's T_up within 3 % of Table 2
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
 
 
@@ -99,11 +103,14 @@ class Probe:
         rclpy.try_shutdown(context=self.context)
 
 
-def measure(count: int, actuator: str, window_s: float) -> dict[str, float]:
+def measure(count: int, actuator: str, window_s: float, runner: str) -> dict[str, float]:
     tag = uuid.uuid4().hex[:4]
     namespaces = [f'valve_{tag}_{k:02d}' for k in range(1, count + 1)]
     probe = Probe(namespaces)
-    cells = [Cell(cell_nodes({'actuator': actuator}), namespace=ns) for ns in namespaces]
+    if runner == 'plant':
+        cells = [Cell(plant_nodes({ns: {'actuator': actuator} for ns in namespaces}))]
+    else:
+        cells = [Cell(cell_nodes({'actuator': actuator}), namespace=ns) for ns in namespaces]
     try:
         with children_silenced():
             for cell in cells:
@@ -136,6 +143,8 @@ def measure(count: int, actuator: str, window_s: float) -> dict[str, float]:
         probe.close()
     outcomes = [r.result().result for r in results if r.done()]
     t_up = [o.t_up_s for o in outcomes if o.success]
+    table2_t_up_s = next(p.t_up_s for p in preset_table() if p.name == actuator)
+    t_up_err = [abs(t / table2_t_up_s - 1.0) for t in t_up]
     rates, missed = [], []
     for windows in probe.windows.values():
         full = windows[1:-1] or windows  # the first and last windows straddle the recording's ends
@@ -145,6 +154,8 @@ def measure(count: int, actuator: str, window_s: float) -> dict[str, float]:
         missed.append(100.0 * lost / max(1, cycles + lost))
     return {'cells': count, 'autotuned': len(t_up), 'autotune_s': autotune_s,
             't_up_min_s': min(t_up, default=float('nan')), 't_up_max_s': max(t_up, default=float('nan')),
+            't_up_err_max_pct': 100.0 * max(t_up_err, default=float('nan')),
+            't_up_held': len(t_up) == count and max(t_up_err) <= HELD_T_UP_REL,
             'rate_min_hz': min(rates), 'missed_max_pct': max(missed), 'missed_mean_pct': float(np.mean(missed)),
             'cpu_pct': cpu_pct, 'cpu_per_cell_pct': cpu_pct / count, 'machine_busy_pct': machine_pct,
             'others_pct': others_pct,
@@ -153,32 +164,40 @@ def measure(count: int, actuator: str, window_s: float) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--counts', default='1,2,4,6,8,10', help='numbers of cells to try, in order')
+    parser.add_argument('--counts', default='1,2,4,8,12', help='numbers of cells to try, in order')
+    parser.add_argument('--runner', choices=('plant', 'cells'), default='plant',
+                        help='plant: one process per node kind (positioner plant); cells: three per cell (positioner cell)')
     parser.add_argument('--window', type=float, default=12.0, help='seconds measured from the autotune requests')
     parser.add_argument('--actuator', default='AT63SR5 Air Torque', help='Table 1 preset of every cell')
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    print(f'{os.cpu_count()} cores; every cell: actuator_sim, positioner_controller, positioner_autotune '
-          f'({args.actuator}), all autotuned at once; window {args.window:g} s')
-    header = (f"{'cells':>5} {'tuned':>5} {'tune s':>6} {'T_up s':>13} {'min Hz':>7} {'missed %':>14} "
+    load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
+    print(f'{os.cpu_count()} cores, load average {load}; runner {args.runner}; every cell: actuator_sim, '
+          f'positioner_controller, positioner_autotune ({args.actuator}, Table 2 T_up '
+          f'{next(p.t_up_s for p in preset_table() if p.name == args.actuator):g} s), all autotuned at once; '
+          f'window {args.window:g} s')
+    header = (f"{'cells':>5} {'tuned':>5} {'tune s':>6} {'T_up s':>13} {'err %':>5} {'min Hz':>7} {'missed %':>14} "
               f"{'CPU %':>6} {'per cell':>8} {'x N=1':>6} {'machine %':>9} {'others %':>8}  held")
     print(header)
     baseline = None
     held = []
     for count in (int(c) for c in args.counts.split(',')):
-        r = measure(count, args.actuator, args.window)
+        r = measure(count, args.actuator, args.window, args.runner)
         baseline = baseline or r['cpu_per_cell_pct']
-        ok = r['rate_min_hz'] >= HELD_RATE_HZ and r['missed_max_pct'] < HELD_MISSED_PCT and r['dead'] == 0
+        ok = (r['rate_min_hz'] >= HELD_RATE_HZ and r['missed_max_pct'] < HELD_MISSED_PCT and r['dead'] == 0
+              and r['t_up_held'])
         held.append((count, ok))
         print(f"{r['cells']:5d} {r['autotuned']:5d} {r['autotune_s']:6.1f} "
-              f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['rate_min_hz']:7.1f} "
+              f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['t_up_err_max_pct']:5.1f} {r['rate_min_hz']:7.1f} "
               f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} {r['cpu_pct']:6.0f} "
               f"{r['cpu_per_cell_pct']:8.1f} {r['cpu_per_cell_pct'] / baseline:6.2f} {r['machine_busy_pct']:9.0f} "
               f"{r['others_pct']:8.0f}  "
               f"{'yes' if ok else 'no'}", flush=True)
     largest = max((count for count, ok in held if ok), default=0)
-    print(f'largest N holding {RATE_HZ:g} Hz with < {HELD_MISSED_PCT:g} % missed cycles: {largest or "none"}')
-    print('missed %: mean/worst controller. CPU %: of one core, the cells\' processes. machine %: of all cores, '
+    print(f'largest N holding {RATE_HZ:g} Hz with < {HELD_MISSED_PCT:g} % missed cycles, every T_up within '
+          f'{100 * HELD_T_UP_REL:g} % of Table 2: {largest or "none"}; load average now '
+          + ', '.join(f'{v:.2f}' for v in os.getloadavg()))
+    print('err %: worst |T_up / Table 2 - 1|. missed %: mean/worst controller. CPU %: of one core, the cells\' processes. machine %: of all cores, '
           'everything on the machine; others %: of one core, what is neither the cells nor this probe '
           '(other users of a shared machine).')
 
