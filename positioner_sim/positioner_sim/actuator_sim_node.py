@@ -77,7 +77,9 @@ class SensorClock:
 
     One per simulator when it runs alone; one for all the simulators of a plant host, where a thread
     per simulator would cost a wake-up each per period (a Python ``Event.wait`` costs about 90 us of
-    CPU here, a third of a whole simulator step): one wake then serves every simulator due.
+    CPU here, a third of a whole simulator step): one wake then serves every simulator due. The
+    simulators added are put in phase with the first, so each period's states of the whole host go
+    out together and their readers (a controller host) are woken once for all of them, not once each.
     """
 
     def __init__(self) -> None:
@@ -88,6 +90,8 @@ class SensorClock:
 
     def add(self, node: ActuatorSimNode) -> None:
         with self._round:
+            if self._members:
+                node.align_with(self._members[0])
             self._members.append(node)
         if not self._thread.is_alive() and not self._stopping.is_set():
             self._thread.start()
@@ -266,6 +270,15 @@ class ActuatorSimNode(Node):
         """From here on, simulated time runs with wall time, scaled by real_time_factor."""
         self._wall_origin_s, self._sim_origin_s = time.monotonic(), self._sim.time_s
         self._ros_origin_ns = self.get_clock().now().nanoseconds
+
+    def align_with(self, other: ActuatorSimNode) -> None:
+        """Delay this simulator's sensor clock by less than a period so that its states fall due with ``other``'s."""
+        wall_period_s = 1.0 / (self._rate_hz * self._real_time_factor)
+        if other._rate_hz * other._real_time_factor != self._rate_hz * self._real_time_factor:
+            return  # another rate: no common phase
+        shift_s = (other.next_state_wall_s() - self.next_state_wall_s()) % wall_period_s
+        with self._lock:
+            self._wall_origin_s += shift_s
 
     def next_state_wall_s(self) -> float:
         """The monotonic wall time at which the next state is due."""
