@@ -1,0 +1,102 @@
+"""Fleet commissioning of a mixed plant: all cells autotuned at once, total time against the slowest.
+
+Run 1: a plant (`positioner plant`'s hosts) of one cell per actuator, all autotuned at once with the
+Fleet behind `positioner autotune --all`; prints the table, the total wall time and its ratio to the
+slowest single autotune (its own `duration_s`). Run 2: the same plant less its last cell, plus that
+cell run as `positioner cell` processes, whose simulator is killed in the middle of its autotune
+(step 3): that cell must be reported failed and the others succeed.
+
+    python benchmarks/bench_fleet.py [--actuators "NAME,NAME,..."] [--no-kill]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+import uuid
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+
+from bench_many_cells import children_silenced
+from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
+from positioner_bringup.fleet import CellRun, Fleet, table
+from positioner_msgs.action import Autotune
+from positioner_sim.presets import preset_table
+
+DEFAULT_ACTUATORS = ('AT63SR5 Air Torque', 'F79E003M Keystone', '3271 Samson', '37-9 Masoneilan', 'R250 Polna',
+                     '271 Samson', 'R1-400 Polna', 'AT63SR5 Air Torque')
+
+
+def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], float]:
+    """The Fleet over ``namespaces`` once their servers are up; its runs and its wall time."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f'bench_fleet_{uuid.uuid4().hex[:6]}', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        from rclpy.action import ActionClient
+        clients = [ActionClient(node, Autotune, f'{ns}/autotune') for ns in namespaces]
+        deadline = time.monotonic() + 60.0
+        while not all(c.server_is_ready() for c in clients) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        end = time.monotonic() + 3.0  # the controllers and samplers have their first states
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        started = time.monotonic()
+        runs = Fleet(node, executor, namespaces, goal=Autotune.Goal(apply=True), on_change=on_change).run()
+        return runs, time.monotonic() - started
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def report(runs: list[CellRun], wall_s: float, actuators: list[str]) -> None:
+    print(table(runs))
+    table2 = {p.name: p.t_up_s for p in preset_table()}
+    for run, actuator in zip(runs, actuators):
+        if run.success:
+            print(f"  {run.namespace:16} {actuator:20} T_up {run.result['t_up_s']:.3f} s, Table 2 {table2[actuator]:.2f} s "
+                  f"({100 * (run.result['t_up_s'] / table2[actuator] - 1):+.1f} %)")
+    slowest = max((run.result.get('duration_s', 0.0) for run in runs), default=0.0)
+    print(f'{sum(r.success for r in runs)} of {len(runs)} succeeded; total {wall_s:.1f} s, slowest single autotune '
+          f'{slowest:.1f} s: ratio {wall_s / slowest if slowest else float("nan"):.2f}; load average '
+          + ', '.join(f'{v:.2f}' for v in os.getloadavg()), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--actuators', default=','.join(DEFAULT_ACTUATORS), help='one cell per preset named')
+    parser.add_argument('--no-kill', action='store_true', help='run 1 only')
+    args = parser.parse_args()
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    actuators = [a.strip() for a in args.actuators.split(',') if a.strip()]
+    tag = uuid.uuid4().hex[:4]
+    names = [f'/fleet_{tag}_{k:02d}' for k in range(1, len(actuators) + 1)]
+    cells = {ns: {'actuator': actuator, 'seed': k} for k, (ns, actuator) in enumerate(zip(names, actuators))}
+    print(f'run 1: a plant of {len(names)} cells, all autotuned at once; load average '
+          + ', '.join(f'{v:.2f}' for v in os.getloadavg()), flush=True)
+    with children_silenced(), Cell(plant_nodes(cells)):
+        runs, wall_s = autotune_all(names)
+    report(runs, wall_s, actuators)
+    if args.no_kill:
+        return
+    victim = names[-1]
+    print(f'\nrun 2: the same, {victim} ({actuators[-1]}) as processes of its own, its simulator killed at step 3',
+          flush=True)
+    killed = []
+    with children_silenced(), Cell(plant_nodes({ns: cells[ns] for ns in names[:-1]})), \
+            Cell(cell_nodes(cells[victim]), namespace=victim) as alone:
+        def on_change(run: CellRun) -> None:
+            if run.namespace == victim and run.step >= 3 and not killed:
+                alone.processes['positioner_sim/actuator_sim'].kill()
+                killed.append(time.monotonic())
+        runs, wall_s = autotune_all(names, on_change)
+    print(f"simulator of {victim} {'killed at step 3' if killed else 'NOT killed (its autotune never reached step 3)'}")
+    report(runs, wall_s, actuators)
+
+
+if __name__ == '__main__':
+    main()
