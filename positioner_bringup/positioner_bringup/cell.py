@@ -100,17 +100,20 @@ def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, us
     return nodes
 
 
-def plant_nodes(cells: dict[str, dict[str, object]], *, record: str | None = None,
-                storage: str = 'mcap') -> list[NodeSpec]:
+def plant_nodes(cells: dict[str, dict[str, object]], *, record: str | None = None, storage: str = 'mcap',
+                kinds: Sequence[str] | None = None) -> list[NodeSpec]:
     """The processes of a plant: one ``plant_host`` per node kind of a cell, hosting that node of every cell.
 
     ``cells`` maps each namespace to its actuator_sim parameters (as :func:`cell_nodes` takes them), so
-    each hosted node has the parameters it would have in a cell of its own. With ``record``, one
-    recorder takes every cell's topics into one bag.
+    each hosted node has the parameters it would have in a cell of its own. ``kinds`` (executable
+    names) keeps only those hosts: the plant's share of one machine when the others run the rest.
+    With ``record``, one recorder takes every cell's topics into one bag.
     """
     per_cell = {namespace: cell_nodes(actuator) for namespace, actuator in cells.items()}
     hosts = []
     for kind, node in enumerate(cell_nodes({})):
+        if kinds is not None and node.executable not in kinds:
+            continue
         hosted = [arg for namespace, nodes in per_cell.items()
                   for arg in ('--cell', namespace_path(namespace), json.dumps(nodes[kind].parameters))]
         hosts.append(NodeSpec('positioner_bringup', 'plant_host', {}, node.params_file,

@@ -76,6 +76,11 @@ def test_a_plant_is_one_host_per_node_kind_each_node_with_its_cells_parameters()
     assert sum(t.startswith('/diagnostics') for t in topics) == 1
 
 
+def test_only_keeps_the_hosts_of_those_kinds_for_this_machines_share_of_a_plant():
+    hosts = plant_nodes({'valve_01': {}}, kinds=('positioner_controller', 'positioner_autotune'))
+    assert [h.name for h in hosts] == ['plant_host positioner_controller', 'plant_host positioner_autotune']
+
+
 @pytest.fixture
 def plant_file(tmp_path):
     """A mixed three-cell plant file in namespaces of the test's own."""
@@ -151,6 +156,7 @@ def test_plant_cells_n_names_them_valve_01_to_n(probe, wait):
     ((), 'give either --cells N or --file PLANT.yaml'),
     (('--cells', '0'), 'at least one cell'),
     (('--cells', '2', '--actuators', 'R250 Polna,Nope'), "cell 'valve_02'"),
+    (('--cells', '2', '--only', 'actuator_sim,bag_recorder'), 'node kinds are actuator_sim'),
 ])
 def test_a_bad_plant_is_refused_before_anything_starts(options, message):
     done = subprocess.run(['positioner', 'plant', *options], capture_output=True, text=True, timeout=60)

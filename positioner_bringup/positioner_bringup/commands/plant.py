@@ -9,6 +9,7 @@ from positioner_bringup.cli import CommandError
 from positioner_bringup.commands.cell import stop_on_signals
 from positioner_bringup.commands.record import add_storage_option
 from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
+from positioner_bringup.plant_host import KINDS as NODE_KINDS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,9 +22,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help='Table 1 presets cycled over the cells (default: R1-400 Polna for all)')
     parser.add_argument('--file', type=Path, metavar='PLANT.yaml',
                         help='a plant file: namespace -> preset, or geometry, and seed (instead of --cells)')
+    parser.add_argument('--only', metavar='KIND[,KIND]',
+                        help=f"run only these node kinds ({', '.join(NODE_KINDS)}): this machine's share of a plant "
+                             'whose other nodes run on other machines')
     parser.add_argument('--record', metavar='BAG', help="also record every cell's topics into this rosbag2 bag directory")
     add_storage_option(parser)
     parser.set_defaults(run=run)
+
+
+def node_kinds(text: str | None) -> tuple[str, ...] | None:
+    """The node kinds of --only (comma-separated), None for all; CommandError for another name."""
+    if text is None:
+        return None
+    kinds = tuple(kind.strip() for kind in text.split(',') if kind.strip())
+    if not kinds or any(kind not in NODE_KINDS for kind in kinds):
+        raise CommandError(f"--only: node kinds are {', '.join(NODE_KINDS)}; got {text!r}")
+    return kinds
 
 
 def plant_cells(args: argparse.Namespace) -> dict[str, dict[str, object]]:
@@ -43,10 +57,12 @@ def plant_cells(args: argparse.Namespace) -> dict[str, dict[str, object]]:
 
 def run(args: argparse.Namespace) -> int:
     cells = plant_cells(args)
+    kinds = node_kinds(args.only)
     stop_on_signals()
     try:
-        with Cell(plant_nodes(cells, record=args.record, storage=args.storage)) as plant:
-            print(f'plant of {len(cells)} cells running: {", ".join(cells)} (Ctrl-C stops)', flush=True)
+        with Cell(plant_nodes(cells, record=args.record, storage=args.storage, kinds=kinds)) as plant:
+            print(f'plant of {len(cells)} cells running: {", ".join(cells)}; processes: {", ".join(plant.processes)} '
+                  '(Ctrl-C stops)', flush=True)
             plant.wait()
     except CellError as err:
         raise CommandError(str(err)) from err
