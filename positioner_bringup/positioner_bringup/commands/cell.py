@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+from collections.abc import Callable
 
 from positioner_bringup.cell import Cell, CellError, cell_nodes
 from positioner_bringup.cli import CommandError
@@ -30,24 +31,27 @@ def check_real_time_factor(value: float) -> float:
     return value
 
 
-def stop_on_signals() -> None:
-    """SIGTERM ends the runner like Ctrl-C: every node gets SIGINT and closes cleanly. SIGINT is set
-    explicitly too, as a shell starting the runner in the background (`&`) leaves it ignored."""
+def run_until_stopped(make_cell: Callable[[], Cell], running: Callable[[Cell], str]) -> int:
+    """Start the cell (or plant), print ``running(cell)``, and run until Ctrl-C or SIGTERM (every node
+    gets SIGINT and closes cleanly) or a node dies (CommandError). SIGINT is set explicitly too, as a
+    shell starting the runner in the background (`&`) leaves it ignored."""
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, signal.default_int_handler)
-
-
-def run(args: argparse.Namespace) -> int:
-    check_real_time_factor(args.real_time_factor)
-    nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
-                       use_sim_time=args.use_sim_time, record=args.record, storage=args.storage)
-    stop_on_signals()
     try:
-        with Cell(nodes, namespace=args.namespace, use_sim_time=args.use_sim_time) as cell:
-            print(f"cell /{args.namespace.strip('/')} running: " + ', '.join(cell.processes) + ' (Ctrl-C stops)', flush=True)
+        with make_cell() as cell:
+            print(running(cell), flush=True)
             cell.wait()
     except CellError as err:
         raise CommandError(str(err)) from err
     except KeyboardInterrupt:
         pass
     return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    check_real_time_factor(args.real_time_factor)
+    nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
+                       use_sim_time=args.use_sim_time, record=args.record, storage=args.storage)
+    return run_until_stopped(
+        lambda: Cell(nodes, namespace=args.namespace, use_sim_time=args.use_sim_time),
+        lambda cell: f"cell /{args.namespace.strip('/')} running: " + ', '.join(cell.processes) + ' (Ctrl-C stops)')

@@ -4,9 +4,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from positioner_bringup.cell import Cell, CellError, plant_nodes
+from positioner_bringup.cell import Cell, plant_nodes
 from positioner_bringup.cli import CommandError
-from positioner_bringup.commands.cell import stop_on_signals
+from positioner_bringup.commands.cell import run_until_stopped
 from positioner_bringup.commands.record import add_storage_option
 from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
 from positioner_bringup.plant_host import KINDS as NODE_KINDS
@@ -58,14 +58,7 @@ def plant_cells(args: argparse.Namespace) -> dict[str, dict[str, object]]:
 def run(args: argparse.Namespace) -> int:
     cells = plant_cells(args)
     kinds = node_kinds(args.only)
-    stop_on_signals()
-    try:
-        with Cell(plant_nodes(cells, record=args.record, storage=args.storage, kinds=kinds)) as plant:
-            print(f'plant of {len(cells)} cells running: {", ".join(cells)}; processes: {", ".join(plant.processes)} '
-                  '(Ctrl-C stops)', flush=True)
-            plant.wait()
-    except CellError as err:
-        raise CommandError(str(err)) from err
-    except KeyboardInterrupt:
-        pass
-    return 0
+    return run_until_stopped(
+        lambda: Cell(plant_nodes(cells, record=args.record, storage=args.storage, kinds=kinds)),
+        lambda plant: f'plant of {len(cells)} cells running: {", ".join(cells)}; processes: '
+                      f'{", ".join(plant.processes)} (Ctrl-C stops)')
