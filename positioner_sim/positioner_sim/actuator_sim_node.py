@@ -277,8 +277,9 @@ class ActuatorSimNode(Node):
         if other._rate_hz * other._real_time_factor != self._rate_hz * self._real_time_factor:
             return  # another rate: no common phase
         shift_s = (other.next_state_wall_s() - self.next_state_wall_s()) % wall_period_s
-        with self._lock:
+        with self._lock:  # the stamps move with the publication, so they still say when each state went out
             self._wall_origin_s += shift_s
+            self._ros_origin_ns += round(shift_s * 1e9)
 
     def next_state_wall_s(self) -> float:
         """The monotonic wall time at which the next state is due."""
