@@ -55,9 +55,9 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
               errors: tuple[type[Exception], ...] = (ValueError,), parser: argparse.ArgumentParser | None = None) -> int:
     """:func:`run_node` for several nodes in one process, on one executor.
 
-    ``parser`` may bring options of the program's own (``--executor`` is added to it); ``make_nodes``
-    gets the parsed options, and so does ``executor`` when it chooses the default from them and may yield the nodes one by one: those built before one that fails are
-    destroyed.
+    ``parser`` may bring options of the program's own (``--executor`` is added to it). ``make_nodes``
+    gets the parsed options and may yield the nodes one by one: those built before one that fails are
+    destroyed. ``executor``, the default executor, may be chosen from the parsed options too.
     """
     args = list(sys.argv if argv is None else argv)
     prog = Path(args[0]).name if args else 'node'

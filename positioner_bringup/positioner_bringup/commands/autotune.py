@@ -13,7 +13,6 @@ from positioner_bringup.fleet import RESULT_FIELDS, CellRun, Fleet, Phase, disco
 from positioner_bringup.plant import PlantError, cells_from_file
 
 
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser('autotune', help="autotune a running cell (its 'autotune' action)")
     parser.add_argument('-n', '--namespace', action='append', default=None,
@@ -24,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     fleet.add_argument('--concurrency', type=positive_int, metavar='K', help='at most K autotunes at once (default: all)')
     parser.add_argument('--basis', choices=('up', 'down', 'both'), help="rules basis (default: the node's)")
     parser.add_argument('--no-apply', action='store_true', help='report only; leave the controller as it is')
-    parser.add_argument('--json', action='store_true', help='print the result as JSON (keys = response fields)')
+    parser.add_argument('--json', action='store_true', help='print the result as JSON (keys = response fields; a fleet: a list, '
+                                                            'each with its namespace too)')
     parser.add_argument('--timeout', type=timeout_s, default=300.0, help='give up on a cell after this many seconds')
     parser.set_defaults(run=run)
 
