@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import signal
 import time
 from pathlib import Path
 
@@ -78,7 +79,10 @@ def call_autotune(node, executor, goal, feedback, timeout_s: float):
 
 def run(args: argparse.Namespace) -> int:
     """One cell as before, or a fleet. rclpy's signal handler is left out: it would shut the context down on
-    Ctrl-C before the goals could be cancelled; the KeyboardInterrupt cancels them instead."""
+    Ctrl-C before the goals could be cancelled; the KeyboardInterrupt cancels them instead, on SIGTERM too
+    and also when a shell started the command in the background (which leaves SIGINT ignored)."""
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.default_int_handler)
     namespaces = args.namespace or ['']
     if args.all or args.file or len(namespaces) > 1:
         return run_fleet(args)
