@@ -179,3 +179,26 @@ def test_a_plant_killed_by_sigkill_leaves_no_host_running(plant_file, wait, chil
             if running(pid):
                 os.kill(pid, signal.SIGKILL)
         process.communicate(timeout=10)
+
+
+def test_plant_record_takes_every_cells_topics_into_one_bag(plant_file, tmp_path, wait):
+    import yaml
+
+    plant, names = plant_file
+    bag = tmp_path / 'plant.bag'
+    process = start_plant('--file', str(plant), '--record', str(bag))
+    try:
+        assert wait(lambda: bag.exists(), 60.0), 'the recorder did not start'
+        # the recorder flushes every 0.5 s: wait for about two seconds of every cell's stream on the disk
+        assert wait(lambda: sum(f.stat().st_size for f in bag.iterdir()) > 200_000, 60.0), 'nothing recorded'
+        metadata = bag / 'metadata.yaml'
+        assert not metadata.exists()  # written when the recorder closes the bag
+    finally:
+        output = stop_plant(process)
+    assert process.returncode == 0, output
+    info = yaml.safe_load(metadata.read_text())['rosbag2_bagfile_information']
+    topics = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
+    for ns in names:
+        assert f'/{ns}/actuator/state' in topics and f'/{ns}/positioner/status' in topics, sorted(topics)
+        offered = topics[f'/{ns}/actuator/state']['topic_metadata']['offered_qos_profiles']
+        assert offered and all(q['reliability'] == 'best_effort' for q in offered)
