@@ -7,6 +7,8 @@ A probe on the events executor takes every ``actuator/state`` and ``actuator/dri
 * state-to-drive latency p50/p99: from a state's arrival to the next drive's arrival at the probe
   (both cross the same transport, so this is the controller's reaction, not the probe's);
 * drive period |dev| p99 and missed cycles (drives fewer than 2.5 ms periods of the window);
+* late drive steps, from the simulator's own diagnostics: the share of its steps that ran on an older
+  drive than the one computed from the state before (the loop the virtual-time lab models exactly);
 * CPU, % of one core: the idle cell (AUTO, no command) per node and in all, and the cell during a
   staircase of 10 % command steps every 2 s.
 
@@ -29,6 +31,7 @@ import uuid
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
 
@@ -56,9 +59,12 @@ class _Probe:
         self.node = rclpy.create_node('timing_probe', namespace=namespace, context=self.context)
         self.states: list[float] = []
         self.drives: list[float] = []
+        self.sim_steps = self.late_drive_steps = 0
         self.recording = threading.Event()
         self.node.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data)
         self.node.create_subscription(Float64, 'actuator/drive', self._on_drive, 50)
+        self._sim_name = f'/{namespace}/actuator_sim'
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         self.command = self.node.create_publisher(Float64, 'positioner/command', 10)
         self._executor = EXECUTORS['events'](self.context)
         self._executor.add_node(self.node)
@@ -74,6 +80,13 @@ class _Probe:
     def _on_drive(self, _msg: Float64) -> None:
         if self.recording.is_set():
             self.drives.append(time.perf_counter())
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if self.recording.is_set() and status.name.startswith(self._sim_name):
+                values = {kv.key: kv.value for kv in status.values}
+                self.sim_steps += int(values.get('steps', 0))
+                self.late_drive_steps += int(values.get('late_drive_steps', 0))
 
     def close(self) -> None:
         self._stop.set()
@@ -131,6 +144,7 @@ def measure(loop: str, duration_s: float, idle_s: float, actuator: str) -> dict[
         'latency_p99_ms': ms * np.percentile(latencies, 99),
         'drive_dev_p99_ms': ms * np.percentile(np.abs(drive_periods - PERIOD_S), 99),
         'missed_pct': 100.0 * max(0, expected - len(drive_periods)) / expected,
+        'late_drive_steps_pct': 100.0 * probe.late_drive_steps / max(1, probe.sim_steps),
         **{f'idle_cpu_{name}_pct': idle[name] for name in NODES},
         'idle_cpu_cell_pct': sum(idle.values()),
         'stepping_cpu_cell_pct': sum(stepping.values()),
