@@ -16,6 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
+from positioner_autotune.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 
 pytestmark = pytest.mark.ros
@@ -50,10 +51,15 @@ class Sim:
         return self.services.get_parameters('actuator_sim', *names)
 
     def rate_hz(self, over_s: float = 1.0) -> float:
+        """States per second of the simulator's own clock, over what arrived in the next over_s.
+
+        Measured from the header stamps, not from the arrival times: a probe that falls behind on a
+        busy machine takes a backlog in at once, which would read as a rate above 400 Hz. That the
+        stamps keep pace with wall time is the diagnostics' sim_time_s check."""
         start = len(self.states)
         time.sleep(over_s)
-        received = self.states[start:]
-        return (len(received) - 1) / (received[-1][0] - received[0][0])
+        stamps_s = [stamp_s(msg.header.stamp) for _, msg in self.states[start:]]
+        return (len(stamps_s) - 1) / (stamps_s[-1] - stamps_s[0])
 
 
 @pytest.fixture
