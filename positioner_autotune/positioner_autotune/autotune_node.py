@@ -40,8 +40,10 @@ from positioner_runtime.drive_services import DRIVE_SERVICES
 from positioner_runtime.node_main import EXECUTORS, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
-# The controller settings the autotune owns, pushed together; the mode is switched separately.
-TUNED_PARAMETERS = SETTINGS + ('x1_mm', 'x2_mm')
+# The controller settings the autotune owns, pushed together; the mode is switched separately. The time
+# constants scale the controller's diagnostics thresholds.
+IDENTIFIED_PARAMETERS = ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')
+TUNED_PARAMETERS = SETTINGS + IDENTIFIED_PARAMETERS
 # Longest wait for the state subscription of an experiment to match its publisher.
 MATCH_TIMEOUT_S = 10.0
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
@@ -330,7 +332,7 @@ class AutotuneNode(Node):
                 result = self._identify(feedback, cancelled, method)
                 settings = asdict(self._rules.settings(result.t_up_s, result.t_down_s, basis))
                 if apply:
-                    self._set_controller({**settings, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm})
+                    self._set_controller({**settings, **_identified(result)})
                     self._set_controller({'mode': 'auto'})
                     self._save(settings, result)
                 else:
@@ -425,7 +427,7 @@ class AutotuneNode(Node):
             return
         # The controller's full name: a relative key would only match a controller in the root namespace.
         controller = self.resolve_service_name(self._set_params.srv_name).rsplit('/', 1)[0]
-        values = {**settings, 'x1_mm': result.x1_mm, 'x2_mm': result.x2_mm}
+        values = {**settings, **_identified(result)}
         try:
             Path(path).write_text(yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False))
         except OSError as err:  # the settings are applied all the same; only their copy is missing
@@ -461,6 +463,11 @@ class AutotuneNode(Node):
             client.remove_pending_request(future)
             raise AutotuneNodeError(f'service {client.srv_name} did not answer within {timeout_s:g} s')
         return future.result()
+
+
+def _identified(result: IdentificationResult) -> dict[str, float]:
+    """The controller parameters IDENTIFIED_PARAMETERS from an identification."""
+    return {name: getattr(result, name) for name in IDENTIFIED_PARAMETERS}
 
 
 def _seconds_descriptor(description: str) -> ParameterDescriptor:

@@ -16,3 +16,30 @@
     rate_hz: 400.0              # 2.5 ms, the paper's PID sample time: the actuator/state rate (read-only)
     trigger: sample             # sample: a cycle on each fresh actuator/state; timer: on a rate_hz timer (read-only)
     status_rate_hz: 25.0        # positioner/status rate, plus one at each command or mode change; 0: every cycle (read-only)
+    # Valve diagnostics (/diagnostics statuses, PositionerStatus.alarms). The autotune sets t_up_s and t_down_s;
+    # 0 = not identified: the scaled thresholds take the core's unscaled defaults.
+    t_up_s: 0.0
+    t_down_s: 0.0
+    diagnostics:
+      supply_nominal_kpa: 0.0       # 0: the first supply reading after start
+      # Scaled thresholds: 0 = the core's value scaled from t_up_s, t_down_s (4, 4, 2, 3, 10 x the slower one,
+      # at least 1, 1, 1, 3, 5 s); a positive value is yours and wins.
+      deviation_time_s: 0.0         # |set point - travel| beyond deviation_band_pct this long (AUTO): WARN
+      saturation_time_s: 0.0        # drive pinned at +-saturation_drive (or integrator clamped) this long: WARN
+      hold_settle_s: 0.0            # set point unchanged this long: holding (leak and stiction judged)
+      leak_time_s: 0.0              # mean holding drive over this long beyond leak_drive: leak WARN
+      stiction_window_s: 0.0        # stiction_reversals error reversals within this long: stiction WARN
+      deviation_band_pct: 2.0
+      saturation_drive: 0.995
+      supply_low_fraction: 0.85     # supply below this fraction of nominal: WARN
+      supply_lost_fraction: 0.3     # below this: ERROR
+      supply_time_s: 0.2            # ... once it lasted this long
+      frozen_time_s: 0.5            # travel reading bit-identical this long after it showed noise: ERROR
+      range_margin_pct: 5.0         # travel outside -5 .. 105 % ...
+      implausible_time_s: 0.05      # ... this long: ERROR
+      noise_limit_pct: 0.2          # travel noise std beyond this: WARN ...
+      noise_window_s: 0.25          # ... over this window
+      leak_drive: 0.02              # the I/P's closed band
+      stiction_swing_pct: 0.25
+      stiction_reversals: 4
+      counter_dead_band_pct: 0.5    # total travel and reversals count past this

@@ -10,9 +10,17 @@ node clock keeps the stale-input behaviour when samples stop (drive 0 in AUTO, s
 diagnostics ERROR). ``trigger: timer`` runs the cycle on a ``rate_hz`` timer on the latest sample
 instead, for a sensor that is not sampled at the control rate.
 
-Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` and
-applied in the post-set callback, so parameter and controller never disagree. A SetParameters call
-is handled in one executor callback, so all its parameters reach the core before the next cycle.
+Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` (and
+``DiagnosticThresholds.validate()``) and applied in the post-set callback, so parameter and controller
+never disagree. A SetParameters call is handled in one executor callback, so all its parameters reach
+the core before the next cycle.
+
+Each cycle also feeds the valve diagnostics core (:mod:`positioner_controller.diagnostics`, the one the
+fault campaign and ``positioner analyze`` run): its detectors are statuses on ``/diagnostics`` beside
+the loop's, published on the diagnostics period and at once when a level changes, and their alarm
+bits are ``PositionerStatus.alarms``. A threshold parameter at 0 (the scaled ones' default) takes the
+core's value, scaled from ``t_up_s`` and ``t_down_s`` once the autotune identified them; a positive
+value is the user's and wins.
 """
 from __future__ import annotations
 
@@ -20,11 +28,12 @@ import math
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import fields, replace
 from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -32,6 +41,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rclpy.time import Time
 from std_msgs.msg import Float64
 
+from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds
 from positioner_controller.pid import (
     ACTIONS, FIELD_RANGES, TRAVEL_LIMITS_MM, ControlOutput, ControllerError, ControllerInputError, Mode, PidSettings,
     PositionerController, check_command)
@@ -64,6 +74,19 @@ SETTING_PARAMETERS = {
     'integral_deadband': 'integral holds while |error| is within this fraction of x1..x2',
 }
 DEFAULT_SETTINGS = PidSettings(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=15.2, x1_mm=0.0, x2_mm=20.0)
+#: The identified time constants the diagnostics' times scale with (the autotune sets them); 0 = not identified.
+TIME_CONSTANT_PARAMETERS = ('t_up_s', 't_down_s')
+TIME_CONSTANT_RANGE_S = (0.0, 1000.0)
+#: Parameter prefix of the diagnostics thresholds (``diagnostics.<DiagnosticThresholds field>``).
+DIAGNOSTICS_PREFIX = 'diagnostics.'
+SUPPLY_NOMINAL_PARAMETER = DIAGNOSTICS_PREFIX + 'supply_nominal_kpa'
+#: The thresholds ``for_time_constants`` scales, read off the core itself (those a long time constant moves):
+#: their parameters default to 0, "scaled"; the others default to the core's value.
+SCALED_THRESHOLDS = frozenset(
+    f.name for f in fields(DiagnosticThresholds)
+    if getattr(DiagnosticThresholds.for_time_constants(1e3, 1e3), f.name) != getattr(DiagnosticThresholds(), f.name))
+#: Descriptor ranges of the thresholds by unit suffix (the on-set check is the core's validate()).
+THRESHOLD_RANGES = {'_s': (0.0, 3600.0), '_pct': (0.0, 100.0), '_fraction': (0.0, 1.0), '_drive': (0.0, 1.0)}
 
 
 def _float_descriptor(description: str, limits: tuple[float, float], read_only: bool = False) -> ParameterDescriptor:
@@ -97,8 +120,22 @@ class PositionerControllerNode(Node):
             'positioner/status rate (every control cycle when 0 or >= rate_hz); the 400 Hz detail is '
             'actuator/state', (0.0, 2000.0), read_only=True)).value
 
+        for name in TIME_CONSTANT_PARAMETERS:
+            self.declare_parameter(name, 0.0, _float_descriptor(
+                f'identified time constant {name} (Algorithm 1), that the diagnostics '
+                'times scale with (set by the autotune); 0 = not identified: the core\'s unscaled defaults',
+                TIME_CONSTANT_RANGE_S))
+        self.declare_parameter(SUPPLY_NOMINAL_PARAMETER, 0.0, _float_descriptor(
+            'nominal supply, kPa gauge, of the supply_pressure detector; 0 = the first supply reading '
+            '(a positioner checks its supply when it starts)', (0.0, 10000.0)))
+        for field in fields(DiagnosticThresholds):
+            self.declare_parameter(DIAGNOSTICS_PREFIX + field.name, *_threshold_default(field.name))
+
         settings, mode = self._candidate([])
         self._core = PositionerController(settings, mode)
+        self._supply_kpa = self._chamber_kpa = math.nan
+        self._first_supply_kpa: float | None = None  # the nominal when diagnostics.supply_nominal_kpa is 0
+        self._diagnostics = self._new_diagnostics(self._candidate_thresholds([]))
         self._period_s = 1.0 / rate_hz
         self._status_every = 1 if status_rate_hz == 0.0 else max(1, round(rate_hz / status_rate_hz))
         self._command_pct: float | None = None
@@ -139,6 +176,10 @@ class PositionerControllerNode(Node):
     def controller(self) -> PositionerController:
         return self._core
 
+    @property
+    def diagnostics(self) -> Diagnostics:
+        return self._diagnostics
+
     def _candidate(self, changed: Sequence[Parameter]) -> tuple[PidSettings, Mode]:
         """Settings and mode from the current parameters with ``changed`` applied; validated."""
         values = {name: self.get_parameter(name).value for name in (*SETTING_PARAMETERS, 'mode')}
@@ -148,9 +189,25 @@ class PositionerControllerNode(Node):
             raise ControllerError(f'mode={mode_name!r} not one of {tuple(MODES)}')
         return PidSettings(**values).validate(), MODES[mode_name]
 
+    def _candidate_thresholds(self, changed: Sequence[Parameter]) -> tuple[DiagnosticThresholds, float]:
+        """Diagnostics thresholds and nominal supply (0: the first reading) from the current parameters
+        with ``changed`` applied; validated (DiagnosticsError, a ControllerError, names the bad value)."""
+        names = [DIAGNOSTICS_PREFIX + f.name for f in fields(DiagnosticThresholds)]
+        values = {name: self.get_parameter(name).value
+                  for name in (*names, *TIME_CONSTANT_PARAMETERS, SUPPLY_NOMINAL_PARAMETER)}
+        values.update((p.name, p.value) for p in changed if p.name in values)
+        return thresholds_of(values), values[SUPPLY_NOMINAL_PARAMETER]
+
+    def _new_diagnostics(self, candidate: tuple[DiagnosticThresholds, float]) -> Diagnostics:
+        """A fresh core: timers and counters restart, so that no alarm mixes two sets of thresholds."""
+        thresholds, nominal_kpa = candidate
+        self._diagnostics_nominal_kpa = nominal_kpa
+        return Diagnostics(thresholds, nominal_supply_kpa=nominal_kpa or self._first_supply_kpa)
+
     def _check_parameters(self, changed: list[Parameter]) -> SetParametersResult:
         try:
             self._candidate(changed)
+            self._candidate_thresholds(changed)
         except ControllerError as err:
             return SetParametersResult(successful=False, reason=str(err))
         return SetParametersResult(successful=True)
@@ -162,6 +219,10 @@ class PositionerControllerNode(Node):
             self._status_due = True
         if mode is not self._core.mode:
             self._core.set_mode(mode)
+            self._status_due = True
+        thresholds, nominal_kpa = self._candidate_thresholds([])
+        if thresholds != self._diagnostics.thresholds or nominal_kpa != self._diagnostics_nominal_kpa:
+            self._diagnostics = self._new_diagnostics((thresholds, nominal_kpa))
             self._status_due = True
 
     def _on_state(self, msg: ActuatorState) -> None:
@@ -183,6 +244,11 @@ class PositionerControllerNode(Node):
             return
         self._stamp_ns = stamp_ns  # (further back than the stale window: the sensor's clock was reset)
         self._travel_mm = msg.travel_mm
+        self._supply_kpa, self._chamber_kpa = msg.supply_pressure_kpa, msg.chamber_pressure_kpa
+        if self._first_supply_kpa is None and math.isfinite(self._supply_kpa) and self._supply_kpa > 0:
+            self._first_supply_kpa = self._supply_kpa  # kept for the cores of later thresholds too
+            if self._diagnostics.nominal_supply_kpa is None:
+                self._diagnostics.nominal_supply_kpa = self._supply_kpa
         self._samples += 1
         if self._stale:
             self._stale, self._restart = False, True
@@ -243,6 +309,13 @@ class PositionerControllerNode(Node):
         if drive is not None:
             self._publish_drive(drive)
         window.add_output(output)
+        changed = self._diagnostics.update(CellSample(
+            stamp.sec + stamp.nanosec * 1e-9, travel_mm, output.travel_pct, output.setpoint_pct,
+            math.nan if drive is None else drive, output.saturated, self._core.mode is Mode.AUTO,
+            self._supply_kpa, self._chamber_kpa))
+        if changed:
+            self._status_due = True
+            self._publish_diagnostic_statuses(self._detector_statuses())
         if self._status_due or self._cycle % self._status_every == 0:
             self._status_due = False
             self._publish_status(stamp, drive)
@@ -265,7 +338,7 @@ class PositionerControllerNode(Node):
             drive=math.nan if drive is None else drive,
             kp=s.kp, ti_s=s.ti_s, td_s=s.td_s, tr_s=s.tr_s, stale_input=self._stale,
             x1_mm=s.x1_mm, x2_mm=s.x2_mm,
-            action=ACTIONS.index(s.action))
+            action=ACTIONS.index(s.action), alarms=self._diagnostics.alarm_bits)
         msg.header.stamp = stamp
         msg.header.frame_id = ActuatorState.FRAME_ID
         self._status_pub.publish(msg)
@@ -284,11 +357,57 @@ class PositionerControllerNode(Node):
         name = self.get_fully_qualified_name()
         values = {'mode': self._core.mode.name.lower(), 'stale_input': str(stale), 'trigger': self._trigger,
                   'rate_hz': f'{1.0 / self._period_s:g}', **window.figures()}
-        msg = DiagnosticArray(status=[DiagnosticStatus(
-            level=level, name=f'{name}: control loop', message=message, hardware_id=name,
-            values=[KeyValue(key=key, value=value) for key, value in values.items()])])
+        loop = DiagnosticStatus(level=level, name=f'{name}: control loop', message=message, hardware_id=name,
+                                values=[KeyValue(key=key, value=value) for key, value in values.items()])
+        self._publish_diagnostic_statuses([loop, *self._detector_statuses()])
+
+    def _detector_statuses(self) -> list[DiagnosticStatus]:
+        """One status per valve detector (named ``<node>: <detector>``), then the valve counters."""
+        name, diagnostics = self.get_fully_qualified_name(), self._diagnostics
+        statuses = [DiagnosticStatus(level=bytes([s.level]), name=f'{name}: {s.name}', message=s.message,
+                                     hardware_id=name, values=[KeyValue(key=k, value=v) for k, v in s.values])
+                    for s in diagnostics.statuses()]
+        strokes = diagnostics.total_travel_pct / 100.0
+        counters = {'total_travel_strokes': f'{strokes:.3f}', 'total_travel_pct': f'{diagnostics.total_travel_pct:.1f}',
+                    'reversals': str(diagnostics.reversals), 'alarms': str(diagnostics.alarm_bits)}
+        statuses.append(DiagnosticStatus(
+            level=DiagnosticStatus.OK, name=f'{name}: valve counters', hardware_id=name,
+            message=f'{strokes:.2f} strokes of total travel, {diagnostics.reversals} reversals',
+            values=[KeyValue(key=key, value=value) for key, value in counters.items()]))
+        return statuses
+
+    def _publish_diagnostic_statuses(self, statuses: list[DiagnosticStatus]) -> None:
+        msg = DiagnosticArray(status=statuses)
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(msg)
+
+
+def _threshold_default(name: str) -> tuple[float | int, ParameterDescriptor]:
+    """The parameter default and descriptor of threshold ``name``: 0 (scaled) or the core's default."""
+    default = getattr(DiagnosticThresholds(), name)
+    if isinstance(default, int):
+        return default, ParameterDescriptor(description=f'diagnostics threshold {name}',
+                                            integer_range=[IntegerRange(from_value=1, to_value=1000)])
+    limits = next(limits for suffix, limits in THRESHOLD_RANGES.items() if name.endswith(suffix))
+    if name in SCALED_THRESHOLDS:
+        return 0.0, _float_descriptor(f'diagnostics threshold {name}; 0 = the core\'s default, scaled from '
+                                      't_up_s and t_down_s when they are identified', limits)
+    return default, _float_descriptor(f'diagnostics threshold {name}', limits)
+
+
+def thresholds_of(values: dict[str, Any]) -> DiagnosticThresholds:
+    """The thresholds the parameter ``values`` (``diagnostics.<field>``, ``t_up_s``, ``t_down_s``) make:
+    a scaled threshold at 0 takes the core's value (scaled when both time constants are identified),
+    every other value is explicit and wins. Raises DiagnosticsError naming a bad value."""
+    explicit = {}
+    for field in fields(DiagnosticThresholds):
+        value = values[DIAGNOSTICS_PREFIX + field.name]
+        if not (field.name in SCALED_THRESHOLDS and value == 0.0):
+            explicit[field.name] = value
+    t_up_s, t_down_s = (values[name] for name in TIME_CONSTANT_PARAMETERS)
+    if t_up_s > 0.0 and t_down_s > 0.0:
+        return DiagnosticThresholds.for_time_constants(t_up_s, t_down_s, **explicit)
+    return replace(DiagnosticThresholds(), **explicit).validate()
 
 
 class _Window:

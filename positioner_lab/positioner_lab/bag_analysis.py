@@ -267,6 +267,8 @@ def write_recording(rec: Recording, path: str | Path, *, storage: str = 'mcap') 
     for topic, (msgtype, cls, field) in _TOPICS.items():
         series, message = getattr(rec, field), store.types[msgtype]
         names = [f.name for f in fields(cls)]
+        # Fields a series does not carry are written as 0 (PositionerStatus.alarms: diagnostics_replay recomputes them).
+        absent = dict.fromkeys({f.name for f in fields(message)} - {'header', *names}, 0)
         for values in zip(*(getattr(series, name).tolist() for name in names)):
             time_ns = round(values[0] * 1e9)
             if cls is ValueSeries:
@@ -274,7 +276,7 @@ def write_recording(rec: Recording, path: str | Path, *, storage: str = 'mcap') 
             else:
                 sec, nanosec = divmod(time_ns, 10**9)
                 msg = message(header=header(stamp=stamp(sec=sec, nanosec=nanosec), frame_id=''),
-                              **dict(zip(names[1:], values[1:])))
+                              **dict(zip(names[1:], values[1:])), **absent)
             records.append((time_ns, topic, store.serialize_cdr(msg, msgtype)))
     records.sort(key=lambda record: record[0])
     try:

@@ -9,6 +9,15 @@ uint8 OUT_OF_SERVICE=2  # no drive published
 uint8 DIRECT=0          # action: CV 0..100 % is x1_mm..x2_mm
 uint8 REVERSE=1         # action: CV 0..100 % is x2_mm..x1_mm
 
+# alarms: one bit per valve diagnostics detector in WARN or ERROR (the /diagnostics statuses say why).
+# They must equal positioner_controller.diagnostics.ALARM_BITS (a test checks it).
+uint32 ALARM_TRAVEL_DEVIATION=1
+uint32 ALARM_DRIVE_SATURATION=2
+uint32 ALARM_SUPPLY_PRESSURE=4
+uint32 ALARM_TRAVEL_SENSOR=8
+uint32 ALARM_LEAK=16
+uint32 ALARM_STICTION=32
+
 std_msgs/Header header  # frame_id: ActuatorState.FRAME_ID (the stem)
 uint8 mode
 float64 command_pct   # CV from the external controller, %
@@ -24,3 +33,4 @@ float64 x1_mm         # travel after full discharge, mm
 float64 x2_mm         # travel after full charge, mm
 uint8 action          # DIRECT or REVERSE
 bool stale_input      # no actuator/state for more than 20 control periods
+uint32 alarms          # ALARM_* bits of the detectors not OK

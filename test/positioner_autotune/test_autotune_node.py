@@ -14,7 +14,7 @@ from positioner_msgs.srv import Autotune
 
 pytestmark = pytest.mark.ros
 
-TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
+TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s')  # the time constants scale the diagnostics
 
 
 def positioner(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:

@@ -1,14 +1,17 @@
 """``positioner analyze``: the report of a virtual-time cell bag, as text and JSON, and its one-line errors."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
 from positioner_autotune.rules import TunedSettings
+from positioner_controller.diagnostics import ALARM_BITS
 from positioner_lab.bags import BagWriter
 from positioner_bringup.cli import main
 from positioner_lab.bag_analysis import load_recording, write_recording
@@ -36,7 +39,7 @@ def analyze_json(capsys, *args: str) -> dict:
 def test_analyze_prints_json_with_the_expected_keys(bag, capsys):
     document = analyze_json(capsys, str(bag))
     assert set(document) == {'bag', 'namespace', 'start_s', 'duration_s', 'messages', 'experiments', 'steps',
-                             'static'}
+                             'static', 'diagnostics'}
     assert document['bag'] == str(bag) and document['namespace'] == '/'
     assert set(document['messages']) == {'actuator/state', 'positioner/status', 'positioner/command',
                                          'actuator/drive'}
@@ -114,3 +117,36 @@ def test_a_bag_opens_by_its_directory_or_storage_file_whatever_their_names(bag, 
         assert {**analyze_json(capsys, str(path)), 'bag': None} == {**plain, 'bag': None}
     assert main(['analyze', str(bag), '--namespace', 'elsewhere']) == 2
     assert "no cell in namespace '/elsewhere'" in capsys.readouterr().err
+
+
+@pytest.fixture(scope='module')
+def supply_lost_bag(tmp_path_factory) -> tuple[Path, float]:
+    """A cell bag whose supply readings drop to 0 at SUPPLY_LOST_AT_S after the first state, while it holds."""
+    session = simulate_session(load_preset('3271 Samson'), STEPS)
+    rec = session.recording
+    lost_s = rec.start_s + SUPPLY_LOST_AT_S
+    supply = np.where(rec.states.t_s >= lost_s, 0.0, rec.states.supply_pressure_kpa)
+    states = dataclasses.replace(rec.states, supply_pressure_kpa=supply)
+    return write_recording(dataclasses.replace(rec, states=states), tmp_path_factory.mktemp('bags') / 'lost'), lost_s
+
+
+SUPPLY_LOST_AT_S = 4.0
+
+
+def test_analyze_replays_the_diagnostics_and_reports_the_supply_loss_with_its_time(supply_lost_bag, bag, capsys):
+    path, lost_s = supply_lost_bag
+    document = analyze_json(capsys, str(path))
+    events = document['diagnostics']['events']
+    raised = [e for e in events if e['level'] != 'OK']
+    assert [(e['detector'], e['level']) for e in raised] == [('supply_pressure', 'ERROR')], events
+    # supply_time_s (0.2 s) after the drop, to the sample
+    assert raised[0]['t_s'] - lost_s == pytest.approx(0.2, abs=0.01)
+    assert raised[0]['at_s'] == pytest.approx(SUPPLY_LOST_AT_S + 0.2, abs=0.01)
+    assert 'supply lost' in raised[0]['message']
+    assert document['diagnostics']['alarm_bits'] == ALARM_BITS['supply_pressure']
+    assert main(['analyze', str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any('supply_pressure' in line and 'ERROR' in line and 'supply lost' in line for line in lines), lines
+    # and the fault-free bag of the other tests raises nothing
+    clean = analyze_json(capsys, str(bag))['diagnostics']
+    assert not [e for e in clean['events'] if e['level'] != 'OK'] and clean['alarm_bits'] == 0

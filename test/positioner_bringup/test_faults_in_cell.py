@@ -25,7 +25,7 @@ from positioner_msgs.msg import ActuatorState, PositionerStatus
 
 pytestmark = pytest.mark.ros
 
-TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm')
+TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s')  # the time constants scale the diagnostics
 FAST = 'AT63SR5 Air Torque'  # the fastest of Table 1: its whole experiment takes 3 s
 SLOW = 'R1-400 Polna'        # step 3 (charge to x2) alone takes 5.4 s: time to inject a fault in it
 CONFIG = IdentificationConfig()
@@ -51,7 +51,7 @@ class RunningCell:
                                        qos_profile_sensor_data)
         fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
         fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: self.diagnostics.extend(
-            s for s in msg.status if s.hardware_id == f'{namespace}/positioner_controller'), 10)
+            s for s in msg.status if s.name == f'{namespace}/positioner_controller: control loop'), 10)
         self.autotune_client = services.probe.create_client(Autotune, f'{namespace}/autotune')
 
     def ready(self) -> None:

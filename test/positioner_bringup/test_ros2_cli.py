@@ -113,6 +113,16 @@ def test_a_late_topic_echo_of_the_status_keeps_up_and_reports_no_lost_message(la
     assert 'A message was lost' not in log.read_text(), log.read_text()[-3000:]
 
 
+def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps_the_old(launched, ros2cli, wait):
+    node = f'{launched[0]}/positioner_controller'
+    spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
+    refused = ros2_until(ros2cli, wait, 'param', 'set', node, 'diagnostics.supply_low_fraction', '0.2', *spin,
+                         expect='Setting parameter failed')
+    assert 'supply_lost_fraction < supply_low_fraction' in refused, refused
+    assert 'Double value is: 0.85' in ros2_until(ros2cli, wait, 'param', 'get', node, 'diagnostics.supply_low_fraction',
+                                                  *spin, expect='value is')
+
+
 def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished(launched, wait):
     namespace, process, log, bag = launched
     assert process.poll() is None, log.read_text()

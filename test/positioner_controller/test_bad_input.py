@@ -49,7 +49,7 @@ class Bench:
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         self.diagnostics += [{kv.key: kv.value for kv in s.values} for s in msg.status
-                             if s.hardware_id == f'{self.namespace}/positioner_controller']
+                             if s.name == f'{self.namespace}/positioner_controller: control loop']
 
     def set(self, name: str, value):
         return self.services.set_parameters('positioner_controller', Parameter(name, value=value))[0]

@@ -46,17 +46,24 @@ class Probe(Node):
         self.travel_mm: float | None = 5.0  # None: publish no actuator/state
         self.drives: list[float] = []
         self.statuses: list[PositionerStatus] = []
-        self.diagnostics: list[DiagnosticStatus] = []
+        self.diagnostics: list[DiagnosticStatus] = []  # the control loop's
+        self.valve_diagnostics: list[DiagnosticStatus] = []  # the detectors' and counters'
         self.state_pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
         self.command_pub = self.create_publisher(Float64, 'positioner/command', COMMAND_QOS)
         self.clock_pub = self.create_publisher(Clock, 'clock', OUTPUT_QOS)
         self.create_subscription(Float64, 'actuator/drive', lambda m: self.drives.append(m.data), OUTPUT_QOS)
         self.create_subscription(PositionerStatus, 'positioner/status', self.statuses.append, OUTPUT_QOS)
         controller_name = f'{namespace}/positioner_controller'
-        self.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diagnostics.extend(
-            s for s in m.status if s.hardware_id == controller_name), OUTPUT_QOS)
+        self.controller_name = controller_name
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, OUTPUT_QOS)
         self.params = AsyncParameterClient(self, controller_name)
         self.create_timer(1.0 / RATE_HZ, self._publish_state)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        name = self.controller_name
+        for status in msg.status:
+            if status.hardware_id == name:
+                (self.diagnostics if status.name == f'{name}: control loop' else self.valve_diagnostics).append(status)
 
     def _publish_state(self) -> None:
         if self.travel_mm is not None:
@@ -359,3 +366,67 @@ def test_main_refuses_invalid_parameters_with_the_reason():
     _, stderr = process.communicate(timeout=10.0)
     assert process.returncode == 1
     assert 'x1_mm=0.0 and x2_mm=0.0 span less than 0.1 mm' in stderr
+
+
+# --- valve diagnostics wiring -----------------------------------------------------------------------
+def test_the_alarm_bits_of_positioner_status_are_the_cores_one_per_detector():
+    """The core's ALARM_BITS own the bits (the core stays free of ROS); the message constants must match."""
+    from positioner_controller.diagnostics import ALARM_BITS
+
+    constants = {name: getattr(PositionerStatus, name) for name in dir(PositionerStatus) if name.startswith('ALARM_')}
+    assert constants == {f'ALARM_{detector.upper()}': bit for detector, bit in ALARM_BITS.items()}
+
+
+def test_a_bad_diagnostics_threshold_is_refused_with_the_reason_and_the_old_value_kept(start):
+    controller, probe = start()
+    before = controller.diagnostics
+    (result,) = probe.set_parameters(**{'diagnostics.supply_low_fraction': 0.2})  # below supply_lost_fraction 0.3
+    assert not result.successful and 'supply_lost_fraction < supply_low_fraction' in result.reason, result.reason
+    (result,) = probe.set_parameters(**{'diagnostics.deviation_band_pct': 0.0})
+    assert not result.successful and 'deviation_band_pct must be a finite number > 0' in result.reason, result.reason
+    (result,) = probe.set_parameters(**{'diagnostics.frozen_time_s': -1.0})  # outside the descriptor's range
+    assert not result.successful and result.reason
+    assert probe.get_parameter_values('diagnostics.supply_low_fraction', 'diagnostics.deviation_band_pct',
+                                      'diagnostics.frozen_time_s') == [0.85, 2.0, 0.5]
+    assert controller.diagnostics is before  # the core untouched
+
+
+def test_scaled_thresholds_follow_the_time_constants_and_an_explicit_value_wins(start):
+    from positioner_controller.diagnostics import DiagnosticThresholds
+
+    controller, probe = start()
+    assert controller.diagnostics.thresholds == DiagnosticThresholds()  # not identified: the core's defaults
+    assert all(r.successful for r in probe.set_parameters(atomically=True, t_up_s=2.0, t_down_s=3.0))
+    assert controller.diagnostics.thresholds == DiagnosticThresholds.for_time_constants(2.0, 3.0)
+    assert controller.diagnostics.thresholds.deviation_time_s == 12.0  # 4 x the slower one
+    assert probe.set_parameters(**{'diagnostics.deviation_time_s': 5.0})[0].successful
+    assert controller.diagnostics.thresholds.deviation_time_s == 5.0
+    assert probe.set_parameters(t_up_s=4.0)[0].successful  # a new identification does not override the user's
+    assert controller.diagnostics.thresholds.deviation_time_s == 5.0
+    assert controller.diagnostics.thresholds.leak_time_s == 12.0  # 3 x 4 s, still scaled
+
+
+def test_each_detector_and_the_counters_are_statuses_beside_the_control_loop(start):
+    from positioner_controller.diagnostics import ALARM_BITS
+
+    _, probe = start()
+    name = probe.controller_name
+    wanted = {f'{name}: {detector}' for detector in (*ALARM_BITS, 'control loop', 'valve counters')}
+    assert wait_for(lambda: wanted <= {s.name for s in probe.diagnostics + probe.valve_diagnostics}, 5.0)
+    latest = {s.name: s for s in probe.valve_diagnostics}
+    assert all(latest[f'{name}: {detector}'].level == DiagnosticStatus.OK for detector in ALARM_BITS)
+    counters = {kv.key: kv.value for kv in latest[f'{name}: valve counters'].values}
+    assert set(counters) == {'total_travel_strokes', 'total_travel_pct', 'reversals', 'alarms'}
+    assert wait_for(lambda: probe.status() is not None) and probe.status().alarms == 0
+
+
+def test_the_nominal_supply_is_the_first_reading_kept_across_threshold_changes_unless_a_parameter_names_it(start):
+    controller, probe = start()  # the probe's own samples carry supply 0: no reading
+    assert wait_for(lambda: probe.status() is not None) and controller.diagnostics.nominal_supply_kpa is None
+    probe.state_pub.publish(stamped_state(probe, travel_mm=5.0, supply_pressure_kpa=400.0))
+    assert wait_for(lambda: controller.diagnostics.nominal_supply_kpa == 400.0, 3.0)
+    assert probe.set_parameters(**{'diagnostics.frozen_time_s': 1.0})[0].successful  # a fresh core ...
+    assert controller.diagnostics.thresholds.frozen_time_s == 1.0
+    assert controller.diagnostics.nominal_supply_kpa == 400.0  # ... keeps the first reading
+    assert probe.set_parameters(**{'diagnostics.supply_nominal_kpa': 600.0})[0].successful
+    assert controller.diagnostics.nominal_supply_kpa == 600.0

@@ -1,4 +1,5 @@
-"""``positioner analyze``: what a recorded cell bag holds: autotune experiments, steps, static characteristic."""
+"""``positioner analyze``: what a recorded cell bag holds: autotune experiments, steps, static characteristic,
+and the valve diagnostics' alarms (the controller's detector core replayed over the states)."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +7,9 @@ import json
 import math
 
 from positioner_bringup.cli import CommandError
+from positioner_controller.diagnostics import DiagnosticThresholds, Level
 from positioner_lab.bag_analysis import BagAnalysisError, BagReport, analyze_recording, load_recording
+from positioner_lab.diagnostics_replay import DiagnosticsReplay, replay_diagnostics
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, SS_ERROR_LIMIT_PCT
 
 
@@ -14,8 +17,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         'analyze', help='analyse a recorded bag: identification, step responses, hysteresis (no ROS)',
         description='Replay the autotune experiments of a bag through the same identification core, measure '
-                    'every command step in AUTO (overshoot, steady-state error, T63, settling) and, where the '
-                    'command sweeps up and down, the static characteristic and its hysteresis.')
+                    'every command step in AUTO (overshoot, steady-state error, T63, settling), where the '
+                    'command sweeps up and down, the static characteristic and its hysteresis, and run the '
+                    "controller's valve diagnostics over the states (each alarm with its time; thresholds "
+                    'scaled from the last identification in the bag, else the defaults).')
     parser.add_argument('bag', metavar='BAG', help='rosbag2 bag directory (MCAP or sqlite3), or its storage file')
     parser.add_argument('-n', '--namespace', help='namespace of the cell (needed when the bag holds several)')
     parser.add_argument('--json', action='store_true', help='print one JSON object')
@@ -30,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     except BagAnalysisError as err:
         raise CommandError(str(err)) from err
     report = analyze_recording(rec)
+    alarms = replay_diagnostics(rec, thresholds_for(report))
     figures = []
     if args.plot:
         from positioner_lab.plots import write_figures  # matplotlib only when figures are asked for
@@ -39,10 +45,32 @@ def run(args: argparse.Namespace) -> int:
         except (BagAnalysisError, OSError) as err:
             raise CommandError(f'cannot write the figures at {args.plot}: {err}') from err
     if args.json:
-        print(json.dumps({**report.as_dict(), **({'figures': figures} if args.plot else {})}, indent=2))
+        print(json.dumps({**report.as_dict(), 'diagnostics': alarms.as_dict(report.start_s),
+                          **({'figures': figures} if args.plot else {})}, indent=2))
     else:
-        print('\n'.join(format_report(report) + [f'figure   {path}' for path in figures]))
+        print('\n'.join(format_report(report) + format_alarms(alarms, report.start_s)
+                        + [f'figure   {path}' for path in figures]))
     return 0
+
+
+def thresholds_for(report: BagReport) -> DiagnosticThresholds:
+    """Scaled from the last successful identification in the bag, as the autotune sets the controller's."""
+    results = [e.result for e in report.experiments if e.result is not None]
+    if not results:
+        return DiagnosticThresholds()
+    return DiagnosticThresholds.for_time_constants(results[-1].t_up_s, results[-1].t_down_s)
+
+
+def format_alarms(replay: DiagnosticsReplay, t0_s: float) -> list[str]:
+    """The counters and alarm count, then each level change of the replayed detectors (s since the first state)."""
+    raised = [e for e in replay.events if e.level > Level.OK]
+    lines = [f'diagnostics (the controller\'s detectors replayed): {len(raised) or "no"} '
+             f'alarm{"" if len(raised) == 1 else "s"}, {replay.total_travel_pct / 100.0:.2f} strokes of total '
+             f'travel, {replay.reversals} reversals']
+    for e in replay.events:
+        lines.append(f'  {e.t_s - t0_s:8.2f} s  {e.detector:<16} {e.level.name:<5}  '
+                     f'{e.message if e.level > Level.OK else "cleared"}')
+    return lines
 
 
 def _number(value: float, spec: str) -> str:
