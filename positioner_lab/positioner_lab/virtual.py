@@ -7,6 +7,7 @@ only the transport differs: here each drive request goes straight to the plant c
 from __future__ import annotations
 
 from positioner_autotune.identification import DriveRequest, IdentificationConfig, IdentificationResult, Identifier
+from positioner_autotune.signature import SignatureConfig, SignatureReport, SignatureSweep
 from positioner_runtime.drive_services import DRIVE_SERVICES
 from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
 
@@ -71,3 +72,20 @@ def slip_jumps_pct(params: ActuatorParams, *, creep_opening: float = 3e-4, durat
             jumps.append(100.0 * moved_mm / range_mm)
             moved_mm = 0.0
     return jumps
+
+
+def signature(sim: ActuatorSim, config: SignatureConfig | None = None, area_cm2: float = 0.0,
+              period_s: float = CONTROL_PERIOD_S) -> SignatureReport:
+    """The valve signature sweep on ``sim`` from its present state, its drive applied as the controller's
+    would be (the live node publishes it on ``actuator/drive``); raise the sweep's error on failure."""
+    sweep = SignatureSweep(config, area_cm2)
+    sim.set_drive_source(DriveSource.CONTROLLER)
+    reading = sim.read()
+    while not sweep.done:
+        sim.set_drive(sweep.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
+                                   reading.supply_pressure_kpa))
+        reading = sim.advance(period_s)
+    sim.set_drive(0.0)
+    if sweep.error is not None:
+        raise sweep.error
+    return sweep.report
