@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ActuatorState.msg"
   "msg/PositionerStatus.msg"
   "srv/Autotune.srv"
+  "srv/Signature.srv"
   "action/Autotune.action"
   DEPENDENCIES std_msgs builtin_interfaces action_msgs
 )

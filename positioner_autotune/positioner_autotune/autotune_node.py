@@ -31,6 +31,7 @@ from std_srvs.srv import Trigger
 from positioner_autotune.errors import AutotuneError
 from positioner_autotune.identification import (DriveRequest, IdentificationError, IdentificationResult, Identifier,
                                                 method_of)
+from positioner_autotune.signature_service import SignatureService
 from positioner_autotune.rules import BASES, SETTINGS, Rules, RulesError, default_rules, load_rules
 from positioner_autotune.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
@@ -105,6 +106,7 @@ class _Sampler(Node):
         self.experiment: _Experiment | None = None
         self.latest: ActuatorState | None = None
         self.latest_wall_s = 0.0
+        self.sample_hook: Callable[[ActuatorState], None] | None = None  # the signature test's feed
         self._subscription = None
         self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in DRIVE_SERVICES}
         self._stop = threading.Event()
@@ -140,6 +142,9 @@ class _Sampler(Node):
 
     def _on_state(self, msg: ActuatorState) -> None:
         self.latest, self.latest_wall_s = msg, time.monotonic()
+        hook = self.sample_hook
+        if hook is not None:
+            hook(msg)
         experiment = self.experiment
         if experiment is None or experiment.finished.is_set():
             return
@@ -213,6 +218,7 @@ class AutotuneNode(Node):
                                     cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=requests)
         self._last_outcome: Outcome | None = None
         self._last_cancelled = False
+        self._signature = SignatureService(self)
         self._diagnostics_pub = diagnostics.create_publisher(self)
         self.create_timer(diagnostics.PERIOD_S, self._publish_diagnostics)
         self.get_logger().info(f'ready; rules {self._rules.model!r}, controller {controller!r}')

@@ -59,9 +59,10 @@ class SignatureConfig:
     sweep_time_s: float = 60.0
     """At the default rate a ramp from 0 to the supply would take this long: the bench ranges (a third to a
     half of the supply on the presets) then take 20-30 s each way, far slower than any preset's T_up (< 6 s)."""
-    pressure_gain_per_kpa: float = 0.05
-    """Drive per kPa of pressure error: the closed band's 0.02 costs a 0.4 kPa lag, and the loop's
-    bandwidth (gain times the chamber's pressure rate per unit opening) stays far below the I/P lag's."""
+    pressure_gain_per_kpa: float = 0.02
+    """Drive per kPa of pressure error: the closed band's 0.02 costs a 1 kPa lag, and the loop's bandwidth
+    (gain times the chamber's pressure rate per unit opening, ~2000 kPa/s on the AT63SR5) stays at ~40 /s,
+    well inside what the I/P's 10 ms lag and the 2.5 ms sample allow (0.05 made the AT63 ring)."""
     creep_drive: float = 0.05
     """Without a pressure sensor: a constant drive just past the spool's 0.02 overlap (3 % open; at 1 %
     the R1-400's sweep took 12 min)."""
@@ -171,7 +172,7 @@ class SignatureSweep:
         self.error: SignatureError | None = None
         self._t0: float | None = None
         self._samples: list[tuple[float, float, float, int]] = []
-        self._travel_f = self._pressure_f = math.nan
+        self._travel_f = self._pressure_f = self._pressure_raw = math.nan
         self._last_t = math.nan
         self._pressure = True  # until a sample says otherwise
         self._ramp = 0.0
@@ -221,6 +222,7 @@ class SignatureSweep:
                 self._fail('the chamber pressure reading was lost during the sweep')
                 return 0.0
             self._pressure_f += alpha * (chamber_pressure_kpa - self._pressure_f)
+            self._pressure_raw = chamber_pressure_kpa
         if t_s - self._t0 > cfg.max_duration_s:
             self._fail(f'not finished within max_duration_s={cfg.max_duration_s:g} s ({self.phase.value})')
             return 0.0
@@ -243,7 +245,8 @@ class SignatureSweep:
             return 0.0
         if not self._pressure:
             return self.config.creep_drive * (1.0 if self.phase is Phase.RISING else -1.0)
-        return max(-1.0, min(1.0, self.config.pressure_gain_per_kpa * (self._p_ref - self._pressure_f)))
+        # The raw pressure: a smoothing lag inside the loop would make it ring on small chambers.
+        return max(-1.0, min(1.0, self.config.pressure_gain_per_kpa * (self._p_ref - self._pressure_raw)))
 
     def _track_motion(self, t_s: float) -> None:
         distance = abs(self._travel_f - self._ref_mm)

@@ -19,6 +19,7 @@ COMMANDS: tuple[str, ...] = (
     'record',
     'bag',
     'analyze',
+    'signature',
     'identify',
     'presets',
     'fit_rules',

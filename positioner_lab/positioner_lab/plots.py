@@ -13,6 +13,7 @@ from matplotlib.figure import Figure
 
 from positioner_lab.bag_analysis import BagAnalysisError, BagReport, ExperimentReport, Recording, normalised_responses
 from positioner_lab.metrics import SS_ERROR_LIMIT_PCT
+from positioner_autotune.signature import SignatureReport
 
 SP_COLOUR, PV_COLOUR = 'green', 'red'  # Figs. 19 and 20
 CHARGE_COLOUR, DISCHARGE_COLOUR = 'tab:blue', 'tab:red'
@@ -126,3 +127,51 @@ def write_figures(rec: Recording, report: BagReport, png: str | Path) -> list[Pa
     if report.static is not None:
         paths.append(plot_static(rec, report, beside('static')))
     return paths
+
+
+def plot_signature(report: SignatureReport, png: str | Path, title: str = 'valve signature') -> Path:
+    """The valve signature: travel against chamber pressure, rising and falling branches, with the band,
+    the friction and the bench range marked (Fig. 18); beside it travel and pressure over the sweep (as
+    Fig. 5 sets the two directions side by side). Without a pressure, the travel over time alone."""
+    fig = Figure(figsize=(12, 4.8), layout='constrained')
+    loop, sweep = fig.subplots(1, 2, width_ratios=(1.2, 1))
+    up, down = report.rising, report.falling
+    t0 = up.t_s[0] if len(up.t_s) else 0.0
+    if report.hysteresis_pct is not None:
+        loop.plot(up.pressure_kpa, up.travel_pct, color=RISING_COLOUR, lw=0.8, label='rising (charging)')
+        loop.plot(down.pressure_kpa, down.travel_pct, color=FALLING_COLOUR, lw=0.8, label='falling (discharging)')
+        low, high = report.bench_kpa
+        loop.plot([low, high], [0.0, 100.0], color='0.3', ls='--', lw=1.0,
+                  label=f'spring (mid-line): bench {low:.1f}-{high:.1f} kPa')
+        mid = 50.0
+        p_mid = low + mid * report.spring_kpa_per_pct
+        loop.annotate('', xy=(p_mid + report.friction_kpa, mid), xytext=(p_mid - report.friction_kpa, mid),
+                      arrowprops=dict(arrowstyle='<->', color='k'))
+        loop.text(p_mid, mid + 3, f'2 x friction {2 * report.friction_kpa:.2f} kPa'
+                  + (f' ({report.friction_n:.0f} N each way)' if report.friction_n is not None else '')
+                  + f'\nband {report.hysteresis_pct:.2f} % of x1..x2', ha='right', va='bottom', fontsize='small')
+        for value, name in ((report.travel_start_kpa, 'start'), (report.travel_end_kpa, 'end')):
+            if value is not None:
+                loop.axvline(value, color=RISING_COLOUR, ls=':', lw=0.8)
+                loop.text(value, 102 if name == 'end' else -6, f'travel {name} {value:.1f} kPa', ha='center',
+                          fontsize='x-small', color=RISING_COLOUR)
+        loop.set_xlabel('chamber pressure, kPa (gauge)')
+        loop.set_ylabel('travel, % of x1..x2')
+        loop.legend(loc='lower right', fontsize='small')
+        sweep_p = sweep.twinx()
+        sweep_p.plot(up.t_s - t0, up.pressure_kpa, color='0.6', lw=0.6)
+        sweep_p.plot(down.t_s - t0, down.pressure_kpa, color='0.6', lw=0.6)
+        sweep_p.set_ylabel('chamber pressure, kPa (grey)')
+    else:
+        loop.text(0.5, 0.5, f'no loop: {report.absent_reason}', ha='center', va='center', transform=loop.transAxes)
+        loop.set_axis_off()
+    sweep.plot(up.t_s - t0, up.travel_pct, color=RISING_COLOUR, lw=1.0, label='rising')
+    sweep.plot(down.t_s - t0, down.travel_pct, color=FALLING_COLOUR, lw=1.0, label='falling')
+    sweep.set_xlabel('time since the rising ramp began, s')
+    sweep.set_ylabel('travel, % of x1..x2')
+    sweep.legend(loc='upper left', fontsize='small')
+    for ax in (loop, sweep):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f'{title}: x1 {report.x1_mm:.2f} mm, x2 {report.x2_mm:.2f} mm, ramp {report.ramp_kpa_s:.2f} kPa/s, '
+                 f'{report.duration_s:.0f} s')
+    return _save(fig, png)
