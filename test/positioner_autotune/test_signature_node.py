@@ -1,0 +1,75 @@
+"""The signature test live: `positioner cell`, then `positioner signature` or the service, and the cell restored."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from positioner_msgs.msg import ActuatorState
+from positioner_msgs.srv import Autotune, Signature
+from positioner_sim.presets import load_preset
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture
+def calls(probe, namespace, services):
+    return services(probe, namespace, available_s=10.0)
+
+
+@pytest.fixture
+def cell(namespace, wait, probe, calls):
+    """`positioner cell --actuator ACTUATOR` in ``namespace``, its controller answering."""
+    processes: list[subprocess.Popen] = []
+
+    def start(actuator: str) -> None:
+        processes.append(subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'cell', '-n', namespace,
+                                           '--actuator', actuator], stdout=subprocess.PIPE,
+                                          stderr=subprocess.STDOUT, text=True))
+        assert probe.create_client(Autotune, f'{namespace}/autotune').wait_for_service(timeout_sec=30.0)
+        assert wait(lambda: len(calls.get_parameters('positioner_controller', 'mode')) == 1, 10.0)
+
+    yield start
+    for process in processes:
+        process.send_signal(2)
+        process.wait(timeout=20)
+
+
+def test_the_signature_command_measures_the_valve_and_restores_the_controller(cell, calls, probe, namespace,
+                                                                             wait, tmp_path):
+    """3271 Samson at the default ramp (10 kPa/s, ~30 s): the model's band h = 2 % of x1..x2 and bench
+    40 + 80 y / 15 kPa at the stops y = 0.3 and 14.6 mm (41.6, 117.9 kPa); tolerances as the virtual-time
+    test's (test_signature.py), where this preset measures 2.10 % and 41.6-117.9 kPa."""
+    params = load_preset('3271 Samson')
+    cell(params.name)
+    png = tmp_path / 'signature.png'
+    done = subprocess.run([sys.executable, '-m', 'positioner_bringup.cli', 'signature', '-n', namespace, '--json',
+                           '--area-cm2', str(params.area_cm2), '--plot', str(png)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    result = json.loads(done.stdout)
+    assert result['success'], result['message']
+    assert result['hysteresis_pct'] == pytest.approx(2.0, rel=0.10)
+    assert result['bench_low_kpa'] == pytest.approx(41.6, abs=0.8)
+    assert result['bench_high_kpa'] == pytest.approx(117.9, abs=0.8)
+    assert result['friction_n'] == pytest.approx(result['friction_kpa'] * params.area_cm2 * 0.1)
+    assert png.read_bytes()[:4] == b'\x89PNG'
+    # Restored: the controller in AUTO as before, and the actuator on the controller's drive.
+    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
+    sources = []
+    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', lambda m: sources.append(m.drive_source), 10)
+    assert wait(lambda: sources, 10.0)
+    assert sources[-1] == ActuatorState.CONTROLLER
+
+
+def test_a_bad_request_is_refused_with_the_reason_and_nothing_changes(cell, calls, ros2cli, namespace):
+    cell('3271 Samson')
+    response = calls.call(Signature, 'signature', Signature.Request(ramp_kpa_s=-1.0), timeout_s=10.0)
+    assert not response.success and 'ramp_kpa_s' in response.message, response.message
+    done = ros2cli.run('service', 'call', f'{namespace}/signature', 'positioner_msgs/srv/Signature',
+                       '{area_cm2: -5.0}', timeout_s=60.0)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert 'success=False' in done.stdout and 'area_cm2' in done.stdout, done.stdout
+    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
