@@ -11,6 +11,8 @@ import numpy as np
 from positioner_autotune.signature import Branch, SignatureReport
 from positioner_bringup.cell import CellError, namespace_path
 from positioner_bringup.cli import CommandError
+from positioner_bringup.commands.actuator_options import actuator_from_args, add_actuator_options
+from positioner_bringup.commands.identify import seed
 
 #: The response's scalar fields, in the order they print; the JSON keys.
 FIELDS = ('success', 'message', 'duration_s', 'x1_mm', 'x2_mm', 'ramp_kpa_s', 'hysteresis_pct', 'friction_kpa',
@@ -25,11 +27,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument('-n', '--namespace', default='', help='namespace of the cell')
     parser.add_argument('--ramp-kpa-s', type=non_negative, default=0.0,
                         help='pressure ramp rate, kPa/s (default 0: the supply pressure over 60 s)')
-    parser.add_argument('--area-cm2', type=non_negative, default=0.0,
-                        help='diaphragm area, for the friction in N (default 0: unknown)')
+    parser.add_argument('--virtual', action='store_true',
+                        help='no cell: run the same sweep on the simulator core in virtual time, on the actuator '
+                             'the options below give (live, only --area-cm2 is used: the area for the friction in N)')
+    parser.add_argument('--seed', type=seed, default=0, help='--virtual: sensor noise seed (default 0)')
     parser.add_argument('--json', action='store_true', help='print one JSON object (keys = response fields; NaN = null)')
     parser.add_argument('--plot', metavar='FILE.png', help='draw the loop (travel vs chamber pressure) here')
     parser.add_argument('--timeout', type=non_negative, default=900.0, help='give up after this many seconds')
+    add_actuator_options(parser)
     parser.set_defaults(run=run)
 
 
@@ -61,6 +66,41 @@ def report_of(response) -> SignatureReport:
 
 
 def run(args: argparse.Namespace) -> int:
+    fields, report = run_virtual(args) if args.virtual else run_live(args)
+    if args.json:
+        print(json.dumps({k: None if isinstance(v, float) and math.isnan(v) else v for k, v in fields.items()}))
+    else:
+        for name, value in fields.items():
+            print(f'{name:16} {value:.4f}' if isinstance(value, float) else f'{name:16} {value}')
+    if args.plot and report is not None:
+        from positioner_lab.plots import plot_signature
+        plot_signature(report, args.plot, title=f"valve signature {fields.get('actuator', args.namespace or '/')}")
+    return 0 if fields['success'] else 1
+
+
+def run_virtual(args: argparse.Namespace) -> tuple[dict[str, object], SignatureReport | None]:
+    """The sweep on the simulator core (positioner_lab.virtual.signature); fields as the service's."""
+    from positioner_autotune.signature import SignatureConfig, SignatureError
+    from positioner_lab.virtual import signature
+    from positioner_sim.model import ActuatorSim
+
+    params = actuator_from_args(args)
+    try:
+        report = signature(ActuatorSim(params, seed=args.seed), SignatureConfig(ramp_kpa_s=args.ramp_kpa_s),
+                           area_cm2=params.area_cm2)
+    except SignatureError as err:
+        raise CommandError(f'signature of {params.name!r} failed: {err}') from err
+    nan = math.nan
+    summary = report.summary()
+    bench = summary.pop('bench_kpa') or (nan, nan)
+    summary.pop('spring_kpa_per_pct')
+    fields = {'actuator': params.name, 'success': True, 'message': 'virtual time', **summary,
+              'bench_low_kpa': bench[0], 'bench_high_kpa': bench[1]}
+    fields = {name: (nan if fields[name] is None else fields[name]) for name in ('actuator', *FIELDS)}
+    return fields, report
+
+
+def run_live(args: argparse.Namespace) -> tuple[dict[str, object], SignatureReport | None]:
     """Call the service; Ctrl-C (or SIGTERM) asks the node to cancel, which restores the cell."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
@@ -80,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         client = node.create_client(Signature, 'signature')
         if not client.wait_for_service(timeout_sec=10.0):
             raise CommandError(f"no signature service at {namespace.rstrip('/')}/signature: is the cell running?")
-        future = client.call_async(Signature.Request(ramp_kpa_s=args.ramp_kpa_s, area_cm2=args.area_cm2))
+        future = client.call_async(Signature.Request(ramp_kpa_s=args.ramp_kpa_s, area_cm2=args.area_cm2 or 0.0))
         try:
             rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
         except KeyboardInterrupt:
@@ -94,12 +134,4 @@ def run(args: argparse.Namespace) -> int:
     finally:
         rclpy.try_shutdown()
     fields = {name: getattr(response, name) for name in FIELDS}
-    if args.json:
-        print(json.dumps({k: None if isinstance(v, float) and math.isnan(v) else v for k, v in fields.items()}))
-    else:
-        for name, value in fields.items():
-            print(f'{name:16} {value:.4f}' if isinstance(value, float) else f'{name:16} {value}')
-    if args.plot and response.success:
-        from positioner_lab.plots import plot_signature
-        plot_signature(report_of(response), args.plot, title=f'valve signature {namespace}')
-    return 0 if response.success else 1
+    return fields, report_of(response) if response.success else None
