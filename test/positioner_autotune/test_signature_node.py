@@ -2,10 +2,13 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 
 import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
 
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune, Signature
@@ -59,7 +62,8 @@ def test_the_signature_command_measures_the_valve_and_restores_the_controller(ce
     # Restored: the controller in AUTO as before, and the actuator on the controller's drive.
     assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
     sources = []
-    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', lambda m: sources.append(m.drive_source), 10)
+    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', lambda m: sources.append(m.drive_source),
+                              qos_profile_sensor_data)
     assert wait(lambda: sources, 10.0)
     assert sources[-1] == ActuatorState.CONTROLLER
 
@@ -72,4 +76,32 @@ def test_a_bad_request_is_refused_with_the_reason_and_nothing_changes(cell, call
                        '{area_cm2: -5.0}', timeout_s=60.0)
     assert done.returncode == 0, done.stdout + done.stderr
     assert 'success=False' in done.stdout and 'area_cm2' in done.stdout, done.stdout
+    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
+
+
+def test_a_failed_signature_restores_the_controller_and_the_drive(cell, calls, wait):
+    """A stuck stem: the ramp reaches 95 % of the 600 kPa supply (5.7 s at 100 kPa/s) with no motion."""
+    cell('3271 Samson')
+    (result,) = calls.set_parameters('actuator_sim', Parameter('fault_stuck', value=True))
+    assert result.successful, result.reason
+    response = calls.call(Signature, 'signature', Signature.Request(ramp_kpa_s=100.0), timeout_s=120.0)
+    assert not response.success
+    assert 'no motion' in response.message and 'controller restored' in response.message, response.message
+    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
+
+
+def test_ctrl_c_of_the_command_cancels_the_sweep_and_restores_the_controller(cell, calls, namespace, wait):
+    cell('3271 Samson')
+    process = subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'signature', '-n', namespace, '--json'],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert wait(lambda: calls.get_parameters('positioner_controller', 'mode') == ['manual'], 30.0)
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 1, out + err
+    result = json.loads(out)
+    assert not result['success'] and 'cancelled' in result['message'], result['message']
     assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
