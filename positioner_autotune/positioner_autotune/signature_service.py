@@ -13,7 +13,6 @@ import math
 import threading
 import time
 
-import numpy as np
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64

@@ -5,6 +5,7 @@ import argparse
 import json
 import math
 import signal
+import time
 
 import numpy as np
 
@@ -122,7 +123,10 @@ def run_live(args: argparse.Namespace) -> tuple[dict[str, object], SignatureRepo
             raise CommandError(f"no signature service at {namespace.rstrip('/')}/signature: is the cell running?")
         future = client.call_async(Signature.Request(ramp_kpa_s=args.ramp_kpa_s, area_cm2=args.area_cm2 or 0.0))
         try:
-            rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
+            # Short waits: a service call has no feedback to wake the wait, and Ctrl-C is seen only between them.
+            deadline = time.monotonic() + args.timeout
+            while not future.done() and time.monotonic() < deadline:
+                rclpy.spin_once(node, timeout_sec=0.1)
         except KeyboardInterrupt:
             cancel = node.create_client(Trigger, 'signature/cancel')
             if cancel.wait_for_service(timeout_sec=5.0):
