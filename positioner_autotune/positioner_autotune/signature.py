@@ -183,10 +183,6 @@ class SignatureSweep:
     def done(self) -> bool:
         return self.phase is Phase.DONE
 
-    @property
-    def elapsed_s(self) -> float:
-        return 0.0 if self._t0 is None else self._last_t - self._t0
-
     def cancel(self) -> None:
         """End the sweep now with an error (the caller restores the actuator)."""
         if not self.done:
