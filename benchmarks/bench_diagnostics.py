@@ -80,10 +80,14 @@ def hold_time_s(cell: Cell) -> float:
 
 
 def step_programme(rng: np.random.Generator, hold_s: float):
-    """Endless (command %, hold s): steps of 10-40 % between 15 % and 85 %."""
+    """Endless (command %, hold s): steps of 10-40 % between 15 % and 85 %, each one a move (a step
+    that would leave the range goes the other way, so that no step repeats the level it starts from)."""
     level = 50.0
     while True:
-        level = float(np.clip(level + rng.choice([-1, 1]) * rng.uniform(10.0, 40.0), 15.0, 85.0))
+        step = rng.choice([-1, 1]) * rng.uniform(10.0, 40.0)
+        if not 15.0 <= level + step <= 85.0:
+            step = -step
+        level = float(np.clip(level + step, 15.0, 85.0))
         yield level, hold_s
 
 

@@ -6,13 +6,15 @@ travel, set point, drive, the controller's saturation flag, and the pressures wh
 
 Detectors (each one :class:`DetectorStatus`, OK / WARN / ERROR with a message naming the cause):
 
-* ``travel_deviation``: in AUTO, |set point - travel| beyond a band for longer than a time.
+* ``travel_deviation``: in AUTO, |set point - travel| beyond a band for longer than a time (WARN); or
+  the stem not moving at all while the drive pushes hard towards the set point for a few of the
+  direction's time constants (ERROR: a stuck stem, found within a step rather than after the band's time).
 * ``drive_saturation``: the drive pinned at a limit (or the controller's integrator clamped) that long.
 * ``supply_pressure``: the supply below a fraction of nominal (WARN), or nearly gone (ERROR).
 * ``travel_sensor``: a reading frozen bit-identical after it showed noise, outside the range, not
   finite (ERROR), or far noisier than a healthy sensor (WARN).
-* ``leak``: holding a set point at rest takes a charging drive beyond the I/P transducer's closed
-  band, for a time: the chamber loses air that the controller keeps replacing.
+* ``leak``: holding a set point, the travel settled in the band, takes a mean charging drive beyond
+  the I/P transducer's closed band, over a window: the chamber loses air the controller keeps replacing.
 * ``stiction``: while the set point holds, the travel error reverses again and again with swings
   wider than the band: stick-slip hunting.
 
@@ -53,12 +55,21 @@ ALARM_BITS = {name: 1 << bit for bit, name in enumerate(DETECTORS)}
 """One bit per detector in WARN or ERROR: the compact alarm field of a status message."""
 
 
+NO_MOTION_TIME_CONSTANTS = 2.0
+"""A healthy stem under a near-full drive covers 60 % of its travel in one time constant of that
+direction (T_up charging 5 -> 65 %, T_down discharging 95 -> 35 %), so two of them without the band's
+worth of motion is a stem that does not move, with room for the break-away from rest."""
+
+
 @dataclass(frozen=True)
 class DiagnosticThresholds:
     """When each detector raises its alarm. Times in seconds, travel in % of x1..x2."""
 
     deviation_band_pct: float = 2.0      # travel deviation: |set point - travel| beyond this ...
     deviation_time_s: float = 10.0       # ... this long (in AUTO)
+    no_motion_drive: float = 0.8         # stuck stem: |drive| at least this, towards the set point, ...
+    no_motion_charge_s: float = 3.0      # ... this long charging (or ...
+    no_motion_discharge_s: float = 3.0   # ... this long discharging) and the travel moved less than the band
     saturation_time_s: float = 10.0      # drive pinned at +-saturation_drive (or integrator clamped) this long
     saturation_drive: float = 0.995
     supply_low_fraction: float = 0.85    # supply below this fraction of nominal: WARN ...
@@ -69,8 +80,10 @@ class DiagnosticThresholds:
     implausible_time_s: float = 0.05     # ... (or not finite) this long: implausible
     noise_limit_pct: float = 0.2         # travel noise std beyond this: a noisy sensor (WARN)
     noise_window_s: float = 0.25         # ... estimated over this window
-    hold_settle_s: float = 3.0           # a set point unchanged this long, travel within the band: holding
-    leak_drive: float = 0.02             # leak: holding takes a mean drive beyond the I/P's closed band (+-0.02)
+    hold_settle_s: float = 3.0           # stiction: a set point unchanged this long is held (its step is over)
+    leak_settle_s: float = 1.0           # leak: the travel within the deviation band this long, set point unchanged
+    leak_drive: float = 0.025            # ... and holding takes a mean drive beyond this: the I/P's closed band
+                                         # (+-0.02) plus a margin for a short window's mean over the noise
     leak_time_s: float = 10.0            # ... over this long
     stiction_swing_pct: float = 0.25     # stiction: while holding, error swings wider than this ...
     stiction_reversals: int = 4          # ... reversing at least this many times ...
@@ -86,8 +99,9 @@ class DiagnosticThresholds:
         if not self.supply_lost_fraction < self.supply_low_fraction < 1:
             raise DiagnosticsError('DiagnosticThresholds needs supply_lost_fraction < supply_low_fraction < 1, '
                                    f'got {self.supply_lost_fraction}, {self.supply_low_fraction}')
-        if not self.saturation_drive <= 1:
-            raise DiagnosticsError(f'DiagnosticThresholds.saturation_drive must be <= 1, got {self.saturation_drive}')
+        if not (self.saturation_drive <= 1 and self.no_motion_drive <= 1):
+            raise DiagnosticsError('DiagnosticThresholds.saturation_drive and no_motion_drive must be <= 1, '
+                                   f'got {self.saturation_drive}, {self.no_motion_drive}')
         return self
 
     @classmethod
@@ -99,8 +113,11 @@ class DiagnosticThresholds:
             raise DiagnosticsError(f'time constants must be > 0, got T_up {t_up_s!r}, T_down {t_down_s!r}')
         slow_s = max(t_up_s, t_down_s)
         scaled = {'deviation_time_s': max(1.0, 4.0 * slow_s), 'saturation_time_s': max(1.0, 4.0 * slow_s),
-                  'hold_settle_s': max(1.0, 2.0 * slow_s), 'leak_time_s': max(3.0, 3.0 * slow_s),
-                  'stiction_window_s': max(5.0, 10.0 * slow_s)}
+                  'hold_settle_s': 1.5 * t_up_s,
+                  'leak_settle_s': 1.5 * t_up_s, 'leak_time_s': max(0.5, 4.0 * t_up_s),
+                  'stiction_window_s': max(5.0, 10.0 * slow_s),
+                  'no_motion_charge_s': NO_MOTION_TIME_CONSTANTS * t_up_s,
+                  'no_motion_discharge_s': NO_MOTION_TIME_CONSTANTS * t_down_s}
         return replace(cls(), **{**scaled, **overrides}).validate()
 
 
@@ -193,7 +210,11 @@ class Diagnostics:
         self.nominal_supply_kpa = nominal_supply_kpa
         self._status = {name: DetectorStatus(name, Level.OK, 'ok') for name in DETECTORS}
         self._timers = {name: _Timer() for name in ('deviation', 'saturation', 'supply_low', 'supply_lost',
-                                                    'implausible', 'leak', 'hold')}
+                                                    'implausible', 'leak', 'settled')}
+        # a push: the drive held hard one way towards the set point, and the travel's range meanwhile
+        self._push_sign = 0
+        self._push_since_s = 0.0
+        self._push_lo_pct = self._push_hi_pct = math.nan
         self._last_t = -math.inf
         # sensor
         self._run_value = math.nan
@@ -263,11 +284,35 @@ class Diagnostics:
                                             tuple((k, f'{v:.4g}') for k, v in (values or {}).items()), since)
 
     # --- detectors --------------------------------------------------------------------------------
+    def _pushed_s(self, s: CellSample, error: float) -> tuple[float, int]:
+        """How long the drive has pushed hard one way while the travel stayed off the set point, and
+        which way (+1 charge, -1 discharge, 0 not pushing); the travel's range over the push is kept."""
+        th = self.thresholds
+        sign = 0
+        if abs(error) > th.deviation_band_pct and math.isfinite(s.drive) and abs(s.drive) >= th.no_motion_drive:
+            sign = 1 if s.drive > 0 else -1
+        if sign != self._push_sign:
+            self._push_sign, self._push_since_s = sign, s.t_s
+            self._push_lo_pct = self._push_hi_pct = s.travel_pct
+        elif sign:
+            self._push_lo_pct = min(self._push_lo_pct, s.travel_pct)
+            self._push_hi_pct = max(self._push_hi_pct, s.travel_pct)
+        return (s.t_s - self._push_since_s if sign else 0.0), sign
+
     def _deviation(self, s: CellSample) -> None:
         th = self.thresholds
         error = s.setpoint_pct - s.travel_pct
         held = self._timers['deviation'].held_s(abs(error) > th.deviation_band_pct, s.t_s)
-        if held >= th.deviation_time_s:
+        pushed_s, sign = self._pushed_s(s, error)
+        moved_pct = self._push_hi_pct - self._push_lo_pct
+        if sign and moved_pct < th.deviation_band_pct and (
+                pushed_s >= (th.no_motion_charge_s if sign > 0 else th.no_motion_discharge_s)):
+            side = 'charging' if sign > 0 else 'discharging'
+            self._set('travel_deviation', Level.ERROR,
+                      f'stem does not move: {side} at drive {s.drive:+.2f} for {pushed_s:.2f} s moved the travel '
+                      f'{moved_pct:.2f} % (< {th.deviation_band_pct:g} %), {error:+.1f} % off the set point {s.setpoint_pct:.1f} % '
+                      '(stuck stem?)', {'error_pct': error, 'drive': s.drive, 'for_s': pushed_s}, s.t_s)
+        elif held >= th.deviation_time_s:
             self._set('travel_deviation', Level.WARN,
                       f'travel {s.travel_pct:.1f} % is {error:+.1f} % off the set point {s.setpoint_pct:.1f} % '
                       f'for {held:.1f} s (band {th.deviation_band_pct:g} %, {th.deviation_time_s:g} s)',
@@ -339,19 +384,19 @@ class Diagnostics:
             self._set('travel_sensor', Level.OK, 'ok')
 
     def _hold(self, s: CellSample) -> None:
-        """Leak and stiction: both judged while the set point holds still."""
+        """Leak and stiction, judged while the set point holds still: the leak as soon as the travel has
+        settled in the band (its drive is then the holding drive), stiction once the step is over."""
         th = self.thresholds
         if s.setpoint_pct != self._setpoint:
             self._setpoint, self._setpoint_since_s = s.setpoint_pct, s.t_s
             self._reversal_times.clear()
             self._swings = _Reversals(th.stiction_swing_pct)
         error = s.setpoint_pct - s.travel_pct
-        holding = s.t_s - self._setpoint_since_s >= th.hold_settle_s
-        if not holding:
-            return
-        # leak: the mean drive needed to hold, over the last leak_time_s spent holding (any set points)
+        settled_s = self._timers['settled'].held_s(abs(error) <= th.deviation_band_pct
+                                                   and s.t_s > self._setpoint_since_s, s.t_s)
+        # leak: the mean drive needed to hold, over the last leak_time_s spent settled (any set points)
         drives = self._leak_drives
-        if math.isfinite(s.drive) and abs(error) <= th.deviation_band_pct and self._dt_s > 0:
+        if math.isfinite(s.drive) and settled_s >= th.leak_settle_s and self._dt_s > 0:
             drives.append((self._dt_s, s.drive * self._dt_s))
             self._leak_held_s += self._dt_s
             self._leak_sum += s.drive * self._dt_s
@@ -367,6 +412,8 @@ class Diagnostics:
                       {'mean_drive': mean_drive}, s.t_s)
         elif covered:
             self._set('leak', Level.OK, 'ok')
+        if s.t_s - self._setpoint_since_s < th.hold_settle_s:
+            return
         # stiction: reversals of the error with swings wider than stiction_swing_pct
         if self._swings.update(error)[1]:
             self._reversal_times.append(s.t_s)

@@ -118,7 +118,7 @@ def test_a_noise_burst_is_a_warning():
 
 
 def test_holding_with_a_charging_drive_is_a_leak_and_a_closed_drive_is_not():
-    th = DiagnosticThresholds(hold_settle_s=1.0, leak_time_s=3.0)
+    th = DiagnosticThresholds(leak_settle_s=1.0, leak_time_s=3.0)
     tight = Diagnostics(th)
     stream(tight, 6.0, drive=0.015)
     assert tight.status('leak').level is Level.OK
@@ -127,6 +127,33 @@ def test_holding_with_a_charging_drive_is_a_leak_and_a_closed_drive_is_not():
     ((t_s, name, level),) = changes
     assert (name, level) == ('leak', Level.WARN) and 'loses air' in leaking.status('leak').message
     assert t_s == pytest.approx(1.0 + 3.0, abs=0.01)
+
+
+def test_a_charging_drive_while_the_travel_is_off_the_band_is_no_leak():
+    """A drive that moves the stem (travel outside the band) is not a holding drive."""
+    d = Diagnostics(DiagnosticThresholds(leak_settle_s=1.0, leak_time_s=3.0, deviation_time_s=100.0,
+                                         no_motion_charge_s=100.0))
+    stream(d, 6.0, travel_pct=50.0, setpoint_pct=53.0, drive=0.08)
+    assert d.status('leak').level is Level.OK
+
+
+def test_a_stem_that_does_not_move_under_a_hard_drive_is_an_error_within_its_time_constants():
+    th = DiagnosticThresholds(no_motion_charge_s=0.4, no_motion_discharge_s=1.2, deviation_time_s=100.0)
+    stuck = Diagnostics(th)
+    changes, _ = stream(stuck, 2.0, travel_pct=40.0, setpoint_pct=60.0, drive=1.0)
+    ((t_s, name, level),) = changes
+    assert (name, level) == ('travel_deviation', Level.ERROR) and t_s == pytest.approx(0.4, abs=0.01)
+    assert 'stem does not move: charging' in stuck.status('travel_deviation').message
+    stuck_down = Diagnostics(th)
+    changes, _ = stream(stuck_down, 2.0, travel_pct=60.0, setpoint_pct=40.0, drive=-1.0)
+    assert [(name, level) for _, name, level in changes] == [('travel_deviation', Level.ERROR)]
+    assert changes[0][0] == pytest.approx(1.2, abs=0.01) and 'discharging' in stuck_down.status('travel_deviation').message
+    moving = Diagnostics(th)  # the same drive, and the stem travels 10 %/s towards the set point
+    changes, _ = stream(moving, 1.5, travel_pct=lambda t: 40.0 + 10.0 * t, setpoint_pct=60.0, drive=1.0)
+    assert changes == []
+    weak = Diagnostics(th)  # a drive below no_motion_drive is left to the slower deviation band
+    changes, _ = stream(weak, 2.0, travel_pct=40.0, setpoint_pct=60.0, drive=0.5)
+    assert changes == []
 
 
 def test_stick_slip_hunting_around_the_set_point_is_stiction_and_a_noisy_hold_is_not():
@@ -146,6 +173,7 @@ def test_thresholds_scale_with_the_time_constants_and_refuse_bad_values():
     slow = DiagnosticThresholds.for_time_constants(7.88, 23.98)
     assert fast.deviation_time_s == 1.0 and slow.deviation_time_s == pytest.approx(4 * 23.98)
     assert slow.leak_time_s > fast.leak_time_s and slow.stiction_window_s > fast.stiction_window_s
+    assert slow.no_motion_discharge_s > slow.no_motion_charge_s > fast.no_motion_discharge_s > fast.no_motion_charge_s
     assert DiagnosticThresholds.for_time_constants(1.0, 2.0, deviation_time_s=3.0).deviation_time_s == 3.0
     with pytest.raises(DiagnosticsError, match='deviation_band_pct must be a finite number > 0'):
         replace(DiagnosticThresholds(), deviation_band_pct=-1.0).validate()
