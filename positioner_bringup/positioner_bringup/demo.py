@@ -17,9 +17,10 @@ from pathlib import Path
 
 from positioner_bringup.cell import Cell, cell_nodes
 from positioner_autotune.rules import TunedSettings
-from positioner_lab.bag_analysis import analyze_recording, load_recording
+from positioner_lab.bag_analysis import analyze_recording
 from positioner_lab.bags import BagError, remove_bag
 from positioner_lab.plots import write_figures
+from positioner_lab.recording import load_recording
 from positioner_lab.reference import fig21_tuning_time_s
 from positioner_lab.session import simulate_session
 from positioner_sim.presets import DEFAULT_PRESET, load_preset, preset_table

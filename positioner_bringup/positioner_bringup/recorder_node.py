@@ -25,7 +25,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSPro
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from positioner_lab.bags import BagError, Recording, TopicStats, format_stats
+from positioner_bringup.threaded_bag_writer import ThreadedBagWriter
+from positioner_lab.bags import BagError, TopicStats, format_stats
 from positioner_runtime import diagnostics
 from positioner_runtime.node_main import ignore_stop_signals
 
@@ -148,7 +149,7 @@ class BagRecorder(Node):
         # A cell's sensor topic in this namespace or, for a plant's recorder, under any cell's namespace.
         self._best_effort = {name for name in self._topics for relative in BEST_EFFORT_TOPICS
                              if name == self.resolve_topic_name(relative) or name.endswith(f'/{relative}')}
-        self._recording = Recording(output, storage=storage, compress=compress, overwrite=overwrite)
+        self._recording = ThreadedBagWriter(output, storage=storage, compress=compress, overwrite=overwrite)
         self.bag_path = self._recording.writer.path
         self.get_logger().info(f'recording {", ".join(self._topics)} into {self.bag_path} '
                                f'({storage}{", zstd" if compress else ""})')

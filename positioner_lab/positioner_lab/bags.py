@@ -9,27 +9,19 @@ tables), the type definitions and RIHS01 hashes, the QoS serialisation. Around i
 writes something rosbag2 Jazzy does not: metadata.yaml and the metadata stored inside the bag
 (``ros_distro: jazzy``, not ``rosbags``), the MCAP channel key ``topic_type_hash`` and the message
 ``publish_time`` (the publisher's send time; rosbags repeats the log time), and what makes a
-recording survive a kill: sqlite3 commits and MCAP chunks at least every ``FLUSH_PERIOD_S`` (rosbags
+recording survive a kill: ``BagWriter.flush`` commits sqlite3 and closes the MCAP chunk (rosbags
 commits and closes its last chunk only when the bag is closed). :func:`repair_bag` turns what a
 killed recorder left into a complete bag, as ``ros2 bag reindex`` does.
 
-``BagWriter`` is used from the thread that opened it. ``Recording`` takes serialized messages from
-any thread (the subscription callbacks), hands them to its writer thread through an unbounded
-queue, and counts per topic what arrived, what was written and what the publisher's sequence
-numbers say was lost.
+``BagWriter`` is used from the thread that opened it; the live recorder feeds one from its
+subscription callbacks through ``positioner_bringup.threaded_bag_writer.ThreadedBagWriter``.
 """
 from __future__ import annotations
 
-import functools
 import os
-import queue
 import re
 import shutil
 import sqlite3
-import threading
-import time
-from concurrent.futures import Future
-from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO, NamedTuple
@@ -51,7 +43,7 @@ from rosbags.typesys import Stores, TypesysError, get_types_from_idl, get_types_
 from positioner_lab.errors import LabError
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Iterable, Iterator, Sequence
+    from collections.abc import Iterable, Iterator, Sequence
     from types import TracebackType
 
     from rosbags.interfaces import Connection, Qos
@@ -65,9 +57,6 @@ ROSBAG2_VERSION = 9
 ROS_DISTRO = 'jazzy'
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 STORAGE_SUFFIXES = {'.mcap': 'mcap', '.db3': 'sqlite3'}
-# A recording commits (sqlite3) or closes its MCAP chunk and syncs the file at least this often,
-# also when no message comes: a kill, or a power loss, loses at most about this much.
-FLUSH_PERIOD_S = 0.5
 # zstd for ``compress``. rosbags compresses whole MCAP chunks (STORAGE), so the file keeps its chunk
 # index and every MCAP reader opens it, as after `ros2 bag record --storage-preset-profile zstd_fast`.
 # Its sqlite3 storage cannot compress, so there each message is compressed (MESSAGE, as
@@ -479,141 +468,6 @@ class BagWriter:
             except OSError as err:
                 raise BagError(f'cannot read the definition of {msgtype!r}: {err}') from err
         return ''.join(texts)
-
-
-@dataclass
-class _TopicCount:
-    """Running counts of one topic, updated by the thread that receives its messages."""
-
-    msgtype: str
-    received: int = 0
-    dropped: int = 0
-    last_sequence: int | None = None
-
-    def receive(self, sequence: int | None) -> None:
-        """Count one message; a sequence number beyond the next expected one means the ones between were lost."""
-        self.received += 1
-        if sequence is not None and self.last_sequence is not None and sequence > self.last_sequence + 1:
-            self.dropped += sequence - self.last_sequence - 1
-        self.last_sequence = sequence
-
-
-class _Call(NamedTuple):
-    """Work for the writer thread whose outcome the caller waits for."""
-
-    future: Future
-    function: Callable[[], Any]
-
-
-class Recording:
-    """A bag fed from any thread: messages queue (unbounded, so none is lost) to one writer thread.
-
-    That thread owns the ``BagWriter`` from opening to closing (rosbags' sqlite3 storage works only
-    in the thread that opened it); opening and ``add_topic`` wait for it and raise its errors. It
-    flushes the bag every ``flush_period_s``, also while no message comes, so that a kill loses at
-    most that much. ``receive`` for one topic must come from one thread at a time (the
-    subscription callbacks of a node in one callback group). ``close`` writes what is queued, then
-    finalises the bag.
-    """
-
-    def __init__(self, path: Path | str, *, flush_period_s: float = FLUSH_PERIOD_S, **writer_options: Any) -> None:
-        self._queue: queue.SimpleQueue[_Call | tuple[str, bytes, int, int | None] | None] = queue.SimpleQueue()
-        self._counts: dict[str, _TopicCount] = {}
-        self._error: Exception | None = None
-        self._closed = False
-        self._flush_period_s = flush_period_s
-        self._writer: BagWriter | None = None
-        self._thread = threading.Thread(target=self._serve, name=f'bag writer {path}', daemon=True)
-        self._thread.start()
-        try:
-            self._writer = self._call(BagWriter, path, **writer_options)
-        except BaseException:
-            self._queue.put(None)
-            self._thread.join()
-            raise
-
-    @property
-    def writer(self) -> BagWriter:
-        assert self._writer is not None
-        return self._writer
-
-    def add_topic(self, topic: str, msgtype: str, offered_qos: Sequence[Qos] = ()) -> None:
-        """Open ``topic`` in the bag; call before its first message."""
-        self._call(self.writer.add_topic, topic, msgtype, offered_qos)
-        self._counts[topic] = _TopicCount(msgtype)
-
-    def receive(self, topic: str, data: bytes, timestamp_ns: int, sequence: int | None = None,
-                publish_time_ns: int | None = None) -> None:
-        """Queue one serialized message received at ``timestamp_ns`` and sent at ``publish_time_ns``.
-
-        ``sequence`` is the publisher's sequence number, or None when it cannot be attributed to
-        one publisher (several publish on the topic, or the middleware does not say).
-        """
-        self._counts[topic].receive(sequence)
-        self._queue.put((topic, data, timestamp_ns, publish_time_ns))
-
-    @property
-    def received(self) -> int:
-        """Messages received on all topics."""
-        return sum(count.received for count in self._counts.values())
-
-    def stats(self) -> tuple[TopicStats, ...]:
-        """Counts per topic, in the order the topics were added."""
-        return tuple(TopicStats(topic, count.msgtype, count.received, self.writer.count(topic), count.dropped)
-                     for topic, count in self._counts.items())
-
-    def close(self) -> tuple[TopicStats, ...]:
-        """Write what is queued, finalise the bag and return the counts; closing again only returns them."""
-        if not self._closed:
-            self._closed = True
-            try:
-                self._call(self.writer.close)
-            finally:
-                self._queue.put(None)
-                self._thread.join()
-            if self._error is not None:
-                written = sum(stats.written for stats in self.stats())
-                raise BagError(f'writing {self.writer.path} failed after {written} of {self.received} '
-                               f'messages: {self._error}') from self._error
-        return self.stats()
-
-    def _call(self, function: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        """Run ``function`` on the writer thread, after everything queued before, and return its result."""
-        future: Future = Future()
-        self._queue.put(_Call(future, functools.partial(function, *args, **kwargs)))
-        return future.result()
-
-    def _serve(self) -> None:
-        flush_at = time.monotonic() + self._flush_period_s
-        while True:
-            try:
-                item = self._queue.get(timeout=max(0.0, flush_at - time.monotonic()))
-            except queue.Empty:
-                item = _FLUSH
-            if item is None:
-                return
-            if isinstance(item, _Call):
-                try:
-                    item.future.set_result(item.function())
-                except BaseException as err:  # noqa: BLE001 - raised again in the waiting caller
-                    item.future.set_exception(err)
-            elif item is not _FLUSH and self._error is None:
-                self._guard(self.writer.write, *item)
-            if time.monotonic() >= flush_at:
-                if self._writer is not None and not self._closed and self._error is None:
-                    self._guard(self._writer.flush)
-                flush_at = time.monotonic() + self._flush_period_s
-
-    def _guard(self, function: Callable[..., None], *args: Any) -> None:
-        """Run a write or flush; its error is kept for close(), as the queue must keep draining."""
-        try:
-            function(*args)
-        except Exception as err:  # noqa: BLE001 - reported by close()
-            self._error = err
-
-
-# What the writer thread does when the flush period ends with nothing queued.
-_FLUSH = object()
 
 
 # --- opening and repairing bags -----------------------------------------------------------------

@@ -11,8 +11,9 @@ from pathlib import Path
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from positioner_lab.bag_analysis import BagAnalysisError, BagReport, ExperimentReport, Recording, normalised_responses
+from positioner_lab.bag_analysis import BagReport, ExperimentReport, normalised_responses
 from positioner_lab.metrics import SS_ERROR_LIMIT_PCT
+from positioner_lab.recording import BagAnalysisError, Recording
 
 SP_COLOUR, PV_COLOUR = 'green', 'red'  # Figs. 19 and 20
 CHARGE_COLOUR, DISCHARGE_COLOUR = 'tab:blue', 'tab:red'

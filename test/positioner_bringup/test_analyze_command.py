@@ -11,7 +11,7 @@ from rosbags.highlevel import AnyReader
 from positioner_autotune.rules import TunedSettings
 from positioner_lab.bags import BagWriter
 from positioner_bringup.cli import main
-from positioner_lab.bag_analysis import load_recording, write_recording
+from positioner_lab.recording import load_recording, write_recording
 from positioner_lab.session import simulate_session
 from positioner_sim.presets import load_preset
 

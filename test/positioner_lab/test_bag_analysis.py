@@ -14,11 +14,12 @@ from rosbags.typesys import Stores, get_typestore
 
 from positioner_autotune.identification import FailureReason, identify_samples
 from positioner_autotune.rules import TunedSettings
-from positioner_lab.bag_analysis import (BagAnalysisError, Recording, StateSeries, StatusSeries, ValueSeries, analyze,
-                                         find_experiments, find_steps, load_recording, normalised_responses,
-                                         static_characteristic, write_recording)
-from positioner_lab.session import simulate_session
+from positioner_lab.bag_analysis import (analyze, find_experiments, find_steps, normalised_responses,
+                                         static_characteristic)
 from positioner_lab.metrics import step_metrics
+from positioner_lab.recording import (BagAnalysisError, Recording, StateSeries, StatusSeries, ValueSeries,
+                                      load_recording, write_recording)
+from positioner_lab.session import simulate_session
 from positioner_sim.model import SENSOR_BITS, DriveSource, Faults
 from positioner_sim.presets import load_preset
 

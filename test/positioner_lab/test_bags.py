@@ -7,7 +7,6 @@ import sqlite3
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -21,20 +20,13 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64
 
-from positioner_lab.bags import (BagError, BagWriter, Recording, TopicStats, format_stats, jazzy_typestore,
-                                    open_reader, repair_bag, share_directory)
+from polling import wait_for
+from positioner_bringup.threaded_bag_writer import ThreadedBagWriter
+from positioner_lab.bags import (BagError, BagWriter, TopicStats, format_stats, jazzy_typestore, open_reader,
+                                 repair_bag, share_directory)
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_msgs.srv import Autotune
-
-def wait_for(predicate, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return bool(predicate())
-
 
 STORAGE_OPTIONS = [('mcap', False), ('mcap', True), ('sqlite3', False), ('sqlite3', True)]
 
@@ -218,7 +210,7 @@ def test_a_types_package_is_registered_on_first_sight(tmp_path):
 
 
 def test_recording_counts_gaps_in_the_publishers_sequence_numbers_as_dropped(tmp_path):
-    recording = Recording(tmp_path / 'bag')
+    recording = ThreadedBagWriter(tmp_path / 'bag')
     recording.add_topic('/state', 'std_msgs/msg/Float64')
     recording.add_topic('/diagnostics', 'std_msgs/msg/Float64')
     data = serialize_message(Float64(data=1.0))
@@ -233,7 +225,7 @@ def test_recording_counts_gaps_in_the_publishers_sequence_numbers_as_dropped(tmp
 
 
 def test_recording_writes_everything_queued_from_other_threads_before_closing(tmp_path):
-    recording = Recording(tmp_path / 'bag', storage='sqlite3')
+    recording = ThreadedBagWriter(tmp_path / 'bag', storage='sqlite3')
     topics = ('/a', '/b')
     for topic in topics:
         recording.add_topic(topic, 'std_msgs/msg/Float64')
@@ -254,7 +246,7 @@ def test_recording_writes_everything_queued_from_other_threads_before_closing(tm
 
 
 def test_a_failed_write_is_reported_when_the_recording_closes(tmp_path):
-    recording = Recording(tmp_path / 'bag')
+    recording = ThreadedBagWriter(tmp_path / 'bag')
     recording.add_topic('/a', 'std_msgs/msg/Float64')
     recording.writer.close()  # an MCAP storage (not bound to a thread) that fails from here on
     recording.receive('/a', serialize_message(Float64()), 1)
@@ -320,7 +312,8 @@ KILLED_WRITER = '''
 import sys, time
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
-from positioner_lab.bags import BagWriter, Recording
+from positioner_bringup.threaded_bag_writer import ThreadedBagWriter
+from positioner_lab.bags import BagWriter
 path, storage, how = sys.argv[1:]
 if how == 'flush':
     writer = BagWriter(path, storage=storage)
@@ -330,7 +323,7 @@ if how == 'flush':
         if number == 999:
             writer.flush()
 else:  # a recording flushes by itself, also when nothing more comes
-    writer = Recording(path, storage=storage, flush_period_s=0.2)
+    writer = ThreadedBagWriter(path, storage=storage, flush_period_s=0.2)
     writer.add_topic('/n', 'std_msgs/msg/Float64')
     for number in range(1000):
         writer.receive('/n', serialize_message(Float64(data=float(number))), number + 1)

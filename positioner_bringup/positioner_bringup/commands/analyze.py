@@ -6,8 +6,9 @@ import json
 import math
 
 from positioner_bringup.cli import CommandError
-from positioner_lab.bag_analysis import BagAnalysisError, BagReport, analyze_recording, load_recording
+from positioner_lab.bag_analysis import BagReport, analyze_recording
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, SS_ERROR_LIMIT_PCT
+from positioner_lab.recording import BagAnalysisError, load_recording
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
