@@ -13,10 +13,10 @@ from typing import NamedTuple
 from positioner_autotune.identification import IdentificationError, IdentificationResult, Identifier
 from positioner_autotune.rules import TunedSettings, default_rules
 from positioner_controller.pid import ACTIONS, Mode, PidSettings, PositionerController
-from positioner_lab.bag_analysis import Recording, StateSeries, StatusSeries, ValueSeries, series_of
 from positioner_lab.calibration import controller_settings
-from positioner_lab.virtual import CONTROL_PERIOD_S, SOURCE_OF_REQUEST
-from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
+from positioner_lab.recording import Recording, StateSeries, StatusSeries, ValueSeries, series_of
+from positioner_lab.virtual import CONTROL_PERIOD_S, run_identifier
+from positioner_sim.model import ActuatorParams, ActuatorSim, Faults, Reading
 
 
 class Session(NamedTuple):
@@ -51,7 +51,7 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
     drives: list[tuple] = []
     issued: list[tuple] = []
 
-    def cycle(command_pct: float | None) -> None:
+    def cycle(command_pct: float | None) -> Reading:
         nonlocal reading
         t_s, s = sim.time_s, controller.settings
         out = controller.update(period_s, command_pct, reading.travel_mm)
@@ -65,18 +65,13 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
         reading = sim.advance(period_s)
         states.append((sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa, reading.supply_pressure_kpa,
                        reading.drive, int(reading.drive_source)))
+        return reading
 
     lead = round(lead_s / period_s)
     for _ in range(lead):
         cycle(None)
     identifier = Identifier(method=method)
-    sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
-    while not identifier.done:
-        cycle(None)
-        request = identifier.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
-                                     reading.drive_source == DriveSource.CHARGE)
-        if request is not None:
-            sim.set_drive_source(SOURCE_OF_REQUEST[request])
+    run_identifier(identifier, sim, lambda: cycle(None))
     result = identifier.result
     if result is None:
         for _ in range(lead):

@@ -6,9 +6,11 @@ only the transport differs: here each drive request goes straight to the plant c
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from positioner_autotune.identification import DriveRequest, IdentificationConfig, IdentificationResult, Identifier
 from positioner_runtime.drive_services import DRIVE_SERVICES
-from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults
+from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults, Reading
 
 CONTROL_PERIOD_S = 0.0025  # the positioner's sample time (paper, section 6)
 
@@ -16,18 +18,28 @@ CONTROL_PERIOD_S = 0.0025  # the positioner's sample time (paper, section 6)
 SOURCE_OF_REQUEST = {request: DriveSource(DRIVE_SERVICES[request.value]) for request in DriveRequest}
 
 
+def run_identifier(identifier: Identifier, sim: ActuatorSim, advance: Callable[[], Reading]) -> None:
+    """Drive ``sim`` by ``identifier`` from its present state until the identifier is done.
+
+    ``advance`` moves the plant on by one sample period and returns the new reading (the caller may
+    run its controller and record in it); each drive request takes effect from the next period, as
+    the simulator's services apply it. The outcome is in ``identifier.result`` or ``.error``.
+    """
+    sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
+    while not identifier.done:
+        reading = advance()
+        request = identifier.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
+                                     reading.drive_source == DriveSource.CHARGE)
+        if request is not None:
+            sim.set_drive_source(SOURCE_OF_REQUEST[request])
+
+
 def identify(sim: ActuatorSim, config: IdentificationConfig | None = None,
              period_s: float = CONTROL_PERIOD_S, method: str = 'full') -> IdentificationResult:
     """Run Algorithm 1 (``method`` 'full' or 'quick') on ``sim`` from its present state; raise the
     identifier's error on failure."""
     identifier = Identifier(config, method)
-    sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
-    while not identifier.done:
-        reading = sim.advance(period_s)
-        request = identifier.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
-                                     reading.drive_source == DriveSource.CHARGE)
-        if request is not None:
-            sim.set_drive_source(SOURCE_OF_REQUEST[request])
+    run_identifier(identifier, sim, lambda: sim.advance(period_s))
     if identifier.error is not None:
         raise identifier.error
     return identifier.result

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from positioner_autotune.identification import FailureReason, IdentificationConfig, IdentificationError, Identifier
-from positioner_lab.virtual import CONTROL_PERIOD_S, SOURCE_OF_REQUEST
-from positioner_sim.model import ActuatorSim, DriveSource, Faults
+from positioner_lab.virtual import CONTROL_PERIOD_S, run_identifier
+from positioner_sim.model import ActuatorSim, Faults, Reading
 from positioner_sim.presets import load_preset
 
 
@@ -15,19 +15,18 @@ def identify_cutting_the_supply(actuator: str, step: int, delay_s: float) -> tup
     """Run Algorithm 1, cutting the supply ``delay_s`` after ``step`` began; the error and how long after the cut."""
     sim = ActuatorSim(load_preset(actuator))
     identifier = Identifier()
-    sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
     cut_at_s = cut_s = None
-    while not identifier.done:
+
+    def advance() -> Reading:
+        nonlocal cut_at_s, cut_s
         if identifier.step == step and cut_at_s is None:
             cut_at_s = sim.time_s + delay_s
         if cut_s is None and cut_at_s is not None and sim.time_s >= cut_at_s:
             sim.set_faults(Faults(supply_factor=0.0))
             cut_s = sim.time_s
-        reading = sim.advance(CONTROL_PERIOD_S)
-        request = identifier.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
-                                    reading.drive_source == DriveSource.CHARGE)
-        if request is not None:
-            sim.set_drive_source(SOURCE_OF_REQUEST[request])
+        return sim.advance(CONTROL_PERIOD_S)
+
+    run_identifier(identifier, sim, advance)
     assert identifier.error is not None, identifier.result
     return identifier.error, sim.time_s - cut_s
 
