@@ -44,14 +44,14 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
-from enum import Enum
+from enum import Enum, IntEnum
 
 import numpy as np
 
 from positioner_autotune.errors import AutotuneError, FailureReason, IdentificationError
 
 __all__ = ['DriveRequest', 'FailureReason', 'IdentificationConfig', 'IdentificationError', 'IdentificationResult',
-           'Identifier', 'METHODS', 'STEP_NAMES', 'identify_samples', 'method_of']
+           'Identifier', 'METHODS', 'STEP_NAMES', 'Step', 'identify_samples', 'method_of']
 
 
 class DriveRequest(Enum):
@@ -75,6 +75,20 @@ def method_of(name: str) -> str:
     return method
 
 
+class Step(IntEnum):
+    """The steps of Algorithm 1, valued as the paper numbers them; messages and feedback show the number."""
+
+    NOT_STARTED = 0
+    DISCHARGE = 1         # initialise: discharge the chamber
+    FIND_X1 = 2           # wait for the discharged stem to stop: x1
+    FIND_X2 = 3           # charge, wait for the stem to stop: x2
+    DISCHARGE_TO_95 = 4   # discharge until f = 0.95
+    TIME_T_DOWN = 5       # T_down: 0.95 -> 0.35
+    DISCHARGE_TO_5 = 6    # on to f = 0.05
+    TIME_T_UP = 7         # charge at once, T_up: 0.05 -> 0.65
+
+
+#: What each step does, as users read it (feedback, messages), indexed by ``step - 1``.
 STEP_NAMES = (
     'initialise: discharge',
     'find x1: wait for the discharged stem to stop',
@@ -181,7 +195,7 @@ class _Trace:
         return self._data[1, :self.n]
 
     @property
-    def p(self) -> np.ndarray:
+    def p_kpa(self) -> np.ndarray:
         return self._data[2, :self.n]
 
     def after(self, t_s: float) -> int:
@@ -225,7 +239,7 @@ class Identifier:
         self.config = config if config is not None else IdentificationConfig()
         self.config.validate()
         self.method = method_of(method)
-        self.step = 0
+        self.step = Step.NOT_STARTED
         self.result: IdentificationResult | None = None
         self.error: IdentificationError | None = None
         self._trace = _Trace()
@@ -239,12 +253,21 @@ class Identifier:
         self._noise_seen = False
         self._run_value = math.nan  # current run of bit-identical readings
         self._run_start_t = 0.0
-        self._last_p: float | None = None
+        self._last_p_kpa: float | None = None
         self._x1: float | None = None
         self._x2: float | None = None
         self._crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
         self._charge_seen = False  # the actuator reported the charge of this step (3 or 7) in force
         self._quick_up: tuple[float, float, float] | None = None  # quick: step 3's 5->65 % s, p(35 %), dp/dt
+        # The present step's state, (re)set by _enter() at each step.
+        self._limit_s = self.config.step_timeout_s  # how long it may take
+        self._ref_mm = math.nan  # the travel it started from; motion is measured from it
+        self._moved = False
+        self._onset_t = self._detected_t = 0.0  # when the motion began, and when it was detected
+        self._entry_index = 0  # the first sample of the step in the trace
+        self._next_check_t = 0.0  # when the stopped-stem test runs next
+        self._p_entry_kpa: float | None = None  # chamber pressure at the step's start (None: not given)
+        self._p_max_kpa = -math.inf  # highest chamber pressure in the step
 
     # --- public state ---------------------------------------------------------------------------
     @property
@@ -272,7 +295,7 @@ class Identifier:
         if self._t0 is not None:
             raise AutotuneError('Identifier.start() called twice; use a new Identifier for a new experiment')
         self._t0 = self._last_t = t_s
-        self._enter(1, t_s)
+        self._enter(Step.DISCHARGE, t_s)
         return DriveRequest.DISCHARGE
 
     def update(self, t_s: float, travel_mm: float, chamber_pressure_kpa: float | None = None,
@@ -290,13 +313,13 @@ class Identifier:
             raise AutotuneError('Identifier.update() before start()')
         if self.done or not t_s > self._last_t:
             return None
-        if charging and self.step in (3, 7) and not self._charge_seen:
+        if charging and self.step in (Step.FIND_X2, Step.TIME_T_UP) and not self._charge_seen:
             self._charge_seen = True
             self._crossings['charge'] = self._last_t
         self._last_t = t_s
         if chamber_pressure_kpa is not None and math.isfinite(chamber_pressure_kpa):
-            self._last_p = chamber_pressure_kpa
-            self._p_max = max(self._p_max, chamber_pressure_kpa)
+            self._last_p_kpa = chamber_pressure_kpa
+            self._p_max_kpa = max(self._p_max_kpa, chamber_pressure_kpa)
         try:
             request = None
             if math.isfinite(travel_mm):
@@ -328,16 +351,16 @@ class Identifier:
         x = self._filtered(t_s)
         if not self._moved and abs(x - self._ref_mm) > self._motion_threshold_mm() and self._confirm_motion(t_s, x):
             self._moved, self._onset_t, self._detected_t = True, self._onset(), t_s
-        if self.step == 1:
-            self._enter(2, t_s)
-        elif self.step == 2:
+        if self.step == Step.DISCHARGE:
+            self._enter(Step.FIND_X1, t_s)
+        elif self.step == Step.FIND_X1:
             x1 = self._stopped_at(t_s, quiet=not self._retried)
             if x1 is not None:
                 self._x1, self._rest_x1 = x1, not self._moved
-                self._enter(3, t_s)
+                self._enter(Step.FIND_X2, t_s)
                 self._crossings['charge'] = t_s  # until the actuator reports the charge in force
                 return DriveRequest.CHARGE
-        elif self.step == 3:
+        elif self.step == Step.FIND_X2:
             self._check_supply(t_s)
             x2 = self._stopped_at(t_s, quiet=False)
             if x2 is not None:
@@ -352,26 +375,26 @@ class Identifier:
                 self._x2 = x2
                 if self.method == 'quick':
                     self._quick_up = self._read_back_charge()
-                self._enter(4, t_s)
+                self._enter(Step.DISCHARGE_TO_95, t_s)
                 return DriveRequest.DISCHARGE
         else:
             f = (x - self._x1) / (self._x2 - self._x1)
-            if self.step == 4 and f <= cfg.down_start_fraction:
+            if self.step == Step.DISCHARGE_TO_95 and f <= cfg.down_start_fraction:
                 self._crossings['down_start'] = t_s
-                self._enter(5, t_s)
-            elif self.step == 5 and 'down_end' not in self._crossings and f <= cfg.down_end_fraction:
+                self._enter(Step.TIME_T_DOWN, t_s)
+            elif self.step == Step.TIME_T_DOWN and 'down_end' not in self._crossings and f <= cfg.down_end_fraction:
                 self._crossings['down_end'] = t_s
                 if self._quick_up is None:
-                    self._enter(6, t_s)
-            elif self.step == 5 and 'down_end' in self._crossings:  # quick: done once the 35 % fit window passed
+                    self._enter(Step.DISCHARGE_TO_5, t_s)
+            elif self.step == Step.TIME_T_DOWN and 'down_end' in self._crossings:  # quick: done once the 35 % fit window passed
                 if t_s >= self._crossings['down_end'] + self._fit_half_width_s('down'):
                     self._finish(t_s)
                     return DriveRequest.RELEASE
-            elif self.step == 6 and f <= cfg.up_start_fraction:
+            elif self.step == Step.DISCHARGE_TO_5 and f <= cfg.up_start_fraction:
                 self._crossings['charge'] = t_s  # until the actuator reports the charge in force
-                self._enter(7, t_s)
+                self._enter(Step.TIME_T_UP, t_s)
                 return DriveRequest.CHARGE
-            elif self.step == 7:
+            elif self.step == Step.TIME_T_UP:
                 self._check_supply(t_s)
                 if 'up_end' not in self._crossings and f >= cfg.up_end_fraction:
                     self._crossings['up_end'] = t_s
@@ -386,7 +409,7 @@ class Identifier:
             self._durations[self.step - 1] += t_s - self._entry_t
         self._entry_t = t_s
 
-    def _enter(self, step: int, t_s: float) -> None:
+    def _enter(self, step: Step, t_s: float) -> None:
         self._book(t_s)
         self.step = step
         self._ref_mm = self._filtered(t_s) if self._trace.n else math.nan
@@ -394,15 +417,15 @@ class Identifier:
         self._onset_t = self._detected_t = t_s
         self._entry_index = self._trace.n
         self._next_check_t = t_s
-        self._p_entry = self._last_p
-        self._p_max = -math.inf if self._last_p is None else self._last_p
+        self._p_entry_kpa = self._last_p_kpa
+        self._p_max_kpa = -math.inf if self._last_p_kpa is None else self._last_p_kpa
         self._charge_seen = False
         cfg = self.config
-        if step in (1, 2, 3):
+        if step <= Step.FIND_X2:
             self._limit_s = cfg.step_timeout_s
-        elif step in (4, 5, 7):  # scaled from the discharge (step 2) and the charge (step 3)
-            self._limit_s = self._scaled(max(self._durations[1], self._durations[2]))
-        else:  # step 6: 35 % -> 5 % takes about as long as 95 % -> 35 %
+        elif step != Step.DISCHARGE_TO_5:  # scaled from the discharge (step 2) and the charge (step 3)
+            self._limit_s = self._scaled(max(self._durations[Step.FIND_X1 - 1], self._durations[Step.FIND_X2 - 1]))
+        else:  # 35 % -> 5 % takes about as long as 95 % -> 35 %
             self._limit_s = self._scaled(self._crossings['down_end'] - self._crossings['down_start'])
 
     def _scaled(self, expected_s: float) -> float:
@@ -411,7 +434,7 @@ class Identifier:
 
     def _step_limit(self) -> float:
         limit = self._entry_t + self._limit_s
-        if self.step == 3 and not self._moved:
+        if self.step == Step.FIND_X2 and not self._moved:
             limit = min(limit, self._entry_t + self.config.motion_start_timeout_s)
         return limit
 
@@ -419,12 +442,12 @@ class Identifier:
         """Step 3 found no range (no motion, or back to x1) after a step 2 that saw no motion, and no
         pressure tells why: the stem may have rested at the charged stop all along, its discharge
         dead time longer than quiet_s."""
-        return self.step == 3 and self._rest_x1 and self._p_entry is None and not self._retried
+        return self.step == Step.FIND_X2 and self._rest_x1 and self._p_entry_kpa is None and not self._retried
 
     def _retry_discharge(self, t_s: float) -> DriveRequest:
         """Repeat step 2 once, this time waiting (up to step_timeout_s) for a motion."""
         self._retried = True
-        self._enter(2, t_s)
+        self._enter(Step.FIND_X1, t_s)
         return DriveRequest.DISCHARGE
 
     def _finish(self, t_s: float) -> None:
@@ -470,13 +493,13 @@ class Identifier:
                                     cfg.up_end_fraction - cfg.up_start_fraction)
         t05 = self._crossing_time('quick_start', cfg.up_start_fraction, half_s=half_s)
         t65 = self._crossing_time('quick_end', cfg.up_end_fraction, half_s=half_s)
-        p35 = self._pressure_fit(self._crossing_time('quick_mid', cfg.down_end_fraction, half_s=half_s), half_s)[0]
+        p35_kpa = self._pressure_fit(self._crossing_time('quick_mid', cfg.down_end_fraction, half_s=half_s), half_s)[0]
         charge_t = self._crossings['charge']
         stuck_s = self._onset_t - charge_t
-        rate = self._pressure_rate(charge_t + 0.7 * stuck_s, self._onset_t)
-        if not (math.isfinite(p35) and math.isfinite(rate) and rate > 0.0 and stuck_s > 0.0):
+        rate_kpa_s = self._pressure_rate(charge_t + 0.7 * stuck_s, self._onset_t)
+        if not (math.isfinite(p35_kpa) and math.isfinite(rate_kpa_s) and rate_kpa_s > 0.0 and stuck_s > 0.0):
             return None
-        return float(t65 - t05), p35, rate
+        return float(t65 - t05), p35_kpa, rate_kpa_s
 
     def _quick_t_up_s(self, t95_s: float, t35_s: float) -> float:
         """Step 3's 5 % -> 65 % time plus what step 7's start from the discharging branch adds (module doc).
@@ -505,25 +528,25 @@ class Identifier:
         """Chamber pressure at ``t_s`` and its slope, from a line fitted over +-half_s (nan without readings)."""
         trace = self._trace
         lo, hi = trace.after(t_s - half_s), trace.after(t_s + half_s)
-        t, p = trace.t[lo:hi], trace.p[lo:hi]
-        known = np.isfinite(p)
+        t, p_kpa = trace.t[lo:hi], trace.p_kpa[lo:hi]
+        known = np.isfinite(p_kpa)
         if np.count_nonzero(known) < 2:
             return math.nan, math.nan
-        slope, t_mean, p_mean = _line(t[known], p[known])
-        return p_mean + slope * (t_s - t_mean), slope
+        slope_kpa_s, t_mean, p_mean_kpa = _line(t[known], p_kpa[known])
+        return p_mean_kpa + slope_kpa_s * (t_s - t_mean), slope_kpa_s
 
     def _pressure_rate(self, start_s: float, end_s: float) -> float:
         """Slope of the chamber pressure over [start_s, end_s] (at least three readings), nan without them."""
         trace = self._trace
         lo, hi = trace.after(start_s), trace.after(end_s)
         lo = min(lo, max(hi - 3, 0))
-        t, p = trace.t[lo:hi], trace.p[lo:hi]
-        known = np.isfinite(p)
-        return _line(t[known], p[known])[0] if np.count_nonzero(known) >= 3 else math.nan
+        t, p_kpa = trace.t[lo:hi], trace.p_kpa[lo:hi]
+        known = np.isfinite(p_kpa)
+        return _line(t[known], p_kpa[known])[0] if np.count_nonzero(known) >= 3 else math.nan
 
     # --- detectors ------------------------------------------------------------------------------
     def _record(self, t_s: float, travel_mm: float) -> None:
-        self._trace.append(t_s, travel_mm, self._last_p if self._last_p is not None else math.nan)
+        self._trace.append(t_s, travel_mm, self._last_p_kpa if self._last_p_kpa is not None else math.nan)
         if travel_mm != self._run_value:
             self._run_value, self._run_start_t = travel_mm, t_s
 
@@ -594,9 +617,9 @@ class Identifier:
         if np.max(np.abs(smoothed - line)) > 0.5 * self._motion_threshold_mm():
             return None
         if not self._moved:
-            p = trace.p[start:]
-            known = np.isfinite(p)
-            if np.count_nonzero(known) >= 2 and abs(_line(t[known], p[known])[0]) * window_s > cfg.pressure_settled_kpa:
+            p_kpa = trace.p_kpa[start:]
+            known = np.isfinite(p_kpa)
+            if np.count_nonzero(known) >= 2 and abs(_line(t[known], p_kpa[known])[0]) * window_s > cfg.pressure_settled_kpa:
                 return None
         self._noise_seen = self._noise_seen or _dithers(x)
         return float(x_mean + slope * (t[-1] - t_mean))
@@ -604,7 +627,7 @@ class Identifier:
     def _quiet_window_s(self, t_s: float) -> float:
         """How long step 2 waits without motion: quick_quiet_s in quick once the chamber is at exhaust, else quiet_s."""
         cfg = self.config
-        if self.method == 'quick' and self._last_p is not None and self._pressure_now(t_s) <= cfg.empty_chamber_kpa:
+        if self.method == 'quick' and self._last_p_kpa is not None and self._pressure_now(t_s) <= cfg.empty_chamber_kpa:
             return cfg.quick_quiet_s
         return cfg.quiet_s
 
@@ -612,18 +635,18 @@ class Identifier:
         """Charging that has not moved the stem, and either never raised the chamber pressure or
         raised it and lost it again (the supply went while the chamber was filling): the supply is lost."""
         cfg = self.config
-        if self._p_entry is None or t_s - self._entry_t < cfg.supply_check_s or self._moved_toward_x2():
+        if self._p_entry_kpa is None or t_s - self._entry_t < cfg.supply_check_s or self._moved_toward_x2():
             return
         if self._pressure_never_rose():
             raise self._error(FailureReason.SUPPLY_LOST,
-                              f'chamber pressure rose from {self._p_entry:.1f} kPa to at most {self._p_max:.1f} kPa '
+                              f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to at most {self._p_max_kpa:.1f} kPa '
                               f'in {t_s - self._entry_t:.2f} s of charging (< {cfg.supply_rise_kpa:g} kPa)')
         if self._supply_fell(t_s):
             raise self._supply_fell_error(t_s)
 
     def _pressure_never_rose(self) -> bool:
         """This charge has not raised the chamber pressure by supply_rise_kpa (False before a charge)."""
-        return self._p_entry is not None and self._p_max < self._p_entry + self.config.supply_rise_kpa
+        return self._p_entry_kpa is not None and self._p_max_kpa < self._p_entry_kpa + self.config.supply_rise_kpa
 
     def _moved_toward_x2(self) -> bool:
         if self._x2 is None:  # step 3: x2 unknown, any motion counts
@@ -679,7 +702,7 @@ class Identifier:
     def _pressure_now(self, t_s: float) -> float:
         """Trailing mean of the chamber pressure over crossing_filter_s (nan where it is not given)."""
         trace = self._trace
-        return float(trace.p[min(trace.after(t_s - self.config.crossing_filter_s), trace.n - 1):].mean())
+        return float(trace.p_kpa[min(trace.after(t_s - self.config.crossing_filter_s), trace.n - 1):].mean())
 
     def _supply_fell(self, t_s: float) -> bool:
         """This charge's pressure rose, then fell back by over half its rise (and supply_rise_kpa).
@@ -688,14 +711,14 @@ class Identifier:
         stops the stem as a stuck stem or a small range would, but only then does the pressure fall
         while charging (a healthy charge dips below its peak by noise and stick-slip only, < 3 kPa).
         """
-        if self._p_entry is None or not self._trace.n:
+        if self._p_entry_kpa is None or not self._trace.n:
             return False
-        fall_kpa = self._p_max - self._pressure_now(t_s)
-        return fall_kpa > max(self.config.supply_rise_kpa, 0.5 * (self._p_max - self._p_entry))
+        fall_kpa = self._p_max_kpa - self._pressure_now(t_s)
+        return fall_kpa > max(self.config.supply_rise_kpa, 0.5 * (self._p_max_kpa - self._p_entry_kpa))
 
     def _supply_fell_error(self, t_s: float) -> IdentificationError:
         return self._error(FailureReason.SUPPLY_LOST,
-                           f'chamber pressure rose from {self._p_entry:.1f} kPa to {self._p_max:.1f} kPa, then fell '
+                           f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to {self._p_max_kpa:.1f} kPa, then fell '
                            f'to {self._pressure_now(t_s):.1f} kPa in {t_s - self._entry_t:.2f} s of charging')
 
     def _deadline_error(self, t_s: float) -> IdentificationError:
@@ -704,11 +727,11 @@ class Identifier:
         x = self._filtered(t_s) if self._trace.n else math.nan
         where = (f'travel {100.0 * (x - self._x1) / (self._x2 - self._x1):.1f} %' if self._x2 is not None
                  else f'travel {x:.3f} mm')
-        if (self.step >= 3 or self._retried) and (not self._moved or self._at_rest(t_s)):
-            charging = self.step in (3, 7)
+        if (self.step >= Step.FIND_X2 or self._retried) and (not self._moved or self._at_rest(t_s)):
+            charging = self.step in (Step.FIND_X2, Step.TIME_T_UP)
             if charging and self._pressure_never_rose():
                 return self._error(FailureReason.SUPPLY_LOST,
-                                   f'no pressure rise ({self._p_entry:.1f} -> {self._p_max:.1f} kPa) and no motion '
+                                   f'no pressure rise ({self._p_entry_kpa:.1f} -> {self._p_max_kpa:.1f} kPa) and no motion '
                                    f'in {waited_s:.2f} s of charging')
             if charging and self._supply_fell(t_s):
                 return self._supply_fell_error(t_s)
@@ -736,11 +759,11 @@ def identify_samples(samples: Iterable[Sequence[float]], config: IdentificationC
     identifier = Identifier(config, method)
     for row in samples:
         t_s, travel_mm, *rest = row
-        if identifier.step == 0:
+        if identifier.step == Step.NOT_STARTED:
             identifier.start(float(t_s) if start_s is None else start_s)
-        pressure = float(rest[0]) if rest and rest[0] is not None and math.isfinite(rest[0]) else None
+        pressure_kpa = float(rest[0]) if rest and rest[0] is not None and math.isfinite(rest[0]) else None
         charging = bool(rest[1]) if len(rest) > 1 else None
-        identifier.update(float(t_s), float(travel_mm), pressure, charging)
+        identifier.update(float(t_s), float(travel_mm), pressure_kpa, charging)
         if identifier.done:
             break
     if identifier.error is not None:
