@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -29,6 +30,7 @@ from std_msgs.msg import Float64
 from positioner_bringup.cell import die_with_parent, plant_nodes
 from positioner_msgs.action import Autotune
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.processes import stop_processes
 from positioner_sim.presets import preset_table
 
 
@@ -115,13 +117,7 @@ def main() -> int:
         spin_until(lambda: all(r.done() for r in results) and time.monotonic() - started > args.window, 180.0)
         recording[0] = False
     finally:
-        for process in processes:
-            process.terminate()
-        for process in processes:
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
+        stop_processes(processes, signal.SIGTERM)
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import os
 import random
-import signal
 import subprocess
 import threading
 import uuid
@@ -11,6 +10,8 @@ from pathlib import Path
 
 import pytest
 from polling import wait_for
+
+from positioner_runtime.processes import stop_processes
 
 REPO = Path(__file__).resolve().parents[1]
 # Before rclpy loads: discovery on localhost only, and a domain of this session's own so that
@@ -83,15 +84,7 @@ def launch():
         return process
 
     yield start
-    for process in started:
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-    for process in started:
-        try:
-            process.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    stop_processes(started)
 
 
 @pytest.fixture

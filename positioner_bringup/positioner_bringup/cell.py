@@ -18,13 +18,15 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from rclpy.exceptions import InvalidNamespaceException
 from rclpy.validate_namespace import validate_namespace
+
+from positioner_runtime.processes import STOP_TIMEOUT_S, stop_processes
 
 
 class CellError(RuntimeError):
@@ -188,22 +190,6 @@ class Cell:
                 raise CellError('node(s) exited: ' + ', '.join(f'{n} (status {rc})' for n, rc in dead))
             time.sleep(poll_s)
 
-    def stop(self, timeout_s: float = 10.0) -> None:
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
         """SIGINT every node (they close cleanly: the recorder finishes its bag), then SIGKILL stragglers."""
-        live = [p for p in self.processes.values() if p.poll() is None]
-        _signal_all(live, signal.SIGINT)
-        deadline = time.monotonic() + timeout_s
-        for process in live:
-            try:
-                process.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
-
-
-def _signal_all(processes: Iterable[subprocess.Popen], signum: int) -> None:
-    for process in processes:
-        try:
-            process.send_signal(signum)
-        except ProcessLookupError:
-            pass
+        stop_processes(self.processes.values(), signal.SIGINT, timeout_s)
