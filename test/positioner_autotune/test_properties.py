@@ -80,19 +80,27 @@ class Plant:
         return float(reading)
 
 
+# The plant's time constants are at most 3 s, so each step takes well under 30 s; with this cap on
+# every step the whole experiment (steps 2 and 3 repeated once at most, then 4 to 7) ends within
+# eight of them, whatever the plant does.
+GLITCHY_CONFIG = IdentificationConfig(step_timeout_s=30.0)
+GLITCHY_RUN_CAP_S = 8 * GLITCHY_CONFIG.step_timeout_s + 1.0
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_a_glitchy_plant_ends_in_a_positive_time_constant_or_a_named_failure_never_an_exception(data):
     plant = Plant(data)
-    identifier = Identifier()
+    identifier = Identifier(GLITCHY_CONFIG)
     plant.request = identifier.start(0.0)
     period_s = data.draw(st.sampled_from([0.0025, 0.01]), label='period_s')
     t_s = 0.0
-    while not identifier.done and t_s < 120.0:
+    while not identifier.done and t_s < GLITCHY_RUN_CAP_S:
         t_s += period_s
         request = identifier.update(t_s, plant.reading(t_s, period_s))
         if request is not None:
             plant.request = request
+    assert identifier.done, f'still in step {identifier.step} ({identifier.step_name}) after {t_s:.1f} s'
     check_outcome(identifier)
 
 

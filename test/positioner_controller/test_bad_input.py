@@ -7,7 +7,6 @@ parameter with every kind of bad value, absurd travels, and bad start-up values 
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -91,12 +90,16 @@ def test_an_absurd_travel_is_refused_and_leaves_the_loop_as_it_was(bench, wait, 
     assert wait(lambda: len(bench.drives) > 20)
     resting = bench.statuses[-1]
     assert abs(bench.drives[-1]) < 0.05  # holding at the first travel: no command yet
+    published_at = len(bench.drives)
     bench.publish_state(absurd_mm)
-    time.sleep(0.3)
-    assert max(abs(d) for d in bench.drives[-100:]) < 0.05
+    # First the evidence that it arrived: the controller counted it as refused ...
+    assert wait(lambda: any(d['rejected_states'] == '1' for d in bench.diagnostics), 5.0)
+    drives, statuses = len(bench.drives), len(bench.statuses)
+    # ... then the loop, on the good samples after it, is as it was.
+    assert wait(lambda: len(bench.drives) > drives + 20 and len(bench.statuses) > statuses)
+    assert max(abs(d) for d in bench.drives[published_at:]) < 0.05
     last = bench.statuses[-1]
     assert (last.setpoint_pct, last.travel_pct) == (resting.setpoint_pct, resting.travel_pct)
-    assert wait(lambda: any(d['rejected_states'] == '1' for d in bench.diagnostics), 3.0)
 
 
 def test_the_start_up_is_logged_and_a_bad_first_command_keeps_no_command(bench, wait):

@@ -188,9 +188,12 @@ def test_manual_mode_publishes_no_drive_and_the_return_to_auto_is_bumpless(start
     assert wait_for(lambda: probe.status().mode == PositionerStatus.MANUAL)
     probe.drives.clear()
     probe.travel_mm = 10.0  # someone else moves the stem to 50 %
-    time.sleep(0.3)
+    # The controller saw the stem rest at the new travel (in MANUAL the setpoint tracks it) for four
+    # statuses, 120 ms at 25 Hz, long after its derivative filter (Td/N = 7 ms) forgot the move, and
+    # published no drive for it.
+    assert wait_for(lambda: sum(s.setpoint_pct == pytest.approx(50.0) for s in probe.statuses) >= 4)
     assert probe.drives == []
-    assert math.isnan(probe.status().drive) and probe.status().setpoint_pct == pytest.approx(50.0)
+    assert math.isnan(probe.status().drive)
     assert probe.set_parameters(mode='auto')[0].successful
     assert wait_for(lambda: len(probe.drives) > 5)
     # The setpoint restarts at 50 % and ramps 0.016 % a cycle: P = 9.6 * 0.00016 per cycle, no jump.
@@ -221,6 +224,9 @@ def test_status_comes_every_cycle_at_rate_0_and_bad_commands_keep_the_last_good_
     assert wait_for(lambda: probe.status() is not None and probe.status().command_pct == 30.0)
     for bad in (math.nan, math.inf, 100.5, -1.0):
         probe.command(bad)
+    # All four arrived and were counted as refused; only then does the last status say what was kept.
+    assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_commands'])
+                                for d in probe.diagnostics) == 4, 3.0)
     count = len(probe.statuses)
     time.sleep(1.0)
     assert len(probe.statuses) - count > 0.5 * RATE_HZ  # every cycle, allowing for a loaded machine
@@ -229,8 +235,6 @@ def test_status_comes_every_cycle_at_rate_0_and_bad_commands_keep_the_last_good_
         == (30.0, 9.6, 61.0, 0.07, 15.2, PositionerStatus.AUTO, False)
     assert (last.x1_mm, last.x2_mm, last.action) == (0.0, 20.0, PositionerStatus.DIRECT)
     assert last.travel_pct == pytest.approx(25.0) and last.error_pct == pytest.approx(last.setpoint_pct - 25.0)
-    assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_commands'])
-                                for d in probe.diagnostics) == 4, 3.0)
 
 
 def test_the_default_status_rate_is_25_hz_with_one_more_at_each_command_change(start):
@@ -260,11 +264,11 @@ def test_a_repeated_or_reordered_sample_is_no_control_cycle(start):
     for _ in range(5):
         probe.state_pub.publish(sample)
     assert wait_for(lambda: len(probe.statuses) > before and not probe.status().stale_input)
-    time.sleep(0.1)
-    cycles = [s for s in probe.statuses[before:] if not s.stale_input]
-    assert len(cycles) == 1  # one fresh sample, one cycle; the four copies refused
+    # All five arrived: the four copies were counted as refused ...
     assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_states'])
                                 for d in probe.diagnostics) == 4, 3.0)
+    cycles = [s for s in probe.statuses[before:] if not s.stale_input]
+    assert len(cycles) == 1  # ... and ran no cycle: one fresh sample, one cycle
 
 
 def test_status_rate_hz_thins_the_status_stream(start):

@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from positioner_controller.diagnostics import (ALARM_BITS, CellSample, Diagnostics, DiagnosticsError,
-                                               DiagnosticThresholds, Level)
+from positioner_controller.diagnostics import (CellSample, Diagnostics, DiagnosticsError, DiagnosticThresholds,
+                                               Level)
 
 PERIOD_S = 0.0025
 SPAN_MM = 20.0  # x1 = 0, x2 = 20 mm: travel_pct = 5 * travel_mm
@@ -50,7 +50,7 @@ def test_travel_deviation_is_raised_after_its_time_and_names_the_error():
     ((t_s, name, level),) = changes
     assert name == 'travel_deviation' and level is Level.WARN and t_s == pytest.approx(3.0, abs=0.01)
     assert 'is +5.0 % off the set point 55.0 %' in d.status('travel_deviation').message
-    assert d.alarm_bits == ALARM_BITS['travel_deviation']
+    assert d.alarm_bits == 0b1  # bit 0 of the alarm field: travel deviation
     stream(d, 0.1, t0_s=5.0, travel_pct=55.0, setpoint_pct=55.0)
     assert d.status('travel_deviation').level is Level.OK
 

@@ -75,9 +75,11 @@ def test_non_finite_drives_are_ignored_and_counted_and_out_of_range_ones_clipped
     assert wait(lambda: sim.states[-1][1].drive == 0.25)
     for bad in (math.inf, -math.inf, math.nan):
         sim.drive.publish(Float64(data=bad))
-    time.sleep(0.3)
-    assert sim.states[-1][1].drive == 0.25
+    # All three arrived and were counted; a state published after that still carries the last good drive.
     assert wait(lambda: sim.diagnostics and sim.diagnostics[-1][1]['bad_drive_messages'] == '3', 3.0)
+    counted = len(sim.states)
+    assert wait(lambda: len(sim.states) > counted)
+    assert sim.states[-1][1].drive == 0.25
     sim.drive.publish(Float64(data=7.0))
     assert wait(lambda: sim.states[-1][1].drive == 1.0)
     sim.drive.publish(Float64(data=-1e300))
