@@ -10,8 +10,12 @@ import uuid
 import pytest
 
 from positioner_bringup.cell import Cell, cell_nodes
-from positioner_bringup.fleet import RESULT_FIELDS, CellRun, Phase, discover_cells, table
+from positioner_bringup.fleet import CellRun, Phase, discover_cells, table
+from positioner_msgs.srv import Autotune as AutotuneSrv
 from positioner_sim.presets import preset_table
+
+# What a record holds: the cell, then the Autotune response's fields in the interface's order.
+RECORD_KEYS = ['namespace', *AutotuneSrv.Response.get_fields_and_field_types()]
 
 FAST = 'AT63SR5 Air Torque'  # T_up 0.11 s: its autotune takes about 3 s
 SLOW = 'R1-400 Polna'  # T_up 2.4 s: its autotune about 20 s, time to act in the middle of it
@@ -22,7 +26,7 @@ TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 'mode')
 def test_a_cell_that_never_ran_reports_the_response_defaults_and_its_reason():
     run = CellRun('/valve_09', Phase.DONE, result={'success': False, 'message': 'no autotune action'})
     record = run.record()
-    assert list(record) == ['namespace', *RESULT_FIELDS]
+    assert list(record) == RECORD_KEYS
     assert record['namespace'] == '/valve_09' and record['message'] == 'no autotune action' and record['kp'] == 0.0
     lines = table([run, CellRun('/valve_10', Phase.DONE, result={'success': True, 't_up_s': 0.11})]).splitlines()
     assert 'FAILED' in lines[1] and lines[1].endswith('no autotune action')
@@ -77,7 +81,7 @@ def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, service
     assert done.returncode == 0, done.stdout + done.stderr
     records = json.loads(done.stdout)
     assert [r['namespace'] for r in records] == [f'/{ns}' for ns in names]
-    assert all(list(r) == ['namespace', *RESULT_FIELDS] for r in records)
+    assert all(list(r) == RECORD_KEYS for r in records)
     for record, actuator in zip(records, [FAST, 'R250 Polna', FAST]):
         assert record['success'], record['message']
         # 3 % of Table 2 (the benchmark's goal), but at least 15 ms: on a loaded machine the state
