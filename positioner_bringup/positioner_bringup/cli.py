@@ -10,6 +10,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from positioner_bringup.errors import BringupError
+
 # Subcommand modules, in the order `positioner --help` lists them.
 COMMANDS: tuple[str, ...] = (
     'demo',
@@ -27,7 +29,7 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
-class CommandError(Exception):
+class CommandError(BringupError):
     """A user-facing failure: printed as one line on stderr, exit status 2, no traceback."""
 
 

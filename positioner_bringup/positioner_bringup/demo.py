@@ -16,7 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from positioner_bringup.cell import Cell, cell_nodes
-from positioner_autotune.rules import TunedSettings
+from positioner_bringup.errors import BringupError
+from positioner_autotune.rules import SETTINGS, TunedSettings
 from positioner_lab.bag_analysis import analyze_recording
 from positioner_lab.bags import BagError, remove_bag
 from positioner_lab.plots import write_figures
@@ -30,7 +31,7 @@ STAIRCASE_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
 OUTPUT_MARKER = '.positioner_demo'
 
 
-class DemoError(RuntimeError):
+class DemoError(BringupError, RuntimeError):
     """The demo cannot run as asked; the message says why and what to do."""
 
 
@@ -187,7 +188,7 @@ def format_summary(summary: dict) -> str:
         bag_value = offline[key] if offline else float('nan')
         lines.append(f'{label:10} {live[key]:9.3f} {bag_value:9.3f} {ref:9.3f} {live[key] / ref:8.3f}')
     lines.append(f"{'x1, x2 mm':10} {live['x1_mm']:9.3f} {live['x2_mm']:9.3f}")
-    lines.append('settings   ' + ', '.join(f'{k} {live[k]:.4g}' for k in ('kp', 'ti_s', 'td_s', 'tr_s')))
+    lines.append('settings   ' + ', '.join(f'{k} {live[k]:.4g}' for k in SETTINGS))
     fig21 = summary['fig21_duration_s']
     lines.append(f"autotune   {live['duration_s']:.1f} s (Fig. 21 line: {fig21:.1f} s)" if fig21 else
                  f"autotune   {live['duration_s']:.1f} s")

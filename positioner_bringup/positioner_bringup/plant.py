@@ -18,6 +18,7 @@ from pathlib import Path
 import yaml
 
 from positioner_bringup.cell import CellError, namespace_path
+from positioner_bringup.errors import BringupError
 from positioner_sim.model import SimError
 from positioner_sim.selection import OPTIONAL_GEOMETRY, REQUIRED_GEOMETRY, node_parameters
 
@@ -25,7 +26,7 @@ from positioner_sim.selection import OPTIONAL_GEOMETRY, REQUIRED_GEOMETRY, node_
 CELL_OPTIONS = ('seed',)
 
 
-class PlantError(ValueError):
+class PlantError(BringupError, ValueError):
     """A plant that cannot be built: the cell and the reason named."""
 
 

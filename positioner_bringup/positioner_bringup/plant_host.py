@@ -24,6 +24,7 @@ from collections.abc import Iterator, Sequence
 from rclpy.node import Node
 
 from positioner_bringup.cell import namespace_path, parameter_args
+from positioner_bringup.errors import BringupError
 from positioner_runtime.node_main import run_nodes
 
 # The node kinds a host runs: executable name (as a cell runs it) -> its node module.
@@ -34,7 +35,7 @@ KINDS = {
 }
 
 
-class HostError(RuntimeError):
+class HostError(BringupError, RuntimeError):
     """A hosted node could not be built: its cell named."""
 
 
