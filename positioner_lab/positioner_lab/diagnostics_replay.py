@@ -18,7 +18,7 @@ import numpy as np
 from positioner_autotune.rules import SETTINGS
 from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds, Level
 from positioner_controller.pid import ACTIONS, Mode, PidSettings
-from positioner_lab.bag_analysis import Recording
+from positioner_lab.recording import Recording
 from positioner_sim.model import DriveSource
 
 
