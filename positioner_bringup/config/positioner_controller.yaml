@@ -22,11 +22,15 @@
     t_down_s: 0.0
     diagnostics:
       supply_nominal_kpa: 0.0       # 0: the first supply reading after start
-      # Scaled thresholds: 0 = the core's value scaled from t_up_s, t_down_s (4, 4, 2, 3, 10 x the slower one,
-      # at least 1, 1, 1, 3, 5 s); a positive value is yours and wins.
+      # Scaled thresholds: 0 = the core's value scaled from t_up_s, t_down_s (see
+      # DiagnosticThresholds.for_time_constants: the deviation, saturation and stiction windows from the slower
+      # one, the leak's and the stuck stem's from T_up / T_down); a positive value is yours and wins.
       deviation_time_s: 0.0         # |set point - travel| beyond deviation_band_pct this long (AUTO): WARN
+      no_motion_charge_s: 0.0       # drive >= no_motion_drive charging this long, travel moved < the band: ERROR
+      no_motion_discharge_s: 0.0    # ... discharging
       saturation_time_s: 0.0        # drive pinned at +-saturation_drive (or integrator clamped) this long: WARN
-      hold_settle_s: 0.0            # set point unchanged this long: holding (leak and stiction judged)
+      hold_settle_s: 0.0            # set point unchanged this long: its step is over (stiction judged)
+      leak_settle_s: 0.0            # travel in the band this long, set point unchanged: holding (leak judged)
       leak_time_s: 0.0              # mean holding drive over this long beyond leak_drive: leak WARN
       stiction_window_s: 0.0        # stiction_reversals error reversals within this long: stiction WARN
       deviation_band_pct: 2.0
@@ -39,7 +43,8 @@
       implausible_time_s: 0.05      # ... this long: ERROR
       noise_limit_pct: 0.2          # travel noise std beyond this: WARN ...
       noise_window_s: 0.25          # ... over this window
-      leak_drive: 0.02              # the I/P's closed band
+      leak_drive: 0.025             # the I/P's closed band (0.02) and a margin for a short window's noise
+      no_motion_drive: 0.8          # a drive this hard moves a healthy stem at once
       stiction_swing_pct: 0.25
       stiction_reversals: 4
       counter_dead_band_pct: 0.5    # total travel and reversals count past this

@@ -402,12 +402,13 @@ def test_scaled_thresholds_follow_the_time_constants_and_an_explicit_value_wins(
     assert controller.diagnostics.thresholds == DiagnosticThresholds()  # not identified: the core's defaults
     assert all(r.successful for r in probe.set_parameters(atomically=True, t_up_s=2.0, t_down_s=3.0))
     assert controller.diagnostics.thresholds == DiagnosticThresholds.for_time_constants(2.0, 3.0)
-    assert controller.diagnostics.thresholds.deviation_time_s == 12.0  # 4 x the slower one
+    assert controller.diagnostics.thresholds != DiagnosticThresholds()
     assert probe.set_parameters(**{'diagnostics.deviation_time_s': 5.0})[0].successful
     assert controller.diagnostics.thresholds.deviation_time_s == 5.0
     assert probe.set_parameters(t_up_s=4.0)[0].successful  # a new identification does not override the user's
-    assert controller.diagnostics.thresholds.deviation_time_s == 5.0
-    assert controller.diagnostics.thresholds.leak_time_s == 12.0  # 3 x 4 s, still scaled
+    # ... and the others follow it
+    assert controller.diagnostics.thresholds == DiagnosticThresholds.for_time_constants(4.0, 3.0, deviation_time_s=5.0)
+    assert controller.diagnostics.thresholds.leak_time_s != DiagnosticThresholds.for_time_constants(2.0, 3.0).leak_time_s
 
 
 def test_each_detector_and_the_counters_are_statuses_beside_the_control_loop(start):
