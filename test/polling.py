@@ -2,6 +2,8 @@
 condition, never for a guessed time. Tests take it as the ``wait`` fixture, or import it for helpers."""
 from __future__ import annotations
 
+import signal
+import subprocess
 import time
 from collections.abc import Callable
 
@@ -14,3 +16,17 @@ def wait_for(predicate: Callable[[], object], timeout_s: float = 10.0, poll_s: f
             return True
         time.sleep(poll_s)
     return bool(predicate())
+
+
+def interrupt_when(process: subprocess.Popen, predicate: Callable[[], object], timeout_s: float,
+                   poll_s: float = 0.01, end_timeout_s: float = 60.0) -> tuple[str, str]:
+    """Ctrl-C (SIGINT) ``process`` once ``predicate`` holds (asserting that it came within ``timeout_s``),
+    as a user would; its (stdout, stderr) once it ended. A process that outlives the test is killed."""
+    try:
+        assert wait_for(predicate, timeout_s, poll_s), f'not reached within {timeout_s} s: nothing to interrupt'
+        process.send_signal(signal.SIGINT)
+        return process.communicate(timeout=end_timeout_s)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()

@@ -22,30 +22,6 @@ def positioner(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProc
                           timeout=timeout_s)
 
 
-@pytest.fixture
-def calls(probe, namespace, services):
-    """Service calls into the test's namespace (each service found within 10 s)."""
-    return services(probe, namespace, available_s=10.0)
-
-
-@pytest.fixture
-def cell(namespace, wait, probe, calls):
-    """`positioner cell` running in ``namespace``; yields a function that starts it with options."""
-    processes: list[subprocess.Popen] = []
-
-    def start(*options: str) -> None:
-        processes.append(subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'cell', '-n', namespace,
-                                           *options], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
-        client = probe.create_client(Autotune, f'{namespace}/autotune')
-        assert client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
-        assert wait(lambda: controller_parameters(calls, ('mode',)) is not None, 10.0)
-
-    yield start
-    for process in processes:
-        process.send_signal(2)
-        process.wait(timeout=20)
-
-
 def controller_parameters(calls, names=TUNED + ('mode',)):
     values = calls.get_parameters('positioner_controller', *names)
     return dict(zip(names, values)) if len(values) == len(names) else None

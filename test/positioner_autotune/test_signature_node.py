@@ -2,42 +2,19 @@
 from __future__ import annotations
 
 import json
-import signal
 import subprocess
 import sys
 
 import pytest
+from polling import interrupt_when
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 
 from positioner_msgs.msg import ActuatorState
-from positioner_msgs.srv import Autotune, Signature
+from positioner_msgs.srv import Signature
 from positioner_sim.presets import load_preset
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture
-def calls(probe, namespace, services):
-    return services(probe, namespace, available_s=10.0)
-
-
-@pytest.fixture
-def cell(namespace, wait, probe, calls):
-    """`positioner cell --actuator ACTUATOR` in ``namespace``, its controller answering."""
-    processes: list[subprocess.Popen] = []
-
-    def start(actuator: str) -> None:
-        processes.append(subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'cell', '-n', namespace,
-                                           '--actuator', actuator], stdout=subprocess.PIPE,
-                                          stderr=subprocess.STDOUT, text=True))
-        assert probe.create_client(Autotune, f'{namespace}/autotune').wait_for_service(timeout_sec=30.0)
-        assert wait(lambda: len(calls.get_parameters('positioner_controller', 'mode')) == 1, 10.0)
-
-    yield start
-    for process in processes:
-        process.send_signal(2)
-        process.wait(timeout=20)
 
 
 def test_the_signature_command_measures_the_valve_and_restores_the_controller(cell, calls, probe, namespace,
@@ -46,7 +23,7 @@ def test_the_signature_command_measures_the_valve_and_restores_the_controller(ce
     40 + 80 y / 15 kPa at the stops y = 0.3 and 14.6 mm (41.6, 117.9 kPa); tolerances as the virtual-time
     test's (test_signature.py), where this preset measures 2.10 % and 41.6-117.9 kPa."""
     params = load_preset('3271 Samson')
-    cell(params.name)
+    cell('--actuator', params.name)
     png = tmp_path / 'signature.png'
     done = subprocess.run([sys.executable, '-m', 'positioner_bringup.cli', 'signature', '-n', namespace, '--json',
                            '--area-cm2', str(params.area_cm2), '--plot', str(png)],
@@ -69,7 +46,7 @@ def test_the_signature_command_measures_the_valve_and_restores_the_controller(ce
 
 
 def test_a_bad_request_is_refused_with_the_reason_and_nothing_changes(cell, calls, ros2cli, namespace):
-    cell('3271 Samson')
+    cell('--actuator', '3271 Samson')
     response = calls.call(Signature, 'signature', Signature.Request(ramp_kpa_s=-1.0), timeout_s=10.0)
     assert not response.success and 'ramp_kpa_s' in response.message, response.message
     done = ros2cli.run('service', 'call', f'{namespace}/signature', 'positioner_msgs/srv/Signature',
@@ -81,7 +58,7 @@ def test_a_bad_request_is_refused_with_the_reason_and_nothing_changes(cell, call
 
 def test_a_failed_signature_restores_the_controller_and_the_drive(cell, calls, wait):
     """A stuck stem: the ramp reaches 95 % of the 600 kPa supply (5.7 s at 100 kPa/s) with no motion."""
-    cell('3271 Samson')
+    cell('--actuator', '3271 Samson')
     (result,) = calls.set_parameters('actuator_sim', Parameter('fault_stuck', value=True))
     assert result.successful, result.reason
     response = calls.call(Signature, 'signature', Signature.Request(ramp_kpa_s=100.0), timeout_s=120.0)
@@ -90,17 +67,12 @@ def test_a_failed_signature_restores_the_controller_and_the_drive(cell, calls, w
     assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
 
 
-def test_ctrl_c_of_the_command_cancels_the_sweep_and_restores_the_controller(cell, calls, namespace, wait):
-    cell('3271 Samson')
+def test_ctrl_c_of_the_command_cancels_the_sweep_and_restores_the_controller(cell, calls, namespace):
+    cell('--actuator', '3271 Samson')
     process = subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'signature', '-n', namespace, '--json'],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        assert wait(lambda: calls.get_parameters('positioner_controller', 'mode') == ['manual'], 30.0)
-        process.send_signal(signal.SIGINT)
-        out, err = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            process.kill()
+    out, err = interrupt_when(process, lambda: calls.get_parameters('positioner_controller', 'mode') == ['manual'],
+                              30.0)
     assert process.returncode == 1, out + err
     result = json.loads(out)
     assert not result['success'] and 'cancelled' in result['message'], result['message']

@@ -8,6 +8,7 @@ import subprocess
 import uuid
 
 import pytest
+from polling import interrupt_when
 
 from positioner_bringup.cell import Cell, cell_nodes
 from positioner_bringup.fleet import CellRun, Phase, discover_cells, table
@@ -155,20 +156,14 @@ def test_one_cell_lost_mid_run_and_one_missing_are_reported_failed_and_the_other
         assert after == before
 
 
-def test_ctrl_c_cancels_the_running_autotunes_and_their_controllers_are_restored(plant, probe, services, wait):
+def test_ctrl_c_cancels_the_running_autotunes_and_their_controllers_are_restored(plant, probe, services):
     _, names = plant([SLOW, SLOW])
     before = {ns: services(probe, f'/{ns}').get_parameters('positioner_controller', *TUNED) for ns in names}
     fleet = subprocess.Popen(['positioner', 'autotune', *[a for ns in names for a in ('-n', ns)], '--json'],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        in_manual = lambda: all(services(probe, f'/{ns}').get_parameters('positioner_controller', 'mode') == ['manual']
-                                for ns in names)  # noqa: E731
-        assert wait(in_manual, 60.0, poll_s=0.2), 'the autotunes did not start'
-        fleet.send_signal(signal.SIGINT)
-        out, err = fleet.communicate(timeout=60)
-    finally:
-        if fleet.poll() is None:
-            fleet.kill()
+    in_manual = lambda: all(services(probe, f'/{ns}').get_parameters('positioner_controller', 'mode') == ['manual']
+                            for ns in names)  # noqa: E731
+    out, err = interrupt_when(fleet, in_manual, 60.0, poll_s=0.2)
     assert fleet.returncode == 130, out + err
     records = json.loads(out)
     assert [r['namespace'] for r in records] == [f'/{ns}' for ns in names]
