@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 import re
 from dataclasses import dataclass, field, replace
 
@@ -119,8 +120,11 @@ def plant_for(t_up_s: float, t_down_s: float, **kwargs) -> Plant:
 
 
 def run(plant: Plant, config: IdentificationConfig | None = None, *, with_pressure: bool = True,
-        cancel_at_s: float | None = None, period_s: float = PERIOD_S, max_s: float = 1000.0, method: str = 'full'):
-    """Drive an Identifier with the plant in virtual time; return (identifier, recorded samples)."""
+        cancel_at_s: float | None = None, period_s: float = PERIOD_S, max_s: float = 1000.0, method: str = 'full',
+        meanwhile: Callable[[Identifier, Plant, float], None] | None = None):
+    """Drive an Identifier with the plant in virtual time; return (identifier, recorded samples).
+    ``meanwhile(identifier, plant, t_s)``, after each sample and before the identifier sees it, is where
+    a test changes the plant (a fault in a given step)."""
     identifier = Identifier(config, method)
     plant.apply(identifier.start(plant.t_s))
     samples = []
@@ -131,6 +135,8 @@ def run(plant: Plant, config: IdentificationConfig | None = None, *, with_pressu
         if cancel_at_s is not None and t_s >= cancel_at_s:
             identifier.cancel(t_s)
             break
+        if meanwhile is not None:
+            meanwhile(identifier, plant, t_s)
         plant.apply(identifier.update(t_s, travel_mm, pressure))
     return identifier, samples
 
@@ -319,13 +325,10 @@ def test_identify_without_pressure_fails_on_a_stuck_stem_after_retrying_the_disc
 
 
 def test_identify_fails_when_stem_sticks_mid_travel():
-    plant = plant_for(0.24, 0.28)
-    identifier = Identifier()
-    plant.apply(identifier.start(0.0))
-    while not identifier.done:
-        t_s, travel_mm, _ = plant.advance(PERIOD_S)
+    def stick_in_step_5(identifier: Identifier, plant: Plant, _t_s: float) -> None:
         plant.stuck = identifier.step == 5
-        plant.apply(identifier.update(t_s, travel_mm))
+
+    identifier, _ = run(plant_for(0.24, 0.28), with_pressure=False, meanwhile=stick_in_step_5)
     assert identifier.error.reason is FailureReason.NO_MOTION
     assert 'step 5' in str(identifier.error) and 'did not move on discharge' in str(identifier.error)
 
@@ -343,27 +346,22 @@ def test_identify_fails_when_supply_is_lost_before_the_charge():
 
 
 def test_identify_fails_when_supply_is_lost_during_the_last_charge():
-    plant = plant_for(0.24, 0.28)
-    identifier = Identifier()
-    plant.apply(identifier.start(0.0))
-    while not identifier.done:
-        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+    def lose_supply_in_step_6(identifier: Identifier, plant: Plant, _t_s: float) -> None:
         if identifier.step == 6:
             plant.supply_kpa = 0.0
-        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+
+    identifier, _ = run(plant_for(0.24, 0.28), meanwhile=lose_supply_in_step_6)
     assert identifier.error.reason is FailureReason.SUPPLY_LOST
     assert 'step 7' in str(identifier.error)
 
 
 def test_identify_fails_when_the_sensor_freezes_after_showing_noise():
-    plant = plant_for(0.68, 2.40)
-    identifier = Identifier()
-    plant.apply(identifier.start(0.0))
-    while not identifier.done:
-        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+    def freeze_in_step_5(identifier: Identifier, plant: Plant, t_s: float) -> None:
         if identifier.step == 5 and math.isinf(plant.frozen_after_s):
-            plant.frozen_after_s = t_s + 0.5  # frozen in step 5
-        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+            plant.frozen_after_s = t_s + 0.5
+
+    plant = plant_for(0.68, 2.40)
+    identifier, _ = run(plant, meanwhile=freeze_in_step_5)
     error = identifier.error
     assert error.reason is FailureReason.SENSOR_FROZEN and 'step 5' in str(error)
     np.testing.assert_allclose(plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01)
@@ -375,14 +373,11 @@ def test_identify_does_not_call_a_noiseless_sensor_frozen():
 
 
 def test_identify_times_out_when_the_discharge_is_far_too_slow():
-    plant = plant_for(0.24, 0.28)
-    identifier = Identifier()
-    plant.apply(identifier.start(0.0))
-    while not identifier.done:
-        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+    def slow_down_in_step_5(identifier: Identifier, plant: Plant, _t_s: float) -> None:
         if identifier.step == 5:
             plant.tau_down_s = 80.0  # 95 % -> 35 % now takes far longer than the limit
-        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+
+    identifier, _ = run(plant_for(0.24, 0.28), meanwhile=slow_down_in_step_5)
     assert identifier.error.reason is FailureReason.TIMEOUT
     # limit: timeout_factor x the longer of step 2 (quiet_s) and step 3
     limit_s = IdentificationConfig().timeout_factor * QUIET_S
