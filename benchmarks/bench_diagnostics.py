@@ -3,8 +3,8 @@
 Cells of several presets run a step programme under the autotuned settings (the rules at the
 noise-free identified T_up, T_down), the plant and controller cores at 400 Hz as in the live cell,
 and :class:`positioner_controller.diagnostics.Diagnostics` fed every cycle. Each fault of the
-simulator (supply loss and drop, stuck stem, frozen sensor, noise burst, leak) is injected at a random
-time; stiction is an assembly with a high break-away force from the start. Then: 10 minutes of
+simulator (supply loss and drop, stuck stem, frozen sensor, noise burst, leak, a packing whose
+break-away friction doubled) is injected at a random time. Then: 10 minutes of
 fault-free steps spread over all ten presets, every alarm there a false one.
 
     python benchmarks/bench_diagnostics.py [--injections 2] [--seed 0]
@@ -22,7 +22,7 @@ from positioner_autotune.rules import default_rules
 from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds, Level
 from positioner_controller.pid import Mode, PidSettings, PositionerController
 from positioner_lab.virtual import CONTROL_PERIOD_S, identify_actuator
-from positioner_sim.model import ActuatorParams, ActuatorSim, Faults, with_overrides
+from positioner_sim.model import ActuatorParams, ActuatorSim, Faults
 from positioner_sim.presets import load_preset, preset_names
 
 CAMPAIGN_PRESETS = ('AT63SR5 Air Torque', '3271 Samson', '37-9 Masoneilan', 'R250 Polna')
@@ -34,9 +34,8 @@ FAULTS = {
     'frozen sensor': (Faults(frozen_sensor=True), 'travel_sensor', Level.ERROR),
     'noise burst': (Faults(noise_factor=20.0), 'travel_sensor', Level.WARN),
     'leak': (Faults(leak_conductance_dm3_s_bar=0.01), 'leak', Level.WARN),
-    'stiction': (None, 'stiction', Level.WARN),
+    'stiction': (Faults(breakaway_factor=2.0), 'stiction', Level.WARN),  # slip jumps beyond the band
 }
-STICKY = {'stiction_ratio': 2.0}  # break-away twice the sliding friction: slip jumps beyond the band
 
 
 class Cell:
@@ -95,21 +94,17 @@ def inject(name: str, preset: str, rng: np.random.Generator, seed: int) -> tuple
     """One injection: (detected, time to detect s, T_up s, false alarms before the fault)."""
     faults, detectors, level = FAULTS[name]
     detectors = detectors if isinstance(detectors, tuple) else (detectors,)
-    params = load_preset(preset)
-    if faults is None:
-        params = with_overrides(params, **STICKY)
-    cell = Cell(params, seed)
+    cell = Cell(load_preset(preset), seed)
     hold_s = hold_time_s(cell)
     programme = step_programme(rng, hold_s)
     warm_s = hold_s + rng.uniform(0.0, 2 * hold_s)  # a settled step, then a random moment
     false_alarms, t_s = [], 0.0
     while t_s < warm_s - CONTROL_PERIOD_S:
         command, hold = next(programme)
-        false_alarms += [a for a in cell.run(command, min(hold, warm_s - t_s)) if faults is not None]
+        false_alarms += cell.run(command, min(hold, warm_s - t_s))
         t_s = cell.sim.time_s
     injected_s = cell.sim.time_s
-    if faults is not None:
-        cell.sim.set_faults(faults)
+    cell.sim.set_faults(faults)
     limit_s = max(30.0, 20.0 * cell.t_up_s, 3 * hold_s)
     while cell.sim.time_s - injected_s < limit_s:
         command, hold = next(programme)

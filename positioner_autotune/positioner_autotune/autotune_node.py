@@ -398,21 +398,28 @@ class AutotuneNode(Node):
     def _await_first_sample(self, stale_s: float) -> None:
         """Wait for a fresh actuator/state on the stream just subscribed to.
 
-        The subscription must first match the publisher, which on a loaded machine can take longer
-        than ``stale_input_s``: the wait for a sample starts once it has matched, or at once when no
-        publisher is on the graph at all; matching itself may take up to MATCH_TIMEOUT_S.
+        With no publisher on the graph the wait is ``stale_s``. A publisher on the graph gets
+        MATCH_TIMEOUT_S from the subscription on to deliver a first sample: discovery must run both
+        ways (this subscription can match the publisher before the publisher knows this reader, and a
+        best-effort writer sends only to the readers it knows), which on a loaded machine takes longer
+        than ``stale_input_s``. Once samples flow, ``stale_s`` is the limit again (the loop of `_identify`).
         """
         sampler, started = self._sampler, time.monotonic()
         topic = sampler.resolve_topic_name('actuator/state')
-        waiting_since = None  # when the wait for a sample began
+        alone_since = None  # since when no publisher has been on the graph
         while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
             now = time.monotonic()
-            if waiting_since is None and (sampler.matched() or not self.count_publishers(topic)
-                                          or now - started >= MATCH_TIMEOUT_S):
-                waiting_since = now
-            if waiting_since is not None and now - waiting_since >= stale_s:
-                raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
-                                        'is the actuator (simulator) running?')
+            if self.count_publishers(topic):
+                alone_since = None
+                if now - started >= max(MATCH_TIMEOUT_S, stale_s):
+                    raise AutotuneNodeError(f'no actuator/state received within {max(MATCH_TIMEOUT_S, stale_s):g} s '
+                                            'although its publisher is on the graph: is the actuator (simulator) '
+                                            'stalled?')
+            else:
+                alone_since = now if alone_since is None else alone_since
+                if now - alone_since >= stale_s:
+                    raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
+                                            'is the actuator (simulator) running?')
             time.sleep(0.01)
 
     def _release(self) -> None:

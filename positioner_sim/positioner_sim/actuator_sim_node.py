@@ -39,7 +39,7 @@ from positioner_msgs.msg import ActuatorState
 from positioner_runtime.drive_services import DRIVE_SERVICES
 from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
-from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults, SimError
+from positioner_sim.model import MAX_BREAKAWAY_FACTOR, ActuatorParams, ActuatorSim, DriveSource, Faults, SimError
 from positioner_sim.presets import DEFAULT_PRESET
 from positioner_sim.selection import select_actuator
 
@@ -194,6 +194,7 @@ class ActuatorSimNode(Node):
         self.declare_parameter('fault_frozen_sensor', False, _descriptor('travel sensor holds its last value'))
         self.declare_parameter('fault_noise_factor', 1.0, _descriptor('sensor noise multiplier (noise burst)', lo=0.0, hi=1000.0))
         self.declare_parameter('fault_leak_dm3_s_bar', 0.0, _descriptor('chamber leak to atmosphere, ISO 6358 conductance dm3/(s bar)', lo=0.0, hi=10.0))
+        self.declare_parameter('fault_breakaway_factor', 1.0, _descriptor('break-away friction multiplier, sliding friction unchanged (stick-slip)', lo=1.0, hi=MAX_BREAKAWAY_FACTOR))
 
     def _parameter_values(self) -> dict[str, object]:
         return {name: parameter.value for name, parameter in self.get_parameters_by_prefix('').items()}
@@ -213,7 +214,8 @@ class ActuatorSimNode(Node):
         return Faults(supply_factor=float(values['fault_supply_factor']), stuck=bool(values['fault_stuck']),
                       frozen_sensor=bool(values['fault_frozen_sensor']),
                       noise_factor=float(values['fault_noise_factor']),
-                      leak_conductance_dm3_s_bar=float(values['fault_leak_dm3_s_bar']))
+                      leak_conductance_dm3_s_bar=float(values['fault_leak_dm3_s_bar']),
+                      breakaway_factor=float(values['fault_breakaway_factor']))
 
     def _validate_parameters(self, parameters: Sequence[Parameter]) -> SetParametersResult:
         """Reject non-finite values, and faults the model refuses (a leak too fast for its sub-step)
@@ -337,7 +339,8 @@ class ActuatorSimNode(Node):
         faults = self._faults
         active = [name for name, on in (('supply', faults.supply_factor < 1.0), ('stuck', faults.stuck),
                                         ('frozen_sensor', faults.frozen_sensor), ('noise', faults.noise_factor > 1.0),
-                                        ('leak', faults.leak_conductance_dm3_s_bar > 0.0)) if on]
+                                        ('leak', faults.leak_conductance_dm3_s_bar > 0.0),
+                                        ('breakaway', faults.breakaway_factor > 1.0)) if on]
         status.level = DiagnosticStatus.WARN if active else DiagnosticStatus.OK
         status.message = f"faults injected: {', '.join(active)}" if active else 'simulating'
         status.values = [KeyValue(key=k, value=v) for k, v in (

@@ -214,6 +214,10 @@ def params_from_geometry(*, stroke_mm: float, area_cm2: float, volume_dm3: float
     return replace(params, damping_n_s_per_m=2 * 0.6 * math.sqrt(rate_n_m * params.moving_mass_kg))
 
 
+MAX_BREAKAWAY_FACTOR = 10.0
+"""The largest break-away multiplier a fault may set: far past any packing a valve would still move with."""
+
+
 @dataclass(frozen=True)
 class Faults:
     """Faults injectable at run time; the defaults are a healthy assembly."""
@@ -228,6 +232,9 @@ class Faults:
     """Multiplier of the sensor noise (a burst is > 1)."""
     leak_conductance_dm3_s_bar: float = 0.0
     """Extra chamber->atmosphere leak, ISO 6358 conductance."""
+    breakaway_factor: float = 1.0
+    """Multiplier of the break-away (static) friction, the sliding one unchanged: a dried or
+    over-tightened packing, whose slip jumps past the set point make the loop hunt (stick-slip)."""
 
     def validate(self) -> None:
         """Raise SimError naming the out-of-range fault values."""
@@ -236,6 +243,8 @@ class Faults:
             problems.append(f'supply_factor={self.supply_factor!r} must lie in [0, 1]')
         if not self.noise_factor >= 0:
             problems.append(f'noise_factor={self.noise_factor!r} must be >= 0')
+        if not (math.isfinite(self.breakaway_factor) and 1 <= self.breakaway_factor <= MAX_BREAKAWAY_FACTOR):
+            problems.append(f'breakaway_factor={self.breakaway_factor!r} must lie in [1, {MAX_BREAKAWAY_FACTOR:g}]')
         if not self.leak_conductance_dm3_s_bar >= 0:
             problems.append(f'leak_conductance_dm3_s_bar={self.leak_conductance_dm3_s_bar!r} '
                             'must be >= 0')
@@ -500,14 +509,14 @@ class _Engine:
         self.reading = self.sense(_applied_drive(self.ops, self.source, self.drive))
 
     def _effective(self, supply_factor: Any, stuck: Any, frozen: Any, noise_factor: Any,
-                   leak_dm3_s_bar: Any) -> _Effective:
+                   leak_dm3_s_bar: Any, breakaway_factor: Any = 1.0) -> _Effective:
         k, where = self.k, self.ops.where
         extra_leak_c = leak_dm3_s_bar * (DM3_S_BAR * RHO0_KG_M3)
         return _Effective(
             supply_abs_pa=P_ATM_PA + supply_factor * k.supply_pa,
             leak_c=k.leak_c + extra_leak_c,
             coulomb_n=where(stuck, k.seized_n, k.coulomb_n),
-            static_n=where(stuck, k.seized_n, k.static_n),
+            static_n=where(stuck, k.seized_n, k.static_n * breakaway_factor),
             noise_factor=noise_factor,
             frozen=frozen)
 
@@ -517,10 +526,10 @@ class _Engine:
                                                      (self.size,)), self.substep_s)
 
     def set_faults(self, supply_factor: Any, stuck: Any, frozen: Any, noise_factor: Any,
-                   leak_dm3_s_bar: Any) -> None:
+                   leak_dm3_s_bar: Any, breakaway_factor: Any) -> None:
         self.check_leak(leak_dm3_s_bar)
         self.effective = self._effective(supply_factor, stuck, frozen, noise_factor,
-                                         leak_dm3_s_bar)
+                                         leak_dm3_s_bar, breakaway_factor)
 
     def advance(self, dt_s: float) -> tuple[Any, ...]:
         if not (math.isfinite(dt_s) and dt_s >= 0):
@@ -591,7 +600,7 @@ class ActuatorSim:
         """Replace the active faults (Faults() clears them)."""
         faults.validate()
         self._engine.set_faults(faults.supply_factor, faults.stuck, faults.frozen_sensor,
-                                faults.noise_factor, faults.leak_conductance_dm3_s_bar)
+                                faults.noise_factor, faults.leak_conductance_dm3_s_bar, faults.breakaway_factor)
 
     def advance(self, dt_s: float) -> Reading:
         """Integrate dt_s seconds in sub-steps and return the sensor reading at the end."""
@@ -645,7 +654,8 @@ class ActuatorBatch:
         self._engine.set_faults(columns['supply_factor'].astype(float),
                                 columns['stuck'].astype(bool), columns['frozen_sensor'].astype(bool),
                                 columns['noise_factor'].astype(float),
-                                columns['leak_conductance_dm3_s_bar'].astype(float))
+                                columns['leak_conductance_dm3_s_bar'].astype(float),
+                                columns['breakaway_factor'].astype(float))
 
     def advance(self, dt_s: float, drive: np.ndarray | float) -> BatchReading:
         """Integrate dt_s seconds at the given controller drives (clipped to [-1, 1]); read sensors."""

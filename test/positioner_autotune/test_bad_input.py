@@ -16,6 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
+from positioner_autotune.autotune_node import MATCH_TIMEOUT_S
 from positioner_autotune.rules import RulesError, default_rules, dump_rules, load_rules
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
@@ -34,17 +35,23 @@ class FakeActuator:
         self.travel_mm = 5.0
         self.publishing = True
         self.requests: list[str] = []
-        publisher = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
+        self._probe = probe
+        self._publisher = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
 
         def publish() -> None:
             if not self.publishing:
                 return
             msg = ActuatorState(travel_mm=self.travel_mm, chamber_pressure_kpa=0.0, supply_pressure_kpa=400.0)
             msg.header.stamp = probe.get_clock().now().to_msg()
-            publisher.publish(msg)
+            self._publisher.publish(msg)
         probe.create_timer(1.0 / STATE_RATE_HZ, publish)
         for name in ('charge', 'discharge', 'hold', 'release'):
             probe.create_service(Trigger, f'{namespace}/actuator/{name}', self._serve(name))
+
+    def withdraw(self) -> None:
+        """Stop publishing and take the publisher off the graph, as a simulator that ended."""
+        self.publishing = False
+        self._probe.destroy_publisher(self._publisher)
 
     def _serve(self, name: str):
         def serve(_request, response):
@@ -73,15 +80,37 @@ def bench(launch, probe, namespace, services) -> Bench:
     return running
 
 
-def test_no_actuator_state_fails_the_autotune_after_waiting_stale_input_s_and_drives_nothing(bench):
+def test_a_silent_actuator_fails_the_autotune_after_the_discovery_wait_and_drives_nothing(bench):
+    """Its publisher is on the graph but sends nothing: the autotune gives discovery MATCH_TIMEOUT_S
+    (both sides must know each other before a best-effort sample flows), then fails naming it."""
     bench.actuator.publishing = False
     time.sleep(1.5)  # older than stale_input_s (1 s)
+    started = time.monotonic()
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=30.0)
+    took_s = time.monotonic() - started
+    assert not response.success
+    assert (f'no actuator/state received within {MATCH_TIMEOUT_S:g} s although its publisher is on the graph: '
+            'is the actuator (simulator) stalled?') in response.message, response.message
+    assert MATCH_TIMEOUT_S <= took_s < MATCH_TIMEOUT_S + 5.0, took_s  # plus the calls around it
+    assert bench.actuator.requests == []
+    assert bench.get('positioner_controller', 'mode') == ['auto']
+
+
+def test_no_actuator_on_the_graph_fails_the_autotune_after_stale_input_s_and_drives_nothing(bench, probe,
+                                                                                          namespace, wait):
+    statuses: list[DiagnosticStatus] = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
+        s for s in msg.status if s.hardware_id == f'{namespace}/positioner_autotune'), 10)
+    bench.actuator.withdraw()
+    # the autotune node itself sees no publisher any more (its diagnostics count them)
+    assert wait(lambda: statuses and {kv.key: kv.value for kv in statuses[-1].values}.get(
+        'actuator_state_publishers') == '0', 15.0), statuses[-1:]
     started = time.monotonic()
     response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
     took_s = time.monotonic() - started
     assert not response.success
     assert 'no actuator/state received within 1 s: is the actuator (simulator) running?' in response.message
-    assert 1.0 <= took_s < 1.0 + 2.0, took_s  # it waited stale_input_s for the stream, plus the calls around it
+    assert 1.0 <= took_s < 1.0 + 2.0, took_s  # it waited stale_input_s, plus the calls around it
     assert bench.actuator.requests == []
     assert bench.get('positioner_controller', 'mode') == ['auto']
 

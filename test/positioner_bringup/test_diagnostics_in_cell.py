@@ -2,10 +2,8 @@
 status and its `positioner/status` alarm bit; a fault-free cell stays OK.
 
 Each cell is autotuned first (the fastest preset: 3 s), which also pushes T_up and T_down to the
-controller: its scaled thresholds are then the core's floors (1 s deviation and saturation, 1 s to
-settle on a hold, 3 s leak window), short enough for a test. Stiction has no live test: the
-simulator node offers no friction parameters (a preset's stiction_ratio cannot be set through it);
-test_diagnostics.py and bench_diagnostics.py cover it with a sticky assembly in virtual time.
+controller: its scaled thresholds are then short enough for a test (1 s deviation and saturation
+windows, a stuck stem found within 2 T_up or 2 T_down, a leak judged over 0.5 s of holding).
 """
 from __future__ import annotations
 
@@ -88,6 +86,8 @@ FAULTS = {
     'noise burst': ('fault_noise_factor', 20.0, None, ('travel_sensor',), Level.WARN),
     'stuck stem': ('fault_stuck', True, 80.0, ('travel_deviation', 'drive_saturation'), Level.WARN),
     'leak': ('fault_leak_dm3_s_bar', 0.01, None, ('leak',), Level.WARN),
+    # a packing whose break-away doubled: the next hold hunts around its set point
+    'stiction': ('fault_breakaway_factor', 2.0, 30.0, ('stiction',), Level.WARN),
 }
 
 

@@ -94,6 +94,7 @@ DOUBLE_PARAMETERS = {  # name: (default, values its descriptor or the model refu
     'fault_noise_factor': (1.0, [-1.0, 1001.0]),
     # 2 dm3/(s bar) is inside the descriptor's range but too fast to integrate for this chamber.
     'fault_leak_dm3_s_bar': (0.0, [-0.5, 11.0, 2.0]),
+    'fault_breakaway_factor': (1.0, [0.5, 11.0]),  # less than the sliding friction, or past any packing
 }
 BOOL_PARAMETERS = ('fault_stuck', 'fault_frozen_sensor')
 READ_ONLY = {'actuator': 'R250 Polna', 'stroke_mm': 20.0, 'area_cm2': 31.2, 'volume_dm3': 0.1, 'supply_kpa': 600.0,
