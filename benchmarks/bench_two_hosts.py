@@ -31,6 +31,7 @@ from positioner_bringup.cell import die_with_parent, plant_nodes
 from positioner_msgs.action import Autotune
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.processes import stop_processes
+from positioner_runtime.timestamps import stamp_s
 from positioner_sim.presets import preset_table
 
 
@@ -76,7 +77,7 @@ def main() -> int:
 
     def on_state(ns):
         def callback(msg: ActuatorState) -> None:
-            newest_stamp_s[ns] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            newest_stamp_s[ns] = stamp_s(msg.header.stamp)
         return callback
 
     def on_drive(ns):

@@ -33,7 +33,7 @@ from positioner_autotune.identification import (DriveRequest, IdentificationErro
                                                 method_of)
 from positioner_autotune.signature_service import SignatureService
 from positioner_autotune.rules import BASES, SETTINGS, Rules, RulesError, default_rules, load_rules
-from positioner_autotune.timestamps import stamp_s
+from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
@@ -45,7 +45,8 @@ from positioner_msgs.srv import Autotune
 # constants scale the controller's diagnostics thresholds.
 IDENTIFIED_PARAMETERS = ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')
 TUNED_PARAMETERS = SETTINGS + IDENTIFIED_PARAMETERS
-# Longest wait for the state subscription of an experiment to match its publisher.
+# Longest wait for an experiment's first sample while a publisher of actuator/state is on the graph:
+# discovery must run both ways before a best-effort sample flows (`_await_first_sample`).
 MATCH_TIMEOUT_S = 10.0
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
 MAX_WAIT_S = 3600.0

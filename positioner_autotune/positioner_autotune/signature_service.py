@@ -19,7 +19,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_autotune.signature import Branch, SignatureConfig, SignatureError, SignatureSweep
-from positioner_autotune.timestamps import stamp_s
+from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Signature
 from positioner_runtime.drive_services import DRIVE_SERVICES

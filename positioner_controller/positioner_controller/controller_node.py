@@ -47,6 +47,7 @@ from positioner_controller.pid import (
     PositionerController, check_command)
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.node_main import run_node
+from positioner_runtime.timestamps import stamp_s
 
 #: Reliable keep-last publishers: compatible with reliable and best-effort subscribers alike.
 OUTPUT_QOS = QoSProfile(depth=10)
@@ -310,7 +311,7 @@ class PositionerControllerNode(Node):
             self._publish_drive(drive)
         window.add_output(output)
         changed = self._diagnostics.update(CellSample(
-            stamp.sec + stamp.nanosec * 1e-9, travel_mm, output.travel_pct, output.setpoint_pct,
+            stamp_s(stamp), travel_mm, output.travel_pct, output.setpoint_pct,
             math.nan if drive is None else drive, output.saturated, self._core.mode is Mode.AUTO,
             self._supply_kpa, self._chamber_kpa))
         if changed:

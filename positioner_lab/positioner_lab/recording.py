@@ -21,7 +21,7 @@ from typing import Any, NamedTuple, Self
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
-from positioner_autotune.timestamps import stamp_s
+from positioner_runtime.timestamps import stamp_s
 from positioner_lab.bags import BagError, BagWriter, jazzy_typestore, open_reader
 from positioner_lab.errors import LabError
 

@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
-from positioner_autotune.timestamps import stamp_s
+from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 
 pytestmark = pytest.mark.ros
