@@ -5,6 +5,7 @@ import os
 import random
 import subprocess
 import threading
+import time
 import uuid
 from pathlib import Path
 
@@ -14,6 +15,8 @@ from polling import wait_for
 from positioner_runtime.processes import stop_processes
 
 REPO = Path(__file__).resolve().parents[1]
+#: How often a parameter service's request is sent again while unanswered (Services.call).
+RESEND_S = 2.0
 # Before rclpy loads: discovery on localhost only, and a domain of this session's own so that
 # concurrent test runs (and any other ROS graph on the machine) never see each other's topics.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -101,11 +104,23 @@ class Services:
         self.probe, self.prefix, self.available_s = probe, prefix, available_s  # available_s: discovery
 
     def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
+        """The response to ``request``. A parameter service's request (which does the same however often
+        it arrives) is sent again every RESEND_S until one is answered: a server that found the client
+        a moment ago may answer before its response writer knows the client's reader, and on a loaded
+        machine that answer is lost. Any other request is sent once."""
         client = self.probe.create_client(srv_type, f'{self.prefix}/{name}')
         assert client.wait_for_service(timeout_sec=self.available_s), f'{name} not available'
-        future = client.call_async(request)
-        assert wait_for(future.done, timeout_s), f'{name} did not answer within {timeout_s} s'
-        return future.result()
+        futures = [client.call_async(request)]
+        deadline = time.monotonic() + timeout_s
+        resend = srv_type.__module__.startswith('rcl_interfaces.srv')
+        while not any(f.done() for f in futures):
+            remaining_s = deadline - time.monotonic()
+            assert remaining_s > 0, f'{name} did not answer within {timeout_s} s'
+            if wait_for(lambda: any(f.done() for f in futures), min(remaining_s, RESEND_S)):
+                break
+            if resend:
+                futures.append(client.call_async(request))
+        return next(f for f in futures if f.done()).result()
 
     def set_parameters(self, node: str, *parameters, atomically: bool = False) -> list:
         """The SetParametersResult of each parameter (rclpy Parameter), or the one of an atomic set."""

@@ -110,14 +110,14 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters_in_three_proc
     process = start_plant('--file', str(plant))
     try:
         expected = {(node, f'/{ns}') for ns in names for node in CELL_NODES}
-        assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0), \
+        samplers = {('_positioner_autotune_sampler', f'/{ns}') for ns in names}
+        assert wait(lambda: expected | samplers <= set(probe.get_node_names_and_namespaces()), 60.0), \
             sorted(probe.get_node_names_and_namespaces())
         # ros2 node list (which leaves hidden nodes out) shows exactly the cells' nodes; each autotune's
         # hidden sampler is in its own cell's namespace
         ours = {(n, ns) for n, ns in probe.get_node_names_and_namespaces() if ns.lstrip('/') in names}
         assert {(n, ns) for n, ns in ours if not n.startswith('_')} == expected
-        assert {(n, ns) for n, ns in ours if n.startswith('_')} == {('_positioner_autotune_sampler', f'/{ns}')
-                                                                   for ns in names}
+        assert {(n, ns) for n, ns in ours if n.startswith('_')} == samplers
         topics = {t for t, _ in probe.get_topic_names_and_types()}
         assert {f'/{ns}/{t}' for ns in names for t in ('actuator/state', 'actuator/drive', 'positioner/status',
                                                      'positioner/command')} <= topics

@@ -9,7 +9,7 @@ import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
@@ -17,13 +17,17 @@ from positioner_msgs.msg import ActuatorState
 
 pytestmark = pytest.mark.ros
 
+# Best effort like the publisher, and deep enough that a probe behind on a busy machine drops nothing
+# itself: what the tests count is what the simulator sent.
+DEEP_SENSOR_QOS = QoSProfile(depth=400, reliability=ReliabilityPolicy.BEST_EFFORT)
+
 
 def start_sim(launch, node, namespace: str, wait) -> list[tuple[float, ActuatorState]]:
     """A running actuator_sim (R1-400 Polna, reverse action); the states ``node`` receives, with their arrival."""
     launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
     states: list[tuple[float, ActuatorState]] = []
     node.create_subscription(ActuatorState, f'{namespace}/actuator/state',
-                             lambda msg: states.append((time.monotonic(), msg)), qos_profile_sensor_data)
+                             lambda msg: states.append((time.monotonic(), msg)), DEEP_SENSOR_QOS)
     assert wait(lambda: len(states) > 10, 20.0), 'actuator_sim published nothing'
     return states
 
