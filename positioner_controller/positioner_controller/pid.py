@@ -269,13 +269,20 @@ class PositionerController:
     def set_settings(self, settings: PidSettings) -> None:
         """Validate and apply new settings without a bump in the drive.
 
-        The setpoint keeps its physical position in mm (so a new travel range or action moves
-        nothing by itself), and the integral absorbs the jump of P + D so that ``u`` is unchanged.
+        In AUTO the setpoint keeps its physical position in mm (so a new travel range or action moves
+        nothing by itself), and the integral absorbs the jump of P + D so that ``u`` is unchanged. Out
+        of AUTO nothing is driven: the setpoint stays at the stem and the integral at 0, as each cycle
+        there keeps them, so that the return to AUTO starts from rest whenever it comes. (Absorbing
+        the jump there would load the integral with the change of D on a moving stem, the end of an
+        autotune, and with Ti of minutes the first AUTO cycles would inherit it.)
         """
         settings.validate()
         st, old, new = self._state, self._law, _law_of(settings)
         self._settings, self._law = settings, new
         if st.travel_mm is None:
+            return
+        if self._mode is not Mode.AUTO:
+            st.setpoint, st.integral = _travel_cv(new, st.travel_mm), 0.0
             return
         setpoint_mm = old.x1_mm + old.span_mm * _cv_map(old, st.setpoint)
         before = _proportional_and_derivative(old, st, st.setpoint)

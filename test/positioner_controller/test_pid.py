@@ -242,6 +242,24 @@ def test_gain_change_in_closed_loop_with_derivative_leaves_no_step_in_the_drive(
     assert abs(jump) < 2e-3
 
 
+def test_settings_pushed_in_manual_on_a_moving_stem_leave_the_return_to_auto_at_rest():
+    """The end of an autotune: the stem still moving in MANUAL, new settings (another range, gains and
+    Td) pushed, then AUTO with no cycle between them. The first AUTO cycle holds (drive 0 at the
+    stem), rather than inheriting the jump of D on the moving stem as an integral."""
+    controller = PositionerController(PAPER, Mode.MANUAL)
+    for k in range(200):  # 100 mm/s, as a fast actuator's charge
+        controller.update(DT_S, None, 1.0 + 0.25 * k)
+    stem_mm = 1.0 + 0.25 * 199
+    tuned = PAPER.replace(kp=22.8, ti_s=45.9, td_s=0.0092, x1_mm=60.0, x2_mm=0.6)
+    controller.set_settings(tuned)
+    controller.set_mode(Mode.AUTO)
+    out = controller.update(DT_S, None, stem_mm)
+    assert out.setpoint_pct == pytest.approx(out.travel_pct, abs=1e-9)
+    for _ in range(40):  # 0.1 s at rest: D's filtered velocity dies out; no integral is left behind
+        rest = controller.update(DT_S, None, stem_mm)
+    assert abs(rest.drive) < 0.005, rest
+
+
 def test_travel_range_change_keeps_the_setpoint_in_mm_and_the_drive():
     controller = PositionerController(PI)
     controller.reset(4.0)
