@@ -15,6 +15,7 @@ from rclpy.qos import qos_profile_sensor_data
 from positioner_bringup.cell import plant_nodes
 from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.timestamps import stamp_s
 
 CELL_NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
 
@@ -126,7 +127,7 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters_in_three_proc
         stamps = {ns: [] for ns in names}
         for ns in names:
             fast_probe.create_subscription(ActuatorState, f'/{ns}/actuator/state', lambda m, ns=ns: stamps[ns].append(
-                m.header.stamp.sec + m.header.stamp.nanosec * 1e-9), qos_profile_sensor_data)
+                stamp_s(m.header.stamp)), qos_profile_sensor_data)
         assert wait(lambda: all(len(s) > 400 for s in stamps.values()), 30.0), {ns: len(s) for ns, s in stamps.items()}
         for ns, series in stamps.items():
             assert float(np.median(np.diff(series[-400:]))) == pytest.approx(0.0025, abs=1e-6), ns

@@ -11,6 +11,7 @@ from positioner_lab.closed_loop import WIDE_BAND_PCT
 from positioner_lab.metrics import step_metrics
 from positioner_lab.virtual import identify_actuator
 from positioner_msgs.msg import PositionerStatus
+from positioner_runtime.timestamps import stamp_s
 from positioner_sim.presets import load_preset
 
 pytestmark = pytest.mark.ros
@@ -39,7 +40,7 @@ def test_a_10_pct_step_on_at63sr5_is_tracked_without_overshoot(launch, probe, na
     # A status of the watchdog (a simulator stalled on a loaded machine) is stamped with the controller's
     # clock, not the sensor's: the step is measured on the samples, as positioner analyze does.
     window = [s for s in statuses[start:] if not s.stale_input]
-    t = np.array([s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for s in window])
+    t = np.array([stamp_s(s.header.stamp) for s in window])
     travel_pct = np.array([s.travel_pct for s in window])
     t0 = next(ti for ti, s in zip(t, window) if s.command_pct == 60.0)
     m = step_metrics(t, travel_pct, t0_s=t0, from_pct=50.0, to_pct=60.0)

@@ -14,6 +14,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.timestamps import stamp_s
 
 pytestmark = pytest.mark.ros
 
@@ -49,7 +50,7 @@ def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, name
     start = len(states)
     time.sleep(5.0)
     received = states[start:]
-    stamps = np.array([s.header.stamp.sec + s.header.stamp.nanosec * 1e-9 for _, s in received])
+    stamps = np.array([stamp_s(s.header.stamp) for _, s in received])
     assert np.all(np.diff(stamps) > 0), 'stamps must increase'
     # Each state is stamped with the instant it stands for: 2.5 ms apart, in step with the wall clock.
     assert np.median(np.diff(stamps)) == pytest.approx(0.0025, rel=0.01)
