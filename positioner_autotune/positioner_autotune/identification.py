@@ -16,7 +16,9 @@ line fitted over a sliding window moves less than two across it and the smoothed
 near that line, the window a fraction of the time since the motion began, so it scales with the
 actuator. Threshold crossings are detected on a short
 trailing mean and timed by a local line fit (sub-sample resolution). Every step has a deadline
-scaled from what was measured before it.
+scaled from what was measured before it. A step-7 charge that took effect late (a loaded host
+running a remote actuator) started below 5 % and would time T_up long: steps 6-7 then run again
+(``late_charge_*``) and the most timely charge is kept.
 
 The stem may start anywhere. A stem resting charged does not move on discharge until the chamber
 has vented down to the spring bench: with the pressure given, step 2 also waits for the pressure
@@ -132,6 +134,9 @@ class IdentificationConfig:
     quick_settle_max_s: float = 0.25    # quick: longest settle window (full: settle_max_s)
     ip_lag_s: float = 0.01              # quick: the positioner's I/P transducer, spool lag ...
     ip_dead_band: float = 0.02          # ... and overlap (fraction of the drive range): its reversal delay
+    late_charge_s: float = 0.005        # full: step 7's charge came late when it took effect this much ...
+    late_charge_fraction: float = 0.04  # ... or this fraction of T_up, if more, after the quickest charge seen ...
+    late_charge_retries: int = 2        # ... and steps 6-7 are run again up to this many times
 
     def validate(self) -> None:
         """Raise :class:`AutotuneError` naming the first inconsistent value."""
@@ -258,6 +263,9 @@ class Identifier:
         self._x2: float | None = None
         self._crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
         self._charge_seen = False  # the actuator reported the charge of this step (3 or 7) in force
+        self._charge_request_t = 0.0  # when this step's charge was requested
+        self._charge_latencies_s: list[float] = []  # request -> in force, of each charge reported so far
+        self._t_up_tries: list[tuple[float, float]] = []  # full: (charge latency s, T_up s) of each step 7
         self._quick_up: tuple[float, float, float] | None = None  # quick: step 3's 5->65 % s, p(35 %), dp/dt
         # The present step's state, (re)set by _enter() at each step.
         self._limit_s = self.config.step_timeout_s  # how long it may take
@@ -316,6 +324,7 @@ class Identifier:
         if charging and self.step in (Step.FIND_X2, Step.TIME_T_UP) and not self._charge_seen:
             self._charge_seen = True
             self._crossings['charge'] = self._last_t
+            self._charge_latencies_s.append(self._last_t - self._charge_request_t)
         self._last_t = t_s
         if chamber_pressure_kpa is not None and math.isfinite(chamber_pressure_kpa):
             self._last_p_kpa = chamber_pressure_kpa
@@ -358,7 +367,7 @@ class Identifier:
             if x1 is not None:
                 self._x1, self._rest_x1 = x1, not self._moved
                 self._enter(Step.FIND_X2, t_s)
-                self._crossings['charge'] = t_s  # until the actuator reports the charge in force
+                self._crossings['charge'] = self._charge_request_t = t_s  # until the actuator reports it in force
                 return DriveRequest.CHARGE
         elif self.step == Step.FIND_X2:
             self._check_supply(t_s)
@@ -391,17 +400,38 @@ class Identifier:
                     self._finish(t_s)
                     return DriveRequest.RELEASE
             elif self.step == Step.DISCHARGE_TO_5 and f <= cfg.up_start_fraction:
-                self._crossings['charge'] = t_s  # until the actuator reports the charge in force
                 self._enter(Step.TIME_T_UP, t_s)
+                self._crossings['charge'] = self._charge_request_t = t_s  # until the actuator reports it in force
                 return DriveRequest.CHARGE
             elif self.step == Step.TIME_T_UP:
                 self._check_supply(t_s)
                 if 'up_end' not in self._crossings and f >= cfg.up_end_fraction:
                     self._crossings['up_end'] = t_s
                 if 'up_end' in self._crossings and t_s >= self._crossings['up_end'] + self._fit_half_width_s('up'):
-                    self._finish(t_s)
-                    return DriveRequest.RELEASE
+                    if self._time_t_up():
+                        self._finish(t_s)
+                        return DriveRequest.RELEASE
+                    del self._crossings['up_end']
+                    self._enter(Step.DISCHARGE_TO_5, t_s)
+                    return DriveRequest.DISCHARGE
         return None
+
+    def _time_t_up(self) -> bool:
+        """Keep this step 7's T_up; False when its charge came late and steps 6-7 should run again.
+
+        The stem keeps discharging below 5 % until the charge takes effect, and the charge from the
+        lower pressure takes longer: on AT63SR5, 20 ms of latency add 4 % to T_up. A remote actuator
+        applies requests late now and then (a loaded host), so a charge that took effect
+        ``late_charge_s`` (or ``late_charge_fraction`` of T_up) later than the quickest charge of this
+        experiment is timed again. A constant latency is no reason to repeat and is not corrected.
+        """
+        cfg = self.config
+        t_up_s = float(self._crossing_time('up_end', cfg.up_end_fraction, 'up') - self._crossings['charge'])
+        latency_s = self._crossings['charge'] - self._charge_request_t
+        self._t_up_tries.append((latency_s, t_up_s))
+        late_s = latency_s - min(self._charge_latencies_s, default=latency_s)
+        return (late_s <= max(cfg.late_charge_s, cfg.late_charge_fraction * t_up_s)
+                or len(self._t_up_tries) > cfg.late_charge_retries)
 
     def _book(self, t_s: float) -> None:
         """Add the time since the present step began to its duration."""
@@ -455,8 +485,7 @@ class Identifier:
         t95 = self._crossing_time('down_start', cfg.down_start_fraction, 'down')
         t35 = self._crossing_time('down_end', cfg.down_end_fraction, 'down')
         if self._quick_up is None:
-            t65 = self._crossing_time('up_end', cfg.up_end_fraction, 'up')
-            t_up_s = float(t65 - self._crossings['charge'])
+            t_up_s = min(self._t_up_tries)[1]  # the most timely charge
         else:
             t_up_s = self._quick_t_up_s(t95, t35)
         t_down_s = float(t35 - t95)

@@ -461,6 +461,44 @@ def test_t_up_starts_when_the_actuator_reports_the_charge_in_force_not_at_the_re
     late_s = latency * PERIOD_S
     expected = from_applied_s if reported else from_applied_s + late_s
     np.testing.assert_allclose(identifier.result.t_up_s, expected, atol=1.5 * PERIOD_S)
+    requests = [request for _, request, _ in plant.requests] + [request for _, request in pending]
+    assert requests == FULL_REQUESTS  # a constant latency: nothing repeated
+
+
+FULL_REQUESTS = [DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.CHARGE,
+                 DriveRequest.RELEASE]
+
+
+@pytest.mark.parametrize('late_charges', [1, 2, 3])
+def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_kept(late_charges):
+    """A loaded host now and then applies a request tens of ms late: the stem discharges below 5 %
+    meanwhile and the charge from there takes longer. Such a charge is repeated (steps 6-7), at most
+    late_charge_retries times, and T_up comes from the charge that took effect soonest."""
+    config = IdentificationConfig()
+    plant = plant_for(0.11, 0.25)  # AT63SR5's time constants: 40 ms late add about 10 % to its T_up
+    identifier = Identifier(config)
+    pending = [(0, identifier.start(0.0))]
+    charges = k = 0
+    while not identifier.done:
+        k += 1
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        charging = plant.drive is DriveRequest.CHARGE  # in force over the period just simulated
+        while pending and pending[0][0] <= k:
+            plant.apply(pending.pop(0)[1])
+        request = identifier.update(t_s, travel_mm, pressure_kpa, charging)
+        if request is not None:
+            charges += request is DriveRequest.CHARGE
+            late = request is DriveRequest.CHARGE and 2 <= charges <= 1 + late_charges  # step 7's first ones
+            pending.append((k + (17 if late else 1), request))  # 40 ms late, else at the next sample
+    plant.apply(pending.pop(0)[1])  # the release
+    retries = min(late_charges, config.late_charge_retries)
+    assert [request for _, request, _ in plant.requests] == (
+        FULL_REQUESTS[:-1] + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * retries + [DriveRequest.RELEASE])
+    if late_charges <= config.late_charge_retries:  # the last charge was timely: its T_up is kept
+        np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S)
+        assert identifier.result.t_up_s == pytest.approx(0.11, rel=0.02)
+    else:  # every charge late: the figure is still one of them, and says so by being long
+        assert identifier.result.t_up_s > 0.11 * 1.05
 
 
 # --- method quick ---------------------------------------------------------------------------------
