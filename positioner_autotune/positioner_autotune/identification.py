@@ -131,7 +131,8 @@ class IdentificationConfig:
     supply_check_s: float = 3.0         # ... within this (only checked when the pressure is given)
     empty_chamber_kpa: float = 2.0      # quick: a chamber at or below this gauge pressure is discharged ...
     quick_quiet_s: float = 0.25         # ... and a stem that stays at rest this long with it is at x1
-    quick_settle_max_s: float = 0.25    # quick: longest settle window (full: settle_max_s)
+    quick_settle_max_s: float = 0.25    # quick: longest settle window (full: settle_max_s); settle_min_s
+                                        # at the end stop, which the chamber pressure shows
     ip_lag_s: float = 0.01              # quick: the positioner's I/P transducer, spool lag ...
     ip_dead_band: float = 0.02          # ... and overlap (fraction of the drive range): its reversal delay
     late_charge_s: float = 0.005        # full: step 7's charge came late when it took effect this much ...
@@ -629,6 +630,36 @@ class Identifier:
         if t_s < self._next_check_t:
             return None
         self._next_check_t = t_s + 0.1 * window_s
+        if self.method == 'quick' and self.step == Step.FIND_X2 and self._moved:
+            at_stop = self._at_end_stop(t_s)
+            if at_stop is not None:
+                return at_stop
+        return self._rest_in(t_s, window_s)
+
+    def _at_end_stop(self, t_s: float) -> float | None:
+        """Quick, step 3: the travel where the stem stands at its end stop, judged over settle_min_s.
+
+        A stem still on its spring follows the chamber pressure by the bench line it showed since it
+        began to move; one that keeps still while the pressure rose enough to carry it the motion
+        threshold further has reached its stop. A stem creeping toward a balance near the supply moves
+        with the pressure and is left to the settle window.
+        """
+        cfg = self.config
+        trace = self._trace
+        start, onset = trace.after(t_s - cfg.settle_min_s), trace.after(self._onset_t)
+        p_kpa = trace.p_kpa
+        if not (start > onset and math.isfinite(p_kpa[start]) and math.isfinite(p_kpa[onset])
+                and math.isfinite(p_kpa[-1])):
+            return None
+        bench_mm_per_kpa = (trace.x[start] - trace.x[onset]) / (p_kpa[start] - p_kpa[onset]) \
+            if p_kpa[start] > p_kpa[onset] else 0.0
+        if abs(bench_mm_per_kpa) * (p_kpa[-1] - p_kpa[start]) <= self._motion_threshold_mm():
+            return None
+        return self._rest_in(t_s, cfg.settle_min_s)
+
+    def _rest_in(self, t_s: float, window_s: float) -> float | None:
+        """Travel where the stem rests over the last ``window_s``, or None while it moves."""
+        cfg = self.config
         trace = self._trace
         start = trace.after(t_s - window_s)
         t, x = trace.t[start:], trace.x[start:]
