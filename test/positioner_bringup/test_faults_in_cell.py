@@ -22,6 +22,7 @@ from positioner_autotune.identification import IdentificationConfig
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes
 from positioner_msgs.srv import Autotune
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.timestamps import stamp_s
 
 pytestmark = pytest.mark.ros
 
@@ -71,6 +72,22 @@ class RunningCell:
 
     def result(self, future, timeout_s: float) -> Autotune.Response:
         assert self.wait(future.done, timeout_s), f'no autotune result within {timeout_s} s'
+        return future.result()
+
+    def result_in_sim_time(self, future, sim_s: float, then_s: float) -> Autotune.Response:
+        """The result, due within ``sim_s`` on the simulator's clock (the state stamps) and ``then_s`` of
+        wall time after it: a simulator faster than real time falls behind its factor on a loaded machine,
+        and the autotune times its steps by the stamps."""
+        start_s = stamp_s(self.states[-1].header.stamp)
+        due: list[float] = []
+
+        def done_or_overdue() -> bool:
+            if not due and stamp_s(self.states[-1].header.stamp) - start_s >= sim_s:
+                due.append(time.monotonic() + then_s)
+            return future.done() or bool(due) and time.monotonic() >= due[0]
+
+        assert self.wait(done_or_overdue, 20.0 * sim_s + then_s) and future.done(), \
+            f'no autotune result within {sim_s} s of simulated time and {then_s} s after'
         return future.result()
 
     def set(self, node: str, name: str, value) -> None:
@@ -159,7 +176,7 @@ def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_withi
     set_at = len(cell.states)  # let the states published before the fault pass, so the autotune sees it from the start
     assert wait(lambda: len(cell.states) >= set_at + 200, 5.0)
     call, _ = cell.autotune()
-    result = cell.result(call, (CONFIG.quiet_s + CONFIG.motion_start_timeout_s) / 4.0 + 10.0)
+    result = cell.result_in_sim_time(call, CONFIG.quiet_s + CONFIG.motion_start_timeout_s, 10.0)
     assert not result.success, result.message
     assert 'no_motion: step 3' in result.message, result.message
     # The figure is the time waited when the check ran: the timeout or, on a loaded machine, a little more.
