@@ -39,7 +39,9 @@ first-order spool of lag tau and overlap d delays by tau (1 + ln(2 / (1 - d))) (
 leaving during the reversal, < 0.3 tau, is neglected). Both need the chamber pressure: without it
 ``quick`` runs steps 6-7 as ``full`` does. With the chamber pressure at exhaust (<= empty_chamber_kpa)
 and the stem at rest, ``quick`` also ends step 2 after quick_quiet_s instead of quiet_s (an empty
-chamber cannot move it), and its settle window at x2 is at most quick_settle_max_s.
+chamber cannot move it), and at most quick_settle_max_s to settle at x1. At x2 it waits
+settle_min_s once the pressure shows the stem at its end stop (still, while the pressure rose
+enough to carry it visibly further along its bench line), else the settle window of ``full``.
 """
 from __future__ import annotations
 
@@ -131,8 +133,8 @@ class IdentificationConfig:
     supply_check_s: float = 3.0         # ... within this (only checked when the pressure is given)
     empty_chamber_kpa: float = 2.0      # quick: a chamber at or below this gauge pressure is discharged ...
     quick_quiet_s: float = 0.25         # ... and a stem that stays at rest this long with it is at x1
-    quick_settle_max_s: float = 0.25    # quick: longest settle window (full: settle_max_s); settle_min_s
-                                        # at the end stop, which the chamber pressure shows
+    quick_settle_max_s: float = 0.25    # quick: longest settle window at x1 (at x2: settle_min_s at the
+                                        # end stop, which the chamber pressure shows, else settle_max_s)
     ip_lag_s: float = 0.01              # quick: the positioner's I/P transducer, spool lag ...
     ip_dead_band: float = 0.02          # ... and overlap (fraction of the drive range): its reversal delay
     late_charge_s: float = 0.005        # full: step 7's charge came late when it took effect this much ...
@@ -620,7 +622,8 @@ class Identifier:
         """
         cfg = self.config
         if self._moved:
-            settle_max_s = cfg.quick_settle_max_s if self.method == 'quick' else cfg.settle_max_s
+            quick_x1 = self.method == 'quick' and self.step == Step.FIND_X1
+            settle_max_s = cfg.quick_settle_max_s if quick_x1 else cfg.settle_max_s
             window_s = min(max(cfg.settle_fraction * (t_s - self._onset_t), self._detected_t - self._onset_t,
                                cfg.settle_min_s), settle_max_s)
         elif quiet and t_s - self._entry_t >= self._quiet_window_s(t_s):

@@ -521,6 +521,27 @@ def test_quick_reads_t_up_back_from_the_first_charge_and_stops_after_t_down(name
     assert quick.result.duration_s < full.result.duration_s - full.result.step_durations_s[5]
 
 
+def test_quick_ends_step_3_soon_after_the_stem_reaches_its_end_stop():
+    """The stem keeps still at its stop while the chamber pressure goes on rising: settle_min_s tells."""
+    plant = plant_for(2.4, 5.13, seed=1)  # R1-400's time constants; the stem stops at 240 kPa, supply 400
+    quick, _ = run(plant, NO_IP_LAG, method='quick')
+    (charged_s, _, _), (discharged_s, _, _) = plant.requests[1:3]
+    at_stop_s = next(t for t, f in plant.history if t > charged_s and f >= 1.0)
+    assert discharged_s - at_stop_s < NO_IP_LAG.settle_min_s + 0.05 < NO_IP_LAG.quick_settle_max_s
+    assert quick.result.x2_mm == pytest.approx(23.0, abs=0.03)
+
+
+def test_quick_waits_out_a_stem_that_creeps_toward_a_balance_below_its_stop():
+    """Supply below the top of the bench: the stem approaches its balance as the pressure approaches the
+    supply, moving with it; no end stop is seen and the settle window decides, as in full."""
+    kwargs = dict(bench_kpa=(80.0, 420.0), seed=2)
+    full, _ = run(plant_for(2.4, 5.13, **kwargs), NO_IP_LAG)
+    quick, _ = run(plant_for(2.4, 5.13, **kwargs), NO_IP_LAG, method='quick')
+    assert quick.result.method == 'quick'
+    np.testing.assert_allclose(quick.result.x2_mm, full.result.x2_mm, atol=0.1)
+    np.testing.assert_allclose(quick.result.t_up_s, full.result.t_up_s, rtol=0.01)
+
+
 @pytest.mark.parametrize('band_kpa', [8.0, 16.0])
 def test_quick_adds_the_time_to_charge_across_the_friction_band(band_kpa):
     # Step 7 charges from the discharging branch at 5 %: band_kpa below where step 3's charge passed 5 %.
