@@ -266,6 +266,7 @@ class Identifier:
         self._x2: float | None = None
         self._crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
         self._charge_seen = False  # the actuator reported the charge of this step (3 or 7) in force
+        self._reports_source = False  # the actuator says whether the charge is in force (``charging`` given)
         self._charge_request_t = 0.0  # when this step's charge was requested
         self._charge_latencies_s: list[float] = []  # request -> in force, of each charge reported so far
         self._t_up_tries: list[tuple[float, float]] = []  # full: (charge latency s, T_up s) of each step 7
@@ -324,6 +325,7 @@ class Identifier:
             raise AutotuneError('Identifier.update() before start()')
         if self.done or not t_s > self._last_t:
             return None
+        self._reports_source = charging is not None
         if charging and self.step in (Step.FIND_X2, Step.TIME_T_UP) and not self._charge_seen:
             self._charge_seen = True
             self._crossings['charge'] = self._last_t
@@ -698,14 +700,22 @@ class Identifier:
         """Charging that has not moved the stem, and either never raised the chamber pressure or
         raised it and lost it again (the supply went while the chamber was filling): the supply is lost."""
         cfg = self.config
-        if self._p_entry_kpa is None or t_s - self._entry_t < cfg.supply_check_s or self._moved_toward_x2():
+        charged_s = self._charged_s(t_s)
+        if self._p_entry_kpa is None or charged_s < cfg.supply_check_s or self._moved_toward_x2():
             return
         if self._pressure_never_rose():
             raise self._error(FailureReason.SUPPLY_LOST,
                               f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to at most {self._p_max_kpa:.1f} kPa '
-                              f'in {t_s - self._entry_t:.2f} s of charging (< {cfg.supply_rise_kpa:g} kPa)')
+                              f'in {charged_s:.2f} s of charging (< {cfg.supply_rise_kpa:g} kPa)')
         if self._supply_fell(t_s):
             raise self._supply_fell_error(t_s)
+
+    def _charged_s(self, t_s: float) -> float:
+        """How long this step's charge has been in force: since the actuator reported it (0 until then: a
+        remote actuator on a loaded host applies a request late), or since the request if it never says."""
+        if self._charge_seen:
+            return t_s - self._crossings['charge']
+        return 0.0 if self._reports_source else t_s - self._entry_t
 
     def _pressure_never_rose(self) -> bool:
         """This charge has not raised the chamber pressure by supply_rise_kpa (False before a charge)."""

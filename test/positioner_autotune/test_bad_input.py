@@ -7,6 +7,7 @@ core, where every rules file is read.
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import pytest
@@ -37,21 +38,24 @@ class FakeActuator:
         self.requests: list[str] = []
         self._probe = probe
         self._publisher = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
+        self._publishing_lock = threading.Lock()  # the probe's executor threads publish while the test withdraws
 
         def publish() -> None:
-            if not self.publishing:
-                return
-            msg = ActuatorState(travel_mm=self.travel_mm, chamber_pressure_kpa=0.0, supply_pressure_kpa=400.0)
-            msg.header.stamp = probe.get_clock().now().to_msg()
-            self._publisher.publish(msg)
+            with self._publishing_lock:
+                if not self.publishing:
+                    return
+                msg = ActuatorState(travel_mm=self.travel_mm, chamber_pressure_kpa=0.0, supply_pressure_kpa=400.0)
+                msg.header.stamp = probe.get_clock().now().to_msg()
+                self._publisher.publish(msg)
         probe.create_timer(1.0 / STATE_RATE_HZ, publish)
         for name in ('charge', 'discharge', 'hold', 'release'):
             probe.create_service(Trigger, f'{namespace}/actuator/{name}', self._serve(name))
 
     def withdraw(self) -> None:
         """Stop publishing and take the publisher off the graph, as a simulator that ended."""
-        self.publishing = False
-        self._probe.destroy_publisher(self._publisher)
+        with self._publishing_lock:
+            self.publishing = False
+            self._probe.destroy_publisher(self._publisher)
 
     def _serve(self, name: str):
         def serve(_request, response):

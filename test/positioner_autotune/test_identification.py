@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from positioner_autotune.errors import AutotuneError
 from positioner_autotune.identification import (STEP_NAMES, DriveRequest, FailureReason, IdentificationConfig,
-                                                IdentificationError, Identifier, identify_samples)
+                                                IdentificationError, Identifier, Step, identify_samples)
 
 PERIOD_S = 0.0025  # the positioner's sample time
 QUIET_S = IdentificationConfig().quiet_s  # step 2 without motion ends after this
@@ -343,6 +343,34 @@ def test_identify_fails_when_supply_is_lost_before_the_charge():
     error, plant = fail(plant_for(0.24, 0.28, supply_kpa=0.0))
     assert error.reason is FailureReason.SUPPLY_LOST and 'step 3' in str(error)
     np.testing.assert_allclose(plant.t_s, QUIET_S + 3.0, atol=0.1)  # quiet_s, then supply_check_s
+
+
+def run_remote(plant: Plant, first_charge_late_s: float) -> Identifier:
+    """Drive an Identifier through an actuator that reports its drive source and applies each request at
+    the next sample, but step 3's charge ``first_charge_late_s`` late."""
+    identifier = Identifier()
+    pending = [(0, identifier.start(0.0))]
+    k = 0
+    while not identifier.done and plant.t_s < 100.0:
+        k += 1
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        charging = plant.drive is DriveRequest.CHARGE  # in force over the period just simulated
+        while pending and pending[0][0] <= k:
+            plant.apply(pending.pop(0)[1])
+        request = identifier.update(t_s, travel_mm, pressure_kpa, charging)
+        if request is not None:
+            late = request is DriveRequest.CHARGE and identifier.step == Step.FIND_X2
+            pending.append((k + (round(first_charge_late_s / PERIOD_S) if late else 1), request))
+    return identifier
+
+
+def test_the_supply_is_judged_from_when_the_actuator_reports_the_charge_in_force():
+    """A remote actuator on a loaded host applies step 3's charge seconds late (a 4x simulator falls
+    behind): no pressure rise before the charge took effect is a lost supply."""
+    late_s = 2.0 * IdentificationConfig().supply_check_s
+    assert run_remote(plant_for(0.24, 0.28), late_s).result is not None
+    lost = run_remote(plant_for(0.24, 0.28, supply_kpa=0.0), late_s)
+    assert lost.error.reason is FailureReason.SUPPLY_LOST and 'in 3.0' in str(lost.error), lost.error
 
 
 def test_identify_fails_when_supply_is_lost_during_the_last_charge():
