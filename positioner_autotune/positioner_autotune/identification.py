@@ -53,6 +53,7 @@ from enum import Enum, IntEnum
 import numpy as np
 
 from positioner_autotune.errors import AutotuneError, FailureReason, IdentificationError
+from positioner_runtime.travel_sensor import IdenticalRun, shows_noise
 
 __all__ = ['DriveRequest', 'FailureReason', 'IdentificationConfig', 'IdentificationError', 'IdentificationResult',
            'Identifier', 'METHODS', 'STEP_NAMES', 'Step', 'identify_samples', 'method_of']
@@ -235,11 +236,6 @@ def _trailing_mean(t: np.ndarray, x: np.ndarray, window_s: float) -> np.ndarray:
     return (cumulative[stop] - cumulative[start]) / (stop - start)
 
 
-def _dithers(x: np.ndarray) -> bool:
-    """Readings of a resting stem that show sensor noise: >= 3 levels, most consecutive readings differ."""
-    return len(np.unique(x)) >= 3 and np.count_nonzero(np.diff(x)) >= 0.5 * (len(x) - 1)
-
-
 class Identifier:
     """Algorithm 1 as a state machine: :meth:`start`, then :meth:`update` for every sample until :attr:`done`."""
 
@@ -259,8 +255,7 @@ class Identifier:
         self._retried = False  # step 2 was repeated because the stem may have rested charged
         self._noise_mm = 0.0
         self._noise_seen = False
-        self._run_value = math.nan  # current run of bit-identical readings
-        self._run_start_t = 0.0
+        self._run = IdenticalRun()  # current run of bit-identical readings
         self._last_p_kpa: float | None = None
         self._x1: float | None = None
         self._x2: float | None = None
@@ -357,9 +352,9 @@ class Identifier:
 
     # --- the steps ------------------------------------------------------------------------------
     def _advance(self, t_s: float) -> DriveRequest | None:
-        if self._noise_seen and t_s - self._run_start_t >= self.config.frozen_window_s:
+        if self._noise_seen and self._run.frozen(t_s, self.config.frozen_window_s):
             raise self._error(FailureReason.SENSOR_FROZEN,
-                              f'travel reads exactly {self._run_value!r} mm for {t_s - self._run_start_t:.2f} s '
+                              f'travel reads exactly {self._run.value!r} mm for {self._run.lasted_s(t_s):.2f} s '
                               f'although it was noisy (std {self._noise_mm:.4f} mm) before')
         cfg = self.config
         x = self._filtered(t_s)
@@ -581,8 +576,7 @@ class Identifier:
     # --- detectors ------------------------------------------------------------------------------
     def _record(self, t_s: float, travel_mm: float) -> None:
         self._trace.append(t_s, travel_mm, self._last_p_kpa if self._last_p_kpa is not None else math.nan)
-        if travel_mm != self._run_value:
-            self._run_value, self._run_start_t = travel_mm, t_s
+        self._run.update(travel_mm, t_s)
 
     def _filtered(self, t_s: float) -> float:
         """Trailing mean over crossing_filter_s (at least the last sample)."""
@@ -686,7 +680,7 @@ class Identifier:
             known = np.isfinite(p_kpa)
             if np.count_nonzero(known) >= 2 and abs(_line(t[known], p_kpa[known])[0]) * window_s > cfg.pressure_settled_kpa:
                 return None
-        self._noise_seen = self._noise_seen or _dithers(x)
+        self._noise_seen = self._noise_seen or shows_noise(x)
         return float(x_mean + slope * (t[-1] - t_mean))
 
     def _quiet_window_s(self, t_s: float) -> float:
@@ -808,7 +802,7 @@ class Identifier:
                                    f'in {waited_s:.2f} s of charging')
             if charging and self._supply_fell(t_s):
                 return self._supply_fell_error(t_s)
-            unchanged_s = t_s - self._run_start_t
+            unchanged_s = self._run.lasted_s(t_s)
             hint = (f'the reading did not change at all for {unchanged_s:.2f} s: frozen sensor?'
                     if unchanged_s >= waited_s else 'stuck stem?')
             return self._error(FailureReason.NO_MOTION,

@@ -32,6 +32,7 @@ from enum import IntEnum
 import numpy as np
 
 from positioner_controller.pid import ControllerError
+from positioner_runtime.travel_sensor import IdenticalRun, shows_noise
 
 
 __all__ = ['ALARM_BITS', 'CellSample', 'DetectorStatus', 'Diagnostics', 'DiagnosticsError', 'DiagnosticThresholds',
@@ -217,8 +218,7 @@ class Diagnostics:
         self._push_lo_pct = self._push_hi_pct = math.nan
         self._last_t = -math.inf
         # sensor
-        self._run_value = math.nan
-        self._run_start_s = 0.0
+        self._run = IdenticalRun()
         self._recent: deque[tuple[float, float, float]] = deque()  # (t_s, travel_mm, travel_pct)
         self._noise_seen = False
         self._next_noise_s = -math.inf
@@ -352,8 +352,7 @@ class Diagnostics:
     def _sensor(self, s: CellSample) -> None:
         th = self.thresholds
         x = s.travel_mm
-        if x != self._run_value:
-            self._run_value, self._run_start_s = x, s.t_s
+        self._run.update(x, s.t_s)
         recent = self._recent
         recent.append((s.t_s, x, s.travel_pct))
         while recent and recent[0][0] < s.t_s - th.noise_window_s:
@@ -362,19 +361,17 @@ class Diagnostics:
             self._next_noise_s = s.t_s + 0.25 * th.noise_window_s
             values = np.array([(mm, pct) for _, mm, pct in recent])
             if np.all(np.isfinite(values)):
-                mm = values[:, 0]
-                seen = len(np.unique(mm)) >= 3 and np.count_nonzero(np.diff(mm)) >= 0.5 * (len(mm) - 1)
-                self._noise_seen = self._noise_seen or seen
+                self._noise_seen = self._noise_seen or shows_noise(values[:, 0])
                 self._noise_pct = noise_std(values[:, 1])
         implausible = not (math.isfinite(x) and math.isfinite(s.travel_pct)
                            and -th.range_margin_pct <= s.travel_pct <= 100.0 + th.range_margin_pct)
         bad_s = self._timers['implausible'].held_s(implausible, s.t_s)
-        frozen_s = s.t_s - self._run_start_s
+        frozen_s = self._run.lasted_s(s.t_s)
         if bad_s >= th.implausible_time_s:
             self._set('travel_sensor', Level.ERROR, f'travel reading implausible: {x!r} mm, {s.travel_pct:.1f} % of x1..x2 '
                       f'(allowed -{th.range_margin_pct:g} .. {100 + th.range_margin_pct:g} %)',
                       {'travel_mm': x, 'travel_pct': s.travel_pct}, s.t_s)
-        elif self._noise_seen and frozen_s >= th.frozen_time_s:
+        elif self._noise_seen and self._run.frozen(s.t_s, th.frozen_time_s):
             self._set('travel_sensor', Level.ERROR, f'travel reading frozen at {x!r} mm for {frozen_s:.2f} s '
                       'although it showed noise before', {'travel_mm': x, 'for_s': frozen_s}, s.t_s)
         elif self._noise_pct > th.noise_limit_pct:
