@@ -345,12 +345,12 @@ def test_identify_fails_when_supply_is_lost_before_the_charge():
     np.testing.assert_allclose(plant.t_s, QUIET_S + 3.0, atol=0.1)  # quiet_s, then supply_check_s
 
 
-def run_remote(plant: Plant, first_charge_late_s: float) -> Identifier:
+def run_remote(plant: Plant, late_s: Callable[[Identifier, int], float]) -> Identifier:
     """Drive an Identifier through an actuator that reports its drive source and applies each request at
-    the next sample, but step 3's charge ``first_charge_late_s`` late."""
+    the next sample, or ``late_s(identifier, charges)`` late (charges: the charge requests so far)."""
     identifier = Identifier()
     pending = [(0, identifier.start(0.0))]
-    k = 0
+    charges = k = 0
     while not identifier.done and plant.t_s < 100.0:
         k += 1
         t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
@@ -359,17 +359,22 @@ def run_remote(plant: Plant, first_charge_late_s: float) -> Identifier:
             plant.apply(pending.pop(0)[1])
         request = identifier.update(t_s, travel_mm, pressure_kpa, charging)
         if request is not None:
-            late = request is DriveRequest.CHARGE and identifier.step == Step.FIND_X2
-            pending.append((k + (round(first_charge_late_s / PERIOD_S) if late else 1), request))
+            charges += request is DriveRequest.CHARGE
+            late = request is DriveRequest.CHARGE and late_s(identifier, charges) or 0.0
+            pending.append((k + max(1, round(late / PERIOD_S)), request))
+    for _, request in pending:  # the release
+        plant.apply(request)
     return identifier
 
 
 def test_the_supply_is_judged_from_when_the_actuator_reports_the_charge_in_force():
     """A remote actuator on a loaded host applies step 3's charge seconds late (a 4x simulator falls
     behind): no pressure rise before the charge took effect is a lost supply."""
-    late_s = 2.0 * IdentificationConfig().supply_check_s
-    assert run_remote(plant_for(0.24, 0.28), late_s).result is not None
-    lost = run_remote(plant_for(0.24, 0.28, supply_kpa=0.0), late_s)
+    def step_3_late(identifier: Identifier, _charges: int) -> float:
+        return 2.0 * IdentificationConfig().supply_check_s if identifier.step == Step.FIND_X2 else 0.0
+
+    assert run_remote(plant_for(0.24, 0.28), step_3_late).result is not None
+    lost = run_remote(plant_for(0.24, 0.28, supply_kpa=0.0), step_3_late)
     assert lost.error.reason is FailureReason.SUPPLY_LOST and 'in 3.0' in str(lost.error), lost.error
 
 
@@ -504,21 +509,7 @@ def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_k
     late_charge_retries times, and T_up comes from the charge that took effect soonest."""
     config = IdentificationConfig()
     plant = plant_for(0.11, 0.25)  # AT63SR5's time constants: 40 ms late add about 10 % to its T_up
-    identifier = Identifier(config)
-    pending = [(0, identifier.start(0.0))]
-    charges = k = 0
-    while not identifier.done:
-        k += 1
-        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
-        charging = plant.drive is DriveRequest.CHARGE  # in force over the period just simulated
-        while pending and pending[0][0] <= k:
-            plant.apply(pending.pop(0)[1])
-        request = identifier.update(t_s, travel_mm, pressure_kpa, charging)
-        if request is not None:
-            charges += request is DriveRequest.CHARGE
-            late = request is DriveRequest.CHARGE and 2 <= charges <= 1 + late_charges  # step 7's first ones
-            pending.append((k + (17 if late else 1), request))  # 40 ms late, else at the next sample
-    plant.apply(pending.pop(0)[1])  # the release
+    identifier = run_remote(plant, lambda _, charges: 0.04 if 2 <= charges <= 1 + late_charges else 0.0)
     retries = min(late_charges, config.late_charge_retries)
     assert [request for _, request, _ in plant.requests] == (
         FULL_REQUESTS[:-1] + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * retries + [DriveRequest.RELEASE])
