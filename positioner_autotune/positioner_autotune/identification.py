@@ -786,7 +786,7 @@ class Identifier:
     def _supply_fell_error(self, t_s: float) -> IdentificationError:
         return self._error(FailureReason.SUPPLY_LOST,
                            f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to {self._p_max_kpa:.1f} kPa, then fell '
-                           f'to {self._pressure_now(t_s):.1f} kPa in {t_s - self._entry_t:.2f} s of charging')
+                           f'to {self._pressure_now(t_s):.1f} kPa in {self._charged_s(t_s):.2f} s of charging')
 
     def _deadline_error(self, t_s: float) -> IdentificationError:
         """Classify a missed deadline: a stem that does not move (or no pressure on charge) versus one too slow."""
@@ -799,7 +799,7 @@ class Identifier:
             if charging and self._pressure_never_rose():
                 return self._error(FailureReason.SUPPLY_LOST,
                                    f'no pressure rise ({self._p_entry_kpa:.1f} -> {self._p_max_kpa:.1f} kPa) and no motion '
-                                   f'in {waited_s:.2f} s of charging')
+                                   f'in {self._charged_s(t_s):.2f} s of charging')
             if charging and self._supply_fell(t_s):
                 return self._supply_fell_error(t_s)
             unchanged_s = self._run.lasted_s(t_s)
