@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import functools
 import importlib
-import signal
 import sys
-import threading
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import TYPE_CHECKING, Any
@@ -28,7 +26,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from positioner_bringup.threaded_bag_writer import ThreadedBagWriter
 from positioner_lab.bags import BagError, TopicStats, format_stats
 from positioner_runtime import diagnostics
-from positioner_runtime.node_main import ignore_stop_signals
+from positioner_runtime.node_main import ignore_stop_signals, stop_signals
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -293,37 +291,33 @@ def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tupl
     The signals only request the stop: spinning ends normally, what the middleware already
     holds is taken, and the bag is finalised outside any exception path.
     """
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     context = rclpy.Context()
-    try:
-        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
-        executor = SingleThreadedExecutor(context=context)
-        recorder = BagRecorder(context=context, **recorder_kwargs)
+    with stop_signals() as stop:
         try:
-            executor.add_node(recorder)
-            while not stop.is_set():
-                executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-            _drain(executor, recorder)
+            rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
+            executor = SingleThreadedExecutor(context=context)
+            recorder = BagRecorder(context=context, **recorder_kwargs)
+            try:
+                executor.add_node(recorder)
+                while not stop.is_set():
+                    executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                _drain(executor, recorder)
+            finally:
+                executor.shutdown()
+                recorder.destroy_node()  # closes the bag
         finally:
-            executor.shutdown()
-            recorder.destroy_node()  # closes the bag
-    finally:
-        rclpy.try_shutdown(context=context)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            rclpy.try_shutdown(context=context)
     return recorder.stats()
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """``bag_recorder [--ros-args -p output:=BAG -p storage:=sqlite3 -p compress:=true -p topics:="[a, b]" -r __ns:=/cell]``."""
+    ignore_stop_signals()  # record() sets its own handlers and puts these back: signals after it closed the bag do nothing
     try:
         stats = record(args=args)
     except (BagError, ParameterException) as err:
         print(f'bag_recorder: {err}', file=sys.stderr)
         return 1
-    finally:
-        ignore_stop_signals()  # the bag is closed; more signals of the same Ctrl-C must not kill the process
     print(format_stats(stats))
     return 0
 

@@ -3,15 +3,20 @@
 Two findings with rclpy 7.1.6 (Jazzy) shape it. ``rclpy.experimental.EventsExecutor`` costs about a
 fifth of the CPU of the default executors at 400 Hz, but its ``spin()`` returns neither on SIGINT nor
 on a shutdown from another thread, and a KeyboardInterrupt raised inside one of its callbacks is
-logged as a FATAL callback exception. So signals only set an event, and the executor spins in
-``spin_once`` slices until the event is set or the context shuts down: under any executor the node
+logged as a FATAL callback exception. So signals only set a flag, and the executor spins in
+``spin_once`` slices until the flag is set or the context shuts down: under any executor the node
 then stops between callbacks, and whatever it must close (a bag) is closed outside any exception.
+The flag is a plain attribute, not a ``threading.Event``: ``Event.set`` takes a lock, and a signal
+arriving while a handler holds it runs the next handler inside the first, which waits for the lock
+and is interrupted in turn by the next signal, until a storm of them exhausts the recursion limit.
 
 More signals follow the first: a terminal's Ctrl-C reaches every process of the group and ``ros2
 launch`` forwards one more, then escalates to SIGTERM. Once the node is closed they are ignored,
 because the interpreter, as it finalises, puts the default action back for every signal that had a
 Python handler, and a SIGINT arriving then (middleware threads still joining) would end the process
-with status -2 instead of 0.
+with status -2 instead of 0. A signal that arrives while its Python handler is being replaced by
+SIG_IGN is reported by the interpreter as an unraisable ``OSError`` ("Signal 2 ignored due to race
+condition"), with a traceback on stderr; ignoring it is what was asked for, so that report is dropped.
 """
 from __future__ import annotations
 
@@ -19,8 +24,10 @@ import argparse
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any, Protocol
 
 import rclpy
 from rclpy.context import Context
@@ -42,14 +49,59 @@ EXECUTORS: dict[str, Callable[..., Executor]] = {
 }
 
 
-def spin_until_stopped(executor: Executor, context: Context, stop: threading.Event) -> None:
+class StopRequest(Protocol):
+    """What a spin loop asks: a ``threading.Event`` set by another thread, or :class:`StopSignals`."""
+
+    def is_set(self) -> bool: ...
+
+
+class StopSignals:
+    """Set by the first SIGINT or SIGTERM; the handler only assigns an attribute (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self._requested = False
+
+    def is_set(self) -> bool:
+        return self._requested
+
+    def install(self) -> dict[int, Any]:
+        """Make SIGINT and SIGTERM set this flag; the handlers they had before."""
+        return {signum: signal.signal(signum, self._handle) for signum in STOP_SIGNALS}
+
+    def _handle(self, _signum: int, _frame: object) -> None:
+        self._requested = True
+
+
+@contextmanager
+def stop_signals() -> Iterator[StopSignals]:
+    """SIGINT and SIGTERM set the yielded flag while inside; the handlers they had before come back after."""
+    stop = StopSignals()
+    previous = stop.install()
+    try:
+        yield stop
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def spin_until_stopped(executor: Executor, context: Context, stop: StopRequest) -> None:
     """Spin until ``stop`` is set or ``context`` shuts down, under any rclpy executor."""
     while context.ok() and not stop.is_set():
         executor.spin_once(timeout_sec=0.1)
 
 
+_RACED_STOP_SIGNALS = frozenset(f'Signal {int(signum)} ignored due to race condition' for signum in STOP_SIGNALS)
+
+
+def _drop_raced_stop_signals(unraisable: Any, report: Callable[[Any], None] = sys.unraisablehook) -> None:
+    """``sys.unraisablehook`` once the stop signals are ignored: reports all but a raced stop signal."""
+    if not (isinstance(unraisable.exc_value, OSError) and str(unraisable.exc_value) in _RACED_STOP_SIGNALS):
+        report(unraisable)
+
+
 def ignore_stop_signals() -> None:
     """From here on SIGINT and SIGTERM do nothing: the process is ending on its own (see the module docstring)."""
+    sys.unraisablehook = _drop_raced_stop_signals
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
 
@@ -73,9 +125,8 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
     gets the parsed options and may yield the nodes one by one: those built before one that fails are
     destroyed. ``executor``, the default executor, may be chosen from the parsed options too.
     """
-    stop = threading.Event()
-    for signum in STOP_SIGNALS:
-        signal.signal(signum, lambda *_: stop.set())
+    stop = StopSignals()
+    stop.install()
     args = list(sys.argv if argv is None else argv)
     prog = Path(args[0]).name if args else 'node'
     parser = parser or argparse.ArgumentParser(prog=prog)
