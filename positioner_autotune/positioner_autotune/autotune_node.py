@@ -364,6 +364,7 @@ class AutotuneNode(Node):
         sampler.start_stream()
         try:
             self._await_first_sample(stale_s)
+            self._await_drive_services()
             experiment.last_sample_t_s = stamp_s(sampler.latest.header.stamp)
             first_request = experiment.identifier.start(experiment.last_sample_t_s)
             sampler.experiment = experiment  # from here on the sample callback feeds it
@@ -395,6 +396,20 @@ class AutotuneNode(Node):
             sampler.stop_stream()
             if driven:
                 self._release()
+
+    def _await_drive_services(self) -> None:
+        """Each drive service of the actuator found, within service_timeout_s, before the first request.
+
+        The sample callback that makes the requests cannot wait for one, and a service is often
+        discovered a moment after its node's topics (seen on a loaded machine: the state flowed while
+        the discharge service was not known yet, and the autotune failed at its first request).
+        """
+        timeout_s = self.get_parameter('service_timeout_s').value
+        for client in self._sampler.drive.values():
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                name = self._sampler.resolve_service_name(client.srv_name)
+                raise AutotuneNodeError(f'service {name} not available: is the actuator (simulator) serving its '
+                                        'drive services?')
 
     def _await_first_sample(self, stale_s: float) -> None:
         """Wait for a fresh actuator/state on the stream just subscribed to.

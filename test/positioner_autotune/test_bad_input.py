@@ -22,6 +22,7 @@ from positioner_autotune.rules import RulesError, default_rules, dump_rules, loa
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune
+from positioner_runtime.drive_services import DRIVE_SERVICES
 
 pytestmark = pytest.mark.ros
 
@@ -30,9 +31,9 @@ STATE_RATE_HZ = 200.0
 
 class FakeActuator:
     """actuator/state at 200 Hz (unless paused) with whatever travel the test sets, and drive services that
-    only count."""
+    only count (offered at once, or with ``services=False`` once the test calls ``offer_services``)."""
 
-    def __init__(self, probe, namespace: str) -> None:
+    def __init__(self, probe, namespace: str, *, services: bool = True) -> None:
         self.travel_mm = 5.0
         self.publishing = True
         self.requests: list[str] = []
@@ -48,8 +49,13 @@ class FakeActuator:
                 msg.header.stamp = probe.get_clock().now().to_msg()
                 self._publisher.publish(msg)
         probe.create_timer(1.0 / STATE_RATE_HZ, publish)
-        for name in ('charge', 'discharge', 'hold', 'release'):
-            probe.create_service(Trigger, f'{namespace}/actuator/{name}', self._serve(name))
+        self._namespace = namespace
+        if services:
+            self.offer_services()
+
+    def offer_services(self) -> None:
+        for name in DRIVE_SERVICES:
+            self._probe.create_service(Trigger, f'{self._namespace}/actuator/{name}', self._serve(name))
 
     def withdraw(self) -> None:
         """Stop publishing and take the publisher off the graph, as a simulator that ended."""
@@ -68,8 +74,9 @@ class FakeActuator:
 class Bench:
     """The autotune and controller processes of one namespace, and calls to them."""
 
-    def __init__(self, launch, probe, namespace: str, services, *autotune_arguments: str) -> None:
-        self.actuator = FakeActuator(probe, namespace)
+    def __init__(self, launch, probe, namespace: str, services, *autotune_arguments: str,
+                 drive_services: bool = True) -> None:
+        self.actuator = FakeActuator(probe, namespace, services=drive_services)
         self.controller = launch('positioner_controller', 'positioner_controller', namespace=namespace)
         self.autotune = launch('positioner_autotune', 'positioner_autotune', *autotune_arguments, namespace=namespace)
         calls = services(probe, namespace)
@@ -116,6 +123,29 @@ def test_no_actuator_on_the_graph_fails_the_autotune_after_stale_input_s_and_dri
     assert 'no actuator/state received within 1 s: is the actuator (simulator) running?' in response.message
     assert 1.0 <= took_s < 1.0 + 2.0, took_s  # it waited stale_input_s, plus the calls around it
     assert bench.actuator.requests == []
+    assert bench.get('positioner_controller', 'mode') == ['auto']
+
+
+def test_drive_services_found_after_the_state_are_awaited_and_none_at_all_fail_naming_the_service(
+        launch, probe, namespace, services):
+    """The simulator's services may be discovered after its state stream: the autotune waits up to
+    service_timeout_s (2 s) for them before its first request (made where it cannot wait)."""
+    bench = Bench(launch, probe, namespace, services, drive_services=False)
+    assert bench.get('positioner_controller', 'mode') == ['auto']
+    started = time.monotonic()
+    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    assert not response.success
+    assert f'service {namespace}/actuator/charge not available' in response.message, response.message
+    assert time.monotonic() - started >= 2.0 and bench.actuator.requests == []
+    bench.actuator.travel_mm = math.nan  # then the experiment ends after its first request: stale travel
+    offer = threading.Timer(0.5, bench.actuator.offer_services)
+    offer.start()
+    try:
+        response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    finally:
+        offer.join()
+    assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, response.message
+    assert bench.actuator.requests == ['discharge', 'release']
     assert bench.get('positioner_controller', 'mode') == ['auto']
 
 
