@@ -9,12 +9,14 @@ A probe on the events executor takes every ``actuator/state`` and ``actuator/dri
 * drive period |dev| p99 and missed cycles (drives fewer than 2.5 ms periods of the window);
 * late drive steps, from the simulator's own diagnostics: the share of its steps that ran on an older
   drive than the one computed from the state before (the loop the virtual-time lab models exactly);
-* CPU, % of one core: the idle cell (AUTO, no command) per node and in all, and the cell during a
+* CPU, % of one core: the idle cell (AUTO, no command) per process and in all, and the cell during a
   staircase of 10 % command steps every 2 s.
 
-The loop as the controller runs it by default (``trigger: sample``, status at 25 Hz) is measured;
-``--baseline`` also measures, in the same run, the loop of a free-running 400 Hz controller timer with
-a status every cycle (``trigger: timer``, ``status_rate_hz: 0``), and prints the ratios.
+Measured: the cell as ``positioner cell`` runs it (``cell``: the three nodes in one process, the
+controller's default loop, ``trigger: sample`` and status at 25 Hz), and the same nodes a process each
+(``per_node``, as ``ros2 launch positioner_bringup cell.launch.py`` runs them). ``--baseline`` also
+measures, in the same run, the loop of a free-running 400 Hz controller timer with a status every
+cycle, a process per node (``trigger: timer``, ``status_rate_hz: 0``), and prints the ratios to it.
 Goals (issue 13): latency p99 <= 0.5 ms, drive |dev| p99 <= 0.3 ms, missed < 0.1 %, idle cell <= 15 %
 of a core, stepping <= 20 %, idle autotune <= 1 %.
 
@@ -35,14 +37,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
 
-from positioner_bringup.cell import Cell, NodeSpec
+from positioner_bringup.cell import Cell, NodeSpec, plant_nodes
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 
 PERIOD_S = 0.0025
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
-LOOPS = {'sample': {'trigger': 'sample'}, 'timer': {'trigger': 'timer', 'status_rate_hz': 0.0}}
-NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
 
 
 def cpu_seconds(pid: int) -> float:
@@ -62,7 +62,7 @@ class _Probe:
         self.sim_steps = self.late_drive_steps = 0
         self.recording = threading.Event()
         self.node.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data)
-        self.node.create_subscription(Float64, 'actuator/drive', self._on_drive, 50)
+        self.node.create_subscription(Float64, 'actuator/drive', self._on_drive, qos_profile_sensor_data)
         self._sim_name = f'/{namespace}/actuator_sim'
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         self.command = self.node.create_publisher(Float64, 'positioner/command', 10)
@@ -107,19 +107,27 @@ def _cpu_pct(pids: dict[str, int], seconds: float, during=None) -> dict[str, flo
     return {n: 100.0 * (cpu_seconds(p) - before[n]) / elapsed for n, p in pids.items()}
 
 
-def measure(loop: str, duration_s: float, idle_s: float, actuator: str) -> dict[str, float]:
+def layout(name: str, namespace: str, actuator: str) -> tuple[list[NodeSpec], str | None]:
+    """The processes of a measured cell, and the namespace the Cell gives them (None: a host names its nodes)."""
+    if name == 'cell':
+        return plant_nodes({namespace: {'actuator': actuator}}, hosts=1), None
+    controller = {'per_node': {}, 'timer': {'trigger': 'timer', 'status_rate_hz': 0.0}}[name]
+    return [NodeSpec('positioner_sim', 'actuator_sim', {'actuator': actuator}, 'actuator_sim.yaml'),
+            NodeSpec('positioner_controller', 'positioner_controller', controller, 'positioner_controller.yaml'),
+            NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml')], namespace
+
+
+def measure(name: str, duration_s: float, idle_s: float, actuator: str) -> dict[str, float]:
     namespace = f'bench_{uuid.uuid4().hex[:6]}'
-    nodes = [NodeSpec('positioner_sim', 'actuator_sim', {'actuator': actuator}, 'actuator_sim.yaml'),
-             NodeSpec('positioner_controller', 'positioner_controller', LOOPS[loop], 'positioner_controller.yaml'),
-             NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml')]
+    nodes, cell_namespace = layout(name, namespace, actuator)
     probe = _Probe(namespace)
     try:
-        with Cell(nodes, namespace=namespace) as cell:
+        with Cell(nodes, namespace=cell_namespace) as cell:
             deadline = time.monotonic() + 30.0
             while probe.node.count_publishers('actuator/drive') < 1 and time.monotonic() < deadline:
                 time.sleep(0.1)
             time.sleep(3.0)
-            pids = {name.split('/')[1]: p.pid for name, p in cell.processes.items()}
+            pids = {process.split('/')[-1]: p.pid for process, p in cell.processes.items()}
             idle = _cpu_pct(pids, idle_s)
 
             def step() -> None:
@@ -145,7 +153,7 @@ def measure(loop: str, duration_s: float, idle_s: float, actuator: str) -> dict[
         'drive_dev_p99_ms': ms * np.percentile(np.abs(drive_periods - PERIOD_S), 99),
         'missed_pct': 100.0 * max(0, expected - len(drive_periods)) / expected,
         'late_drive_steps_pct': 100.0 * probe.late_drive_steps / max(1, probe.sim_steps),
-        **{f'idle_cpu_{name}_pct': idle[name] for name in NODES},
+        **{f'idle_cpu_{process}_pct': cpu for process, cpu in idle.items()},
         'idle_cpu_cell_pct': sum(idle.values()),
         'stepping_cpu_cell_pct': sum(stepping.values()),
     }
@@ -160,15 +168,15 @@ def main() -> None:
                         help='also measure the free-running timer loop with a status every cycle, same run')
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    loops = ('sample', 'timer') if args.baseline else ('sample',)
-    results = {loop: measure(loop, args.duration, args.idle, args.actuator) for loop in loops}
-    print(f'one cell ({args.actuator}): {args.idle:g} s idle, then {args.duration:g} s of steps, per loop; '
+    layouts = ('cell', 'per_node', 'timer') if args.baseline else ('cell', 'per_node')
+    results = {name: measure(name, args.duration, args.idle, args.actuator) for name in layouts}
+    print(f'one cell ({args.actuator}): {args.idle:g} s idle, then {args.duration:g} s of steps, per layout; '
           f'load average {os.getloadavg()[0]:.2f}')
-    print(f"{'figure':28}" + ''.join(f'{loop:>10}' for loop in loops) + ('  sample/timer' if args.baseline else ''))
-    for key in results['sample']:
-        row = [results[loop][key] for loop in loops]
-        ratio = f'{row[0] / row[1]:14.2f}' if args.baseline and row[1] else ''
-        print(f'{key:28}' + ''.join(f'{value:10.3f}' for value in row) + ratio)
+    print(f"{'figure':34}" + ''.join(f'{name:>10}' for name in layouts) + ('   cell/timer' if args.baseline else ''))
+    for key in dict.fromkeys(key for result in results.values() for key in result):
+        row = [results[name].get(key) for name in layouts]
+        ratio = f'{row[0] / row[-1]:13.2f}' if args.baseline and row[0] is not None and row[-1] else ''
+        print(f'{key:34}' + ''.join(f'{value:10.3f}' if value is not None else f'{"-":>10}' for value in row) + ratio)
 
 
 if __name__ == '__main__':

@@ -1,7 +1,8 @@
 """Many cells on one machine: N cells, all autotuned at once.
 
 The cells run as `positioner plant` runs them (``--runner plant``: one plant_host process per node
-kind) or as N `positioner cell` (``--runner cells``: three processes per cell). For each N: the worst
+kind, or with ``--hosts K`` K plant_host processes of whole cells) or as N `positioner cell
+--process-per-node` (``--runner cells``: three processes per cell). For each N: the worst
 controller's control rate and missed cycles (from each controller's 1 Hz /diagnostics, over the
 window that starts with the autotunes), how many autotunes succeeded and their T_up against Table 2,
 the CPU of the cells' processes (per cent of one core), and how busy the whole machine was
@@ -9,7 +10,8 @@ the CPU of the cells' processes (per cent of one core), and how busy the whole m
 to it shows how the cost grows. Holding 400 Hz means: every controller at >= 396 cycles/s with < 1 %
 missed cycles, and every autotune succeeding with T_up within 3 % of Table 2.
 
-    python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells] [--window 12] [--actuator NAME]
+    python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells] [--hosts K] [--window 12]
+        [--actuator NAME]
 """
 from __future__ import annotations
 
@@ -103,12 +105,12 @@ class Probe:
         rclpy.try_shutdown(context=self.context)
 
 
-def measure(count: int, actuator: str, window_s: float, runner: str) -> dict[str, float]:
+def measure(count: int, actuator: str, window_s: float, runner: str, hosts: int | None) -> dict[str, float]:
     tag = uuid.uuid4().hex[:4]
     namespaces = [f'valve_{tag}_{k:02d}' for k in range(1, count + 1)]
     probe = Probe(namespaces)
     if runner == 'plant':
-        cells = [Cell(plant_nodes({ns: {'actuator': actuator} for ns in namespaces}))]
+        cells = [Cell(plant_nodes({ns: {'actuator': actuator} for ns in namespaces}, hosts=hosts))]
     else:
         cells = [Cell(cell_nodes({'actuator': actuator}), namespace=ns) for ns in namespaces]
     try:
@@ -167,12 +169,15 @@ def main() -> None:
     parser.add_argument('--counts', default='1,2,4,8,12', help='numbers of cells to try, in order')
     parser.add_argument('--runner', choices=('plant', 'cells'), default='plant',
                         help='plant: one process per node kind (positioner plant); cells: three per cell (positioner cell)')
+    parser.add_argument('--hosts', type=int, default=None, metavar='K',
+                        help='with --runner plant: K processes of whole cells (default: one per node kind)')
     parser.add_argument('--window', type=float, default=12.0, help='seconds measured from the autotune requests')
     parser.add_argument('--actuator', default='AT63SR5 Air Torque', help='Table 1 preset of every cell')
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
-    print(f'{os.cpu_count()} cores, load average {load}; runner {args.runner}; every cell: actuator_sim, '
+    print(f'{os.cpu_count()} cores, load average {load}; runner {args.runner}'
+          f'{f" in {args.hosts} hosts of whole cells" if args.hosts else ""}; every cell: actuator_sim, '
           f'positioner_controller, positioner_autotune ({args.actuator}, Table 2 T_up '
           f'{next(p.t_up_s for p in preset_table() if p.name == args.actuator):g} s), all autotuned at once; '
           f'window {args.window:g} s')
@@ -182,7 +187,7 @@ def main() -> None:
     baseline = None
     held = []
     for count in (int(c) for c in args.counts.split(',')):
-        r = measure(count, args.actuator, args.window, args.runner)
+        r = measure(count, args.actuator, args.window, args.runner, args.hosts)
         baseline = baseline or r['cpu_per_cell_pct']
         ok = (r['rate_min_hz'] >= HELD_RATE_HZ and r['missed_max_pct'] < HELD_MISSED_PCT and r['dead'] == 0
               and r['t_up_held'])

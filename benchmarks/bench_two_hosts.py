@@ -94,7 +94,7 @@ def main() -> int:
 
     for ns in namespaces:
         node.create_subscription(ActuatorState, f'{ns}/actuator/state', on_state(ns), qos_profile_sensor_data)
-        node.create_subscription(Float64, f'{ns}/actuator/drive', on_drive(ns), 10)
+        node.create_subscription(Float64, f'{ns}/actuator/drive', on_drive(ns), qos_profile_sensor_data)
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
     actions = [ActionClient(node, Autotune, f'{ns}/autotune') for ns in namespaces]
 

@@ -14,7 +14,6 @@ import threading
 import time
 
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
@@ -23,9 +22,8 @@ from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Signature
 from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_runtime.streams import STREAM_QOS
 
-DRIVE_QOS = QoSProfile(depth=10)
-"""As the controller publishes actuator/drive."""
 MAX_BRANCH_SAMPLES = 1000
 """Each branch of the response is decimated to this many samples: enough for the plot, small on the wire."""
 SERVICE_OF_SOURCE = {source: name for name, source in DRIVE_SERVICES.items()}
@@ -39,7 +37,7 @@ class SignatureService:
     def __init__(self, node) -> None:
         self._node = node
         self._sampler = node._sampler
-        self._drive_pub = self._sampler.create_publisher(Float64, 'actuator/drive', DRIVE_QOS)
+        self._drive_pub = self._sampler.create_publisher(Float64, 'actuator/drive', STREAM_QOS)
         self._sweep: SignatureSweep | None = None
         group = ReentrantCallbackGroup()
         node.create_service(Signature, 'signature', self._on_request, callback_group=group)

@@ -44,6 +44,7 @@ class NodeSpec:
     params_file: str | None = None  # file name in positioner_bringup/config
     arguments: tuple[str, ...] = ()  # the node's own options, before --ros-args (e.g. --executor single)
     label: str = ''  # the process's name in a Cell; default package/executable
+    follows_sim_time: bool = True  # takes the Cell's use_sim_time (not the simulator: it makes the clock)
 
     @property
     def name(self) -> str:
@@ -58,8 +59,13 @@ class NodeSpec:
         if namespace is not None:
             args += ['-r', f'__ns:={namespace_path(namespace)}']
         if self.params_file:
-            args += ['--params-file', str(Path(get_package_share_directory('positioner_bringup')) / 'config' / self.params_file)]
+            args += ['--params-file', str(config_path(self.params_file))]
         return args + parameter_args({**self.parameters, **({'use_sim_time': True} if use_sim_time else {})})
+
+
+def config_path(file_name: str) -> Path:
+    """A params file of positioner_bringup's ``config/``, installed."""
+    return Path(get_package_share_directory('positioner_bringup')) / 'config' / file_name
 
 
 def parameter_args(parameters: dict[str, object]) -> list[str]:
@@ -91,10 +97,11 @@ def ros_arg_value(value: object) -> str:
 
 def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, use_sim_time: bool = False,
                record: str | None = None, storage: str = 'mcap') -> list[NodeSpec]:
-    """The nodes of one cell: simulator, controller, autotune (and the recorder with ``record``, into ``storage``)."""
+    """The nodes of one cell, a process each: simulator, controller, autotune (and the recorder with
+    ``record``, into ``storage``)."""
     sim_parameters = {**actuator, 'real_time_factor': real_time_factor, 'publish_clock': use_sim_time}
     nodes = [
-        NodeSpec('positioner_sim', 'actuator_sim', sim_parameters, 'actuator_sim.yaml'),
+        NodeSpec('positioner_sim', 'actuator_sim', sim_parameters, 'actuator_sim.yaml', follows_sim_time=False),
         NodeSpec('positioner_controller', 'positioner_controller', {}, 'positioner_controller.yaml'),
         NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml'),
     ]
@@ -103,32 +110,54 @@ def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, us
     return nodes
 
 
-def plant_nodes(cells: dict[str, dict[str, object]], *, record: str | None = None, storage: str = 'mcap',
-                kinds: Sequence[str] | None = None) -> list[NodeSpec]:
-    """The processes of a plant: one ``plant_host`` per node kind of a cell, hosting that node of every cell.
+def params_file(kind: str) -> str:
+    """The params file (config/) of a node kind (its executable name)."""
+    return next(node.params_file for node in cell_nodes({}) if node.executable == kind)
+
+
+def plant_nodes(cells: dict[str, dict[str, object]], *, hosts: int | None = None, kinds: Sequence[str] | None = None,
+                real_time_factor: float = 1.0, use_sim_time: bool = False, record: str | None = None,
+                storage: str = 'mcap') -> list[NodeSpec]:
+    """The processes of a plant: ``plant_host`` processes hosting the nodes of its cells.
 
     ``cells`` maps each namespace to its actuator_sim parameters (as :func:`cell_nodes` takes them), so
-    each hosted node has the parameters it would have in a cell of its own. ``kinds`` (executable
-    names) keeps only those hosts: the plant's share of one machine when the others run the rest.
-    With ``record``, one recorder takes every cell's topics into one bag.
+    each hosted node has the parameters it would have in a cell of its own. ``hosts`` None: one host
+    per node kind, hosting that node of every cell; ``hosts`` K: K hosts of whole cells, the cells
+    dealt out in turn, so that a cell's 400 Hz state and drive stay within one process. ``kinds``
+    (executable names) keeps only those nodes: the plant's share of one machine when the others run
+    the rest. With ``record``, one recorder takes every cell's topics into one bag.
     """
-    per_cell = {namespace: cell_nodes(actuator) for namespace, actuator in cells.items()}
-    hosts = []
-    for kind, node in enumerate(cell_nodes({})):
-        if kinds is not None and node.executable not in kinds:
-            continue
-        hosted = [arg for namespace, nodes in per_cell.items()
-                  for arg in ('--cell', namespace_path(namespace), json.dumps(nodes[kind].parameters))]
-        hosts.append(NodeSpec('positioner_bringup', 'plant_host', {}, node.params_file,
-                              (node.executable, *hosted), label=f'plant_host {node.executable}'))
+    if hosts is not None and hosts < 1:
+        raise CellError(f'a plant needs at least one host, got {hosts}')
+    per_cell = {namespace: cell_nodes(actuator, real_time_factor=real_time_factor, use_sim_time=use_sim_time)
+                for namespace, actuator in cells.items()}
+    chosen = [node.executable for node in cell_nodes({}) if kinds is None or node.executable in kinds]
+
+    def overrides(nodes: list[NodeSpec], kind: str) -> dict[str, object]:
+        node = next(n for n in nodes if n.executable == kind)
+        return {**node.parameters, **({'use_sim_time': True} if use_sim_time and node.follows_sim_time else {})}
+
+    def host(host_kinds: list[str], namespaces: list[str], label: str) -> NodeSpec:
+        hosted = [arg for namespace in namespaces for arg in (
+            '--cell', namespace_path(namespace),
+            json.dumps({kind: overrides(per_cell[namespace], kind) for kind in host_kinds}))]
+        return NodeSpec('positioner_bringup', 'plant_host', {}, None, (*host_kinds, *hosted), label=label,
+                        follows_sim_time=False)
+
+    names = list(cells)
+    if hosts is None:
+        specs = [host([kind], names, f'plant_host {kind}') for kind in chosen]
+    else:
+        shares = [names[i::hosts] for i in range(min(hosts, len(names)))]
+        specs = [host(chosen, share, f'plant_host {i + 1}') for i, share in enumerate(shares)]
     if record:
         from positioner_bringup.recorder_node import DEFAULT_TOPICS  # rosbags: only when recording
 
-        topics = [topic if topic.startswith('/') else f'{namespace_path(namespace)}/{topic}'
+        topics = [topic if topic.startswith('/') else f"{namespace_path(namespace).rstrip('/')}/{topic}"
                   for namespace in cells for topic in DEFAULT_TOPICS]
-        hosts.append(NodeSpec('positioner_bringup', 'bag_recorder', {
+        specs.append(NodeSpec('positioner_bringup', 'bag_recorder', {
             'output': record, 'storage': storage, 'topics': list(dict.fromkeys(topics))}))
-    return hosts
+    return specs
 
 
 # prctl(2) option: the signal a process gets when the thread that started it ends.
@@ -160,8 +189,7 @@ class Cell:
 
     def __init__(self, nodes: Sequence[NodeSpec], *, namespace: str | None = None, use_sim_time: bool = False,
                  env: dict[str, str] | None = None) -> None:
-        self._commands = [(n.name, n.command(namespace, use_sim_time and n.executable != 'actuator_sim'))
-                          for n in nodes]
+        self._commands = [(n.name, n.command(namespace, use_sim_time and n.follows_sim_time)) for n in nodes]
         self._env = {**os.environ, **(env or {})}
         self.processes: dict[str, subprocess.Popen] = {}
 

@@ -1,17 +1,20 @@
-"""plant_host: one process running one node kind (simulators, controllers or autotunes) of many cells.
+"""plant_host: one process running some node kinds (simulator, controller, autotune) of many cells.
 
 A cell costs most of its CPU in what each process carries besides its node: a DDS participant with
-its discovery and receive threads, an executor, an interpreter. A plant host pays that once for all
-its cells. Each hosted node is still the node a cell runs, under the cell's namespace, with the same
-name, topics, services, actions and parameters: the kind's params file (given to the process with
-``--params-file``) and the cell's own overrides (``--cell NAMESPACE JSON``, passed to that node only).
+its discovery and receive threads, an executor, an interpreter, and a wake-up of a receive thread for
+every message that crosses from one process to another. A plant host pays the first once for all its
+cells; hosting whole cells also saves the last, as the middleware hands a message to a reader of the
+same process in the writer's own thread: the 400 Hz state and drive never leave the process. Each
+hosted node is still the node a cell runs, under the cell's namespace, with the same name, topics,
+services, actions and parameters: its kind's params file (config/) and the cell's own overrides
+(``--cell NAMESPACE JSON``, the JSON an object of kind -> that node's parameters).
 
-    plant_host actuator_sim --cell /valve_01 '{"actuator": "R250 Polna"}' --cell /valve_02 '{}' \\
-        --ros-args --params-file .../config/actuator_sim.yaml
+    plant_host actuator_sim positioner_controller positioner_autotune \\
+        --cell /valve_01 '{"actuator_sim": {"actuator": "R250 Polna"}}' --cell /valve_02 '{}'
 
-All nodes share one executor of the kind's own choice (``EXECUTOR`` in its node module: the events
-executor for simulators and controllers, a multi-threaded one with a thread per autotune for autotunes),
-and what the kind's ``HOST_SHARED`` gives (the simulators: one sensor clock thread for all).
+Each node spins on its kind's executor (``EXECUTOR`` in its node module: the events executor for
+simulators and controllers, a multi-threaded one with a thread per autotune for autotunes), one per
+kind of executor, and the simulators share what their ``HOST_SHARED`` gives (one sensor clock thread).
 """
 from __future__ import annotations
 
@@ -23,7 +26,7 @@ from collections.abc import Iterator, Sequence
 
 from rclpy.node import Node
 
-from positioner_bringup.cell import namespace_path, parameter_args
+from positioner_bringup.cell import config_path, namespace_path, parameter_args, params_file
 from positioner_bringup.errors import BringupError
 from positioner_runtime.node_main import run_nodes
 
@@ -39,40 +42,51 @@ class HostError(BringupError, RuntimeError):
     """A hosted node could not be built: its cell named."""
 
 
-def cell_overrides(text: str) -> dict[str, object]:
-    """argparse type of a cell's parameters: a JSON object."""
+def cell_overrides(text: str) -> dict[str, dict[str, object]]:
+    """argparse type of a cell's parameters: a JSON object of node kind -> that node's parameters."""
     try:
         value = json.loads(text)
     except json.JSONDecodeError as err:
         raise argparse.ArgumentTypeError(f'not JSON: {err}') from err
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError('must be a JSON object of parameter names and values')
+    if not (isinstance(value, dict) and all(kind in KINDS and isinstance(parameters, dict)
+                                            for kind, parameters in value.items())):
+        raise argparse.ArgumentTypeError(f'must be a JSON object of node kinds ({", ".join(KINDS)}) and, '
+                                         'for each, an object of parameter names and values')
     return value
 
 
-def hosted_nodes(kind: str, cells: Sequence[tuple[str, dict[str, object]]]) -> Iterator[Node]:
-    """The nodes of ``kind``, one per cell, each given its namespace and overrides as its own ROS arguments."""
-    module = importlib.import_module(KINDS[kind])
-    shared = getattr(module, 'HOST_SHARED', dict)()  # e.g. the simulators' one sensor clock
-    for namespace, parameters in cells:
-        try:
-            cli_args = ['--ros-args', '-r', f'__ns:={namespace_path(namespace)}', *parameter_args(parameters)]
-            yield module.NODE(cli_args=cli_args, **shared)
-        except (*module.START_ERRORS, RuntimeError) as err:
-            raise HostError(f'cell {namespace}: {err}') from err
+def executor_of(_options: argparse.Namespace, node: Node) -> str:
+    """The executor a hosted node spins on: its kind's own."""
+    return sys.modules[type(node).__module__].EXECUTOR
+
+
+def hosted_nodes(kinds: Sequence[str], cells: Sequence[tuple[str, dict[str, dict[str, object]]]]) -> Iterator[Node]:
+    """The nodes of ``kinds`` for each cell, each given its namespace, params file and overrides as its own
+    ROS arguments; cell by cell, so that a cell's simulator is up before its controller."""
+    modules = {kind: importlib.import_module(KINDS[kind]) for kind in kinds}
+    shared = {kind: getattr(module, 'HOST_SHARED', dict)() for kind, module in modules.items()}  # one sensor clock
+    for namespace, overrides in cells:
+        for kind, module in modules.items():
+            try:
+                cli_args = ['--ros-args', '--params-file', str(config_path(params_file(kind))),
+                            '-r', f'__ns:={namespace_path(namespace)}', *parameter_args(overrides.get(kind, {}))]
+                yield module.NODE(cli_args=cli_args, **shared[kind])
+            except (*module.START_ERRORS, RuntimeError) as err:
+                raise HostError(f'cell {namespace}: {kind}: {err}') from err
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='plant_host', description=__doc__.splitlines()[0])
-    parser.add_argument('kind', choices=KINDS, help='the node every cell of this host runs')
+    parser.add_argument('kinds', nargs='+', choices=KINDS, metavar='KIND',
+                        help=f"the nodes every cell of this host runs: {', '.join(KINDS)}")
     parser.add_argument('--cell', nargs=2, action='append', required=True, metavar=('NAMESPACE', 'JSON'),
-                        help="a cell: its namespace and its node's parameter overrides (a JSON object)")
+                        help="a cell: its namespace and its nodes' parameter overrides (JSON: kind -> object)")
 
     def make_nodes(parsed: argparse.Namespace) -> Iterator[Node]:
-        return hosted_nodes(parsed.kind, [(namespace, cell_overrides(text)) for namespace, text in parsed.cell])
+        return hosted_nodes(parsed.kinds, [(namespace, cell_overrides(text)) for namespace, text in parsed.cell])
 
     return run_nodes(make_nodes, argv, errors=(HostError, argparse.ArgumentTypeError), parser=parser,
-                     executor=lambda parsed: importlib.import_module(KINDS[parsed.kind]).EXECUTOR)
+                     executor=executor_of)
 
 
 if __name__ == '__main__':

@@ -39,8 +39,8 @@ if TYPE_CHECKING:
 DEFAULT_TOPICS = ('actuator/state:positioner_msgs/msg/ActuatorState', 'actuator/drive:std_msgs/msg/Float64',
                   'positioner/command:std_msgs/msg/Float64', 'positioner/status:positioner_msgs/msg/PositionerStatus',
                   '/diagnostics:diagnostic_msgs/msg/DiagnosticArray')
-# Subscribed before any publisher shows up (type given): the cell's sensor topic is best effort, the rest reliable.
-BEST_EFFORT_TOPICS = ('actuator/state',)
+# Subscribed before any publisher shows up (type given): the cell's 400 Hz streams are best effort, the rest reliable.
+BEST_EFFORT_TOPICS = ('actuator/state', 'actuator/drive')
 # Messages the middleware keeps per topic while the executor is busy: 2.5 s at 400 Hz.
 HISTORY_DEPTH = 1000
 RELIABLE_RECORDING = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,

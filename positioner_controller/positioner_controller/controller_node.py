@@ -37,7 +37,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import QoSProfile
 from rclpy.time import Time
 from std_msgs.msg import Float64
 
@@ -47,12 +47,12 @@ from positioner_controller.pid import (
     PositionerController, check_command)
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.node_main import run_node
+from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import stamp_s
 
 #: Reliable keep-last publishers: compatible with reliable and best-effort subscribers alike.
 OUTPUT_QOS = QoSProfile(depth=10)
 COMMAND_QOS = QoSProfile(depth=10)
-STATE_QOS = qos_profile_sensor_data
 #: Control periods without actuator/state after which the input is stale.
 STALE_PERIODS = 20
 #: Watchdog ticks per stale window: the input is stale 1 to 1 + 1/WATCHDOG_TICKS windows after the last sample.
@@ -157,10 +157,10 @@ class PositionerControllerNode(Node):
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._drive_pub = self.create_publisher(Float64, 'actuator/drive', OUTPUT_QOS)
+        self._drive_pub = self.create_publisher(Float64, 'actuator/drive', STREAM_QOS)
         self._status_pub = self.create_publisher(PositionerStatus, 'positioner/status', OUTPUT_QOS)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS)
-        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, STATE_QOS)
+        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, STREAM_QOS)
         self.create_subscription(Float64, 'positioner/command', self._on_command, COMMAND_QOS)
         if self._trigger == 'timer':
             self.create_timer(self._period_s, self._on_timer)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -62,6 +63,10 @@ class StopSignals:
 
     def is_set(self) -> bool:
         return self._requested
+
+    def set(self) -> None:
+        """Request the stop from the program itself (any thread)."""
+        self._requested = True
 
     def install(self) -> dict[int, Any]:
         """Make SIGINT and SIGTERM set this flag; the handlers they had before."""
@@ -116,13 +121,17 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
 
 
 def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: Sequence[str] | None = None, *,
-              executor: str | Callable[[argparse.Namespace], str] = 'events',
+              executor: str | Callable[[argparse.Namespace, Node], str] = 'events',
               errors: tuple[type[Exception], ...] = (ValueError,), parser: argparse.ArgumentParser | None = None) -> int:
-    """:func:`run_node` for several nodes in one process, on one executor.
+    """:func:`run_node` for several nodes in one process.
 
     ``parser`` may bring options of the program's own (``--executor`` is added to it). ``make_nodes``
     gets the parsed options and may yield the nodes one by one: those built before one that fails are
-    destroyed. ``executor``, the default executor, may be chosen from the parsed options too.
+    destroyed. ``executor`` names the executor the nodes spin on, or picks one for each node from the
+    parsed options and the node; the nodes of one name share one executor, the first in the main
+    thread and each other one in a thread of its own (a host of whole cells: simulators and controllers
+    on the events executor, autotunes, whose requests hold a thread for a whole experiment, on the
+    multi-threaded one). ``--executor`` puts every node on the one it names.
     """
     stop = StopSignals()
     stop.install()
@@ -138,20 +147,34 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     context = rclpy.get_default_context()
     nodes: list[Node] = []
+    threads: list[threading.Thread] = []
     try:
         for node in make_nodes(options):
             nodes.append(node)
-        chosen = options.executor or (executor(options) if callable(executor) else executor)
-        spinner = EXECUTORS[chosen](context, len(nodes))
+        groups: dict[str, list[Node]] = {}
         for node in nodes:
-            spinner.add_node(node)
-        spin_until_stopped(spinner, context, stop)
+            chosen = options.executor or (executor(options, node) if callable(executor) else executor)
+            groups.setdefault(chosen, []).append(node)
+        spinners = []
+        for chosen, members in groups.items():
+            spinners.append(EXECUTORS[chosen](context, len(members)))
+            for node in members:
+                spinners[-1].add_node(node)
+        threads = [threading.Thread(target=spin_until_stopped, args=(spinner, context, stop), daemon=True,
+                                    name=f'spin_{chosen}') for spinner, chosen in zip(spinners[1:], list(groups)[1:])]
+        for thread in threads:
+            thread.start()
+        if spinners:
+            spin_until_stopped(spinners[0], context, stop)
     except errors as err:
         print(f'{prog}: {err}', file=sys.stderr)
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        stop.set()
+        for thread in threads:
+            thread.join()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -30,7 +30,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
@@ -39,6 +38,7 @@ from positioner_msgs.msg import ActuatorState
 from positioner_runtime.drive_services import DRIVE_SERVICES
 from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
+from positioner_runtime.streams import STREAM_QOS
 from positioner_sim.model import MAX_BREAKAWAY_FACTOR, ActuatorParams, ActuatorSim, DriveSource, Faults, SimError
 from positioner_sim.presets import DEFAULT_PRESET
 from positioner_sim.selection import select_actuator
@@ -49,7 +49,6 @@ _MAX_CATCH_UP_STEPS = 40
 _DIAGNOSTICS_PERIOD_S = 1.0
 #: Steps after the last drive during which a controller counts as driving (its drive a step late if older).
 _DRIVING_STEPS = 20
-DRIVE_QOS = QoSProfile(depth=10)  # reliable keep-last, as the controller publishes the drive
 
 
 def _float_range(lo: float, hi: float) -> FloatingPointRange:
@@ -140,10 +139,10 @@ class ActuatorSimNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
-        self._state_pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
+        self._state_pub = self.create_publisher(ActuatorState, 'actuator/state', STREAM_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self._publish_clock else None
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._drive_input = PolledSubscription(self, Float64, 'actuator/drive', DRIVE_QOS)
+        self._drive_input = PolledSubscription(self, Float64, 'actuator/drive', STREAM_QOS)
         for name, source in DRIVE_SERVICES.items():
             self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, DriveSource(source)))
 

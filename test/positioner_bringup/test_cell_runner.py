@@ -53,14 +53,17 @@ def test_a_missing_executable_is_reported_with_its_path():
 
 @pytest.mark.ros
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='the nodes die with the runner by Linux prctl')
+@pytest.mark.parametrize(('layout', 'processes'), [((), 2), (('--process-per-node',), 4)],
+                         ids=['one process and the recorder', 'process per node'])
 def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes_the_bag(
-        tmp_path, wait, children_of, running):
+        tmp_path, wait, children_of, running, layout, processes):
     bag = tmp_path / 'cell.bag'
     cell = subprocess.Popen(['positioner', 'cell', '-n', f'/kill_{uuid.uuid4().hex[:6]}', '--actuator',
-                             'AT63SR5 Air Torque', '--record', str(bag), '--storage', 'sqlite3'],
+                             'AT63SR5 Air Torque', '--record', str(bag), '--storage', 'sqlite3', *layout],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        assert wait(lambda: len(children_of(cell.pid)) == 4, 30.0), 'the cell did not start its four nodes'
+        assert wait(lambda: len(children_of(cell.pid)) == processes, 30.0), \
+            f'the cell did not start its {processes} processes'
         nodes = children_of(cell.pid)
         assert wait(lambda: bag.exists(), 30.0), 'the recorder did not start'
         cell.send_signal(signal.SIGKILL)
@@ -68,7 +71,7 @@ def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes
         killed = time.monotonic()
         assert wait(lambda: not any(running(pid) for pid in nodes), 2.0), \
             f'still running 2 s after the kill: {[pid for pid in nodes if running(pid)]}'
-        print(f'\nall four nodes ended {time.monotonic() - killed:.2f} s after the SIGKILL of the cell')
+        print(f'\nall {processes} processes ended {time.monotonic() - killed:.2f} s after the SIGKILL of the cell')
     finally:
         for pid in [cell.pid, *children_of(cell.pid)]:
             if running(pid):

@@ -6,13 +6,12 @@ import os
 import signal
 import subprocess
 import uuid
-from pathlib import Path
 
 import numpy as np
 import pytest
 from rclpy.qos import qos_profile_sensor_data
 
-from positioner_bringup.cell import plant_nodes
+from positioner_bringup.cell import CellError, plant_nodes
 from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.timestamps import stamp_s
@@ -63,18 +62,43 @@ def test_a_missing_plant_file_is_one_line(tmp_path):
         cells_from_file(tmp_path / 'none.yaml')
 
 
+def hosted_cells(host) -> dict[str, dict[str, dict[str, object]]]:
+    """A plant_host's cells as its command line gives them: namespace -> node kind -> parameters."""
+    command = host.command(None, use_sim_time=False)
+    assert '__ns:=/' not in ' '.join(command)  # each hosted node has its own namespace; no process-wide remap
+    assert '--params-file' not in command  # each hosted node takes its own kind's params file
+    return {command[i + 1]: json.loads(command[i + 2]) for i, arg in enumerate(command) if arg == '--cell'}
+
+
 def test_a_plant_is_one_host_per_node_kind_each_node_with_its_cells_parameters():
     hosts = plant_nodes({'valve_01': {'actuator': 'R250 Polna'}, 'valve_02': {}}, record='plant.bag')
     assert [h.name for h in hosts] == [f'plant_host {kind}' for kind in CELL_NODES] + ['positioner_bringup/bag_recorder']
-    sim = hosts[0].command(None, use_sim_time=False)
-    assert '__ns:=/' not in ' '.join(sim)  # each hosted node has its own namespace; no process-wide remap
-    assert Path(sim[sim.index('--params-file') + 1]).name == 'actuator_sim.yaml'
-    cells = {sim[i + 1]: json.loads(sim[i + 2]) for i, arg in enumerate(sim) if arg == '--cell'}
-    assert cells == {'/valve_01': {'actuator': 'R250 Polna', 'real_time_factor': 1.0, 'publish_clock': False},
-                     '/valve_02': {'real_time_factor': 1.0, 'publish_clock': False}}
+    assert [h.arguments[0] for h in hosts[:3]] == list(CELL_NODES)
+    assert hosted_cells(hosts[0]) == {
+        '/valve_01': {'actuator_sim': {'actuator': 'R250 Polna', 'real_time_factor': 1.0, 'publish_clock': False}},
+        '/valve_02': {'actuator_sim': {'real_time_factor': 1.0, 'publish_clock': False}}}
+    assert hosted_cells(hosts[1]) == {'/valve_01': {'positioner_controller': {}}, '/valve_02': {'positioner_controller': {}}}
     topics = hosts[-1].parameters['topics']
     assert '/valve_02/actuator/state:positioner_msgs/msg/ActuatorState' in topics
     assert sum(t.startswith('/diagnostics') for t in topics) == 1
+
+
+def test_hosts_of_whole_cells_deal_the_cells_out_and_give_sim_time_to_all_but_the_simulators():
+    cells = {f'valve_0{k}': {} for k in range(1, 6)}
+    hosts = plant_nodes(cells, hosts=2, use_sim_time=True, real_time_factor=2.0)
+    assert [h.name for h in hosts] == ['plant_host 1', 'plant_host 2']
+    assert all(h.arguments[:3] == CELL_NODES for h in hosts)
+    first, second = hosted_cells(hosts[0]), hosted_cells(hosts[1])
+    assert list(first) == ['/valve_01', '/valve_03', '/valve_05'] and list(second) == ['/valve_02', '/valve_04']
+    assert first['/valve_03'] == {'actuator_sim': {'real_time_factor': 2.0, 'publish_clock': True},
+                                  'positioner_controller': {'use_sim_time': True},
+                                  'positioner_autotune': {'use_sim_time': True}}
+    assert not any(h.follows_sim_time for h in hosts)  # not process-wide: the simulator makes the clock
+    one_cell = plant_nodes({'': {'actuator': 'R250 Polna'}}, hosts=1, record='cell.bag')
+    assert list(hosted_cells(one_cell[0])) == ['/']
+    assert '/actuator/state:positioner_msgs/msg/ActuatorState' in one_cell[1].parameters['topics']
+    with pytest.raises(CellError, match='at least one host'):
+        plant_nodes(cells, hosts=0)
 
 
 def test_only_keeps_the_hosts_of_those_kinds_for_this_machines_share_of_a_plant():

@@ -34,7 +34,8 @@ class Bench:
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[dict[str, str]] = []
         self.state_pub = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
-        probe.create_subscription(Float64, f'{namespace}/actuator/drive', lambda m: self.drives.append(m.data), 10)
+        probe.create_subscription(Float64, f'{namespace}/actuator/drive', lambda m: self.drives.append(m.data),
+                                 qos_profile_sensor_data)
         probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
         probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self._clock = probe.get_clock()

@@ -25,6 +25,7 @@ from polling import wait_for
 from positioner_controller.controller_node import COMMAND_QOS, OUTPUT_QOS, PositionerControllerNode
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
+from positioner_runtime.streams import STREAM_QOS
 
 pytestmark = pytest.mark.ros
 RATE_HZ = 400.0
@@ -51,7 +52,7 @@ class Probe(Node):
         self.state_pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
         self.command_pub = self.create_publisher(Float64, 'positioner/command', COMMAND_QOS)
         self.clock_pub = self.create_publisher(Clock, 'clock', OUTPUT_QOS)
-        self.create_subscription(Float64, 'actuator/drive', lambda m: self.drives.append(m.data), OUTPUT_QOS)
+        self.create_subscription(Float64, 'actuator/drive', lambda m: self.drives.append(m.data), STREAM_QOS)
         self.create_subscription(PositionerStatus, 'positioner/status', self.statuses.append, OUTPUT_QOS)
         controller_name = f'{namespace}/positioner_controller'
         self.controller_name = controller_name
@@ -99,7 +100,7 @@ class FirstOrderPlant(Node):
         super().__init__('plant', namespace=namespace, context=context)
         self.y, self.drive, self.time_constant_s = 0.1, 0.0, time_constant_s
         self.pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
-        self.create_subscription(Float64, 'actuator/drive', lambda m: setattr(self, 'drive', m.data), OUTPUT_QOS)
+        self.create_subscription(Float64, 'actuator/drive', lambda m: setattr(self, 'drive', m.data), STREAM_QOS)
         self._last_ns: int | None = None
         self.create_timer(1.0 / RATE_HZ, self._step)
 

@@ -1,11 +1,16 @@
-"""``positioner cell``: actuator_sim, positioner_controller and positioner_autotune until Ctrl-C."""
+"""``positioner cell``: actuator_sim, positioner_controller and positioner_autotune until Ctrl-C.
+
+The three nodes share one process (a ``plant_host`` of one cell), so the 400 Hz state and drive never
+cross a process boundary; ``--process-per-node`` starts each node as its own process instead, as
+``ros2 launch positioner_bringup cell.launch.py`` does. The recorder is a process of its own either way.
+"""
 from __future__ import annotations
 
 import argparse
 import signal
 from collections.abc import Callable
 
-from positioner_bringup.cell import Cell, CellError, cell_nodes
+from positioner_bringup.cell import Cell, CellError, cell_nodes, plant_nodes
 from positioner_bringup.cli import CommandError
 from positioner_bringup.commands.actuator_options import actuator_node_parameters, add_actuator_options
 from positioner_bringup.commands.record import add_storage_option
@@ -13,14 +18,17 @@ from positioner_bringup.commands.record import add_storage_option
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser('cell', help='run a simulated cell (simulator, controller, autotune) until Ctrl-C',
-                                   description='Start the nodes of one cell, each as its own process as '
-                                               '`ros2 launch positioner_bringup cell.launch.py` would.')
+                                   description='Start the nodes of one cell in one process (or, with '
+                                               '--process-per-node, each as its own process as `ros2 launch '
+                                               'positioner_bringup cell.launch.py` would).')
     add_actuator_options(parser)
     parser.add_argument('-n', '--namespace', default='', help='namespace of the cell, e.g. valve_01')
     parser.add_argument('--real-time-factor', type=float, default=1.0, help='simulated seconds per wall second')
     parser.add_argument('--use-sim-time', action='store_true', help='simulator publishes /clock; the others follow it')
     parser.add_argument('--record', metavar='BAG', help='also record the cell into this rosbag2 bag directory')
     add_storage_option(parser)
+    parser.add_argument('--process-per-node', action='store_true',
+                        help='each node its own process (default: the three nodes in one process)')
     parser.set_defaults(run=run)
 
 
@@ -50,8 +58,15 @@ def run_until_stopped(make_cell: Callable[[], Cell], running: Callable[[Cell], s
 
 def run(args: argparse.Namespace) -> int:
     check_real_time_factor(args.real_time_factor)
-    nodes = cell_nodes(actuator_node_parameters(args), real_time_factor=args.real_time_factor,
-                       use_sim_time=args.use_sim_time, record=args.record, storage=args.storage)
+    options = {'real_time_factor': args.real_time_factor, 'use_sim_time': args.use_sim_time,
+               'record': args.record, 'storage': args.storage}
+    try:
+        if args.process_per_node:
+            nodes, namespace = cell_nodes(actuator_node_parameters(args), **options), args.namespace
+        else:
+            nodes, namespace = plant_nodes({args.namespace: actuator_node_parameters(args)}, hosts=1, **options), None
+    except CellError as err:  # a namespace ROS refuses
+        raise CommandError(str(err)) from err
     return run_until_stopped(
-        lambda: Cell(nodes, namespace=args.namespace, use_sim_time=args.use_sim_time),
+        lambda: Cell(nodes, namespace=namespace, use_sim_time=args.use_sim_time),
         lambda cell: f"cell /{args.namespace.strip('/')} running: " + ', '.join(cell.processes) + ' (Ctrl-C stops)')

@@ -1,4 +1,4 @@
-"""``positioner plant``: many cells on this host, in one process per node kind, until Ctrl-C."""
+"""``positioner plant``: many cells on this host, in one process per node kind (or K of whole cells), until Ctrl-C."""
 from __future__ import annotations
 
 import argparse
@@ -16,12 +16,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         'plant', help='run many simulated cells (valve_01..) until Ctrl-C',
         description='Start N cells, each its own namespace with the nodes, topics, services and parameters of '
-                    '`positioner cell`, hosted in one process per node kind (simulators, controllers, autotunes).')
+                    '`positioner cell`, hosted in one process per node kind (simulators, controllers, autotunes), '
+                    'or with --hosts K in K processes of whole cells.')
     parser.add_argument('--cells', type=int, default=None, metavar='N', help='number of cells valve_01..valve_N')
     parser.add_argument('--actuators', metavar='"NAME,NAME,..."',
                         help='Table 1 presets cycled over the cells (default: R1-400 Polna for all)')
     parser.add_argument('--file', type=Path, metavar='PLANT.yaml',
                         help='a plant file: namespace -> preset, or geometry, and seed (instead of --cells)')
+    parser.add_argument('--hosts', type=int, default=None, metavar='K',
+                        help='K processes, each hosting whole cells (the cells dealt out in turn), so that every '
+                             "cell's 400 Hz state and drive stay within one process (default: one process per node kind)")
     parser.add_argument('--only', metavar='KIND[,KIND]',
                         help=f"run only these node kinds ({', '.join(NODE_KINDS)}): this machine's share of a plant "
                              'whose other nodes run on other machines')
@@ -58,7 +62,9 @@ def plant_cells(args: argparse.Namespace) -> dict[str, dict[str, object]]:
 def run(args: argparse.Namespace) -> int:
     cells = plant_cells(args)
     kinds = node_kinds(args.only)
+    if args.hosts is not None and args.hosts < 1:
+        raise CommandError(f'--hosts must be at least 1, got {args.hosts}')
     return run_until_stopped(
-        lambda: Cell(plant_nodes(cells, record=args.record, storage=args.storage, kinds=kinds)),
+        lambda: Cell(plant_nodes(cells, hosts=args.hosts, record=args.record, storage=args.storage, kinds=kinds)),
         lambda plant: f'plant of {len(cells)} cells running: {", ".join(cells)}; processes: '
                       f'{", ".join(plant.processes)} (Ctrl-C stops)')
