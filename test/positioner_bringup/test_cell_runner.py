@@ -78,3 +78,29 @@ def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes
                 os.kill(pid, signal.SIGKILL)
     # SIGTERM from the kernel let the recorder close its bag: complete, with metadata.
     assert wait(lambda: (bag / 'metadata.yaml').exists(), 10.0)
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('layout', [(), ('--process-per-node',)], ids=['one process', 'process per node'])
+def test_a_cell_on_sim_time_has_the_simulator_make_the_clock_and_the_others_follow_it(
+        probe, services, wait, layout):
+    from rosgraph_msgs.msg import Clock
+
+    from positioner_runtime.processes import stop_processes
+
+    namespace = f'/sim_time_{uuid.uuid4().hex[:6]}'
+    cell = subprocess.Popen(['positioner', 'cell', '-n', namespace, '--actuator', 'R250 Polna', '--use-sim-time',
+                             '--real-time-factor', '2', *layout], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        calls = services(probe, namespace)
+        assert calls.get_parameters('actuator_sim', 'use_sim_time', 'publish_clock', 'real_time_factor') == \
+            [False, True, 2.0]
+        assert calls.get_parameters('positioner_controller', 'use_sim_time') == [True]
+        assert calls.get_parameters('positioner_autotune', 'use_sim_time') == [True]
+        clocks: list[float] = []
+        probe.create_subscription(Clock, '/clock', lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+        assert wait(lambda: len(clocks) > 10, 20.0), 'no /clock'
+    finally:
+        stop_processes([cell])
+    assert cell.returncode == 0, cell.stdout.read()

@@ -129,10 +129,12 @@ def stop_plant(process: subprocess.Popen) -> str:
     return output
 
 
-def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters_in_three_processes(
-        plant_file, probe, fast_probe, services, wait, children_of):
+@pytest.mark.parametrize(('layout', 'processes'), [((), 3), (('--hosts', '2'), 2)],
+                         ids=['a process per node kind', 'two hosts of whole cells'])
+def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
+        plant_file, probe, fast_probe, services, wait, children_of, layout, processes):
     plant, names = plant_file
-    process = start_plant('--file', str(plant))
+    process = start_plant('--file', str(plant), *layout)
     try:
         expected = {(node, f'/{ns}') for ns in names for node in CELL_NODES}
         samplers = {('_positioner_autotune_sampler', f'/{ns}') for ns in names}
@@ -146,8 +148,8 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters_in_three_proc
         topics = {t for t, _ in probe.get_topic_names_and_types()}
         assert {f'/{ns}/{t}' for ns in names for t in ('actuator/state', 'actuator/drive', 'positioner/status',
                                                      'positioner/command')} <= topics
-        assert len(children_of(process.pid)) == 3
-        # the simulators of the one host (one sensor clock thread) each stream at 400 Hz of their own stamps
+        assert len(children_of(process.pid)) == processes
+        # the simulators of a host (one sensor clock thread) each stream at 400 Hz of their own stamps
         stamps = {ns: [] for ns in names}
         for ns in names:
             fast_probe.create_subscription(ActuatorState, f'/{ns}/actuator/state', lambda m, ns=ns: stamps[ns].append(
@@ -182,6 +184,7 @@ def test_plant_cells_n_names_them_valve_01_to_n(probe, wait):
     (('--cells', '0'), 'at least one cell'),
     (('--cells', '2', '--actuators', 'R250 Polna,Nope'), "cell 'valve_02'"),
     (('--cells', '2', '--only', 'actuator_sim,bag_recorder'), 'node kinds are actuator_sim'),
+    (('--cells', '2', '--hosts', '0'), '--hosts must be at least 1, got 0'),
 ])
 def test_a_bad_plant_is_refused_before_anything_starts(options, message):
     done = subprocess.run(['positioner', 'plant', *options], capture_output=True, text=True, timeout=60)
