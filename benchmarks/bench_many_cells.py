@@ -89,7 +89,7 @@ class Probe:
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if self.recording and status.hardware_id in self.windows:
+            if self.recording and status.hardware_id in self.windows and status.name.endswith(': control loop'):
                 self.windows[status.hardware_id].append({kv.key: kv.value for kv in status.values})
 
     def spin_until(self, predicate, timeout_s: float) -> bool:

@@ -88,9 +88,10 @@ def main() -> int:
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         if recording[0]:
-            for status in msg.status:  # the controller's hardware_id is its name; the simulator's status name starts with it
-                key = status.name.split(':')[0] if status.name.endswith(': actuator') else status.hardware_id
-                windows.setdefault(key, []).append({kv.key: kv.value for kv in status.values})
+            for status in msg.status:  # '<node>: control loop' of a controller, '<node>: actuator' of a simulator
+                node_name, _, part = status.name.partition(': ')
+                if part in ('control loop', 'actuator'):
+                    windows.setdefault(node_name, []).append({kv.key: kv.value for kv in status.values})
 
     for ns in namespaces:
         node.create_subscription(ActuatorState, f'{ns}/actuator/state', on_state(ns), qos_profile_sensor_data)
