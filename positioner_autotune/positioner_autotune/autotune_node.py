@@ -406,10 +406,7 @@ class AutotuneNode(Node):
         """
         timeout_s = self.get_parameter('service_timeout_s').value
         for client in self._sampler.drive.values():
-            if not client.wait_for_service(timeout_sec=timeout_s):
-                name = self._sampler.resolve_service_name(client.srv_name)
-                raise AutotuneNodeError(f'service {name} not available: is the actuator (simulator) serving its '
-                                        'drive services?')
+            self._await_service(client, timeout_s, ': is the actuator (simulator) serving its drive services?')
 
     def _await_first_sample(self, stale_s: float) -> None:
         """Wait for a fresh actuator/state on the stream just subscribed to.
@@ -480,11 +477,15 @@ class AutotuneNode(Node):
         if not result.successful:
             raise AutotuneNodeError(f'controller refused {sorted(values)}: {result.reason}')
 
+    def _await_service(self, client, timeout_s: float, hint: str = '') -> None:
+        """Wait up to ``timeout_s`` for ``client``'s server; AutotuneNodeError naming the service (its full name) if none."""
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            raise AutotuneNodeError(f'service {self.resolve_service_name(client.srv_name)} not available{hint}')
+
     def _call(self, client, request):
         """Call a service from a request thread (never from the executor's sample callback)."""
         timeout_s = self.get_parameter('service_timeout_s').value
-        if not client.wait_for_service(timeout_sec=timeout_s):
-            raise AutotuneNodeError(f'service {client.srv_name} not available')
+        self._await_service(client, timeout_s)
         done = threading.Event()
         future = client.call_async(request)
         future.add_done_callback(lambda _f: done.set())
