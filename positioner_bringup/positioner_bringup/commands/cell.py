@@ -60,13 +60,13 @@ def run(args: argparse.Namespace) -> int:
     check_real_time_factor(args.real_time_factor)
     options = {'real_time_factor': args.real_time_factor, 'use_sim_time': args.use_sim_time,
                'record': args.record, 'storage': args.storage}
-    try:
+    actuator = actuator_node_parameters(args)
+
+    def make_cell() -> Cell:  # run_until_stopped reports a namespace ROS refuses (CellError), in either layout
         if args.process_per_node:
-            nodes, namespace = cell_nodes(actuator_node_parameters(args), **options), args.namespace
-        else:
-            nodes, namespace = plant_nodes({args.namespace: actuator_node_parameters(args)}, hosts=1, **options), None
-    except CellError as err:  # a namespace ROS refuses
-        raise CommandError(str(err)) from err
+            return Cell(cell_nodes(actuator, **options), namespace=args.namespace, use_sim_time=args.use_sim_time)
+        return Cell(plant_nodes({args.namespace: actuator}, hosts=1, **options), use_sim_time=args.use_sim_time)
+
     return run_until_stopped(
-        lambda: Cell(nodes, namespace=namespace, use_sim_time=args.use_sim_time),
+        make_cell,
         lambda cell: f"cell /{args.namespace.strip('/')} running: " + ', '.join(cell.processes) + ' (Ctrl-C stops)')
