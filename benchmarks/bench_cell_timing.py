@@ -25,6 +25,7 @@ of a core, stepping <= 20 %, idle autotune <= 1 %.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import random
 import threading
@@ -37,7 +38,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
 
-from positioner_bringup.cell import Cell, NodeSpec, plant_nodes
+from positioner_bringup.cell import Cell, NodeSpec, cell_nodes, plant_nodes
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 
@@ -111,10 +112,9 @@ def layout(name: str, namespace: str, actuator: str) -> tuple[list[NodeSpec], st
     """The processes of a measured cell, and the namespace the Cell gives them (None: a host names its nodes)."""
     if name == 'cell':
         return plant_nodes({namespace: {'actuator': actuator}}, hosts=1), None
-    controller = {'per_node': {}, 'timer': {'trigger': 'timer', 'status_rate_hz': 0.0}}[name]
-    return [NodeSpec('positioner_sim', 'actuator_sim', {'actuator': actuator}, 'actuator_sim.yaml'),
-            NodeSpec('positioner_controller', 'positioner_controller', controller, 'positioner_controller.yaml'),
-            NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml')], namespace
+    simulator, controller, autotune = cell_nodes({'actuator': actuator})
+    loop = {'per_node': {}, 'timer': {'trigger': 'timer', 'status_rate_hz': 0.0}}[name]
+    return [simulator, dataclasses.replace(controller, parameters=loop), autotune], namespace
 
 
 def measure(name: str, duration_s: float, idle_s: float, actuator: str) -> dict[str, float]:
