@@ -145,9 +145,11 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
         ours = {(n, ns) for n, ns in probe.get_node_names_and_namespaces() if ns.lstrip('/') in names}
         assert {(n, ns) for n, ns in ours if not n.startswith('_')} == expected
         assert {(n, ns) for n, ns in ours if n.startswith('_')} == samplers
-        topics = {t for t, _ in probe.get_topic_names_and_types()}
-        assert {f'/{ns}/{t}' for ns in names for t in ('actuator/state', 'actuator/drive', 'positioner/status',
-                                                     'positioner/command')} <= topics
+        wanted = {f'/{ns}/{t}' for ns in names for t in ('actuator/state', 'actuator/drive', 'positioner/status',
+                                                       'positioner/command')}
+        # a node is discovered before its topics: under load the last controller's come a moment later
+        assert wait(lambda: wanted <= {t for t, _ in probe.get_topic_names_and_types()}, 30.0), \
+            sorted(wanted - {t for t, _ in probe.get_topic_names_and_types()})
         assert len(children_of(process.pid)) == processes
         # the simulators of a host (one sensor clock thread) each stream at 400 Hz of their own stamps
         stamps = {ns: [] for ns in names}
