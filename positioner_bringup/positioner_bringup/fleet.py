@@ -25,6 +25,10 @@ AUTOTUNE_SRV_TYPE = 'positioner_msgs/srv/Autotune'
 SERVER_WAIT_S = 10.0
 #: How long a sent goal may take to be accepted, and a cancelled one to end.
 ANSWER_WAIT_S = 10.0
+#: Discovery brings a plant's cells in over a moment: the cells found count once unchanged this long.
+DISCOVERY_SETTLE_S = 3.0
+#: How long the graph is watched while no cell is on it (a new process's first discovery of a loaded host).
+DISCOVERY_TIMEOUT_S = 15.0
 
 
 class Phase(Enum):
@@ -64,6 +68,23 @@ def discover_cells(node) -> list[str]:
     """Namespaces of every cell on the graph: those with an ``autotune`` service of the Autotune type."""
     return sorted(name.rsplit('/', 1)[0] or '/' for name, types in node.get_service_names_and_types()
                   if name.rsplit('/', 1)[-1] == 'autotune' and AUTOTUNE_SRV_TYPE in types)
+
+
+def watch_for_cells(node, spin_once: Callable[[], None], *, settle_s: float = DISCOVERY_SETTLE_S,
+                    timeout_s: float = DISCOVERY_TIMEOUT_S, clock: Callable[[], float] = time.monotonic) -> list[str]:
+    """The cells on the graph once the set found has not changed for ``settle_s``; ``[]`` if none in ``timeout_s``.
+
+    An empty graph never counts as settled: a client started right after its plant may see nothing
+    for seconds, and that must not read as "no plant".
+    """
+    found: list[str] = []
+    start_s = stable_since_s = clock()
+    while clock() - start_s < timeout_s and (not found or clock() - stable_since_s < settle_s):
+        spin_once()
+        now_found = discover_cells(node)
+        if now_found != found:
+            found, stable_since_s = now_found, clock()
+    return found
 
 
 class Fleet:

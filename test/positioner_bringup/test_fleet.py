@@ -11,7 +11,8 @@ import pytest
 from polling import interrupt_when
 
 from positioner_bringup.cell import Cell, cell_nodes
-from positioner_bringup.fleet import CellRun, Phase, discover_cells, table
+from positioner_bringup.fleet import (DISCOVERY_SETTLE_S, DISCOVERY_TIMEOUT_S, CellRun, Phase, discover_cells, table,
+                                      watch_for_cells)
 from positioner_msgs.srv import Autotune as AutotuneSrv
 from positioner_sim.presets import preset_table
 
@@ -41,6 +42,36 @@ def test_discovery_takes_the_namespaces_with_an_autotune_service_of_its_type():
                     ('/a/autotune/_action/send_goal', ['positioner_msgs/action/Autotune_SendGoal']),
                     ('/d/autotune', ['std_srvs/srv/Trigger']), ('/autotune', ['positioner_msgs/srv/Autotune'])]
     assert discover_cells(Graph()) == ['/', '/a', '/b/c']
+
+
+class SlowGraph:
+    """A graph on a fake clock: cell ``/a`` appears at ``a_s``, cell ``/b`` at ``b_s`` (None: never)."""
+
+    def __init__(self, a_s: float | None, b_s: float | None) -> None:
+        self.now_s, self.appear_s = 0.0, {'/a': a_s, '/b': b_s}
+
+    def spin_once(self) -> None:
+        self.now_s += 0.1
+
+    def get_service_names_and_types(self):
+        return [(f'{ns}/autotune', ['positioner_msgs/srv/Autotune'])
+                for ns, at_s in self.appear_s.items() if at_s is not None and self.now_s >= at_s]
+
+
+@pytest.mark.parametrize(('a_s', 'b_s', 'found', 'returned_by_s'), [
+    # nothing for longer than the settle time (a loaded host): still watching, both found
+    (2 * DISCOVERY_SETTLE_S, 2 * DISCOVERY_SETTLE_S + 1.0, ['/a', '/b'], 3 * DISCOVERY_SETTLE_S + 1.2),
+    # a second cell within the settle time of the first is waited for
+    (0.5, 0.5 + 0.8 * DISCOVERY_SETTLE_S, ['/a', '/b'], 0.5 + 1.8 * DISCOVERY_SETTLE_S + 0.2),
+    # a cell later than the settle time is not: the set had settled
+    (0.5, 0.5 + 1.5 * DISCOVERY_SETTLE_S, ['/a'], 0.5 + DISCOVERY_SETTLE_S + 0.2),
+    # no plant: given up at the timeout
+    (None, None, [], DISCOVERY_TIMEOUT_S + 0.2),
+])
+def test_all_watches_an_empty_graph_until_its_timeout_and_a_found_one_until_it_settles(a_s, b_s, found, returned_by_s):
+    graph = SlowGraph(a_s, b_s)
+    assert watch_for_cells(graph, graph.spin_once, clock=lambda: graph.now_s) == found
+    assert graph.now_s <= returned_by_s
 
 
 def write_plant(tmp_path, actuators: list[str]) -> tuple[str, list[str]]:

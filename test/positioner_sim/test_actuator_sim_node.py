@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -45,19 +46,29 @@ def calls(probe, namespace, services):
 
 
 def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
+    dropped: list[tuple[float, int]] = []  # (arrival, the simulator's steps_dropped so far)
+    fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: dropped.extend(
+        (time.monotonic(), int({kv.key: kv.value for kv in s.values}['steps_dropped']))
+        for s in msg.status if s.name == f'{namespace}/actuator_sim: actuator'), 10)
     states = start_sim(launch, fast_probe, namespace, wait)
-    time.sleep(0.5)
+    assert wait(lambda: dropped, 10.0), 'no diagnostics from actuator_sim'
+    dropped_before = dropped[-1][1]
     start = len(states)
-    time.sleep(5.0)
+    assert wait(lambda: states[-1][0] - states[start][0] >= 5.0 if len(states) > start else False, 20.0)
     received = states[start:]
+    assert wait(lambda: dropped[-1][0] > received[-1][0], 10.0), 'no diagnostics after the window'
     stamps = np.array([stamp_s(s.header.stamp) for _, s in received])
     assert np.all(np.diff(stamps) > 0), 'stamps must increase'
     # Each state is stamped with the instant it stands for: 2.5 ms apart, in step with the wall clock.
     assert np.median(np.diff(stamps)) == pytest.approx(0.0025, rel=0.01)
     assert stamps[-1] - stamps[0] == pytest.approx(received[-1][0] - received[0][0], rel=0.01)
-    # And they arrive: best-effort on a loaded 2-core machine may drop a few, not more.
-    published = round((stamps[-1] - stamps[0]) / 0.0025) + 1
-    assert len(received) >= 0.97 * published, (len(received), published)
+    # And they arrive: best-effort on a loaded 2-core machine may drop a few, not more. A simulator stalled
+    # past its catch-up cap skips states (its stamps jump over them) and counts them: those were never sent.
+    skipped = dropped[-1][1] - dropped_before
+    sent = round((stamps[-1] - stamps[0]) / 0.0025) + 1 - skipped
+    gaps = np.diff(stamps) / 0.0025
+    assert len(received) >= 0.97 * sent, (f'{len(received)} of {sent} sent ({skipped} skipped by the simulator); '
+                                          f'gaps of periods: {sorted(np.round(gaps[gaps > 1.5]).astype(int))}')
 
 
 def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim, calls, probe, namespace, wait):

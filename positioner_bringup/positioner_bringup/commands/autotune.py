@@ -10,7 +10,7 @@ from pathlib import Path
 
 from positioner_bringup.cell import CellError, namespace_path
 from positioner_bringup.cli import CommandError
-from positioner_bringup.fleet import RESULT_FIELDS, CellRun, Fleet, Phase, discover_cells, table
+from positioner_bringup.fleet import DISCOVERY_TIMEOUT_S, RESULT_FIELDS, CellRun, Fleet, Phase, table, watch_for_cells
 from positioner_bringup.plant import PlantError, cells_from_file
 
 
@@ -122,10 +122,6 @@ def run_one(args: argparse.Namespace, namespace: str) -> int:
     return 0 if result.success else 1
 
 
-#: How long --all watches the graph for cells before it settles on those found.
-DISCOVERY_S = 3.0
-
-
 def fleet_namespaces(args: argparse.Namespace, node, executor) -> list[str]:
     """The cells named (-n, --file), and with --all every cell discovered on the graph."""
     named = []
@@ -136,15 +132,10 @@ def fleet_namespaces(args: argparse.Namespace, node, executor) -> list[str]:
     except (CellError, PlantError) as err:
         raise CommandError(str(err)) from err
     if args.all:
-        found, stable_since = [], time.monotonic()
-        deadline = time.monotonic() + 3 * DISCOVERY_S
-        while time.monotonic() < deadline and time.monotonic() - stable_since < DISCOVERY_S:
-            executor.spin_once(timeout_sec=0.1)
-            now_found = discover_cells(node)
-            if now_found != found:  # discovery still bringing cells in
-                found, stable_since = now_found, time.monotonic()
+        found = watch_for_cells(node, lambda: executor.spin_once(timeout_sec=0.1))
         if not found:
-            raise CommandError('--all: no cell on the graph (no autotune service found): is a plant running?')
+            raise CommandError(f'--all: no cell on the graph in {DISCOVERY_TIMEOUT_S:g} s (no autotune service found): '
+                               'is a plant running?')
         named += found
     return list(dict.fromkeys(named))
 
