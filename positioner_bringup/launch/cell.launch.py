@@ -1,26 +1,49 @@
 """One positioner cell on a full ROS 2 Jazzy install: ``ros2 launch positioner_bringup cell.launch.py``.
 
 The same nodes, parameters files and namespace as ``positioner cell`` starts without ``launch``
-(``ros2 launch positioner_bringup cell.launch.py --show-args`` lists the arguments). Every value a
-user types is given its parameter's type here (``real_time_factor:=2`` is the double 2.0), because a
-node refuses a parameter of another type than it declared.
+(``ros2 launch positioner_bringup cell.launch.py --show-args`` lists the arguments): a process per node,
+or with ``one_process:=true`` the three nodes in one ``plant_host`` process, as ``positioner cell`` runs
+them by default. Every value a user types is given its parameter's type here (``real_time_factor:=2``
+is the double 2.0), because a node refuses a parameter of another type than it declared; both layouts
+take the same typed values.
 """
 from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
+from launch import LaunchContext, LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
+
+#: The launch argument that names each node kind's params file.
+PARAMS_FILE_ARGUMENTS = {'actuator_sim': 'sim_params_file', 'positioner_controller': 'controller_params_file',
+                         'positioner_autotune': 'autotune_params_file'}
+
+
+def one_process_cell(context: LaunchContext, actuator: ParameterValue, real_time_factor: ParameterValue,
+                     use_sim_time: ParameterValue) -> list[Node]:
+    """The plant_host of this one cell, its command line from the cell runner's own plant_nodes."""
+    from positioner_bringup.cell import plant_nodes
+
+    namespace = LaunchConfiguration('namespace').perform(context)
+    (host,) = plant_nodes({namespace: {'actuator': actuator.evaluate(context)}}, hosts=1,
+                          real_time_factor=real_time_factor.evaluate(context),
+                          use_sim_time=use_sim_time.evaluate(context),
+                          params_files={kind: LaunchConfiguration(argument).perform(context)
+                                        for kind, argument in PARAMS_FILE_ARGUMENTS.items()})
+    return [Node(package=host.package, executable=host.executable, arguments=list(host.arguments))]
 
 
 def generate_launch_description() -> LaunchDescription:
     config = Path(get_package_share_directory('positioner_bringup')) / 'config'
     namespace = LaunchConfiguration('namespace')
+    actuator = ParameterValue(LaunchConfiguration('actuator'), value_type=str)
+    real_time_factor = ParameterValue(LaunchConfiguration('real_time_factor'), value_type=float)
     use_sim_time = ParameterValue(LaunchConfiguration('use_sim_time'), value_type=bool)
     record = LaunchConfiguration('record')
+    per_node = UnlessCondition(LaunchConfiguration('one_process'))
     return LaunchDescription([
         DeclareLaunchArgument('namespace', default_value='', description='namespace of the cell, e.g. valve_01'),
         DeclareLaunchArgument('actuator', default_value='R1-400 Polna', description=(
@@ -32,21 +55,28 @@ def generate_launch_description() -> LaunchDescription:
             'true: the simulator publishes /clock and the other nodes run on it (use_sim_time)')),
         DeclareLaunchArgument('record', default_value='', description=(
             "rosbag2 directory to record the cell's topics into (MCAP) with bag_recorder; '' = no recording")),
-        DeclareLaunchArgument('sim_params_file', default_value=str(config / 'actuator_sim.yaml'),
+        DeclareLaunchArgument('one_process', default_value='false', description=(
+            'true: simulator, controller and autotune in one plant_host process (as `positioner cell` runs '
+            'them: less CPU, the 400 Hz state and drive never leave the process); false: a process per node')),
+        DeclareLaunchArgument(PARAMS_FILE_ARGUMENTS['actuator_sim'], default_value=str(config / 'actuator_sim.yaml'),
                               description='params YAML of actuator_sim'),
-        DeclareLaunchArgument('controller_params_file', default_value=str(config / 'positioner_controller.yaml'),
+        DeclareLaunchArgument(PARAMS_FILE_ARGUMENTS['positioner_controller'],
+                              default_value=str(config / 'positioner_controller.yaml'),
                               description='params YAML of positioner_controller (e.g. the autotune save_to file)'),
-        DeclareLaunchArgument('autotune_params_file', default_value=str(config / 'positioner_autotune.yaml'),
+        DeclareLaunchArgument(PARAMS_FILE_ARGUMENTS['positioner_autotune'],
+                              default_value=str(config / 'positioner_autotune.yaml'),
                               description='params YAML of positioner_autotune'),
-        Node(package='positioner_sim', executable='actuator_sim', namespace=namespace,
-             parameters=[LaunchConfiguration('sim_params_file'),
-                         {'actuator': ParameterValue(LaunchConfiguration('actuator'), value_type=str),
-                          'real_time_factor': ParameterValue(LaunchConfiguration('real_time_factor'), value_type=float),
-                          'publish_clock': use_sim_time}]),
+        Node(package='positioner_sim', executable='actuator_sim', namespace=namespace, condition=per_node,
+             parameters=[LaunchConfiguration(PARAMS_FILE_ARGUMENTS['actuator_sim']),
+                         {'actuator': actuator, 'real_time_factor': real_time_factor, 'publish_clock': use_sim_time}]),
         Node(package='positioner_controller', executable='positioner_controller', namespace=namespace,
-             parameters=[LaunchConfiguration('controller_params_file'), {'use_sim_time': use_sim_time}]),
-        Node(package='positioner_autotune', executable='positioner_autotune', namespace=namespace,
-             parameters=[LaunchConfiguration('autotune_params_file'), {'use_sim_time': use_sim_time}]),
+             condition=per_node, parameters=[LaunchConfiguration(PARAMS_FILE_ARGUMENTS['positioner_controller']),
+                                             {'use_sim_time': use_sim_time}]),
+        Node(package='positioner_autotune', executable='positioner_autotune', namespace=namespace, condition=per_node,
+             parameters=[LaunchConfiguration(PARAMS_FILE_ARGUMENTS['positioner_autotune']),
+                         {'use_sim_time': use_sim_time}]),
+        OpaqueFunction(function=one_process_cell, condition=IfCondition(LaunchConfiguration('one_process')),
+                       args=[actuator, real_time_factor, use_sim_time]),
         Node(package='positioner_bringup', executable='bag_recorder', namespace=namespace,
              condition=IfCondition(NotEqualsSubstitution(record, '')),
              parameters=[{'output': ParameterValue(record, value_type=str), 'use_sim_time': use_sim_time}]),

@@ -18,7 +18,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,7 +117,7 @@ def params_file(kind: str) -> str:
 
 def plant_nodes(cells: dict[str, dict[str, object]], *, hosts: int | None = None, kinds: Sequence[str] | None = None,
                 real_time_factor: float = 1.0, use_sim_time: bool = False, record: str | None = None,
-                storage: str = 'mcap') -> list[NodeSpec]:
+                storage: str = 'mcap', params_files: Mapping[str, str] | None = None) -> list[NodeSpec]:
     """The processes of a plant: ``plant_host`` processes hosting the nodes of its cells.
 
     ``cells`` maps each namespace to its actuator_sim parameters (as :func:`cell_nodes` takes them), so
@@ -125,7 +125,8 @@ def plant_nodes(cells: dict[str, dict[str, object]], *, hosts: int | None = None
     per node kind, hosting that node of every cell; ``hosts`` K: K hosts of whole cells, the cells
     dealt out in turn, so that a cell's 400 Hz state and drive stay within one process. ``kinds``
     (executable names) keeps only those nodes: the plant's share of one machine when the others run
-    the rest. With ``record``, one recorder takes every cell's topics into one bag.
+    the rest. With ``record``, one recorder takes every cell's topics into one bag. ``params_files``
+    (kind -> path) replaces config/'s params file of those kinds.
     """
     if hosts is not None and hosts < 1:
         raise CellError(f'a plant needs at least one host, got {hosts}')
@@ -141,7 +142,9 @@ def plant_nodes(cells: dict[str, dict[str, object]], *, hosts: int | None = None
         hosted = [arg for namespace in namespaces for arg in (
             '--cell', namespace_path(namespace),
             json.dumps({kind: overrides(per_cell[namespace], kind) for kind in host_kinds}))]
-        return NodeSpec('positioner_bringup', 'plant_host', {}, None, (*host_kinds, *hosted), label=label,
+        files = [arg for kind in host_kinds if kind in (params_files or {})
+                 for arg in ('--params', kind, str(params_files[kind]))]
+        return NodeSpec('positioner_bringup', 'plant_host', {}, None, (*host_kinds, *hosted, *files), label=label,
                         follows_sim_time=False)
 
     names = list(cells)

@@ -43,9 +43,13 @@ from positioner_sim.model import MAX_BREAKAWAY_FACTOR, ActuatorParams, ActuatorS
 from positioner_sim.presets import DEFAULT_PRESET
 from positioner_sim.selection import select_actuator
 
-# Wall-clock catch-up is capped so that a long stall (a debugger, a suspended laptop) does not make the
-# simulator burst thousands of states at once; the lag beyond this is dropped and counted.
-_MAX_CATCH_UP_STEPS = 40
+# A stall of the simulator's process (an overloaded host) is caught up in full up to this many steps
+# (1 s at 400 Hz): the valve moves on with the drive it had, as a real one does while its controller hears
+# nothing, and every state of the lag goes out stamped with its instant, so that what is timed on the
+# stamps (the autotune's crossings) is the actuator's motion, not the stall. A longer stall (a debugger,
+# a suspended laptop) drops the lag beyond this, counted: simulated time stops for it instead of bursting
+# thousands of states at once.
+MAX_CATCH_UP_STEPS = 400
 _DIAGNOSTICS_PERIOD_S = 1.0
 #: Steps after the last drive during which a controller counts as driving (its drive a step late if older).
 _DRIVING_STEPS = 20
@@ -306,10 +310,10 @@ class ActuatorSimNode(Node):
         period_s = 1.0 / self._rate_hz
         target_s = self._sim_origin_s + (time.monotonic() - self._wall_origin_s) * self._real_time_factor
         due = int((target_s - self._sim.time_s) / period_s + 1e-9)
-        if due > _MAX_CATCH_UP_STEPS:
-            self._steps_dropped += due - _MAX_CATCH_UP_STEPS
-            self._sim_origin_s -= (due - _MAX_CATCH_UP_STEPS) * period_s
-            due = _MAX_CATCH_UP_STEPS
+        if due > MAX_CATCH_UP_STEPS:
+            self._steps_dropped += due - MAX_CATCH_UP_STEPS
+            self._sim_origin_s -= (due - MAX_CATCH_UP_STEPS) * period_s
+            due = MAX_CATCH_UP_STEPS
         msg = self._state_msg
         for _ in range(due):
             self._take_drive()

@@ -22,7 +22,10 @@ def test_demo_writes_bag_summary_and_plots_and_the_bag_agrees_with_the_live_auto
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert 'T_up s' in done.stdout and 'aperiodic' in done.stdout
     summary = json.loads((output / 'summary.json').read_text())
+    report = analyze(output / 'bag')  # the bag itself opens and holds the whole session
     live, offline = summary['live'], summary['offline']
+    assert offline is not None, ('no experiment of the bag replayed: '
+                                 f'{[(e.t_start_s, e.t_end_s, e.message) for e in report.experiments]}', done.stdout)
     for key in ('t_up_s', 't_down_s'):
         assert offline[key] == pytest.approx(live[key], rel=0.01), key  # same core, same samples
         assert live[key] == pytest.approx(summary['table2'][key], rel=0.05), key
@@ -30,7 +33,6 @@ def test_demo_writes_bag_summary_and_plots_and_the_bag_agrees_with_the_live_auto
     assert len(summary['steps']) == 9  # 8 staircase steps of 10 % (the first command is no step) + the large one
     for figure in summary['figures']:
         assert open(figure, 'rb').read(8) == PNG_SIGNATURE
-    report = analyze(output / 'bag')  # the bag itself opens and holds the whole session
     assert report.counts['actuator/state'] > 400 * 10 and report.experiments[0].ok
     # Everything the demo wrote is in its marker: a second demo may replace it all.
     prepare_output(output)

@@ -171,6 +171,9 @@ def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_withi
     here 5 s of wall time with the cell four times faster than real time (on the simulator's clock)."""
     cell = start_cell(FAST, real_time_factor=4.0)
     cell.set('positioner_autotune', 'service_timeout_s', 10.0)  # a controller cycling at 1600 Hz answers late
+    # and a process of 1600 Hz nodes on a loaded machine may leave the sampler a moment (a busy run saw 1 s)
+    # without a state: the lost-sensor check is not what this test is about
+    cell.set('positioner_autotune', 'stale_input_s', 5.0)
     before = cell.controller()
     cell.set('actuator_sim', fault, True)
     set_at = len(cell.states)  # let the states published before the fault pass, so the autotune sees it from the start

@@ -106,6 +106,47 @@ def test_only_keeps_the_hosts_of_those_kinds_for_this_machines_share_of_a_plant(
     assert [h.name for h in hosts] == ['plant_host positioner_controller', 'plant_host positioner_autotune']
 
 
+def test_a_kinds_params_file_goes_to_the_hosts_of_that_kind():
+    files = {'positioner_controller': '/srv/valves/controller.yaml'}
+    by_kind = plant_nodes({'valve_01': {}, 'valve_02': {}}, params_files=files)
+    assert ['--params' in h.arguments for h in by_kind] == [False, True, False]
+    assert by_kind[1].arguments[-3:] == ('--params', 'positioner_controller', '/srv/valves/controller.yaml')
+    (whole,) = plant_nodes({'valve_01': {}}, hosts=1, params_files=files)
+    assert whole.arguments.count('--params') == 1 and whole.arguments[-3:] == by_kind[1].arguments[-3:]
+
+
+def plant_host(*arguments: str) -> subprocess.Popen:
+    from ament_index_python.packages import get_package_prefix
+
+    executable = os.path.join(get_package_prefix('positioner_bringup'), 'lib', 'positioner_bringup', 'plant_host')
+    return subprocess.Popen([executable, *arguments], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.parametrize(('arguments', 'reason'), [
+    (('--params', 'positioner_controller', '/nonexistent/controller.yaml'), 'no params file /nonexistent/controller.yaml'),
+    (('--params', 'positioner_autotune', __file__), 'positioner_autotune: not a kind this host runs'),
+])
+def test_plant_host_refuses_a_params_file_it_cannot_give_in_one_line(one_line_exit, arguments, reason):
+    line = one_line_exit(plant_host('positioner_controller', '--cell', f'/h_{uuid.uuid4().hex[:6]}', '{}', *arguments))
+    assert reason in line, line
+
+
+def test_plant_host_gives_its_nodes_the_params_file_named_and_their_cells_overrides_on_top(
+        tmp_path, probe, services, wait):
+    namespace = f'/h_{uuid.uuid4().hex[:6]}'
+    mine = tmp_path / 'controller.yaml'
+    mine.write_text('/**:\n  ros__parameters:\n    kp: 3.5\n    ti_s: 12.0\n')
+    host = plant_host('positioner_controller', '--cell', namespace, '{"positioner_controller": {"ti_s": 7.0}}',
+                      '--params', 'positioner_controller', str(mine))
+    try:
+        assert wait(lambda: ('positioner_controller', namespace) in probe.get_node_names_and_namespaces(), 30.0)
+        # the file's kp, and the cell's override on top of the file's ti_s
+        assert services(probe, namespace).get_parameters('positioner_controller', 'kp', 'ti_s') == [3.5, 7.0]
+    finally:
+        output = stop_plant(host)
+    assert host.returncode == 0, output
+
+
 @pytest.fixture
 def plant_file(tmp_path):
     """A mixed three-cell plant file in namespaces of the test's own."""

@@ -1,8 +1,8 @@
 """The cell as a ROS user drives it: the upstream `ros2 launch` and `ros2` command line (../shared/ros2cli).
 
-One cell is launched for the module, with the arguments users type (``real_time_factor:=2``, an
-integer, for a double parameter), on simulated time and recording; the last test stops it as a
-terminal's Ctrl-C does.
+One cell is launched for the module in each layout (a process per node; ``one_process:=true``), with
+the arguments users type (``real_time_factor:=2``, an integer, for a double parameter), on simulated
+time and recording; the last test stops it as a terminal's Ctrl-C does.
 """
 from __future__ import annotations
 
@@ -21,17 +21,21 @@ pytestmark = pytest.mark.ros
 
 NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune', 'bag_recorder')
 LAUNCH = ('launch', 'positioner_bringup', 'cell.launch.py')
+#: Each layout's launch arguments and the processes it starts (the recorder is a process of its own in both).
+LAYOUTS = {'a process per node': ((), len(NODES)), 'one process': (('one_process:=true',), 2)}
 
 
-@pytest.fixture(scope='module')
-def launched(ros2cli, tmp_path_factory):
-    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG` in a namespace of its own."""
+@pytest.fixture(scope='module', params=list(LAYOUTS))
+def launched(request, ros2cli, tmp_path_factory):
+    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG` in a namespace of its own, in each
+    layout; (namespace, the launch process, its output, the bag, how many processes it starts)."""
+    arguments, processes = LAYOUTS[request.param]
     folder = tmp_path_factory.mktemp('launched')
     namespace, log = f'/t_{uuid.uuid4().hex[:8]}', folder / 'launch.txt'
     with log.open('w') as output:
         process = ros2cli.start(*LAUNCH, f'namespace:={namespace}', 'real_time_factor:=2', 'use_sim_time:=true',
-                                f'record:={folder / "bag"}', output=output)
-    yield namespace, process, log, folder / 'bag'
+                                f'record:={folder / "bag"}', *arguments, output=output)
+    yield namespace, process, log, folder / 'bag', processes
     if process.poll() is None:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait()
@@ -54,13 +58,13 @@ def test_every_launch_argument_has_a_description(ros2cli):
     done = ros2cli.run(*LAUNCH, '--show-args')
     assert done.returncode == 0, done.stdout + done.stderr
     arguments = re.findall(r"^    '(\w+)':$", done.stdout, re.MULTILINE)
-    assert set(arguments) >= {'namespace', 'actuator', 'real_time_factor', 'use_sim_time', 'record',
+    assert set(arguments) >= {'namespace', 'actuator', 'real_time_factor', 'use_sim_time', 'record', 'one_process',
                               'sim_params_file', 'controller_params_file', 'autotune_params_file'}, done.stdout
     assert 'no description given' not in done.stdout, done.stdout
 
 
 def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(launched, ros2cli, probe, wait):
-    namespace, process, log, _ = launched
+    namespace, process, log, _, _ = launched
     node = f'{namespace}/actuator_sim'
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
     assert 'Double value is: 2.0' in ros2_until(ros2cli, wait, 'param', 'get', node, 'real_time_factor', *spin,
@@ -124,7 +128,7 @@ def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps
 
 
 def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished(launched, wait):
-    namespace, process, log, bag = launched
+    namespace, process, log, bag, processes = launched
     assert process.poll() is None, log.read_text()
     os.killpg(process.pid, signal.SIGINT)  # as a terminal does: every process of the group, and launch forwards one
     try:
@@ -132,7 +136,7 @@ def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished
     except subprocess.TimeoutExpired:
         pytest.fail(log.read_text())
     output = log.read_text()
-    assert 'process has died' not in output and output.count('process has finished cleanly') == len(NODES), output
+    assert 'process has died' not in output and output.count('process has finished cleanly') == processes, output
     topics = {t['topic_metadata']['name']: t['message_count']
               for t in yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['topics_with_message_count']}
     assert topics.get(f'{namespace}/actuator/state', 0) > 0 and topics.get(f'{namespace}/positioner/status', 0) > 0, topics

@@ -323,11 +323,13 @@ def test_the_loop_runs_on_sim_time(start, trigger):
         probe.state_pub.publish(state)
         sent.append(start_ns + k * 2_500_000)
         time.sleep(0.004)
-    time.sleep(0.1)
-    running = [s for s in probe.statuses if not s.stale_input]
-    stamps = [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in running]
-    assert stamps and min(stamps) >= start_ns and max(stamps) <= sent[-1]
-    assert len(stamps) >= 100  # one cycle per 2.5 ms of sim time, less what discovery swallowed
+
+    def cycle_stamps() -> list[int]:
+        return [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in probe.statuses if not s.stale_input]
+    # one cycle per 2.5 ms of sim time, less what discovery swallowed
+    assert wait_for(lambda: len(cycle_stamps()) >= 100, 5.0), len(cycle_stamps())
+    stamps = cycle_stamps()
+    assert min(stamps) >= start_ns and max(stamps) <= sent[-1]
     if trigger == 'sample':
         assert set(stamps) <= set(sent)  # each cycle carries the stamp of its sample
 
@@ -342,10 +344,12 @@ def test_the_watchdog_runs_on_sim_time_too(start):
         ns = start_ns + k * 2_500_000
         probe.clock_pub.publish(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)))
         time.sleep(0.004)
-    time.sleep(0.1)
-    on_sim_time = [s for s in probe.statuses if start_ns <= s.header.stamp.sec * 10**9 + s.header.stamp.nanosec <= end_ns]
-    assert len(on_sim_time) >= 3  # 250 ms of sim time, a watchdog tick every 25 ms, less discovery
-    assert all(s.stale_input for s in on_sim_time)
+
+    def on_sim_time() -> list[PositionerStatus]:
+        return [s for s in probe.statuses if start_ns <= s.header.stamp.sec * 10**9 + s.header.stamp.nanosec <= end_ns]
+    # 250 ms of sim time, a watchdog tick every 25 ms, less discovery
+    assert wait_for(lambda: len(on_sim_time()) >= 3, 5.0), len(on_sim_time())
+    assert all(s.stale_input for s in on_sim_time())
     assert probe.drives and set(probe.drives) == {0.0}
 
 

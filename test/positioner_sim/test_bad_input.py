@@ -18,13 +18,14 @@ from std_msgs.msg import Float64
 
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
+from positioner_sim.actuator_sim_node import MAX_CATCH_UP_STEPS
 
 pytestmark = pytest.mark.ros
 
 ACTUATOR = 'AT63SR5 Air Torque'  # the smallest chamber: the stiffest equations of Table 1
 RATE_HZ = 400.0
-# Deep enough for a catch-up burst (40 states at once); best effort like the publisher.
-BURST_QOS = QoSProfile(depth=500, reliability=ReliabilityPolicy.BEST_EFFORT)
+# Deep enough for a catch-up burst (up to 400 states at once); best effort like the publisher.
+BURST_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 class Sim:
@@ -135,15 +136,18 @@ def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namesp
     assert named in one_line_exit(launch('positioner_sim', 'actuator_sim', '-p', argument, namespace=namespace))
 
 
-def test_a_stalled_simulator_drops_the_lag_and_carries_on_in_real_time(sim):
-    """A process stopped for 0.6 s (a debugger, an overloaded host) owes 240 states; it publishes the
-    catch-up cap of 40 at once, each stamped with the instant it stands for, drops the rest and goes
-    on at 400 Hz with simulated time = wall time."""
+@pytest.mark.parametrize('stall_s', [0.5, 1.5])
+def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carries_on_in_real_time(sim, stall_s):
+    """A process stopped for a while (an overloaded host, a debugger) owes 400 states a second of it. Up to the
+    catch-up cap of 400 (1 s) it publishes them all at once, each stamped with the instant it stands for, the
+    valve moving on meanwhile; it drops the lag beyond the cap, and goes on at 400 Hz with simulated time =
+    wall time."""
     time.sleep(1.2)
     before = sim.diagnostics[-1][1]
     first_state = len(sim.states)
+    stopped_stamp_s = stamp_s(sim.states[-1][1].header.stamp)
     sim.process.send_signal(signal.SIGSTOP)
-    time.sleep(0.6)
+    time.sleep(stall_s)
     sim.process.send_signal(signal.SIGCONT)
     time.sleep(4.0)
     assert sim.process.poll() is None, sim.process.communicate()[0][-2000:]
@@ -151,11 +155,19 @@ def test_a_stalled_simulator_drops_the_lag_and_carries_on_in_real_time(sim):
     sim_rate = (float(last['sim_time_s']) - float(first['sim_time_s'])) / (t1 - t0)
     assert sim_rate == pytest.approx(1.0, abs=0.05)
     dropped = int(last['steps_dropped']) - int(before['steps_dropped'])
-    assert 0.6 * RATE_HZ - 60 <= dropped <= 0.6 * RATE_HZ + 20, dropped
+    owed = stall_s * RATE_HZ
+    if owed < MAX_CATCH_UP_STEPS - 40:  # a margin for a stop that lasted longer than asked on a loaded machine
+        assert dropped == 0, dropped
+    else:
+        assert owed - MAX_CATCH_UP_STEPS - 20 <= dropped <= owed - MAX_CATCH_UP_STEPS + 80, dropped
     assert sim.rate_hz() == pytest.approx(RATE_HZ, rel=0.1)
-    stamps_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in sim.states[first_state:]])
-    arrivals_s = np.array([t for t, _ in sim.states[first_state:]])
-    burst = np.diff(arrivals_s) < 0.2e-3  # states that arrived together
-    assert np.count_nonzero(burst) >= 20, 'no catch-up burst seen'
+    states = sim.states[first_state:]
+    stamps_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in states])
+    arrivals_s = np.array([t for t, _ in states])
+    burst = np.diff(arrivals_s) < 1e-3  # states that came far faster than the sensor clock's 2.5 ms
+    assert np.count_nonzero(burst) >= 0.5 * min(owed, MAX_CATCH_UP_STEPS), 'no catch-up burst seen'
     # Never two states of one instant, in the burst or elsewhere: they stay 2.5 ms of stamps apart.
     assert np.diff(stamps_ns).min() >= 2.4e6, np.diff(stamps_ns)[burst][:10]
+    # What was caught up went out: the states of the stall's instants arrived (less a few a loaded probe lost).
+    caught_up = np.count_nonzero((stamps_ns > stopped_stamp_s * 1e9) & (stamps_ns <= (stopped_stamp_s + stall_s) * 1e9))
+    assert caught_up >= 0.9 * (min(owed, MAX_CATCH_UP_STEPS) - 40), caught_up
