@@ -53,7 +53,7 @@ from enum import Enum, IntEnum
 import numpy as np
 
 from positioner_autotune.errors import AutotuneError, FailureReason, IdentificationError
-from positioner_runtime.travel_sensor import IdenticalRun, shows_noise
+from positioner_runtime.travel_sensor import SUSPECT_RUN_READINGS, IdenticalRun, shows_noise
 
 __all__ = ['DriveRequest', 'FailureReason', 'IdentificationConfig', 'IdentificationError', 'IdentificationResult',
            'Identifier', 'METHODS', 'STEP_NAMES', 'Step', 'identify_samples', 'method_of']
@@ -663,6 +663,10 @@ class Identifier:
         start = trace.after(t_s - window_s)
         t, x = trace.t[start:], trace.x[start:]
         if len(t) < _MIN_WINDOW_SAMPLES or t[-1] - t[0] < 0.8 * window_s:
+            return None
+        if self._noise_seen and self._run.readings >= SUSPECT_RUN_READINGS:
+            # The sensor showed noise and now repeats one reading: no stem is judged at rest on that (a rest
+            # window can be shorter than frozen_window_s); the run breaks, or _advance names it frozen.
             return None
         slope, t_mean, x_mean = _line(t, x)
         self._noise_mm = _noise_std(x)

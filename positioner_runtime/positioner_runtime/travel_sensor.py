@@ -16,6 +16,9 @@ import numpy as np
 #: Identical readings a run needs before it can be frozen: a sensor whose noise spans one
 #: quantisation level or more repeats a value this often in a row with a negligible chance.
 FROZEN_MIN_READINGS = 40
+#: Identical readings after which a sensor that showed noise is suspected: nothing is judged on it (a stem
+#: at rest) until the run breaks or is frozen. A false suspicion only defers a decision by a few samples.
+SUSPECT_RUN_READINGS = 10
 
 
 def shows_noise(readings_mm: np.ndarray) -> bool:

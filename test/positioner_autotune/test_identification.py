@@ -400,6 +400,22 @@ def test_identify_fails_when_the_sensor_freezes_after_showing_noise():
     np.testing.assert_allclose(plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01)
 
 
+@pytest.mark.parametrize('at_fraction', [0.02, 0.07, 0.3, 0.7])
+def test_a_sensor_that_freezes_while_the_stem_charges_is_frozen_not_a_stem_at_rest(at_fraction):
+    """Early in a slow charge the rest window is its shortest (settle_min_s, 0.1 s), shorter than
+    frozen_window_s: readings bit-identical over it are a frozen sensor, never x2 (a busy-core cell run
+    reported range_too_small for a sensor frozen at 7 % of an R1-400's stroke)."""
+    def freeze_in_step_3(identifier: Identifier, plant: Plant, t_s: float) -> None:
+        if identifier.step == 3 and plant.fraction >= at_fraction and math.isinf(plant.frozen_after_s):
+            plant.frozen_after_s = t_s
+
+    plant = plant_for(2.40, 2.40)
+    identifier, _ = run(plant, meanwhile=freeze_in_step_3)
+    error = identifier.error
+    assert error is not None and error.reason is FailureReason.SENSOR_FROZEN and 'step 3' in str(error), error
+    np.testing.assert_allclose(plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01)
+
+
 def test_identify_does_not_call_a_noiseless_sensor_frozen():
     identifier, _ = run(plant_for(0.68, 2.40, noise_mm=0.0))
     assert identifier.error is None
