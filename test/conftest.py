@@ -45,9 +45,9 @@ def probe():
     thread.start()
     yield node
     executor.shutdown(timeout_sec=2.0)
+    thread.join(timeout=5.0)  # before the node and the context it spins are destroyed under it
     node.destroy_node()
     rclpy.try_shutdown(context=context)
-    thread.join(timeout=5.0)
 
 
 @pytest.fixture

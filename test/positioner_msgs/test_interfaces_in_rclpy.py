@@ -32,10 +32,10 @@ def graph():
     thread.start()
     yield server, client
     executor.shutdown()
+    thread.join(timeout=5)  # before anything it spins is destroyed under it
     server.destroy_node()
     client.destroy_node()
     rclpy.shutdown(context=context)
-    thread.join(timeout=5)
 
 
 
