@@ -1,7 +1,6 @@
 """actuator_sim + positioner_controller, as processes, track a 10 % step of the command."""
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile
