@@ -38,7 +38,7 @@ from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
 from positioner_runtime.drive_services import DRIVE_SERVICES
-from positioner_runtime.node_main import EXECUTORS, run_node, spin_until_stopped
+from positioner_runtime.node_main import EXECUTORS, receive_clock_on, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
 # The controller settings the autotune owns, pushed together; the mode is switched separately. The time
@@ -99,7 +99,8 @@ class _Sampler(Node):
     fraction of a millisecond; rclpy's multi-threaded executor, which the long requests need, drops
     about a quarter of a 400 Hz stream and delays the rest by up to 15 ms (measured here), which is
     several per cent of the fastest actuators' T_up. It subscribes to the state stream only between
-    :meth:`start_stream` and :meth:`stop_stream`, so an idle autotune costs the cell nothing, and its
+    :meth:`start_stream` and :meth:`stop_stream`, so an idle autotune costs the cell nothing (but for
+    /clock under ``use_sim_time``, which it receives for the autotune node: `receive_clock_on`), and its
     name starts with ``_``, which makes it a hidden node (``ros2 node list`` shows it with ``-a`` only):
     it is a part of the autotune node, not a node of its own.
     """
@@ -209,6 +210,7 @@ class AutotuneNode(Node):
 
         self._busy = threading.Lock()
         self._sampler = _Sampler(self.get_name(), self.get_namespace(), self.context)
+        self._clock_source = receive_clock_on(self, self._sampler)  # /clock off the multi-threaded executor
         requests = ReentrantCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
         controller = self.get_parameter('controller_node').value

@@ -36,6 +36,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from rclpy.time_source import USE_SIM_TIME_NAME, TimeSource
 from rclpy.utilities import remove_ros_args
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -86,6 +87,31 @@ def stop_signals() -> Iterator[StopSignals]:
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
+    """Drive ``node``'s clock, under ``use_sim_time``, from a /clock subscription of ``carrier``'s.
+
+    For a node on the multi-threaded executor, with a carrier on the events executor. At the 400 Hz
+    of a simulator's /clock, rclpy's multi-threaded executor (7.1.6) falls into a storm: a node with
+    nothing but its /clock subscription and a 1 Hz timer spun it 4000-6000 times a second at one
+    whole core (about 9 % at 100 Hz; 5 % on the events executor at 400 Hz, measured here). In a
+    process hosting a whole cell that storm held the interpreter lock 97 % of the time, and the
+    autotune's own sampler lost samples for up to 0.8 s. ``node`` keeps its ``use_sim_time``
+    parameter, which switches the carrier's subscription on and off; only the subscription moves (rclpy
+    has no public handle on a node's own time source, hence the one private attribute).
+    """
+    node._time_source.detach_node()  # its /clock subscription goes; the clock stays attached to it
+    source = TimeSource(node=carrier)
+    source.attach_clock(node.get_clock())
+    source.ros_time_is_active = bool(node.get_parameter(USE_SIM_TIME_NAME).value)
+
+    def follow(parameters: Sequence[Any]) -> None:
+        for parameter in parameters:
+            if parameter.name == USE_SIM_TIME_NAME:
+                source.ros_time_is_active = bool(parameter.value)
+    node.add_post_set_parameters_callback(follow)
+    return source
 
 
 def spin_until_stopped(executor: Executor, context: Context, stop: StopRequest) -> None:
