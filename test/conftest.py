@@ -31,6 +31,17 @@ def namespace() -> str:
 
 
 @pytest.fixture
+def context():
+    """An rclpy context of the test's own, shut down after it."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    yield context
+    rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
 def probe():
     """An rclpy node of the test, spun in a background thread (multi-threaded executor)."""
     import rclpy

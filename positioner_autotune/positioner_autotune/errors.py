@@ -23,6 +23,7 @@ class FailureReason(Enum):
     CANCELLED = 'cancelled'              # the caller cancelled
     INCOMPLETE = 'incomplete'            # an offline recording ends before the experiment does
     IMPLAUSIBLE = 'implausible'          # the crossings time no positive T_up / T_down (spikes in the travel?)
+    READINGS_LOST = 'readings_lost'      # a timed span misses readings (an overloaded host, a lossy link)
 
 
 class IdentificationError(AutotuneError):

@@ -141,6 +141,8 @@ class IdentificationConfig:
     late_charge_s: float = 0.005        # full: step 7's charge came late when it took effect this much ...
     late_charge_fraction: float = 0.04  # ... or this fraction of T_up, if more, after the quickest charge seen ...
     late_charge_retries: int = 2        # ... and steps 6-7 are run again up to this many times
+    max_gap_periods: float = 4.0        # a timed span may miss readings for this many sample periods ...
+    max_gap_fraction: float = 0.01      # ... or this fraction of the time constant it times, if longer
 
     def validate(self) -> None:
         """Raise :class:`AutotuneError` naming the first inconsistent value."""
@@ -264,7 +266,7 @@ class Identifier:
         self._reports_source = False  # the actuator says whether the charge is in force (``charging`` given)
         self._charge_request_t = 0.0  # when this step's charge was requested
         self._charge_latencies_s: list[float] = []  # request -> in force, of each charge reported so far
-        self._t_up_tries: list[tuple[float, float]] = []  # full: (charge latency s, T_up s) of each step 7
+        self._t_up_tries: list[tuple[float, float, float]] = []  # full: (charge latency s, T_up s, charge t) of each step 7
         self._quick_up: tuple[float, float, float] | None = None  # quick: step 3's 5->65 % s, p(35 %), dp/dt
         # The present step's state, (re)set by _enter() at each step.
         self._limit_s = self.config.step_timeout_s  # how long it may take
@@ -428,7 +430,7 @@ class Identifier:
         cfg = self.config
         t_up_s = float(self._crossing_time('up_end', cfg.up_end_fraction, 'up') - self._crossings['charge'])
         latency_s = self._crossings['charge'] - self._charge_request_t
-        self._t_up_tries.append((latency_s, t_up_s))
+        self._t_up_tries.append((latency_s, t_up_s, self._crossings['charge']))
         late_s = latency_s - min(self._charge_latencies_s, default=latency_s)
         return (late_s <= max(cfg.late_charge_s, cfg.late_charge_fraction * t_up_s)
                 or len(self._t_up_tries) > cfg.late_charge_retries)
@@ -485,18 +487,49 @@ class Identifier:
         t95 = self._crossing_time('down_start', cfg.down_start_fraction, 'down')
         t35 = self._crossing_time('down_end', cfg.down_end_fraction, 'down')
         if self._quick_up is None:
-            t_up_s = min(self._t_up_tries)[1]  # the most timely charge
+            _, t_up_s, up_from = min(self._t_up_tries)  # the most timely charge
+            up_to, up_margin_s = up_from + t_up_s, self._fit_half_width_s('up')
         else:
             t_up_s = self._quick_t_up_s(t95, t35)
+            up_from, up_to = self._crossings['charge'], self._crossings['quick_end']  # step 3's charge
+            up_margin_s = self._quick_half_width_s()
         t_down_s = float(t35 - t95)
         if not (t_up_s > 0.0 and t_down_s > 0.0):  # readings that jump about can time crossings out of order
             raise self._error(FailureReason.IMPLAUSIBLE, f'T_up {t_up_s:.6g} s, T_down {t_down_s:.6g} s: a time '
                               'constant must be positive; spikes or dropouts in the travel reading?')
+        self._check_readings('T_down', t95, t35, t_down_s, self._fit_half_width_s('down'))
+        self._check_readings('T_up', up_from, up_to, t_up_s, up_margin_s)
         self._book(t_s)
         self.result = IdentificationResult(
             x1_mm=self._x1, x2_mm=self._x2, t_up_s=t_up_s, t_down_s=t_down_s,
             duration_s=float(t_s - self._t0), step_durations_s=tuple(float(d) for d in self._durations),
             method='quick' if self._quick_up is not None else 'full')
+
+    def _check_readings(self, name: str, from_s: float, to_s: float, timed_s: float, margin_s: float) -> None:
+        """Fail when the span that timed ``name``, widened by its crossings' fit half-width ``margin_s``,
+        misses readings.
+
+        A crossing in a gap is timed from the readings either side of it, up to the whole gap off: a
+        sampler starved for up to 0.8 s in an overloaded process gave T_up 6-17 % long, and a simulator that
+        stalls past its catch-up drops steps, its stem standing still while its stamps run on. Up to
+        ``max_gap_periods`` missing sample periods, or ``max_gap_fraction`` of the time constant if
+        that is longer, pass: a real link may drop a reading now and then.
+        """
+        cfg, trace = self.config, self._trace
+        lo, hi = max(trace.after(from_s - margin_s) - 1, 0), min(trace.after(to_s + margin_s) + 1, trace.n)
+        if hi - lo < 2:
+            return
+        t = trace.t
+        gaps = np.diff(t[lo:hi])
+        worst = int(np.argmax(gaps))
+        period_s = float(np.median(np.diff(t)))
+        allowed_s = max(cfg.max_gap_periods * period_s, cfg.max_gap_fraction * timed_s)
+        if gaps[worst] > allowed_s:
+            raise self._error(FailureReason.READINGS_LOST,
+                              f'no reading for {1e3 * gaps[worst]:.1f} ms from {t[lo + worst] - self._t0:.3f} s, '
+                              f'within the span that timed {name} ({timed_s:.3f} s; readings every '
+                              f'{1e3 * period_s:.2f} ms, at most {1e3 * allowed_s:.1f} ms missing allowed): '
+                              'an overloaded host or a lossy link; run it again')
 
     # --- quick: T_up read back from step 3 --------------------------------------------------------
     def _read_back_charge(self) -> tuple[float, float, float] | None:
@@ -518,8 +551,7 @@ class Identifier:
                 return None
             rough[event] = float(t[beyond[0]])
         self._crossings.update(rough)
-        half_s = self._half_width_s(rough['quick_end'] - rough['quick_start'],
-                                    cfg.up_end_fraction - cfg.up_start_fraction)
+        half_s = self._quick_half_width_s()
         t05 = self._crossing_time('quick_start', cfg.up_start_fraction, half_s=half_s)
         t65 = self._crossing_time('quick_end', cfg.up_end_fraction, half_s=half_s)
         p35_kpa = self._pressure_fit(self._crossing_time('quick_mid', cfg.down_end_fraction, half_s=half_s), half_s)[0]
@@ -529,6 +561,12 @@ class Identifier:
         if not (math.isfinite(p35_kpa) and math.isfinite(rate_kpa_s) and rate_kpa_s > 0.0 and stuck_s > 0.0):
             return None
         return float(t65 - t05), p35_kpa, rate_kpa_s
+
+    def _quick_half_width_s(self) -> float:
+        """Half-width of the line fits that time step 3's crossings (quick)."""
+        cfg = self.config
+        return self._half_width_s(self._crossings['quick_end'] - self._crossings['quick_start'],
+                                  cfg.up_end_fraction - cfg.up_start_fraction)
 
     def _quick_t_up_s(self, t95_s: float, t35_s: float) -> float:
         """Step 3's 5 % -> 65 % time plus what step 7's start from the discharging branch adds (module doc).

@@ -536,6 +536,43 @@ def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_k
         assert identifier.result.t_up_s > 0.11 * 1.05
 
 
+# --- readings lost ---------------------------------------------------------------------------------
+def run_losing(plant: Plant, step: Step, from_s: float, lost_s: float, method: str = 'full') -> Identifier:
+    """Like :func:`run`, but the readings of ``lost_s`` from ``from_s`` into the first ``step`` never
+    reach the identifier (a starved subscriber, a lossy link); the plant runs on meanwhile."""
+    identifier = Identifier(None, method)
+    plant.apply(identifier.start(plant.t_s))
+    entered_s = None
+    while not identifier.done and plant.t_s < 1000.0:
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        if identifier.step == step and entered_s is None:
+            entered_s = t_s
+        if entered_s is not None and entered_s + from_s <= t_s < entered_s + from_s + lost_s:
+            continue
+        plant.apply(identifier.update(t_s, travel_mm, pressure_kpa))
+    return identifier
+
+
+@pytest.mark.parametrize(('step', 'method', 'timed'), [(Step.TIME_T_UP, 'full', 'T_up'), (Step.TIME_T_DOWN, 'full', 'T_down'),
+                                                       (Step.FIND_X2, 'quick', 'T_up')])
+def test_readings_lost_within_a_timed_span_fail_the_run_instead_of_timing_the_gap(step, method, timed):
+    whole = run_losing(plant_for(2.40, 5.13), step, 0.0, 0.0, method)
+    assert whole.error is None and whole.result.method == method
+    identifier = run_losing(plant_for(2.40, 5.13), step, 0.2, 0.3, method)  # 2.4 s: up to 24 ms may be missing
+    assert identifier.result is None and identifier.error.reason is FailureReason.READINGS_LOST, identifier.error
+    gap = re.search(r'no reading for ([\d.]+) ms from [\d.]+ s, within the span that timed (\w+) ', str(identifier.error))
+    assert gap and gap[2] == timed and 300.0 < float(gap[1]) <= 300.0 + 2e3 * PERIOD_S, identifier.error
+
+
+def test_a_few_readings_lost_or_a_gap_outside_the_timed_spans_still_give_an_accurate_result():
+    truth = run_losing(plant_for(0.24, 0.28), Step.TIME_T_UP, 0.0, 0.0).result
+    for step, from_s, lost_s in ((Step.TIME_T_UP, 0.1, 3 * PERIOD_S), (Step.FIND_X1, 0.5, 0.5)):
+        identifier = run_losing(plant_for(0.24, 0.28), step, from_s, lost_s)
+        assert identifier.error is None, (step, identifier.error)
+        np.testing.assert_allclose((identifier.result.t_up_s, identifier.result.t_down_s),
+                                   (truth.t_up_s, truth.t_down_s), rtol=5e-3)
+
+
 # --- method quick ---------------------------------------------------------------------------------
 NO_IP_LAG = IdentificationConfig(ip_lag_s=0.0)  # the synthetic plant switches its pressure lag at once
 

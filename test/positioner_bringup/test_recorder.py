@@ -46,14 +46,6 @@ def recorded_values(bag: Path) -> dict[str, list[float]]:
     return values
 
 
-@pytest.fixture
-def context():
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 class NumberedPublisher:
     """Publishes 0, 1, 2, ... every 5 ms from a thread, as the cell does: actuator/state (sensor QoS,
     the number in travel_mm) and positioner/command (reliable)."""

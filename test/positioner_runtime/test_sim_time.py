@@ -16,16 +16,6 @@ from rosgraph_msgs.msg import Clock
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture
-def context():
-    import rclpy
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    yield context
-    rclpy.try_shutdown(context=context)
-
-
 def spun(context, node, kind: str, stops: list):
     from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 
