@@ -10,7 +10,9 @@ A probe on the events executor takes every ``actuator/state`` and ``actuator/dri
 * late drive steps, from the simulator's own diagnostics: the share of its steps that ran on an older
   drive than the one computed from the state before (the loop the virtual-time lab models exactly);
 * CPU, % of one core: the idle cell (AUTO, no command) per process and in all, and the cell during a
-  staircase of 10 % command steps every 2 s.
+  staircase of 10 % command steps every 2 s; first unobserved (the probe reads neither stream: the
+  cell's own cost), then ``observed_*`` with the probe taking both 400 Hz streams, which the
+  publishers then hand across a process boundary (what any recorder or viewer costs the cell).
 
 Measured: the cell as ``positioner cell`` runs it (``cell``: the three nodes in one process, the
 controller's default loop, ``trigger: sample`` and status at 25 Hz), and the same nodes a process each
@@ -40,6 +42,7 @@ from std_msgs.msg import Float64
 
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes, plant_nodes
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 
 PERIOD_S = 0.0025
@@ -62,8 +65,7 @@ class _Probe:
         self.drives: list[float] = []
         self.sim_steps = self.late_drive_steps = 0
         self.recording = threading.Event()
-        self.node.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data)
-        self.node.create_subscription(Float64, 'actuator/drive', self._on_drive, qos_profile_sensor_data)
+        self.arrived = threading.Event()
         self._sim_name = f'/{namespace}/actuator_sim'
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
         self.command = self.node.create_publisher(Float64, 'positioner/command', 10)
@@ -74,7 +76,13 @@ class _Probe:
                                         daemon=True)
         self._thread.start()
 
+    def watch(self) -> None:
+        """Take both 400 Hz streams from now on (until then the probe costs the cell nothing but discovery)."""
+        self.node.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data)
+        self.node.create_subscription(Float64, 'actuator/drive', self._on_drive, qos_profile_sensor_data)
+
     def _on_state(self, _msg: ActuatorState) -> None:
+        self.arrived.set()
         if self.recording.is_set():
             self.states.append(time.perf_counter())
 
@@ -85,7 +93,7 @@ class _Probe:
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
             if self.recording.is_set() and status.name.startswith(self._sim_name):
-                values = {kv.key: kv.value for kv in status.values}
+                values = values_of(status)
                 self.sim_steps += int(values.get('steps', 0))
                 self.late_drive_steps += int(values.get('late_drive_steps', 0))
 
@@ -128,12 +136,17 @@ def measure(name: str, duration_s: float, idle_s: float, actuator: str) -> dict[
                 time.sleep(0.1)
             time.sleep(3.0)
             pids = {process.split('/')[-1]: p.pid for process, p in cell.processes.items()}
-            idle = _cpu_pct(pids, idle_s)
 
             def step() -> None:
                 probe.command.publish(Float64(data=random.choice((30.0, 40.0, 50.0, 60.0))))
-            probe.recording.set()
+            idle = _cpu_pct(pids, idle_s)
             stepping = _cpu_pct(pids, duration_s, during=step)
+            probe.watch()
+            if not probe.arrived.wait(30.0):
+                raise RuntimeError(f'{name}: no actuator/state reached the probe within 30 s')
+            observed_idle = _cpu_pct(pids, idle_s)
+            probe.recording.set()
+            observed_stepping = _cpu_pct(pids, duration_s, during=step)
             probe.recording.clear()
     finally:
         probe.close()
@@ -156,6 +169,8 @@ def measure(name: str, duration_s: float, idle_s: float, actuator: str) -> dict[
         **{f'idle_cpu_{process}_pct': cpu for process, cpu in idle.items()},
         'idle_cpu_cell_pct': sum(idle.values()),
         'stepping_cpu_cell_pct': sum(stepping.values()),
+        'observed_idle_cpu_cell_pct': sum(observed_idle.values()),
+        'observed_stepping_cpu_cell_pct': sum(observed_stepping.values()),
     }
 
 
@@ -170,7 +185,8 @@ def main() -> None:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     layouts = ('cell', 'per_node', 'timer') if args.baseline else ('cell', 'per_node')
     results = {name: measure(name, args.duration, args.idle, args.actuator) for name in layouts}
-    print(f'one cell ({args.actuator}): {args.idle:g} s idle, then {args.duration:g} s of steps, per layout; '
+    print(f'one cell ({args.actuator}): {args.idle:g} s idle, then {args.duration:g} s of steps, unobserved, then '
+          f'both again observed (the timing figures), per layout; '
           f'load average {os.getloadavg()[0]:.2f}')
     print(f"{'figure':34}" + ''.join(f'{name:>10}' for name in layouts) + ('   cell/timer' if args.baseline else ''))
     for key in dict.fromkeys(key for result in results.values() for key in result):

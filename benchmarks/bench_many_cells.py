@@ -30,6 +30,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
 from positioner_msgs.action import Autotune
+from positioner_runtime.diagnostics import values_of
 from positioner_sim.presets import preset_table
 
 RATE_HZ = 400.0
@@ -90,7 +91,7 @@ class Probe:
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
             if self.recording and status.hardware_id in self.windows and status.name.endswith(': control loop'):
-                self.windows[status.hardware_id].append({kv.key: kv.value for kv in status.values})
+                self.windows[status.hardware_id].append(values_of(status))
 
     def spin_until(self, predicate, timeout_s: float) -> bool:
         """Spin until ``predicate()`` or ``timeout_s``; its last value."""

@@ -30,6 +30,7 @@ from std_msgs.msg import Float64
 from positioner_bringup.cell import die_with_parent, plant_nodes
 from positioner_msgs.action import Autotune
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.processes import stop_processes
 from positioner_runtime.timestamps import stamp_s
 from positioner_sim.presets import preset_table
@@ -91,7 +92,7 @@ def main() -> int:
             for status in msg.status:  # '<node>: control loop' of a controller, '<node>: actuator' of a simulator
                 node_name, _, part = status.name.partition(': ')
                 if part in ('control loop', 'actuator'):
-                    windows.setdefault(node_name, []).append({kv.key: kv.value for kv in status.values})
+                    windows.setdefault(node_name, []).append(values_of(status))
 
     for ns in namespaces:
         node.create_subscription(ActuatorState, f'{ns}/actuator/state', on_state(ns), qos_profile_sensor_data)

@@ -61,21 +61,43 @@ def probe():
     rclpy.try_shutdown(context=context)
 
 
+def _spin_in_thread(node, kind: str) -> tuple[threading.Event, threading.Thread]:
+    """Spin ``node`` on the suite's ``kind`` executor in a background thread until the event is set."""
+    from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
+
+    executor = EXECUTORS[kind](node.context)
+    executor.add_node(node)
+    stop = threading.Event()
+    thread = threading.Thread(target=spin_until_stopped, args=(executor, node.context, stop), daemon=True)
+    thread.start()
+    return stop, thread
+
+
+@pytest.fixture
+def spin():
+    """``spin(node, kind='events')``: spin ``node`` on that executor of the suite in a thread of its own;
+    at the end of the test the threads stop, then the nodes are destroyed. Returns the node."""
+    spun: list = []
+
+    def start(node, kind: str = 'events'):
+        spun.append((node, *_spin_in_thread(node, kind)))
+        return node
+    yield start
+    for node, stop, thread in spun:
+        stop.set()
+        thread.join(timeout=5.0)
+        node.destroy_node()
+
+
 @pytest.fixture
 def fast_probe():
     """Like ``probe``, on the events executor: keeps up with a 400 Hz stream on a loaded machine."""
     import rclpy
 
-    from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
-
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'fast_probe_{uuid.uuid4().hex[:6]}', context=context)
-    executor = EXECUTORS['events'](context)
-    executor.add_node(node)
-    stop = threading.Event()
-    thread = threading.Thread(target=spin_until_stopped, args=(executor, context, stop), daemon=True)
-    thread.start()
+    stop, thread = _spin_in_thread(node, 'events')
     yield node
     stop.set()
     thread.join(timeout=5.0)

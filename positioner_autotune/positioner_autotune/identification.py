@@ -497,17 +497,19 @@ class Identifier:
         if not (t_up_s > 0.0 and t_down_s > 0.0):  # readings that jump about can time crossings out of order
             raise self._error(FailureReason.IMPLAUSIBLE, f'T_up {t_up_s:.6g} s, T_down {t_down_s:.6g} s: a time '
                               'constant must be positive; spikes or dropouts in the travel reading?')
-        self._check_readings('T_down', t95, t35, t_down_s, self._fit_half_width_s('down'))
-        self._check_readings('T_up', up_from, up_to, t_up_s, up_margin_s)
+        period_s = float(np.median(np.diff(self._trace.t)))  # the sampler's own period, for both spans
+        self._check_readings('T_down', t95, t35, t_down_s, self._fit_half_width_s('down'), period_s)
+        self._check_readings('T_up', up_from, up_to, t_up_s, up_margin_s, period_s)
         self._book(t_s)
         self.result = IdentificationResult(
             x1_mm=self._x1, x2_mm=self._x2, t_up_s=t_up_s, t_down_s=t_down_s,
             duration_s=float(t_s - self._t0), step_durations_s=tuple(float(d) for d in self._durations),
             method='quick' if self._quick_up is not None else 'full')
 
-    def _check_readings(self, name: str, from_s: float, to_s: float, timed_s: float, margin_s: float) -> None:
+    def _check_readings(self, name: str, from_s: float, to_s: float, timed_s: float, margin_s: float,
+                        period_s: float) -> None:
         """Fail when the span that timed ``name``, widened by its crossings' fit half-width ``margin_s``,
-        misses readings.
+        misses readings (``period_s``: the median spacing of all readings).
 
         A crossing in a gap is timed from the readings either side of it, up to the whole gap off: a
         sampler starved for up to 0.8 s in an overloaded process gave T_up 6-17 % long, and a simulator that
@@ -522,7 +524,6 @@ class Identifier:
         t = trace.t
         gaps = np.diff(t[lo:hi])
         worst = int(np.argmax(gaps))
-        period_s = float(np.median(np.diff(t)))
         allowed_s = max(cfg.max_gap_periods * period_s, cfg.max_gap_fraction * timed_s)
         if gaps[worst] > allowed_s:
             raise self._error(FailureReason.READINGS_LOST,

@@ -28,3 +28,8 @@ def publish(node: Node, publisher: Publisher, what: str, level: bytes, message: 
         values=[KeyValue(key=key, value=str(value)) for key, value in values.items()])])
     array.header.stamp = node.get_clock().now().to_msg()
     publisher.publish(array)
+
+
+def values_of(status: DiagnosticStatus) -> dict[str, str]:
+    """A status's key-value pairs as a dict, for readers (tests, benchmarks, tools) of what :func:`publish` sent."""
+    return {pair.key: pair.value for pair in status.values}

@@ -22,6 +22,7 @@ from positioner_autotune.rules import RulesError, default_rules, dump_rules, loa
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.drive_services import DRIVE_SERVICES
 
 pytestmark = pytest.mark.ros
@@ -114,7 +115,7 @@ def test_no_actuator_on_the_graph_fails_the_autotune_after_stale_input_s_and_dri
         s for s in msg.status if s.hardware_id == f'{namespace}/positioner_autotune'), 10)
     bench.actuator.withdraw()
     # the autotune node itself sees no publisher any more (its diagnostics count them)
-    assert wait(lambda: statuses and {kv.key: kv.value for kv in statuses[-1].values}.get(
+    assert wait(lambda: statuses and values_of(statuses[-1]).get(
         'actuator_state_publishers') == '0', 15.0), statuses[-1:]
     started = time.monotonic()
     response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
@@ -171,7 +172,7 @@ def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, name
     assert not response.success
 
     def shown() -> bool:
-        values = {kv.key: kv.value for kv in statuses[-1].values}
+        values = values_of(statuses[-1])
         return (statuses[-1].level, statuses[-1].message, values['last_result']) == (
             DiagnosticStatus.WARN, 'last autotune failed', response.message)
     assert wait(shown, 5.0), statuses[-1]

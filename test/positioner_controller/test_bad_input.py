@@ -15,6 +15,7 @@ from rclpy.qos import qos_profile_sensor_data
 from std_msgs.msg import Float64
 
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.diagnostics import values_of
 
 pytestmark = pytest.mark.ros
 
@@ -48,7 +49,7 @@ class Bench:
         self.state_pub.publish(msg)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        self.diagnostics += [{kv.key: kv.value for kv in s.values} for s in msg.status
+        self.diagnostics += [values_of(s) for s in msg.status
                              if s.name == f'{self.namespace}/positioner_controller: control loop']
 
     def set(self, name: str, value):

@@ -24,6 +24,7 @@ from polling import wait_for
 
 from positioner_controller.controller_node import COMMAND_QOS, OUTPUT_QOS, PositionerControllerNode
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 from positioner_runtime.streams import STREAM_QOS
 
@@ -233,7 +234,7 @@ def test_status_comes_every_cycle_at_rate_0_and_bad_commands_keep_the_last_good_
     for bad in (math.nan, math.inf, 100.5, -1.0):
         probe.command(bad)
     # All four arrived and were counted as refused; only then does the last status say what was kept.
-    assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_commands'])
+    assert wait_for(lambda: sum(int(values_of(d)['rejected_commands'])
                                 for d in probe.diagnostics) == 4, 3.0)
     count = len(probe.statuses)
     time.sleep(1.0)
@@ -273,7 +274,7 @@ def test_a_repeated_or_reordered_sample_is_no_control_cycle(start):
         probe.state_pub.publish(sample)
     assert wait_for(lambda: len(probe.statuses) > before and not probe.status().stale_input)
     # All five arrived: the four copies were counted as refused ...
-    assert wait_for(lambda: sum(int({kv.key: kv.value for kv in d.values}['rejected_states'])
+    assert wait_for(lambda: sum(int(values_of(d)['rejected_states'])
                                 for d in probe.diagnostics) == 4, 3.0)
     cycles = [s for s in probe.statuses[before:] if not s.stale_input]
     assert len(cycles) == 1  # ... and ran no cycle: one fresh sample, one cycle
@@ -425,7 +426,7 @@ def test_each_detector_and_the_counters_are_statuses_beside_the_control_loop(sta
     assert wait_for(lambda: wanted <= {s.name for s in probe.diagnostics + probe.valve_diagnostics}, 5.0)
     latest = {s.name: s for s in probe.valve_diagnostics}
     assert all(latest[f'{name}: {detector}'].level == DiagnosticStatus.OK for detector in ALARM_BITS)
-    counters = {kv.key: kv.value for kv in latest[f'{name}: valve counters'].values}
+    counters = values_of(latest[f'{name}: valve counters'])
     assert set(counters) == {'total_travel_strokes', 'total_travel_pct', 'reversals', 'alarms'}
     assert wait_for(lambda: probe.status() is not None) and probe.status().alarms == 0
 

@@ -6,8 +6,6 @@ subscription on the events executor instead.
 """
 from __future__ import annotations
 
-import threading
-
 import pytest
 from builtin_interfaces.msg import Time
 from rclpy.parameter import Parameter
@@ -16,31 +14,17 @@ from rosgraph_msgs.msg import Clock
 pytestmark = pytest.mark.ros
 
 
-def spun(context, node, kind: str, stops: list):
-    from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
-
-    executor = EXECUTORS[kind](context)
-    executor.add_node(node)
-    stop = threading.Event()
-    thread = threading.Thread(target=spin_until_stopped, args=(executor, context, stop), daemon=True)
-    thread.start()
-    stops.append((stop, thread))
-    return node
-
-
 def clock_readers(node) -> set[str]:
     return {info.node_name for info in node.get_subscriptions_info_by_topic('/clock')}
 
 
-def test_the_clock_follows_sim_time_through_the_carrier_and_use_sim_time_still_switches_it(context, wait):
+def test_the_clock_follows_sim_time_through_the_carrier_and_use_sim_time_still_switches_it(context, spin, wait):
     from rclpy.node import Node
 
     from positioner_runtime.node_main import receive_clock_on
 
-    stops: list = []
-    node = spun(context, Node('clocked', context=context, parameter_overrides=[Parameter('use_sim_time', value=True)]),
-                'multi', stops)
-    carrier = spun(context, Node('_clocked_carrier', context=context), 'events', stops)
+    node = spin(Node('clocked', context=context, parameter_overrides=[Parameter('use_sim_time', value=True)]), 'multi')
+    carrier = spin(Node('_clocked_carrier', context=context))
     publisher = Node('clock_source', context=context)
     clock = publisher.create_publisher(Clock, '/clock', 10)
     try:
@@ -62,11 +46,7 @@ def test_the_clock_follows_sim_time_through_the_carrier_and_use_sim_time_still_s
         assert wait(lambda: follows(456), 10.0), node.get_clock().now()
         assert clock_readers(publisher) == {'_clocked_carrier'}
     finally:
-        for stop, thread in stops:
-            stop.set()
-            thread.join(timeout=5.0)
-        for each in (node, carrier, publisher):
-            each.destroy_node()
+        publisher.destroy_node()
 
 
 def test_the_autotune_node_on_sim_time_takes_its_clock_from_its_hidden_sampler(context, wait):

@@ -15,6 +15,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.timestamps import stamp_s
 
 pytestmark = pytest.mark.ros
@@ -48,7 +49,7 @@ def calls(probe, namespace, services):
 def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
     dropped: list[tuple[float, int]] = []  # (arrival, the simulator's steps_dropped so far)
     fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: dropped.extend(
-        (time.monotonic(), int({kv.key: kv.value for kv in s.values}['steps_dropped']))
+        (time.monotonic(), int(values_of(s)['steps_dropped']))
         for s in msg.status if s.name == f'{namespace}/actuator_sim: actuator'), 10)
     states = start_sim(launch, fast_probe, namespace, wait)
     assert wait(lambda: dropped, 10.0), 'no diagnostics from actuator_sim'

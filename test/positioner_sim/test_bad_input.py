@@ -16,6 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_sim.actuator_sim_node import MAX_CATCH_UP_STEPS
@@ -43,7 +44,7 @@ class Sim:
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
             if status.name.startswith(f'{self.namespace}/actuator_sim'):
-                self.diagnostics.append((time.monotonic(), {kv.key: kv.value for kv in status.values}))
+                self.diagnostics.append((time.monotonic(), values_of(status)))
 
     def set(self, name: str, value):
         return self.services.set_parameters('actuator_sim', Parameter(name, value=value))[0]
