@@ -25,14 +25,21 @@ has vented down to the spring bench: with the pressure given, step 2 also waits 
 to settle; without it, a step 3 that sees no motion after a step 2 that saw none repeats step 2
 once, waiting for the motion this time.
 
-Method ``quick`` (the paper's outlook: a shorter experiment) stops after step 5. T_down is step 5's,
-as in ``full``; T_up is read back from step 3's charge once x2 is known, its 5 % -> 65 % crossings
-timed as step 7's are. That charge passes 5 % already moving on the charging branch, whereas step 7
-starts at 5 % on the discharging branch: with the supply path open the chamber pressure obeys an
-autonomous equation, so from equal (pressure, travel) on the two runs take equal times, and step 7
-takes longer by (i) the time the charge needs to lift the pressure across the friction band
-dp_band = p_charging(35 %) - p_discharging(35 %) with the stem stuck, dp_band / (dp/dt), dp/dt the
-constant-volume charging rate step 3 showed just before the stem left x1, plus the same climb
+Method ``quick`` (the paper's outlook: a shorter experiment) stops step 5 at 65 % and runs no steps
+6-7. T_down is read off the discharge it has seen: the travel from 95 % to 65 % fitted as a
+first-order response x = c + (x0 - c) exp(lam t) with its final value c and rate lam free (solved
+linearly: x - x0 = lam * integral(x dt) - lam * c * t), T_down the fit's 95 % -> 35 % time. That is
+eq. (12)'s own model, exact for a first-order actuator, and with c free (far beyond x1, lam of
+either sign) it also follows a choked vent's nearly straight fall; on the ten presets and the test
+geometries it gives full's T_down within 0.8 %. T_up is read back from step 3's charge once x2 is
+known, its 5 % -> 65 % crossings timed as step 7's are. That charge passes 5 % already moving on the
+charging branch, whereas step 7 starts at 5 % on the discharging branch: with the supply path open
+the chamber pressure obeys an autonomous equation, so from equal (pressure, travel) on the two runs
+take equal times, and step 7 takes longer by (i) the time the charge needs to lift the pressure
+across the friction band dp_band = p_charging(35 %) - p_discharging(35 %) with the stem stuck (the
+discharging branch's p(35 %) from the straight bench line p(travel) of 95 % -> 65 %),
+dp_band / (dp/dt), dp/dt the constant-volume charging rate step 3 showed just before the stem
+left x1, plus the same climb
 over the pressure the discharge lost while step 6's detector lagged the stem (half its trailing
 window); and (ii) the I/P transducer's reversal from full discharge to full charge, which a
 first-order spool of lag tau and overlap d delays by tau (1 + ln(2 / (1 - d))) (the flow still
@@ -113,6 +120,7 @@ class IdentificationConfig:
     down_end_fraction: float = 0.35     # ... and stops here, while discharging
     up_start_fraction: float = 0.05     # charge starts here (step 6 -> 7) ...
     up_end_fraction: float = 0.65       # ... and the T_up timer stops here
+    quick_down_end_fraction: float = 0.65  # quick: step 5 ends here, its 35 % crossing read off the fit
     resolution_mm: float = 0.02         # floor under every noise estimate: the sensor's quantisation
     min_motion_mm: float = 0.1          # the stem "moved" when it left its reference by more than this ...
     motion_noise_factor: float = 10.0   # ... or by this many noise standard deviations, if larger
@@ -154,6 +162,10 @@ class IdentificationConfig:
             raise AutotuneError(
                 'IdentificationConfig needs 0 < up_start_fraction < down_end_fraction < down_start_fraction < 1, '
                 f'got {self.up_start_fraction}, {self.down_end_fraction}, {self.down_start_fraction}')
+        if not self.down_end_fraction < self.quick_down_end_fraction < self.down_start_fraction:
+            raise AutotuneError('IdentificationConfig needs down_end_fraction < quick_down_end_fraction < '
+                                f'down_start_fraction, got {self.down_end_fraction}, {self.quick_down_end_fraction}, '
+                                f'{self.down_start_fraction}')
         if not self.up_start_fraction < self.up_end_fraction < 1:
             raise AutotuneError('IdentificationConfig needs up_start_fraction < up_end_fraction < 1, '
                                 f'got {self.up_start_fraction}, {self.up_end_fraction}')
@@ -175,9 +187,9 @@ class IdentificationResult:
     x1_mm: float       # stem position after full discharge (0 %)
     x2_mm: float       # stem position after full charge (100 %)
     t_up_s: float      # charge command at 5 % -> 65 % crossing (quick: read back from step 3, corrected)
-    t_down_s: float    # 95 % -> 35 % crossing while discharging
+    t_down_s: float    # 95 % -> 35 % crossing while discharging (quick: 35 % read off the fit of 95 % -> 65 %)
     duration_s: float  # whole experiment, start() to RELEASE
-    step_durations_s: tuple[float, ...]  # steps 1..7 (quick: 0 for steps 6 and 7)
+    step_durations_s: tuple[float, ...]  # steps 1..7 (quick: step 5 to 65 %, 0 for steps 6 and 7)
     method: str = 'full'  # what was run: 'quick' without the chamber pressure runs 'full'
 
 
@@ -393,13 +405,14 @@ class Identifier:
             if self.step == Step.DISCHARGE_TO_95 and f <= cfg.down_start_fraction:
                 self._crossings['down_start'] = t_s
                 self._enter(Step.TIME_T_DOWN, t_s)
-            elif self.step == Step.TIME_T_DOWN and 'down_end' not in self._crossings and f <= cfg.down_end_fraction:
-                self._crossings['down_end'] = t_s
-                if self._quick_up is None:
-                    self._enter(Step.DISCHARGE_TO_5, t_s)
-            elif self.step == Step.TIME_T_DOWN and 'down_end' in self._crossings:  # quick: done once the 35 % fit window passed
-                if t_s >= self._crossings['down_end'] + self._fit_half_width_s('down'):
-                    self._finish(t_s)
+            elif self.step == Step.TIME_T_DOWN:
+                event, fraction = self._down_end()
+                if event not in self._crossings and f <= fraction:
+                    self._crossings[event] = t_s
+                    if self._quick_up is None:
+                        self._enter(Step.DISCHARGE_TO_5, t_s)
+                elif event in self._crossings and t_s >= self._crossings[event] + self._fit_half_width_s('down'):
+                    self._finish(t_s)  # quick: its end crossing's fit window has passed
                     return DriveRequest.RELEASE
             elif self.step == Step.DISCHARGE_TO_5 and f <= cfg.up_start_fraction:
                 self._enter(Step.TIME_T_UP, t_s)
@@ -485,12 +498,15 @@ class Identifier:
     def _finish(self, t_s: float) -> None:
         cfg = self.config
         t95 = self._crossing_time('down_start', cfg.down_start_fraction, 'down')
-        t35 = self._crossing_time('down_end', cfg.down_end_fraction, 'down')
+        event, fraction = self._down_end()
+        down_to = self._crossing_time(event, fraction, 'down')  # the last crossing seen: 35 %, quick 65 %
         if self._quick_up is None:
+            t35 = down_to
             _, t_up_s, up_from = min(self._t_up_tries)  # the most timely charge
             up_to, up_margin_s = up_from + t_up_s, self._fit_half_width_s('up')
         else:
-            t_up_s = self._quick_t_up_s(t95, t35)
+            t35 = self._read_off_t35(t95, down_to)
+            t_up_s = self._quick_t_up_s(t95, down_to)
             up_from, up_to = self._crossings['charge'], self._crossings['quick_end']  # step 3's charge
             up_margin_s = self._quick_half_width_s()
         t_down_s = float(t35 - t95)
@@ -498,7 +514,7 @@ class Identifier:
             raise self._error(FailureReason.IMPLAUSIBLE, f'T_up {t_up_s:.6g} s, T_down {t_down_s:.6g} s: a time '
                               'constant must be positive; spikes or dropouts in the travel reading?')
         period_s = float(np.median(np.diff(self._trace.t)))  # the sampler's own period, for both spans
-        self._check_readings('T_down', t95, t35, t_down_s, self._fit_half_width_s('down'), period_s)
+        self._check_readings('T_down', t95, down_to, t_down_s, self._fit_half_width_s('down'), period_s)
         self._check_readings('T_up', up_from, up_to, t_up_s, up_margin_s, period_s)
         self._book(t_s)
         self.result = IdentificationResult(
@@ -569,28 +585,81 @@ class Identifier:
         return self._half_width_s(self._crossings['quick_end'] - self._crossings['quick_start'],
                                   cfg.up_end_fraction - cfg.up_start_fraction)
 
-    def _quick_t_up_s(self, t95_s: float, t35_s: float) -> float:
+    def _quick_t_up_s(self, t95_s: float, t_end_s: float) -> float:
         """Step 3's 5 % -> 65 % time plus what step 7's start from the discharging branch adds (module doc).
 
-        Step 7's charge starts where its detector saw 5 %: the trailing mean lags the stem by half its
-        window, so the pressure is below the discharging branch's 5 % by that lag times the discharge
-        rate there (extrapolated in travel from the rates at 95 % and 35 %), one more climb at the
-        stuck charging rate.
+        The discharging branch's pressure at 35 % comes from its bench line: the pressure against the
+        travel from 95 % to step 5's end is a straight line (spring and friction are constant along a
+        one-way stroke). Step 7's charge starts where its detector saw 5 %: the trailing mean lags
+        the stem by half its window, so the pressure is below the discharging branch's 5 % by that lag
+        times the discharge rate there (extrapolated in travel from the rates at 95 % and at step 5's
+        end), one more climb at the stuck charging rate.
         """
         cfg = self.config
         up_s, p_charging_kpa, rate_kpa_s = self._quick_up
         half_s = self._fit_half_width_s('down')
-        p_discharging_kpa, fall35_kpa_s = self._pressure_fit(t35_s, half_s)
+        fall_end_kpa_s = self._pressure_fit(t_end_s, half_s)[1]
         fall95_kpa_s = self._pressure_fit(t95_s, half_s)[1]
-        if not (math.isfinite(p_discharging_kpa) and math.isfinite(fall95_kpa_s)):
-            raise self._error(FailureReason.IMPLAUSIBLE, 'no chamber pressure readings around the 95 % and 35 % '
-                              'crossings, which the quick T_up needs')
+        p_discharging_kpa = self._bench_line_kpa(t95_s, t_end_s, cfg.down_end_fraction)
+        if not (math.isfinite(p_discharging_kpa) and math.isfinite(fall95_kpa_s) and math.isfinite(fall_end_kpa_s)):
+            raise self._error(FailureReason.IMPLAUSIBLE, 'no chamber pressure readings from the 95 % to the '
+                              f'{100 * cfg.quick_down_end_fraction:g} % crossing, which the quick T_up needs')
         band_kpa = max(p_charging_kpa - p_discharging_kpa, 0.0)
-        to_5 = (cfg.down_end_fraction - cfg.up_start_fraction) / (cfg.down_start_fraction - cfg.down_end_fraction)
-        fall5_kpa_s = min(fall35_kpa_s + to_5 * (fall35_kpa_s - fall95_kpa_s), 0.0)
+        end = cfg.quick_down_end_fraction
+        to_5 = (end - cfg.up_start_fraction) / (cfg.down_start_fraction - end)
+        fall5_kpa_s = min(fall_end_kpa_s + to_5 * (fall_end_kpa_s - fall95_kpa_s), 0.0)
         detector_kpa = 0.5 * cfg.crossing_filter_s * -fall5_kpa_s
         reversal_s = cfg.ip_lag_s * (1.0 + math.log(2.0 / (1.0 - cfg.ip_dead_band)))
         return float(up_s + (band_kpa + detector_kpa) / rate_kpa_s + reversal_s)
+
+    def _down_end(self) -> tuple[str, float]:
+        """The crossing that ends step 5 and its fraction: 35 % (full), quick_down_end_fraction (quick)."""
+        if self._quick_up is None:
+            return 'down_end', self.config.down_end_fraction
+        return 'quick_down_end', self.config.quick_down_end_fraction
+
+    def _read_off_t35(self, t95_s: float, t_end_s: float) -> float:
+        """Quick: the 35 % time that makes ``t35 - t95_s`` the 95 % -> 35 % time of the first-order
+        response fitted to the discharge from ``t95_s`` to ``t_end_s`` (module doc).
+
+        The response f = c + (f0 - c) exp(lam t) obeys f - f0 = lam * F + mu * t with F the running
+        integral of f and mu = -lam * c: linear least squares in (f0, lam, mu) over the readings, the
+        integral smoothing their noise. It reaches a fraction g after log1p(lam (g - f0) / s0) / lam,
+        s0 = lam f0 + mu its slope at t95_s, (g - f0) / mu as lam -> 0 (a straight fall); both ends of
+        T_down come from the fit, so that the noise of the single reading at 95 % does not enter.
+        """
+        cfg, trace = self.config, self._trace
+        lo, hi = trace.after(t95_s), trace.after(t_end_s)
+        t = trace.t[lo:hi] - t95_s
+        f = (trace.x[lo:hi] - self._x1) / (self._x2 - self._x1)
+        if len(t) < _MIN_WINDOW_SAMPLES:
+            raise self._error(FailureReason.IMPLAUSIBLE, f'{len(t)} readings from the 95 % to the '
+                              f'{100 * cfg.quick_down_end_fraction:g} % crossing: too few to read 35 % off')
+        integral = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))))
+        f0, lam, mu = np.linalg.lstsq(np.column_stack((np.ones_like(t), integral, t)), f, rcond=None)[0]
+        slope0 = lam * f0 + mu
+
+        def when_s(fraction: float) -> float:
+            to_go = fraction - f0
+            if not slope0 < 0.0 or not lam * to_go / slope0 > -1.0:
+                raise self._error(FailureReason.IMPLAUSIBLE, f'the discharge from 95 % to '
+                                  f'{100 * cfg.quick_down_end_fraction:g} % (rate {lam:.4g}/s, slope {slope0:.4g}/s) '
+                                  f'never reaches {100 * fraction:g} %: not a one-way stroke?')
+            return math.log1p(lam * to_go / slope0) / lam if abs(lam) > 1e-12 else to_go / mu
+        return float(t95_s + when_s(cfg.down_end_fraction) - when_s(cfg.down_start_fraction))
+
+    def _bench_line_kpa(self, t95_s: float, t_end_s: float, fraction: float) -> float:
+        """Chamber pressure at travel ``fraction`` on the straight line p(travel) fitted from 95 % to
+        ``t_end_s`` (nan without readings)."""
+        trace = self._trace
+        lo, hi = trace.after(t95_s), trace.after(t_end_s)
+        f = (trace.x[lo:hi] - self._x1) / (self._x2 - self._x1)
+        p_kpa = trace.p_kpa[lo:hi]
+        known = np.isfinite(p_kpa)
+        if np.count_nonzero(known) < _MIN_WINDOW_SAMPLES:
+            return math.nan
+        slope_kpa, f_mean, p_mean_kpa = _line(f[known], p_kpa[known])
+        return p_mean_kpa + slope_kpa * (fraction - f_mean)
 
     def _pressure_fit(self, t_s: float, half_s: float) -> tuple[float, float]:
         """Chamber pressure at ``t_s`` and its slope, from a line fitted over +-half_s (nan without readings)."""
@@ -768,8 +837,9 @@ class Identifier:
         """Half-width of the line fit that times a crossing of the 'down' (steps 4-5) or 'up' (step 7) motion."""
         cfg = self.config
         if direction == 'down':
-            return self._half_width_s(self._crossings['down_end'] - self._crossings['down_start'],
-                                      cfg.down_start_fraction - cfg.down_end_fraction)
+            event, fraction = self._down_end()
+            return self._half_width_s(self._crossings[event] - self._crossings['down_start'],
+                                      cfg.down_start_fraction - fraction)
         return self._half_width_s(self._crossings['up_end'] - self._crossings['charge'],
                                   cfg.up_end_fraction - cfg.up_start_fraction)
 

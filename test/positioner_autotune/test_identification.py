@@ -578,19 +578,45 @@ NO_IP_LAG = IdentificationConfig(ip_lag_s=0.0)  # the synthetic plant switches i
 
 
 @pytest.mark.parametrize(('name', 't_up_s', 't_down_s'), TABLE_2)
-def test_quick_reads_t_up_back_from_the_first_charge_and_stops_after_t_down(name, t_up_s, t_down_s):
+def test_quick_reads_t_up_back_from_the_first_charge_and_t_down_off_the_discharge_to_65_pct(name, t_up_s, t_down_s):
     full, _ = run(plant_for(t_up_s, t_down_s, seed=len(name)), NO_IP_LAG)
     plant = plant_for(t_up_s, t_down_s, seed=len(name))
     quick, _ = run(plant, NO_IP_LAG, method='quick')
     assert quick.error is None and quick.result.method == 'quick' and full.result.method == 'full'
     assert [request for _, request, _ in plant.requests] == [
         DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.RELEASE]
+    released_s = plant.requests[-1][0]
+    assert 0.55 < dict(plant.history)[released_s] < NO_IP_LAG.quick_down_end_fraction  # released soon after 65 %
     np.testing.assert_allclose(quick.result.t_up_s, full.result.t_up_s, rtol=5e-3)
     np.testing.assert_allclose(quick.result.t_down_s, plant.true_t_down_s(), rtol=5e-3)
     np.testing.assert_allclose((quick.result.x1_mm, quick.result.x2_mm), (3.0, 23.0), atol=0.03)
     assert quick.result.step_durations_s[5:] == (0.0, 0.0)
     np.testing.assert_allclose(sum(quick.result.step_durations_s), quick.result.duration_s, rtol=1e-12)
     assert quick.result.duration_s < full.result.duration_s - full.result.step_durations_s[5]
+
+
+def test_quick_reads_t_down_off_a_straight_discharge_as_well_as_off_a_first_order_one():
+    # a stem speed limit that binds the whole stroke: the travel falls at a constant 0.2 of it a second
+    plant = plant_for(0.93, 2.07, rate_limit_per_s=0.2, seed=4)
+    quick, _ = run(plant, NO_IP_LAG, method='quick')
+    full, _ = run(plant_for(0.93, 2.07, rate_limit_per_s=0.2, seed=4), NO_IP_LAG)
+    assert quick.error is None and quick.result.method == 'quick'
+    np.testing.assert_allclose(full.result.t_down_s, 0.6 / 0.2, rtol=5e-3)
+    np.testing.assert_allclose(quick.result.t_down_s, full.result.t_down_s, rtol=5e-3)
+
+
+def test_quick_fails_as_implausible_when_the_discharge_it_saw_would_stop_short_of_35_pct():
+    # the exhaust vents toward 160 kPa, the bench's 50 %: the stem passes 65 % and slows toward 50 %
+    floor_kpa = Plant(1.0, 1.0).pressure_at(0.5)
+
+    def vent_to_floor(identifier: Identifier, plant: Plant, _t_s: float) -> None:
+        if identifier.step >= Step.DISCHARGE_TO_95 and plant.drive is DriveRequest.DISCHARGE:
+            plant.pressure_kpa += floor_kpa * (1.0 - math.exp(-PERIOD_S / plant.tau_down_s))
+    plant = plant_for(0.93, 2.07, seed=6)
+    quick, _ = run(plant, NO_IP_LAG, method='quick', meanwhile=vent_to_floor)
+    assert quick.result is None and quick.error.reason is FailureReason.IMPLAUSIBLE
+    assert 'never reaches 35 %' in str(quick.error)
+    assert plant.requests[-1][1] is DriveRequest.RELEASE
 
 
 def test_quick_ends_step_3_soon_after_the_stem_reaches_its_end_stop():

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import pytest
 
-from positioner_lab.reference import fig21_tuning_time_s
+from positioner_lab.reference import GEOMETRY_ACTUATORS, fig21_tuning_time_s
 from positioner_lab.virtual import identify_actuator
+from positioner_sim.model import params_from_geometry
 from positioner_sim.presets import load_preset, preset_table
 
 PRESETS = {info.name: info for info in preset_table()}
@@ -39,20 +40,18 @@ def test_autotune_takes_no_longer_than_the_fig_21_line(noise_free, name):
     assert noise_free[name].duration_s <= fig21_tuning_time_s(PRESETS[name].volume_dm3)
 
 
-# Where quick cannot reach 0.6 x full: its charge to x2 (step 3) and T_down (step 5) alone take more
-# than 0.6 x full's duration, or within a second of it (benchmarks/bench_autotune_duration.py prints
-# this bound beside the ratio).
-QUICK_RATIO_LIMIT = {'R1-400 Polna': 0.63, '38-13 Masoneilan': 0.63, '37-13 Masoneilan': 0.63, 'R1000 Polna': 0.66}
+def actuator(name: str):
+    """A Table 1 preset or a geometry actuator of the tests, by name."""
+    return params_from_geometry(name=name, **GEOMETRY_ACTUATORS[name]) if name in GEOMETRY_ACTUATORS else load_preset(name)
 
 
-@pytest.mark.parametrize('name', PRESETS)
+@pytest.mark.parametrize('name', [*PRESETS, *GEOMETRY_ACTUATORS])
 def test_quick_time_constants_stay_within_3_pct_of_full_algorithm_1_and_it_takes_less_time(name):
     for seed in SEEDS:
-        full = identify_actuator(load_preset(name), seed=seed)
-        quick = identify_actuator(load_preset(name), seed=seed, method='quick')
+        full = identify_actuator(actuator(name), seed=seed)
+        quick = identify_actuator(actuator(name), seed=seed, method='quick')
         assert quick.method == 'quick'
         assert quick.t_up_s == pytest.approx(full.t_up_s, rel=0.03), seed
         assert quick.t_down_s == pytest.approx(full.t_down_s, rel=0.03), seed
         assert (quick.x1_mm, quick.x2_mm) == pytest.approx((full.x1_mm, full.x2_mm), abs=0.1)
-        limit = QUICK_RATIO_LIMIT.get(name, 0.6 if full.t_down_s >= 1.0 else 0.5)
-        assert quick.duration_s <= limit * full.duration_s, seed
+        assert quick.duration_s <= (0.6 if full.t_down_s >= 1.0 else 0.5) * full.duration_s, seed
