@@ -47,11 +47,10 @@ def run_idle(role: str, duration_s: float) -> None:
 
     rclpy.init()
     sim_time = [Parameter('use_sim_time', value=True)]
+    from positioner_autotune.autotune_node import EXECUTOR, AutotuneNode  # both spin on the autotune's executor
     if role == 'autotune':
-        from positioner_autotune.autotune_node import EXECUTOR, AutotuneNode
         node = AutotuneNode(parameter_overrides=sim_time)
     else:
-        EXECUTOR = 'multi'
         node = rclpy.create_node('bench_baseline', parameter_overrides=sim_time)
         node.create_timer(1.0, lambda: None)  # the autotune's diagnostics timer
     executor = EXECUTORS[EXECUTOR](rclpy.get_default_context())

@@ -308,7 +308,11 @@ class Identifier:
         """Present travel in fractions of x1..x2 (0 = discharged, 1 = charged) once both are known."""
         if self._x2 is None or not self._trace.n:
             return None
-        return (self._filtered(self._last_t) - self._x1) / (self._x2 - self._x1)
+        return self._fraction(self._filtered(self._last_t))
+
+    def _fraction(self, x_mm: float | np.ndarray) -> float | np.ndarray:
+        """Travel ``x_mm`` (a float or an array) in fractions of x1..x2: the normalisation of step 3."""
+        return (x_mm - self._x1) / (self._x2 - self._x1)
 
     # --- driving it -----------------------------------------------------------------------------
     def start(self, t_s: float) -> DriveRequest:
@@ -401,7 +405,7 @@ class Identifier:
                 self._enter(Step.DISCHARGE_TO_95, t_s)
                 return DriveRequest.DISCHARGE
         else:
-            f = (x - self._x1) / (self._x2 - self._x1)
+            f = self._fraction(x)
             if self.step == Step.DISCHARGE_TO_95 and f <= cfg.down_start_fraction:
                 self._crossings['down_start'] = t_s
                 self._enter(Step.TIME_T_DOWN, t_s)
@@ -558,7 +562,7 @@ class Identifier:
         first = self._entry_index
         t, x = trace.t[first:], trace.x[first:]
         mean = _trailing_mean(t, x, cfg.crossing_filter_s)
-        f = (mean - self._x1) / (self._x2 - self._x1)
+        f = self._fraction(mean)
         moving = t > self._onset_t
         rough = {}
         for event, fraction in (('quick_start', cfg.up_start_fraction), ('quick_end', cfg.up_end_fraction),
@@ -631,7 +635,7 @@ class Identifier:
         cfg, trace = self.config, self._trace
         lo, hi = trace.after(t95_s), trace.after(t_end_s)
         t = trace.t[lo:hi] - t95_s
-        f = (trace.x[lo:hi] - self._x1) / (self._x2 - self._x1)
+        f = self._fraction(trace.x[lo:hi])
         if len(t) < _MIN_WINDOW_SAMPLES:
             raise self._error(FailureReason.IMPLAUSIBLE, f'{len(t)} readings from the 95 % to the '
                               f'{100 * cfg.quick_down_end_fraction:g} % crossing: too few to read 35 % off')
@@ -653,7 +657,7 @@ class Identifier:
         ``t_end_s`` (nan without readings)."""
         trace = self._trace
         lo, hi = trace.after(t95_s), trace.after(t_end_s)
-        f = (trace.x[lo:hi] - self._x1) / (self._x2 - self._x1)
+        f = self._fraction(trace.x[lo:hi])
         p_kpa = trace.p_kpa[lo:hi]
         known = np.isfinite(p_kpa)
         if np.count_nonzero(known) < _MIN_WINDOW_SAMPLES:
@@ -905,7 +909,7 @@ class Identifier:
         """Classify a missed deadline: a stem that does not move (or no pressure on charge) versus one too slow."""
         waited_s = t_s - self._entry_t
         x = self._filtered(t_s) if self._trace.n else math.nan
-        where = (f'travel {100.0 * (x - self._x1) / (self._x2 - self._x1):.1f} %' if self._x2 is not None
+        where = (f'travel {100.0 * self._fraction(x):.1f} %' if self._x2 is not None
                  else f'travel {x:.3f} mm')
         if (self.step >= Step.FIND_X2 or self._retried) and (not self._moved or self._at_rest(t_s)):
             charging = self.step in (Step.FIND_X2, Step.TIME_T_UP)
