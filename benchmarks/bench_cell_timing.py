@@ -1,12 +1,20 @@
 """Timing and cost of one cell's 400 Hz loop, seen from outside: actuator_sim, positioner_controller and
 positioner_autotune as processes, as ``positioner cell`` runs them.
 
-A probe on the events executor takes every ``actuator/state`` and ``actuator/drive``. Figures:
+A probe takes every ``actuator/state`` and ``actuator/drive`` with its message info: the publisher's
+source stamp (when the message went out) and the probe's receive stamp (when the transport had it).
+It polls them every 10 ms from a thread of its own rather than being woken 800 times a second by an
+executor, so that it loads the two cores it measures as little as it can. Figures:
 
-* state period p99 and |state period - 2.5 ms| p99: how even the sensor clock is;
+* state period p99 and |state period - 2.5 ms| p99, received and at the publisher: how even the sensor clock is;
 * state-to-drive latency p50/p99: from a state's arrival to the next drive's arrival at the probe
-  (both cross the same transport, so this is the controller's reaction, not the probe's);
-* drive period |dev| p99 and missed cycles (drives fewer than 2.5 ms periods of the window);
+  (both cross the same transport, so this is the controller's reaction, not the probe's), and p99
+  between the two publishers' stamps;
+* drive period |dev| p99, received and at the publisher, and missed cycles (drives fewer than 2.5 ms
+  periods of the window);
+* the machine's floor: a process of its own that only sleeps to 400 Hz absolute deadlines, as the
+  sensor clock does, during the same window: its period |dev| p99 is what one wake-up costs here, and the
+  drive crosses at least two (the sensor clock's, then the controller's on the state's arrival);
 * late drive steps, from the simulator's own diagnostics: the share of its steps that ran on an older
   drive than the one computed from the state before (the loop the virtual-time lab models exactly);
 * CPU, % of one core: the idle cell (AUTO, no command) per process and in all, and the cell during a
@@ -28,24 +36,30 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import multiprocessing
 import os
 import random
 import threading
 import time
 import uuid
+from multiprocessing.connection import Connection
 
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes, plant_nodes
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.diagnostics import values_of
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
+from positioner_runtime.polled import PolledSubscription
 
 PERIOD_S = 0.0025
+POLL_PERIOD_S = 0.01
+POLLED_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
+"""Best effort as the streams' sensor-data QoS, deep enough for a poll that comes a whole second late."""
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
 
 
@@ -55,14 +69,15 @@ def cpu_seconds(pid: int) -> float:
 
 
 class _Probe:
-    """Arrival times of states and drives, taken on the events executor in a thread of its own."""
+    """Stamps of states and drives, (sent, received) in s, polled from a thread of its own (the events
+    executor cannot hand a callback its message info); diagnostics and commands on the events executor."""
 
     def __init__(self, namespace: str) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node('timing_probe', namespace=namespace, context=self.context)
-        self.states: list[float] = []
-        self.drives: list[float] = []
+        self.states: list[tuple[float, float]] = []
+        self.drives: list[tuple[float, float]] = []
         self.sim_steps = self.late_drive_steps = 0
         self.recording = threading.Event()
         self.arrived = threading.Event()
@@ -75,20 +90,24 @@ class _Probe:
         self._thread = threading.Thread(target=spin_until_stopped, args=(self._executor, self.context, self._stop),
                                         daemon=True)
         self._thread.start()
+        self._streams: list[tuple[PolledSubscription, list[tuple[float, float]]]] = []
+        self._poller = threading.Thread(target=self._poll, name='timing_probe_poll', daemon=True)
 
     def watch(self) -> None:
         """Take both 400 Hz streams from now on (until then the probe costs the cell nothing but discovery)."""
-        self.node.create_subscription(ActuatorState, 'actuator/state', self._on_state, qos_profile_sensor_data)
-        self.node.create_subscription(Float64, 'actuator/drive', self._on_drive, qos_profile_sensor_data)
+        self._streams = [(PolledSubscription(self.node, ActuatorState, 'actuator/state', POLLED_QOS), self.states),
+                         (PolledSubscription(self.node, Float64, 'actuator/drive', POLLED_QOS), self.drives)]
+        self._poller.start()
 
-    def _on_state(self, _msg: ActuatorState) -> None:
-        self.arrived.set()
-        if self.recording.is_set():
-            self.states.append(time.perf_counter())
-
-    def _on_drive(self, _msg: Float64) -> None:
-        if self.recording.is_set():
-            self.drives.append(time.perf_counter())
+    def _poll(self) -> None:
+        while not self._stop.wait(POLL_PERIOD_S):
+            for subscription, stamps in self._streams:
+                while (taken := subscription.take_with_info()) is not None:
+                    if stamps is self.states:
+                        self.arrived.set()
+                    if self.recording.is_set():
+                        info = taken[1]
+                        stamps.append((info['source_timestamp'] * 1e-9, info['received_timestamp'] * 1e-9))
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
@@ -100,8 +119,63 @@ class _Probe:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
+        if self._poller.is_alive():
+            self._poller.join(timeout=5.0)
+        for subscription, _ in self._streams:
+            subscription.destroy()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+def _sleep_to_deadlines(seconds: float, conn: Connection) -> None:
+    """Sleep to 400 Hz absolute deadlines for ``seconds``, as the sensor clock does, and send how late
+    each wake-up was (s)."""
+    wait = threading.Event().wait
+    lateness = []
+    deadline = time.monotonic()
+    end = deadline + seconds
+    while deadline < end:
+        deadline += PERIOD_S
+        delay_s = deadline - time.monotonic()
+        if delay_s > 0.0:
+            wait(delay_s)
+        lateness.append(time.monotonic() - deadline)
+    conn.send(lateness)
+    conn.close()
+
+
+class WakeFloor:
+    """:func:`_sleep_to_deadlines` in a process of its own: the machine's floor under whatever else
+    runs meanwhile, measured from :meth:`start` to :meth:`lateness_s`."""
+
+    def __init__(self, seconds: float) -> None:
+        spawn = multiprocessing.get_context('spawn')
+        self._receiver, sender = spawn.Pipe(duplex=False)
+        self._process = spawn.Process(target=_sleep_to_deadlines, args=(seconds, sender), daemon=True)
+
+    def start(self) -> WakeFloor:
+        self._process.start()
+        return self
+
+    def lateness_s(self) -> np.ndarray:
+        """How late each wake-up was, once the process has slept its seconds."""
+        lateness = np.asarray(self._receiver.recv())
+        self._process.join()
+        return lateness
+
+    @staticmethod
+    def dev_p99_ms(lateness_s: np.ndarray) -> float:
+        return _dev_p99_ms(np.arange(len(lateness_s)) * PERIOD_S + lateness_s)
+
+
+def _dev_p99_ms(stamps_s: np.ndarray) -> float:
+    return 1e3 * float(np.percentile(np.abs(np.diff(stamps_s) - PERIOD_S), 99))
+
+
+def _latencies_s(states_s: np.ndarray, drives_s: np.ndarray) -> np.ndarray:
+    """Each drive's delay after the latest state before it."""
+    answered = np.searchsorted(states_s, drives_s, side='right') - 1
+    return (drives_s - states_s[np.maximum(answered, 0)])[answered >= 0]
 
 
 def _cpu_pct(pids: dict[str, int], seconds: float, during=None) -> dict[str, float]:
@@ -145,26 +219,32 @@ def measure(name: str, duration_s: float, idle_s: float, actuator: str) -> dict[
             if not probe.arrived.wait(30.0):
                 raise RuntimeError(f'{name}: no actuator/state reached the probe within 30 s')
             observed_idle = _cpu_pct(pids, idle_s)
+            floor = WakeFloor(duration_s).start()
             probe.recording.set()
             observed_stepping = _cpu_pct(pids, duration_s, during=step)
             probe.recording.clear()
+            lateness_s = floor.lateness_s()
     finally:
         probe.close()
-    states, drives = np.asarray(probe.states), np.asarray(probe.drives)
-    state_periods, drive_periods = np.diff(states), np.diff(drives)
-    # each drive answers the latest state that arrived before it
-    answered = np.searchsorted(states, drives, side='right') - 1
-    latencies = (drives - states[np.maximum(answered, 0)])[answered >= 0]
-    expected = round((drives[-1] - drives[0]) / PERIOD_S)
+    states, drives = np.asarray(probe.states), np.asarray(probe.drives)  # columns: sent, received
+    sent, received = 0, 1
+    state_periods = np.diff(states[:, received])
+    latencies = _latencies_s(states[:, received], drives[:, received])
+    expected = round((drives[-1, sent] - drives[0, sent]) / PERIOD_S)
     ms = 1e3
     return {
         'state_period_p99_ms': ms * np.percentile(state_periods, 99),
-        'state_dev_p99_ms': ms * np.percentile(np.abs(state_periods - PERIOD_S), 99),
+        'state_dev_p99_ms': _dev_p99_ms(states[:, received]),
+        'state_dev_sent_p99_ms': _dev_p99_ms(states[:, sent]),
         'state_gap_max_ms': ms * state_periods.max(),
         'latency_p50_ms': ms * np.percentile(latencies, 50),
         'latency_p99_ms': ms * np.percentile(latencies, 99),
-        'drive_dev_p99_ms': ms * np.percentile(np.abs(drive_periods - PERIOD_S), 99),
-        'missed_pct': 100.0 * max(0, expected - len(drive_periods)) / expected,
+        'latency_sent_p99_ms': ms * np.percentile(_latencies_s(states[:, sent], drives[:, sent]), 99),
+        'drive_dev_p99_ms': _dev_p99_ms(drives[:, received]),
+        'drive_dev_sent_p99_ms': _dev_p99_ms(drives[:, sent]),
+        'wake_floor_dev_p99_ms': WakeFloor.dev_p99_ms(lateness_s),
+        'wake_floor_late_p99_ms': ms * np.percentile(lateness_s, 99),
+        'missed_pct': 100.0 * max(0, expected - len(drives) + 1) / expected,
         'late_drive_steps_pct': 100.0 * probe.late_drive_steps / max(1, probe.sim_steps),
         **{f'idle_cpu_{process}_pct': cpu for process, cpu in idle.items()},
         'idle_cpu_cell_pct': sum(idle.values()),
@@ -184,10 +264,13 @@ def main() -> None:
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     layouts = ('cell', 'per_node', 'timer') if args.baseline else ('cell', 'per_node')
+    alone_s = WakeFloor(args.idle).start().lateness_s()
     results = {name: measure(name, args.duration, args.idle, args.actuator) for name in layouts}
     print(f'one cell ({args.actuator}): {args.idle:g} s idle, then {args.duration:g} s of steps, unobserved, then '
           f'both again observed (the timing figures), per layout; '
           f'load average {os.getloadavg()[0]:.2f}')
+    print(f'wake floor with no cell running: period |dev| p99 {WakeFloor.dev_p99_ms(alone_s):.3f} ms, '
+          f'lateness p99 {1e3 * np.percentile(alone_s, 99):.3f} ms')
     print(f"{'figure':34}" + ''.join(f'{name:>10}' for name in layouts) + ('   cell/timer' if args.baseline else ''))
     for key in dict.fromkeys(key for result in results.values() for key in result):
         row = [results[name].get(key) for name in layouts]

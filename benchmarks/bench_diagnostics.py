@@ -7,6 +7,11 @@ simulator (supply loss and drop, stuck stem, frozen sensor, noise burst, leak, a
 break-away friction doubled) is injected at a random time. Then: 10 minutes of
 fault-free steps spread over all ten presets, every alarm there a false one.
 
+Stiction shows only when the stem breaks away: until its first slip the travel is that of a healthy
+valve at rest. The bench takes that moment from the model's truth, which a real cell has not (the
+stem, still for a while as a set point holds, slips further than the stiction band), and prints how
+late it came after the injection and how soon the detector named it after that.
+
     python benchmarks/bench_diagnostics.py [--injections 2] [--seed 0]
 """
 from __future__ import annotations
@@ -38,8 +43,38 @@ FAULTS = {
 }
 
 
+SLIP_REST_CYCLES = 10
+"""A stem still this many control cycles is at rest, not at the turn of a motion."""
+
+
+class SlipWatch:
+    """From the model's true stem travel: when a stem at rest, the set point held, slipped further
+    than ``band_mm`` (the moment the run passes it)."""
+
+    def __init__(self, band_mm: float) -> None:
+        self.band_mm = band_mm
+        self.slips_s: list[float] = []
+        self._last_mm = math.nan
+        self._still_cycles = 0
+        self._run_from_mm = math.nan
+
+    def update(self, t_s: float, stem_mm: float, holding: bool) -> None:
+        if not holding or stem_mm == self._last_mm:
+            self._still_cycles = self._still_cycles + 1 if stem_mm == self._last_mm else 0
+            self._run_from_mm = math.nan
+        elif math.isnan(self._run_from_mm):
+            if self._still_cycles >= SLIP_REST_CYCLES:
+                self._run_from_mm = self._last_mm
+            self._still_cycles = 0
+        if abs(stem_mm - self._run_from_mm) > self.band_mm:
+            self.slips_s.append(t_s)
+            self._run_from_mm = math.nan
+        self._last_mm = stem_mm
+
+
 class Cell:
-    """One virtual cell: plant, controller in AUTO under the autotuned settings, diagnostics."""
+    """One virtual cell: plant, controller in AUTO under the autotuned settings, diagnostics, and the
+    slips of its stem from the model's truth."""
 
     def __init__(self, params: ActuatorParams, seed: int) -> None:
         identified = identify_actuator(params, noise=False)
@@ -52,16 +87,20 @@ class Cell:
                                        nominal_supply_kpa=params.supply_kpa)
         self.reading = self.sim.read()
         self.controller.reset(self.reading.travel_mm)
+        thresholds = self.diagnostics.thresholds
+        self.slips = SlipWatch(thresholds.stiction_swing_pct / 100.0 * abs(identified.x2_mm - identified.x1_mm))
 
     def run(self, command_pct: float, duration_s: float, stop_on: tuple[str, ...] = (),
             level: Level = Level.WARN) -> list[tuple[float, str, Level]]:
         """Follow ``command_pct`` for ``duration_s``; return the alarms raised (t_s, detector, level),
         stopping early once a detector of ``stop_on`` reaches ``level``."""
         alarms = []
+        started_s, settle_s = self.sim.time_s, self.diagnostics.thresholds.hold_settle_s
         for _ in range(round(duration_s / CONTROL_PERIOD_S)):
             out = self.controller.update(CONTROL_PERIOD_S, command_pct, self.reading.travel_mm)
             self.sim.set_drive(out.drive)
             self.reading = self.sim.advance(CONTROL_PERIOD_S)
+            self.slips.update(self.sim.time_s, self.sim.stem_travel_mm, self.sim.time_s - started_s > settle_s)
             changed = self.diagnostics.update(CellSample(
                 self.sim.time_s, self.reading.travel_mm, out.travel_pct, out.setpoint_pct, out.drive, out.saturated,
                 True, self.reading.supply_pressure_kpa, self.reading.chamber_pressure_kpa))
@@ -90,8 +129,9 @@ def step_programme(rng: np.random.Generator, hold_s: float):
         yield level, hold_s
 
 
-def inject(name: str, preset: str, rng: np.random.Generator, seed: int) -> tuple[bool, float, float, list]:
-    """One injection: (detected, time to detect s, T_up s, false alarms before the fault)."""
+def inject(name: str, preset: str, rng: np.random.Generator, seed: int) -> tuple[bool, float, float, list, float]:
+    """One injection: (detected, time to detect s, T_up s, false alarms before the fault, time to the
+    stem's first slip beyond the stiction band s, nan if none came before the detection)."""
     faults, detectors, level = FAULTS[name]
     detectors = detectors if isinstance(detectors, tuple) else (detectors,)
     cell = Cell(load_preset(preset), seed)
@@ -111,8 +151,12 @@ def inject(name: str, preset: str, rng: np.random.Generator, seed: int) -> tuple
         alarms = cell.run(command, hold, detectors, level)
         hit = [t for t, detector, lv in alarms if detector in detectors and lv >= level]
         if hit:
-            return True, hit[0] - injected_s, cell.t_up_s, false_alarms
-    return False, math.nan, cell.t_up_s, false_alarms
+            break
+    slips = [t for t in cell.slips.slips_s if injected_s <= t <= (hit[0] if hit else math.inf)]
+    slip_s = slips[0] - injected_s if slips else math.nan
+    if hit:
+        return True, hit[0] - injected_s, cell.t_up_s, false_alarms, slip_s
+    return False, math.nan, cell.t_up_s, false_alarms, slip_s
 
 
 def fault_free(preset: str, minutes: float, seed: int) -> list[tuple[float, str, Level]]:
@@ -133,20 +177,29 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     started = time.perf_counter()
     print(f"{'fault':14} {'detected':>9} {'rate':>6} {'t detect s (max)':>17} {'max / T_up':>10} {'false':>6}")
+    slip_ratios, after_slip_ratios = [], []
     for name in FAULTS:
         detected, times, ratios, false = 0, [], [], 0
         for preset in CAMPAIGN_PRESETS:
             for k in range(args.injections):
-                hit, took_s, t_up_s, false_alarms = inject(name, preset, rng, seed=args.seed * 1000 + k)
+                hit, took_s, t_up_s, false_alarms, slip_s = inject(name, preset, rng, seed=args.seed * 1000 + k)
                 detected += hit
                 false += len(false_alarms)
                 if hit:
                     times.append(took_s)
                     ratios.append(took_s / t_up_s)
+                if name == 'stiction' and hit:
+                    slip_ratios.append(slip_s / t_up_s)
+                    after_slip_ratios.append((took_s - slip_s) / t_up_s)
         total = len(CAMPAIGN_PRESETS) * args.injections
         print(f'{name:14} {detected:4d}/{total:<4d} {detected / total:6.0%} '
               f'{np.median(times) if times else math.nan:8.2f} ({max(times) if times else math.nan:6.2f}) '
               f'{max(ratios) if ratios else math.nan:10.1f} {false:6d}')
+    if slip_ratios:
+        print(f'stiction, from the model\'s truth: the first slip beyond the band came '
+              f'{np.nanmin(slip_ratios):.1f}-{np.nanmax(slip_ratios):.1f} T_up after the injection '
+              f'(none before the detection: {int(np.isnan(slip_ratios).sum())}); detected '
+              f'{np.nanmin(after_slip_ratios):.1f}-{np.nanmax(after_slip_ratios):.1f} T_up after it')
     minutes = 10.0 / len(preset_names())
     false = {preset: fault_free(preset, minutes, args.seed) for preset in preset_names()}
     print(f'fault-free: {10.0:g} min of steps over {len(false)} presets, false alarms: '

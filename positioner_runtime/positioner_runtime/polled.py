@@ -32,8 +32,13 @@ class PolledSubscription(Generic[MessageT]):
 
     def take(self) -> MessageT | None:
         """The oldest message not yet taken, or None."""
-        taken = self._handle.take_message(self._msg_type, False)
+        taken = self.take_with_info()
         return None if taken is None else taken[0]
+
+    def take_with_info(self) -> tuple[MessageT, dict[str, int]] | None:
+        """The oldest message not yet taken and its message info (``source_timestamp``,
+        ``received_timestamp``: ns of the system clock when it was sent and when the transport had it), or None."""
+        return self._handle.take_message(self._msg_type, False)
 
     def take_all(self) -> list[MessageT]:
         """Every message not yet taken, oldest first."""
