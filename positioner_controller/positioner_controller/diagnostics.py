@@ -16,7 +16,8 @@ Detectors (each one :class:`DetectorStatus`, OK / WARN / ERROR with a message na
 * ``leak``: holding a set point, the travel settled in the band, takes a mean charging drive beyond
   the I/P transducer's closed band, over a window: the chamber loses air the controller keeps replacing.
 * ``stiction``: while the set point holds, the travel error reverses again and again with swings
-  wider than the band: stick-slip hunting.
+  wider than the band: stick-slip hunting. The reversals count over a window across the holds of
+  successive set points (the packing is the same at each), each hold once its step is over.
 
 Counters: total travel (in strokes of x1..x2) and reversals, both past a dead band so that sensor
 noise does not count. Times that scale with the actuator come from the identified time constants
@@ -382,11 +383,11 @@ class Diagnostics:
 
     def _hold(self, s: CellSample) -> None:
         """Leak and stiction, judged while the set point holds still: the leak as soon as the travel has
-        settled in the band (its drive is then the holding drive), stiction once the step is over."""
+        settled in the band (its drive is then the holding drive), stiction once the step is over (a new
+        set point starts a new run of swings; the reversals of the holds before stay in the window)."""
         th = self.thresholds
         if s.setpoint_pct != self._setpoint:
             self._setpoint, self._setpoint_since_s = s.setpoint_pct, s.t_s
-            self._reversal_times.clear()
             self._swings = _Reversals(th.stiction_swing_pct)
         error = s.setpoint_pct - s.travel_pct
         settled_s = self._timers['settled'].held_s(abs(error) <= th.deviation_band_pct

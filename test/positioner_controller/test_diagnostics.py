@@ -168,6 +168,28 @@ def test_stick_slip_hunting_around_the_set_point_is_stiction_and_a_noisy_hold_is
     assert steady.status('stiction').level is Level.OK
 
 
+def hunting_pct(t_s: float, level_pct: float, from_s: float, to_s: float) -> float:
+    """``level_pct``, hunting from ``from_s`` to ``to_s``: 0.3 % below, above, below ... for 0.7 s each."""
+    if not from_s < t_s < to_s:
+        return level_pct
+    return level_pct + (0.3 if int((t_s - from_s) / 0.7) % 2 else -0.3)
+
+
+def test_hunting_counts_over_the_window_across_the_holds_of_successive_set_points():
+    """Three reversals while one set point holds (below, above, below, back: 1.5-3.5 s at 50 %), and more
+    once the next has settled (from 5.5 s at 60 %): one packing hunting, named in the second hold although
+    neither alone reached four; the step between them counts for nothing."""
+    th = DiagnosticThresholds(hold_settle_s=1.0, stiction_swing_pct=0.25, stiction_reversals=4, stiction_window_s=10.0)
+    first = lambda t_s: hunting_pct(t_s, 50.0, 1.5, 3.5)  # noqa: E731
+    alone = Diagnostics(th)
+    assert not [c for c in stream(alone, 4.0, travel_pct=first)[0] if c[1] == 'stiction']
+    across = Diagnostics(th)
+    changes, _ = stream(across, 8.0, travel_pct=lambda t_s: first(t_s) if t_s < 4.0 else hunting_pct(t_s, 60.0, 5.5, 8.0),
+                        setpoint_pct=lambda t_s: 50.0 if t_s < 4.0 else 60.0)
+    raised = [t_s for t_s, name, level in changes if name == 'stiction' and level is Level.WARN]
+    assert raised and 6.0 < raised[0] < 6.5, changes  # the first reversal at 60 %, 6.2 s, is the fourth
+
+
 def test_thresholds_scale_with_the_time_constants_and_refuse_bad_values():
     fast = DiagnosticThresholds.for_time_constants(0.11, 0.25)
     slow = DiagnosticThresholds.for_time_constants(7.88, 23.98)
