@@ -167,6 +167,10 @@ class WakeFloor:
     def dev_p99_ms(lateness_s: np.ndarray) -> float:
         return _dev_p99_ms(np.arange(len(lateness_s)) * PERIOD_S + lateness_s)
 
+    @staticmethod
+    def late_p99_ms(lateness_s: np.ndarray) -> float:
+        return 1e3 * float(np.percentile(lateness_s, 99))
+
 
 def _dev_p99_ms(stamps_s: np.ndarray) -> float:
     return 1e3 * float(np.percentile(np.abs(np.diff(stamps_s) - PERIOD_S), 99))
@@ -243,7 +247,7 @@ def measure(name: str, duration_s: float, idle_s: float, actuator: str) -> dict[
         'drive_dev_p99_ms': _dev_p99_ms(drives[:, received]),
         'drive_dev_sent_p99_ms': _dev_p99_ms(drives[:, sent]),
         'wake_floor_dev_p99_ms': WakeFloor.dev_p99_ms(lateness_s),
-        'wake_floor_late_p99_ms': ms * np.percentile(lateness_s, 99),
+        'wake_floor_late_p99_ms': WakeFloor.late_p99_ms(lateness_s),
         'missed_pct': 100.0 * max(0, expected - len(drives) + 1) / expected,
         'late_drive_steps_pct': 100.0 * probe.late_drive_steps / max(1, probe.sim_steps),
         **{f'idle_cpu_{process}_pct': cpu for process, cpu in idle.items()},
@@ -270,7 +274,7 @@ def main() -> None:
           f'both again observed (the timing figures), per layout; '
           f'load average {os.getloadavg()[0]:.2f}')
     print(f'wake floor with no cell running: period |dev| p99 {WakeFloor.dev_p99_ms(alone_s):.3f} ms, '
-          f'lateness p99 {1e3 * np.percentile(alone_s, 99):.3f} ms')
+          f'lateness p99 {WakeFloor.late_p99_ms(alone_s):.3f} ms')
     print(f"{'figure':34}" + ''.join(f'{name:>10}' for name in layouts) + ('   cell/timer' if args.baseline else ''))
     for key in dict.fromkeys(key for result in results.values() for key in result):
         row = [results[name].get(key) for name in layouts]

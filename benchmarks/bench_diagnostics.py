@@ -59,10 +59,11 @@ class SlipWatch:
         self._run_from_mm = math.nan
 
     def update(self, t_s: float, stem_mm: float, holding: bool) -> None:
-        if not holding or stem_mm == self._last_mm:
-            self._still_cycles = self._still_cycles + 1 if stem_mm == self._last_mm else 0
+        still = stem_mm == self._last_mm
+        if still or not holding:
+            self._still_cycles = self._still_cycles + 1 if still else 0
             self._run_from_mm = math.nan
-        elif math.isnan(self._run_from_mm):
+        elif math.isnan(self._run_from_mm):  # the stem starts to move
             if self._still_cycles >= SLIP_REST_CYCLES:
                 self._run_from_mm = self._last_mm
             self._still_cycles = 0
@@ -154,9 +155,7 @@ def inject(name: str, preset: str, rng: np.random.Generator, seed: int) -> tuple
             break
     slips = [t for t in cell.slips.slips_s if injected_s <= t <= (hit[0] if hit else math.inf)]
     slip_s = slips[0] - injected_s if slips else math.nan
-    if hit:
-        return True, hit[0] - injected_s, cell.t_up_s, false_alarms, slip_s
-    return False, math.nan, cell.t_up_s, false_alarms, slip_s
+    return bool(hit), (hit[0] - injected_s if hit else math.nan), cell.t_up_s, false_alarms, slip_s
 
 
 def fault_free(preset: str, minutes: float, seed: int) -> list[tuple[float, str, Level]]:
