@@ -43,7 +43,12 @@ def test_fit_rules_prints_the_quality_of_every_rule_and_writes_the_rules(expert_
     assert float(table['R2'][6].rstrip('%')) == pytest.approx(10.0, abs=1.0)  # the kp scatter
     assert lines[10] == f'wrote {output}'
     rules = load_rules(output)
-    assert rules.down['ti_s'] == PAPER_RULES.down['ti_s'] and 'expert.csv' in rules.provenance
+    # A least-squares refit of exact data: its coefficients agree to the last few bits, which differ
+    # between CPUs and BLAS kernels; 1e-9 is far below any difference a rule's setting could show.
+    refitted, anchored = rules.down['ti_s'], PAPER_RULES.down['ti_s']
+    assert refitted.kind == anchored.kind
+    assert (refitted.a, refitted.b) == pytest.approx((anchored.a, anchored.b), rel=1e-9)
+    assert 'expert.csv' in rules.provenance
 
 
 def test_fit_rules_by_default_refits_the_shipped_table_to_the_shipped_rules(tmp_path, capsys):
