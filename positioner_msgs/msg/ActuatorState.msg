@@ -5,6 +5,11 @@ uint8 CONTROLLER=0   # drive follows actuator/drive (the positioner controller)
 uint8 CHARGE=1       # drive forced to +1 by the actuator/charge service
 uint8 DISCHARGE=2    # drive forced to -1 by the actuator/discharge service
 uint8 HOLD=3         # both I/P paths closed by the actuator/hold service
+uint8 FAIL_SAFE=4    # no fresh actuator/drive for drive_timeout_s: the I/P is de-energised, the
+                     # chamber vents and the spring takes the stem to its fail position x1_mm
+
+# CHARGE, DISCHARGE and HOLD are leased: each lapses back to CONTROLLER unless its owner renews it
+# (the actuator/renew service) within the simulator's forcing_lease_s.
 
 # header.frame_id of ActuatorState and PositionerStatus: travel is measured along the valve stem.
 string FRAME_ID="stem"

@@ -18,3 +18,8 @@ DRIVE_SERVICES: Mapping[str, int] = MappingProxyType({
     'hold': ActuatorState.HOLD,
     'release': ActuatorState.CONTROLLER,  # the controller's drive again
 })
+
+#: ``std_srvs/Trigger`` ``actuator/<RENEW_SERVICE>``: the owner of a forced source (CHARGE, DISCHARGE,
+#: HOLD) renews its lease; refused when no forced source is in force. A lease not renewed within the
+#: simulator's ``forcing_lease_s`` lapses back to CONTROLLER.
+RENEW_SERVICE = 'renew'
