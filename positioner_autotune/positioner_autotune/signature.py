@@ -1,27 +1,15 @@
 """The valve signature test: a slow open-loop sweep of the stem up and down, and its hysteresis loop.
 
-As Fisher ValveLink's or Samson 3730's signature, the stem is driven very slowly over its whole travel
-and back with the positioner's loop open; travel against chamber pressure gives the assembly's static
-characteristic with its hysteresis (the paper's Fig. 18). Its width in pressure is twice the friction
-(times the diaphragm area, a force), its width in travel the hysteresis band, and its friction-free
-mid-line the spring's bench range.
-
-Here the drive is the I/P command (-1..1, a flow; the spool's overlap closes about +-0.02), not a
-pressure set point. A constant small opening would give a slow but uneven sweep: the ISO 6358 flow
-falls as the chamber nears the supply, and its rate depends on a dead band the positioner does not
-know. So with the chamber pressure measured the sweep closes a slow proportional loop on it:
-``drive = gain (p_ref - p)``, p_ref ramping at ``ramp_kpa_s`` from the pressure at rest up and back
-down. The rate of the sweep is then set, whatever the actuator, and what the analysis uses is the
-measured pressure, so the loop's lag (the dead band over the gain, plus the ramp over the loop's
-bandwidth) costs nothing. Without a pressure sensor the sweep creeps with a constant drive just past
-the closed band (``creep_drive``) and reports the travel only, the pressure figures absent with the reason.
+Travel against chamber pressure gives the assembly's static characteristic (the paper's
+Fig. 18): the hysteresis band, the friction and the spring's bench range. With the pressure
+measured the sweep closes a slow P loop on it around a ramp; without it, it creeps and reports
+x1, x2 only. Why, and what each figure means: docs/diagnostics.md, "The valve signature".
 
 An event-driven state machine like :class:`~positioner_autotune.identification.Identifier`: the caller
 feeds ``(t_s, travel_mm, chamber_pressure_kpa, supply_pressure_kpa)`` samples, applies the drive each
 update returns, and reads :attr:`SignatureSweep.report` (or ``error``) once ``done``. Phases: discharge
 fully until the stem rests (x1); rise until the stem has stopped at the charged end (x2); fall until it
-rests again. "Stopped" is the smoothed travel making no new extreme (by ``travel_tolerance_mm``) while
-the pressure moves on by a margin (or, without pressure, for a time), both scaled from the motion seen.
+rests again.
 """
 from __future__ import annotations
 

@@ -1,14 +1,9 @@
 """A plant: many cells, each a namespace with its actuator. Which cells, from a count or a plant file.
 
 A plant file is YAML, one entry per cell: its namespace, then a Table 1 preset by name, or a mapping
-with ``actuator`` (a preset) or the geometry (``stroke_mm``, ``area_cm2``, ``volume_dm3``,
-``supply_kpa``, optional ``bench_kpa``, ``action``), and optionally the noise ``seed``::
-
-    valve_01: R250 Polna
-    valve_02: {actuator: AT63SR5 Air Torque, seed: 2}
-    valve_03: {stroke_mm: 25, area_cm2: 150, volume_dm3: 0.3, supply_kpa: 300, bench_kpa: [20, 100]}
-
-Every entry is checked (the namespace, the actuator) before any node starts.
+with ``actuator`` (a preset) or the geometry, and optionally the noise ``seed`` (an example:
+docs/usage.md, "A plant"). Every entry is checked (the namespace, the actuator) before any node
+starts.
 """
 from __future__ import annotations
 

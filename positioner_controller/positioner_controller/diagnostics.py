@@ -1,27 +1,12 @@
 """Valve diagnostics from the positioner's operating data: a core without ROS, fed one sample a cycle.
 
-The same :class:`Diagnostics` is meant for the live cell (each 400 Hz cycle of the controller) and for
-a recording (the states and status of a bag, in time order); it only reads what a positioner has:
-travel, set point, drive, the controller's saturation flag, and the pressures when they are measured.
-
-Detectors (each one :class:`DetectorStatus`, OK / WARN / ERROR with a message naming the cause):
-
-* ``travel_deviation``: in AUTO, |set point - travel| beyond a band for longer than a time (WARN); or
-  the stem not moving at all while the drive pushes hard towards the set point for a few of the
-  direction's time constants (ERROR: a stuck stem, found within a step rather than after the band's time).
-* ``drive_saturation``: the drive pinned at a limit (or the controller's integrator clamped) that long.
-* ``supply_pressure``: the supply below a fraction of nominal (WARN), or nearly gone (ERROR).
-* ``travel_sensor``: a reading frozen bit-identical after it showed noise, outside the range, not
-  finite (ERROR), or far noisier than a healthy sensor (WARN).
-* ``leak``: holding a set point, the travel settled in the band, takes a mean charging drive beyond
-  the I/P transducer's closed band, over a window: the chamber loses air the controller keeps replacing.
-* ``stiction``: while the set point holds, the travel error reverses again and again with swings
-  wider than the band: stick-slip hunting. The reversals count over a window across the holds of
-  successive set points (the packing is the same at each), each hold once its step is over.
-
-Counters: total travel (in strokes of x1..x2) and reversals, both past a dead band so that sensor
-noise does not count. Times that scale with the actuator come from the identified time constants
-(:meth:`DiagnosticThresholds.for_time_constants`).
+The same :class:`Diagnostics` serves the live cell (each 400 Hz cycle of the controller) and a
+recording (the states and status of a bag, in time order); it reads only what a positioner has:
+travel, set point, drive, the controller's saturation flag, and the pressures when measured.
+Detectors ``travel_deviation``, ``drive_saturation``, ``supply_pressure``, ``travel_sensor``,
+``leak`` and ``stiction`` (each a :class:`DetectorStatus`), counters of travel and reversals,
+windows scaled by :meth:`DiagnosticThresholds.for_time_constants`. What each detects and when:
+docs/diagnostics.md.
 """
 from __future__ import annotations
 

@@ -1,10 +1,8 @@
 """The simulated expert: the fastest PID and ramp settings of one actuator under the paper's criteria.
 
-The paper's expert tuned kp, Ti, Td and Tr of each actuator for the shortest response time subject to
-(a) stability over the whole range, (b) robustness to any setting changed by +-50 %, (c) an aperiodic
-step response with overshoot below 0.5 %, (d) steady-state error within +-0.1 %, and (e) all of it
-with the supply +-20 % from nominal. Here the same task runs in virtual time on the closed loop of
-:mod:`positioner_lab.closed_loop`:
+The paper's expert tuned kp, Ti, Td and Tr of each actuator for the shortest response time under
+its criteria (a)-(e) (listed in docs/algorithm.md, "Where the shipped rules come from"). Here the
+same task runs in virtual time on the closed loop of :mod:`positioner_lab.closed_loop`:
 
 * :func:`accept` is the acceptance test (the ``positioner step-test`` core): the programme of
   :func:`acceptance_programme` (10 % steps at both ends of the range in both directions, and 70 %

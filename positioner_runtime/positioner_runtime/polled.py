@@ -1,12 +1,12 @@
 """A subscription that its owner polls from its own thread, instead of an executor calling it back.
 
-Measured with rclpy 7.1.6 (Jazzy) and Fast DDS on a 2-core machine: at 400 Hz an executor
-subscription costs about 8 % of a core, because every message wakes the executor's thread besides
-Fast DDS's own receive thread; taking the messages when they are needed, from a thread that runs
-anyway (the simulator's sensor clock), costs a fraction of that. The subscription is a normal one of
-the node (``ros2 topic info -v`` lists it under the node), created through the same binding as
-``Node.create_subscription``; it is only not registered with the node's executors, so nothing calls
-back, and it must be destroyed with :meth:`destroy` before the node.
+At 400 Hz an executor subscription wakes the executor's thread for every message besides Fast
+DDS's own receive thread; taking the messages from a thread that runs anyway (the simulator's
+sensor clock) costs a fraction of that (docs/performance.md, "Costs per message"). The
+subscription is a normal one of the node (``ros2 topic info -v`` lists it under the node),
+created through the same binding as ``Node.create_subscription``; it is only not registered with
+the node's executors, so nothing calls back, and it must be destroyed with :meth:`destroy` before
+the node.
 """
 from __future__ import annotations
 
