@@ -73,8 +73,11 @@ def test_loops_in_one_batch_do_not_influence_each_other():
     alone = run_closed_loop([Loop(AT63, AT63_SETTINGS)], SHORT, noise=False, traces=True)
     mixed = run_closed_loop([Loop(AT63, AT63_SETTINGS), Loop(AT63, other), Loop(AT63, AT63_SETTINGS)], SHORT,
                             noise=False, traces=True)
-    np.testing.assert_array_equal(mixed.travel_pct[0], alone.travel_pct[0])
-    np.testing.assert_array_equal(mixed.travel_pct[2], alone.travel_pct[0])
+    # The same loop in a batch of three and alone: numpy may take other SIMD paths for arrays of
+    # other lengths, which can differ in the last bits on some CPUs; any coupling between the loops
+    # would show at the scale of the third check (0.5 %), far above 1e-9 %.
+    np.testing.assert_allclose(mixed.travel_pct[0], alone.travel_pct[0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(mixed.travel_pct[2], alone.travel_pct[0], rtol=0, atol=1e-9)
     assert np.abs(mixed.travel_pct[1] - alone.travel_pct[0]).max() > 0.5
 
 
