@@ -14,6 +14,14 @@ in the diagnostics). An rclpy timer on the events executor costs about 5 % of a 
 nothing, the thread a fraction of that, and it keeps the stream even while the executor serves
 services and parameters. Everything that touches the model holds one lock, so a service or a
 parameter change takes effect between two steps, never inside one.
+
+Who drives the I/P is :class:`~positioner_sim.fail_safe.FailSafe`'s: the controller's drive while it
+is fresh (else the fail action, FAIL_SAFE: the I/P de-energised, the stem vented to x1), a forced
+source while its lease runs (``actuator/renew``). It is judged on a
+:class:`~positioner_sim.fail_safe.ScheduleClock` taken once per wake-up of the sensor clock, at the
+real time the simulator polls, so that a stall of the simulator's own process and the catch-up after
+it never count as a lost drive. The controller's mode comes from ``positioner/status``, taken (polled,
+no callback) only when a forcing is asked for: out of service, forcing is refused.
 """
 from __future__ import annotations
 
@@ -30,15 +38,18 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from positioner_msgs.msg import ActuatorState
-from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
 from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
 from positioner_runtime.streams import STREAM_QOS
+from positioner_sim.fail_safe import (DEFAULT_DRIVE_TIMEOUT_S, DEFAULT_FORCING_LEASE_S, DRIVE_TIMEOUT_RANGE_S,
+                                      FORCING_LEASE_RANGE_S, FailSafe, FailSafeSettings, ScheduleClock)
 from positioner_sim.model import MAX_BREAKAWAY_FACTOR, ActuatorParams, ActuatorSim, DriveSource, Faults, SimError
 from positioner_sim.presets import DEFAULT_PRESET
 from positioner_sim.selection import select_actuator
@@ -53,6 +64,8 @@ MAX_CATCH_UP_STEPS = 400
 _DIAGNOSTICS_PERIOD_S = 1.0
 #: Steps after the last drive during which a controller counts as driving (its drive a step late if older).
 _DRIVING_STEPS = 20
+#: Reliable keep-last 1, as the controller's reliable publisher allows: only the newest mode matters.
+_STATUS_QOS = QoSProfile(depth=1)
 
 
 def _float_range(lo: float, hi: float) -> FloatingPointRange:
@@ -140,6 +153,11 @@ class ActuatorSimNode(Node):
         self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
         self._real_time_factor = float(self.get_parameter('real_time_factor').value)
         self._publish_clock = bool(self.get_parameter('publish_clock').value)
+        self._fail_safe = FailSafe(self._fail_safe_settings(self._parameter_values()))
+        self._schedule = ScheduleClock()
+        self._controller_mode: int | None = None  # the newest positioner/status's; None: none seen
+        self._source = DriveSource.CONTROLLER  # on the model
+        self._lapses_logged = 0
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -147,8 +165,10 @@ class ActuatorSimNode(Node):
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self._publish_clock else None
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._drive_input = PolledSubscription(self, Float64, 'actuator/drive', STREAM_QOS)
+        self._status_input = PolledSubscription(self, PositionerStatus, 'positioner/status', _STATUS_QOS)
         for name, source in DRIVE_SERVICES.items():
             self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, DriveSource(source)))
+        self.create_service(Trigger, f'actuator/{RENEW_SERVICE}', self._renew)
 
         self._lock = threading.Lock()  # the model, its time anchors and the figures below
         self._state_msg = ActuatorState()
@@ -171,6 +191,7 @@ class ActuatorSimNode(Node):
     def destroy_node(self) -> None:
         self._sensor_clock.remove(self)  # no step of this node after this
         self._drive_input.destroy()
+        self._status_input.destroy()
         super().destroy_node()
 
     # --- parameters -------------------------------------------------------------------------
@@ -192,6 +213,12 @@ class ActuatorSimNode(Node):
         self.declare_parameter('publish_rate_hz', 400.0, _descriptor('state rate, Hz of simulated time', lo=1.0, hi=2000.0))
         self.declare_parameter('real_time_factor', 1.0, _descriptor('simulated seconds per wall second', lo=0.01, hi=20.0))
         self.declare_parameter('publish_clock', False, _descriptor('publish /clock from the simulated time', read_only=True))
+        self.declare_parameter('drive_timeout_s', DEFAULT_DRIVE_TIMEOUT_S, _descriptor(
+            'under the controller, no fresh actuator/drive for this long de-energises the I/P (FAIL_SAFE: '
+            'the stem vents to its fail position x1), s', lo=DRIVE_TIMEOUT_RANGE_S[0], hi=DRIVE_TIMEOUT_RANGE_S[1]))
+        self.declare_parameter('forcing_lease_s', DEFAULT_FORCING_LEASE_S, _descriptor(
+            'a forced charge/discharge/hold not renewed (actuator/renew) for this long lapses back to the '
+            'controller, s', lo=FORCING_LEASE_RANGE_S[0], hi=FORCING_LEASE_RANGE_S[1]))
         self.declare_parameter('fault_supply_factor', 1.0, _descriptor('supply pressure as a fraction of nominal (0 = lost)', lo=0.0, hi=1.0))
         self.declare_parameter('fault_stuck', False, _descriptor('stem stuck (friction jump)'))
         self.declare_parameter('fault_frozen_sensor', False, _descriptor('travel sensor holds its last value'))
@@ -213,6 +240,11 @@ class ActuatorSimNode(Node):
                                action=str(values['action']))
 
     @staticmethod
+    def _fail_safe_settings(values: dict[str, object]) -> FailSafeSettings:
+        return FailSafeSettings(drive_timeout_s=float(values['drive_timeout_s']),
+                                forcing_lease_s=float(values['forcing_lease_s'])).validate()
+
+    @staticmethod
     def _faults_from(values: dict[str, object]) -> Faults:
         return Faults(supply_factor=float(values['fault_supply_factor']), stuck=bool(values['fault_stuck']),
                       frozen_sensor=bool(values['fault_frozen_sensor']),
@@ -226,6 +258,11 @@ class ActuatorSimNode(Node):
         for parameter in parameters:
             if isinstance(parameter.value, float) and not math.isfinite(parameter.value):
                 return SetParametersResult(successful=False, reason=f'{parameter.name} must be finite, got {parameter.value}')
+        candidate = {**self._parameter_values(), **{parameter.name: parameter.value for parameter in parameters}}
+        try:
+            self._fail_safe_settings(candidate)
+        except SimError as err:
+            return SetParametersResult(successful=False, reason=str(err))
         if any(parameter.name.startswith('fault_') for parameter in parameters):
             try:
                 self._sim.check_faults(self._faults_from(
@@ -241,6 +278,10 @@ class ActuatorSimNode(Node):
             with self._lock:
                 self._sim.set_faults(self._faults)
             self.get_logger().warning(f'faults now {self._faults}')
+        if names & {'drive_timeout_s', 'forcing_lease_s'}:
+            settings = self._fail_safe_settings(self._parameter_values())
+            with self._lock:
+                self._fail_safe.settings = settings
         if names & {'publish_rate_hz', 'real_time_factor'}:
             with self._lock:
                 self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
@@ -248,8 +289,9 @@ class ActuatorSimNode(Node):
                 self._anchor_time()
 
     # --- drive ------------------------------------------------------------------------------
-    def _take_drive(self) -> None:
-        """Apply the newest finite actuator/drive that arrived since the last step, if any."""
+    def _take_drive(self, now_s: float) -> None:
+        """Apply the newest finite actuator/drive that arrived since the last step, if any, and the
+        drive source in force at ``now_s`` (of the schedule clock)."""
         drive = None
         for msg in self._drive_input.take_all():
             if math.isfinite(msg.data):
@@ -260,17 +302,69 @@ class ActuatorSimNode(Node):
         if drive is not None:
             self._sim.set_drive(min(1.0, max(-1.0, drive)))
             self._steps_since_drive = 0
+            self._fail_safe.drive_received(now_s)
         elif self._steps_since_drive < _DRIVING_STEPS:  # a controller drives, but its drive is not in yet
             self._late_drive_steps += 1
+        self._apply_source(now_s)
+
+    def _apply_source(self, now_s: float) -> None:
+        """Put the source the fail-safe rule says is in force on the model, logging a trip or lapse."""
+        rule = self._fail_safe
+        source, before = rule.source(now_s), self._source
+        if source == before:
+            return
+        self._sim.set_drive_source(source)
+        self._source = source
+        if rule.lapses != self._lapses_logged:
+            self._lapses_logged = rule.lapses
+            self.get_logger().error(f'forcing owner lost: {rule.last_lapse.source.name} not renewed within '
+                                    f'{rule.settings.forcing_lease_s:g} s; the controller drives')
+        if source == DriveSource.FAIL_SAFE:
+            self.get_logger().error(f'fail-safe: no actuator/drive for {rule.drive_age_s(now_s):.3f} s; '
+                                    'I/P de-energised, the stem vents to its fail position')
+        elif before == DriveSource.FAIL_SAFE:
+            self.get_logger().warning('actuator/drive fresh again: the controller drives')
+
+    def _take_mode(self) -> int | None:
+        """The controller's mode in its newest positioner/status (kept from earlier ones if none came)."""
+        for status in self._status_input.take_all():
+            self._controller_mode = status.mode
+        return self._controller_mode
 
     def _drive_source_service(self, name: str, source: DriveSource):
         def serve(_request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            mode = self._take_mode()
             with self._lock:  # from the next step on
-                self._sim.set_drive_source(source)
+                now_s = self._schedule.now_s
+                if source == DriveSource.CONTROLLER:
+                    self._fail_safe.release(now_s)
+                elif mode == PositionerStatus.OUT_OF_SERVICE:
+                    response.success = False
+                    response.message = (f'{name} refused: the controller is out_of_service (positioner/status '
+                                        'mode OUT_OF_SERVICE); put it in auto or manual first')
+                    return response
+                else:
+                    self._fail_safe.force(source, now_s)
+                self._apply_source(now_s)
             response.success = True
-            response.message = f'{name}: drive source {source.name}'
+            response.message = f'{name}: drive source {source.name}' + (
+                f', leased for {self._fail_safe.settings.forcing_lease_s:g} s (renew with actuator/{RENEW_SERVICE})'
+                if source != DriveSource.CONTROLLER else '')
             return response
         return serve
+
+    def _renew(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            now_s = self._schedule.now_s
+            try:
+                source = self._fail_safe.renew(now_s)
+            except SimError as err:
+                self._apply_source(now_s)
+                response.success, response.message = False, str(err)
+                return response
+        response.success = True
+        response.message = f'{RENEW_SERVICE}: {source.name} leased for {self._fail_safe.settings.forcing_lease_s:g} s'
+        return response
 
     # --- time -------------------------------------------------------------------------------
     def _anchor_time(self) -> None:
@@ -308,7 +402,11 @@ class ActuatorSimNode(Node):
         actuator rather than the load of the machine.
         """
         period_s = 1.0 / self._rate_hz
-        target_s = self._sim_origin_s + (time.monotonic() - self._wall_origin_s) * self._real_time_factor
+        now_wall_s = time.monotonic()
+        first_due_wall_s = self._wall_origin_s + (self._sim.time_s + period_s - self._sim_origin_s) / self._real_time_factor
+        judged_s = self._schedule.wake(now_wall_s, now_wall_s - first_due_wall_s, period_s / self._real_time_factor,
+                                       self._real_time_factor)
+        target_s = self._sim_origin_s + (now_wall_s - self._wall_origin_s) * self._real_time_factor
         due = int((target_s - self._sim.time_s) / period_s + 1e-9)
         if due > MAX_CATCH_UP_STEPS:
             self._steps_dropped += due - MAX_CATCH_UP_STEPS
@@ -316,7 +414,7 @@ class ActuatorSimNode(Node):
             due = MAX_CATCH_UP_STEPS
         msg = self._state_msg
         for _ in range(due):
-            self._take_drive()
+            self._take_drive(judged_s)
             reading = self._sim.advance(period_s)
             self._steps += 1
             self._steps_since_drive += 1
@@ -338,19 +436,36 @@ class ActuatorSimNode(Node):
         with self._lock:
             reading, sim_time_s, steps, late = self._sim.read(), self._sim.time_s, self._steps, self._late_drive_steps
             self._steps = self._late_drive_steps = 0
+            rule, now_s = self._fail_safe, self._schedule.now_s
+            lost_s, max_age_s, lease_left_s = rule.drive_lost_s(now_s), rule.take_max_age_s(now_s), rule.lease_left_s(now_s)
+            trips, lapses, lapse, owner_lost = rule.trips, rule.lapses, rule.last_lapse, rule.owner_lost
+            settings = rule.settings
         status = DiagnosticStatus(name=f'{self.get_fully_qualified_name()}: actuator', hardware_id=self._sim.params.name)
         faults = self._faults
         active = [name for name, on in (('supply', faults.supply_factor < 1.0), ('stuck', faults.stuck),
                                         ('frozen_sensor', faults.frozen_sensor), ('noise', faults.noise_factor > 1.0),
                                         ('leak', faults.leak_conductance_dm3_s_bar > 0.0),
                                         ('breakaway', faults.breakaway_factor > 1.0)) if on]
-        status.level = DiagnosticStatus.WARN if active else DiagnosticStatus.OK
-        status.message = f"faults injected: {', '.join(active)}" if active else 'simulating'
+        lapsed = 'none' if lapse is None else f'{lapse.source.name} {now_s - lapse.at_s:.1f} s ago'
+        problems = []  # the worst first
+        if reading.drive_source == DriveSource.FAIL_SAFE:
+            problems.append(f'fail-safe: no actuator/drive for {lost_s:.3f} s (timeout {settings.drive_timeout_s:g} s); '
+                            'I/P de-energised, stem at its fail position')
+        if owner_lost:
+            problems.append(f'forcing owner lost: the lease of {lapsed} lapsed to CONTROLLER')
+        if active:
+            problems.append(f"faults injected: {', '.join(active)}")
+        status.level = (DiagnosticStatus.ERROR if reading.drive_source == DriveSource.FAIL_SAFE
+                        else DiagnosticStatus.WARN if problems else DiagnosticStatus.OK)
+        status.message = '; '.join(problems) or 'simulating'
         status.values = [KeyValue(key=k, value=v) for k, v in (
             ('sim_time_s', f'{sim_time_s:.3f}'), ('travel_mm', f'{reading.travel_mm:.3f}'),
             ('chamber_pressure_kpa', f'{reading.chamber_pressure_kpa:.1f}'), ('drive_source', reading.drive_source.name),
             ('steps', str(steps)), ('late_drive_steps', str(late)),
-            ('steps_dropped', str(self._steps_dropped)), ('bad_drive_messages', str(self._bad_drive_count)))]
+            ('steps_dropped', str(self._steps_dropped)), ('bad_drive_messages', str(self._bad_drive_count)),
+            ('fail_safe_trips', str(trips)), ('drive_lost_s', f'{lost_s:.3f}'), ('drive_age_max_s', f'{max_age_s:.4f}'),
+            ('drive_timeout_s', f'{settings.drive_timeout_s:g}'), ('forcing_lease_s', f'{settings.forcing_lease_s:g}'),
+            ('lease_lapses', str(lapses)), ('lease_left_s', f'{lease_left_s:.3f}'), ('last_lease_lapse', lapsed))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self._diagnostics_pub.publish(array)

@@ -56,6 +56,9 @@ class DriveSource(IntEnum):
     CHARGE = 1
     DISCHARGE = 2
     HOLD = 3
+    FAIL_SAFE = 4
+    """The I/P de-energised (its drive lost): both pilot stages vent, as a drive of -1
+    (positioner_sim.fail_safe decides when)."""
 
 
 @dataclass(frozen=True)
@@ -476,9 +479,11 @@ def _integrate(ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any,
 
 
 def _applied_drive(ops: _Ops, source: Any, drive: Any) -> Any:
-    """The drive in force: the controller's, or +1 / -1 / 0 forced by CHARGE / DISCHARGE / HOLD."""
+    """The drive in force: the controller's, or +1 / -1 / 0 forced by CHARGE / DISCHARGE / HOLD, or
+    -1 when FAIL_SAFE (a de-energised 3/3 I/P's spring puts its spool on the exhaust side)."""
     forced = ops.where(source == DriveSource.CHARGE, 1.0,
-                       ops.where(source == DriveSource.DISCHARGE, -1.0, 0.0))
+                       ops.where((source == DriveSource.DISCHARGE) | (source == DriveSource.FAIL_SAFE),
+                                 -1.0, 0.0))
     return ops.where(source == DriveSource.CONTROLLER, drive, forced)
 
 

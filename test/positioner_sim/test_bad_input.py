@@ -20,6 +20,7 @@ from positioner_runtime.diagnostics import values_of
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_sim.actuator_sim_node import MAX_CATCH_UP_STEPS
+from positioner_sim.fail_safe import DEFAULT_DRIVE_TIMEOUT_S, DEFAULT_FORCING_LEASE_S
 
 pytestmark = pytest.mark.ros
 
@@ -34,6 +35,7 @@ class Sim:
 
     def __init__(self, process, probe, namespace: str, services) -> None:
         self.process, self.namespace, self.services = process, namespace, services(probe, namespace)
+        self.probe, self.held, self.driving = probe, Float64(data=math.nan), None
         self.states: list[tuple[float, ActuatorState]] = []
         self.diagnostics: list[tuple[float, dict[str, str]]] = []
         probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
@@ -45,6 +47,15 @@ class Sim:
         for status in msg.status:
             if status.name.startswith(f'{self.namespace}/actuator_sim'):
                 self.diagnostics.append((time.monotonic(), values_of(status)))
+
+    def keep_driving(self, drive: float, period_s: float = 0.02) -> None:
+        """Publish ``drive`` every ``period_s`` from now on, as a live controller does (a drive older
+        than the simulator's drive_timeout_s de-energises its I/P)."""
+        if self.held.data == drive:
+            return
+        self.held = Float64(data=drive)
+        if self.driving is None:
+            self.driving = self.probe.create_timer(period_s, lambda: self.drive.publish(self.held))
 
     def set(self, name: str, value):
         return self.services.set_parameters('actuator_sim', Parameter(name, value=value))[0]
@@ -73,7 +84,7 @@ def sim(launch, fast_probe, namespace, wait, services) -> Sim:
 
 
 def test_non_finite_drives_are_ignored_and_counted_and_out_of_range_ones_clipped(sim, wait):
-    sim.drive.publish(Float64(data=0.25))
+    sim.keep_driving(0.25)
     assert wait(lambda: sim.states[-1][1].drive == 0.25)
     for bad in (math.inf, -math.inf, math.nan):
         sim.drive.publish(Float64(data=bad))
@@ -82,9 +93,9 @@ def test_non_finite_drives_are_ignored_and_counted_and_out_of_range_ones_clipped
     counted = len(sim.states)
     assert wait(lambda: len(sim.states) > counted)
     assert sim.states[-1][1].drive == 0.25
-    sim.drive.publish(Float64(data=7.0))
+    sim.keep_driving(7.0)
     assert wait(lambda: sim.states[-1][1].drive == 1.0)
-    sim.drive.publish(Float64(data=-1e300))
+    sim.keep_driving(-1e300)
     assert wait(lambda: sim.states[-1][1].drive == -1.0)
     assert sim.process.poll() is None
 
@@ -97,6 +108,8 @@ DOUBLE_PARAMETERS = {  # name: (default, values its descriptor or the model refu
     # 2 dm3/(s bar) is inside the descriptor's range but too fast to integrate for this chamber.
     'fault_leak_dm3_s_bar': (0.0, [-0.5, 11.0, 2.0]),
     'fault_breakaway_factor': (1.0, [0.5, 11.0]),  # less than the sliding friction, or past any packing
+    'drive_timeout_s': (DEFAULT_DRIVE_TIMEOUT_S, [0.0, 11.0]),
+    'forcing_lease_s': (DEFAULT_FORCING_LEASE_S, [0.05, 61.0]),
 }
 BOOL_PARAMETERS = ('fault_stuck', 'fault_frozen_sensor')
 READ_ONLY = {'actuator': 'R250 Polna', 'stroke_mm': 20.0, 'area_cm2': 31.2, 'volume_dm3': 0.1, 'supply_kpa': 600.0,
