@@ -37,7 +37,7 @@ from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
-from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
 from positioner_runtime.node_main import EXECUTORS, receive_clock_on, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
@@ -74,6 +74,11 @@ class Outcome:
         for name, value in (self.settings or {}).items():
             setattr(response, name, value)
         return response
+
+
+#: Interim (branch failsafe, until the mode helper's renewal lands): the forcing lease is renewed this
+#: often, a fifth of the simulator's default forcing_lease_s (1.5 s).
+_RENEW_PERIOD_S = 0.3
 
 
 class _Experiment:
@@ -113,6 +118,7 @@ class _Sampler(Node):
         self.sample_hook: Callable[[ActuatorState], None] | None = None  # the signature test's feed
         self._subscription = None
         self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in DRIVE_SERVICES}
+        self.renew = self.create_client(Trigger, f'actuator/{RENEW_SERVICE}')  # interim, see _identify
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self)
@@ -372,10 +378,13 @@ class AutotuneNode(Node):
             sampler.experiment = experiment  # from here on the sample callback feeds it
             driven = True
             sampler.request_drive(experiment, first_request)
-            last_step, last_feedback = None, 0.0
+            last_step, last_feedback, last_renew = None, 0.0, time.monotonic()
             while not experiment.finished.wait(0.05):
                 identifier = experiment.identifier
                 now = time.monotonic()
+                if now - last_renew >= _RENEW_PERIOD_S:  # interim: keep the forcing's lease (fail-safe branch)
+                    sampler.renew.call_async(Trigger.Request())
+                    last_renew = now
                 if feedback and (identifier.step != last_step or now - last_feedback >= 0.5):
                     travel = identifier.travel_fraction
                     feedback(identifier.step, identifier.step_name, 100.0 * travel if travel is not None else math.nan,

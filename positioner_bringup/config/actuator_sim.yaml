@@ -7,3 +7,8 @@
     real_time_factor: 1.0
     noise: true
     seed: 0
+    # Fail action: under the controller, no fresh actuator/drive for drive_timeout_s de-energises the I/P
+    # (FAIL_SAFE: the stem vents to its fail position x1); a forced charge/discharge/hold lapses back to the
+    # controller unless its owner renews it (actuator/renew) within forcing_lease_s. See docs/safety.md.
+    drive_timeout_s: 1.0
+    forcing_lease_s: 1.5

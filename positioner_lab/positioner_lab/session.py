@@ -15,7 +15,7 @@ from positioner_autotune.rules import TunedSettings, default_rules
 from positioner_controller.pid import ACTIONS, Mode, PidSettings, PositionerController
 from positioner_lab.calibration import controller_settings
 from positioner_lab.recording import Recording, StateSeries, StatusSeries, ValueSeries, series_of
-from positioner_lab.virtual import CONTROL_PERIOD_S, run_identifier
+from positioner_lab.virtual import CONTROL_PERIOD_S, VirtualIo, run_identifier
 from positioner_sim.model import ActuatorParams, ActuatorSim, Faults, Reading
 
 
@@ -42,6 +42,7 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
     sim = ActuatorSim(params, seed=seed, noise=noise)
     if faults is not None:
         sim.set_faults(faults)
+    io = VirtualIo(sim)  # the drive sources and the fail action, as the live simulator has them
     controller = PositionerController(PidSettings(kp=1.0, ti_s=10.0, td_s=0.0, tr_s=0.0, x1_mm=0.0,
                                                   x2_mm=params.stroke_mm), Mode.MANUAL)
     reading = sim.read()
@@ -60,9 +61,9 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
                        math.nan if out.drive is None else out.drive, s.kp, s.ti_s, s.td_s, s.tr_s,
                        s.x1_mm, s.x2_mm, ACTIONS.index(s.action), False))
         if out.drive is not None:
-            sim.set_drive(out.drive)
+            io.drive(out.drive)
             drives.append((t_s, out.drive))
-        reading = sim.advance(period_s)
+        reading = io.advance(period_s)
         states.append((sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa, reading.supply_pressure_kpa,
                        reading.drive, int(reading.drive_source)))
         return reading
@@ -71,7 +72,7 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
     for _ in range(lead):
         cycle(None)
     identifier = Identifier(method=method)
-    run_identifier(identifier, sim, lambda: cycle(None))
+    run_identifier(identifier, io, lambda: cycle(None))
     result = identifier.result
     if result is None:
         for _ in range(lead):

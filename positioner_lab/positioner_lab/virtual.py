@@ -2,7 +2,9 @@
 
 The identification is the autotune node's own core (:class:`positioner_autotune.identification.Identifier`);
 only the transport differs: here each drive request goes straight to the plant core, and each
-2.5 ms sample straight back.
+2.5 ms sample straight back. Who drives the plant is decided as in the live simulator, by
+:class:`VirtualIo` on the one rule of :mod:`positioner_sim.fail_safe`, so that the lab and the live
+cell agree on the fail action too.
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ from collections.abc import Callable
 from positioner_autotune.identification import DriveRequest, IdentificationConfig, IdentificationResult, Identifier
 from positioner_autotune.signature import SignatureConfig, SignatureReport, SignatureSweep
 from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_sim.fail_safe import FailSafe, FailSafeSettings
 from positioner_sim.model import ActuatorParams, ActuatorSim, DriveSource, Faults, Reading
 
 CONTROL_PERIOD_S = 0.0025  # the positioner's sample time (paper, section 6)
@@ -19,20 +22,58 @@ CONTROL_PERIOD_S = 0.0025  # the positioner's sample time (paper, section 6)
 SOURCE_OF_REQUEST = {request: DriveSource(DRIVE_SERVICES[request.value]) for request in DriveRequest}
 
 
-def run_identifier(identifier: Identifier, sim: ActuatorSim, advance: Callable[[], Reading]) -> None:
-    """Drive ``sim`` by ``identifier`` from its present state until the identifier is done.
+class VirtualIo:
+    """The live simulator's drive handling in virtual time: the controller's drive, the drive requests
+    and the fail action, judged by :class:`~positioner_sim.fail_safe.FailSafe` on simulated time.
 
-    ``advance`` moves the plant on by one sample period and returns the new reading (the caller may
-    run its controller and record in it); each drive request takes effect from the next period, as
-    the simulator's services apply it. The outcome is in ``identifier.result`` or ``.error``.
+    The owner of a forced source runs in the same loop (the identifier), so it cannot die: its lease
+    is renewed every period. A controller that stops driving (``drive`` not called) for the drive
+    timeout de-energises the I/P, as in the live cell. A loop that drives every period (the closed
+    loop of :mod:`positioner_lab.closed_loop`) can never trip and has no need of it.
     """
-    sim.set_drive_source(SOURCE_OF_REQUEST[identifier.start(sim.time_s)])
+
+    def __init__(self, sim: ActuatorSim, settings: FailSafeSettings = FailSafeSettings()) -> None:
+        self.sim = sim
+        self.rule = FailSafe(settings)
+
+    def drive(self, drive: float) -> None:
+        """The controller's drive of this period."""
+        self.sim.set_drive(drive)
+        self.rule.drive_received(self.sim.time_s)
+
+    def request(self, request: DriveRequest) -> None:
+        """A drive request of the identifier, in force from the next period (a new lease, or the release)."""
+        source = SOURCE_OF_REQUEST[request]
+        if source == DriveSource.CONTROLLER:
+            self.rule.release(self.sim.time_s)
+        else:
+            self.rule.force(source, self.sim.time_s)
+        self.sim.set_drive_source(self.rule.source(self.sim.time_s))
+
+    def advance(self, period_s: float = CONTROL_PERIOD_S) -> Reading:
+        """One period under the drive source in force now."""
+        now_s = self.sim.time_s
+        if self.rule.forced is not None:
+            self.rule.renew(now_s)
+        self.sim.set_drive_source(self.rule.source(now_s))
+        return self.sim.advance(period_s)
+
+
+def run_identifier(identifier: Identifier, io: VirtualIo, advance: Callable[[], Reading]) -> None:
+    """Drive ``io``'s plant by ``identifier`` from its present state until the identifier is done.
+
+    ``advance`` moves the plant on by one sample period (through ``io.advance``) and returns the new
+    reading (the caller may run its controller and record in it); each drive request takes effect
+    from the next period, as the simulator's services apply it. The outcome is in
+    ``identifier.result`` or ``.error``.
+    """
+    io.request(identifier.start(io.sim.time_s))
     while not identifier.done:
         reading = advance()
-        request = identifier.update(sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
+        request = identifier.update(io.sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa,
                                      reading.drive_source == DriveSource.CHARGE)
         if request is not None:
-            sim.set_drive_source(SOURCE_OF_REQUEST[request])
+            io.request(request)
 
 
 def identify(sim: ActuatorSim, config: IdentificationConfig | None = None,
@@ -40,7 +81,8 @@ def identify(sim: ActuatorSim, config: IdentificationConfig | None = None,
     """Run Algorithm 1 (``method`` 'full' or 'quick') on ``sim`` from its present state; raise the
     identifier's error on failure."""
     identifier = Identifier(config, method)
-    run_identifier(identifier, sim, lambda: sim.advance(period_s))
+    io = VirtualIo(sim)
+    run_identifier(identifier, io, lambda: io.advance(period_s))
     if identifier.error is not None:
         raise identifier.error
     return identifier.result

@@ -322,7 +322,7 @@ class ActuatorSimNode(Node):
         if source == DriveSource.FAIL_SAFE:
             self.get_logger().error(f'fail-safe: no actuator/drive for {rule.drive_age_s(now_s):.3f} s; '
                                     'I/P de-energised, the stem vents to its fail position')
-        elif before == DriveSource.FAIL_SAFE:
+        elif before == DriveSource.FAIL_SAFE and source == DriveSource.CONTROLLER:
             self.get_logger().warning('actuator/drive fresh again: the controller drives')
 
     def _take_mode(self) -> int | None:

@@ -24,13 +24,17 @@ from dataclasses import dataclass
 from positioner_sim.errors import SimError
 from positioner_sim.model import DriveSource
 
-#: Default drive timeout: 80 control periods at 400 Hz. The worst drive age measured in loaded cells
-#: (see docs/safety.md) stays well below it, and a dead controller still vents the valve at once.
-DEFAULT_DRIVE_TIMEOUT_S = 0.2
+#: Default drive timeout, 400 control periods at 400 Hz. A few periods would do on an idle host, but a
+#: loaded one starves a live controller far longer: two cells on this 2-core machine at load average
+#: 17 showed worst drive ages (per second, stalls of the simulator left out) of 0.11 s at p90, 0.26 s
+#: at p99 and 0.43 s at most over 190 s (docs/safety.md). 1 s keeps a margin of 2.3 over that, and a
+#: dead controller's valve still starts for its fail position 1 s after the last drive.
+DEFAULT_DRIVE_TIMEOUT_S = 1.0
 DRIVE_TIMEOUT_RANGE_S = (0.01, 10.0)
-#: Default lease of a forced source: an owner renewing every third of it (0.4 s) keeps it through two
-#: lost or late renewals, and a killed owner's forcing ends within 1.2 s (the issue asks for 3 s).
-DEFAULT_FORCING_LEASE_S = 1.2
+#: Default lease of a forced source: an owner renewing every fifth of it (0.3 s) keeps it through a
+#: starvation of 1.2 s (a loaded host starved a controller for 1.0 s at most, see DEFAULT_DRIVE_TIMEOUT_S),
+#: and a killed owner's forcing ends within 1.5 s (the issue asks for 3 s).
+DEFAULT_FORCING_LEASE_S = 1.5
 FORCING_LEASE_RANGE_S = (0.1, 60.0)
 FORCED_SOURCES = frozenset({DriveSource.CHARGE, DriveSource.DISCHARGE, DriveSource.HOLD})
 
@@ -77,6 +81,11 @@ class FailSafe:
         self._grace_from_s = -math.inf
         self._source = DriveSource.CONTROLLER
         self._max_age_s = 0.0
+
+    @property
+    def forced(self) -> DriveSource | None:
+        """The forced source whose lease ran at the last judgement, or None."""
+        return self._forced
 
     def drive_received(self, now_s: float) -> None:
         """A fresh controller drive arrived at ``now_s``."""

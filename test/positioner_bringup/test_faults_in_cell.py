@@ -17,12 +17,17 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
 from positioner_autotune.identification import IdentificationConfig
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes
 from positioner_msgs.srv import Autotune
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.timestamps import stamp_s
+from positioner_sim.model import ActuatorSim
+from positioner_sim.presets import load_preset
 
 pytestmark = pytest.mark.ros
 
@@ -48,12 +53,20 @@ class RunningCell:
         self.states: list[ActuatorState] = []
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []
+        self.sim_diagnostics: list[DiagnosticStatus] = []
         fast_probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', self.states.append,
                                        qos_profile_sensor_data)
         fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
-        fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: self.diagnostics.extend(
-            s for s in msg.status if s.name == f'{namespace}/positioner_controller: control loop'), 10)
+        fast_probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
         self.autotune_client = services.probe.create_client(Autotune, f'{namespace}/autotune')
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        self.diagnostics.extend(s for s in msg.status if s.name == f'{self.namespace}/positioner_controller: control loop')
+        self.sim_diagnostics.extend(s for s in msg.status if s.name == f'{self.namespace}/actuator_sim: actuator')
+
+    def sim_values(self) -> dict[str, str]:
+        """The key-value pairs of the simulator's newest /diagnostics status ({} before the first)."""
+        return values_of(self.sim_diagnostics[-1]) if self.sim_diagnostics else {}
 
     def ready(self) -> None:
         assert self.autotune_client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
@@ -265,3 +278,94 @@ def test_one_cells_autotune_never_touches_another_cells_controller_or_actuator(s
     settings = tuple(before[other.namespace][name] for name in ('kp', 'ti_s', 'td_s', 'tr_s'))
     assert {(s.mode, s.kp, s.ti_s, s.td_s, s.tr_s) for s in other.statuses} == {(PositionerStatus.AUTO, *settings)}
     assert {s.drive_source for s in other.states} == {ActuatorState.CONTROLLER}
+
+
+# --- the fail action and leased forcing (issue 25) ---------------------------------------------------
+FAIL_SAFE_ACTUATOR = 'R250 Polna'
+CONTROLLER_PROCESS = 'positioner_controller/positioner_controller'
+AUTOTUNE_PROCESS = 'positioner_autotune/positioner_autotune'
+
+
+def fail_position_mm(actuator: str) -> tuple[float, float]:
+    """Where the vented actuator rests (the model's fail position x1, noise-free) and its travel between stops."""
+    params = load_preset(actuator)
+    return ActuatorSim(params, noise=False).stem_travel_mm, params.stop_charged_mm - params.stop_discharged_mm
+
+
+def test_a_killed_controller_leaves_the_valve_vented_at_its_fail_position_with_an_error(start_cell, wait, probe):
+    """SIGKILL of the controller, a process of its own, with the stem held at 60 %: the simulator's I/P is
+    de-energised (FAIL_SAFE), the stem reaches x1 within 3 % of its range within 8 s, and /diagnostics says
+    so with an ERROR, the trip counted."""
+    cell = start_cell(FAIL_SAFE_ACTUATOR)
+    cell.set('positioner_controller', 'kp', 20.0)
+    cell.set('positioner_controller', 'tr_s', 0.1)
+    command = probe.create_publisher(Float64, f'{cell.namespace}/positioner/command', 10)
+    x1_mm, range_mm = fail_position_mm(FAIL_SAFE_ACTUATOR)
+    held_mm = 0.6 * 20.0  # the controller's default travel range is 0..20 mm (direct)
+    assert wait(lambda: command.publish(Float64(data=60.0)) or abs(cell.states[-1].travel_mm - held_mm) < 0.5, 30.0)
+    assert abs(held_mm - x1_mm) > 0.3 * range_mm  # far from the fail position
+    assert cell.sim_values().get('fail_safe_trips') == '0'
+    after = len(cell.states)
+    cell.cell.processes[CONTROLLER_PROCESS].kill()
+    killed_s = time.time()  # the state stamps are system time: a probe behind on a loaded machine does not count
+
+    def at_x1() -> ActuatorState | None:
+        return next((s for s in cell.states[after:] if abs(s.travel_mm - x1_mm) < 0.03 * range_mm), None)
+    assert wait(at_x1, 20.0), cell.states[-1]
+    assert stamp_s(at_x1().header.stamp) - killed_s < 8.0
+    assert at_x1().drive_source == ActuatorState.FAIL_SAFE and at_x1().drive == -1.0
+    assert wait(lambda: cell.sim_diagnostics[-1].level == DiagnosticStatus.ERROR
+                and 'fail-safe: no actuator/drive for' in cell.sim_diagnostics[-1].message, 3.0), cell.sim_diagnostics[-1]
+    assert cell.sim_values()['fail_safe_trips'] == '1' and float(cell.sim_values()['drive_lost_s']) > 0.2
+
+
+def test_a_stalled_simulator_or_a_stalled_cell_does_not_trip_the_fail_action(start_cell, wait):
+    """SIGSTOP of the simulator (then of simulator and controller together) for 0.5 s: it catches the lag up
+    on resuming, and the drive the stopped simulator could not have been sent never counts as lost."""
+    cell = start_cell(FAST)
+    simulator, controller = cell.cell.processes[SIMULATOR], cell.cell.processes[CONTROLLER_PROCESS]
+    for stopped in ([simulator], [simulator, controller]):
+        before = len(cell.states)
+        for process in stopped:
+            process.send_signal(signal.SIGSTOP)
+        time.sleep(0.5)  # the stall injected
+        for process in stopped:
+            process.send_signal(signal.SIGCONT)
+        assert wait(lambda: len(cell.states) > before + 400, 10.0)  # the catch-up and a second of states more
+        now = len(cell.sim_diagnostics)
+        assert wait(lambda: len(cell.sim_diagnostics) > now + 1, 5.0)  # a diagnostics period after it
+    assert all(s.drive_source == ActuatorState.CONTROLLER for s in cell.states), 'tripped'
+    values = cell.sim_values()
+    assert values['fail_safe_trips'] == '0', values
+    assert float(values['drive_age_max_s']) < float(values['drive_timeout_s']), values
+
+
+def test_an_autotune_killed_while_it_charges_leaves_the_actuator_to_the_controller_within_3_s(start_cell, wait):
+    """Its lease not renewed, the CHARGE lapses; timed on the state stamps (system time), so that a probe
+    behind on a loaded machine does not count."""
+    cell = start_cell(SLOW)
+    call, started = cell.autotune()
+    cell.wait_drive(started, ActuatorState.CHARGE)  # step 3
+    after = len(cell.states)
+    cell.cell.processes[AUTOTUNE_PROCESS].kill()
+    killed_s = time.time()
+    assert wait(lambda: any(s.drive_source != ActuatorState.CHARGE for s in cell.states[after:]), 10.0)
+    lapsed = next(s for s in cell.states[after:] if s.drive_source != ActuatorState.CHARGE)
+    assert lapsed.drive_source == ActuatorState.CONTROLLER and stamp_s(lapsed.header.stamp) - killed_s < 3.0
+    assert wait(lambda: 'forcing owner lost: the lease of CHARGE' in cell.sim_diagnostics[-1].message, 3.0)
+    assert cell.sim_diagnostics[-1].level >= DiagnosticStatus.WARN and cell.sim_values()['lease_lapses'] == '1'
+
+
+def test_forcing_is_refused_naming_the_mode_while_the_controller_is_out_of_service(start_cell, wait):
+    cell = start_cell(FAST)
+    cell.set('positioner_controller', 'mode', 'out_of_service')
+    assert wait(lambda: cell.statuses[-1].mode == PositionerStatus.OUT_OF_SERVICE, 5.0)
+    after = len(cell.states)
+    for name in ('charge', 'discharge', 'hold'):
+        response = cell.services.call(Trigger, f'actuator/{name}', Trigger.Request())
+        assert not response.success and 'out_of_service' in response.message, response.message
+    assert {s.drive_source for s in cell.states[after:]} <= {ActuatorState.CONTROLLER, ActuatorState.FAIL_SAFE}
+    cell.set('positioner_controller', 'mode', 'auto')
+    assert wait(lambda: cell.statuses[-1].mode == PositionerStatus.AUTO, 5.0)
+    assert cell.services.call(Trigger, 'actuator/hold', Trigger.Request()).success
+    assert cell.services.call(Trigger, 'actuator/release', Trigger.Request()).success

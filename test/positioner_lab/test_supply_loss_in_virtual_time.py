@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from positioner_autotune.identification import FailureReason, IdentificationConfig, IdentificationError, Identifier
-from positioner_lab.virtual import CONTROL_PERIOD_S, run_identifier
+from positioner_lab.virtual import CONTROL_PERIOD_S, VirtualIo, run_identifier
 from positioner_sim.model import ActuatorSim, Faults, Reading
 from positioner_sim.presets import load_preset
 
@@ -14,6 +14,7 @@ from positioner_sim.presets import load_preset
 def identify_cutting_the_supply(actuator: str, step: int, delay_s: float) -> tuple[IdentificationError, float]:
     """Run Algorithm 1, cutting the supply ``delay_s`` after ``step`` began; the error and how long after the cut."""
     sim = ActuatorSim(load_preset(actuator))
+    io = VirtualIo(sim)
     identifier = Identifier()
     cut_at_s = cut_s = None
 
@@ -24,9 +25,9 @@ def identify_cutting_the_supply(actuator: str, step: int, delay_s: float) -> tup
         if cut_s is None and cut_at_s is not None and sim.time_s >= cut_at_s:
             sim.set_faults(Faults(supply_factor=0.0))
             cut_s = sim.time_s
-        return sim.advance(CONTROL_PERIOD_S)
+        return io.advance(CONTROL_PERIOD_S)
 
-    run_identifier(identifier, sim, advance)
+    run_identifier(identifier, io, advance)
     assert identifier.error is not None, identifier.result
     return identifier.error, sim.time_s - cut_s
 
