@@ -17,6 +17,7 @@ from std_srvs.srv import Trigger
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.diagnostics import values_of
 from positioner_runtime.timestamps import stamp_s
+from positioner_sim.fail_safe import DEFAULT_FORCING_LEASE_S
 
 pytestmark = pytest.mark.ros
 
@@ -44,6 +45,20 @@ def sim(launch, probe, namespace, wait):
 def calls(probe, namespace, services):
     """Service calls into the test's namespace (each service found within 10 s)."""
     return services(probe, namespace, available_s=10.0)
+
+
+def renewing(calls, predicate, period_s: float = 0.3):
+    """``predicate``, polled by a wait, which also renews the forcing's lease every ``period_s`` (without
+    waiting for the answer), as the owner of a forced source does while it waits for the stem."""
+    client = calls.probe.create_client(Trigger, f'{calls.prefix}/actuator/renew')
+    last = [time.monotonic()]
+
+    def renew_and_check():
+        if time.monotonic() - last[0] >= period_s:
+            client.call_async(Trigger.Request())
+            last[0] = time.monotonic()
+        return predicate()
+    return renew_and_check
 
 
 def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
@@ -79,7 +94,7 @@ def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim,
     assert response.success
     # Reverse action (air-to-open): charging raises the chamber pressure and opens the valve.
     assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CHARGE and sim[-1][1].drive == 1.0)
-    assert wait(lambda: sim[-1][1].travel_mm > resting.travel_mm + 10.0, 20.0)
+    assert wait(renewing(calls, lambda: sim[-1][1].travel_mm > resting.travel_mm + 10.0), 20.0)
     charged = sim[-1][1]
     assert charged.chamber_pressure_kpa > 150.0
 
@@ -104,3 +119,26 @@ def test_a_fault_out_of_range_is_rejected_and_a_read_only_actuator_cannot_change
     lost = set_parameter('fault_supply_factor', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=0.0))
     assert lost.successful
     assert wait(lambda: sim[-1][1].supply_pressure_kpa < 10.0)
+
+
+def test_a_forced_source_is_leased_renewing_keeps_it_and_renewing_nothing_is_refused(sim, calls, wait):
+    """Renewed every 0.3 s a charge outlives two leases; not renewed it lapses back to CONTROLLER within
+    forcing_lease_s, and /diagnostics says the owner was lost. A renewal with nothing forced is refused."""
+    refused = calls.call(Trigger, 'actuator/renew', Trigger.Request())
+    assert not refused.success and 'nothing is forced' in refused.message, refused.message
+    assert calls.call(Trigger, 'actuator/charge', Trigger.Request()).success
+    assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CHARGE)
+    renewed_from = len(sim)
+    started = next_s = time.monotonic()
+    while next_s - started < 2.5 * DEFAULT_FORCING_LEASE_S:
+        response = calls.call(Trigger, 'actuator/renew', Trigger.Request())
+        assert response.success and 'CHARGE' in response.message, response.message
+        next_s += 0.3
+        wait(lambda: time.monotonic() >= next_s, 1.0)  # the owner's renewal period
+    assert {s.drive_source for _, s in sim[renewed_from:]} == {ActuatorState.CHARGE}
+    stopped = len(sim)
+    assert wait(lambda: sim[-1][1].drive_source != ActuatorState.CHARGE, 3.0 + DEFAULT_FORCING_LEASE_S)
+    lapsed = next(s for _, s in sim[stopped:] if s.drive_source != ActuatorState.CHARGE)
+    assert lapsed.drive_source == ActuatorState.CONTROLLER
+    refused = calls.call(Trigger, 'actuator/renew', Trigger.Request())
+    assert not refused.success and 'nothing is forced' in refused.message, refused.message
