@@ -18,7 +18,7 @@ import uuid
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
-from bench_many_cells import children_silenced
+from bench_many_cells import SimulatorTrips, children_silenced
 from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
 from positioner_bringup.fleet import CellRun, Fleet, table
 from positioner_msgs.action import Autotune
@@ -28,13 +28,15 @@ DEFAULT_ACTUATORS = ('AT63SR5 Air Torque', 'F79E003M Keystone', '3271 Samson', '
                      '271 Samson', 'R1-400 Polna', 'AT63SR5 Air Torque')
 
 
-def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], float]:
-    """The Fleet over ``namespaces`` once their servers are up; its runs and its wall time."""
+def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], float, str]:
+    """The Fleet over ``namespaces`` once their servers are up; its runs, its wall time and the
+    simulators' fail-action figures (SimulatorTrips) at its end."""
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'bench_fleet_{uuid.uuid4().hex[:6]}', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
+    trips = SimulatorTrips(node, namespaces)
     try:
         from rclpy.action import ActionClient
         clients = [ActionClient(node, Autotune, f'{ns}/autotune') for ns in namespaces]
@@ -46,15 +48,20 @@ def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], 
             executor.spin_once(timeout_sec=0.1)
         started = time.monotonic()
         runs = Fleet(node, executor, namespaces, goal=Autotune.Goal(apply=True), on_change=on_change).run()
-        return runs, time.monotonic() - started
+        wall_s = time.monotonic() - started
+        end = time.monotonic() + 1.5  # a diagnostics period more: every simulator's figures after the autotunes
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        return runs, wall_s, trips.summary()
     finally:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
 
 
-def report(runs: list[CellRun], wall_s: float, actuators: list[str]) -> None:
+def report(runs: list[CellRun], wall_s: float, actuators: list[str], trips: str) -> None:
     print(table(runs))
+    print(f'simulators: {trips}')
     table2 = {p.name: p.t_up_s for p in preset_table()}
     for run, actuator in zip(runs, actuators):
         if run.success:
@@ -79,8 +86,8 @@ def main() -> None:
     print(f'run 1: a plant of {len(names)} cells, all autotuned at once; load average '
           + ', '.join(f'{v:.2f}' for v in os.getloadavg()), flush=True)
     with children_silenced(), Cell(plant_nodes(cells)):
-        runs, wall_s = autotune_all(names)
-    report(runs, wall_s, actuators)
+        runs, wall_s, trips = autotune_all(names)
+    report(runs, wall_s, actuators, trips)
     if args.no_kill:
         return
     victim = names[-1]
@@ -93,9 +100,9 @@ def main() -> None:
             if run.namespace == victim and run.step >= 3 and not killed:
                 alone.processes['positioner_sim/actuator_sim'].kill()
                 killed.append(time.monotonic())
-        runs, wall_s = autotune_all(names, on_change)
+        runs, wall_s, trips = autotune_all(names, on_change)
     print(f"simulator of {victim} {'killed at step 3' if killed else 'NOT killed (its autotune never reached step 3)'}")
-    report(runs, wall_s, actuators)
+    report(runs, wall_s, actuators, trips)
 
 
 if __name__ == '__main__':

@@ -70,6 +70,30 @@ def children_silenced():
             os.close(fd)
 
 
+class SimulatorTrips:
+    """The fail-action figures every simulator under ``namespaces`` reports on /diagnostics (its newest
+    status each): fail-safe trips and lease lapses since it started, and its worst drive age per second."""
+
+    def __init__(self, node, namespaces: list[str]) -> None:
+        self.names = {f"/{ns.strip('/')}/actuator_sim: actuator" for ns in namespaces}
+        self.newest: dict[str, dict[str, str]] = {}
+        self.worst_age_s = 0.0
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name in self.names:
+                values = self.newest[status.name] = values_of(status)
+                self.worst_age_s = max(self.worst_age_s, float(values['drive_age_max_s']))
+
+    def summary(self) -> str:
+        trips = sum(int(v['fail_safe_trips']) for v in self.newest.values())
+        lapses = sum(int(v['lease_lapses']) for v in self.newest.values())
+        return (f'fail-safe trips {trips}, lease lapses {lapses}, worst drive age {self.worst_age_s:.3f} s '
+                f'(timeout {next(iter(self.newest.values()), {}).get("drive_timeout_s", "?")} s) over '
+                f'{len(self.newest)} of {len(self.names)} simulators')
+
+
 class Probe:
     """One node that sends the autotune goals and gathers every controller's diagnostics.
 
@@ -85,6 +109,7 @@ class Probe:
         self.windows: dict[str, list[dict[str, str]]] = {f'/{ns}/positioner_controller': [] for ns in namespaces}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
         self.actions = {ns: ActionClient(self.node, Autotune, f'/{ns}/autotune') for ns in namespaces}
+        self.trips = SimulatorTrips(self.node, namespaces)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -140,6 +165,7 @@ def measure(count: int, actuator: str, window_s: float, runner: str, hosts: int 
         machine_pct = 100.0 * (busy1 - busy0) / max(1, total1 - total0)  # of all cores
         others_pct = max(0.0, machine_pct * os.cpu_count() - cpu_pct - probe_pct)  # of one core
         dead = [name for cell in cells for name, _ in cell.dead()]
+        trips = probe.trips.summary()
     finally:
         for cell in cells:
             cell.stop()
@@ -162,7 +188,7 @@ def measure(count: int, actuator: str, window_s: float, runner: str, hosts: int 
             'rate_min_hz': min(rates), 'missed_max_pct': max(missed), 'missed_mean_pct': float(np.mean(missed)),
             'cpu_pct': cpu_pct, 'cpu_per_cell_pct': cpu_pct / count, 'machine_busy_pct': machine_pct,
             'others_pct': others_pct,
-            'dead': len(dead)}
+            'dead': len(dead), 'trips': trips}
 
 
 def main() -> None:
@@ -199,6 +225,7 @@ def main() -> None:
               f"{r['cpu_per_cell_pct']:8.1f} {r['cpu_per_cell_pct'] / baseline:6.2f} {r['machine_busy_pct']:9.0f} "
               f"{r['others_pct']:8.0f}  "
               f"{'yes' if ok else 'no'}", flush=True)
+        print(f"      simulators: {r['trips']}", flush=True)
     largest = max((count for count, ok in held if ok), default=0)
     print(f'largest N holding {RATE_HZ:g} Hz with < {HELD_MISSED_PCT:g} % missed cycles, every T_up within '
           f'{100 * HELD_T_UP_REL:g} % of Table 2: {largest or "none"}; load average now '

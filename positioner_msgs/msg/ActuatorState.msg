@@ -7,6 +7,8 @@ uint8 DISCHARGE=2    # drive forced to -1 by the actuator/discharge service
 uint8 HOLD=3         # both I/P paths closed by the actuator/hold service
 uint8 FAIL_SAFE=4    # no fresh actuator/drive for drive_timeout_s: the I/P is de-energised, the
                      # chamber vents and the spring takes the stem to its fail position x1_mm
+                     # (drive -1): CV 0 % under direct action, CV 100 % under reverse; air-to-close
+                     # valves fail open, air-to-open ones closed (every preset: docs/safety.md)
 
 # CHARGE, DISCHARGE and HOLD are leased: each lapses back to CONTROLLER unless its owner renews it
 # (the actuator/renew service) within the simulator's forcing_lease_s.
