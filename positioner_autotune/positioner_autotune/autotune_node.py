@@ -118,7 +118,8 @@ class _Sampler(Node):
         self.sample_hook: Callable[[ActuatorState], None] | None = None  # the signature test's feed
         self._subscription = None
         self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in DRIVE_SERVICES}
-        self.renew = self.create_client(Trigger, f'actuator/{RENEW_SERVICE}')  # interim, see _identify
+        self.renew = self.create_client(Trigger, f'actuator/{RENEW_SERVICE}')  # interim, see _renew
+        self.create_timer(_RENEW_PERIOD_S, self._renew)
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self)
@@ -168,6 +169,13 @@ class _Sampler(Node):
             self.request_drive(experiment, request)
         if experiment.identifier.done:
             experiment.finished.set()
+
+    def _renew(self) -> None:
+        """Interim: renew the lease of the experiment's forced source (in this node's executor thread, as
+        the drive requests are made)."""
+        experiment = self.experiment
+        if experiment is not None and not experiment.finished.is_set():
+            self.renew.call_async(Trigger.Request())
 
     def request_drive(self, experiment: _Experiment, request: DriveRequest) -> None:
         """Ask the actuator for ``request`` without waiting for the answer."""
@@ -378,13 +386,10 @@ class AutotuneNode(Node):
             sampler.experiment = experiment  # from here on the sample callback feeds it
             driven = True
             sampler.request_drive(experiment, first_request)
-            last_step, last_feedback, last_renew = None, 0.0, time.monotonic()
+            last_step, last_feedback = None, 0.0
             while not experiment.finished.wait(0.05):
                 identifier = experiment.identifier
                 now = time.monotonic()
-                if now - last_renew >= _RENEW_PERIOD_S:  # interim: keep the forcing's lease (fail-safe branch)
-                    sampler.renew.call_async(Trigger.Request())
-                    last_renew = now
                 if feedback and (identifier.step != last_step or now - last_feedback >= 0.5):
                     travel = identifier.travel_fraction
                     feedback(identifier.step, identifier.step_name, 100.0 * travel if travel is not None else math.nan,
