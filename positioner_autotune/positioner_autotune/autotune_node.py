@@ -37,7 +37,7 @@ from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
-from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
 from positioner_runtime.node_main import EXECUTORS, receive_clock_on, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
@@ -74,6 +74,11 @@ class Outcome:
         for name, value in (self.settings or {}).items():
             setattr(response, name, value)
         return response
+
+
+#: Interim (branch failsafe, until the mode helper's renewal lands): the forcing lease is renewed this
+#: often, a fifth of the simulator's default forcing_lease_s (1.5 s).
+_RENEW_PERIOD_S = 0.3
 
 
 class _Experiment:
@@ -113,6 +118,8 @@ class _Sampler(Node):
         self.sample_hook: Callable[[ActuatorState], None] | None = None  # the signature test's feed
         self._subscription = None
         self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in DRIVE_SERVICES}
+        self.renew = self.create_client(Trigger, f'actuator/{RENEW_SERVICE}')  # interim, see _renew
+        self.create_timer(_RENEW_PERIOD_S, self._renew)
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self)
@@ -162,6 +169,13 @@ class _Sampler(Node):
             self.request_drive(experiment, request)
         if experiment.identifier.done:
             experiment.finished.set()
+
+    def _renew(self) -> None:
+        """Interim: renew the lease of the experiment's forced source (in this node's executor thread, as
+        the drive requests are made)."""
+        experiment = self.experiment
+        if experiment is not None and not experiment.finished.is_set():
+            self.renew.call_async(Trigger.Request())
 
     def request_drive(self, experiment: _Experiment, request: DriveRequest) -> None:
         """Ask the actuator for ``request`` without waiting for the answer."""
