@@ -1,0 +1,43 @@
+"""The samples of one experiment, stored for the detectors and the fits."""
+from __future__ import annotations
+
+import numpy as np
+
+#: Fewest readings a detector or fit window must hold to judge anything.
+MIN_WINDOW_SAMPLES = 8
+
+
+class Trace:
+    """The experiment's samples in growing arrays (amortised O(1) append, O(log n) look-up by
+    time)."""
+
+    def __init__(self) -> None:
+        self._data = np.empty((3, 4096))
+        self.n = 0
+
+    def append(self, t_s: float, travel_mm: float, pressure_kpa: float) -> None:
+        if self.n == self._data.shape[1]:
+            self._data = np.concatenate((self._data, np.empty_like(self._data)), axis=1)
+        self._data[:, self.n] = (t_s, travel_mm, pressure_kpa)
+        self.n += 1
+
+    @property
+    def t(self) -> np.ndarray:
+        return self._data[0, :self.n]
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._data[1, :self.n]
+
+    @property
+    def p_kpa(self) -> np.ndarray:
+        return self._data[2, :self.n]
+
+    def after(self, t_s: float) -> int:
+        """Index of the first sample later than ``t_s``."""
+        return int(np.searchsorted(self.t, t_s, side='right'))
+
+    def trailing_mean(self, values: np.ndarray, t_s: float, window_s: float) -> float:
+        """Mean of ``values`` (a row of this trace) over the ``window_s`` before ``t_s``, at least
+        the last sample."""
+        return float(values[min(self.after(t_s - window_s), self.n - 1):].mean())
