@@ -4,7 +4,7 @@ SHELL := /bin/bash
 PYTHON ?= python3
 VENV := .venv
 VPY := $(VENV)/bin/python
-PACKAGES := positioner_msgs positioner_runtime positioner_sim positioner_controller positioner_autotune positioner_lab positioner_bringup
+PACKAGES := positioner_msgs positioner_runtime positioner_sim positioner_controller positioner_autotune positioner_bags positioner_lab positioner_bringup
 # Every file colcon installs from; a change to any of them rebuilds.
 SOURCES := $(shell find $(PACKAGES) -type f -not -path '*/__pycache__/*' -not -name '*.pyc' 2>/dev/null)
 BUILD_STAMP := install/.positioner_build_stamp

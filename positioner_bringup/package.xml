@@ -18,6 +18,7 @@
   <exec_depend>positioner_sim</exec_depend>
   <exec_depend>positioner_controller</exec_depend>
   <exec_depend>positioner_autotune</exec_depend>
+  <exec_depend>positioner_bags</exec_depend>
   <exec_depend>positioner_lab</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <exec_depend>launch</exec_depend>

@@ -11,14 +11,12 @@
   <exec_depend>positioner_controller</exec_depend>
   <exec_depend>positioner_autotune</exec_depend>
   <exec_depend>positioner_runtime</exec_depend>
+  <exec_depend>positioner_bags</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>ament_index_python</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>  <!-- rosdep installs rosbags from PyPI (pip) -->
 
   <test_depend>python3-pytest</test_depend>
-  <!-- The tests read bags with outside oracles too, Foxglove's mcap and mcap-ros2-support (PyPI, requirements.in). -->
 
   <export>
     <build_type>ament_python</build_type>

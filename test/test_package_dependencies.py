@@ -48,7 +48,12 @@ def imported_modules(package_dir: Path) -> set[str]:
 
 
 def loaded_by_name(package: str) -> set[str]:
-    """Interface packages whose classes ``package`` loads by type name: the recorder's default topics."""
+    """Interface packages ``package`` loads by name: the classes of the recorder's default topics,
+    the definitions in the bag type store."""
+    if package == 'positioner_bags':
+        from positioner_bags.typestore import INTERFACE_PACKAGES
+
+        return set(INTERFACE_PACKAGES)
     if package != 'positioner_bringup':
         return set()
     from positioner_bringup.recorder_node import DEFAULT_TOPICS, parse_topic

@@ -19,7 +19,7 @@ from positioner_bringup.cell import Cell, cell_nodes
 from positioner_bringup.errors import BringupError
 from positioner_autotune.rules import SETTINGS, TunedSettings
 from positioner_lab.bag_analysis import analyze_recording
-from positioner_lab.bags import BagError, remove_bag
+from positioner_bags import BagError, remove_bag
 from positioner_lab.plots import write_figures
 from positioner_lab.recording import load_recording
 from positioner_lab.reference import fig21_tuning_time_s

@@ -23,8 +23,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSPro
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
-from positioner_bringup.threaded_bag_writer import ThreadedBagWriter
-from positioner_lab.bags import BagError, TopicStats, format_stats
+from positioner_bags import BagError, ThreadedBagWriter, TopicStats, format_stats
 from positioner_runtime import diagnostics
 from positioner_runtime.node_main import ignore_stop_signals, stop_signals
 

@@ -21,9 +21,9 @@ from typing import Any, NamedTuple, Self
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
-from positioner_runtime.timestamps import stamp_s
-from positioner_lab.bags import BagError, BagWriter, jazzy_typestore, open_reader
+from positioner_bags import BagError, BagWriter, jazzy_typestore, open_reader
 from positioner_lab.errors import LabError
+from positioner_runtime.timestamps import stamp_s
 
 ACTUATOR_STATE = 'positioner_msgs/msg/ActuatorState'
 POSITIONER_STATUS = 'positioner_msgs/msg/PositionerStatus'

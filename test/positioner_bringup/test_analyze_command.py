@@ -12,7 +12,7 @@ from rosbags.highlevel import AnyReader
 
 from positioner_autotune.rules import TunedSettings
 from positioner_controller.diagnostics import ALARM_BITS
-from positioner_lab.bags import BagWriter
+from positioner_bags import BagWriter
 from positioner_bringup.cli import main
 from positioner_lab.recording import load_recording, write_recording
 from positioner_lab.session import simulate_session

@@ -6,9 +6,9 @@ import subprocess
 
 import pytest
 
+from positioner_bags import BagWriter
 from positioner_bringup.demo import OUTPUT_MARKER, DemoError, note_output, prepare_output
 from positioner_lab.bag_analysis import analyze
-from positioner_lab.bags import BagWriter
 
 pytestmark = pytest.mark.ros
 

@@ -1,9 +1,11 @@
 """The recorder keeps every message it received: stopped by SIGINT or SIGTERM, or closed in a shared executor."""
 from __future__ import annotations
 
+import ast
 import functools
 import signal
 import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -19,7 +21,7 @@ from rosbags.interfaces import QosReliability
 from std_msgs.msg import Float64
 import polling
 
-from positioner_lab.bags import TopicStats
+from positioner_bags import TopicStats
 from positioner_bringup.recorder_node import BagRecorder
 from positioner_msgs.msg import ActuatorState
 
@@ -188,3 +190,18 @@ def test_record_refuses_to_overwrite_an_existing_bag(tmp_path):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert 'bag exists already; not overwriting it unless told to (--overwrite)' in result.stderr
+
+
+def test_the_recorder_node_imports_without_the_offline_lab():
+    """bag_recorder writes through positioner_bags alone: its import closure holds no
+    positioner_lab (whose package.xml brings matplotlib), nor matplotlib or numpy."""
+    code = ("import sys\n"
+            "sys.modules['positioner_lab'] = None  # any import of it raises ImportError\n"
+            "import positioner_bringup.recorder_node\n"
+            "print(sorted({name.split('.')[0] for name in sys.modules}))\n")
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    loaded = set(ast.literal_eval(result.stdout))
+    assert 'positioner_bags' in loaded
+    assert not {'matplotlib', 'numpy', 'scipy'} & loaded

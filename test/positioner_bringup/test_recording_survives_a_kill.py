@@ -17,7 +17,7 @@ from rclpy.qos import qos_profile_sensor_data
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 
-from positioner_lab.bags import BagError, open_reader
+from positioner_bags import BagError, open_reader
 from positioner_msgs.msg import ActuatorState
 
 pytestmark = pytest.mark.ros

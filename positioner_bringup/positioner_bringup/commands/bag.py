@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from positioner_bags import BagError, repair_bag
 from positioner_bringup.cli import CommandError
-from positioner_lab.bags import BagError, repair_bag
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -1,10 +1,11 @@
 """A bag written from the subscription callbacks of a live recorder: ``ThreadedBagWriter``.
 
-It takes serialized messages from any thread, hands them to its writer thread through an unbounded
-queue, and counts per topic what arrived, what was written and what the publisher's sequence
-numbers say was lost. The writer thread owns a :class:`positioner_lab.bags.BagWriter` (the bag
-format) and flushes it every ``FLUSH_PERIOD_S``, which is what makes a recording survive a kill.
-It lives beside ``recorder_node`` because only the live recorder writes from several threads.
+It takes serialized messages from any thread, hands them to its writer thread through an
+unbounded queue, and counts per topic what arrived, what was written and what the publisher's
+sequence numbers say was lost. The writer thread owns a
+:class:`positioner_bags.writer.BagWriter` and flushes it every ``FLUSH_PERIOD_S``, which is what
+makes a recording survive a kill (and :func:`positioner_bags.repair.repair_bag` complete it). No
+ROS here: the recorder node (positioner_bringup) only wires its subscriptions to ``receive``.
 """
 from __future__ import annotations
 
@@ -17,12 +18,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
-from positioner_lab.bags import BagError, BagWriter, TopicStats
+from positioner_bags.errors import BagError
+from positioner_bags.stats import TopicStats
+from positioner_bags.writer import BagWriter
 
 if TYPE_CHECKING:
     from collections.abc import Callable, Sequence
 
     from rosbags.interfaces import Qos
+
+__all__ = ['FLUSH_PERIOD_S', 'ThreadedBagWriter']
 
 # A recording commits (sqlite3) or closes its MCAP chunk and syncs the file at least this often,
 # also when no message comes: a kill, or a power loss, loses at most about this much.
@@ -39,9 +44,11 @@ class _TopicCount:
     last_sequence: int | None = None
 
     def receive(self, sequence: int | None) -> None:
-        """Count one message; a sequence number beyond the next expected one means the ones between were lost."""
+        """Count one message; a sequence number beyond the next expected one means the ones
+        between were lost."""
         self.received += 1
-        if sequence is not None and self.last_sequence is not None and sequence > self.last_sequence + 1:
+        if (sequence is not None and self.last_sequence is not None
+                and sequence > self.last_sequence + 1):
             self.dropped += sequence - self.last_sequence - 1
         self.last_sequence = sequence
 
@@ -64,8 +71,10 @@ class ThreadedBagWriter:
     finalises the bag.
     """
 
-    def __init__(self, path: Path | str, *, flush_period_s: float = FLUSH_PERIOD_S, **writer_options: Any) -> None:
-        self._queue: queue.SimpleQueue[_Call | tuple[str, bytes, int, int | None] | None] = queue.SimpleQueue()
+    def __init__(self, path: Path | str, *, flush_period_s: float = FLUSH_PERIOD_S,
+                 **writer_options: Any) -> None:
+        self._queue: queue.SimpleQueue[_Call | tuple[str, bytes, int, int | None] | None] = (
+            queue.SimpleQueue())
         self._counts: dict[str, _TopicCount] = {}
         self._error: Exception | None = None
         self._closed = False
@@ -92,7 +101,8 @@ class ThreadedBagWriter:
 
     def receive(self, topic: str, data: bytes, timestamp_ns: int, sequence: int | None = None,
                 publish_time_ns: int | None = None) -> None:
-        """Queue one serialized message received at ``timestamp_ns`` and sent at ``publish_time_ns``.
+        """Queue one serialized message received at ``timestamp_ns`` and sent at
+        ``publish_time_ns``.
 
         ``sequence`` is the publisher's sequence number, or None when it cannot be attributed to
         one publisher (several publish on the topic, or the middleware does not say).
@@ -107,11 +117,13 @@ class ThreadedBagWriter:
 
     def stats(self) -> tuple[TopicStats, ...]:
         """Counts per topic, in the order the topics were added."""
-        return tuple(TopicStats(topic, count.msgtype, count.received, self.writer.count(topic), count.dropped)
+        return tuple(TopicStats(topic, count.msgtype, count.received, self.writer.count(topic),
+                                count.dropped)
                      for topic, count in self._counts.items())
 
     def close(self) -> tuple[TopicStats, ...]:
-        """Write what is queued, finalise the bag and return the counts; closing again only returns them."""
+        """Write what is queued, finalise the bag and return the counts; closing again only
+        returns them."""
         if not self._closed:
             self._closed = True
             try:
@@ -121,12 +133,14 @@ class ThreadedBagWriter:
                 self._thread.join()
             if self._error is not None:
                 written = sum(stats.written for stats in self.stats())
-                raise BagError(f'writing {self.writer.path} failed after {written} of {self.received} '
+                raise BagError(f'writing {self.writer.path} failed after {written} of '
+                               f'{self.received} '
                                f'messages: {self._error}') from self._error
         return self.stats()
 
     def _call(self, function: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        """Run ``function`` on the writer thread, after everything queued before, and return its result."""
+        """Run ``function`` on the writer thread, after everything queued before, and return
+        its result."""
         future: Future = Future()
         self._queue.put(_Call(future, functools.partial(function, *args, **kwargs)))
         return future.result()

@@ -20,8 +20,8 @@ from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64
 
 from polling import wait_for
-from positioner_lab.bags import (BagError, BagWriter, TopicStats, format_stats, jazzy_typestore, open_reader,
-                                 repair_bag, share_directory)
+from positioner_bags import (BagError, BagWriter, TopicStats, format_stats, jazzy_typestore,
+                             open_reader, repair_bag, share_directory)
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_msgs.srv import Autotune
@@ -265,8 +265,7 @@ KILLED_WRITER = '''
 import sys, time
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
-from positioner_bringup.threaded_bag_writer import ThreadedBagWriter
-from positioner_lab.bags import BagWriter
+from positioner_bags import BagWriter, ThreadedBagWriter
 path, storage, how = sys.argv[1:]
 if how == 'flush':
     writer = BagWriter(path, storage=storage)

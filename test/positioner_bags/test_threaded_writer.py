@@ -1,7 +1,8 @@
-"""The live recorder's bag writer: messages from any thread, counted per topic, all written before it closes.
+"""The live recorder's bag writer: messages from any thread, counted per topic, all written before
+it closes.
 
-(That it flushes by itself while nothing comes, so that a kill loses at most a flush period, is shown
-with the bag format's repair in test/positioner_lab/test_bags.py.)
+(That it flushes by itself while nothing comes, so that a kill loses at most a flush period, is
+shown with the bag format's repair in test/positioner_bags/test_bags.py.)
 """
 from __future__ import annotations
 
@@ -13,8 +14,7 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from std_msgs.msg import Float64
 
-from positioner_bringup.threaded_bag_writer import ThreadedBagWriter
-from positioner_lab.bags import BagError, TopicStats
+from positioner_bags import BagError, ThreadedBagWriter, TopicStats
 
 
 def test_recording_counts_gaps_in_the_publishers_sequence_numbers_as_dropped(tmp_path):

@@ -1,0 +1,35 @@
+"""Rosbag2 bags as Jazzy's ``ros2 bag record`` writes them, through rosbags: a module a job.
+
+``typestore`` (the Jazzy types plus positioner_msgs), ``metadata`` (metadata.yaml),
+``directory`` (what a bag directory holds), ``storage`` (rosbags' MCAP and sqlite3 storages with
+what rosbag2 adds), ``writer`` (``BagWriter``), ``threaded_writer`` (a writer fed from any thread,
+flushed so that a kill loses at most half a second), ``repair`` (what a kill left, made a complete
+bag), ``reader`` (``open_reader``), ``stats`` (a recording's counts per topic), ``errors``.
+Used by the live recorder (positioner_bringup) and the offline analysis (positioner_lab).
+"""
+from __future__ import annotations
+
+from positioner_bags.directory import remove_bag
+from positioner_bags.errors import BagError
+from positioner_bags.reader import open_reader
+from positioner_bags.repair import RepairReport, repair_bag
+from positioner_bags.stats import TopicStats, format_stats
+from positioner_bags.storage import STORAGES
+from positioner_bags.threaded_writer import ThreadedBagWriter
+from positioner_bags.typestore import jazzy_typestore, share_directory
+from positioner_bags.writer import BagWriter
+
+__all__ = [
+    'STORAGES',
+    'BagError',
+    'BagWriter',
+    'RepairReport',
+    'ThreadedBagWriter',
+    'TopicStats',
+    'format_stats',
+    'jazzy_typestore',
+    'open_reader',
+    'remove_bag',
+    'repair_bag',
+    'share_directory',
+]

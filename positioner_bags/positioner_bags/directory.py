@@ -1,0 +1,42 @@
+"""What a rosbag2 bag directory holds: metadata.yaml and storage files, and nothing else.
+
+``remove_bag`` deletes only what looks like a bag, so that ``--overwrite`` on a wrong path
+refuses rather than deletes.
+"""
+from __future__ import annotations
+
+import shutil
+from typing import TYPE_CHECKING
+
+from positioner_bags.errors import BagError
+from positioner_bags.metadata import METADATA_FILE
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+__all__ = ['STORAGE_SUFFIXES', 'is_bag_entry', 'remove_bag', 'storage_files']
+
+STORAGE_SUFFIXES = {'.mcap': 'mcap', '.db3': 'sqlite3'}
+# What a bag directory may hold before ``overwrite`` removes it: metadata and storage files
+# (with the journal or write-ahead log a killed sqlite3 recording leaves).
+BAG_FILE_SUFFIXES = ('.mcap', '.db3', '.db3-journal', '.db3-wal', '.db3-shm', '.zstd', '.tmp')
+
+
+def is_bag_entry(entry: Path) -> bool:
+    """``entry`` is a file a bag directory holds: its metadata or a storage file (or its log)."""
+    return entry.is_file() and (entry.name == METADATA_FILE or entry.suffix in BAG_FILE_SUFFIXES)
+
+
+def remove_bag(path: Path) -> None:
+    """Delete an existing bag, refusing anything that does not look like one."""
+    entries = list(path.iterdir()) if path.is_dir() and not path.is_symlink() else None
+    if entries is None or not all(is_bag_entry(entry) for entry in entries):
+        raise BagError(f'{path} is not a rosbag2 bag directory ({METADATA_FILE} and '
+                       f'{", ".join(BAG_FILE_SUFFIXES)} files only); not removing it')
+    shutil.rmtree(path)
+
+
+def storage_files(bag: Path) -> list[Path]:
+    """The storage files (.mcap, .db3) of the bag directory ``bag``."""
+    return sorted(path for path in bag.iterdir()
+                  if path.is_file() and path.suffix in STORAGE_SUFFIXES)

@@ -1,0 +1,48 @@
+"""Opening a rosbag2 bag for reading: rosbags' AnyReader on a bag directory or storage file."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import Reader
+
+from positioner_bags.directory import STORAGE_SUFFIXES, storage_files
+from positioner_bags.errors import BagError
+from positioner_bags.metadata import METADATA_FILE
+from positioner_bags.repair import left_by_a_kill
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+__all__ = ['open_reader']
+
+
+def open_reader(path: Path | str, default_typestore: Typestore | None = None) -> AnyReader:
+    """rosbags' AnyReader (not opened yet) on the rosbag2 bag at ``path``: its directory or its
+    storage file.
+
+    Whatever the name: rosbags takes every path named ``*.bag`` for a ROS 1 bag, a rule rosbag2
+    does not have (and a ROS 1 bag cannot hold a ROS 2 cell). A bag a killed recorder left is
+    refused with the command that completes it.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f'no bag at {path}')
+    files = storage_files(path) if path.is_dir() else [path]
+    if path.is_dir() and not (path / METADATA_FILE).is_file():
+        if files:
+            raise BagError(f'{path} has no {METADATA_FILE}, as a recorder that was killed leaves '
+                           f'it; `positioner bag repair {path}` completes it')
+        raise BagError(f'{path} is not a rosbag2 bag: no {METADATA_FILE} and no .mcap or .db3 '
+                       'file')
+    if not path.is_dir() and path.suffix not in STORAGE_SUFFIXES:
+        raise BagError(f'{path} is neither a rosbag2 bag directory nor a storage file '
+                       '(.mcap, .db3)')
+    if damaged := [file for file in files if left_by_a_kill(file)]:
+        raise BagError(f'{damaged[0]} was not closed (a recorder that was killed?); '
+                       f'`positioner bag repair {path}` completes it')
+    reader = AnyReader([path], default_typestore=default_typestore)
+    if not reader.is2:  # the *.bag rule
+        reader.is2, reader.readers = True, [Reader(path)]
+    return reader

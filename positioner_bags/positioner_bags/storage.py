@@ -1,0 +1,181 @@
+"""The storage files: rosbags' MCAP and sqlite3 writers, plus what rosbag2 Jazzy writes and they
+do not.
+
+Through rosbags: records, chunks, indexes and tables, the RIHS01 hashes, the QoS serialisation.
+Added here: the MCAP channel key ``topic_type_hash`` and the message ``publish_time`` (the
+publisher's send time; rosbags repeats the log time), the metadata stored inside the bag, and
+``flush``, which makes a recording survive a kill: it commits sqlite3 and closes the MCAP chunk
+(rosbags commits and closes its last chunk only when the bag is closed).
+"""
+from __future__ import annotations
+
+import os
+from io import BytesIO
+from typing import TYPE_CHECKING, Any
+
+from rosbags.interfaces import ConnectionExtRosbag2
+from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.rosbag2.storage_mcap import (Channel, McapWriter, write_channel, write_record,
+                                          write_string, write_uint16, write_uint32, write_uint64)
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+from rosbags.rosbag2.writer import zstd  # the zstd module rosbags compresses with
+
+from positioner_bags.metadata import (ROS_DISTRO, StoredTopic, bag_information, to_yaml,
+                                      write_metadata)
+
+if TYPE_CHECKING:
+    import sqlite3
+    from pathlib import Path
+
+    from rosbags.interfaces import Connection
+
+__all__ = ['COMPRESSION', 'STORAGES', 'Rosbag2Writer', 'store_sqlite3_metadata']
+
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+# zstd for ``compress``. rosbags compresses whole MCAP chunks (STORAGE), so the file keeps its
+# chunk index and every MCAP reader opens it, as after `ros2 bag record
+# --storage-preset-profile zstd_fast`. Its sqlite3 storage cannot compress, so there each message
+# is compressed (MESSAGE, as `--compression-mode message`), which keeps the database indexed;
+# FILE would zstd the whole file.
+COMPRESSION = {'mcap': CompressionMode.STORAGE, 'sqlite3': CompressionMode.MESSAGE}
+
+
+class _McapStorage(McapWriter):
+    """rosbags' MCAP storage, with rosbag2's channel metadata and publish time, and ``flush``.
+
+    A chunk closes at 1 MiB (rosbags) or when flushed, whichever comes first. The header is on
+    the disk from the start: a file killed at any moment is an MCAP file.
+    """
+
+    def __init__(self, path: Path, compression: CompressionMode) -> None:
+        super().__init__(path, compression)
+        self.bio.flush()
+
+    def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
+        """A channel with both keys rosbag2 Jazzy writes and reads: offered_qos_profiles,
+        topic_type_hash."""
+        metadata = BytesIO()
+        for key, value in (('offered_qos_profiles', offered_qos_profiles),
+                           ('topic_type_hash', connection.digest)):
+            write_string(metadata, key)
+            write_string(metadata, value)
+        ext = connection.ext
+        assert isinstance(ext, ConnectionExtRosbag2)
+        self.channels.append(Channel(connection.id, connection.msgtype, connection.topic,
+                                     ext.serialization_format, metadata.getvalue()))
+        self.channel_stats[connection.id] = 0
+        write_channel(self.chunk.bio, self.channels[-1], self.schemas)
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
+              publish_time_ns: int | None = None) -> None:
+        """One message record: log time ``timestamp``, publish time the publisher's send time if
+        known."""
+        self.message_start_time = min(timestamp, self.message_start_time)
+        self.message_end_time = max(timestamp, self.message_end_time)
+        self.channel_stats[connection.id] += 1
+        chunk = self.chunk
+        chunk.message_start_time = min(timestamp, chunk.message_start_time)
+        chunk.message_end_time = max(timestamp, chunk.message_end_time)
+        chunk.msgs[connection.id].append((timestamp, chunk.bio.tell()))
+        record = BytesIO()
+        write_uint16(record, connection.id)
+        write_uint32(record, 0)  # sequence: rosbag2 writes 0
+        write_uint64(record, timestamp)
+        write_uint64(record, timestamp if publish_time_ns is None else publish_time_ns)
+        record.write(data)
+        write_record(chunk.bio, 0x05, record)
+        if chunk.bio.tell() > 2**20:
+            self.close_chunk()
+
+    def flush(self) -> None:
+        """Close the pending chunk and hand the file to the disk: what was written survives a
+        kill."""
+        if self.chunk.msgs:
+            self.close_chunk()
+        self.bio.flush()
+        os.fsync(self.bio.fileno())
+
+
+class _Sqlite3Storage(Sqlite3Writer):
+    """rosbags' sqlite3 storage, committing on ``flush`` into a write-ahead log (rosbag2's
+    'resilient' preset).
+
+    A kill leaves the last commit whole: the log is replayed by the next writer that opens the
+    database (:func:`positioner_bags.repair.repair_bag`). Closing folds the log back, leaving one
+    .db3 file as rosbag2 does. Jazzy's sqlite3 schema has no publish time.
+    """
+
+    def __init__(self, path: Path, compression: CompressionMode) -> None:
+        super().__init__(path, compression)
+        self.conn.execute('UPDATE schema SET ros_distro = ?', (ROS_DISTRO,))
+        self.conn.commit()
+        self.conn.execute('PRAGMA journal_mode=WAL')
+        self.conn.execute('PRAGMA synchronous=FULL')
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
+              publish_time_ns: int | None = None) -> None:
+        super().write(connection, timestamp, data)
+
+    def flush(self) -> None:
+        self.conn.commit()
+
+    def close(self, version: int, metadata: str) -> None:
+        store_sqlite3_metadata(self.conn, version, metadata)
+        self.conn.execute('PRAGMA journal_mode=DELETE')
+        self.conn.execute('PRAGMA optimize')
+        self.conn.close()
+
+
+def store_sqlite3_metadata(connection: sqlite3.Connection, version: int, metadata: str) -> None:
+    """The bag's metadata in its database (rosbag2 reads it from there), replacing any older copy;
+    committed."""
+    connection.execute('DELETE FROM metadata')
+    connection.execute('INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)',
+                       (version, metadata))
+    connection.commit()
+
+
+class Rosbag2Writer(Writer):
+    """rosbags' bag writer on the storages above, closing with rosbag2's metadata (see
+    :func:`positioner_bags.metadata.bag_information`)."""
+
+    STORAGE_PLUGINS = {StoragePlugin.SQLITE3: _Sqlite3Storage, StoragePlugin.MCAP: _McapStorage}
+
+    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
+              publish_time_ns: int | None = None) -> None:
+        """rosbags' ``write``, passing the publisher's send time on to the storage."""
+        if self.storage is None or connection.id not in self.counts:
+            raise WriterError(f'{self.path} is not open for writing {connection.topic}')
+        if self.compression_mode == CompressionMode.MESSAGE:
+            data = zstd.compress(data)
+        self.storage.write(connection, timestamp, data, publish_time_ns)
+        self.counts[connection.id] += 1
+        self.min_timestamp = min(timestamp, self.min_timestamp)
+        self.max_timestamp = max(timestamp, self.max_timestamp)
+
+    def flush(self) -> None:
+        if self.storage is not None:
+            self.storage.flush()
+
+    def information(self) -> dict[str, Any]:
+        """What was written so far, as metadata.yaml states it."""
+        assert self.storage is not None
+        topics = [StoredTopic(c.topic, c.msgtype, c.ext.serialization_format,
+                              dump_qos_v9(c.ext.offered_qos_profiles), c.digest, self.counts[c.id])
+                  for c in self.connections if isinstance(c.ext, ConnectionExtRosbag2)]
+        mode = 'message' if self.compression_mode == CompressionMode.MESSAGE else ''
+        return bag_information(self.storage_plugin.name.lower(), self.storage.path.name, topics,
+                               self.min_timestamp, self.max_timestamp, mode)
+
+    def close(self) -> None:
+        """Finalise the storage file with the bag's metadata inside, then write metadata.yaml."""
+        information = self.information()
+        storage, self.storage = self.storage, None
+        assert storage is not None
+        try:
+            storage.close(self.version, to_yaml(information))
+        except BaseException:
+            storage.abort()
+            raise
+        write_metadata(self.path, information)
