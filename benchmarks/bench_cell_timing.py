@@ -53,6 +53,8 @@ from std_msgs.msg import Float64
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes, plant_nodes
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, DRIVE_TOPIC, SIM_NODE,
+                                      STATE_TOPIC)
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 from positioner_runtime.polled import PolledSubscription
 
@@ -81,9 +83,9 @@ class _Probe:
         self.sim_steps = self.late_drive_steps = 0
         self.recording = threading.Event()
         self.arrived = threading.Event()
-        self._sim_name = f'/{namespace}/actuator_sim'
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 50)
-        self.command = self.node.create_publisher(Float64, 'positioner/command', 10)
+        self._sim_name = f'/{namespace}/{SIM_NODE}'
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 50)
+        self.command = self.node.create_publisher(Float64, COMMAND_TOPIC, 10)
         self._executor = EXECUTORS['events'](self.context)
         self._executor.add_node(self.node)
         self._stop = threading.Event()
@@ -95,8 +97,9 @@ class _Probe:
 
     def watch(self) -> None:
         """Take both 400 Hz streams from now on (until then the probe costs the cell nothing but discovery)."""
-        self._streams = [(PolledSubscription(self.node, ActuatorState, 'actuator/state', POLLED_QOS), self.states),
-                         (PolledSubscription(self.node, Float64, 'actuator/drive', POLLED_QOS), self.drives)]
+        self._streams = [
+            (PolledSubscription(self.node, ActuatorState, STATE_TOPIC, POLLED_QOS), self.states),
+            (PolledSubscription(self.node, Float64, DRIVE_TOPIC, POLLED_QOS), self.drives)]
         self._poller.start()
 
     def _poll(self) -> None:
@@ -210,7 +213,7 @@ def measure(name: str, duration_s: float, idle_s: float, actuator: str) -> dict[
     try:
         with Cell(nodes, namespace=cell_namespace) as cell:
             deadline = time.monotonic() + 30.0
-            while probe.node.count_publishers('actuator/drive') < 1 and time.monotonic() < deadline:
+            while probe.node.count_publishers(DRIVE_TOPIC) < 1 and time.monotonic() < deadline:
                 time.sleep(0.1)
             time.sleep(3.0)
             pids = {process.split('/')[-1]: p.pid for process, p in cell.processes.items()}

@@ -22,6 +22,7 @@ from bench_many_cells import children_silenced
 from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
 from positioner_bringup.fleet import CellRun, Fleet, table
 from positioner_msgs.action import Autotune
+from positioner_runtime.names import AUTOTUNE
 from positioner_sim.presets import preset_table
 
 DEFAULT_ACTUATORS = ('AT63SR5 Air Torque', 'F79E003M Keystone', '3271 Samson', '37-9 Masoneilan', 'R250 Polna',
@@ -37,7 +38,7 @@ def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], 
     executor.add_node(node)
     try:
         from rclpy.action import ActionClient
-        clients = [ActionClient(node, Autotune, f'{ns}/autotune') for ns in namespaces]
+        clients = [ActionClient(node, Autotune, f'{ns}/{AUTOTUNE}') for ns in namespaces]
         deadline = time.monotonic() + 60.0
         while not all(c.server_is_ready() for c in clients) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)

@@ -31,6 +31,7 @@ from rclpy.executors import SingleThreadedExecutor
 from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
 from positioner_msgs.action import Autotune
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import AUTOTUNE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC
 from positioner_sim.presets import preset_table
 
 RATE_HZ = 400.0
@@ -82,9 +83,12 @@ class Probe:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f'many_cells_{uuid.uuid4().hex[:6]}', context=self.context)
         self.recording = False
-        self.windows: dict[str, list[dict[str, str]]] = {f'/{ns}/positioner_controller': [] for ns in namespaces}
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
-        self.actions = {ns: ActionClient(self.node, Autotune, f'/{ns}/autotune') for ns in namespaces}
+        self.windows: dict[str, list[dict[str, str]]] = {f'/{ns}/{CONTROLLER_NODE}': []
+                                                         for ns in namespaces}
+        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                      100)
+        self.actions = {ns: ActionClient(self.node, Autotune, f'/{ns}/{AUTOTUNE}')
+                        for ns in namespaces}
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 

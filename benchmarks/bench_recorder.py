@@ -20,8 +20,10 @@ import time
 import uuid
 from pathlib import Path
 
+from positioner_runtime.names import STATE_TOPIC, STATUS_TOPIC
+
 RATE_HZ = 400.0
-TOPICS = ('actuator/state', 'positioner/status')
+TOPICS = (STATE_TOPIC, STATUS_TOPIC)
 
 
 def cpu_s(pid: int) -> float:

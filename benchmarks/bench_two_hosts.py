@@ -31,6 +31,8 @@ from positioner_bringup.cell import die_with_parent, plant_nodes
 from positioner_msgs.action import Autotune
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import (AUTOTUNE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC, DRIVE_TOPIC,
+                                      SIM_NODE, STATE_TOPIC)
 from positioner_runtime.processes import stop_processes
 from positioner_runtime.timestamps import stamp_s
 from positioner_sim.presets import preset_table
@@ -95,10 +97,12 @@ def main() -> int:
                     windows.setdefault(node_name, []).append(values_of(status))
 
     for ns in namespaces:
-        node.create_subscription(ActuatorState, f'{ns}/actuator/state', on_state(ns), qos_profile_sensor_data)
-        node.create_subscription(Float64, f'{ns}/actuator/drive', on_drive(ns), qos_profile_sensor_data)
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
-    actions = [ActionClient(node, Autotune, f'{ns}/autotune') for ns in namespaces]
+        node.create_subscription(ActuatorState, f'{ns}/{STATE_TOPIC}', on_state(ns),
+                                 qos_profile_sensor_data)
+        node.create_subscription(Float64, f'{ns}/{DRIVE_TOPIC}', on_drive(ns),
+                                 qos_profile_sensor_data)
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 100)
+    actions = [ActionClient(node, Autotune, f'{ns}/{AUTOTUNE}') for ns in namespaces]
 
     def spin_until(predicate, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -136,10 +140,10 @@ def main() -> int:
         print(f'{ns}: autotune across the link ' + (f'succeeded: T_up {r.t_up_s:.3f} s (Table 2 {table2:.2f} s, '
               f'{100 * (r.t_up_s / table2 - 1):+.1f} %), T_down {r.t_down_s:.3f} s, kp {r.kp:.3g}, {r.duration_s:.1f} s'
               if r and r.success else f"FAILED: {r.message if r else 'no result'}"))
-        controller = windows.get(f'{ns}/positioner_controller', [])[1:-1]
+        controller = windows.get(f'{ns}/{CONTROLLER_NODE}', [])[1:-1]
         cycles = sum(int(w['cycles']) for w in controller)
         missed = sum(int(w['missed_cycles']) for w in controller)
-        sim = windows.get(f'{ns}/actuator_sim', [])[1:-1]
+        sim = windows.get(f'{ns}/{SIM_NODE}', [])[1:-1]
         steps, late = sum(int(w['steps']) for w in sim), sum(int(w['late_drive_steps']) for w in sim)
         lat = np.array(latencies_s[ns]) * 1e3
         print(f'  controller {cycles / max(1, len(controller)):.1f} cycles/s, missed {100 * missed / max(1, cycles + missed):.2f} %'

@@ -33,6 +33,8 @@ from positioner_autotune.identification import (DriveRequest, IdentificationErro
                                                 method_of)
 from positioner_autotune.signature_service import SignatureService
 from positioner_autotune.rules import BASES, SETTINGS, Rules, RulesError, default_rules, load_rules
+from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, STATE_TOPIC,
+                                      drive_service, sampler_node)
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
@@ -106,13 +108,14 @@ class _Sampler(Node):
     """
 
     def __init__(self, name: str, namespace: str, context) -> None:
-        super().__init__(f'_{name}_sampler', namespace=namespace, context=context)
+        super().__init__(sampler_node(name), namespace=namespace, context=context)
         self.experiment: _Experiment | None = None
         self.latest: ActuatorState | None = None
         self.latest_wall_s = 0.0
         self.sample_hook: Callable[[ActuatorState], None] | None = None  # the signature test's feed
         self._subscription = None
-        self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in DRIVE_SERVICES}
+        self.drive = {name: self.create_client(Trigger, drive_service(name))
+                      for name in DRIVE_SERVICES}
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self)
@@ -124,7 +127,8 @@ class _Sampler(Node):
         """Subscribe to actuator/state (a fresh sample is then awaited by the caller)."""
         self.latest = None
         if self._subscription is None:
-            self._subscription = self.create_subscription(ActuatorState, 'actuator/state', self._on_state, SAMPLE_QOS)
+            self._subscription = self.create_subscription(ActuatorState, STATE_TOPIC,
+                                                          self._on_state, SAMPLE_QOS)
 
     def stop_stream(self) -> None:
         if self._subscription is not None:
@@ -184,8 +188,8 @@ class AutotuneNode(Node):
     """Service and action ``autotune``; see the module docstring."""
 
     def __init__(self, **node_kwargs) -> None:
-        super().__init__('positioner_autotune', **node_kwargs)
-        self.declare_parameter('controller_node', 'positioner_controller', ParameterDescriptor(
+        super().__init__(AUTOTUNE_NODE, **node_kwargs)
+        self.declare_parameter('controller_node', CONTROLLER_NODE, ParameterDescriptor(
             description='name of the positioner_controller node, relative to this namespace or absolute; '
                         'fixed at start-up', read_only=True))
         self.declare_parameter('basis', 'both', ParameterDescriptor(
@@ -217,8 +221,8 @@ class AutotuneNode(Node):
         self._get_params = self.create_client(GetParameters, f'{controller}/get_parameters', callback_group=self._client_group)
         self._set_params = self.create_client(SetParametersAtomically, f'{controller}/set_parameters_atomically',
                                               callback_group=self._client_group)
-        self.create_service(Autotune, 'autotune', self._on_service, callback_group=requests)
-        self._action = ActionServer(self, AutotuneAction, 'autotune', execute_callback=self._on_goal,
+        self.create_service(Autotune, AUTOTUNE, self._on_service, callback_group=requests)
+        self._action = ActionServer(self, AutotuneAction, AUTOTUNE, execute_callback=self._on_goal,
                                     goal_callback=lambda _goal: GoalResponse.ACCEPT,
                                     cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=requests)
         self._last_outcome: Outcome | None = None
@@ -302,7 +306,7 @@ class AutotuneNode(Node):
             values['actuator_state_age_s'] = f'{state_age_s:.3f}'
             no_state = state_age_s > self.get_parameter('stale_input_s').value
         else:
-            publishers = self.count_publishers(self._sampler.resolve_topic_name('actuator/state'))
+            publishers = self.count_publishers(self._sampler.resolve_topic_name(STATE_TOPIC))
             values['actuator_state_publishers'] = str(publishers)
             no_state = publishers == 0
         if experiment is not None:
@@ -420,7 +424,7 @@ class AutotuneNode(Node):
         than ``stale_input_s``. Once samples flow, ``stale_s`` is the limit again (the loop of `_identify`).
         """
         sampler, started = self._sampler, time.monotonic()
-        topic = sampler.resolve_topic_name('actuator/state')
+        topic = sampler.resolve_topic_name(STATE_TOPIC)
         alone_since = None  # since when no publisher has been on the graph
         while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
             now = time.monotonic()

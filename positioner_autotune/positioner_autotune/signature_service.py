@@ -18,6 +18,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_autotune.signature import Branch, SignatureConfig, SignatureError, SignatureSweep
+from positioner_runtime.names import DRIVE_TOPIC, SIGNATURE_CANCEL_SERVICE, SIGNATURE_SERVICE
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Signature
@@ -37,11 +38,12 @@ class SignatureService:
     def __init__(self, node) -> None:
         self._node = node
         self._sampler = node._sampler
-        self._drive_pub = self._sampler.create_publisher(Float64, 'actuator/drive', STREAM_QOS)
+        self._drive_pub = self._sampler.create_publisher(Float64, DRIVE_TOPIC, STREAM_QOS)
         self._sweep: SignatureSweep | None = None
         group = ReentrantCallbackGroup()
-        node.create_service(Signature, 'signature', self._on_request, callback_group=group)
-        node.create_service(Trigger, 'signature/cancel', self._on_cancel, callback_group=group)
+        node.create_service(Signature, SIGNATURE_SERVICE, self._on_request, callback_group=group)
+        node.create_service(Trigger, SIGNATURE_CANCEL_SERVICE, self._on_cancel,
+                            callback_group=group)
 
     def _on_cancel(self, _request, response: Trigger.Response) -> Trigger.Response:
         sweep = self._sweep

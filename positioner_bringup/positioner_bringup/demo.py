@@ -24,6 +24,7 @@ from positioner_lab.plots import write_figures
 from positioner_lab.recording import load_recording
 from positioner_lab.reference import fig21_tuning_time_s
 from positioner_lab.session import simulate_session
+from positioner_runtime.names import COMMAND_TOPIC, STATE_TOPIC, STATUS_TOPIC
 from positioner_sim.presets import DEFAULT_PRESET, load_preset, preset_table
 
 STAIRCASE_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
@@ -108,10 +109,10 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
             node = rclpy.create_node('demo')
             executor = SingleThreadedExecutor()
             executor.add_node(node)
-            command = node.create_publisher(Float64, 'positioner/command', 10)
+            command = node.create_publisher(Float64, COMMAND_TOPIC, 10)
             # Controller, autotune and recorder must all hear the actuator before the experiment starts.
             deadline = time.monotonic() + 30.0
-            while node.count_subscribers('actuator/state') < 3 and time.monotonic() < deadline:
+            while node.count_subscribers(STATE_TOPIC) < 3 and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.1)
             executor.spin_once(timeout_sec=1.0)
             say(f'cell /{namespace} up ({actuator}); autotuning')
@@ -129,7 +130,7 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
                 time.sleep(seconds / real_time_factor)
 
             latest: list[PositionerStatus] = []  # where the autotune left the stem: the first step's size
-            status = node.create_subscription(PositionerStatus, 'positioner/status', latest.append, 10)
+            status = node.create_subscription(PositionerStatus, STATUS_TOPIC, latest.append, 10)
             deadline = time.monotonic() + 5.0
             while not latest and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.1)

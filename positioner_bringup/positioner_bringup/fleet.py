@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
+from positioner_runtime.names import AUTOTUNE
+
 #: The fields of the Autotune srv response (and action result), in its order.
 RESULT_FIELDS = ('success', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s', 'td_s', 'tr_s', 'duration_s')
 #: The result of a cell that never ran, as a response's defaults.
@@ -67,7 +69,7 @@ class CellRun:
 def discover_cells(node) -> list[str]:
     """Namespaces of every cell on the graph: those with an ``autotune`` service of the Autotune type."""
     return sorted(name.rsplit('/', 1)[0] or '/' for name, types in node.get_service_names_and_types()
-                  if name.rsplit('/', 1)[-1] == 'autotune' and AUTOTUNE_SRV_TYPE in types)
+                  if name.rsplit('/', 1)[-1] == AUTOTUNE and AUTOTUNE_SRV_TYPE in types)
 
 
 def watch_for_cells(node, spin_once: Callable[[], None], *, settle_s: float = DISCOVERY_SETTLE_S,
@@ -105,7 +107,8 @@ class Fleet:
         self._concurrency = concurrency or len(namespaces)
         self._on_change = on_change or (lambda _run: None)
         self.runs = [CellRun('/' + ns.strip('/')) for ns in namespaces]
-        self._clients = {run.namespace: ActionClient(node, Autotune, f'{run.namespace.rstrip("/")}/autotune')
+        self._clients = {run.namespace: ActionClient(node, Autotune,
+                                                     f'{run.namespace.rstrip("/")}/{AUTOTUNE}')
                          for run in self.runs}
 
     def run(self) -> list[CellRun]:
@@ -148,8 +151,8 @@ class Fleet:
                     run._goal_future = client.send_goal_async(self._goal, feedback_callback=self._feedback(run))
                     self._set(run, Phase.SENT)
                 elif now - run.since_s > SERVER_WAIT_S:
-                    self._finish(run, message=f'no autotune action at {run.namespace}/autotune within '
-                                              f'{SERVER_WAIT_S:g} s: is the cell running?')
+                    self._finish(run, message=f'no autotune action at {run.namespace}/{AUTOTUNE} '
+                                              f'within {SERVER_WAIT_S:g} s: is the cell running?')
             elif run.phase is Phase.SENT and run._goal_future.done():
                 handle = run._goal_future.result()
                 if handle is None or not handle.accepted:

@@ -25,6 +25,8 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 
 from positioner_bags import BagError, ThreadedBagWriter, TopicStats, format_stats
 from positioner_runtime import diagnostics
+from positioner_runtime.names import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, DRIVE_TOPIC, RECORDER_NODE,
+                                      STATE_TOPIC, STATUS_TOPIC)
 from positioner_runtime.node_main import ignore_stop_signals, stop_signals
 
 if TYPE_CHECKING:
@@ -35,11 +37,13 @@ if TYPE_CHECKING:
     from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 # The cell's topics, typed so that they are subscribed at once, before their publishers are discovered.
-DEFAULT_TOPICS = ('actuator/state:positioner_msgs/msg/ActuatorState', 'actuator/drive:std_msgs/msg/Float64',
-                  'positioner/command:std_msgs/msg/Float64', 'positioner/status:positioner_msgs/msg/PositionerStatus',
-                  '/diagnostics:diagnostic_msgs/msg/DiagnosticArray')
+DEFAULT_TOPICS = (f'{STATE_TOPIC}:positioner_msgs/msg/ActuatorState',
+                  f'{DRIVE_TOPIC}:std_msgs/msg/Float64',
+                  f'{COMMAND_TOPIC}:std_msgs/msg/Float64',
+                  f'{STATUS_TOPIC}:positioner_msgs/msg/PositionerStatus',
+                  f'{DIAGNOSTICS_TOPIC}:diagnostic_msgs/msg/DiagnosticArray')
 # Subscribed before any publisher shows up (type given): the cell's 400 Hz streams are best effort, the rest reliable.
-BEST_EFFORT_TOPICS = ('actuator/state', 'actuator/drive')
+BEST_EFFORT_TOPICS = (STATE_TOPIC, DRIVE_TOPIC)
 # Messages the middleware keeps per topic while the executor is busy: 2.5 s at 400 Hz.
 HISTORY_DEPTH = 1000
 RELIABLE_RECORDING = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
@@ -123,7 +127,7 @@ class BagRecorder(Node):
 
     def __init__(self, *, output: str = '', topics: Sequence[str] = DEFAULT_TOPICS, storage: str = 'mcap',
                  compress: bool = False, overwrite: bool = False, **node_kwargs: Any) -> None:
-        super().__init__('bag_recorder', **node_kwargs)
+        super().__init__(RECORDER_NODE, **node_kwargs)
         def read_only(description: str, **fields: Any) -> ParameterDescriptor:  # one each: rclpy names it
             return ParameterDescriptor(description=description, read_only=True, **fields)
 

@@ -46,6 +46,8 @@ from positioner_controller.pid import (
     ACTIONS, FIELD_RANGES, TRAVEL_LIMITS_MM, ControlOutput, ControllerError, ControllerInputError, Mode, PidSettings,
     PositionerController, check_command)
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.names import (COMMAND_TOPIC, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC)
 from positioner_runtime.node_main import run_node
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import stamp_s
@@ -99,7 +101,7 @@ def _float_descriptor(description: str, limits: tuple[float, float], read_only: 
 class PositionerControllerNode(Node):
     """Owns a :class:`PositionerController` and runs it at ``rate_hz`` on the node's clock."""
 
-    def __init__(self, node_name: str = 'positioner_controller', **node_options: Any) -> None:
+    def __init__(self, node_name: str = CONTROLLER_NODE, **node_options: Any) -> None:
         super().__init__(node_name, **node_options)
         for name, description in SETTING_PARAMETERS.items():
             default = getattr(DEFAULT_SETTINGS, name)
@@ -157,11 +159,12 @@ class PositionerControllerNode(Node):
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._drive_pub = self.create_publisher(Float64, 'actuator/drive', STREAM_QOS)
-        self._status_pub = self.create_publisher(PositionerStatus, 'positioner/status', OUTPUT_QOS)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS)
-        self.create_subscription(ActuatorState, 'actuator/state', self._on_state, STREAM_QOS)
-        self.create_subscription(Float64, 'positioner/command', self._on_command, COMMAND_QOS)
+        self._drive_pub = self.create_publisher(Float64, DRIVE_TOPIC, STREAM_QOS)
+        self._status_pub = self.create_publisher(PositionerStatus, STATUS_TOPIC, OUTPUT_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
+                                                      OUTPUT_QOS)
+        self.create_subscription(ActuatorState, STATE_TOPIC, self._on_state, STREAM_QOS)
+        self.create_subscription(Float64, COMMAND_TOPIC, self._on_command, COMMAND_QOS)
         if self._trigger == 'timer':
             self.create_timer(self._period_s, self._on_timer)
         self.create_timer(STALE_PERIODS * self._period_s / WATCHDOG_TICKS, self._on_watchdog)

@@ -23,13 +23,12 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from positioner_bags import BagError, BagWriter, jazzy_typestore, open_reader
 from positioner_lab.errors import LabError
+from positioner_runtime.names import COMMAND_TOPIC, DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC
 from positioner_runtime.timestamps import stamp_s
 
 ACTUATOR_STATE = 'positioner_msgs/msg/ActuatorState'
 POSITIONER_STATUS = 'positioner_msgs/msg/PositionerStatus'
 FLOAT64 = 'std_msgs/msg/Float64'
-STATE_TOPIC, STATUS_TOPIC, COMMAND_TOPIC, DRIVE_TOPIC = (
-    'actuator/state', 'positioner/status', 'positioner/command', 'actuator/drive')
 
 
 class BagAnalysisError(LabError, ValueError):

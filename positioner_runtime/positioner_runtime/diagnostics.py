@@ -8,7 +8,8 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 
-TOPIC = '/diagnostics'
+from positioner_runtime.names import DIAGNOSTICS_TOPIC
+
 #: Reliable keep-last: what diagnostic aggregators and `ros2 topic echo` subscribe with.
 QOS = QoSProfile(depth=10)
 PERIOD_S = 1.0
@@ -16,7 +17,7 @@ OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.E
 
 
 def create_publisher(node: Node) -> Publisher:
-    return node.create_publisher(DiagnosticArray, TOPIC, QOS)
+    return node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
 
 
 def publish(node: Node, publisher: Publisher, what: str, level: bytes, message: str, values: Mapping[str, object],

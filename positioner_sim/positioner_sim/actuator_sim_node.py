@@ -36,6 +36,8 @@ from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_runtime.names import (DIAGNOSTICS_TOPIC, DRIVE_TOPIC, SIM_NODE, STATE_TOPIC,
+                                      drive_service)
 from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
 from positioner_runtime.streams import STREAM_QOS
@@ -131,7 +133,7 @@ class ActuatorSimNode(Node):
 
     def __init__(self, *, sensor_clock: SensorClock | None = None, **node_kwargs) -> None:
         """``sensor_clock``: the thread that steps this simulator, shared with others (a plant host); own if None."""
-        super().__init__('actuator_sim', **node_kwargs)
+        super().__init__(SIM_NODE, **node_kwargs)
         self._declare_parameters()
         self._sim = ActuatorSim(self._actuator_params(), seed=self.get_parameter('seed').value,
                                 noise=self.get_parameter('noise').value)
@@ -143,12 +145,13 @@ class ActuatorSimNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
-        self._state_pub = self.create_publisher(ActuatorState, 'actuator/state', STREAM_QOS)
+        self._state_pub = self.create_publisher(ActuatorState, STATE_TOPIC, STREAM_QOS)
         self._clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self._publish_clock else None
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self._drive_input = PolledSubscription(self, Float64, 'actuator/drive', STREAM_QOS)
+        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._drive_input = PolledSubscription(self, Float64, DRIVE_TOPIC, STREAM_QOS)
         for name, source in DRIVE_SERVICES.items():
-            self.create_service(Trigger, f'actuator/{name}', self._drive_source_service(name, DriveSource(source)))
+            self.create_service(Trigger, drive_service(name),
+                                self._drive_source_service(name, DriveSource(source)))
 
         self._lock = threading.Lock()  # the model, its time anchors and the figures below
         self._state_msg = ActuatorState()

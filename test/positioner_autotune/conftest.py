@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from positioner_msgs.srv import Autotune
+from positioner_runtime.names import AUTOTUNE, CONTROLLER_NODE
 from positioner_runtime.processes import stop_processes
 
 #: How long a cell may take to stop on Ctrl-C before it is killed (it finishes its bag and its nodes).
@@ -28,9 +29,9 @@ def cell(namespace, wait, probe, calls):
     def start(*options: str) -> None:
         processes.append(subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'cell', '-n', namespace,
                                            *options], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
-        client = probe.create_client(Autotune, f'{namespace}/autotune')
+        client = probe.create_client(Autotune, f'{namespace}/{AUTOTUNE}')
         assert client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
-        assert wait(lambda: len(calls.get_parameters('positioner_controller', 'mode')) == 1, 10.0)
+        assert wait(lambda: len(calls.get_parameters(CONTROLLER_NODE, 'mode')) == 1, 10.0)
 
     yield start
     stop_processes(processes, timeout_s=CELL_STOP_TIMEOUT_S)

@@ -11,6 +11,7 @@ from rclpy.parameter import Parameter
 
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.srv import Autotune
+from positioner_runtime.names import AUTOTUNE, CONTROLLER_NODE, SIM_NODE
 
 pytestmark = pytest.mark.ros
 
@@ -23,12 +24,12 @@ def positioner(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProc
 
 
 def controller_parameters(calls, names=TUNED + ('mode',)):
-    values = calls.get_parameters('positioner_controller', *names)
+    values = calls.get_parameters(CONTROLLER_NODE, *names)
     return dict(zip(names, values)) if len(values) == len(names) else None
 
 
 def set_sim_parameter(calls, name, value: float) -> None:
-    (result,) = calls.set_parameters('actuator_sim', Parameter(name, value=value))
+    (result,) = calls.set_parameters(SIM_NODE, Parameter(name, value=value))
     assert result.successful, result.reason
 
 
@@ -48,7 +49,8 @@ def test_autotune_command_applies_what_it_reports(cell, calls, probe, namespace,
 
 def test_the_quick_method_through_the_service_applies_what_it_reports_in_less_time(cell, calls, namespace):
     cell('--actuator', '37-9 Masoneilan')
-    response = calls.call(Autotune, 'autotune', Autotune.Request(apply=True, method='quick'), timeout_s=60.0)
+    response = calls.call(Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'),
+                          timeout_s=60.0)
     assert response.success, response.message
     assert response.message.startswith('identified (quick) ')
     # Table 2: T_up 0.93 s, T_down 2.07 s (full Algorithm 1 measures them within 0.2 % on this preset)
@@ -76,7 +78,7 @@ def test_lost_supply_fails_the_autotune_with_its_cause_and_leaves_the_controller
 def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_request_is_refused(cell, calls, probe, namespace, wait):
     cell('--actuator', 'R1-400 Polna')
     before = controller_parameters(calls)
-    action = ActionClient(probe, AutotuneAction, f'{namespace}/autotune')
+    action = ActionClient(probe, AutotuneAction, f'{namespace}/{AUTOTUNE}')
     assert action.wait_for_server(timeout_sec=10.0)
     feedback = []
     goal = action.send_goal_async(AutotuneAction.Goal(apply=True), feedback_callback=lambda m: feedback.append(m.feedback))
@@ -85,7 +87,7 @@ def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_reque
     assert handle.accepted and wait(lambda: len(feedback) >= 2, 10.0)
     assert controller_parameters(calls)['mode'] == 'manual'
 
-    second = calls.call(Autotune, 'autotune', Autotune.Request(apply=True))
+    second = calls.call(Autotune, AUTOTUNE, Autotune.Request(apply=True))
     assert not second.success and 'already running' in second.message
 
     cancel = handle.cancel_goal_async()

@@ -24,6 +24,8 @@ from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune
 from positioner_runtime.diagnostics import values_of
 from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      STATE_TOPIC, drive_service)
 
 pytestmark = pytest.mark.ros
 
@@ -39,7 +41,8 @@ class FakeActuator:
         self.publishing = True
         self.requests: list[str] = []
         self._probe = probe
-        self._publisher = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
+        self._publisher = probe.create_publisher(ActuatorState, f'{namespace}/{STATE_TOPIC}',
+                                                 qos_profile_sensor_data)
         self._publishing_lock = threading.Lock()  # the probe's executor threads publish while the test withdraws
 
         def publish() -> None:
@@ -56,7 +59,8 @@ class FakeActuator:
 
     def offer_services(self) -> None:
         for name in DRIVE_SERVICES:
-            self._probe.create_service(Trigger, f'{self._namespace}/actuator/{name}', self._serve(name))
+            self._probe.create_service(Trigger, f'{self._namespace}/{drive_service(name)}',
+                                       self._serve(name))
 
     def withdraw(self) -> None:
         """Stop publishing and take the publisher off the graph, as a simulator that ended."""
@@ -87,8 +91,8 @@ class Bench:
 @pytest.fixture
 def bench(launch, probe, namespace, services) -> Bench:
     running = Bench(launch, probe, namespace, services)
-    assert running.get('positioner_controller', 'mode') == ['auto']
-    running.get('positioner_autotune', 'basis')  # the autotune node is up too
+    assert running.get(CONTROLLER_NODE, 'mode') == ['auto']
+    running.get(AUTOTUNE_NODE, 'basis')  # the autotune node is up too
     return running
 
 
@@ -98,33 +102,33 @@ def test_a_silent_actuator_fails_the_autotune_after_the_discovery_wait_and_drive
     bench.actuator.publishing = False
     time.sleep(1.5)  # older than stale_input_s (1 s)
     started = time.monotonic()
-    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=30.0)
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=30.0)
     took_s = time.monotonic() - started
     assert not response.success
     assert (f'no actuator/state received within {MATCH_TIMEOUT_S:g} s although its publisher is on the graph: '
             'is the actuator (simulator) stalled?') in response.message, response.message
     assert MATCH_TIMEOUT_S <= took_s < MATCH_TIMEOUT_S + 5.0, took_s  # plus the calls around it
     assert bench.actuator.requests == []
-    assert bench.get('positioner_controller', 'mode') == ['auto']
+    assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_no_actuator_on_the_graph_fails_the_autotune_after_stale_input_s_and_drives_nothing(bench, probe,
                                                                                           namespace, wait):
     statuses: list[DiagnosticStatus] = []
-    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
-        s for s in msg.status if s.hardware_id == f'{namespace}/positioner_autotune'), 10)
+    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: statuses.extend(
+        s for s in msg.status if s.hardware_id == f'{namespace}/{AUTOTUNE_NODE}'), 10)
     bench.actuator.withdraw()
     # the autotune node itself sees no publisher any more (its diagnostics count them)
     assert wait(lambda: statuses and values_of(statuses[-1]).get(
         'actuator_state_publishers') == '0', 15.0), statuses[-1:]
     started = time.monotonic()
-    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     took_s = time.monotonic() - started
     assert not response.success
     assert 'no actuator/state received within 1 s: is the actuator (simulator) running?' in response.message
     assert 1.0 <= took_s < 1.0 + 2.0, took_s  # it waited stale_input_s, plus the calls around it
     assert bench.actuator.requests == []
-    assert bench.get('positioner_controller', 'mode') == ['auto']
+    assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_drive_services_found_after_the_state_are_awaited_and_none_at_all_fail_naming_the_service(
@@ -132,43 +136,44 @@ def test_drive_services_found_after_the_state_are_awaited_and_none_at_all_fail_n
     """The simulator's services may be discovered after its state stream: the autotune waits up to
     service_timeout_s (2 s) for them before its first request (made where it cannot wait)."""
     bench = Bench(launch, probe, namespace, services, drive_services=False)
-    assert bench.get('positioner_controller', 'mode') == ['auto']
+    assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
     started = time.monotonic()
-    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     assert not response.success
-    assert f'service {namespace}/actuator/charge not available' in response.message, response.message
+    assert f'service {namespace}/{drive_service("charge")} not available' in response.message, \
+        response.message
     assert time.monotonic() - started >= 2.0 and bench.actuator.requests == []
     bench.actuator.travel_mm = math.nan  # then the experiment ends after its first request: stale travel
     offer = threading.Timer(0.5, bench.actuator.offer_services)
     offer.start()
     try:
-        response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+        response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     finally:
         offer.join()
     assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, response.message
     assert bench.actuator.requests == ['discharge', 'release']
-    assert bench.get('positioner_controller', 'mode') == ['auto']
+    assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_a_sensor_sending_only_nan_fails_the_autotune_within_stale_input_s_and_restores_the_controller(bench):
     bench.actuator.travel_mm = math.nan
     started = time.monotonic()
-    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     took_s = time.monotonic() - started
     assert not response.success
     assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, response.message
     assert took_s < 1.0 + 2.0, took_s  # stale_input_s, plus the calls around the experiment
     assert bench.actuator.requests == ['discharge', 'release']
-    assert bench.get('positioner_controller', 'mode') == ['auto']
+    assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, namespace, wait):
     statuses: list[DiagnosticStatus] = []
-    probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: statuses.extend(
-        s for s in msg.status if s.hardware_id == f'{namespace}/positioner_autotune'), 10)
+    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: statuses.extend(
+        s for s in msg.status if s.hardware_id == f'{namespace}/{AUTOTUNE_NODE}'), 10)
     assert wait(lambda: statuses and statuses[-1].message == 'ready', 5.0), statuses
     bench.actuator.travel_mm = math.nan
-    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=15.0)
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     assert not response.success
 
     def shown() -> bool:
@@ -182,7 +187,7 @@ def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, name
 
 
 def test_a_cancelled_autotune_is_logged(bench, probe, namespace, wait):
-    action = ActionClient(probe, AutotuneAction, f'{namespace}/autotune')
+    action = ActionClient(probe, AutotuneAction, f'{namespace}/{AUTOTUNE}')
     assert action.wait_for_server(timeout_sec=10.0)
     feedback = []
     goal = action.send_goal_async(AutotuneAction.Goal(apply=True), feedback_callback=feedback.append)
@@ -196,17 +201,17 @@ def test_a_cancelled_autotune_is_logged(bench, probe, namespace, wait):
 
 
 def test_a_request_with_an_unknown_basis_is_refused_at_once_and_touches_nothing(bench):
-    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True, basis='sideways'))
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True, basis='sideways'))
     assert not response.success and "basis must be one of up, down, both or empty, got 'sideways'" in response.message
     assert bench.actuator.requests == []
-    assert bench.get('positioner_controller', 'mode') == ['auto']
+    assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_a_request_with_an_unknown_method_is_refused_at_once_and_touches_nothing(bench):
-    response = bench.call(Autotune, 'autotune', Autotune.Request(apply=True, method='fast'))
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True, method='fast'))
     assert not response.success and "method must be one of full, quick or empty, got 'fast'" in response.message
     assert bench.actuator.requests == []
-    assert bench.get('positioner_controller', 'mode') == ['auto']
+    assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(bench, tmp_path):
@@ -225,22 +230,22 @@ def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(benc
     }
     for name, values in bad.items():
         for value in values:
-            (result,) = bench.set('positioner_autotune', Parameter(name, value=value))
+            (result,) = bench.set(AUTOTUNE_NODE, Parameter(name, value=value))
             assert not result.successful and result.reason, (name, value)
     assert not witness.exists()
-    assert bench.get('positioner_autotune', *bad) == ['both', '', 1.0, 2.0, 'positioner_controller', '']
+    assert bench.get(AUTOTUNE_NODE, *bad) == ['both', '', 1.0, 2.0, CONTROLLER_NODE, '']
     assert bench.autotune.poll() is None
 
 
 def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path):
     rules = tmp_path / 'rules.yaml'
     dump_rules(default_rules(), rules)
-    (refused,) = bench.set('positioner_autotune', Parameter('rules_file', value=str(rules)),
+    (refused,) = bench.set(AUTOTUNE_NODE, Parameter('rules_file', value=str(rules)),
                            Parameter('basis', value='sideways'), atomically=True)
     assert not refused.successful
-    (accepted,) = bench.set('positioner_autotune', Parameter('stale_input_s', value=2.0))
+    (accepted,) = bench.set(AUTOTUNE_NODE, Parameter('stale_input_s', value=2.0))
     assert accepted.successful
-    assert bench.get('positioner_autotune', 'rules_file') == ['']
+    assert bench.get(AUTOTUNE_NODE, 'rules_file') == ['']
     bench.autotune.send_signal(2)
     output, _ = bench.autotune.communicate(timeout=10.0)
     assert 'rules now' not in output, output  # the refused rules did not slip in with the next change

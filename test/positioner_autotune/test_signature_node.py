@@ -12,6 +12,7 @@ from rclpy.qos import qos_profile_sensor_data
 
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Signature
+from positioner_runtime.names import CONTROLLER_NODE, SIGNATURE_SERVICE, SIM_NODE, STATE_TOPIC
 from positioner_sim.presets import load_preset
 
 pytestmark = pytest.mark.ros
@@ -37,9 +38,10 @@ def test_the_signature_command_measures_the_valve_and_restores_the_controller(ce
     assert result['friction_n'] == pytest.approx(result['friction_kpa'] * params.area_cm2 * 0.1)
     assert png.read_bytes()[:4] == b'\x89PNG'
     # Restored: the controller in AUTO as before, and the actuator on the controller's drive.
-    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
+    assert calls.get_parameters(CONTROLLER_NODE, 'mode') == ['auto']
     sources = []
-    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', lambda m: sources.append(m.drive_source),
+    probe.create_subscription(ActuatorState, f'{namespace}/{STATE_TOPIC}',
+                              lambda m: sources.append(m.drive_source),
                               qos_profile_sensor_data)
     assert wait(lambda: sources, 10.0)
     assert sources[-1] == ActuatorState.CONTROLLER
@@ -47,33 +49,36 @@ def test_the_signature_command_measures_the_valve_and_restores_the_controller(ce
 
 def test_a_bad_request_is_refused_with_the_reason_and_nothing_changes(cell, calls, ros2cli, namespace):
     cell('--actuator', '3271 Samson')
-    response = calls.call(Signature, 'signature', Signature.Request(ramp_kpa_s=-1.0), timeout_s=10.0)
+    response = calls.call(Signature, SIGNATURE_SERVICE, Signature.Request(ramp_kpa_s=-1.0),
+                          timeout_s=10.0)
     assert not response.success and 'ramp_kpa_s' in response.message, response.message
-    done = ros2cli.run('service', 'call', f'{namespace}/signature', 'positioner_msgs/srv/Signature',
+    done = ros2cli.run('service', 'call', f'{namespace}/{SIGNATURE_SERVICE}',
+                       'positioner_msgs/srv/Signature',
                        '{area_cm2: -5.0}', timeout_s=60.0)
     assert done.returncode == 0, done.stdout + done.stderr
     assert 'success=False' in done.stdout and 'area_cm2' in done.stdout, done.stdout
-    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
+    assert calls.get_parameters(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_a_failed_signature_restores_the_controller_and_the_drive(cell, calls, wait):
     """A stuck stem: the ramp reaches 95 % of the 600 kPa supply (5.7 s at 100 kPa/s) with no motion."""
     cell('--actuator', '3271 Samson')
-    (result,) = calls.set_parameters('actuator_sim', Parameter('fault_stuck', value=True))
+    (result,) = calls.set_parameters(SIM_NODE, Parameter('fault_stuck', value=True))
     assert result.successful, result.reason
-    response = calls.call(Signature, 'signature', Signature.Request(ramp_kpa_s=100.0), timeout_s=120.0)
+    response = calls.call(Signature, SIGNATURE_SERVICE, Signature.Request(ramp_kpa_s=100.0),
+                          timeout_s=120.0)
     assert not response.success
     assert 'no motion' in response.message and 'controller restored' in response.message, response.message
-    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
+    assert calls.get_parameters(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_ctrl_c_of_the_command_cancels_the_sweep_and_restores_the_controller(cell, calls, namespace):
     cell('--actuator', '3271 Samson')
     process = subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'signature', '-n', namespace, '--json'],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    out, err = interrupt_when(process, lambda: calls.get_parameters('positioner_controller', 'mode') == ['manual'],
-                              30.0)
+    out, err = interrupt_when(
+        process, lambda: calls.get_parameters(CONTROLLER_NODE, 'mode') == ['manual'], 30.0)
     assert process.returncode == 1, out + err
     result = json.loads(out)
     assert not result['success'] and 'cancelled' in result['message'], result['message']
-    assert calls.get_parameters('positioner_controller', 'mode') == ['auto']
+    assert calls.get_parameters(CONTROLLER_NODE, 'mode') == ['auto']

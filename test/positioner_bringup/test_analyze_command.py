@@ -16,6 +16,7 @@ from positioner_bags import BagWriter
 from positioner_bringup.cli import main
 from positioner_lab.recording import load_recording, write_recording
 from positioner_lab.session import simulate_session
+from positioner_runtime.names import COMMAND_TOPIC, DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC
 from positioner_sim.presets import load_preset
 
 STEPS = [(50.0, 1.5), (60.0, 1.5), (45.0, 1.5)]
@@ -41,8 +42,8 @@ def test_analyze_prints_json_with_the_expected_keys(bag, capsys):
     assert set(document) == {'bag', 'namespace', 'start_s', 'duration_s', 'messages', 'experiments', 'steps',
                              'static', 'diagnostics'}
     assert document['bag'] == str(bag) and document['namespace'] == '/'
-    assert set(document['messages']) == {'actuator/state', 'positioner/status', 'positioner/command',
-                                         'actuator/drive'}
+    assert set(document['messages']) == {STATE_TOPIC, STATUS_TOPIC, COMMAND_TOPIC,
+                                         DRIVE_TOPIC}
     (experiment,) = document['experiments']
     assert {'t_start_s', 'ok', 'failure', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s'} <= set(experiment)
     assert experiment['ok'] and experiment['t_up_s'] == pytest.approx(0.14, rel=0.05)  # Table 2: 0.14 s

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from positioner_bringup.cell import CellError, NodeSpec, cell_nodes, namespace_path, ros_arg_value
+from positioner_runtime.names import AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
 
 
 def test_parameter_values_are_written_as_ros_args_yaml():
@@ -94,10 +95,10 @@ def test_a_cell_on_sim_time_has_the_simulator_make_the_clock_and_the_others_foll
                             text=True)
     try:
         calls = services(probe, namespace)
-        assert calls.get_parameters('actuator_sim', 'use_sim_time', 'publish_clock', 'real_time_factor') == \
-            [False, True, 2.0]
-        assert calls.get_parameters('positioner_controller', 'use_sim_time') == [True]
-        assert calls.get_parameters('positioner_autotune', 'use_sim_time') == [True]
+        assert calls.get_parameters(SIM_NODE, 'use_sim_time', 'publish_clock',
+                                    'real_time_factor') == [False, True, 2.0]
+        assert calls.get_parameters(CONTROLLER_NODE, 'use_sim_time') == [True]
+        assert calls.get_parameters(AUTOTUNE_NODE, 'use_sim_time') == [True]
         clocks: list[float] = []
         probe.create_subscription(Clock, '/clock', lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
         assert wait(lambda: len(clocks) > 10, 20.0), 'no /clock'

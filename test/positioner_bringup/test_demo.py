@@ -9,6 +9,7 @@ import pytest
 from positioner_bags import BagWriter
 from positioner_bringup.demo import OUTPUT_MARKER, DemoError, note_output, prepare_output
 from positioner_lab.bag_analysis import analyze
+from positioner_runtime.names import STATE_TOPIC
 
 pytestmark = pytest.mark.ros
 
@@ -33,7 +34,7 @@ def test_demo_writes_bag_summary_and_plots_and_the_bag_agrees_with_the_live_auto
     assert len(summary['steps']) == 9  # 8 staircase steps of 10 % (the first command is no step) + the large one
     for figure in summary['figures']:
         assert open(figure, 'rb').read(8) == PNG_SIGNATURE
-    assert report.counts['actuator/state'] > 400 * 10 and report.experiments[0].ok
+    assert report.counts[STATE_TOPIC] > 400 * 10 and report.experiments[0].ok
     # Everything the demo wrote is in its marker: a second demo may replace it all.
     prepare_output(output)
     assert [path.name for path in output.iterdir()] == [OUTPUT_MARKER]

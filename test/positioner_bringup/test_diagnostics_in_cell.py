@@ -16,11 +16,12 @@ from positioner_bringup.cell import Cell, cell_nodes
 from positioner_controller.diagnostics import ALARM_BITS, Level
 from positioner_msgs.msg import PositionerStatus
 from positioner_msgs.srv import Autotune
+from positioner_runtime.names import (AUTOTUNE, COMMAND_TOPIC, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      SIM_NODE, STATUS_TOPIC)
 
 pytestmark = pytest.mark.ros
 
 FAST = 'AT63SR5 Air Torque'
-CONTROLLER = 'positioner_controller'
 
 
 class DiagnosedCell:
@@ -30,17 +31,20 @@ class DiagnosedCell:
         self.namespace, self.services, self.wait = namespace, services, wait
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []
-        fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
-        fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: self.diagnostics.extend(
-            s for s in msg.status if s.hardware_id == f'{namespace}/{CONTROLLER}'), 10)
-        self.command_pub = fast_probe.create_publisher(Float64, f'{namespace}/positioner/command', 10)
+        fast_probe.create_subscription(PositionerStatus, f'{namespace}/{STATUS_TOPIC}',
+                                       self.statuses.append, 10)
+        fast_probe.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: self.diagnostics.extend(
+                s for s in msg.status if s.hardware_id == f'{namespace}/{CONTROLLER_NODE}'), 10)
+        self.command_pub = fast_probe.create_publisher(Float64, f'{namespace}/{COMMAND_TOPIC}', 10)
 
     def set(self, node: str, name: str, value) -> None:
         (result,) = self.services.set_parameters(node, Parameter(name, value=value))
         assert result.successful, result.reason
 
     def autotune(self) -> Autotune.Response:
-        response = self.services.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=60.0)
+        response = self.services.call(Autotune, AUTOTUNE, Autotune.Request(apply=True),
+                                      timeout_s=60.0)
         assert response.success, response.message
         return response
 
@@ -55,7 +59,7 @@ class DiagnosedCell:
         assert self.wait(lambda: abs(self.statuses[-1].error_pct) < band_pct, timeout_s), self.statuses[-1]
 
     def detector_levels(self, detector: str, since: int = 0) -> list[int]:
-        name = f'{self.namespace}/{CONTROLLER}: {detector}'
+        name = f'{self.namespace}/{CONTROLLER_NODE}: {detector}'
         return [ord(s.level) for s in self.diagnostics[since:] if s.name == name]
 
 
@@ -69,7 +73,7 @@ def start_cell(probe, fast_probe, namespace, wait, services):
         running = DiagnosedCell(namespace, services(probe, namespace), fast_probe, wait)
         assert wait(lambda: running.statuses and not running.statuses[-1].stale_input, 30.0), 'the cell did not come up'
         response = running.autotune()
-        assert running.services.get_parameters(CONTROLLER, 't_up_s', 't_down_s') == \
+        assert running.services.get_parameters(CONTROLLER_NODE, 't_up_s', 't_down_s') == \
             [response.t_up_s, response.t_down_s]  # the autotune pushed the time constants with the settings
         return running
 
@@ -99,7 +103,7 @@ def test_each_fault_raises_its_detector_on_diagnostics_and_its_alarm_bit(start_c
     cell.settled()
     assert cell.statuses[-1].alarms == 0
     since, since_status = len(cell.diagnostics), len(cell.statuses)
-    cell.set('actuator_sim', parameter, value)
+    cell.set(SIM_NODE, parameter, value)
     if command_after is not None:
         cell.command(command_after)
     for detector in detectors:
@@ -122,7 +126,7 @@ def test_a_fault_free_cell_stepping_stays_ok(start_cell, wait):
         stop = len(cell.statuses) + 50  # hold 2 s (25 Hz status) past settling: the hold detectors judge
         assert wait(lambda: len(cell.statuses) >= stop, 10.0)
     assert wait(lambda: len(cell.diagnostics) > since + 2 * len(ALARM_BITS), 5.0)  # the periodic statuses too
-    detectors = {f'{cell.namespace}/{CONTROLLER}: {d}' for d in ALARM_BITS}
+    detectors = {f'{cell.namespace}/{CONTROLLER_NODE}: {d}' for d in ALARM_BITS}
     raised = [(s.name, s.message) for s in cell.diagnostics[since:]
               if s.name in detectors and s.level != DiagnosticStatus.OK]
     assert not raised

@@ -22,6 +22,8 @@ from positioner_autotune.identification import IdentificationConfig
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes
 from positioner_msgs.srv import Autotune
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      SIM_NODE, STATE_TOPIC, STATUS_TOPIC)
 from positioner_runtime.timestamps import stamp_s
 
 pytestmark = pytest.mark.ros
@@ -48,12 +50,15 @@ class RunningCell:
         self.states: list[ActuatorState] = []
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []
-        fast_probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', self.states.append,
-                                       qos_profile_sensor_data)
-        fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
-        fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: self.diagnostics.extend(
-            s for s in msg.status if s.name == f'{namespace}/positioner_controller: control loop'), 10)
-        self.autotune_client = services.probe.create_client(Autotune, f'{namespace}/autotune')
+        fast_probe.create_subscription(ActuatorState, f'{namespace}/{STATE_TOPIC}',
+                                       self.states.append, qos_profile_sensor_data)
+        fast_probe.create_subscription(PositionerStatus, f'{namespace}/{STATUS_TOPIC}',
+                                       self.statuses.append, 10)
+        fast_probe.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: self.diagnostics.extend(
+                s for s in msg.status if s.name == f'{namespace}/{CONTROLLER_NODE}: control loop'),
+            10)
+        self.autotune_client = services.probe.create_client(Autotune, f'{namespace}/{AUTOTUNE}')
 
     def ready(self) -> None:
         assert self.autotune_client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
@@ -95,7 +100,7 @@ class RunningCell:
         assert result.successful, result.reason
 
     def controller(self, names=TUNED + ('mode',)) -> dict[str, object]:
-        return dict(zip(names, self.services.get_parameters('positioner_controller', *names)))
+        return dict(zip(names, self.services.get_parameters(CONTROLLER_NODE, *names)))
 
     def restart_controller(self, *params_files: str) -> subprocess.Popen:
         """Stop the controller (SIGINT, as a service manager would) and start it again."""
@@ -136,7 +141,7 @@ def test_supply_lost_in_the_middle_of_the_autotune_fails_it_naming_the_supply_wi
     before = cell.controller()
     call, started = cell.autotune()
     cell.wait_drive(started, ActuatorState.CHARGE)  # x1 found, step 3 charging: the experiment is under way
-    cell.set('actuator_sim', 'fault_supply_factor', 0.0)
+    cell.set(SIM_NODE, 'fault_supply_factor', 0.0)
     lost = time.monotonic()
     result = cell.result(call, 15.0)
     took_s = time.monotonic() - lost
@@ -154,7 +159,7 @@ def test_a_sensor_frozen_in_the_middle_of_the_autotune_fails_it_as_frozen_withou
     before = cell.controller()
     call, started = cell.autotune()
     cell.wait_drive(started, ActuatorState.CHARGE)  # step 3
-    cell.set('actuator_sim', 'fault_frozen_sensor', True)
+    cell.set(SIM_NODE, 'fault_frozen_sensor', True)
     frozen = time.monotonic()
     result = cell.result(call, 10.0)
     assert not result.success and 'sensor_frozen: step 3' in result.message, result.message
@@ -170,12 +175,13 @@ def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_withi
     """The stem must start moving within motion_start_timeout_s of the charge: 20 s of simulated time,
     here 5 s of wall time with the cell four times faster than real time (on the simulator's clock)."""
     cell = start_cell(FAST, real_time_factor=4.0)
-    cell.set('positioner_autotune', 'service_timeout_s', 10.0)  # a controller cycling at 1600 Hz answers late
+    # a controller cycling at 1600 Hz answers late
+    cell.set(AUTOTUNE_NODE, 'service_timeout_s', 10.0)
     # and a process of 1600 Hz nodes on a loaded machine may leave the sampler a moment (a busy run saw 1 s)
     # without a state: the lost-sensor check is not what this test is about
-    cell.set('positioner_autotune', 'stale_input_s', 5.0)
+    cell.set(AUTOTUNE_NODE, 'stale_input_s', 5.0)
     before = cell.controller()
-    cell.set('actuator_sim', fault, True)
+    cell.set(SIM_NODE, fault, True)
     set_at = len(cell.states)  # let the states published before the fault pass, so the autotune sees it from the start
     assert wait(lambda: len(cell.states) >= set_at + 200, 5.0)
     call, _ = cell.autotune()
@@ -231,14 +237,14 @@ def test_a_restarted_controller_comes_back_with_its_params_file_or_the_autotuned
     cell = start_cell(FAST)
     defaults = cell.controller()
     saved = tmp_path / 'tuned.yaml'
-    cell.set('positioner_autotune', 'save_to', str(saved))
+    cell.set(AUTOTUNE_NODE, 'save_to', str(saved))
     call, _ = cell.autotune()
     result = cell.result(call, 30.0)
     assert result.success, result.message
 
     written = yaml.safe_load(saved.read_text())
-    assert list(written) == [f'{cell.namespace}/positioner_controller']
-    values = written[f'{cell.namespace}/positioner_controller']['ros__parameters']
+    assert list(written) == [f'{cell.namespace}/{CONTROLLER_NODE}']
+    values = written[f'{cell.namespace}/{CONTROLLER_NODE}']['ros__parameters']
     assert values == pytest.approx({name: getattr(result, name) for name in TUNED}, rel=1e-12)
 
     cell.restart_controller()

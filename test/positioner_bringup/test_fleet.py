@@ -14,6 +14,7 @@ from positioner_bringup.cell import Cell, cell_nodes
 from positioner_bringup.fleet import (DISCOVERY_SETTLE_S, DISCOVERY_TIMEOUT_S, CellRun, Phase, discover_cells, table,
                                       watch_for_cells)
 from positioner_msgs.srv import Autotune as AutotuneSrv
+from positioner_runtime.names import AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
 from positioner_sim.presets import preset_table
 
 # What a record holds: the cell, then the Autotune response's fields in the interface's order.
@@ -54,7 +55,7 @@ class SlowGraph:
         self.now_s += 0.1
 
     def get_service_names_and_types(self):
-        return [(f'{ns}/autotune', ['positioner_msgs/srv/Autotune'])
+        return [(f'{ns}/{AUTOTUNE}', ['positioner_msgs/srv/Autotune'])
                 for ns, at_s in self.appear_s.items() if at_s is not None and self.now_s >= at_s]
 
 
@@ -93,7 +94,8 @@ def plant(tmp_path, probe, wait):
         process = subprocess.Popen(['positioner', 'plant', '--file', path], stdout=subprocess.DEVNULL,
                                    stderr=subprocess.STDOUT)
         started.append(process)
-        expected = {(node, f'/{ns}') for ns in names for node in ('actuator_sim', 'positioner_controller', 'positioner_autotune')}
+        expected = {(node, f'/{ns}') for ns in names
+                    for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)}
         assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0), 'the plant did not come up'
         return path, names
 
@@ -122,7 +124,7 @@ def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, service
         assert record['t_up_s'] == pytest.approx(t_up_s, abs=max(0.03 * t_up_s, 0.015)), records
     # applied: each controller has its own cell's settings
     for ns, record in zip(names, records):
-        kp, mode = services(probe, f'/{ns}').get_parameters('positioner_controller', 'kp', 'mode')
+        kp, mode = services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, 'kp', 'mode')
         assert (kp, mode) == (pytest.approx(record['kp']), 'auto')
 
 
@@ -163,7 +165,7 @@ def test_one_cell_lost_mid_run_and_one_missing_are_reported_failed_and_the_other
     _, names = plant([FAST, FAST])
     victim = f'{namespace}_victim'
     with Cell(cell_nodes({'actuator': SLOW}), namespace=victim) as cell:  # processes of its own: one to kill
-        before = dict(zip(TUNED, services(probe, victim).get_parameters('positioner_controller', *TUNED)))
+        before = dict(zip(TUNED, services(probe, victim).get_parameters(CONTROLLER_NODE, *TUNED)))
         killed = []
 
         def on_change(run: CellRun) -> None:
@@ -183,21 +185,23 @@ def test_one_cell_lost_mid_run_and_one_missing_are_reported_failed_and_the_other
         assert 'no actuator/state' in by_namespace[victim].result['message'], by_namespace[victim].result
         assert not by_namespace[ghost].success and 'no autotune action' in by_namespace[ghost].result['message']
         # the victim's controller is as it was (the autotune node restored it)
-        after = dict(zip(TUNED, services(probe, victim).get_parameters('positioner_controller', *TUNED)))
+        after = dict(zip(TUNED, services(probe, victim).get_parameters(CONTROLLER_NODE, *TUNED)))
         assert after == before
 
 
 def test_ctrl_c_cancels_the_running_autotunes_and_their_controllers_are_restored(plant, probe, services):
     _, names = plant([SLOW, SLOW])
-    before = {ns: services(probe, f'/{ns}').get_parameters('positioner_controller', *TUNED) for ns in names}
+    before = {ns: services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, *TUNED)
+              for ns in names}
     fleet = subprocess.Popen(['positioner', 'autotune', *[a for ns in names for a in ('-n', ns)], '--json'],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    in_manual = lambda: all(services(probe, f'/{ns}').get_parameters('positioner_controller', 'mode') == ['manual']
-                            for ns in names)  # noqa: E731
+    in_manual = lambda: all(  # noqa: E731
+        services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, 'mode') == ['manual']
+        for ns in names)
     out, err = interrupt_when(fleet, in_manual, 60.0, poll_s=0.2)
     assert fleet.returncode == 130, out + err
     records = json.loads(out)
     assert [r['namespace'] for r in records] == [f'/{ns}' for ns in names]
     assert all(not r['success'] and r['message'].startswith('cancelled') for r in records), records
     for ns in names:
-        assert services(probe, f'/{ns}').get_parameters('positioner_controller', *TUNED) == before[ns]
+        assert services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, *TUNED) == before[ns]

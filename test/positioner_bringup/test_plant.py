@@ -14,6 +14,9 @@ from rclpy.qos import qos_profile_sensor_data
 from positioner_bringup.cell import CellError, plant_nodes
 from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.names import (AUTOTUNE_NODE, AUTOTUNE_SAMPLER_NODE, COMMAND_TOPIC,
+                                      CONTROLLER_NODE, DIAGNOSTICS_TOPIC, DRIVE_TOPIC, SIM_NODE,
+                                      STATE_TOPIC, STATUS_TOPIC)
 from positioner_runtime.timestamps import stamp_s
 
 CELL_NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
@@ -80,7 +83,7 @@ def test_a_plant_is_one_host_per_node_kind_each_node_with_its_cells_parameters()
     assert hosted_cells(hosts[1]) == {'/valve_01': {'positioner_controller': {}}, '/valve_02': {'positioner_controller': {}}}
     topics = hosts[-1].parameters['topics']
     assert '/valve_02/actuator/state:positioner_msgs/msg/ActuatorState' in topics
-    assert sum(t.startswith('/diagnostics') for t in topics) == 1
+    assert sum(t.startswith(DIAGNOSTICS_TOPIC) for t in topics) == 1
 
 
 def test_hosts_of_whole_cells_deal_the_cells_out_and_give_sim_time_to_all_but_the_simulators():
@@ -139,9 +142,11 @@ def test_plant_host_gives_its_nodes_the_params_file_named_and_their_cells_overri
     host = plant_host('positioner_controller', '--cell', namespace, '{"positioner_controller": {"ti_s": 7.0}}',
                       '--params', 'positioner_controller', str(mine))
     try:
-        assert wait(lambda: ('positioner_controller', namespace) in probe.get_node_names_and_namespaces(), 30.0)
+        assert wait(lambda: (CONTROLLER_NODE, namespace) in probe.get_node_names_and_namespaces(),
+                    30.0)
         # the file's kp, and the cell's override on top of the file's ti_s
-        assert services(probe, namespace).get_parameters('positioner_controller', 'kp', 'ti_s') == [3.5, 7.0]
+        assert services(probe, namespace).get_parameters(CONTROLLER_NODE, 'kp',
+                                                         'ti_s') == [3.5, 7.0]
     finally:
         output = stop_plant(host)
     assert host.returncode == 0, output
@@ -178,7 +183,7 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
     process = start_plant('--file', str(plant), *layout)
     try:
         expected = {(node, f'/{ns}') for ns in names for node in CELL_NODES}
-        samplers = {('_positioner_autotune_sampler', f'/{ns}') for ns in names}
+        samplers = {(AUTOTUNE_SAMPLER_NODE, f'/{ns}') for ns in names}
         assert wait(lambda: expected | samplers <= set(probe.get_node_names_and_namespaces()), 60.0), \
             sorted(probe.get_node_names_and_namespaces())
         # ros2 node list (which leaves hidden nodes out) shows exactly the cells' nodes; each autotune's
@@ -186,8 +191,8 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
         ours = {(n, ns) for n, ns in probe.get_node_names_and_namespaces() if ns.lstrip('/') in names}
         assert {(n, ns) for n, ns in ours if not n.startswith('_')} == expected
         assert {(n, ns) for n, ns in ours if n.startswith('_')} == samplers
-        wanted = {f'/{ns}/{t}' for ns in names for t in ('actuator/state', 'actuator/drive', 'positioner/status',
-                                                       'positioner/command')}
+        wanted = {f'/{ns}/{t}' for ns in names for t in (STATE_TOPIC, DRIVE_TOPIC, STATUS_TOPIC,
+                                                       COMMAND_TOPIC)}
         # a node is discovered before its topics: under load the last controller's come a moment later
         assert wait(lambda: wanted <= {t for t, _ in probe.get_topic_names_and_types()}, 30.0), \
             sorted(wanted - {t for t, _ in probe.get_topic_names_and_types()})
@@ -195,17 +200,21 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
         # the simulators of a host (one sensor clock thread) each stream at 400 Hz of their own stamps
         stamps = {ns: [] for ns in names}
         for ns in names:
-            fast_probe.create_subscription(ActuatorState, f'/{ns}/actuator/state', lambda m, ns=ns: stamps[ns].append(
-                stamp_s(m.header.stamp)), qos_profile_sensor_data)
+            fast_probe.create_subscription(
+                ActuatorState, f'/{ns}/{STATE_TOPIC}',
+                lambda m, ns=ns: stamps[ns].append(stamp_s(m.header.stamp)),
+                qos_profile_sensor_data)
         assert wait(lambda: all(len(s) > 400 for s in stamps.values()), 30.0), {ns: len(s) for ns, s in stamps.items()}
         for ns, series in stamps.items():
             assert float(np.median(np.diff(series[-400:]))) == pytest.approx(0.0025, abs=1e-6), ns
-        sims = [services(probe, f'/{ns}').get_parameters('actuator_sim', 'actuator', 'seed', 'stroke_mm', 'area_cm2')
+        sims = [services(probe, f'/{ns}').get_parameters(SIM_NODE, 'actuator', 'seed', 'stroke_mm',
+                                                         'area_cm2')
                 for ns in names]
         assert sims == [['AT63SR5 Air Torque', 0, 0.0, 0.0], ['R250 Polna', 5, 0.0, 0.0], ['', 0, 25.0, 150.0]]
         # the params files of config/ reach every hosted node
-        assert services(probe, f'/{names[1]}').get_parameters('positioner_controller', 'kp', 'status_rate_hz') == [9.6, 25.0]
-        assert services(probe, f'/{names[2]}').get_parameters('positioner_autotune', 'basis') == ['both']
+        assert services(probe, f'/{names[1]}').get_parameters(
+            CONTROLLER_NODE, 'kp', 'status_rate_hz') == [9.6, 25.0]
+        assert services(probe, f'/{names[2]}').get_parameters(AUTOTUNE_NODE, 'basis') == ['both']
     finally:
         output = stop_plant(process)
     assert process.returncode == 0, output
@@ -270,6 +279,7 @@ def test_plant_record_takes_every_cells_topics_into_one_bag(plant_file, tmp_path
     info = yaml.safe_load(metadata.read_text())['rosbag2_bagfile_information']
     topics = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
     for ns in names:
-        assert f'/{ns}/actuator/state' in topics and f'/{ns}/positioner/status' in topics, sorted(topics)
-        offered = topics[f'/{ns}/actuator/state']['topic_metadata']['offered_qos_profiles']
+        assert f'/{ns}/{STATE_TOPIC}' in topics and f'/{ns}/{STATUS_TOPIC}' in topics, \
+            sorted(topics)
+        offered = topics[f'/{ns}/{STATE_TOPIC}']['topic_metadata']['offered_qos_profiles']
         assert offered and all(q['reliability'] == 'best_effort' for q in offered)

@@ -24,6 +24,7 @@ import polling
 from positioner_bags import TopicStats
 from positioner_bringup.recorder_node import BagRecorder
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.names import COMMAND_TOPIC, STATE_TOPIC
 
 pytestmark = pytest.mark.ros
 
@@ -54,8 +55,9 @@ class NumberedPublisher:
 
     def __init__(self, context: rclpy.Context, namespace: str) -> None:
         self.node = rclpy.create_node('numbers', namespace=namespace, context=context)
-        self.publishers = [self.node.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data),
-                           self.node.create_publisher(Float64, 'positioner/command', 10)]
+        self.publishers = [self.node.create_publisher(ActuatorState, STATE_TOPIC,
+                                                      qos_profile_sensor_data),
+                           self.node.create_publisher(Float64, COMMAND_TOPIC, 10)]
         self.sent = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, daemon=True)
@@ -87,7 +89,8 @@ def installed(executable: str) -> str:
 
 def recorder_command(entry: str, namespace: str, bag: Path) -> list[str]:
     if entry == 'positioner record':
-        return [installed('positioner'), 'record', '-o', str(bag), '-n', namespace, 'actuator/state', 'positioner/command']
+        return [installed('positioner'), 'record', '-o', str(bag), '-n', namespace, STATE_TOPIC,
+                COMMAND_TOPIC]
     return [installed('bag_recorder'), '--ros-args', '-r', f'__ns:={namespace}', '-p', f'output:={bag}',
             '-p', 'topics:=[actuator/state, positioner/command]', '-p', 'storage:=sqlite3']
 
@@ -98,12 +101,13 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
     namespace, bag = unique_namespace(), tmp_path / 'bag'
     publisher = NumberedPublisher(context, namespace)
     # A listener beside the recorder: once it has heard a number, so (on this machine) has the recorder.
-    heard = {'actuator/state': -1.0, 'positioner/command': -1.0}
+    heard = {STATE_TOPIC: -1.0, COMMAND_TOPIC: -1.0}
     listener = rclpy.create_node('listener', namespace=namespace, context=context)
-    listener.create_subscription(ActuatorState, 'actuator/state',
-                                 lambda msg: heard.__setitem__('actuator/state', msg.travel_mm), qos_profile_sensor_data)
-    listener.create_subscription(Float64, 'positioner/command',
-                                 lambda msg: heard.__setitem__('positioner/command', msg.data), 10)
+    listener.create_subscription(ActuatorState, STATE_TOPIC,
+                                 lambda msg: heard.__setitem__(STATE_TOPIC, msg.travel_mm),
+                                 qos_profile_sensor_data)
+    listener.create_subscription(Float64, COMMAND_TOPIC,
+                                 lambda msg: heard.__setitem__(COMMAND_TOPIC, msg.data), 10)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(listener)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -129,7 +133,7 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
     assert process.returncode == 0, err
 
     values = recorded_values(bag)
-    assert set(values) == {f'{namespace}/actuator/state', f'{namespace}/positioner/command'}
+    assert set(values) == {f'{namespace}/{STATE_TOPIC}', f'{namespace}/{COMMAND_TOPIC}'}
     printed = {line.split()[0]: [int(count) for count in line.split()[2:]] for line in out.splitlines()[1:]}
     for topic, numbers in values.items():
         assert len(numbers) >= sent_before_signal > 100

@@ -6,6 +6,8 @@ import pytest
 from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 
+from positioner_runtime.names import RECORDER_NODE
+
 pytestmark = pytest.mark.ros
 
 
@@ -26,7 +28,7 @@ def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namesp
 
 def test_the_parameters_of_a_running_recorder_are_read_only(launch, probe, namespace, wait, tmp_path):
     process = launch('positioner_bringup', 'bag_recorder', '-p', f'output:={tmp_path / "bag"}', namespace=namespace)
-    client = probe.create_client(SetParameters, f'{namespace}/bag_recorder/set_parameters')
+    client = probe.create_client(SetParameters, f'{namespace}/{RECORDER_NODE}/set_parameters')
     assert client.wait_for_service(timeout_sec=20.0)
     changes = [Parameter('output', value=str(tmp_path / 'other')), Parameter('storage', value='sqlite3'),
                Parameter('compress', value=True), Parameter('topics', value=['/chatter'])]

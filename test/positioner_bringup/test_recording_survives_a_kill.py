@@ -19,6 +19,7 @@ from rosbags.rosbag2 import Reader
 
 from positioner_bags import BagError, open_reader
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.names import STATE_TOPIC
 
 pytestmark = pytest.mark.ros
 
@@ -36,7 +37,7 @@ def stamp_ns(stamp) -> int:
 def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within_its_last_second(
         launch, fast_probe, namespace, wait, tmp_path, storage):
     launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
-    state_topic = f'{namespace}/actuator/state'
+    state_topic = f'{namespace}/{STATE_TOPIC}'
     seen: list[tuple[int, int]] = []  # (header stamp, arrival) of every state the test received, ns
     fast_probe.create_subscription(ActuatorState, state_topic, lambda msg: seen.append(
         (stamp_ns(msg.header.stamp), time.time_ns())), qos_profile_sensor_data)

@@ -17,9 +17,12 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile
 
+from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      RECORDER_NODE, SIM_NODE, STATE_TOPIC, STATUS_TOPIC)
+
 pytestmark = pytest.mark.ros
 
-NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune', 'bag_recorder')
+NODES = (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE, RECORDER_NODE)
 LAUNCH = ('launch', 'positioner_bringup', 'cell.launch.py')
 #: Each layout's launch arguments and the processes it starts (the recorder is a process of its own in both).
 LAYOUTS = {'a process per node': ((), len(NODES)), 'one process': (('one_process:=true',), 2)}
@@ -65,24 +68,25 @@ def test_every_launch_argument_has_a_description(ros2cli):
 
 def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(launched, ros2cli, probe, wait):
     namespace, process, log, _, _ = launched
-    node = f'{namespace}/actuator_sim'
+    node = f'{namespace}/{SIM_NODE}'
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
     assert 'Double value is: 2.0' in ros2_until(ros2cli, wait, 'param', 'get', node, 'real_time_factor', *spin,
                                                  expect='value is')
-    for name in ('positioner_controller', 'positioner_autotune'):
+    for name in (CONTROLLER_NODE, AUTOTUNE_NODE):
         assert 'Boolean value is: True' in ros2_until(ros2cli, wait, 'param', 'get', f'{namespace}/{name}',
                                                       'use_sim_time', *spin, expect='value is')
-    echoed = ros2_until(ros2cli, wait, 'topic', 'echo', '--once', '--no-daemon', f'{namespace}/positioner/status',
+    echoed = ros2_until(ros2cli, wait, 'topic', 'echo', '--once', '--no-daemon',
+                        f'{namespace}/{STATUS_TOPIC}',
                         'positioner_msgs/msg/PositionerStatus', expect='stale_input: false')
     assert yaml.safe_load(echoed.split('---')[0])['header']['frame_id'] == 'stem', echoed
 
     seen: set[str] = set()
-    probe.create_subscription(DiagnosticArray, '/diagnostics',
+    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
                               lambda msg: seen.update(s.name.split(':')[0] for s in msg.status), QoSProfile(depth=50))
     assert wait(lambda: {f'{namespace}/{name}' for name in NODES} <= seen, 20.0), seen
 
-    done = ros2cli.run('service', 'call', f'{namespace}/autotune', 'positioner_msgs/srv/Autotune', '{apply: true}',
-                       timeout_s=180.0)
+    done = ros2cli.run('service', 'call', f'{namespace}/{AUTOTUNE}',
+                       'positioner_msgs/srv/Autotune', '{apply: true}', timeout_s=180.0)
     assert 'success=True' in done.stdout, done.stdout + done.stderr
     assert process.poll() is None, log.read_text()
 
@@ -98,7 +102,7 @@ def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(
         blocks = described.split('Parameter name: ')[1:]
         assert sorted(block.split('\n')[0] for block in blocks) == sorted(parameters), described
         numeric = [block for block in blocks if re.search(r'Type: (integer|double)', block)]
-        assert numeric or name == 'bag_recorder', described
+        assert numeric or name == RECORDER_NODE, described
         for block in numeric:
             assert 'Min value:' in block and 'Max value:' in block, f'{node}: {block}'
 
@@ -107,7 +111,7 @@ def test_a_late_topic_echo_of_the_status_keeps_up_and_reports_no_lost_message(la
     namespace = launched[0]
     log = tmp_path / 'echo.txt'
     with log.open('w') as output:  # long after the cell came up, as a user looks in
-        echo = ros2cli.start('topic', 'echo', '--no-daemon', f'{namespace}/positioner/status',
+        echo = ros2cli.start('topic', 'echo', '--no-daemon', f'{namespace}/{STATUS_TOPIC}',
                              'positioner_msgs/msg/PositionerStatus', output=output)
     try:
         assert wait(lambda: log.read_text().count('stale_input:') >= 100, 90.0, poll_s=0.5), log.read_text()[-3000:]
@@ -118,7 +122,7 @@ def test_a_late_topic_echo_of_the_status_keeps_up_and_reports_no_lost_message(la
 
 
 def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps_the_old(launched, ros2cli, wait):
-    node = f'{launched[0]}/positioner_controller'
+    node = f'{launched[0]}/{CONTROLLER_NODE}'
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
     refused = ros2_until(ros2cli, wait, 'param', 'set', node, 'diagnostics.supply_low_fraction', '0.2', *spin,
                          expect='Setting parameter failed')
@@ -139,4 +143,5 @@ def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished
     assert 'process has died' not in output and output.count('process has finished cleanly') == processes, output
     topics = {t['topic_metadata']['name']: t['message_count']
               for t in yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['topics_with_message_count']}
-    assert topics.get(f'{namespace}/actuator/state', 0) > 0 and topics.get(f'{namespace}/positioner/status', 0) > 0, topics
+    assert topics.get(f'{namespace}/{STATE_TOPIC}', 0) > 0, topics
+    assert topics.get(f'{namespace}/{STATUS_TOPIC}', 0) > 0, topics

@@ -16,6 +16,8 @@ from std_msgs.msg import Float64
 
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import (COMMAND_TOPIC, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC)
 
 pytestmark = pytest.mark.ros
 
@@ -34,11 +36,14 @@ class Bench:
         self.drives: list[float] = []
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[dict[str, str]] = []
-        self.state_pub = probe.create_publisher(ActuatorState, f'{namespace}/actuator/state', qos_profile_sensor_data)
-        probe.create_subscription(Float64, f'{namespace}/actuator/drive', lambda m: self.drives.append(m.data),
+        self.state_pub = probe.create_publisher(ActuatorState, f'{namespace}/{STATE_TOPIC}',
+                                                qos_profile_sensor_data)
+        probe.create_subscription(Float64, f'{namespace}/{DRIVE_TOPIC}',
+                                  lambda m: self.drives.append(m.data),
                                  qos_profile_sensor_data)
-        probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
-        probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
+        probe.create_subscription(PositionerStatus, f'{namespace}/{STATUS_TOPIC}',
+                                  self.statuses.append, 10)
+        probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
         self._clock = probe.get_clock()
         probe.create_timer(1.0 / RATE_HZ, lambda: self.publish_state(self.travel_mm))
 
@@ -50,13 +55,13 @@ class Bench:
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         self.diagnostics += [values_of(s) for s in msg.status
-                             if s.name == f'{self.namespace}/positioner_controller: control loop']
+                             if s.name == f'{self.namespace}/{CONTROLLER_NODE}: control loop']
 
     def set(self, name: str, value):
-        return self.services.set_parameters('positioner_controller', Parameter(name, value=value))[0]
+        return self.services.set_parameters(CONTROLLER_NODE, Parameter(name, value=value))[0]
 
     def get(self, *names: str) -> list:
-        return self.services.get_parameters('positioner_controller', *names)
+        return self.services.get_parameters(CONTROLLER_NODE, *names)
 
 
 @pytest.fixture
@@ -105,7 +110,8 @@ def test_an_absurd_travel_is_refused_and_leaves_the_loop_as_it_was(bench, wait, 
 
 
 def test_the_start_up_is_logged_and_a_bad_first_command_keeps_no_command(bench, wait):
-    publisher = bench.services.probe.create_publisher(Float64, f'{bench.namespace}/positioner/command', 10)
+    publisher = bench.services.probe.create_publisher(
+        Float64, f'{bench.namespace}/{COMMAND_TOPIC}', 10)
     assert wait(lambda: publisher.get_subscription_count() > 0, 10.0)
     publisher.publish(Float64(data=math.nan))
     assert wait(lambda: any(d['rejected_commands'] == '1' for d in bench.diagnostics), 5.0)

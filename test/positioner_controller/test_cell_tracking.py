@@ -10,6 +10,7 @@ from positioner_lab.closed_loop import WIDE_BAND_PCT
 from positioner_lab.metrics import step_metrics
 from positioner_lab.virtual import identify_actuator
 from positioner_msgs.msg import PositionerStatus
+from positioner_runtime.names import COMMAND_TOPIC, STATUS_TOPIC
 from positioner_runtime.timestamps import stamp_s
 from positioner_sim.presets import load_preset
 
@@ -31,8 +32,9 @@ def test_a_10_pct_step_on_at63sr5_is_tracked_without_overshoot(launch, fast_prob
     # Every status of the 400 Hz loop (the events-executor probe keeps up; a probe that fell behind would
     # sample the step every few tens of ms and time its settling by the gaps).
     statuses: list[PositionerStatus] = []
-    fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', statuses.append, DEEP_QOS)
-    command = fast_probe.create_publisher(Float64, f'{namespace}/positioner/command', 10)
+    fast_probe.create_subscription(PositionerStatus, f'{namespace}/{STATUS_TOPIC}',
+                                   statuses.append, DEEP_QOS)
+    command = fast_probe.create_publisher(Float64, f'{namespace}/{COMMAND_TOPIC}', 10)
     assert wait(lambda: len(statuses) > 100 and not statuses[-1].stale_input, 20.0), 'the loop did not start'
 
     def stamps_span_s(since: int) -> float:

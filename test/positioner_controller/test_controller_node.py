@@ -25,6 +25,8 @@ from polling import wait_for
 from positioner_controller.controller_node import COMMAND_QOS, OUTPUT_QOS, PositionerControllerNode
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import (COMMAND_TOPIC, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC)
 from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 from positioner_runtime.streams import STREAM_QOS
 
@@ -50,14 +52,16 @@ class Probe(Node):
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []  # the control loop's
         self.valve_diagnostics: list[DiagnosticStatus] = []  # the detectors' and counters'
-        self.state_pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
-        self.command_pub = self.create_publisher(Float64, 'positioner/command', COMMAND_QOS)
+        self.state_pub = self.create_publisher(ActuatorState, STATE_TOPIC, qos_profile_sensor_data)
+        self.command_pub = self.create_publisher(Float64, COMMAND_TOPIC, COMMAND_QOS)
         self.clock_pub = self.create_publisher(Clock, 'clock', OUTPUT_QOS)
-        self.create_subscription(Float64, 'actuator/drive', lambda m: self.drives.append(m.data), STREAM_QOS)
-        self.create_subscription(PositionerStatus, 'positioner/status', self.statuses.append, OUTPUT_QOS)
-        controller_name = f'{namespace}/positioner_controller'
+        self.create_subscription(Float64, DRIVE_TOPIC, lambda m: self.drives.append(m.data),
+                                 STREAM_QOS)
+        self.create_subscription(PositionerStatus, STATUS_TOPIC, self.statuses.append, OUTPUT_QOS)
+        controller_name = f'{namespace}/{CONTROLLER_NODE}'
         self.controller_name = controller_name
-        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, OUTPUT_QOS)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                 OUTPUT_QOS)
         self.params = AsyncParameterClient(self, controller_name)
         self.create_timer(1.0 / RATE_HZ, self._publish_state)
 
@@ -100,8 +104,9 @@ class FirstOrderPlant(Node):
     def __init__(self, namespace: str, context: rclpy.Context, time_constant_s: float = 0.2) -> None:
         super().__init__('plant', namespace=namespace, context=context)
         self.y, self.drive, self.time_constant_s = 0.1, 0.0, time_constant_s
-        self.pub = self.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
-        self.create_subscription(Float64, 'actuator/drive', lambda m: setattr(self, 'drive', m.data), STREAM_QOS)
+        self.pub = self.create_publisher(ActuatorState, STATE_TOPIC, qos_profile_sensor_data)
+        self.create_subscription(Float64, DRIVE_TOPIC, lambda m: setattr(self, 'drive', m.data),
+                                 STREAM_QOS)
         self._last_ns: int | None = None
         self.create_timer(1.0 / RATE_HZ, self._step)
 
@@ -291,7 +296,7 @@ def test_status_rate_hz_thins_the_status_stream(start):
 @pytest.mark.parametrize('executor', ['events', 'single'])
 def test_closed_loop_on_a_first_order_plant_settles_at_the_command(start, executor):
     _, plant = start(plant=True, executor=executor, kp=5.0, ti_s=0.2, td_s=0.0, tr_s=0.0)
-    command = plant.create_publisher(Float64, 'positioner/command', COMMAND_QOS)
+    command = plant.create_publisher(Float64, COMMAND_TOPIC, COMMAND_QOS)
     settled_since: list[float] = []  # when the travel last came within 0.05 mm of 10 mm and stayed
 
     def settled_for_half_a_second() -> bool:
@@ -363,7 +368,8 @@ def run_main(*ros_args: str, namespace: str | None = None) -> subprocess.Popen:
 
 def test_main_exits_cleanly_on_sigint(probe, wait, namespace):
     process = run_main('-p', 'kp:=4.0', namespace=namespace)
-    assert wait(lambda: probe.count_publishers(f'{namespace}/positioner/status') > 0, 30.0), 'the node never came up'
+    assert wait(lambda: probe.count_publishers(f'{namespace}/{STATUS_TOPIC}') > 0, 30.0), \
+        'the node never came up'
     assert process.poll() is None
     process.send_signal(signal.SIGINT)
     _, stderr = process.communicate(timeout=5.0)

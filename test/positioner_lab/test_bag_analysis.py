@@ -20,6 +20,7 @@ from positioner_lab.metrics import step_metrics
 from positioner_lab.recording import (BagAnalysisError, Recording, StateSeries, StatusSeries, ValueSeries,
                                       load_recording, write_recording)
 from positioner_lab.session import simulate_session
+from positioner_runtime.names import STATE_TOPIC
 from positioner_sim.model import SENSOR_BITS, DriveSource, Faults
 from positioner_sim.presets import load_preset
 
@@ -82,7 +83,7 @@ def test_a_recording_reads_back_from_its_bag_as_it_was_written(session, recordin
             np.testing.assert_allclose(getattr(read, field.name), getattr(written, field.name), rtol=0, atol=1e-9,
                                        err_msg=f'{name}.{field.name}')
     assert recording.namespace == ''
-    assert recording.counts()['actuator/state'] == len(session.recording.states) > 10_000
+    assert recording.counts()[STATE_TOPIC] == len(session.recording.states) > 10_000
 
 
 def test_the_storage_file_itself_opens_like_its_bag_directory(bag, recording):

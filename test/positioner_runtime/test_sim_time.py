@@ -11,6 +11,8 @@ from builtin_interfaces.msg import Time
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
+from positioner_runtime.names import AUTOTUNE_SAMPLER_NODE
+
 pytestmark = pytest.mark.ros
 
 
@@ -56,6 +58,7 @@ def test_the_autotune_node_on_sim_time_takes_its_clock_from_its_hidden_sampler(c
                         parameter_overrides=[Parameter('use_sim_time', value=True)])
     try:
         assert node.get_clock().ros_time_is_active
-        assert wait(lambda: clock_readers(node) == {'_positioner_autotune_sampler'}, 10.0), clock_readers(node)
+        assert wait(lambda: clock_readers(node) == {AUTOTUNE_SAMPLER_NODE}, 10.0), \
+            clock_readers(node)
     finally:
         node.destroy_node()

@@ -16,6 +16,8 @@ from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import (DIAGNOSTICS_TOPIC, DRIVE_TOPIC, SIM_NODE, STATE_TOPIC,
+                                      drive_service)
 from positioner_runtime.timestamps import stamp_s
 
 pytestmark = pytest.mark.ros
@@ -29,7 +31,7 @@ def start_sim(launch, node, namespace: str, wait) -> list[tuple[float, ActuatorS
     """A running actuator_sim (R1-400 Polna, reverse action); the states ``node`` receives, with their arrival."""
     launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
     states: list[tuple[float, ActuatorState]] = []
-    node.create_subscription(ActuatorState, f'{namespace}/actuator/state',
+    node.create_subscription(ActuatorState, f'{namespace}/{STATE_TOPIC}',
                              lambda msg: states.append((time.monotonic(), msg)), DEEP_SENSOR_QOS)
     assert wait(lambda: len(states) > 10, 20.0), 'actuator_sim published nothing'
     return states
@@ -48,9 +50,9 @@ def calls(probe, namespace, services):
 
 def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
     dropped: list[tuple[float, int]] = []  # (arrival, the simulator's steps_dropped so far)
-    fast_probe.create_subscription(DiagnosticArray, '/diagnostics', lambda msg: dropped.extend(
+    fast_probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: dropped.extend(
         (time.monotonic(), int(values_of(s)['steps_dropped']))
-        for s in msg.status if s.name == f'{namespace}/actuator_sim: actuator'), 10)
+        for s in msg.status if s.name == f'{namespace}/{SIM_NODE}: actuator'), 10)
     states = start_sim(launch, fast_probe, namespace, wait)
     assert wait(lambda: dropped, 10.0), 'no diagnostics from actuator_sim'
     dropped_before = dropped[-1][1]
@@ -75,7 +77,7 @@ def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, name
 def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim, calls, probe, namespace, wait):
     resting = sim[-1][1]
     assert resting.drive_source == ActuatorState.CONTROLLER and resting.chamber_pressure_kpa < 5.0
-    response = calls.call(Trigger, 'actuator/charge', Trigger.Request())
+    response = calls.call(Trigger, drive_service('charge'), Trigger.Request())
     assert response.success
     # Reverse action (air-to-open): charging raises the chamber pressure and opens the valve.
     assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CHARGE and sim[-1][1].drive == 1.0)
@@ -83,8 +85,8 @@ def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(sim,
     charged = sim[-1][1]
     assert charged.chamber_pressure_kpa > 150.0
 
-    drive = probe.create_publisher(Float64, f'{namespace}/actuator/drive', 10)
-    assert calls.call(Trigger, 'actuator/release', Trigger.Request()).success
+    drive = probe.create_publisher(Float64, f'{namespace}/{DRIVE_TOPIC}', 10)
+    assert calls.call(Trigger, drive_service('release'), Trigger.Request()).success
     assert wait(lambda: sim[-1][1].drive_source == ActuatorState.CONTROLLER)
     for value in (math.nan, -1.0):  # NaN is ignored; -1 discharges
         drive.publish(Float64(data=value))

@@ -17,6 +17,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import DIAGNOSTICS_TOPIC, DRIVE_TOPIC, SIM_NODE, STATE_TOPIC
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_sim.actuator_sim_node import MAX_CATCH_UP_STEPS
@@ -36,21 +37,21 @@ class Sim:
         self.process, self.namespace, self.services = process, namespace, services(probe, namespace)
         self.states: list[tuple[float, ActuatorState]] = []
         self.diagnostics: list[tuple[float, dict[str, str]]] = []
-        probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
+        probe.create_subscription(ActuatorState, f'{namespace}/{STATE_TOPIC}',
                                   lambda msg: self.states.append((time.monotonic(), msg)), BURST_QOS)
-        probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
-        self.drive = probe.create_publisher(Float64, f'{namespace}/actuator/drive', 10)
+        probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
+        self.drive = probe.create_publisher(Float64, f'{namespace}/{DRIVE_TOPIC}', 10)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if status.name.startswith(f'{self.namespace}/actuator_sim'):
+            if status.name.startswith(f'{self.namespace}/{SIM_NODE}'):
                 self.diagnostics.append((time.monotonic(), values_of(status)))
 
     def set(self, name: str, value):
-        return self.services.set_parameters('actuator_sim', Parameter(name, value=value))[0]
+        return self.services.set_parameters(SIM_NODE, Parameter(name, value=value))[0]
 
     def get(self, *names: str) -> list:
-        return self.services.get_parameters('actuator_sim', *names)
+        return self.services.get_parameters(SIM_NODE, *names)
 
     def rate_hz(self, over_s: float = 1.0) -> float:
         """States per second of the simulator's own clock, over what arrived in the next over_s.

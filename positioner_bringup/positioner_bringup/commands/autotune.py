@@ -12,6 +12,7 @@ from positioner_bringup.cell import CellError, namespace_path
 from positioner_bringup.cli import CommandError
 from positioner_bringup.fleet import DISCOVERY_TIMEOUT_S, RESULT_FIELDS, CellRun, Fleet, Phase, table, watch_for_cells
 from positioner_bringup.plant import PlantError, cells_from_file
+from positioner_runtime.names import AUTOTUNE
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,9 +61,10 @@ def call_autotune(node, executor, goal, feedback, timeout_s: float):
 
     from positioner_msgs.action import Autotune
 
-    client = ActionClient(node, Autotune, 'autotune')
+    client = ActionClient(node, Autotune, AUTOTUNE)
     if not client.wait_for_server(timeout_sec=10.0):
-        raise CommandError(f"no autotune action at {node.get_namespace().rstrip('/')}/autotune: is the cell running?")
+        raise CommandError(f"no autotune action at {node.get_namespace().rstrip('/')}/{AUTOTUNE}: "
+                           'is the cell running?')
     sent = client.send_goal_async(goal, feedback_callback=feedback)
     executor.spin_until_future_complete(sent, timeout_sec=10.0)
     handle = sent.result()

@@ -14,6 +14,7 @@ from positioner_bringup.cell import CellError, namespace_path
 from positioner_bringup.cli import CommandError
 from positioner_bringup.commands.actuator_options import actuator_from_args, add_actuator_options
 from positioner_bringup.commands.identify import seed
+from positioner_runtime.names import SIGNATURE_CANCEL_SERVICE, SIGNATURE_SERVICE
 
 #: The response's scalar fields, in the order they print; the JSON keys.
 FIELDS = ('success', 'message', 'duration_s', 'x1_mm', 'x2_mm', 'ramp_kpa_s', 'hysteresis_pct', 'friction_kpa',
@@ -118,9 +119,10 @@ def run_live(args: argparse.Namespace) -> tuple[dict[str, object], SignatureRepo
     rclpy.init(args=['--ros-args', '-r', f'__ns:={namespace}'], signal_handler_options=SignalHandlerOptions.NO)
     try:
         node = rclpy.create_node('signature_client')
-        client = node.create_client(Signature, 'signature')
+        client = node.create_client(Signature, SIGNATURE_SERVICE)
         if not client.wait_for_service(timeout_sec=10.0):
-            raise CommandError(f"no signature service at {namespace.rstrip('/')}/signature: is the cell running?")
+            raise CommandError(f"no signature service at {namespace.rstrip('/')}/"
+                               f'{SIGNATURE_SERVICE}: is the cell running?')
         future = client.call_async(Signature.Request(ramp_kpa_s=args.ramp_kpa_s, area_cm2=args.area_cm2 or 0.0))
         try:
             # Short waits: a service call has no feedback to wake the wait, and Ctrl-C is seen only between them.
@@ -128,7 +130,7 @@ def run_live(args: argparse.Namespace) -> tuple[dict[str, object], SignatureRepo
             while not future.done() and time.monotonic() < deadline:
                 rclpy.spin_once(node, timeout_sec=0.1)
         except KeyboardInterrupt:
-            cancel = node.create_client(Trigger, 'signature/cancel')
+            cancel = node.create_client(Trigger, SIGNATURE_CANCEL_SERVICE)
             if cancel.wait_for_service(timeout_sec=5.0):
                 rclpy.spin_until_future_complete(node, cancel.call_async(Trigger.Request()), timeout_sec=5.0)
             rclpy.spin_until_future_complete(node, future, timeout_sec=10.0)
