@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from positioner_autotune.errors import AutotuneError
+from positioner_autotune.errors import AutotuneError, AutotuneNodeError
 from positioner_autotune.identification import (DriveRequest, IdentificationError, IdentificationResult, Identifier,
                                                 method_of)
 from positioner_autotune.signature_service import SignatureService
@@ -52,10 +52,6 @@ TUNED_PARAMETERS = SETTINGS + IDENTIFIED_PARAMETERS
 MATCH_TIMEOUT_S = 10.0
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
 MAX_WAIT_S = 3600.0
-
-
-class AutotuneNodeError(AutotuneError):
-    """A step around the identification failed (a service down, the controller refusing settings)."""
 
 
 @dataclass(frozen=True)

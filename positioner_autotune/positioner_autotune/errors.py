@@ -33,3 +33,12 @@ class IdentificationError(AutotuneError):
         super().__init__(f'{reason.value}: {message}')
         self.reason = reason
         self.message = message
+
+
+class SignatureError(AutotuneError):
+    """The sweep could not produce a signature (no motion, no samples, a timeout)."""
+
+
+class AutotuneNodeError(AutotuneError):
+    """A step around the identification failed (a service down, the controller refusing
+    settings)."""

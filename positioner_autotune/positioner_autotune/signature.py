@@ -31,11 +31,7 @@ from enum import Enum
 
 import numpy as np
 
-from positioner_autotune.errors import AutotuneError
-
-
-class SignatureError(AutotuneError):
-    """The sweep could not produce a signature (no motion, no samples, a timeout)."""
+from positioner_autotune.errors import SignatureError
 
 
 class Phase(Enum):

@@ -17,7 +17,8 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from positioner_autotune.signature import Branch, SignatureConfig, SignatureError, SignatureSweep
+from positioner_autotune.errors import SignatureError
+from positioner_autotune.signature import Branch, SignatureConfig, SignatureSweep
 from positioner_runtime.names import DRIVE_TOPIC, SIGNATURE_CANCEL_SERVICE, SIGNATURE_SERVICE
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState

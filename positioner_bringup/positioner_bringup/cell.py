@@ -26,12 +26,8 @@ from ament_index_python.packages import get_package_prefix, get_package_share_di
 from rclpy.exceptions import InvalidNamespaceException
 from rclpy.validate_namespace import validate_namespace
 
-from positioner_bringup.errors import BringupError
+from positioner_bringup.errors import CellError
 from positioner_runtime.processes import STOP_TIMEOUT_S, stop_processes
-
-
-class CellError(BringupError, RuntimeError):
-    """A node of the cell could not be started or died."""
 
 
 @dataclass(frozen=True)

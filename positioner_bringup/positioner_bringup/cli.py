@@ -10,7 +10,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from positioner_bringup.errors import BringupError
+from positioner_bringup.errors import CommandError
 
 # Subcommand modules, in the order `positioner --help` lists them.
 COMMANDS: tuple[str, ...] = (
@@ -28,10 +28,6 @@ COMMANDS: tuple[str, ...] = (
     'calibrate',
     'step_test',
 )
-
-
-class CommandError(BringupError):
-    """A user-facing failure: printed as one line on stderr, exit status 2, no traceback."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,6 +56,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    # Run the imported module's main, so that `python -m` raises the same CommandError class it catches.
-    from positioner_bringup.cli import main as installed_main
-    sys.exit(installed_main())
+    sys.exit(main())

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from positioner_bringup.cell import Cell, cell_nodes
-from positioner_bringup.errors import BringupError
+from positioner_bringup.errors import DemoError
 from positioner_autotune.rules import SETTINGS, TunedSettings
 from positioner_lab.bag_analysis import analyze_recording
 from positioner_bags import BagError, remove_bag
@@ -30,10 +30,6 @@ from positioner_sim.presets import DEFAULT_PRESET, load_preset, preset_table
 STAIRCASE_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
 # In the output folder: the names of what the demo wrote there (a JSON list), written before each of them.
 OUTPUT_MARKER = '.positioner_demo'
-
-
-class DemoError(BringupError, RuntimeError):
-    """The demo cannot run as asked; the message says why and what to do."""
 
 
 def _written(output: Path) -> set[str] | None:

@@ -4,3 +4,23 @@ from __future__ import annotations
 
 class BringupError(Exception):
     """Base of every positioner_bringup error."""
+
+
+class CommandError(BringupError):
+    """A user-facing failure: printed as one line on stderr, exit status 2, no traceback."""
+
+
+class CellError(BringupError, RuntimeError):
+    """A node of the cell could not be started or died."""
+
+
+class PlantError(BringupError, ValueError):
+    """A plant that cannot be built: the cell and the reason named."""
+
+
+class HostError(BringupError, RuntimeError):
+    """A hosted node could not be built: its cell named."""
+
+
+class DemoError(BringupError, RuntimeError):
+    """The demo cannot run as asked; the message says why and what to do."""

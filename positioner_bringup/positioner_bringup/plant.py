@@ -17,17 +17,13 @@ from pathlib import Path
 
 import yaml
 
-from positioner_bringup.cell import CellError, namespace_path
-from positioner_bringup.errors import BringupError
+from positioner_bringup.cell import namespace_path
+from positioner_bringup.errors import CellError, PlantError
 from positioner_sim.model import SimError
 from positioner_sim.selection import OPTIONAL_GEOMETRY, REQUIRED_GEOMETRY, node_parameters
 
 #: What a plant file's cell may set besides its actuator.
 CELL_OPTIONS = ('seed',)
-
-
-class PlantError(BringupError, ValueError):
-    """A plant that cannot be built: the cell and the reason named."""
 
 
 def default_namespace(index: int) -> str:

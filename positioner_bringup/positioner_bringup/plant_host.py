@@ -29,7 +29,7 @@ from pathlib import Path
 from rclpy.node import Node
 
 from positioner_bringup.cell import config_path, namespace_path, parameter_args, params_file
-from positioner_bringup.errors import BringupError
+from positioner_bringup.errors import HostError
 from positioner_runtime.node_main import run_nodes
 
 # The node kinds a host runs: executable name (as a cell runs it) -> its node module.
@@ -38,10 +38,6 @@ KINDS = {
     'positioner_controller': 'positioner_controller.controller_node',
     'positioner_autotune': 'positioner_autotune.autotune_node',
 }
-
-
-class HostError(BringupError, RuntimeError):
-    """A hosted node could not be built: its cell named."""
 
 
 def cell_overrides(text: str) -> dict[str, dict[str, object]]:

@@ -42,9 +42,9 @@ from rclpy.time import Time
 from std_msgs.msg import Float64
 
 from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds
-from positioner_controller.pid import (
-    ACTIONS, FIELD_RANGES, TRAVEL_LIMITS_MM, ControlOutput, ControllerError, ControllerInputError, Mode, PidSettings,
-    PositionerController, check_command)
+from positioner_controller.errors import ControllerError, ControllerInputError
+from positioner_controller.pid import (ACTIONS, FIELD_RANGES, TRAVEL_LIMITS_MM, ControlOutput,
+                                       Mode, PidSettings, PositionerController, check_command)
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.names import (COMMAND_TOPIC, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
                                       DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC)

@@ -32,16 +32,12 @@ from enum import IntEnum
 
 import numpy as np
 
-from positioner_controller.pid import ControllerError
+from positioner_controller.errors import DiagnosticsError
 from positioner_runtime.travel_sensor import IdenticalRun, shows_noise
 
 
-__all__ = ['ALARM_BITS', 'CellSample', 'DetectorStatus', 'Diagnostics', 'DiagnosticsError', 'DiagnosticThresholds',
+__all__ = ['ALARM_BITS', 'CellSample', 'DetectorStatus', 'Diagnostics', 'DiagnosticThresholds',
            'Level', 'noise_std']
-
-
-class DiagnosticsError(ControllerError):
-    """Invalid thresholds or inputs of the diagnostics core."""
 
 
 class Level(IntEnum):

@@ -39,6 +39,8 @@ from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
+from positioner_controller.errors import ControllerInputError, ControllerSettingsError
+
 #: Ranges of the tuned settings; the autotune clamps its results to these.
 SETTING_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({
     'kp': (0.01, 100.0),
@@ -58,18 +60,6 @@ FIELD_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({
 #: The actions, numbered as positioner_msgs/PositionerStatus (DIRECT 0, REVERSE 1).
 ACTIONS: tuple[str, ...] = ('direct', 'reverse')
 DRIVE_LIMIT = 1.0
-
-
-class ControllerError(ValueError):
-    """Base of the positioner_controller errors."""
-
-
-class ControllerSettingsError(ControllerError):
-    """Settings outside their ranges; the message names every offending value."""
-
-
-class ControllerInputError(ControllerError):
-    """A sample the controller refuses (not finite, CV out of range, non-positive dt)."""
 
 
 class Mode(IntEnum):

@@ -31,8 +31,9 @@ from positioner_autotune.identification import (FailureReason, IdentificationCon
                                                 IdentificationResult, identify_samples)
 from positioner_autotune.rules import SETTINGS
 from positioner_controller.pid import ACTIONS, Mode, PidSettings
+from positioner_lab.errors import BagAnalysisError
 from positioner_lab.metrics import StepMetrics, step_metrics
-from positioner_lab.recording import BagAnalysisError, Recording, StatusSeries, load_recording
+from positioner_lab.recording import Recording, StatusSeries, load_recording
 from positioner_sim.model import DriveSource
 
 

@@ -18,8 +18,9 @@ from dataclasses import dataclass
 from positioner_autotune.identification import IdentificationResult
 from positioner_autotune.rules import DEFAULT_MODEL, SETTINGS, ExpertRow, FitQuality, Rules, default_rules, fit_rules
 from positioner_controller.pid import SETTING_RANGES, PidSettings
-from positioner_lab.expert import (ROBUSTNESS_FACTORS, Acceptance, ExpertError, ExpertResult, SearchGrid, accept,
-                                   expert_search)
+from positioner_lab.errors import ExpertError
+from positioner_lab.expert import (ROBUSTNESS_FACTORS, Acceptance, ExpertResult, SearchGrid,
+                                   accept, expert_search)
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import ActuatorParams
 from positioner_sim.presets import load_preset, preset_names

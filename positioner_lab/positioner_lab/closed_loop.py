@@ -22,17 +22,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from positioner_controller.pid import PidBatch, PidSettings
-from positioner_lab.errors import LabError
+from positioner_lab.errors import ClosedLoopError
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, StepMetricsArray, step_metrics_array
 from positioner_lab.virtual import CONTROL_PERIOD_S
 from positioner_sim.model import DEFAULT_SUBSTEP_S, ActuatorBatch, ActuatorParams, Faults, SimError
 
 WIDE_BAND_PCT = OVERSHOOT_LIMIT_PCT
 """Second settling band: a loop that settles into it has no oscillation beyond the overshoot limit."""
-
-
-class ClosedLoopError(LabError, ValueError):
-    """A programme or loop set the closed loop cannot run; the message names the values."""
 
 
 @dataclass(frozen=True)

@@ -42,7 +42,7 @@ from positioner_autotune.identification import IdentificationResult
 from positioner_autotune.rules import SETTINGS
 from positioner_controller.pid import FIELD_RANGES, PidSettings
 from positioner_lab.closed_loop import Loop, Programme, run_closed_loop, search_substep_s
-from positioner_lab.errors import LabError
+from positioner_lab.errors import ExpertError
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, SS_ERROR_LIMIT_PCT, StepMetrics
 from positioner_lab.virtual import CONTROL_PERIOD_S, identify_actuator
 from positioner_sim.model import ActuatorParams, Faults, with_overrides
@@ -59,10 +59,6 @@ RAMP_TOLERANCE = 1.1                   # the ramp may slow the 70 % steps by 10 
 ACCEPTANCE_LEVELS = (0.1, 0.2, 0.9, 0.8, 0.9, 0.2, 0.1)
 """Approach 10 %, then 10 % up at the low end, 70 % up, 10 % down and up at the high end, 70 % down,
 10 % down at the low end: both ends of the range, where charging or venting is slowest, both ways."""
-
-
-class ExpertError(LabError, ValueError):
-    """A search or test asked for with impossible values (no candidates, no replicas, wrong settings)."""
 
 
 @dataclass(frozen=True)

@@ -13,15 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from positioner_lab.errors import LabError
+from positioner_lab.errors import MetricsError
 
 
 OVERSHOOT_LIMIT_PCT = 0.5  # criterion (c)
 SS_ERROR_LIMIT_PCT = 0.1   # criterion (d)
-
-
-class MetricsError(LabError, ValueError):
-    """The samples cannot give the figure asked for (too few, not increasing in time, ...)."""
 
 
 def _passes(aperiodic: Any, overshoot_pct: Any, ss_error_pct: Any, settle_s: Any, overshoot_limit_pct: float,

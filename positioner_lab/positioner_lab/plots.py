@@ -13,8 +13,9 @@ from matplotlib.figure import Figure
 
 from positioner_autotune.signature import SignatureReport
 from positioner_lab.bag_analysis import BagReport, ExperimentReport, normalised_responses
+from positioner_lab.errors import BagAnalysisError
 from positioner_lab.metrics import SS_ERROR_LIMIT_PCT
-from positioner_lab.recording import BagAnalysisError, Recording
+from positioner_lab.recording import Recording
 
 SP_COLOUR, PV_COLOUR = 'green', 'red'  # Figs. 19 and 20
 CHARGE_COLOUR, DISCHARGE_COLOUR = 'tab:blue', 'tab:red'

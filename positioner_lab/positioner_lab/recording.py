@@ -22,17 +22,13 @@ import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
 from positioner_bags import BagError, BagWriter, jazzy_typestore, open_reader
-from positioner_lab.errors import LabError
+from positioner_lab.errors import BagAnalysisError
 from positioner_runtime.names import COMMAND_TOPIC, DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC
 from positioner_runtime.timestamps import stamp_s
 
 ACTUATOR_STATE = 'positioner_msgs/msg/ActuatorState'
 POSITIONER_STATUS = 'positioner_msgs/msg/PositionerStatus'
 FLOAT64 = 'std_msgs/msg/Float64'
-
-
-class BagAnalysisError(LabError, ValueError):
-    """A bag cannot be analysed (missing, empty, corrupt, not a cell's); the message names path and topic."""
 
 
 # --- the recording ------------------------------------------------------------------------------

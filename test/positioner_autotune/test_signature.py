@@ -18,7 +18,8 @@ import math
 
 import pytest
 
-from positioner_autotune.signature import PRESSURE_NOT_MEASURED, SignatureConfig, SignatureError, SignatureSweep
+from positioner_autotune.errors import SignatureError
+from positioner_autotune.signature import PRESSURE_NOT_MEASURED, SignatureConfig, SignatureSweep
 from positioner_lab.plots import plot_signature
 from positioner_lab.virtual import CONTROL_PERIOD_S, signature
 from positioner_sim.model import ActuatorSim, Faults, with_overrides

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from positioner_bringup.cell import CellError, NodeSpec, cell_nodes, namespace_path, ros_arg_value
+from positioner_bringup.cell import NodeSpec, cell_nodes, namespace_path, ros_arg_value
+from positioner_bringup.errors import CellError
 from positioner_runtime.names import AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
 
 

@@ -7,7 +7,8 @@ import subprocess
 import pytest
 
 from positioner_bags import BagWriter
-from positioner_bringup.demo import OUTPUT_MARKER, DemoError, note_output, prepare_output
+from positioner_bringup.demo import OUTPUT_MARKER, note_output, prepare_output
+from positioner_bringup.errors import DemoError
 from positioner_lab.bag_analysis import analyze
 from positioner_runtime.names import STATE_TOPIC
 

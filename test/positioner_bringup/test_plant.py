@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 from rclpy.qos import qos_profile_sensor_data
 
-from positioner_bringup.cell import CellError, plant_nodes
-from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
+from positioner_bringup.cell import plant_nodes
+from positioner_bringup.errors import CellError
+from positioner_bringup.errors import PlantError
+from positioner_bringup.plant import cells_from_count, cells_from_file
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.names import (AUTOTUNE_NODE, AUTOTUNE_SAMPLER_NODE, COMMAND_TOPIC,
                                       CONTROLLER_NODE, DIAGNOSTICS_TOPIC, DRIVE_TOPIC, SIM_NODE,

@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from positioner_controller.diagnostics import (CellSample, Diagnostics, DiagnosticsError, DiagnosticThresholds,
-                                               Level)
+from positioner_controller.diagnostics import CellSample, DiagnosticThresholds, Diagnostics, Level
+from positioner_controller.errors import DiagnosticsError
 
 PERIOD_S = 0.0025
 SPAN_MM = 20.0  # x1 = 0, x2 = 20 mm: travel_pct = 5 * travel_mm

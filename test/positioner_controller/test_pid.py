@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from positioner_controller.pid import (
-    SETTING_RANGES, ControllerInputError, ControllerSettingsError, Mode, PidSettings,
-    PositionerController)
+from positioner_controller.errors import ControllerInputError, ControllerSettingsError
+from positioner_controller.pid import SETTING_RANGES, Mode, PidSettings, PositionerController
 
 DT_S = 0.0025
 PAPER = PidSettings(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=15.2, x1_mm=0.0, x2_mm=20.0)

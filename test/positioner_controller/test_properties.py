@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from positioner_controller.pid import (
-    ACTIONS, FIELD_RANGES, MIN_SPAN_MM, TRAVEL_LIMITS_MM, ControllerInputError, ControllerSettingsError, Mode,
-    PidSettings, PositionerController)
+from positioner_controller.errors import ControllerInputError, ControllerSettingsError
+from positioner_controller.pid import (ACTIONS, FIELD_RANGES, MIN_SPAN_MM, TRAVEL_LIMITS_MM, Mode,
+                                       PidSettings, PositionerController)
 
 anything = st.one_of(st.floats(), st.integers(), st.text(max_size=3), st.none())
 

@@ -16,8 +16,9 @@ from positioner_autotune.identification import FailureReason, identify_samples
 from positioner_autotune.rules import TunedSettings
 from positioner_lab.bag_analysis import (analyze, find_experiments, find_steps, normalised_responses,
                                          static_characteristic)
+from positioner_lab.errors import BagAnalysisError
 from positioner_lab.metrics import step_metrics
-from positioner_lab.recording import (BagAnalysisError, Recording, StateSeries, StatusSeries, ValueSeries,
+from positioner_lab.recording import (Recording, StateSeries, StatusSeries, ValueSeries,
                                       load_recording, write_recording)
 from positioner_lab.session import simulate_session
 from positioner_runtime.names import STATE_TOPIC

@@ -6,7 +6,8 @@ import pytest
 from positioner_autotune.rules import default_expert_rows, default_rules
 from positioner_lab.calibration import RESPONSE_RATIO_LIMIT, calibrate, expert_row, fit, rules_settings, step_test
 from positioner_lab.calibration_plots import write_plots
-from positioner_lab.expert import ExpertError, SearchGrid, expert_search
+from positioner_lab.errors import ExpertError
+from positioner_lab.expert import SearchGrid, expert_search
 from positioner_lab.reference import GEOMETRY_ACTUATORS
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import params_from_geometry

@@ -4,8 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from positioner_controller.pid import ControllerInputError, PidBatch, PidSettings, PositionerController
-from positioner_lab.closed_loop import ClosedLoopError, Loop, Programme, run_closed_loop, search_substep_s
+from positioner_controller.errors import ControllerInputError
+from positioner_controller.pid import PidBatch, PidSettings, PositionerController
+from positioner_lab.closed_loop import Loop, Programme, run_closed_loop, search_substep_s
+from positioner_lab.errors import ClosedLoopError
 from positioner_lab.virtual import CONTROL_PERIOD_S
 from positioner_sim.model import DEFAULT_SUBSTEP_S, ActuatorSim
 from positioner_sim.presets import load_preset

@@ -6,9 +6,11 @@ import math
 import pytest
 
 from positioner_controller.pid import PidSettings
-from positioner_lab.expert import (ACCEPTANCE_LEVELS, RESERVE_SCENARIOS, SCENARIOS, Acceptance, ExpertError, Margins, Scenario,
-                                   ScenarioResult, SearchGrid, accept, acceptance_programme, expert_search,
-                                   ramped_candidates, reachable_fraction, response_time_s, scaled)
+from positioner_lab.errors import ExpertError
+from positioner_lab.expert import (ACCEPTANCE_LEVELS, RESERVE_SCENARIOS, SCENARIOS, Acceptance,
+                                   Margins, Scenario, ScenarioResult, SearchGrid, accept,
+                                   acceptance_programme, expert_search, ramped_candidates,
+                                   reachable_fraction, response_time_s, scaled)
 from positioner_lab.metrics import StepMetrics
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.presets import load_preset

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from positioner_lab.metrics import MetricsError, step_metrics
+from positioner_lab.errors import MetricsError
+from positioner_lab.metrics import step_metrics
 
 T = np.arange(0.0, 10.0, 0.0025)
 

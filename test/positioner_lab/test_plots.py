@@ -10,7 +10,7 @@ from PIL import Image
 
 from positioner_autotune.rules import TunedSettings
 from positioner_lab.bag_analysis import analyze_recording, find_experiments
-from positioner_lab.recording import BagAnalysisError
+from positioner_lab.errors import BagAnalysisError
 from positioner_lab.session import simulate_session
 from positioner_lab.plots import (DPI, plot_normalised_responses, plot_static, plot_time_series,
                                   write_figures)

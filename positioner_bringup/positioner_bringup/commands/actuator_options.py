@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_sim.model import ActuatorParams, SimError
 from positioner_sim.selection import node_parameters, select_actuator
 

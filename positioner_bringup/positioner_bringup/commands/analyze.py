@@ -6,12 +6,13 @@ import argparse
 import json
 import math
 
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_controller.diagnostics import DiagnosticThresholds, Level
 from positioner_lab.bag_analysis import BagReport, analyze_recording
 from positioner_lab.diagnostics_replay import DiagnosticsReplay, replay_diagnostics
+from positioner_lab.errors import BagAnalysisError
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, SS_ERROR_LIMIT_PCT
-from positioner_lab.recording import BagAnalysisError, load_recording
+from positioner_lab.recording import load_recording
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -8,10 +8,12 @@ import signal
 import time
 from pathlib import Path
 
-from positioner_bringup.cell import CellError, namespace_path
-from positioner_bringup.cli import CommandError
+from positioner_bringup.cell import namespace_path
+from positioner_bringup.errors import CellError
+from positioner_bringup.errors import CommandError
+from positioner_bringup.errors import PlantError
 from positioner_bringup.fleet import DISCOVERY_TIMEOUT_S, RESULT_FIELDS, CellRun, Fleet, Phase, table, watch_for_cells
-from positioner_bringup.plant import PlantError, cells_from_file
+from positioner_bringup.plant import cells_from_file
 from positioner_runtime.names import AUTOTUNE
 
 

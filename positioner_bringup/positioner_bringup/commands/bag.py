@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 
 from positioner_bags import BagError, repair_bag
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -8,11 +8,11 @@ import time
 from pathlib import Path
 
 from positioner_autotune.rules import BASES, DEFAULT_MODEL, EXPERT_COLUMNS, MODELS, RulesError, dump_rules
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.fit_rules import format_quality
 from positioner_lab.calibration import RESPONSE_RATIO_LIMIT, Calibration, calibrate
 from positioner_lab.calibration_plots import write_plots
-from positioner_lab.expert import ExpertError
+from positioner_lab.errors import ExpertError
 from positioner_sim.model import SimError
 from positioner_sim.presets import preset_names
 

@@ -10,8 +10,9 @@ import argparse
 import signal
 from collections.abc import Callable
 
-from positioner_bringup.cell import Cell, CellError, cell_nodes, plant_nodes
-from positioner_bringup.cli import CommandError
+from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
+from positioner_bringup.errors import CellError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.actuator_options import actuator_node_parameters, add_actuator_options
 from positioner_bringup.commands.record import add_storage_option
 

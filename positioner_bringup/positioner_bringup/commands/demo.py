@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.cell import check_real_time_factor
 from positioner_bringup.commands.record import add_storage_option
 from positioner_sim.model import SimError

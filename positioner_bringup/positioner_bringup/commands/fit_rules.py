@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 
 from positioner_autotune.rules import DEFAULT_MODEL, MODELS, FitQuality, RulesError, dump_rules, fit_rules, read_expert_csv
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_lab.calibration import rule_limits
 
 

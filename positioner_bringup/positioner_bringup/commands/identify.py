@@ -5,7 +5,7 @@ import argparse
 import json
 
 from positioner_autotune.identification import IdentificationError
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.actuator_options import actuator_from_args, add_actuator_options
 from positioner_lab.virtual import identify_actuator
 

@@ -5,10 +5,11 @@ import argparse
 from pathlib import Path
 
 from positioner_bringup.cell import Cell, plant_nodes
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.cell import run_until_stopped
 from positioner_bringup.commands.record import add_storage_option
-from positioner_bringup.plant import PlantError, cells_from_count, cells_from_file
+from positioner_bringup.errors import PlantError
+from positioner_bringup.plant import cells_from_count, cells_from_file
 from positioner_bringup.plant_host import KINDS as NODE_KINDS
 
 

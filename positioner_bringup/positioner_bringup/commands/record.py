@@ -4,8 +4,9 @@ from __future__ import annotations
 import argparse
 
 from positioner_bags import STORAGES, BagError, format_stats
-from positioner_bringup.cell import CellError, namespace_path
-from positioner_bringup.cli import CommandError
+from positioner_bringup.cell import namespace_path
+from positioner_bringup.errors import CellError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.recorder_node import DEFAULT_TOPICS, record
 
 

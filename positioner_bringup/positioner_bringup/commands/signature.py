@@ -10,8 +10,9 @@ import time
 import numpy as np
 
 from positioner_autotune.signature import Branch, SignatureReport
-from positioner_bringup.cell import CellError, namespace_path
-from positioner_bringup.cli import CommandError
+from positioner_bringup.cell import namespace_path
+from positioner_bringup.errors import CellError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.actuator_options import actuator_from_args, add_actuator_options
 from positioner_bringup.commands.identify import seed
 from positioner_runtime.names import SIGNATURE_CANCEL_SERVICE, SIGNATURE_SERVICE
@@ -82,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
 
 def run_virtual(args: argparse.Namespace) -> tuple[dict[str, object], SignatureReport | None]:
     """The sweep on the simulator core (positioner_lab.virtual.signature); fields as the service's."""
-    from positioner_autotune.signature import SignatureConfig, SignatureError
+    from positioner_autotune.signature import SignatureConfig
+    from positioner_autotune.errors import SignatureError
     from positioner_lab.virtual import signature
     from positioner_sim.model import ActuatorSim
 

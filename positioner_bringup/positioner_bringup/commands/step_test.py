@@ -7,11 +7,12 @@ import math
 from pathlib import Path
 
 from positioner_autotune.rules import BASES, SETTINGS, RulesError, load_rules
-from positioner_bringup.cli import CommandError
+from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.actuator_options import actuator_from_args, add_actuator_options
-from positioner_controller.pid import ControllerError
+from positioner_controller.errors import ControllerError
 from positioner_lab.calibration import StepTest, step_test
-from positioner_lab.expert import SCENARIOS, ExpertError
+from positioner_lab.errors import ExpertError
+from positioner_lab.expert import SCENARIOS
 from positioner_sim.model import SimError
 
 SETTING_OPTIONS = {name: '--' + name.replace('_', '-') for name in SETTINGS}
