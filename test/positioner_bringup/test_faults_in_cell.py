@@ -25,6 +25,8 @@ from positioner_bringup.cell import Cell, NodeSpec, cell_nodes
 from positioner_msgs.srv import Autotune
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.diagnostics import values_of
+from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
+                                      SIM_NODE, STATE_TOPIC, STATUS_TOPIC, drive_service)
 from positioner_runtime.timestamps import stamp_s
 from positioner_sim.model import ActuatorSim
 from positioner_sim.presets import load_preset
@@ -54,15 +56,18 @@ class RunningCell:
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []
         self.sim_diagnostics: list[DiagnosticStatus] = []
-        fast_probe.create_subscription(ActuatorState, f'{namespace}/actuator/state', self.states.append,
-                                       qos_profile_sensor_data)
-        fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status', self.statuses.append, 10)
-        fast_probe.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
-        self.autotune_client = services.probe.create_client(Autotune, f'{namespace}/autotune')
+        fast_probe.create_subscription(ActuatorState, f'{namespace}/{STATE_TOPIC}',
+                                       self.states.append, qos_profile_sensor_data)
+        fast_probe.create_subscription(PositionerStatus, f'{namespace}/{STATUS_TOPIC}',
+                                       self.statuses.append, 10)
+        fast_probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
+        self.autotune_client = services.probe.create_client(Autotune, f'{namespace}/{AUTOTUNE}')
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        self.diagnostics.extend(s for s in msg.status if s.name == f'{self.namespace}/positioner_controller: control loop')
-        self.sim_diagnostics.extend(s for s in msg.status if s.name == f'{self.namespace}/actuator_sim: actuator')
+        self.diagnostics.extend(s for s in msg.status
+                                if s.name == f'{self.namespace}/{CONTROLLER_NODE}: control loop')
+        self.sim_diagnostics.extend(s for s in msg.status
+                                    if s.name == f'{self.namespace}/{SIM_NODE}: actuator')
 
     def sim_values(self) -> dict[str, str]:
         """The key-value pairs of the simulator's newest /diagnostics status ({} before the first)."""
@@ -108,7 +113,7 @@ class RunningCell:
         assert result.successful, result.reason
 
     def controller(self, names=TUNED + ('mode',)) -> dict[str, object]:
-        return dict(zip(names, self.services.get_parameters('positioner_controller', *names)))
+        return dict(zip(names, self.services.get_parameters(CONTROLLER_NODE, *names)))
 
     def restart_controller(self, *params_files: str) -> subprocess.Popen:
         """Stop the controller (SIGINT, as a service manager would) and start it again."""
@@ -149,7 +154,7 @@ def test_supply_lost_in_the_middle_of_the_autotune_fails_it_naming_the_supply_wi
     before = cell.controller()
     call, started = cell.autotune()
     cell.wait_drive(started, ActuatorState.CHARGE)  # x1 found, step 3 charging: the experiment is under way
-    cell.set('actuator_sim', 'fault_supply_factor', 0.0)
+    cell.set(SIM_NODE, 'fault_supply_factor', 0.0)
     lost = time.monotonic()
     result = cell.result(call, 15.0)
     took_s = time.monotonic() - lost
@@ -167,7 +172,7 @@ def test_a_sensor_frozen_in_the_middle_of_the_autotune_fails_it_as_frozen_withou
     before = cell.controller()
     call, started = cell.autotune()
     cell.wait_drive(started, ActuatorState.CHARGE)  # step 3
-    cell.set('actuator_sim', 'fault_frozen_sensor', True)
+    cell.set(SIM_NODE, 'fault_frozen_sensor', True)
     frozen = time.monotonic()
     result = cell.result(call, 10.0)
     assert not result.success and 'sensor_frozen: step 3' in result.message, result.message
@@ -183,12 +188,13 @@ def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_withi
     """The stem must start moving within motion_start_timeout_s of the charge: 20 s of simulated time,
     here 5 s of wall time with the cell four times faster than real time (on the simulator's clock)."""
     cell = start_cell(FAST, real_time_factor=4.0)
-    cell.set('positioner_autotune', 'service_timeout_s', 10.0)  # a controller cycling at 1600 Hz answers late
+    # a controller cycling at 1600 Hz answers late
+    cell.set(AUTOTUNE_NODE, 'service_timeout_s', 10.0)
     # and a process of 1600 Hz nodes on a loaded machine may leave the sampler a moment (a busy run saw 1 s)
     # without a state: the lost-sensor check is not what this test is about
-    cell.set('positioner_autotune', 'stale_input_s', 5.0)
+    cell.set(AUTOTUNE_NODE, 'stale_input_s', 5.0)
     before = cell.controller()
-    cell.set('actuator_sim', fault, True)
+    cell.set(SIM_NODE, fault, True)
     set_at = len(cell.states)  # let the states published before the fault pass, so the autotune sees it from the start
     assert wait(lambda: len(cell.states) >= set_at + 200, 5.0)
     call, _ = cell.autotune()
@@ -244,14 +250,14 @@ def test_a_restarted_controller_comes_back_with_its_params_file_or_the_autotuned
     cell = start_cell(FAST)
     defaults = cell.controller()
     saved = tmp_path / 'tuned.yaml'
-    cell.set('positioner_autotune', 'save_to', str(saved))
+    cell.set(AUTOTUNE_NODE, 'save_to', str(saved))
     call, _ = cell.autotune()
     result = cell.result(call, 30.0)
     assert result.success, result.message
 
     written = yaml.safe_load(saved.read_text())
-    assert list(written) == [f'{cell.namespace}/positioner_controller']
-    values = written[f'{cell.namespace}/positioner_controller']['ros__parameters']
+    assert list(written) == [f'{cell.namespace}/{CONTROLLER_NODE}']
+    values = written[f'{cell.namespace}/{CONTROLLER_NODE}']['ros__parameters']
     assert values == pytest.approx({name: getattr(result, name) for name in TUNED}, rel=1e-12)
 
     cell.restart_controller()
@@ -362,10 +368,10 @@ def test_forcing_is_refused_naming_the_mode_while_the_controller_is_out_of_servi
     assert wait(lambda: cell.statuses[-1].mode == PositionerStatus.OUT_OF_SERVICE, 5.0)
     after = len(cell.states)
     for name in ('charge', 'discharge', 'hold'):
-        response = cell.services.call(Trigger, f'actuator/{name}', Trigger.Request())
+        response = cell.services.call(Trigger, drive_service(name), Trigger.Request())
         assert not response.success and 'out_of_service' in response.message, response.message
     assert {s.drive_source for s in cell.states[after:]} <= {ActuatorState.CONTROLLER, ActuatorState.FAIL_SAFE}
     cell.set('positioner_controller', 'mode', 'auto')
     assert wait(lambda: cell.statuses[-1].mode == PositionerStatus.AUTO, 5.0)
-    assert cell.services.call(Trigger, 'actuator/hold', Trigger.Request()).success
-    assert cell.services.call(Trigger, 'actuator/release', Trigger.Request()).success
+    assert cell.services.call(Trigger, drive_service('hold'), Trigger.Request()).success
+    assert cell.services.call(Trigger, drive_service('release'), Trigger.Request()).success

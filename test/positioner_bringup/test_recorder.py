@@ -1,9 +1,11 @@
 """The recorder keeps every message it received: stopped by SIGINT or SIGTERM, or closed in a shared executor."""
 from __future__ import annotations
 
+import ast
 import functools
 import signal
 import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -19,9 +21,10 @@ from rosbags.interfaces import QosReliability
 from std_msgs.msg import Float64
 import polling
 
-from positioner_lab.bags import TopicStats
+from positioner_bags import TopicStats
 from positioner_bringup.recorder_node import BagRecorder
 from positioner_msgs.msg import ActuatorState
+from positioner_runtime.names import COMMAND_TOPIC, STATE_TOPIC
 
 pytestmark = pytest.mark.ros
 
@@ -52,8 +55,9 @@ class NumberedPublisher:
 
     def __init__(self, context: rclpy.Context, namespace: str) -> None:
         self.node = rclpy.create_node('numbers', namespace=namespace, context=context)
-        self.publishers = [self.node.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data),
-                           self.node.create_publisher(Float64, 'positioner/command', 10)]
+        self.publishers = [self.node.create_publisher(ActuatorState, STATE_TOPIC,
+                                                      qos_profile_sensor_data),
+                           self.node.create_publisher(Float64, COMMAND_TOPIC, 10)]
         self.sent = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, daemon=True)
@@ -85,7 +89,8 @@ def installed(executable: str) -> str:
 
 def recorder_command(entry: str, namespace: str, bag: Path) -> list[str]:
     if entry == 'positioner record':
-        return [installed('positioner'), 'record', '-o', str(bag), '-n', namespace, 'actuator/state', 'positioner/command']
+        return [installed('positioner'), 'record', '-o', str(bag), '-n', namespace, STATE_TOPIC,
+                COMMAND_TOPIC]
     return [installed('bag_recorder'), '--ros-args', '-r', f'__ns:={namespace}', '-p', f'output:={bag}',
             '-p', 'topics:=[actuator/state, positioner/command]', '-p', 'storage:=sqlite3']
 
@@ -96,12 +101,13 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
     namespace, bag = unique_namespace(), tmp_path / 'bag'
     publisher = NumberedPublisher(context, namespace)
     # A listener beside the recorder: once it has heard a number, so (on this machine) has the recorder.
-    heard = {'actuator/state': -1.0, 'positioner/command': -1.0}
+    heard = {STATE_TOPIC: -1.0, COMMAND_TOPIC: -1.0}
     listener = rclpy.create_node('listener', namespace=namespace, context=context)
-    listener.create_subscription(ActuatorState, 'actuator/state',
-                                 lambda msg: heard.__setitem__('actuator/state', msg.travel_mm), qos_profile_sensor_data)
-    listener.create_subscription(Float64, 'positioner/command',
-                                 lambda msg: heard.__setitem__('positioner/command', msg.data), 10)
+    listener.create_subscription(ActuatorState, STATE_TOPIC,
+                                 lambda msg: heard.__setitem__(STATE_TOPIC, msg.travel_mm),
+                                 qos_profile_sensor_data)
+    listener.create_subscription(Float64, COMMAND_TOPIC,
+                                 lambda msg: heard.__setitem__(COMMAND_TOPIC, msg.data), 10)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(listener)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -127,7 +133,7 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
     assert process.returncode == 0, err
 
     values = recorded_values(bag)
-    assert set(values) == {f'{namespace}/actuator/state', f'{namespace}/positioner/command'}
+    assert set(values) == {f'{namespace}/{STATE_TOPIC}', f'{namespace}/{COMMAND_TOPIC}'}
     printed = {line.split()[0]: [int(count) for count in line.split()[2:]] for line in out.splitlines()[1:]}
     for topic, numbers in values.items():
         assert len(numbers) >= sent_before_signal > 100
@@ -188,3 +194,18 @@ def test_record_refuses_to_overwrite_an_existing_bag(tmp_path):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert 'bag exists already; not overwriting it unless told to (--overwrite)' in result.stderr
+
+
+def test_the_recorder_node_imports_without_the_offline_lab():
+    """bag_recorder writes through positioner_bags alone: its import closure holds no
+    positioner_lab (whose package.xml brings matplotlib), nor matplotlib or numpy."""
+    code = ("import sys\n"
+            "sys.modules['positioner_lab'] = None  # any import of it raises ImportError\n"
+            "import positioner_bringup.recorder_node\n"
+            "print(sorted({name.split('.')[0] for name in sys.modules}))\n")
+    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                            timeout=60)
+    assert result.returncode == 0, result.stderr
+    loaded = set(ast.literal_eval(result.stdout))
+    assert 'positioner_bags' in loaded
+    assert not {'matplotlib', 'numpy', 'scipy'} & loaded
