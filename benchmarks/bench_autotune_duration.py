@@ -15,6 +15,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from figures import Figure, add_json_option, write_json
+
 from positioner_lab.reference import GEOMETRY_ACTUATORS, fig21_tuning_time_s
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import params_from_geometry
@@ -24,12 +26,13 @@ from positioner_sim.presets import load_preset, preset_names
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2], help='sensor noise seeds')
+    add_json_option(parser)
     args = parser.parse_args()
     actuators = [load_preset(name) for name in preset_names()]
     actuators += [params_from_geometry(name=name, **geometry) for name, geometry in GEOMETRY_ACTUATORS.items()]
     print(f"{'actuator':36} {'seed':>4} {'V dm3':>6} {'full s':>7} {'quick s':>7} {'ratio':>6} {'bound':>6} "
           f"{'Fig.21 s':>8} {'T_up s':>7} {'dT_up %':>7} {'T_down s':>8} {'dT_dn %':>7} {'wall s':>6}")
-    worst_error, misses = 0.0, []
+    worst_error, misses, slow_ratio = 0.0, [], 0.0
     for params in actuators:
         for seed in args.seeds:
             started = time.perf_counter()
@@ -41,6 +44,8 @@ def main() -> None:
             ratio = quick.duration_s / full.duration_s
             bound = (full.step_durations_s[2] + full.step_durations_s[4]) / full.duration_s
             worst_error = max(worst_error, abs(up_pct), abs(down_pct))
+            if full.t_down_s >= 1.0:
+                slow_ratio = max(slow_ratio, ratio)
             if quick.method != 'quick' or ratio >= 1.0 or (full.t_down_s >= 1.0 and ratio > 0.6):
                 misses.append(f'{params.name} seed {seed}: ratio {ratio:.3f}, method {quick.method}')
             print(f'{params.name:36} {seed:4d} {params.volume_dm3:6.3f} {full.duration_s:7.2f} {quick.duration_s:7.2f} '
@@ -49,6 +54,11 @@ def main() -> None:
     print(f'largest |quick - full| of T_up, T_down: {worst_error:.2f} % (goal 3 %)')
     print('duration goal (quick < full everywhere, <= 0.6 x full where T_down >= 1 s) missed by:'
           + ''.join(f'\n  {miss}' for miss in misses) if misses else 'duration goal met everywhere')
+    write_json(args.json, [
+        Figure('autotune quick vs full, largest |dT_up|, |dT_down| %', worst_error, '<= 3'),
+        Figure('autotune quick / full duration, largest where T_down >= 1 s', slow_ratio,
+               '<= 0.6'),
+        Figure('autotune runs missing the duration goal', len(misses), '== 0')])
 
 
 if __name__ == '__main__':

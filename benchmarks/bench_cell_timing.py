@@ -50,6 +50,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64
 
+from figures import Figure, add_json_option, write_json
+
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes, plant_nodes
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.diagnostics import values_of
@@ -61,6 +63,11 @@ POLL_PERIOD_S = 0.01
 POLLED_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
 """Best effort as the streams' sensor-data QoS, deep enough for a poll that comes a whole second late."""
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')
+GOALS = {'latency_p99_ms': '<= 0.5', 'drive_dev_p99_ms': '<= 0.3', 'missed_pct': '< 0.1',
+         'idle_cpu_cell_pct': '<= 15', 'stepping_cpu_cell_pct': '<= 20'}
+"""Issue 13's goals for one cell, as ``positioner cell`` runs it (layout ``cell``)."""
+IDLE_AUTOTUNE_GOAL = ('idle_cpu_positioner_autotune_pct', '<= 1')
+"""The idle autotune's goal, measurable where it has a process of its own (layout ``per_node``)."""
 
 
 def cpu_seconds(pid: int) -> float:
@@ -265,6 +272,7 @@ def main() -> None:
     parser.add_argument('--actuator', default='R1-400 Polna')
     parser.add_argument('--baseline', action='store_true',
                         help='also measure the free-running timer loop with a status every cycle, same run')
+    add_json_option(parser)
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     layouts = ('cell', 'per_node', 'timer') if args.baseline else ('cell', 'per_node')
@@ -280,6 +288,15 @@ def main() -> None:
         row = [results[name].get(key) for name in layouts]
         ratio = f'{row[0] / row[-1]:13.2f}' if args.baseline and row[0] is not None and row[-1] else ''
         print(f'{key:34}' + ''.join(f'{value:10.3f}' if value is not None else f'{"-":>10}' for value in row) + ratio)
+    timer = results.get('timer', {})
+    autotune_key, autotune_goal = IDLE_AUTOTUNE_GOAL
+    write_json(args.json, [
+        *(Figure(f'cell timing: {key}', results['cell'][key], goal, timer.get(key))
+          for key, goal in GOALS.items()),
+        Figure('cell timing: wake_floor_dev_p99_ms (beside the cell)',
+               results['cell']['wake_floor_dev_p99_ms']),
+        Figure(f'cell timing, per node: {autotune_key}', results['per_node'][autotune_key],
+               autotune_goal, timer.get(autotune_key))])
 
 
 if __name__ == '__main__':

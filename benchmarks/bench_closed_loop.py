@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from figures import Figure, add_json_option, write_json
+
 from positioner_controller.pid import PidSettings, PositionerController
 from positioner_lab.closed_loop import Loop, Programme, run_closed_loop, search_substep_s
 from positioner_lab.virtual import CONTROL_PERIOD_S, identify_actuator
@@ -52,17 +54,22 @@ def batch_loop(params, settings: list[PidSettings], programme: Programme, subste
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--quick', action='store_true', help='shorter runs')
+    add_json_option(parser)
     args = parser.parse_args()
     params = load_preset(DEFAULT_PRESET)
     identified = identify_actuator(params, noise=False)
     programme = Programme((0.2, 0.3, 0.9), (1.0, 1.0, 2.0) if args.quick else (2.0, 3.0, 5.0))
     print(f'{DEFAULT_PRESET}, programme {programme.duration_s:g} s of virtual time, control period 2.5 ms')
+    figures = []
     for substep_s in (DEFAULT_SUBSTEP_S, search_substep_s(params)):
         baseline = per_candidate_loop(params, candidates(2, identified.x1_mm, identified.x2_mm), programme, substep_s)
         print(f'\nsub-step {1e3 * substep_s:.3g} ms; per-candidate Python loop: {baseline:10.0f} loop-periods/s')
         for n in ((16, 128) if args.quick else (16, 128, 512, 2048)):
             batch = batch_loop(params, candidates(n, identified.x1_mm, identified.x2_mm), programme, substep_s)
             print(f'  batch of {n:5d}: {batch:12.0f} loop-periods/s -> {batch / baseline:6.1f}x the per-candidate loop')
+        figures.append(Figure(f'closed loop, batch of {n}, sub-step {1e3 * substep_s:.3g} ms, '
+                              'loop-periods/s', batch, baseline=baseline))
+    write_json(args.json, figures)
     return 0
 
 

@@ -6,8 +6,11 @@ Run: ``source ./env.sh && python benchmarks/bench_controller.py``
 """
 from __future__ import annotations
 
+import argparse
 import math
 import time
+
+from figures import Figure, add_json_option, write_json
 
 from positioner_controller.pid import PidSettings, PositionerController
 
@@ -52,6 +55,9 @@ def set_settings_cost() -> float:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_json_option(parser)
+    args = parser.parse_args()
     core_s = min(closed_loop_core() for _ in range(3))
     base_s = min(closed_loop_baseline() for _ in range(3))
     per_update_us = 1e6 * core_s / CYCLES
@@ -60,6 +66,8 @@ def main() -> None:
     print(f'bare PI baseline:  {1e6 * base_s / CYCLES:.2f} us/cycle; core / baseline = {core_s / base_s:.1f}x')
     print(f'set_settings():    {1e6 * set_settings_cost():.2f} us/call')
     print(f'max rate one core: {CYCLES / core_s / 1e3:.0f} kHz of updates')
+    write_json(args.json, [Figure('controller update() us/cycle', per_update_us,
+                                  baseline=1e6 * base_s / CYCLES)])
 
 
 if __name__ == '__main__':

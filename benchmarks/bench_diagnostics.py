@@ -23,6 +23,8 @@ from dataclasses import asdict
 
 import numpy as np
 
+from figures import Figure, add_json_option, write_json
+
 from positioner_autotune.rules import default_rules
 from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds, Level
 from positioner_controller.pid import Mode, PidSettings, PositionerController
@@ -172,11 +174,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--injections', type=int, default=2, help='injections per fault type and preset')
     parser.add_argument('--seed', type=int, default=0)
+    add_json_option(parser)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     started = time.perf_counter()
     print(f"{'fault':14} {'detected':>9} {'rate':>6} {'t detect s (max)':>17} {'max / T_up':>10} {'false':>6}")
-    slip_ratios, after_slip_ratios = [], []
+    slip_ratios, after_slip_ratios, figures, rates_pct, campaign_false = [], [], [], [], 0
     for name in FAULTS:
         detected, times, ratios, false = 0, [], [], 0
         for preset in CAMPAIGN_PRESETS:
@@ -194,6 +197,10 @@ def main() -> None:
         print(f'{name:14} {detected:4d}/{total:<4d} {detected / total:6.0%} '
               f'{np.median(times) if times else math.nan:8.2f} ({max(times) if times else math.nan:6.2f}) '
               f'{max(ratios) if ratios else math.nan:10.1f} {false:6d}')
+        rates_pct.append(100.0 * detected / total)
+        campaign_false += false
+        figures.append(Figure(f'diagnostics, {name}: slowest detection, T_up',
+                              max(ratios) if ratios else math.nan, '<= 10'))
     if slip_ratios:
         print(f'stiction, from the model\'s truth: the first slip beyond the band came '
               f'{np.nanmin(slip_ratios):.1f}-{np.nanmax(slip_ratios):.1f} T_up after the injection '
@@ -207,6 +214,11 @@ def main() -> None:
         for t_s, detector, level in alarms[:3]:
             print(f'  {preset}: {detector} {level.name} at {t_s:.2f} s')
     print(f'wall {time.perf_counter() - started:.0f} s')
+    write_json(args.json, [
+        Figure('diagnostics: lowest detection rate of a fault, %', min(rates_pct), '== 100'),
+        *figures,
+        Figure('diagnostics: false alarms, before the faults and in 10 fault-free minutes',
+               campaign_false + sum(len(a) for a in false.values()), '== 0')])
 
 
 if __name__ == '__main__':

@@ -13,6 +13,7 @@ import pstats
 import time
 
 from bench_diagnostics import Cell
+from figures import Figure, add_json_option, write_json
 
 from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds
 from positioner_lab.virtual import CONTROL_PERIOD_S
@@ -40,6 +41,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seconds', type=float, default=60.0)
     parser.add_argument('--profile', action='store_true', help='also print the cProfile of one pass')
+    add_json_option(parser)
     args = parser.parse_args()
     samples, thresholds, supply_kpa = record(args.seconds)
     best_s = float('inf')
@@ -52,6 +54,7 @@ def main() -> None:
     print(f'{PRESET}: {len(samples)} samples ({len(samples) * CONTROL_PERIOD_S:.0f} s at 400 Hz), '
           f'{1e6 * best_s / len(samples):.2f} µs per update (best of 3), '
           f'{100 * best_s / (len(samples) * CONTROL_PERIOD_S):.2f} % of one core at 400 Hz')
+    write_json(args.json, [Figure('diagnostics update() us', 1e6 * best_s / len(samples))])
     if args.profile:
         diagnostics = Diagnostics(thresholds, nominal_supply_kpa=supply_kpa)
         profiler = cProfile.Profile()

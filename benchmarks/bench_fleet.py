@@ -19,6 +19,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
 from bench_many_cells import children_silenced
+from figures import Figure, add_json_option, write_json
 from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
 from positioner_bringup.fleet import CellRun, Fleet, table
 from positioner_msgs.action import Autotune
@@ -53,7 +54,8 @@ def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], 
         rclpy.try_shutdown(context=context)
 
 
-def report(runs: list[CellRun], wall_s: float, actuators: list[str]) -> None:
+def report(runs: list[CellRun], wall_s: float, actuators: list[str]) -> float:
+    """Print the runs; return the total wall time over the slowest single autotune's."""
     print(table(runs))
     table2 = {p.name: p.t_up_s for p in preset_table()}
     for run, actuator in zip(runs, actuators):
@@ -64,12 +66,14 @@ def report(runs: list[CellRun], wall_s: float, actuators: list[str]) -> None:
     print(f'{sum(r.success for r in runs)} of {len(runs)} succeeded; total {wall_s:.1f} s, slowest single autotune '
           f'{slowest:.1f} s: ratio {wall_s / slowest if slowest else float("nan"):.2f}; load average '
           + ', '.join(f'{v:.2f}' for v in os.getloadavg()), flush=True)
+    return wall_s / slowest if slowest else float('nan')
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--actuators', default=','.join(DEFAULT_ACTUATORS), help='one cell per preset named')
     parser.add_argument('--no-kill', action='store_true', help='run 1 only')
+    add_json_option(parser)
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     actuators = [a.strip() for a in args.actuators.split(',') if a.strip()]
@@ -80,8 +84,12 @@ def main() -> None:
           + ', '.join(f'{v:.2f}' for v in os.getloadavg()), flush=True)
     with children_silenced(), Cell(plant_nodes(cells)):
         runs, wall_s = autotune_all(names)
-    report(runs, wall_s, actuators)
+    figures = [Figure(f'fleet of {len(names)}: autotunes failed', sum(not r.success for r in runs),
+                      '== 0'),
+               Figure(f'fleet of {len(names)}: total / slowest single autotune',
+                      report(runs, wall_s, actuators))]
     if args.no_kill:
+        write_json(args.json, figures)
         return
     victim = names[-1]
     print(f'\nrun 2: the same, {victim} ({actuators[-1]}) as processes of its own, its simulator killed at step 3',
@@ -96,6 +104,14 @@ def main() -> None:
         runs, wall_s = autotune_all(names, on_change)
     print(f"simulator of {victim} {'killed at step 3' if killed else 'NOT killed (its autotune never reached step 3)'}")
     report(runs, wall_s, actuators)
+    victim_failed = int(bool(killed)
+                        and any(r.namespace == victim and not r.success for r in runs))
+    write_json(args.json, [*figures,
+                           Figure('fleet, one simulator killed: that cell reported failed',
+                                  victim_failed, '== 1'),
+                           Figure('fleet, one simulator killed: other autotunes failed',
+                                  sum(not r.success for r in runs if r.namespace != victim),
+                                  '== 0')])
 
 
 if __name__ == '__main__':

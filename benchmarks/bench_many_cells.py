@@ -28,6 +28,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 
+from figures import Figure, add_json_option, write_json
+
 from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
 from positioner_msgs.action import Autotune
 from positioner_runtime.diagnostics import values_of
@@ -174,6 +176,7 @@ def main() -> None:
                         help='with --runner plant: K processes of whole cells (default: one per node kind)')
     parser.add_argument('--window', type=float, default=12.0, help='seconds measured from the autotune requests')
     parser.add_argument('--actuator', default='AT63SR5 Air Torque', help='Table 1 preset of every cell')
+    add_json_option(parser)
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
@@ -186,13 +189,22 @@ def main() -> None:
               f"{'CPU %':>6} {'per cell':>8} {'x N=1':>6} {'machine %':>9} {'others %':>8}  held")
     print(header)
     baseline = None
-    held = []
+    held, figures = [], []
     for count in (int(c) for c in args.counts.split(',')):
         r = measure(count, args.actuator, args.window, args.runner, args.hosts)
         baseline = baseline or r['cpu_per_cell_pct']
         ok = (r['rate_min_hz'] >= HELD_RATE_HZ and r['missed_max_pct'] < HELD_MISSED_PCT and r['dead'] == 0
               and r['t_up_held'])
         held.append((count, ok))
+        figures += [Figure(f'{count} cells: worst control rate, Hz', r['rate_min_hz'],
+                           f'>= {HELD_RATE_HZ:g}'),
+                    Figure(f'{count} cells: worst missed cycles, %', r['missed_max_pct'],
+                           f'< {HELD_MISSED_PCT:g}'),
+                    Figure(f'{count} cells: autotunes failed', count - r['autotuned'], '== 0'),
+                    Figure(f'{count} cells: worst |T_up / Table 2 - 1|, %', r['t_up_err_max_pct'],
+                           f'<= {100 * HELD_T_UP_REL:g}'),
+                    Figure(f'{count} cells: CPU per cell, % of a core (baseline: the first N)',
+                           r['cpu_per_cell_pct'], baseline=baseline)]
         print(f"{r['cells']:5d} {r['autotuned']:5d} {r['autotune_s']:6.1f} "
               f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['t_up_err_max_pct']:5.1f} {r['rate_min_hz']:7.1f} "
               f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} {r['cpu_pct']:6.0f} "
@@ -206,6 +218,7 @@ def main() -> None:
     print('err %: worst |T_up / Table 2 - 1|. missed %: mean/worst controller. CPU %: of one core, the cells\' processes. machine %: of all cores, '
           'everything on the machine; others %: of one core, what is neither the cells nor this probe '
           '(other users of a shared machine).')
+    write_json(args.json, figures)
 
 
 if __name__ == '__main__':

@@ -20,6 +20,8 @@ import time
 import uuid
 from pathlib import Path
 
+from figures import Figure, add_json_option, write_json
+
 RATE_HZ = 400.0
 TOPICS = ('actuator/state', 'positioner/status')
 
@@ -108,7 +110,8 @@ def bag_counts(bag: Path) -> dict[str, int]:
         return {connection.topic: connection.msgcount for connection in reader.connections}
 
 
-def run(duration_s: float, storage: str, compress: bool) -> None:
+def run(duration_s: float, storage: str, compress: bool) -> list[Figure]:
+    """Print the measurements; return the headline figures."""
     from ament_index_python.packages import get_package_prefix
 
     namespace = f'/bench_{uuid.uuid4().hex[:8]}'
@@ -162,6 +165,10 @@ def run(duration_s: float, storage: str, compress: bool) -> None:
         path.unlink()
     bag.rmdir()
     workdir.rmdir()
+    dropped = 2 * sent['sent'] - sum(in_bag.get(f'{namespace}/{topic}', 0) for topic in TOPICS)
+    return [Figure('recorder: messages dropped (sent, not in the bag)', dropped, '== 0'),
+            Figure('recorder: CPU, % of one core', 100 * cpu['recorder'] / wall_s,
+                   baseline=100 * cpu['baseline'] / wall_s)]
 
 
 def main() -> None:
@@ -172,13 +179,14 @@ def main() -> None:
     parser.add_argument('--role', choices=('publisher', 'counter'), help=argparse.SUPPRESS)
     parser.add_argument('--namespace', help=argparse.SUPPRESS)
     parser.add_argument('--subscribers', type=int, default=2, help=argparse.SUPPRESS)
+    add_json_option(parser)
     args = parser.parse_args()
     if args.role == 'publisher':
         publish(args.namespace, args.duration, args.subscribers)
     elif args.role == 'counter':
         count(args.namespace)
     else:
-        run(args.duration, args.storage, args.compress)
+        write_json(args.json, run(args.duration, args.storage, args.compress))
 
 
 if __name__ == '__main__':

@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import time
 
+from figures import Figure, add_json_option, write_json
+
 from positioner_lab.virtual import signature
 from positioner_sim.model import ActuatorSim, with_overrides
 from positioner_sim.presets import load_preset, preset_names
@@ -30,6 +32,7 @@ def model_values(params) -> tuple[float, float, float, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--seeds', type=int, nargs='+', default=[0], help='sensor noise seeds')
+    add_json_option(parser)
     args = parser.parse_args()
     actuators = [load_preset(name) for name in preset_names()]
     sticky = with_overrides(load_preset('R1-400 Polna'), name='R1-400 h 8 % stiction 1.5', hysteresis=0.08,
@@ -53,6 +56,10 @@ def main() -> None:
                   f'{r.duration_s:7.1f} {wall_s:6.2f}')
     print(f'presets: band within {100 * worst_band:.1f} % of the model, bench within {100 * worst_bench:.2f} % '
           'of the span')
+    # the goals are the tolerances of test/positioner_autotune/test_signature.py
+    write_json(args.json, [
+        Figure('signature band vs the model, worst %', 100 * worst_band, '<= 10'),
+        Figure('signature bench range vs the model, worst % of span', 100 * worst_bench, '<= 1')])
 
 
 if __name__ == '__main__':

@@ -15,6 +15,8 @@ from collections.abc import Callable
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from figures import Figure, add_json_option, write_json
+
 from positioner_sim.model import (_ARRAY_OPS, _FLOAT_OPS, DEFAULT_SUBSTEP_S, P_ATM_PA, R_AIR_J_KG_K,
                                   T0_K, ActuatorBatch, ActuatorSim, _coefficients, _iso6358,
                                   with_overrides)
@@ -140,6 +142,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--batch', type=int, default=4096, help='actuators in the batch')
     parser.add_argument('--quick', action='store_true', help='shorter runs')
+    add_json_option(parser)
     args = parser.parse_args()
     scale = 0.2 if args.quick else 1.0
     params = load_preset(DEFAULT_PRESET)
@@ -148,8 +151,9 @@ def main() -> int:
 
     ours = time_ours_single(params, 20 * scale)
     print(f'\none actuator, ActuatorSim: {ours:8.1f} x real time (goal >= 100)')
+    baselines = {}
     for method in ('RK45', 'LSODA'):
-        restarted = time_ivp_single(params, 2 * scale, method, per_period=True)
+        restarted = baselines[method] = time_ivp_single(params, 2 * scale, method, per_period=True)
         segments = time_ivp_single(params, 20 * scale, method, per_period=False)
         print(f'  solve_ivp {method:5s} restarted every 2.5 ms: {restarted:8.2f} x real time, '
               f'ours / solve_ivp = {ours / restarted:6.2f}')
@@ -159,10 +163,15 @@ def main() -> int:
     ours_batch = time_ours_batch(args.batch, 2 * scale)
     print(f'\nbatch of {args.batch}, ActuatorBatch: {ours_batch:10.3g} sub-steps/s (goal >= 1e7)')
     for method, baseline_n in (('RK45', 256), ('LSODA', 32)):
-        ivp_batch = time_ivp_batch(baseline_n, 10 * scale, method)
+        ivp_batch = baselines[f'batch {method}'] = time_ivp_batch(baseline_n, 10 * scale, method)
         print(f'  solve_ivp {method:5s} on {baseline_n:3d} actuators, once per segment: '
               f'{ivp_batch:10.3g} equivalent sub-steps/s, ours / solve_ivp = '
               f'{ours_batch / ivp_batch:6.1f}')
+    write_json(args.json, [
+        Figure('one actuator, x real time (baseline solve_ivp RK45 per 2.5 ms)', ours, '>= 100',
+               baselines['RK45']),
+        Figure(f'batch of {args.batch}, sub-steps/s (baseline solve_ivp RK45 on 256)', ours_batch,
+               '>= 1e7', baselines['batch RK45'])])
     return 0
 
 

@@ -19,6 +19,8 @@ import subprocess
 import sys
 import time
 
+from figures import Figure, add_json_option, write_json
+
 
 def publish_clock(rate_hz: float, duration_s: float) -> None:
     """Role `clock`: /clock at rate_hz on a fixed schedule, simulated time = wall time since start."""
@@ -76,6 +78,7 @@ def main() -> int:
     parser.add_argument('--duration', type=float, default=10.0, help='idle window of each node, s')
     parser.add_argument('--domain', type=int, default=97, help='ROS_DOMAIN_ID of the benchmark')
     parser.add_argument('--role', choices=('clock', 'baseline', 'autotune'), help=argparse.SUPPRESS)
+    add_json_option(parser)
     options = parser.parse_args()
     if options.role == 'clock':
         publish_clock(options.rate, 2 * (options.duration + 10.0))
@@ -99,6 +102,9 @@ def main() -> int:
         clock.wait()
     print(f"/clock {options.rate:g} Hz: autotune / baseline CPU = "
           f"{figures['autotune']['cpu_pct'] / max(figures['baseline']['cpu_pct'], 1e-9):.2f}")
+    write_json(options.json, [Figure(f'idle autotune on a {options.rate:g} Hz /clock, CPU %',
+                                     figures['autotune']['cpu_pct'],
+                                     baseline=figures['baseline']['cpu_pct'])])
     return 0
 
 
