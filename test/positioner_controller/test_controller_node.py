@@ -33,6 +33,10 @@ RATE_HZ = 400.0
 
 
 
+def stamp_ns(stamp: Time) -> int:
+    return stamp.sec * 10**9 + stamp.nanosec
+
+
 def stamped_state(node: Node, **fields: float) -> ActuatorState:
     """A sample stamped with the node's clock now, as a sensor stamps it."""
     msg = ActuatorState(**fields)
@@ -43,9 +47,11 @@ def stamped_state(node: Node, **fields: float) -> ActuatorState:
 class Probe(Node):
     """The rest of the cell as the controller sees it: state and command in, drive and status out."""
 
-    def __init__(self, namespace: str, context: rclpy.Context) -> None:
+    def __init__(self, namespace: str, context: rclpy.Context,
+                 travel_mm: float | None = 5.0) -> None:
         super().__init__('probe', namespace=namespace, context=context)
-        self.travel_mm: float | None = 5.0  # None: publish no actuator/state
+        self.travel_mm = travel_mm  # None: publish no actuator/state
+        self.sent_ns: list[int] = []  # the stamps of the states published
         self.drives: list[float] = []
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []  # the control loop's
@@ -69,13 +75,29 @@ class Probe(Node):
 
     def _publish_state(self) -> None:
         if self.travel_mm is not None:
-            self.state_pub.publish(stamped_state(self, travel_mm=self.travel_mm))
+            msg = stamped_state(self, travel_mm=self.travel_mm)
+            self.state_pub.publish(msg)
+            self.sent_ns.append(stamp_ns(msg.header.stamp))
 
     def command(self, pct: float) -> None:
         self.command_pub.publish(Float64(data=pct))
 
     def status(self) -> PositionerStatus | None:
         return self.statuses[-1] if self.statuses else None
+
+    def statuses_of_next_states(self, count: int,
+                                timeout_s: float = 10.0) -> list[PositionerStatus]:
+        """The statuses of the cycles on the next ``count`` states published, told by their stamps
+        (a cycle carries its sample's): a count of cycles, whatever a loaded machine makes of the
+        wall time they take."""
+        first = len(self.sent_ns)
+        assert wait_for(lambda: len(self.sent_ns) >= first + count, timeout_s)
+        window = set(self.sent_ns[first:first + count])
+        last_ns = self.sent_ns[first + count - 1]
+        # a status of a later cycle came: those of the window that were coming are in
+        assert wait_for(lambda: any(stamp_ns(s.header.stamp) > last_ns
+                                    for s in self.statuses[-20:]), timeout_s)
+        return [s for s in self.statuses if stamp_ns(s.header.stamp) in window]
 
     def set_parameters(self, atomically: bool = False, **values: float | str):
         params = [Parameter(name, value=value) for name, value in values.items()]
@@ -107,7 +129,7 @@ class FirstOrderPlant(Node):
 
     def _step(self) -> None:
         msg = stamped_state(self)
-        now_ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        now_ns = stamp_ns(msg.header.stamp)
         dt_s = 1.0 / RATE_HZ if self._last_ns is None else (now_ns - self._last_ns) * 1e-9
         self._last_ns = now_ns
         self.y += (self.drive - self.y) * (1.0 - math.exp(-dt_s / self.time_constant_s))
@@ -123,12 +145,13 @@ def start() -> Iterator[Callable[..., tuple[PositionerControllerNode, Node]]]:
     stop, threads, nodes = threading.Event(), [], []
 
     def _start(*, plant: bool = False, executor: str = 'events', cli_args: list[str] | None = None,
-               **overrides: float | str):
+               probe_travel_mm: float | None = 5.0, **overrides: float | str):
         namespace = f'/pc_{uuid.uuid4().hex[:8]}'
         controller = PositionerControllerNode(
             context=context, namespace=namespace, cli_args=cli_args,
             parameter_overrides=[Parameter(name, value=value) for name, value in overrides.items()])
-        other = FirstOrderPlant(namespace, context) if plant else Probe(namespace, context)
+        other = (FirstOrderPlant(namespace, context) if plant
+                 else Probe(namespace, context, probe_travel_mm))
         nodes.extend((controller, other))
         spinner = EXECUTORS[executor](context)
         for node in (controller, other):
@@ -167,7 +190,8 @@ def test_parameters_set_in_one_call_reach_the_controller_at_the_same_cycle(start
     results = probe.set_parameters(kp=2.0, ti_s=3.0, td_s=0.5, tr_s=4.0, x1_mm=18.0, x2_mm=1.0)
     assert all(r.successful for r in results)
     assert wait_for(lambda: probe.status().kp == 2.0)
-    time.sleep(0.05)
+    changed = len(probe.statuses)
+    assert wait_for(lambda: len(probe.statuses) >= changed + 2)  # and two more after it
     seen = {(s.kp, s.ti_s, s.td_s, s.tr_s) for s in probe.statuses}
     assert seen == {(9.6, 61.0, 0.07, 15.2), (2.0, 3.0, 0.5, 4.0)}
     assert (controller.controller.settings.x1_mm, controller.controller.settings.x2_mm) == (18.0, 1.0)
@@ -236,9 +260,8 @@ def test_status_comes_every_cycle_at_rate_0_and_bad_commands_keep_the_last_good_
     # All four arrived and were counted as refused; only then does the last status say what was kept.
     assert wait_for(lambda: sum(int(values_of(d)['rejected_commands'])
                                 for d in probe.diagnostics) == 4, 3.0)
-    count = len(probe.statuses)
-    time.sleep(1.0)
-    assert len(probe.statuses) - count > 0.5 * RATE_HZ  # every cycle, allowing for a loaded machine
+    # a status every cycle: of a second's states, allowing for some lost on a loaded machine
+    assert len(probe.statuses_of_next_states(int(RATE_HZ))) > 0.5 * RATE_HZ
     last = probe.status()
     assert (last.command_pct, last.kp, last.ti_s, last.td_s, last.tr_s, last.mode, last.stale_input) \
         == (30.0, 9.6, 61.0, 0.07, 15.2, PositionerStatus.AUTO, False)
@@ -249,9 +272,7 @@ def test_status_comes_every_cycle_at_rate_0_and_bad_commands_keep_the_last_good_
 def test_the_default_status_rate_is_25_hz_with_one_more_at_each_command_change(start):
     _, probe = start()
     assert wait_for(lambda: probe.status() is not None)
-    count = len(probe.statuses)
-    time.sleep(1.0)
-    assert 10 <= len(probe.statuses) - count <= 30
+    assert 10 <= len(probe.statuses_of_next_states(int(RATE_HZ))) <= 30  # of a second's states
     # The first status showing a new command is stamped with the first sample after it arrived, not
     # up to a status period later: the offline step analysis starts each step there.
     before = len(probe.statuses)
@@ -259,8 +280,8 @@ def test_the_default_status_rate_is_25_hz_with_one_more_at_each_command_change(s
     probe.command(55.0)
     assert wait_for(lambda: any(s.command_pct == 55.0 for s in probe.statuses[before:]))
     first = next(s for s in probe.statuses[before:] if s.command_pct == 55.0)
-    stamp_ns = first.header.stamp.sec * 10**9 + first.header.stamp.nanosec
-    assert 0 < stamp_ns - sent_ns < 0.02 * 10**9  # within a few samples, far less than 40 ms
+    # within a few samples, far less than 40 ms
+    assert 0 < stamp_ns(first.header.stamp) - sent_ns < 0.02 * 10**9
 
 
 def test_a_repeated_or_reordered_sample_is_no_control_cycle(start):
@@ -283,9 +304,7 @@ def test_a_repeated_or_reordered_sample_is_no_control_cycle(start):
 def test_status_rate_hz_thins_the_status_stream(start):
     _, probe = start(status_rate_hz=50.0)
     assert wait_for(lambda: probe.status() is not None)
-    count = len(probe.statuses)
-    time.sleep(1.0)
-    assert 25 <= len(probe.statuses) - count <= 55
+    assert 25 <= len(probe.statuses_of_next_states(int(RATE_HZ))) <= 55  # of a second's states
 
 
 @pytest.mark.parametrize('executor', ['events', 'single'])
@@ -309,11 +328,11 @@ def test_closed_loop_on_a_first_order_plant_settles_at_the_command(start, execut
 
 @pytest.mark.parametrize('trigger', ['sample', 'timer'])
 def test_the_loop_runs_on_sim_time(start, trigger):
+    # the probe's own stream off: samples stamped in sim time below, none with its wall clock
     controller, probe = start(use_sim_time=True, trigger=trigger, status_rate_hz=0.0,
-                              cli_args=['--ros-args', '-r', '/clock:=clock'])
-    probe.travel_mm = None  # samples stamped in sim time below, not with the probe's wall clock
-    time.sleep(0.1)  # what the probe's first (wall-clock) samples started is over
-    probe.statuses.clear()
+                              cli_args=['--ros-args', '-r', '/clock:=clock'], probe_travel_mm=None)
+    assert wait_for(lambda: probe.state_pub.get_subscription_count() == 1
+                    and probe.clock_pub.get_subscription_count() == 1)
     start_ns = 1_000 * 10**9
     sent = []
     for k in range(200):
@@ -326,7 +345,7 @@ def test_the_loop_runs_on_sim_time(start, trigger):
         time.sleep(0.004)
 
     def cycle_stamps() -> list[int]:
-        return [s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in probe.statuses if not s.stale_input]
+        return [stamp_ns(s.header.stamp) for s in probe.statuses if not s.stale_input]
     # one cycle per 2.5 ms of sim time, less what discovery swallowed
     assert wait_for(lambda: len(cycle_stamps()) >= 100, 5.0), len(cycle_stamps())
     stamps = cycle_stamps()
@@ -336,18 +355,17 @@ def test_the_loop_runs_on_sim_time(start, trigger):
 
 
 def test_the_watchdog_runs_on_sim_time_too(start):
-    _, probe = start(use_sim_time=True, cli_args=['--ros-args', '-r', '/clock:=clock'])
-    probe.travel_mm = None  # no samples from here on: only the watchdog speaks, stale
+    _, probe = start(use_sim_time=True, cli_args=['--ros-args', '-r', '/clock:=clock'],
+                     probe_travel_mm=None)  # no samples: only the watchdog speaks, stale
     start_ns, end_ns = 2_000 * 10**9, 2_000 * 10**9 + 99 * 2_500_000
-    time.sleep(0.1)  # what the probe's first (wall-clock) samples started is over
-    probe.drives.clear()
+    assert wait_for(lambda: probe.clock_pub.get_subscription_count() == 1)
     for k in range(100):
         ns = start_ns + k * 2_500_000
         probe.clock_pub.publish(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)))
         time.sleep(0.004)
 
     def on_sim_time() -> list[PositionerStatus]:
-        return [s for s in probe.statuses if start_ns <= s.header.stamp.sec * 10**9 + s.header.stamp.nanosec <= end_ns]
+        return [s for s in probe.statuses if start_ns <= stamp_ns(s.header.stamp) <= end_ns]
     # 250 ms of sim time, a watchdog tick every 25 ms, less discovery
     assert wait_for(lambda: len(on_sim_time()) >= 3, 5.0), len(on_sim_time())
     assert all(s.stale_input for s in on_sim_time())

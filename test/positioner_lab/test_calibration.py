@@ -17,8 +17,10 @@ SMALL_GRID = SearchGrid(kp=(18.0, 40.0), ti_per_t_up=(128.0,), td_s=(0.005,), tr
                         rounds=1)
 BELOW_TABLE_1 = ('25 cm2 x 15 mm, T_up 0.085 s: the expert meets (a)-(e) with kp 18, Td 10 ms; the rules give kp 20, '
                  'Td 9.7 ms, and at supply +20 % a 10 % up-step overshoots by 0.6 %')
+# Expected to fail its check only: a crash there (any other exception) is no known limit.
+BELOW_TABLE_1_LIMIT = pytest.mark.xfail(strict=True, raises=AssertionError, reason=BELOW_TABLE_1)
 # Not presets: sizes between and around Table 1's.
-GEOMETRIES = [pytest.param(geometry, id=name, marks=[pytest.mark.xfail(strict=True, reason=BELOW_TABLE_1)]
+GEOMETRIES = [pytest.param(geometry, id=name, marks=[BELOW_TABLE_1_LIMIT]
                             if name == 'smaller than AT63SR5, longer stroke' else [])
               for name, geometry in GEOMETRY_ACTUATORS.items()]
 TOO_FAST = dict(stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0))

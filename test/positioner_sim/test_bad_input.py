@@ -14,6 +14,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from polling import wait_for
 from std_msgs.msg import Float64
 
 from positioner_runtime.diagnostics import values_of
@@ -53,15 +54,22 @@ class Sim:
         return self.services.get_parameters('actuator_sim', *names)
 
     def rate_hz(self, over_s: float = 1.0) -> float:
-        """States per second of the simulator's own clock, over what arrived in the next over_s.
+        """States per second of the simulator's own clock, over the next over_s of its stamps.
 
         Measured from the header stamps, not from the arrival times: a probe that falls behind on a
         busy machine takes a backlog in at once, which would read as a rate above 400 Hz. That the
         stamps keep pace with wall time is the diagnostics' sim_time_s check."""
         start = len(self.states)
-        time.sleep(over_s)
+        assert wait_for(lambda: len(self.states) > start)
+        first_s = stamp_s(self.states[start][1].header.stamp)
+        assert wait_for(lambda: stamp_s(self.states[-1][1].header.stamp) >= first_s + over_s,
+                        10.0 * over_s)
         stamps_s = [stamp_s(msg.header.stamp) for _, msg in self.states[start:]]
         return (len(stamps_s) - 1) / (stamps_s[-1] - stamps_s[0])
+
+    def diagnostics_after(self, t_s: float) -> list[tuple[float, dict[str, str]]]:
+        """The diagnostics that arrived after monotonic time ``t_s``."""
+        return [d for d in self.diagnostics if d[0] > t_s]
 
 
 @pytest.fixture
@@ -138,21 +146,26 @@ def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namesp
 
 
 @pytest.mark.parametrize('stall_s', [0.5, 1.5])
-def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carries_on_in_real_time(sim, stall_s):
+def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carries_on_in_real_time(
+        sim, wait, stall_s):
     """A process stopped for a while (an overloaded host, a debugger) owes 400 states a second of it. Up to the
     catch-up cap of 400 (1 s) it publishes them all at once, each stamped with the instant it stands for, the
     valve moving on meanwhile; it drops the lag beyond the cap, and goes on at 400 Hz with simulated time =
     wall time."""
-    time.sleep(1.2)
+    assert wait(lambda: sim.diagnostics, 5.0)
     before = sim.diagnostics[-1][1]
     first_state = len(sim.states)
     stopped_stamp_s = stamp_s(sim.states[-1][1].header.stamp)
     sim.process.send_signal(signal.SIGSTOP)
-    time.sleep(stall_s)
+    time.sleep(stall_s)  # the stall itself
     sim.process.send_signal(signal.SIGCONT)
-    time.sleep(4.0)
+    resumed_s = time.monotonic()
+    # Four diagnostics (1 Hz) published since: the first may have gone out amid the catch-up, the
+    # three after it time the simulator's clock over 2 s of the resumed run.
+    assert wait(lambda: len(sim.diagnostics_after(resumed_s)) >= 4
+                or sim.process.poll() is not None, 20.0)
     assert sim.process.poll() is None, sim.process.communicate()[0][-2000:]
-    (t0, first), (t1, last) = sim.diagnostics[-3], sim.diagnostics[-1]
+    (t0, first), _, (t1, last) = sim.diagnostics_after(resumed_s)[1:4]
     sim_rate = (float(last['sim_time_s']) - float(first['sim_time_s'])) / (t1 - t0)
     assert sim_rate == pytest.approx(1.0, abs=0.05)
     dropped = int(last['steps_dropped']) - int(before['steps_dropped'])
