@@ -12,7 +12,8 @@ from collections.abc import Sequence
 
 from positioner_bringup.errors import BringupError
 
-# Subcommand modules, in the order `positioner --help` lists them.
+# Subcommand modules, in the order `positioner --help` lists them; each command is named as its
+# module, with '-' for '_'.
 COMMANDS: tuple[str, ...] = (
     'demo',
     'cell',
@@ -34,18 +35,25 @@ class CommandError(BringupError):
     """A user-facing failure: printed as one line on stderr, exit status 2, no traceback."""
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every subcommand, or of ``only`` that one: each command module imports what
+    its command runs on (the lab's plots, rclpy, ...), a second or more of start-up for all of them,
+    which a command should not pay for the others."""
     parser = argparse.ArgumentParser(
         prog='positioner',
         description='Simulated electro-pneumatic valve positioner cell and its heterogenic autotuner.')
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for name in COMMANDS:
-        importlib.import_module(f'positioner_bringup.commands.{name}').register(subparsers)
+        if only is None or name == only:
+            importlib.import_module(f'positioner_bringup.commands.{name}').register(subparsers)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # A command named first needs only its own parser; anything else (--help, a typo) gets them all.
+    named = {module.replace('_', '-'): module for module in COMMANDS}.get(argv[0]) if argv else None
+    args = build_parser(named).parse_args(argv)
     try:
         return int(args.run(args) or 0)
     except CommandError as err:
