@@ -78,11 +78,65 @@ def prepare_output(output: Path) -> None:
     note_output(output)
 
 LARGE_STEP_PCT = 10.0  # from the top of the staircase
+READY_TIMEOUT_S = 60.0
+"""How long the cell may take to become tunable (discovery on a loaded machine) before the demo
+gives up, naming what did not come."""
 
 
 def hold_time_s(step_pct: float, tr_s: float, t_up_s: float) -> float:
     """How long to hold a command: the ramp (``step_pct`` of ``tr_s``), then a few T_up to settle."""
     return step_pct / 100.0 * tr_s + 3.0 * t_up_s + 1.0
+
+
+def await_tunable(node, executor, timeout_s: float = READY_TIMEOUT_S) -> None:
+    """Spin until the cell can be tuned and its tuning is recorded from the start, and no longer.
+
+    That is: the autotune's action server is ready; the controller publishes a status that is not
+    stale (it hears the actuator, and will control once the autotune hands it the settings); and
+    the recorder has received both the actuator's state and the controller's status, as its
+    diagnostics count them (it records what it receives, so the experiment's first samples are in
+    the bag). The autotune itself waits for its own state subscription and for the actuator's drive
+    services.
+    Raises DemoError naming what did not come within ``timeout_s``.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.action import ActionClient
+
+    from positioner_msgs.action import Autotune
+    from positioner_msgs.msg import PositionerStatus
+    from positioner_runtime.diagnostics import values_of
+
+    recorded_keys = {f'{node.resolve_topic_name(topic)} received': topic
+                     for topic in ('actuator/state', 'positioner/status')}
+    recorded: set[str] = set()
+    controlling: list[bool] = []
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            values = values_of(status)
+            recorded.update(topic for key, topic in recorded_keys.items()
+                            if int(values.get(key, 0)) > 0)
+
+    action = ActionClient(node, Autotune, 'autotune')
+    subscriptions = [node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10),
+                     node.create_subscription(PositionerStatus, 'positioner/status',
+                                              lambda s: controlling.append(not s.stale_input), 10)]
+    waiting = {'the autotune action server': action.server_is_ready,
+               'a status of the controller hearing the actuator': lambda: any(controlling),
+               "the recorder's first actuator/state and positioner/status":
+                   lambda: len(recorded) == len(recorded_keys)}
+    deadline = time.monotonic() + timeout_s
+    try:
+        while (missing := [what for what, ready in waiting.items() if not ready()]) \
+                and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        for subscription in subscriptions:
+            node.destroy_subscription(subscription)
+        action.destroy()
+    if missing:
+        raise DemoError(f'the cell did not become tunable within {timeout_s:g} s; '
+                        f'still waiting for {"; ".join(missing)}')
 
 
 def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: float = 1.0, storage: str = 'mcap',
@@ -109,11 +163,7 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             command = node.create_publisher(Float64, 'positioner/command', 10)
-            # Controller, autotune and recorder must all hear the actuator before the experiment starts.
-            deadline = time.monotonic() + 30.0
-            while node.count_subscribers('actuator/state') < 3 and time.monotonic() < deadline:
-                executor.spin_once(timeout_sec=0.1)
-            executor.spin_once(timeout_sec=1.0)
+            await_tunable(node, executor)
             say(f'cell /{namespace} up ({actuator}); autotuning')
             result = call_autotune(node, executor, Autotune.Goal(apply=True), print_progress, 300.0)
             if not result.success:

@@ -6,7 +6,8 @@ import subprocess
 
 import pytest
 
-from positioner_bringup.demo import OUTPUT_MARKER, DemoError, note_output, prepare_output
+from positioner_bringup.demo import (OUTPUT_MARKER, DemoError, await_tunable, note_output,
+                                     prepare_output)
 from positioner_lab.bag_analysis import analyze
 from positioner_lab.bags import BagWriter
 
@@ -37,6 +38,24 @@ def test_demo_writes_bag_summary_and_plots_and_the_bag_agrees_with_the_live_auto
     # Everything the demo wrote is in its marker: a second demo may replace it all.
     prepare_output(output)
     assert [path.name for path in output.iterdir()] == [OUTPUT_MARKER]
+
+
+def test_with_no_cell_the_demo_gives_up_naming_everything_it_waited_for(context, namespace):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    node = rclpy.create_node('demo', namespace=namespace, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        with pytest.raises(DemoError) as raised:
+            await_tunable(node, executor, timeout_s=0.5)
+    finally:
+        node.destroy_node()
+    assert str(raised.value) == (
+        'the cell did not become tunable within 0.5 s; still waiting for the autotune action '
+        "server; a status of the controller hearing the actuator; the recorder's first "
+        'actuator/state and positioner/status')
 
 
 def test_the_demo_refuses_an_output_folder_it_did_not_create_and_leaves_it_alone(tmp_path):
