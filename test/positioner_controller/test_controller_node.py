@@ -280,8 +280,11 @@ def test_the_default_status_rate_is_25_hz_with_one_more_at_each_command_change(s
     probe.command(55.0)
     assert wait_for(lambda: any(s.command_pct == 55.0 for s in probe.statuses[before:]))
     first = next(s for s in probe.statuses[before:] if s.command_pct == 55.0)
-    # within a few samples, far less than 40 ms
-    assert 0 < stamp_ns(first.header.stamp) - sent_ns < 0.02 * 10**9
+    # within a few samples (counted, not timed: a loaded machine spaces them), far fewer than the
+    # 16 of a status period
+    shown_ns = stamp_ns(first.header.stamp)
+    assert shown_ns > sent_ns
+    assert sum(sent_ns < ns <= shown_ns for ns in probe.sent_ns) <= 8
 
 
 def test_a_repeated_or_reordered_sample_is_no_control_cycle(start):
