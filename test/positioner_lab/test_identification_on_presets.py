@@ -17,6 +17,19 @@ def noise_free():
     return {name: identify_actuator(load_preset(name), noise=False) for name in PRESETS}
 
 
+@pytest.fixture(scope='module')
+def full_with_noise():
+    """``full_with_noise(name, seed)``: full Algorithm 1 on ``actuator(name)`` with sensor noise,
+    run once for the module (the noise test and the quick method's test both take it)."""
+    results = {}
+
+    def identified(name: str, seed: int):
+        if (name, seed) not in results:
+            results[name, seed] = identify_actuator(actuator(name), seed=seed)
+        return results[name, seed]
+    return identified
+
+
 @pytest.mark.parametrize('name', PRESETS)
 def test_noise_free_time_constants_match_table_2_within_5_pct(noise_free, name):
     result, table = noise_free[name], PRESETS[name]
@@ -26,9 +39,10 @@ def test_noise_free_time_constants_match_table_2_within_5_pct(noise_free, name):
 
 
 @pytest.mark.parametrize('name', PRESETS)
-def test_time_constants_with_sensor_noise_stay_within_3_pct_of_the_noise_free_ones(noise_free, name):
+def test_time_constants_with_sensor_noise_stay_within_3_pct_of_the_noise_free_ones(
+        noise_free, name, full_with_noise):
     for seed in SEEDS:
-        noisy = identify_actuator(load_preset(name), seed=seed)
+        noisy = full_with_noise(name, seed)
         assert noisy.t_up_s == pytest.approx(noise_free[name].t_up_s, rel=0.03), seed
         assert noisy.t_down_s == pytest.approx(noise_free[name].t_down_s, rel=0.03), seed
         assert noisy.x1_mm == pytest.approx(noise_free[name].x1_mm, abs=0.1)
@@ -46,9 +60,10 @@ def actuator(name: str):
 
 
 @pytest.mark.parametrize('name', [*PRESETS, *GEOMETRY_ACTUATORS])
-def test_quick_time_constants_stay_within_3_pct_of_full_algorithm_1_and_it_takes_less_time(name):
+def test_quick_time_constants_stay_within_3_pct_of_full_algorithm_1_and_it_takes_less_time(
+        name, full_with_noise):
     for seed in SEEDS:
-        full = identify_actuator(actuator(name), seed=seed)
+        full = full_with_noise(name, seed)
         quick = identify_actuator(actuator(name), seed=seed, method='quick')
         assert quick.method == 'quick'
         assert quick.t_up_s == pytest.approx(full.t_up_s, rel=0.03), seed
