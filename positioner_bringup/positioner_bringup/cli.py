@@ -37,8 +37,8 @@ class CommandError(BringupError):
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The parser of every subcommand, or of ``only`` that one: each command module imports what
-    its command runs on (the lab's plots, rclpy, ...), a second or more of start-up for all of them,
-    which a command should not pay for the others."""
+    its command runs on (the lab's plots, rclpy, ...), a second or more of start-up for all of
+    them, which a command should not pay for the others."""
     parser = argparse.ArgumentParser(
         prog='positioner',
         description='Simulated electro-pneumatic valve positioner cell and its heterogenic autotuner.')
@@ -51,8 +51,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    # A command named first needs only its own parser; anything else (--help, a typo) gets them all.
-    named = {module.replace('_', '-'): module for module in COMMANDS}.get(argv[0]) if argv else None
+    # A command named first needs only its own parser; anything else (--help, a typo) gets all.
+    modules = {module.replace('_', '-'): module for module in COMMANDS}
+    named = modules.get(argv[0]) if argv else None
     args = build_parser(named).parse_args(argv)
     try:
         return int(args.run(args) or 0)
