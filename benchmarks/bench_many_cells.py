@@ -204,7 +204,7 @@ def main() -> None:
                     Figure(f'{count} cells: worst |T_up / Table 2 - 1|, %', r['t_up_err_max_pct'],
                            f'<= {100 * HELD_T_UP_REL:g}'),
                     Figure(f'{count} cells: CPU per cell, % of a core (baseline: the first N)',
-                           r['cpu_per_cell_pct'], baseline=baseline)]
+                           r['cpu_per_cell_pct'], baseline=baseline if len(held) > 1 else None)]
         print(f"{r['cells']:5d} {r['autotuned']:5d} {r['autotune_s']:6.1f} "
               f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['t_up_err_max_pct']:5.1f} {r['rate_min_hz']:7.1f} "
               f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} {r['cpu_pct']:6.0f} "
