@@ -6,9 +6,20 @@ with ``dt`` from the sensor's header stamps. The loop delay is then the computat
 transport (a fraction of a millisecond), not the phase between two free-running 400 Hz clocks, and
 the simulator, which applies a drive from its next integration step on, sees the drive of sample k
 over step k + 1, exactly as the virtual-time loop of ``positioner_lab`` runs. A watchdog on the
-node clock keeps the stale-input behaviour when samples stop (drive 0 in AUTO, status and
+node clock keeps the stale-input behaviour when samples stop (the hold drive, status and
 diagnostics ERROR). ``trigger: timer`` runs the cycle on a ``rate_hz`` timer on the latest sample
 instead, for a sensor that is not sampled at the control rate.
+
+Every mode publishes its drive every cycle (:class:`~positioner_controller.pid.Mode`): the drive is
+a flow the actuator keeps until the next one, and a drive that stops coming is the simulator's fail
+action. A mode change publishes the new mode's hold drive at once (no flow demand of the old mode
+outlives the control period), and the return to AUTO restarts from the stem, as after stale input.
+In MANUAL the drive is the hold drive unless the owner of an experiment publishes a manual drive on
+``positioner/manual_drive`` (the signature test): forwarded as it comes, so that it acts from the
+actuator's next step as a drive of the controller's own would, and the hold drive again once none
+came for STALE_PERIODS cycles. While the actuator's drive source is not the controller's (forced,
+or its fail action) the loop is open: the core restarts from the stem each cycle, and once more on
+the first sample back under the controller, so nothing winds up and the return is bumpless.
 
 Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` (and
 ``DiagnosticThresholds.validate()``) and applied in the post-set callback, so parameter and controller
@@ -43,9 +54,11 @@ from std_msgs.msg import Float64
 
 from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds
 from positioner_controller.pid import (
-    ACTIONS, FIELD_RANGES, TRAVEL_LIMITS_MM, ControlOutput, ControllerError, ControllerInputError, Mode, PidSettings,
-    PositionerController, check_command)
+    ACTIONS, FIELD_RANGES, HOLD_DRIVE, TRAVEL_LIMITS_MM, ControlOutput, ControllerError,
+    ControllerInputError, Mode, PidSettings, PositionerController, check_command,
+    check_manual_drive)
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.drive_services import MANUAL_DRIVE_TOPIC
 from positioner_runtime.node_main import run_node
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import stamp_s
@@ -107,7 +120,8 @@ class PositionerControllerNode(Node):
                           if name == 'action' else _float_descriptor(description, FIELD_RANGES[name]))
             self.declare_parameter(name, default, descriptor)
         self.declare_parameter('mode', 'auto', ParameterDescriptor(
-            description='auto: PID drives; manual, out_of_service: no drive, tracks the stem',
+            description='auto: the PID drives; manual: holds the stem unless an experiment '
+                        'moves it; out_of_service: holds the stem, refuses experiments',
             additional_constraints=' | '.join(MODES)))
         rate_hz = self.declare_parameter('rate_hz', 400.0, _float_descriptor(
             'control rate: the actuator/state rate (trigger sample) or the timer rate on the node clock '
@@ -140,6 +154,9 @@ class PositionerControllerNode(Node):
         self._period_s = 1.0 / rate_hz
         self._status_every = 1 if status_rate_hz == 0.0 else max(1, round(rate_hz / status_rate_hz))
         self._command_pct: float | None = None
+        self._manual_drive: float | None = None  # the owner's, in MANUAL, and the cycle it came at
+        self._manual_cycle = 0
+        self._forced = False  # the last sample's drive source was not the controller's
         self._travel_mm: float | None = None
         self._stamp_ns: int | None = None  # header stamp of the last sample used
         self._stale = True  # until the first actuator/state
@@ -162,6 +179,7 @@ class PositionerControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', OUTPUT_QOS)
         self.create_subscription(ActuatorState, 'actuator/state', self._on_state, STREAM_QOS)
         self.create_subscription(Float64, 'positioner/command', self._on_command, COMMAND_QOS)
+        self.create_subscription(Float64, MANUAL_DRIVE_TOPIC, self._on_manual_drive, STREAM_QOS)
         if self._trigger == 'timer':
             self.create_timer(self._period_s, self._on_timer)
         self.create_timer(STALE_PERIODS * self._period_s / WATCHDOG_TICKS, self._on_watchdog)
@@ -220,7 +238,11 @@ class PositionerControllerNode(Node):
             self._status_due = True
         if mode is not self._core.mode:
             self._core.set_mode(mode)
-            self._status_due = True
+            self._manual_drive, self._status_due = None, True
+            if mode is Mode.AUTO:
+                self._restart = True  # from the stem, as after stale input
+            else:
+                self._publish_drive(HOLD_DRIVE)  # the old mode's flow demand ends now
         thresholds, nominal_kpa = self._candidate_thresholds([])
         if thresholds != self._diagnostics.thresholds or nominal_kpa != self._diagnostics_nominal_kpa:
             self._diagnostics = self._new_diagnostics((thresholds, nominal_kpa))
@@ -253,6 +275,10 @@ class PositionerControllerNode(Node):
         self._samples += 1
         if self._stale:
             self._stale, self._restart = False, True
+        forced = msg.drive_source != ActuatorState.CONTROLLER
+        if forced or self._forced:  # open loop (forced, fail action), or the first sample back
+            self._restart = True
+        self._forced = forced
         if self._trigger == 'sample':
             self._cycle_once(dt_s, stamp)
 
@@ -268,6 +294,25 @@ class PositionerControllerNode(Node):
         if command_pct != self._command_pct:
             self._command_pct, self._status_due = command_pct, True
 
+    def _on_manual_drive(self, msg: Float64) -> None:
+        """The owner's manual drive: kept for the cycles, and forwarded at once in MANUAL."""
+        try:
+            drive = check_manual_drive(msg.data)
+        except ControllerInputError as err:
+            self._window.rejected_manual_drives += 1
+            self.get_logger().warning(f'{MANUAL_DRIVE_TOPIC} rejected: {err}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        if self._core.mode is not Mode.MANUAL:
+            self._window.rejected_manual_drives += 1
+            mode = self._core.mode.name.lower()
+            self.get_logger().warning(f'{MANUAL_DRIVE_TOPIC} ignored: mode {mode}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        self._manual_drive, self._manual_cycle = drive, self._cycle
+        if not self._stale:
+            self._publish_drive(drive)
+
     def _on_timer(self) -> None:
         now = self.get_clock().now()
         dt_s = math.nan if self._last_timer_cycle is None else (now - self._last_timer_cycle).nanoseconds * 1e-9
@@ -276,17 +321,14 @@ class PositionerControllerNode(Node):
             self._cycle_once(dt_s, now.to_msg())
 
     def _on_watchdog(self) -> None:
-        """Stale input when a whole stale window passed without a fresh sample: drive 0 in AUTO, ERROR."""
+        """Stale input once a whole stale window passed without a fresh sample: hold, ERROR."""
         fresh, self._watched_samples = self._samples != self._watched_samples, self._samples
         self._quiet_ticks = 0 if fresh else self._quiet_ticks + 1
         if self._quiet_ticks < WATCHDOG_TICKS:
             return
         self._stale = self._restart = True
-        drive = None
-        if self._core.mode is Mode.AUTO:
-            drive = 0.0
-            self._publish_drive(drive)
-        self._publish_status(self.get_clock().now().to_msg(), drive)
+        self._publish_drive(HOLD_DRIVE)
+        self._publish_status(self.get_clock().now().to_msg(), HOLD_DRIVE)
 
     def _cycle_once(self, dt_s: float, stamp) -> None:
         """One control cycle on the latest sample: ``dt_s`` since the last one (nan: none before)."""
@@ -305,14 +347,16 @@ class PositionerControllerNode(Node):
         if self._restart:
             self._core.reset(travel_mm)
             self._restart = False
-        output = self._output = self._core.update(dt_s, self._command_pct, travel_mm)
+        fresh = (self._manual_drive is not None
+                 and self._cycle - self._manual_cycle <= STALE_PERIODS)
+        output = self._output = self._core.update(dt_s, self._command_pct, travel_mm,
+                                                  self._manual_drive if fresh else None)
         drive = output.drive
-        if drive is not None:
-            self._publish_drive(drive)
+        self._publish_drive(drive)
         window.add_output(output)
         changed = self._diagnostics.update(CellSample(
             stamp_s(stamp), travel_mm, output.travel_pct, output.setpoint_pct,
-            math.nan if drive is None else drive, output.saturated, self._core.mode is Mode.AUTO,
+            drive, output.saturated, self._core.mode is Mode.AUTO,
             self._supply_kpa, self._chamber_kpa))
         if changed:
             self._status_due = True
@@ -327,7 +371,7 @@ class PositionerControllerNode(Node):
         self._drive_msg.data = drive
         self._drive_pub.publish(self._drive_msg)
 
-    def _publish_status(self, stamp, drive: float | None) -> None:
+    def _publish_status(self, stamp, drive: float) -> None:
         """The controller's view at ``stamp`` (the sample's, or the watchdog's now when stale)."""
         s, out = self._core.settings, self._output
         msg = PositionerStatus(
@@ -336,7 +380,7 @@ class PositionerControllerNode(Node):
             setpoint_pct=math.nan if out is None else out.setpoint_pct,
             travel_pct=math.nan if out is None else out.travel_pct,
             error_pct=math.nan if out is None else out.error_pct,
-            drive=math.nan if drive is None else drive,
+            drive=drive,
             kp=s.kp, ti_s=s.ti_s, td_s=s.td_s, tr_s=s.tr_s, stale_input=self._stale,
             x1_mm=s.x1_mm, x2_mm=s.x2_mm,
             action=ACTIONS.index(s.action), alarms=self._diagnostics.alarm_bits)
@@ -419,6 +463,7 @@ class _Window:
         self.periods_s: list[float] = []
         self.busy_s: list[float] = []
         self.missed_cycles = self.time_jumps = self.rejected_states = self.rejected_commands = 0
+        self.rejected_manual_drives = 0
         self.saturated = self.outputs = 0
         self.max_abs_error_pct = 0.0
         self.last_error_pct = math.nan
@@ -447,6 +492,7 @@ class _Window:
             'max_abs_error_pct': f'{self.max_abs_error_pct:.4f}',
             'rejected_commands': str(self.rejected_commands),
             'rejected_states': str(self.rejected_states),
+            'rejected_manual_drives': str(self.rejected_manual_drives),
         }
 
 

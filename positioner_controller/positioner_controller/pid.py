@@ -58,6 +58,8 @@ FIELD_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({
 #: The actions, numbered as positioner_msgs/PositionerStatus (DIRECT 0, REVERSE 1).
 ACTIONS: tuple[str, ...] = ('direct', 'reverse')
 DRIVE_LIMIT = 1.0
+#: The drive that holds the stem where it is: both paths of the 3/3 I/P closed, no flow in or out.
+HOLD_DRIVE = 0.0
 
 
 class ControllerError(ValueError):
@@ -73,7 +75,13 @@ class ControllerInputError(ControllerError):
 
 
 class Mode(IntEnum):
-    """Operating mode, numbered as positioner_msgs/PositionerStatus."""
+    """Operating mode, numbered as positioner_msgs/PositionerStatus.
+
+    Every mode has a drive, so that no flow demand of an earlier mode stays in force (the drive is
+    a flow: the actuator keeps the last one it got): AUTO the PID's; MANUAL the hold drive, or the
+    manual drive of the owner of the actuator (the signature test); OUT_OF_SERVICE the hold drive
+    whatever is asked.
+    """
 
     AUTO = 0
     MANUAL = 1
@@ -133,10 +141,10 @@ class PidSettings:
 class ControlOutput(NamedTuple):
     """One control cycle's result, on the CV scale in percent (``error_pct = setpoint - travel``).
 
-    ``drive`` is None in MANUAL and OUT_OF_SERVICE: the controller must not drive the actuator then.
+    ``drive`` is the drive of the mode (see :class:`Mode`), to publish every cycle.
     """
 
-    drive: float | None
+    drive: float
     setpoint_pct: float
     travel_pct: float
     error_pct: float
@@ -269,12 +277,13 @@ class PositionerController:
     def set_settings(self, settings: PidSettings) -> None:
         """Validate and apply new settings without a bump in the drive.
 
-        In AUTO the setpoint keeps its physical position in mm (so a new travel range or action moves
-        nothing by itself), and the integral absorbs the jump of P + D so that ``u`` is unchanged. Out
-        of AUTO nothing is driven: the setpoint stays at the stem and the integral at 0, as each cycle
-        there keeps them, so that the return to AUTO starts from rest whenever it comes. (Absorbing
-        the jump there would load the integral with the change of D on a moving stem, the end of an
-        autotune, and with Ti of minutes the first AUTO cycles would inherit it.)
+        In AUTO the setpoint keeps its physical position in mm (so a new travel range or action
+        moves nothing by itself), and the integral absorbs the jump of P + D so that ``u`` is
+        unchanged. Out of AUTO the PID drives nothing: the setpoint stays at the stem and the
+        integral at 0, as each cycle there keeps them, so that the return to AUTO starts from rest
+        whenever it comes. (Absorbing the jump there would load the integral with the change of D
+        on a moving stem, the end of an autotune, and with Ti of minutes the first AUTO cycles
+        would inherit it.)
         """
         settings.validate()
         st, old, new = self._state, self._law, _law_of(settings)
@@ -302,19 +311,23 @@ class PositionerController:
         travel_mm = float(travel_mm)
         self._state = _LoopState(_travel_cv(self._law, travel_mm), 0.0, 0.0, travel_mm)
 
-    def update(self, dt_s: float, command_pct: float | None, travel_mm: float) -> ControlOutput:
+    def update(self, dt_s: float, command_pct: float | None, travel_mm: float,
+               manual_drive: float | None = None) -> ControlOutput:
         """Run one cycle of ``dt_s`` seconds with the CV ``command_pct`` and the measured travel.
 
         ``command_pct`` None (no command received yet) holds the setpoint. The first measurement
-        initialises the setpoint to the measured travel, so a start in AUTO is bumpless. In MANUAL and
-        OUT_OF_SERVICE the setpoint tracks the measurement and the integral the held output (0), so
-        the return to AUTO starts where the stem is and ramps from there.
+        initialises the setpoint to the measured travel, so a start in AUTO is bumpless. In MANUAL
+        and OUT_OF_SERVICE the setpoint tracks the measurement and the integral the held output
+        (0), so the return to AUTO starts where the stem is and ramps from there; the drive is
+        HOLD_DRIVE, or in MANUAL ``manual_drive`` when its owner gives one (None: hold).
         """
         _require_finite(dt_s=dt_s, travel_mm=travel_mm)
         if dt_s <= 0.0:
             raise ControllerInputError(f'dt_s={dt_s!r} must be positive')
         if command_pct is not None:
             check_command(command_pct)
+        if manual_drive is not None:
+            check_manual_drive(manual_drive)
         if self._state.travel_mm is None:
             self.reset(travel_mm)
         k, st = self._law, self._state
@@ -325,7 +338,9 @@ class PositionerController:
             # would make a return while the stem moves (the end of an autotune) drive-free for one
             # cycle only to leave -D in the integral for good: with Ti of minutes, a lasting offset.
             st.setpoint, st.integral = y_cv, 0.0
-            return ControlOutput(None, 100.0 * y_cv, 100.0 * y_cv, 0.0, False)
+            manual = self._mode is Mode.MANUAL and manual_drive is not None
+            drive = manual_drive if manual else HOLD_DRIVE
+            return ControlOutput(drive, 100.0 * y_cv, 100.0 * y_cv, 0.0, False)
         if command_pct is not None:
             st.setpoint = _ramp(_FLOAT_OPS, k, st.setpoint, command_pct / 100.0, dt_s)
         u = _control(_FLOAT_OPS, k, st, dt_s)
@@ -390,6 +405,15 @@ def check_command(command_pct: float) -> float:
     if not 0.0 <= command_pct <= 100.0:
         raise ControllerInputError(f'command_pct={command_pct!r} outside [0, 100]')
     return command_pct
+
+
+def check_manual_drive(drive: float) -> float:
+    """The manual drive if finite and within the drive range, else ControllerInputError."""
+    _require_finite(manual_drive=drive)
+    if not -DRIVE_LIMIT <= drive <= DRIVE_LIMIT:
+        raise ControllerInputError(
+            f'manual_drive={drive!r} outside [{-DRIVE_LIMIT:g}, {DRIVE_LIMIT:g}]')
+    return drive
 
 
 def _require_finite(**values: float) -> None:

@@ -32,12 +32,14 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
                      lead_s: float = 0.05, period_s: float = CONTROL_PERIOD_S, method: str = 'full') -> Session:
     """The cell in virtual time, recorded as the bag of a live one would be: autotune, then steps.
 
-    The controller core and the plant core run every ``period_s``; after ``lead_s`` in MANUAL the
-    autotune's Identifier (``method`` 'full' or 'quick') runs on the states the autotune node would see, its requests taking
-    effect from the next period. On success x1, x2 and ``settings`` (default: the default rules'
-    settings for the identified T_up and T_down, basis 'both', as the autotune node applies them)
-    go to the controller, which switches to AUTO and follows ``commands``, (command_pct, hold_s)
-    pairs; on failure the session ends ``lead_s`` after the release.
+    The controller core and the plant core run every ``period_s`` (the controller's drive applied
+    and recorded every period in every mode, MANUAL's the hold drive); after ``lead_s`` in MANUAL
+    the autotune's Identifier (``method`` 'full' or 'quick') runs on the states the autotune node
+    would see, its requests taking effect from the next period. On success x1, x2 and ``settings``
+    (default: the default rules' settings for the identified T_up and T_down, basis 'both', as the
+    autotune node applies them) go to the controller, which switches to AUTO and follows
+    ``commands``, (command_pct, hold_s) pairs; on failure the session ends ``lead_s`` after the
+    release.
     """
     sim = ActuatorSim(params, seed=seed, noise=noise)
     if faults is not None:
@@ -57,11 +59,10 @@ def simulate_session(params: ActuatorParams, commands: Sequence[tuple[float, flo
         out = controller.update(period_s, command_pct, reading.travel_mm)
         status.append((t_s, int(controller.mode), math.nan if command_pct is None else command_pct,
                        out.setpoint_pct, out.travel_pct, out.error_pct,
-                       math.nan if out.drive is None else out.drive, s.kp, s.ti_s, s.td_s, s.tr_s,
-                       s.x1_mm, s.x2_mm, ACTIONS.index(s.action), False))
-        if out.drive is not None:
-            sim.set_drive(out.drive)
-            drives.append((t_s, out.drive))
+                       out.drive, s.kp, s.ti_s, s.td_s, s.tr_s, s.x1_mm, s.x2_mm,
+                       ACTIONS.index(s.action), False))
+        sim.set_drive(out.drive)  # every mode's, as the live controller publishes it every cycle
+        drives.append((t_s, out.drive))
         reading = sim.advance(period_s)
         states.append((sim.time_s, reading.travel_mm, reading.chamber_pressure_kpa, reading.supply_pressure_kpa,
                        reading.drive, int(reading.drive_source)))

@@ -19,7 +19,23 @@ DRIVE_SERVICES: Mapping[str, int] = MappingProxyType({
     'release': ActuatorState.CONTROLLER,  # the controller's drive again
 })
 
+#: The name of each drive source, as ActuatorState spells its constant.
+SOURCE_NAMES: Mapping[int, str] = MappingProxyType({
+    getattr(ActuatorState, name): name
+    for name in ('CONTROLLER', 'CHARGE', 'DISCHARGE', 'HOLD', 'FAIL_SAFE')})
+
+
+def source_name(source: int | None) -> str:
+    """The name of drive source ``source`` ('none' for None, its number if unknown)."""
+    return 'none' if source is None else SOURCE_NAMES.get(source, str(source))
+
+
 #: ``std_srvs/Trigger`` ``actuator/<RENEW_SERVICE>``: the owner of a forced source (CHARGE, DISCHARGE,
 #: HOLD) renews its lease; refused when no forced source is in force. A lease not renewed within the
 #: simulator's ``forcing_lease_s`` lapses back to CONTROLLER.
 RENEW_SERVICE = 'renew'
+
+#: ``std_msgs/Float64`` topic of the manual drive: in MANUAL the controller publishes it as its
+#: drive (forwarded as it comes, and each cycle while fresh), the hold drive once it stops; the
+#: owner of an experiment that drives the stem itself (the signature test) publishes it.
+MANUAL_DRIVE_TOPIC = 'positioner/manual_drive'

@@ -46,6 +46,7 @@ class Probe(Node):
     def __init__(self, namespace: str, context: rclpy.Context) -> None:
         super().__init__('probe', namespace=namespace, context=context)
         self.travel_mm: float | None = 5.0  # None: publish no actuator/state
+        self.drive_source = ActuatorState.CONTROLLER
         self.drives: list[float] = []
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []  # the control loop's
@@ -69,7 +70,8 @@ class Probe(Node):
 
     def _publish_state(self) -> None:
         if self.travel_mm is not None:
-            self.state_pub.publish(stamped_state(self, travel_mm=self.travel_mm))
+            self.state_pub.publish(stamped_state(self, travel_mm=self.travel_mm,
+                                                 drive_source=self.drive_source))
 
     def command(self, pct: float) -> None:
         self.command_pub.publish(Float64(data=pct))
@@ -189,25 +191,78 @@ def test_swapping_x1_and_x2_takes_an_atomic_set(start):
     assert (controller.controller.settings.x1_mm, controller.controller.settings.x2_mm) == (20.0, 0.0)
 
 
-def test_manual_mode_publishes_no_drive_and_the_return_to_auto_is_bumpless(start):
+def test_manual_mode_publishes_the_hold_drive_and_the_return_to_auto_is_bumpless(start):
     _, probe = start()
     probe.command(80.0)  # from 25 %: the setpoint ramps up at 100 % per 15.2 s, the drive saturates
-    assert wait_for(lambda: len(probe.drives) > 10)
+    assert wait_for(lambda: len(probe.drives) > 10 and probe.drives[-1] == 1.0)
     assert probe.set_parameters(mode='manual')[0].successful
+    # The mode's hold drive at once (the set's own), not one cycle of the old demand later.
+    assert wait_for(lambda: probe.drives[-1] == 0.0)
     assert wait_for(lambda: probe.status().mode == PositionerStatus.MANUAL)
     probe.drives.clear()
     probe.travel_mm = 10.0  # someone else moves the stem to 50 %
     # The controller saw the stem rest at the new travel (in MANUAL the setpoint tracks it) for four
     # statuses, 120 ms at 25 Hz, long after its derivative filter (Td/N = 7 ms) forgot the move, and
-    # published no drive for it.
+    # held it every cycle: the actuator keeps the last drive it got, so a silent mode would leave
+    # AUTO's last flow demand in force.
     assert wait_for(lambda: sum(s.setpoint_pct == pytest.approx(50.0) for s in probe.statuses) >= 4)
-    assert probe.drives == []
-    assert math.isnan(probe.status().drive)
+    assert len(probe.drives) >= 40 and set(probe.drives) == {0.0}
+    assert probe.status().drive == 0.0
     assert probe.set_parameters(mode='auto')[0].successful
-    assert wait_for(lambda: len(probe.drives) > 5)
+    probe.drives.clear()
+    assert wait_for(lambda: probe.status().mode == PositionerStatus.AUTO and len(probe.drives) > 5)
     # The setpoint restarts at 50 % and ramps 0.016 % a cycle: P = 9.6 * 0.00016 per cycle, no jump.
     assert max(abs(d) for d in probe.drives[:5]) < 0.02
     assert probe.status().setpoint_pct == pytest.approx(50.0, abs=1.0)
+
+
+def test_the_manual_drive_is_forwarded_in_manual_only_and_stops_with_its_owner(start):
+    _, probe = start()
+    manual = probe.create_publisher(Float64, 'positioner/manual_drive', STREAM_QOS)
+    assert wait_for(lambda: probe.status() is not None)
+    assert probe.set_parameters(mode='manual')[0].successful
+    assert wait_for(lambda: probe.status().mode == PositionerStatus.MANUAL)
+
+    def owner_drives(value: float) -> bool:
+        manual.publish(Float64(data=value))
+        return bool(probe.drives) and probe.drives[-1] == value
+    assert wait_for(lambda: owner_drives(-0.3))  # forwarded (and repeated each cycle while fresh)
+    probe.drives.clear()
+    assert wait_for(lambda: probe.drives and probe.drives[-1] == 0.0)  # owner gone: the hold drive
+    manual.publish(Float64(data=2.0))  # outside the drive range: refused
+    assert probe.set_parameters(mode='out_of_service')[0].successful
+    assert wait_for(lambda: probe.status().mode == PositionerStatus.OUT_OF_SERVICE)
+    probe.drives.clear()
+    for _ in range(20):
+        manual.publish(Float64(data=-0.3))  # ignored out of service
+    assert wait_for(lambda: len(probe.drives) >= 40)
+    assert set(probe.drives) == {0.0}
+    # Each diagnostics window counts its own; best effort may drop some of the burst.
+    assert wait_for(lambda: sum(int(values_of(d).get('rejected_manual_drives', 0))
+                                for d in probe.diagnostics) >= 2, 3.0)
+
+
+@pytest.mark.parametrize('source', [ActuatorState.FAIL_SAFE, ActuatorState.CHARGE])
+def test_under_another_drive_source_nothing_winds_up_and_the_return_is_bumpless(start, source):
+    """The fail action (or a forcing) opens the loop: the controller's drive does not act, so an
+    integral fed meanwhile would overshoot the return. The core restarts from the stem each cycle, and once more on the first sample back."""
+    _, probe = start(kp=1.0, ti_s=1.0, tr_s=0.0)  # unsaturated: on main I grew 0.14 per 100 cycles
+    probe.drive_source = source
+    probe.command(80.0)  # from 25 %: a 55 % error at once
+    assert wait_for(lambda: probe.status() is not None and probe.status().command_pct == 80.0)
+    probe.drives.clear()
+    assert wait_for(lambda: len(probe.drives) > 100)
+    # Restarted at the stem each cycle: P of the step alone (no ramp) and one cycle's integral
+    # (0.0014 at 2.5 ms, more for a late sample), where a loop left closed grows it by that every
+    # cycle, 0.14 by now.
+    assert max(probe.drives) - min(probe.drives) < 0.02
+    assert probe.drives[-1] == pytest.approx(0.55, abs=0.02)
+    probe.command(25.0)  # the stem: back under the controller, nothing to do
+    assert wait_for(lambda: probe.status().command_pct == 25.0)
+    probe.drive_source = ActuatorState.CONTROLLER
+    probe.drives.clear()
+    assert wait_for(lambda: len(probe.drives) > 20)
+    assert max(abs(d) for d in probe.drives) < 0.01
 
 
 def test_stale_input_publishes_drive_zero_and_error_then_recovers(start):

@@ -8,7 +8,7 @@ import pytest
 from scipy import signal
 
 from positioner_controller.pid import (
-    SETTING_RANGES, ControllerInputError, ControllerSettingsError, Mode, PidSettings,
+    HOLD_DRIVE, SETTING_RANGES, ControllerInputError, ControllerSettingsError, Mode, PidSettings,
     PositionerController)
 
 DT_S = 0.0025
@@ -184,12 +184,27 @@ def test_integral_dead_band_stops_stiction_hunting():
     assert reversals == 0 and error < 0.003
 
 
-def test_manual_mode_returns_no_drive_and_tracks_the_measurement():
+def test_manual_and_out_of_service_hold_the_stem_and_track_the_measurement():
+    """The drive is a flow the actuator keeps: a mode that drives nothing must say hold (0)."""
     controller = PositionerController(PAPER, Mode.MANUAL)
     out = controller.update(DT_S, 80.0, 5.0)
-    assert out == (None, 25.0, 25.0, 0.0, False)
+    assert out == (HOLD_DRIVE, 25.0, 25.0, 0.0, False) and HOLD_DRIVE == 0.0
     controller.set_mode(Mode.OUT_OF_SERVICE)
-    assert controller.update(DT_S, 80.0, 6.0).drive is None
+    assert controller.update(DT_S, 80.0, 6.0).drive == HOLD_DRIVE
+
+
+def test_the_manual_drive_acts_in_manual_only_and_a_bad_one_is_refused():
+    controller = PositionerController(PAPER, Mode.MANUAL)
+    assert controller.update(DT_S, 80.0, 5.0, manual_drive=-0.25).drive == -0.25
+    assert controller.update(DT_S, 80.0, 5.0).drive == HOLD_DRIVE  # the owner stopped: hold
+    for bad in (math.nan, math.inf, 1.5, -1.01):
+        with pytest.raises(ControllerInputError, match='manual_drive'):
+            controller.update(DT_S, 80.0, 5.0, manual_drive=bad)
+    controller.set_mode(Mode.OUT_OF_SERVICE)
+    assert controller.update(DT_S, 80.0, 5.0, manual_drive=0.5).drive == HOLD_DRIVE
+    controller.set_mode(Mode.AUTO)
+    auto = controller.update(DT_S, 25.0, 5.0, manual_drive=0.5)  # at the setpoint: the PID's, ~0
+    assert abs(auto.drive) < 1e-3
 
 
 def test_return_to_auto_starts_at_hold_and_ramps_from_the_measured_travel():

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from positioner_controller.pid import (
-    ACTIONS, FIELD_RANGES, MIN_SPAN_MM, TRAVEL_LIMITS_MM, ControllerInputError, ControllerSettingsError, Mode,
-    PidSettings, PositionerController)
+    ACTIONS, FIELD_RANGES, HOLD_DRIVE, MIN_SPAN_MM, TRAVEL_LIMITS_MM, ControllerInputError,
+    ControllerSettingsError, Mode, PidSettings, PositionerController)
 
 anything = st.one_of(st.floats(), st.integers(), st.text(max_size=3), st.none())
 
@@ -68,7 +68,7 @@ def test_any_finite_sequence_gives_a_finite_drive_within_limits(initial, cycles)
         if controller.mode is Mode.AUTO:
             assert out.drive is not None and math.isfinite(out.drive) and -1.0 <= out.drive <= 1.0, out
         else:
-            assert out.drive is None
+            assert out.drive == HOLD_DRIVE
         assert all(math.isfinite(v) for v in (out.setpoint_pct, out.travel_pct, out.error_pct)), out
         assert out.error_pct == pytest.approx(out.setpoint_pct - out.travel_pct, abs=1e-6 * (1 + abs(out.travel_pct)))
 

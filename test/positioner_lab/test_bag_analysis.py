@@ -138,7 +138,7 @@ def damage(storage: str, how: str):
             del data[len(data) // 2:]
         else:
             middle = len(data) // 2
-            data[middle:middle + 64] = b'\xff' * 64
+            data[middle:middle + 1024] = b'\xff' * 1024  # over whole records, not one payload
         data_file.write_bytes(bytes(data))
     return write
 
