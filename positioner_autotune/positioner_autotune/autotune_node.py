@@ -1,10 +1,16 @@
 """positioner_autotune: Algorithm 1 through the simulator's (or a real positioner's) drive services.
 
 The node only wires ROS to two cores: :class:`~positioner_autotune.identification.Identifier`, fed
-from the ``actuator/state`` subscription and answered through ``actuator/charge|discharge|hold|release``,
-and :class:`~positioner_autotune.rules.Rules`, which turns the identified time constants into settings.
-Around them it keeps the controller safe: manual mode during the experiment, the new settings pushed
-in one atomic SetParameters call, and on any failure or cancel the controller left as it was.
+from the ``actuator/state`` subscription and answered through
+``actuator/charge|discharge|hold|release``, and :class:`~positioner_autotune.rules.Rules`, which
+turns the identified time constants into settings. Around them it keeps the controller safe:
+refused while the controller is out of service, manual mode during the experiment, the new settings
+pushed in one atomic SetParameters call and the mode of the request back after it (a mode someone
+else set meanwhile wins), and on any failure or cancel the controller left as it was. While the
+actuator is forced its lease is renewed (:class:`LeaseKeeper`, from a thread of its own, not from
+the sample callback), and a drive source that leaves the one requested (a lapsed lease, a release
+by someone else, the fail action) fails the experiment. A stop signal (``on_stop``, called by
+``run_nodes``) cancels a running experiment and waits for its cleanup.
 """
 from __future__ import annotations
 
@@ -37,7 +43,7 @@ from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
-from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE, source_name
 from positioner_runtime.node_main import EXECUTORS, receive_clock_on, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
@@ -50,6 +56,13 @@ TUNED_PARAMETERS = SETTINGS + IDENTIFIED_PARAMETERS
 MATCH_TIMEOUT_S = 10.0
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
 MAX_WAIT_S = 3600.0
+#: The controller's mode during an experiment, and the one it must refuse experiments in.
+EXPERIMENT_MODE = 'manual'
+OUT_OF_SERVICE_MODE = 'out_of_service'
+#: The parameters that are durations in (0, MAX_WAIT_S].
+SECONDS_PARAMETERS = ('stale_input_s', 'service_timeout_s', 'renew_period_s')
+#: The drive sources a lease covers: unless renewed, the actuator falls back to CONTROLLER.
+LEASED_SOURCES = frozenset(DRIVE_SERVICES[name] for name in ('charge', 'discharge', 'hold'))
 
 
 class AutotuneNodeError(AutotuneError):
@@ -65,9 +78,11 @@ class Outcome:
     result: IdentificationResult | None = None
     settings: dict[str, float] | None = None
     duration_s: float = 0.0
+    controller_mode: str = ''  # the mode the controller is left in ('' not reached)
 
     def fill(self, response):
         response.success, response.message, response.duration_s = self.success, self.message, self.duration_s
+        response.controller_mode = self.controller_mode
         if self.result is not None:
             response.x1_mm, response.x2_mm = self.result.x1_mm, self.result.x2_mm
             response.t_up_s, response.t_down_s = self.result.t_up_s, self.result.t_down_s
@@ -77,7 +92,13 @@ class Outcome:
 
 
 class _Experiment:
-    """One run of the identifier, fed by the state callback, watched by the request's thread."""
+    """One run of the identifier, fed by the state callback, watched by the request's thread.
+
+    ``source`` is the drive source last requested and ``request`` counts the requests; ``leased``
+    is the request whose forced source the actuator acknowledged (what a renewal renews), and
+    ``source_seen`` whether a sample has shown ``source`` since it was requested: once it has, a
+    sample under another source means the actuator left it by itself.
+    """
 
     def __init__(self, identifier: Identifier) -> None:
         self.identifier = identifier
@@ -85,6 +106,16 @@ class _Experiment:
         self.transport_error: str | None = None
         self.last_sample_wall_s = time.monotonic()
         self.last_sample_t_s = 0.0
+        self.source: int | None = None
+        self.request = 0
+        self.leased: int | None = None
+        self.source_seen = False
+
+    def fail(self, message: str) -> None:
+        """End the experiment with ``message`` (the first failure is kept)."""
+        if self.transport_error is None:
+            self.transport_error = message
+        self.finished.set()
 
 
 # Deep enough that a busy moment never drops a sample (1 s at 400 Hz); best effort like the publisher.
@@ -113,6 +144,7 @@ class _Sampler(Node):
         self.sample_hook: Callable[[ActuatorState], None] | None = None  # the signature test's feed
         self._subscription = None
         self.drive = {name: self.create_client(Trigger, f'actuator/{name}') for name in DRIVE_SERVICES}
+        self.renew = self.create_client(Trigger, f'actuator/{RENEW_SERVICE}')
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self)
@@ -156,6 +188,15 @@ class _Sampler(Node):
             experiment.last_sample_wall_s = self.latest_wall_s
         t_s = stamp_s(msg.header.stamp)
         experiment.last_sample_t_s = t_s
+        if msg.drive_source == experiment.source:
+            experiment.source_seen = True
+        elif experiment.source_seen:
+            identifier = experiment.identifier
+            experiment.fail(f'the actuator left drive source {source_name(experiment.source)} for '
+                            f'{source_name(msg.drive_source)} during step {identifier.step} '
+                            f'({identifier.step_name}): its lease lapsed, someone released it, or '
+                            'its fail action tripped')
+            return
         request = experiment.identifier.update(t_s, msg.travel_mm, msg.chamber_pressure_kpa,
                                                msg.drive_source == ActuatorState.CHARGE)
         if request is not None:
@@ -168,16 +209,64 @@ class _Sampler(Node):
         name = request.value  # the service's name (positioner_runtime.drive_services)
         client = self.drive[name]
         if not client.service_is_ready():
-            experiment.transport_error = f'actuator/{name} service not available'
-            experiment.finished.set()
+            experiment.fail(f'actuator/{name} service not available')
             return
+        experiment.request += 1
+        number = experiment.request
+        experiment.source, experiment.source_seen = DRIVE_SERVICES[name], False
 
         def done(future) -> None:
             response = future.result()
             if response is None or not response.success:
-                experiment.transport_error = f'actuator/{name} failed: {getattr(response, "message", "no response")}'
-                experiment.finished.set()
+                message = getattr(response, 'message', 'no response')
+                experiment.fail(f'actuator/{name} failed: {message}')
+            elif DRIVE_SERVICES[name] in LEASED_SOURCES:
+                experiment.leased = number
         client.call_async(Trigger.Request()).add_done_callback(done)
+
+    def renew_lease(self, experiment: _Experiment) -> None:
+        """Renew the lease of the forced source the actuator acknowledged last, without waiting.
+
+        A refusal while that request is still the last one fails the experiment (nothing is forced
+        any more); one that crossed a newer request is its own lease's business. An actuator that
+        serves no renew service leases nothing: there is nothing to renew.
+        """
+        number = experiment.leased
+        if number is None or number != experiment.request or not self.renew.service_is_ready():
+            return
+
+        def done(future) -> None:
+            response = future.result()
+            current = experiment.leased == number == experiment.request
+            if response is not None and not response.success and current:
+                experiment.fail(f'actuator/{RENEW_SERVICE} refused: {response.message}')
+        self.renew.call_async(Trigger.Request()).add_done_callback(done)
+
+
+class LeaseKeeper:
+    """Renews the actuator's forcing lease every ``period_s`` from a thread of its own while an
+    experiment forces it, so that a renewal never waits on the sample callback or a request thread.
+
+    The one place of the renewal: the experiment starts it after its first drive request and stops
+    it before its release; what a renewal does is :meth:`_Sampler.renew_lease`.
+    """
+
+    def __init__(self, renew: Callable[[], None], period_s: float) -> None:
+        self._renew, self._period_s = renew, period_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='lease', daemon=True)
+
+    def __enter__(self) -> LeaseKeeper:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period_s):
+            self._renew()
 
 
 class AutotuneNode(Node):
@@ -199,16 +288,20 @@ class AutotuneNode(Node):
             'fail when no actuator/state arrives for this long during the experiment'))
         self.declare_parameter('service_timeout_s', 2.0, _seconds_descriptor(
             'timeout of each call to the actuator and controller services'))
+        self.declare_parameter('renew_period_s', 0.3, _seconds_descriptor(
+            f'period of the actuator/{RENEW_SERVICE} calls while an experiment forces the '
+            "actuator; under a third of the actuator's forcing_lease_s"))
         self._rules = self._load_rules(self.get_parameter('rules_file').value)
         self._pending_rules: Rules | None = None
         checked = self._validate_parameters([self.get_parameter(name) for name in (
-            'basis', 'save_to', 'stale_input_s', 'service_timeout_s')])
+            'basis', 'save_to', *SECONDS_PARAMETERS)])
         if not checked.successful:  # the start-up values pass the same checks as later changes
             raise ValueError(checked.reason)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
         self._busy = threading.Lock()
+        self._stopping = threading.Event()  # set by on_stop: whatever runs is cancelled
         self._sampler = _Sampler(self.get_name(), self.get_namespace(), self.context)
         self._clock_source = receive_clock_on(self, self._sampler)  # /clock off the multi-threaded executor
         requests = ReentrantCallbackGroup()
@@ -232,6 +325,18 @@ class AutotuneNode(Node):
         self._sampler.destroy_node()
         super().destroy_node()
 
+    def on_stop(self, timeout_s: float) -> None:
+        """On SIGINT/SIGTERM (``run_nodes``, while the executors spin): cancel a running autotune
+        or signature test and wait up to ``timeout_s`` for it to release the actuator and restore
+        the controller; later requests are refused."""
+        self._stopping.set()
+        self._signature.cancel()
+        if self._busy.acquire(timeout=timeout_s):
+            self._busy.release()
+        else:
+            self.get_logger().error('stopping: the running experiment did not finish its '
+                                    f'cleanup within {timeout_s:.1f} s')
+
     # --- parameters -------------------------------------------------------------------------
     def _load_rules(self, path: str) -> Rules:
         return load_rules(Path(path)) if path else default_rules()
@@ -244,7 +349,7 @@ class AutotuneNode(Node):
                     self._pending_rules = self._load_rules(parameter.value)  # applied once all are accepted
                 elif parameter.name == 'basis' and parameter.value not in BASES:
                     raise ValueError(f"basis must be one of {', '.join(BASES)}, got {parameter.value!r}")
-                elif parameter.name in ('stale_input_s', 'service_timeout_s') and not (
+                elif parameter.name in SECONDS_PARAMETERS and not (
                         isinstance(parameter.value, float) and 0 < parameter.value <= MAX_WAIT_S):
                     raise ValueError(f'{parameter.name} must be a number of seconds in (0, {MAX_WAIT_S:g}], '
                                      f'got {parameter.value!r}')
@@ -327,8 +432,9 @@ class AutotuneNode(Node):
             method = method_of(method)
         except AutotuneError as err:
             return Outcome(False, str(err))
-        if not self._busy.acquire(blocking=False):
-            return Outcome(False, 'refused: an autotune is already running in this cell')
+        refusal = self._refusal()
+        if refusal:
+            return Outcome(False, refusal)
         self.get_logger().info(f'autotune started (apply {apply}, basis {basis!r}, method {method!r})')
         started = time.monotonic()
         try:
@@ -336,26 +442,60 @@ class AutotuneNode(Node):
                 previous = self._controller_parameters(TUNED_PARAMETERS + ('mode',))
             except AutotuneNodeError as err:
                 return Outcome(False, f'controller not reachable, nothing changed: {err}')
+            refusal = self._mode_refusal(previous['mode'])
+            if refusal:
+                return Outcome(False, refusal, controller_mode=str(previous['mode']))
             try:
-                self._set_controller({'mode': 'manual'})
-                result = self._identify(feedback, cancelled, method)
+                self._enter_experiment_mode()
+                result = self._identify(feedback, lambda: self._stopping.is_set() or cancelled(),
+                                        method)
                 settings = asdict(self._rules.settings(result.t_up_s, result.t_down_s, basis))
                 if apply:
                     self._set_controller({**settings, **_identified(result)})
-                    self._set_controller({'mode': 'auto'})
+                mode = self._mode_after(previous['mode'])
+                self._set_controller({'mode': mode})
+                if apply:
                     self._save(settings, result)
-                else:
-                    self._set_controller({'mode': previous['mode']})
             except (IdentificationError, AutotuneNodeError) as err:
-                self._restore(previous)
-                return Outcome(False, f'autotune failed: {err}; controller restored', duration_s=time.monotonic() - started)
+                mode = self._restore(previous)
+                stopping = ' (the autotune node is stopping)' if self._stopping.is_set() else ''
+                return Outcome(False, f'autotune failed: {err}{stopping}; controller restored',
+                               duration_s=time.monotonic() - started, controller_mode=mode)
             verb = 'applied' if apply else 'not applied (apply: false)'
             message = (f'identified ({result.method}) T_up {result.t_up_s:.3f} s, T_down {result.t_down_s:.3f} s; settings '
-                       + ', '.join(f'{k} {v:.4g}' for k, v in settings.items()) + f' {verb}')
+                       + ', '.join(f'{k} {v:.4g}' for k, v in settings.items())
+                       + f' {verb}; controller {mode}')
             self.get_logger().info(message)
-            return Outcome(True, message, result, settings, time.monotonic() - started)
+            return Outcome(True, message, result, settings, time.monotonic() - started, mode)
         finally:
             self._busy.release()
+
+    def _refusal(self) -> str:
+        """Take the cell's experiment lock: '' when taken (the caller releases it), else why."""
+        if self._stopping.is_set():
+            return 'refused: the autotune node is stopping'
+        if not self._busy.acquire(blocking=False):
+            return 'refused: an autotune or a signature test is already running in this cell'
+        return ''
+
+    @staticmethod
+    def _mode_refusal(mode: object) -> str:
+        """Why an experiment may not run with the controller in ``mode`` ('' when it may): a valve
+        taken out of service stays where it is held."""
+        if mode == OUT_OF_SERVICE_MODE:
+            return (f'refused: the controller is {OUT_OF_SERVICE_MODE} (set its mode to manual or '
+                    'auto first); nothing changed, the valve did not move')
+        return ''
+
+    def _enter_experiment_mode(self) -> None:
+        """The controller to EXPERIMENT_MODE: it holds the stem and lets the experiment move it."""
+        self._set_controller({'mode': EXPERIMENT_MODE})
+
+    def _mode_after(self, requested_mode: object) -> object:
+        """The mode to leave the controller in after an experiment: the one of the request, unless
+        someone changed it from EXPERIMENT_MODE during the run (out of service): theirs wins."""
+        current = self._controller_parameters(('mode',))['mode']
+        return requested_mode if current == EXPERIMENT_MODE else current
 
     def _identify(self, feedback, cancelled, method: str) -> IdentificationResult:
         """Run Algorithm 1 on the live samples; once driven, the actuator is released whatever happens."""
@@ -372,21 +512,9 @@ class AutotuneNode(Node):
             sampler.experiment = experiment  # from here on the sample callback feeds it
             driven = True
             sampler.request_drive(experiment, first_request)
-            last_step, last_feedback = None, 0.0
-            while not experiment.finished.wait(0.05):
-                identifier = experiment.identifier
-                now = time.monotonic()
-                if feedback and (identifier.step != last_step or now - last_feedback >= 0.5):
-                    travel = identifier.travel_fraction
-                    feedback(identifier.step, identifier.step_name, 100.0 * travel if travel is not None else math.nan,
-                             identifier.elapsed_s)
-                    last_step, last_feedback = identifier.step, now
-                if cancelled():
-                    identifier.cancel(experiment.last_sample_t_s)
-                    break
-                if now - experiment.last_sample_wall_s > stale_s:
-                    raise AutotuneNodeError(f'no actuator/state with a finite travel for {stale_s:g} s during step '
-                                            f'{identifier.step} ({identifier.step_name}): actuator or its sensor lost')
+            renew_period_s = self.get_parameter('renew_period_s').value
+            with LeaseKeeper(lambda: sampler.renew_lease(experiment), renew_period_s):
+                self._watch(experiment, feedback, cancelled, stale_s)
             if experiment.transport_error:
                 raise AutotuneNodeError(experiment.transport_error)
             if experiment.identifier.error is not None:
@@ -398,6 +526,27 @@ class AutotuneNode(Node):
             sampler.stop_stream()
             if driven:
                 self._release()
+
+    @staticmethod
+    def _watch(experiment: _Experiment, feedback, cancelled, stale_s: float) -> None:
+        """Until the experiment finishes: feedback at each step and every 0.5 s; a cancel; a lost
+        sensor."""
+        last_step, last_feedback = None, 0.0
+        while not experiment.finished.wait(0.05):
+            identifier = experiment.identifier
+            now = time.monotonic()
+            if feedback and (identifier.step != last_step or now - last_feedback >= 0.5):
+                travel = identifier.travel_fraction
+                travel_pct = 100.0 * travel if travel is not None else math.nan
+                feedback(identifier.step, identifier.step_name, travel_pct, identifier.elapsed_s)
+                last_step, last_feedback = identifier.step, now
+            if cancelled():
+                identifier.cancel(experiment.last_sample_t_s)
+                return
+            if now - experiment.last_sample_wall_s > stale_s:
+                raise AutotuneNodeError(
+                    f'no actuator/state with a finite travel for {stale_s:g} s during step '
+                    f'{identifier.step} ({identifier.step_name}): actuator or its sensor lost')
 
     def _await_drive_services(self) -> None:
         """Each drive service of the actuator found, within service_timeout_s, before the first request.
@@ -424,6 +573,8 @@ class AutotuneNode(Node):
         alone_since = None  # since when no publisher has been on the graph
         while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
             now = time.monotonic()
+            if self._stopping.is_set():
+                raise AutotuneNodeError('the autotune node is stopping')
             if self.count_publishers(topic):
                 alone_since = None
                 if now - started >= max(MATCH_TIMEOUT_S, stale_s):
@@ -443,11 +594,16 @@ class AutotuneNode(Node):
         except AutotuneNodeError as err:
             self.get_logger().error(f'could not release the actuator: {err}')
 
-    def _restore(self, previous: dict[str, object]) -> None:
+    def _restore(self, previous: dict[str, object]) -> str:
+        """Put the controller's ``previous`` parameters back (its mode as :meth:`_mode_after`
+        says); the mode it is left in ('' when the controller could not be reached)."""
         try:
-            self._set_controller(previous)
+            mode = self._mode_after(previous['mode'])
+            self._set_controller({**previous, 'mode': mode})
         except AutotuneNodeError as err:
             self.get_logger().error(f'could not restore the controller: {err}')
+            return ''
+        return str(mode)
 
     def _save(self, settings: dict[str, float], result: IdentificationResult) -> None:
         path = self.get_parameter('save_to').value

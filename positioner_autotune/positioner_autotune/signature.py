@@ -185,8 +185,12 @@ class SignatureSweep:
 
     def cancel(self) -> None:
         """End the sweep now with an error (the caller restores the actuator)."""
+        self.abort('cancelled')
+
+    def abort(self, reason: str) -> None:
+        """End the sweep now with ``reason`` as its error, a caller's (the drive source lost)."""
         if not self.done:
-            self._fail('cancelled')
+            self._fail(reason)
 
     def _begin_phase_state(self, t_s: float, travel_mm: float, pressure_kpa: float) -> None:
         self._ref_mm = travel_mm          # the phase's start: extremes are distances from it

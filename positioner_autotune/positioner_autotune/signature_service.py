@@ -1,11 +1,15 @@
 """The valve signature test on request: services ``signature`` and ``signature/cancel`` of the autotune node.
 
-The sweep is :class:`~positioner_autotune.signature.SignatureSweep`, fed from the autotune's 400 Hz sampler
-(its events-executor thread, as Algorithm 1 is); each sample's drive is published at once on
-``actuator/drive``, as the controller's would be, with the controller in MANUAL (which publishes none) and
-the actuator's drive source on the controller's drive. Around it the cell is kept as the autotune keeps
-it: one experiment at a time (the autotune's lock), and whatever happens (failure, cancel, a lost sensor)
-the drive 0 published, the controller's mode and the actuator's drive source restored as they were.
+The sweep is :class:`~positioner_autotune.signature.SignatureSweep`, fed from the autotune's 400 Hz
+sampler (its events-executor thread, as Algorithm 1 is); each sample's drive is published at once
+as the manual drive (``positioner/manual_drive``), which the controller, in MANUAL, forwards to the
+actuator as it comes, with the actuator's drive source on the controller's drive. Nothing is
+forced, so there is no lease to renew; a sample under another drive source (the fail action,
+someone forcing) fails the sweep. Around it the cell is kept as the autotune keeps it: refused
+while the controller is out of service, one experiment at a time (the autotune's lock), and
+whatever happens (failure, cancel, a lost sensor, a stop signal) the hold drive published, the
+controller's mode (unless someone changed it meanwhile) and the actuator's drive source restored as
+they were.
 """
 from __future__ import annotations
 
@@ -21,7 +25,7 @@ from positioner_autotune.signature import Branch, SignatureConfig, SignatureErro
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Signature
-from positioner_runtime.drive_services import DRIVE_SERVICES
+from positioner_runtime.drive_services import DRIVE_SERVICES, MANUAL_DRIVE_TOPIC, source_name
 from positioner_runtime.streams import STREAM_QOS
 
 MAX_BRANCH_SAMPLES = 1000
@@ -37,19 +41,24 @@ class SignatureService:
     def __init__(self, node) -> None:
         self._node = node
         self._sampler = node._sampler
-        self._drive_pub = self._sampler.create_publisher(Float64, 'actuator/drive', STREAM_QOS)
+        self._drive_pub = self._sampler.create_publisher(Float64, MANUAL_DRIVE_TOPIC, STREAM_QOS)
         self._sweep: SignatureSweep | None = None
         group = ReentrantCallbackGroup()
         node.create_service(Signature, 'signature', self._on_request, callback_group=group)
         node.create_service(Trigger, 'signature/cancel', self._on_cancel, callback_group=group)
 
     def _on_cancel(self, _request, response: Trigger.Response) -> Trigger.Response:
-        sweep = self._sweep
-        response.success = sweep is not None and not sweep.done
+        response.success = self.cancel()
         response.message = 'cancelling the signature test' if response.success else 'no signature test running'
-        if sweep is not None:
-            sweep.cancel()
         return response
+
+    def cancel(self) -> bool:
+        """Cancel the running sweep (its request then restores the cell); whether one ran."""
+        sweep = self._sweep
+        if sweep is None:
+            return False
+        sweep.cancel()
+        return not sweep.done or sweep.error is not None
 
     def _on_request(self, request: Signature.Request, response: Signature.Response) -> Signature.Response:
         started = time.monotonic()
@@ -58,8 +67,9 @@ class SignatureService:
         except SignatureError as err:
             return _fail(response, f'refused: {err}', 0.0)
         node = self._node
-        if not node._busy.acquire(blocking=False):
-            return _fail(response, 'refused: an autotune or a signature test is already running in this cell', 0.0)
+        refusal = node._refusal()
+        if refusal:
+            return _fail(response, refusal, 0.0)
         try:
             return self._run(sweep, response, started)
         finally:
@@ -72,18 +82,31 @@ class SignatureService:
         try:
             try:
                 previous_mode = node._controller_parameters(('mode',))['mode']
+                refusal = node._mode_refusal(previous_mode)
+                if refusal:
+                    return _fail(response, refusal, 0.0, str(previous_mode))
                 node._await_first_sample(stale_s)
             except Exception as err:  # AutotuneNodeError; nothing has been changed yet
-                return _fail(response, f'nothing changed: {err}', time.monotonic() - started)
+                return _fail(response, f'nothing changed: {err}', time.monotonic() - started,
+                             str(previous_mode))
             previous_source = SERVICE_OF_SOURCE.get(sampler.latest.drive_source, 'release')
             self._sweep, finished, last_sample = sweep, threading.Event(), [time.monotonic()]
+            on_controller = [False]  # a sample under the controller's drive seen since the release
             node.get_logger().info(f'signature test started (controller was {previous_mode!r}, '
                                    f'drive source {previous_source!r})')
+            mode = previous_mode
             try:
-                node._set_controller({'mode': 'manual'})
+                node._enter_experiment_mode()
                 node._call(sampler.drive['release'], Trigger.Request())  # the drive published here acts
 
                 def feed(msg: ActuatorState) -> None:
+                    if msg.drive_source == ActuatorState.CONTROLLER:
+                        on_controller[0] = True
+                    elif on_controller[0] and not sweep.done:
+                        sweep.abort(f"the actuator left the controller's drive for "
+                                    f'{source_name(msg.drive_source)} during the '
+                                    f'{sweep.phase.value} phase (its fail action, or someone '
+                                    'forcing it)')
                     if math.isfinite(msg.travel_mm):
                         last_sample[0] = time.monotonic()
                     self._drive_pub.publish(Float64(data=sweep.update(
@@ -98,40 +121,49 @@ class SignatureService:
                 if sweep.error is not None:
                     raise sweep.error
             except Exception as err:  # SignatureError, AutotuneNodeError: restore below, report
-                return _fail(response, f'signature test failed: {err}; controller restored', time.monotonic() - started)
+                return _fail(response, f'signature test failed: {err}; controller restored',
+                             time.monotonic() - started, mode)
             finally:
                 sampler.sample_hook = None
                 self._sweep = None
-                self._drive_pub.publish(Float64(data=0.0))  # hold where it is until the controller is back
-                self._restore(previous_mode, previous_source)
+                self._drive_pub.publish(Float64(data=0.0))  # the hold drive until the mode is back
+                mode = self._restore(previous_mode, previous_source)
         finally:
             sampler.stop_stream()
-        return _fill(response, sweep.report, time.monotonic() - started)
+        return _fill(response, sweep.report, time.monotonic() - started, mode)
 
-    def _restore(self, mode: object, source: str) -> None:
+    def _restore(self, mode: object, source: str) -> str:
+        """The controller's mode (unless someone changed it meanwhile) and the drive source back;
+        the mode the controller is left in ('' when it could not be reached)."""
         node = self._node
         try:
+            mode = node._mode_after(mode)
             node._set_controller({'mode': mode})
         except Exception as err:  # AutotuneNodeError
             node.get_logger().error(f'could not restore the controller after the signature test: {err}')
+            mode = ''
         try:
             node._call(self._sampler.drive[source], Trigger.Request())
         except Exception as err:  # AutotuneNodeError
             node.get_logger().error(f'could not restore the drive source {source!r}: {err}')
+        return str(mode)
 
 
-def _fail(response: Signature.Response, message: str, duration_s: float) -> Signature.Response:
+def _fail(response: Signature.Response, message: str, duration_s: float,
+          mode: str = '') -> Signature.Response:
     response.success, response.message, response.duration_s = False, message, duration_s
+    response.controller_mode = mode
     for name in ('x1_mm', 'x2_mm', 'ramp_kpa_s', 'hysteresis_pct', 'friction_kpa', 'friction_n', 'bench_low_kpa',
                  'bench_high_kpa', 'travel_start_kpa', 'travel_end_kpa'):
         setattr(response, name, math.nan)
     return response
 
 
-def _fill(response: Signature.Response, report, duration_s: float) -> Signature.Response:
+def _fill(response: Signature.Response, report, duration_s: float,
+          mode: str) -> Signature.Response:
     nan = math.nan
     bench = report.bench_kpa or (nan, nan)
-    response.success, response.duration_s = True, duration_s
+    response.success, response.duration_s, response.controller_mode = True, duration_s, mode
     response.x1_mm, response.x2_mm, response.ramp_kpa_s = report.x1_mm, report.x2_mm, report.ramp_kpa_s
     for name in ('hysteresis_pct', 'friction_kpa', 'friction_n', 'travel_start_kpa', 'travel_end_kpa'):
         value = getattr(report, name)

@@ -16,9 +16,11 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 #: The fields of the Autotune srv response (and action result), in its order.
-RESULT_FIELDS = ('success', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s', 'td_s', 'tr_s', 'duration_s')
+RESULT_FIELDS = ('success', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s',
+                 'td_s', 'tr_s', 'duration_s', 'controller_mode')
 #: The result of a cell that never ran, as a response's defaults.
-NOT_RUN: dict[str, object] = {name: 0.0 for name in RESULT_FIELDS} | {'success': False, 'message': ''}
+NOT_RUN: dict[str, object] = ({name: 0.0 for name in RESULT_FIELDS}
+                               | {'success': False, 'message': '', 'controller_mode': ''})
 #: The service type that marks a cell's autotune on the graph.
 AUTOTUNE_SRV_TYPE = 'positioner_msgs/srv/Autotune'
 #: How long a cell's action server may take to be discovered before the cell counts as failed.

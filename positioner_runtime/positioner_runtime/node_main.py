@@ -17,6 +17,13 @@ Python handler, and a SIGINT arriving then (middleware threads still joining) wo
 with status -2 instead of 0. A signal that arrives while its Python handler is being replaced by
 SIG_IGN is reported by the interpreter as an unraisable ``OSError`` ("Signal 2 ignored due to race
 condition"), with a traceback on stderr; ignoring it is what was asked for, so that report is dropped.
+
+A node that owns something outside itself while it works (the autotune forcing the actuator, with
+the controller in MANUAL) defines ``on_stop(timeout_s)``: on the stop signal :func:`run_nodes`
+calls it, the last node built first, while every executor still spins, so that the node can cancel
+what it runs, release what it forced and restore what it changed through its own service calls,
+before any node is destroyed. The hooks get STOP_HOOKS_TIMEOUT_S between them; the process then
+ends whatever they did.
 """
 from __future__ import annotations
 
@@ -24,6 +31,7 @@ import argparse
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -40,6 +48,8 @@ from rclpy.time_source import USE_SIM_TIME_NAME, TimeSource
 from rclpy.utilities import remove_ros_args
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: How long the nodes' ``on_stop`` hooks may take together: a stopped owner cleans up within 2 s.
+STOP_HOOKS_TIMEOUT_S = 1.5
 
 # Each takes the context and the number of nodes it will spin: the multi-threaded executor keeps one
 # thread per node besides three, as each autotune holds one for the whole of a 20-80 s request.
@@ -87,6 +97,32 @@ def stop_signals() -> Iterator[StopSignals]:
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+def run_stop_hooks(nodes: Sequence[Node], timeout_s: float = STOP_HOOKS_TIMEOUT_S) -> None:
+    """Call ``on_stop(remaining_s)`` of each node that defines it, the last built first, within
+    ``timeout_s`` in all; a hook that raises is logged and the next one runs."""
+    deadline = time.monotonic() + timeout_s
+    for node in reversed(nodes):
+        hook = getattr(node, 'on_stop', None)
+        remaining_s = deadline - time.monotonic()
+        if hook is None or remaining_s <= 0.0:
+            continue
+        try:
+            hook(remaining_s)
+        except Exception as err:  # one node's failed cleanup must not skip the others'
+            node.get_logger().error(f'on_stop failed: {err!r}')
+
+
+def _stop_nodes(nodes: Sequence[Node], spinner: Executor, context: Context) -> None:
+    """Run the stop hooks in a thread while ``spinner`` (the main thread's) keeps spinning."""
+    if not any(hasattr(node, 'on_stop') for node in nodes):
+        return
+    hooks = threading.Thread(target=run_stop_hooks, args=(nodes,), name='on_stop', daemon=True)
+    hooks.start()
+    while hooks.is_alive() and context.ok():
+        spinner.spin_once(timeout_sec=0.01)
+    hooks.join(timeout=STOP_HOOKS_TIMEOUT_S)
 
 
 def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
@@ -157,7 +193,8 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
     parsed options and the node; the nodes of one name share one executor, the first in the main
     thread and each other one in a thread of its own (a host of whole cells: simulators and controllers
     on the events executor, autotunes, whose requests hold a thread for a whole experiment, on the
-    multi-threaded one). ``--executor`` puts every node on the one it names.
+    multi-threaded one). ``--executor`` puts every node on the one it names. On the stop signal the
+    nodes' ``on_stop`` hooks run (see the module docstring) before the executors stop.
     """
     stop = StopSignals()
     stop.install()
@@ -174,6 +211,7 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
     context = rclpy.get_default_context()
     nodes: list[Node] = []
     threads: list[threading.Thread] = []
+    halt = threading.Event()  # the executors' own stop: after the stop hooks
     try:
         for node in make_nodes(options):
             nodes.append(node)
@@ -186,12 +224,14 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
             spinners.append(EXECUTORS[chosen](context, len(members)))
             for node in members:
                 spinners[-1].add_node(node)
-        threads = [threading.Thread(target=spin_until_stopped, args=(spinner, context, stop), daemon=True,
-                                    name=f'spin_{chosen}') for spinner, chosen in zip(spinners[1:], list(groups)[1:])]
+        threads = [threading.Thread(target=spin_until_stopped, args=(spinner, context, halt),
+                                    daemon=True, name=f'spin_{chosen}')
+                   for spinner, chosen in zip(spinners[1:], list(groups)[1:])]
         for thread in threads:
             thread.start()
         if spinners:
             spin_until_stopped(spinners[0], context, stop)
+            _stop_nodes(nodes, spinners[0], context)
     except errors as err:
         print(f'{prog}: {err}', file=sys.stderr)
         return 1
@@ -199,6 +239,7 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
         pass
     finally:
         stop.set()
+        halt.set()
         for thread in threads:
             thread.join()
         for node in nodes:

@@ -22,15 +22,16 @@ def calls(probe, namespace, services):
 @pytest.fixture
 def cell(namespace, wait, probe, calls):
     """`positioner cell` running in ``namespace``; yields a function that starts it with options, and
-    returns once its autotune service and its controller answer."""
+    returns its process once its autotune service and its controller answer."""
     processes: list[subprocess.Popen] = []
 
-    def start(*options: str) -> None:
+    def start(*options: str) -> subprocess.Popen:
         processes.append(subprocess.Popen([sys.executable, '-m', 'positioner_bringup.cli', 'cell', '-n', namespace,
                                            *options], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
         client = probe.create_client(Autotune, f'{namespace}/autotune')
         assert client.wait_for_service(timeout_sec=30.0), 'the cell did not come up'
         assert wait(lambda: len(calls.get_parameters('positioner_controller', 'mode')) == 1, 10.0)
+        return processes[-1]
 
     yield start
     stop_processes(processes, timeout_s=CELL_STOP_TIMEOUT_S)

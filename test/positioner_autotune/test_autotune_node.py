@@ -10,7 +10,10 @@ from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
 
 from positioner_msgs.action import Autotune as AutotuneAction
-from positioner_msgs.srv import Autotune
+from positioner_msgs.msg import ActuatorState
+from positioner_msgs.srv import Autotune, Signature
+from positioner_sim.presets import load_preset
+from rclpy.qos import qos_profile_sensor_data
 
 pytestmark = pytest.mark.ros
 
@@ -101,3 +104,47 @@ def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_reque
 def test_autotune_without_a_running_cell_says_so(namespace):
     done = positioner('autotune', '-n', namespace, '--json', timeout_s=60.0)
     assert done.returncode == 2 and 'is the cell running' in done.stderr
+
+
+@pytest.mark.parametrize('mode', ['manual', 'auto'])
+def test_an_applied_autotune_leaves_the_controller_in_the_mode_of_the_request(cell, calls, mode):
+    """On main the controller was always left in auto, a valve held in manual included."""
+    cell('--actuator', 'AT63SR5 Air Torque')
+    (result,) = calls.set_parameters('positioner_controller', Parameter('mode', value=mode))
+    assert result.successful, result.reason
+    response = calls.call(Autotune, 'autotune', Autotune.Request(apply=True, method='quick'),
+                          timeout_s=60.0)
+    assert response.success, response.message
+    assert response.controller_mode == mode, response.controller_mode
+    assert response.message.endswith(f'controller {mode}'), response.message
+    after = controller_parameters(calls)
+    assert after['mode'] == mode
+    for name in TUNED:
+        assert after[name] == pytest.approx(getattr(response, name), rel=1e-9), name
+
+
+def test_out_of_service_refuses_the_autotune_and_the_signature_and_the_valve_stays(
+        cell, calls, probe, namespace, wait):
+    """On main the autotune ran: the valve was stroked 55 % of its range and left in auto."""
+    cell('--actuator', 'AT63SR5 Air Torque')
+    travel_mm = []
+    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
+                              lambda m: travel_mm.append(m.travel_mm), qos_profile_sensor_data)
+    (result,) = calls.set_parameters('positioner_controller',
+                                     Parameter('mode', value='out_of_service'))
+    assert result.successful, result.reason
+    assert wait(lambda: len(travel_mm) > 10)
+    before = controller_parameters(calls)
+    start = len(travel_mm)
+    response = calls.call(Autotune, 'autotune', Autotune.Request(apply=True), timeout_s=60.0)
+    assert not response.success and 'out_of_service' in response.message, response.message
+    assert response.controller_mode == 'out_of_service'
+    signature = calls.call(Signature, 'signature', Signature.Request(), timeout_s=60.0)
+    assert not signature.success and 'out_of_service' in signature.message, signature.message
+    assert signature.controller_mode == 'out_of_service'
+    assert wait(lambda: len(travel_mm) > start + 100)  # the stem watched during both and after
+    assert controller_parameters(calls) == before
+    params = load_preset('AT63SR5 Air Torque')
+    span_mm = abs(params.stop_charged_mm - params.stop_discharged_mm)
+    moved = max(travel_mm[start:]) - min(travel_mm[start:])
+    assert moved < 0.01 * span_mm, f'the stem moved {moved:.3f} mm of {span_mm:.1f}'

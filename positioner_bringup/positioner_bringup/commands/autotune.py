@@ -118,7 +118,7 @@ def run_one(args: argparse.Namespace, namespace: str) -> int:
     else:
         for name in RESULT_FIELDS:
             value = fields[name]
-            print(f'{name:11} {value:.4f}' if isinstance(value, float) else f'{name:11} {value}')
+            print(f'{name:15} {value:.4f}' if isinstance(value, float) else f'{name:15} {value}')
     return 0 if result.success else 1
 
 

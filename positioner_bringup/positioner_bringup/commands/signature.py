@@ -17,7 +17,8 @@ from positioner_bringup.commands.identify import seed
 
 #: The response's scalar fields, in the order they print; the JSON keys.
 FIELDS = ('success', 'message', 'duration_s', 'x1_mm', 'x2_mm', 'ramp_kpa_s', 'hysteresis_pct', 'friction_kpa',
-          'friction_n', 'bench_low_kpa', 'bench_high_kpa', 'travel_start_kpa', 'travel_end_kpa', 'absent_reason')
+          'friction_n', 'bench_low_kpa', 'bench_high_kpa', 'travel_start_kpa', 'travel_end_kpa',
+          'absent_reason', 'controller_mode')
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -95,7 +96,8 @@ def run_virtual(args: argparse.Namespace) -> tuple[dict[str, object], SignatureR
     summary = report.summary()
     bench = summary.pop('bench_kpa') or (nan, nan)
     summary.pop('spring_kpa_per_pct')
-    fields = {'actuator': params.name, 'success': True, 'message': 'virtual time', **summary,
+    fields = {'actuator': params.name, 'success': True, 'message': 'virtual time',
+              'controller_mode': '', **summary,
               'bench_low_kpa': bench[0], 'bench_high_kpa': bench[1]}
     fields = {name: (nan if fields[name] is None else fields[name]) for name in ('actuator', *FIELDS)}
     return fields, report
