@@ -245,7 +245,8 @@ def test_the_manual_drive_is_forwarded_in_manual_only_and_stops_with_its_owner(s
 @pytest.mark.parametrize('source', [ActuatorState.FAIL_SAFE, ActuatorState.CHARGE])
 def test_under_another_drive_source_nothing_winds_up_and_the_return_is_bumpless(start, source):
     """The fail action (or a forcing) opens the loop: the controller's drive does not act, so an
-    integral fed meanwhile would overshoot the return. The core restarts from the stem each cycle, and once more on the first sample back."""
+    integral fed meanwhile would overshoot the return. The core restarts from the stem each cycle,
+    and once more on the first sample back."""
     _, probe = start(kp=1.0, ti_s=1.0, tr_s=0.0)  # unsaturated: on main I grew 0.14 per 100 cycles
     probe.drive_source = source
     probe.command(80.0)  # from 25 %: a 55 % error at once

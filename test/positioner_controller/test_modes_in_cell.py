@@ -29,8 +29,8 @@ def test_a_mode_switched_mid_step_holds_the_stem_where_it_is(launch, fast_probe,
     settings = {'kp': 20.0, 'tr_s': 0.1, 'x1_mm': travel.x1_mm, 'x2_mm': travel.x2_mm,
                 'status_rate_hz': 0.0}
     launch('positioner_controller', 'positioner_controller',
-           *[arg for name, value in settings.items() for arg in ('-p', f'{name}:={float(value)!r}')],
-           namespace=namespace)
+           *[arg for name, value in settings.items()
+             for arg in ('-p', f'{name}:={float(value)!r}')], namespace=namespace)
     statuses: list[PositionerStatus] = []
     fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status',
                                    statuses.append, DEEP_QOS)
