@@ -11,7 +11,7 @@ BUILD_STAMP := install/.positioner_build_stamp
 VENV_STAMP := $(VENV)/.positioner_requirements_stamp
 RUN := source ./env.sh &&
 
-.PHONY: setup demo test bench clean distclean
+.PHONY: setup demo test lint format bench clean distclean
 
 setup: $(BUILD_STAMP)
 
@@ -31,8 +31,17 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 demo: setup
 	$(RUN) positioner demo
 
-test: setup
+test: lint setup
 	$(RUN) pytest test
+
+# ruff (pinned in requirements.txt, configured in ruff.toml): pyflakes' and pycodestyle's checks,
+# line length 99, and the formatter's layout.
+lint: $(VENV_STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(VENV_STAMP)
+	$(VENV)/bin/ruff format .
 
 bench: setup
 	$(RUN) python benchmarks/run_all.py

@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
-"""Throughput of the batch closed loop (controller core + plant core in virtual time, N candidates at once).
+"""Throughput of the batch closed loop (controller core + plant core in virtual time, N candidates
+at once).
 
-Figure: loop-periods per wall second, i.e. candidates x 2.5 ms control periods simulated per second.
-Baseline, measured in the same run: the plain per-candidate Python loop the batch replaces, one
-ActuatorSim and one PositionerController stepped together, candidate after candidate, at the same
-sub-step. Run: ``source ./env.sh && python benchmarks/bench_closed_loop.py [--quick]``
+Figure: loop-periods per wall second, i.e. candidates x 2.5 ms control periods simulated per
+second. Baseline, measured in the same run: the plain per-candidate Python loop the batch replaces,
+one ActuatorSim and one PositionerController stepped together, candidate after candidate, at the
+same sub-step. Run: ``source ./env.sh && python benchmarks/bench_closed_loop.py [--quick]``
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,11 +24,22 @@ from positioner_sim.presets import DEFAULT_PRESET, load_preset
 
 def candidates(n: int, x1_mm: float, x2_mm: float) -> list[PidSettings]:
     """n settings spread over the expert's grid range (kp 8..60, Tr 0..8 s)."""
-    return [PidSettings(kp=8.0 + 52.0 * (k % 16) / 15, ti_s=50.0 + 10.0 * (k // 16), td_s=0.01 * (k % 3),
-                        tr_s=0.5 * (k % 17), x1_mm=x1_mm, x2_mm=x2_mm) for k in range(n)]
+    return [
+        PidSettings(
+            kp=8.0 + 52.0 * (k % 16) / 15,
+            ti_s=50.0 + 10.0 * (k // 16),
+            td_s=0.01 * (k % 3),
+            tr_s=0.5 * (k % 17),
+            x1_mm=x1_mm,
+            x2_mm=x2_mm,
+        )
+        for k in range(n)
+    ]
 
 
-def per_candidate_loop(params, settings: list[PidSettings], programme: Programme, substep_s: float) -> float:
+def per_candidate_loop(
+    params, settings: list[PidSettings], programme: Programme, substep_s: float
+) -> float:
     """Loop-periods per second of the plain Python loop over candidates."""
     periods = 0
     started = time.perf_counter()
@@ -43,7 +56,9 @@ def per_candidate_loop(params, settings: list[PidSettings], programme: Programme
     return periods / (time.perf_counter() - started)
 
 
-def batch_loop(params, settings: list[PidSettings], programme: Programme, substep_s: float) -> float:
+def batch_loop(
+    params, settings: list[PidSettings], programme: Programme, substep_s: float
+) -> float:
     """Loop-periods per second of run_closed_loop over all candidates at once."""
     started = time.perf_counter()
     run_closed_loop([Loop(params, s) for s in settings], programme, seed=1, substep_s=substep_s)
@@ -52,23 +67,41 @@ def batch_loop(params, settings: list[PidSettings], programme: Programme, subste
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--quick', action='store_true', help='shorter runs')
     add_json_option(parser)
     args = parser.parse_args()
     params = load_preset(DEFAULT_PRESET)
     identified = identify_actuator(params, noise=False)
     programme = Programme((0.2, 0.3, 0.9), (1.0, 1.0, 2.0) if args.quick else (2.0, 3.0, 5.0))
-    print(f'{DEFAULT_PRESET}, programme {programme.duration_s:g} s of virtual time, control period 2.5 ms')
+    print(
+        f'{DEFAULT_PRESET}, programme {programme.duration_s:g} s of virtual time, control period '
+        '2.5 ms'
+    )
     figures = []
     for substep_s in (DEFAULT_SUBSTEP_S, search_substep_s(params)):
-        baseline = per_candidate_loop(params, candidates(2, identified.x1_mm, identified.x2_mm), programme, substep_s)
-        print(f'\nsub-step {1e3 * substep_s:.3g} ms; per-candidate Python loop: {baseline:10.0f} loop-periods/s')
-        for n in ((16, 128) if args.quick else (16, 128, 512, 2048)):
-            batch = batch_loop(params, candidates(n, identified.x1_mm, identified.x2_mm), programme, substep_s)
-            print(f'  batch of {n:5d}: {batch:12.0f} loop-periods/s -> {batch / baseline:6.1f}x the per-candidate loop')
-        figures.append(Figure(f'closed loop, batch of {n}, sub-step {1e3 * substep_s:.3g} ms, '
-                              'loop-periods/s', batch, baseline=baseline))
+        baseline = per_candidate_loop(
+            params, candidates(2, identified.x1_mm, identified.x2_mm), programme, substep_s
+        )
+        print(
+            f'\nsub-step {1e3 * substep_s:.3g} ms; per-candidate Python loop: {baseline:10.0f} '
+            'loop-periods/s'
+        )
+        for n in (16, 128) if args.quick else (16, 128, 512, 2048):
+            batch = batch_loop(
+                params, candidates(n, identified.x1_mm, identified.x2_mm), programme, substep_s
+            )
+            print(
+                f'  batch of {n:5d}: {batch:12.0f} loop-periods/s -> {batch / baseline:6.1f}x '
+                'the per-candidate loop'
+            )
+        figures.append(
+            Figure(
+                f'closed loop, batch of {n}, sub-step {1e3 * substep_s:.3g} ms, loop-periods/s',
+                batch,
+                baseline=baseline,
+            )
+        )
     write_json(args.json, figures)
     return 0
 

@@ -4,6 +4,7 @@ Baseline, measured in the same run: the bare PI arithmetic of one cycle as a pla
 (no validation, ramp, modes or records), so the ratio is what the core's checks and structure cost.
 Run: ``source ./env.sh && python benchmarks/bench_controller.py``
 """
+
 from __future__ import annotations
 
 import argparse
@@ -55,19 +56,26 @@ def set_settings_cost() -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     add_json_option(parser)
     args = parser.parse_args()
     core_s = min(closed_loop_core() for _ in range(3))
     base_s = min(closed_loop_baseline() for _ in range(3))
     per_update_us = 1e6 * core_s / CYCLES
-    print(f'update():          {per_update_us:.2f} us/cycle '
-          f'({100.0 * per_update_us * 1e-6 / PERIOD_S:.2f} % of the 2.5 ms period)')
-    print(f'bare PI baseline:  {1e6 * base_s / CYCLES:.2f} us/cycle; core / baseline = {core_s / base_s:.1f}x')
+    print(
+        f'update():          {per_update_us:.2f} us/cycle '
+        f'({100.0 * per_update_us * 1e-6 / PERIOD_S:.2f} % of the 2.5 ms period)'
+    )
+    print(
+        f'bare PI baseline:  {1e6 * base_s / CYCLES:.2f} us/cycle; core / baseline = '
+        f'{core_s / base_s:.1f}x'
+    )
     print(f'set_settings():    {1e6 * set_settings_cost():.2f} us/call')
     print(f'max rate one core: {CYCLES / core_s / 1e3:.0f} kHz of updates')
-    write_json(args.json, [Figure('controller update() us/cycle', per_update_us,
-                                  baseline=1e6 * base_s / CYCLES)])
+    write_json(
+        args.json,
+        [Figure('controller update() us/cycle', per_update_us, baseline=1e6 * base_s / CYCLES)],
+    )
 
 
 if __name__ == '__main__':

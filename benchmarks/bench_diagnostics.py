@@ -1,4 +1,5 @@
-"""Fault campaign of the diagnostics core in virtual time: detection rate, time to detect, false alarms.
+"""Fault campaign of the diagnostics core in virtual time: detection rate, time to detect, false
+alarms.
 
 Cells of several presets run a step programme under the autotuned settings (the rules at the
 noise-free identified T_up, T_down), the plant and controller cores at 400 Hz as in the live cell,
@@ -14,6 +15,7 @@ late it came after the injection and how soon the detector named it after that.
 
     python benchmarks/bench_diagnostics.py [--injections 2] [--seed 0]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,7 +43,11 @@ FAULTS = {
     'frozen sensor': (Faults(frozen_sensor=True), 'travel_sensor', Level.ERROR),
     'noise burst': (Faults(noise_factor=20.0), 'travel_sensor', Level.WARN),
     'leak': (Faults(leak_conductance_dm3_s_bar=0.01), 'leak', Level.WARN),
-    'stiction': (Faults(breakaway_factor=2.0), 'stiction', Level.WARN),  # slip jumps beyond the band
+    'stiction': (
+        Faults(breakaway_factor=2.0),
+        'stiction',
+        Level.WARN,
+    ),  # slip jumps beyond the band
 }
 
 
@@ -76,7 +82,8 @@ class SlipWatch:
 
 
 class Cell:
-    """One virtual cell: plant, controller in AUTO under the autotuned settings, diagnostics, and the
+    """One virtual cell: plant, controller in AUTO under the autotuned settings, diagnostics, and
+    the
     slips of its stem from the model's truth."""
 
     def __init__(self, params: ActuatorParams, seed: int) -> None:
@@ -84,18 +91,29 @@ class Cell:
         tuned = default_rules().settings(identified.t_up_s, identified.t_down_s, 'both')
         self.t_up_s, self.t_down_s = identified.t_up_s, identified.t_down_s
         self.sim = ActuatorSim(params, seed=seed)
-        self.controller = PositionerController(PidSettings(**asdict(tuned), x1_mm=identified.x1_mm,
-                                                           x2_mm=identified.x2_mm), Mode.AUTO)
-        self.diagnostics = Diagnostics(DiagnosticThresholds.for_time_constants(identified.t_up_s, identified.t_down_s),
-                                       nominal_supply_kpa=params.supply_kpa)
+        self.controller = PositionerController(
+            PidSettings(**asdict(tuned), x1_mm=identified.x1_mm, x2_mm=identified.x2_mm), Mode.AUTO
+        )
+        self.diagnostics = Diagnostics(
+            DiagnosticThresholds.for_time_constants(identified.t_up_s, identified.t_down_s),
+            nominal_supply_kpa=params.supply_kpa,
+        )
         self.reading = self.sim.read()
         self.controller.reset(self.reading.travel_mm)
         thresholds = self.diagnostics.thresholds
-        self.slips = SlipWatch(thresholds.stiction_swing_pct / 100.0 * abs(identified.x2_mm - identified.x1_mm))
+        self.slips = SlipWatch(
+            thresholds.stiction_swing_pct / 100.0 * abs(identified.x2_mm - identified.x1_mm)
+        )
 
-    def run(self, command_pct: float, duration_s: float, stop_on: tuple[str, ...] = (),
-            level: Level = Level.WARN) -> list[tuple[float, str, Level]]:
-        """Follow ``command_pct`` for ``duration_s``; return the alarms raised (t_s, detector, level),
+    def run(
+        self,
+        command_pct: float,
+        duration_s: float,
+        stop_on: tuple[str, ...] = (),
+        level: Level = Level.WARN,
+    ) -> list[tuple[float, str, Level]]:
+        """Follow ``command_pct`` for ``duration_s``; return the alarms raised (t_s, detector,
+        level),
         stopping early once a detector of ``stop_on`` reaches ``level``."""
         alarms = []
         started_s, settle_s = self.sim.time_s, self.diagnostics.thresholds.hold_settle_s
@@ -103,10 +121,22 @@ class Cell:
             out = self.controller.update(CONTROL_PERIOD_S, command_pct, self.reading.travel_mm)
             self.sim.set_drive(out.drive)
             self.reading = self.sim.advance(CONTROL_PERIOD_S)
-            self.slips.update(self.sim.time_s, self.sim.stem_travel_mm, self.sim.time_s - started_s > settle_s)
-            changed = self.diagnostics.update(CellSample(
-                self.sim.time_s, self.reading.travel_mm, out.travel_pct, out.setpoint_pct, out.drive, out.saturated,
-                True, self.reading.supply_pressure_kpa, self.reading.chamber_pressure_kpa))
+            self.slips.update(
+                self.sim.time_s, self.sim.stem_travel_mm, self.sim.time_s - started_s > settle_s
+            )
+            changed = self.diagnostics.update(
+                CellSample(
+                    self.sim.time_s,
+                    self.reading.travel_mm,
+                    out.travel_pct,
+                    out.setpoint_pct,
+                    out.drive,
+                    out.saturated,
+                    True,
+                    self.reading.supply_pressure_kpa,
+                    self.reading.chamber_pressure_kpa,
+                )
+            )
             for status in changed:
                 if status.level > Level.OK:
                     alarms.append((self.sim.time_s, status.name, status.level))
@@ -122,7 +152,8 @@ def hold_time_s(cell: Cell) -> float:
 
 def step_programme(rng: np.random.Generator, hold_s: float):
     """Endless (command %, hold s): steps of 10-40 % between 15 % and 85 %, each one a move (a step
-    that would leave the range goes the other way, so that no step repeats the level it starts from)."""
+    that would leave the range goes the other way, so that no step repeats the level it starts
+    from)."""
     level = 50.0
     while True:
         step = rng.choice([-1, 1]) * rng.uniform(10.0, 40.0)
@@ -132,8 +163,11 @@ def step_programme(rng: np.random.Generator, hold_s: float):
         yield level, hold_s
 
 
-def inject(name: str, preset: str, rng: np.random.Generator, seed: int) -> tuple[bool, float, float, list, float]:
-    """One injection: (detected, time to detect s, T_up s, false alarms before the fault, time to the
+def inject(
+    name: str, preset: str, rng: np.random.Generator, seed: int
+) -> tuple[bool, float, float, list, float]:
+    """One injection: (detected, time to detect s, T_up s, false alarms before the fault, time to
+    the
     stem's first slip beyond the stiction band s, nan if none came before the detection)."""
     faults, detectors, level = FAULTS[name]
     detectors = detectors if isinstance(detectors, tuple) else (detectors,)
@@ -171,20 +205,27 @@ def fault_free(preset: str, minutes: float, seed: int) -> list[tuple[float, str,
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--injections', type=int, default=2, help='injections per fault type and preset')
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument(
+        '--injections', type=int, default=2, help='injections per fault type and preset'
+    )
     parser.add_argument('--seed', type=int, default=0)
     add_json_option(parser)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     started = time.perf_counter()
-    print(f"{'fault':14} {'detected':>9} {'rate':>6} {'t detect s (max)':>17} {'max / T_up':>10} {'false':>6}")
+    print(
+        f"{'fault':14} {'detected':>9} {'rate':>6} {'t detect s (max)':>17} {'max / T_up':>10} "
+        f"{'false':>6}"
+    )
     slip_ratios, after_slip_ratios, figures, rates_pct, campaign_false = [], [], [], [], 0
     for name in FAULTS:
         detected, times, ratios, false = 0, [], [], 0
         for preset in CAMPAIGN_PRESETS:
             for k in range(args.injections):
-                hit, took_s, t_up_s, false_alarms, slip_s = inject(name, preset, rng, seed=args.seed * 1000 + k)
+                hit, took_s, t_up_s, false_alarms, slip_s = inject(
+                    name, preset, rng, seed=args.seed * 1000 + k
+                )
                 detected += hit
                 false += len(false_alarms)
                 if hit:
@@ -194,31 +235,50 @@ def main() -> None:
                     slip_ratios.append(slip_s / t_up_s)
                     after_slip_ratios.append((took_s - slip_s) / t_up_s)
         total = len(CAMPAIGN_PRESETS) * args.injections
-        print(f'{name:14} {detected:4d}/{total:<4d} {detected / total:6.0%} '
-              f'{np.median(times) if times else math.nan:8.2f} ({max(times) if times else math.nan:6.2f}) '
-              f'{max(ratios) if ratios else math.nan:10.1f} {false:6d}')
+        print(
+            f'{name:14} {detected:4d}/{total:<4d} {detected / total:6.0%} '
+            f'{np.median(times) if times else math.nan:8.2f} '
+            f'({max(times) if times else math.nan:6.2f}) '
+            f'{max(ratios) if ratios else math.nan:10.1f} {false:6d}'
+        )
         rates_pct.append(100.0 * detected / total)
         campaign_false += false
-        figures.append(Figure(f'diagnostics, {name}: slowest detection, T_up',
-                              max(ratios) if ratios else math.nan, '<= 10'))
+        figures.append(
+            Figure(
+                f'diagnostics, {name}: slowest detection, T_up',
+                max(ratios) if ratios else math.nan,
+                '<= 10',
+            )
+        )
     if slip_ratios:
-        print(f'stiction, from the model\'s truth: the first slip beyond the band came '
-              f'{np.nanmin(slip_ratios):.1f}-{np.nanmax(slip_ratios):.1f} T_up after the injection '
-              f'(none before the detection: {int(np.isnan(slip_ratios).sum())}); detected '
-              f'{np.nanmin(after_slip_ratios):.1f}-{np.nanmax(after_slip_ratios):.1f} T_up after it')
+        print(
+            f'stiction, from the model\'s truth: the first slip beyond the band came '
+            f'{np.nanmin(slip_ratios):.1f}-{np.nanmax(slip_ratios):.1f} T_up after the injection '
+            f'(none before the detection: {int(np.isnan(slip_ratios).sum())}); detected '
+            f'{np.nanmin(after_slip_ratios):.1f}-{np.nanmax(after_slip_ratios):.1f} T_up after it'
+        )
     minutes = 10.0 / len(preset_names())
     false = {preset: fault_free(preset, minutes, args.seed) for preset in preset_names()}
-    print(f'fault-free: {10.0:g} min of steps over {len(false)} presets, false alarms: '
-          f'{sum(len(a) for a in false.values())}')
+    print(
+        f'fault-free: {10.0:g} min of steps over {len(false)} presets, false alarms: '
+        f'{sum(len(a) for a in false.values())}'
+    )
     for preset, alarms in false.items():
         for t_s, detector, level in alarms[:3]:
             print(f'  {preset}: {detector} {level.name} at {t_s:.2f} s')
     print(f'wall {time.perf_counter() - started:.0f} s')
-    write_json(args.json, [
-        Figure('diagnostics: lowest detection rate of a fault, %', min(rates_pct), '== 100'),
-        *figures,
-        Figure('diagnostics: false alarms, before the faults and in 10 fault-free minutes',
-               campaign_false + sum(len(a) for a in false.values()), '== 0')])
+    write_json(
+        args.json,
+        [
+            Figure('diagnostics: lowest detection rate of a fault, %', min(rates_pct), '== 100'),
+            *figures,
+            Figure(
+                'diagnostics: false alarms, before the faults and in 10 fault-free minutes',
+                campaign_false + sum(len(a) for a in false.values()),
+                '== 0',
+            ),
+        ],
+    )
 
 
 if __name__ == '__main__':

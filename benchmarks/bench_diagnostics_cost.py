@@ -5,6 +5,7 @@ samples; the core then takes them again, timed alone (µs per update), and once 
 
     python benchmarks/bench_diagnostics_cost.py [--seconds 60] [--profile]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,9 +39,11 @@ def record(seconds: float) -> tuple[list[CellSample], DiagnosticThresholds, floa
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--seconds', type=float, default=60.0)
-    parser.add_argument('--profile', action='store_true', help='also print the cProfile of one pass')
+    parser.add_argument(
+        '--profile', action='store_true', help='also print the cProfile of one pass'
+    )
     add_json_option(parser)
     args = parser.parse_args()
     samples, thresholds, supply_kpa = record(args.seconds)
@@ -51,9 +54,11 @@ def main() -> None:
         for sample in samples:
             diagnostics.update(sample)
         best_s = min(best_s, time.perf_counter() - started)
-    print(f'{PRESET}: {len(samples)} samples ({len(samples) * CONTROL_PERIOD_S:.0f} s at 400 Hz), '
-          f'{1e6 * best_s / len(samples):.2f} µs per update (best of 3), '
-          f'{100 * best_s / (len(samples) * CONTROL_PERIOD_S):.2f} % of one core at 400 Hz')
+    print(
+        f'{PRESET}: {len(samples)} samples ({len(samples) * CONTROL_PERIOD_S:.0f} s at 400 Hz), '
+        f'{1e6 * best_s / len(samples):.2f} µs per update (best of 3), '
+        f'{100 * best_s / (len(samples) * CONTROL_PERIOD_S):.2f} % of one core at 400 Hz'
+    )
     write_json(args.json, [Figure('diagnostics update() us', 1e6 * best_s / len(samples))])
     if args.profile:
         diagnostics = Diagnostics(thresholds, nominal_supply_kpa=supply_kpa)

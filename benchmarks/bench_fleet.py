@@ -1,13 +1,15 @@
-"""Fleet commissioning of a mixed plant: all cells autotuned at once, total time against the slowest.
+"""Fleet commissioning of a mixed plant: all cells autotuned at once, total time against the
+slowest.
 
-Run 1: a plant (`positioner plant`'s hosts) of one cell per actuator, all autotuned at once with the
-Fleet behind `positioner autotune --all`; prints the table, the total wall time and its ratio to the
-slowest single autotune (its own `duration_s`). Run 2: the same plant less its last cell, plus that
-cell run as `positioner cell` processes, whose simulator is killed in the middle of its autotune
-(step 3): that cell must be reported failed and the others succeed.
+Run 1: a plant (`positioner plant`'s hosts) of one cell per actuator, all autotuned at once with
+the Fleet behind `positioner autotune --all`; prints the table, the total wall time and its ratio
+to the slowest single autotune (its own `duration_s`). Run 2: the same plant less its last cell,
+plus that cell run as `positioner cell` processes, whose simulator is killed in the middle of its
+autotune (step 3): that cell must be reported failed and the others succeed.
 
     python benchmarks/bench_fleet.py [--actuators "NAME,NAME,..."] [--no-kill]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,8 +28,16 @@ from positioner_msgs.action import Autotune
 from positioner_runtime.names import AUTOTUNE
 from positioner_sim.presets import preset_table
 
-DEFAULT_ACTUATORS = ('AT63SR5 Air Torque', 'F79E003M Keystone', '3271 Samson', '37-9 Masoneilan', 'R250 Polna',
-                     '271 Samson', 'R1-400 Polna', 'AT63SR5 Air Torque')
+DEFAULT_ACTUATORS = (
+    'AT63SR5 Air Torque',
+    'F79E003M Keystone',
+    '3271 Samson',
+    '37-9 Masoneilan',
+    'R250 Polna',
+    '271 Samson',
+    'R1-400 Polna',
+    'AT63SR5 Air Torque',
+)
 
 
 def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], float, str]:
@@ -41,6 +51,7 @@ def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], 
     trips = SimulatorTrips(node, namespaces)
     try:
         from rclpy.action import ActionClient
+
         clients = [ActionClient(node, Autotune, f'{ns}/{AUTOTUNE}') for ns in namespaces]
         deadline = time.monotonic() + 60.0
         while not all(c.server_is_ready() for c in clients) and time.monotonic() < deadline:
@@ -49,9 +60,13 @@ def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], 
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.1)
         started = time.monotonic()
-        runs = Fleet(node, executor, namespaces, goal=Autotune.Goal(apply=True), on_change=on_change).run()
+        runs = Fleet(
+            node, executor, namespaces, goal=Autotune.Goal(apply=True), on_change=on_change
+        ).run()
         wall_s = time.monotonic() - started
-        end = time.monotonic() + 1.5  # a diagnostics period more: every simulator's figures after the autotunes
+        end = (
+            time.monotonic() + 1.5
+        )  # a diagnostics period more: every simulator's figures after the autotunes
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.1)
         return runs, wall_s, trips.summary()
@@ -68,18 +83,27 @@ def report(runs: list[CellRun], wall_s: float, actuators: list[str], trips: str)
     table2 = {p.name: p.t_up_s for p in preset_table()}
     for run, actuator in zip(runs, actuators):
         if run.success:
-            print(f"  {run.namespace:16} {actuator:20} T_up {run.result['t_up_s']:.3f} s, Table 2 {table2[actuator]:.2f} s "
-                  f"({100 * (run.result['t_up_s'] / table2[actuator] - 1):+.1f} %)")
+            print(
+                f"  {run.namespace:16} {actuator:20} T_up {run.result['t_up_s']:.3f} s, Table 2 "
+                f"{table2[actuator]:.2f} s "
+                f"({100 * (run.result['t_up_s'] / table2[actuator] - 1):+.1f} %)"
+            )
     slowest = max((run.result.get('duration_s', 0.0) for run in runs), default=0.0)
-    print(f'{sum(r.success for r in runs)} of {len(runs)} succeeded; total {wall_s:.1f} s, slowest single autotune '
-          f'{slowest:.1f} s: ratio {wall_s / slowest if slowest else float("nan"):.2f}; load average '
-          + ', '.join(f'{v:.2f}' for v in os.getloadavg()), flush=True)
+    print(
+        f'{sum(r.success for r in runs)} of {len(runs)} succeeded; total {wall_s:.1f} s, slowest '
+        'single autotune '
+        f'{slowest:.1f} s: ratio {wall_s / slowest if slowest else float("nan"):.2f}; load '
+        'average ' + ', '.join(f'{v:.2f}' for v in os.getloadavg()),
+        flush=True,
+    )
     return wall_s / slowest if slowest else float('nan')
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--actuators', default=','.join(DEFAULT_ACTUATORS), help='one cell per preset named')
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument(
+        '--actuators', default=','.join(DEFAULT_ACTUATORS), help='one cell per preset named'
+    )
     parser.add_argument('--no-kill', action='store_true', help='run 1 only')
     add_json_option(parser)
     args = parser.parse_args()
@@ -87,39 +111,70 @@ def main() -> None:
     actuators = [a.strip() for a in args.actuators.split(',') if a.strip()]
     tag = uuid.uuid4().hex[:4]
     names = [f'/fleet_{tag}_{k:02d}' for k in range(1, len(actuators) + 1)]
-    cells = {ns: {'actuator': actuator, 'seed': k} for k, (ns, actuator) in enumerate(zip(names, actuators))}
-    print(f'run 1: a plant of {len(names)} cells, all autotuned at once; load average '
-          + ', '.join(f'{v:.2f}' for v in os.getloadavg()), flush=True)
+    cells = {
+        ns: {'actuator': actuator, 'seed': k}
+        for k, (ns, actuator) in enumerate(zip(names, actuators))
+    }
+    print(
+        f'run 1: a plant of {len(names)} cells, all autotuned at once; load average '
+        + ', '.join(f'{v:.2f}' for v in os.getloadavg()),
+        flush=True,
+    )
     with children_silenced(), Cell(plant_nodes(cells)):
         runs, wall_s, trips = autotune_all(names)
-    figures = [Figure(f'fleet of {len(names)}: autotunes failed', sum(not r.success for r in runs),
-                      '== 0'),
-               Figure(f'fleet of {len(names)}: total / slowest single autotune',
-                      report(runs, wall_s, actuators, trips))]
+    figures = [
+        Figure(
+            f'fleet of {len(names)}: autotunes failed', sum(not r.success for r in runs), '== 0'
+        ),
+        Figure(
+            f'fleet of {len(names)}: total / slowest single autotune',
+            report(runs, wall_s, actuators, trips),
+        ),
+    ]
     if args.no_kill:
         write_json(args.json, figures)
         return
     victim = names[-1]
-    print(f'\nrun 2: the same, {victim} ({actuators[-1]}) as processes of its own, its simulator killed at step 3',
-          flush=True)
+    print(
+        f'\nrun 2: the same, {victim} ({actuators[-1]}) as processes of its own, its simulator '
+        'killed at step 3',
+        flush=True,
+    )
     killed = []
-    with children_silenced(), Cell(plant_nodes({ns: cells[ns] for ns in names[:-1]})), \
-            Cell(cell_nodes(cells[victim]), namespace=victim) as alone:
+    with (
+        children_silenced(),
+        Cell(plant_nodes({ns: cells[ns] for ns in names[:-1]})),
+        Cell(cell_nodes(cells[victim]), namespace=victim) as alone,
+    ):
+
         def on_change(run: CellRun) -> None:
             if run.namespace == victim and run.step >= 3 and not killed:
                 alone.processes['positioner_sim/actuator_sim'].kill()
                 killed.append(time.monotonic())
+
         runs, wall_s, trips = autotune_all(names, on_change)
-    print(f"simulator of {victim} {'killed at step 3' if killed else 'NOT killed (its autotune never reached step 3)'}")
+    print(
+        f"simulator of {victim} "
+        f"{'killed at step 3' if killed else 'NOT killed (its autotune never reached step 3)'}"
+    )
     report(runs, wall_s, actuators, trips)
-    victim_failed = int(bool(killed)
-                        and any(r.namespace == victim and not r.success for r in runs))
-    write_json(args.json, [*figures,
-                           Figure('fleet, one simulator killed: that cell reported failed',
-                                  victim_failed, '== 1'),
-                           Figure('fleet, one simulator killed: other autotunes failed',
-                                  sum(not r.success for r in runs if r.namespace != victim),
-                                  '== 0')])
+    victim_failed = int(
+        bool(killed) and any(r.namespace == victim and not r.success for r in runs)
+    )
+    write_json(
+        args.json,
+        [
+            *figures,
+            Figure(
+                'fleet, one simulator killed: that cell reported failed', victim_failed, '== 1'
+            ),
+            Figure(
+                'fleet, one simulator killed: other autotunes failed',
+                sum(not r.success for r in runs if r.namespace != victim),
+                '== 0',
+            ),
+        ],
+    )
 
 
 if __name__ == '__main__':

@@ -4,15 +4,17 @@ The cells run as `positioner plant` runs them (``--runner plant``: one plant_hos
 kind, or with ``--hosts K`` K plant_host processes of whole cells) or as N `positioner cell
 --process-per-node` (``--runner cells``: three processes per cell). For each N: the worst
 controller's control rate and missed cycles (from each controller's 1 Hz /diagnostics, over the
-window that starts with the autotunes), how many autotunes succeeded and their T_up against Table 2,
-the CPU of the cells' processes (per cent of one core), and how busy the whole machine was
+window that starts with the autotunes), how many autotunes succeeded and their T_up against Table
+2, the CPU of the cells' processes (per cent of one core), and how busy the whole machine was
 (everything on it, other users included; /proc/stat). N = 1 is the baseline: CPU per cell relative
-to it shows how the cost grows. Holding 400 Hz means: every controller at >= 396 cycles/s with < 1 %
-missed cycles, and every autotune succeeding with T_up within 3 % of Table 2.
+to it shows how the cost grows. Holding 400 Hz means: every controller at >= 396 cycles/s with < 1
+% missed cycles, and every autotune succeeding with T_up within 3 % of Table 2.
 
-    python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells] [--hosts K] [--window 12]
+    python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells] [--hosts K]
+    [--window 12]
         [--actuator NAME]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -58,7 +60,8 @@ def machine_ticks() -> tuple[int, int]:
 
 @contextlib.contextmanager
 def children_silenced():
-    """Processes started inside inherit /dev/null as stdout and stderr (3N nodes logging would bury the table)."""
+    """Processes started inside inherit /dev/null as stdout and stderr (3N nodes logging would bury
+    the table)."""
     sys.stdout.flush()
     saved = [os.dup(1), os.dup(2)]
     null = os.open(os.devnull, os.O_WRONLY)
@@ -74,8 +77,10 @@ def children_silenced():
 
 
 class SimulatorTrips:
-    """The fail-action figures every simulator under ``namespaces`` reports on /diagnostics (its newest
-    status each): fail-safe trips and lease lapses since it started, and its worst drive age per second."""
+    """The fail-action figures every simulator under ``namespaces`` reports on /diagnostics (its
+    newest
+    status each): fail-safe trips and lease lapses since it started, and its worst drive age per
+    second."""
 
     def __init__(self, node, namespaces: list[str]) -> None:
         self.names = {f"/{ns.strip('/')}/{SIM_NODE}: actuator" for ns in namespaces}
@@ -92,16 +97,20 @@ class SimulatorTrips:
     def summary(self) -> str:
         trips = sum(int(v['fail_safe_trips']) for v in self.newest.values())
         lapses = sum(int(v['lease_lapses']) for v in self.newest.values())
-        return (f'fail-safe trips {trips}, lease lapses {lapses}, worst drive age {self.worst_age_s:.3f} s '
-                f'(timeout {next(iter(self.newest.values()), {}).get("drive_timeout_s", "?")} s) over '
-                f'{len(self.newest)} of {len(self.names)} simulators')
+        return (
+            f'fail-safe trips {trips}, lease lapses {lapses}, worst drive age '
+            f'{self.worst_age_s:.3f} s '
+            f'(timeout {next(iter(self.newest.values()), {}).get("drive_timeout_s", "?")} s) over '
+            f'{len(self.newest)} of {len(self.names)} simulators'
+        )
 
 
 class Probe:
     """One node that sends the autotune goals and gathers every controller's diagnostics.
 
-    It spins in the caller's thread only (``spin_until``): rclpy 7.1's ActionClient files a goal after
-    sending it, so an executor spinning in another thread can take the answer first and drop it.
+    It spins in the caller's thread only (``spin_until``): rclpy 7.1's ActionClient files a goal
+    after sending it, so an executor spinning in another thread can take the answer first and drop
+    it.
     """
 
     def __init__(self, namespaces: list[str]) -> None:
@@ -109,19 +118,26 @@ class Probe:
         rclpy.init(context=self.context)
         self.node = rclpy.create_node(f'many_cells_{uuid.uuid4().hex[:6]}', context=self.context)
         self.recording = False
-        self.windows: dict[str, list[dict[str, str]]] = {f'/{ns}/{CONTROLLER_NODE}': []
-                                                         for ns in namespaces}
-        self.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
-                                      100)
-        self.actions = {ns: ActionClient(self.node, Autotune, f'/{ns}/{AUTOTUNE}')
-                        for ns in namespaces}
+        self.windows: dict[str, list[dict[str, str]]] = {
+            f'/{ns}/{CONTROLLER_NODE}': [] for ns in namespaces
+        }
+        self.node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 100
+        )
+        self.actions = {
+            ns: ActionClient(self.node, Autotune, f'/{ns}/{AUTOTUNE}') for ns in namespaces
+        }
         self.trips = SimulatorTrips(self.node, namespaces)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if self.recording and status.hardware_id in self.windows and status.name.endswith(': control loop'):
+            if (
+                self.recording
+                and status.hardware_id in self.windows
+                and status.name.endswith(': control loop')
+            ):
                 self.windows[status.hardware_id].append(values_of(status))
 
     def spin_until(self, predicate, timeout_s: float) -> bool:
@@ -137,7 +153,9 @@ class Probe:
         rclpy.try_shutdown(context=self.context)
 
 
-def measure(count: int, actuator: str, window_s: float, runner: str, hosts: int | None) -> dict[str, float]:
+def measure(
+    count: int, actuator: str, window_s: float, runner: str, hosts: int | None
+) -> dict[str, float]:
     tag = uuid.uuid4().hex[:4]
     namespaces = [f'valve_{tag}_{k:02d}' for k in range(1, count + 1)]
     probe = Probe(namespaces)
@@ -149,14 +167,20 @@ def measure(count: int, actuator: str, window_s: float, runner: str, hosts: int 
         with children_silenced():
             for cell in cells:
                 cell.__enter__()
-        if not probe.spin_until(lambda: all(a.server_is_ready() for a in probe.actions.values()), 60.0):
+        if not probe.spin_until(
+            lambda: all(a.server_is_ready() for a in probe.actions.values()), 60.0
+        ):
             raise RuntimeError(f'{count} cells did not come up within 60 s')
-        probe.spin_until(lambda: False, 3.0)  # every controller has its first actuator/state and diagnostics
+        probe.spin_until(
+            lambda: False, 3.0
+        )  # every controller has its first actuator/state and diagnostics
         pids = [p.pid for cell in cells for p in cell.processes.values()]
         cpu0, probe0 = sum(cpu_seconds(p) for p in pids), cpu_seconds(os.getpid())
         (busy0, total0), wall0 = machine_ticks(), time.monotonic()
         probe.recording = True
-        sent = [action.send_goal_async(Autotune.Goal(apply=True)) for action in probe.actions.values()]
+        sent = [
+            action.send_goal_async(Autotune.Goal(apply=True)) for action in probe.actions.values()
+        ]
         if not probe.spin_until(lambda: all(f.done() for f in sent), 30.0):
             raise RuntimeError('the autotune goals were not accepted')
         results = [f.result().get_result_async() for f in sent]
@@ -187,68 +211,127 @@ def measure(count: int, actuator: str, window_s: float, runner: str, hosts: int 
         lost = sum(int(w['missed_cycles']) for w in full)
         rates.append(cycles / len(full) if full else 0.0)  # one diagnostics window per second
         missed.append(100.0 * lost / max(1, cycles + lost))
-    return {'cells': count, 'autotuned': len(t_up), 'autotune_s': autotune_s,
-            't_up_min_s': min(t_up, default=float('nan')), 't_up_max_s': max(t_up, default=float('nan')),
-            't_up_err_max_pct': 100.0 * max(t_up_err, default=float('nan')),
-            't_up_held': len(t_up) == count and max(t_up_err) <= HELD_T_UP_REL,
-            'rate_min_hz': min(rates), 'missed_max_pct': max(missed), 'missed_mean_pct': float(np.mean(missed)),
-            'cpu_pct': cpu_pct, 'cpu_per_cell_pct': cpu_pct / count, 'machine_busy_pct': machine_pct,
-            'others_pct': others_pct,
-            'dead': len(dead), 'trips': trips}
+    return {
+        'cells': count,
+        'autotuned': len(t_up),
+        'autotune_s': autotune_s,
+        't_up_min_s': min(t_up, default=float('nan')),
+        't_up_max_s': max(t_up, default=float('nan')),
+        't_up_err_max_pct': 100.0 * max(t_up_err, default=float('nan')),
+        't_up_held': len(t_up) == count and max(t_up_err) <= HELD_T_UP_REL,
+        'rate_min_hz': min(rates),
+        'missed_max_pct': max(missed),
+        'missed_mean_pct': float(np.mean(missed)),
+        'cpu_pct': cpu_pct,
+        'cpu_per_cell_pct': cpu_pct / count,
+        'machine_busy_pct': machine_pct,
+        'others_pct': others_pct,
+        'dead': len(dead),
+        'trips': trips,
+    }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--counts', default='1,2,4,8,12', help='numbers of cells to try, in order')
-    parser.add_argument('--runner', choices=('plant', 'cells'), default='plant',
-                        help='plant: one process per node kind (positioner plant); cells: three per cell (positioner cell)')
-    parser.add_argument('--hosts', type=int, default=None, metavar='K',
-                        help='with --runner plant: K processes of whole cells (default: one per node kind)')
-    parser.add_argument('--window', type=float, default=12.0, help='seconds measured from the autotune requests')
-    parser.add_argument('--actuator', default='AT63SR5 Air Torque', help='Table 1 preset of every cell')
+    parser.add_argument(
+        '--runner',
+        choices=('plant', 'cells'),
+        default='plant',
+        help='plant: one process per node kind (positioner plant); cells: three per cell '
+        '(positioner cell)',
+    )
+    parser.add_argument(
+        '--hosts',
+        type=int,
+        default=None,
+        metavar='K',
+        help='with --runner plant: K processes of whole cells (default: one per node kind)',
+    )
+    parser.add_argument(
+        '--window', type=float, default=12.0, help='seconds measured from the autotune requests'
+    )
+    parser.add_argument(
+        '--actuator', default='AT63SR5 Air Torque', help='Table 1 preset of every cell'
+    )
     add_json_option(parser)
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
-    print(f'{os.cpu_count()} cores, load average {load}; runner {args.runner}'
-          f'{f" in {args.hosts} hosts of whole cells" if args.hosts else ""}; every cell: actuator_sim, '
-          f'positioner_controller, positioner_autotune ({args.actuator}, Table 2 T_up '
-          f'{next(p.t_up_s for p in preset_table() if p.name == args.actuator):g} s), all autotuned at once; '
-          f'window {args.window:g} s')
-    header = (f"{'cells':>5} {'tuned':>5} {'tune s':>6} {'T_up s':>13} {'err %':>5} {'min Hz':>7} {'missed %':>14} "
-              f"{'CPU %':>6} {'per cell':>8} {'x N=1':>6} {'machine %':>9} {'others %':>8}  held")
+    print(
+        f'{os.cpu_count()} cores, load average {load}; runner {args.runner}'
+        f'{f" in {args.hosts} hosts of whole cells" if args.hosts else ""}; every cell: '
+        'actuator_sim, '
+        f'positioner_controller, positioner_autotune ({args.actuator}, Table 2 T_up '
+        f'{next(p.t_up_s for p in preset_table() if p.name == args.actuator):g} s), all '
+        'autotuned at once; '
+        f'window {args.window:g} s'
+    )
+    header = (
+        f"{'cells':>5} {'tuned':>5} {'tune s':>6} {'T_up s':>13} {'err %':>5} {'min Hz':>7} "
+        f"{'missed %':>14} "
+        f"{'CPU %':>6} {'per cell':>8} {'x N=1':>6} {'machine %':>9} {'others %':>8}  held"
+    )
     print(header)
     baseline = None
     held, figures = [], []
     for count in (int(c) for c in args.counts.split(',')):
         r = measure(count, args.actuator, args.window, args.runner, args.hosts)
         baseline = baseline or r['cpu_per_cell_pct']
-        ok = (r['rate_min_hz'] >= HELD_RATE_HZ and r['missed_max_pct'] < HELD_MISSED_PCT and r['dead'] == 0
-              and r['t_up_held'])
+        ok = (
+            r['rate_min_hz'] >= HELD_RATE_HZ
+            and r['missed_max_pct'] < HELD_MISSED_PCT
+            and r['dead'] == 0
+            and r['t_up_held']
+        )
         held.append((count, ok))
-        figures += [Figure(f'{count} cells: worst control rate, Hz', r['rate_min_hz'],
-                           f'>= {HELD_RATE_HZ:g}'),
-                    Figure(f'{count} cells: worst missed cycles, %', r['missed_max_pct'],
-                           f'< {HELD_MISSED_PCT:g}'),
-                    Figure(f'{count} cells: autotunes failed', count - r['autotuned'], '== 0'),
-                    Figure(f'{count} cells: worst |T_up / Table 2 - 1|, %', r['t_up_err_max_pct'],
-                           f'<= {100 * HELD_T_UP_REL:g}'),
-                    Figure(f'{count} cells: CPU per cell, % of a core (baseline: the first N)',
-                           r['cpu_per_cell_pct'], baseline=baseline if len(held) > 1 else None)]
-        print(f"{r['cells']:5d} {r['autotuned']:5d} {r['autotune_s']:6.1f} "
-              f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['t_up_err_max_pct']:5.1f} {r['rate_min_hz']:7.1f} "
-              f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} {r['cpu_pct']:6.0f} "
-              f"{r['cpu_per_cell_pct']:8.1f} {r['cpu_per_cell_pct'] / baseline:6.2f} {r['machine_busy_pct']:9.0f} "
-              f"{r['others_pct']:8.0f}  "
-              f"{'yes' if ok else 'no'}", flush=True)
+        figures += [
+            Figure(
+                f'{count} cells: worst control rate, Hz', r['rate_min_hz'], f'>= {HELD_RATE_HZ:g}'
+            ),
+            Figure(
+                f'{count} cells: worst missed cycles, %',
+                r['missed_max_pct'],
+                f'< {HELD_MISSED_PCT:g}',
+            ),
+            Figure(f'{count} cells: autotunes failed', count - r['autotuned'], '== 0'),
+            Figure(
+                f'{count} cells: worst |T_up / Table 2 - 1|, %',
+                r['t_up_err_max_pct'],
+                f'<= {100 * HELD_T_UP_REL:g}',
+            ),
+            Figure(
+                f'{count} cells: CPU per cell, % of a core (baseline: the first N)',
+                r['cpu_per_cell_pct'],
+                baseline=baseline if len(held) > 1 else None,
+            ),
+        ]
+        print(
+            f"{r['cells']:5d} {r['autotuned']:5d} {r['autotune_s']:6.1f} "
+            f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['t_up_err_max_pct']:5.1f} "
+            f"{r['rate_min_hz']:7.1f} "
+            f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} {r['cpu_pct']:6.0f} "
+            f"{r['cpu_per_cell_pct']:8.1f} {r['cpu_per_cell_pct'] / baseline:6.2f} "
+            f"{r['machine_busy_pct']:9.0f} "
+            f"{r['others_pct']:8.0f}  "
+            f"{'yes' if ok else 'no'}",
+            flush=True,
+        )
         print(f"      simulators: {r['trips']}", flush=True)
     largest = max((count for count, ok in held if ok), default=0)
-    print(f'largest N holding {RATE_HZ:g} Hz with < {HELD_MISSED_PCT:g} % missed cycles, every T_up within '
-          f'{100 * HELD_T_UP_REL:g} % of Table 2: {largest or "none"}; load average now '
-          + ', '.join(f'{v:.2f}' for v in os.getloadavg()))
-    print('err %: worst |T_up / Table 2 - 1|. missed %: mean/worst controller. CPU %: of one core, the cells\' processes. machine %: of all cores, '
-          'everything on the machine; others %: of one core, what is neither the cells nor this probe '
-          '(other users of a shared machine).')
+    print(
+        f'largest N holding {RATE_HZ:g} Hz with < {HELD_MISSED_PCT:g} % missed cycles, every '
+        'T_up within '
+        f'{100 * HELD_T_UP_REL:g} % of Table 2: {largest or "none"}; load average now '
+        + ', '.join(f'{v:.2f}' for v in os.getloadavg())
+    )
+    print(
+        'err %: worst |T_up / Table 2 - 1|. missed %: mean/worst controller. CPU %: of one core, '
+        'the cells\' processes. machine %: of all cores, '
+        'everything on the machine; others %: of one core, what is neither the cells nor this '
+        'probe '
+        '(other users of a shared machine).'
+    )
     write_json(args.json, figures)
 
 

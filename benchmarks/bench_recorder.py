@@ -5,8 +5,10 @@ cell does) to two subscriber processes at once: the installed ``bag_recorder`` (
 as the baseline measured in the same run, a plain subscriber that only counts the same serialized
 messages with the same QoS. Prints messages/s, the CPU of each process (from /proc, over the
 publishing window) and their ratio, and the messages dropped: sent but missing from the bag.
-Run: ``source ./env.sh && python benchmarks/bench_recorder.py [--duration 300] [--storage sqlite3] [--compress]``
+Run: ``source ./env.sh && python benchmarks/bench_recorder.py [--duration 300] [--storage sqlite3]
+[--compress]``
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,7 +43,8 @@ def rss_mb(pid: int) -> float:
 
 
 def publish(namespace: str, duration_s: float, subscribers: int) -> None:
-    """Role `publisher`: wait for the subscribers, send both topics at RATE_HZ on a fixed schedule, print what was sent."""
+    """Role `publisher`: wait for the subscribers, send both topics at RATE_HZ on a fixed schedule,
+    print what was sent."""
     import rclpy
     from positioner_msgs.msg import ActuatorState, PositionerStatus
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
@@ -50,10 +53,15 @@ def publish(namespace: str, duration_s: float, subscribers: int) -> None:
     node = rclpy.create_node('bench_publisher', namespace=namespace)
     state_pub = node.create_publisher(ActuatorState, TOPICS[0], qos_profile_sensor_data)
     status_pub = node.create_publisher(PositionerStatus, TOPICS[1], QoSProfile(depth=10))
-    while min(state_pub.get_subscription_count(), status_pub.get_subscription_count()) < subscribers:
+    while (
+        min(state_pub.get_subscription_count(), status_pub.get_subscription_count()) < subscribers
+    ):
         time.sleep(0.05)
     time.sleep(0.5)
-    state, status = ActuatorState(supply_pressure_kpa=400.0), PositionerStatus(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=15.2)
+    state, status = (
+        ActuatorState(supply_pressure_kpa=400.0),
+        PositionerStatus(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=15.2),
+    )
     print('publishing', flush=True)
     period_s, sent = 1.0 / RATE_HZ, 0
     started = time.perf_counter()
@@ -74,7 +82,8 @@ def publish(namespace: str, duration_s: float, subscribers: int) -> None:
 
 
 def count(namespace: str) -> None:
-    """Role `counter` (the baseline): count serialized messages with the recorder's QoS until SIGINT."""
+    """Role `counter` (the baseline): count serialized messages with the recorder's QoS until
+    SIGINT."""
     import rclpy
     from positioner_msgs.msg import ActuatorState, PositionerStatus
     from rclpy.executors import SingleThreadedExecutor
@@ -91,10 +100,15 @@ def count(namespace: str) -> None:
     def counter(topic: str):
         def on_message(_data: bytes) -> None:
             counts[topic] += 1
+
         return on_message
 
-    node.create_subscription(ActuatorState, TOPICS[0], counter(TOPICS[0]), BEST_EFFORT_RECORDING, raw=True)
-    node.create_subscription(PositionerStatus, TOPICS[1], counter(TOPICS[1]), RELIABLE_RECORDING, raw=True)
+    node.create_subscription(
+        ActuatorState, TOPICS[0], counter(TOPICS[0]), BEST_EFFORT_RECORDING, raw=True
+    )
+    node.create_subscription(
+        PositionerStatus, TOPICS[1], counter(TOPICS[1]), RELIABLE_RECORDING, raw=True
+    )
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     while not stop:
@@ -118,14 +132,35 @@ def run(duration_s: float, storage: str, compress: bool) -> list[Figure]:
     namespace = f'/bench_{uuid.uuid4().hex[:8]}'
     workdir = Path(tempfile.mkdtemp(prefix='bench_recorder_'))
     bag = workdir / 'bag'
-    recorder_cmd = [str(Path(get_package_prefix('positioner_bringup')) / 'lib' / 'positioner_bringup' / 'bag_recorder'),
-                    '--ros-args', '-r', f'__ns:={namespace}', '-p', f'output:={bag}', '-p', f'storage:={storage}',
-                    '-p', f'compress:={str(compress).lower()}', '-p', f'topics:=[{", ".join(TOPICS)}]']
+    recorder_cmd = [
+        str(
+            Path(get_package_prefix('positioner_bringup'))
+            / 'lib'
+            / 'positioner_bringup'
+            / 'bag_recorder'
+        ),
+        '--ros-args',
+        '-r',
+        f'__ns:={namespace}',
+        '-p',
+        f'output:={bag}',
+        '-p',
+        f'storage:={storage}',
+        '-p',
+        f'compress:={str(compress).lower()}',
+        '-p',
+        f'topics:=[{", ".join(TOPICS)}]',
+    ]
     me = [sys.executable, __file__, '--namespace', namespace]
-    recorder = subprocess.Popen(recorder_cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    recorder = subprocess.Popen(
+        recorder_cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
     counter = subprocess.Popen(me + ['--role', 'counter'], stdout=subprocess.PIPE, text=True)
-    publisher = subprocess.Popen(me + ['--role', 'publisher', '--duration', str(duration_s), '--subscribers', '2'],
-                                 stdout=subprocess.PIPE, text=True)
+    publisher = subprocess.Popen(
+        me + ['--role', 'publisher', '--duration', str(duration_s), '--subscribers', '2'],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert publisher.stdout.readline().strip() == 'publishing'
     processes = {'recorder': recorder, 'baseline': counter, 'publisher': publisher}
     cpu_start = {name: cpu_s(process.pid) for name, process in processes.items()}
@@ -146,35 +181,58 @@ def run(duration_s: float, storage: str, compress: bool) -> list[Figure]:
     in_bag = bag_counts(bag)
     bag_mb = sum(path.stat().st_size for path in bag.iterdir()) / 1e6
 
-    print(f'bench_recorder: {sent["elapsed_s"]:.1f} s at {RATE_HZ:.0f} Hz per topic, storage {storage}'
-          f'{" + zstd" if compress else ""}, {sent["sent"] / sent["elapsed_s"]:.1f} Hz achieved')
+    print(
+        f'bench_recorder: {sent["elapsed_s"]:.1f} s at {RATE_HZ:.0f} Hz per topic, storage '
+        f'{storage}'
+        f'{" + zstd" if compress else ""}, {sent["sent"] / sent["elapsed_s"]:.1f} Hz achieved'
+    )
     print(f'{"topic":<20}{"sent":>9}{"in bag":>9}{"dropped":>9}{"baseline":>10}')
     for topic in TOPICS:
         recorded = in_bag.get(f'{namespace}/{topic}', 0)
-        print(f'{topic:<20}{sent["sent"]:>9}{recorded:>9}{sent["sent"] - recorded:>9}{counted[topic]:>10}')
+        print(
+            f'{topic:<20}{sent["sent"]:>9}{recorded:>9}'
+            f'{sent["sent"] - recorded:>9}{counted[topic]:>10}'
+        )
     print('recorder\'s own counts (received, written, dropped by sequence gaps):')
     print('\n'.join('  ' + line for line in recorder_out.strip().splitlines()))
     recorded_total = sum(in_bag.values())
-    print(f'messages/s: recorder {recorded_total / wall_s:.0f}, baseline {sum(counted.values()) / wall_s:.0f}')
-    print(f'CPU over {wall_s:.1f} s (% of one core): recorder {100 * cpu["recorder"] / wall_s:.1f}, '
-          f'baseline {100 * cpu["baseline"] / wall_s:.1f}, ratio {cpu["recorder"] / cpu["baseline"]:.2f}; '
-          f'publisher {100 * cpu["publisher"] / wall_s:.1f}')
-    print(f'recorder: {1e6 * cpu["recorder"] / max(recorded_total, 1):.0f} us CPU per message; RSS {rss_start:.0f} -> '
-          f'{rss_end:.0f} MB; bag {bag_mb:.1f} MB ({1e3 * bag_mb / max(recorded_total, 1):.2f} kB/message); '
-          f'close after SIGINT {close_s:.2f} s')
+    print(
+        f'messages/s: recorder {recorded_total / wall_s:.0f}, baseline '
+        f'{sum(counted.values()) / wall_s:.0f}'
+    )
+    print(
+        f'CPU over {wall_s:.1f} s (% of one core): recorder {100 * cpu["recorder"] / wall_s:.1f}, '
+        f'baseline {100 * cpu["baseline"] / wall_s:.1f}, ratio '
+        f'{cpu["recorder"] / cpu["baseline"]:.2f}; '
+        f'publisher {100 * cpu["publisher"] / wall_s:.1f}'
+    )
+    print(
+        f'recorder: {1e6 * cpu["recorder"] / max(recorded_total, 1):.0f} us CPU per message; RSS '
+        f'{rss_start:.0f} -> '
+        f'{rss_end:.0f} MB; bag {bag_mb:.1f} MB ({1e3 * bag_mb / max(recorded_total, 1):.2f} '
+        'kB/message); '
+        f'close after SIGINT {close_s:.2f} s'
+    )
     for path in bag.iterdir():
         path.unlink()
     bag.rmdir()
     workdir.rmdir()
     dropped = 2 * sent['sent'] - sum(in_bag.get(f'{namespace}/{topic}', 0) for topic in TOPICS)
-    return [Figure('recorder: messages dropped (sent, not in the bag)', dropped, '== 0'),
-            Figure('recorder: CPU, % of one core', 100 * cpu['recorder'] / wall_s,
-                   baseline=100 * cpu['baseline'] / wall_s)]
+    return [
+        Figure('recorder: messages dropped (sent, not in the bag)', dropped, '== 0'),
+        Figure(
+            'recorder: CPU, % of one core',
+            100 * cpu['recorder'] / wall_s,
+            baseline=100 * cpu['baseline'] / wall_s,
+        ),
+    ]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--duration', type=float, default=60.0, help='seconds of publishing (default 60)')
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument(
+        '--duration', type=float, default=60.0, help='seconds of publishing (default 60)'
+    )
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     parser.add_argument('--compress', action='store_true')
     parser.add_argument('--role', choices=('publisher', 'counter'), help=argparse.SUPPRESS)

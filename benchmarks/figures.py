@@ -4,6 +4,7 @@ Each benchmark prints its own table as before and, given ``--json PATH``, also w
 figures there: a name, the value, the goal it is held to (none where the benchmark states none) and
 the baseline it measured in the same run (none where it measures none).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -12,8 +13,13 @@ import math
 import operator
 from dataclasses import asdict, dataclass
 
-GOAL_OPERATORS = {'<=': operator.le, '<': operator.lt, '>=': operator.ge, '>': operator.gt,
-                  '==': operator.eq}
+GOAL_OPERATORS = {
+    '<=': operator.le,
+    '<': operator.lt,
+    '>=': operator.ge,
+    '>': operator.gt,
+    '==': operator.eq,
+}
 
 
 @dataclass(frozen=True)
@@ -28,8 +34,10 @@ class Figure:
         if self.goal:
             op, _, number = self.goal.partition(' ')
             if op not in GOAL_OPERATORS:
-                raise ValueError(f'{self.name}: goal {self.goal!r} does not start with one of '
-                                 f'{", ".join(GOAL_OPERATORS)}')
+                raise ValueError(
+                    f'{self.name}: goal {self.goal!r} does not start with one of '
+                    f'{", ".join(GOAL_OPERATORS)}'
+                )
             float(number)
 
     def met(self) -> bool | None:
@@ -41,8 +49,9 @@ class Figure:
 
 
 def add_json_option(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--json', metavar='PATH',
-                        help='also write the headline figures to PATH as JSON')
+    parser.add_argument(
+        '--json', metavar='PATH', help='also write the headline figures to PATH as JSON'
+    )
 
 
 def write_json(path: str | None, figures: list[Figure]) -> None:

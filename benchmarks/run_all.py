@@ -10,6 +10,7 @@ about 10 minutes on a quiet 2-core machine; the benchmarks' defaults measure lon
 
     python benchmarks/run_all.py [--only NAME ...] [--logs DIR]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -49,13 +50,15 @@ def run(name: str, logs: Path) -> tuple[list[Figure] | None, float]:
     with open(log_path, 'w', encoding='utf-8') as log:
         log.write(' '.join(command) + '\n')
         log.flush()
-        rc = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT,
-                            cwd=HERE.parent).returncode
+        rc = subprocess.run(
+            command, stdout=log, stderr=subprocess.STDOUT, cwd=HERE.parent
+        ).returncode
     wall_s = time.monotonic() - started
     if rc != 0 or not figures_path.exists():
         tail = log_path.read_text(encoding='utf-8').splitlines()[-15:]
-        print(f'{name} FAILED (exit status {rc}, {wall_s:.0f} s); the end of {log_path}:',
-              flush=True)
+        print(
+            f'{name} FAILED (exit status {rc}, {wall_s:.0f} s); the end of {log_path}:', flush=True
+        )
         print('\n'.join(f'    {line}' for line in tail), flush=True)
         return None, wall_s
     print(f'{name}: {wall_s:.0f} s', flush=True)
@@ -74,28 +77,51 @@ def number(value: float | None) -> str:
 def table(rows: list[tuple[str, Figure]]) -> str:
     """A line a figure: benchmark, figure, value, goal, baseline, and MISSED where it is."""
     header = ('benchmark', 'figure', 'value', 'goal', 'baseline', '')
-    cells = [header] + [(bench, f.name, number(f.value), f.goal, number(f.baseline),
-                         'MISSED' if f.met() is False else '') for bench, f in rows]
+    cells = [header] + [
+        (
+            bench,
+            f.name,
+            number(f.value),
+            f.goal,
+            number(f.baseline),
+            'MISSED' if f.met() is False else '',
+        )
+        for bench, f in rows
+    ]
     widths = [max(len(row[k]) for row in cells) for k in range(len(header))]
-    lines = ['  '.join(cell.ljust(w) if k < 2 else cell.rjust(w) if k < 5 else cell
-                       for k, (cell, w) in enumerate(zip(row, widths))).rstrip() for row in cells]
+    lines = [
+        '  '.join(
+            cell.ljust(w) if k < 2 else cell.rjust(w) if k < 5 else cell
+            for k, (cell, w) in enumerate(zip(row, widths))
+        ).rstrip()
+        for row in cells
+    ]
     lines.insert(1, '-' * len(lines[0]))
     return '\n'.join(lines)
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--only', nargs='+', choices=list(QUICK), metavar='NAME',
-                        help=f'run only these ({", ".join(QUICK)})')
-    parser.add_argument('--logs', type=Path,
-                        help='directory of the logs (default: a new temporary one)')
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument(
+        '--only',
+        nargs='+',
+        choices=list(QUICK),
+        metavar='NAME',
+        help=f'run only these ({", ".join(QUICK)})',
+    )
+    parser.add_argument(
+        '--logs', type=Path, help='directory of the logs (default: a new temporary one)'
+    )
     args = parser.parse_args()
     logs = args.logs or Path(tempfile.mkdtemp(prefix='positioner_bench_'))
     logs.mkdir(parents=True, exist_ok=True)
     names = args.only or list(QUICK)
     load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
-    print(f'{len(names)} benchmarks, quick options; {os.cpu_count()} cores, load average {load}; '
-          f'logs in {logs}', flush=True)
+    print(
+        f'{len(names)} benchmarks, quick options; {os.cpu_count()} cores, load average {load}; '
+        f'logs in {logs}',
+        flush=True,
+    )
     started = time.monotonic()
     rows, failed = [], []
     for name in names:
@@ -108,10 +134,11 @@ def main() -> int:
     print(table(rows))
     missed = sum(figure.met() is False for _, figure in rows)
     load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
-    print(f'\n{len(rows)} figures, {missed} missing their goal; '
-          f'{time.monotonic() - started:.0f} s in all, '
-          f'load average now {load}'
-          + (f'; FAILED to run: {", ".join(failed)}' if failed else ''))
+    print(
+        f'\n{len(rows)} figures, {missed} missing their goal; '
+        f'{time.monotonic() - started:.0f} s in all, '
+        f'load average now {load}' + (f'; FAILED to run: {", ".join(failed)}' if failed else '')
+    )
     return 1 if failed else 0
 
 

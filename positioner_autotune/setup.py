@@ -19,11 +19,10 @@ setup(
     zip_safe=True,
     maintainer='positioner maintainers',
     maintainer_email='positioner@example.org',
-    description='Heterogenic autotuner: Algorithm 1 identification of T_up/T_down, rules R1-R8, and the positioner_autotune node.',
+    description='Heterogenic autotuner: Algorithm 1 identification of T_up/T_down, rules R1-R8, '
+    'and the positioner_autotune node.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-            'positioner_autotune = positioner_autotune.autotune_node:main'
-        ],
+        'console_scripts': ['positioner_autotune = positioner_autotune.autotune_node:main'],
     },
 )

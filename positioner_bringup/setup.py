@@ -19,7 +19,8 @@ setup(
     zip_safe=True,
     maintainer='positioner maintainers',
     maintainer_email='positioner@example.org',
-    description='Cell runner, bag recorder, parameter files, launch file and the positioner command line.',
+    description='Cell runner, bag recorder, parameter files, launch file and the positioner '
+    'command line.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

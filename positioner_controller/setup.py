@@ -19,11 +19,10 @@ setup(
     zip_safe=True,
     maintainer='positioner maintainers',
     maintainer_email='positioner@example.org',
-    description='PID with setpoint ramp at 400 Hz on normalised stem travel, and the positioner_controller node.',
+    description='PID with setpoint ramp at 400 Hz on normalised stem travel, and the '
+    'positioner_controller node.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-            'positioner_controller = positioner_controller.controller_node:main'
-        ],
+        'console_scripts': ['positioner_controller = positioner_controller.controller_node:main'],
     },
 )

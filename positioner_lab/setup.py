@@ -19,11 +19,10 @@ setup(
     zip_safe=True,
     maintainer='positioner maintainers',
     maintainer_email='positioner@example.org',
-    description='Offline laboratory: closed-loop simulation in virtual time, the simulated expert, step tests, bag analysis and plots.',
+    description='Offline laboratory: closed-loop simulation in virtual time, the simulated '
+    'expert, step tests, bag analysis and plots.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-
-        ],
+        'console_scripts': [],
     },
 )

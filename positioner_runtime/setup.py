@@ -19,11 +19,10 @@ setup(
     zip_safe=True,
     maintainer='positioner maintainers',
     maintainer_email='positioner@example.org',
-    description='What every positioner node main() shares: executor choice, a clean stop on SIGINT/SIGTERM, /diagnostics.',
+    description='What every positioner node main() shares: executor choice, a clean stop on '
+    'SIGINT/SIGTERM, /diagnostics.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-
-        ],
+        'console_scripts': [],
     },
 )

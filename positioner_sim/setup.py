@@ -19,11 +19,10 @@ setup(
     zip_safe=True,
     maintainer='positioner maintainers',
     maintainer_email='positioner@example.org',
-    description='Physics of a single-action spring-diaphragm actuator with its I/P transducer, Table 1 presets, and the actuator_sim node.',
+    description='Physics of a single-action spring-diaphragm actuator with its I/P transducer, '
+    'Table 1 presets, and the actuator_sim node.',
     license='Apache-2.0',
     entry_points={
-        'console_scripts': [
-            'actuator_sim = positioner_sim.actuator_sim_node:main'
-        ],
+        'console_scripts': ['actuator_sim = positioner_sim.actuator_sim_node:main'],
     },
 )

@@ -6,6 +6,7 @@ CMake refuses targets whose include directories do not exist, so building an int
 against the venv fails. This rewrites those paths to this interpreter's real include directories.
 Idempotent: a second run finds nothing to rewrite.
 """
+
 from __future__ import annotations
 
 import re
@@ -28,8 +29,11 @@ def replacements() -> dict[str, str]:
 
 
 def repair(prefix: Path) -> int:
-    """Rewrite every ``*.cmake`` file under ``prefix`` naming the build container; return the count."""
-    patterns = [(re.compile(_BUILD_PREFIX.pattern + tail), real) for tail, real in replacements().items()]
+    """Rewrite every ``*.cmake`` file under ``prefix`` naming the build container; return the
+    count."""
+    patterns = [
+        (re.compile(_BUILD_PREFIX.pattern + tail), real) for tail, real in replacements().items()
+    ]
     changed = 0
     for path in sorted(prefix.rglob('*.cmake')):
         text = path.read_text(encoding='utf-8', errors='surrogateescape')
@@ -40,7 +44,10 @@ def repair(prefix: Path) -> int:
             new = pattern.sub(real.replace('\\', '/'), new)
         leftover = _BUILD_PREFIX.search(new)
         if leftover:
-            raise SystemExit(f'{path}: unknown build-container path near {new[leftover.start():leftover.start() + 80]!r}')
+            raise SystemExit(
+                f'{path}: unknown build-container path near '
+                f'{new[leftover.start() : leftover.start() + 80]!r}'
+            )
         path.write_text(new, encoding='utf-8', errors='surrogateescape')
         changed += 1
     return changed

@@ -1,4 +1,6 @@
-"""Test session set-up: keep every test's ROS traffic on this machine and off other runs' domains."""
+"""Test session set-up: keep every test's ROS traffic on this machine and off other runs'
+domains."""
+
 from __future__ import annotations
 
 import os
@@ -62,26 +64,31 @@ def probe():
 
 
 def _spin_in_thread(node, kind: str) -> tuple[threading.Event, threading.Thread]:
-    """Spin ``node`` on the suite's ``kind`` executor in a background thread until the event is set."""
+    """Spin ``node`` on the suite's ``kind`` executor in a background thread until the event is
+    set."""
     from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
 
     executor = EXECUTORS[kind](node.context)
     executor.add_node(node)
     stop = threading.Event()
-    thread = threading.Thread(target=spin_until_stopped, args=(executor, node.context, stop), daemon=True)
+    thread = threading.Thread(
+        target=spin_until_stopped, args=(executor, node.context, stop), daemon=True
+    )
     thread.start()
     return stop, thread
 
 
 @pytest.fixture
 def spin():
-    """``spin(node, kind='events')``: spin ``node`` on that executor of the suite in a thread of its own;
+    """``spin(node, kind='events')``: spin ``node`` on that executor of the suite in a thread of
+    its own;
     at the end of the test the threads stop, then the nodes are destroyed. Returns the node."""
     spun: list = []
 
     def start(node, kind: str = 'events'):
         spun.append((node, *_spin_in_thread(node, kind)))
         return node
+
     yield start
     for node, stop, thread in spun:
         stop.set()
@@ -91,7 +98,8 @@ def spin():
 
 @pytest.fixture
 def fast_probe():
-    """Like ``probe``, on the events executor: keeps up with a 400 Hz stream on a loaded machine."""
+    """Like ``probe``, on the events executor: keeps up with a 400 Hz stream on a loaded
+    machine."""
     import rclpy
 
     context = rclpy.Context()
@@ -112,10 +120,16 @@ def launch():
 
     started: list[subprocess.Popen] = []
 
-    def start(package: str, executable: str, *ros_args: str, namespace: str = '/') -> subprocess.Popen:
+    def start(
+        package: str, executable: str, *ros_args: str, namespace: str = '/'
+    ) -> subprocess.Popen:
         path = Path(get_package_prefix(package)) / 'lib' / package / executable
-        process = subprocess.Popen([str(path), '--ros-args', '-r', f'__ns:={namespace}', *ros_args],
-                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        process = subprocess.Popen(
+            [str(path), '--ros-args', '-r', f'__ns:={namespace}', *ros_args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         started.append(process)
         return process
 
@@ -130,16 +144,23 @@ def wait():
 
 
 class Services:
-    """The probe's calls to the services under ``prefix`` (a namespace), each awaited: the parameter
+    """The probe's calls to the services under ``prefix`` (a namespace), each awaited: the
+    parameter
     services of any node there by its name, and any other service by its name."""
 
     def __init__(self, probe, prefix: str, available_s: float = 20.0) -> None:
-        self.probe, self.prefix, self.available_s = probe, prefix, available_s  # available_s: discovery
+        self.probe, self.prefix, self.available_s = (
+            probe,
+            prefix,
+            available_s,
+        )  # available_s: discovery
 
     def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
-        """The response to ``request``. A parameter service's request (which does the same however often
-        it arrives) is sent again every RESEND_S until one is answered: a server that found the client
-        a moment ago may answer before its response writer knows the client's reader, and on a loaded
+        """The response to ``request``. A parameter service's request (which does the same however
+        often
+        it arrives) is sent again every RESEND_S until one is answered: a server that found the
+        client a moment ago may answer before its response writer knows the client's reader, and on
+        a loaded
         machine that answer is lost. Any other request is sent once."""
         client = self.probe.create_client(srv_type, f'{self.prefix}/{name}')
         assert client.wait_for_service(timeout_sec=self.available_s), f'{name} not available'
@@ -156,21 +177,31 @@ class Services:
         return next(f for f in futures if f.done()).result()
 
     def set_parameters(self, node: str, *parameters, atomically: bool = False) -> list:
-        """The SetParametersResult of each parameter (rclpy Parameter), or the one of an atomic set."""
+        """The SetParametersResult of each parameter (rclpy Parameter), or the one of an atomic
+        set."""
         from rcl_interfaces.srv import SetParameters, SetParametersAtomically
 
         messages = [p.to_parameter_msg() for p in parameters]
         if atomically:
-            return [self.call(SetParametersAtomically, f'{node}/set_parameters_atomically',
-                              SetParametersAtomically.Request(parameters=messages)).result]
-        return self.call(SetParameters, f'{node}/set_parameters', SetParameters.Request(parameters=messages)).results
+            return [
+                self.call(
+                    SetParametersAtomically,
+                    f'{node}/set_parameters_atomically',
+                    SetParametersAtomically.Request(parameters=messages),
+                ).result
+            ]
+        return self.call(
+            SetParameters, f'{node}/set_parameters', SetParameters.Request(parameters=messages)
+        ).results
 
     def get_parameters(self, node: str, *names: str) -> list:
         """The values, as Python values."""
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python
 
-        response = self.call(GetParameters, f'{node}/get_parameters', GetParameters.Request(names=list(names)))
+        response = self.call(
+            GetParameters, f'{node}/get_parameters', GetParameters.Request(names=list(names))
+        )
         return [parameter_value_to_python(value) for value in response.values]
 
 
@@ -182,13 +213,20 @@ def services():
 
 @pytest.fixture
 def one_line_exit():
-    """``one_line_exit(process, returncode=1)``: wait for a node that must refuse to start; assert it
-    exits with ``returncode`` and one line of output starting with its name, no traceback; the line."""
+    """``one_line_exit(process, returncode=1)``: wait for a node that must refuse to start; assert
+    it
+    exits with ``returncode`` and one line of output starting with its name, no traceback; the
+    line."""
+
     def check(process: subprocess.Popen, returncode: int = 1) -> str:
         output, _ = process.communicate(timeout=20.0)
         prog = Path(process.args[0]).name
         assert process.returncode == returncode, output
-        assert 'Traceback' not in output and output.startswith(f'{prog}: ') and output.count('\n') == 1, output
+        assert (
+            'Traceback' not in output
+            and output.startswith(f'{prog}: ')
+            and output.count('\n') == 1
+        ), output
         return output
 
     return check
@@ -197,51 +235,91 @@ def one_line_exit():
 def outside_env() -> dict[str, str]:
     """This environment without the project's venv and install space: what a new shell starts with.
 
-    The ROS wheels' bootstrap re-executes Python once with their libraries on LD_LIBRARY_PATH and marks
+    The ROS wheels' bootstrap re-executes Python once with their libraries on LD_LIBRARY_PATH and
+    marks
     that in the environment; another venv's Python must do it again for its own."""
-    prefixes = tuple(str(p) for p in (REPO / '.venv', REPO / 'install', os.environ.get('VIRTUAL_ENV', REPO / '.venv')))
-    env = {key: value for key, value in os.environ.items() if key not in {
-        'PYTHONPATH', 'VIRTUAL_ENV', 'AMENT_PREFIX_PATH', 'CMAKE_PREFIX_PATH', 'LD_LIBRARY_PATH', 'COLCON_PREFIX_PATH',
-        '_ROS_WHEELS_BOOTSTRAP_COMPLETE'}}
-    env['PATH'] = os.pathsep.join(d for d in env.get('PATH', '').split(os.pathsep) if not d.startswith(prefixes))
+    prefixes = tuple(
+        str(p)
+        for p in (REPO / '.venv', REPO / 'install', os.environ.get('VIRTUAL_ENV', REPO / '.venv'))
+    )
+    env = {
+        key: value
+        for key, value in os.environ.items()
+        if key
+        not in {
+            'PYTHONPATH',
+            'VIRTUAL_ENV',
+            'AMENT_PREFIX_PATH',
+            'CMAKE_PREFIX_PATH',
+            'LD_LIBRARY_PATH',
+            'COLCON_PREFIX_PATH',
+            '_ROS_WHEELS_BOOTSTRAP_COMPLETE',
+        }
+    }
+    env['PATH'] = os.pathsep.join(
+        d for d in env.get('PATH', '').split(os.pathsep) if not d.startswith(prefixes)
+    )
     return env
 
 
 class Ros2Cli:
-    """The upstream ``ros2`` command line of ``env_sh`` (../shared/ros2cli/setup.sh), on this session's domain."""
+    """The upstream ``ros2`` command line of ``env_sh`` (../shared/ros2cli/setup.sh), on this
+    session's domain."""
 
     def __init__(self, env_sh: Path) -> None:
         self.env_sh = env_sh
 
     def command(self, *args: str) -> list[str]:
-        return ['bash', '-c', 'set +u; . "$1" "$2" && shift 2 && exec ros2 "$@"', 'ros2', str(self.env_sh), str(REPO),
-                *args]
+        return [
+            'bash',
+            '-c',
+            'set +u; . "$1" "$2" && shift 2 && exec ros2 "$@"',
+            'ros2',
+            str(self.env_sh),
+            str(REPO),
+            *args,
+        ]
 
     @staticmethod
     def env() -> dict[str, str]:
         return {**outside_env(), 'R2E_DOMAIN': os.environ['ROS_DOMAIN_ID']}
 
     def run(self, *args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:
-        return subprocess.run(self.command(*args), env=self.env(), capture_output=True, text=True, timeout=timeout_s)
+        return subprocess.run(
+            self.command(*args), env=self.env(), capture_output=True, text=True, timeout=timeout_s
+        )
 
     def start(self, *args: str, output) -> subprocess.Popen:
-        """``ros2 ARGS`` in a process group of its own, as a terminal starts it (Ctrl-C: ``os.killpg``)."""
-        return subprocess.Popen(self.command(*args), env=self.env(), stdout=output, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        """``ros2 ARGS`` in a process group of its own, as a terminal starts it (Ctrl-C:
+        ``os.killpg``)."""
+        return subprocess.Popen(
+            self.command(*args),
+            env=self.env(),
+            stdout=output,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
 
 @pytest.fixture(scope='session')
 def ros2cli() -> Ros2Cli:
-    """The real Jazzy ``ros2`` CLI and ``ros2 launch``, built (once, then ~2 s) beside this checkout's install/.
+    """The real Jazzy ``ros2`` CLI and ``ros2 launch``, built (once, then ~2 s) beside this
+    checkout's install/.
 
-    Skipped only where ``../shared/ros2cli`` is not beside the checkout (a user's clone); CI has it.
+    Skipped only where ``../shared/ros2cli`` is not beside the checkout (a user's clone); CI has
+    it.
     """
     setup = REPO.parent / 'shared' / 'ros2cli' / 'setup.sh'
     if not setup.is_file():
         pytest.skip(f'the upstream ros2 CLI is not beside this checkout: {setup} is absent')
     root = REPO / 'build' / 'ros2cli'  # a cache: `make clean` removes it with the rest of build/
-    done = subprocess.run([str(setup), str(REPO)], env={**outside_env(), 'R2E_ROOT': str(root)}, capture_output=True,
-                          text=True, timeout=900)
+    done = subprocess.run(
+        [str(setup), str(REPO)],
+        env={**outside_env(), 'R2E_ROOT': str(root)},
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert done.returncode == 0, done.stdout + done.stderr
     return Ros2Cli(root / 'env.sh')
 
@@ -260,7 +338,8 @@ def children_of(pid: int) -> list[int]:
 
 
 def running(pid: int) -> bool:
-    """``pid`` exists and is no zombie (a zombie has ended; its new parent may be slow to reap it)."""
+    """``pid`` exists and is no zombie (a zombie has ended; its new parent may be slow to reap
+    it)."""
     try:
         return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0] != 'Z'
     except OSError:

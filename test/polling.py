@@ -1,5 +1,7 @@
 """The one wait of the test suite (``pytest.ini`` puts this folder on sys.path): tests wait for a
-condition, never for a guessed time. Tests take it as the ``wait`` fixture, or import it for helpers."""
+condition, never for a guessed time. Tests take it as the ``wait`` fixture, or import it for
+helpers."""
+
 from __future__ import annotations
 
 import signal
@@ -8,7 +10,9 @@ import time
 from collections.abc import Callable
 
 
-def wait_for(predicate: Callable[[], object], timeout_s: float = 10.0, poll_s: float = 0.01) -> bool:
+def wait_for(
+    predicate: Callable[[], object], timeout_s: float = 10.0, poll_s: float = 0.01
+) -> bool:
     """Poll ``predicate`` until true or ``timeout_s``; its last value."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -18,12 +22,21 @@ def wait_for(predicate: Callable[[], object], timeout_s: float = 10.0, poll_s: f
     return bool(predicate())
 
 
-def interrupt_when(process: subprocess.Popen, predicate: Callable[[], object], timeout_s: float,
-                   poll_s: float = 0.01, end_timeout_s: float = 60.0) -> tuple[str, str]:
-    """Ctrl-C (SIGINT) ``process`` once ``predicate`` holds (asserting that it came within ``timeout_s``),
-    as a user would; its (stdout, stderr) once it ended. A process that outlives the test is killed."""
+def interrupt_when(
+    process: subprocess.Popen,
+    predicate: Callable[[], object],
+    timeout_s: float,
+    poll_s: float = 0.01,
+    end_timeout_s: float = 60.0,
+) -> tuple[str, str]:
+    """Ctrl-C (SIGINT) ``process`` once ``predicate`` holds (asserting that it came within
+    ``timeout_s``),
+    as a user would; its (stdout, stderr) once it ended. A process that outlives the test is
+    killed."""
     try:
-        assert wait_for(predicate, timeout_s, poll_s), f'not reached within {timeout_s} s: nothing to interrupt'
+        assert wait_for(predicate, timeout_s, poll_s), (
+            f'not reached within {timeout_s} s: nothing to interrupt'
+        )
         process.send_signal(signal.SIGINT)
         return process.communicate(timeout=end_timeout_s)
     finally:

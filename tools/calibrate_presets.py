@@ -3,9 +3,11 @@
 
 For every preset, 2-D root finding (Broyden, on log C_charge and log C_discharge, starting from
 the Jacobian -I of T ~ 1/C) drives the noise-free Algorithm 1 of the autotune core, run on the
-simulator in virtual time, to the Table 2 T_up / T_down. Prints measured vs Table 2 for the current data file, then the calibrated values;
-`--write` stores them in positioner_sim/data/presets.yaml (calibration section only).
+simulator in virtual time, to the Table 2 T_up / T_down. Prints measured vs Table 2 for the current
+data file, then the calibrated values; `--write` stores them in positioner_sim/data/presets.yaml
+(calibration section only).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -21,8 +23,11 @@ from positioner_lab.virtual import identify_actuator
 from positioner_sim.model import ActuatorParams, with_overrides
 from positioner_sim.presets import PresetInfo, load_preset, preset_table
 
-SOURCE_DATA_FILE = Path(__file__).resolve().parents[1] / 'positioner_sim/positioner_sim/data/presets.yaml'
-"""The repository's data file (the tool measures the installed package: `make setup` after --write)."""
+SOURCE_DATA_FILE = (
+    Path(__file__).resolve().parents[1] / 'positioner_sim/positioner_sim/data/presets.yaml'
+)
+"""The repository's data file (the tool measures the installed package: `make setup` after
+--write)."""
 
 TOLERANCE = 0.002
 """Calibration stops when both time constants are within this relative error."""
@@ -33,8 +38,9 @@ def measure(params: ActuatorParams) -> IdentificationResult:
     return identify_actuator(params, noise=False)
 
 
-def calibrate(params: ActuatorParams, t_up_s: float, t_down_s: float,
-              max_iterations: int = 20) -> tuple[ActuatorParams, IdentificationResult]:
+def calibrate(
+    params: ActuatorParams, t_up_s: float, t_down_s: float, max_iterations: int = 20
+) -> tuple[ActuatorParams, IdentificationResult]:
     """Conductances (charge, discharge) for which Algorithm 1 measures (t_up_s, t_down_s).
 
     Broyden's method on log C -> log T, started from d log T / d log C = -I.
@@ -43,10 +49,14 @@ def calibrate(params: ActuatorParams, t_up_s: float, t_down_s: float,
     log_c = np.log([params.charge_conductance_dm3_s_bar, params.discharge_conductance_dm3_s_bar])
     jacobian = -np.eye(2)
 
-    def evaluate(log_conductance: np.ndarray) -> tuple[ActuatorParams, IdentificationResult, np.ndarray]:
+    def evaluate(
+        log_conductance: np.ndarray,
+    ) -> tuple[ActuatorParams, IdentificationResult, np.ndarray]:
         candidate = with_overrides(
-            params, charge_conductance_dm3_s_bar=float(math.exp(log_conductance[0])),
-            discharge_conductance_dm3_s_bar=float(math.exp(log_conductance[1])))
+            params,
+            charge_conductance_dm3_s_bar=float(math.exp(log_conductance[0])),
+            discharge_conductance_dm3_s_bar=float(math.exp(log_conductance[1])),
+        )
         result = measure(candidate)
         return candidate, result, np.log([result.t_up_s, result.t_down_s]) - target
 
@@ -65,23 +75,30 @@ def calibrate(params: ActuatorParams, t_up_s: float, t_down_s: float,
 def _row(info: PresetInfo, result: IdentificationResult) -> str:
     up_err = 100 * (result.t_up_s / info.t_up_s - 1)
     down_err = 100 * (result.t_down_s / info.t_down_s - 1)
-    return (f'{info.name:22s} {result.t_up_s:7.3f} {info.t_up_s:6.2f} {up_err:+6.2f}  '
-            f'{result.t_down_s:7.3f} {info.t_down_s:6.2f} {down_err:+6.2f}  '
-            f'{result.t_down_s / result.t_up_s:5.2f} {info.t_down_s / info.t_up_s:5.2f}  '
-            f'{result.duration_s:6.1f}')
+    return (
+        f'{info.name:22s} {result.t_up_s:7.3f} {info.t_up_s:6.2f} {up_err:+6.2f}  '
+        f'{result.t_down_s:7.3f} {info.t_down_s:6.2f} {down_err:+6.2f}  '
+        f'{result.t_down_s / result.t_up_s:5.2f} {info.t_down_s / info.t_up_s:5.2f}  '
+        f'{result.duration_s:6.1f}'
+    )
 
 
-HEADER = (f'{"preset":22s} {"T_up":>7s} {"Tab2":>6s} {"err%":>6s}  {"T_down":>7s} {"Tab2":>6s} '
-          f'{"err%":>6s}  {"ratio":>5s} {"Tab2":>5s}  {"alg1_s":>6s}')
+HEADER = (
+    f'{"preset":22s} {"T_up":>7s} {"Tab2":>6s} {"err%":>6s}  {"T_down":>7s} {"Tab2":>6s} '
+    f'{"err%":>6s}  {"ratio":>5s} {"Tab2":>5s}  {"alg1_s":>6s}'
+)
 
 
 def _write(calibrated: dict[str, ActuatorParams]) -> None:
-    """Replace the two calibrated numbers of every preset in the data file, keeping its comments."""
+    """Replace the two calibrated numbers of every preset in the data file, keeping its
+    comments."""
     text = SOURCE_DATA_FILE.read_text(encoding='utf-8')
     for name, params in calibrated.items():
         for field in ('charge_conductance_dm3_s_bar', 'discharge_conductance_dm3_s_bar'):
-            pattern = re.compile(rf'(- name: {re.escape(name)}\n(?:(?!- name:).*\n)*?\s+{field}: )'
-                                 r'[0-9.eE+-]+')
+            pattern = re.compile(
+                rf'(- name: {re.escape(name)}\n(?:(?!- name:).*\n)*?\s+{field}: )'
+                r'[0-9.eE+-]+'
+            )
             text, count = pattern.subn(rf'\g<1>{getattr(params, field):.4g}', text)
             if count != 1:
                 raise RuntimeError(f'{name}: {field} not found once in {SOURCE_DATA_FILE}')
@@ -89,7 +106,7 @@ def _write(calibrated: dict[str, ActuatorParams]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--write', action='store_true', help='store the calibrated conductances')
     args = parser.parse_args(argv)
     print('Algorithm 1 (noise-free) with the data file as it is:')
@@ -103,15 +120,21 @@ def main(argv: list[str] | None = None) -> int:
     for info in table:
         params, result = calibrate(load_preset(info.name), info.t_up_s, info.t_down_s)
         calibrated[info.name] = params
-        print(_row(info, result) + f'  {params.charge_conductance_dm3_s_bar:6.3f} '
-              f'{params.discharge_conductance_dm3_s_bar:6.3f}')
+        print(
+            _row(info, result) + f'  {params.charge_conductance_dm3_s_bar:6.3f} '
+            f'{params.discharge_conductance_dm3_s_bar:6.3f}'
+        )
     log_volume = np.log([info.volume_dm3 for info in table])
-    for label, field in (('charge', 'charge_conductance_dm3_s_bar'),
-                         ('discharge', 'discharge_conductance_dm3_s_bar')):
+    for label, field in (
+        ('charge', 'charge_conductance_dm3_s_bar'),
+        ('discharge', 'discharge_conductance_dm3_s_bar'),
+    ):
         log_c = np.log([getattr(calibrated[info.name], field) for info in table])
-        print(f'{label}: geometric mean C = {math.exp(log_c.mean()):.3f} dm3/(s bar), '
-              f'log-log slope against volume {np.polyfit(log_volume, log_c, 1)[0]:+.3f} '
-              '(model.DEFAULT_CONDUCTANCE_DM3_S_BAR)')
+        print(
+            f'{label}: geometric mean C = {math.exp(log_c.mean()):.3f} dm3/(s bar), '
+            f'log-log slope against volume {np.polyfit(log_volume, log_c, 1)[0]:+.3f} '
+            '(model.DEFAULT_CONDUCTANCE_DM3_S_BAR)'
+        )
     if args.write:
         _write(calibrated)
         print(f'written to {SOURCE_DATA_FILE}')

@@ -2,6 +2,7 @@
 
 Usage: python tools/fail_positions.py [--write]   (with ./env.sh sourced)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -11,12 +12,17 @@ from pathlib import Path
 from positioner_lab.fail_positions import markdown_table
 
 DOC = Path(__file__).resolve().parents[1] / 'docs' / 'safety.md'
-BEGIN, END = '<!-- fail-positions: begin (tools/fail_positions.py --write) -->', '<!-- fail-positions: end -->'
+BEGIN, END = (
+    '<!-- fail-positions: begin (tools/fail_positions.py --write) -->',
+    '<!-- fail-positions: end -->',
+)
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--write', action='store_true', help=f'replace the table between the markers of {DOC}')
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument(
+        '--write', action='store_true', help=f'replace the table between the markers of {DOC}'
+    )
     table = markdown_table()
     if not parser.parse_args().write:
         print(table, end='')

@@ -1,4 +1,5 @@
-"""positioner_autotune: Algorithm 1 through the simulator's (or a real positioner's) drive services.
+"""positioner_autotune: Algorithm 1 through the simulator's (or a real positioner's) drive
+services.
 
 The node only wires ROS to two cores: :class:`~positioner_autotune.identification.Identifier`, fed
 from the ``actuator/state`` subscription and answered through
@@ -12,6 +13,7 @@ the sample callback), and a drive source that leaves the one requested (a lapsed
 by someone else, the fail action) fails the experiment. A stop signal (``on_stop``, called by
 ``run_nodes``) cancels a running experiment and waits for its cleanup.
 """
+
 from __future__ import annotations
 
 import math
@@ -25,7 +27,13 @@ from pathlib import Path
 
 import yaml
 from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, ParameterType, ParameterValue, SetParametersResult
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    ParameterDescriptor,
+    ParameterType,
+    ParameterValue,
+    SetParametersResult,
+)
 from rcl_interfaces.srv import GetParameters, SetParametersAtomically
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -35,12 +43,23 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import Trigger
 
 from positioner_autotune.errors import AutotuneError, AutotuneNodeError
-from positioner_autotune.identification import (DriveRequest, IdentificationError, IdentificationResult, Identifier,
-                                                method_of)
+from positioner_autotune.identification import (
+    DriveRequest,
+    IdentificationError,
+    IdentificationResult,
+    Identifier,
+    method_of,
+)
 from positioner_autotune.signature_service import SignatureService
 from positioner_autotune.rules import BASES, SETTINGS, Rules, RulesError, default_rules, load_rules
-from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, STATE_TOPIC,
-                                      drive_service, sampler_node)
+from positioner_runtime.names import (
+    AUTOTUNE,
+    AUTOTUNE_NODE,
+    CONTROLLER_NODE,
+    STATE_TOPIC,
+    drive_service,
+    sampler_node,
+)
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
@@ -49,14 +68,17 @@ from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE, sou
 from positioner_runtime.node_main import EXECUTORS, receive_clock_on, run_node, spin_until_stopped
 from positioner_msgs.srv import Autotune
 
-# The controller settings the autotune owns, pushed together; the mode is switched separately. The time
+# The controller settings the autotune owns, pushed together; the mode is switched separately. The
+# time
 # constants scale the controller's diagnostics thresholds.
 IDENTIFIED_PARAMETERS = ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')
 TUNED_PARAMETERS = SETTINGS + IDENTIFIED_PARAMETERS
-# Longest wait for an experiment's first sample while a publisher of actuator/state is on the graph:
+# Longest wait for an experiment's first sample while a publisher of actuator/state is on the
+# graph:
 # discovery must run both ways before a best-effort sample flows (`_await_first_sample`).
 MATCH_TIMEOUT_S = 10.0
-# Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait overflows).
+# Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait
+# overflows).
 MAX_WAIT_S = 3600.0
 #: The controller's mode during an experiment, and the one it must refuse experiments in.
 EXPERIMENT_MODE = 'manual'
@@ -79,7 +101,11 @@ class Outcome:
     controller_mode: str = ''  # the mode the controller is left in ('' not reached)
 
     def fill(self, response):
-        response.success, response.message, response.duration_s = self.success, self.message, self.duration_s
+        response.success, response.message, response.duration_s = (
+            self.success,
+            self.message,
+            self.duration_s,
+        )
         response.controller_mode = self.controller_mode
         if self.result is not None:
             response.x1_mm, response.x2_mm = self.result.x1_mm, self.result.x2_mm
@@ -116,22 +142,29 @@ class _Experiment:
         self.finished.set()
 
 
-# Deep enough that a busy moment never drops a sample (1 s at 400 Hz); best effort like the publisher.
-SAMPLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400, reliability=ReliabilityPolicy.BEST_EFFORT,
-                        durability=DurabilityPolicy.VOLATILE)
+# Deep enough that a busy moment never drops a sample (1 s at 400 Hz); best effort like the
+# publisher.
+SAMPLE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=400,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
 
 
 class _Sampler(Node):
-    """The 400 Hz half of the autotune: actuator/state in, drive requests out, only during an experiment.
+    """The 400 Hz half of the autotune: actuator/state in, drive requests out, only during an
+    experiment.
 
     It spins on its own events executor thread, so that the identifier sees every sample within a
     fraction of a millisecond; rclpy's multi-threaded executor, which the long requests need, drops
     about a quarter of a 400 Hz stream and delays the rest by up to 15 ms (measured here), which is
     several per cent of the fastest actuators' T_up. It subscribes to the state stream only between
-    :meth:`start_stream` and :meth:`stop_stream`, so an idle autotune costs the cell nothing (but for
-    /clock under ``use_sim_time``, which it receives for the autotune node: `receive_clock_on`), and its
-    name starts with ``_``, which makes it a hidden node (``ros2 node list`` shows it with ``-a`` only):
-    it is a part of the autotune node, not a node of its own.
+    :meth:`start_stream` and :meth:`stop_stream`, so an idle autotune costs the cell nothing (but
+      for
+    /clock under ``use_sim_time``, which it receives for the autotune node: `receive_clock_on`),
+    and its name starts with ``_``, which makes it a hidden node (``ros2 node list`` shows it with
+    ``-a`` only): it is a part of the autotune node, not a node of its own.
     """
 
     def __init__(self, name: str, namespace: str, context) -> None:
@@ -139,24 +172,32 @@ class _Sampler(Node):
         self.experiment: _Experiment | None = None
         self.latest: ActuatorState | None = None
         self.latest_wall_s = 0.0
-        self.sample_hook: Callable[[ActuatorState], None] | None = None  # the signature test's feed
+        self.sample_hook: Callable[[ActuatorState], None] | None = (
+            None  # the signature test's feed
+        )
         self._subscription = None
-        self.drive = {name: self.create_client(Trigger, drive_service(name))
-                      for name in DRIVE_SERVICES}
+        self.drive = {
+            name: self.create_client(Trigger, drive_service(name)) for name in DRIVE_SERVICES
+        }
         self.renew = self.create_client(Trigger, drive_service(RENEW_SERVICE))
         self._stop = threading.Event()
         self._executor = EXECUTORS['events'](context)
         self._executor.add_node(self)
-        self._thread = threading.Thread(target=spin_until_stopped, args=(self._executor, context, self._stop),
-                                        name=name, daemon=True)
+        self._thread = threading.Thread(
+            target=spin_until_stopped,
+            args=(self._executor, context, self._stop),
+            name=name,
+            daemon=True,
+        )
         self._thread.start()
 
     def start_stream(self) -> None:
         """Subscribe to actuator/state (a fresh sample is then awaited by the caller)."""
         self.latest = None
         if self._subscription is None:
-            self._subscription = self.create_subscription(ActuatorState, STATE_TOPIC,
-                                                          self._on_state, SAMPLE_QOS)
+            self._subscription = self.create_subscription(
+                ActuatorState, STATE_TOPIC, self._on_state, SAMPLE_QOS
+            )
 
     def stop_stream(self) -> None:
         if self._subscription is not None:
@@ -192,13 +233,16 @@ class _Sampler(Node):
             experiment.source_seen = True
         elif experiment.source_seen:
             identifier = experiment.identifier
-            experiment.fail(f'the actuator left drive source {source_name(experiment.source)} for '
-                            f'{source_name(msg.drive_source)} during step {identifier.step} '
-                            f'({identifier.step_name}): its lease lapsed, someone released it, or '
-                            'its fail action tripped')
+            experiment.fail(
+                f'the actuator left drive source {source_name(experiment.source)} for '
+                f'{source_name(msg.drive_source)} during step {identifier.step} '
+                f'({identifier.step_name}): its lease lapsed, someone released it, or '
+                'its fail action tripped'
+            )
             return
-        request = experiment.identifier.update(t_s, msg.travel_mm, msg.chamber_pressure_kpa,
-                                               msg.drive_source == ActuatorState.CHARGE)
+        request = experiment.identifier.update(
+            t_s, msg.travel_mm, msg.chamber_pressure_kpa, msg.drive_source == ActuatorState.CHARGE
+        )
         if request is not None:
             self.request_drive(experiment, request)
         if experiment.identifier.done:
@@ -222,6 +266,7 @@ class _Sampler(Node):
                 experiment.fail(f'actuator/{name} failed: {message}')
             elif DRIVE_SERVICES[name] in LEASED_SOURCES:
                 experiment.leased = number
+
         client.call_async(Trigger.Request()).add_done_callback(done)
 
     def renew_lease(self, experiment: _Experiment) -> None:
@@ -240,6 +285,7 @@ class _Sampler(Node):
             current = experiment.leased == number == experiment.request
             if response is not None and not response.success and current:
                 experiment.fail(f'actuator/{RENEW_SERVICE} refused: {response.message}')
+
         self.renew.call_async(Trigger.Request()).add_done_callback(done)
 
 
@@ -274,27 +320,64 @@ class AutotuneNode(Node):
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__(AUTOTUNE_NODE, **node_kwargs)
-        self.declare_parameter('controller_node', CONTROLLER_NODE, ParameterDescriptor(
-            description='name of the positioner_controller node, relative to this namespace or absolute; '
-                        'fixed at start-up', read_only=True))
-        self.declare_parameter('basis', 'both', ParameterDescriptor(
-            description="default basis of the rules: 'up' (T_up), 'down' (T_down) or 'both'",
-            additional_constraints=' | '.join(BASES)))
-        self.declare_parameter('rules_file', '', ParameterDescriptor(
-            description="rules YAML for this positioner model; '' = the packaged default rules"))
-        self.declare_parameter('save_to', '', ParameterDescriptor(
-            description="after an applied autotune, write the controller's new settings as a params YAML here"))
-        self.declare_parameter('stale_input_s', 1.0, _seconds_descriptor(
-            'fail when no actuator/state arrives for this long during the experiment'))
-        self.declare_parameter('service_timeout_s', 2.0, _seconds_descriptor(
-            'timeout of each call to the actuator and controller services'))
-        self.declare_parameter('renew_period_s', 0.3, _seconds_descriptor(
-            f'period of the actuator/{RENEW_SERVICE} calls while an experiment forces the '
-            "actuator; under a third of the actuator's forcing_lease_s"))
+        self.declare_parameter(
+            'controller_node',
+            CONTROLLER_NODE,
+            ParameterDescriptor(
+                description='name of the positioner_controller node, relative to this namespace '
+                'or absolute; '
+                'fixed at start-up',
+                read_only=True,
+            ),
+        )
+        self.declare_parameter(
+            'basis',
+            'both',
+            ParameterDescriptor(
+                description="default basis of the rules: 'up' (T_up), 'down' (T_down) or 'both'",
+                additional_constraints=' | '.join(BASES),
+            ),
+        )
+        self.declare_parameter(
+            'rules_file',
+            '',
+            ParameterDescriptor(
+                description="rules YAML for this positioner model; '' = the packaged default rules"
+            ),
+        )
+        self.declare_parameter(
+            'save_to',
+            '',
+            ParameterDescriptor(
+                description="after an applied autotune, write the controller's new settings as a "
+                "params YAML here"
+            ),
+        )
+        self.declare_parameter(
+            'stale_input_s',
+            1.0,
+            _seconds_descriptor(
+                'fail when no actuator/state arrives for this long during the experiment'
+            ),
+        )
+        self.declare_parameter(
+            'service_timeout_s',
+            2.0,
+            _seconds_descriptor('timeout of each call to the actuator and controller services'),
+        )
+        self.declare_parameter(
+            'renew_period_s',
+            0.3,
+            _seconds_descriptor(
+                f'period of the actuator/{RENEW_SERVICE} calls while an experiment forces the '
+                "actuator; under a third of the actuator's forcing_lease_s"
+            ),
+        )
         self._rules = self._load_rules(self.get_parameter('rules_file').value)
         self._pending_rules: Rules | None = None
-        checked = self._validate_parameters([self.get_parameter(name) for name in (
-            'basis', 'save_to', *SECONDS_PARAMETERS)])
+        checked = self._validate_parameters(
+            [self.get_parameter(name) for name in ('basis', 'save_to', *SECONDS_PARAMETERS)]
+        )
         if not checked.successful:  # the start-up values pass the same checks as later changes
             raise ValueError(checked.reason)
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -303,17 +386,30 @@ class AutotuneNode(Node):
         self._busy = threading.Lock()
         self._stopping = threading.Event()  # set by on_stop: whatever runs is cancelled
         self._sampler = _Sampler(self.get_name(), self.get_namespace(), self.context)
-        self._clock_source = receive_clock_on(self, self._sampler)  # /clock off the multi-threaded executor
+        self._clock_source = receive_clock_on(
+            self, self._sampler
+        )  # /clock off the multi-threaded executor
         requests = ReentrantCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
         controller = self.get_parameter('controller_node').value
-        self._get_params = self.create_client(GetParameters, f'{controller}/get_parameters', callback_group=self._client_group)
-        self._set_params = self.create_client(SetParametersAtomically, f'{controller}/set_parameters_atomically',
-                                              callback_group=self._client_group)
+        self._get_params = self.create_client(
+            GetParameters, f'{controller}/get_parameters', callback_group=self._client_group
+        )
+        self._set_params = self.create_client(
+            SetParametersAtomically,
+            f'{controller}/set_parameters_atomically',
+            callback_group=self._client_group,
+        )
         self.create_service(Autotune, AUTOTUNE, self._on_service, callback_group=requests)
-        self._action = ActionServer(self, AutotuneAction, AUTOTUNE, execute_callback=self._on_goal,
-                                    goal_callback=lambda _goal: GoalResponse.ACCEPT,
-                                    cancel_callback=lambda _goal: CancelResponse.ACCEPT, callback_group=requests)
+        self._action = ActionServer(
+            self,
+            AutotuneAction,
+            AUTOTUNE,
+            execute_callback=self._on_goal,
+            goal_callback=lambda _goal: GoalResponse.ACCEPT,
+            cancel_callback=lambda _goal: CancelResponse.ACCEPT,
+            callback_group=requests,
+        )
         self._last_outcome: Outcome | None = None
         self._last_cancelled = False
         self._signature = SignatureService(self)
@@ -334,25 +430,36 @@ class AutotuneNode(Node):
         if self._busy.acquire(timeout=timeout_s):
             self._busy.release()
         else:
-            self.get_logger().error('stopping: the running experiment did not finish its '
-                                    f'cleanup within {timeout_s:.1f} s')
+            self.get_logger().error(
+                'stopping: the running experiment did not finish its '
+                f'cleanup within {timeout_s:.1f} s'
+            )
 
     # --- parameters -------------------------------------------------------------------------
     def _load_rules(self, path: str) -> Rules:
         return load_rules(Path(path)) if path else default_rules()
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
-        self._pending_rules = None  # rules of an earlier, refused call must not come in with this one
+        self._pending_rules = (
+            None  # rules of an earlier, refused call must not come in with this one
+        )
         for parameter in parameters:
             try:
                 if parameter.name == 'rules_file':
-                    self._pending_rules = self._load_rules(parameter.value)  # applied once all are accepted
+                    self._pending_rules = self._load_rules(
+                        parameter.value
+                    )  # applied once all are accepted
                 elif parameter.name == 'basis' and parameter.value not in BASES:
-                    raise ValueError(f"basis must be one of {', '.join(BASES)}, got {parameter.value!r}")
+                    raise ValueError(
+                        f"basis must be one of {', '.join(BASES)}, got {parameter.value!r}"
+                    )
                 elif parameter.name in SECONDS_PARAMETERS and not (
-                        isinstance(parameter.value, float) and 0 < parameter.value <= MAX_WAIT_S):
-                    raise ValueError(f'{parameter.name} must be a number of seconds in (0, {MAX_WAIT_S:g}], '
-                                     f'got {parameter.value!r}')
+                    isinstance(parameter.value, float) and 0 < parameter.value <= MAX_WAIT_S
+                ):
+                    raise ValueError(
+                        f'{parameter.name} must be a number of seconds in (0, {MAX_WAIT_S:g}], '
+                        f'got {parameter.value!r}'
+                    )
                 elif parameter.name == 'save_to' and parameter.value:
                     _check_writable(Path(parameter.value))
             except (RulesError, OSError, ValueError) as err:
@@ -363,20 +470,36 @@ class AutotuneNode(Node):
     def _apply_parameters(self, _parameters) -> None:
         if self._pending_rules is not None:
             self._rules, self._pending_rules = self._pending_rules, None
-            self.get_logger().info(f'rules now {self._rules.model!r} from {self.get_parameter("rules_file").value!r}')
+            self.get_logger().info(
+                f'rules now {self._rules.model!r} from {self.get_parameter("rules_file").value!r}'
+            )
 
     # --- requests ---------------------------------------------------------------------------
-    def _on_service(self, request: Autotune.Request, response: Autotune.Response) -> Autotune.Response:
-        return self._report(self._autotune(request.apply, request.basis, method=request.method),
-                            cancelled=False).fill(response)
+    def _on_service(
+        self, request: Autotune.Request, response: Autotune.Response
+    ) -> Autotune.Response:
+        return self._report(
+            self._autotune(request.apply, request.basis, method=request.method), cancelled=False
+        ).fill(response)
 
     def _on_goal(self, goal_handle) -> AutotuneAction.Result:
         def feedback(step: int, step_name: str, travel_pct: float, elapsed_s: float) -> None:
-            goal_handle.publish_feedback(AutotuneAction.Feedback(step=step, step_name=step_name,
-                                                                 travel_pct=travel_pct, elapsed_s=elapsed_s))
-        outcome = self._report(self._autotune(goal_handle.request.apply, goal_handle.request.basis, feedback,
-                                              lambda: goal_handle.is_cancel_requested, method=goal_handle.request.method),
-                               cancelled=goal_handle.is_cancel_requested)
+            goal_handle.publish_feedback(
+                AutotuneAction.Feedback(
+                    step=step, step_name=step_name, travel_pct=travel_pct, elapsed_s=elapsed_s
+                )
+            )
+
+        outcome = self._report(
+            self._autotune(
+                goal_handle.request.apply,
+                goal_handle.request.basis,
+                feedback,
+                lambda: goal_handle.is_cancel_requested,
+                method=goal_handle.request.method,
+            ),
+            cancelled=goal_handle.is_cancel_requested,
+        )
         if goal_handle.is_cancel_requested:
             goal_handle.canceled()
         elif outcome.success:
@@ -386,7 +509,8 @@ class AutotuneNode(Node):
         return outcome.fill(AutotuneAction.Result())
 
     def _report(self, outcome: Outcome, *, cancelled: bool) -> Outcome:
-        """Log how a request ended unless it succeeded (its success is logged with the settings); keep it
+        """Log how a request ended unless it succeeded (its success is logged with the settings);
+        keep it
         for the diagnostics."""
         if cancelled:
             self.get_logger().info(f'autotune cancelled: {outcome.message}')
@@ -397,13 +521,22 @@ class AutotuneNode(Node):
 
     def _publish_diagnostics(self) -> None:
         experiment, last = self._sampler.experiment, self._last_outcome
-        values = {'rules': self._rules.model, 'controller': self.get_parameter('controller_node').value,
-                  'running': experiment is not None,
-                  'last_result': 'none' if last is None else ('cancelled: ' if self._last_cancelled else '') + last.message}
+        values = {
+            'rules': self._rules.model,
+            'controller': self.get_parameter('controller_node').value,
+            'running': experiment is not None,
+            'last_result': 'none'
+            if last is None
+            else ('cancelled: ' if self._last_cancelled else '') + last.message,
+        }
         # Idle, the node takes no samples (it subscribes only during an experiment): the graph says
         # whether anything publishes actuator/state; during one, the age of the last sample.
         if self._sampler.streaming:
-            state_age_s = time.monotonic() - self._sampler.latest_wall_s if self._sampler.latest is not None else math.inf
+            state_age_s = (
+                time.monotonic() - self._sampler.latest_wall_s
+                if self._sampler.latest is not None
+                else math.inf
+            )
             values['actuator_state_age_s'] = f'{state_age_s:.3f}'
             no_state = state_age_s > self.get_parameter('stale_input_s').value
         else:
@@ -422,12 +555,22 @@ class AutotuneNode(Node):
             level, message = diagnostics.OK, 'ready'
         diagnostics.publish(self, self._diagnostics_pub, 'autotune', level, message, values)
 
-    def _autotune(self, apply: bool, basis: str, feedback: Callable[..., None] | None = None,
-                  cancelled: Callable[[], bool] = lambda: False, *, method: str = '') -> Outcome:
-        """The whole procedure; whatever happens, the actuator is released and the controller restored."""
+    def _autotune(
+        self,
+        apply: bool,
+        basis: str,
+        feedback: Callable[..., None] | None = None,
+        cancelled: Callable[[], bool] = lambda: False,
+        *,
+        method: str = '',
+    ) -> Outcome:
+        """The whole procedure; whatever happens, the actuator is released and the controller
+        restored."""
         basis = basis or self.get_parameter('basis').value
         if basis not in BASES:
-            return Outcome(False, f"basis must be one of {', '.join(BASES)} or empty, got {basis!r}")
+            return Outcome(
+                False, f"basis must be one of {', '.join(BASES)} or empty, got {basis!r}"
+            )
         try:
             method = method_of(method)
         except AutotuneError as err:
@@ -435,7 +578,9 @@ class AutotuneNode(Node):
         refusal = self._refusal()
         if refusal:
             return Outcome(False, refusal)
-        self.get_logger().info(f'autotune started (apply {apply}, basis {basis!r}, method {method!r})')
+        self.get_logger().info(
+            f'autotune started (apply {apply}, basis {basis!r}, method {method!r})'
+        )
         started = time.monotonic()
         try:
             try:
@@ -447,8 +592,9 @@ class AutotuneNode(Node):
                 return Outcome(False, refusal, controller_mode=str(previous['mode']))
             try:
                 self._enter_experiment_mode()
-                result = self._identify(feedback, lambda: self._stopping.is_set() or cancelled(),
-                                        method)
+                result = self._identify(
+                    feedback, lambda: self._stopping.is_set() or cancelled(), method
+                )
                 settings = asdict(self._rules.settings(result.t_up_s, result.t_down_s, basis))
                 if apply:
                     self._set_controller({**settings, **_identified(result)})
@@ -459,12 +605,19 @@ class AutotuneNode(Node):
             except (IdentificationError, AutotuneNodeError) as err:
                 mode = self._restore(previous)
                 stopping = ' (the autotune node is stopping)' if self._stopping.is_set() else ''
-                return Outcome(False, f'autotune failed: {err}{stopping}; controller restored',
-                               duration_s=time.monotonic() - started, controller_mode=mode)
+                return Outcome(
+                    False,
+                    f'autotune failed: {err}{stopping}; controller restored',
+                    duration_s=time.monotonic() - started,
+                    controller_mode=mode,
+                )
             verb = 'applied' if apply else 'not applied (apply: false)'
-            message = (f'identified ({result.method}) T_up {result.t_up_s:.3f} s, T_down {result.t_down_s:.3f} s; settings '
-                       + ', '.join(f'{k} {v:.4g}' for k, v in settings.items())
-                       + f' {verb}; controller {mode}')
+            message = (
+                f'identified ({result.method}) T_up {result.t_up_s:.3f} s, T_down '
+                f'{result.t_down_s:.3f} s; settings '
+                + ', '.join(f'{k} {v:.4g}' for k, v in settings.items())
+                + f' {verb}; controller {mode}'
+            )
             self.get_logger().info(message)
             return Outcome(True, message, result, settings, time.monotonic() - started, mode)
         finally:
@@ -483,8 +636,10 @@ class AutotuneNode(Node):
         """Why an experiment may not run with the controller in ``mode`` ('' when it may): a valve
         taken out of service stays where it is held."""
         if mode == OUT_OF_SERVICE_MODE:
-            return (f'refused: the controller is {OUT_OF_SERVICE_MODE} (set its mode to manual or '
-                    'auto first); nothing changed, the valve did not move')
+            return (
+                f'refused: the controller is {OUT_OF_SERVICE_MODE} (set its mode to manual or '
+                'auto first); nothing changed, the valve did not move'
+            )
         return ''
 
     def _enter_experiment_mode(self) -> None:
@@ -498,7 +653,8 @@ class AutotuneNode(Node):
         return requested_mode if current == EXPERIMENT_MODE else current
 
     def _identify(self, feedback, cancelled, method: str) -> IdentificationResult:
-        """Run Algorithm 1 on the live samples; once driven, the actuator is released whatever happens."""
+        """Run Algorithm 1 on the live samples; once driven, the actuator is released whatever
+        happens."""
         sampler = self._sampler
         stale_s = self.get_parameter('stale_input_s').value
         experiment = _Experiment(Identifier(method=method))
@@ -546,27 +702,33 @@ class AutotuneNode(Node):
             if now - experiment.last_sample_wall_s > stale_s:
                 raise AutotuneNodeError(
                     f'no actuator/state with a finite travel for {stale_s:g} s during step '
-                    f'{identifier.step} ({identifier.step_name}): actuator or its sensor lost')
+                    f'{identifier.step} ({identifier.step_name}): actuator or its sensor lost'
+                )
 
     def _await_drive_services(self) -> None:
-        """Each drive service of the actuator found, within service_timeout_s, before the first request.
+        """Each drive service of the actuator found, within service_timeout_s, before the first
+        request.
 
         The sample callback that makes the requests cannot wait for one, and a service is often
-        discovered a moment after its node's topics (seen on a loaded machine: the state flowed while
-        the discharge service was not known yet, and the autotune failed at its first request).
+        discovered a moment after its node's topics (seen on a loaded machine: the state flowed
+        while the discharge service was not known yet, and the autotune failed at its first
+        request).
         """
         timeout_s = self.get_parameter('service_timeout_s').value
         for client in self._sampler.drive.values():
-            self._await_service(client, timeout_s, ': is the actuator (simulator) serving its drive services?')
+            self._await_service(
+                client, timeout_s, ': is the actuator (simulator) serving its drive services?'
+            )
 
     def _await_first_sample(self, stale_s: float) -> None:
         """Wait for a fresh actuator/state on the stream just subscribed to.
 
         With no publisher on the graph the wait is ``stale_s``. A publisher on the graph gets
         MATCH_TIMEOUT_S from the subscription on to deliver a first sample: discovery must run both
-        ways (this subscription can match the publisher before the publisher knows this reader, and a
-        best-effort writer sends only to the readers it knows), which on a loaded machine takes longer
-        than ``stale_input_s``. Once samples flow, ``stale_s`` is the limit again (the loop of `_identify`).
+        ways (this subscription can match the publisher before the publisher knows this reader, and
+        a best-effort writer sends only to the readers it knows), which on a loaded machine takes
+        longer than ``stale_input_s``. Once samples flow, ``stale_s`` is the limit again (the loop
+        of `_identify`).
         """
         sampler, started = self._sampler, time.monotonic()
         topic = sampler.resolve_topic_name(STATE_TOPIC)
@@ -578,14 +740,18 @@ class AutotuneNode(Node):
             if self.count_publishers(topic):
                 alone_since = None
                 if now - started >= max(MATCH_TIMEOUT_S, stale_s):
-                    raise AutotuneNodeError(f'no actuator/state received within {max(MATCH_TIMEOUT_S, stale_s):g} s '
-                                            'although its publisher is on the graph: is the actuator (simulator) '
-                                            'stalled?')
+                    raise AutotuneNodeError(
+                        f'no actuator/state received within {max(MATCH_TIMEOUT_S, stale_s):g} s '
+                        'although its publisher is on the graph: is the actuator (simulator) '
+                        'stalled?'
+                    )
             else:
                 alone_since = now if alone_since is None else alone_since
                 if now - alone_since >= stale_s:
-                    raise AutotuneNodeError(f'no actuator/state received within {stale_s:g} s: '
-                                            'is the actuator (simulator) running?')
+                    raise AutotuneNodeError(
+                        f'no actuator/state received within {stale_s:g} s: '
+                        'is the actuator (simulator) running?'
+                    )
             time.sleep(0.01)
 
     def _release(self) -> None:
@@ -609,11 +775,14 @@ class AutotuneNode(Node):
         path = self.get_parameter('save_to').value
         if not path:
             return
-        # The controller's full name: a relative key would only match a controller in the root namespace.
+        # The controller's full name: a relative key would only match a controller in the root
+        # namespace.
         controller = self.resolve_service_name(self._set_params.srv_name).rsplit('/', 1)[0]
         values = {**settings, **_identified(result)}
         try:
-            Path(path).write_text(yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False))
+            Path(path).write_text(
+                yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False)
+            )
         except OSError as err:  # the settings are applied all the same; only their copy is missing
             self.get_logger().error(f'could not save the autotuned settings to {path}: {err}')
             return
@@ -622,23 +791,32 @@ class AutotuneNode(Node):
     # --- controller parameters --------------------------------------------------------------
     def _controller_parameters(self, names: Sequence[str]) -> dict[str, object]:
         response = self._call(self._get_params, GetParameters.Request(names=list(names)))
-        values = {name: _from_parameter_value(value) for name, value in zip(names, response.values)}
+        values = {
+            name: _from_parameter_value(value) for name, value in zip(names, response.values)
+        }
         missing = [name for name, value in values.items() if value is None]
         if missing:
             raise AutotuneNodeError(f"controller has no parameter(s) {', '.join(missing)}")
         return values
 
     def _set_controller(self, values: dict[str, object]) -> None:
-        request = SetParametersAtomically.Request(parameters=[
-            ParameterMsg(name=name, value=_to_parameter_value(value)) for name, value in values.items()])
+        request = SetParametersAtomically.Request(
+            parameters=[
+                ParameterMsg(name=name, value=_to_parameter_value(value))
+                for name, value in values.items()
+            ]
+        )
         result = self._call(self._set_params, request).result
         if not result.successful:
             raise AutotuneNodeError(f'controller refused {sorted(values)}: {result.reason}')
 
     def _await_service(self, client, timeout_s: float, hint: str = '') -> None:
-        """Wait up to ``timeout_s`` for ``client``'s server; AutotuneNodeError naming the service (its full name) if none."""
+        """Wait up to ``timeout_s`` for ``client``'s server; AutotuneNodeError naming the service
+        (its full name) if none."""
         if not client.wait_for_service(timeout_sec=timeout_s):
-            raise AutotuneNodeError(f'service {self.resolve_service_name(client.srv_name)} not available{hint}')
+            raise AutotuneNodeError(
+                f'service {self.resolve_service_name(client.srv_name)} not available{hint}'
+            )
 
     def _call(self, client, request):
         """Call a service from a request thread (never from the executor's sample callback)."""
@@ -649,7 +827,9 @@ class AutotuneNode(Node):
         future.add_done_callback(lambda _f: done.set())
         if not done.wait(timeout_s):
             client.remove_pending_request(future)
-            raise AutotuneNodeError(f'service {client.srv_name} did not answer within {timeout_s:g} s')
+            raise AutotuneNodeError(
+                f'service {client.srv_name} did not answer within {timeout_s:g} s'
+            )
         return future.result()
 
 
@@ -659,16 +839,25 @@ def _identified(result: IdentificationResult) -> dict[str, float]:
 
 
 def _seconds_descriptor(description: str) -> ParameterDescriptor:
-    """A duration in (0, MAX_WAIT_S] s; the range shows 0 inclusive, and the on-set check refuses it."""
-    return ParameterDescriptor(description=f'{description}, s in (0, {MAX_WAIT_S:g}]',
-                               floating_point_range=[FloatingPointRange(from_value=0.0, to_value=MAX_WAIT_S)])
+    """A duration in (0, MAX_WAIT_S] s; the range shows 0 inclusive, and the on-set check refuses
+    it."""
+    return ParameterDescriptor(
+        description=f'{description}, s in (0, {MAX_WAIT_S:g}]',
+        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=MAX_WAIT_S)],
+    )
 
 
 def _check_writable(path: Path) -> None:
     """Raise ValueError unless a file can be written at ``path``: an existing, writable folder."""
-    if path.is_dir() or not path.parent.is_dir() or not os.access(path.parent, os.W_OK) or (
-            path.exists() and not os.access(path, os.W_OK)):
-        raise ValueError(f'save_to {str(path)!r}: cannot write a file there (no such folder, or not writable)')
+    if (
+        path.is_dir()
+        or not path.parent.is_dir()
+        or not os.access(path.parent, os.W_OK)
+        or (path.exists() and not os.access(path, os.W_OK))
+    ):
+        raise ValueError(
+            f'save_to {str(path)!r}: cannot write a file there (no such folder, or not writable)'
+        )
 
 
 def _to_parameter_value(value: object) -> ParameterValue:
@@ -678,8 +867,11 @@ def _to_parameter_value(value: object) -> ParameterValue:
 
 
 def _from_parameter_value(value: ParameterValue) -> object:
-    return {ParameterType.PARAMETER_STRING: value.string_value, ParameterType.PARAMETER_DOUBLE: value.double_value,
-            ParameterType.PARAMETER_INTEGER: value.integer_value}.get(value.type)
+    return {
+        ParameterType.PARAMETER_STRING: value.string_value,
+        ParameterType.PARAMETER_DOUBLE: value.double_value,
+        ParameterType.PARAMETER_INTEGER: value.integer_value,
+    }.get(value.type)
 
 
 # How a process runs this node, alone (main) or with others (positioner_bringup's plant_host): a

@@ -1,29 +1,36 @@
 """The errors of positioner_autotune: one base, one class per core."""
+
 from __future__ import annotations
 
 from enum import Enum
 
 
 class AutotuneError(Exception):
-    """Base of every positioner_autotune error; also raised for misuse (invalid config, wrong call order)."""
+    """Base of every positioner_autotune error; also raised for misuse (invalid config, wrong call
+    order)."""
 
 
 class RulesError(AutotuneError, ValueError):
-    """A rules file, expert table or rules query is invalid; the message names the key, row or value."""
+    """A rules file, expert table or rules query is invalid; the message names the key, row or
+    value."""
 
 
 class FailureReason(Enum):
     """Why an identification experiment ended without a result."""
 
-    NO_MOTION = 'no_motion'              # the stem did not move on charge/discharge (stuck stem, dead sensor)
+    NO_MOTION = 'no_motion'  # the stem did not move on charge/discharge (stuck stem, dead sensor)
     RANGE_TOO_SMALL = 'range_too_small'  # x1..x2 is narrower than the configured minimum
-    SUPPLY_LOST = 'supply_lost'          # charging did not raise the chamber pressure
-    SENSOR_FROZEN = 'sensor_frozen'      # the reading stopped changing although it was noisy before
-    TIMEOUT = 'timeout'                  # a step took longer than its limit while the stem kept moving
-    CANCELLED = 'cancelled'              # the caller cancelled
-    INCOMPLETE = 'incomplete'            # an offline recording ends before the experiment does
-    IMPLAUSIBLE = 'implausible'          # the crossings time no positive T_up / T_down (spikes in the travel?)
-    READINGS_LOST = 'readings_lost'      # a timed span misses readings (an overloaded host, a lossy link)
+    SUPPLY_LOST = 'supply_lost'  # charging did not raise the chamber pressure
+    SENSOR_FROZEN = 'sensor_frozen'  # the reading stopped changing although it was noisy before
+    TIMEOUT = 'timeout'  # a step took longer than its limit while the stem kept moving
+    CANCELLED = 'cancelled'  # the caller cancelled
+    INCOMPLETE = 'incomplete'  # an offline recording ends before the experiment does
+    IMPLAUSIBLE = (
+        'implausible'  # the crossings time no positive T_up / T_down (spikes in the travel?)
+    )
+    READINGS_LOST = (
+        'readings_lost'  # a timed span misses readings (an overloaded host, a lossy link)
+    )
 
 
 class IdentificationError(AutotuneError):

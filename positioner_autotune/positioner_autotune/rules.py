@@ -6,6 +6,7 @@ R5/R6 Td proportional to T_up/T_down, R7 Tr exponential in T_up, R8 Tr proportio
 A rules file holds the coefficients for one positioner (they depend on its I/P transducer),
 the clamp ranges of the controller's parameters and where the numbers came from.
 """
+
 from __future__ import annotations
 
 import csv
@@ -20,9 +21,27 @@ import yaml
 
 from positioner_autotune.errors import RulesError
 
-__all__ = ['BASES', 'DEFAULT_MODEL', 'ExpertRow', 'FitQuality', 'FitStat', 'LAWS', 'Law', 'MODELS', 'RULE_NAMES', 'Rules',
-           'RulesError', 'SETTINGS', 'TunedSettings', 'default_expert_rows', 'default_rules', 'dump_rules',
-           'fit_rules', 'load_rules', 'read_expert_csv']
+__all__ = [
+    'BASES',
+    'DEFAULT_MODEL',
+    'ExpertRow',
+    'FitQuality',
+    'FitStat',
+    'LAWS',
+    'Law',
+    'MODELS',
+    'RULE_NAMES',
+    'Rules',
+    'RulesError',
+    'SETTINGS',
+    'TunedSettings',
+    'default_expert_rows',
+    'default_rules',
+    'dump_rules',
+    'fit_rules',
+    'load_rules',
+    'read_expert_csv',
+]
 
 SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s')
 #: The model of the shipped rules, and what fitting and calibrating use unless told otherwise.
@@ -33,13 +52,28 @@ LAWS = ('proportional', 'power', 'exponential', 'saturating')
 # 'saturating' is 'power' with kp proportional to T below a corner time and level above it.
 _SATURATING_KP = {'kp': 'saturating', 'ti_s': 'power', 'td_s': 'power', 'tr_s': 'power'}
 MODELS: dict[str, dict[str, dict[str, str]]] = {
-    'paper': {'up': {'kp': 'power', 'ti_s': 'proportional', 'td_s': 'proportional', 'tr_s': 'exponential'},
-              'down': dict.fromkeys(SETTINGS, 'proportional')},
+    'paper': {
+        'up': {
+            'kp': 'power',
+            'ti_s': 'proportional',
+            'td_s': 'proportional',
+            'tr_s': 'exponential',
+        },
+        'down': dict.fromkeys(SETTINGS, 'proportional'),
+    },
     'power': {'up': dict.fromkeys(SETTINGS, 'power'), 'down': dict.fromkeys(SETTINGS, 'power')},
     'saturating': {'up': dict(_SATURATING_KP), 'down': dict(_SATURATING_KP)},
 }
-RULE_NAMES = {('up', 'kp'): 'R1', ('down', 'kp'): 'R2', ('up', 'ti_s'): 'R3', ('down', 'ti_s'): 'R4',
-              ('up', 'td_s'): 'R5', ('down', 'td_s'): 'R6', ('up', 'tr_s'): 'R7', ('down', 'tr_s'): 'R8'}
+RULE_NAMES = {
+    ('up', 'kp'): 'R1',
+    ('down', 'kp'): 'R2',
+    ('up', 'ti_s'): 'R3',
+    ('down', 'ti_s'): 'R4',
+    ('up', 'td_s'): 'R5',
+    ('down', 'td_s'): 'R6',
+    ('up', 'tr_s'): 'R7',
+    ('down', 'tr_s'): 'R8',
+}
 EXPERT_COLUMNS = ('actuator', 't_up_s', 't_down_s') + SETTINGS
 _TOP_KEYS = ('model', 'provenance', 'up', 'down', 'limits')
 
@@ -52,21 +86,23 @@ def _check_model(model: object) -> None:
 @dataclass(frozen=True)
 class Law:
     """One rule: proportional y = a T, power y = a T^b, exponential y = a exp(b T), saturating
-    y = a T / (T + b) (T in s): a saturating law is a at T >> b and falls as (a / b) T below the corner b."""
+    y = a T / (T + b) (T in s): a saturating law is a at T >> b and falls as (a / b) T below the
+    corner b."""
 
     kind: str
     a: float
     b: float = 1.0
 
     def __call__(self, t_s: float) -> float:
-        """The law at T = t_s > 0; inf where a float overflows (the settings clamp it to their limit)."""
+        """The law at T = t_s > 0; inf where a float overflows (the settings clamp it to their
+        limit)."""
         if self.a == 0.0:
             return 0.0
         try:
             if self.kind == 'proportional':
                 return self.a * t_s
             if self.kind == 'power':
-                return self.a * t_s ** self.b
+                return self.a * t_s**self.b
             if self.kind == 'saturating':
                 return self.a * (t_s / (t_s + self.b))
             return self.a * math.exp(self.b * t_s)
@@ -89,8 +125,8 @@ class Rules:
     """The eight rules of one positioner model, the clamp ranges and their provenance."""
 
     model: str
-    up: Mapping[str, Law]       # R1, R3, R5, R7: settings from T_up
-    down: Mapping[str, Law]     # R2, R4, R6, R8: settings from T_down
+    up: Mapping[str, Law]  # R1, R3, R5, R7: settings from T_up
+    down: Mapping[str, Law]  # R2, R4, R6, R8: settings from T_down
     limits: Mapping[str, tuple[float, float]]  # (lowest, highest) of each setting
     provenance: str
 
@@ -103,24 +139,44 @@ class Rules:
         for basis in ('up', 'down'):
             laws = getattr(self, basis)
             if sorted(laws) != sorted(SETTINGS):
-                raise RulesError(f"{basis}: expected the settings {', '.join(SETTINGS)}, got {', '.join(laws)}")
+                raise RulesError(
+                    f"{basis}: expected the settings {', '.join(SETTINGS)}, got {', '.join(laws)}"
+                )
             for setting, law in laws.items():
                 expected = MODELS[self.model][basis][setting]
                 if law.kind != expected:
-                    raise RulesError(f'{basis}.{setting}: model {self.model!r} needs a {expected} law, got {law.kind}')
+                    raise RulesError(
+                        f'{basis}.{setting}: model {self.model!r} needs a {expected} law, got '
+                        f'{law.kind}'
+                    )
                 if not (math.isfinite(law.a) and math.isfinite(law.b) and law.a >= 0):
-                    raise RulesError(f'{basis}.{setting}: coefficients must be finite with a >= 0, got {law}')
+                    raise RulesError(
+                        f'{basis}.{setting}: coefficients must be finite with a >= 0, got {law}'
+                    )
                 if law.kind == 'proportional' and law.b != 1.0:
-                    raise RulesError(f'{basis}.{setting}: a proportional law has no b, got b = {law.b}')
+                    raise RulesError(
+                        f'{basis}.{setting}: a proportional law has no b, got b = {law.b}'
+                    )
                 if law.kind == 'saturating' and not law.b > 0:
-                    raise RulesError(f'{basis}.{setting}: a saturating law needs a corner time b > 0 s, got {law.b}')
+                    raise RulesError(
+                        f'{basis}.{setting}: a saturating law needs a corner time b > 0 s, got '
+                        f'{law.b}'
+                    )
         if sorted(self.limits) != sorted(SETTINGS):
-            raise RulesError(f"limits: expected the settings {', '.join(SETTINGS)}, got {', '.join(self.limits)}")
+            raise RulesError(
+                f"limits: expected the settings {', '.join(SETTINGS)}, got "
+                f"{', '.join(self.limits)}"
+            )
         for setting, (lowest, highest) in self.limits.items():
             if not (math.isfinite(lowest) and math.isfinite(highest) and 0 <= lowest <= highest):
-                raise RulesError(f'limits.{setting}: expected finite 0 <= low <= high, got [{lowest}, {highest}]')
+                raise RulesError(
+                    f'limits.{setting}: expected finite 0 <= low <= high, got [{lowest}, '
+                    f'{highest}]'
+                )
 
-    def settings(self, t_up_s: float | None, t_down_s: float | None, basis: str = 'both') -> TunedSettings:
+    def settings(
+        self, t_up_s: float | None, t_down_s: float | None, basis: str = 'both'
+    ) -> TunedSettings:
         """Settings from T_up ('up': R1, R3, R5, R7), T_down ('down': R2, R4, R6, R8) or both.
 
         'both' takes the geometric mean of the two, sqrt(up * down): the rules are fits in log
@@ -138,7 +194,9 @@ class Rules:
                 values[name] = {setting: laws[setting](t_s) for setting in SETTINGS}
         clamped = {}
         for setting in SETTINGS:
-            if basis == 'both':  # as sqrt(up) sqrt(down), so that up * down cannot overflow; 0 * inf is 0
+            if (
+                basis == 'both'
+            ):  # as sqrt(up) sqrt(down), so that up * down cannot overflow; 0 * inf is 0
                 up, down = values['up'][setting], values['down'][setting]
                 value = math.sqrt(up) * math.sqrt(down) if up and down else 0.0
             else:
@@ -148,7 +206,8 @@ class Rules:
         return TunedSettings(**clamped)
 
 
-# --- files ----------------------------------------------------------------------------------------
+# --- files
+# ----------------------------------------------------------------------------------------
 def _number(value: object, key: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise RulesError(f'{key}: expected a finite number, got {value!r}')
@@ -180,14 +239,19 @@ def _rules_from(data: object) -> Rules:
         for setting in SETTINGS:
             kind = MODELS[model][basis][setting]
             key = f'{basis}.{setting}'
-            entry = _mapping(entries[setting], key, ('a',) if kind == 'proportional' else ('a', 'b'))
+            entry = _mapping(
+                entries[setting], key, ('a',) if kind == 'proportional' else ('a', 'b')
+            )
             coefficients = {name: _number(value, f'{key}.{name}') for name, value in entry.items()}
             laws[basis][setting] = Law(kind, **coefficients)
     limits = {}
     for setting, pair in _mapping(top['limits'], 'limits', SETTINGS).items():
         if not isinstance(pair, list) or len(pair) != 2:
             raise RulesError(f'limits.{setting}: expected [low, high], got {pair!r}')
-        limits[setting] = (_number(pair[0], f'limits.{setting}[0]'), _number(pair[1], f'limits.{setting}[1]'))
+        limits[setting] = (
+            _number(pair[0], f'limits.{setting}[0]'),
+            _number(pair[1], f'limits.{setting}[1]'),
+        )
     return Rules(model, laws['up'], laws['down'], limits, provenance)
 
 
@@ -201,7 +265,8 @@ def _parse_rules(text: str, where: str) -> Rules:
 
 
 def load_rules(path: str | Path) -> Rules:
-    """Read and strictly validate a rules YAML file (unknown or missing keys, non-numbers are errors)."""
+    """Read and strictly validate a rules YAML file (unknown or missing keys, non-numbers are
+    errors)."""
     try:
         text = Path(path).read_text(encoding='utf-8')
     except OSError as err:
@@ -212,8 +277,13 @@ def load_rules(path: str | Path) -> Rules:
 
 
 def default_rules() -> Rules:
-    """The packaged rules (data/rules_default.yaml): fitted to the simulated expert by `positioner calibrate`."""
-    text = resources.files('positioner_autotune').joinpath('data/rules_default.yaml').read_text(encoding='utf-8')
+    """The packaged rules (data/rules_default.yaml): fitted to the simulated expert by `positioner
+    calibrate`."""
+    text = (
+        resources.files('positioner_autotune')
+        .joinpath('data/rules_default.yaml')
+        .read_text(encoding='utf-8')
+    )
     return _parse_rules(text, 'packaged rules_default.yaml')
 
 
@@ -221,7 +291,9 @@ def default_expert_rows() -> list[ExpertRow]:
     """The expert table the packaged rules were fitted to (data/expert_default.csv, written by
     `positioner calibrate --expert-csv` in the same run): the packaged rules' evidence, and a start
     for fitting other rule shapes with `positioner fit-rules`."""
-    with resources.as_file(resources.files('positioner_autotune').joinpath('data/expert_default.csv')) as path:
+    with resources.as_file(
+        resources.files('positioner_autotune').joinpath('data/expert_default.csv')
+    ) as path:
         return read_expert_csv(path)
 
 
@@ -229,32 +301,51 @@ class _Dumper(yaml.SafeDumper):
     """Safe YAML with multi-line text as literal blocks."""
 
 
-_Dumper.add_representer(str, lambda dumper, text: dumper.represent_scalar(
-    'tag:yaml.org,2002:str', text, style='|' if '\n' in text else None))
+_Dumper.add_representer(
+    str,
+    lambda dumper, text: dumper.represent_scalar(
+        'tag:yaml.org,2002:str', text, style='|' if '\n' in text else None
+    ),
+)
 
 
 def dump_rules(rules: Rules, path: str | Path) -> None:
     """Write ``rules`` as a YAML file that :func:`load_rules` reads back equal."""
+
     def law(entry: Law) -> dict[str, float]:
         return {'a': entry.a} if entry.kind == 'proportional' else {'a': entry.a, 'b': entry.b}
 
-    data = {'model': rules.model, 'provenance': rules.provenance,
-            'up': {setting: law(rules.up[setting]) for setting in SETTINGS},
-            'down': {setting: law(rules.down[setting]) for setting in SETTINGS},
-            'limits': {setting: list(rules.limits[setting]) for setting in SETTINGS}}
-    header = ''.join(['# positioner_autotune rules R1-R8, T in s.\n',
-                      '# Laws: proportional y = a*T, power y = a*T^b, exponential y = a*exp(b*T), '
-                      'saturating y = a*T/(T+b).\n',
-                      f'# Model {rules.model!r}:\n'] + [
-        f'#   {RULE_NAMES[basis, setting]} {basis}.{setting}: {MODELS[rules.model][basis][setting]}\n'
-        for setting in SETTINGS for basis in ('up', 'down')])
+    data = {
+        'model': rules.model,
+        'provenance': rules.provenance,
+        'up': {setting: law(rules.up[setting]) for setting in SETTINGS},
+        'down': {setting: law(rules.down[setting]) for setting in SETTINGS},
+        'limits': {setting: list(rules.limits[setting]) for setting in SETTINGS},
+    }
+    header = ''.join(
+        [
+            '# positioner_autotune rules R1-R8, T in s.\n',
+            '# Laws: proportional y = a*T, power y = a*T^b, exponential y = a*exp(b*T), '
+            'saturating y = a*T/(T+b).\n',
+            f'# Model {rules.model!r}:\n',
+        ]
+        + [
+            f'#   {RULE_NAMES[basis, setting]} {basis}.{setting}: '
+            f'{MODELS[rules.model][basis][setting]}\n'
+            for setting in SETTINGS
+            for basis in ('up', 'down')
+        ]
+    )
     try:
-        Path(path).write_text(header + yaml.dump(data, Dumper=_Dumper, sort_keys=False), encoding='utf-8')
+        Path(path).write_text(
+            header + yaml.dump(data, Dumper=_Dumper, sort_keys=False), encoding='utf-8'
+        )
     except OSError as err:
         raise RulesError(f'cannot write rules file {path}: {err.strerror or err}') from err
 
 
-# --- fitting --------------------------------------------------------------------------------------
+# --- fitting
+# --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ExpertRow:
     """One actuator as the expert tuned it, with its identified time constants."""
@@ -271,7 +362,8 @@ class ExpertRow:
 @dataclass(frozen=True)
 class FitStat:
     """How well one rule fits the expert: r2 in the space it was fitted in (log y for power and
-    exponential laws, y for proportional ones, about the mean), rms of (rule - expert) / expert over
+    exponential laws, y for proportional ones, about the mean), rms of (rule - expert) / expert
+    over
     the rows with a nonzero setting, and the number of rows."""
 
     rule: str
@@ -297,8 +389,10 @@ class FitQuality:
 
 
 def _fit_saturating(t: np.ndarray, log_y: np.ndarray) -> tuple[float, float]:
-    """Least squares of log y = log a + log T - log(T + b): for each corner b the best log a is a mean,
+    """Least squares of log y = log a + log T - log(T + b): for each corner b the best log a is a
+    mean,
     so only b is searched, on a log grid around the data's times and then by golden section."""
+
     def fitted(log_b: float) -> tuple[float, np.ndarray]:
         shape = np.log(t) - np.log(t + math.exp(log_b))
         log_a = float(np.mean(log_y - shape))
@@ -340,9 +434,15 @@ def _fit_law(kind: str, t: np.ndarray, y: np.ndarray, what: str) -> tuple[Law, f
     return law, r2
 
 
-def fit_rules(rows: Sequence[ExpertRow], *, limits: Mapping[str, tuple[float, float]], model: str = DEFAULT_MODEL,
-              source: str = 'expert rows') -> tuple[Rules, FitQuality]:
-    """Fit the eight rules of ``model`` to the expert's settings; the rules clamp their settings to ``limits``."""
+def fit_rules(
+    rows: Sequence[ExpertRow],
+    *,
+    limits: Mapping[str, tuple[float, float]],
+    model: str = DEFAULT_MODEL,
+    source: str = 'expert rows',
+) -> tuple[Rules, FitQuality]:
+    """Fit the eight rules of ``model`` to the expert's settings; the rules clamp their settings to
+    ``limits``."""
     _check_model(model)
     if len(rows) < 3:
         raise RulesError(f'fitting needs at least 3 expert rows, got {len(rows)}')
@@ -358,12 +458,14 @@ def fit_rules(rows: Sequence[ExpertRow], *, limits: Mapping[str, tuple[float, fl
             predicted = np.array([law(value) for value in t])
             nonzero = y != 0
             relative = (predicted[nonzero] - y[nonzero]) / y[nonzero]
-            rms = float(np.sqrt(np.mean(relative ** 2))) if relative.size else math.nan
+            rms = float(np.sqrt(np.mean(relative**2))) if relative.size else math.nan
             laws[basis][setting] = law
             stats.append(FitStat(rule, basis, setting, kind, len(rows), r2, rms))
     stats.sort(key=lambda entry: int(entry.rule[1:]))
-    provenance = (f'least-squares fit of model {model!r} to {len(rows)} rows of {source} '
-                  f"({', '.join(row.actuator for row in rows)}) by positioner_autotune.rules.fit_rules")
+    provenance = (
+        f'least-squares fit of model {model!r} to {len(rows)} rows of {source} '
+        f"({', '.join(row.actuator for row in rows)}) by positioner_autotune.rules.fit_rules"
+    )
     rules = Rules(model, laws['up'], laws['down'], dict(limits), provenance)
     return rules, FitQuality(tuple(stats))
 
@@ -374,8 +476,11 @@ def read_expert_csv(path: str | Path) -> list[ExpertRow]:
     tr_s >= 0."""
     try:
         with open(path, newline='', encoding='utf-8') as stream:
-            lines = [(number, line) for number, line in enumerate(stream, 1)
-                     if line.strip() and not line.lstrip().startswith('#')]
+            lines = [
+                (number, line)
+                for number, line in enumerate(stream, 1)
+                if line.strip() and not line.lstrip().startswith('#')
+            ]
     except OSError as err:
         raise RulesError(f'cannot read expert table {path}: {err.strerror or err}') from err
     except UnicodeDecodeError as err:
@@ -386,7 +491,10 @@ def read_expert_csv(path: str | Path) -> list[ExpertRow]:
     header = [name.strip() for name in records[0]]
     missing = [name for name in EXPERT_COLUMNS if name not in header]
     if missing:
-        raise RulesError(f"expert table {path}: missing column(s) {', '.join(missing)} (header: {', '.join(header)})")
+        raise RulesError(
+            f"expert table {path}: missing column(s) {', '.join(missing)} (header: "
+            f"{', '.join(header)})"
+        )
     duplicated = sorted({name for name in header if header.count(name) > 1})
     if duplicated:
         raise RulesError(f"expert table {path}: duplicated column(s) {', '.join(duplicated)}")
@@ -403,11 +511,15 @@ def read_expert_csv(path: str | Path) -> list[ExpertRow]:
             try:
                 value = float(cells[name])
             except ValueError:
-                raise RulesError(f'{where} ({cells["actuator"]}): {name} {cells[name]!r} is not a number') from None
+                raise RulesError(
+                    f'{where} ({cells["actuator"]}): {name} {cells[name]!r} is not a number'
+                ) from None
             positive = name in ('t_up_s', 't_down_s', 'kp', 'ti_s')
             if not math.isfinite(value) or value < 0 or (positive and value == 0):
-                raise RulesError(f'{where} ({cells["actuator"]}): {name} must be finite and '
-                                 f'{"> 0" if positive else ">= 0"}, got {cells[name]}')
+                raise RulesError(
+                    f'{where} ({cells["actuator"]}): {name} must be finite and '
+                    f'{"> 0" if positive else ">= 0"}, got {cells[name]}'
+                )
             values[name] = value
         rows.append(ExpertRow(cells['actuator'], **values))
     if not rows:

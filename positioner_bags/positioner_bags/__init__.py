@@ -7,6 +7,7 @@ flushed so that a kill loses at most half a second), ``repair`` (what a kill lef
 bag), ``reader`` (``open_reader``), ``stats`` (a recording's counts per topic), ``errors``.
 Used by the live recorder (positioner_bringup) and the offline analysis (positioner_lab).
 """
+
 from __future__ import annotations
 
 from positioner_bags.directory import remove_bag

@@ -3,6 +3,7 @@
 ``remove_bag`` deletes only what looks like a bag, so that ``--overwrite`` on a wrong path
 refuses rather than deletes.
 """
+
 from __future__ import annotations
 
 import shutil
@@ -31,12 +32,15 @@ def remove_bag(path: Path) -> None:
     """Delete an existing bag, refusing anything that does not look like one."""
     entries = list(path.iterdir()) if path.is_dir() and not path.is_symlink() else None
     if entries is None or not all(is_bag_entry(entry) for entry in entries):
-        raise BagError(f'{path} is not a rosbag2 bag directory ({METADATA_FILE} and '
-                       f'{", ".join(BAG_FILE_SUFFIXES)} files only); not removing it')
+        raise BagError(
+            f'{path} is not a rosbag2 bag directory ({METADATA_FILE} and '
+            f'{", ".join(BAG_FILE_SUFFIXES)} files only); not removing it'
+        )
     shutil.rmtree(path)
 
 
 def storage_files(bag: Path) -> list[Path]:
     """The storage files (.mcap, .db3) of the bag directory ``bag``."""
-    return sorted(path for path in bag.iterdir()
-                  if path.is_file() and path.suffix in STORAGE_SUFFIXES)
+    return sorted(
+        path for path in bag.iterdir() if path.is_file() and path.suffix in STORAGE_SUFFIXES
+    )

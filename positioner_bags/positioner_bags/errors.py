@@ -1,4 +1,5 @@
 """The errors of positioner_bags: one class, as every failure names its path, topic or type."""
+
 from __future__ import annotations
 
 __all__ = ['BagError']

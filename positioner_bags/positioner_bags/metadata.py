@@ -3,6 +3,7 @@
 rosbags writes its own name as ``ros_distro``; these bags say ``jazzy``, in metadata.yaml and in
 the copy stored inside the storage file, so that ``ros2 bag info`` reads them as its own.
 """
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -14,8 +15,16 @@ if TYPE_CHECKING:
     from collections.abc import Sequence
     from pathlib import Path
 
-__all__ = ['METADATA_FILE', 'ROSBAG2_VERSION', 'ROS_DISTRO', 'StoredTopic', 'bag_information',
-           'offered_qos', 'to_yaml', 'write_metadata']
+__all__ = [
+    'METADATA_FILE',
+    'ROSBAG2_VERSION',
+    'ROS_DISTRO',
+    'StoredTopic',
+    'bag_information',
+    'offered_qos',
+    'to_yaml',
+    'write_metadata',
+]
 
 # Metadata version of Jazzy's rosbag2 (offered QoS profiles as a YAML list).
 ROSBAG2_VERSION = 9
@@ -37,8 +46,14 @@ class StoredTopic(NamedTuple):
     message_count: int
 
 
-def bag_information(storage: str, file_name: str, topics: Sequence[StoredTopic], start_ns: int,
-                    end_ns: int, compression_mode: str = '') -> dict[str, Any]:
+def bag_information(
+    storage: str,
+    file_name: str,
+    topics: Sequence[StoredTopic],
+    start_ns: int,
+    end_ns: int,
+    compression_mode: str = '',
+) -> dict[str, Any]:
     """``rosbag2_bagfile_information`` of one storage file, with the keys and values rosbag2 Jazzy
     writes.
 
@@ -53,17 +68,29 @@ def bag_information(storage: str, file_name: str, topics: Sequence[StoredTopic],
         'starting_time': {'nanoseconds_since_epoch': start_ns},
         'message_count': count,
         'topics_with_message_count': [
-            {'topic_metadata': {'name': topic.name, 'type': topic.msgtype,
-                                'serialization_format': topic.serialization_format,
-                                'offered_qos_profiles': topic.offered_qos_profiles,
-                                'type_description_hash': topic.type_description_hash},
-             'message_count': topic.message_count}
-            for topic in topics],
+            {
+                'topic_metadata': {
+                    'name': topic.name,
+                    'type': topic.msgtype,
+                    'serialization_format': topic.serialization_format,
+                    'offered_qos_profiles': topic.offered_qos_profiles,
+                    'type_description_hash': topic.type_description_hash,
+                },
+                'message_count': topic.message_count,
+            }
+            for topic in topics
+        ],
         'compression_format': 'zstd' if compression_mode else '',
         'compression_mode': compression_mode,
         'relative_file_paths': [file_name],
-        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start_ns},
-                   'duration': {'nanoseconds': duration_ns}, 'message_count': count}],
+        'files': [
+            {
+                'path': file_name,
+                'starting_time': {'nanoseconds_since_epoch': start_ns},
+                'duration': {'nanoseconds': duration_ns},
+                'message_count': count,
+            }
+        ],
         'custom_data': {},
         'ros_distro': ROS_DISTRO,
     }

@@ -1,4 +1,5 @@
 """Opening a rosbag2 bag for reading: rosbags' AnyReader on a bag directory or storage file."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -32,16 +33,22 @@ def open_reader(path: Path | str, default_typestore: Typestore | None = None) ->
     files = storage_files(path) if path.is_dir() else [path]
     if path.is_dir() and not (path / METADATA_FILE).is_file():
         if files:
-            raise BagError(f'{path} has no {METADATA_FILE}, as a recorder that was killed leaves '
-                           f'it; `positioner bag repair {path}` completes it')
-        raise BagError(f'{path} is not a rosbag2 bag: no {METADATA_FILE} and no .mcap or .db3 '
-                       'file')
+            raise BagError(
+                f'{path} has no {METADATA_FILE}, as a recorder that was killed leaves '
+                f'it; `positioner bag repair {path}` completes it'
+            )
+        raise BagError(
+            f'{path} is not a rosbag2 bag: no {METADATA_FILE} and no .mcap or .db3 file'
+        )
     if not path.is_dir() and path.suffix not in STORAGE_SUFFIXES:
-        raise BagError(f'{path} is neither a rosbag2 bag directory nor a storage file '
-                       '(.mcap, .db3)')
+        raise BagError(
+            f'{path} is neither a rosbag2 bag directory nor a storage file (.mcap, .db3)'
+        )
     if damaged := [file for file in files if left_by_a_kill(file)]:
-        raise BagError(f'{damaged[0]} was not closed (a recorder that was killed?); '
-                       f'`positioner bag repair {path}` completes it')
+        raise BagError(
+            f'{damaged[0]} was not closed (a recorder that was killed?); '
+            f'`positioner bag repair {path}` completes it'
+        )
     reader = AnyReader([path], default_typestore=default_typestore)
     if not reader.is2:  # the *.bag rule
         reader.is2, reader.readers = True, [Reader(path)]

@@ -6,6 +6,7 @@ footer, cut somewhere in its last chunk. :func:`repair_bag` replays the log, or 
 file record by record up to the first one the kill cut short and writes it anew, then writes
 metadata.yaml from what the storage file holds.
 """
+
 from __future__ import annotations
 
 import os
@@ -17,15 +18,28 @@ from typing import TYPE_CHECKING, Any, BinaryIO, NamedTuple
 
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, WriterError
 from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import (decompress, deserialize_hiqq, deserialize_qqqi,
-                                          deserialize_uint16, deserialize_uint64, read_bytes,
-                                          read_exact, read_string)
+from rosbags.rosbag2.storage_mcap import (
+    decompress,
+    deserialize_hiqq,
+    deserialize_qqqi,
+    deserialize_uint16,
+    deserialize_uint64,
+    read_bytes,
+    read_exact,
+    read_string,
+)
 from rosbags.typesys import TypesysError
 
 from positioner_bags.directory import STORAGE_SUFFIXES, is_bag_entry, remove_bag, storage_files
 from positioner_bags.errors import BagError
-from positioner_bags.metadata import (ROSBAG2_VERSION, StoredTopic, bag_information, offered_qos,
-                                      to_yaml, write_metadata)
+from positioner_bags.metadata import (
+    ROSBAG2_VERSION,
+    StoredTopic,
+    bag_information,
+    offered_qos,
+    to_yaml,
+    write_metadata,
+)
 from positioner_bags.storage import Rosbag2Writer, store_sqlite3_metadata
 from positioner_bags.typestore import jazzy_typestore
 
@@ -100,8 +114,9 @@ def _mcap_item(opcode: int, body: bytes) -> _McapSchema | _McapChannel | _McapMe
         return _McapMessage(channel_id, log_time, publish_time, body[22:])
     if opcode == _MCAP_SCHEMA:
         schema_id = deserialize_uint16(read_exact(record, 2))[0]
-        return _McapSchema(schema_id, read_string(record), read_string(record),
-                           read_bytes(record).decode())
+        return _McapSchema(
+            schema_id, read_string(record), read_string(record), read_bytes(record).decode()
+        )
     if opcode == _MCAP_CHANNEL:
         channel_id, schema_id = (deserialize_uint16(read_exact(record, 2))[0] for _ in range(2))
         topic, encoding = read_string(record), read_string(record)
@@ -128,8 +143,11 @@ class _McapScan:
 
     def items(self) -> Iterator[_McapSchema | _McapChannel | _McapMessage]:
         with self.path.open('rb') as file:
-            if (file.read(8) != MCAP_MAGIC or (record := _mcap_record(file)) is None
-                    or record[0] != _MCAP_HEADER):
+            if (
+                file.read(8) != MCAP_MAGIC
+                or (record := _mcap_record(file)) is None
+                or record[0] != _MCAP_HEADER
+            ):
                 raise BagError(f'{self.path} is not an MCAP file (no MCAP magic and header)')
             self.end_offset = file.tell()
             while (record := _mcap_record(file)) is not None:
@@ -138,8 +156,11 @@ class _McapScan:
                     self.complete = True
                     return
                 try:
-                    items = ([_mcap_item(*inner) for inner in self._chunk(body)]
-                             if opcode == _MCAP_CHUNK else [_mcap_item(opcode, body)])
+                    items = (
+                        [_mcap_item(*inner) for inner in self._chunk(body)]
+                        if opcode == _MCAP_CHUNK
+                        else [_mcap_item(opcode, body)]
+                    )
                 # A damaged record raises anything from struct to zstd errors.
                 except Exception:  # noqa: BLE001
                     return
@@ -182,16 +203,21 @@ def repair_bag(path: Path | str) -> RepairReport:
     if path.is_dir():
         bag, files = path, storage_files(path)
         if len(files) != 1:
-            raise BagError(f'{bag} holds {len(files)} storage files (.mcap, .db3); '
-                           'repair takes a bag of one')
+            raise BagError(
+                f'{bag} holds {len(files)} storage files (.mcap, .db3); repair takes a bag of one'
+            )
         file = files[0]
     elif path.is_file() and path.suffix in STORAGE_SUFFIXES:
         bag, file = path.parent, path
-        if others := [entry.name for entry in bag.iterdir()
-                      if entry != file and entry.name != REPAIR_DIRECTORY
-                      and not is_bag_entry(entry)]:
-            raise BagError(f'{file} is not in a bag directory of its own ({bag} also holds '
-                           f'{", ".join(sorted(others))}); not writing metadata.yaml there')
+        if others := [
+            entry.name
+            for entry in bag.iterdir()
+            if entry != file and entry.name != REPAIR_DIRECTORY and not is_bag_entry(entry)
+        ]:
+            raise BagError(
+                f'{file} is not in a bag directory of its own ({bag} also holds '
+                f'{", ".join(sorted(others))}); not writing metadata.yaml there'
+            )
     else:
         raise BagError(f'no rosbag2 bag directory or storage file (.mcap, .db3) at {path}')
     if STORAGE_SUFFIXES[file.suffix] == 'sqlite3':
@@ -207,28 +233,46 @@ def _repair_sqlite3(file: Path) -> dict[str, Any]:
         # Replays the write-ahead log, or rolls back a transaction cut short.
         connection = sqlite3.connect(file)
         try:
-            tables = {row[0] for row in connection.execute(
-                "SELECT name FROM sqlite_master WHERE type = 'table'")}
+            tables = {
+                row[0]
+                for row in connection.execute(
+                    "SELECT name FROM sqlite_master WHERE type = 'table'"
+                )
+            }
             if not {'topics', 'messages', 'metadata'} <= tables:
-                raise BagError(f'{file} is not a rosbag2 sqlite3 database '
-                               f'(tables: {", ".join(sorted(tables)) or "none"})')
+                raise BagError(
+                    f'{file} is not a rosbag2 sqlite3 database '
+                    f'(tables: {", ".join(sorted(tables)) or "none"})'
+                )
             connection.execute('PRAGMA journal_mode=DELETE')  # folds the log into the database
-            counts = dict(connection.execute(
-                'SELECT topic_id, count(*) FROM messages GROUP BY topic_id'))
+            counts = dict(
+                connection.execute('SELECT topic_id, count(*) FROM messages GROUP BY topic_id')
+            )
             start_ns, end_ns = connection.execute(
-                'SELECT min(timestamp), max(timestamp) FROM messages').fetchone()
-            topics = [StoredTopic(name, msgtype, serialization, offered_qos(qos), type_hash,
-                                  counts.get(topic_id, 0))
-                      for topic_id, name, msgtype, serialization, qos, type_hash in
-                      connection.execute('SELECT id, name, type, serialization_format, '
-                                         'offered_qos_profiles, type_description_hash '
-                                         'FROM topics ORDER BY id')]
+                'SELECT min(timestamp), max(timestamp) FROM messages'
+            ).fetchone()
+            topics = [
+                StoredTopic(
+                    name,
+                    msgtype,
+                    serialization,
+                    offered_qos(qos),
+                    type_hash,
+                    counts.get(topic_id, 0),
+                )
+                for topic_id, name, msgtype, serialization, qos, type_hash in connection.execute(
+                    'SELECT id, name, type, serialization_format, '
+                    'offered_qos_profiles, type_description_hash '
+                    'FROM topics ORDER BY id'
+                )
+            ]
             first = connection.execute('SELECT data FROM messages ORDER BY id LIMIT 1').fetchone()
             # Compressed per message (zstd frames) or plain CDR: the bag says so only in the
             # metadata a kill lost.
             mode = 'message' if first is not None and bytes(first[0][:4]) == ZSTD_MAGIC else ''
-            information = bag_information('sqlite3', file.name, topics, start_ns or 0,
-                                          end_ns or 0, mode)
+            information = bag_information(
+                'sqlite3', file.name, topics, start_ns or 0, end_ns or 0, mode
+            )
             store_sqlite3_metadata(connection, ROSBAG2_VERSION, to_yaml(information))
         finally:
             connection.close()
@@ -252,11 +296,18 @@ def _repair_mcap(file: Path) -> tuple[dict[str, Any], bool, int]:
             counts[item.channel_id] = counts.get(item.channel_id, 0) + 1
             start_ns, end_ns = min(start_ns, item.log_time), max(end_ns, item.log_time)
     if scan.complete:
-        topics = [StoredTopic(channel.topic, schemas[channel.schema_id].name, channel.encoding,
-                              offered_qos(channel.metadata.get('offered_qos_profiles', '')),
-                              channel.metadata.get('topic_type_hash', ''),
-                              counts.get(channel.id, 0))
-                  for channel in channels.values() if channel.schema_id in schemas]
+        topics = [
+            StoredTopic(
+                channel.topic,
+                schemas[channel.schema_id].name,
+                channel.encoding,
+                offered_qos(channel.metadata.get('offered_qos_profiles', '')),
+                channel.metadata.get('topic_type_hash', ''),
+                counts.get(channel.id, 0),
+            )
+            for channel in channels.values()
+            if channel.schema_id in schemas
+        ]
         return bag_information('mcap', file.name, topics, start_ns, end_ns), False, 0
     dropped = file.stat().st_size - scan.end_offset
     work = file.parent / REPAIR_DIRECTORY
@@ -264,24 +315,33 @@ def _repair_mcap(file: Path) -> tuple[dict[str, Any], bool, int]:
         for leftover in work.iterdir():
             remove_bag(leftover)
         work.rmdir()
-    writer = Rosbag2Writer(work / file.stem, version=ROSBAG2_VERSION,
-                           storage_plugin=StoragePlugin.MCAP)
+    writer = Rosbag2Writer(
+        work / file.stem, version=ROSBAG2_VERSION, storage_plugin=StoragePlugin.MCAP
+    )
     if scan.compression:
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
     try:
         writer.open()
         connections: dict[int, Connection] = {}
         for item in _McapScan(file).items():
-            if (isinstance(item, _McapChannel) and item.id not in connections
-                    and item.schema_id in schemas):
+            if (
+                isinstance(item, _McapChannel)
+                and item.id not in connections
+                and item.schema_id in schemas
+            ):
                 schema = schemas[item.schema_id]
                 connections[item.id] = writer.add_connection(
-                    item.topic, schema.name, msgdef=schema.data, rihs01=_type_hash(item, schema),
+                    item.topic,
+                    schema.name,
+                    msgdef=schema.data,
+                    rihs01=_type_hash(item, schema),
                     serialization_format=item.encoding,
-                    offered_qos_profiles=parse_qos(item.metadata.get('offered_qos_profiles', '')))
+                    offered_qos_profiles=parse_qos(item.metadata.get('offered_qos_profiles', '')),
+                )
             elif isinstance(item, _McapMessage) and item.channel_id in connections:
-                writer.write(connections[item.channel_id], item.log_time, item.data,
-                             item.publish_time)
+                writer.write(
+                    connections[item.channel_id], item.log_time, item.data, item.publish_time
+                )
         information = writer.information()
         writer.close()
     except (OSError, WriterError) as err:
@@ -300,5 +360,7 @@ def _type_hash(channel: _McapChannel, schema: _McapSchema) -> str:
     try:
         return jazzy_typestore().hash_rihs01(schema.name)
     except (BagError, TypesysError, KeyError) as err:
-        raise BagError(f'{channel.topic} ({schema.name}) has no topic_type_hash and its type is '
-                       'not known here') from err
+        raise BagError(
+            f'{channel.topic} ({schema.name}) has no topic_type_hash and its type is '
+            'not known here'
+        ) from err

@@ -1,4 +1,5 @@
 """What a recording counted per topic: received, written, and dropped before reaching it."""
+
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, NamedTuple
@@ -29,6 +30,10 @@ def format_stats(stats: Iterable[TopicStats]) -> str:
     rows = [('topic', 'type', 'received', 'written', 'dropped')]
     rows += [(s.topic, s.msgtype, str(s.received), str(s.written), str(s.dropped)) for s in stats]
     widths = [max(len(row[column]) for row in rows) for column in range(len(rows[0]))]
-    return '\n'.join('  '.join(cell.ljust(width) if column < 2 else cell.rjust(width)
-                               for column, (cell, width) in enumerate(zip(row, widths))).rstrip()
-                     for row in rows)
+    return '\n'.join(
+        '  '.join(
+            cell.ljust(width) if column < 2 else cell.rjust(width)
+            for column, (cell, width) in enumerate(zip(row, widths))
+        ).rstrip()
+        for row in rows
+    )

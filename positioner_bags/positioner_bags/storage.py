@@ -7,6 +7,7 @@ publisher's send time; rosbags repeats the log time), the metadata stored inside
 ``flush``, which makes a recording survive a kill: it commits sqlite3 and closes the MCAP chunk
 (rosbags commits and closes its last chunk only when the bag is closed).
 """
+
 from __future__ import annotations
 
 import os
@@ -16,13 +17,26 @@ from typing import TYPE_CHECKING, Any
 from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer, WriterError
 from rosbags.rosbag2.metadata import dump_qos_v9
-from rosbags.rosbag2.storage_mcap import (Channel, McapWriter, write_channel, write_record,
-                                          write_string, write_uint16, write_uint32, write_uint64)
+from rosbags.rosbag2.storage_mcap import (
+    Channel,
+    McapWriter,
+    write_channel,
+    write_record,
+    write_string,
+    write_uint16,
+    write_uint32,
+    write_uint64,
+)
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.rosbag2.writer import zstd  # the zstd module rosbags compresses with
 
-from positioner_bags.metadata import (ROS_DISTRO, StoredTopic, bag_information, to_yaml,
-                                      write_metadata)
+from positioner_bags.metadata import (
+    ROS_DISTRO,
+    StoredTopic,
+    bag_information,
+    to_yaml,
+    write_metadata,
+)
 
 if TYPE_CHECKING:
     import sqlite3
@@ -56,19 +70,33 @@ class _McapStorage(McapWriter):
         """A channel with both keys rosbag2 Jazzy writes and reads: offered_qos_profiles,
         topic_type_hash."""
         metadata = BytesIO()
-        for key, value in (('offered_qos_profiles', offered_qos_profiles),
-                           ('topic_type_hash', connection.digest)):
+        for key, value in (
+            ('offered_qos_profiles', offered_qos_profiles),
+            ('topic_type_hash', connection.digest),
+        ):
             write_string(metadata, key)
             write_string(metadata, value)
         ext = connection.ext
         assert isinstance(ext, ConnectionExtRosbag2)
-        self.channels.append(Channel(connection.id, connection.msgtype, connection.topic,
-                                     ext.serialization_format, metadata.getvalue()))
+        self.channels.append(
+            Channel(
+                connection.id,
+                connection.msgtype,
+                connection.topic,
+                ext.serialization_format,
+                metadata.getvalue(),
+            )
+        )
         self.channel_stats[connection.id] = 0
         write_channel(self.chunk.bio, self.channels[-1], self.schemas)
 
-    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
-              publish_time_ns: int | None = None) -> None:
+    def write(
+        self,
+        connection: Connection,
+        timestamp: int,
+        data: bytes | memoryview,
+        publish_time_ns: int | None = None,
+    ) -> None:
         """One message record: log time ``timestamp``, publish time the publisher's send time if
         known."""
         self.message_start_time = min(timestamp, self.message_start_time)
@@ -113,8 +141,13 @@ class _Sqlite3Storage(Sqlite3Writer):
         self.conn.execute('PRAGMA journal_mode=WAL')
         self.conn.execute('PRAGMA synchronous=FULL')
 
-    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
-              publish_time_ns: int | None = None) -> None:
+    def write(
+        self,
+        connection: Connection,
+        timestamp: int,
+        data: bytes | memoryview,
+        publish_time_ns: int | None = None,
+    ) -> None:
         super().write(connection, timestamp, data)
 
     def flush(self) -> None:
@@ -131,8 +164,9 @@ def store_sqlite3_metadata(connection: sqlite3.Connection, version: int, metadat
     """The bag's metadata in its database (rosbag2 reads it from there), replacing any older copy;
     committed."""
     connection.execute('DELETE FROM metadata')
-    connection.execute('INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)',
-                       (version, metadata))
+    connection.execute(
+        'INSERT INTO metadata(metadata_version, metadata) VALUES(?, ?)', (version, metadata)
+    )
     connection.commit()
 
 
@@ -142,8 +176,13 @@ class Rosbag2Writer(Writer):
 
     STORAGE_PLUGINS = {StoragePlugin.SQLITE3: _Sqlite3Storage, StoragePlugin.MCAP: _McapStorage}
 
-    def write(self, connection: Connection, timestamp: int, data: bytes | memoryview,
-              publish_time_ns: int | None = None) -> None:
+    def write(
+        self,
+        connection: Connection,
+        timestamp: int,
+        data: bytes | memoryview,
+        publish_time_ns: int | None = None,
+    ) -> None:
         """rosbags' ``write``, passing the publisher's send time on to the storage."""
         if self.storage is None or connection.id not in self.counts:
             raise WriterError(f'{self.path} is not open for writing {connection.topic}')
@@ -161,12 +200,27 @@ class Rosbag2Writer(Writer):
     def information(self) -> dict[str, Any]:
         """What was written so far, as metadata.yaml states it."""
         assert self.storage is not None
-        topics = [StoredTopic(c.topic, c.msgtype, c.ext.serialization_format,
-                              dump_qos_v9(c.ext.offered_qos_profiles), c.digest, self.counts[c.id])
-                  for c in self.connections if isinstance(c.ext, ConnectionExtRosbag2)]
+        topics = [
+            StoredTopic(
+                c.topic,
+                c.msgtype,
+                c.ext.serialization_format,
+                dump_qos_v9(c.ext.offered_qos_profiles),
+                c.digest,
+                self.counts[c.id],
+            )
+            for c in self.connections
+            if isinstance(c.ext, ConnectionExtRosbag2)
+        ]
         mode = 'message' if self.compression_mode == CompressionMode.MESSAGE else ''
-        return bag_information(self.storage_plugin.name.lower(), self.storage.path.name, topics,
-                               self.min_timestamp, self.max_timestamp, mode)
+        return bag_information(
+            self.storage_plugin.name.lower(),
+            self.storage.path.name,
+            topics,
+            self.min_timestamp,
+            self.max_timestamp,
+            mode,
+        )
 
     def close(self) -> None:
         """Finalise the storage file with the bag's metadata inside, then write metadata.yaml."""

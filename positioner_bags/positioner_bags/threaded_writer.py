@@ -7,6 +7,7 @@ sequence numbers say was lost. The writer thread owns a
 makes a recording survive a kill (and :func:`positioner_bags.repair.repair_bag` complete it). No
 ROS here: the recorder node (positioner_bringup) only wires its subscriptions to ``receive``.
 """
+
 from __future__ import annotations
 
 import functools
@@ -47,8 +48,11 @@ class _TopicCount:
         """Count one message; a sequence number beyond the next expected one means the ones
         between were lost."""
         self.received += 1
-        if (sequence is not None and self.last_sequence is not None
-                and sequence > self.last_sequence + 1):
+        if (
+            sequence is not None
+            and self.last_sequence is not None
+            and sequence > self.last_sequence + 1
+        ):
             self.dropped += sequence - self.last_sequence - 1
         self.last_sequence = sequence
 
@@ -71,10 +75,12 @@ class ThreadedBagWriter:
     finalises the bag.
     """
 
-    def __init__(self, path: Path | str, *, flush_period_s: float = FLUSH_PERIOD_S,
-                 **writer_options: Any) -> None:
+    def __init__(
+        self, path: Path | str, *, flush_period_s: float = FLUSH_PERIOD_S, **writer_options: Any
+    ) -> None:
         self._queue: queue.SimpleQueue[_Call | tuple[str, bytes, int, int | None] | None] = (
-            queue.SimpleQueue())
+            queue.SimpleQueue()
+        )
         self._counts: dict[str, _TopicCount] = {}
         self._error: Exception | None = None
         self._closed = False
@@ -99,8 +105,14 @@ class ThreadedBagWriter:
         self._call(self.writer.add_topic, topic, msgtype, offered_qos)
         self._counts[topic] = _TopicCount(msgtype)
 
-    def receive(self, topic: str, data: bytes, timestamp_ns: int, sequence: int | None = None,
-                publish_time_ns: int | None = None) -> None:
+    def receive(
+        self,
+        topic: str,
+        data: bytes,
+        timestamp_ns: int,
+        sequence: int | None = None,
+        publish_time_ns: int | None = None,
+    ) -> None:
         """Queue one serialized message received at ``timestamp_ns`` and sent at
         ``publish_time_ns``.
 
@@ -117,9 +129,12 @@ class ThreadedBagWriter:
 
     def stats(self) -> tuple[TopicStats, ...]:
         """Counts per topic, in the order the topics were added."""
-        return tuple(TopicStats(topic, count.msgtype, count.received, self.writer.count(topic),
-                                count.dropped)
-                     for topic, count in self._counts.items())
+        return tuple(
+            TopicStats(
+                topic, count.msgtype, count.received, self.writer.count(topic), count.dropped
+            )
+            for topic, count in self._counts.items()
+        )
 
     def close(self) -> tuple[TopicStats, ...]:
         """Write what is queued, finalise the bag and return the counts; closing again only
@@ -133,9 +148,11 @@ class ThreadedBagWriter:
                 self._thread.join()
             if self._error is not None:
                 written = sum(stats.written for stats in self.stats())
-                raise BagError(f'writing {self.writer.path} failed after {written} of '
-                               f'{self.received} '
-                               f'messages: {self._error}') from self._error
+                raise BagError(
+                    f'writing {self.writer.path} failed after {written} of '
+                    f'{self.received} '
+                    f'messages: {self._error}'
+                ) from self._error
         return self.stats()
 
     def _call(self, function: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:

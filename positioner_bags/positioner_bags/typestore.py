@@ -5,6 +5,7 @@ Foxglove and any rosbag2 reader without this workspace: the definitions come fro
 type store plus the interface packages (positioner_msgs) read from their installed share
 directories.
 """
+
 from __future__ import annotations
 
 import os
@@ -14,8 +15,13 @@ from typing import TYPE_CHECKING
 
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from rosbags.interfaces import Nodetype
-from rosbags.typesys import (Stores, TypesysError, get_types_from_idl, get_types_from_msg,
-                             get_typestore)
+from rosbags.typesys import (
+    Stores,
+    TypesysError,
+    get_types_from_idl,
+    get_types_from_msg,
+    get_typestore,
+)
 
 from positioner_bags.errors import BagError
 
@@ -40,8 +46,9 @@ def share_directory(package: str) -> Path:
         return Path(get_package_share_directory(package))
     except PackageNotFoundError as err:
         prefixes = os.environ.get('AMENT_PREFIX_PATH', '')
-        raise BagError(f'interface package {package!r} is not installed in '
-                       f'AMENT_PREFIX_PATH={prefixes!r}') from err
+        raise BagError(
+            f'interface package {package!r} is not installed in AMENT_PREFIX_PATH={prefixes!r}'
+        ) from err
 
 
 def interface_types(package: str, share_dir: Path) -> Typesdict:
@@ -59,8 +66,9 @@ def interface_types(package: str, share_dir: Path) -> Typesdict:
             for path in sorted((share_dir / kind).glob('*.idl')):
                 types.update(get_types_from_idl(read_idl(path)))
     except TypesysError as err:
-        raise BagError(f'cannot parse the interfaces of {package!r} in {share_dir}: '
-                       f'{err}') from err
+        raise BagError(
+            f'cannot parse the interfaces of {package!r} in {share_dir}: {err}'
+        ) from err
     return types
 
 
@@ -96,8 +104,10 @@ def ensure_type(store: Typestore, msgtype: str) -> None:
     if msgtype not in store.fielddefs:
         register_package(store, parts[0])
     if msgtype not in store.fielddefs:
-        raise BagError(f'type {msgtype!r} is neither in the Jazzy type store nor among the '
-                       f'.msg/.idl interfaces of {parts[0]!r}')
+        raise BagError(
+            f'type {msgtype!r} is neither in the Jazzy type store nor among the '
+            f'.msg/.idl interfaces of {parts[0]!r}'
+        )
 
 
 def definition(store: Typestore, msgtype: str) -> str:
@@ -131,14 +141,16 @@ def _idl_definition(store: Typestore, msgtype: str) -> str:
     types."""
     package, kind, name = msgtype.split('/')
     interface = name.rsplit('_', 1)[0] if kind == 'srv' else name
-    sections = [(package, kind, interface)] + [tuple(ref.split('/'))
-                                               for ref in _nested_types(store, msgtype)]
+    sections = [(package, kind, interface)] + [
+        tuple(ref.split('/')) for ref in _nested_types(store, msgtype)
+    ]
     texts = []
     for ref_package, ref_kind, ref_name in sections:
         path = share_directory(ref_package) / ref_kind / f'{ref_name}.idl'
         try:
-            texts.append(f'{IDL_SEPARATOR}IDL: {ref_package}/{ref_kind}/{ref_name}\n'
-                         f'{read_idl(path)}')
+            texts.append(
+                f'{IDL_SEPARATOR}IDL: {ref_package}/{ref_kind}/{ref_name}\n{read_idl(path)}'
+            )
         except OSError as err:
             raise BagError(f'cannot read the definition of {msgtype!r}: {err}') from err
     return ''.join(texts)

@@ -4,6 +4,7 @@ Used from the thread that opened it (rosbags' sqlite3 storage works only there);
 receives on several threads feeds one through
 :class:`positioner_bags.threaded_writer.ThreadedBagWriter`.
 """
+
 from __future__ import annotations
 
 import sqlite3
@@ -38,20 +39,29 @@ class BagWriter:
     own Writer discards the bag then.)
     """
 
-    def __init__(self, path: Path | str, *, storage: str = 'mcap', compress: bool = False,
-                 overwrite: bool = False, typestore: Typestore | None = None) -> None:
+    def __init__(
+        self,
+        path: Path | str,
+        *,
+        storage: str = 'mcap',
+        compress: bool = False,
+        overwrite: bool = False,
+        typestore: Typestore | None = None,
+    ) -> None:
         self.path = Path(path)
         if storage not in STORAGES:
             raise BagError(f'unknown storage {storage!r}; expected one of {", ".join(STORAGES)}')
         if self.path.exists() or self.path.is_symlink():
             if not overwrite:
-                raise BagError(f'{self.path} exists already; not overwriting it unless told to '
-                               '(--overwrite)')
+                raise BagError(
+                    f'{self.path} exists already; not overwriting it unless told to (--overwrite)'
+                )
             remove_bag(self.path)
         self.storage = storage
         self.typestore = typestore if typestore is not None else jazzy_typestore()
-        self._writer = Rosbag2Writer(self.path, version=ROSBAG2_VERSION,
-                                     storage_plugin=STORAGES[storage])
+        self._writer = Rosbag2Writer(
+            self.path, version=ROSBAG2_VERSION, storage_plugin=STORAGES[storage]
+        )
         if compress:
             self._writer.set_compression(COMPRESSION[storage], CompressionFormat.ZSTD)
         try:
@@ -65,25 +75,36 @@ class BagWriter:
         """Open a connection for ``topic``; ``offered_qos`` are its publishers' profiles, for
         replay."""
         if topic in self._connections:
-            raise BagError(f'topic {topic} is in {self.path} already as '
-                           f'{self._connections[topic].msgtype}')
+            raise BagError(
+                f'topic {topic} is in {self.path} already as {self._connections[topic].msgtype}'
+            )
         ensure_type(self.typestore, msgtype)
         try:
             self._connections[topic] = self._writer.add_connection(
-                topic, msgtype, msgdef=definition(self.typestore, msgtype),
-                rihs01=self.typestore.hash_rihs01(msgtype), offered_qos_profiles=offered_qos)
+                topic,
+                msgtype,
+                msgdef=definition(self.typestore, msgtype),
+                rihs01=self.typestore.hash_rihs01(msgtype),
+                offered_qos_profiles=offered_qos,
+            )
         except (TypesysError, WriterError) as err:
             raise BagError(f'cannot add {topic} ({msgtype}) to {self.path}: {err}') from err
 
-    def write(self, topic: str, data: bytes | memoryview, timestamp_ns: int,
-              publish_time_ns: int | None = None) -> None:
+    def write(
+        self,
+        topic: str,
+        data: bytes | memoryview,
+        timestamp_ns: int,
+        publish_time_ns: int | None = None,
+    ) -> None:
         """Append one CDR-serialized message, stamped with its receive time and, if known, its
         send time."""
         try:
             connection = self._connections[topic]
         except KeyError:
-            raise BagError(f'topic {topic} has no connection in {self.path}; '
-                           'add_topic first') from None
+            raise BagError(
+                f'topic {topic} has no connection in {self.path}; add_topic first'
+            ) from None
         self._writer.write(connection, timestamp_ns, data, publish_time_ns)
 
     def flush(self) -> None:
@@ -109,6 +130,10 @@ class BagWriter:
     def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 traceback: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
         self.close()

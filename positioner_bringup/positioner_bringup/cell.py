@@ -1,14 +1,16 @@
-"""The cell runner: what ``ros2 launch positioner_bringup cell.launch.py`` does, without ``launch``.
+"""The cell runner: what ``ros2 launch positioner_bringup cell.launch.py`` does, without
+``launch``.
 
 Each node runs as its own process, started from its installed executable
-(``<prefix>/lib/<package>/<executable>``, exactly what ``ros2 run`` starts) with ``--ros-args``, so the
-processes, names, namespaces and parameters are the same as under a full Jazzy install.
+(``<prefix>/lib/<package>/<executable>``, exactly what ``ros2 run`` starts) with ``--ros-args``, so
+the processes, names, namespaces and parameters are the same as under a full Jazzy install.
 
 The nodes die with the runner however it dies. Each runs in a session of its own (a Ctrl-C in the
 terminal reaches the runner only, which stops the nodes in order), so the terminal's signals do not
 reach them; instead the kernel sends each one SIGTERM when the runner ends, even by SIGKILL
 (Linux ``PR_SET_PDEATHSIG``), and they stop cleanly on it: the recorder still closes its bag.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -38,25 +40,37 @@ class NodeSpec:
     executable: str
     parameters: dict[str, object] = field(default_factory=dict)
     params_file: str | None = None  # file name in positioner_bringup/config
-    arguments: tuple[str, ...] = ()  # the node's own options, before --ros-args (e.g. --executor single)
+    arguments: tuple[
+        str, ...
+    ] = ()  # the node's own options, before --ros-args (e.g. --executor single)
     label: str = ''  # the process's name in a Cell; default package/executable
-    follows_sim_time: bool = True  # takes the Cell's use_sim_time (not the simulator: it makes the clock)
+    follows_sim_time: bool = (
+        True  # takes the Cell's use_sim_time (not the simulator: it makes the clock)
+    )
 
     @property
     def name(self) -> str:
         return self.label or f'{self.package}/{self.executable}'
 
     def command(self, namespace: str | None, use_sim_time: bool) -> list[str]:
-        """The process's command line; ``namespace`` None: no namespace remap (a plant host names each node's)."""
-        executable = Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
+        """The process's command line; ``namespace`` None: no namespace remap (a plant host names
+        each node's)."""
+        executable = (
+            Path(get_package_prefix(self.package)) / 'lib' / self.package / self.executable
+        )
         if not executable.is_file():
-            raise CellError(f'{self.package}/{self.executable} is not installed at {executable} (run make setup)')
+            raise CellError(
+                f'{self.package}/{self.executable} is not installed at {executable} (run make '
+                'setup)'
+            )
         args = [str(executable), *self.arguments, '--ros-args']
         if namespace is not None:
             args += ['-r', f'__ns:={namespace_path(namespace)}']
         if self.params_file:
             args += ['--params-file', str(config_path(self.params_file))]
-        return args + parameter_args({**self.parameters, **({'use_sim_time': True} if use_sim_time else {})})
+        return args + parameter_args(
+            {**self.parameters, **({'use_sim_time': True} if use_sim_time else {})}
+        )
 
 
 def config_path(file_name: str) -> Path:
@@ -66,17 +80,24 @@ def config_path(file_name: str) -> Path:
 
 def parameter_args(parameters: dict[str, object]) -> list[str]:
     """``-p name:=value`` for each parameter, as a node's ``--ros-args`` take them."""
-    return [arg for name, value in parameters.items() for arg in ('-p', f'{name}:={ros_arg_value(value)}')]
+    return [
+        arg
+        for name, value in parameters.items()
+        for arg in ('-p', f'{name}:={ros_arg_value(value)}')
+    ]
 
 
 def namespace_path(namespace: str) -> str:
-    """``valve_01`` -> ``/valve_01``; '' -> ``/``; CellError for a name ROS refuses (before any node starts)."""
+    """``valve_01`` -> ``/valve_01``; '' -> ``/``; CellError for a name ROS refuses (before any
+    node starts)."""
     path = '/' + namespace.strip('/')
     try:
         validate_namespace(path)
     except InvalidNamespaceException as err:
-        raise CellError(f'namespace {namespace!r} is not a ROS namespace: use letters, digits, _ and /, '
-                        'not starting with a digit') from err
+        raise CellError(
+            f'namespace {namespace!r} is not a ROS namespace: use letters, digits, _ and /, '
+            'not starting with a digit'
+        ) from err
     return path
 
 
@@ -91,18 +112,39 @@ def ros_arg_value(value: object) -> str:
     return repr(value)
 
 
-def cell_nodes(actuator: dict[str, object], *, real_time_factor: float = 1.0, use_sim_time: bool = False,
-               record: str | None = None, storage: str = 'mcap') -> list[NodeSpec]:
-    """The nodes of one cell, a process each: simulator, controller, autotune (and the recorder with
+def cell_nodes(
+    actuator: dict[str, object],
+    *,
+    real_time_factor: float = 1.0,
+    use_sim_time: bool = False,
+    record: str | None = None,
+    storage: str = 'mcap',
+) -> list[NodeSpec]:
+    """The nodes of one cell, a process each: simulator, controller, autotune (and the recorder
+    with
     ``record``, into ``storage``)."""
-    sim_parameters = {**actuator, 'real_time_factor': real_time_factor, 'publish_clock': use_sim_time}
+    sim_parameters = {
+        **actuator,
+        'real_time_factor': real_time_factor,
+        'publish_clock': use_sim_time,
+    }
     nodes = [
-        NodeSpec('positioner_sim', 'actuator_sim', sim_parameters, 'actuator_sim.yaml', follows_sim_time=False),
-        NodeSpec('positioner_controller', 'positioner_controller', {}, 'positioner_controller.yaml'),
+        NodeSpec(
+            'positioner_sim',
+            'actuator_sim',
+            sim_parameters,
+            'actuator_sim.yaml',
+            follows_sim_time=False,
+        ),
+        NodeSpec(
+            'positioner_controller', 'positioner_controller', {}, 'positioner_controller.yaml'
+        ),
         NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml'),
     ]
     if record:
-        nodes.append(NodeSpec('positioner_bringup', 'bag_recorder', {'output': record, 'storage': storage}))
+        nodes.append(
+            NodeSpec('positioner_bringup', 'bag_recorder', {'output': record, 'storage': storage})
+        )
     return nodes
 
 
@@ -111,37 +153,71 @@ def params_file(kind: str) -> str:
     return next(node.params_file for node in cell_nodes({}) if node.executable == kind)
 
 
-def plant_nodes(cells: dict[str, dict[str, object]], *, hosts: int | None = None, kinds: Sequence[str] | None = None,
-                real_time_factor: float = 1.0, use_sim_time: bool = False, record: str | None = None,
-                storage: str = 'mcap', params_files: Mapping[str, str] | None = None) -> list[NodeSpec]:
+def plant_nodes(
+    cells: dict[str, dict[str, object]],
+    *,
+    hosts: int | None = None,
+    kinds: Sequence[str] | None = None,
+    real_time_factor: float = 1.0,
+    use_sim_time: bool = False,
+    record: str | None = None,
+    storage: str = 'mcap',
+    params_files: Mapping[str, str] | None = None,
+) -> list[NodeSpec]:
     """The processes of a plant: ``plant_host`` processes hosting the nodes of its cells.
 
-    ``cells`` maps each namespace to its actuator_sim parameters (as :func:`cell_nodes` takes them), so
-    each hosted node has the parameters it would have in a cell of its own. ``hosts`` None: one host
-    per node kind, hosting that node of every cell; ``hosts`` K: K hosts of whole cells, the cells
-    dealt out in turn, so that a cell's 400 Hz state and drive stay within one process. ``kinds``
-    (executable names) keeps only those nodes: the plant's share of one machine when the others run
-    the rest. With ``record``, one recorder takes every cell's topics into one bag. ``params_files``
-    (kind -> path) replaces config/'s params file of those kinds.
+    ``cells`` maps each namespace to its actuator_sim parameters (as :func:`cell_nodes` takes
+    them), so each hosted node has the parameters it would have in a cell of its own. ``hosts``
+    None: one host per node kind, hosting that node of every cell; ``hosts`` K: K hosts of whole
+    cells, the cells dealt out in turn, so that a cell's 400 Hz state and drive stay within one
+    process. ``kinds`` (executable names) keeps only those nodes: the plant's share of one machine
+    when the others run the rest. With ``record``, one recorder takes every cell's topics into one
+    bag. ``params_files`` (kind -> path) replaces config/'s params file of those kinds.
     """
     if hosts is not None and hosts < 1:
         raise CellError(f'a plant needs at least one host, got {hosts}')
-    per_cell = {namespace: cell_nodes(actuator, real_time_factor=real_time_factor, use_sim_time=use_sim_time)
-                for namespace, actuator in cells.items()}
-    chosen = [node.executable for node in cell_nodes({}) if kinds is None or node.executable in kinds]
+    per_cell = {
+        namespace: cell_nodes(
+            actuator, real_time_factor=real_time_factor, use_sim_time=use_sim_time
+        )
+        for namespace, actuator in cells.items()
+    }
+    chosen = [
+        node.executable for node in cell_nodes({}) if kinds is None or node.executable in kinds
+    ]
 
     def overrides(nodes: list[NodeSpec], kind: str) -> dict[str, object]:
         node = next(n for n in nodes if n.executable == kind)
-        return {**node.parameters, **({'use_sim_time': True} if use_sim_time and node.follows_sim_time else {})}
+        return {
+            **node.parameters,
+            **({'use_sim_time': True} if use_sim_time and node.follows_sim_time else {}),
+        }
 
     def host(host_kinds: list[str], namespaces: list[str], label: str) -> NodeSpec:
-        hosted = [arg for namespace in namespaces for arg in (
-            '--cell', namespace_path(namespace),
-            json.dumps({kind: overrides(per_cell[namespace], kind) for kind in host_kinds}))]
-        files = [arg for kind in host_kinds if kind in (params_files or {})
-                 for arg in ('--params', kind, str(params_files[kind]))]
-        return NodeSpec('positioner_bringup', 'plant_host', {}, None, (*host_kinds, *hosted, *files), label=label,
-                        follows_sim_time=False)
+        hosted = [
+            arg
+            for namespace in namespaces
+            for arg in (
+                '--cell',
+                namespace_path(namespace),
+                json.dumps({kind: overrides(per_cell[namespace], kind) for kind in host_kinds}),
+            )
+        ]
+        files = [
+            arg
+            for kind in host_kinds
+            if kind in (params_files or {})
+            for arg in ('--params', kind, str(params_files[kind]))
+        ]
+        return NodeSpec(
+            'positioner_bringup',
+            'plant_host',
+            {},
+            None,
+            (*host_kinds, *hosted, *files),
+            label=label,
+            follows_sim_time=False,
+        )
 
     names = list(cells)
     if hosts is None:
@@ -152,10 +228,18 @@ def plant_nodes(cells: dict[str, dict[str, object]], *, hosts: int | None = None
     if record:
         from positioner_bringup.recorder_node import DEFAULT_TOPICS  # rosbags: only when recording
 
-        topics = [topic if topic.startswith('/') else f"{namespace_path(namespace).rstrip('/')}/{topic}"
-                  for namespace in cells for topic in DEFAULT_TOPICS]
-        specs.append(NodeSpec('positioner_bringup', 'bag_recorder', {
-            'output': record, 'storage': storage, 'topics': list(dict.fromkeys(topics))}))
+        topics = [
+            topic if topic.startswith('/') else f"{namespace_path(namespace).rstrip('/')}/{topic}"
+            for namespace in cells
+            for topic in DEFAULT_TOPICS
+        ]
+        specs.append(
+            NodeSpec(
+                'positioner_bringup',
+                'bag_recorder',
+                {'output': record, 'storage': storage, 'topics': list(dict.fromkeys(topics))},
+            )
+        )
     return specs
 
 
@@ -164,7 +248,8 @@ PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent() -> Callable[[], None] | None:
-    """A ``preexec_fn`` that has the child sent SIGTERM when its starter ends (Linux); None elsewhere.
+    """A ``preexec_fn`` that has the child sent SIGTERM when its starter ends (Linux); None
+    elsewhere.
 
     It runs between fork and exec, so it only calls what was looked up before the fork. The
     signal comes when the *thread* that started the child ends: start cells from a thread that
@@ -186,9 +271,17 @@ def die_with_parent() -> Callable[[], None] | None:
 class Cell:
     """The running processes of one cell; a context manager that always stops what it started."""
 
-    def __init__(self, nodes: Sequence[NodeSpec], *, namespace: str | None = None, use_sim_time: bool = False,
-                 env: dict[str, str] | None = None) -> None:
-        self._commands = [(n.name, n.command(namespace, use_sim_time and n.follows_sim_time)) for n in nodes]
+    def __init__(
+        self,
+        nodes: Sequence[NodeSpec],
+        *,
+        namespace: str | None = None,
+        use_sim_time: bool = False,
+        env: dict[str, str] | None = None,
+    ) -> None:
+        self._commands = [
+            (n.name, n.command(namespace, use_sim_time and n.follows_sim_time)) for n in nodes
+        ]
         self._env = {**os.environ, **(env or {})}
         self.processes: dict[str, subprocess.Popen] = {}
 
@@ -196,8 +289,9 @@ class Cell:
         preexec = die_with_parent()
         try:
             for name, command in self._commands:
-                self.processes[name] = subprocess.Popen(command, env=self._env, start_new_session=True,
-                                                        preexec_fn=preexec)
+                self.processes[name] = subprocess.Popen(
+                    command, env=self._env, start_new_session=True, preexec_fn=preexec
+                )
         except BaseException:
             self.stop()
             raise
@@ -215,9 +309,12 @@ class Cell:
         while True:
             dead = self.dead()
             if dead:
-                raise CellError('node(s) exited: ' + ', '.join(f'{n} (status {rc})' for n, rc in dead))
+                raise CellError(
+                    'node(s) exited: ' + ', '.join(f'{n} (status {rc})' for n, rc in dead)
+                )
             time.sleep(poll_s)
 
     def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> None:
-        """SIGINT every node (they close cleanly: the recorder finishes its bag), then SIGKILL stragglers."""
+        """SIGINT every node (they close cleanly: the recorder finishes its bag), then SIGKILL
+        stragglers."""
         stop_processes(self.processes.values(), signal.SIGINT, timeout_s)

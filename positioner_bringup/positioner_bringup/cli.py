@@ -3,6 +3,7 @@
 Each subcommand lives in ``positioner_bringup.commands.<name>`` and exposes
 ``register(subparsers)``, which adds its parser and sets ``run=<function(args) -> exit code>``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,7 +38,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     them, which a command should not pay for the others."""
     parser = argparse.ArgumentParser(
         prog='positioner',
-        description='Simulated electro-pneumatic valve positioner cell and its heterogenic autotuner.')
+        description='Simulated electro-pneumatic valve positioner cell and its heterogenic '
+        'autotuner.',
+    )
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
     for name in COMMANDS:
         if only is None or name == only:
@@ -54,7 +57,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.run(args) or 0)
     except CommandError as err:
-        tool = getattr(args, 'tool', None)  # a command with tools of its own: `positioner bag repair`
+        tool = getattr(
+            args, 'tool', None
+        )  # a command with tools of its own: `positioner bag repair`
         print(f'positioner {args.command}{f" {tool}" if tool else ""}: {err}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,4 +1,5 @@
-"""The main job (``make demo``): commission a simulated valve the way a user would, then analyse the bag.
+"""The main job (``make demo``): commission a simulated valve the way a user would, then analyse
+the bag.
 
 Start the cell on the default actuator while recording, autotune it, run a staircase of 10 % steps
 across the range and one large step, stop, analyse the recorded bag with the same identification
@@ -7,6 +8,7 @@ virtual time (``positioner_lab.session``: the same cores, the drive of each samp
 next period as the live simulator applies it) under the live settings, and the step figures of both
 are set side by side: the simulated expert's world and the live cell must agree.
 """
+
 from __future__ import annotations
 
 import json
@@ -24,12 +26,18 @@ from positioner_lab.plots import write_figures
 from positioner_lab.recording import load_recording
 from positioner_lab.reference import fig21_tuning_time_s
 from positioner_lab.session import simulate_session
-from positioner_runtime.names import (AUTOTUNE, COMMAND_TOPIC, DIAGNOSTICS_TOPIC, STATE_TOPIC,
-                                      STATUS_TOPIC)
+from positioner_runtime.names import (
+    AUTOTUNE,
+    COMMAND_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    STATE_TOPIC,
+    STATUS_TOPIC,
+)
 from positioner_sim.presets import DEFAULT_PRESET, load_preset, preset_table
 
 STAIRCASE_PCT = (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0)
-# In the output folder: the names of what the demo wrote there (a JSON list), written before each of them.
+# In the output folder: the names of what the demo wrote there (a JSON list), written before each
+# of them.
 OUTPUT_MARKER = '.positioner_demo'
 
 
@@ -39,7 +47,11 @@ def _written(output: Path) -> set[str] | None:
         names = json.loads((output / OUTPUT_MARKER).read_text())
     except (OSError, ValueError):
         return None
-    return set(names) if isinstance(names, list) and all(isinstance(name, str) for name in names) else None
+    return (
+        set(names)
+        if isinstance(names, list) and all(isinstance(name, str) for name in names)
+        else None
+    )
 
 
 def note_output(output: Path, *names: str) -> None:
@@ -51,7 +63,8 @@ def note_output(output: Path, *names: str) -> None:
 
 
 def prepare_output(output: Path) -> None:
-    """Create ``output``, or empty it of the demo's own previous output; refuse a folder holding anything else.
+    """Create ``output``, or empty it of the demo's own previous output; refuse a folder holding
+    anything else.
 
     The demo deletes only what its marker file names, and only when the folder holds nothing more.
     """
@@ -61,11 +74,17 @@ def prepare_output(output: Path) -> None:
     if entries:
         written = _written(output)
         if written is None:
-            raise DemoError(f'--output {output} exists and positioner demo did not create it (no {OUTPUT_MARKER} '
-                            'in it); not touching it: name another folder, or empty it yourself')
+            raise DemoError(
+                f'--output {output} exists and positioner demo did not create it (no '
+                f'{OUTPUT_MARKER} '
+                'in it); not touching it: name another folder, or empty it yourself'
+            )
         if foreign := entries - written - {OUTPUT_MARKER}:
-            raise DemoError(f'--output {output} holds what positioner demo did not write ({", ".join(sorted(foreign))}); '
-                            'not touching it: name another folder, or remove those yourself')
+            raise DemoError(
+                f'--output {output} holds what positioner demo did not write '
+                f'({", ".join(sorted(foreign))}); '
+                'not touching it: name another folder, or remove those yourself'
+            )
         for name in sorted(entries - {OUTPUT_MARKER}):
             path = output / name
             try:
@@ -75,6 +94,7 @@ def prepare_output(output: Path) -> None:
     output.mkdir(parents=True, exist_ok=True)
     note_output(output)
 
+
 LARGE_STEP_PCT = 10.0  # from the top of the staircase
 READY_TIMEOUT_S = 60.0
 """How long the cell may take to become tunable (discovery on a loaded machine) before the demo
@@ -82,7 +102,8 @@ gives up, naming what did not come."""
 
 
 def hold_time_s(step_pct: float, tr_s: float, t_up_s: float) -> float:
-    """How long to hold a command: the ramp (``step_pct`` of ``tr_s``), then a few T_up to settle."""
+    """How long to hold a command: the ramp (``step_pct`` of ``tr_s``), then a few T_up to
+    settle."""
     return step_pct / 100.0 * tr_s + 3.0 * t_up_s + 1.0
 
 
@@ -104,42 +125,61 @@ def await_tunable(node, executor, timeout_s: float = READY_TIMEOUT_S) -> None:
     from positioner_msgs.msg import PositionerStatus
     from positioner_runtime.diagnostics import values_of
 
-    recorded_keys = {f'{node.resolve_topic_name(topic)} received': topic
-                     for topic in (STATE_TOPIC, STATUS_TOPIC)}
+    recorded_keys = {
+        f'{node.resolve_topic_name(topic)} received': topic
+        for topic in (STATE_TOPIC, STATUS_TOPIC)
+    }
     recorded: set[str] = set()
     controlling: list[bool] = []
 
     def on_diagnostics(msg: DiagnosticArray) -> None:
         for status in msg.status:
             values = values_of(status)
-            recorded.update(topic for key, topic in recorded_keys.items()
-                            if int(values.get(key, 0)) > 0)
+            recorded.update(
+                topic for key, topic in recorded_keys.items() if int(values.get(key, 0)) > 0
+            )
 
     action = ActionClient(node, Autotune, AUTOTUNE)
-    subscriptions = [node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10),
-                     node.create_subscription(PositionerStatus, STATUS_TOPIC,
-                                              lambda s: controlling.append(not s.stale_input), 10)]
-    waiting = {'the autotune action server': action.server_is_ready,
-               'a status of the controller hearing the actuator': lambda: any(controlling),
-               "the recorder's first actuator/state and positioner/status":
-                   lambda: len(recorded) == len(recorded_keys)}
+    subscriptions = [
+        node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10),
+        node.create_subscription(
+            PositionerStatus, STATUS_TOPIC, lambda s: controlling.append(not s.stale_input), 10
+        ),
+    ]
+    waiting = {
+        'the autotune action server': action.server_is_ready,
+        'a status of the controller hearing the actuator': lambda: any(controlling),
+        "the recorder's first actuator/state and positioner/status": lambda: (
+            len(recorded) == len(recorded_keys)
+        ),
+    }
     deadline = time.monotonic() + timeout_s
     try:
-        while (missing := [what for what, ready in waiting.items() if not ready()]) \
-                and time.monotonic() < deadline:
+        while (
+            missing := [what for what, ready in waiting.items() if not ready()]
+        ) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
     finally:
         for subscription in subscriptions:
             node.destroy_subscription(subscription)
         action.destroy()
     if missing:
-        raise DemoError(f'the cell did not become tunable within {timeout_s:g} s; '
-                        f'still waiting for {"; ".join(missing)}')
+        raise DemoError(
+            f'the cell did not become tunable within {timeout_s:g} s; '
+            f'still waiting for {"; ".join(missing)}'
+        )
 
 
-def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: float = 1.0, storage: str = 'mcap',
-             say: Callable[[str], None] = print) -> dict:
-    """Run the whole demo into ``output`` (see :func:`prepare_output`), recording into ``storage``; the summary."""
+def run_demo(
+    output: Path,
+    *,
+    actuator: str = DEFAULT_PRESET,
+    real_time_factor: float = 1.0,
+    storage: str = 'mcap',
+    say: Callable[[str], None] = print,
+) -> dict:
+    """Run the whole demo into ``output`` (see :func:`prepare_output`), recording into ``storage``;
+    the summary."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64
@@ -153,7 +193,9 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
     note_output(output, bag.name)
     namespace = f'demo_{uuid.uuid4().hex[:6]}'
     started = time.monotonic()
-    nodes = cell_nodes({'actuator': actuator}, real_time_factor=real_time_factor, record=str(bag), storage=storage)
+    nodes = cell_nodes(
+        {'actuator': actuator}, real_time_factor=real_time_factor, record=str(bag), storage=storage
+    )
     with Cell(nodes, namespace=namespace):
         rclpy.init(args=['--ros-args', '-r', f'__ns:=/{namespace}'])
         try:
@@ -163,12 +205,16 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
             command = node.create_publisher(Float64, COMMAND_TOPIC, 10)
             await_tunable(node, executor)
             say(f'cell /{namespace} up ({actuator}); autotuning')
-            result = call_autotune(node, executor, Autotune.Goal(apply=True), print_progress, 300.0)
+            result = call_autotune(
+                node, executor, Autotune.Goal(apply=True), print_progress, 300.0
+            )
             if not result.success:
                 raise DemoError(f'autotune failed: {result.message}')
             say(result.message)
 
-            programme: list[tuple[float, float]] = []  # (command %, hold s) as held: the virtual run's too
+            programme: list[
+                tuple[float, float]
+            ] = []  # (command %, hold s) as held: the virtual run's too
 
             def hold(pct: float, seconds: float) -> None:
                 programme.append((pct, seconds))
@@ -176,7 +222,9 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
                 say(f'  command {pct:5.1f} % for {seconds:.1f} s')
                 time.sleep(seconds / real_time_factor)
 
-            latest: list[PositionerStatus] = []  # where the autotune left the stem: the first step's size
+            latest: list[
+                PositionerStatus
+            ] = []  # where the autotune left the stem: the first step's size
             status = node.create_subscription(PositionerStatus, STATUS_TOPIC, latest.append, 10)
             deadline = time.monotonic() + 5.0
             while not latest and time.monotonic() < deadline:
@@ -186,7 +234,10 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
             for pct in STAIRCASE_PCT:
                 hold(pct, hold_time_s(abs(pct - previous), result.tr_s, result.t_up_s))
                 previous = pct
-            hold(LARGE_STEP_PCT, hold_time_s(abs(previous - LARGE_STEP_PCT), result.tr_s, result.t_up_s))
+            hold(
+                LARGE_STEP_PCT,
+                hold_time_s(abs(previous - LARGE_STEP_PCT), result.tr_s, result.t_up_s),
+            )
             node.destroy_node()
         finally:
             rclpy.try_shutdown()
@@ -197,8 +248,11 @@ def run_demo(output: Path, *, actuator: str = DEFAULT_PRESET, real_time_factor: 
     figures = write_figures(recording, report, output / 'steps.png')
     note_output(output, *(figure.name for figure in figures))  # how many, write_figures decides
     say('running the same programme in virtual time')
-    virtual = simulate_session(load_preset(actuator), programme,
-                               settings=TunedSettings(result.kp, result.ti_s, result.td_s, result.tr_s))
+    virtual = simulate_session(
+        load_preset(actuator),
+        programme,
+        settings=TunedSettings(result.kp, result.ti_s, result.td_s, result.tr_s),
+    )
     virtual_steps = analyze_recording(virtual.recording).as_dict()['steps']
     summary = summarise(report, actuator, result, [str(f) for f in figures], virtual_steps)
     (output / 'summary.json').write_text(json.dumps(summary, indent=2))
@@ -213,9 +267,23 @@ def summarise(report, actuator: str, live, figures: list[str], virtual_steps: li
     offline = next((e for e in analysed['experiments'] if e['ok']), None)
     return {
         'actuator': actuator,
-        'live': {name: getattr(live, name) for name in ('x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s', 'td_s',
-                                                         'tr_s', 'duration_s')},
-        'offline': None if offline is None else {k: offline[k] for k in ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')},
+        'live': {
+            name: getattr(live, name)
+            for name in (
+                'x1_mm',
+                'x2_mm',
+                't_up_s',
+                't_down_s',
+                'kp',
+                'ti_s',
+                'td_s',
+                'tr_s',
+                'duration_s',
+            )
+        },
+        'offline': None
+        if offline is None
+        else {k: offline[k] for k in ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')},
         'table2': None if table is None else {'t_up_s': table.t_up_s, 't_down_s': table.t_down_s},
         'fig21_duration_s': None if table is None else fig21_tuning_time_s(table.volume_dm3),
         'steps': analysed['steps'],
@@ -229,28 +297,44 @@ def summarise(report, actuator: str, live, figures: list[str], virtual_steps: li
 def format_summary(summary: dict) -> str:
     """The summary as the table the demo prints."""
     live, offline, table = summary['live'], summary['offline'], summary['table2']
-    lines = [f"positioner demo: {summary['actuator']}", '',
-             f"{'':10} {'live':>9} {'from bag':>9} {'Table 2':>9} {'live/T2':>8}"]
+    lines = [
+        f"positioner demo: {summary['actuator']}",
+        '',
+        f"{'':10} {'live':>9} {'from bag':>9} {'Table 2':>9} {'live/T2':>8}",
+    ]
     for key, label in (('t_up_s', 'T_up s'), ('t_down_s', 'T_down s')):
         ref = table[key] if table else float('nan')
         bag_value = offline[key] if offline else float('nan')
-        lines.append(f'{label:10} {live[key]:9.3f} {bag_value:9.3f} {ref:9.3f} {live[key] / ref:8.3f}')
+        lines.append(
+            f'{label:10} {live[key]:9.3f} {bag_value:9.3f} {ref:9.3f} {live[key] / ref:8.3f}'
+        )
     lines.append(f"{'x1, x2 mm':10} {live['x1_mm']:9.3f} {live['x2_mm']:9.3f}")
     lines.append('settings   ' + ', '.join(f'{k} {live[k]:.4g}' for k in SETTINGS))
     fig21 = summary['fig21_duration_s']
-    lines.append(f"autotune   {live['duration_s']:.1f} s (Fig. 21 line: {fig21:.1f} s)" if fig21 else
-                 f"autotune   {live['duration_s']:.1f} s")
-    lines += ['', f"{'step %':>13} {'overshoot %':>11} {'ss error %':>10} {'T63 s':>7} {'settle s':>8} {'aperiodic':>9}"
-                  f" {'virtual: overshoot %':>20} {'T63 s':>7} {'T63 live/virtual':>16}"]
-    # the same programme, so the same steps in the same order (the first from wherever each autotune ended)
+    lines.append(
+        f"autotune   {live['duration_s']:.1f} s (Fig. 21 line: {fig21:.1f} s)"
+        if fig21
+        else f"autotune   {live['duration_s']:.1f} s"
+    )
+    lines += [
+        '',
+        f"{'step %':>13} {'overshoot %':>11} {'ss error %':>10} {'T63 s':>7} {'settle s':>8} "
+        f"{'aperiodic':>9}"
+        f" {'virtual: overshoot %':>20} {'T63 s':>7} {'T63 live/virtual':>16}",
+    ]
+    # the same programme, so the same steps in the same order (the first from wherever each
+    # autotune ended)
     virtual = iter(summary['virtual_steps'])
     for s in summary['steps']:
         v = next((v for v in virtual if v['to_pct'] == s['to_pct']), None)
         ratio = s['t63_s'] / v['t63_s'] if v and s['t63_s'] and v['t63_s'] else None
-        lines.append(f"{s['from_pct']:5.1f} -> {s['to_pct']:5.1f} {_figure(s['overshoot_pct'], 11, 3)} "
-                     f"{_figure(s['ss_error_pct'], 10, 3)} {_figure(s['t63_s'], 7, 2)} {_figure(s['settle_s'], 8, 2)} "
-                     f"{str(s['aperiodic']):>9} {_figure(v and v['overshoot_pct'], 20, 3)} "
-                     f"{_figure(v and v['t63_s'], 7, 2)} {_figure(ratio, 16, 3)}")
+        lines.append(
+            f"{s['from_pct']:5.1f} -> {s['to_pct']:5.1f} {_figure(s['overshoot_pct'], 11, 3)} "
+            f"{_figure(s['ss_error_pct'], 10, 3)} {_figure(s['t63_s'], 7, 2)} "
+            f"{_figure(s['settle_s'], 8, 2)} "
+            f"{str(s['aperiodic']):>9} {_figure(v and v['overshoot_pct'], 20, 3)} "
+            f"{_figure(v and v['t63_s'], 7, 2)} {_figure(ratio, 16, 3)}"
+        )
     return '\n'.join(lines)
 
 

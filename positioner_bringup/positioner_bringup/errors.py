@@ -1,4 +1,6 @@
-"""The errors of positioner_bringup: one base, one class per module that can fail on its input or its nodes."""
+"""The errors of positioner_bringup: one base, one class per module that can fail on its input or
+its nodes."""
+
 from __future__ import annotations
 
 

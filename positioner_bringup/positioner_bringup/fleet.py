@@ -1,13 +1,14 @@
 """Fleet commissioning: autotune many cells at once, each through its own ``autotune`` action.
 
 Every cell is a goal of its own, sent by one client node from the caller's thread (rclpy 7.1's
-ActionClient files a goal after sending it, so an executor spinning in another thread could take the
-answer first and drop it). At most ``concurrency`` goals run at once; the next cell starts when one
-ends. A cell that fails (no server, goal refused, an aborted autotune, no result in time) is recorded
-with its reason and never touches the others. An interrupt cancels the running goals: each autotune
-node releases its actuator and restores its controller on cancel; the cells not yet started are
-reported as not started.
+ActionClient files a goal after sending it, so an executor spinning in another thread could take
+the answer first and drop it). At most ``concurrency`` goals run at once; the next cell starts when
+one ends. A cell that fails (no server, goal refused, an aborted autotune, no result in time) is
+recorded with its reason and never touches the others. An interrupt cancels the running goals: each
+autotune node releases its actuator and restores its controller on cancel; the cells not yet
+started are reported as not started.
 """
+
 from __future__ import annotations
 
 import time
@@ -18,20 +19,37 @@ from enum import Enum
 from positioner_runtime.names import AUTOTUNE
 
 #: The fields of the Autotune srv response (and action result), in its order.
-RESULT_FIELDS = ('success', 'message', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'kp', 'ti_s',
-                 'td_s', 'tr_s', 'duration_s', 'controller_mode')
+RESULT_FIELDS = (
+    'success',
+    'message',
+    'x1_mm',
+    'x2_mm',
+    't_up_s',
+    't_down_s',
+    'kp',
+    'ti_s',
+    'td_s',
+    'tr_s',
+    'duration_s',
+    'controller_mode',
+)
 #: The result of a cell that never ran, as a response's defaults.
-NOT_RUN: dict[str, object] = ({name: 0.0 for name in RESULT_FIELDS}
-                               | {'success': False, 'message': '', 'controller_mode': ''})
+NOT_RUN: dict[str, object] = {name: 0.0 for name in RESULT_FIELDS} | {
+    'success': False,
+    'message': '',
+    'controller_mode': '',
+}
 #: The service type that marks a cell's autotune on the graph.
 AUTOTUNE_SRV_TYPE = 'positioner_msgs/srv/Autotune'
 #: How long a cell's action server may take to be discovered before the cell counts as failed.
 SERVER_WAIT_S = 10.0
 #: How long a sent goal may take to be accepted, and a cancelled one to end.
 ANSWER_WAIT_S = 10.0
-#: Discovery brings a plant's cells in over a moment: the cells found count once unchanged this long.
+#: Discovery brings a plant's cells in over a moment: the cells found count once unchanged this
+#: long.
 DISCOVERY_SETTLE_S = 3.0
-#: How long the graph is watched while no cell is on it (a new process's first discovery of a loaded host).
+#: How long the graph is watched while no cell is on it (a new process's first discovery of a
+#: loaded host).
 DISCOVERY_TIMEOUT_S = 15.0
 
 
@@ -54,7 +72,9 @@ class CellRun:
     step: int = -1
     step_name: str = ''
     result: dict[str, object] = field(default_factory=dict)
-    cancel_reason: str = ''  # why this fleet cancelled the goal (Ctrl-C, its timeout); '' if it did not
+    cancel_reason: str = (
+        ''  # why this fleet cancelled the goal (Ctrl-C, its timeout); '' if it did not
+    )
     _goal_future: object = None
     _goal_handle: object = None
     _result_future: object = None
@@ -64,19 +84,34 @@ class CellRun:
         return bool(self.result.get('success'))
 
     def record(self) -> dict[str, object]:
-        """The srv response fields plus ``namespace`` (a cell that never ran: zeros and its reason)."""
-        return {'namespace': self.namespace, **{name: self.result.get(name, NOT_RUN[name]) for name in RESULT_FIELDS}}
+        """The srv response fields plus ``namespace`` (a cell that never ran: zeros and its
+        reason)."""
+        return {
+            'namespace': self.namespace,
+            **{name: self.result.get(name, NOT_RUN[name]) for name in RESULT_FIELDS},
+        }
 
 
 def discover_cells(node) -> list[str]:
-    """Namespaces of every cell on the graph: those with an ``autotune`` service of the Autotune type."""
-    return sorted(name.rsplit('/', 1)[0] or '/' for name, types in node.get_service_names_and_types()
-                  if name.rsplit('/', 1)[-1] == AUTOTUNE and AUTOTUNE_SRV_TYPE in types)
+    """Namespaces of every cell on the graph: those with an ``autotune`` service of the Autotune
+    type."""
+    return sorted(
+        name.rsplit('/', 1)[0] or '/'
+        for name, types in node.get_service_names_and_types()
+        if name.rsplit('/', 1)[-1] == AUTOTUNE and AUTOTUNE_SRV_TYPE in types
+    )
 
 
-def watch_for_cells(node, spin_once: Callable[[], None], *, settle_s: float = DISCOVERY_SETTLE_S,
-                    timeout_s: float = DISCOVERY_TIMEOUT_S, clock: Callable[[], float] = time.monotonic) -> list[str]:
-    """The cells on the graph once the set found has not changed for ``settle_s``; ``[]`` if none in ``timeout_s``.
+def watch_for_cells(
+    node,
+    spin_once: Callable[[], None],
+    *,
+    settle_s: float = DISCOVERY_SETTLE_S,
+    timeout_s: float = DISCOVERY_TIMEOUT_S,
+    clock: Callable[[], float] = time.monotonic,
+) -> list[str]:
+    """The cells on the graph once the set found has not changed for ``settle_s``; ``[]`` if none
+    in ``timeout_s``.
 
     An empty graph never counts as settled: a client started right after its plant may see nothing
     for seconds, and that must not read as "no plant".
@@ -97,8 +132,17 @@ class Fleet:
     ``on_change(run)`` is called at each phase change and each new step of a cell (live progress).
     """
 
-    def __init__(self, node, executor, namespaces: Sequence[str], *, goal, concurrency: int | None = None,
-                 timeout_s: float = 300.0, on_change: Callable[[CellRun], None] | None = None) -> None:
+    def __init__(
+        self,
+        node,
+        executor,
+        namespaces: Sequence[str],
+        *,
+        goal,
+        concurrency: int | None = None,
+        timeout_s: float = 300.0,
+        on_change: Callable[[CellRun], None] | None = None,
+    ) -> None:
         from rclpy.action import ActionClient
 
         from positioner_msgs.action import Autotune
@@ -109,12 +153,14 @@ class Fleet:
         self._concurrency = concurrency or len(namespaces)
         self._on_change = on_change or (lambda _run: None)
         self.runs = [CellRun('/' + ns.strip('/')) for ns in namespaces]
-        self._clients = {run.namespace: ActionClient(node, Autotune,
-                                                     f'{run.namespace.rstrip("/")}/{AUTOTUNE}')
-                         for run in self.runs}
+        self._clients = {
+            run.namespace: ActionClient(node, Autotune, f'{run.namespace.rstrip("/")}/{AUTOTUNE}')
+            for run in self.runs
+        }
 
     def run(self) -> list[CellRun]:
-        """Autotune every cell; on KeyboardInterrupt cancel the running ones, wait for them, then re-raise."""
+        """Autotune every cell; on KeyboardInterrupt cancel the running ones, wait for them, then
+        re-raise."""
         try:
             while not all(run.phase is Phase.DONE for run in self.runs):
                 self._advance()
@@ -125,24 +171,31 @@ class Fleet:
         return self.runs
 
     def cancel(self) -> None:
-        """Cancel the running goals and wait (bounded) until each has ended; cells not started end as such."""
+        """Cancel the running goals and wait (bounded) until each has ended; cells not started end
+        as such."""
         for run in self.runs:
             if run.phase in (Phase.PENDING, Phase.WAITING):
                 self._finish(run, message='not started: cancelled')
             elif run.phase in (Phase.SENT, Phase.RUNNING):
                 self._cancel(run, 'cancelled')
         deadline = time.monotonic() + ANSWER_WAIT_S
-        while time.monotonic() < deadline and not all(run.phase is Phase.DONE for run in self.runs):
+        while time.monotonic() < deadline and not all(
+            run.phase is Phase.DONE for run in self.runs
+        ):
             self._advance()
             self._executor.spin_once(timeout_sec=0.05)
         for run in self.runs:
             if run.phase is not Phase.DONE:
                 self._finish(run, message='cancelled; no result within the wait')
 
-    # --- the state machine of each cell -------------------------------------------------------------
+    # --- the state machine of each cell
+    # -------------------------------------------------------------
     def _advance(self) -> None:
         now = time.monotonic()
-        active = sum(run.phase in (Phase.WAITING, Phase.SENT, Phase.RUNNING, Phase.CANCELLING) for run in self.runs)
+        active = sum(
+            run.phase in (Phase.WAITING, Phase.SENT, Phase.RUNNING, Phase.CANCELLING)
+            for run in self.runs
+        )
         for run in self.runs:
             client = self._clients[run.namespace]
             if run.phase is Phase.PENDING and active < self._concurrency:
@@ -150,11 +203,16 @@ class Fleet:
                 self._set(run, Phase.WAITING)
             if run.phase is Phase.WAITING:
                 if client.server_is_ready():
-                    run._goal_future = client.send_goal_async(self._goal, feedback_callback=self._feedback(run))
+                    run._goal_future = client.send_goal_async(
+                        self._goal, feedback_callback=self._feedback(run)
+                    )
                     self._set(run, Phase.SENT)
                 elif now - run.since_s > SERVER_WAIT_S:
-                    self._finish(run, message=f'no autotune action at {run.namespace}/{AUTOTUNE} '
-                                              f'within {SERVER_WAIT_S:g} s: is the cell running?')
+                    self._finish(
+                        run,
+                        message=f'no autotune action at {run.namespace}/{AUTOTUNE} '
+                        f'within {SERVER_WAIT_S:g} s: is the cell running?',
+                    )
             elif run.phase is Phase.SENT and run._goal_future.done():
                 handle = run._goal_future.result()
                 if handle is None or not handle.accepted:
@@ -163,16 +221,25 @@ class Fleet:
                     run._goal_handle, run._result_future = handle, handle.get_result_async()
                     self._set(run, Phase.RUNNING)
             elif run.phase is Phase.SENT and now - run.since_s > ANSWER_WAIT_S:
-                self._finish(run, message=f'the autotune goal was not answered within {ANSWER_WAIT_S:g} s')
-            elif run.phase is Phase.CANCELLING and run._result_future is None and run._goal_future.done():
+                self._finish(
+                    run, message=f'the autotune goal was not answered within {ANSWER_WAIT_S:g} s'
+                )
+            elif (
+                run.phase is Phase.CANCELLING
+                and run._result_future is None
+                and run._goal_future.done()
+            ):
                 handle = run._goal_future.result()  # cancelled before its goal was answered
                 if handle is None or not handle.accepted:
                     self._finish(run, message=run.cancel_reason)
                 else:
                     run._goal_handle, run._result_future = handle, handle.get_result_async()
                     handle.cancel_goal_async()
-            elif run.phase in (Phase.RUNNING, Phase.CANCELLING) and run._result_future is not None \
-                    and run._result_future.done():
+            elif (
+                run.phase in (Phase.RUNNING, Phase.CANCELLING)
+                and run._result_future is not None
+                and run._result_future.done()
+            ):
                 result = run._result_future.result().result
                 fields = {name: getattr(result, name) for name in RESULT_FIELDS}
                 if run.cancel_reason:
@@ -182,8 +249,11 @@ class Fleet:
             elif run.phase is Phase.RUNNING and now - run.since_s > self._timeout_s:
                 self._cancel(run, f'no result within {self._timeout_s:g} s, cancelled')
             elif run.phase is Phase.CANCELLING and now - run.since_s > ANSWER_WAIT_S:
-                self._finish(run, message=f'{run.cancel_reason}; the cell did not answer the cancel within '
-                                          f'{ANSWER_WAIT_S:g} s')
+                self._finish(
+                    run,
+                    message=f'{run.cancel_reason}; the cell did not answer the cancel within '
+                    f'{ANSWER_WAIT_S:g} s',
+                )
 
     def _cancel(self, run: CellRun, reason: str) -> None:
         run.cancel_reason = reason
@@ -196,6 +266,7 @@ class Fleet:
             if msg.feedback.step != run.step:
                 run.step, run.step_name = msg.feedback.step, msg.feedback.step_name
                 self._on_change(run)
+
         return on_feedback
 
     def _set(self, run: CellRun, phase: Phase) -> None:
@@ -209,11 +280,18 @@ class Fleet:
 
 def table(runs: Iterable[CellRun]) -> str:
     """The fleet's results, one line per cell."""
-    lines = [f"{'namespace':16} {'result':7} {'T_up s':>7} {'T_down s':>8} {'kp':>7} {'ti s':>7} {'td s':>7} "
-             f"{'tr s':>7} {'time s':>6}  message"]
+    lines = [
+        f"{'namespace':16} {'result':7} {'T_up s':>7} {'T_down s':>8} {'kp':>7} {'ti s':>7} "
+        f"{'td s':>7} "
+        f"{'tr s':>7} {'time s':>6}  message"
+    ]
     for run in runs:
         r = run.record()
-        lines.append(f"{r['namespace']:16} {'ok' if r['success'] else 'FAILED':7} {r['t_up_s']:7.3f} {r['t_down_s']:8.3f} "
-                     f"{r['kp']:7.3g} {r['ti_s']:7.3g} {r['td_s']:7.3g} {r['tr_s']:7.3g} {r['duration_s']:6.1f}  "
-                     f"{'' if r['success'] else r['message']}")
+        lines.append(
+            f"{r['namespace']:16} {'ok' if r['success'] else 'FAILED':7} {r['t_up_s']:7.3f} "
+            f"{r['t_down_s']:8.3f} "
+            f"{r['kp']:7.3g} {r['ti_s']:7.3g} {r['td_s']:7.3g} {r['tr_s']:7.3g} "
+            f"{r['duration_s']:6.1f}  "
+            f"{'' if r['success'] else r['message']}"
+        )
     return '\n'.join(lines)

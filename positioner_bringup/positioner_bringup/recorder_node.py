@@ -1,9 +1,11 @@
-"""The bag_recorder node: records the cell's topics, as the serialized messages it receives, into a rosbag2 bag.
+"""The bag_recorder node: records the cell's topics, as the serialized messages it receives, into a
+rosbag2 bag.
 
 ``BagRecorder`` composes into any executor and has a ``close()``; ``record()`` runs one on its own
 until SIGINT or SIGTERM, as ``bag_recorder`` (what ``positioner cell --record`` starts) and
 ``positioner record`` do.
 """
+
 from __future__ import annotations
 
 import functools
@@ -18,15 +20,34 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
-                       qos_check_compatible)
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSCompatibility,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_check_compatible,
+)
 from rclpy.signals import SignalHandlerOptions
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 
 from positioner_bags import BagError, ThreadedBagWriter, TopicStats, format_stats
 from positioner_runtime import diagnostics
-from positioner_runtime.names import (COMMAND_TOPIC, DIAGNOSTICS_TOPIC, DRIVE_TOPIC, RECORDER_NODE,
-                                      STATE_TOPIC, STATUS_TOPIC)
+from positioner_runtime.names import (
+    COMMAND_TOPIC,
+    DIAGNOSTICS_TOPIC,
+    DRIVE_TOPIC,
+    RECORDER_NODE,
+    STATE_TOPIC,
+    STATUS_TOPIC,
+)
 from positioner_runtime.node_main import ignore_stop_signals, stop_signals
 
 if TYPE_CHECKING:
@@ -36,20 +57,32 @@ if TYPE_CHECKING:
     from rclpy.subscription import Subscription
     from rclpy.topic_endpoint_info import TopicEndpointInfo
 
-# The cell's topics, typed so that they are subscribed at once, before their publishers are discovered.
-DEFAULT_TOPICS = (f'{STATE_TOPIC}:positioner_msgs/msg/ActuatorState',
-                  f'{DRIVE_TOPIC}:std_msgs/msg/Float64',
-                  f'{COMMAND_TOPIC}:std_msgs/msg/Float64',
-                  f'{STATUS_TOPIC}:positioner_msgs/msg/PositionerStatus',
-                  f'{DIAGNOSTICS_TOPIC}:diagnostic_msgs/msg/DiagnosticArray')
-# Subscribed before any publisher shows up (type given): the cell's 400 Hz streams are best effort, the rest reliable.
+# The cell's topics, typed so that they are subscribed at once, before their publishers are
+# discovered.
+DEFAULT_TOPICS = (
+    f'{STATE_TOPIC}:positioner_msgs/msg/ActuatorState',
+    f'{DRIVE_TOPIC}:std_msgs/msg/Float64',
+    f'{COMMAND_TOPIC}:std_msgs/msg/Float64',
+    f'{STATUS_TOPIC}:positioner_msgs/msg/PositionerStatus',
+    f'{DIAGNOSTICS_TOPIC}:diagnostic_msgs/msg/DiagnosticArray',
+)
+# Subscribed before any publisher shows up (type given): the cell's 400 Hz streams are best effort,
+# the rest reliable.
 BEST_EFFORT_TOPICS = (STATE_TOPIC, DRIVE_TOPIC)
 # Messages the middleware keeps per topic while the executor is busy: 2.5 s at 400 Hz.
 HISTORY_DEPTH = 1000
-RELIABLE_RECORDING = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
-                                reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-BEST_EFFORT_RECORDING = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
-                                   reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+RELIABLE_RECORDING = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=HISTORY_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+BEST_EFFORT_RECORDING = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=HISTORY_DEPTH,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # How often the graph is searched for new topics and publishers (as `ros2 bag record` polls).
 DISCOVERY_PERIOD_S = 0.1
 # record(): how long a spin waits, which bounds how late a signal is noticed.
@@ -60,7 +93,8 @@ DRAIN_IDLE_SPINS = 3
 
 @dataclass
 class _Topic:
-    """What the recorder knows of one topic: its type once given or discovered, its subscription, and
+    """What the recorder knows of one topic: its type once given or discovered, its subscription,
+    and
     whether the bag has it yet (with its publishers' QoS) or holds its first messages back."""
 
     msgtype: str | None
@@ -73,7 +107,8 @@ class _Topic:
 
 
 def parse_topic(spec: str) -> tuple[str, str | None]:
-    """``NAME`` or ``NAME:TYPE`` (``actuator/state:positioner_msgs/msg/ActuatorState``) as (name, type or None)."""
+    """``NAME`` or ``NAME:TYPE`` (``actuator/state:positioner_msgs/msg/ActuatorState``) as (name,
+    type or None)."""
     name, _, msgtype = spec.partition(':')
     if not name or (msgtype and msgtype.count('/') != 2):
         raise BagError(f'topic {spec!r} is not NAME or NAME:package/msg/Type')
@@ -81,7 +116,8 @@ def parse_topic(spec: str) -> tuple[str, str | None]:
 
 
 def message_class(msgtype: str) -> Any:
-    """The rclpy class of ``package/kind/Name``, also for service and action parts (``Autotune_Request``)."""
+    """The rclpy class of ``package/kind/Name``, also for service and action parts
+    (``Autotune_Request``)."""
     package, kind, name = msgtype.split('/')
     try:
         interface = getattr(importlib.import_module(f'{package}.{kind}'), name.split('_', 1)[0])
@@ -91,54 +127,95 @@ def message_class(msgtype: str) -> Any:
 
 
 def recording_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
-    """A subscription every publisher can serve: reliable and transient-local only if all of them are."""
+    """A subscription every publisher can serve: reliable and transient-local only if all of them
+    are."""
+
     def every(policy: str, value: object) -> bool:
         return all(getattr(publisher.qos_profile, policy) == value for publisher in publishers)
 
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=HISTORY_DEPTH,
-        reliability=ReliabilityPolicy.RELIABLE if every('reliability', ReliabilityPolicy.RELIABLE) else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if every('durability', DurabilityPolicy.TRANSIENT_LOCAL) else DurabilityPolicy.VOLATILE)
+        history=HistoryPolicy.KEEP_LAST,
+        depth=HISTORY_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE
+        if every('reliability', ReliabilityPolicy.RELIABLE)
+        else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL
+        if every('durability', DurabilityPolicy.TRANSIENT_LOCAL)
+        else DurabilityPolicy.VOLATILE,
+    )
 
 
 def bag_qos(profile: QoSProfile) -> Qos:
-    """A publisher's QoS as the bag stores it (``offered_qos_profiles``), for replay with the same QoS."""
+    """A publisher's QoS as the bag stores it (``offered_qos_profiles``), for replay with the same
+    QoS."""
+
     def span(duration: Duration) -> QosTime:
         return QosTime(*divmod(duration.nanoseconds, 10**9))
 
-    return Qos(QosHistory[profile.history.name], profile.depth, QosReliability[profile.reliability.name],
-               QosDurability[profile.durability.name], span(profile.deadline), span(profile.lifespan),
-               QosLiveliness[profile.liveliness.name], span(profile.liveliness_lease_duration),
-               profile.avoid_ros_namespace_conventions)
+    return Qos(
+        QosHistory[profile.history.name],
+        profile.depth,
+        QosReliability[profile.reliability.name],
+        QosDurability[profile.durability.name],
+        span(profile.deadline),
+        span(profile.lifespan),
+        QosLiveliness[profile.liveliness.name],
+        span(profile.liveliness_lease_duration),
+        profile.avoid_ros_namespace_conventions,
+    )
 
 
 class BagRecorder(Node):
     """Records topics into a bag as serialized messages, without deserialising them.
 
-    A topic is subscribed once its type is known: given (``NAME:TYPE``, subscribed at once) or taken
-    from its publishers, with a QoS they can all serve; topics that appear later are found by a
-    timer. A topic enters the bag once its publishers are known, with their QoS as the offered
+    A topic is subscribed once its type is known: given (``NAME:TYPE``, subscribed at once) or
+    taken from its publishers, with a QoS they can all serve; topics that appear later are found by
+    a timer. A topic enters the bag once its publishers are known, with their QoS as the offered
     profiles a replay uses (as ``ros2 bag record`` stores them); what a topic subscribed at once
     receives before that is held back and written then. Each message is stamped with its receive
     time (the ROS clock under sim time) and its publisher's send time, as Jazzy's recorder does.
-    Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag directory,
-    empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3), ``compress``, ``overwrite``.
+    Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
+    directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3),
+    ``compress``, ``overwrite``.
     """
 
-    def __init__(self, *, output: str = '', topics: Sequence[str] = DEFAULT_TOPICS, storage: str = 'mcap',
-                 compress: bool = False, overwrite: bool = False, **node_kwargs: Any) -> None:
+    def __init__(
+        self,
+        *,
+        output: str = '',
+        topics: Sequence[str] = DEFAULT_TOPICS,
+        storage: str = 'mcap',
+        compress: bool = False,
+        overwrite: bool = False,
+        **node_kwargs: Any,
+    ) -> None:
         super().__init__(RECORDER_NODE, **node_kwargs)
-        def read_only(description: str, **fields: Any) -> ParameterDescriptor:  # one each: rclpy names it
+
+        def read_only(
+            description: str, **fields: Any
+        ) -> ParameterDescriptor:  # one each: rclpy names it
             return ParameterDescriptor(description=description, read_only=True, **fields)
 
-        output = self.declare_parameter('output', output, read_only(
-            "bag directory; '' = rosbag2_<date>-<time>")).value or datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
-        specs = self.declare_parameter('topics', list(topics), read_only(
-            'topics to record, NAME or NAME:package/msg/Type', type=ParameterType.PARAMETER_STRING_ARRAY)).value
+        output = self.declare_parameter(
+            'output', output, read_only("bag directory; '' = rosbag2_<date>-<time>")
+        ).value or datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        specs = self.declare_parameter(
+            'topics',
+            list(topics),
+            read_only(
+                'topics to record, NAME or NAME:package/msg/Type',
+                type=ParameterType.PARAMETER_STRING_ARRAY,
+            ),
+        ).value
         storage = self.declare_parameter('storage', storage, read_only('mcap | sqlite3')).value
-        compress = self.declare_parameter('compress', compress, read_only('zstd-compress the messages')).value
-        overwrite = self.declare_parameter('overwrite', overwrite, read_only(
-            'replace a bag already at output (its metadata and storage files only)')).value
+        compress = self.declare_parameter(
+            'compress', compress, read_only('zstd-compress the messages')
+        ).value
+        overwrite = self.declare_parameter(
+            'overwrite',
+            overwrite,
+            read_only('replace a bag already at output (its metadata and storage files only)'),
+        ).value
 
         self._topics: dict[str, _Topic] = {}
         for spec in specs:
@@ -147,19 +224,30 @@ class BagRecorder(Node):
                 self._topics[self.resolve_topic_name(name)] = _Topic(msgtype)
             except (NameValidationException, RuntimeError) as err:
                 raise BagError(f'topic {name!r} is not a valid topic name: {err}') from err
-        # A cell's sensor topic in this namespace or, for a plant's recorder, under any cell's namespace.
-        self._best_effort = {name for name in self._topics for relative in BEST_EFFORT_TOPICS
-                             if name == self.resolve_topic_name(relative) or name.endswith(f'/{relative}')}
-        self._recording = ThreadedBagWriter(output, storage=storage, compress=compress, overwrite=overwrite)
+        # A cell's sensor topic in this namespace or, for a plant's recorder, under any cell's
+        # namespace.
+        self._best_effort = {
+            name
+            for name in self._topics
+            for relative in BEST_EFFORT_TOPICS
+            if name == self.resolve_topic_name(relative) or name.endswith(f'/{relative}')
+        }
+        self._recording = ThreadedBagWriter(
+            output, storage=storage, compress=compress, overwrite=overwrite
+        )
         self.bag_path = self._recording.writer.path
-        self.get_logger().info(f'recording {", ".join(self._topics)} into {self.bag_path} '
-                               f'({storage}{", zstd" if compress else ""})')
+        self.get_logger().info(
+            f'recording {", ".join(self._topics)} into {self.bag_path} '
+            f'({storage}{", zstd" if compress else ""})'
+        )
         for name, topic in self._topics.items():
             if topic.msgtype is not None:
                 self._subscribe(name, topic, ())
         self._timer = self.create_timer(DISCOVERY_PERIOD_S, self._discover)
         self._diagnostics_pub = diagnostics.create_publisher(self)
-        self._diagnostics_timer = self.create_timer(diagnostics.PERIOD_S, self._publish_diagnostics)
+        self._diagnostics_timer = self.create_timer(
+            diagnostics.PERIOD_S, self._publish_diagnostics
+        )
 
     @property
     def received(self) -> int:
@@ -171,7 +259,8 @@ class BagRecorder(Node):
         return self._recording.stats()
 
     def close(self) -> tuple[TopicStats, ...]:
-        """Stop recording and finalise the bag; returns the counts. Call once no executor spins this node."""
+        """Stop recording and finalise the bag; returns the counts. Call once no executor spins
+        this node."""
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self.destroy_timer(self._diagnostics_timer)
@@ -194,14 +283,32 @@ class BagRecorder(Node):
     def _publish_diagnostics(self) -> None:
         stats = self.stats()
         dropped = sum(s.dropped for s in stats)
-        level, message = (diagnostics.WARN, f'{dropped} messages dropped before reaching the recorder') if dropped \
+        level, message = (
+            (diagnostics.WARN, f'{dropped} messages dropped before reaching the recorder')
+            if dropped
             else (diagnostics.OK, f'recording {len(stats)} topics')
-        values = {'bag': self.bag_path, **{f'{s.topic} {count}': getattr(s, count) for s in stats
-                                           for count in ('received', 'written', 'dropped')}}
-        diagnostics.publish(self, self._diagnostics_pub, 'recording', level, message, values, hardware_id=str(self.bag_path))
+        )
+        values = {
+            'bag': self.bag_path,
+            **{
+                f'{s.topic} {count}': getattr(s, count)
+                for s in stats
+                for count in ('received', 'written', 'dropped')
+            },
+        }
+        diagnostics.publish(
+            self,
+            self._diagnostics_pub,
+            'recording',
+            level,
+            message,
+            values,
+            hardware_id=str(self.bag_path),
+        )
 
     def _discover(self) -> None:
-        """Subscribe to topics whose publishers appeared; resubscribe where a publisher cannot serve our QoS."""
+        """Subscribe to topics whose publishers appeared; resubscribe where a publisher cannot
+        serve our QoS."""
         for name, topic in self._topics.items():
             if topic.skipped:
                 continue
@@ -213,19 +320,28 @@ class BagRecorder(Node):
             if topic.msgtype is None and len(types) == 1:
                 topic.msgtype = types[0]
             if topic.msgtype not in types:
-                self.get_logger().warn(f'not recording {name}: its publishers send {", ".join(types)}'
-                                       + (f', not {topic.msgtype}' if topic.msgtype else ''))
+                self.get_logger().warn(
+                    f'not recording {name}: its publishers send {", ".join(types)}'
+                    + (f', not {topic.msgtype}' if topic.msgtype else '')
+                )
                 topic.skipped = True
             elif topic.subscription is None:
                 self._subscribe(name, topic, publishers)
             elif not topic.in_bag:
                 self._enter_bag(name, topic, publishers)
-            elif any(qos_check_compatible(publisher.qos_profile, topic.subscription.qos_profile)[0]
-                     == QoSCompatibility.ERROR for publisher in publishers):
-                self.get_logger().info(f'resubscribing to {name} with a QoS all its publishers serve')
+            elif any(
+                qos_check_compatible(publisher.qos_profile, topic.subscription.qos_profile)[0]
+                == QoSCompatibility.ERROR
+                for publisher in publishers
+            ):
+                self.get_logger().info(
+                    f'resubscribing to {name} with a QoS all its publishers serve'
+                )
                 self._subscribe(name, topic, publishers)
 
-    def _subscribe(self, name: str, topic: _Topic, publishers: Sequence[TopicEndpointInfo]) -> None:
+    def _subscribe(
+        self, name: str, topic: _Topic, publishers: Sequence[TopicEndpointInfo]
+    ) -> None:
         if topic.message_class is None:
             try:
                 topic.message_class = message_class(topic.msgtype)
@@ -241,13 +357,22 @@ class BagRecorder(Node):
             self.destroy_subscription(topic.subscription)
         default = BEST_EFFORT_RECORDING if name in self._best_effort else RELIABLE_RECORDING
         topic.subscription = self.create_subscription(
-            topic.message_class, name, functools.partial(self._receive, name),
-            recording_qos(publishers) if publishers else default, raw=True)
+            topic.message_class,
+            name,
+            functools.partial(self._receive, name),
+            recording_qos(publishers) if publishers else default,
+            raw=True,
+        )
 
-    def _enter_bag(self, name: str, topic: _Topic, publishers: Sequence[TopicEndpointInfo]) -> None:
-        """Add ``topic`` to the bag with its publishers' QoS, then write what was held back for it."""
+    def _enter_bag(
+        self, name: str, topic: _Topic, publishers: Sequence[TopicEndpointInfo]
+    ) -> None:
+        """Add ``topic`` to the bag with its publishers' QoS, then write what was held back for
+        it."""
         try:
-            self._recording.add_topic(name, topic.msgtype, [bag_qos(publisher.qos_profile) for publisher in publishers])
+            self._recording.add_topic(
+                name, topic.msgtype, [bag_qos(publisher.qos_profile) for publisher in publishers]
+            )
         except BagError as err:
             self.get_logger().warn(f'not recording {name}: {err}')
             topic.skipped = True
@@ -262,15 +387,22 @@ class BagRecorder(Node):
             self._recording.receive(name, *message)
 
     def _receive(self, name: str, data: bytes, info: dict[str, Any]) -> None:
-        """Hand one serialized message to the bag, stamped with its arrival (or the ROS clock under sim
+        """Hand one serialized message to the bag, stamped with its arrival (or the ROS clock under
+        sim
         time) and its publisher's send time; held back while the topic's publishers are unknown."""
         topic = self._topics[name]
         clock = self.get_clock()
         received_ns = info.get('received_timestamp') or 0
-        stamp_ns = clock.now().nanoseconds if clock.ros_time_is_active or not received_ns else received_ns
+        stamp_ns = (
+            clock.now().nanoseconds if clock.ros_time_is_active or not received_ns else received_ns
+        )
         sequence = info.get('publication_sequence_number') if topic.single_publisher else None
         message = (data, stamp_ns, sequence, info.get('source_timestamp') or None)
-        if not topic.in_bag and not topic.skipped and (publishers := self.get_publishers_info_by_topic(name)):
+        if (
+            not topic.in_bag
+            and not topic.skipped
+            and (publishers := self.get_publishers_info_by_topic(name))
+        ):
             topic.single_publisher = len(publishers) == 1
             self._enter_bag(name, topic, publishers)
         if topic.in_bag:
@@ -280,7 +412,8 @@ class BagRecorder(Node):
 
 
 def _drain(executor: SingleThreadedExecutor, recorder: BagRecorder) -> None:
-    """Take what the middleware holds already: spin without waiting until a few spins bring no message."""
+    """Take what the middleware holds already: spin without waiting until a few spins bring no
+    message."""
     idle = 0
     while idle < DRAIN_IDLE_SPINS:
         before = recorder.received
@@ -289,7 +422,8 @@ def _drain(executor: SingleThreadedExecutor, recorder: BagRecorder) -> None:
 
 
 def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tuple[TopicStats, ...]:
-    """Record with a ``BagRecorder(**recorder_kwargs)`` until SIGINT or SIGTERM, then close the bag.
+    """Record with a ``BagRecorder(**recorder_kwargs)`` until SIGINT or SIGTERM, then close the
+    bag.
 
     The signals only request the stop: spinning ends normally, what the middleware already
     holds is taken, and the bag is finalised outside any exception path.
@@ -314,8 +448,11 @@ def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tupl
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """``bag_recorder [--ros-args -p output:=BAG -p storage:=sqlite3 -p compress:=true -p topics:="[a, b]" -r __ns:=/cell]``."""
-    ignore_stop_signals()  # record() sets its own handlers and puts these back: signals after it closed the bag do nothing
+    """``bag_recorder [--ros-args -p output:=BAG -p storage:=sqlite3 -p compress:=true -p
+    topics:="[a, b]" -r __ns:=/cell]``."""
+    # record() sets its own handlers and puts these back: signals after it closed the bag do
+    # nothing
+    ignore_stop_signals()
     try:
         stats = record(args=args)
     except (BagError, ParameterException) as err:

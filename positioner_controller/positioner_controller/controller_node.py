@@ -1,8 +1,8 @@
 """The ``positioner_controller`` node: feeds the PID core from topics and parameters, on ROS time.
 
 The sample paces the loop (``trigger: sample``, the default), as a positioner's MCU computes in its
-sampling interrupt: each fresh ``actuator/state`` is one control cycle, its drive published at once,
-with ``dt`` from the sensor's header stamps. The loop delay is then the computation and the
+sampling interrupt: each fresh ``actuator/state`` is one control cycle, its drive published at
+once, with ``dt`` from the sensor's header stamps. The loop delay is then the computation and the
 transport (a fraction of a millisecond), not the phase between two free-running 400 Hz clocks, and
 the simulator, which applies a drive from its next integration step on, sees the drive of sample k
 over step k + 1, exactly as the virtual-time loop of ``positioner_lab`` runs. A watchdog on the
@@ -22,17 +22,18 @@ or its fail action) the loop is open: the core restarts from the stem each cycle
 the first sample back under the controller, so nothing winds up and the return is bumpless.
 
 Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` (and
-``DiagnosticThresholds.validate()``) and applied in the post-set callback, so parameter and controller
-never disagree. A SetParameters call is handled in one executor callback, so all its parameters reach
-the core before the next cycle.
+``DiagnosticThresholds.validate()``) and applied in the post-set callback, so parameter and
+controller never disagree. A SetParameters call is handled in one executor callback, so all its
+parameters reach the core before the next cycle.
 
-Each cycle also feeds the valve diagnostics core (:mod:`positioner_controller.diagnostics`, the one the
-fault campaign and ``positioner analyze`` run): its detectors are statuses on ``/diagnostics`` beside
-the loop's, published on the diagnostics period and at once when a level changes, and their alarm
-bits are ``PositionerStatus.alarms``. A threshold parameter at 0 (the scaled ones' default) takes the
-core's value, scaled from ``t_up_s`` and ``t_down_s`` once the autotune identified them; a positive
-value is the user's and wins.
+Each cycle also feeds the valve diagnostics core (:mod:`positioner_controller.diagnostics`, the one
+the fault campaign and ``positioner analyze`` run): its detectors are statuses on ``/diagnostics``
+beside the loop's, published on the diagnostics period and at once when a level changes, and their
+alarm bits are ``PositionerStatus.alarms``. A threshold parameter at 0 (the scaled ones' default)
+takes the core's value, scaled from ``t_up_s`` and ``t_down_s`` once the autotune identified them;
+a positive value is the user's and wins.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,7 +45,12 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -54,12 +60,28 @@ from std_msgs.msg import Float64
 
 from positioner_controller.diagnostics import CellSample, Diagnostics, DiagnosticThresholds
 from positioner_controller.errors import ControllerError, ControllerInputError
-from positioner_controller.pid import (ACTIONS, FIELD_RANGES, HOLD_DRIVE, TRAVEL_LIMITS_MM,
-                                       ControlOutput, Mode, PidSettings, PositionerController,
-                                       check_command, check_manual_drive)
+from positioner_controller.pid import (
+    ACTIONS,
+    FIELD_RANGES,
+    HOLD_DRIVE,
+    TRAVEL_LIMITS_MM,
+    ControlOutput,
+    Mode,
+    PidSettings,
+    PositionerController,
+    check_command,
+    check_manual_drive,
+)
 from positioner_msgs.msg import ActuatorState, PositionerStatus
-from positioner_runtime.names import (COMMAND_TOPIC, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
-                                      DRIVE_TOPIC, MANUAL_DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC)
+from positioner_runtime.names import (
+    COMMAND_TOPIC,
+    CONTROLLER_NODE,
+    DIAGNOSTICS_TOPIC,
+    DRIVE_TOPIC,
+    MANUAL_DRIVE_TOPIC,
+    STATE_TOPIC,
+    STATUS_TOPIC,
+)
 from positioner_runtime.node_main import run_node
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import stamp_s
@@ -69,7 +91,8 @@ OUTPUT_QOS = QoSProfile(depth=10)
 COMMAND_QOS = QoSProfile(depth=10)
 #: Control periods without actuator/state after which the input is stale.
 STALE_PERIODS = 20
-#: Watchdog ticks per stale window: the input is stale 1 to 1 + 1/WATCHDOG_TICKS windows after the last sample.
+#: Watchdog ticks per stale window: the input is stale 1 to 1 + 1/WATCHDOG_TICKS windows after the
+#: last sample.
 WATCHDOG_TICKS = 2
 #: What starts a control cycle: each fresh actuator/state, or a rate_hz timer on the latest one.
 TRIGGERS = ('sample', 'timer')
@@ -89,25 +112,40 @@ SETTING_PARAMETERS = {
     'integral_deadband': 'integral holds while |error| is within this fraction of x1..x2',
 }
 DEFAULT_SETTINGS = PidSettings(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=15.2, x1_mm=0.0, x2_mm=20.0)
-#: The identified time constants the diagnostics' times scale with (the autotune sets them); 0 = not identified.
+#: The identified time constants the diagnostics' times scale with (the autotune sets them); 0 =
+#: not identified.
 TIME_CONSTANT_PARAMETERS = ('t_up_s', 't_down_s')
 TIME_CONSTANT_RANGE_S = (0.0, 1000.0)
 #: Parameter prefix of the diagnostics thresholds (``diagnostics.<DiagnosticThresholds field>``).
 DIAGNOSTICS_PREFIX = 'diagnostics.'
 SUPPLY_NOMINAL_PARAMETER = DIAGNOSTICS_PREFIX + 'supply_nominal_kpa'
-#: The thresholds ``for_time_constants`` scales, read off the core itself (those a long time constant moves):
+#: The thresholds ``for_time_constants`` scales, read off the core itself (those a long time
+#: constant moves):
 #: their parameters default to 0, "scaled"; the others default to the core's value.
 SCALED_THRESHOLDS = frozenset(
-    f.name for f in fields(DiagnosticThresholds)
-    if getattr(DiagnosticThresholds.for_time_constants(1e3, 1e3), f.name) != getattr(DiagnosticThresholds(), f.name))
+    f.name
+    for f in fields(DiagnosticThresholds)
+    if getattr(DiagnosticThresholds.for_time_constants(1e3, 1e3), f.name)
+    != getattr(DiagnosticThresholds(), f.name)
+)
 #: Descriptor ranges of the thresholds by unit suffix (the on-set check is the core's validate()).
-THRESHOLD_RANGES = {'_s': (0.0, 3600.0), '_pct': (0.0, 100.0), '_fraction': (0.0, 1.0), '_drive': (0.0, 1.0)}
+THRESHOLD_RANGES = {
+    '_s': (0.0, 3600.0),
+    '_pct': (0.0, 100.0),
+    '_fraction': (0.0, 1.0),
+    '_drive': (0.0, 1.0),
+}
 
 
-def _float_descriptor(description: str, limits: tuple[float, float], read_only: bool = False) -> ParameterDescriptor:
+def _float_descriptor(
+    description: str, limits: tuple[float, float], read_only: bool = False
+) -> ParameterDescriptor:
     low, high = limits
-    return ParameterDescriptor(description=description, read_only=read_only,
-                               floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
+    return ParameterDescriptor(
+        description=description,
+        read_only=read_only,
+        floating_point_range=[FloatingPointRange(from_value=low, to_value=high)],
+    )
 
 
 class PositionerControllerNode(Node):
@@ -117,43 +155,95 @@ class PositionerControllerNode(Node):
         super().__init__(node_name, **node_options)
         for name, description in SETTING_PARAMETERS.items():
             default = getattr(DEFAULT_SETTINGS, name)
-            descriptor = (ParameterDescriptor(description=description, additional_constraints=' | '.join(ACTIONS))
-                          if name == 'action' else _float_descriptor(description, FIELD_RANGES[name]))
+            descriptor = (
+                ParameterDescriptor(
+                    description=description, additional_constraints=' | '.join(ACTIONS)
+                )
+                if name == 'action'
+                else _float_descriptor(description, FIELD_RANGES[name])
+            )
             self.declare_parameter(name, default, descriptor)
-        self.declare_parameter('mode', 'auto', ParameterDescriptor(
-            description='auto: the PID drives; manual: holds the stem unless an experiment '
-                        'moves it; out_of_service: holds the stem, refuses experiments',
-            additional_constraints=' | '.join(MODES)))
-        rate_hz = self.declare_parameter('rate_hz', 400.0, _float_descriptor(
-            'control rate: the actuator/state rate (trigger sample) or the timer rate on the node clock '
-            '(trigger timer); sets the stale-input window of 20 periods', (1.0, 2000.0), read_only=True)).value
-        self._trigger = self.declare_parameter('trigger', 'sample', ParameterDescriptor(
-            description='sample: a control cycle on each fresh actuator/state; timer: on a rate_hz timer',
-            additional_constraints=' | '.join(TRIGGERS), read_only=True)).value
+        self.declare_parameter(
+            'mode',
+            'auto',
+            ParameterDescriptor(
+                description='auto: the PID drives; manual: holds the stem unless an experiment '
+                'moves it; out_of_service: holds the stem, refuses experiments',
+                additional_constraints=' | '.join(MODES),
+            ),
+        )
+        rate_hz = self.declare_parameter(
+            'rate_hz',
+            400.0,
+            _float_descriptor(
+                'control rate: the actuator/state rate (trigger sample) or the timer rate on the '
+                'node clock '
+                '(trigger timer); sets the stale-input window of 20 periods',
+                (1.0, 2000.0),
+                read_only=True,
+            ),
+        ).value
+        self._trigger = self.declare_parameter(
+            'trigger',
+            'sample',
+            ParameterDescriptor(
+                description='sample: a control cycle on each fresh actuator/state; timer: on a '
+                'rate_hz timer',
+                additional_constraints=' | '.join(TRIGGERS),
+                read_only=True,
+            ),
+        ).value
         if self._trigger not in TRIGGERS:
             raise ControllerError(f'trigger={self._trigger!r} not one of {TRIGGERS}')
-        status_rate_hz = self.declare_parameter('status_rate_hz', 25.0, _float_descriptor(
-            'positioner/status rate (every control cycle when 0 or >= rate_hz); the 400 Hz detail is '
-            'actuator/state', (0.0, 2000.0), read_only=True)).value
+        status_rate_hz = self.declare_parameter(
+            'status_rate_hz',
+            25.0,
+            _float_descriptor(
+                'positioner/status rate (every control cycle when 0 or >= rate_hz); the 400 Hz '
+                'detail is '
+                'actuator/state',
+                (0.0, 2000.0),
+                read_only=True,
+            ),
+        ).value
 
         for name in TIME_CONSTANT_PARAMETERS:
-            self.declare_parameter(name, 0.0, _float_descriptor(
-                f'identified time constant {name} (Algorithm 1), that the diagnostics '
-                'times scale with (set by the autotune); 0 = not identified: the core\'s unscaled defaults',
-                TIME_CONSTANT_RANGE_S))
-        self.declare_parameter(SUPPLY_NOMINAL_PARAMETER, 0.0, _float_descriptor(
-            'nominal supply, kPa gauge, of the supply_pressure detector; 0 = the first supply reading '
-            '(a positioner checks its supply when it starts)', (0.0, 10000.0)))
+            self.declare_parameter(
+                name,
+                0.0,
+                _float_descriptor(
+                    f'identified time constant {name} (Algorithm 1), that the diagnostics '
+                    'times scale with (set by the autotune); 0 = not identified: the core\'s '
+                    'unscaled defaults',
+                    TIME_CONSTANT_RANGE_S,
+                ),
+            )
+        self.declare_parameter(
+            SUPPLY_NOMINAL_PARAMETER,
+            0.0,
+            _float_descriptor(
+                'nominal supply, kPa gauge, of the supply_pressure detector; 0 = the first '
+                'supply reading '
+                '(a positioner checks its supply when it starts)',
+                (0.0, 10000.0),
+            ),
+        )
         for field in fields(DiagnosticThresholds):
-            self.declare_parameter(DIAGNOSTICS_PREFIX + field.name, *_threshold_default(field.name))
+            self.declare_parameter(
+                DIAGNOSTICS_PREFIX + field.name, *_threshold_default(field.name)
+            )
 
         settings, mode = self._candidate([])
         self._core = PositionerController(settings, mode)
         self._supply_kpa = self._chamber_kpa = math.nan
-        self._first_supply_kpa: float | None = None  # the nominal when diagnostics.supply_nominal_kpa is 0
+        self._first_supply_kpa: float | None = (
+            None  # the nominal when diagnostics.supply_nominal_kpa is 0
+        )
         self._diagnostics = self._new_diagnostics(self._candidate_thresholds([]))
         self._period_s = 1.0 / rate_hz
-        self._status_every = 1 if status_rate_hz == 0.0 else max(1, round(rate_hz / status_rate_hz))
+        self._status_every = (
+            1 if status_rate_hz == 0.0 else max(1, round(rate_hz / status_rate_hz))
+        )
         self._command_pct: float | None = None
         self._manual_drive: float | None = None  # the owner's, in MANUAL, and the cycle it came at
         self._manual_cycle = 0
@@ -177,8 +267,9 @@ class PositionerControllerNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._drive_pub = self.create_publisher(Float64, DRIVE_TOPIC, STREAM_QOS)
         self._status_pub = self.create_publisher(PositionerStatus, STATUS_TOPIC, OUTPUT_QOS)
-        self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                                                      OUTPUT_QOS)
+        self._diagnostics_pub = self.create_publisher(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, OUTPUT_QOS
+        )
         self.create_subscription(ActuatorState, STATE_TOPIC, self._on_state, STREAM_QOS)
         self.create_subscription(Float64, COMMAND_TOPIC, self._on_command, COMMAND_QOS)
         self.create_subscription(Float64, MANUAL_DRIVE_TOPIC, self._on_manual_drive, STREAM_QOS)
@@ -190,8 +281,11 @@ class PositionerControllerNode(Node):
         self.get_logger().info(
             f'controlling at {rate_hz:g} Hz on each {self._trigger}, on '
             f'{"/clock" if self.get_clock().ros_time_is_active else "system time"}, '
-            f'mode {mode.name.lower()}: kp {s.kp:g}, ti_s {s.ti_s:g}, td_s {s.td_s:g}, tr_s {s.tr_s:g}, '
-            f'travel {s.x1_mm:g}..{s.x2_mm:g} mm ({s.action}); status at {rate_hz / self._status_every:g} Hz')
+            f'mode {mode.name.lower()}: kp {s.kp:g}, ti_s {s.ti_s:g}, td_s {s.td_s:g}, tr_s '
+            f'{s.tr_s:g}, '
+            f'travel {s.x1_mm:g}..{s.x2_mm:g} mm ({s.action}); status at '
+            f'{rate_hz / self._status_every:g} Hz'
+        )
 
     @property
     def controller(self) -> PositionerController:
@@ -210,17 +304,24 @@ class PositionerControllerNode(Node):
             raise ControllerError(f'mode={mode_name!r} not one of {tuple(MODES)}')
         return PidSettings(**values).validate(), MODES[mode_name]
 
-    def _candidate_thresholds(self, changed: Sequence[Parameter]) -> tuple[DiagnosticThresholds, float]:
-        """Diagnostics thresholds and nominal supply (0: the first reading) from the current parameters
-        with ``changed`` applied; validated (DiagnosticsError, a ControllerError, names the bad value)."""
+    def _candidate_thresholds(
+        self, changed: Sequence[Parameter]
+    ) -> tuple[DiagnosticThresholds, float]:
+        """Diagnostics thresholds and nominal supply (0: the first reading) from the current
+        parameters
+        with ``changed`` applied; validated (DiagnosticsError, a ControllerError, names the bad
+        value)."""
         names = [DIAGNOSTICS_PREFIX + f.name for f in fields(DiagnosticThresholds)]
-        values = {name: self.get_parameter(name).value
-                  for name in (*names, *TIME_CONSTANT_PARAMETERS, SUPPLY_NOMINAL_PARAMETER)}
+        values = {
+            name: self.get_parameter(name).value
+            for name in (*names, *TIME_CONSTANT_PARAMETERS, SUPPLY_NOMINAL_PARAMETER)
+        }
         values.update((p.name, p.value) for p in changed if p.name in values)
         return thresholds_of(values), values[SUPPLY_NOMINAL_PARAMETER]
 
     def _new_diagnostics(self, candidate: tuple[DiagnosticThresholds, float]) -> Diagnostics:
-        """A fresh core: timers and counters restart, so that no alarm mixes two sets of thresholds."""
+        """A fresh core: timers and counters restart, so that no alarm mixes two sets of
+        thresholds."""
         thresholds, nominal_kpa = candidate
         self._diagnostics_nominal_kpa = nominal_kpa
         return Diagnostics(thresholds, nominal_supply_kpa=nominal_kpa or self._first_supply_kpa)
@@ -246,7 +347,10 @@ class PositionerControllerNode(Node):
             else:
                 self._publish_drive(HOLD_DRIVE)  # the old mode's flow demand ends now
         thresholds, nominal_kpa = self._candidate_thresholds([])
-        if thresholds != self._diagnostics.thresholds or nominal_kpa != self._diagnostics_nominal_kpa:
+        if (
+            thresholds != self._diagnostics.thresholds
+            or nominal_kpa != self._diagnostics_nominal_kpa
+        ):
             self._diagnostics = self._new_diagnostics((thresholds, nominal_kpa))
             self._status_due = True
 
@@ -256,21 +360,35 @@ class PositionerControllerNode(Node):
         low_mm, high_mm = TRAVEL_LIMITS_MM
         if not low_mm <= msg.travel_mm <= high_mm:  # NaN fails too
             self._window.rejected_states += 1
-            self.get_logger().warning(f'actuator/state travel_mm={msg.travel_mm} ignored: not within '
-                                      f'[{low_mm:g}, {high_mm:g}] mm', throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(
+                f'actuator/state travel_mm={msg.travel_mm} ignored: not within '
+                f'[{low_mm:g}, {high_mm:g}] mm',
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
             return
         stamp = msg.header.stamp
         stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
         dt_s = math.nan if self._stamp_ns is None else (stamp_ns - self._stamp_ns) * 1e-9
-        if -STALE_PERIODS * self._period_s <= dt_s <= 0.0:  # a repeated or reordered sample: not fresh
+        if (
+            -STALE_PERIODS * self._period_s <= dt_s <= 0.0
+        ):  # a repeated or reordered sample: not fresh
             self._window.rejected_states += 1
-            self.get_logger().warning(f'actuator/state stamped {stamp_ns} ns ignored: not later than the last '
-                                      f'sample ({self._stamp_ns} ns)', throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(
+                f'actuator/state stamped {stamp_ns} ns ignored: not later than the last '
+                f'sample ({self._stamp_ns} ns)',
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
             return
-        self._stamp_ns = stamp_ns  # (further back than the stale window: the sensor's clock was reset)
+        self._stamp_ns = (
+            stamp_ns  # (further back than the stale window: the sensor's clock was reset)
+        )
         self._travel_mm = msg.travel_mm
         self._supply_kpa, self._chamber_kpa = msg.supply_pressure_kpa, msg.chamber_pressure_kpa
-        if self._first_supply_kpa is None and math.isfinite(self._supply_kpa) and self._supply_kpa > 0:
+        if (
+            self._first_supply_kpa is None
+            and math.isfinite(self._supply_kpa)
+            and self._supply_kpa > 0
+        ):
             self._first_supply_kpa = self._supply_kpa  # kept for the cores of later thresholds too
             if self._diagnostics.nominal_supply_kpa is None:
                 self._diagnostics.nominal_supply_kpa = self._supply_kpa
@@ -289,9 +407,15 @@ class PositionerControllerNode(Node):
             command_pct = check_command(msg.data)
         except ControllerInputError as err:
             self._window.rejected_commands += 1
-            kept = 'no command received yet' if self._command_pct is None else f'keeping {self._command_pct} %'
-            self.get_logger().warning(f'positioner/command rejected: {err}; {kept}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
+            kept = (
+                'no command received yet'
+                if self._command_pct is None
+                else f'keeping {self._command_pct} %'
+            )
+            self.get_logger().warning(
+                f'positioner/command rejected: {err}; {kept}',
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
             return
         if command_pct != self._command_pct:
             self._command_pct, self._status_due = command_pct, True
@@ -302,14 +426,16 @@ class PositionerControllerNode(Node):
             drive = check_manual_drive(msg.data)
         except ControllerInputError as err:
             self._window.rejected_manual_drives += 1
-            self.get_logger().warning(f'{MANUAL_DRIVE_TOPIC} rejected: {err}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(
+                f'{MANUAL_DRIVE_TOPIC} rejected: {err}', throttle_duration_sec=WARN_THROTTLE_S
+            )
             return
         if self._core.mode is not Mode.MANUAL:
             self._window.rejected_manual_drives += 1
             mode = self._core.mode.name.lower()
-            self.get_logger().warning(f'{MANUAL_DRIVE_TOPIC} ignored: mode {mode}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(
+                f'{MANUAL_DRIVE_TOPIC} ignored: mode {mode}', throttle_duration_sec=WARN_THROTTLE_S
+            )
             return
         self._manual_drive, self._manual_cycle = drive, self._cycle
         if not self._stale:
@@ -317,7 +443,11 @@ class PositionerControllerNode(Node):
 
     def _on_timer(self) -> None:
         now = self.get_clock().now()
-        dt_s = math.nan if self._last_timer_cycle is None else (now - self._last_timer_cycle).nanoseconds * 1e-9
+        dt_s = (
+            math.nan
+            if self._last_timer_cycle is None
+            else (now - self._last_timer_cycle).nanoseconds * 1e-9
+        )
         self._last_timer_cycle = now
         if not self._stale:
             self._cycle_once(dt_s, now.to_msg())
@@ -333,13 +463,16 @@ class PositionerControllerNode(Node):
         self._publish_status(self.get_clock().now().to_msg(), HOLD_DRIVE)
 
     def _cycle_once(self, dt_s: float, stamp) -> None:
-        """One control cycle on the latest sample: ``dt_s`` since the last one (nan: none before)."""
+        """One control cycle on the latest sample: ``dt_s`` since the last one (nan: none
+        before)."""
         started = time.perf_counter()
         window = self._window
         if self._last_cycle_wall_s is not None:
             window.periods_s.append(started - self._last_cycle_wall_s)
         self._last_cycle_wall_s = started
-        if not 0.0 < dt_s <= STALE_PERIODS * self._period_s:  # first sample, clock reset or long pause
+        if (
+            not 0.0 < dt_s <= STALE_PERIODS * self._period_s
+        ):  # first sample, clock reset or long pause
             if not math.isnan(dt_s):
                 window.time_jumps += 1
             dt_s, self._restart = self._period_s, True
@@ -349,17 +482,28 @@ class PositionerControllerNode(Node):
         if self._restart:
             self._core.reset(travel_mm)
             self._restart = False
-        fresh = (self._manual_drive is not None
-                 and self._cycle - self._manual_cycle <= STALE_PERIODS)
-        output = self._output = self._core.update(dt_s, self._command_pct, travel_mm,
-                                                  self._manual_drive if fresh else None)
+        fresh = (
+            self._manual_drive is not None and self._cycle - self._manual_cycle <= STALE_PERIODS
+        )
+        output = self._output = self._core.update(
+            dt_s, self._command_pct, travel_mm, self._manual_drive if fresh else None
+        )
         drive = output.drive
         self._publish_drive(drive)
         window.add_output(output)
-        changed = self._diagnostics.update(CellSample(
-            stamp_s(stamp), travel_mm, output.travel_pct, output.setpoint_pct,
-            drive, output.saturated, self._core.mode is Mode.AUTO,
-            self._supply_kpa, self._chamber_kpa))
+        changed = self._diagnostics.update(
+            CellSample(
+                stamp_s(stamp),
+                travel_mm,
+                output.travel_pct,
+                output.setpoint_pct,
+                drive,
+                output.saturated,
+                self._core.mode is Mode.AUTO,
+                self._supply_kpa,
+                self._chamber_kpa,
+            )
+        )
         if changed:
             self._status_due = True
             self._publish_diagnostic_statuses(self._detector_statuses())
@@ -383,9 +527,16 @@ class PositionerControllerNode(Node):
             travel_pct=math.nan if out is None else out.travel_pct,
             error_pct=math.nan if out is None else out.error_pct,
             drive=drive,
-            kp=s.kp, ti_s=s.ti_s, td_s=s.td_s, tr_s=s.tr_s, stale_input=self._stale,
-            x1_mm=s.x1_mm, x2_mm=s.x2_mm,
-            action=ACTIONS.index(s.action), alarms=self._diagnostics.alarm_bits)
+            kp=s.kp,
+            ti_s=s.ti_s,
+            td_s=s.td_s,
+            tr_s=s.tr_s,
+            stale_input=self._stale,
+            x1_mm=s.x1_mm,
+            x2_mm=s.x2_mm,
+            action=ACTIONS.index(s.action),
+            alarms=self._diagnostics.alarm_bits,
+        )
         msg.header.stamp = stamp
         msg.header.frame_id = ActuatorState.FRAME_ID
         self._status_pub.publish(msg)
@@ -402,25 +553,53 @@ class PositionerControllerNode(Node):
         else:
             level, message = DiagnosticStatus.OK, 'running'
         name = self.get_fully_qualified_name()
-        values = {'mode': self._core.mode.name.lower(), 'stale_input': str(stale), 'trigger': self._trigger,
-                  'rate_hz': f'{1.0 / self._period_s:g}', **window.figures()}
-        loop = DiagnosticStatus(level=level, name=f'{name}: control loop', message=message, hardware_id=name,
-                                values=[KeyValue(key=key, value=value) for key, value in values.items()])
+        values = {
+            'mode': self._core.mode.name.lower(),
+            'stale_input': str(stale),
+            'trigger': self._trigger,
+            'rate_hz': f'{1.0 / self._period_s:g}',
+            **window.figures(),
+        }
+        loop = DiagnosticStatus(
+            level=level,
+            name=f'{name}: control loop',
+            message=message,
+            hardware_id=name,
+            values=[KeyValue(key=key, value=value) for key, value in values.items()],
+        )
         self._publish_diagnostic_statuses([loop, *self._detector_statuses()])
 
     def _detector_statuses(self) -> list[DiagnosticStatus]:
-        """One status per valve detector (named ``<node>: <detector>``), then the valve counters."""
+        """One status per valve detector (named ``<node>: <detector>``), then the valve
+        counters."""
         name, diagnostics = self.get_fully_qualified_name(), self._diagnostics
-        statuses = [DiagnosticStatus(level=bytes([s.level]), name=f'{name}: {s.name}', message=s.message,
-                                     hardware_id=name, values=[KeyValue(key=k, value=v) for k, v in s.values])
-                    for s in diagnostics.statuses()]
+        statuses = [
+            DiagnosticStatus(
+                level=bytes([s.level]),
+                name=f'{name}: {s.name}',
+                message=s.message,
+                hardware_id=name,
+                values=[KeyValue(key=k, value=v) for k, v in s.values],
+            )
+            for s in diagnostics.statuses()
+        ]
         strokes = diagnostics.total_travel_pct / 100.0
-        counters = {'total_travel_strokes': f'{strokes:.3f}', 'total_travel_pct': f'{diagnostics.total_travel_pct:.1f}',
-                    'reversals': str(diagnostics.reversals), 'alarms': str(diagnostics.alarm_bits)}
-        statuses.append(DiagnosticStatus(
-            level=DiagnosticStatus.OK, name=f'{name}: valve counters', hardware_id=name,
-            message=f'{strokes:.2f} strokes of total travel, {diagnostics.reversals} reversals',
-            values=[KeyValue(key=key, value=value) for key, value in counters.items()]))
+        counters = {
+            'total_travel_strokes': f'{strokes:.3f}',
+            'total_travel_pct': f'{diagnostics.total_travel_pct:.1f}',
+            'reversals': str(diagnostics.reversals),
+            'alarms': str(diagnostics.alarm_bits),
+        }
+        statuses.append(
+            DiagnosticStatus(
+                level=DiagnosticStatus.OK,
+                name=f'{name}: valve counters',
+                hardware_id=name,
+                message=f'{strokes:.2f} strokes of total travel, '
+                f'{diagnostics.reversals} reversals',
+                values=[KeyValue(key=key, value=value) for key, value in counters.items()],
+            )
+        )
         return statuses
 
     def _publish_diagnostic_statuses(self, statuses: list[DiagnosticStatus]) -> None:
@@ -430,21 +609,29 @@ class PositionerControllerNode(Node):
 
 
 def _threshold_default(name: str) -> tuple[float | int, ParameterDescriptor]:
-    """The parameter default and descriptor of threshold ``name``: 0 (scaled) or the core's default."""
+    """The parameter default and descriptor of threshold ``name``: 0 (scaled) or the core's
+    default."""
     default = getattr(DiagnosticThresholds(), name)
     if isinstance(default, int):
-        return default, ParameterDescriptor(description=f'diagnostics threshold {name}',
-                                            integer_range=[IntegerRange(from_value=1, to_value=1000)])
+        return default, ParameterDescriptor(
+            description=f'diagnostics threshold {name}',
+            integer_range=[IntegerRange(from_value=1, to_value=1000)],
+        )
     limits = next(limits for suffix, limits in THRESHOLD_RANGES.items() if name.endswith(suffix))
     if name in SCALED_THRESHOLDS:
-        return 0.0, _float_descriptor(f'diagnostics threshold {name}; 0 = the core\'s default, scaled from '
-                                      't_up_s and t_down_s when they are identified', limits)
+        return 0.0, _float_descriptor(
+            f'diagnostics threshold {name}; 0 = the core\'s default, scaled from '
+            't_up_s and t_down_s when they are identified',
+            limits,
+        )
     return default, _float_descriptor(f'diagnostics threshold {name}', limits)
 
 
 def thresholds_of(values: dict[str, Any]) -> DiagnosticThresholds:
-    """The thresholds the parameter ``values`` (``diagnostics.<field>``, ``t_up_s``, ``t_down_s``) make:
-    a scaled threshold at 0 takes the core's value (scaled when both time constants are identified),
+    """The thresholds the parameter ``values`` (``diagnostics.<field>``, ``t_up_s``, ``t_down_s``)
+    make:
+    a scaled threshold at 0 takes the core's value (scaled when both time constants are
+    identified),
     every other value is explicit and wins. Raises DiagnosticsError naming a bad value."""
     explicit = {}
     for field in fields(DiagnosticThresholds):
@@ -501,11 +688,15 @@ class _Window:
 # How a process runs this node, alone (main) or with others (positioner_bringup's plant_host).
 NODE = PositionerControllerNode
 EXECUTOR = 'events'
-START_ERRORS: tuple[type[Exception], ...] = (ControllerError, ParameterException)  # one line, status 1
+START_ERRORS: tuple[type[Exception], ...] = (
+    ControllerError,
+    ParameterException,
+)  # one line, status 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run one controller node (``--executor events|single``); ROS arguments pass through to rclpy."""
+    """Run one controller node (``--executor events|single``); ROS arguments pass through to
+    rclpy."""
     return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 

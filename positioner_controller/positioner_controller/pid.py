@@ -1,10 +1,11 @@
 """The positioner's inner loop (C2): a discrete PID with a setpoint ramp on normalised stem travel.
 
-Everything inside runs on the travel fraction ``y = (travel_mm - x1_mm) / (x2_mm - x1_mm)``, 0 at the
-position after full discharge, 1 after full charge. Drive +1 charges the chamber and moves the stem
-from x1 toward x2, so a positive error on this scale asks for positive drive whatever the sign of
-``x2_mm - x1_mm``. The CV scale of the external controller is ``y`` (action ``direct``) or ``1 - y``
-(``reverse``); percent appears only in the arguments and results of :meth:`PositionerController.update`.
+Everything inside runs on the travel fraction ``y = (travel_mm - x1_mm) / (x2_mm - x1_mm)``, 0 at
+the position after full discharge, 1 after full charge. Drive +1 charges the chamber and moves the
+stem from x1 toward x2, so a positive error on this scale asks for positive drive whatever the sign
+of ``x2_mm - x1_mm``. The CV scale of the external controller is ``y`` (action ``direct``) or ``1 -
+y`` (``reverse``); percent appears only in the arguments and results of
+:meth:`PositionerController.update`.
 
 Control law (ideal form, derivative on measurement, sample time ``dt``)::
 
@@ -19,14 +20,15 @@ saturated and the error pushes further into the same limit, and it is kept withi
 It was chosen over back-calculation because it needs no tracking time constant to tune across the
 wide Ti range (0.01..10000 s), and it leaves the integral exactly where saturation found it.
 
-Inputs that are not finite (and a CV outside 0..100 %) raise :class:`ControllerInputError` before any
-state changes, so a bad sample can never poison the controller.
+Inputs that are not finite (and a CV outside 0..100 %) raise :class:`ControllerInputError` before
+any state changes, so a bad sample can never poison the controller.
 
 One set of equations (``_filter_velocity``, ``_ramp``, ``_control``) runs on Python floats in
 :class:`PositionerController` (the node's 400 Hz loop) and on numpy arrays of shape (N,) in
 :class:`PidBatch` (N candidate settings closed around a simulated batch in virtual time), as the
 plant model does with its float and array operations.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -42,21 +44,28 @@ import numpy as np
 from positioner_controller.errors import ControllerInputError, ControllerSettingsError
 
 #: Ranges of the tuned settings; the autotune clamps its results to these.
-SETTING_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({
-    'kp': (0.01, 100.0),
-    'ti_s': (0.01, 10000.0),
-    'td_s': (0.0, 10.0),
-    'tr_s': (0.0, 600.0),
-})
+SETTING_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType(
+    {
+        'kp': (0.01, 100.0),
+        'ti_s': (0.01, 10000.0),
+        'td_s': (0.0, 10.0),
+        'tr_s': (0.0, 600.0),
+    }
+)
 #: Range of each travel limit, x1_mm and x2_mm.
 TRAVEL_LIMITS_MM: tuple[float, float] = (-1000.0, 1000.0)
 #: Smallest usable travel range |x2_mm - x1_mm|.
 MIN_SPAN_MM = 0.1
 #: Every numeric PidSettings field with its range: the tuned ones, the travel limits, the shaping.
-FIELD_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType({
-    **SETTING_RANGES, 'x1_mm': TRAVEL_LIMITS_MM, 'x2_mm': TRAVEL_LIMITS_MM,
-    'derivative_filter_n': (1.0, 100.0), 'integral_deadband': (0.0, 0.05),
-})
+FIELD_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType(
+    {
+        **SETTING_RANGES,
+        'x1_mm': TRAVEL_LIMITS_MM,
+        'x2_mm': TRAVEL_LIMITS_MM,
+        'derivative_filter_n': (1.0, 100.0),
+        'integral_deadband': (0.0, 0.05),
+    }
+)
 #: The actions, numbered as positioner_msgs/PositionerStatus (DIRECT 0, REVERSE 1).
 ACTIONS: tuple[str, ...] = ('direct', 'reverse')
 DRIVE_LIMIT = 1.0
@@ -82,9 +91,9 @@ class Mode(IntEnum):
 class PidSettings:
     """Controller settings: the four tuned by the autotune, the travel range, and the shaping.
 
-    ``integral_deadband`` is a fraction of the travel range: while ``|e|`` is within it the integral
-    holds, so stiction cannot make the stem hunt around the setpoint. ``derivative_filter_n`` sets
-    the derivative filter ``tf = td_s / N``.
+    ``integral_deadband`` is a fraction of the travel range: while ``|e|`` is within it the
+    integral holds, so stiction cannot make the stem hunt around the setpoint.
+    ``derivative_filter_n`` sets the derivative filter ``tf = td_s / N``.
     """
 
     kp: float
@@ -106,7 +115,9 @@ class PidSettings:
                 problems.append(f'{name}={value!r} outside [{low}, {high}]')
                 bad.add(name)
         if not bad & {'x1_mm', 'x2_mm'} and abs(self.span_mm) < MIN_SPAN_MM:
-            problems.append(f'x1_mm={self.x1_mm!r} and x2_mm={self.x2_mm!r} span less than {MIN_SPAN_MM} mm')
+            problems.append(
+                f'x1_mm={self.x1_mm!r} and x2_mm={self.x2_mm!r} span less than {MIN_SPAN_MM} mm'
+            )
         if self.action not in ACTIONS:
             problems.append(f'action={self.action!r} not one of {ACTIONS}')
         if problems:
@@ -123,7 +134,8 @@ class PidSettings:
         return self.x2_mm - self.x1_mm
 
     def travel_cv(self, travel_mm: Any) -> Any:
-        """Measured travel (a float or an array) on the CV scale, as a fraction: what the loop compares
+        """Measured travel (a float or an array) on the CV scale, as a fraction: what the loop
+        compares
         with the setpoint, and what an offline analysis of the stem travel must use."""
         return _travel_cv(_law_of(self), travel_mm)
 
@@ -161,7 +173,8 @@ _ARRAY_OPS = _Ops(np.minimum, np.maximum, np.abs, np.where)
 class _Law(NamedTuple):
     """The settings as the equations use them, floats or arrays of shape (N,).
 
-    The CV map is ``cv = cv_offset + cv_sign * y``: (0, 1) direct, (1, -1) reverse, its own inverse.
+    The CV map is ``cv = cv_offset + cv_sign * y``: (0, 1) direct, (1, -1) reverse, its own
+    inverse.
     """
 
     kp: Any
@@ -178,9 +191,18 @@ class _Law(NamedTuple):
 
 def _law_of(settings: PidSettings) -> _Law:
     reverse = settings.action == 'reverse'
-    return _Law(settings.kp, settings.ti_s, settings.td_s, settings.tr_s,
-                settings.td_s / settings.derivative_filter_n, settings.x1_mm, settings.span_mm,
-                1.0 if reverse else 0.0, -1.0 if reverse else 1.0, settings.integral_deadband)
+    return _Law(
+        settings.kp,
+        settings.ti_s,
+        settings.td_s,
+        settings.tr_s,
+        settings.td_s / settings.derivative_filter_n,
+        settings.x1_mm,
+        settings.span_mm,
+        1.0 if reverse else 0.0,
+        -1.0 if reverse else 1.0,
+        settings.integral_deadband,
+    )
 
 
 class _LoopState:
@@ -210,7 +232,8 @@ def _filter_velocity(k: _Law, st: _LoopState, dt_s: float, travel_mm: Any) -> No
 
 
 def _ramp(ops: _Ops, k: _Law, setpoint: Any, target: Any, dt_s: float) -> Any:
-    """Move ``setpoint`` toward ``target`` by at most ``dt_s / tr_s`` (100 % per tr_s; 0 = step)."""
+    """Move ``setpoint`` toward ``target`` by at most ``dt_s / tr_s`` (100 % per tr_s; 0 =
+    step)."""
     step = dt_s / ops.maximum(k.tr_s, 1e-300)
     ramped = setpoint + ops.minimum(ops.maximum(target - setpoint, -step), step)
     return ops.where(k.tr_s == 0.0, target, ramped)
@@ -235,8 +258,11 @@ def _control(ops: _Ops, k: _Law, st: _LoopState, dt_s: float) -> Any:
     error = _error(k, st, st.setpoint)
     proportional_derivative = _proportional_and_derivative(k, st, st.setpoint)
     u_held = proportional_derivative + st.integral
-    holding = (((u_held >= DRIVE_LIMIT) & (error > 0.0)) | ((u_held <= -DRIVE_LIMIT) & (error < 0.0))
-               | (ops.absolute(error) <= k.integral_deadband))
+    holding = (
+        ((u_held >= DRIVE_LIMIT) & (error > 0.0))
+        | ((u_held <= -DRIVE_LIMIT) & (error < 0.0))
+        | (ops.absolute(error) <= k.integral_deadband)
+    )
     integrated = _clip(ops, st.integral + k.kp * dt_s / k.ti_s * error)
     st.integral = ops.where(holding, st.integral, integrated)
     return proportional_derivative + st.integral
@@ -290,7 +316,8 @@ class PositionerController:
         st.integral = _clip(_FLOAT_OPS, st.integral + before - after)
 
     def set_mode(self, mode: Mode, travel_mm: float | None = None) -> None:
-        """Change mode; with ``travel_mm``, also restart from that measurement (see :meth:`reset`)."""
+        """Change mode; with ``travel_mm``, also restart from that measurement (see
+        :meth:`reset`)."""
         if travel_mm is not None:
             self.reset(travel_mm)
         self._mode = Mode(mode)
@@ -301,8 +328,13 @@ class PositionerController:
         travel_mm = float(travel_mm)
         self._state = _LoopState(_travel_cv(self._law, travel_mm), 0.0, 0.0, travel_mm)
 
-    def update(self, dt_s: float, command_pct: float | None, travel_mm: float,
-               manual_drive: float | None = None) -> ControlOutput:
+    def update(
+        self,
+        dt_s: float,
+        command_pct: float | None,
+        travel_mm: float,
+        manual_drive: float | None = None,
+    ) -> ControlOutput:
         """Run one cycle of ``dt_s`` seconds with the CV ``command_pct`` and the measured travel.
 
         ``command_pct`` None (no command received yet) holds the setpoint. The first measurement
@@ -324,9 +356,11 @@ class PositionerController:
         _filter_velocity(k, st, dt_s, float(travel_mm))
         y_cv = _travel_cv(k, st.travel_mm)
         if self._mode is not Mode.AUTO:
-            # Setpoint at the stem, so P is 0, and the integral at the held output, 0. Not at -D, which
+            # Setpoint at the stem, so P is 0, and the integral at the held output, 0. Not at -D,
+            # which
             # would make a return while the stem moves (the end of an autotune) drive-free for one
-            # cycle only to leave -D in the integral for good: with Ti of minutes, a lasting offset.
+            # cycle only to leave -D in the integral for good: with Ti of minutes, a lasting
+            # offset.
             st.setpoint, st.integral = y_cv, 0.0
             manual = self._mode is Mode.MANUAL and manual_drive is not None
             drive = manual_drive if manual else HOLD_DRIVE
@@ -334,8 +368,13 @@ class PositionerController:
         if command_pct is not None:
             st.setpoint = _ramp(_FLOAT_OPS, k, st.setpoint, command_pct / 100.0, dt_s)
         u = _control(_FLOAT_OPS, k, st, dt_s)
-        return ControlOutput(_clip(_FLOAT_OPS, u), 100.0 * st.setpoint, 100.0 * y_cv,
-                             100.0 * (st.setpoint - y_cv), abs(u) > DRIVE_LIMIT)
+        return ControlOutput(
+            _clip(_FLOAT_OPS, u),
+            100.0 * st.setpoint,
+            100.0 * y_cv,
+            100.0 * (st.setpoint - y_cv),
+            abs(u) > DRIVE_LIMIT,
+        )
 
 
 class PidBatch:
@@ -371,8 +410,11 @@ class PidBatch:
         zero = np.zeros(len(self))
         self._state = _LoopState(_travel_cv(self._law, travel_mm), zero, zero.copy(), travel_mm)
 
-    def update(self, dt_s: float, command: np.ndarray | float, travel_mm: np.ndarray) -> np.ndarray:
-        """One cycle toward the CV ``command`` (fractions) with the measured travels; the drives."""
+    def update(
+        self, dt_s: float, command: np.ndarray | float, travel_mm: np.ndarray
+    ) -> np.ndarray:
+        """One cycle toward the CV ``command`` (fractions) with the measured travels; the
+        drives."""
         if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise ControllerInputError(f'dt_s={dt_s!r} must be finite and positive')
         k, st = self._law, self._state
@@ -384,8 +426,9 @@ class PidBatch:
         travel_mm = np.broadcast_to(np.asarray(travel_mm, dtype=float), (len(self),))
         bad = np.flatnonzero(~np.isfinite(travel_mm))
         if bad.size:
-            raise ControllerInputError(f'travel_mm of controllers {bad.tolist()} not finite: '
-                                       f'{travel_mm[bad].tolist()}')
+            raise ControllerInputError(
+                f'travel_mm of controllers {bad.tolist()} not finite: {travel_mm[bad].tolist()}'
+            )
         return travel_mm
 
 
@@ -402,7 +445,8 @@ def check_manual_drive(drive: float) -> float:
     _require_finite(manual_drive=drive)
     if not -DRIVE_LIMIT <= drive <= DRIVE_LIMIT:
         raise ControllerInputError(
-            f'manual_drive={drive!r} outside [{-DRIVE_LIMIT:g}, {DRIVE_LIMIT:g}]')
+            f'manual_drive={drive!r} outside [{-DRIVE_LIMIT:g}, {DRIVE_LIMIT:g}]'
+        )
     return drive
 
 

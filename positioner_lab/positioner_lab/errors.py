@@ -1,4 +1,5 @@
 """The errors of positioner_lab: one base, one class per module that can fail on its input."""
+
 from __future__ import annotations
 
 

@@ -4,6 +4,7 @@ Drawn on matplotlib's Agg canvas directly, without pyplot: no display needed, no
 state, so they are safe to draw from any thread. They draw what the analysis found (a
 :class:`BagReport`) and never compute it again.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -36,7 +37,8 @@ def _save(fig: Figure, png: str | Path) -> Path:
 
 
 def plot_time_series(rec: Recording, report: BagReport, png: str | Path) -> Path:
-    """Setpoint (green) and travel (red) over time, the report's autotune experiments shaded (Figs. 19, 20).
+    """Setpoint (green) and travel (red) over time, the report's autotune experiments shaded (Figs.
+    19, 20).
 
     Without ``positioner/status`` in the recording: the stem travel in mm.
     """
@@ -45,15 +47,22 @@ def plot_time_series(rec: Recording, report: BagReport, png: str | Path) -> Path
     t0, st = rec.start_s, rec.status
     if len(st):
         ax.plot(st.t_s - t0, st.command_pct, color='0.6', lw=0.8, ls='--', label='command (CV)')
-        ax.plot(st.t_s - t0, st.setpoint_pct, color=SP_COLOUR, lw=1.2, label='SP (setpoint after ramp)')
+        ax.plot(
+            st.t_s - t0, st.setpoint_pct, color=SP_COLOUR, lw=1.2, label='SP (setpoint after ramp)'
+        )
         ax.plot(st.t_s - t0, st.travel_pct, color=PV_COLOUR, lw=1.0, label='PV (travel)')
         ax.set_ylabel('% of the travel range x1..x2')
     else:
         ax.plot(rec.states.t_s - t0, rec.states.travel_mm, color=PV_COLOUR, lw=1.0, label='travel')
         ax.set_ylabel('travel, mm')
     for index, experiment in enumerate(report.experiments):
-        ax.axvspan(experiment.t_start_s - t0, experiment.t_end_s - t0, color=CHARGE_COLOUR, alpha=0.12,
-                   label='autotune experiment' if index == 0 else None)
+        ax.axvspan(
+            experiment.t_start_s - t0,
+            experiment.t_end_s - t0,
+            color=CHARGE_COLOUR,
+            alpha=0.12,
+            label='autotune experiment' if index == 0 else None,
+        )
     ax.set_xlabel(f'time since {t0:.3f} s, s')
     ax.set_title(_title(rec))
     ax.grid(True, alpha=0.3)
@@ -61,39 +70,57 @@ def plot_time_series(rec: Recording, report: BagReport, png: str | Path) -> Path
     return _save(fig, png)
 
 
-def plot_normalised_responses(rec: Recording, experiment: ExperimentReport, png: str | Path) -> Path:
-    """Charge and discharge responses of one experiment over x1..x2, both from their onset (Fig. 5)."""
+def plot_normalised_responses(
+    rec: Recording, experiment: ExperimentReport, png: str | Path
+) -> Path:
+    """Charge and discharge responses of one experiment over x1..x2, both from their onset (Fig.
+    5)."""
     charge, discharge = normalised_responses(rec, experiment)
     result = experiment.result
     fig = Figure(figsize=(8, 4.5), layout='constrained')
     ax = fig.add_subplot()
-    ax.plot(charge.t_s, charge.fraction, color=CHARGE_COLOUR,
-            label=f'charge: T_up {result.t_up_s:.3f} s (dead time {charge.dead_time_s:.3f} s)')
-    ax.plot(discharge.t_s, discharge.fraction, color=DISCHARGE_COLOUR,
-            label=f'discharge: T_down {result.t_down_s:.3f} s (dead time {discharge.dead_time_s:.3f} s)')
+    ax.plot(
+        charge.t_s,
+        charge.fraction,
+        color=CHARGE_COLOUR,
+        label=f'charge: T_up {result.t_up_s:.3f} s (dead time {charge.dead_time_s:.3f} s)',
+    )
+    ax.plot(
+        discharge.t_s,
+        discharge.fraction,
+        color=DISCHARGE_COLOUR,
+        label=f'discharge: T_down {result.t_down_s:.3f} s (dead time {discharge.dead_time_s:.3f} '
+        's)',
+    )
     ax.set_xlim(-0.05 * charge.t_s[-1], max(charge.t_s[-1], discharge.t_s[-1]))
     ax.set_ylim(-0.05, 1.1)
     ax.set_xlabel('time since the stem left its start by 1 % of x1..x2, s')
     ax.set_ylabel('travel, fraction of x1..x2 from the start')
-    ax.set_title(f'{_title(rec)}: directionality (x1 {result.x1_mm:.2f} mm, x2 {result.x2_mm:.2f} mm)')
+    ax.set_title(
+        f'{_title(rec)}: directionality (x1 {result.x1_mm:.2f} mm, x2 {result.x2_mm:.2f} mm)'
+    )
     ax.grid(True, alpha=0.3)
     ax.legend(loc='lower right', fontsize='small')
     return _save(fig, png)
 
 
 def plot_static(rec: Recording, report: BagReport, png: str | Path) -> Path:
-    """The report's travel against command, rising and falling, and below it their deviation from the ideal
+    """The report's travel against command, rising and falling, and below it their deviation from
+    the ideal
     line (Fig. 18)."""
     static = report.static
     if static is None:
-        raise BagAnalysisError(f'{_title(rec)} holds no sweep of the command up and down: '
-                               'no static characteristic to plot')
+        raise BagAnalysisError(
+            f'{_title(rec)} holds no sweep of the command up and down: '
+            'no static characteristic to plot'
+        )
     fig = Figure(figsize=(7, 7), layout='constrained')
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
     top.plot([0, 100], [0, 100], color='k', lw=0.8, ls='--', label='ideal')
-    for command, travel, colour, label in ((static.command_up_pct, static.travel_up_pct, RISING_COLOUR, 'rising'),
-                                           (static.command_down_pct, static.travel_down_pct, FALLING_COLOUR,
-                                            'falling')):
+    for command, travel, colour, label in (
+        (static.command_up_pct, static.travel_up_pct, RISING_COLOUR, 'rising'),
+        (static.command_down_pct, static.travel_down_pct, FALLING_COLOUR, 'falling'),
+    ):
         top.plot(command, travel, color=colour, marker='.', ms=3, lw=1.0, label=f'command {label}')
         bottom.plot(command, travel - command, color=colour, marker='.', ms=3, lw=1.0)
     for level in (-SS_ERROR_LIMIT_PCT, SS_ERROR_LIMIT_PCT):
@@ -103,8 +130,12 @@ def plot_static(rec: Recording, report: BagReport, png: str | Path) -> Path:
     top.set_xlim(low - 2, high + 2)
     top.set_ylim(low - 2, high + 2)
     top.set_ylabel('travel, %')
-    top.set_title(f'{_title(rec)}: hysteresis {static.hysteresis_pct:.2f} % (at {static.hysteresis_at_pct:.1f} %), '
-                  f'max deviation {static.max_deviation_pct:.2f} %', fontsize='medium')
+    top.set_title(
+        f'{_title(rec)}: hysteresis {static.hysteresis_pct:.2f} % (at '
+        f'{static.hysteresis_at_pct:.1f} %), '
+        f'max deviation {static.max_deviation_pct:.2f} %',
+        fontsize='medium',
+    )
     top.legend(loc='upper left', fontsize='small')
     bottom.set_xlabel('command (CV), %')
     bottom.set_ylabel(f'travel - command, %\n(dotted: +-{SS_ERROR_LIMIT_PCT:g} %)')
@@ -124,39 +155,78 @@ def write_figures(rec: Recording, report: BagReport, png: str | Path) -> list[Pa
     paths = [plot_time_series(rec, report, png)]
     identified = [experiment for experiment in report.experiments if experiment.ok]
     for number, experiment in enumerate(identified, start=1):
-        paths.append(plot_normalised_responses(rec, experiment,
-                                               beside('responses' if number == 1 else f'responses_{number}')))
+        paths.append(
+            plot_normalised_responses(
+                rec, experiment, beside('responses' if number == 1 else f'responses_{number}')
+            )
+        )
     if report.static is not None:
         paths.append(plot_static(rec, report, beside('static')))
     return paths
 
 
-def plot_signature(report: SignatureReport, png: str | Path, title: str = 'valve signature') -> Path:
-    """The valve signature: travel against chamber pressure, rising and falling branches, with the band,
-    the friction and the bench range marked (Fig. 18); beside it travel and pressure over the sweep (as
-    Fig. 5 sets the two directions side by side). Without a pressure, the travel over time alone."""
+def plot_signature(
+    report: SignatureReport, png: str | Path, title: str = 'valve signature'
+) -> Path:
+    """The valve signature: travel against chamber pressure, rising and falling branches, with the
+    band,
+    the friction and the bench range marked (Fig. 18); beside it travel and pressure over the sweep
+    (as
+    Fig. 5 sets the two directions side by side). Without a pressure, the travel over time
+    alone."""
     fig = Figure(figsize=(12, 4.8), layout='constrained')
     loop, sweep = fig.subplots(1, 2, width_ratios=(1.2, 1))
     up, down = report.rising, report.falling
     t0 = up.t_s[0] if len(up.t_s) else 0.0
     if report.hysteresis_pct is not None:
-        loop.plot(up.pressure_kpa, up.travel_pct, color=RISING_COLOUR, lw=0.8, label='rising (charging)')
-        loop.plot(down.pressure_kpa, down.travel_pct, color=FALLING_COLOUR, lw=0.8, label='falling (discharging)')
+        loop.plot(
+            up.pressure_kpa, up.travel_pct, color=RISING_COLOUR, lw=0.8, label='rising (charging)'
+        )
+        loop.plot(
+            down.pressure_kpa,
+            down.travel_pct,
+            color=FALLING_COLOUR,
+            lw=0.8,
+            label='falling (discharging)',
+        )
         low, high = report.bench_kpa
-        loop.plot([low, high], [0.0, 100.0], color='0.3', ls='--', lw=1.0,
-                  label=f'spring (mid-line): bench {low:.1f}-{high:.1f} kPa')
+        loop.plot(
+            [low, high],
+            [0.0, 100.0],
+            color='0.3',
+            ls='--',
+            lw=1.0,
+            label=f'spring (mid-line): bench {low:.1f}-{high:.1f} kPa',
+        )
         mid = 50.0
         p_mid = low + mid * report.spring_kpa_per_pct
-        loop.annotate('', xy=(p_mid + report.friction_kpa, mid), xytext=(p_mid - report.friction_kpa, mid),
-                      arrowprops=dict(arrowstyle='<->', color='k'))
-        loop.text(p_mid, mid + 3, f'2 x friction {2 * report.friction_kpa:.2f} kPa'
-                  + (f' ({report.friction_n:.0f} N each way)' if report.friction_n is not None else '')
-                  + f'\nband {report.hysteresis_pct:.2f} % of x1..x2', ha='right', va='bottom', fontsize='small')
+        loop.annotate(
+            '',
+            xy=(p_mid + report.friction_kpa, mid),
+            xytext=(p_mid - report.friction_kpa, mid),
+            arrowprops=dict(arrowstyle='<->', color='k'),
+        )
+        loop.text(
+            p_mid,
+            mid + 3,
+            f'2 x friction {2 * report.friction_kpa:.2f} kPa'
+            + (f' ({report.friction_n:.0f} N each way)' if report.friction_n is not None else '')
+            + f'\nband {report.hysteresis_pct:.2f} % of x1..x2',
+            ha='right',
+            va='bottom',
+            fontsize='small',
+        )
         for value, name in ((report.travel_start_kpa, 'start'), (report.travel_end_kpa, 'end')):
             if value is not None:
                 loop.axvline(value, color=RISING_COLOUR, ls=':', lw=0.8)
-                loop.text(value, 102 if name == 'end' else -6, f'travel {name} {value:.1f} kPa', ha='center',
-                          fontsize='x-small', color=RISING_COLOUR)
+                loop.text(
+                    value,
+                    102 if name == 'end' else -6,
+                    f'travel {name} {value:.1f} kPa',
+                    ha='center',
+                    fontsize='x-small',
+                    color=RISING_COLOUR,
+                )
         loop.set_xlabel('chamber pressure, kPa (gauge)')
         loop.set_ylabel('travel, % of x1..x2')
         loop.legend(loc='lower right', fontsize='small')
@@ -165,7 +235,14 @@ def plot_signature(report: SignatureReport, png: str | Path, title: str = 'valve
         sweep_p.plot(down.t_s - t0, down.pressure_kpa, color='0.6', lw=0.6)
         sweep_p.set_ylabel('chamber pressure, kPa (grey)')
     else:
-        loop.text(0.5, 0.5, f'no loop: {report.absent_reason}', ha='center', va='center', transform=loop.transAxes)
+        loop.text(
+            0.5,
+            0.5,
+            f'no loop: {report.absent_reason}',
+            ha='center',
+            va='center',
+            transform=loop.transAxes,
+        )
         loop.set_axis_off()
     sweep.plot(up.t_s - t0, up.travel_pct, color=RISING_COLOUR, lw=1.0, label='rising')
     sweep.plot(down.t_s - t0, down.travel_pct, color=FALLING_COLOUR, lw=1.0, label='falling')
@@ -174,6 +251,9 @@ def plot_signature(report: SignatureReport, png: str | Path, title: str = 'valve
     sweep.legend(loc='upper left', fontsize='small')
     for ax in (loop, sweep):
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f'{title}: x1 {report.x1_mm:.2f} mm, x2 {report.x2_mm:.2f} mm, ramp {report.ramp_kpa_s:.2f} kPa/s, '
-                 f'{report.duration_s:.0f} s')
+    fig.suptitle(
+        f'{title}: x1 {report.x1_mm:.2f} mm, x2 {report.x2_mm:.2f} mm, ramp '
+        f'{report.ramp_kpa_s:.2f} kPa/s, '
+        f'{report.duration_s:.0f} s'
+    )
     return _save(fig, png)

@@ -1,14 +1,18 @@
-"""A cell's recording: one numpy series per topic of one cell, read from or written to a rosbag2 bag.
+"""A cell's recording: one numpy series per topic of one cell, read from or written to a rosbag2
+bag.
 
-:class:`Recording` is the data model that the offline analysis (:mod:`positioner_lab.bag_analysis`),
+:class:`Recording` is the data model that the offline analysis
+  (:mod:`positioner_lab.bag_analysis`),
 the plots and the virtual-time session (:mod:`positioner_lab.session`) share: ``actuator/state``,
 ``positioner/status``, ``positioner/command`` and ``actuator/drive`` of one namespace, each a
 frozen dataclass of equal-length columns. :func:`load_recording` reads one from a bag (MCAP or
 sqlite3, as ``positioner record`` writes it), :func:`write_recording` writes one back.
 
 Times are header stamps on the stamped topics (the clock the nodes ran on, converted as the live
-nodes convert them) and the bag's receive time on ``std_msgs/Float64`` topics, which carry no stamp.
+nodes convert them) and the bag's receive time on ``std_msgs/Float64`` topics, which carry no
+stamp.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -59,7 +63,8 @@ class StateSeries(_Series):
 
 @dataclass(frozen=True)
 class StatusSeries(_Series):
-    """``positioner/status``: the controller's view at its status rate and at each change of command or
+    """``positioner/status``: the controller's view at its status rate and at each change of
+    command or
     mode; ``t_s`` is the header stamp (that of the sample the cycle ran on)."""
 
     t_s: np.ndarray
@@ -81,7 +86,8 @@ class StatusSeries(_Series):
 
 @dataclass(frozen=True)
 class ValueSeries(_Series):
-    """A ``std_msgs/Float64`` topic; ``t_s`` is the bag's receive time (the message has no stamp)."""
+    """A ``std_msgs/Float64`` topic; ``t_s`` is the bag's receive time (the message has no
+    stamp)."""
 
     t_s: np.ndarray
     value: np.ndarray
@@ -95,17 +101,24 @@ class _Topic(NamedTuple):
 
 _DTYPES = {'drive_source': np.uint8, 'mode': np.uint8, 'action': np.uint8, 'stale_input': bool}
 # Topics relative to the cell's namespace.
-_TOPICS = {STATE_TOPIC: _Topic(ACTUATOR_STATE, StateSeries, 'states'),
-           STATUS_TOPIC: _Topic(POSITIONER_STATUS, StatusSeries, 'status'),
-           COMMAND_TOPIC: _Topic(FLOAT64, ValueSeries, 'commands'),
-           DRIVE_TOPIC: _Topic(FLOAT64, ValueSeries, 'drives')}
+_TOPICS = {
+    STATE_TOPIC: _Topic(ACTUATOR_STATE, StateSeries, 'states'),
+    STATUS_TOPIC: _Topic(POSITIONER_STATUS, StatusSeries, 'status'),
+    COMMAND_TOPIC: _Topic(FLOAT64, ValueSeries, 'commands'),
+    DRIVE_TOPIC: _Topic(FLOAT64, ValueSeries, 'drives'),
+}
 
 
 def series_of(cls: type, rows: Sequence[tuple]) -> Any:
     """A series of ``cls`` from rows in its field order (empty arrays for no rows)."""
     names = [field.name for field in fields(cls)]
     columns = zip(*rows) if rows else [()] * len(names)
-    return cls(**{name: np.array(column, dtype=_DTYPES.get(name, float)) for name, column in zip(names, columns)})
+    return cls(
+        **{
+            name: np.array(column, dtype=_DTYPES.get(name, float))
+            for name, column in zip(names, columns)
+        }
+    )
 
 
 def _in_time_order(series: _Series) -> _Series:
@@ -143,7 +156,8 @@ class Recording:
 # --- reading and writing bags -------------------------------------------------------------------
 @functools.lru_cache(maxsize=1)
 def _typestore() -> Any:
-    """Jazzy's types plus the installed positioner_msgs, for bags that carry no definitions and for writing."""
+    """Jazzy's types plus the installed positioner_msgs, for bags that carry no definitions and for
+    writing."""
     try:
         return jazzy_typestore()
     except BagError as err:
@@ -165,7 +179,9 @@ def _open(path: Path) -> Iterator[AnyReader]:
     try:
         reader.open()
     except (AnyReaderError, OSError) as err:
-        raise BagAnalysisError(f'{path} is not a readable rosbag2 bag (truncated or corrupt?): {err}') from err
+        raise BagAnalysisError(
+            f'{path} is not a readable rosbag2 bag (truncated or corrupt?): {err}'
+        ) from err
     try:
         yield reader
     finally:
@@ -175,26 +191,39 @@ def _open(path: Path) -> Iterator[AnyReader]:
 def _cell_namespace(path: Path, reader: AnyReader, namespace: str | None) -> str:
     """The namespace of the one cell in the bag, or the one asked for."""
     suffix = f'/{STATE_TOPIC}'
-    cells = sorted(topic[:-len(suffix)] for topic, info in reader.topics.items()
-                   if topic.endswith(suffix) and info.msgtype == ACTUATOR_STATE)
+    cells = sorted(
+        topic[: -len(suffix)]
+        for topic, info in reader.topics.items()
+        if topic.endswith(suffix) and info.msgtype == ACTUATOR_STATE
+    )
     if not cells:
-        held = ', '.join(f'{topic} ({info.msgtype})' for topic, info in sorted(reader.topics.items())) or 'no topics'
-        raise BagAnalysisError(f'{path} is not a positioner cell recording: no {ACTUATOR_STATE} topic '
-                               f'NS/{STATE_TOPIC}; it holds {held}')
+        held = (
+            ', '.join(f'{topic} ({info.msgtype})' for topic, info in sorted(reader.topics.items()))
+            or 'no topics'
+        )
+        raise BagAnalysisError(
+            f'{path} is not a positioner cell recording: no {ACTUATOR_STATE} topic '
+            f'NS/{STATE_TOPIC}; it holds {held}'
+        )
     if namespace is not None:
         wanted = _normalise_namespace(namespace)
         if wanted not in cells:
-            raise BagAnalysisError(f'{path} has no cell in namespace {wanted or "/"!r}; '
-                                   f'its cells: {", ".join(c or "/" for c in cells)}')
+            raise BagAnalysisError(
+                f'{path} has no cell in namespace {wanted or "/"!r}; '
+                f'its cells: {", ".join(c or "/" for c in cells)}'
+            )
         return wanted
     if len(cells) > 1:
-        raise BagAnalysisError(f'{path} holds {len(cells)} cells ({", ".join(c or "/" for c in cells)}); '
-                               'name the namespace of one')
+        raise BagAnalysisError(
+            f'{path} holds {len(cells)} cells ({", ".join(c or "/" for c in cells)}); '
+            'name the namespace of one'
+        )
     return cells[0]
 
 
 def load_recording(path: str | Path, namespace: str | None = None) -> Recording:
-    """Read one cell's topics from the bag at ``path``; ``namespace`` may be omitted when it holds one cell.
+    """Read one cell's topics from the bag at ``path``; ``namespace`` may be omitted when it holds
+    one cell.
 
     Stamped samples not later than the ones before them are dropped, as the live nodes ignore them.
     """
@@ -204,8 +233,11 @@ def load_recording(path: str | Path, namespace: str | None = None) -> Recording:
             raise BagAnalysisError(f'{path} holds no messages')
         namespace = _cell_namespace(path, reader, namespace)
         named = {f'{namespace}/{topic}': topic for topic in _TOPICS}
-        connections = [c for c in reader.connections
-                       if c.topic in named and _TOPICS[named[c.topic]].msgtype == c.msgtype]
+        connections = [
+            c
+            for c in reader.connections
+            if c.topic in named and _TOPICS[named[c.topic]].msgtype == c.msgtype
+        ]
         rows: dict[str, list[tuple]] = {topic: [] for topic in _TOPICS}
         for connection, timestamp_ns, message in _messages(path, reader, connections):
             topic = named[connection.topic]
@@ -213,12 +245,19 @@ def load_recording(path: str | Path, namespace: str | None = None) -> Recording:
             if cls is ValueSeries:
                 rows[topic].append((timestamp_ns * 1e-9, message.data))
             else:  # the time as the live nodes compute it
-                rows[topic].append((stamp_s(message.header.stamp),
-                                    *(getattr(message, f.name) for f in fields(cls)[1:])))
+                rows[topic].append(
+                    (
+                        stamp_s(message.header.stamp),
+                        *(getattr(message, f.name) for f in fields(cls)[1:]),
+                    )
+                )
     if not rows[STATE_TOPIC]:
         raise BagAnalysisError(f'{path}: {namespace}/{STATE_TOPIC} holds no messages')
     series = {spec.field: series_of(spec.series, rows[topic]) for topic, spec in _TOPICS.items()}
-    series['states'], series['status'] = _in_time_order(series['states']), _in_time_order(series['status'])
+    series['states'], series['status'] = (
+        _in_time_order(series['states']),
+        _in_time_order(series['status']),
+    )
     return Recording(path=path, namespace=namespace, **series)
 
 
@@ -232,13 +271,16 @@ def _messages(path: Path, reader: AnyReader, connections: list) -> Iterator[tupl
         except StopIteration:
             return
         except Exception as err:  # noqa: BLE001 - damaged data raises anything from struct to sqlite errors
-            raise BagAnalysisError(f'{path} is truncated or corrupt: reading it failed with '
-                                   f'{type(err).__name__}: {err}') from err
+            raise BagAnalysisError(
+                f'{path} is truncated or corrupt: reading it failed with '
+                f'{type(err).__name__}: {err}'
+            ) from err
         yield connection, timestamp_ns, message
 
 
 def write_recording(rec: Recording, path: str | Path, *, storage: str = 'mcap') -> Path:
-    """Write ``rec`` as a rosbag2 bag (Jazzy format, definitions embedded), the inverse of :func:`load_recording`."""
+    """Write ``rec`` as a rosbag2 bag (Jazzy format, definitions embedded), the inverse of
+    :func:`load_recording`."""
     path = Path(path)
     store = _typestore()
     header, stamp = store.types['std_msgs/msg/Header'], store.types['builtin_interfaces/msg/Time']
@@ -246,7 +288,8 @@ def write_recording(rec: Recording, path: str | Path, *, storage: str = 'mcap') 
     for topic, (msgtype, cls, field) in _TOPICS.items():
         series, message = getattr(rec, field), store.types[msgtype]
         names = [f.name for f in fields(cls)]
-        # Fields a series does not carry are written as 0 (PositionerStatus.alarms: diagnostics_replay recomputes them).
+        # Fields a series does not carry are written as 0 (PositionerStatus.alarms:
+        # diagnostics_replay recomputes them).
         absent = dict.fromkeys({f.name for f in fields(message)} - {'header', *names}, 0)
         for values in zip(*(getattr(series, name).tolist() for name in names)):
             time_ns = round(values[0] * 1e9)
@@ -254,8 +297,11 @@ def write_recording(rec: Recording, path: str | Path, *, storage: str = 'mcap') 
                 msg = message(data=values[1])
             else:
                 sec, nanosec = divmod(time_ns, 10**9)
-                msg = message(header=header(stamp=stamp(sec=sec, nanosec=nanosec), frame_id=''),
-                              **dict(zip(names[1:], values[1:])), **absent)
+                msg = message(
+                    header=header(stamp=stamp(sec=sec, nanosec=nanosec), frame_id=''),
+                    **dict(zip(names[1:], values[1:])),
+                    **absent,
+                )
             records.append((time_ns, topic, store.serialize_cdr(msg, msgtype)))
     records.sort(key=lambda record: record[0])
     try:

@@ -1,4 +1,5 @@
 """One /diagnostics status of a node, as every node of the suite publishes it once a second."""
+
 from __future__ import annotations
 
 from collections.abc import Mapping
@@ -20,17 +21,33 @@ def create_publisher(node: Node) -> Publisher:
     return node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QOS)
 
 
-def publish(node: Node, publisher: Publisher, what: str, level: bytes, message: str, values: Mapping[str, object],
-            hardware_id: str = '') -> None:
+def publish(
+    node: Node,
+    publisher: Publisher,
+    what: str,
+    level: bytes,
+    message: str,
+    values: Mapping[str, object],
+    hardware_id: str = '',
+) -> None:
     """Publish one status named ``<node's full name>: <what>``, stamped with the node's clock."""
     name = node.get_fully_qualified_name()
-    array = DiagnosticArray(status=[DiagnosticStatus(
-        level=level, name=f'{name}: {what}', message=message, hardware_id=hardware_id or name,
-        values=[KeyValue(key=key, value=str(value)) for key, value in values.items()])])
+    array = DiagnosticArray(
+        status=[
+            DiagnosticStatus(
+                level=level,
+                name=f'{name}: {what}',
+                message=message,
+                hardware_id=hardware_id or name,
+                values=[KeyValue(key=key, value=str(value)) for key, value in values.items()],
+            )
+        ]
+    )
     array.header.stamp = node.get_clock().now().to_msg()
     publisher.publish(array)
 
 
 def values_of(status: DiagnosticStatus) -> dict[str, str]:
-    """A status's key-value pairs as a dict, for readers (tests, benchmarks, tools) of what :func:`publish` sent."""
+    """A status's key-value pairs as a dict, for readers (tests, benchmarks, tools) of what
+    :func:`publish` sent."""
     return {pair.key: pair.value for pair in status.values}

@@ -7,12 +7,27 @@ The drive services' short names and the source each puts in force are
 :data:`positioner_runtime.drive_services.DRIVE_SERVICES`; :func:`drive_service` names their
 services. No imports: a pure module any core, test or tool may load.
 """
+
 from __future__ import annotations
 
-__all__ = ['AUTOTUNE', 'AUTOTUNE_NODE', 'AUTOTUNE_SAMPLER_NODE', 'COMMAND_TOPIC', 'CONTROLLER_NODE',
-           'DIAGNOSTICS_TOPIC', 'DRIVE_TOPIC', 'MANUAL_DRIVE_TOPIC', 'RECORDER_NODE',
-           'SIGNATURE_CANCEL_SERVICE', 'SIGNATURE_SERVICE', 'SIM_NODE', 'STATE_TOPIC',
-           'STATUS_TOPIC', 'drive_service', 'sampler_node']
+__all__ = [
+    'AUTOTUNE',
+    'AUTOTUNE_NODE',
+    'AUTOTUNE_SAMPLER_NODE',
+    'COMMAND_TOPIC',
+    'CONTROLLER_NODE',
+    'DIAGNOSTICS_TOPIC',
+    'DRIVE_TOPIC',
+    'MANUAL_DRIVE_TOPIC',
+    'RECORDER_NODE',
+    'SIGNATURE_CANCEL_SERVICE',
+    'SIGNATURE_SERVICE',
+    'SIM_NODE',
+    'STATE_TOPIC',
+    'STATUS_TOPIC',
+    'drive_service',
+    'sampler_node',
+]
 
 # --- topics -----------------------------------------------------------------------------------
 #: positioner_msgs/ActuatorState at 400 Hz, from the simulator.
@@ -21,7 +36,8 @@ STATE_TOPIC = 'actuator/state'
 DRIVE_TOPIC = 'actuator/drive'
 #: std_msgs/Float64, the set point in % of travel.
 COMMAND_TOPIC = 'positioner/command'
-#: std_msgs/Float64, the manual drive: in MANUAL the controller publishes it as its drive (forwarded
+#: std_msgs/Float64, the manual drive: in MANUAL the controller publishes it as its drive
+#: (forwarded
 #: as it comes, and each cycle while fresh), the hold drive once it stops; the owner of an
 #: experiment that drives the stem itself (the signature test) publishes it.
 MANUAL_DRIVE_TOPIC = 'positioner/manual_drive'

@@ -1,9 +1,9 @@
 """One ``main()`` for every node of the suite.
 
 Two findings with rclpy 7.1.6 (Jazzy) shape it. ``rclpy.experimental.EventsExecutor`` costs about a
-fifth of the CPU of the default executors at 400 Hz, but its ``spin()`` returns neither on SIGINT nor
-on a shutdown from another thread, and a KeyboardInterrupt raised inside one of its callbacks is
-logged as a FATAL callback exception. So signals only set a flag, and the executor spins in
+fifth of the CPU of the default executors at 400 Hz, but its ``spin()`` returns neither on SIGINT
+nor on a shutdown from another thread, and a KeyboardInterrupt raised inside one of its callbacks
+is logged as a FATAL callback exception. So signals only set a flag, and the executor spins in
 ``spin_once`` slices until the flag is set or the context shuts down: under any executor the node
 then stops between callbacks, and whatever it must close (a bag) is closed outside any exception.
 The flag is a plain attribute, not a ``threading.Event``: ``Event.set`` takes a lock, and a signal
@@ -16,7 +16,8 @@ because the interpreter, as it finalises, puts the default action back for every
 Python handler, and a SIGINT arriving then (middleware threads still joining) would end the process
 with status -2 instead of 0. A signal that arrives while its Python handler is being replaced by
 SIG_IGN is reported by the interpreter as an unraisable ``OSError`` ("Signal 2 ignored due to race
-condition"), with a traceback on stderr; ignoring it is what was asked for, so that report is dropped.
+condition"), with a traceback on stderr; ignoring it is what was asked for, so that report is
+dropped.
 
 A node that owns something outside itself while it works (the autotune forcing the actuator, with
 the controller in MANUAL) defines ``on_stop(timeout_s)``: on the stop signal :func:`run_nodes`
@@ -25,6 +26,7 @@ what it runs, release what it forced and restore what it changed through its own
 before any node is destroyed. The hooks get STOP_HOOKS_TIMEOUT_S between them; the process then
 ends whatever they did.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -39,7 +41,12 @@ from typing import Any, Protocol
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    SingleThreadedExecutor,
+)
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -51,23 +58,28 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: How long the nodes' ``on_stop`` hooks may take together: a stopped owner cleans up within 2 s.
 STOP_HOOKS_TIMEOUT_S = 1.5
 
-# Each takes the context and the number of nodes it will spin: the multi-threaded executor keeps one
+# Each takes the context and the number of nodes it will spin: the multi-threaded executor keeps
+# one
 # thread per node besides three, as each autotune holds one for the whole of a 20-80 s request.
 EXECUTORS: dict[str, Callable[..., Executor]] = {
     'events': lambda context, nodes=1: EventsExecutor(context=context),
     'single': lambda context, nodes=1: SingleThreadedExecutor(context=context),
-    'multi': lambda context, nodes=1: MultiThreadedExecutor(num_threads=3 + nodes, context=context),
+    'multi': lambda context, nodes=1: MultiThreadedExecutor(
+        num_threads=3 + nodes, context=context
+    ),
 }
 
 
 class StopRequest(Protocol):
-    """What a spin loop asks: a ``threading.Event`` set by another thread, or :class:`StopSignals`."""
+    """What a spin loop asks: a ``threading.Event`` set by another thread, or
+    :class:`StopSignals`."""
 
     def is_set(self) -> bool: ...
 
 
 class StopSignals:
-    """Set by the first SIGINT or SIGTERM; the handler only assigns an attribute (see the module docstring)."""
+    """Set by the first SIGINT or SIGTERM; the handler only assigns an attribute (see the module
+    docstring)."""
 
     def __init__(self) -> None:
         self._requested = False
@@ -89,7 +101,8 @@ class StopSignals:
 
 @contextmanager
 def stop_signals() -> Iterator[StopSignals]:
-    """SIGINT and SIGTERM set the yielded flag while inside; the handlers they had before come back after."""
+    """SIGINT and SIGTERM set the yielded flag while inside; the handlers they had before come back
+    after."""
     stop = StopSignals()
     previous = stop.install()
     try:
@@ -129,13 +142,13 @@ def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
     """Drive ``node``'s clock, under ``use_sim_time``, from a /clock subscription of ``carrier``'s.
 
     For a node on the multi-threaded executor, with a carrier on the events executor. At the 400 Hz
-    of a simulator's /clock, rclpy's multi-threaded executor (7.1.6) falls into a storm: a node with
-    nothing but its /clock subscription and a 1 Hz timer spun it 4000-6000 times a second at one
-    whole core (about 9 % at 100 Hz; 5 % on the events executor at 400 Hz, measured here). In a
+    of a simulator's /clock, rclpy's multi-threaded executor (7.1.6) falls into a storm: a node
+    with nothing but its /clock subscription and a 1 Hz timer spun it 4000-6000 times a second at
+    one whole core (about 9 % at 100 Hz; 5 % on the events executor at 400 Hz, measured here). In a
     process hosting a whole cell that storm held the interpreter lock 97 % of the time, and the
     autotune's own sampler lost samples for up to 0.8 s. ``node`` keeps its ``use_sim_time``
-    parameter, which switches the carrier's subscription on and off; only the subscription moves (rclpy
-    has no public handle on a node's own time source, hence the one private attribute).
+    parameter, which switches the carrier's subscription on and off; only the subscription moves
+    (rclpy has no public handle on a node's own time source, hence the one private attribute).
     """
     node._time_source.detach_node()  # its /clock subscription goes; the clock stays attached to it
     source = TimeSource(node=carrier)
@@ -146,6 +159,7 @@ def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
         for parameter in parameters:
             if parameter.name == USE_SIM_TIME_NAME:
                 source.ros_time_is_active = bool(parameter.value)
+
     node.add_post_set_parameters_callback(follow)
     return source
 
@@ -156,25 +170,40 @@ def spin_until_stopped(executor: Executor, context: Context, stop: StopRequest) 
         executor.spin_once(timeout_sec=0.1)
 
 
-_RACED_STOP_SIGNALS = frozenset(f'Signal {int(signum)} ignored due to race condition' for signum in STOP_SIGNALS)
+_RACED_STOP_SIGNALS = frozenset(
+    f'Signal {int(signum)} ignored due to race condition' for signum in STOP_SIGNALS
+)
 
 
-def _drop_raced_stop_signals(unraisable: Any, report: Callable[[Any], None] = sys.unraisablehook) -> None:
-    """``sys.unraisablehook`` once the stop signals are ignored: reports all but a raced stop signal."""
-    if not (isinstance(unraisable.exc_value, OSError) and str(unraisable.exc_value) in _RACED_STOP_SIGNALS):
+def _drop_raced_stop_signals(
+    unraisable: Any, report: Callable[[Any], None] = sys.unraisablehook
+) -> None:
+    """``sys.unraisablehook`` once the stop signals are ignored: reports all but a raced stop
+    signal."""
+    if not (
+        isinstance(unraisable.exc_value, OSError)
+        and str(unraisable.exc_value) in _RACED_STOP_SIGNALS
+    ):
         report(unraisable)
 
 
 def ignore_stop_signals() -> None:
-    """From here on SIGINT and SIGTERM do nothing: the process is ending on its own (see the module docstring)."""
+    """From here on SIGINT and SIGTERM do nothing: the process is ending on its own (see the module
+    docstring)."""
     sys.unraisablehook = _drop_raced_stop_signals
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
 
 
-def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *, executor: str = 'events',
-             errors: tuple[type[Exception], ...] = (ValueError,)) -> int:
-    """Init rclpy, build the node, spin it until SIGINT/SIGTERM, clean up; the exit status of the process.
+def run_node(
+    make_node: Callable[[], Node],
+    argv: Sequence[str] | None = None,
+    *,
+    executor: str = 'events',
+    errors: tuple[type[Exception], ...] = (ValueError,),
+) -> int:
+    """Init rclpy, build the node, spin it until SIGINT/SIGTERM, clean up; the exit status of the
+    process.
 
     ``--executor events|single|multi`` on the command line overrides the node's default;
     ``errors`` raised while building the node (a bad parameter) print as one line, status 1.
@@ -182,19 +211,25 @@ def run_node(make_node: Callable[[], Node], argv: Sequence[str] | None = None, *
     return run_nodes(lambda _options: [make_node()], argv, executor=executor, errors=errors)
 
 
-def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: Sequence[str] | None = None, *,
-              executor: str | Callable[[argparse.Namespace, Node], str] = 'events',
-              errors: tuple[type[Exception], ...] = (ValueError,), parser: argparse.ArgumentParser | None = None) -> int:
+def run_nodes(
+    make_nodes: Callable[[argparse.Namespace], Iterable[Node]],
+    argv: Sequence[str] | None = None,
+    *,
+    executor: str | Callable[[argparse.Namespace, Node], str] = 'events',
+    errors: tuple[type[Exception], ...] = (ValueError,),
+    parser: argparse.ArgumentParser | None = None,
+) -> int:
     """:func:`run_node` for several nodes in one process.
 
-    ``parser`` may bring options of the program's own (``--executor`` is added to it). ``make_nodes``
-    gets the parsed options and may yield the nodes one by one: those built before one that fails are
-    destroyed. ``executor`` names the executor the nodes spin on, or picks one for each node from the
-    parsed options and the node; the nodes of one name share one executor, the first in the main
-    thread and each other one in a thread of its own (a host of whole cells: simulators and controllers
-    on the events executor, autotunes, whose requests hold a thread for a whole experiment, on the
-    multi-threaded one). ``--executor`` puts every node on the one it names. On the stop signal the
-    nodes' ``on_stop`` hooks run (see the module docstring) before the executors stop.
+    ``parser`` may bring options of the program's own (``--executor`` is added to it).
+    ``make_nodes`` gets the parsed options and may yield the nodes one by one: those built before
+    one that fails are destroyed. ``executor`` names the executor the nodes spin on, or picks one
+    for each node from the parsed options and the node; the nodes of one name share one executor,
+    the first in the main thread and each other one in a thread of its own (a host of whole cells:
+    simulators and controllers on the events executor, autotunes, whose requests hold a thread for
+    a whole experiment, on the multi-threaded one). ``--executor`` puts every node on the one it
+    names. On the stop signal the nodes' ``on_stop`` hooks run (see the module docstring) before
+    the executors stop.
     """
     stop = StopSignals()
     stop.install()
@@ -217,16 +252,24 @@ def run_nodes(make_nodes: Callable[[argparse.Namespace], Iterable[Node]], argv: 
             nodes.append(node)
         groups: dict[str, list[Node]] = {}
         for node in nodes:
-            chosen = options.executor or (executor(options, node) if callable(executor) else executor)
+            chosen = options.executor or (
+                executor(options, node) if callable(executor) else executor
+            )
             groups.setdefault(chosen, []).append(node)
         spinners = []
         for chosen, members in groups.items():
             spinners.append(EXECUTORS[chosen](context, len(members)))
             for node in members:
                 spinners[-1].add_node(node)
-        threads = [threading.Thread(target=spin_until_stopped, args=(spinner, context, halt),
-                                    daemon=True, name=f'spin_{chosen}')
-                   for spinner, chosen in zip(spinners[1:], list(groups)[1:])]
+        threads = [
+            threading.Thread(
+                target=spin_until_stopped,
+                args=(spinner, context, halt),
+                daemon=True,
+                name=f'spin_{chosen}',
+            )
+            for spinner, chosen in zip(spinners[1:], list(groups)[1:])
+        ]
         for thread in threads:
             thread.start()
         if spinners:

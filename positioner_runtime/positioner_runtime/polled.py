@@ -8,6 +8,7 @@ created through the same binding as ``Node.create_subscription``; it is only not
 the node's executors, so nothing calls back, and it must be destroyed with :meth:`destroy` before
 the node.
 """
+
 from __future__ import annotations
 
 from typing import Any, Generic, TypeVar
@@ -28,7 +29,9 @@ class PolledSubscription(Generic[MessageT]):
         self._msg_type = msg_type
         self.topic = node.resolve_topic_name(topic)
         with node.handle:
-            self._handle: Any = _rclpy.Subscription(node.handle, msg_type, self.topic, qos.get_c_qos_profile())
+            self._handle: Any = _rclpy.Subscription(
+                node.handle, msg_type, self.topic, qos.get_c_qos_profile()
+            )
 
     def take(self) -> MessageT | None:
         """The oldest message not yet taken, or None."""
@@ -37,7 +40,8 @@ class PolledSubscription(Generic[MessageT]):
 
     def take_with_info(self) -> tuple[MessageT, dict[str, int]] | None:
         """The oldest message not yet taken and its message info (``source_timestamp``,
-        ``received_timestamp``: ns of the system clock when it was sent and when the transport had it), or None."""
+        ``received_timestamp``: ns of the system clock when it was sent and when the transport had
+        it), or None."""
         return self._handle.take_message(self._msg_type, False)
 
     def take_all(self) -> list[MessageT]:

@@ -1,8 +1,11 @@
-"""Stopping the node processes a runner, a test or a benchmark started: signal all, then wait for all.
+"""Stopping the node processes a runner, a test or a benchmark started: signal all, then wait for
+all.
 
 All are signalled before any is waited for, so that they shut down together (a cell's nodes stop in
-about the time of the slowest, not the sum), and a straggler is killed and reaped so that none is left.
+about the time of the slowest, not the sum), and a straggler is killed and reaped so that none is
+left.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -15,9 +18,13 @@ from collections.abc import Iterable
 STOP_TIMEOUT_S = 10.0
 
 
-def stop_processes(processes: Iterable[subprocess.Popen], signum: int = signal.SIGINT,
-                   timeout_s: float = STOP_TIMEOUT_S) -> None:
-    """Send ``signum`` to every process still running, wait up to ``timeout_s`` for all, SIGKILL the rest."""
+def stop_processes(
+    processes: Iterable[subprocess.Popen],
+    signum: int = signal.SIGINT,
+    timeout_s: float = STOP_TIMEOUT_S,
+) -> None:
+    """Send ``signum`` to every process still running, wait up to ``timeout_s`` for all, SIGKILL
+    the rest."""
     live = [process for process in processes if process.poll() is None]
     for process in live:
         with contextlib.suppress(ProcessLookupError):  # it ended since poll()

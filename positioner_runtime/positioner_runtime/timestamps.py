@@ -5,6 +5,7 @@ offline analysis of a bag (identification, the diagnostics replay) go by the sta
 ``actuator/state``; live and replayed results agree only if all turn a stamp into seconds alike, so
 all call this. It needs no rclpy: rclpy's and rosbags' messages both fit :class:`Stamp`.
 """
+
 from __future__ import annotations
 
 from typing import Protocol

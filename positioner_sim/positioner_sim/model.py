@@ -1,4 +1,5 @@
-"""Physics of a single-action spring-diaphragm actuator driven by an I/P transducer, one or N at once.
+"""Physics of a single-action spring-diaphragm actuator driven by an I/P transducer, one or N at
+once.
 
 Inside the core pressures are absolute (Pa) and the stem position is the spring compression y (m)
 from the spring's rest position, growing as the chamber is charged. The equations:
@@ -9,17 +10,19 @@ from the spring's rest position, growing as the chamber is charged. The equation
 * ISO 6358 mass flow through every path: qm = C rho0 p_up phi(r), r = p_down / p_up, with
   phi = 1 when choked (r <= b), sqrt(1 - ((r - b) / (1 - b))^2) when subsonic, and linear in 1 - r
   above r = 0.999 (the laminar range of ISO 6358-1:2013) so the flow is smooth through dp = 0.
-* Chamber, polytropic with V = V_dead + (V_swept / stroke) y:  dp/dt = n / V (R T0 qm_net - p dV/dt).
+* Chamber, polytropic with V = V_dead + (V_swept / stroke) y:  dp/dt = n / V (R T0 qm_net - p
+  dV/dt).
 * Stem: m dv/dt = A (p - p_atm) - (F0 + k y) - c v - F_friction; the spring preload F0 and rate k
   come from the bench range (p_lo moves the stem off its rest, p_hi compresses it by the rated
   stroke). Friction is Karnopp-type stick-slip, solved implicitly (backward Euler with set-valued
   Coulomb friction, the static limit while at rest), so it sticks exactly and never chatters.
   Inelastic stops y_lo..y_hi of the assembly lie inside the rated stroke.
 
-Sub-steps are semi-implicit Euler: spool (exact lag), pressure from the flows, velocity from the new
-forces, then position. One set of equations, `_integrate`, runs either on Python floats (the fast
-path of the single `ActuatorSim`) or on numpy arrays of shape (N,) (`ActuatorBatch`).
+Sub-steps are semi-implicit Euler: spool (exact lag), pressure from the flows, velocity from the
+new forces, then position. One set of equations, `_integrate`, runs either on Python floats (the
+fast path of the single `ActuatorSim`) or on numpy arrays of shape (N,) (`ActuatorBatch`).
 """
+
 from __future__ import annotations
 
 import math
@@ -115,19 +118,29 @@ class ActuatorParams:
 
     def validate(self) -> None:
         """Raise SimError naming every value that makes the assembly unphysical."""
-        problems = [f'{f.name}={getattr(self, f.name)!r} must be > 0' for f in fields(self)
-                    if f.name in _POSITIVE and not getattr(self, f.name) > 0]
-        problems += [f'{f.name}={getattr(self, f.name)!r} must be >= 0' for f in fields(self)
-                     if f.name in _NON_NEGATIVE and not getattr(self, f.name) >= 0]
+        problems = [
+            f'{f.name}={getattr(self, f.name)!r} must be > 0'
+            for f in fields(self)
+            if f.name in _POSITIVE and not getattr(self, f.name) > 0
+        ]
+        problems += [
+            f'{f.name}={getattr(self, f.name)!r} must be >= 0'
+            for f in fields(self)
+            if f.name in _NON_NEGATIVE and not getattr(self, f.name) >= 0
+        ]
         if len(self.bench_kpa) != 2 or not 0 <= self.bench_kpa[0] < self.bench_kpa[1]:
             problems.append(f'bench_kpa={self.bench_kpa!r} must be (low, high), 0 <= low < high')
         if self.action not in ACTIONS:
             problems.append(f'action={self.action!r} must be one of {ACTIONS}')
         if not 0 < self.charge_critical_ratio < 1 or not 0 < self.discharge_critical_ratio < 1:
-            problems.append(f'critical ratios b=({self.charge_critical_ratio!r}, '
-                            f'{self.discharge_critical_ratio!r}) must lie in (0, 1)')
+            problems.append(
+                f'critical ratios b=({self.charge_critical_ratio!r}, '
+                f'{self.discharge_critical_ratio!r}) must lie in (0, 1)'
+            )
         if not 1 <= self.polytropic_exponent <= 1.4:
-            problems.append(f'polytropic_exponent={self.polytropic_exponent!r} must lie in [1, 1.4]')
+            problems.append(
+                f'polytropic_exponent={self.polytropic_exponent!r} must lie in [1, 1.4]'
+            )
         if not 0 <= self.ip_dead_band < 0.5:
             problems.append(f'ip_dead_band={self.ip_dead_band!r} must lie in [0, 0.5)')
         if not 0 <= self.hysteresis <= 0.1:
@@ -135,41 +148,71 @@ class ActuatorParams:
         if not self.stiction_ratio >= 1:
             problems.append(f'stiction_ratio={self.stiction_ratio!r} must be >= 1')
         if not 0 <= self.stop_discharged_mm < self.stop_charged_mm <= self.stroke_mm:
-            problems.append(f'stops {self.stop_discharged_mm!r}..{self.stop_charged_mm!r} mm must '
-                            f'satisfy 0 <= discharged < charged <= stroke_mm={self.stroke_mm!r}')
+            problems.append(
+                f'stops {self.stop_discharged_mm!r}..{self.stop_charged_mm!r} mm must '
+                f'satisfy 0 <= discharged < charged <= stroke_mm={self.stroke_mm!r}'
+            )
         if not self.sensor_span_mm >= self.stroke_mm:
-            problems.append(f'sensor_span_mm={self.sensor_span_mm!r} must cover '
-                            f'stroke_mm={self.stroke_mm!r}')
+            problems.append(
+                f'sensor_span_mm={self.sensor_span_mm!r} must cover stroke_mm={self.stroke_mm!r}'
+            )
         if not problems:
-            # The charged stop must be reachable: supply force beats spring and break-away friction.
+            # The charged stop must be reachable: supply force beats spring and break-away
+            # friction.
             lo_kpa, hi_kpa = self.bench_kpa
             span_kpa = (hi_kpa - lo_kpa) / self.stroke_mm
-            static_mm = (self.hysteresis * self.stiction_ratio / (1 + self.stiction_ratio)
-                         * (self.stop_charged_mm - self.stop_discharged_mm))
+            static_mm = (
+                self.hysteresis
+                * self.stiction_ratio
+                / (1 + self.stiction_ratio)
+                * (self.stop_charged_mm - self.stop_discharged_mm)
+            )
             need_kpa = lo_kpa + span_kpa * (self.stop_charged_mm + static_mm)
             if self.supply_kpa <= need_kpa:
-                problems.append(f'supply_kpa={self.supply_kpa!r} cannot push the stem to its '
-                                f'charged stop at {self.stop_charged_mm!r} mm (needs > '
-                                f'{need_kpa:.1f} kPa with bench_kpa={self.bench_kpa!r})')
+                problems.append(
+                    f'supply_kpa={self.supply_kpa!r} cannot push the stem to its '
+                    f'charged stop at {self.stop_charged_mm!r} mm (needs > '
+                    f'{need_kpa:.1f} kPa with bench_kpa={self.bench_kpa!r})'
+                )
         if problems:
             raise SimError(f'actuator {self.name!r}: ' + '; '.join(problems))
 
 
-_POSITIVE = frozenset({
-    'stroke_mm', 'area_cm2', 'volume_dm3', 'supply_kpa', 'charge_conductance_dm3_s_bar',
-    'discharge_conductance_dm3_s_bar', 'ip_lag_s', 'moving_mass_kg', 'dead_volume_dm3'})
-_NON_NEGATIVE = frozenset({
-    'leak_conductance_dm3_s_bar', 'damping_n_s_per_m', 'travel_noise_mm', 'pressure_noise_kpa'})
+_POSITIVE = frozenset(
+    {
+        'stroke_mm',
+        'area_cm2',
+        'volume_dm3',
+        'supply_kpa',
+        'charge_conductance_dm3_s_bar',
+        'discharge_conductance_dm3_s_bar',
+        'ip_lag_s',
+        'moving_mass_kg',
+        'dead_volume_dm3',
+    }
+)
+_NON_NEGATIVE = frozenset(
+    {'leak_conductance_dm3_s_bar', 'damping_n_s_per_m', 'travel_noise_mm', 'pressure_noise_kpa'}
+)
 
 DEFAULT_CONDUCTANCE_DM3_S_BAR = (0.22, 0.16)
-"""(charge, discharge) conductance of `params_from_geometry`: the geometric mean over the calibrated
-presets, which show no trend with size (log-log slope ~0, printed by tools/calibrate_presets.py), as
+"""(charge, discharge) conductance of `params_from_geometry`: the geometric mean over the
+calibrated
+presets, which show no trend with size (log-log slope ~0, printed by tools/calibrate_presets.py),
+as
 befits one I/P transducer driving them all."""
 
 
-def params_from_geometry(*, stroke_mm: float, area_cm2: float, volume_dm3: float,
-                         supply_kpa: float, bench_kpa: tuple[float, float] = (20.0, 100.0),
-                         action: str = 'normal', **overrides: Any) -> ActuatorParams:
+def params_from_geometry(
+    *,
+    stroke_mm: float,
+    area_cm2: float,
+    volume_dm3: float,
+    supply_kpa: float,
+    bench_kpa: tuple[float, float] = (20.0, 100.0),
+    action: str = 'normal',
+    **overrides: Any,
+) -> ActuatorParams:
     """An assembly of the given geometry with sensible defaults for everything else.
 
     Defaults scale with size the way real assemblies do (each one's reason beside it); any other
@@ -178,30 +221,41 @@ def params_from_geometry(*, stroke_mm: float, area_cm2: float, volume_dm3: float
     charge_c, discharge_c = DEFAULT_CONDUCTANCE_DM3_S_BAR
     values: dict[str, Any] = {
         'name': f'{area_cm2:g} cm2 x {stroke_mm:g} mm',
-        'stroke_mm': stroke_mm, 'area_cm2': area_cm2, 'volume_dm3': volume_dm3,
-        'supply_kpa': supply_kpa, 'bench_kpa': bench_kpa, 'action': action,
-        # Case clearance under the diaphragm plate ~30 % of the swept volume, plus ~1 m of 4 mm tube.
+        'stroke_mm': stroke_mm,
+        'area_cm2': area_cm2,
+        'volume_dm3': volume_dm3,
+        'supply_kpa': supply_kpa,
+        'bench_kpa': bench_kpa,
+        'action': action,
+        # Case clearance under the diaphragm plate ~30 % of the swept volume, plus ~1 m of 4 mm
+        # tube.
         'dead_volume_dm3': 0.3 * volume_dm3 + 0.015,
         # The same I/P booster for every size (the calibrated presets show no size trend).
-        'charge_conductance_dm3_s_bar': charge_c, 'discharge_conductance_dm3_s_bar': discharge_c,
+        'charge_conductance_dm3_s_bar': charge_c,
+        'discharge_conductance_dm3_s_bar': discharge_c,
         # Typical critical pressure ratio of spool valves and fittings.
-        'charge_critical_ratio': 0.3, 'discharge_critical_ratio': 0.3,
+        'charge_critical_ratio': 0.3,
+        'discharge_critical_ratio': 0.3,
         'leak_conductance_dm3_s_bar': 0.0,  # a tight assembly
         # Between isothermal (1) and adiabatic (1.4): small chambers exchange heat quickly.
         'polytropic_exponent': 1.3,
         # Piezo pilot plus booster respond in ~10 ms; a 2 % spool overlap keeps the I/P tight at 0.
-        'ip_lag_s': 0.01, 'ip_dead_band': 0.02,
+        'ip_lag_s': 0.01,
+        'ip_dead_band': 0.02,
         # Packing and diaphragm friction of a healthy valve. Break-away 5 % above sliding: the slip
         # jump it gives stays within the +-0.1 % band on all ten presets, as it must for the
         # paper's assemblies to have met criterion (d) (Fig. 18: even with a 10 % hysteresis).
-        'hysteresis': 0.02, 'stiction_ratio': 1.05,
+        'hysteresis': 0.02,
+        'stiction_ratio': 1.05,
         # Stem, plate, plug and a share of the springs: grows with the diaphragm area.
         'moving_mass_kg': 0.3 + 120.0 * area_cm2 * 1e-4,
         'damping_n_s_per_m': 0.0,  # replaced below: damping ratio 0.6 on the validated spring
         # Travel limits of an assembly lie a little inside the rated stroke.
-        'stop_discharged_mm': 0.03 * stroke_mm, 'stop_charged_mm': 0.96 * stroke_mm,
+        'stop_discharged_mm': 0.03 * stroke_mm,
+        'stop_charged_mm': 0.96 * stroke_mm,
         # The feedback lever spans a little more than the stroke; noise ~1 LSB of its 12 bits.
-        'sensor_span_mm': 1.25 * stroke_mm, 'travel_noise_mm': 3e-4 * stroke_mm,
+        'sensor_span_mm': 1.25 * stroke_mm,
+        'travel_noise_mm': 3e-4 * stroke_mm,
         'pressure_noise_kpa': 0.2,  # 0.02 % of a 1 MPa gauge
     }
     unknown = sorted(set(overrides) - set(values))
@@ -218,7 +272,8 @@ def params_from_geometry(*, stroke_mm: float, area_cm2: float, volume_dm3: float
 
 
 MAX_BREAKAWAY_FACTOR = 10.0
-"""The largest break-away multiplier a fault may set: far past any packing a valve would still move with."""
+"""The largest break-away multiplier a fault may set: far past any packing a valve would still move
+with."""
 
 
 @dataclass(frozen=True)
@@ -246,11 +301,18 @@ class Faults:
             problems.append(f'supply_factor={self.supply_factor!r} must lie in [0, 1]')
         if not self.noise_factor >= 0:
             problems.append(f'noise_factor={self.noise_factor!r} must be >= 0')
-        if not (math.isfinite(self.breakaway_factor) and 1 <= self.breakaway_factor <= MAX_BREAKAWAY_FACTOR):
-            problems.append(f'breakaway_factor={self.breakaway_factor!r} must lie in [1, {MAX_BREAKAWAY_FACTOR:g}]')
+        if not (
+            math.isfinite(self.breakaway_factor)
+            and 1 <= self.breakaway_factor <= MAX_BREAKAWAY_FACTOR
+        ):
+            problems.append(
+                f'breakaway_factor={self.breakaway_factor!r} must lie in [1, '
+                f'{MAX_BREAKAWAY_FACTOR:g}]'
+            )
         if not self.leak_conductance_dm3_s_bar >= 0:
-            problems.append(f'leak_conductance_dm3_s_bar={self.leak_conductance_dm3_s_bar!r} '
-                            'must be >= 0')
+            problems.append(
+                f'leak_conductance_dm3_s_bar={self.leak_conductance_dm3_s_bar!r} must be >= 0'
+            )
         if problems:
             raise SimError('faults: ' + '; '.join(problems))
 
@@ -344,6 +406,7 @@ class _Coefficients(NamedTuple):
 
 def _coefficients(params: Sequence[ActuatorParams]) -> _Coefficients:
     """Per-actuator SI coefficients as arrays of shape (N,)."""
+
     def column(getter: Callable[[ActuatorParams], float]) -> np.ndarray:
         return np.array([getter(p) for p in params], dtype=float)
 
@@ -384,7 +447,7 @@ def _coefficients(params: Sequence[ActuatorParams]) -> _Coefficients:
         travel_offset_mm=np.where(reverse, 0.0, stroke_m * 1e3),
         travel_mm_per_m=np.where(reverse, 1e3, -1e3),
         span_mm=span,
-        quantum_mm=span / (2 ** SENSOR_BITS - 1),
+        quantum_mm=span / (2**SENSOR_BITS - 1),
         travel_noise_mm=column(lambda p: p.travel_noise_mm),
         pressure_noise_kpa=column(lambda p: p.pressure_noise_kpa),
     )
@@ -405,23 +468,26 @@ def _check_substep(k: _Coefficients, extra_leak_c: np.ndarray, substep_s: float)
     """
     volume_min = k.dead_volume_m3 + k.swept_area_m2 * k.y_lo_m
     gain = k.polytropic_exponent * R_AIR_J_KG_K * T0_K / ((1 - LAMINAR_RATIO) * volume_min)
-    pressure_rate = gain * np.maximum(k.charge_c * _laminar_phi(k.charge_b),
-                                      (k.discharge_c + k.leak_c + extra_leak_c)
-                                      * _laminar_phi(k.discharge_b))
+    pressure_rate = gain * np.maximum(
+        k.charge_c * _laminar_phi(k.charge_b),
+        (k.discharge_c + k.leak_c + extra_leak_c) * _laminar_phi(k.discharge_b),
+    )
     gas_rate = k.polytropic_exponent * (k.supply_pa + P_ATM_PA) * k.area_m2 * k.swept_area_m2
     omega = np.sqrt((k.rate_n_m + gas_rate / volume_min) / k.mass_kg)
     limit_s = np.minimum(1 / pressure_rate, 1 / omega)
     if not substep_s > 0 or substep_s > limit_s.min():
         worst = int(np.argmin(limit_s))
-        raise SimError(f'substep_s={substep_s!r} is not stable: actuator #{worst} needs '
-                       f'<= {limit_s[worst]:.3g} s (chamber {1 / pressure_rate[worst]:.3g} s, '
-                       f'stem {1 / omega[worst]:.3g} s)')
+        raise SimError(
+            f'substep_s={substep_s!r} is not stable: actuator #{worst} needs '
+            f'<= {limit_s[worst]:.3g} s (chamber {1 / pressure_rate[worst]:.3g} s, '
+            f'stem {1 / omega[worst]:.3g} s)'
+        )
 
 
 def _iso6358(ops: _Ops, p1: Any, p2: Any, c_rho: Any, b: Any) -> Any:
     """ISO 6358 mass flow (kg/s) from p1 to p2, negative when p2 > p1; c_rho = C rho0."""
     p_up = ops.maximum(p1, p2)
-    drop = (p1 - p2) / p_up                       # signed 1 - r
+    drop = (p1 - p2) / p_up  # signed 1 - r
     r = ops.clip(1.0 - ops.absolute(drop), b, LAMINAR_RATIO)
     x = (r - b) / (1.0 - b)
     laminar = ops.clip(drop * (1.0 / (1.0 - LAMINAR_RATIO)), -1.0, 1.0)
@@ -448,9 +514,11 @@ class _Effective(NamedTuple):
     frozen: Any
 
 
-def _integrate(ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any,
-               h: float, n_steps: int) -> None:
-    """Advance the state by n_steps semi-implicit Euler sub-steps of h seconds at spool command u."""
+def _integrate(
+    ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any, h: float, n_steps: int
+) -> None:
+    """Advance the state by n_steps semi-implicit Euler sub-steps of h seconds at spool command
+    u."""
     maximum, absolute, sign, where, clip = ops.maximum, ops.absolute, ops.sign, ops.where, ops.clip
     lag_gain = 1.0 - ops.exp(-h / k.ip_lag_s)
     open_gain = 1.0 / (1.0 - k.dead_band)
@@ -465,9 +533,11 @@ def _integrate(ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any,
     y, v, p, s = st.y_m, st.v_m_s, st.p_pa, st.spool
     for _ in range(n_steps):
         s = s + lag_gain * (u - s)
-        q_net = (_iso6358(ops, supply, p, maximum(s - dead_band, 0.0) * open_gain * c_in, b_in)
-                 - _iso6358(ops, p, P_ATM_PA,
-                            maximum(-s - dead_band, 0.0) * open_gain * c_out + leak, b_out))
+        q_net = _iso6358(
+            ops, supply, p, maximum(s - dead_band, 0.0) * open_gain * c_in, b_in
+        ) - _iso6358(
+            ops, p, P_ATM_PA, maximum(-s - dead_band, 0.0) * open_gain * c_out + leak, b_out
+        )
         p = p + n_h * (rt0 * q_net - p * swept * v) / (v_dead + swept * y)
         impulse = mass_h * v + area * (p - P_ATM_PA) - preload - rate * y
         slipping = absolute(impulse) > where(v == 0.0, static, coulomb)
@@ -481,17 +551,28 @@ def _integrate(ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any,
 def _applied_drive(ops: _Ops, source: Any, drive: Any) -> Any:
     """The drive in force: the controller's, or +1 / -1 / 0 forced by CHARGE / DISCHARGE / HOLD, or
     -1 when FAIL_SAFE (a de-energised 3/3 I/P's spring puts its spool on the exhaust side)."""
-    forced = ops.where(source == DriveSource.CHARGE, 1.0,
-                       ops.where((source == DriveSource.DISCHARGE) | (source == DriveSource.FAIL_SAFE),
-                                 -1.0, 0.0))
+    forced = ops.where(
+        source == DriveSource.CHARGE,
+        1.0,
+        ops.where(
+            (source == DriveSource.DISCHARGE) | (source == DriveSource.FAIL_SAFE), -1.0, 0.0
+        ),
+    )
     return ops.where(source == DriveSource.CONTROLLER, drive, forced)
 
 
 class _Engine:
     """State, faults, sub-stepping and sensors shared by ActuatorSim (floats) and ActuatorBatch."""
 
-    def __init__(self, params: Sequence[ActuatorParams], *, scalar: bool, seed: int, noise: bool,
-                 substep_s: float) -> None:
+    def __init__(
+        self,
+        params: Sequence[ActuatorParams],
+        *,
+        scalar: bool,
+        seed: int,
+        noise: bool,
+        substep_s: float,
+    ) -> None:
         for p in params:
             p.validate()
         arrays = _coefficients(params)
@@ -507,14 +588,23 @@ class _Engine:
         self.time_s = 0.0
         zero = 0.0 if scalar else np.zeros(self.size)
         self.state = _State(self.k.y_lo_m + zero, zero, P_ATM_PA + zero, zero)
-        self.source: Any = DriveSource.CONTROLLER if scalar else np.zeros(self.size, dtype=np.uint8)
+        self.source: Any = (
+            DriveSource.CONTROLLER if scalar else np.zeros(self.size, dtype=np.uint8)
+        )
         self.drive: Any = zero
         self.effective = self._effective(1.0, False, False, 1.0, 0.0)
         self.last_travel_mm: Any = zero
         self.reading = self.sense(_applied_drive(self.ops, self.source, self.drive))
 
-    def _effective(self, supply_factor: Any, stuck: Any, frozen: Any, noise_factor: Any,
-                   leak_dm3_s_bar: Any, breakaway_factor: Any = 1.0) -> _Effective:
+    def _effective(
+        self,
+        supply_factor: Any,
+        stuck: Any,
+        frozen: Any,
+        noise_factor: Any,
+        leak_dm3_s_bar: Any,
+        breakaway_factor: Any = 1.0,
+    ) -> _Effective:
         k, where = self.k, self.ops.where
         extra_leak_c = leak_dm3_s_bar * (DM3_S_BAR * RHO0_KG_M3)
         return _Effective(
@@ -523,18 +613,30 @@ class _Engine:
             coulomb_n=where(stuck, k.seized_n, k.coulomb_n),
             static_n=where(stuck, k.seized_n, k.static_n * breakaway_factor),
             noise_factor=noise_factor,
-            frozen=frozen)
+            frozen=frozen,
+        )
 
     def check_leak(self, leak_dm3_s_bar: Any) -> None:
         """Raise SimError if this extra leak makes the chamber too stiff for the sub-step."""
-        _check_substep(self._arrays, np.broadcast_to(leak_dm3_s_bar * (DM3_S_BAR * RHO0_KG_M3),
-                                                     (self.size,)), self.substep_s)
+        _check_substep(
+            self._arrays,
+            np.broadcast_to(leak_dm3_s_bar * (DM3_S_BAR * RHO0_KG_M3), (self.size,)),
+            self.substep_s,
+        )
 
-    def set_faults(self, supply_factor: Any, stuck: Any, frozen: Any, noise_factor: Any,
-                   leak_dm3_s_bar: Any, breakaway_factor: Any) -> None:
+    def set_faults(
+        self,
+        supply_factor: Any,
+        stuck: Any,
+        frozen: Any,
+        noise_factor: Any,
+        leak_dm3_s_bar: Any,
+        breakaway_factor: Any,
+    ) -> None:
         self.check_leak(leak_dm3_s_bar)
-        self.effective = self._effective(supply_factor, stuck, frozen, noise_factor,
-                                         leak_dm3_s_bar, breakaway_factor)
+        self.effective = self._effective(
+            supply_factor, stuck, frozen, noise_factor, leak_dm3_s_bar, breakaway_factor
+        )
 
     def advance(self, dt_s: float) -> tuple[Any, ...]:
         if not (math.isfinite(dt_s) and dt_s >= 0):
@@ -559,10 +661,12 @@ class _Engine:
             z_travel, z_chamber, z_supply = z.tolist() if self.scalar else z
         else:
             z_travel = z_chamber = z_supply = 0.0
-        noisy_mm = ops.clip(self.stem_travel_mm() + z_travel * e.noise_factor * k.travel_noise_mm,
-                            0.0, k.span_mm)
-        travel_mm = ops.where(e.frozen, self.last_travel_mm,
-                              ops.rint(noisy_mm / k.quantum_mm) * k.quantum_mm)
+        noisy_mm = ops.clip(
+            self.stem_travel_mm() + z_travel * e.noise_factor * k.travel_noise_mm, 0.0, k.span_mm
+        )
+        travel_mm = ops.where(
+            e.frozen, self.last_travel_mm, ops.rint(noisy_mm / k.quantum_mm) * k.quantum_mm
+        )
         self.last_travel_mm = travel_mm
         pressure_noise = e.noise_factor * k.pressure_noise_kpa
         chamber_kpa = (self.state.p_pa - P_ATM_PA) * 1e-3 + z_chamber * pressure_noise
@@ -573,8 +677,14 @@ class _Engine:
 class ActuatorSim:
     """One actuator in simulated time: set the drive (or force it), advance, read the sensors."""
 
-    def __init__(self, params: ActuatorParams, *, seed: int = 0, noise: bool = True,
-                 substep_s: float = DEFAULT_SUBSTEP_S) -> None:
+    def __init__(
+        self,
+        params: ActuatorParams,
+        *,
+        seed: int = 0,
+        noise: bool = True,
+        substep_s: float = DEFAULT_SUBSTEP_S,
+    ) -> None:
         self.params = params
         self._engine = _Engine([params], scalar=True, seed=seed, noise=noise, substep_s=substep_s)
 
@@ -584,7 +694,8 @@ class ActuatorSim:
         return self._engine.time_s
 
     def set_drive(self, u: float) -> None:
-        """Controller drive, clipped to [-1, 1] (+1 full charge); used while the source is CONTROLLER."""
+        """Controller drive, clipped to [-1, 1] (+1 full charge); used while the source is
+        CONTROLLER."""
         if not math.isfinite(u):
             raise SimError(f'drive u={u!r} must be finite')
         self._engine.drive = min(max(float(u), -1.0), 1.0)
@@ -597,15 +708,22 @@ class ActuatorSim:
             raise SimError(f'drive source {source!r} must be one of {list(DriveSource)}') from err
 
     def check_faults(self, faults: Faults) -> None:
-        """Raise SimError if set_faults(faults) would: out of range, or a leak too fast to integrate."""
+        """Raise SimError if set_faults(faults) would: out of range, or a leak too fast to
+        integrate."""
         faults.validate()
         self._engine.check_leak(faults.leak_conductance_dm3_s_bar)
 
     def set_faults(self, faults: Faults) -> None:
         """Replace the active faults (Faults() clears them)."""
         faults.validate()
-        self._engine.set_faults(faults.supply_factor, faults.stuck, faults.frozen_sensor,
-                                faults.noise_factor, faults.leak_conductance_dm3_s_bar, faults.breakaway_factor)
+        self._engine.set_faults(
+            faults.supply_factor,
+            faults.stuck,
+            faults.frozen_sensor,
+            faults.noise_factor,
+            faults.leak_conductance_dm3_s_bar,
+            faults.breakaway_factor,
+        )
 
     def advance(self, dt_s: float) -> Reading:
         """Integrate dt_s seconds in sub-steps and return the sensor reading at the end."""
@@ -625,13 +743,20 @@ class ActuatorSim:
 class ActuatorBatch:
     """N independent actuators (or parameter variants) stepped together on arrays of shape (N,)."""
 
-    def __init__(self, params: Sequence[ActuatorParams], *, seed: int = 0, noise: bool = True,
-                 substep_s: float = DEFAULT_SUBSTEP_S) -> None:
+    def __init__(
+        self,
+        params: Sequence[ActuatorParams],
+        *,
+        seed: int = 0,
+        noise: bool = True,
+        substep_s: float = DEFAULT_SUBSTEP_S,
+    ) -> None:
         if not params:
             raise SimError('ActuatorBatch needs at least one ActuatorParams')
         self.params = tuple(params)
-        self._engine = _Engine(self.params, scalar=False, seed=seed, noise=noise,
-                               substep_s=substep_s)
+        self._engine = _Engine(
+            self.params, scalar=False, seed=seed, noise=noise, substep_s=substep_s
+        )
 
     def __len__(self) -> int:
         return self._engine.size
@@ -645,7 +770,9 @@ class ActuatorBatch:
         """One source for all actuators, or one each."""
         sources = np.broadcast_to(np.asarray(source, dtype=np.int64), (len(self),))
         if not np.isin(sources, [int(s) for s in DriveSource]).all():
-            raise SimError(f'drive sources {sorted(set(sources.tolist()))} must be DriveSource values')
+            raise SimError(
+                f'drive sources {sorted(set(sources.tolist()))} must be DriveSource values'
+            )
         self._engine.source = sources.astype(np.uint8)
 
     def set_faults(self, faults: Faults | Sequence[Faults]) -> None:
@@ -656,14 +783,18 @@ class ActuatorBatch:
         for f in each:
             f.validate()
         columns = {f.name: np.array([getattr(x, f.name) for x in each]) for f in fields(Faults)}
-        self._engine.set_faults(columns['supply_factor'].astype(float),
-                                columns['stuck'].astype(bool), columns['frozen_sensor'].astype(bool),
-                                columns['noise_factor'].astype(float),
-                                columns['leak_conductance_dm3_s_bar'].astype(float),
-                                columns['breakaway_factor'].astype(float))
+        self._engine.set_faults(
+            columns['supply_factor'].astype(float),
+            columns['stuck'].astype(bool),
+            columns['frozen_sensor'].astype(bool),
+            columns['noise_factor'].astype(float),
+            columns['leak_conductance_dm3_s_bar'].astype(float),
+            columns['breakaway_factor'].astype(float),
+        )
 
     def advance(self, dt_s: float, drive: np.ndarray | float) -> BatchReading:
-        """Integrate dt_s seconds at the given controller drives (clipped to [-1, 1]); read sensors."""
+        """Integrate dt_s seconds at the given controller drives (clipped to [-1, 1]); read
+        sensors."""
         u = np.broadcast_to(np.asarray(drive, dtype=float), (len(self),))
         bad = np.flatnonzero(~np.isfinite(u))
         if bad.size:

@@ -1,4 +1,6 @@
-"""The ten actuators of Table 1 with their Table 2 time constants and calibration (data/presets.yaml)."""
+"""The ten actuators of Table 1 with their Table 2 time constants and calibration
+(data/presets.yaml)."""
+
 from __future__ import annotations
 
 import functools
@@ -51,13 +53,19 @@ def _presets() -> dict[str, tuple[PresetInfo, ActuatorParams]]:
 def _parse(entry: dict[str, Any]) -> tuple[PresetInfo, ActuatorParams]:
     name, table1, table2 = entry['name'], entry['table1'], entry['table2']
     overrides = {**entry.get('assumption', {}), **entry.get('calibration', {})}
-    missing = [key for key in _TABLE1 if key not in table1] + [k for k in _TABLE2 if k not in table2]
+    missing = [key for key in _TABLE1 if key not in table1] + [
+        k for k in _TABLE2 if k not in table2
+    ]
     if missing:
         raise SimError(f'{DATA_FILE}: preset {name!r} lacks {missing}')
     geometry = {key: table1[key] for key in _TABLE1 if key != 'diameter_mm'}
     params = params_from_geometry(name=name, **geometry, **overrides)
-    info = PresetInfo(name=name, **{key: table1[key] for key in _TABLE1},
-                      **{key: float(table2[key]) for key in _TABLE2}, bench_kpa=params.bench_kpa)
+    info = PresetInfo(
+        name=name,
+        **{key: table1[key] for key in _TABLE1},
+        **{key: float(table2[key]) for key in _TABLE2},
+        bench_kpa=params.bench_kpa,
+    )
     return info, params
 
 

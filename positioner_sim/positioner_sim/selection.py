@@ -3,6 +3,7 @@
 The node parameters and the command-line options name the same things (``stroke_mm`` /
 ``--stroke-mm``), so both go through :func:`select_actuator` and can never disagree.
 """
+
 from __future__ import annotations
 
 from positioner_sim.model import ActuatorParams, SimError, params_from_geometry
@@ -14,7 +15,8 @@ OPTIONAL_GEOMETRY = ('bench_kpa', 'action')
 
 
 def select_actuator(preset: str | None = None, **geometry) -> ActuatorParams:
-    """The preset named, or an actuator built from ``geometry`` (values of None count as not given).
+    """The preset named, or an actuator built from ``geometry`` (values of None count as not
+    given).
 
     With neither, the default preset. Both at once, or incomplete geometry, is a :class:`SimError`.
     """
@@ -25,7 +27,9 @@ def select_actuator(preset: str | None = None, **geometry) -> ActuatorParams:
     if not given:
         return load_preset(preset or DEFAULT_PRESET)
     if preset:
-        raise SimError(f"give either a preset ({preset!r}) or geometry ({', '.join(sorted(given))}), not both")
+        raise SimError(
+            f"give either a preset ({preset!r}) or geometry ({', '.join(sorted(given))}), not both"
+        )
     missing = [key for key in REQUIRED_GEOMETRY if key not in given]
     if missing:
         raise SimError(f"an actuator given by geometry needs {', '.join(missing)} too")
@@ -35,9 +39,15 @@ def select_actuator(preset: str | None = None, **geometry) -> ActuatorParams:
 
 
 def node_parameters(preset: str | None = None, **geometry) -> dict[str, object]:
-    """The same choice as actuator_sim node parameters, checked first (:class:`SimError`) so errors come early."""
+    """The same choice as actuator_sim node parameters, checked first (:class:`SimError`) so errors
+    come early."""
     select_actuator(preset, **geometry)
     given = {key: value for key, value in geometry.items() if value is not None}
     if not given:
         return {'actuator': preset} if preset else {}
-    return {'actuator': '', **{key: list(value) if isinstance(value, tuple) else value for key, value in given.items()}}
+    return {
+        'actuator': '',
+        **{
+            key: list(value) if isinstance(value, tuple) else value for key, value in given.items()
+        },
+    }

@@ -1,4 +1,5 @@
 """The autotune as users run it: `positioner cell`, then `positioner autotune` or the action."""
+
 from __future__ import annotations
 
 import json
@@ -18,12 +19,25 @@ from rclpy.qos import qos_profile_sensor_data
 
 pytestmark = pytest.mark.ros
 
-TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s')  # the time constants scale the diagnostics
+TUNED = (
+    'kp',
+    'ti_s',
+    'td_s',
+    'tr_s',
+    'x1_mm',
+    'x2_mm',
+    't_up_s',
+    't_down_s',
+)  # the time constants scale the diagnostics
 
 
 def positioner(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, '-m', 'positioner_bringup.cli', *args], capture_output=True, text=True,
-                          timeout=timeout_s)
+    return subprocess.run(
+        [sys.executable, '-m', 'positioner_bringup.cli', *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+    )
 
 
 def controller_parameters(calls, names=TUNED + ('mode',)):
@@ -42,7 +56,13 @@ def test_autotune_command_applies_what_it_reports(cell, calls, probe, namespace,
     done = positioner('autotune', '-n', namespace, '--json')
     assert done.returncode == 0, done.stdout + done.stderr
     response = json.loads(done.stdout)
-    assert response['success'] and set(response) >= {'message', 't_up_s', 't_down_s', 'duration_s', *TUNED}
+    assert response['success'] and set(response) >= {
+        'message',
+        't_up_s',
+        't_down_s',
+        'duration_s',
+        *TUNED,
+    }
     after = controller_parameters(calls)
     for name in TUNED:
         assert after[name] == pytest.approx(response[name], rel=1e-9), name
@@ -50,41 +70,57 @@ def test_autotune_command_applies_what_it_reports(cell, calls, probe, namespace,
     assert response['duration_s'] < 20.0  # Fig. 21: 20 s at the smallest chamber volumes
 
 
-def test_the_quick_method_through_the_service_applies_what_it_reports_in_less_time(cell, calls, namespace):
+def test_the_quick_method_through_the_service_applies_what_it_reports_in_less_time(
+    cell, calls, namespace
+):
     cell('--actuator', '37-9 Masoneilan')
-    response = calls.call(Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'),
-                          timeout_s=60.0)
+    response = calls.call(
+        Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'), timeout_s=60.0
+    )
     assert response.success, response.message
     assert response.message.startswith('identified (quick) ')
-    # Table 2: T_up 0.93 s, T_down 2.07 s (full Algorithm 1 measures them within 0.2 % on this preset)
-    assert response.t_up_s == pytest.approx(0.93, rel=0.03) and response.t_down_s == pytest.approx(2.07, rel=0.03)
+    # Table 2: T_up 0.93 s, T_down 2.07 s (full Algorithm 1 measures them within 0.2 % on this
+    # preset)
+    assert response.t_up_s == pytest.approx(0.93, rel=0.03) and response.t_down_s == pytest.approx(
+        2.07, rel=0.03
+    )
     after = controller_parameters(calls)
     for name in TUNED:
         assert after[name] == pytest.approx(getattr(response, name), rel=1e-9), name
     assert after['mode'] == 'auto'
-    # Full takes 8.7 s of simulated time here, quick 4.9 s; the wall clock this reports adds the service
-    # round trips, and a cell on a busy machine may fall behind real time: only shorter than full is asserted.
+    # Full takes 8.7 s of simulated time here, quick 4.9 s; the wall clock this reports adds the
+    # service
+    # round trips, and a cell on a busy machine may fall behind real time: only shorter than full
+    # is asserted.
     assert response.duration_s < 8.7
 
 
-def test_lost_supply_fails_the_autotune_with_its_cause_and_leaves_the_controller_as_it_was(cell, calls, probe, namespace, wait):
+def test_lost_supply_fails_the_autotune_with_its_cause_and_leaves_the_controller_as_it_was(
+    cell, calls, probe, namespace, wait
+):
     cell('--actuator', 'AT63SR5 Air Torque')
     before = controller_parameters(calls)
     set_sim_parameter(calls, 'fault_supply_factor', 0.0)
     done = positioner('autotune', '-n', namespace, '--json')
     response = json.loads(done.stdout)
     assert done.returncode == 1 and not response['success']
-    assert 'supply' in response['message'] or 'no_motion' in response['message'], response['message']
+    assert 'supply' in response['message'] or 'no_motion' in response['message'], response[
+        'message'
+    ]
     assert controller_parameters(calls) == before
 
 
-def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_request_is_refused(cell, calls, probe, namespace, wait):
+def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_request_is_refused(
+    cell, calls, probe, namespace, wait
+):
     cell('--actuator', 'R1-400 Polna')
     before = controller_parameters(calls)
     action = ActionClient(probe, AutotuneAction, f'{namespace}/{AUTOTUNE}')
     assert action.wait_for_server(timeout_sec=10.0)
     feedback = []
-    goal = action.send_goal_async(AutotuneAction.Goal(apply=True), feedback_callback=lambda m: feedback.append(m.feedback))
+    goal = action.send_goal_async(
+        AutotuneAction.Goal(apply=True), feedback_callback=lambda m: feedback.append(m.feedback)
+    )
     assert wait(goal.done)
     handle = goal.result()
     assert handle.accepted and wait(lambda: len(feedback) >= 2, 10.0)
@@ -114,8 +150,9 @@ def test_an_applied_autotune_leaves_the_controller_in_the_mode_of_the_request(ce
     cell('--actuator', 'AT63SR5 Air Torque')
     (result,) = calls.set_parameters(CONTROLLER_NODE, Parameter('mode', value=mode))
     assert result.successful, result.reason
-    response = calls.call(Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'),
-                          timeout_s=60.0)
+    response = calls.call(
+        Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'), timeout_s=60.0
+    )
     assert response.success, response.message
     assert response.controller_mode == mode, response.controller_mode
     assert response.message.endswith(f'controller {mode}'), response.message
@@ -126,14 +163,18 @@ def test_an_applied_autotune_leaves_the_controller_in_the_mode_of_the_request(ce
 
 
 def test_out_of_service_refuses_the_autotune_and_the_signature_and_the_valve_stays(
-        cell, calls, probe, namespace, wait):
+    cell, calls, probe, namespace, wait
+):
     """On main the autotune ran: the valve was stroked 55 % of its range and left in auto."""
     cell('--actuator', 'AT63SR5 Air Torque')
     travel_mm = []
-    probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
-                              lambda m: travel_mm.append(m.travel_mm), qos_profile_sensor_data)
-    (result,) = calls.set_parameters(CONTROLLER_NODE,
-                                     Parameter('mode', value='out_of_service'))
+    probe.create_subscription(
+        ActuatorState,
+        f'{namespace}/actuator/state',
+        lambda m: travel_mm.append(m.travel_mm),
+        qos_profile_sensor_data,
+    )
+    (result,) = calls.set_parameters(CONTROLLER_NODE, Parameter('mode', value='out_of_service'))
     assert result.successful, result.reason
     assert wait(lambda: len(travel_mm) > 10)
     before = controller_parameters(calls)

@@ -1,4 +1,5 @@
 """A stopped or killed autotune leaves nothing forced, the controller as the request found it."""
+
 from __future__ import annotations
 
 import signal
@@ -26,19 +27,32 @@ class Watch:
     def __init__(self, probe, namespace: str) -> None:
         self.sources: list[int] = []
         self.modes: list[int] = []
-        probe.create_subscription(ActuatorState, f'{namespace}/actuator/state',
-                                  lambda m: self.sources.append(m.drive_source),
-                                  qos_profile_sensor_data)
-        probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status',
-                                  lambda m: self.modes.append(m.mode), 10)
+        probe.create_subscription(
+            ActuatorState,
+            f'{namespace}/actuator/state',
+            lambda m: self.sources.append(m.drive_source),
+            qos_profile_sensor_data,
+        )
+        probe.create_subscription(
+            PositionerStatus,
+            f'{namespace}/positioner/status',
+            lambda m: self.modes.append(m.mode),
+            10,
+        )
 
     def charging_in_manual(self) -> bool:
-        return bool(self.sources and self.modes) and self.sources[-1] == ActuatorState.CHARGE \
+        return (
+            bool(self.sources and self.modes)
+            and self.sources[-1] == ActuatorState.CHARGE
             and self.modes[-1] == PositionerStatus.MANUAL
+        )
 
     def released_in_auto(self) -> bool:
-        return bool(self.sources and self.modes) and self.sources[-1] == ActuatorState.CONTROLLER \
+        return (
+            bool(self.sources and self.modes)
+            and self.sources[-1] == ActuatorState.CONTROLLER
             and self.modes[-1] == PositionerStatus.AUTO
+        )
 
 
 def start_autotune(probe, namespace: str, wait, watch: Watch) -> None:
@@ -53,15 +67,20 @@ def start_autotune(probe, namespace: str, wait, watch: Watch) -> None:
 
 def three_processes(launch, namespace: str) -> dict[str, object]:
     """The cell's nodes as separate processes (as ``ros2 run`` or ``ros2 launch`` start them)."""
-    return {'sim': launch('positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}',
-                          namespace=namespace),
-            'controller': launch('positioner_controller', 'positioner_controller',
-                                 namespace=namespace),
-            'autotune': launch('positioner_autotune', 'positioner_autotune', namespace=namespace)}
+    return {
+        'sim': launch(
+            'positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}', namespace=namespace
+        ),
+        'controller': launch(
+            'positioner_controller', 'positioner_controller', namespace=namespace
+        ),
+        'autotune': launch('positioner_autotune', 'positioner_autotune', namespace=namespace),
+    }
 
 
 def test_sigterm_of_the_autotune_process_mid_run_releases_the_actuator_and_restores_the_mode(
-        launch, probe, namespace, wait):
+    launch, probe, namespace, wait
+):
     """On main the node was destroyed mid-experiment: CHARGE stayed in force, the controller in
     manual."""
     processes = three_processes(launch, namespace)
@@ -75,7 +94,8 @@ def test_sigterm_of_the_autotune_process_mid_run_releases_the_actuator_and_resto
 
 
 def test_sigterm_of_the_one_process_cell_mid_run_releases_the_actuator_and_restores_the_mode_first(
-        cell, probe, namespace, wait):
+    cell, probe, namespace, wait
+):
     """`positioner cell` hosts the three nodes in one process: the autotune's stop hook runs while
     the simulator and the controller still spin, so that they are released and restored first."""
     process = cell('--actuator', ACTUATOR)
@@ -89,7 +109,8 @@ def test_sigterm_of_the_one_process_cell_mid_run_releases_the_actuator_and_resto
 
 
 def test_sigkill_of_the_autotune_while_it_charges_gives_the_actuator_back_to_the_controller(
-        launch, probe, namespace, wait):
+    launch, probe, namespace, wait
+):
     """The forcing lease (the simulator's forcing_lease_s, 1.2 s by default) lapses when its owner
     dies: on main CHARGE stayed in force for good and the stem at its stop. Passes only with the
     simulator's lease (branch failsafe)."""

@@ -4,6 +4,7 @@ The node runs as its process against a real controller process; the probe plays 
 (actuator/state and the drive services). Hostile and broken rules files are also checked on the
 core, where every rules file is read.
 """
+
 from __future__ import annotations
 
 import math
@@ -24,8 +25,14 @@ from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune
 from positioner_runtime.diagnostics import values_of
 from positioner_runtime.drive_services import DRIVE_SERVICES
-from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
-                                      STATE_TOPIC, drive_service)
+from positioner_runtime.names import (
+    AUTOTUNE,
+    AUTOTUNE_NODE,
+    CONTROLLER_NODE,
+    DIAGNOSTICS_TOPIC,
+    STATE_TOPIC,
+    drive_service,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -33,25 +40,33 @@ STATE_RATE_HZ = 200.0
 
 
 class FakeActuator:
-    """actuator/state at 200 Hz (unless paused) with whatever travel the test sets, and drive services that
-    only count (offered at once, or with ``services=False`` once the test calls ``offer_services``)."""
+    """actuator/state at 200 Hz (unless paused) with whatever travel the test sets, and drive
+    services that
+    only count (offered at once, or with ``services=False`` once the test calls
+    ``offer_services``)."""
 
     def __init__(self, probe, namespace: str, *, services: bool = True) -> None:
         self.travel_mm = 5.0
         self.publishing = True
         self.requests: list[str] = []
         self._probe = probe
-        self._publisher = probe.create_publisher(ActuatorState, f'{namespace}/{STATE_TOPIC}',
-                                                 qos_profile_sensor_data)
-        self._publishing_lock = threading.Lock()  # the probe's executor threads publish while the test withdraws
+        self._publisher = probe.create_publisher(
+            ActuatorState, f'{namespace}/{STATE_TOPIC}', qos_profile_sensor_data
+        )
+        self._publishing_lock = (
+            threading.Lock()
+        )  # the probe's executor threads publish while the test withdraws
 
         def publish() -> None:
             with self._publishing_lock:
                 if not self.publishing:
                     return
-                msg = ActuatorState(travel_mm=self.travel_mm, chamber_pressure_kpa=0.0, supply_pressure_kpa=400.0)
+                msg = ActuatorState(
+                    travel_mm=self.travel_mm, chamber_pressure_kpa=0.0, supply_pressure_kpa=400.0
+                )
                 msg.header.stamp = probe.get_clock().now().to_msg()
                 self._publisher.publish(msg)
+
         probe.create_timer(1.0 / STATE_RATE_HZ, publish)
         self._namespace = namespace
         if services:
@@ -59,8 +74,9 @@ class FakeActuator:
 
     def offer_services(self) -> None:
         for name in DRIVE_SERVICES:
-            self._probe.create_service(Trigger, f'{self._namespace}/{drive_service(name)}',
-                                       self._serve(name))
+            self._probe.create_service(
+                Trigger, f'{self._namespace}/{drive_service(name)}', self._serve(name)
+            )
 
     def withdraw(self) -> None:
         """Stop publishing and take the publisher off the graph, as a simulator that ended."""
@@ -73,17 +89,29 @@ class FakeActuator:
             self.requests.append(name)
             response.success = True
             return response
+
         return serve
 
 
 class Bench:
     """The autotune and controller processes of one namespace, and calls to them."""
 
-    def __init__(self, launch, probe, namespace: str, services, *autotune_arguments: str,
-                 drive_services: bool = True) -> None:
+    def __init__(
+        self,
+        launch,
+        probe,
+        namespace: str,
+        services,
+        *autotune_arguments: str,
+        drive_services: bool = True,
+    ) -> None:
         self.actuator = FakeActuator(probe, namespace, services=drive_services)
-        self.controller = launch('positioner_controller', 'positioner_controller', namespace=namespace)
-        self.autotune = launch('positioner_autotune', 'positioner_autotune', *autotune_arguments, namespace=namespace)
+        self.controller = launch(
+            'positioner_controller', 'positioner_controller', namespace=namespace
+        )
+        self.autotune = launch(
+            'positioner_autotune', 'positioner_autotune', *autotune_arguments, namespace=namespace
+        )
         calls = services(probe, namespace)
         self.call, self.set, self.get = calls.call, calls.set_parameters, calls.get_parameters
 
@@ -97,7 +125,8 @@ def bench(launch, probe, namespace, services) -> Bench:
 
 
 def test_a_silent_actuator_fails_the_autotune_after_the_discovery_wait_and_drives_nothing(bench):
-    """Its publisher is on the graph but sends nothing: the autotune gives discovery MATCH_TIMEOUT_S
+    """Its publisher is on the graph but sends nothing: the autotune gives discovery
+    MATCH_TIMEOUT_S
     (both sides must know each other before a best-effort sample flows), then fails naming it."""
     bench.actuator.publishing = False
     time.sleep(1.5)  # older than stale_input_s (1 s)
@@ -105,34 +134,49 @@ def test_a_silent_actuator_fails_the_autotune_after_the_discovery_wait_and_drive
     response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=30.0)
     took_s = time.monotonic() - started
     assert not response.success
-    assert (f'no actuator/state received within {MATCH_TIMEOUT_S:g} s although its publisher is on the graph: '
-            'is the actuator (simulator) stalled?') in response.message, response.message
+    assert (
+        f'no actuator/state received within {MATCH_TIMEOUT_S:g} s although its publisher is on '
+        'the graph: '
+        'is the actuator (simulator) stalled?'
+    ) in response.message, response.message
     assert MATCH_TIMEOUT_S <= took_s < MATCH_TIMEOUT_S + 5.0, took_s  # plus the calls around it
     assert bench.actuator.requests == []
     assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
-def test_no_actuator_on_the_graph_fails_the_autotune_after_stale_input_s_and_drives_nothing(bench, probe,
-                                                                                          namespace, wait):
+def test_no_actuator_on_the_graph_fails_the_autotune_after_stale_input_s_and_drives_nothing(
+    bench, probe, namespace, wait
+):
     statuses: list[DiagnosticStatus] = []
-    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: statuses.extend(
-        s for s in msg.status if s.hardware_id == f'{namespace}/{AUTOTUNE_NODE}'), 10)
+    probe.create_subscription(
+        DiagnosticArray,
+        DIAGNOSTICS_TOPIC,
+        lambda msg: statuses.extend(
+            s for s in msg.status if s.hardware_id == f'{namespace}/{AUTOTUNE_NODE}'
+        ),
+        10,
+    )
     bench.actuator.withdraw()
     # the autotune node itself sees no publisher any more (its diagnostics count them)
-    assert wait(lambda: statuses and values_of(statuses[-1]).get(
-        'actuator_state_publishers') == '0', 15.0), statuses[-1:]
+    assert wait(
+        lambda: statuses and values_of(statuses[-1]).get('actuator_state_publishers') == '0', 15.0
+    ), statuses[-1:]
     started = time.monotonic()
     response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     took_s = time.monotonic() - started
     assert not response.success
-    assert 'no actuator/state received within 1 s: is the actuator (simulator) running?' in response.message
+    assert (
+        'no actuator/state received within 1 s: is the actuator (simulator) running?'
+        in response.message
+    )
     assert 1.0 <= took_s < 1.0 + 2.0, took_s  # it waited stale_input_s, plus the calls around it
     assert bench.actuator.requests == []
     assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_drive_services_found_after_the_state_are_awaited_and_none_at_all_fail_naming_the_service(
-        launch, probe, namespace, services):
+    launch, probe, namespace, services
+):
     """The simulator's services may be discovered after its state stream: the autotune waits up to
     service_timeout_s (2 s) for them before its first request (made where it cannot wait)."""
     bench = Bench(launch, probe, namespace, services, drive_services=False)
@@ -140,28 +184,37 @@ def test_drive_services_found_after_the_state_are_awaited_and_none_at_all_fail_n
     started = time.monotonic()
     response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     assert not response.success
-    assert f'service {namespace}/{drive_service("charge")} not available' in response.message, \
+    assert f'service {namespace}/{drive_service("charge")} not available' in response.message, (
         response.message
+    )
     assert time.monotonic() - started >= 2.0 and bench.actuator.requests == []
-    bench.actuator.travel_mm = math.nan  # then the experiment ends after its first request: stale travel
+    bench.actuator.travel_mm = (
+        math.nan
+    )  # then the experiment ends after its first request: stale travel
     offer = threading.Timer(0.5, bench.actuator.offer_services)
     offer.start()
     try:
         response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     finally:
         offer.join()
-    assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, response.message
+    assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, (
+        response.message
+    )
     assert bench.actuator.requests == ['discharge', 'release']
     assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
-def test_a_sensor_sending_only_nan_fails_the_autotune_within_stale_input_s_and_restores_the_controller(bench):
+def test_a_sensor_sending_only_nan_fails_the_autotune_in_stale_input_s_and_restores_the_controller(
+    bench,
+):
     bench.actuator.travel_mm = math.nan
     started = time.monotonic()
     response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
     took_s = time.monotonic() - started
     assert not response.success
-    assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, response.message
+    assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, (
+        response.message
+    )
     assert took_s < 1.0 + 2.0, took_s  # stale_input_s, plus the calls around the experiment
     assert bench.actuator.requests == ['discharge', 'release']
     assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
@@ -169,8 +222,14 @@ def test_a_sensor_sending_only_nan_fails_the_autotune_within_stale_input_s_and_r
 
 def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, namespace, wait):
     statuses: list[DiagnosticStatus] = []
-    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: statuses.extend(
-        s for s in msg.status if s.hardware_id == f'{namespace}/{AUTOTUNE_NODE}'), 10)
+    probe.create_subscription(
+        DiagnosticArray,
+        DIAGNOSTICS_TOPIC,
+        lambda msg: statuses.extend(
+            s for s in msg.status if s.hardware_id == f'{namespace}/{AUTOTUNE_NODE}'
+        ),
+        10,
+    )
     assert wait(lambda: statuses and statuses[-1].message == 'ready', 5.0), statuses
     bench.actuator.travel_mm = math.nan
     response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
@@ -179,7 +238,11 @@ def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, name
     def shown() -> bool:
         values = values_of(statuses[-1])
         return (statuses[-1].level, statuses[-1].message, values['last_result']) == (
-            DiagnosticStatus.WARN, 'last autotune failed', response.message)
+            DiagnosticStatus.WARN,
+            'last autotune failed',
+            response.message,
+        )
+
     assert wait(shown, 5.0), statuses[-1]
     bench.autotune.send_signal(2)
     output, _ = bench.autotune.communicate(timeout=10.0)
@@ -190,7 +253,9 @@ def test_a_cancelled_autotune_is_logged(bench, probe, namespace, wait):
     action = ActionClient(probe, AutotuneAction, f'{namespace}/{AUTOTUNE}')
     assert action.wait_for_server(timeout_sec=10.0)
     feedback = []
-    goal = action.send_goal_async(AutotuneAction.Goal(apply=True), feedback_callback=feedback.append)
+    goal = action.send_goal_async(
+        AutotuneAction.Goal(apply=True), feedback_callback=feedback.append
+    )
     assert wait(goal.done) and goal.result().accepted and wait(lambda: feedback, 10.0)
     assert wait(goal.result().cancel_goal_async().done)
     result = goal.result().get_result_async()
@@ -202,14 +267,20 @@ def test_a_cancelled_autotune_is_logged(bench, probe, namespace, wait):
 
 def test_a_request_with_an_unknown_basis_is_refused_at_once_and_touches_nothing(bench):
     response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True, basis='sideways'))
-    assert not response.success and "basis must be one of up, down, both or empty, got 'sideways'" in response.message
+    assert (
+        not response.success
+        and "basis must be one of up, down, both or empty, got 'sideways'" in response.message
+    )
     assert bench.actuator.requests == []
     assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
 
 def test_a_request_with_an_unknown_method_is_refused_at_once_and_touches_nothing(bench):
     response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True, method='fast'))
-    assert not response.success and "method must be one of full, quick or empty, got 'fast'" in response.message
+    assert (
+        not response.success
+        and "method must be one of full, quick or empty, got 'fast'" in response.message
+    )
     assert bench.actuator.requests == []
     assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
 
@@ -222,7 +293,13 @@ def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(benc
     broken.write_text('model: paper\nup: {kp: {a: 1.0\n')
     bad = {
         'basis': ['sideways', '', 3],
-        'rules_file': [str(hostile), str(broken), str(tmp_path / 'missing.yaml'), str(tmp_path), 1.5],
+        'rules_file': [
+            str(hostile),
+            str(broken),
+            str(tmp_path / 'missing.yaml'),
+            str(tmp_path),
+            1.5,
+        ],
         'stale_input_s': [math.nan, math.inf, -1.0, 0.0, 1e300, 2, 'soon'],
         'service_timeout_s': [math.nan, math.inf, -1.0, 0.0, 1e300, 2, 'soon'],
         'controller_node': ['/elsewhere/positioner_controller'],
@@ -240,28 +317,40 @@ def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(benc
 def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path):
     rules = tmp_path / 'rules.yaml'
     dump_rules(default_rules(), rules)
-    (refused,) = bench.set(AUTOTUNE_NODE, Parameter('rules_file', value=str(rules)),
-                           Parameter('basis', value='sideways'), atomically=True)
+    (refused,) = bench.set(
+        AUTOTUNE_NODE,
+        Parameter('rules_file', value=str(rules)),
+        Parameter('basis', value='sideways'),
+        atomically=True,
+    )
     assert not refused.successful
     (accepted,) = bench.set(AUTOTUNE_NODE, Parameter('stale_input_s', value=2.0))
     assert accepted.successful
     assert bench.get(AUTOTUNE_NODE, 'rules_file') == ['']
     bench.autotune.send_signal(2)
     output, _ = bench.autotune.communicate(timeout=10.0)
-    assert 'rules now' not in output, output  # the refused rules did not slip in with the next change
+    assert 'rules now' not in output, (
+        output
+    )  # the refused rules did not slip in with the next change
 
 
-@pytest.mark.parametrize(('argument', 'named'), [
-    ('basis:=sideways', "got 'sideways'"),
-    ('stale_input_s:=0.0', 'stale_input_s must be'),
-    ('stale_input_s:=-1.0', 'Parameter stale_input_s out of range'),
-    ('service_timeout_s:=.inf', 'Parameter service_timeout_s out of range'),
-    ('stale_input_s:=2', "'stale_input_s'"),  # an integer for a double
-    ('save_to:=/no/such/folder/tuned.yaml', "save_to '/no/such/folder/tuned.yaml'"),
-])
-def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(launch, namespace, one_line_exit, argument, named):
-    assert named in one_line_exit(launch('positioner_autotune', 'positioner_autotune', '-p', argument,
-                                         namespace=namespace))
+@pytest.mark.parametrize(
+    ('argument', 'named'),
+    [
+        ('basis:=sideways', "got 'sideways'"),
+        ('stale_input_s:=0.0', 'stale_input_s must be'),
+        ('stale_input_s:=-1.0', 'Parameter stale_input_s out of range'),
+        ('service_timeout_s:=.inf', 'Parameter service_timeout_s out of range'),
+        ('stale_input_s:=2', "'stale_input_s'"),  # an integer for a double
+        ('save_to:=/no/such/folder/tuned.yaml', "save_to '/no/such/folder/tuned.yaml'"),
+    ],
+)
+def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(
+    launch, namespace, one_line_exit, argument, named
+):
+    assert named in one_line_exit(
+        launch('positioner_autotune', 'positioner_autotune', '-p', argument, namespace=namespace)
+    )
 
 
 # --- rules files, on the core -------------------------------------------------------------------
@@ -272,14 +361,21 @@ def laughs(depth: int) -> str:
     return '\n'.join(lines) + '\n'
 
 
-@pytest.mark.parametrize(('text', 'match'), [
-    ('!!python/object/apply:os.system ["touch WITNESS"]\n', 'not valid YAML: could not determine a constructor'),
-    ('model: !!python/name:os.system\n', 'not valid YAML: could not determine a constructor'),
-    ('!!python/object/new:subprocess.Popen [["touch", "WITNESS"]]\n', 'not valid YAML'),
-    (laughs(9), r'rules\.a0: unknown key'),
-    ('', 'rules: expected a mapping, got None'),
-    ('- model\n- paper\n', r"rules: expected a mapping, got \['model', 'paper'\]"),
-], ids=['object-apply', 'python-name', 'object-new', 'billion-laughs', 'empty', 'list'])
+@pytest.mark.parametrize(
+    ('text', 'match'),
+    [
+        (
+            '!!python/object/apply:os.system ["touch WITNESS"]\n',
+            'not valid YAML: could not determine a constructor',
+        ),
+        ('model: !!python/name:os.system\n', 'not valid YAML: could not determine a constructor'),
+        ('!!python/object/new:subprocess.Popen [["touch", "WITNESS"]]\n', 'not valid YAML'),
+        (laughs(9), r'rules\.a0: unknown key'),
+        ('', 'rules: expected a mapping, got None'),
+        ('- model\n- paper\n', r"rules: expected a mapping, got \['model', 'paper'\]"),
+    ],
+    ids=['object-apply', 'python-name', 'object-new', 'billion-laughs', 'empty', 'list'],
+)
 def test_a_hostile_or_malformed_rules_file_is_refused_and_never_executed(tmp_path, text, match):
     witness = tmp_path / 'executed'
     path = tmp_path / 'rules.yaml'
@@ -294,4 +390,3 @@ def test_a_rules_file_that_is_not_text_is_refused_as_such(tmp_path):
     path.write_bytes(b'model: paper\n\xff\xfe\x00garbage')
     with pytest.raises(RulesError, match='rules.yaml is not UTF-8 text'):
         load_rules(path)
-

@@ -1,4 +1,5 @@
 """Algorithm 1 against synthetic plants whose T_up and T_down are known in closed form."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -13,8 +14,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from positioner_autotune.errors import AutotuneError
-from positioner_autotune.identification import (STEP_NAMES, DriveRequest, FailureReason, IdentificationConfig,
-                                                IdentificationError, Identifier, Step, identify_samples)
+from positioner_autotune.identification import (
+    STEP_NAMES,
+    DriveRequest,
+    FailureReason,
+    IdentificationConfig,
+    IdentificationError,
+    Identifier,
+    Step,
+    identify_samples,
+)
 
 PERIOD_S = 0.0025  # the positioner's sample time
 QUIET_S = IdentificationConfig().quiet_s  # step 2 without motion ends after this
@@ -23,10 +32,11 @@ LN_95_35 = math.log(0.95 / 0.35)
 
 @dataclass
 class Plant:
-    """Chamber pressure as a first-order lag toward supply (charge) or exhaust (discharge); the stem
-    follows the pressure through the spring bench, stops at both ends, optionally rate-limited and with
-    a friction band (the stem sees the pressure through a backlash of band_kpa); the sensor adds
-    gaussian noise and 12-bit quantisation over its span. Exact between samples.
+    """Chamber pressure as a first-order lag toward supply (charge) or exhaust (discharge); the
+    stem
+    follows the pressure through the spring bench, stops at both ends, optionally rate-limited and
+    with a friction band (the stem sees the pressure through a backlash of band_kpa); the sensor
+    adds gaussian noise and 12-bit quantisation over its span. Exact between samples.
     """
 
     tau_up_s: float
@@ -34,23 +44,29 @@ class Plant:
     supply_kpa: float = 400.0
     bench_kpa: tuple[float, float] = (80.0, 240.0)
     x_discharged_mm: float = 3.0
-    stroke_mm: float = 20.0            # signed: < 0 when the travel reading decreases on charge
+    stroke_mm: float = 20.0  # signed: < 0 when the travel reading decreases on charge
     pressure_kpa: float = 0.0
     rate_limit_per_s: float = math.inf  # stem speed limit in fractions of the stroke per second
     noise_mm: float = 0.02
-    span_mm: float = 30.0              # sensor span, 4096 levels
+    span_mm: float = 30.0  # sensor span, 4096 levels
     stuck: bool = False
     frozen_after_s: float = math.inf
-    band_kpa: float = 0.0              # friction: charging moves the stem at p - band/2, discharging at p + band/2
+    band_kpa: float = (
+        0.0  # friction: charging moves the stem at p - band/2, discharging at p + band/2
+    )
     seed: int = 0
     t_s: float = 0.0
     drive: DriveRequest = DriveRequest.RELEASE
-    requests: list[tuple[float, DriveRequest, float]] = field(default_factory=list)  # (t_s, request, pressure)
+    requests: list[tuple[float, DriveRequest, float]] = field(
+        default_factory=list
+    )  # (t_s, request, pressure)
     history: list[tuple[float, float]] = field(default_factory=list)  # (t_s, true stem fraction)
 
     def __post_init__(self) -> None:
         self.rng = np.random.default_rng(self.seed)
-        self.stem_kpa = self.pressure_kpa  # the pressure the stem follows, behind the friction band
+        self.stem_kpa = (
+            self.pressure_kpa
+        )  # the pressure the stem follows, behind the friction band
         self.fraction = self._target_fraction()
         self.frozen_reading: float | None = None
 
@@ -74,7 +90,9 @@ class Plant:
             target, tau = self.pressure_kpa, 1.0
         self.pressure_kpa = target + (self.pressure_kpa - target) * math.exp(-dt_s / tau)
         half_kpa = 0.5 * self.band_kpa
-        self.stem_kpa = min(max(self.stem_kpa, self.pressure_kpa - half_kpa), self.pressure_kpa + half_kpa)
+        self.stem_kpa = min(
+            max(self.stem_kpa, self.pressure_kpa - half_kpa), self.pressure_kpa + half_kpa
+        )
         if not self.stuck:
             step = self._target_fraction() - self.fraction
             limit = self.rate_limit_per_s * dt_s
@@ -105,9 +123,12 @@ class Plant:
         return self.tau_down_s * math.log(self.pressure_at(0.95) / self.pressure_at(0.35))
 
     def true_t_up_s(self) -> float:
-        """From the last charge command (at whatever pressure the stem had) to the 65 % pressure."""
+        """From the last charge command (at whatever pressure the stem had) to the 65 %
+        pressure."""
         _, _, p_charge = self.requests[-2]
-        return self.tau_up_s * math.log((self.supply_kpa - p_charge) / (self.supply_kpa - self.pressure_at(0.65)))
+        return self.tau_up_s * math.log(
+            (self.supply_kpa - p_charge) / (self.supply_kpa - self.pressure_at(0.65))
+        )
 
 
 def plant_for(t_up_s: float, t_down_s: float, **kwargs) -> Plant:
@@ -119,11 +140,20 @@ def plant_for(t_up_s: float, t_down_s: float, **kwargs) -> Plant:
     return plant
 
 
-def run(plant: Plant, config: IdentificationConfig | None = None, *, with_pressure: bool = True,
-        cancel_at_s: float | None = None, period_s: float = PERIOD_S, max_s: float = 1000.0, method: str = 'full',
-        meanwhile: Callable[[Identifier, Plant, float], None] | None = None):
+def run(
+    plant: Plant,
+    config: IdentificationConfig | None = None,
+    *,
+    with_pressure: bool = True,
+    cancel_at_s: float | None = None,
+    period_s: float = PERIOD_S,
+    max_s: float = 1000.0,
+    method: str = 'full',
+    meanwhile: Callable[[Identifier, Plant, float], None] | None = None,
+):
     """Drive an Identifier with the plant in virtual time; return (identifier, recorded samples).
-    ``meanwhile(identifier, plant, t_s)``, after each sample and before the identifier sees it, is where
+    ``meanwhile(identifier, plant, t_s)``, after each sample and before the identifier sees it, is
+    where
     a test changes the plant (a fault in a given step)."""
     identifier = Identifier(config, method)
     plant.apply(identifier.start(plant.t_s))
@@ -142,21 +172,39 @@ def run(plant: Plant, config: IdentificationConfig | None = None, *, with_pressu
 
 
 def crossing_s(plant: Plant, after_s: float, fraction: float, rising: bool) -> float:
-    """When the plant's true (noise-free) stem fraction first crossed ``fraction`` after ``after_s``."""
+    """When the plant's true (noise-free) stem fraction first crossed ``fraction`` after
+    ``after_s``."""
     t, f = np.array([row for row in plant.history if row[0] > after_s]).T
     beyond = (f >= fraction) if rising else (f <= fraction)
     i = int(np.argmax(beyond))
-    return float(np.interp(fraction, *((f[i - 1:i + 1], t[i - 1:i + 1]) if rising else (f[i:i - 2:-1], t[i:i - 2:-1]))))
+    return float(
+        np.interp(
+            fraction,
+            *(
+                (f[i - 1 : i + 1], t[i - 1 : i + 1])
+                if rising
+                else (f[i : i - 2 : -1], t[i : i - 2 : -1])
+            ),
+        )
+    )
 
 
 TABLE_2 = [  # actuator, T_up s, T_down s (paper, Table 2)
-    ('AT63SR5', 0.11, 0.25), ('F79E003M', 0.24, 0.28), ('3271', 0.14, 0.69), ('37-9', 0.93, 2.07),
-    ('R250', 0.68, 2.40), ('271', 0.93, 2.23), ('R1-400', 2.40, 5.13), ('38-13', 5.79, 9.95),
-    ('37-13', 5.70, 16.51), ('R1000', 7.88, 23.98),
+    ('AT63SR5', 0.11, 0.25),
+    ('F79E003M', 0.24, 0.28),
+    ('3271', 0.14, 0.69),
+    ('37-9', 0.93, 2.07),
+    ('R250', 0.68, 2.40),
+    ('271', 0.93, 2.23),
+    ('R1-400', 2.40, 5.13),
+    ('38-13', 5.79, 9.95),
+    ('37-13', 5.70, 16.51),
+    ('R1000', 7.88, 23.98),
 ]
 
 
-# --- accuracy -------------------------------------------------------------------------------------
+# --- accuracy
+# -------------------------------------------------------------------------------------
 @pytest.mark.parametrize(('name', 't_up_s', 't_down_s'), TABLE_2[:7] + [TABLE_2[9]])
 def test_identify_recovers_table_2_time_constants_within_half_a_percent(name, t_up_s, t_down_s):
     plant = plant_for(t_up_s, t_down_s, seed=len(name))
@@ -181,13 +229,26 @@ def test_identify_works_in_both_directions_from_any_start(stroke_mm, start_kpa):
 
 
 @settings(max_examples=25, deadline=None)
-@given(t_up_s=st.floats(0.11, 1.0), gamma=st.floats(1.17, 4.93), start_kpa=st.floats(0.0, 400.0),
-       stroke_mm=st.sampled_from([12.7, -12.7, 38.1, -38.1]), x_discharged_mm=st.floats(-5.0, 5.0),
-       seed=st.integers(0, 2**16))
-def test_identify_is_accurate_for_any_actuator_start_and_orientation(t_up_s, gamma, start_kpa, stroke_mm,
-                                                                     x_discharged_mm, seed):
-    plant = plant_for(t_up_s, gamma * t_up_s, pressure_kpa=start_kpa, stroke_mm=stroke_mm,
-                      x_discharged_mm=x_discharged_mm, span_mm=60.0, seed=seed)
+@given(
+    t_up_s=st.floats(0.11, 1.0),
+    gamma=st.floats(1.17, 4.93),
+    start_kpa=st.floats(0.0, 400.0),
+    stroke_mm=st.sampled_from([12.7, -12.7, 38.1, -38.1]),
+    x_discharged_mm=st.floats(-5.0, 5.0),
+    seed=st.integers(0, 2**16),
+)
+def test_identify_is_accurate_for_any_actuator_start_and_orientation(
+    t_up_s, gamma, start_kpa, stroke_mm, x_discharged_mm, seed
+):
+    plant = plant_for(
+        t_up_s,
+        gamma * t_up_s,
+        pressure_kpa=start_kpa,
+        stroke_mm=stroke_mm,
+        x_discharged_mm=x_discharged_mm,
+        span_mm=60.0,
+        seed=seed,
+    )
     identifier, _ = run(plant)
     assert identifier.error is None
     np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), rtol=1e-2)
@@ -200,18 +261,24 @@ def test_identify_times_crossings_to_a_fraction_of_the_sample_period():
     for phase in range(5):
         plant = plant_for(0.11, 0.25, noise_mm=0.0, t_s=phase * PERIOD_S / 5)
         identifier, _ = run(plant)
-        errors_s += [identifier.result.t_up_s - plant.true_t_up_s(), identifier.result.t_down_s - plant.true_t_down_s()]
+        errors_s += [
+            identifier.result.t_up_s - plant.true_t_up_s(),
+            identifier.result.t_down_s - plant.true_t_down_s(),
+        ]
     assert max(abs(e) for e in errors_s) < PERIOD_S / 20
 
 
 def test_identify_follows_a_rate_limited_stem():
-    # The stem speed limit (2 strokes/s) binds while charging: T_up is then longer than the pressure lag's.
+    # The stem speed limit (2 strokes/s) binds while charging: T_up is then longer than the
+    # pressure lag's.
     plant = plant_for(0.11, 0.25, rate_limit_per_s=2.0, seed=3)
     identifier, _ = run(plant)
     t_charge, _, _ = plant.requests[-2]
     t_discharge, _, _ = plant.requests[-3]
     true_up_s = crossing_s(plant, t_charge, 0.65, rising=True) - t_charge
-    true_down_s = crossing_s(plant, t_discharge, 0.35, False) - crossing_s(plant, t_discharge, 0.95, False)
+    true_down_s = crossing_s(plant, t_discharge, 0.35, False) - crossing_s(
+        plant, t_discharge, 0.95, False
+    )
     assert true_up_s > 1.2 * plant.true_t_up_s()
     np.testing.assert_allclose(identifier.result.t_up_s, true_up_s, rtol=1e-2)
     np.testing.assert_allclose(identifier.result.t_down_s, true_down_s, rtol=1e-2)
@@ -221,22 +288,37 @@ def test_identify_drives_discharge_charge_discharge_charge_release():
     plant = plant_for(0.24, 0.28)
     run(plant)
     assert [request for _, request, _ in plant.requests] == [
-        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.RELEASE]
+        DriveRequest.DISCHARGE,
+        DriveRequest.CHARGE,
+        DriveRequest.DISCHARGE,
+        DriveRequest.CHARGE,
+        DriveRequest.RELEASE,
+    ]
     t_charge, _, p_charge = plant.requests[-2]
-    assert abs(p_charge - plant.pressure_at(0.05)) < 0.01 * (plant.bench_kpa[1] - plant.bench_kpa[0])
+    assert abs(p_charge - plant.pressure_at(0.05)) < 0.01 * (
+        plant.bench_kpa[1] - plant.bench_kpa[0]
+    )
 
 
 def test_identify_reports_seven_step_durations_that_add_up_to_the_duration():
     identifier, _ = run(plant_for(0.68, 2.40))
     result = identifier.result
     assert len(result.step_durations_s) == len(STEP_NAMES) == 7
-    assert all(type(value) is float for value in dataclasses.astuple(result)[:5] + result.step_durations_s)
+    assert all(
+        type(value) is float for value in dataclasses.astuple(result)[:5] + result.step_durations_s
+    )
     np.testing.assert_allclose(sum(result.step_durations_s), result.duration_s, rtol=1e-12)
-    np.testing.assert_allclose(result.step_durations_s[4], result.t_down_s, rtol=2e-2)  # step 5 is the T_down timer
+    np.testing.assert_allclose(
+        result.step_durations_s[4], result.t_down_s, rtol=2e-2
+    )  # step 5 is the T_down timer
 
 
-@pytest.mark.parametrize(('t_up_s', 't_down_s', 'max_duration_s'), [(0.11, 0.25, 20.0), (7.88, 23.98, 100.0)])
-def test_identify_from_rest_takes_about_as_long_as_the_paper_reports(t_up_s, t_down_s, max_duration_s):
+@pytest.mark.parametrize(
+    ('t_up_s', 't_down_s', 'max_duration_s'), [(0.11, 0.25, 20.0), (7.88, 23.98, 100.0)]
+)
+def test_identify_from_rest_takes_about_as_long_as_the_paper_reports(
+    t_up_s, t_down_s, max_duration_s
+):
     identifier, _ = run(plant_for(t_up_s, t_down_s))
     assert identifier.result.duration_s < max_duration_s
 
@@ -247,15 +329,25 @@ def test_identify_without_pressure_repeats_step_2_when_the_stem_rested_charged()
     identifier, _ = run(plant, with_pressure=False)
     assert identifier.error is None
     assert [request for _, request, _ in plant.requests][:4] == [
-        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.CHARGE]
-    np.testing.assert_allclose((identifier.result.x1_mm, identifier.result.x2_mm), (3.0, 23.0), atol=0.03)
+        DriveRequest.DISCHARGE,
+        DriveRequest.CHARGE,
+        DriveRequest.DISCHARGE,
+        DriveRequest.CHARGE,
+    ]
+    np.testing.assert_allclose(
+        (identifier.result.x1_mm, identifier.result.x2_mm), (3.0, 23.0), atol=0.03
+    )
     np.testing.assert_allclose(identifier.result.t_down_s, plant.true_t_down_s(), rtol=5e-3)
 
 
 def test_identify_keeps_progress_visible():
     plant = plant_for(0.24, 0.28)
     identifier = Identifier()
-    assert (identifier.step, identifier.step_name, identifier.travel_fraction) == (0, 'not started', None)
+    assert (identifier.step, identifier.step_name, identifier.travel_fraction) == (
+        0,
+        'not started',
+        None,
+    )
     plant.apply(identifier.start(0.0))
     seen = {}
     while not identifier.done:
@@ -269,21 +361,33 @@ def test_identify_keeps_progress_visible():
     assert 0.65 <= identifier.travel_fraction < 0.75
 
 
-# --- replay ---------------------------------------------------------------------------------------
+# --- replay
+# ---------------------------------------------------------------------------------------
 @pytest.mark.parametrize('with_pressure', [True, False])
 def test_offline_replay_equals_the_live_result(with_pressure):
-    identifier, samples = run(plant_for(0.93, 2.23, pressure_kpa=150.0, seed=5), with_pressure=with_pressure)
+    identifier, samples = run(
+        plant_for(0.93, 2.23, pressure_kpa=150.0, seed=5), with_pressure=with_pressure
+    )
     rows = samples if with_pressure else [(t, x) for t, x, _ in samples]
     assert identify_samples(rows, start_s=0.0) == identifier.result
-    assert identify_samples(np.array(samples, dtype=float) if with_pressure else np.array(rows), start_s=0.0) \
+    assert (
+        identify_samples(
+            np.array(samples, dtype=float) if with_pressure else np.array(rows), start_s=0.0
+        )
         == identifier.result
+    )
 
 
 def test_offline_replay_of_a_truncated_recording_fails_as_incomplete():
     _, samples = run(plant_for(0.24, 0.28))
-    cut_s = QUIET_S + 0.25  # step 2 rests quiet_s, then the charge of step 3 takes longer than 0.25 s
-    with pytest.raises(IdentificationError, match=rf'incomplete: the recording ends in step 3 .* after {cut_s:.2f} s') as err:
-        identify_samples(samples[:int(cut_s / PERIOD_S)], start_s=0.0)
+    cut_s = (
+        QUIET_S + 0.25
+    )  # step 2 rests quiet_s, then the charge of step 3 takes longer than 0.25 s
+    with pytest.raises(
+        IdentificationError,
+        match=rf'incomplete: the recording ends in step 3 .* after {cut_s:.2f} s',
+    ) as err:
+        identify_samples(samples[: int(cut_s / PERIOD_S)], start_s=0.0)
     assert err.value.reason is FailureReason.INCOMPLETE
 
 
@@ -294,8 +398,11 @@ def test_offline_replay_raises_the_failure_of_the_recorded_run():
     assert err.value.reason is identifier.error.reason is FailureReason.NO_MOTION
 
 
-# --- failures -------------------------------------------------------------------------------------
-def fail(plant: Plant, config: IdentificationConfig | None = None, **kwargs) -> tuple[IdentificationError, Plant]:
+# --- failures
+# -------------------------------------------------------------------------------------
+def fail(
+    plant: Plant, config: IdentificationConfig | None = None, **kwargs
+) -> tuple[IdentificationError, Plant]:
     identifier, _ = run(plant, config, **kwargs)
     assert identifier.result is None and identifier.done
     if identifier.error.reason is not FailureReason.CANCELLED:
@@ -306,8 +413,14 @@ def fail(plant: Plant, config: IdentificationConfig | None = None, **kwargs) -> 
 def test_identify_fails_when_stem_does_not_move():
     error, plant = fail(plant_for(0.24, 0.28, stuck=True))
     assert error.reason is FailureReason.NO_MOTION
-    assert 'step 3' in str(error) and 'did not move on charge' in str(error) and 'stuck stem?' in str(error)
-    np.testing.assert_allclose(plant.t_s, QUIET_S + 20.0, atol=0.1)  # quiet_s, then motion_start_timeout_s
+    assert (
+        'step 3' in str(error)
+        and 'did not move on charge' in str(error)
+        and 'stuck stem?' in str(error)
+    )
+    np.testing.assert_allclose(
+        plant.t_s, QUIET_S + 20.0, atol=0.1
+    )  # quiet_s, then motion_start_timeout_s
 
 
 def test_identify_fails_as_no_motion_with_a_hint_when_the_sensor_is_frozen_from_the_start():
@@ -330,7 +443,9 @@ def test_identify_fails_when_stem_sticks_mid_travel():
 
     identifier, _ = run(plant_for(0.24, 0.28), with_pressure=False, meanwhile=stick_in_step_5)
     assert identifier.error.reason is FailureReason.NO_MOTION
-    assert 'step 5' in str(identifier.error) and 'did not move on discharge' in str(identifier.error)
+    assert 'step 5' in str(identifier.error) and 'did not move on discharge' in str(
+        identifier.error
+    )
 
 
 def test_identify_fails_when_range_is_too_small():
@@ -346,8 +461,10 @@ def test_identify_fails_when_supply_is_lost_before_the_charge():
 
 
 def run_remote(plant: Plant, late_s: Callable[[Identifier, int], float]) -> Identifier:
-    """Drive an Identifier through an actuator that reports its drive source and applies each request at
-    the next sample, or ``late_s(identifier, charges)`` late (charges: the charge requests so far)."""
+    """Drive an Identifier through an actuator that reports its drive source and applies each
+    request at
+    the next sample, or ``late_s(identifier, charges)`` late (charges: the charge requests so
+    far)."""
     identifier = Identifier()
     pending = [(0, identifier.start(0.0))]
     charges = k = 0
@@ -368,14 +485,20 @@ def run_remote(plant: Plant, late_s: Callable[[Identifier, int], float]) -> Iden
 
 
 def test_the_supply_is_judged_from_when_the_actuator_reports_the_charge_in_force():
-    """A remote actuator on a loaded host applies step 3's charge seconds late (a 4x simulator falls
+    """A remote actuator on a loaded host applies step 3's charge seconds late (a 4x simulator
+    falls
     behind): no pressure rise before the charge took effect is a lost supply."""
+
     def step_3_late(identifier: Identifier, _charges: int) -> float:
-        return 2.0 * IdentificationConfig().supply_check_s if identifier.step == Step.FIND_X2 else 0.0
+        return (
+            2.0 * IdentificationConfig().supply_check_s if identifier.step == Step.FIND_X2 else 0.0
+        )
 
     assert run_remote(plant_for(0.24, 0.28), step_3_late).result is not None
     lost = run_remote(plant_for(0.24, 0.28, supply_kpa=0.0), step_3_late)
-    assert lost.error.reason is FailureReason.SUPPLY_LOST and 'in 3.0' in str(lost.error), lost.error
+    assert lost.error.reason is FailureReason.SUPPLY_LOST and 'in 3.0' in str(lost.error), (
+        lost.error
+    )
 
 
 def test_identify_fails_when_supply_is_lost_during_the_last_charge():
@@ -397,23 +520,37 @@ def test_identify_fails_when_the_sensor_freezes_after_showing_noise():
     identifier, _ = run(plant, meanwhile=freeze_in_step_5)
     error = identifier.error
     assert error.reason is FailureReason.SENSOR_FROZEN and 'step 5' in str(error)
-    np.testing.assert_allclose(plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01)
+    np.testing.assert_allclose(
+        plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01
+    )
 
 
 @pytest.mark.parametrize('at_fraction', [0.02, 0.07, 0.3, 0.7])
 def test_a_sensor_that_freezes_while_the_stem_charges_is_frozen_not_a_stem_at_rest(at_fraction):
     """Early in a slow charge the rest window is its shortest (settle_min_s, 0.1 s), shorter than
-    frozen_window_s: readings bit-identical over it are a frozen sensor, never x2 (a busy-core cell run
+    frozen_window_s: readings bit-identical over it are a frozen sensor, never x2 (a busy-core cell
+    run
     reported range_too_small for a sensor frozen at 7 % of an R1-400's stroke)."""
+
     def freeze_in_step_3(identifier: Identifier, plant: Plant, t_s: float) -> None:
-        if identifier.step == 3 and plant.fraction >= at_fraction and math.isinf(plant.frozen_after_s):
+        if (
+            identifier.step == 3
+            and plant.fraction >= at_fraction
+            and math.isinf(plant.frozen_after_s)
+        ):
             plant.frozen_after_s = t_s
 
     plant = plant_for(2.40, 2.40)
     identifier, _ = run(plant, meanwhile=freeze_in_step_3)
     error = identifier.error
-    assert error is not None and error.reason is FailureReason.SENSOR_FROZEN and 'step 3' in str(error), error
-    np.testing.assert_allclose(plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01)
+    assert (
+        error is not None
+        and error.reason is FailureReason.SENSOR_FROZEN
+        and 'step 3' in str(error)
+    ), error
+    np.testing.assert_allclose(
+        plant.t_s, plant.frozen_after_s + IdentificationConfig().frozen_window_s, atol=0.01
+    )
 
 
 def test_identify_does_not_call_a_noiseless_sensor_frozen():
@@ -430,8 +567,11 @@ def test_identify_times_out_when_the_discharge_is_far_too_slow():
     assert identifier.error.reason is FailureReason.TIMEOUT
     # limit: timeout_factor x the longer of step 2 (quiet_s) and step 3
     limit_s = IdentificationConfig().timeout_factor * QUIET_S
-    assert re.search(rf'step 5 .* not finished after {limit_s:.1f}\d s \(limit {limit_s:.1f}\d s\), travel \d+\.\d %',
-                     str(identifier.error))
+    assert re.search(
+        rf'step 5 .* not finished after {limit_s:.1f}\d s \(limit {limit_s:.1f}\d s\), travel '
+        r'\d+\.\d %',
+        str(identifier.error),
+    )
 
 
 def test_cancel_ends_the_experiment_as_cancelled():
@@ -456,7 +596,9 @@ def test_update_ignores_stale_and_non_finite_samples():
     assert identifier.update(1.1, math.nan) is None
     assert identifier.step == 1
     identifier.update(1.2, 3.0)
-    assert identifier.update(1.2, 9.0) is None and identifier.step == 2  # not later than the last sample
+    assert (
+        identifier.update(1.2, 9.0) is None and identifier.step == 2
+    )  # not later than the last sample
     np.testing.assert_allclose(identifier.elapsed_s, 0.2)
 
 
@@ -472,13 +614,19 @@ def test_start_twice_is_refused():
         identifier.start(1.0)
 
 
-@pytest.mark.parametrize(('changes', 'message'), [
-    ({'down_end_fraction': 0.99}, 'up_start_fraction < down_end_fraction < down_start_fraction'),
-    ({'up_end_fraction': 0.01}, 'up_start_fraction < up_end_fraction'),
-    ({'quiet_s': math.inf}, r'quiet_s must be a finite number >= 0, got inf'),
-    ({'timeout_factor': 0.0}, r'timeout_factor must be > 0'),
-    ({'settle_min_s': 6.0}, r'settle_min_s <= settle_max_s'),
-])
+@pytest.mark.parametrize(
+    ('changes', 'message'),
+    [
+        (
+            {'down_end_fraction': 0.99},
+            'up_start_fraction < down_end_fraction < down_start_fraction',
+        ),
+        ({'up_end_fraction': 0.01}, 'up_start_fraction < up_end_fraction'),
+        ({'quiet_s': math.inf}, r'quiet_s must be a finite number >= 0, got inf'),
+        ({'timeout_factor': 0.0}, r'timeout_factor must be > 0'),
+        ({'settle_min_s': 6.0}, r'settle_min_s <= settle_max_s'),
+    ],
+)
 def test_invalid_config_is_refused_naming_the_value(changes, message):
     with pytest.raises(AutotuneError, match=message):
         Identifier(replace(IdentificationConfig(), **changes))
@@ -514,31 +662,50 @@ def test_t_up_starts_when_the_actuator_reports_the_charge_in_force_not_at_the_re
     assert requests == FULL_REQUESTS  # a constant latency: nothing repeated
 
 
-FULL_REQUESTS = [DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.CHARGE,
-                 DriveRequest.RELEASE]
+FULL_REQUESTS = [
+    DriveRequest.DISCHARGE,
+    DriveRequest.CHARGE,
+    DriveRequest.DISCHARGE,
+    DriveRequest.CHARGE,
+    DriveRequest.RELEASE,
+]
 
 
 @pytest.mark.parametrize('late_charges', [1, 2, 3])
 def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_kept(late_charges):
     """A loaded host now and then applies a request tens of ms late: the stem discharges below 5 %
-    meanwhile and the charge from there takes longer. Such a charge is repeated (steps 6-7), at most
+    meanwhile and the charge from there takes longer. Such a charge is repeated (steps 6-7), at
+    most
     late_charge_retries times, and T_up comes from the charge that took effect soonest."""
     config = IdentificationConfig()
-    plant = plant_for(0.11, 0.25)  # AT63SR5's time constants: 40 ms late add about 10 % to its T_up
-    identifier = run_remote(plant, lambda _, charges: 0.04 if 2 <= charges <= 1 + late_charges else 0.0)
+    plant = plant_for(
+        0.11, 0.25
+    )  # AT63SR5's time constants: 40 ms late add about 10 % to its T_up
+    identifier = run_remote(
+        plant, lambda _, charges: 0.04 if 2 <= charges <= 1 + late_charges else 0.0
+    )
     retries = min(late_charges, config.late_charge_retries)
     assert [request for _, request, _ in plant.requests] == (
-        FULL_REQUESTS[:-1] + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * retries + [DriveRequest.RELEASE])
+        FULL_REQUESTS[:-1]
+        + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * retries
+        + [DriveRequest.RELEASE]
+    )
     if late_charges <= config.late_charge_retries:  # the last charge was timely: its T_up is kept
-        np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S)
+        np.testing.assert_allclose(
+            identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S
+        )
         assert identifier.result.t_up_s == pytest.approx(0.11, rel=0.02)
     else:  # every charge late: the figure is still one of them, and says so by being long
         assert identifier.result.t_up_s > 0.11 * 1.05
 
 
-# --- readings lost ---------------------------------------------------------------------------------
-def run_losing(plant: Plant, step: Step, from_s: float, lost_s: float, method: str = 'full') -> Identifier:
-    """Like :func:`run`, but the readings of ``lost_s`` from ``from_s`` into the first ``step`` never
+# --- readings lost
+# ---------------------------------------------------------------------------------
+def run_losing(
+    plant: Plant, step: Step, from_s: float, lost_s: float, method: str = 'full'
+) -> Identifier:
+    """Like :func:`run`, but the readings of ``lost_s`` from ``from_s`` into the first ``step``
+    never
     reach the identifier (a starved subscriber, a lossy link); the plant runs on meanwhile."""
     identifier = Identifier(None, method)
     plant.apply(identifier.start(plant.t_s))
@@ -553,15 +720,32 @@ def run_losing(plant: Plant, step: Step, from_s: float, lost_s: float, method: s
     return identifier
 
 
-@pytest.mark.parametrize(('step', 'method', 'timed'), [(Step.TIME_T_UP, 'full', 'T_up'), (Step.TIME_T_DOWN, 'full', 'T_down'),
-                                                       (Step.FIND_X2, 'quick', 'T_up')])
-def test_readings_lost_within_a_timed_span_fail_the_run_instead_of_timing_the_gap(step, method, timed):
+@pytest.mark.parametrize(
+    ('step', 'method', 'timed'),
+    [
+        (Step.TIME_T_UP, 'full', 'T_up'),
+        (Step.TIME_T_DOWN, 'full', 'T_down'),
+        (Step.FIND_X2, 'quick', 'T_up'),
+    ],
+)
+def test_readings_lost_within_a_timed_span_fail_the_run_instead_of_timing_the_gap(
+    step, method, timed
+):
     whole = run_losing(plant_for(2.40, 5.13), step, 0.0, 0.0, method)
     assert whole.error is None and whole.result.method == method
-    identifier = run_losing(plant_for(2.40, 5.13), step, 0.2, 0.3, method)  # 2.4 s: up to 24 ms may be missing
-    assert identifier.result is None and identifier.error.reason is FailureReason.READINGS_LOST, identifier.error
-    gap = re.search(r'no reading for ([\d.]+) ms from [\d.]+ s, within the span that timed (\w+) ', str(identifier.error))
-    assert gap and gap[2] == timed and 300.0 < float(gap[1]) <= 300.0 + 2e3 * PERIOD_S, identifier.error
+    identifier = run_losing(
+        plant_for(2.40, 5.13), step, 0.2, 0.3, method
+    )  # 2.4 s: up to 24 ms may be missing
+    assert identifier.result is None and identifier.error.reason is FailureReason.READINGS_LOST, (
+        identifier.error
+    )
+    gap = re.search(
+        r'no reading for ([\d.]+) ms from [\d.]+ s, within the span that timed (\w+) ',
+        str(identifier.error),
+    )
+    assert gap and gap[2] == timed and 300.0 < float(gap[1]) <= 300.0 + 2e3 * PERIOD_S, (
+        identifier.error
+    )
 
 
 def test_a_few_readings_lost_or_a_gap_outside_the_timed_spans_still_give_an_accurate_result():
@@ -569,34 +753,51 @@ def test_a_few_readings_lost_or_a_gap_outside_the_timed_spans_still_give_an_accu
     for step, from_s, lost_s in ((Step.TIME_T_UP, 0.1, 3 * PERIOD_S), (Step.FIND_X1, 0.5, 0.5)):
         identifier = run_losing(plant_for(0.24, 0.28), step, from_s, lost_s)
         assert identifier.error is None, (step, identifier.error)
-        np.testing.assert_allclose((identifier.result.t_up_s, identifier.result.t_down_s),
-                                   (truth.t_up_s, truth.t_down_s), rtol=5e-3)
+        np.testing.assert_allclose(
+            (identifier.result.t_up_s, identifier.result.t_down_s),
+            (truth.t_up_s, truth.t_down_s),
+            rtol=5e-3,
+        )
 
 
-# --- method quick ---------------------------------------------------------------------------------
-NO_IP_LAG = IdentificationConfig(ip_lag_s=0.0)  # the synthetic plant switches its pressure lag at once
+# --- method quick
+# ---------------------------------------------------------------------------------
+NO_IP_LAG = IdentificationConfig(
+    ip_lag_s=0.0
+)  # the synthetic plant switches its pressure lag at once
 
 
 @pytest.mark.parametrize(('name', 't_up_s', 't_down_s'), TABLE_2)
-def test_quick_reads_t_up_back_from_the_first_charge_and_t_down_off_the_discharge_to_65_pct(name, t_up_s, t_down_s):
+def test_quick_reads_t_up_back_from_the_first_charge_and_t_down_off_the_discharge_to_65_pct(
+    name, t_up_s, t_down_s
+):
     full, _ = run(plant_for(t_up_s, t_down_s, seed=len(name)), NO_IP_LAG)
     plant = plant_for(t_up_s, t_down_s, seed=len(name))
     quick, _ = run(plant, NO_IP_LAG, method='quick')
     assert quick.error is None and quick.result.method == 'quick' and full.result.method == 'full'
     assert [request for _, request, _ in plant.requests] == [
-        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.RELEASE]
+        DriveRequest.DISCHARGE,
+        DriveRequest.CHARGE,
+        DriveRequest.DISCHARGE,
+        DriveRequest.RELEASE,
+    ]
     released_s = plant.requests[-1][0]
-    assert 0.55 < dict(plant.history)[released_s] < NO_IP_LAG.quick_down_end_fraction  # released soon after 65 %
+    assert (
+        0.55 < dict(plant.history)[released_s] < NO_IP_LAG.quick_down_end_fraction
+    )  # released soon after 65 %
     np.testing.assert_allclose(quick.result.t_up_s, full.result.t_up_s, rtol=5e-3)
     np.testing.assert_allclose(quick.result.t_down_s, plant.true_t_down_s(), rtol=5e-3)
     np.testing.assert_allclose((quick.result.x1_mm, quick.result.x2_mm), (3.0, 23.0), atol=0.03)
     assert quick.result.step_durations_s[5:] == (0.0, 0.0)
-    np.testing.assert_allclose(sum(quick.result.step_durations_s), quick.result.duration_s, rtol=1e-12)
+    np.testing.assert_allclose(
+        sum(quick.result.step_durations_s), quick.result.duration_s, rtol=1e-12
+    )
     assert quick.result.duration_s < full.result.duration_s - full.result.step_durations_s[5]
 
 
 def test_quick_reads_t_down_off_a_straight_discharge_as_well_as_off_a_first_order_one():
-    # a stem speed limit that binds the whole stroke: the travel falls at a constant 0.2 of it a second
+    # a stem speed limit that binds the whole stroke: the travel falls at a constant 0.2 of it a
+    # second
     plant = plant_for(0.93, 2.07, rate_limit_per_s=0.2, seed=4)
     quick, _ = run(plant, NO_IP_LAG, method='quick')
     full, _ = run(plant_for(0.93, 2.07, rate_limit_per_s=0.2, seed=4), NO_IP_LAG)
@@ -606,12 +807,14 @@ def test_quick_reads_t_down_off_a_straight_discharge_as_well_as_off_a_first_orde
 
 
 def test_quick_fails_as_implausible_when_the_discharge_it_saw_would_stop_short_of_35_pct():
-    # the exhaust vents toward 160 kPa, the bench's 50 %: the stem passes 65 % and slows toward 50 %
+    # the exhaust vents toward 160 kPa, the bench's 50 %: the stem passes 65 % and slows toward 50
+    # %
     floor_kpa = Plant(1.0, 1.0).pressure_at(0.5)
 
     def vent_to_floor(identifier: Identifier, plant: Plant, _t_s: float) -> None:
         if identifier.step >= Step.DISCHARGE_TO_95 and plant.drive is DriveRequest.DISCHARGE:
             plant.pressure_kpa += floor_kpa * (1.0 - math.exp(-PERIOD_S / plant.tau_down_s))
+
     plant = plant_for(0.93, 2.07, seed=6)
     quick, _ = run(plant, NO_IP_LAG, method='quick', meanwhile=vent_to_floor)
     assert quick.result is None and quick.error.reason is FailureReason.IMPLAUSIBLE
@@ -620,8 +823,11 @@ def test_quick_fails_as_implausible_when_the_discharge_it_saw_would_stop_short_o
 
 
 def test_quick_ends_step_3_soon_after_the_stem_reaches_its_end_stop():
-    """The stem keeps still at its stop while the chamber pressure goes on rising: settle_min_s tells."""
-    plant = plant_for(2.4, 5.13, seed=1)  # R1-400's time constants; the stem stops at 240 kPa, supply 400
+    """The stem keeps still at its stop while the chamber pressure goes on rising: settle_min_s
+    tells."""
+    plant = plant_for(
+        2.4, 5.13, seed=1
+    )  # R1-400's time constants; the stem stops at 240 kPa, supply 400
     quick, _ = run(plant, NO_IP_LAG, method='quick')
     (charged_s, _, _), (discharged_s, _, _) = plant.requests[1:3]
     at_stop_s = next(t for t, f in plant.history if t > charged_s and f >= 1.0)
@@ -630,7 +836,8 @@ def test_quick_ends_step_3_soon_after_the_stem_reaches_its_end_stop():
 
 
 def test_quick_waits_out_a_stem_that_creeps_toward_a_balance_below_its_stop():
-    """Supply below the top of the bench: the stem approaches its balance as the pressure approaches the
+    """Supply below the top of the bench: the stem approaches its balance as the pressure
+    approaches the
     supply, moving with it; no end stop is seen and the settle window decides, as in full."""
     kwargs = dict(bench_kpa=(80.0, 420.0), seed=2)
     full, _ = run(plant_for(2.4, 5.13, **kwargs), NO_IP_LAG)
@@ -642,12 +849,15 @@ def test_quick_waits_out_a_stem_that_creeps_toward_a_balance_below_its_stop():
 
 @pytest.mark.parametrize('band_kpa', [8.0, 16.0])
 def test_quick_adds_the_time_to_charge_across_the_friction_band(band_kpa):
-    # Step 7 charges from the discharging branch at 5 %: band_kpa below where step 3's charge passed 5 %.
+    # Step 7 charges from the discharging branch at 5 %: band_kpa below where step 3's charge
+    # passed 5 %.
     full, _ = run(plant_for(0.93, 2.07, band_kpa=band_kpa, seed=3), NO_IP_LAG)
     quick, _ = run(plant_for(0.93, 2.07, band_kpa=band_kpa, seed=3), NO_IP_LAG, method='quick')
     without_band, _ = run(plant_for(0.93, 2.07, seed=3), NO_IP_LAG)
     assert full.result.t_up_s > 1.05 * without_band.result.t_up_s  # the band matters here ...
-    np.testing.assert_allclose(quick.result.t_up_s, full.result.t_up_s, rtol=5e-3)  # ... and quick accounts for it
+    np.testing.assert_allclose(
+        quick.result.t_up_s, full.result.t_up_s, rtol=5e-3
+    )  # ... and quick accounts for it
     np.testing.assert_allclose(quick.result.t_down_s, full.result.t_down_s, rtol=5e-3)
 
 
@@ -655,8 +865,9 @@ def test_quick_adds_the_ip_transducers_reversal_delay():
     config = IdentificationConfig(ip_lag_s=0.01, ip_dead_band=0.02)
     plain, _ = run(plant_for(0.93, 2.07, seed=3), NO_IP_LAG, method='quick')
     lagged, _ = run(plant_for(0.93, 2.07, seed=3), config, method='quick')
-    np.testing.assert_allclose(lagged.result.t_up_s - plain.result.t_up_s, 0.01 * (1.0 + math.log(2.0 / 0.98)),
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        lagged.result.t_up_s - plain.result.t_up_s, 0.01 * (1.0 + math.log(2.0 / 0.98)), rtol=1e-9
+    )
 
 
 def test_quick_without_the_chamber_pressure_runs_full():
@@ -671,21 +882,35 @@ def test_quick_ends_step_2_early_only_when_the_chamber_is_at_exhaust():
     config = replace(NO_IP_LAG, quick_quiet_s=0.25)
     empty, _ = run(plant_for(0.24, 0.28, seed=2), config, method='quick')
     assert 0.25 <= empty.result.step_durations_s[1] < 0.3 < QUIET_S
-    # Resting charged: the chamber vents for seconds before the stem moves; step 2 must wait for it.
+    # Resting charged: the chamber vents for seconds before the stem moves; step 2 must wait for
+    # it.
     plant = plant_for(2.40, 5.13, pressure_kpa=400.0, seed=2)
     charged, _ = run(plant, config, method='quick')
-    np.testing.assert_allclose((charged.result.x1_mm, charged.result.x2_mm), (3.0, 23.0), atol=0.03)
+    np.testing.assert_allclose(
+        (charged.result.x1_mm, charged.result.x2_mm), (3.0, 23.0), atol=0.03
+    )
     assert [request for _, request, _ in plant.requests] == [
-        DriveRequest.DISCHARGE, DriveRequest.CHARGE, DriveRequest.DISCHARGE, DriveRequest.RELEASE]
-    # Resting below the bench but not empty: the stem cannot move, yet step 2 waits until the chamber has vented.
+        DriveRequest.DISCHARGE,
+        DriveRequest.CHARGE,
+        DriveRequest.DISCHARGE,
+        DriveRequest.RELEASE,
+    ]
+    # Resting below the bench but not empty: the stem cannot move, yet step 2 waits until the
+    # chamber has vented.
     venting, _ = run(plant_for(0.93, 2.07, pressure_kpa=60.0, seed=2), config, method='quick')
     full, _ = run(plant_for(0.93, 2.07, pressure_kpa=60.0, seed=2), config)
-    assert venting.result.step_durations_s[1] > 10.0  # 60 kPa -> 4 kPa, where full deems the pressure settled
-    np.testing.assert_allclose(venting.result.step_durations_s[1], full.result.step_durations_s[1], atol=0.1)
+    assert (
+        venting.result.step_durations_s[1] > 10.0
+    )  # 60 kPa -> 4 kPa, where full deems the pressure settled
+    np.testing.assert_allclose(
+        venting.result.step_durations_s[1], full.result.step_durations_s[1], atol=0.1
+    )
 
 
 def test_offline_replay_of_a_quick_run_equals_the_live_result():
-    identifier, samples = run(plant_for(0.93, 2.23, band_kpa=6.0, pressure_kpa=150.0, seed=5), method='quick')
+    identifier, samples = run(
+        plant_for(0.93, 2.23, band_kpa=6.0, pressure_kpa=150.0, seed=5), method='quick'
+    )
     assert identifier.result.method == 'quick'
     assert identify_samples(samples, start_s=0.0, method='quick') == identifier.result
 
@@ -696,5 +921,7 @@ def test_methods_by_name(method):
 
 
 def test_an_unknown_method_is_refused_naming_the_valid_ones():
-    with pytest.raises(AutotuneError, match=r"method must be one of full, quick or empty, got 'fast'"):
+    with pytest.raises(
+        AutotuneError, match=r"method must be one of full, quick or empty, got 'fast'"
+    ):
         Identifier(method='fast')

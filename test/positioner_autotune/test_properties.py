@@ -1,7 +1,10 @@
-"""Properties of the autotune cores for any input (hypothesis): Algorithm 1 fed arbitrary finite samples,
+"""Properties of the autotune cores for any input (hypothesis): Algorithm 1 fed arbitrary finite
+samples,
 or a plant with random time constants, noise and glitches, never raises and never reports a time
-constant that is not finite and positive; the rules give finite settings within their limits for any
+constant that is not finite and positive; the rules give finite settings within their limits for
+any
 positive time constants, and for any valid coefficients."""
+
 from __future__ import annotations
 
 import math
@@ -11,17 +14,24 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from positioner_autotune.identification import (
-    DriveRequest, FailureReason, IdentificationConfig, IdentificationError, Identifier)
+    DriveRequest,
+    FailureReason,
+    IdentificationConfig,
+    IdentificationError,
+    Identifier,
+)
 from positioner_autotune.rules import BASES, MODELS, SETTINGS, Law, Rules, default_rules
 
 CONFIG = IdentificationConfig()
 finite = st.floats(allow_nan=False, allow_infinity=False)
 # Travels of every magnitude a float has, and of the millimetres a stem has.
 travel_mm = st.one_of(finite, st.floats(-100.0, 100.0))
-sample = st.tuples(st.floats(-0.01, 0.5),                       # time step; <= 0: out of order or repeated
-                   travel_mm,
-                   st.one_of(st.none(), st.floats(-1e6, 1e6)),   # chamber pressure, kPa
-                   st.one_of(st.none(), st.booleans()))           # the actuator reports the charge in force
+sample = st.tuples(
+    st.floats(-0.01, 0.5),  # time step; <= 0: out of order or repeated
+    travel_mm,
+    st.one_of(st.none(), st.floats(-1e6, 1e6)),  # chamber pressure, kPa
+    st.one_of(st.none(), st.booleans()),
+)  # the actuator reports the charge in force
 
 
 def check_outcome(identifier: Identifier) -> None:
@@ -29,11 +39,22 @@ def check_outcome(identifier: Identifier) -> None:
     if identifier.result is not None:
         r = identifier.result
         assert identifier.error is None
-        assert math.isfinite(r.t_up_s) and r.t_up_s > 0 and math.isfinite(r.t_down_s) and r.t_down_s > 0, r
-        assert math.isfinite(r.x1_mm) and math.isfinite(r.x2_mm) and abs(r.x2_mm - r.x1_mm) >= CONFIG.min_range_mm
+        assert (
+            math.isfinite(r.t_up_s)
+            and r.t_up_s > 0
+            and math.isfinite(r.t_down_s)
+            and r.t_down_s > 0
+        ), r
+        assert (
+            math.isfinite(r.x1_mm)
+            and math.isfinite(r.x2_mm)
+            and abs(r.x2_mm - r.x1_mm) >= CONFIG.min_range_mm
+        )
         assert len(r.step_durations_s) == 7 and all(d >= 0 for d in r.step_durations_s)
     if identifier.error is not None:
-        assert isinstance(identifier.error, IdentificationError) and isinstance(identifier.error.reason, FailureReason)
+        assert isinstance(identifier.error, IdentificationError) and isinstance(
+            identifier.error.reason, FailureReason
+        )
 
 
 @settings(max_examples=150, deadline=None)
@@ -55,19 +76,28 @@ def test_any_finite_samples_never_raise_and_requests_are_drive_requests(start_s,
 
 
 class Plant:
-    """A first-order stem between two stops that follows the identifier's requests, with random glitches."""
+    """A first-order stem between two stops that follows the identifier's requests, with random
+    glitches."""
 
     def __init__(self, data) -> None:
         draw = data.draw
         self.x1_mm = draw(st.floats(-50.0, 50.0), label='x1_mm')
-        self.x2_mm = self.x1_mm + draw(st.sampled_from([-1.0, 1.0])) * draw(st.floats(0.5, 60.0), label='range')
-        self.tau_s = {DriveRequest.CHARGE: draw(st.floats(0.02, 3.0), label='tau_up_s'),
-                      DriveRequest.DISCHARGE: draw(st.floats(0.02, 3.0), label='tau_down_s')}
+        self.x2_mm = self.x1_mm + draw(st.sampled_from([-1.0, 1.0])) * draw(
+            st.floats(0.5, 60.0), label='range'
+        )
+        self.tau_s = {
+            DriveRequest.CHARGE: draw(st.floats(0.02, 3.0), label='tau_up_s'),
+            DriveRequest.DISCHARGE: draw(st.floats(0.02, 3.0), label='tau_down_s'),
+        }
         self.noise_mm = draw(st.floats(0.0, 0.05), label='noise_mm')
         self.glitch = draw(st.floats(0.0, 0.02), label='glitch_probability')
-        self.stuck_after_s = draw(st.one_of(st.just(math.inf), st.floats(0.0, 10.0)), label='stuck_after_s')
+        self.stuck_after_s = draw(
+            st.one_of(st.just(math.inf), st.floats(0.0, 10.0)), label='stuck_after_s'
+        )
         self.rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1), label='seed'))
-        self.x_mm = draw(st.floats(0.0, 1.0), label='start') * (self.x2_mm - self.x1_mm) + self.x1_mm
+        self.x_mm = (
+            draw(st.floats(0.0, 1.0), label='start') * (self.x2_mm - self.x1_mm) + self.x1_mm
+        )
         self.request = DriveRequest.DISCHARGE
 
     def reading(self, t_s: float, dt_s: float) -> float:
@@ -76,7 +106,9 @@ class Plant:
             self.x_mm += (target - self.x_mm) * (1.0 - math.exp(-dt_s / self.tau_s[self.request]))
         reading = self.x_mm + self.noise_mm * self.rng.standard_normal()
         if self.rng.random() < self.glitch:  # a spike, a dropout or a stuck reading
-            reading = self.rng.choice([reading + 1e3 * self.rng.standard_normal(), math.nan, self.x1_mm])
+            reading = self.rng.choice(
+                [reading + 1e3 * self.rng.standard_normal(), math.nan, self.x1_mm]
+            )
         return float(reading)
 
 
@@ -89,7 +121,9 @@ GLITCHY_RUN_CAP_S = 8 * GLITCHY_CONFIG.step_timeout_s + 1.0
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
-def test_a_glitchy_plant_ends_in_a_positive_time_constant_or_a_named_failure_never_an_exception(data):
+def test_a_glitchy_plant_ends_in_a_positive_time_constant_or_a_named_failure_never_an_exception(
+    data,
+):
     plant = Plant(data)
     identifier = Identifier(GLITCHY_CONFIG)
     plant.request = identifier.start(0.0)
@@ -100,7 +134,9 @@ def test_a_glitchy_plant_ends_in_a_positive_time_constant_or_a_named_failure_nev
         request = identifier.update(t_s, plant.reading(t_s, period_s))
         if request is not None:
             plant.request = request
-    assert identifier.done, f'still in step {identifier.step} ({identifier.step_name}) after {t_s:.1f} s'
+    assert identifier.done, (
+        f'still in step {identifier.step} ({identifier.step_name}) after {t_s:.1f} s'
+    )
     check_outcome(identifier)
 
 
@@ -117,7 +153,9 @@ def assert_within_limits(rules: Rules, tuned) -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(t_up_s=positive_time_s, t_down_s=positive_time_s, basis=st.sampled_from(BASES))
-def test_the_default_rules_give_settings_within_their_limits_for_any_positive_time_constants(t_up_s, t_down_s, basis):
+def test_the_default_rules_give_settings_within_their_limits_for_any_positive_time_constants(
+    t_up_s, t_down_s, basis
+):
     rules = default_rules()
     assert_within_limits(rules, rules.settings(t_up_s, t_down_s, basis))
 
@@ -128,9 +166,19 @@ def any_rules(draw) -> Rules:
     coefficient = st.floats(0.0, 1e6)
     exponent = st.floats(-20.0, 20.0)
     corner_s = st.floats(5e-324, 1e6)
-    laws = {basis: {setting: (Law('proportional', draw(coefficient)) if kind == 'proportional'
-                              else Law(kind, draw(coefficient), draw(corner_s if kind == 'saturating' else exponent)))
-                    for setting, kind in MODELS[model][basis].items()} for basis in ('up', 'down')}
+    laws = {
+        basis: {
+            setting: (
+                Law('proportional', draw(coefficient))
+                if kind == 'proportional'
+                else Law(
+                    kind, draw(coefficient), draw(corner_s if kind == 'saturating' else exponent)
+                )
+            )
+            for setting, kind in MODELS[model][basis].items()
+        }
+        for basis in ('up', 'down')
+    }
     limits = {}
     for setting in SETTINGS:
         low, high = sorted((draw(st.floats(0.0, 1e4)), draw(st.floats(0.0, 1e4))))
@@ -139,7 +187,13 @@ def any_rules(draw) -> Rules:
 
 
 @settings(max_examples=200, deadline=None)
-@given(rules=any_rules(), t_up_s=positive_time_s, t_down_s=positive_time_s, basis=st.sampled_from(BASES))
+@given(
+    rules=any_rules(),
+    t_up_s=positive_time_s,
+    t_down_s=positive_time_s,
+    basis=st.sampled_from(BASES),
+)
 def test_any_valid_rules_give_settings_within_their_limits_for_any_positive_time_constants(
-        rules, t_up_s, t_down_s, basis):
+    rules, t_up_s, t_down_s, basis
+):
     assert_within_limits(rules, rules.settings(t_up_s, t_down_s, basis))

@@ -1,4 +1,5 @@
 """The cell runner starts what `ros2 run` would start, with the arguments `ros2 run` would take."""
+
 from __future__ import annotations
 
 import os
@@ -31,10 +32,13 @@ def test_namespaces_are_absolute():
 
 
 def test_each_node_is_its_installed_executable_under_lib_package():
-    command = NodeSpec('positioner_sim', 'actuator_sim', {'actuator': 'AT63SR5 Air Torque'}, 'actuator_sim.yaml') \
-        .command('valve_01', use_sim_time=False)
+    command = NodeSpec(
+        'positioner_sim', 'actuator_sim', {'actuator': 'AT63SR5 Air Torque'}, 'actuator_sim.yaml'
+    ).command('valve_01', use_sim_time=False)
     executable = Path(command[0])
-    assert executable.parts[-3:] == ('lib', 'positioner_sim', 'actuator_sim') and os.access(executable, os.X_OK)
+    assert executable.parts[-3:] == ('lib', 'positioner_sim', 'actuator_sim') and os.access(
+        executable, os.X_OK
+    )
     assert command[1:4] == ['--ros-args', '-r', '__ns:=/valve_01']
     params_file = Path(command[command.index('--params-file') + 1])
     assert params_file.name == 'actuator_sim.yaml' and params_file.is_file()
@@ -43,8 +47,16 @@ def test_each_node_is_its_installed_executable_under_lib_package():
 
 def test_sim_time_makes_the_simulator_publish_the_clock_and_the_others_follow_it():
     nodes = cell_nodes({'actuator': 'R250 Polna'}, real_time_factor=2.0, use_sim_time=True)
-    assert [n.executable for n in nodes] == ['actuator_sim', 'positioner_controller', 'positioner_autotune']
-    assert nodes[0].parameters == {'actuator': 'R250 Polna', 'real_time_factor': 2.0, 'publish_clock': True}
+    assert [n.executable for n in nodes] == [
+        'actuator_sim',
+        'positioner_controller',
+        'positioner_autotune',
+    ]
+    assert nodes[0].parameters == {
+        'actuator': 'R250 Polna',
+        'real_time_factor': 2.0,
+        'publish_clock': True,
+    }
     assert '-p' in (cmd := nodes[1].command('', use_sim_time=True)) and 'use_sim_time:=true' in cmd
 
 
@@ -54,26 +66,52 @@ def test_a_missing_executable_is_reported_with_its_path():
 
 
 @pytest.mark.ros
-@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='the nodes die with the runner by Linux prctl')
-@pytest.mark.parametrize(('layout', 'processes'), [((), 2), (('--process-per-node',), 4)],
-                         ids=['one process and the recorder', 'process per node'])
+@pytest.mark.skipif(
+    not sys.platform.startswith('linux'), reason='the nodes die with the runner by Linux prctl'
+)
+@pytest.mark.parametrize(
+    ('layout', 'processes'),
+    [((), 2), (('--process-per-node',), 4)],
+    ids=['one process and the recorder', 'process per node'],
+)
 def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes_the_bag(
-        tmp_path, wait, children_of, running, layout, processes):
+    tmp_path, wait, children_of, running, layout, processes
+):
     bag = tmp_path / 'cell.bag'
-    cell = subprocess.Popen(['positioner', 'cell', '-n', f'/kill_{uuid.uuid4().hex[:6]}', '--actuator',
-                             'AT63SR5 Air Torque', '--record', str(bag), '--storage', 'sqlite3', *layout],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    cell = subprocess.Popen(
+        [
+            'positioner',
+            'cell',
+            '-n',
+            f'/kill_{uuid.uuid4().hex[:6]}',
+            '--actuator',
+            'AT63SR5 Air Torque',
+            '--record',
+            str(bag),
+            '--storage',
+            'sqlite3',
+            *layout,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
-        assert wait(lambda: len(children_of(cell.pid)) == processes, 30.0), \
+        assert wait(lambda: len(children_of(cell.pid)) == processes, 30.0), (
             f'the cell did not start its {processes} processes'
+        )
         nodes = children_of(cell.pid)
         assert wait(lambda: bag.exists(), 30.0), 'the recorder did not start'
         cell.send_signal(signal.SIGKILL)
         cell.wait(timeout=10)
         killed = time.monotonic()
-        assert wait(lambda: not any(running(pid) for pid in nodes), 2.0), \
+        assert wait(lambda: not any(running(pid) for pid in nodes), 2.0), (
             f'still running 2 s after the kill: {[pid for pid in nodes if running(pid)]}'
-        print(f'\nall {processes} processes ended {time.monotonic() - killed:.2f} s after the SIGKILL of the cell')
+        )
+        print(
+            f'\nall {processes} processes ended {time.monotonic() - killed:.2f} s after the '
+            'SIGKILL of the cell'
+        )
     finally:
         for pid in [cell.pid, *children_of(cell.pid)]:
             if running(pid):
@@ -83,25 +121,45 @@ def test_a_cell_killed_by_sigkill_leaves_no_node_running_and_its_recorder_closes
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('layout', [(), ('--process-per-node',)], ids=['one process', 'process per node'])
+@pytest.mark.parametrize(
+    'layout', [(), ('--process-per-node',)], ids=['one process', 'process per node']
+)
 def test_a_cell_on_sim_time_has_the_simulator_make_the_clock_and_the_others_follow_it(
-        probe, services, wait, layout):
+    probe, services, wait, layout
+):
     from rosgraph_msgs.msg import Clock
 
     from positioner_runtime.processes import stop_processes
 
     namespace = f'/sim_time_{uuid.uuid4().hex[:6]}'
-    cell = subprocess.Popen(['positioner', 'cell', '-n', namespace, '--actuator', 'R250 Polna', '--use-sim-time',
-                             '--real-time-factor', '2', *layout], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    cell = subprocess.Popen(
+        [
+            'positioner',
+            'cell',
+            '-n',
+            namespace,
+            '--actuator',
+            'R250 Polna',
+            '--use-sim-time',
+            '--real-time-factor',
+            '2',
+            *layout,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         calls = services(probe, namespace)
-        assert calls.get_parameters(SIM_NODE, 'use_sim_time', 'publish_clock',
-                                    'real_time_factor') == [False, True, 2.0]
+        assert calls.get_parameters(
+            SIM_NODE, 'use_sim_time', 'publish_clock', 'real_time_factor'
+        ) == [False, True, 2.0]
         assert calls.get_parameters(CONTROLLER_NODE, 'use_sim_time') == [True]
         assert calls.get_parameters(AUTOTUNE_NODE, 'use_sim_time') == [True]
         clocks: list[float] = []
-        probe.create_subscription(Clock, '/clock', lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10)
+        probe.create_subscription(
+            Clock, '/clock', lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10
+        )
         assert wait(lambda: len(clocks) > 10, 20.0), 'no /clock'
     finally:
         stop_processes([cell])

@@ -1,6 +1,7 @@
 """The params files in positioner_bringup's config/ restate what each node does without them: every
 value there is the node's own default, so a file that drifted from the code cannot change a cell
 silently, and a user who edits one starts from the truth."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -42,5 +43,7 @@ def test_a_params_file_holds_its_nodes_defaults(params_file, launch, probe, name
     launch(package, node, namespace=namespace)  # no params file: the node's own defaults
     defaults = dict(zip(in_file, services(probe, namespace).get_parameters(node, *in_file)))
     assert defaults == in_file
-    assert all(type(defaults[name]) is type(value) for name, value in in_file.items()), \
-        {name: (type(value).__name__, type(defaults[name]).__name__) for name, value in in_file.items()}
+    assert all(type(defaults[name]) is type(value) for name, value in in_file.items()), {
+        name: (type(value).__name__, type(defaults[name]).__name__)
+        for name, value in in_file.items()
+    }

@@ -1,4 +1,6 @@
-"""`positioner demo` end to end on a fast preset: cell + recorder, autotune, steps, analysis of the bag."""
+"""`positioner demo` end to end on a fast preset: cell + recorder, autotune, steps, analysis of the
+bag."""
+
 from __future__ import annotations
 
 import json
@@ -19,20 +21,29 @@ PNG_SIGNATURE = b'\x89PNG\r\n\x1a\n'
 
 def test_demo_writes_bag_summary_and_plots_and_the_bag_agrees_with_the_live_autotune(tmp_path):
     output = tmp_path / 'demo_output'
-    done = subprocess.run(['positioner', 'demo', '--actuator', 'AT63SR5 Air Torque', '-o', str(output)],
-                          capture_output=True, text=True, timeout=240)
+    done = subprocess.run(
+        ['positioner', 'demo', '--actuator', 'AT63SR5 Air Torque', '-o', str(output)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     assert 'T_up s' in done.stdout and 'aperiodic' in done.stdout
     summary = json.loads((output / 'summary.json').read_text())
     report = analyze(output / 'bag')  # the bag itself opens and holds the whole session
     live, offline = summary['live'], summary['offline']
-    assert offline is not None, ('no experiment of the bag replayed: '
-                                 f'{[(e.t_start_s, e.t_end_s, e.message) for e in report.experiments]}', done.stdout)
+    assert offline is not None, (
+        'no experiment of the bag replayed: '
+        f'{[(e.t_start_s, e.t_end_s, e.message) for e in report.experiments]}',
+        done.stdout,
+    )
     for key in ('t_up_s', 't_down_s'):
         assert offline[key] == pytest.approx(live[key], rel=0.01), key  # same core, same samples
         assert live[key] == pytest.approx(summary['table2'][key], rel=0.05), key
     assert live['duration_s'] <= summary['fig21_duration_s']
-    assert len(summary['steps']) == 9  # 8 staircase steps of 10 % (the first command is no step) + the large one
+    assert (
+        len(summary['steps']) == 9
+    )  # 8 staircase steps of 10 % (the first command is no step) + the large one
     for figure in summary['figures']:
         assert open(figure, 'rb').read(8) == PNG_SIGNATURE
     assert report.counts[STATE_TOPIC] > 400 * 10 and report.experiments[0].ok
@@ -56,17 +67,22 @@ def test_with_no_cell_the_demo_gives_up_naming_everything_it_waited_for(context,
     assert str(raised.value) == (
         'the cell did not become tunable within 0.5 s; still waiting for the autotune action '
         "server; a status of the controller hearing the actuator; the recorder's first "
-        'actuator/state and positioner/status')
+        'actuator/state and positioner/status'
+    )
 
 
 def test_the_demo_refuses_an_output_folder_it_did_not_create_and_leaves_it_alone(tmp_path):
     output = tmp_path / 'results'
     output.mkdir()
     (output / 'thesis.tex').write_text('years of work')
-    done = subprocess.run(['positioner', 'demo', '-o', str(output)], capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        ['positioner', 'demo', '-o', str(output)], capture_output=True, text=True, timeout=60
+    )
     assert done.returncode == 2
-    assert done.stderr == (f'positioner demo: --output {output} exists and positioner demo did not create it (no '
-                           f'{OUTPUT_MARKER} in it); not touching it: name another folder, or empty it yourself\n')
+    assert done.stderr == (
+        f'positioner demo: --output {output} exists and positioner demo did not create it (no '
+        f'{OUTPUT_MARKER} in it); not touching it: name another folder, or empty it yourself\n'
+    )
     assert [path.name for path in output.iterdir()] == ['thesis.tex']
 
 
@@ -88,7 +104,10 @@ def test_the_demo_replaces_its_own_previous_output_but_nothing_it_did_not_write(
     previous_output(mixed := tmp_path / 'mixed')
     (mixed / 'notes.txt').write_text('mine')
     (mixed / 'bag' / 'notes.txt').write_text('mine too')
-    with pytest.raises(DemoError, match=r'holds what positioner demo did not write \(notes\.txt\); not touching it'):
+    with pytest.raises(
+        DemoError,
+        match=r'holds what positioner demo did not write \(notes\.txt\); not touching it',
+    ):
         prepare_output(mixed)
     (mixed / 'notes.txt').unlink()
     with pytest.raises(DemoError, match=r'bag is not a rosbag2 bag directory .*; not removing it'):

@@ -1,10 +1,12 @@
-"""The valve diagnostics in running cells: each simulator fault raises its detector's `/diagnostics`
+"""The valve diagnostics in running cells: each simulator fault raises its detector's
+`/diagnostics`
 status and its `positioner/status` alarm bit; a fault-free cell stays OK.
 
 Each cell is autotuned first (the fastest preset: 3 s), which also pushes T_up and T_down to the
 controller: its scaled thresholds are then short enough for a test (1 s deviation and saturation
 windows, a stuck stem found within 2 T_up or 2 T_down, a leak judged over 0.5 s of holding).
 """
+
 from __future__ import annotations
 
 import pytest
@@ -16,8 +18,14 @@ from positioner_bringup.cell import Cell, cell_nodes
 from positioner_controller.diagnostics import ALARM_BITS, Level
 from positioner_msgs.msg import PositionerStatus
 from positioner_msgs.srv import Autotune
-from positioner_runtime.names import (AUTOTUNE, COMMAND_TOPIC, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
-                                      SIM_NODE, STATUS_TOPIC)
+from positioner_runtime.names import (
+    AUTOTUNE,
+    COMMAND_TOPIC,
+    CONTROLLER_NODE,
+    DIAGNOSTICS_TOPIC,
+    SIM_NODE,
+    STATUS_TOPIC,
+)
 
 pytestmark = pytest.mark.ros
 
@@ -31,11 +39,17 @@ class DiagnosedCell:
         self.namespace, self.services, self.wait = namespace, services, wait
         self.statuses: list[PositionerStatus] = []
         self.diagnostics: list[DiagnosticStatus] = []
-        fast_probe.create_subscription(PositionerStatus, f'{namespace}/{STATUS_TOPIC}',
-                                       self.statuses.append, 10)
         fast_probe.create_subscription(
-            DiagnosticArray, DIAGNOSTICS_TOPIC, lambda msg: self.diagnostics.extend(
-                s for s in msg.status if s.hardware_id == f'{namespace}/{CONTROLLER_NODE}'), 10)
+            PositionerStatus, f'{namespace}/{STATUS_TOPIC}', self.statuses.append, 10
+        )
+        fast_probe.create_subscription(
+            DiagnosticArray,
+            DIAGNOSTICS_TOPIC,
+            lambda msg: self.diagnostics.extend(
+                s for s in msg.status if s.hardware_id == f'{namespace}/{CONTROLLER_NODE}'
+            ),
+            10,
+        )
         self.command_pub = fast_probe.create_publisher(Float64, f'{namespace}/{COMMAND_TOPIC}', 10)
 
     def set(self, node: str, name: str, value) -> None:
@@ -43,20 +57,26 @@ class DiagnosedCell:
         assert result.successful, result.reason
 
     def autotune(self) -> Autotune.Response:
-        response = self.services.call(Autotune, AUTOTUNE, Autotune.Request(apply=True),
-                                      timeout_s=60.0)
+        response = self.services.call(
+            Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=60.0
+        )
         assert response.success, response.message
         return response
 
     def command(self, pct: float, timeout_s: float = 10.0) -> None:
-        """Until the controller shows ``pct`` as its command (the publisher may need discovery first)."""
+        """Until the controller shows ``pct`` as its command (the publisher may need discovery
+        first)."""
+
         def taken() -> bool:
             self.command_pub.publish(Float64(data=pct))
             return bool(self.statuses) and self.statuses[-1].command_pct == pct
+
         assert self.wait(taken, timeout_s), f'the controller did not take the command {pct} %'
 
     def settled(self, band_pct: float = 1.0, timeout_s: float = 15.0) -> None:
-        assert self.wait(lambda: abs(self.statuses[-1].error_pct) < band_pct, timeout_s), self.statuses[-1]
+        assert self.wait(lambda: abs(self.statuses[-1].error_pct) < band_pct, timeout_s), (
+            self.statuses[-1]
+        )
 
     def detector_levels(self, detector: str, since: int = 0) -> list[int]:
         name = f'{self.namespace}/{CONTROLLER_NODE}: {detector}'
@@ -71,10 +91,14 @@ def start_cell(probe, fast_probe, namespace, wait, services):
         cell = Cell(cell_nodes({'actuator': FAST}), namespace=namespace)
         cells.append(cell.__enter__())
         running = DiagnosedCell(namespace, services(probe, namespace), fast_probe, wait)
-        assert wait(lambda: running.statuses and not running.statuses[-1].stale_input, 30.0), 'the cell did not come up'
+        assert wait(lambda: running.statuses and not running.statuses[-1].stale_input, 30.0), (
+            'the cell did not come up'
+        )
         response = running.autotune()
-        assert running.services.get_parameters(CONTROLLER_NODE, 't_up_s', 't_down_s') == \
-            [response.t_up_s, response.t_down_s]  # the autotune pushed the time constants with the settings
+        assert running.services.get_parameters(CONTROLLER_NODE, 't_up_s', 't_down_s') == [
+            response.t_up_s,
+            response.t_down_s,
+        ]  # the autotune pushed the time constants with the settings
         return running
 
     yield start
@@ -82,13 +106,20 @@ def start_cell(probe, fast_probe, namespace, wait, services):
         cell.stop()
 
 
-# (simulator fault parameter, value, command after the fault, detectors that must name it, least level)
+# (simulator fault parameter, value, command after the fault, detectors that must name it, least
+# level)
 FAULTS = {
     'supply lost': ('fault_supply_factor', 0.0, None, ('supply_pressure',), Level.ERROR),
     'supply low': ('fault_supply_factor', 0.7, None, ('supply_pressure',), Level.WARN),
     'frozen sensor': ('fault_frozen_sensor', True, None, ('travel_sensor',), Level.ERROR),
     'noise burst': ('fault_noise_factor', 20.0, None, ('travel_sensor',), Level.WARN),
-    'stuck stem': ('fault_stuck', True, 80.0, ('travel_deviation', 'drive_saturation'), Level.WARN),
+    'stuck stem': (
+        'fault_stuck',
+        True,
+        80.0,
+        ('travel_deviation', 'drive_saturation'),
+        Level.WARN,
+    ),
     'leak': ('fault_leak_dm3_s_bar', 0.01, None, ('leak',), Level.WARN),
     # a packing whose break-away doubled: the next hold hunts around its set point
     'stiction': ('fault_breakaway_factor', 2.0, 30.0, ('stiction',), Level.WARN),
@@ -107,14 +138,25 @@ def test_each_fault_raises_its_detector_on_diagnostics_and_its_alarm_bit(start_c
     if command_after is not None:
         cell.command(command_after)
     for detector in detectors:
-        assert wait(lambda: any(lv >= level for lv in cell.detector_levels(detector, since)), 20.0), \
-            f'{detector} did not reach level {level} after {fault}: {cell.detector_levels(detector, since)}'
+        assert wait(
+            lambda: any(lv >= level for lv in cell.detector_levels(detector, since)), 20.0
+        ), (
+            f'{detector} did not reach level {level} after {fault}: '
+            f'{cell.detector_levels(detector, since)}'
+        )
         bit = getattr(PositionerStatus, f'ALARM_{detector.upper()}')
         assert bit == ALARM_BITS[detector]
-        assert wait(lambda: any(s.alarms & bit for s in cell.statuses[since_status:]), 5.0), \
+        assert wait(lambda: any(s.alarms & bit for s in cell.statuses[since_status:]), 5.0), (
             f'no alarm bit {bit} in positioner/status'
-    raised = [s for s in cell.diagnostics[since:] if ord(s.level) >= level and s.name.endswith(detectors[0])]
-    assert raised[0].message != 'ok' and raised[0].values, raised[0]  # the cause named, with its values
+        )
+    raised = [
+        s
+        for s in cell.diagnostics[since:]
+        if ord(s.level) >= level and s.name.endswith(detectors[0])
+    ]
+    assert raised[0].message != 'ok' and raised[0].values, raised[
+        0
+    ]  # the cause named, with its values
 
 
 def test_a_fault_free_cell_stepping_stays_ok(start_cell, wait):
@@ -123,14 +165,23 @@ def test_a_fault_free_cell_stepping_stays_ok(start_cell, wait):
     for pct in (30.0, 70.0, 40.0, 60.0):
         cell.command(pct)
         cell.settled()
-        stop = len(cell.statuses) + 50  # hold 2 s (25 Hz status) past settling: the hold detectors judge
+        stop = (
+            len(cell.statuses) + 50
+        )  # hold 2 s (25 Hz status) past settling: the hold detectors judge
         assert wait(lambda: len(cell.statuses) >= stop, 10.0)
-    assert wait(lambda: len(cell.diagnostics) > since + 2 * len(ALARM_BITS), 5.0)  # the periodic statuses too
+    assert wait(
+        lambda: len(cell.diagnostics) > since + 2 * len(ALARM_BITS), 5.0
+    )  # the periodic statuses too
     detectors = {f'{cell.namespace}/{CONTROLLER_NODE}: {d}' for d in ALARM_BITS}
-    raised = [(s.name, s.message) for s in cell.diagnostics[since:]
-              if s.name in detectors and s.level != DiagnosticStatus.OK]
+    raised = [
+        (s.name, s.message)
+        for s in cell.diagnostics[since:]
+        if s.name in detectors and s.level != DiagnosticStatus.OK
+    ]
     assert not raised
     assert all(s.alarms == 0 for s in cell.statuses[since_status:])
     counters = [s for s in cell.diagnostics if s.name.endswith(': valve counters')][-1]
     values = {kv.key: float(kv.value) for kv in counters.values}
-    assert values['reversals'] >= 2 and values['total_travel_pct'] >= 85.0, values  # 30 -> 70 -> 40 -> 60 at least
+    assert values['reversals'] >= 2 and values['total_travel_pct'] >= 85.0, (
+        values
+    )  # 30 -> 70 -> 40 -> 60 at least

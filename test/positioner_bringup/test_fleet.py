@@ -1,4 +1,6 @@
-"""Fleet commissioning: `positioner autotune --all | --file | -n A -n B`, and the Fleet behind it."""
+"""Fleet commissioning: `positioner autotune --all | --file | -n A -n B`, and the Fleet behind
+it."""
+
 from __future__ import annotations
 
 import json
@@ -11,8 +13,15 @@ import pytest
 from polling import interrupt_when
 
 from positioner_bringup.cell import Cell, cell_nodes
-from positioner_bringup.fleet import (DISCOVERY_SETTLE_S, DISCOVERY_TIMEOUT_S, CellRun, Phase, discover_cells, table,
-                                      watch_for_cells)
+from positioner_bringup.fleet import (
+    DISCOVERY_SETTLE_S,
+    DISCOVERY_TIMEOUT_S,
+    CellRun,
+    Phase,
+    discover_cells,
+    table,
+    watch_for_cells,
+)
 from positioner_msgs.srv import Autotune as AutotuneSrv
 from positioner_runtime.names import AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
 from positioner_sim.presets import preset_table
@@ -27,11 +36,19 @@ TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 'mode')
 
 
 def test_a_cell_that_never_ran_reports_the_response_defaults_and_its_reason():
-    run = CellRun('/valve_09', Phase.DONE, result={'success': False, 'message': 'no autotune action'})
+    run = CellRun(
+        '/valve_09', Phase.DONE, result={'success': False, 'message': 'no autotune action'}
+    )
     record = run.record()
     assert list(record) == RECORD_KEYS
-    assert record['namespace'] == '/valve_09' and record['message'] == 'no autotune action' and record['kp'] == 0.0
-    lines = table([run, CellRun('/valve_10', Phase.DONE, result={'success': True, 't_up_s': 0.11})]).splitlines()
+    assert (
+        record['namespace'] == '/valve_09'
+        and record['message'] == 'no autotune action'
+        and record['kp'] == 0.0
+    )
+    lines = table(
+        [run, CellRun('/valve_10', Phase.DONE, result={'success': True, 't_up_s': 0.11})]
+    ).splitlines()
     assert 'FAILED' in lines[1] and lines[1].endswith('no autotune action')
     assert re.match(r'/valve_10 +ok +0\.110 ', lines[2]) and lines[2].rstrip().endswith('0.0')
 
@@ -39,14 +56,20 @@ def test_a_cell_that_never_ran_reports_the_response_defaults_and_its_reason():
 def test_discovery_takes_the_namespaces_with_an_autotune_service_of_its_type():
     class Graph:
         def get_service_names_and_types(self):
-            return [('/a/autotune', ['positioner_msgs/srv/Autotune']), ('/b/c/autotune', ['positioner_msgs/srv/Autotune']),
-                    ('/a/autotune/_action/send_goal', ['positioner_msgs/action/Autotune_SendGoal']),
-                    ('/d/autotune', ['std_srvs/srv/Trigger']), ('/autotune', ['positioner_msgs/srv/Autotune'])]
+            return [
+                ('/a/autotune', ['positioner_msgs/srv/Autotune']),
+                ('/b/c/autotune', ['positioner_msgs/srv/Autotune']),
+                ('/a/autotune/_action/send_goal', ['positioner_msgs/action/Autotune_SendGoal']),
+                ('/d/autotune', ['std_srvs/srv/Trigger']),
+                ('/autotune', ['positioner_msgs/srv/Autotune']),
+            ]
+
     assert discover_cells(Graph()) == ['/', '/a', '/b/c']
 
 
 class SlowGraph:
-    """A graph on a fake clock: cell ``/a`` appears at ``a_s``, cell ``/b`` at ``b_s`` (None: never)."""
+    """A graph on a fake clock: cell ``/a`` appears at ``a_s``, cell ``/b`` at ``b_s`` (None:
+    never)."""
 
     def __init__(self, a_s: float | None, b_s: float | None) -> None:
         self.now_s, self.appear_s = 0.0, {'/a': a_s, '/b': b_s}
@@ -55,21 +78,34 @@ class SlowGraph:
         self.now_s += 0.1
 
     def get_service_names_and_types(self):
-        return [(f'{ns}/{AUTOTUNE}', ['positioner_msgs/srv/Autotune'])
-                for ns, at_s in self.appear_s.items() if at_s is not None and self.now_s >= at_s]
+        return [
+            (f'{ns}/{AUTOTUNE}', ['positioner_msgs/srv/Autotune'])
+            for ns, at_s in self.appear_s.items()
+            if at_s is not None and self.now_s >= at_s
+        ]
 
 
-@pytest.mark.parametrize(('a_s', 'b_s', 'found', 'returned_by_s'), [
-    # nothing for longer than the settle time (a loaded host): still watching, both found
-    (2 * DISCOVERY_SETTLE_S, 2 * DISCOVERY_SETTLE_S + 1.0, ['/a', '/b'], 3 * DISCOVERY_SETTLE_S + 1.2),
-    # a second cell within the settle time of the first is waited for
-    (0.5, 0.5 + 0.8 * DISCOVERY_SETTLE_S, ['/a', '/b'], 0.5 + 1.8 * DISCOVERY_SETTLE_S + 0.2),
-    # a cell later than the settle time is not: the set had settled
-    (0.5, 0.5 + 1.5 * DISCOVERY_SETTLE_S, ['/a'], 0.5 + DISCOVERY_SETTLE_S + 0.2),
-    # no plant: given up at the timeout
-    (None, None, [], DISCOVERY_TIMEOUT_S + 0.2),
-])
-def test_all_watches_an_empty_graph_until_its_timeout_and_a_found_one_until_it_settles(a_s, b_s, found, returned_by_s):
+@pytest.mark.parametrize(
+    ('a_s', 'b_s', 'found', 'returned_by_s'),
+    [
+        # nothing for longer than the settle time (a loaded host): still watching, both found
+        (
+            2 * DISCOVERY_SETTLE_S,
+            2 * DISCOVERY_SETTLE_S + 1.0,
+            ['/a', '/b'],
+            3 * DISCOVERY_SETTLE_S + 1.2,
+        ),
+        # a second cell within the settle time of the first is waited for
+        (0.5, 0.5 + 0.8 * DISCOVERY_SETTLE_S, ['/a', '/b'], 0.5 + 1.8 * DISCOVERY_SETTLE_S + 0.2),
+        # a cell later than the settle time is not: the set had settled
+        (0.5, 0.5 + 1.5 * DISCOVERY_SETTLE_S, ['/a'], 0.5 + DISCOVERY_SETTLE_S + 0.2),
+        # no plant: given up at the timeout
+        (None, None, [], DISCOVERY_TIMEOUT_S + 0.2),
+    ],
+)
+def test_all_watches_an_empty_graph_until_its_timeout_and_a_found_one_until_it_settles(
+    a_s, b_s, found, returned_by_s
+):
     graph = SlowGraph(a_s, b_s)
     assert watch_for_cells(graph, graph.spin_once, clock=lambda: graph.now_s) == found
     assert graph.now_s <= returned_by_s
@@ -79,24 +115,35 @@ def write_plant(tmp_path, actuators: list[str]) -> tuple[str, list[str]]:
     tag = uuid.uuid4().hex[:6]
     names = [f'f{tag}_{k}' for k in range(1, len(actuators) + 1)]
     plant = tmp_path / 'plant.yaml'
-    plant.write_text(''.join(f'{ns}: {{actuator: {actuator}, seed: {k}}}\n'
-                             for k, (ns, actuator) in enumerate(zip(names, actuators))))
+    plant.write_text(
+        ''.join(
+            f'{ns}: {{actuator: {actuator}, seed: {k}}}\n'
+            for k, (ns, actuator) in enumerate(zip(names, actuators))
+        )
+    )
     return str(plant), names
 
 
 @pytest.fixture
 def plant(tmp_path, probe, wait):
-    """``plant(actuators)``: a running plant of these cells (namespaces of the test's own); stopped at the end."""
+    """``plant(actuators)``: a running plant of these cells (namespaces of the test's own); stopped
+    at the end."""
     started = []
 
     def start(actuators: list[str]) -> tuple[str, list[str]]:
         path, names = write_plant(tmp_path, actuators)
-        process = subprocess.Popen(['positioner', 'plant', '--file', path], stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.STDOUT)
+        process = subprocess.Popen(
+            ['positioner', 'plant', '--file', path],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+        )
         started.append(process)
-        expected = {(node, f'/{ns}') for ns in names
-                    for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)}
-        assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0), 'the plant did not come up'
+        expected = {
+            (node, f'/{ns}') for ns in names for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)
+        }
+        assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0), (
+            'the plant did not come up'
+        )
         return path, names
 
     yield start
@@ -106,7 +153,9 @@ def plant(tmp_path, probe, wait):
 
 
 def autotune(*options: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess:
-    return subprocess.run(['positioner', 'autotune', *options], capture_output=True, text=True, timeout=timeout_s)
+    return subprocess.run(
+        ['positioner', 'autotune', *options], capture_output=True, text=True, timeout=timeout_s
+    )
 
 
 def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, services, probe):
@@ -119,7 +168,8 @@ def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, service
     for record, actuator in zip(records, [FAST, 'R250 Polna', FAST]):
         assert record['success'], record['message']
         # 3 % of Table 2 (the benchmark's goal), but at least 15 ms: on a loaded machine the state
-        # stream reaches the autotune late and in bursts, and 3 % of the fastest T_up is 1.3 samples
+        # stream reaches the autotune late and in bursts, and 3 % of the fastest T_up is 1.3
+        # samples
         t_up_s = TABLE2_T_UP_S[actuator]
         assert record['t_up_s'] == pytest.approx(t_up_s, abs=max(0.03 * t_up_s, 0.015)), records
     # applied: each controller has its own cell's settings
@@ -134,10 +184,20 @@ def test_all_discovers_the_cells_and_concurrency_1_runs_them_one_after_another(p
     assert done.returncode == 0, done.stdout + done.stderr
     lines = done.stdout.splitlines()
     assert lines[0] == 'autotuning 2 cells, at most 1 at once', done.stdout
-    events = [(m.group(1), m.group(2)) for line in lines if (m := re.match(r'  (/\S+) +(waiting for server|done)', line))]
-    assert events == [(f'/{names[0]}', 'waiting for server'), (f'/{names[0]}', 'done'),
-                      (f'/{names[1]}', 'waiting for server'), (f'/{names[1]}', 'done')], done.stdout
-    assert re.search(rf'^/{names[1]} +ok ', done.stdout, re.M) and '2 of 2 succeeded' in done.stdout
+    events = [
+        (m.group(1), m.group(2))
+        for line in lines
+        if (m := re.match(r'  (/\S+) +(waiting for server|done)', line))
+    ]
+    assert events == [
+        (f'/{names[0]}', 'waiting for server'),
+        (f'/{names[0]}', 'done'),
+        (f'/{names[1]}', 'waiting for server'),
+        (f'/{names[1]}', 'done'),
+    ], done.stdout
+    assert (
+        re.search(rf'^/{names[1]} +ok ', done.stdout, re.M) and '2 of 2 succeeded' in done.stdout
+    )
 
 
 @pytest.fixture
@@ -158,13 +218,16 @@ def fleet_client():
 
 
 def test_one_cell_lost_mid_run_and_one_missing_are_reported_failed_and_the_others_succeed(
-        plant, fleet_client, probe, services, namespace):
+    plant, fleet_client, probe, services, namespace
+):
     from positioner_bringup.fleet import Fleet
     from positioner_msgs.action import Autotune
 
     _, names = plant([FAST, FAST])
     victim = f'{namespace}_victim'
-    with Cell(cell_nodes({'actuator': SLOW}), namespace=victim) as cell:  # processes of its own: one to kill
+    with Cell(
+        cell_nodes({'actuator': SLOW}), namespace=victim
+    ) as cell:  # processes of its own: one to kill
         before = dict(zip(TUNED, services(probe, victim).get_parameters(CONTROLLER_NODE, *TUNED)))
         killed = []
 
@@ -175,29 +238,47 @@ def test_one_cell_lost_mid_run_and_one_missing_are_reported_failed_and_the_other
 
         ghost = f'{namespace}_ghost'  # no such cell
         node, executor = fleet_client
-        runs = Fleet(node, executor, [f'/{ns}' for ns in names] + [victim, ghost], goal=Autotune.Goal(apply=True),
-                     on_change=on_change).run()
+        runs = Fleet(
+            node,
+            executor,
+            [f'/{ns}' for ns in names] + [victim, ghost],
+            goal=Autotune.Goal(apply=True),
+            on_change=on_change,
+        ).run()
         assert killed, 'the victim never reached step 3'
         by_namespace = {run.namespace: run for run in runs}
         for ns in names:
             assert by_namespace[f'/{ns}'].success, by_namespace[f'/{ns}'].result
         assert not by_namespace[victim].success
-        assert 'no actuator/state' in by_namespace[victim].result['message'], by_namespace[victim].result
-        assert not by_namespace[ghost].success and 'no autotune action' in by_namespace[ghost].result['message']
+        assert 'no actuator/state' in by_namespace[victim].result['message'], by_namespace[
+            victim
+        ].result
+        assert (
+            not by_namespace[ghost].success
+            and 'no autotune action' in by_namespace[ghost].result['message']
+        )
         # the victim's controller is as it was (the autotune node restored it)
         after = dict(zip(TUNED, services(probe, victim).get_parameters(CONTROLLER_NODE, *TUNED)))
         assert after == before
 
 
-def test_ctrl_c_cancels_the_running_autotunes_and_their_controllers_are_restored(plant, probe, services):
+def test_ctrl_c_cancels_the_running_autotunes_and_their_controllers_are_restored(
+    plant, probe, services
+):
     _, names = plant([SLOW, SLOW])
-    before = {ns: services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, *TUNED)
-              for ns in names}
-    fleet = subprocess.Popen(['positioner', 'autotune', *[a for ns in names for a in ('-n', ns)], '--json'],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    before = {
+        ns: services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, *TUNED) for ns in names
+    }
+    fleet = subprocess.Popen(
+        ['positioner', 'autotune', *[a for ns in names for a in ('-n', ns)], '--json'],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     in_manual = lambda: all(  # noqa: E731
         services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, 'mode') == ['manual']
-        for ns in names)
+        for ns in names
+    )
     out, err = interrupt_when(fleet, in_manual, 60.0, poll_s=0.2)
     assert fleet.returncode == 130, out + err
     records = json.loads(out)

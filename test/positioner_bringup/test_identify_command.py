@@ -1,4 +1,5 @@
 """``positioner identify``: Algorithm 1 on the simulator in virtual time, full or --quick."""
+
 from __future__ import annotations
 
 import json
@@ -15,8 +16,11 @@ def identify(capsys, *options: str) -> dict:
 
 def test_identify_quick_prints_the_keys_of_full_in_less_time(capsys):
     full, quick = identify(capsys), identify(capsys, '--quick')
-    assert list(quick) == list(full) == ['actuator', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'duration_s',
-                                         'step_durations_s']
+    assert (
+        list(quick)
+        == list(full)
+        == ['actuator', 'x1_mm', 'x2_mm', 't_up_s', 't_down_s', 'duration_s', 'step_durations_s']
+    )
     assert quick['t_up_s'] == pytest.approx(full['t_up_s'], rel=0.03)
     assert quick['t_down_s'] == pytest.approx(full['t_down_s'], rel=0.03)
     assert quick['duration_s'] <= 0.6 * full['duration_s']

@@ -1,4 +1,6 @@
-"""`positioner plant`: many cells in one process per node kind, each looking on the graph like a cell of its own."""
+"""`positioner plant`: many cells in one process per node kind, each looking on the graph like a
+cell of its own."""
+
 from __future__ import annotations
 
 import json
@@ -16,9 +18,17 @@ from positioner_bringup.errors import CellError
 from positioner_bringup.errors import PlantError
 from positioner_bringup.plant import cells_from_count, cells_from_file
 from positioner_msgs.msg import ActuatorState
-from positioner_runtime.names import (AUTOTUNE_NODE, AUTOTUNE_SAMPLER_NODE, COMMAND_TOPIC,
-                                      CONTROLLER_NODE, DIAGNOSTICS_TOPIC, DRIVE_TOPIC, SIM_NODE,
-                                      STATE_TOPIC, STATUS_TOPIC)
+from positioner_runtime.names import (
+    AUTOTUNE_NODE,
+    AUTOTUNE_SAMPLER_NODE,
+    COMMAND_TOPIC,
+    CONTROLLER_NODE,
+    DIAGNOSTICS_TOPIC,
+    DRIVE_TOPIC,
+    SIM_NODE,
+    STATE_TOPIC,
+    STATUS_TOPIC,
+)
 from positioner_runtime.timestamps import stamp_s
 
 CELL_NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
@@ -27,34 +37,52 @@ CELL_NODES = ('actuator_sim', 'positioner_controller', 'positioner_autotune')
 def test_a_count_names_the_cells_valve_01_on_and_cycles_the_actuators():
     cells = cells_from_count(5, ['R250 Polna', 'AT63SR5 Air Torque'])
     assert list(cells) == ['valve_01', 'valve_02', 'valve_03', 'valve_04', 'valve_05']
-    assert [c['actuator'] for c in cells.values()] == ['R250 Polna', 'AT63SR5 Air Torque'] * 2 + ['R250 Polna']
-    assert cells_from_count(2) == {'valve_01': {}, 'valve_02': {}}  # the params file's default preset
+    assert [c['actuator'] for c in cells.values()] == ['R250 Polna', 'AT63SR5 Air Torque'] * 2 + [
+        'R250 Polna'
+    ]
+    assert cells_from_count(2) == {
+        'valve_01': {},
+        'valve_02': {},
+    }  # the params file's default preset
     with pytest.raises(PlantError, match="cell 'valve_02'.*No such"):
         cells_from_count(2, ['R250 Polna', 'No such'])
 
 
 def test_a_plant_file_mixes_presets_geometry_and_seeds(tmp_path):
     plant = tmp_path / 'plant.yaml'
-    plant.write_text('valve_a: R250 Polna\n'
-                     'valve_b: {actuator: AT63SR5 Air Torque, seed: 7}\n'
-                     'area/valve_c: {stroke_mm: 25, area_cm2: 150, volume_dm3: 0.3, supply_kpa: 300, bench_kpa: [20, 100]}\n')
+    plant.write_text(
+        'valve_a: R250 Polna\n'
+        'valve_b: {actuator: AT63SR5 Air Torque, seed: 7}\n'
+        'area/valve_c: {stroke_mm: 25, area_cm2: 150, volume_dm3: 0.3, supply_kpa: 300, '
+        'bench_kpa: [20, 100]}\n'
+    )
     assert cells_from_file(plant) == {
         'valve_a': {'actuator': 'R250 Polna'},
         'valve_b': {'actuator': 'AT63SR5 Air Torque', 'seed': 7},
         # YAML integers become floats: the node's geometry parameters are doubles
-        'area/valve_c': {'actuator': '', 'stroke_mm': 25.0, 'area_cm2': 150.0, 'volume_dm3': 0.3,
-                         'supply_kpa': 300.0, 'bench_kpa': [20.0, 100.0]}}
+        'area/valve_c': {
+            'actuator': '',
+            'stroke_mm': 25.0,
+            'area_cm2': 150.0,
+            'volume_dm3': 0.3,
+            'supply_kpa': 300.0,
+            'bench_kpa': [20.0, 100.0],
+        },
+    }
 
 
-@pytest.mark.parametrize('text, reason', [
-    ('valve_a: No such preset\n', "cell 'valve_a'.*No such preset"),
-    ('valve_a: {actuator: R250 Polna, colour: red}\n', "cell 'valve_a': unknown key.*colour"),
-    ('valve_a: {stroke_mm: 25}\n', "cell 'valve_a': .*needs area_cm2"),
-    ('valve_a: {actuator: R250 Polna, seed: -1}\n', "cell 'valve_a': seed must be"),
-    ('1valve: R250 Polna\n', "cell '1valve': namespace"),
-    ('[a, b]\n', 'expected a mapping'),
-    ('valve_a: [1, 2]\n', "cell 'valve_a': expected a preset name or a mapping"),
-])
+@pytest.mark.parametrize(
+    'text, reason',
+    [
+        ('valve_a: No such preset\n', "cell 'valve_a'.*No such preset"),
+        ('valve_a: {actuator: R250 Polna, colour: red}\n', "cell 'valve_a': unknown key.*colour"),
+        ('valve_a: {stroke_mm: 25}\n', "cell 'valve_a': .*needs area_cm2"),
+        ('valve_a: {actuator: R250 Polna, seed: -1}\n', "cell 'valve_a': seed must be"),
+        ('1valve: R250 Polna\n', "cell '1valve': namespace"),
+        ('[a, b]\n', 'expected a mapping'),
+        ('valve_a: [1, 2]\n', "cell 'valve_a': expected a preset name or a mapping"),
+    ],
+)
 def test_a_bad_plant_file_is_refused_naming_the_cell(tmp_path, text, reason):
     plant = tmp_path / 'plant.yaml'
     plant.write_text(text)
@@ -68,21 +96,42 @@ def test_a_missing_plant_file_is_one_line(tmp_path):
 
 
 def hosted_cells(host) -> dict[str, dict[str, dict[str, object]]]:
-    """A plant_host's cells as its command line gives them: namespace -> node kind -> parameters."""
+    """A plant_host's cells as its command line gives them: namespace -> node kind ->
+    parameters."""
     command = host.command(None, use_sim_time=False)
-    assert '__ns:=/' not in ' '.join(command)  # each hosted node has its own namespace; no process-wide remap
+    assert '__ns:=/' not in ' '.join(
+        command
+    )  # each hosted node has its own namespace; no process-wide remap
     assert '--params-file' not in command  # each hosted node takes its own kind's params file
-    return {command[i + 1]: json.loads(command[i + 2]) for i, arg in enumerate(command) if arg == '--cell'}
+    return {
+        command[i + 1]: json.loads(command[i + 2])
+        for i, arg in enumerate(command)
+        if arg == '--cell'
+    }
 
 
 def test_a_plant_is_one_host_per_node_kind_each_node_with_its_cells_parameters():
-    hosts = plant_nodes({'valve_01': {'actuator': 'R250 Polna'}, 'valve_02': {}}, record='plant.bag')
-    assert [h.name for h in hosts] == [f'plant_host {kind}' for kind in CELL_NODES] + ['positioner_bringup/bag_recorder']
+    hosts = plant_nodes(
+        {'valve_01': {'actuator': 'R250 Polna'}, 'valve_02': {}}, record='plant.bag'
+    )
+    assert [h.name for h in hosts] == [f'plant_host {kind}' for kind in CELL_NODES] + [
+        'positioner_bringup/bag_recorder'
+    ]
     assert [h.arguments[0] for h in hosts[:3]] == list(CELL_NODES)
     assert hosted_cells(hosts[0]) == {
-        '/valve_01': {'actuator_sim': {'actuator': 'R250 Polna', 'real_time_factor': 1.0, 'publish_clock': False}},
-        '/valve_02': {'actuator_sim': {'real_time_factor': 1.0, 'publish_clock': False}}}
-    assert hosted_cells(hosts[1]) == {'/valve_01': {'positioner_controller': {}}, '/valve_02': {'positioner_controller': {}}}
+        '/valve_01': {
+            'actuator_sim': {
+                'actuator': 'R250 Polna',
+                'real_time_factor': 1.0,
+                'publish_clock': False,
+            }
+        },
+        '/valve_02': {'actuator_sim': {'real_time_factor': 1.0, 'publish_clock': False}},
+    }
+    assert hosted_cells(hosts[1]) == {
+        '/valve_01': {'positioner_controller': {}},
+        '/valve_02': {'positioner_controller': {}},
+    }
     topics = hosts[-1].parameters['topics']
     assert '/valve_02/actuator/state:positioner_msgs/msg/ActuatorState' in topics
     assert sum(t.startswith(DIAGNOSTICS_TOPIC) for t in topics) == 1
@@ -94,11 +143,18 @@ def test_hosts_of_whole_cells_deal_the_cells_out_and_give_sim_time_to_all_but_th
     assert [h.name for h in hosts] == ['plant_host 1', 'plant_host 2']
     assert all(h.arguments[:3] == CELL_NODES for h in hosts)
     first, second = hosted_cells(hosts[0]), hosted_cells(hosts[1])
-    assert list(first) == ['/valve_01', '/valve_03', '/valve_05'] and list(second) == ['/valve_02', '/valve_04']
-    assert first['/valve_03'] == {'actuator_sim': {'real_time_factor': 2.0, 'publish_clock': True},
-                                  'positioner_controller': {'use_sim_time': True},
-                                  'positioner_autotune': {'use_sim_time': True}}
-    assert not any(h.follows_sim_time for h in hosts)  # not process-wide: the simulator makes the clock
+    assert list(first) == ['/valve_01', '/valve_03', '/valve_05'] and list(second) == [
+        '/valve_02',
+        '/valve_04',
+    ]
+    assert first['/valve_03'] == {
+        'actuator_sim': {'real_time_factor': 2.0, 'publish_clock': True},
+        'positioner_controller': {'use_sim_time': True},
+        'positioner_autotune': {'use_sim_time': True},
+    }
+    assert not any(
+        h.follows_sim_time for h in hosts
+    )  # not process-wide: the simulator makes the clock
     one_cell = plant_nodes({'': {'actuator': 'R250 Polna'}}, hosts=1, record='cell.bag')
     assert list(hosted_cells(one_cell[0])) == ['/']
     assert '/actuator/state:positioner_msgs/msg/ActuatorState' in one_cell[1].parameters['topics']
@@ -108,47 +164,87 @@ def test_hosts_of_whole_cells_deal_the_cells_out_and_give_sim_time_to_all_but_th
 
 def test_only_keeps_the_hosts_of_those_kinds_for_this_machines_share_of_a_plant():
     hosts = plant_nodes({'valve_01': {}}, kinds=('positioner_controller', 'positioner_autotune'))
-    assert [h.name for h in hosts] == ['plant_host positioner_controller', 'plant_host positioner_autotune']
+    assert [h.name for h in hosts] == [
+        'plant_host positioner_controller',
+        'plant_host positioner_autotune',
+    ]
 
 
 def test_a_kinds_params_file_goes_to_the_hosts_of_that_kind():
     files = {'positioner_controller': '/srv/valves/controller.yaml'}
     by_kind = plant_nodes({'valve_01': {}, 'valve_02': {}}, params_files=files)
     assert ['--params' in h.arguments for h in by_kind] == [False, True, False]
-    assert by_kind[1].arguments[-3:] == ('--params', 'positioner_controller', '/srv/valves/controller.yaml')
+    assert by_kind[1].arguments[-3:] == (
+        '--params',
+        'positioner_controller',
+        '/srv/valves/controller.yaml',
+    )
     (whole,) = plant_nodes({'valve_01': {}}, hosts=1, params_files=files)
-    assert whole.arguments.count('--params') == 1 and whole.arguments[-3:] == by_kind[1].arguments[-3:]
+    assert (
+        whole.arguments.count('--params') == 1
+        and whole.arguments[-3:] == by_kind[1].arguments[-3:]
+    )
 
 
 def plant_host(*arguments: str) -> subprocess.Popen:
     from ament_index_python.packages import get_package_prefix
 
-    executable = os.path.join(get_package_prefix('positioner_bringup'), 'lib', 'positioner_bringup', 'plant_host')
-    return subprocess.Popen([executable, *arguments], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    executable = os.path.join(
+        get_package_prefix('positioner_bringup'), 'lib', 'positioner_bringup', 'plant_host'
+    )
+    return subprocess.Popen(
+        [executable, *arguments], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
 
 
-@pytest.mark.parametrize(('arguments', 'reason'), [
-    (('--params', 'positioner_controller', '/nonexistent/controller.yaml'), 'no params file /nonexistent/controller.yaml'),
-    (('--params', 'positioner_autotune', __file__), 'positioner_autotune: not a kind this host runs'),
-])
-def test_plant_host_refuses_a_params_file_it_cannot_give_in_one_line(one_line_exit, arguments, reason):
-    line = one_line_exit(plant_host('positioner_controller', '--cell', f'/h_{uuid.uuid4().hex[:6]}', '{}', *arguments))
+@pytest.mark.parametrize(
+    ('arguments', 'reason'),
+    [
+        (
+            ('--params', 'positioner_controller', '/nonexistent/controller.yaml'),
+            'no params file /nonexistent/controller.yaml',
+        ),
+        (
+            ('--params', 'positioner_autotune', __file__),
+            'positioner_autotune: not a kind this host runs',
+        ),
+    ],
+)
+def test_plant_host_refuses_a_params_file_it_cannot_give_in_one_line(
+    one_line_exit, arguments, reason
+):
+    line = one_line_exit(
+        plant_host(
+            'positioner_controller', '--cell', f'/h_{uuid.uuid4().hex[:6]}', '{}', *arguments
+        )
+    )
     assert reason in line, line
 
 
 def test_plant_host_gives_its_nodes_the_params_file_named_and_their_cells_overrides_on_top(
-        tmp_path, probe, services, wait):
+    tmp_path, probe, services, wait
+):
     namespace = f'/h_{uuid.uuid4().hex[:6]}'
     mine = tmp_path / 'controller.yaml'
     mine.write_text('/**:\n  ros__parameters:\n    kp: 3.5\n    ti_s: 12.0\n')
-    host = plant_host('positioner_controller', '--cell', namespace, '{"positioner_controller": {"ti_s": 7.0}}',
-                      '--params', 'positioner_controller', str(mine))
+    host = plant_host(
+        'positioner_controller',
+        '--cell',
+        namespace,
+        '{"positioner_controller": {"ti_s": 7.0}}',
+        '--params',
+        'positioner_controller',
+        str(mine),
+    )
     try:
-        assert wait(lambda: (CONTROLLER_NODE, namespace) in probe.get_node_names_and_namespaces(),
-                    30.0)
+        assert wait(
+            lambda: (CONTROLLER_NODE, namespace) in probe.get_node_names_and_namespaces(), 30.0
+        )
         # the file's kp, and the cell's override on top of the file's ti_s
-        assert services(probe, namespace).get_parameters(CONTROLLER_NODE, 'kp',
-                                                         'ti_s') == [3.5, 7.0]
+        assert services(probe, namespace).get_parameters(CONTROLLER_NODE, 'kp', 'ti_s') == [
+            3.5,
+            7.0,
+        ]
     finally:
         output = stop_plant(host)
     assert host.returncode == 0, output
@@ -160,14 +256,21 @@ def plant_file(tmp_path):
     tag = uuid.uuid4().hex[:6]
     names = [f'p{tag}_{k}' for k in (1, 2, 3)]
     plant = tmp_path / 'plant.yaml'
-    plant.write_text(f'{names[0]}: AT63SR5 Air Torque\n'
-                     f'{names[1]}: {{actuator: R250 Polna, seed: 5}}\n'
-                     f'{names[2]}: {{stroke_mm: 25, area_cm2: 150, volume_dm3: 0.3, supply_kpa: 300}}\n')
+    plant.write_text(
+        f'{names[0]}: AT63SR5 Air Torque\n'
+        f'{names[1]}: {{actuator: R250 Polna, seed: 5}}\n'
+        f'{names[2]}: {{stroke_mm: 25, area_cm2: 150, volume_dm3: 0.3, supply_kpa: 300}}\n'
+    )
     return plant, names
 
 
 def start_plant(*options: str) -> subprocess.Popen:
-    return subprocess.Popen(['positioner', 'plant', *options], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        ['positioner', 'plant', *options],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def stop_plant(process: subprocess.Popen) -> str:
@@ -177,45 +280,71 @@ def stop_plant(process: subprocess.Popen) -> str:
     return output
 
 
-@pytest.mark.parametrize(('layout', 'processes'), [((), 3), (('--hosts', '2'), 2)],
-                         ids=['a process per node kind', 'two hosts of whole cells'])
+@pytest.mark.parametrize(
+    ('layout', 'processes'),
+    [((), 3), (('--hosts', '2'), 2)],
+    ids=['a process per node kind', 'two hosts of whole cells'],
+)
 def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
-        plant_file, probe, fast_probe, services, wait, children_of, layout, processes):
+    plant_file, probe, fast_probe, services, wait, children_of, layout, processes
+):
     plant, names = plant_file
     process = start_plant('--file', str(plant), *layout)
     try:
         expected = {(node, f'/{ns}') for ns in names for node in CELL_NODES}
         samplers = {(AUTOTUNE_SAMPLER_NODE, f'/{ns}') for ns in names}
-        assert wait(lambda: expected | samplers <= set(probe.get_node_names_and_namespaces()), 60.0), \
-            sorted(probe.get_node_names_and_namespaces())
-        # ros2 node list (which leaves hidden nodes out) shows exactly the cells' nodes; each autotune's
+        assert wait(
+            lambda: expected | samplers <= set(probe.get_node_names_and_namespaces()), 60.0
+        ), sorted(probe.get_node_names_and_namespaces())
+        # ros2 node list (which leaves hidden nodes out) shows exactly the cells' nodes; each
+        # autotune's
         # hidden sampler is in its own cell's namespace
-        ours = {(n, ns) for n, ns in probe.get_node_names_and_namespaces() if ns.lstrip('/') in names}
+        ours = {
+            (n, ns) for n, ns in probe.get_node_names_and_namespaces() if ns.lstrip('/') in names
+        }
         assert {(n, ns) for n, ns in ours if not n.startswith('_')} == expected
         assert {(n, ns) for n, ns in ours if n.startswith('_')} == samplers
-        wanted = {f'/{ns}/{t}' for ns in names for t in (STATE_TOPIC, DRIVE_TOPIC, STATUS_TOPIC,
-                                                       COMMAND_TOPIC)}
-        # a node is discovered before its topics: under load the last controller's come a moment later
-        assert wait(lambda: wanted <= {t for t, _ in probe.get_topic_names_and_types()}, 30.0), \
+        wanted = {
+            f'/{ns}/{t}'
+            for ns in names
+            for t in (STATE_TOPIC, DRIVE_TOPIC, STATUS_TOPIC, COMMAND_TOPIC)
+        }
+        # a node is discovered before its topics: under load the last controller's come a moment
+        # later
+        assert wait(lambda: wanted <= {t for t, _ in probe.get_topic_names_and_types()}, 30.0), (
             sorted(wanted - {t for t, _ in probe.get_topic_names_and_types()})
+        )
         assert len(children_of(process.pid)) == processes
-        # the simulators of a host (one sensor clock thread) each stream at 400 Hz of their own stamps
+        # the simulators of a host (one sensor clock thread) each stream at 400 Hz of their own
+        # stamps
         stamps = {ns: [] for ns in names}
         for ns in names:
             fast_probe.create_subscription(
-                ActuatorState, f'/{ns}/{STATE_TOPIC}',
+                ActuatorState,
+                f'/{ns}/{STATE_TOPIC}',
                 lambda m, ns=ns: stamps[ns].append(stamp_s(m.header.stamp)),
-                qos_profile_sensor_data)
-        assert wait(lambda: all(len(s) > 400 for s in stamps.values()), 30.0), {ns: len(s) for ns, s in stamps.items()}
+                qos_profile_sensor_data,
+            )
+        assert wait(lambda: all(len(s) > 400 for s in stamps.values()), 30.0), {
+            ns: len(s) for ns, s in stamps.items()
+        }
         for ns, series in stamps.items():
             assert float(np.median(np.diff(series[-400:]))) == pytest.approx(0.0025, abs=1e-6), ns
-        sims = [services(probe, f'/{ns}').get_parameters(SIM_NODE, 'actuator', 'seed', 'stroke_mm',
-                                                         'area_cm2')
-                for ns in names]
-        assert sims == [['AT63SR5 Air Torque', 0, 0.0, 0.0], ['R250 Polna', 5, 0.0, 0.0], ['', 0, 25.0, 150.0]]
+        sims = [
+            services(probe, f'/{ns}').get_parameters(
+                SIM_NODE, 'actuator', 'seed', 'stroke_mm', 'area_cm2'
+            )
+            for ns in names
+        ]
+        assert sims == [
+            ['AT63SR5 Air Torque', 0, 0.0, 0.0],
+            ['R250 Polna', 5, 0.0, 0.0],
+            ['', 0, 25.0, 150.0],
+        ]
         # the params files of config/ reach every hosted node
         assert services(probe, f'/{names[1]}').get_parameters(
-            CONTROLLER_NODE, 'kp', 'status_rate_hz') == [9.6, 25.0]
+            CONTROLLER_NODE, 'kp', 'status_rate_hz'
+        ) == [9.6, 25.0]
         assert services(probe, f'/{names[2]}').get_parameters(AUTOTUNE_NODE, 'basis') == ['both']
     finally:
         output = stop_plant(process)
@@ -233,16 +362,25 @@ def test_plant_cells_n_names_them_valve_01_to_n(probe, wait):
     assert process.returncode == 0, output
 
 
-@pytest.mark.parametrize('options, message', [
-    ((), 'give either --cells N or --file PLANT.yaml'),
-    (('--cells', '0'), 'at least one cell'),
-    (('--cells', '2', '--actuators', 'R250 Polna,Nope'), "cell 'valve_02'"),
-    (('--cells', '2', '--only', 'actuator_sim,bag_recorder'), 'node kinds are actuator_sim'),
-    (('--cells', '2', '--hosts', '0'), '--hosts must be at least 1, got 0'),
-])
+@pytest.mark.parametrize(
+    'options, message',
+    [
+        ((), 'give either --cells N or --file PLANT.yaml'),
+        (('--cells', '0'), 'at least one cell'),
+        (('--cells', '2', '--actuators', 'R250 Polna,Nope'), "cell 'valve_02'"),
+        (('--cells', '2', '--only', 'actuator_sim,bag_recorder'), 'node kinds are actuator_sim'),
+        (('--cells', '2', '--hosts', '0'), '--hosts must be at least 1, got 0'),
+    ],
+)
 def test_a_bad_plant_is_refused_before_anything_starts(options, message):
-    done = subprocess.run(['positioner', 'plant', *options], capture_output=True, text=True, timeout=60)
-    assert done.returncode == 2 and done.stderr.startswith('positioner plant: ') and message in done.stderr, done.stderr
+    done = subprocess.run(
+        ['positioner', 'plant', *options], capture_output=True, text=True, timeout=60
+    )
+    assert (
+        done.returncode == 2
+        and done.stderr.startswith('positioner plant: ')
+        and message in done.stderr
+    ), done.stderr
     assert 'Traceback' not in done.stderr
 
 
@@ -250,12 +388,15 @@ def test_a_plant_killed_by_sigkill_leaves_no_host_running(plant_file, wait, chil
     plant, _ = plant_file
     process = start_plant('--file', str(plant))
     try:
-        assert wait(lambda: len(children_of(process.pid)) == 3, 30.0), 'the plant did not start its three hosts'
+        assert wait(lambda: len(children_of(process.pid)) == 3, 30.0), (
+            'the plant did not start its three hosts'
+        )
         hosts = children_of(process.pid)
         process.send_signal(signal.SIGKILL)
         process.wait(timeout=10)
-        assert wait(lambda: not any(running(pid) for pid in hosts), 5.0), \
+        assert wait(lambda: not any(running(pid) for pid in hosts), 5.0), (
             f'still running 5 s after the kill: {[pid for pid in hosts if running(pid)]}'
+        )
     finally:
         for pid in [process.pid, *children_of(process.pid)]:
             if running(pid):
@@ -271,8 +412,11 @@ def test_plant_record_takes_every_cells_topics_into_one_bag(plant_file, tmp_path
     process = start_plant('--file', str(plant), '--record', str(bag))
     try:
         assert wait(lambda: bag.exists(), 60.0), 'the recorder did not start'
-        # the recorder flushes every 0.5 s: wait for about two seconds of every cell's stream on the disk
-        assert wait(lambda: sum(f.stat().st_size for f in bag.iterdir()) > 200_000, 60.0), 'nothing recorded'
+        # the recorder flushes every 0.5 s: wait for about two seconds of every cell's stream on
+        # the disk
+        assert wait(lambda: sum(f.stat().st_size for f in bag.iterdir()) > 200_000, 60.0), (
+            'nothing recorded'
+        )
         metadata = bag / 'metadata.yaml'
         assert not metadata.exists()  # written when the recorder closes the bag
     finally:
@@ -281,7 +425,8 @@ def test_plant_record_takes_every_cells_topics_into_one_bag(plant_file, tmp_path
     info = yaml.safe_load(metadata.read_text())['rosbag2_bagfile_information']
     topics = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
     for ns in names:
-        assert f'/{ns}/{STATE_TOPIC}' in topics and f'/{ns}/{STATUS_TOPIC}' in topics, \
-            sorted(topics)
+        assert f'/{ns}/{STATE_TOPIC}' in topics and f'/{ns}/{STATUS_TOPIC}' in topics, sorted(
+            topics
+        )
         offered = topics[f'/{ns}/{STATE_TOPIC}']['topic_metadata']['offered_qos_profiles']
         assert offered and all(q['reliability'] == 'best_effort' for q in offered)

@@ -1,4 +1,6 @@
-"""The recorder keeps every message it received: stopped by SIGINT or SIGTERM, or closed in a shared executor."""
+"""The recorder keeps every message it received: stopped by SIGINT or SIGTERM, or closed in a
+shared executor."""
+
 from __future__ import annotations
 
 import ast
@@ -40,24 +42,29 @@ wait_for = functools.partial(polling.wait_for, timeout_s=20.0)
 
 
 def recorded_values(bag: Path) -> dict[str, list[float]]:
-    """Per topic, the number each message carries (travel_mm of a state, data of a Float64), in bag order."""
+    """Per topic, the number each message carries (travel_mm of a state, data of a Float64), in bag
+    order."""
     values: dict[str, list[float]] = {}
     with AnyReader([bag]) as reader:
         for connection, _, raw in reader.messages():
             message = reader.deserialize(raw, connection.msgtype)
-            values.setdefault(connection.topic, []).append(getattr(message, 'travel_mm', getattr(message, 'data', None)))
+            values.setdefault(connection.topic, []).append(
+                getattr(message, 'travel_mm', getattr(message, 'data', None))
+            )
     return values
 
 
 class NumberedPublisher:
-    """Publishes 0, 1, 2, ... every 5 ms from a thread, as the cell does: actuator/state (sensor QoS,
+    """Publishes 0, 1, 2, ... every 5 ms from a thread, as the cell does: actuator/state (sensor
+    QoS,
     the number in travel_mm) and positioner/command (reliable)."""
 
     def __init__(self, context: rclpy.Context, namespace: str) -> None:
         self.node = rclpy.create_node('numbers', namespace=namespace, context=context)
-        self.publishers = [self.node.create_publisher(ActuatorState, STATE_TOPIC,
-                                                      qos_profile_sensor_data),
-                           self.node.create_publisher(Float64, COMMAND_TOPIC, 10)]
+        self.publishers = [
+            self.node.create_publisher(ActuatorState, STATE_TOPIC, qos_profile_sensor_data),
+            self.node.create_publisher(Float64, COMMAND_TOPIC, 10),
+        ]
         self.sent = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, daemon=True)
@@ -84,38 +91,73 @@ class NumberedPublisher:
 
 def installed(executable: str) -> str:
     """An executable of positioner_bringup as `ros2 run` finds it."""
-    return str(Path(get_package_prefix('positioner_bringup')) / 'lib' / 'positioner_bringup' / executable)
+    return str(
+        Path(get_package_prefix('positioner_bringup')) / 'lib' / 'positioner_bringup' / executable
+    )
 
 
 def recorder_command(entry: str, namespace: str, bag: Path) -> list[str]:
     if entry == 'positioner record':
-        return [installed('positioner'), 'record', '-o', str(bag), '-n', namespace, STATE_TOPIC,
-                COMMAND_TOPIC]
-    return [installed('bag_recorder'), '--ros-args', '-r', f'__ns:={namespace}', '-p', f'output:={bag}',
-            '-p', 'topics:=[actuator/state, positioner/command]', '-p', 'storage:=sqlite3']
+        return [
+            installed('positioner'),
+            'record',
+            '-o',
+            str(bag),
+            '-n',
+            namespace,
+            STATE_TOPIC,
+            COMMAND_TOPIC,
+        ]
+    return [
+        installed('bag_recorder'),
+        '--ros-args',
+        '-r',
+        f'__ns:={namespace}',
+        '-p',
+        f'output:={bag}',
+        '-p',
+        'topics:=[actuator/state, positioner/command]',
+        '-p',
+        'storage:=sqlite3',
+    ]
 
 
-@pytest.mark.parametrize(('entry', 'stop_signal'), [('positioner record', signal.SIGINT),
-                                                    ('bag_recorder', signal.SIGTERM)])
-def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signal(tmp_path, context, entry, stop_signal):
+@pytest.mark.parametrize(
+    ('entry', 'stop_signal'),
+    [('positioner record', signal.SIGINT), ('bag_recorder', signal.SIGTERM)],
+)
+def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signal(
+    tmp_path, context, entry, stop_signal
+):
     namespace, bag = unique_namespace(), tmp_path / 'bag'
     publisher = NumberedPublisher(context, namespace)
-    # A listener beside the recorder: once it has heard a number, so (on this machine) has the recorder.
+    # A listener beside the recorder: once it has heard a number, so (on this machine) has the
+    # recorder.
     heard = {STATE_TOPIC: -1.0, COMMAND_TOPIC: -1.0}
     listener = rclpy.create_node('listener', namespace=namespace, context=context)
-    listener.create_subscription(ActuatorState, STATE_TOPIC,
-                                 lambda msg: heard.__setitem__(STATE_TOPIC, msg.travel_mm),
-                                 qos_profile_sensor_data)
-    listener.create_subscription(Float64, COMMAND_TOPIC,
-                                 lambda msg: heard.__setitem__(COMMAND_TOPIC, msg.data), 10)
+    listener.create_subscription(
+        ActuatorState,
+        STATE_TOPIC,
+        lambda msg: heard.__setitem__(STATE_TOPIC, msg.travel_mm),
+        qos_profile_sensor_data,
+    )
+    listener.create_subscription(
+        Float64, COMMAND_TOPIC, lambda msg: heard.__setitem__(COMMAND_TOPIC, msg.data), 10
+    )
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(listener)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
-    process = subprocess.Popen(recorder_command(entry, namespace, bag), stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        recorder_command(entry, namespace, bag),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        assert wait_for(lambda: publisher.subscribed(2)), 'the recorder never subscribed to both topics'
+        assert wait_for(lambda: publisher.subscribed(2)), (
+            'the recorder never subscribed to both topics'
+        )
         publisher.start()
         assert wait_for(lambda: publisher.sent >= 200)
         sent_before_signal = publisher.sent
@@ -134,17 +176,26 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
 
     values = recorded_values(bag)
     assert set(values) == {f'{namespace}/{STATE_TOPIC}', f'{namespace}/{COMMAND_TOPIC}'}
-    printed = {line.split()[0]: [int(count) for count in line.split()[2:]] for line in out.splitlines()[1:]}
+    printed = {
+        line.split()[0]: [int(count) for count in line.split()[2:]]
+        for line in out.splitlines()[1:]
+    }
     for topic, numbers in values.items():
         assert len(numbers) >= sent_before_signal > 100
         assert numbers == [float(number) for number in range(len(numbers))], f'{topic} has gaps'
         assert printed[topic] == [len(numbers), len(numbers), 0]
 
 
-def test_a_composed_recorder_records_given_and_later_published_topics_until_closed(tmp_path, context):
+def test_a_composed_recorder_records_given_and_later_published_topics_until_closed(
+    tmp_path, context
+):
     namespace = unique_namespace()
-    recorder = BagRecorder(output=str(tmp_path / 'bag'), namespace=namespace, context=context,
-                           topics=['chatter:std_msgs/msg/Float64', 'sensor:std_msgs/msg/Float64', 'late'])
+    recorder = BagRecorder(
+        output=str(tmp_path / 'bag'),
+        namespace=namespace,
+        context=context,
+        topics=['chatter:std_msgs/msg/Float64', 'sensor:std_msgs/msg/Float64', 'late'],
+    )
     talker = rclpy.create_node('talker', namespace=namespace, context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder)
@@ -152,10 +203,12 @@ def test_a_composed_recorder_records_given_and_later_published_topics_until_clos
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     try:
-        # Given types are subscribed at once, reliably: a reliable publisher matches before any discovery.
+        # Given types are subscribed at once, reliably: a reliable publisher matches before any
+        # discovery.
         chatter = talker.create_publisher(Float64, 'chatter', 10)
         assert wait_for(lambda: chatter.get_subscription_count() == 1)
-        # A best-effort publisher cannot serve that subscription: the recorder subscribes again, best effort.
+        # A best-effort publisher cannot serve that subscription: the recorder subscribes again,
+        # best effort.
         sensor = talker.create_publisher(Float64, 'sensor', qos_profile_sensor_data)
         assert wait_for(lambda: sensor.get_subscription_count() == 1)
         # A topic without a type is subscribed once its publisher appears.
@@ -173,25 +226,40 @@ def test_a_composed_recorder_records_given_and_later_published_topics_until_clos
     recorder.destroy_node()
     talker.destroy_node()
 
-    assert stats == (TopicStats(f'{namespace}/chatter', 'std_msgs/msg/Float64', 20, 20, 0),
-                     TopicStats(f'{namespace}/sensor', 'std_msgs/msg/Float64', 20, 20, 0),
-                     TopicStats(f'{namespace}/late', 'positioner_msgs/msg/ActuatorState', 20, 20, 0))
+    assert stats == (
+        TopicStats(f'{namespace}/chatter', 'std_msgs/msg/Float64', 20, 20, 0),
+        TopicStats(f'{namespace}/sensor', 'std_msgs/msg/Float64', 20, 20, 0),
+        TopicStats(f'{namespace}/late', 'positioner_msgs/msg/ActuatorState', 20, 20, 0),
+    )
     assert recorded_values(tmp_path / 'bag') == {
         f'{namespace}/chatter': [float(number) for number in range(20)],
         f'{namespace}/sensor': [float(-number) for number in range(20)],
-        f'{namespace}/late': [float(number) for number in range(20)]}
+        f'{namespace}/late': [float(number) for number in range(20)],
+    }
     with AnyReader([tmp_path / 'bag']) as reader:
-        offered = {connection.topic: connection.ext.offered_qos_profiles for connection in reader.connections}
-    # Subscribed at once, entered in the bag with the QoS of the publishers found later, as a replay needs it.
-    assert [qos.reliability for qos in offered[f'{namespace}/chatter']] == [QosReliability.RELIABLE]
-    assert [qos.reliability for qos in offered[f'{namespace}/sensor']] == [QosReliability.BEST_EFFORT]
+        offered = {
+            connection.topic: connection.ext.offered_qos_profiles
+            for connection in reader.connections
+        }
+    # Subscribed at once, entered in the bag with the QoS of the publishers found later, as a
+    # replay needs it.
+    assert [qos.reliability for qos in offered[f'{namespace}/chatter']] == [
+        QosReliability.RELIABLE
+    ]
+    assert [qos.reliability for qos in offered[f'{namespace}/sensor']] == [
+        QosReliability.BEST_EFFORT
+    ]
     assert [qos.reliability for qos in offered[f'{namespace}/late']] == [QosReliability.RELIABLE]
 
 
 def test_record_refuses_to_overwrite_an_existing_bag(tmp_path):
     (tmp_path / 'bag').mkdir()
-    result = subprocess.run([installed('positioner'), 'record', '-o', str(tmp_path / 'bag'), '-n', unique_namespace()],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [installed('positioner'), 'record', '-o', str(tmp_path / 'bag'), '-n', unique_namespace()],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2
     assert 'bag exists already; not overwriting it unless told to (--overwrite)' in result.stderr
 
@@ -199,12 +267,15 @@ def test_record_refuses_to_overwrite_an_existing_bag(tmp_path):
 def test_the_recorder_node_imports_without_the_offline_lab():
     """bag_recorder writes through positioner_bags alone: its import closure holds no
     positioner_lab (whose package.xml brings matplotlib), nor matplotlib or numpy."""
-    code = ("import sys\n"
-            "sys.modules['positioner_lab'] = None  # any import of it raises ImportError\n"
-            "import positioner_bringup.recorder_node\n"
-            "print(sorted({name.split('.')[0] for name in sys.modules}))\n")
-    result = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
-                            timeout=60)
+    code = (
+        "import sys\n"
+        "sys.modules['positioner_lab'] = None  # any import of it raises ImportError\n"
+        "import positioner_bringup.recorder_node\n"
+        "print(sorted({name.split('.')[0] for name in sys.modules}))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, '-c', code], capture_output=True, text=True, timeout=60
+    )
     assert result.returncode == 0, result.stderr
     loaded = set(ast.literal_eval(result.stdout))
     assert 'positioner_bags' in loaded

@@ -1,5 +1,7 @@
-"""bag_recorder under bad parameters: one line naming the problem, exit status 1, no bag left behind;
+"""bag_recorder under bad parameters: one line naming the problem, exit status 1, no bag left
+behind;
 its parameters are read-only while it records."""
+
 from __future__ import annotations
 
 import pytest
@@ -11,28 +13,58 @@ from positioner_runtime.names import RECORDER_NODE
 pytestmark = pytest.mark.ros
 
 
-@pytest.mark.parametrize(('arguments', 'named'), [
-    (['-p', 'storage:=tape'], "unknown storage 'tape'"),
-    (['-p', 'compress:=maybe'], "'compress'"),
-    (['-p', 'topics:=5'], "'topics'"),
-    (['-p', "topics:=['state:positioner_msgs/ActuatorState']"], 'is not NAME or NAME:package/msg/Type'),
-    (['-p', "topics:=['bad topic!']"], "topic 'bad topic!' is not a valid topic name"),
-])
-def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, one_line_exit, tmp_path, arguments,
-                                                               named):
+@pytest.mark.parametrize(
+    ('arguments', 'named'),
+    [
+        (['-p', 'storage:=tape'], "unknown storage 'tape'"),
+        (['-p', 'compress:=maybe'], "'compress'"),
+        (['-p', 'topics:=5'], "'topics'"),
+        (
+            ['-p', "topics:=['state:positioner_msgs/ActuatorState']"],
+            'is not NAME or NAME:package/msg/Type',
+        ),
+        (['-p', "topics:=['bad topic!']"], "topic 'bad topic!' is not a valid topic name"),
+    ],
+)
+def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(
+    launch, namespace, one_line_exit, tmp_path, arguments, named
+):
     bag = tmp_path / 'bag'
-    process = launch('positioner_bringup', 'bag_recorder', '-p', f'output:={bag}', *arguments, namespace=namespace)
+    process = launch(
+        'positioner_bringup',
+        'bag_recorder',
+        '-p',
+        f'output:={bag}',
+        *arguments,
+        namespace=namespace,
+    )
     assert named in one_line_exit(process)
     assert not bag.exists()
 
 
-def test_the_parameters_of_a_running_recorder_are_read_only(launch, probe, namespace, wait, tmp_path):
-    process = launch('positioner_bringup', 'bag_recorder', '-p', f'output:={tmp_path / "bag"}', namespace=namespace)
+def test_the_parameters_of_a_running_recorder_are_read_only(
+    launch, probe, namespace, wait, tmp_path
+):
+    process = launch(
+        'positioner_bringup',
+        'bag_recorder',
+        '-p',
+        f'output:={tmp_path / "bag"}',
+        namespace=namespace,
+    )
     client = probe.create_client(SetParameters, f'{namespace}/{RECORDER_NODE}/set_parameters')
     assert client.wait_for_service(timeout_sec=20.0)
-    changes = [Parameter('output', value=str(tmp_path / 'other')), Parameter('storage', value='sqlite3'),
-               Parameter('compress', value=True), Parameter('topics', value=['/chatter'])]
-    future = client.call_async(SetParameters.Request(parameters=[p.to_parameter_msg() for p in changes]))
+    changes = [
+        Parameter('output', value=str(tmp_path / 'other')),
+        Parameter('storage', value='sqlite3'),
+        Parameter('compress', value=True),
+        Parameter('topics', value=['/chatter']),
+    ]
+    future = client.call_async(
+        SetParameters.Request(parameters=[p.to_parameter_msg() for p in changes])
+    )
     assert wait(future.done)
-    assert [(r.successful, 'read-only' in r.reason) for r in future.result().results] == [(False, True)] * 4
+    assert [(r.successful, 'read-only' in r.reason) for r in future.result().results] == [
+        (False, True)
+    ] * 4
     assert process.poll() is None and not (tmp_path / 'other').exists()

@@ -1,7 +1,9 @@
-"""A recorder killed mid-recording (SIGKILL: nothing of it runs any more) loses at most its last flush:
+"""A recorder killed mid-recording (SIGKILL: nothing of it runs any more) loses at most its last
+flush:
 `positioner bag repair` completes the bag, which opens in rosbags and in Foxglove's mcap reader
 (outside oracles), holds the 400 Hz state stream up to about half a second before the kill, and
 carries the metadata rosbag2 Jazzy writes."""
+
 from __future__ import annotations
 
 import signal
@@ -35,19 +37,31 @@ def stamp_ns(stamp) -> int:
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within_its_last_second(
-        launch, fast_probe, namespace, wait, tmp_path, storage):
+    launch, fast_probe, namespace, wait, tmp_path, storage
+):
     launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
     state_topic = f'{namespace}/{STATE_TOPIC}'
-    seen: list[tuple[int, int]] = []  # (header stamp, arrival) of every state the test received, ns
-    fast_probe.create_subscription(ActuatorState, state_topic, lambda msg: seen.append(
-        (stamp_ns(msg.header.stamp), time.time_ns())), qos_profile_sensor_data)
+    seen: list[
+        tuple[int, int]
+    ] = []  # (header stamp, arrival) of every state the test received, ns
+    fast_probe.create_subscription(
+        ActuatorState,
+        state_topic,
+        lambda msg: seen.append((stamp_ns(msg.header.stamp), time.time_ns())),
+        qos_profile_sensor_data,
+    )
     assert wait(lambda: len(seen) > 10, 20.0), 'actuator_sim published nothing'
     bag = tmp_path / 'run.bag'  # rosbags would take this name for a ROS 1 bag
-    recorder = subprocess.Popen(['positioner', 'record', '-o', str(bag), '-n', namespace, '--storage', storage],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    recorder = subprocess.Popen(
+        ['positioner', 'record', '-o', str(bag), '-n', namespace, '--storage', storage],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        assert wait(lambda: len(fast_probe.get_subscriptions_info_by_topic(state_topic)) >= 2, 30.0), \
-            'the recorder never subscribed to the state stream'
+        assert wait(
+            lambda: len(fast_probe.get_subscriptions_info_by_topic(state_topic)) >= 2, 30.0
+        ), 'the recorder never subscribed to the state stream'
         recording_from = len(seen)
         assert wait(lambda: len(seen) >= recording_from + RECORDED_S * STATE_HZ, 60.0)
         killed_ns = time.time_ns()
@@ -61,41 +75,73 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
 
     with pytest.raises(BagError, match=r'`positioner bag repair .*run\.bag` completes it'):
         open_reader(bag)
-    done = subprocess.run(['positioner', 'bag', 'repair', str(bag)], capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        ['positioner', 'bag', 'repair', str(bag)], capture_output=True, text=True, timeout=120
+    )
     assert done.returncode == 0, done.stderr
     (storage_file,) = [path for path in bag.iterdir() if path.name != 'metadata.yaml']
-    assert storage_file.name == f'run.bag.{"mcap" if storage == "mcap" else "db3"}'  # no log, no leftovers
+    assert (
+        storage_file.name == f'run.bag.{"mcap" if storage == "mcap" else "db3"}'
+    )  # no log, no leftovers
 
     # rosbags: the bag directory, its metadata.yaml, the messages.
     with Reader(bag) as reader:
-        assert reader.message_count == sum(connection.msgcount for connection in reader.connections) > 0
-        state = next(connection for connection in reader.connections if connection.topic == state_topic)
+        assert (
+            reader.message_count
+            == sum(connection.msgcount for connection in reader.connections)
+            > 0
+        )
+        state = next(
+            connection for connection in reader.connections if connection.topic == state_topic
+        )
         logged = [timestamp for _, timestamp, _ in reader.messages(connections=[state])]
         assert reader.ros_distro == 'jazzy'
     with AnyReader([storage_file]) as reader:
-        stamps = [stamp_ns(reader.deserialize(raw, connection.msgtype).header.stamp)
-                  for connection, _, raw in reader.messages(connections=[c for c in reader.connections
-                                                                         if c.topic == state_topic])]
+        stamps = [
+            stamp_ns(reader.deserialize(raw, connection.msgtype).header.stamp)
+            for connection, _, raw in reader.messages(
+                connections=[c for c in reader.connections if c.topic == state_topic]
+            )
+        ]
     assert len(stamps) == len(logged) == state.msgcount
 
-    # At most ALLOWED_LOSS_S lost: every state the test saw arrive from the recording's first one up
-    # to ALLOWED_LOSS_S before the kill is in the bag (but for best-effort samples the recorder missed).
+    # At most ALLOWED_LOSS_S lost: every state the test saw arrive from the recording's first one
+    # up
+    # to ALLOWED_LOSS_S before the kill is in the bag (but for best-effort samples the recorder
+    # missed).
     recorded_s = (killed_ns - logged[0]) * 1e-9
     lost_s = (killed_ns - logged[-1]) * 1e-9
-    print(f'\n{storage}: recorded {recorded_s:.2f} s, the bag ends {lost_s:.3f} s before the kill, '
-          f'{len(stamps)} states')
+    print(
+        f'\n{storage}: recorded {recorded_s:.2f} s, the bag ends {lost_s:.3f} s before the kill, '
+        f'{len(stamps)} states'
+    )
     assert recorded_s >= RECORDED_S / 2 and lost_s <= ALLOWED_LOSS_S
-    expected = {stamp for stamp, arrived in seen if logged[0] <= arrived <= killed_ns - ALLOWED_LOSS_S * 1e9}
-    assert len(expected) >= (recorded_s - ALLOWED_LOSS_S) * STATE_HZ / 2  # the test saw the stream too
+    expected = {
+        stamp
+        for stamp, arrived in seen
+        if logged[0] <= arrived <= killed_ns - ALLOWED_LOSS_S * 1e9
+    }
+    assert (
+        len(expected) >= (recorded_s - ALLOWED_LOSS_S) * STATE_HZ / 2
+    )  # the test saw the stream too
     missing = expected - set(stamps)
-    assert len(missing) <= 0.01 * len(expected), f'{len(missing)} of {len(expected)} states missing'
+    assert len(missing) <= 0.01 * len(expected), (
+        f'{len(missing)} of {len(expected)} states missing'
+    )
 
-    # rosbag2's metadata: distro, the publishers' QoS (best effort for the sensor stream), type hashes.
-    information = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    # rosbag2's metadata: distro, the publishers' QoS (best effort for the sensor stream), type
+    # hashes.
+    information = yaml.safe_load((bag / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information'
+    ]
     assert information['ros_distro'] == 'jazzy' and information['storage_identifier'] == storage
-    topics = {entry['topic_metadata']['name']: entry['topic_metadata']
-              for entry in information['topics_with_message_count']}
-    assert [qos['reliability'] for qos in topics[state_topic]['offered_qos_profiles']] == ['best_effort']
+    topics = {
+        entry['topic_metadata']['name']: entry['topic_metadata']
+        for entry in information['topics_with_message_count']
+    }
+    assert [qos['reliability'] for qos in topics[state_topic]['offered_qos_profiles']] == [
+        'best_effort'
+    ]
     assert topics[state_topic]['type_description_hash'] == publisher_hash
 
     if storage == 'mcap':
@@ -105,10 +151,15 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
             assert summary is not None and summary.chunk_indexes, 'not indexed'
             channel = next(c for c in summary.channels.values() if c.topic == state_topic)
             assert channel.metadata['topic_type_hash'] == publisher_hash
-            assert yaml.safe_load(channel.metadata['offered_qos_profiles'])[0]['reliability'] == 'best_effort'
+            assert (
+                yaml.safe_load(channel.metadata['offered_qos_profiles'])[0]['reliability']
+                == 'best_effort'
+            )
             assert summary.statistics.channel_message_counts[channel.id] == len(stamps)
-            decoded = [(message.log_time, message.publish_time, stamp_ns(ros_msg.header.stamp))
-                       for _, _, message, ros_msg in mcap.iter_decoded_messages(topics=[state_topic])]
+            decoded = [
+                (message.log_time, message.publish_time, stamp_ns(ros_msg.header.stamp))
+                for _, _, message, ros_msg in mcap.iter_decoded_messages(topics=[state_topic])
+            ]
         assert sorted(stamp for _, _, stamp in decoded) == sorted(stamps)
         # publish_time: the publisher's send time, before the recorder's receive time (log_time).
         assert all(0 <= log - publish < 10**9 for log, publish, _ in decoded)
@@ -119,8 +170,11 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
             assert database.execute('PRAGMA integrity_check').fetchone() == ('ok',)
             assert database.execute('PRAGMA journal_mode').fetchone() == ('delete',)
             assert database.execute('SELECT ros_distro FROM schema').fetchone() == ('jazzy',)
-            (count,) = database.execute('SELECT count(*) FROM messages JOIN topics ON topics.id = topic_id '
-                                        'WHERE topics.name = ?', (state_topic,)).fetchone()
+            (count,) = database.execute(
+                'SELECT count(*) FROM messages JOIN topics ON topics.id = topic_id '
+                'WHERE topics.name = ?',
+                (state_topic,),
+            ).fetchone()
         finally:
             database.close()
         assert count == len(stamps)

@@ -1,9 +1,11 @@
-"""The cell as a ROS user drives it: the upstream `ros2 launch` and `ros2` command line (../shared/ros2cli).
+"""The cell as a ROS user drives it: the upstream `ros2 launch` and `ros2` command line
+(../shared/ros2cli).
 
-One cell is launched for the module in each layout (a process per node; ``one_process:=true``), with
-the arguments users type (``real_time_factor:=2``, an integer, for a double parameter), on simulated
-time and recording; the last test stops it as a terminal's Ctrl-C does.
+One cell is launched for the module in each layout (a process per node; ``one_process:=true``),
+with the arguments users type (``real_time_factor:=2``, an integer, for a double parameter), on
+simulated time and recording; the last test stops it as a terminal's Ctrl-C does.
 """
+
 from __future__ import annotations
 
 import os
@@ -17,27 +19,44 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile
 
-from positioner_runtime.names import (AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, DIAGNOSTICS_TOPIC,
-                                      RECORDER_NODE, SIM_NODE, STATE_TOPIC, STATUS_TOPIC)
+from positioner_runtime.names import (
+    AUTOTUNE,
+    AUTOTUNE_NODE,
+    CONTROLLER_NODE,
+    DIAGNOSTICS_TOPIC,
+    RECORDER_NODE,
+    SIM_NODE,
+    STATE_TOPIC,
+    STATUS_TOPIC,
+)
 
 pytestmark = pytest.mark.ros
 
 NODES = (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE, RECORDER_NODE)
 LAUNCH = ('launch', 'positioner_bringup', 'cell.launch.py')
-#: Each layout's launch arguments and the processes it starts (the recorder is a process of its own in both).
+#: Each layout's launch arguments and the processes it starts (the recorder is a process of its own
+#: in both).
 LAYOUTS = {'a process per node': ((), len(NODES)), 'one process': (('one_process:=true',), 2)}
 
 
 @pytest.fixture(scope='module', params=list(LAYOUTS))
 def launched(request, ros2cli, tmp_path_factory):
-    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG` in a namespace of its own, in each
+    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG` in a namespace of its
+    own, in each
     layout; (namespace, the launch process, its output, the bag, how many processes it starts)."""
     arguments, processes = LAYOUTS[request.param]
     folder = tmp_path_factory.mktemp('launched')
     namespace, log = f'/t_{uuid.uuid4().hex[:8]}', folder / 'launch.txt'
     with log.open('w') as output:
-        process = ros2cli.start(*LAUNCH, f'namespace:={namespace}', 'real_time_factor:=2', 'use_sim_time:=true',
-                                f'record:={folder / "bag"}', *arguments, output=output)
+        process = ros2cli.start(
+            *LAUNCH,
+            f'namespace:={namespace}',
+            'real_time_factor:=2',
+            'use_sim_time:=true',
+            f'record:={folder / "bag"}',
+            *arguments,
+            output=output,
+        )
     yield namespace, process, log, folder / 'bag', processes
     if process.poll() is None:
         os.killpg(process.pid, signal.SIGKILL)
@@ -45,7 +64,8 @@ def launched(request, ros2cli, tmp_path_factory):
 
 
 def ros2_until(ros2cli, wait, *args: str, expect: str, timeout_s: float = 60.0) -> str:
-    """Run ``ros2 ARGS`` until its output contains ``expect`` (nodes are still being discovered); the output."""
+    """Run ``ros2 ARGS`` until its output contains ``expect`` (nodes are still being discovered);
+    the output."""
     outputs = []
 
     def attempt() -> bool:
@@ -61,44 +81,103 @@ def test_every_launch_argument_has_a_description(ros2cli):
     done = ros2cli.run(*LAUNCH, '--show-args')
     assert done.returncode == 0, done.stdout + done.stderr
     arguments = re.findall(r"^    '(\w+)':$", done.stdout, re.MULTILINE)
-    assert set(arguments) >= {'namespace', 'actuator', 'real_time_factor', 'use_sim_time', 'record', 'one_process',
-                              'sim_params_file', 'controller_params_file', 'autotune_params_file'}, done.stdout
+    assert set(arguments) >= {
+        'namespace',
+        'actuator',
+        'real_time_factor',
+        'use_sim_time',
+        'record',
+        'one_process',
+        'sim_params_file',
+        'controller_params_file',
+        'autotune_params_file',
+    }, done.stdout
     assert 'no description given' not in done.stdout, done.stdout
 
 
-def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(launched, ros2cli, probe, wait):
+def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
+    launched, ros2cli, probe, wait
+):
     namespace, process, log, _, _ = launched
     node = f'{namespace}/{SIM_NODE}'
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
-    assert 'Double value is: 2.0' in ros2_until(ros2cli, wait, 'param', 'get', node, 'real_time_factor', *spin,
-                                                 expect='value is')
+    assert 'Double value is: 2.0' in ros2_until(
+        ros2cli, wait, 'param', 'get', node, 'real_time_factor', *spin, expect='value is'
+    )
     for name in (CONTROLLER_NODE, AUTOTUNE_NODE):
-        assert 'Boolean value is: True' in ros2_until(ros2cli, wait, 'param', 'get', f'{namespace}/{name}',
-                                                      'use_sim_time', *spin, expect='value is')
-    echoed = ros2_until(ros2cli, wait, 'topic', 'echo', '--once', '--no-daemon',
-                        f'{namespace}/{STATUS_TOPIC}',
-                        'positioner_msgs/msg/PositionerStatus', expect='stale_input: false')
+        assert 'Boolean value is: True' in ros2_until(
+            ros2cli,
+            wait,
+            'param',
+            'get',
+            f'{namespace}/{name}',
+            'use_sim_time',
+            *spin,
+            expect='value is',
+        )
+    echoed = ros2_until(
+        ros2cli,
+        wait,
+        'topic',
+        'echo',
+        '--once',
+        '--no-daemon',
+        f'{namespace}/{STATUS_TOPIC}',
+        'positioner_msgs/msg/PositionerStatus',
+        expect='stale_input: false',
+    )
     assert yaml.safe_load(echoed.split('---')[0])['header']['frame_id'] == 'stem', echoed
 
     seen: set[str] = set()
-    probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC,
-                              lambda msg: seen.update(s.name.split(':')[0] for s in msg.status), QoSProfile(depth=50))
+    probe.create_subscription(
+        DiagnosticArray,
+        DIAGNOSTICS_TOPIC,
+        lambda msg: seen.update(s.name.split(':')[0] for s in msg.status),
+        QoSProfile(depth=50),
+    )
     assert wait(lambda: {f'{namespace}/{name}' for name in NODES} <= seen, 20.0), seen
 
-    done = ros2cli.run('service', 'call', f'{namespace}/{AUTOTUNE}',
-                       'positioner_msgs/srv/Autotune', '{apply: true}', timeout_s=180.0)
+    done = ros2cli.run(
+        'service',
+        'call',
+        f'{namespace}/{AUTOTUNE}',
+        'positioner_msgs/srv/Autotune',
+        '{apply: true}',
+        timeout_s=180.0,
+    )
     assert 'success=True' in done.stdout, done.stdout + done.stderr
     assert process.poll() is None, log.read_text()
 
 
-def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(launched, ros2cli, wait):
+def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(
+    launched, ros2cli, wait
+):
     namespace = launched[0]
     for name in NODES:
         node = f'{namespace}/{name}'
-        listed = ros2_until(ros2cli, wait, 'param', 'list', node, '--no-daemon', '--spin-time', '3', expect='use_sim_time')
+        listed = ros2_until(
+            ros2cli,
+            wait,
+            'param',
+            'list',
+            node,
+            '--no-daemon',
+            '--spin-time',
+            '3',
+            expect='use_sim_time',
+        )
         parameters = [line.strip() for line in listed.splitlines() if line.startswith('  ')]
-        described = ros2cli.run('param', 'describe', node, *parameters, '--no-daemon', '--spin-time', '3',
-                                '--timeout', '10').stdout
+        described = ros2cli.run(
+            'param',
+            'describe',
+            node,
+            *parameters,
+            '--no-daemon',
+            '--spin-time',
+            '3',
+            '--timeout',
+            '10',
+        ).stdout
         blocks = described.split('Parameter name: ')[1:]
         assert sorted(block.split('\n')[0] for block in blocks) == sorted(parameters), described
         numeric = [block for block in blocks if re.search(r'Type: (integer|double)', block)]
@@ -107,41 +186,79 @@ def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(
             assert 'Min value:' in block and 'Max value:' in block, f'{node}: {block}'
 
 
-def test_a_late_topic_echo_of_the_status_keeps_up_and_reports_no_lost_message(launched, ros2cli, wait, tmp_path):
+def test_a_late_topic_echo_of_the_status_keeps_up_and_reports_no_lost_message(
+    launched, ros2cli, wait, tmp_path
+):
     namespace = launched[0]
     log = tmp_path / 'echo.txt'
     with log.open('w') as output:  # long after the cell came up, as a user looks in
-        echo = ros2cli.start('topic', 'echo', '--no-daemon', f'{namespace}/{STATUS_TOPIC}',
-                             'positioner_msgs/msg/PositionerStatus', output=output)
+        echo = ros2cli.start(
+            'topic',
+            'echo',
+            '--no-daemon',
+            f'{namespace}/{STATUS_TOPIC}',
+            'positioner_msgs/msg/PositionerStatus',
+            output=output,
+        )
     try:
-        assert wait(lambda: log.read_text().count('stale_input:') >= 100, 90.0, poll_s=0.5), log.read_text()[-3000:]
+        assert wait(lambda: log.read_text().count('stale_input:') >= 100, 90.0, poll_s=0.5), (
+            log.read_text()[-3000:]
+        )
     finally:
         os.killpg(echo.pid, signal.SIGINT)
         echo.wait(timeout=30.0)
     assert 'A message was lost' not in log.read_text(), log.read_text()[-3000:]
 
 
-def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps_the_old(launched, ros2cli, wait):
+def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps_the_old(
+    launched, ros2cli, wait
+):
     node = f'{launched[0]}/{CONTROLLER_NODE}'
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
-    refused = ros2_until(ros2cli, wait, 'param', 'set', node, 'diagnostics.supply_low_fraction', '0.2', *spin,
-                         expect='Setting parameter failed')
+    refused = ros2_until(
+        ros2cli,
+        wait,
+        'param',
+        'set',
+        node,
+        'diagnostics.supply_low_fraction',
+        '0.2',
+        *spin,
+        expect='Setting parameter failed',
+    )
     assert 'supply_lost_fraction < supply_low_fraction' in refused, refused
-    assert 'Double value is: 0.85' in ros2_until(ros2cli, wait, 'param', 'get', node, 'diagnostics.supply_low_fraction',
-                                                  *spin, expect='value is')
+    assert 'Double value is: 0.85' in ros2_until(
+        ros2cli,
+        wait,
+        'param',
+        'get',
+        node,
+        'diagnostics.supply_low_fraction',
+        *spin,
+        expect='value is',
+    )
 
 
 def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished(launched, wait):
     namespace, process, log, bag, processes = launched
     assert process.poll() is None, log.read_text()
-    os.killpg(process.pid, signal.SIGINT)  # as a terminal does: every process of the group, and launch forwards one
+    os.killpg(
+        process.pid, signal.SIGINT
+    )  # as a terminal does: every process of the group, and launch forwards one
     try:
         process.wait(timeout=60.0)
     except subprocess.TimeoutExpired:
         pytest.fail(log.read_text())
     output = log.read_text()
-    assert 'process has died' not in output and output.count('process has finished cleanly') == processes, output
-    topics = {t['topic_metadata']['name']: t['message_count']
-              for t in yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']['topics_with_message_count']}
+    assert (
+        'process has died' not in output
+        and output.count('process has finished cleanly') == processes
+    ), output
+    topics = {
+        t['topic_metadata']['name']: t['message_count']
+        for t in yaml.safe_load((bag / 'metadata.yaml').read_text())[
+            'rosbag2_bagfile_information'
+        ]['topics_with_message_count']
+    }
     assert topics.get(f'{namespace}/{STATE_TOPIC}', 0) > 0, topics
     assert topics.get(f'{namespace}/{STATUS_TOPIC}', 0) > 0, topics

@@ -1,4 +1,5 @@
 """The diagnostics core on synthetic sample streams whose faults are known."""
+
 from __future__ import annotations
 
 import math
@@ -14,9 +15,23 @@ PERIOD_S = 0.0025
 SPAN_MM = 20.0  # x1 = 0, x2 = 20 mm: travel_pct = 5 * travel_mm
 
 
-def stream(diagnostics: Diagnostics, duration_s: float, *, t0_s: float = 0.0, travel_pct=50.0, setpoint_pct=50.0,
-           drive=0.0, saturated=False, auto=True, supply_kpa=400.0, noise_pct=0.03, seed=0, frozen_at_s=math.inf):
-    """Feed ``duration_s`` of samples; travel, set point and drive may be functions of t_s. Returns the
+def stream(
+    diagnostics: Diagnostics,
+    duration_s: float,
+    *,
+    t0_s: float = 0.0,
+    travel_pct=50.0,
+    setpoint_pct=50.0,
+    drive=0.0,
+    saturated=False,
+    auto=True,
+    supply_kpa=400.0,
+    noise_pct=0.03,
+    seed=0,
+    frozen_at_s=math.inf,
+):
+    """Feed ``duration_s`` of samples; travel, set point and drive may be functions of t_s. Returns
+    the
     changes (t_s, name, level) and the last t_s."""
     rng = np.random.default_rng(seed)
     changes, frozen = [], None
@@ -25,13 +40,18 @@ def stream(diagnostics: Diagnostics, duration_s: float, *, t0_s: float = 0.0, tr
         t_s += PERIOD_S
         value = lambda v: v(t_s) if callable(v) else v  # noqa: E731
         pct = value(travel_pct) + value(noise_pct) * rng.standard_normal()
-        mm = round(pct / 100 * SPAN_MM / 0.005) * 0.005 if math.isfinite(pct) else pct  # a 5 um ADC step
+        mm = (
+            round(pct / 100 * SPAN_MM / 0.005) * 0.005 if math.isfinite(pct) else pct
+        )  # a 5 um ADC step
         if t_s >= frozen_at_s:
             frozen = mm if frozen is None else frozen
             mm = frozen
         pct = 100 * mm / SPAN_MM
-        for status in diagnostics.update(CellSample(t_s, mm, pct, value(setpoint_pct), value(drive), saturated, auto,
-                                                    value(supply_kpa))):
+        for status in diagnostics.update(
+            CellSample(
+                t_s, mm, pct, value(setpoint_pct), value(drive), saturated, auto, value(supply_kpa)
+            )
+        ):
             changes.append((t_s, status.name, status.level))
     return changes, t_s
 
@@ -48,7 +68,9 @@ def test_travel_deviation_is_raised_after_its_time_and_names_the_error():
     d = Diagnostics(DiagnosticThresholds(deviation_band_pct=2.0, deviation_time_s=3.0))
     changes, _ = stream(d, 5.0, travel_pct=50.0, setpoint_pct=55.0)
     ((t_s, name, level),) = changes
-    assert name == 'travel_deviation' and level is Level.WARN and t_s == pytest.approx(3.0, abs=0.01)
+    assert (
+        name == 'travel_deviation' and level is Level.WARN and t_s == pytest.approx(3.0, abs=0.01)
+    )
     assert 'is +5.0 % off the set point 55.0 %' in d.status('travel_deviation').message
     assert d.alarm_bits == 0b1  # bit 0 of the alarm field: travel deviation
     stream(d, 0.1, t0_s=5.0, travel_pct=55.0, setpoint_pct=55.0)
@@ -69,8 +91,14 @@ def test_a_drive_pinned_at_full_charge_is_a_saturation():
     assert changes[0][0] == pytest.approx(2.0, abs=0.01)
 
 
-@pytest.mark.parametrize(('supply_kpa', 'level', 'words'), [(300.0, Level.WARN, 'supply low'),
-                                                            (20.0, Level.ERROR, 'supply lost'), (390.0, Level.OK, 'ok')])
+@pytest.mark.parametrize(
+    ('supply_kpa', 'level', 'words'),
+    [
+        (300.0, Level.WARN, 'supply low'),
+        (20.0, Level.ERROR, 'supply lost'),
+        (390.0, Level.OK, 'ok'),
+    ],
+)
 def test_supply_pressure_low_and_lost(supply_kpa, level, words):
     d = Diagnostics(nominal_supply_kpa=400.0)
     stream(d, 1.0, supply_kpa=lambda t: 400.0 if t < 0.5 else supply_kpa)
@@ -90,7 +118,9 @@ def test_a_frozen_reading_after_noise_is_an_error_within_its_time():
     d = Diagnostics()
     changes, _ = stream(d, 2.0, frozen_at_s=1.0)
     ((t_s, name, level),) = changes
-    assert (name, level) == ('travel_sensor', Level.ERROR) and 'frozen' in d.status('travel_sensor').message
+    assert (name, level) == ('travel_sensor', Level.ERROR) and 'frozen' in d.status(
+        'travel_sensor'
+    ).message
     assert 1.0 + d.thresholds.frozen_time_s <= t_s < 1.0 + d.thresholds.frozen_time_s + 0.01
 
 
@@ -131,25 +161,37 @@ def test_holding_with_a_charging_drive_is_a_leak_and_a_closed_drive_is_not():
 
 def test_a_charging_drive_while_the_travel_is_off_the_band_is_no_leak():
     """A drive that moves the stem (travel outside the band) is not a holding drive."""
-    d = Diagnostics(DiagnosticThresholds(leak_settle_s=1.0, leak_time_s=3.0, deviation_time_s=100.0,
-                                         no_motion_charge_s=100.0))
+    d = Diagnostics(
+        DiagnosticThresholds(
+            leak_settle_s=1.0, leak_time_s=3.0, deviation_time_s=100.0, no_motion_charge_s=100.0
+        )
+    )
     stream(d, 6.0, travel_pct=50.0, setpoint_pct=53.0, drive=0.08)
     assert d.status('leak').level is Level.OK
 
 
 def test_a_stem_that_does_not_move_under_a_hard_drive_is_an_error_within_its_time_constants():
-    th = DiagnosticThresholds(no_motion_charge_s=0.4, no_motion_discharge_s=1.2, deviation_time_s=100.0)
+    th = DiagnosticThresholds(
+        no_motion_charge_s=0.4, no_motion_discharge_s=1.2, deviation_time_s=100.0
+    )
     stuck = Diagnostics(th)
     changes, _ = stream(stuck, 2.0, travel_pct=40.0, setpoint_pct=60.0, drive=1.0)
     ((t_s, name, level),) = changes
-    assert (name, level) == ('travel_deviation', Level.ERROR) and t_s == pytest.approx(0.4, abs=0.01)
+    assert (name, level) == ('travel_deviation', Level.ERROR) and t_s == pytest.approx(
+        0.4, abs=0.01
+    )
     assert 'stem does not move: charging' in stuck.status('travel_deviation').message
     stuck_down = Diagnostics(th)
     changes, _ = stream(stuck_down, 2.0, travel_pct=60.0, setpoint_pct=40.0, drive=-1.0)
     assert [(name, level) for _, name, level in changes] == [('travel_deviation', Level.ERROR)]
-    assert changes[0][0] == pytest.approx(1.2, abs=0.01) and 'discharging' in stuck_down.status('travel_deviation').message
+    assert (
+        changes[0][0] == pytest.approx(1.2, abs=0.01)
+        and 'discharging' in stuck_down.status('travel_deviation').message
+    )
     moving = Diagnostics(th)  # the same drive, and the stem travels 10 %/s towards the set point
-    changes, _ = stream(moving, 1.5, travel_pct=lambda t: 40.0 + 10.0 * t, setpoint_pct=60.0, drive=1.0)
+    changes, _ = stream(
+        moving, 1.5, travel_pct=lambda t: 40.0 + 10.0 * t, setpoint_pct=60.0, drive=1.0
+    )
     assert changes == []
     weak = Diagnostics(th)  # a drive below no_motion_drive is left to the slower deviation band
     changes, _ = stream(weak, 2.0, travel_pct=40.0, setpoint_pct=60.0, drive=0.5)
@@ -157,7 +199,9 @@ def test_a_stem_that_does_not_move_under_a_hard_drive_is_an_error_within_its_tim
 
 
 def test_stick_slip_hunting_around_the_set_point_is_stiction_and_a_noisy_hold_is_not():
-    th = DiagnosticThresholds(hold_settle_s=1.0, stiction_swing_pct=0.25, stiction_reversals=4, stiction_window_s=10.0)
+    th = DiagnosticThresholds(
+        hold_settle_s=1.0, stiction_swing_pct=0.25, stiction_reversals=4, stiction_window_s=10.0
+    )
     hunting = Diagnostics(th)
     saw = lambda t: 50.0 + 0.3 * (1 if int(t / 0.7) % 2 else -1)  # noqa: E731  jumps of 0.6 % every 0.7 s
     changes, _ = stream(hunting, 8.0, travel_pct=saw, noise_pct=0.03)
@@ -169,25 +213,36 @@ def test_stick_slip_hunting_around_the_set_point_is_stiction_and_a_noisy_hold_is
 
 
 def hunting_pct(t_s: float, level_pct: float, from_s: float, to_s: float) -> float:
-    """``level_pct``, hunting from ``from_s`` to ``to_s``: 0.3 % below, above, below ... for 0.7 s each."""
+    """``level_pct``, hunting from ``from_s`` to ``to_s``: 0.3 % below, above, below ... for 0.7 s
+    each."""
     if not from_s < t_s < to_s:
         return level_pct
     return level_pct + (0.3 if int((t_s - from_s) / 0.7) % 2 else -0.3)
 
 
 def test_hunting_counts_over_the_window_across_the_holds_of_successive_set_points():
-    """Three reversals while one set point holds (below, above, below, back: 1.5-3.5 s at 50 %), and more
-    once the next has settled (from 5.5 s at 60 %): one packing hunting, named in the second hold although
+    """Three reversals while one set point holds (below, above, below, back: 1.5-3.5 s at 50 %),
+    and more
+    once the next has settled (from 5.5 s at 60 %): one packing hunting, named in the second hold
+    although
     neither alone reached four; the step between them counts for nothing."""
-    th = DiagnosticThresholds(hold_settle_s=1.0, stiction_swing_pct=0.25, stiction_reversals=4, stiction_window_s=10.0)
+    th = DiagnosticThresholds(
+        hold_settle_s=1.0, stiction_swing_pct=0.25, stiction_reversals=4, stiction_window_s=10.0
+    )
     first = lambda t_s: hunting_pct(t_s, 50.0, 1.5, 3.5)  # noqa: E731
     alone = Diagnostics(th)
     assert not [c for c in stream(alone, 4.0, travel_pct=first)[0] if c[1] == 'stiction']
     across = Diagnostics(th)
-    changes, _ = stream(across, 8.0, travel_pct=lambda t_s: first(t_s) if t_s < 4.0 else hunting_pct(t_s, 60.0, 5.5, 8.0),
-                        setpoint_pct=lambda t_s: 50.0 if t_s < 4.0 else 60.0)
+    changes, _ = stream(
+        across,
+        8.0,
+        travel_pct=lambda t_s: first(t_s) if t_s < 4.0 else hunting_pct(t_s, 60.0, 5.5, 8.0),
+        setpoint_pct=lambda t_s: 50.0 if t_s < 4.0 else 60.0,
+    )
     raised = [t_s for t_s, name, level in changes if name == 'stiction' and level is Level.WARN]
-    assert raised and 6.0 < raised[0] < 6.5, changes  # the first reversal at 60 %, 6.2 s, is the fourth
+    assert raised and 6.0 < raised[0] < 6.5, (
+        changes
+    )  # the first reversal at 60 %, 6.2 s, is the fourth
 
 
 def test_thresholds_scale_with_the_time_constants_and_refuse_bad_values():
@@ -195,8 +250,16 @@ def test_thresholds_scale_with_the_time_constants_and_refuse_bad_values():
     slow = DiagnosticThresholds.for_time_constants(7.88, 23.98)
     assert fast.deviation_time_s == 1.0 and slow.deviation_time_s == pytest.approx(4 * 23.98)
     assert slow.leak_time_s > fast.leak_time_s and slow.stiction_window_s > fast.stiction_window_s
-    assert slow.no_motion_discharge_s > slow.no_motion_charge_s > fast.no_motion_discharge_s > fast.no_motion_charge_s
-    assert DiagnosticThresholds.for_time_constants(1.0, 2.0, deviation_time_s=3.0).deviation_time_s == 3.0
+    assert (
+        slow.no_motion_discharge_s
+        > slow.no_motion_charge_s
+        > fast.no_motion_discharge_s
+        > fast.no_motion_charge_s
+    )
+    assert (
+        DiagnosticThresholds.for_time_constants(1.0, 2.0, deviation_time_s=3.0).deviation_time_s
+        == 3.0
+    )
     with pytest.raises(DiagnosticsError, match='deviation_band_pct must be a finite number > 0'):
         replace(DiagnosticThresholds(), deviation_band_pct=-1.0).validate()
     with pytest.raises(DiagnosticsError, match='supply_lost_fraction < supply_low_fraction'):

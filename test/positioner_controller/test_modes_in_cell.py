@@ -1,4 +1,5 @@
 """actuator_sim + positioner_controller as processes: a mode that drives nothing holds the stem."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -21,20 +22,30 @@ MODES = {'manual': PositionerStatus.MANUAL, 'out_of_service': PositionerStatus.O
 
 
 @pytest.mark.parametrize('mode', list(MODES))
-def test_a_mode_switched_mid_step_holds_the_stem_where_it_is(launch, fast_probe, namespace, wait,
-                                                             services, mode):
+def test_a_mode_switched_mid_step_holds_the_stem_where_it_is(
+    launch, fast_probe, namespace, wait, services, mode
+):
     """Issue 25: on main, manual 0.3 s into a 10 -> 90 % step on R250 (kp 20, tr_s 0.1) left the
     step's flow demand in force, and the stem ran on by 34 % of its range in the next 3 s."""
     travel = identify_actuator(load_preset(ACTUATOR), noise=False)
     launch('positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}', namespace=namespace)
-    settings = {'kp': 20.0, 'tr_s': 0.1, 'x1_mm': travel.x1_mm, 'x2_mm': travel.x2_mm,
-                'status_rate_hz': 0.0}
-    launch('positioner_controller', 'positioner_controller',
-           *[arg for name, value in settings.items()
-             for arg in ('-p', f'{name}:={float(value)!r}')], namespace=namespace)
+    settings = {
+        'kp': 20.0,
+        'tr_s': 0.1,
+        'x1_mm': travel.x1_mm,
+        'x2_mm': travel.x2_mm,
+        'status_rate_hz': 0.0,
+    }
+    launch(
+        'positioner_controller',
+        'positioner_controller',
+        *[arg for name, value in settings.items() for arg in ('-p', f'{name}:={float(value)!r}')],
+        namespace=namespace,
+    )
     statuses: list[PositionerStatus] = []
-    fast_probe.create_subscription(PositionerStatus, f'{namespace}/positioner/status',
-                                   statuses.append, DEEP_QOS)
+    fast_probe.create_subscription(
+        PositionerStatus, f'{namespace}/positioner/status', statuses.append, DEEP_QOS
+    )
     command = fast_probe.create_publisher(Float64, f'{namespace}/positioner/command', 10)
     assert wait(lambda: len(statuses) > 100 and not statuses[-1].stale_input, 20.0), 'no loop'
 
@@ -47,8 +58,9 @@ def test_a_mode_switched_mid_step_holds_the_stem_where_it_is(launch, fast_probe,
     assert wait(lambda: abs(statuses[-1].travel_pct - 10.0) < 1.0, 20.0), 'did not reach 10 %'
     command.publish(Float64(data=90.0))
     assert wait(lambda: statuses[-1].command_pct == 90.0, 10.0), 'the command did not arrive'
-    stepped = 1 + next(i for i in range(len(statuses) - 1, -1, -1)
-                       if statuses[i].command_pct != 90.0)
+    stepped = 1 + next(
+        i for i in range(len(statuses) - 1, -1, -1) if statuses[i].command_pct != 90.0
+    )
     assert wait(lambda: span_s(stepped) >= 0.3, 10.0)
     calls = services(fast_probe, namespace)
     (result,) = calls.set_parameters(CONTROLLER_NODE, Parameter('mode', value=mode))

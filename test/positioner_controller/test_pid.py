@@ -1,4 +1,6 @@
-"""The PID core against hand-derived and analytic references on first-order and integrating plants."""
+"""The PID core against hand-derived and analytic references on first-order and integrating
+plants."""
+
 from __future__ import annotations
 
 import math
@@ -8,17 +10,27 @@ import pytest
 from scipy import signal
 
 from positioner_controller.errors import ControllerInputError, ControllerSettingsError
-from positioner_controller.pid import HOLD_DRIVE, SETTING_RANGES, Mode, PidSettings, PositionerController
+from positioner_controller.pid import (
+    HOLD_DRIVE,
+    SETTING_RANGES,
+    Mode,
+    PidSettings,
+    PositionerController,
+)
 
 DT_S = 0.0025
 PAPER = PidSettings(kp=9.6, ti_s=61.0, td_s=0.07, tr_s=15.2, x1_mm=0.0, x2_mm=20.0)
-PI = PidSettings(kp=5.0, ti_s=1.0, td_s=0.0, tr_s=0.0, x1_mm=0.0, x2_mm=20.0, integral_deadband=0.0)
+PI = PidSettings(
+    kp=5.0, ti_s=1.0, td_s=0.0, tr_s=0.0, x1_mm=0.0, x2_mm=20.0, integral_deadband=0.0
+)
 
 
 class FirstOrderPlant:
     """y' = (u - y) / T on the x1 -> x2 fraction, discretised exactly for a held drive (ZOH)."""
 
-    def __init__(self, settings: PidSettings, time_constant_s: float = 1.0, y: float = 0.0) -> None:
+    def __init__(
+        self, settings: PidSettings, time_constant_s: float = 1.0, y: float = 0.0
+    ) -> None:
         self.settings, self.y = settings, y
         self.a = math.exp(-DT_S / time_constant_s)
 
@@ -33,7 +45,9 @@ class FirstOrderPlant:
 class IntegratingPlant(FirstOrderPlant):
     """y' = u / T: a chamber that holds its pressure at drive 0."""
 
-    def __init__(self, settings: PidSettings, time_constant_s: float = 1.0, y: float = 0.0) -> None:
+    def __init__(
+        self, settings: PidSettings, time_constant_s: float = 1.0, y: float = 0.0
+    ) -> None:
         super().__init__(settings, time_constant_s, y)
         self.time_constant_s = time_constant_s
 
@@ -41,8 +55,11 @@ class IntegratingPlant(FirstOrderPlant):
         self.y += DT_S / self.time_constant_s * drive
 
 
-def run(controller: PositionerController, plant: FirstOrderPlant, command_pct: float, duration_s: float):
-    """Close the loop for ``duration_s``; return the outputs and the travel fraction before each cycle."""
+def run(
+    controller: PositionerController, plant: FirstOrderPlant, command_pct: float, duration_s: float
+):
+    """Close the loop for ``duration_s``; return the outputs and the travel fraction before each
+    cycle."""
     outputs, travel = [], []
     for _ in range(round(duration_s / DT_S)):
         travel.append(plant.y)
@@ -53,8 +70,12 @@ def run(controller: PositionerController, plant: FirstOrderPlant, command_pct: f
 
 
 def test_setting_ranges_are_the_ones_the_autotune_clamps_to():
-    assert dict(SETTING_RANGES) == {'kp': (0.01, 100.0), 'ti_s': (0.01, 10000.0), 'td_s': (0.0, 10.0),
-                                    'tr_s': (0.0, 600.0)}
+    assert dict(SETTING_RANGES) == {
+        'kp': (0.01, 100.0),
+        'ti_s': (0.01, 10000.0),
+        'td_s': (0.0, 10.0),
+        'tr_s': (0.0, 600.0),
+    }
 
 
 def test_paper_setting_is_valid_and_replace_returns_a_changed_copy():
@@ -63,18 +84,21 @@ def test_paper_setting_is_valid_and_replace_returns_a_changed_copy():
     assert (changed.kp, changed.action, changed.ti_s, PAPER.kp) == (2.0, 'reverse', 61.0, 9.6)
 
 
-@pytest.mark.parametrize(('changes', 'message'), [
-    ({'kp': math.nan}, r'kp=nan outside \[0.01, 100.0\]'),
-    ({'kp': 0.0}, r'kp=0.0 outside'),
-    ({'ti_s': -1.0}, r'ti_s=-1.0 outside'),
-    ({'td_s': math.inf}, r'td_s=inf outside'),
-    ({'tr_s': -0.5}, r'tr_s=-0.5 outside'),
-    ({'x1_mm': 2000.0}, r'x1_mm=2000.0 outside \[-1000.0, 1000.0\]'),
-    ({'x2_mm': 0.0}, r'x1_mm=0.0 and x2_mm=0.0 span less than 0.1 mm'),
-    ({'x2_mm': 0.05}, r'x2_mm=0.05 span less than'),
-    ({'action': 'sideways'}, r"action='sideways' not one of"),
-    ({'integral_deadband': 0.2}, r'integral_deadband=0.2 outside'),
-])
+@pytest.mark.parametrize(
+    ('changes', 'message'),
+    [
+        ({'kp': math.nan}, r'kp=nan outside \[0.01, 100.0\]'),
+        ({'kp': 0.0}, r'kp=0.0 outside'),
+        ({'ti_s': -1.0}, r'ti_s=-1.0 outside'),
+        ({'td_s': math.inf}, r'td_s=inf outside'),
+        ({'tr_s': -0.5}, r'tr_s=-0.5 outside'),
+        ({'x1_mm': 2000.0}, r'x1_mm=2000.0 outside \[-1000.0, 1000.0\]'),
+        ({'x2_mm': 0.0}, r'x1_mm=0.0 and x2_mm=0.0 span less than 0.1 mm'),
+        ({'x2_mm': 0.05}, r'x2_mm=0.05 span less than'),
+        ({'action': 'sideways'}, r"action='sideways' not one of"),
+        ({'integral_deadband': 0.2}, r'integral_deadband=0.2 outside'),
+    ],
+)
 def test_validate_names_the_offending_value(changes, message):
     with pytest.raises(ControllerSettingsError, match=message):
         PAPER.replace(**changes).validate()
@@ -102,7 +126,9 @@ def test_step_on_first_order_plant_matches_the_discrete_closed_loop():
 
 def test_p_control_of_integrating_plant_approaches_setpoint_with_time_constant_t_over_kp():
     settings = PI.replace(ti_s=10000.0)
-    _, travel = run(PositionerController(settings), IntegratingPlant(settings, 1.0, y=0.5), 60.0, 1.0)
+    _, travel = run(
+        PositionerController(settings), IntegratingPlant(settings, 1.0, y=0.5), 60.0, 1.0
+    )
     t = DT_S * np.arange(travel.size)
     np.testing.assert_allclose(travel, 0.5 + 0.1 * (1.0 - np.exp(-t * settings.kp)), atol=5e-4)
 
@@ -124,12 +150,16 @@ def test_ramp_following_error_of_p_controlled_integrating_plant_is_rate_times_t_
     settings = PI.replace(ti_s=10000.0, tr_s=10.0)
     outputs, _ = run(PositionerController(settings), IntegratingPlant(settings, 1.0), 100.0, 5.0)
     # Type-1 loop following a ramp of v = 1/tr: e_ss = v / Kv with Kv = kp / T.
-    np.testing.assert_allclose(outputs[-1].error_pct, 100.0 * (1.0 / 10.0) * 1.0 / settings.kp, rtol=2e-3)
+    np.testing.assert_allclose(
+        outputs[-1].error_pct, 100.0 * (1.0 / 10.0) * 1.0 / settings.kp, rtol=2e-3
+    )
 
 
 def test_integral_does_not_wind_up_while_the_drive_is_saturated():
     controller = PositionerController(PI.replace(ti_s=2.0))
-    blocked = [controller.update(DT_S, 60.0, 4.0) for _ in range(round(10.0 / DT_S))]  # stem stuck at 20 %
+    blocked = [
+        controller.update(DT_S, 60.0, 4.0) for _ in range(round(10.0 / DT_S))
+    ]  # stem stuck at 20 %
     assert all(out.saturated and out.drive == 1.0 for out in blocked)
     # Freed at the setpoint: P is 0, so the drive is the integral, which saturation left at 0.
     assert controller.update(DT_S, 60.0, 12.0).drive == pytest.approx(0.0, abs=1e-12)
@@ -138,7 +168,9 @@ def test_integral_does_not_wind_up_while_the_drive_is_saturated():
 def test_saturated_step_settles_without_windup_overshoot():
     plant = FirstOrderPlant(PI, time_constant_s=1.0, y=0.05)
     outputs, travel = run(PositionerController(PI), plant, 60.0, 8.0)
-    assert sum(out.saturated for out in outputs) * DT_S > 0.4  # a windup of kp/Ti * 0.4 s * e > 0.5
+    assert (
+        sum(out.saturated for out in outputs) * DT_S > 0.4
+    )  # a windup of kp/Ti * 0.4 s * e > 0.5
     assert travel.max() < 0.60 + 0.005  # criterion (c): overshoot below 0.5 %
     assert travel[-1] == pytest.approx(0.60, abs=1e-3)
 
@@ -152,14 +184,16 @@ def test_integral_holds_inside_the_dead_band_and_integrates_outside():
     outside = PositionerController(settings)
     outside.reset(10.0)
     drives = [outside.update(DT_S, 52.0, 10.0).drive for _ in range(3)]
-    np.testing.assert_allclose(np.diff(drives), settings.kp * DT_S / settings.ti_s * 0.02, atol=1e-12)
+    np.testing.assert_allclose(
+        np.diff(drives), settings.kp * DT_S / settings.ti_s * 0.02, atol=1e-12
+    )
 
 
 def stick_slip_reversals(integral_deadband: float) -> tuple[int, float]:
     """Count stem reversals in the last 20 s of a PI loop on a sticky first-order actuator.
 
-    The force (pressure - stem) must exceed static friction 1 % to move the stem, which then slips to
-    kinetic friction 0.4 %: every breakaway jumps 0.6 %, so an integral that never rests hunts.
+    The force (pressure - stem) must exceed static friction 1 % to move the stem, which then slips
+    to kinetic friction 0.4 %: every breakaway jumps 0.6 %, so an integral that never rests hunts.
     """
     settings = PI.replace(kp=2.0, ti_s=1.0, integral_deadband=integral_deadband)
     controller = PositionerController(settings)
@@ -171,7 +205,7 @@ def stick_slip_reversals(integral_deadband: float) -> tuple[int, float]:
         if abs(pressure - stem) > 0.01:
             stem = pressure - math.copysign(0.004, pressure - stem)
         history.append(stem)
-    moves = np.diff(history[-round(20.0 / DT_S):])
+    moves = np.diff(history[-round(20.0 / DT_S) :])
     moves = moves[moves != 0.0]
     return int(np.sum(moves[1:] * moves[:-1] < 0.0)), abs(history[-1] - 0.5)
 
@@ -214,21 +248,28 @@ def test_return_to_auto_starts_at_hold_and_ramps_from_the_measured_travel():
     travel_mm = 4.0 + 4.0 * DT_S * 400
     out = controller.update(DT_S, 80.0, travel_mm)
     step_pct = 100.0 * DT_S / PAPER.tr_s
-    assert out.setpoint_pct == pytest.approx(100.0 * (travel_mm - 4.0 * DT_S) / 20.0 + step_pct, abs=1e-9)
+    assert out.setpoint_pct == pytest.approx(
+        100.0 * (travel_mm - 4.0 * DT_S) / 20.0 + step_pct, abs=1e-9
+    )
     # No integral carried over: the drive is P of one ramp step plus D braking the moving stem.
     velocity = 4.0 / 20.0  # of the range per s
-    assert out.drive == pytest.approx(PAPER.kp * (step_pct / 100.0 - PAPER.td_s * velocity), rel=0.05)
+    assert out.drive == pytest.approx(
+        PAPER.kp * (step_pct / 100.0 - PAPER.td_s * velocity), rel=0.05
+    )
 
 
 def test_a_return_to_auto_while_the_stem_moves_leaves_no_offset_once_it_rests():
     """The end of an autotune: released while charging. Once the stem stands at the setpoint the
-    drive is 0 again; an integral that had absorbed the derivative would hold -D for Ti's minutes."""
+    drive is 0 again; an integral that had absorbed the derivative would hold -D for Ti's
+    minutes."""
     slow = PAPER.replace(ti_s=5000.0)
     controller = PositionerController(slow, Mode.MANUAL)
     for k in range(400):
         controller.update(DT_S, None, 4.0 + 4.0 * DT_S * k)
     controller.set_mode(Mode.AUTO)
-    for _ in range(400):  # the stem stops where it was released (one sample on); the setpoint holds
+    for _ in range(
+        400
+    ):  # the stem stops where it was released (one sample on); the setpoint holds
         out = controller.update(DT_S, None, 4.0 + 4.0 * DT_S * 400)
     assert abs(out.error_pct) <= 0.05 + 1e-9  # inside the integral dead band: P alone remains
     assert out.drive == pytest.approx(slow.kp * out.error_pct / 100.0, abs=1e-5)  # D had left 0.13
@@ -257,7 +298,8 @@ def test_gain_change_in_closed_loop_with_derivative_leaves_no_step_in_the_drive(
 
 
 def test_settings_pushed_in_manual_on_a_moving_stem_leave_the_return_to_auto_at_rest():
-    """The end of an autotune: the stem still moving in MANUAL, new settings (another range, gains and
+    """The end of an autotune: the stem still moving in MANUAL, new settings (another range, gains
+    and
     Td) pushed, then AUTO with no cycle between them. The first AUTO cycle holds (drive 0 at the
     stem), rather than inheriting the jump of D on the moving stem as an integral."""
     controller = PositionerController(PAPER, Mode.MANUAL)
@@ -269,7 +311,9 @@ def test_settings_pushed_in_manual_on_a_moving_stem_leave_the_return_to_auto_at_
     controller.set_mode(Mode.AUTO)
     out = controller.update(DT_S, None, stem_mm)
     assert out.setpoint_pct == pytest.approx(out.travel_pct, abs=1e-9)
-    for _ in range(40):  # 0.1 s at rest: D's filtered velocity dies out; no integral is left behind
+    for _ in range(
+        40
+    ):  # 0.1 s at rest: D's filtered velocity dies out; no integral is left behind
         rest = controller.update(DT_S, None, stem_mm)
     assert abs(rest.drive) < 0.005, rest
 
@@ -302,13 +346,16 @@ def test_x1_above_x2_still_drives_positive_toward_x2():
     assert plant.travel_mm == pytest.approx(25.0 - 0.6 * 20.0, abs=2e-2)
 
 
-@pytest.mark.parametrize(('args', 'message'), [
-    ((DT_S, 50.0, math.nan), r'travel_mm=nan is not finite'),
-    ((DT_S, math.inf, 5.0), r'command_pct=inf is not finite'),
-    ((math.nan, 50.0, 5.0), r'dt_s=nan is not finite'),
-    ((0.0, 50.0, 5.0), r'dt_s=0.0 must be positive'),
-    ((DT_S, 100.5, 5.0), r'command_pct=100.5 outside \[0, 100\]'),
-])
+@pytest.mark.parametrize(
+    ('args', 'message'),
+    [
+        ((DT_S, 50.0, math.nan), r'travel_mm=nan is not finite'),
+        ((DT_S, math.inf, 5.0), r'command_pct=inf is not finite'),
+        ((math.nan, 50.0, 5.0), r'dt_s=nan is not finite'),
+        ((0.0, 50.0, 5.0), r'dt_s=0.0 must be positive'),
+        ((DT_S, 100.5, 5.0), r'command_pct=100.5 outside \[0, 100\]'),
+    ],
+)
 def test_bad_inputs_are_rejected_and_leave_the_state_untouched(args, message):
     fed, clean = PositionerController(PAPER), PositionerController(PAPER)
     for controller in (fed, clean):
@@ -331,12 +378,15 @@ def test_derivative_acts_on_the_filtered_measurement_not_on_the_setpoint():
         controller.reset(10.0)
     kick = with_d.update(DT_S, 55.0, 10.0).drive - without_d.update(DT_S, 55.0, 10.0).drive
     assert kick == 0.0  # a setpoint step reaches P only
-    # Measurement ramp of 2 mm/s: tf v' + v = 2 by backward Euler, v[k] = 2 (1 - (tf / (tf + dt))^k).
+    # Measurement ramp of 2 mm/s: tf v' + v = 2 by backward Euler, v[k] = 2 (1 - (tf / (tf +
+    # dt))^k).
     tf_s, span_mm = 0.1 / 10.0, 20.0
     differences = []
     for k in range(1, 41):
         travel_mm = 10.0 + 2.0 * DT_S * k
-        differences.append(with_d.update(DT_S, 55.0, travel_mm).drive
-                           - without_d.update(DT_S, 55.0, travel_mm).drive)
+        differences.append(
+            with_d.update(DT_S, 55.0, travel_mm).drive
+            - without_d.update(DT_S, 55.0, travel_mm).drive
+        )
     velocity = 2.0 * (1.0 - (tf_s / (tf_s + DT_S)) ** np.arange(1, 41))
     np.testing.assert_allclose(differences, -PI.kp * 0.1 * velocity / span_mm, atol=1e-12)

@@ -1,4 +1,6 @@
-"""The fail action in virtual time (positioner_lab.virtual.VirtualIo): the live simulator's rule on simulated time."""
+"""The fail action in virtual time (positioner_lab.virtual.VirtualIo): the live simulator's rule on
+simulated time."""
+
 from __future__ import annotations
 
 from positioner_autotune.identification import Identifier
@@ -27,10 +29,16 @@ def test_a_controller_that_stops_driving_leaves_the_valve_vented_at_x1_until_it_
     run_for(io, 1.0, drive=0.6)  # charging
     moved_mm = sim.stem_travel_mm
     assert abs(moved_mm - x1_mm) > 0.3 * range_mm
-    held = run_for(io, 0.98 * DEFAULT_DRIVE_TIMEOUT_S)  # the drive of the last period stays in force meanwhile
+    held = run_for(
+        io, 0.98 * DEFAULT_DRIVE_TIMEOUT_S
+    )  # the drive of the last period stays in force meanwhile
     assert {r.drive_source for r in held} == {DriveSource.CONTROLLER} and io.rule.trips == 0
     lost = run_for(io, 8.0)
-    assert lost[-1].drive_source == DriveSource.FAIL_SAFE and lost[-1].drive == -1.0 and io.rule.trips == 1
+    assert (
+        lost[-1].drive_source == DriveSource.FAIL_SAFE
+        and lost[-1].drive == -1.0
+        and io.rule.trips == 1
+    )
     assert abs(sim.stem_travel_mm - x1_mm) < 0.03 * range_mm
     assert io.rule.drive_lost_s(sim.time_s) > 8.0
     back = run_for(io, CONTROL_PERIOD_S, drive=0.5)
@@ -38,7 +46,9 @@ def test_a_controller_that_stops_driving_leaves_the_valve_vented_at_x1_until_it_
 
 
 def test_an_identification_neither_trips_nor_lets_its_forcing_lapse():
-    sim = ActuatorSim(load_preset('37-9 Masoneilan'))  # its discharges are forced for longer than a lease
+    sim = ActuatorSim(
+        load_preset('37-9 Masoneilan')
+    )  # its discharges are forced for longer than a lease
     io = VirtualIo(sim)
     identifier = Identifier()
     run_identifier(identifier, io, io.advance)

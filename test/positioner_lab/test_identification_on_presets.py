@@ -1,4 +1,5 @@
 """Algorithm 1 (the autotune core) on every Table 1 preset of the simulator, in virtual time."""
+
 from __future__ import annotations
 
 import pytest
@@ -27,6 +28,7 @@ def full_with_noise():
         if (name, seed) not in results:
             results[name, seed] = identify_actuator(actuator(name), seed=seed)
         return results[name, seed]
+
     return identified
 
 
@@ -40,7 +42,8 @@ def test_noise_free_time_constants_match_table_2_within_5_pct(noise_free, name):
 
 @pytest.mark.parametrize('name', PRESETS)
 def test_time_constants_with_sensor_noise_stay_within_3_pct_of_the_noise_free_ones(
-        noise_free, name, full_with_noise):
+    noise_free, name, full_with_noise
+):
     for seed in SEEDS:
         noisy = full_with_noise(name, seed)
         assert noisy.t_up_s == pytest.approx(noise_free[name].t_up_s, rel=0.03), seed
@@ -56,12 +59,17 @@ def test_autotune_takes_no_longer_than_the_fig_21_line(noise_free, name):
 
 def actuator(name: str):
     """A Table 1 preset or a geometry actuator of the tests, by name."""
-    return params_from_geometry(name=name, **GEOMETRY_ACTUATORS[name]) if name in GEOMETRY_ACTUATORS else load_preset(name)
+    return (
+        params_from_geometry(name=name, **GEOMETRY_ACTUATORS[name])
+        if name in GEOMETRY_ACTUATORS
+        else load_preset(name)
+    )
 
 
 @pytest.mark.parametrize('name', [*PRESETS, *GEOMETRY_ACTUATORS])
 def test_quick_time_constants_stay_within_3_pct_of_full_algorithm_1_and_it_takes_less_time(
-        name, full_with_noise):
+    name, full_with_noise
+):
     for seed in SEEDS:
         full = full_with_noise(name, seed)
         quick = identify_actuator(actuator(name), seed=seed, method='quick')

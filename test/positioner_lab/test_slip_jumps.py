@@ -1,4 +1,6 @@
-"""Stick-slip of the presets: the slip jumps must fit inside criterion (d)'s band, as on the paper's bench."""
+"""Stick-slip of the presets: the slip jumps must fit inside criterion (d)'s band, as on the
+paper's bench."""
+
 from __future__ import annotations
 
 import pytest
@@ -12,8 +14,10 @@ from positioner_sim.presets import load_preset, preset_names
 @pytest.mark.parametrize('preset', preset_names())
 def test_every_preset_sticks_and_slips_by_less_than_the_steady_state_band(preset):
     jumps = slip_jumps_pct(load_preset(preset))
-    assert len(jumps) >= 5                      # it does stick and slip while creeping
-    assert max(jumps) < 0.8 * SS_ERROR_LIMIT_PCT  # Fig. 18: even 37-9's 10 % hysteresis is held to +-0.1 %
+    assert len(jumps) >= 5  # it does stick and slip while creeping
+    assert (
+        max(jumps) < 0.8 * SS_ERROR_LIMIT_PCT
+    )  # Fig. 18: even 37-9's 10 % hysteresis is held to +-0.1 %
 
 
 def test_a_larger_break_away_excess_gives_jumps_no_tuning_could_hold_in_the_band():

@@ -1,4 +1,5 @@
 """The generated positioner_msgs types work end to end in rclpy: topic, service and action."""
+
 from __future__ import annotations
 
 import threading
@@ -38,23 +39,38 @@ def graph():
     rclpy.shutdown(context=context)
 
 
-
 def test_actuator_state_is_published_and_received_with_every_field(graph):
     server, client = graph
     received: list[ActuatorState] = []
-    client.create_subscription(ActuatorState, 'actuator/state', received.append, qos_profile_sensor_data)
+    client.create_subscription(
+        ActuatorState, 'actuator/state', received.append, qos_profile_sensor_data
+    )
     publisher = server.create_publisher(ActuatorState, 'actuator/state', qos_profile_sensor_data)
-    sent = ActuatorState(travel_mm=12.5, chamber_pressure_kpa=143.0, supply_pressure_kpa=400.0,
-                         drive=-0.25, drive_source=ActuatorState.HOLD)
+    sent = ActuatorState(
+        travel_mm=12.5,
+        chamber_pressure_kpa=143.0,
+        supply_pressure_kpa=400.0,
+        drive=-0.25,
+        drive_source=ActuatorState.HOLD,
+    )
     sent.header.frame_id = 'stem'
 
     assert wait_for(lambda: (publisher.publish(sent), bool(received))[1])
     got = received[0]
-    assert (got.travel_mm, got.chamber_pressure_kpa, got.supply_pressure_kpa, got.drive) == (12.5, 143.0, 400.0, -0.25)
+    assert (got.travel_mm, got.chamber_pressure_kpa, got.supply_pressure_kpa, got.drive) == (
+        12.5,
+        143.0,
+        400.0,
+        -0.25,
+    )
     assert got.drive_source == ActuatorState.HOLD == 3
     assert got.header.frame_id == 'stem'
     assert (ActuatorState.CONTROLLER, ActuatorState.CHARGE, ActuatorState.DISCHARGE) == (0, 1, 2)
-    assert (PositionerStatus.AUTO, PositionerStatus.MANUAL, PositionerStatus.OUT_OF_SERVICE) == (0, 1, 2)
+    assert (PositionerStatus.AUTO, PositionerStatus.MANUAL, PositionerStatus.OUT_OF_SERVICE) == (
+        0,
+        1,
+        2,
+    )
 
 
 def test_autotune_service_round_trips_request_and_response(graph):
@@ -85,7 +101,9 @@ def test_autotune_action_sends_feedback_returns_result_and_can_be_cancelled(grap
 
     def execute(goal_handle):
         for step in (1, 2):
-            goal_handle.publish_feedback(AutotuneAction.Feedback(step=step, step_name=f'step {step}', elapsed_s=0.1 * step))
+            goal_handle.publish_feedback(
+                AutotuneAction.Feedback(step=step, step_name=f'step {step}', elapsed_s=0.1 * step)
+            )
             time.sleep(0.05)
         if goal_handle.request.basis == 'wait':
             while not goal_handle.is_cancel_requested and not release.wait(0.01):
@@ -95,14 +113,21 @@ def test_autotune_action_sends_feedback_returns_result_and_can_be_cancelled(grap
         goal_handle.succeed()
         return AutotuneAction.Result(success=True, message='done', tr_s=15.2)
 
-    ActionServer(server, AutotuneAction, 'autotune', execute_callback=execute,
-                 cancel_callback=lambda _goal: CancelResponse.ACCEPT)
+    ActionServer(
+        server,
+        AutotuneAction,
+        'autotune',
+        execute_callback=execute,
+        cancel_callback=lambda _goal: CancelResponse.ACCEPT,
+    )
     action = ActionClient(client, AutotuneAction, 'autotune')
     assert action.wait_for_server(timeout_sec=10.0)
 
     feedback: list[AutotuneAction.Feedback] = []
-    goal_future = action.send_goal_async(AutotuneAction.Goal(apply=True, basis='both'),
-                                         feedback_callback=lambda msg: feedback.append(msg.feedback))
+    goal_future = action.send_goal_async(
+        AutotuneAction.Goal(apply=True, basis='both'),
+        feedback_callback=lambda msg: feedback.append(msg.feedback),
+    )
     assert wait_for(goal_future.done)
     result_future = goal_future.result().get_result_async()
     assert wait_for(result_future.done)

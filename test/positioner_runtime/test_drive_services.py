@@ -1,4 +1,6 @@
-"""The drive services: one table that the simulator serves, the autotune calls and the virtual loop follows."""
+"""The drive services: one table that the simulator serves, the autotune calls and the virtual loop
+follows."""
+
 from __future__ import annotations
 
 from positioner_autotune.identification import DriveRequest
@@ -13,5 +15,7 @@ def test_every_request_of_the_identifier_is_a_service_the_simulator_serves():
 
 def test_the_simulators_drive_sources_are_numbered_as_the_state_message_reports_them():
     assert {source.name: source.value for source in DriveSource} == {
-        name: getattr(ActuatorState, name) for name in ('CONTROLLER', 'CHARGE', 'DISCHARGE', 'HOLD')}
+        name: getattr(ActuatorState, name)
+        for name in ('CONTROLLER', 'CHARGE', 'DISCHARGE', 'HOLD')
+    }
     assert {DriveSource(source) for source in DRIVE_SERVICES.values()} == set(DriveSource)

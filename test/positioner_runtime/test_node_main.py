@@ -1,9 +1,11 @@
 """Every node ends with status 0 however many SIGINT/SIGTERM arrive while it shuts down.
 
 A terminal's Ctrl-C reaches every process of the group and ``ros2 launch`` forwards one more (then
-SIGTERM): here the signals keep coming, alternating, every few milliseconds from the first until the
-process has exited, so that some land in each phase of its shutdown, interpreter finalisation included.
+SIGTERM): here the signals keep coming, alternating, every few milliseconds from the first until
+the process has exited, so that some land in each phase of its shutdown, interpreter finalisation
+included.
 """
+
 from __future__ import annotations
 
 import signal
@@ -26,15 +28,26 @@ NODES = [  # package, executable, the log line that says it is up, ROS arguments
 ]
 
 
-@pytest.mark.parametrize(('package', 'executable', 'ready', 'ros_args'), NODES, ids=[n[1] for n in NODES])
-def test_a_storm_of_stop_signals_ends_the_node_cleanly(tmp_path, namespace, wait, package, executable, ready, ros_args):
+@pytest.mark.parametrize(
+    ('package', 'executable', 'ready', 'ros_args'), NODES, ids=[n[1] for n in NODES]
+)
+def test_a_storm_of_stop_signals_ends_the_node_cleanly(
+    tmp_path, namespace, wait, package, executable, ready, ros_args
+):
     log = tmp_path / 'output.txt'
-    command = [str(Path(get_package_prefix(package)) / 'lib' / package / executable), '--ros-args',
-               '-r', f'__ns:={namespace}', *(arg.format(bag=tmp_path / 'bag') for arg in ros_args)]
+    command = [
+        str(Path(get_package_prefix(package)) / 'lib' / package / executable),
+        '--ros-args',
+        '-r',
+        f'__ns:={namespace}',
+        *(arg.format(bag=tmp_path / 'bag') for arg in ros_args),
+    ]
     with log.open('w') as output:
         process = subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT)
     try:
-        assert wait(lambda: ready in log.read_text() or process.poll() is not None, 30.0), log.read_text()
+        assert wait(lambda: ready in log.read_text() or process.poll() is not None, 30.0), (
+            log.read_text()
+        )
         assert process.poll() is None, log.read_text()
         sent, deadline = 0, time.monotonic() + 30.0
         while process.poll() is None and time.monotonic() < deadline:
@@ -49,9 +62,11 @@ def test_a_storm_of_stop_signals_ends_the_node_cleanly(tmp_path, namespace, wait
             process.wait()
 
 
-# Runs stop_signals() under a storm of signals, then ends as bag_recorder does (the stop signals ignored
+# Runs stop_signals() under a storm of signals, then ends as bag_recorder does (the stop signals
+# ignored
 # before, so ignored again once the handlers are put back): the flag must be set, and the
-# handler must return whatever arrives while it runs (a threading.Event here ends in a RecursionError,
+# handler must return whatever arrives while it runs (a threading.Event here ends in a
+# RecursionError,
 # as the recorder did in CI, within half a second of such a storm).
 STORM_CHILD = textwrap.dedent('''
     import sys, time
@@ -70,9 +85,13 @@ STORM_CHILD = textwrap.dedent('''
 def test_the_stop_flag_takes_signals_as_fast_as_they_come(tmp_path, wait):
     log = tmp_path / 'output.txt'
     with log.open('w') as output:
-        process = subprocess.Popen([sys.executable, '-c', STORM_CHILD], stdout=output, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(
+            [sys.executable, '-c', STORM_CHILD], stdout=output, stderr=subprocess.STDOUT
+        )
     try:
-        assert wait(lambda: 'ready' in log.read_text() or process.poll() is not None, 30.0), log.read_text()
+        assert wait(lambda: 'ready' in log.read_text() or process.poll() is not None, 30.0), (
+            log.read_text()
+        )
         sent, deadline = 0, time.monotonic() + 30.0
         while process.poll() is None and time.monotonic() < deadline:
             try:

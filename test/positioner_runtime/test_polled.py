@@ -1,4 +1,5 @@
 """PolledSubscription: messages taken on demand, oldest first, with the transport's stamps."""
+
 from __future__ import annotations
 
 import time
@@ -12,7 +13,9 @@ from positioner_runtime.polled import PolledSubscription
 QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def test_polled_messages_come_oldest_first_with_the_time_they_were_sent_and_received(context, namespace, wait):
+def test_polled_messages_come_oldest_first_with_the_time_they_were_sent_and_received(
+    context, namespace, wait
+):
     node = rclpy.create_node('polled', namespace=namespace, context=context)
     subscription = PolledSubscription(node, Float64, 'numbers', QOS)
     publisher = node.create_publisher(Float64, 'numbers', QOS)
@@ -23,7 +26,9 @@ def test_polled_messages_come_oldest_first_with_the_time_they_were_sent_and_rece
         for value in range(5):
             publisher.publish(Float64(data=float(value)))
         taken = []
-        assert wait(lambda: taken.extend(iter(subscription.take_with_info, None)) or len(taken) == 5)
+        assert wait(
+            lambda: taken.extend(iter(subscription.take_with_info, None)) or len(taken) == 5
+        )
         after_ns = time.time_ns()
         assert [message.data for message, _ in taken] == [0.0, 1.0, 2.0, 3.0, 4.0]
         sent = [info['source_timestamp'] for _, info in taken]

@@ -1,4 +1,5 @@
 """The frozen-sensor rule that the identifier and the controller's diagnostics share."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -22,7 +23,8 @@ def test_a_run_is_frozen_once_it_lasted_the_window_with_enough_readings():
 
 
 def test_a_few_identical_readings_over_the_window_are_not_frozen():
-    """A lossy link delivers a handful of readings in the window; a quiet sensor's few may agree."""
+    """A lossy link delivers a handful of readings in the window; a quiet sensor's few may
+    agree."""
     run = run_of([0.0, 0.1, 0.2, 0.3, 0.4])
     assert run.lasted_s(0.4) == 0.4 and not run.frozen(0.4, window_s=0.25)
 
@@ -38,5 +40,7 @@ def test_a_new_value_starts_a_new_run():
 
 def test_noise_is_three_levels_or_more_with_most_readings_differing():
     assert shows_noise(np.array([1.0, 1.1, 1.0, 1.2, 1.1, 1.0]))
-    assert not shows_noise(np.array([1.0, 1.0, 1.0, 1.1, 1.1, 1.1]))  # mostly equal neighbours: a step
+    assert not shows_noise(
+        np.array([1.0, 1.0, 1.0, 1.1, 1.1, 1.1])
+    )  # mostly equal neighbours: a step
     assert not shows_noise(np.array([1.0, 1.1, 1.0, 1.1]))  # two levels: quantisation flicker

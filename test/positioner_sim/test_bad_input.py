@@ -1,8 +1,10 @@
-"""actuator_sim under bad input: it refuses or clips it with a reason, keeps its state and keeps simulating.
+"""actuator_sim under bad input: it refuses or clips it with a reason, keeps its state and keeps
+simulating.
 
 What test_actuator_sim_node.py already shows (a NaN drive ignored, fault_supply_factor 2.0 refused,
 the read-only actuator) is not repeated here.
 """
+
 from __future__ import annotations
 
 import math
@@ -36,12 +38,20 @@ class Sim:
     """A running actuator_sim and what it publishes."""
 
     def __init__(self, process, probe, namespace: str, services) -> None:
-        self.process, self.namespace, self.services = process, namespace, services(probe, namespace)
+        self.process, self.namespace, self.services = (
+            process,
+            namespace,
+            services(probe, namespace),
+        )
         self.probe, self.held, self.driving = probe, Float64(data=math.nan), None
         self.states: list[tuple[float, ActuatorState]] = []
         self.diagnostics: list[tuple[float, dict[str, str]]] = []
-        probe.create_subscription(ActuatorState, f'{namespace}/{STATE_TOPIC}',
-                                  lambda msg: self.states.append((time.monotonic(), msg)), BURST_QOS)
+        probe.create_subscription(
+            ActuatorState,
+            f'{namespace}/{STATE_TOPIC}',
+            lambda msg: self.states.append((time.monotonic(), msg)),
+            BURST_QOS,
+        )
         probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
         self.drive = probe.create_publisher(Float64, f'{namespace}/{DRIVE_TOPIC}', 10)
 
@@ -51,7 +61,8 @@ class Sim:
                 self.diagnostics.append((time.monotonic(), values_of(status)))
 
     def keep_driving(self, drive: float, period_s: float = 0.02) -> None:
-        """Publish ``drive`` every ``period_s`` from now on, as a live controller does (a drive older
+        """Publish ``drive`` every ``period_s`` from now on, as a live controller does (a drive
+        older
         than the simulator's drive_timeout_s de-energises its I/P)."""
         if self.held.data == drive:
             return
@@ -74,8 +85,9 @@ class Sim:
         start = len(self.states)
         assert wait_for(lambda: len(self.states) > start)
         first_s = stamp_s(self.states[start][1].header.stamp)
-        assert wait_for(lambda: stamp_s(self.states[-1][1].header.stamp) >= first_s + over_s,
-                        10.0 * over_s)
+        assert wait_for(
+            lambda: stamp_s(self.states[-1][1].header.stamp) >= first_s + over_s, 10.0 * over_s
+        )
         stamps_s = [stamp_s(msg.header.stamp) for _, msg in self.states[start:]]
         return (len(stamps_s) - 1) / (stamps_s[-1] - stamps_s[0])
 
@@ -86,7 +98,9 @@ class Sim:
 
 @pytest.fixture
 def sim(launch, fast_probe, namespace, wait, services) -> Sim:
-    process = launch('positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}', namespace=namespace)
+    process = launch(
+        'positioner_sim', 'actuator_sim', '-p', f'actuator:={ACTUATOR}', namespace=namespace
+    )
     running = Sim(process, fast_probe, namespace, services)
     assert wait(lambda: len(running.states) > 10, 20.0), 'actuator_sim published nothing'
     return running
@@ -97,8 +111,11 @@ def test_non_finite_drives_are_ignored_and_counted_and_out_of_range_ones_clipped
     assert wait(lambda: sim.states[-1][1].drive == 0.25)
     for bad in (math.inf, -math.inf, math.nan):
         sim.drive.publish(Float64(data=bad))
-    # All three arrived and were counted; a state published after that still carries the last good drive.
-    assert wait(lambda: sim.diagnostics and sim.diagnostics[-1][1]['bad_drive_messages'] == '3', 3.0)
+    # All three arrived and were counted; a state published after that still carries the last good
+    # drive.
+    assert wait(
+        lambda: sim.diagnostics and sim.diagnostics[-1][1]['bad_drive_messages'] == '3', 3.0
+    )
     counted = len(sim.states)
     assert wait(lambda: len(sim.states) > counted)
     assert sim.states[-1][1].drive == 0.25
@@ -116,13 +133,26 @@ DOUBLE_PARAMETERS = {  # name: (default, values its descriptor or the model refu
     'fault_noise_factor': (1.0, [-1.0, 1001.0]),
     # 2 dm3/(s bar) is inside the descriptor's range but too fast to integrate for this chamber.
     'fault_leak_dm3_s_bar': (0.0, [-0.5, 11.0, 2.0]),
-    'fault_breakaway_factor': (1.0, [0.5, 11.0]),  # less than the sliding friction, or past any packing
+    'fault_breakaway_factor': (
+        1.0,
+        [0.5, 11.0],
+    ),  # less than the sliding friction, or past any packing
     'drive_timeout_s': (DEFAULT_DRIVE_TIMEOUT_S, [0.0, 11.0]),
     'forcing_lease_s': (DEFAULT_FORCING_LEASE_S, [0.05, 61.0]),
 }
 BOOL_PARAMETERS = ('fault_stuck', 'fault_frozen_sensor')
-READ_ONLY = {'actuator': 'R250 Polna', 'stroke_mm': 20.0, 'area_cm2': 31.2, 'volume_dm3': 0.1, 'supply_kpa': 600.0,
-             'bench_kpa': [20.0, 100.0], 'action': 'reverse', 'seed': 3, 'noise': False, 'publish_clock': True}
+READ_ONLY = {
+    'actuator': 'R250 Polna',
+    'stroke_mm': 20.0,
+    'area_cm2': 31.2,
+    'volume_dm3': 0.1,
+    'supply_kpa': 600.0,
+    'bench_kpa': [20.0, 100.0],
+    'action': 'reverse',
+    'seed': 3,
+    'noise': False,
+    'publish_clock': True,
+}
 
 
 def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(sim):
@@ -138,33 +168,49 @@ def test_every_parameter_refuses_bad_values_with_a_reason_and_keeps_its_own(sim)
     for name, value, result in refused:
         assert not result.successful and result.reason, (name, value)
     reasons = {(name, repr(value)): result.reason for name, value, result in refused}
-    assert 'not stable' in reasons['fault_leak_dm3_s_bar', '2.0'], reasons['fault_leak_dm3_s_bar', '2.0']
+    assert 'not stable' in reasons['fault_leak_dm3_s_bar', '2.0'], reasons[
+        'fault_leak_dm3_s_bar', '2.0'
+    ]
     assert all('read-only' in reasons[name, repr(value)] for name, value in READ_ONLY.items())
 
-    assert sim.get(*DOUBLE_PARAMETERS, *BOOL_PARAMETERS) == [d for d, _ in DOUBLE_PARAMETERS.values()] + [False, False]
+    assert sim.get(*DOUBLE_PARAMETERS, *BOOL_PARAMETERS) == [
+        d for d, _ in DOUBLE_PARAMETERS.values()
+    ] + [False, False]
     assert sim.process.poll() is None
     assert sim.rate_hz() == pytest.approx(RATE_HZ, rel=0.1)
-    assert sim.set('fault_leak_dm3_s_bar', 0.5).successful  # a leak the sub-step can integrate is taken
+    assert sim.set(
+        'fault_leak_dm3_s_bar', 0.5
+    ).successful  # a leak the sub-step can integrate is taken
 
 
-@pytest.mark.parametrize(('argument', 'named'), [
-    ('publish_rate_hz:=0.0', 'publish_rate_hz'),
-    ('publish_rate_hz:=400', 'publish_rate_hz'),      # an integer for a double
-    ('fault_supply_factor:=.nan', 'fault_supply_factor'),
-    ('fault_stuck:=sometimes', 'fault_stuck'),
-    ('seed:=-3', 'seed'),
-    ('actuator:=Nope', "'Nope'"),
-])
-def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(launch, namespace, one_line_exit, argument, named):
-    assert named in one_line_exit(launch('positioner_sim', 'actuator_sim', '-p', argument, namespace=namespace))
+@pytest.mark.parametrize(
+    ('argument', 'named'),
+    [
+        ('publish_rate_hz:=0.0', 'publish_rate_hz'),
+        ('publish_rate_hz:=400', 'publish_rate_hz'),  # an integer for a double
+        ('fault_supply_factor:=.nan', 'fault_supply_factor'),
+        ('fault_stuck:=sometimes', 'fault_stuck'),
+        ('seed:=-3', 'seed'),
+        ('actuator:=Nope', "'Nope'"),
+    ],
+)
+def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(
+    launch, namespace, one_line_exit, argument, named
+):
+    assert named in one_line_exit(
+        launch('positioner_sim', 'actuator_sim', '-p', argument, namespace=namespace)
+    )
 
 
 @pytest.mark.parametrize('stall_s', [0.5, 1.5])
 def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carries_on_in_real_time(
-        sim, wait, stall_s):
-    """A process stopped for a while (an overloaded host, a debugger) owes 400 states a second of it. Up to the
-    catch-up cap of 400 (1 s) it publishes them all at once, each stamped with the instant it stands for, the
-    valve moving on meanwhile; it drops the lag beyond the cap, and goes on at 400 Hz with simulated time =
+    sim, wait, stall_s
+):
+    """A process stopped for a while (an overloaded host, a debugger) owes 400 states a second of
+    it. Up to the
+    catch-up cap of 400 (1 s) it publishes them all at once, each stamped with the instant it
+    stands for, the valve moving on meanwhile; it drops the lag beyond the cap, and goes on at 400
+    Hz with simulated time =
     wall time."""
     assert wait(lambda: sim.diagnostics, 5.0)
     before = sim.diagnostics[-1][1]
@@ -176,15 +222,18 @@ def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carrie
     resumed_s = time.monotonic()
     # Four diagnostics (1 Hz) published since: the first may have gone out amid the catch-up, the
     # three after it time the simulator's clock over 2 s of the resumed run.
-    assert wait(lambda: len(sim.diagnostics_after(resumed_s)) >= 4
-                or sim.process.poll() is not None, 20.0)
+    assert wait(
+        lambda: len(sim.diagnostics_after(resumed_s)) >= 4 or sim.process.poll() is not None, 20.0
+    )
     assert sim.process.poll() is None, sim.process.communicate()[0][-2000:]
     (t0, first), _, (t1, last) = sim.diagnostics_after(resumed_s)[1:4]
     sim_rate = (float(last['sim_time_s']) - float(first['sim_time_s'])) / (t1 - t0)
     assert sim_rate == pytest.approx(1.0, abs=0.05)
     dropped = int(last['steps_dropped']) - int(before['steps_dropped'])
     owed = stall_s * RATE_HZ
-    if owed < MAX_CATCH_UP_STEPS - 40:  # a margin for a stop that lasted longer than asked on a loaded machine
+    if (
+        owed < MAX_CATCH_UP_STEPS - 40
+    ):  # a margin for a stop that lasted longer than asked on a loaded machine
         assert dropped == 0, dropped
     else:
         assert owed - MAX_CATCH_UP_STEPS - 20 <= dropped <= owed - MAX_CATCH_UP_STEPS + 80, dropped
@@ -192,10 +241,15 @@ def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carrie
     states = sim.states[first_state:]
     stamps_ns = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in states])
     arrivals_s = np.array([t for t, _ in states])
-    burst = np.diff(arrivals_s) < 1e-3  # states that came far faster than the sensor clock's 2.5 ms
+    burst = (
+        np.diff(arrivals_s) < 1e-3
+    )  # states that came far faster than the sensor clock's 2.5 ms
     assert np.count_nonzero(burst) >= 0.5 * min(owed, MAX_CATCH_UP_STEPS), 'no catch-up burst seen'
     # Never two states of one instant, in the burst or elsewhere: they stay 2.5 ms of stamps apart.
     assert np.diff(stamps_ns).min() >= 2.4e6, np.diff(stamps_ns)[burst][:10]
-    # What was caught up went out: the states of the stall's instants arrived (less a few a loaded probe lost).
-    caught_up = np.count_nonzero((stamps_ns > stopped_stamp_s * 1e9) & (stamps_ns <= (stopped_stamp_s + stall_s) * 1e9))
+    # What was caught up went out: the states of the stall's instants arrived (less a few a loaded
+    # probe lost).
+    caught_up = np.count_nonzero(
+        (stamps_ns > stopped_stamp_s * 1e9) & (stamps_ns <= (stopped_stamp_s + stall_s) * 1e9)
+    )
     assert caught_up >= 0.9 * (min(owed, MAX_CATCH_UP_STEPS) - 40), caught_up

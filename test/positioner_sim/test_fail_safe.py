@@ -1,4 +1,5 @@
 """The fail-action and lease rule (positioner_sim.fail_safe) on a clock the test sets."""
+
 from __future__ import annotations
 
 import pytest
@@ -38,7 +39,8 @@ def test_a_lease_not_renewed_lapses_to_the_controller_and_the_owner_counts_as_lo
     assert rule.last_lapse.at_s == pytest.approx(1.9)
     with pytest.raises(SimError, match='nothing is forced'):
         rule.renew(2.0)
-    # The controller had one drive timeout from the lapse to drive; it did not (it is dead): fail-safe.
+    # The controller had one drive timeout from the lapse to drive; it did not (it is dead):
+    # fail-safe.
     assert rule.source(2.2) == DriveSource.FAIL_SAFE and rule.trips == 1
     rule.force(DriveSource.HOLD, 2.3)  # a new owner
     assert not rule.owner_lost and rule.source(2.3) == DriveSource.HOLD
@@ -60,7 +62,9 @@ def test_the_drive_timeout_does_not_apply_under_a_forced_source_and_release_give
         rule.renew(t)
         assert rule.source(t) == DriveSource.HOLD
     rule.release(1.0)
-    assert rule.source(1.15) == DriveSource.CONTROLLER  # the drive is 1.15 s old, the release 0.15 s
+    assert (
+        rule.source(1.15) == DriveSource.CONTROLLER
+    )  # the drive is 1.15 s old, the release 0.15 s
     assert rule.source(1.25) == DriveSource.FAIL_SAFE
     with pytest.raises(SimError, match='not a forced source'):
         rule.force(DriveSource.FAIL_SAFE, 2.0)
@@ -74,22 +78,30 @@ def test_the_worst_drive_age_is_kept_per_window():
     assert rule.take_max_age_s(0.08) == pytest.approx(0.02)  # (the present age counts)
 
 
-@pytest.mark.parametrize('settings', [FailSafeSettings(drive_timeout_s=0.0), FailSafeSettings(forcing_lease_s=float('nan')),
-                                      FailSafeSettings(forcing_lease_s=1e6)])
+@pytest.mark.parametrize(
+    'settings',
+    [
+        FailSafeSettings(drive_timeout_s=0.0),
+        FailSafeSettings(forcing_lease_s=float('nan')),
+        FailSafeSettings(forcing_lease_s=1e6),
+    ],
+)
 def test_settings_out_of_range_are_refused_by_name(settings):
     with pytest.raises(SimError, match='drive_timeout_s|forcing_lease_s'):
         settings.validate()
 
 
-def test_the_schedule_clock_leaves_out_the_simulators_own_stall_and_runs_at_simulated_speed_below_1():
+def test_the_schedule_clock_leaves_out_the_simulators_own_stall_and_runs_at_sim_speed_below_1():
     period_s = 0.0025
     clock = ScheduleClock()
     assert clock.wake(10.0, 0.0001, period_s, 1.0) == 0.0
     assert clock.wake(10.0025, 0.0001, period_s, 1.0) == pytest.approx(0.0025)
-    # A 500 ms stall: the wake is 500 ms after the last, its first state 497.5 ms late; what counts is
+    # A 500 ms stall: the wake is 500 ms after the last, its first state 497.5 ms late; what counts
+    # is
     # the period and one period of lateness, the rest is the stall.
     assert clock.wake(10.5025, 0.4975, period_s, 1.0) == pytest.approx(0.0025 + 2 * period_s)
-    # Behind by one period on every wake (two states each) is no stall: the drive ages in real time.
+    # Behind by one period on every wake (two states each) is no stall: the drive ages in real
+    # time.
     assert clock.wake(10.5075, 0.0025, period_s, 1.0) == pytest.approx(0.0075 + 0.005)
     slow = ScheduleClock()
     slow.wake(0.0, 0.0, 0.025, 0.1)

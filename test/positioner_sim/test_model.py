@@ -1,4 +1,6 @@
-"""The actuator physics: response shapes, friction, stops, faults, API (Table 2: test/positioner_lab)."""
+"""The actuator physics: response shapes, friction, stops, faults, API (Table 2:
+test/positioner_lab)."""
+
 from __future__ import annotations
 
 import math
@@ -9,8 +11,14 @@ from scipy.optimize import curve_fit
 
 from positioner_lab.virtual import identify_actuator
 from positioner_sim.errors import SimError
-from positioner_sim.model import (ActuatorBatch, ActuatorSim, DriveSource, Faults,
-                                  params_from_geometry, with_overrides)
+from positioner_sim.model import (
+    ActuatorBatch,
+    ActuatorSim,
+    DriveSource,
+    Faults,
+    params_from_geometry,
+    with_overrides,
+)
 from positioner_sim.presets import load_preset, preset_names, preset_table
 
 PERIOD_S = 0.0025
@@ -39,8 +47,9 @@ def r_squared(y: np.ndarray, fit: np.ndarray) -> float:
     return 1 - np.sum((y - fit) ** 2) / np.sum((y - y.mean()) ** 2)
 
 
-@pytest.mark.parametrize('name', ['AT63SR5 Air Torque', '3271 Samson', '37-9 Masoneilan',
-                                  'R1-400 Polna'])
+@pytest.mark.parametrize(
+    'name', ['AT63SR5 Air Torque', '3271 Samson', '37-9 Masoneilan', 'R1-400 Polna']
+)
 def test_charging_is_exponential_like_and_discharging_linear_like(name):
     info = load_info(name)
     sim = ActuatorSim(load_preset(name), noise=False)
@@ -87,8 +96,10 @@ def hysteresis_width(params, sweep_s: float) -> float:
     (p_up, x_up), (p_down, x_down) = (b.T for b in branches)
     travel_range = abs(x_up[-1] - x_up[0])
     grid = np.linspace(lo_kpa + 0.3 * (hi_kpa - lo_kpa), lo_kpa + 0.7 * (hi_kpa - lo_kpa), 40)
-    return float(np.mean(np.abs(np.interp(grid, p_down, x_down) - np.interp(grid, p_up, x_up)))
-                 / travel_range)
+    return float(
+        np.mean(np.abs(np.interp(grid, p_down, x_down) - np.interp(grid, p_up, x_up)))
+        / travel_range
+    )
 
 
 @pytest.mark.parametrize('hysteresis', [0.0, 0.02, 0.05, 0.1])
@@ -98,8 +109,9 @@ def test_hysteresis_width_matches_configured_value(hysteresis):
 
 
 def test_hysteresis_of_the_37_9_is_the_ten_percent_of_fig_18():
-    np.testing.assert_allclose(hysteresis_width(load_preset('37-9 Masoneilan'), 40.0), 0.10,
-                               rtol=0.1)
+    np.testing.assert_allclose(
+        hysteresis_width(load_preset('37-9 Masoneilan'), 40.0), 0.10, rtol=0.1
+    )
 
 
 @pytest.mark.parametrize('name', preset_names())
@@ -112,7 +124,9 @@ def test_stem_rests_on_assembly_stops_inside_the_rated_stroke(name):
     quantum = params.sensor_span_mm / 4095
     np.testing.assert_allclose(
         [abs(discharged - closed_end), abs(charged - closed_end)],
-        [params.stop_discharged_mm, params.stop_charged_mm], atol=quantum)
+        [params.stop_discharged_mm, params.stop_charged_mm],
+        atol=quantum,
+    )
     assert 0 < min(discharged, charged) and max(discharged, charged) < params.stroke_mm
 
 
@@ -170,7 +184,9 @@ def test_stuck_stem_does_not_move_while_pressure_changes():
     sim.set_drive(0.3)
     run(sim, 0.04)
     sim.set_faults(Faults(stuck=True))
-    rows = np.vstack([forced(sim, DriveSource.CHARGE, 0.5), forced(sim, DriveSource.DISCHARGE, 0.5)])
+    rows = np.vstack(
+        [forced(sim, DriveSource.CHARGE, 0.5), forced(sim, DriveSource.DISCHARGE, 0.5)]
+    )
     assert np.ptp(rows[:, 1]) == 0.0
     assert np.ptp(rows[:, 2]) > 500
 
@@ -232,8 +248,9 @@ def test_batch_runs_the_same_equations_as_the_single_simulator():
         batch_reading = batch.advance(PERIOD_S, drives)
     singles = [run(sim, 200 * PERIOD_S)[-1] for sim in sims]
     np.testing.assert_allclose(batch_reading.travel_mm, [s[1] for s in singles], rtol=1e-9)
-    np.testing.assert_allclose(batch_reading.chamber_pressure_kpa, [s[2] for s in singles],
-                               rtol=1e-9)
+    np.testing.assert_allclose(
+        batch_reading.chamber_pressure_kpa, [s[2] for s in singles], rtol=1e-9
+    )
 
 
 def test_batch_faults_and_drive_sources_apply_per_actuator():
@@ -252,9 +269,14 @@ def test_batch_faults_and_drive_sources_apply_per_actuator():
 
 def test_geometry_defaults_track_table2_within_a_factor_of_two():
     for info in preset_table():
-        params = params_from_geometry(stroke_mm=info.stroke_mm, area_cm2=info.area_cm2,
-                                      volume_dm3=info.volume_dm3, supply_kpa=info.supply_kpa,
-                                      bench_kpa=info.bench_kpa, action=info.action)
+        params = params_from_geometry(
+            stroke_mm=info.stroke_mm,
+            area_cm2=info.area_cm2,
+            volume_dm3=info.volume_dm3,
+            supply_kpa=info.supply_kpa,
+            bench_kpa=info.bench_kpa,
+            action=info.action,
+        )
         result = identify_actuator(params, noise=False)
         ratios = np.array([result.t_up_s / info.t_up_s, result.t_down_s / info.t_down_s])
         assert np.all((ratios > 0.5) & (ratios < 2)), (info.name, ratios)
@@ -265,8 +287,9 @@ def test_invalid_parameters_are_rejected_with_the_values_named():
     with pytest.raises(SimError, match=r"stroke_mm=-1\.0 must be > 0"):
         with_overrides(good, stroke_mm=-1.0)
     with pytest.raises(SimError, match=r'bench_kpa=\(100\.0, 20\.0\) must be \(low, high\)'):
-        params_from_geometry(stroke_mm=20, area_cm2=100, volume_dm3=0.2, supply_kpa=140,
-                             bench_kpa=[100, 20])
+        params_from_geometry(
+            stroke_mm=20, area_cm2=100, volume_dm3=0.2, supply_kpa=140, bench_kpa=[100, 20]
+        )
     with pytest.raises(SimError, match=r"drive source 9 must be one of"):
         ActuatorSim(good).set_drive_source(9)
     with pytest.raises(SimError, match="action='sideways'"):
@@ -276,8 +299,9 @@ def test_invalid_parameters_are_rejected_with_the_values_named():
     with pytest.raises(SimError, match=r'supply_kpa=300\.0 cannot push the stem'):
         with_overrides(good, supply_kpa=300.0)
     with pytest.raises(SimError, match=r"unknown actuator parameters \['colour'\]"):
-        params_from_geometry(stroke_mm=20, area_cm2=100, volume_dm3=0.2, supply_kpa=140,
-                             colour='red')
+        params_from_geometry(
+            stroke_mm=20, area_cm2=100, volume_dm3=0.2, supply_kpa=140, colour='red'
+        )
     with pytest.raises(SimError, match=r'supply_factor=1\.5 must lie in \[0, 1\]'):
         ActuatorSim(good).set_faults(Faults(supply_factor=1.5))
     with pytest.raises(SimError, match=r'substep_s=0\.005 is not stable'):

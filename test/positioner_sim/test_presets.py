@@ -1,4 +1,5 @@
 """The Table 1 presets: names, data as in the paper, provenance, plausible calibration."""
+
 from __future__ import annotations
 
 import math
@@ -8,8 +9,13 @@ import pytest
 import yaml
 
 from positioner_sim.errors import SimError
-from positioner_sim.presets import (DATA_FILE, DEFAULT_PRESET, load_preset, preset_names,
-                                    preset_table)
+from positioner_sim.presets import (
+    DATA_FILE,
+    DEFAULT_PRESET,
+    load_preset,
+    preset_names,
+    preset_table,
+)
 
 TABLE_1 = [  # type, stroke mm, diameter mm, area cm2, volume dm3, supply kPa, action
     ('AT63SR5 Air Torque', 20.0, 63, 31.2, 0.063, 600, 'normal'),
@@ -23,8 +29,28 @@ TABLE_1 = [  # type, stroke mm, diameter mm, area cm2, volume dm3, supply kPa, a
     ('37-13 Masoneilan', 38.1, 320, 677, 2.581, 200, 'normal'),
     ('R1000 Polna', 50.0, 357, 1000, 5.000, 400, 'reverse'),
 ]
-TABLE_2 = [0.11, 0.25, 0.24, 0.28, 0.14, 0.69, 0.93, 2.07, 0.68, 2.40, 0.93, 2.23, 2.40, 5.13,
-           5.79, 9.95, 5.70, 16.51, 7.88, 23.98]
+TABLE_2 = [
+    0.11,
+    0.25,
+    0.24,
+    0.28,
+    0.14,
+    0.69,
+    0.93,
+    2.07,
+    0.68,
+    2.40,
+    0.93,
+    2.23,
+    2.40,
+    5.13,
+    5.79,
+    9.95,
+    5.70,
+    16.51,
+    7.88,
+    23.98,
+]
 
 
 def test_preset_names_are_table_1_first_column_in_order():
@@ -34,21 +60,35 @@ def test_preset_names_are_table_1_first_column_in_order():
 
 def test_preset_table_holds_table_1_and_table_2_verbatim():
     table = preset_table()
-    assert [(i.name, i.stroke_mm, i.diameter_mm, i.area_cm2, i.volume_dm3, i.supply_kpa, i.action)
-            for i in table] == TABLE_1
+    assert [
+        (i.name, i.stroke_mm, i.diameter_mm, i.area_cm2, i.volume_dm3, i.supply_kpa, i.action)
+        for i in table
+    ] == TABLE_1
     assert [t for i in table for t in (i.t_up_s, i.t_down_s)] == TABLE_2
 
 
 def test_presets_carry_table_1_geometry_into_the_parameters():
     for info in preset_table():
         params = load_preset(info.name)
-        assert (params.stroke_mm, params.area_cm2, params.volume_dm3, params.supply_kpa,
-                params.action, params.bench_kpa) == (info.stroke_mm, info.area_cm2,
-                                                     info.volume_dm3, info.supply_kpa,
-                                                     info.action, info.bench_kpa)
+        assert (
+            params.stroke_mm,
+            params.area_cm2,
+            params.volume_dm3,
+            params.supply_kpa,
+            params.action,
+            params.bench_kpa,
+        ) == (
+            info.stroke_mm,
+            info.area_cm2,
+            info.volume_dm3,
+            info.supply_kpa,
+            info.action,
+            info.bench_kpa,
+        )
         # Table 1's volume is the swept volume A x stroke.
-        np.testing.assert_allclose(info.area_cm2 * info.stroke_mm / 1e4, info.volume_dm3,
-                                   rtol=0.02)
+        np.testing.assert_allclose(
+            info.area_cm2 * info.stroke_mm / 1e4, info.volume_dm3, rtol=0.02
+        )
 
 
 def test_bench_ranges_of_figs_19_and_20():
@@ -59,7 +99,9 @@ def test_bench_ranges_of_figs_19_and_20():
 
 def test_load_preset_ignores_case_and_lists_valid_names_when_unknown():
     assert load_preset('r1000 POLNA').name == 'R1000 Polna'
-    with pytest.raises(SimError, match=r"unknown preset 'R2D2'; valid: AT63SR5 Air Torque, .*R1000"):
+    with pytest.raises(
+        SimError, match=r"unknown preset 'R2D2'; valid: AT63SR5 Air Torque, .*R1000"
+    ):
         load_preset('R2D2')
 
 
@@ -77,8 +119,10 @@ def test_every_number_in_the_data_file_says_where_it_comes_from():
     entries = yaml.safe_load(DATA_FILE.read_text(encoding='utf-8'))['presets']
     for entry in entries:
         assert set(entry) <= {'name', 'table1', 'table2', 'assumption', 'calibration'}
-        assert set(entry['calibration']) == {'charge_conductance_dm3_s_bar',
-                                             'discharge_conductance_dm3_s_bar'}
+        assert set(entry['calibration']) == {
+            'charge_conductance_dm3_s_bar',
+            'discharge_conductance_dm3_s_bar',
+        }
         assert all(math.isfinite(v) for v in entry['calibration'].values())
     # The stops differ per assembly: nothing downstream may assume 0..stroke or a common ratio.
     ratios = {load_preset(n).stop_charged_mm / load_preset(n).stroke_mm for n in preset_names()}

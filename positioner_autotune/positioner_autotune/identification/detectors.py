@@ -1,5 +1,6 @@
 """The detectors of the paper's Rule 2 as pure functions of readings: noise, motion, onset,
 rest, end stop, and the chamber pressure's rise and fall on charge (see docs/algorithm.md)."""
+
 from __future__ import annotations
 
 import math
@@ -21,8 +22,9 @@ def motion_threshold_mm(cfg: IdentificationConfig, noise_mm: float) -> float:
     return max(cfg.min_motion_mm, cfg.motion_noise_factor * max(noise_mm, cfg.resolution_mm))
 
 
-def onset_s(t: np.ndarray, x: np.ndarray, ref_mm: float, band_mm: float,
-            default_s: float) -> float:
+def onset_s(
+    t: np.ndarray, x: np.ndarray, ref_mm: float, band_mm: float, default_s: float
+) -> float:
     """When a motion away from ``ref_mm`` began: the last reading within ``band_mm`` of it
     (``default_s`` if none is)."""
     near = np.flatnonzero(np.abs(x - ref_mm) <= band_mm)
@@ -34,8 +36,15 @@ def still(t: np.ndarray, x: np.ndarray, threshold_mm: float) -> bool:
     return abs(line(t, x)[0]) * (t[-1] - t[0]) <= threshold_mm
 
 
-def rest_mm(t: np.ndarray, x: np.ndarray, p_kpa: np.ndarray | None, window_s: float,
-            filter_samples: int, noise_mm: float, cfg: IdentificationConfig) -> float | None:
+def rest_mm(
+    t: np.ndarray,
+    x: np.ndarray,
+    p_kpa: np.ndarray | None,
+    window_s: float,
+    filter_samples: int,
+    noise_mm: float,
+    cfg: IdentificationConfig,
+) -> float | None:
     """Travel where the stem rests over the readings ``t``, ``x`` of the last ``window_s``, or
     None while it moves; ``noise_mm`` is their own noise estimate.
 
@@ -49,7 +58,7 @@ def rest_mm(t: np.ndarray, x: np.ndarray, p_kpa: np.ndarray | None, window_s: fl
         return None
     k = filter_samples
     smoothed = np.convolve(x, np.full(k, 1.0 / k), mode='valid')
-    fitted = x_mean + slope * (t[k - 1:] - t_mean)
+    fitted = x_mean + slope * (t[k - 1 :] - t_mean)
     if np.max(np.abs(smoothed - fitted)) > 0.5 * motion_threshold_mm(cfg, noise_mm):
         return None
     if p_kpa is not None:
@@ -59,8 +68,9 @@ def rest_mm(t: np.ndarray, x: np.ndarray, p_kpa: np.ndarray | None, window_s: fl
     return float(x_mean + slope * (t[-1] - t_mean))
 
 
-def at_end_stop(x: np.ndarray, p_kpa: np.ndarray, start: int, onset: int,
-                threshold_mm: float) -> bool:
+def at_end_stop(
+    x: np.ndarray, p_kpa: np.ndarray, start: int, onset: int, threshold_mm: float
+) -> bool:
     """The stem stands at its end stop: still since reading ``start`` while the pressure rose
     enough to carry it ``threshold_mm`` further along the bench line it showed from reading
     ``onset`` (its motion's onset) to ``start``.
@@ -68,23 +78,32 @@ def at_end_stop(x: np.ndarray, p_kpa: np.ndarray, start: int, onset: int,
     A stem still on its spring follows the chamber pressure by that line; a stem creeping toward
     a balance near the supply moves with the pressure and is not at its stop.
     """
-    if not (start > onset and math.isfinite(p_kpa[start]) and math.isfinite(p_kpa[onset])
-            and math.isfinite(p_kpa[-1])):
+    if not (
+        start > onset
+        and math.isfinite(p_kpa[start])
+        and math.isfinite(p_kpa[onset])
+        and math.isfinite(p_kpa[-1])
+    ):
         return False
-    bench_mm_per_kpa = (x[start] - x[onset]) / (p_kpa[start] - p_kpa[onset]) \
-        if p_kpa[start] > p_kpa[onset] else 0.0
+    bench_mm_per_kpa = (
+        (x[start] - x[onset]) / (p_kpa[start] - p_kpa[onset])
+        if p_kpa[start] > p_kpa[onset]
+        else 0.0
+    )
     return abs(bench_mm_per_kpa) * (p_kpa[-1] - p_kpa[start]) > threshold_mm
 
 
-def pressure_never_rose(entry_kpa: float | None, max_kpa: float,
-                        cfg: IdentificationConfig) -> bool:
+def pressure_never_rose(
+    entry_kpa: float | None, max_kpa: float, cfg: IdentificationConfig
+) -> bool:
     """A charge from ``entry_kpa`` has not raised the chamber pressure by supply_rise_kpa (False
     without the pressure)."""
     return entry_kpa is not None and max_kpa < entry_kpa + cfg.supply_rise_kpa
 
 
-def supply_fell(entry_kpa: float, max_kpa: float, now_kpa: float,
-                cfg: IdentificationConfig) -> bool:
+def supply_fell(
+    entry_kpa: float, max_kpa: float, now_kpa: float, cfg: IdentificationConfig
+) -> bool:
     """A charge's pressure rose from ``entry_kpa`` to ``max_kpa``, then fell back to ``now_kpa`` by
     over half its rise (and supply_rise_kpa).
 

@@ -3,6 +3,7 @@
 Pure functions of arrays: a line, a trailing mean, a crossing timed by a local line, the bench
 line p(travel) and the first-order response of the quick T_down (see docs/algorithm.md).
 """
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,9 @@ def trailing_mean(t: np.ndarray, x: np.ndarray, window_s: float) -> np.ndarray:
     return (cumulative[stop] - cumulative[start]) / (stop - start)
 
 
-def crossing_time(t: np.ndarray, x: np.ndarray, level_mm: float, centre_s: float,
-                  half_s: float) -> float:
+def crossing_time(
+    t: np.ndarray, x: np.ndarray, level_mm: float, centre_s: float, half_s: float
+) -> float:
     """When the travel (``t``, ``x``: the readings within ``half_s`` of ``centre_s``, at least two)
     crossed ``level_mm``: a line fitted to them, solved for the level, clamped to the window."""
     slope, t_mean, x_mean = line(t, x)
@@ -39,8 +41,9 @@ def crossing_time(t: np.ndarray, x: np.ndarray, level_mm: float, centre_s: float
     return min(max(t_mean + (level_mm - x_mean) / slope, centre_s - half_s), centre_s + half_s)
 
 
-def half_width_s(span_s: float, travel: float, range_mm: float, band_mm: float,
-                 least_s: float) -> float:
+def half_width_s(
+    span_s: float, travel: float, range_mm: float, band_mm: float, least_s: float
+) -> float:
     """Half-width of the line fit that times a crossing: enough travel to beat ``band_mm`` at the
     speed of ``travel`` (a fraction of ``range_mm``) in ``span_s`` between two rough crossings of
     the same motion; capped at a tenth of that time, at least ``least_s``."""
@@ -86,6 +89,7 @@ def first_order(t: np.ndarray, f: np.ndarray) -> FirstOrder:
     """Fit :class:`FirstOrder` to ``f`` over ``t`` (from 0) by linear least squares in (f0, lam,
     mu), the integral smoothing the readings' noise."""
     integral = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(t))))
-    f0, lam, mu = np.linalg.lstsq(np.column_stack((np.ones_like(t), integral, t)), f,
-                                  rcond=None)[0]
+    f0, lam, mu = np.linalg.lstsq(np.column_stack((np.ones_like(t), integral, t)), f, rcond=None)[
+        0
+    ]
     return FirstOrder(f0, lam, mu)

@@ -5,6 +5,7 @@ The caller feeds ``(t_s, travel_mm[, chamber_pressure_kpa])`` samples and applie
 virtual time (the lab) and offline over a recording (:func:`identify_samples`). The steps, the
 detectors and the two methods are explained in docs/algorithm.md.
 """
+
 from __future__ import annotations
 
 import math
@@ -101,14 +102,20 @@ class Identifier:
     def start(self, t_s: float) -> DriveRequest:
         """Step 1: begin at ``t_s``; the caller discharges the chamber."""
         if self._t0 is not None:
-            raise AutotuneError('Identifier.start() called twice; use a new Identifier for a new '
-                                'experiment')
+            raise AutotuneError(
+                'Identifier.start() called twice; use a new Identifier for a new experiment'
+            )
         self._t0 = self._last_t = t_s
         self._enter(Step.DISCHARGE, t_s)
         return DriveRequest.DISCHARGE
 
-    def update(self, t_s: float, travel_mm: float, chamber_pressure_kpa: float | None = None,
-               charging: bool | None = None) -> DriveRequest | None:
+    def update(
+        self,
+        t_s: float,
+        travel_mm: float,
+        chamber_pressure_kpa: float | None = None,
+        charging: bool | None = None,
+    ) -> DriveRequest | None:
         """Feed one sample; return the new drive request when it changes, else None.
 
         ``charging``, when the actuator reports it (ActuatorState.drive_source == CHARGE), says
@@ -151,20 +158,26 @@ class Identifier:
         if self._t0 is None or self.done:
             return
         self._last_t = max(self._last_t, t_s)
-        self.error = self._error(FailureReason.CANCELLED,
-                                 f'cancelled after {self.elapsed_s:.2f} s')
+        self.error = self._error(
+            FailureReason.CANCELLED, f'cancelled after {self.elapsed_s:.2f} s'
+        )
 
     # --- the steps ------------------------------------------------------------------------------
     def _advance(self, t_s: float) -> DriveRequest | None:
         if self._noise_seen and self._run.frozen(t_s, self.config.frozen_window_s):
-            raise self._error(FailureReason.SENSOR_FROZEN,
-                              f'travel reads exactly {self._run.value!r} mm for '
-                              f'{self._run.lasted_s(t_s):.2f} s although it was noisy '
-                              f'(std {self._rec.noise_mm:.4f} mm) before')
+            raise self._error(
+                FailureReason.SENSOR_FROZEN,
+                f'travel reads exactly {self._run.value!r} mm for '
+                f'{self._run.lasted_s(t_s):.2f} s although it was noisy '
+                f'(std {self._rec.noise_mm:.4f} mm) before',
+            )
         cfg, rec, crossings = self.config, self._rec, self._rec.crossings
         x = rec.filtered(t_s)
-        if (not self._moved and abs(x - self._ref_mm) > self._motion_threshold_mm()
-                and self._confirm_motion(t_s, x)):
+        if (
+            not self._moved
+            and abs(x - self._ref_mm) > self._motion_threshold_mm()
+            and self._confirm_motion(t_s, x)
+        ):
             self._moved, self._onset_t, self._detected_t = True, self._onset(), t_s
         if self.step == Step.DISCHARGE:
             self._enter(Step.FIND_X1, t_s)
@@ -186,9 +199,11 @@ class Identifier:
                         return self._retry_discharge(t_s)
                     if self._supply_fell(t_s):
                         raise self._supply_fell_error(t_s)
-                    raise self._error(FailureReason.RANGE_TOO_SMALL,
-                                      f'x1 {x1:.3f} mm, x2 {x2:.3f} mm: range '
-                                      f'{abs(x2 - x1):.3f} mm < min_range_mm {cfg.min_range_mm:g}')
+                    raise self._error(
+                        FailureReason.RANGE_TOO_SMALL,
+                        f'x1 {x1:.3f} mm, x2 {x2:.3f} mm: range '
+                        f'{abs(x2 - x1):.3f} mm < min_range_mm {cfg.min_range_mm:g}',
+                    )
                 rec.x2_mm = x2
                 self._strategy = self._strategy.after_x2(rec, self._entry_index, self._onset_t)
                 self._enter(Step.DISCHARGE_TO_95, t_s)
@@ -230,8 +245,12 @@ class Identifier:
         again (:func:`full.charge_in_time`)."""
         rec = self._rec
         charge_t = rec.crossings['charge']
-        t_up_s = float(rec.crossing_time(rec.crossings['up_end'], self.config.up_end_fraction,
-                                         rec.up_half_width_s()) - charge_t)
+        t_up_s = float(
+            rec.crossing_time(
+                rec.crossings['up_end'], self.config.up_end_fraction, rec.up_half_width_s()
+            )
+            - charge_t
+        )
         rec.t_up_tries.append((charge_t - self._charge_request_t, t_up_s, charge_t))
         return charge_in_time(self.config, rec.t_up_tries, self._charge_latencies_s)
 
@@ -256,8 +275,9 @@ class Identifier:
         if step <= Step.FIND_X2:
             self._limit_s = cfg.step_timeout_s
         elif step != Step.DISCHARGE_TO_5:  # scaled from the discharge (step 2) and charge (step 3)
-            self._limit_s = self._scaled(max(self._durations[Step.FIND_X1 - 1],
-                                             self._durations[Step.FIND_X2 - 1]))
+            self._limit_s = self._scaled(
+                max(self._durations[Step.FIND_X1 - 1], self._durations[Step.FIND_X2 - 1])
+            )
         else:  # 35 % -> 5 % takes about as long as 95 % -> 35 %
             self._limit_s = self._scaled(crossings['down_end'] - crossings['down_start'])
 
@@ -275,8 +295,12 @@ class Identifier:
         """Step 3 found no range (no motion, or back to x1) after a step 2 that saw no motion, and
         no pressure tells why: the stem may have rested at the charged stop all along, its
         discharge dead time longer than quiet_s."""
-        return (self.step == Step.FIND_X2 and self._rest_x1 and self._p_entry_kpa is None
-                and not self._retried)
+        return (
+            self.step == Step.FIND_X2
+            and self._rest_x1
+            and self._p_entry_kpa is None
+            and not self._retried
+        )
 
     def _retry_discharge(self, t_s: float) -> DriveRequest:
         """Repeat step 2 once, this time waiting (up to step_timeout_s) for a motion."""
@@ -288,8 +312,9 @@ class Identifier:
         """Half-width of the fits that time the crossings of steps 4-5."""
         cfg, crossings = self.config, self._rec.crossings
         event, fraction = self._strategy.down_end(cfg)
-        return self._rec.half_width_s(crossings[event] - crossings['down_start'],
-                                      cfg.down_start_fraction - fraction)
+        return self._rec.half_width_s(
+            crossings[event] - crossings['down_start'], cfg.down_start_fraction - fraction
+        )
 
     def _finish(self, t_s: float) -> None:
         cfg, rec = self.config, self._rec
@@ -303,23 +328,38 @@ class Identifier:
         t_down_s = float(read_off.t35_s - t95)
         # readings that jump about can time crossings out of order
         if not (t_up_s > 0.0 and t_down_s > 0.0):
-            raise self._error(FailureReason.IMPLAUSIBLE, f'T_up {t_up_s:.6g} s, T_down '
-                              f'{t_down_s:.6g} s: a time constant must be positive; spikes or '
-                              'dropouts in the travel reading?')
+            raise self._error(
+                FailureReason.IMPLAUSIBLE,
+                f'T_up {t_up_s:.6g} s, T_down '
+                f'{t_down_s:.6g} s: a time constant must be positive; spikes or '
+                'dropouts in the travel reading?',
+            )
         # the sampler's own period, for both spans
         period_s = float(np.median(np.diff(rec.trace.t)))
         self._check_readings('T_down', t95, down_to, t_down_s, down_half_s, period_s)
-        self._check_readings('T_up', read_off.up_from_s, read_off.up_to_s, t_up_s,
-                             read_off.up_margin_s, period_s)
+        self._check_readings(
+            'T_up', read_off.up_from_s, read_off.up_to_s, t_up_s, read_off.up_margin_s, period_s
+        )
         self._book(t_s)
         self.result = IdentificationResult(
-            x1_mm=rec.x1_mm, x2_mm=rec.x2_mm, t_up_s=t_up_s, t_down_s=t_down_s,
+            x1_mm=rec.x1_mm,
+            x2_mm=rec.x2_mm,
+            t_up_s=t_up_s,
+            t_down_s=t_down_s,
             duration_s=float(t_s - self._t0),
             step_durations_s=tuple(float(d) for d in self._durations),
-            method=self._strategy.name)
+            method=self._strategy.name,
+        )
 
-    def _check_readings(self, name: str, from_s: float, to_s: float, timed_s: float,
-                        margin_s: float, period_s: float) -> None:
+    def _check_readings(
+        self,
+        name: str,
+        from_s: float,
+        to_s: float,
+        timed_s: float,
+        margin_s: float,
+        period_s: float,
+    ) -> None:
         """Fail when the span that timed ``name``, widened by its crossings' fit half-width
         ``margin_s``, misses readings (``period_s``: the median spacing of all readings).
 
@@ -338,12 +378,14 @@ class Identifier:
         worst, gap_s = detectors.largest_gap(t[lo:hi])
         allowed_s = max(cfg.max_gap_periods * period_s, cfg.max_gap_fraction * timed_s)
         if gap_s > allowed_s:
-            raise self._error(FailureReason.READINGS_LOST,
-                              f'no reading for {1e3 * gap_s:.1f} ms from '
-                              f'{t[lo + worst] - self._t0:.3f} s, '
-                              f'within the span that timed {name} ({timed_s:.3f} s; readings '
-                              f'every {1e3 * period_s:.2f} ms, at most {1e3 * allowed_s:.1f} ms '
-                              'missing allowed): an overloaded host or a lossy link; run it again')
+            raise self._error(
+                FailureReason.READINGS_LOST,
+                f'no reading for {1e3 * gap_s:.1f} ms from '
+                f'{t[lo + worst] - self._t0:.3f} s, '
+                f'within the span that timed {name} ({timed_s:.3f} s; readings '
+                f'every {1e3 * period_s:.2f} ms, at most {1e3 * allowed_s:.1f} ms '
+                'missing allowed): an overloaded host or a lossy link; run it again',
+            )
 
     # --- detectors ------------------------------------------------------------------------------
     def _record(self, t_s: float, travel_mm: float) -> None:
@@ -369,8 +411,9 @@ class Identifier:
         of the reference."""
         trace, first = self._rec.trace, self._entry_index
         band_mm = 3.0 * max(self._rec.noise_mm, self.config.resolution_mm)
-        return detectors.onset_s(trace.t[first:], trace.x[first:], self._ref_mm, band_mm,
-                                 self._entry_t)
+        return detectors.onset_s(
+            trace.t[first:], trace.x[first:], self._ref_mm, band_mm, self._entry_t
+        )
 
     def _motion_threshold_mm(self) -> float:
         return detectors.motion_threshold_mm(self.config, self._rec.noise_mm)
@@ -387,10 +430,19 @@ class Identifier:
         """
         cfg = self.config
         if self._moved:
-            settle_max_s = (self._strategy.x1_settle_max_s(cfg) if self.step == Step.FIND_X1
-                            else cfg.settle_max_s)
-            window_s = min(max(cfg.settle_fraction * (t_s - self._onset_t),
-                               self._detected_t - self._onset_t, cfg.settle_min_s), settle_max_s)
+            settle_max_s = (
+                self._strategy.x1_settle_max_s(cfg)
+                if self.step == Step.FIND_X1
+                else cfg.settle_max_s
+            )
+            window_s = min(
+                max(
+                    cfg.settle_fraction * (t_s - self._onset_t),
+                    self._detected_t - self._onset_t,
+                    cfg.settle_min_s,
+                ),
+                settle_max_s,
+            )
         elif quiet and t_s - self._entry_t >= self._quiet_window_s(t_s):
             window_s = self._quiet_window_s(t_s)
         else:
@@ -424,8 +476,15 @@ class Identifier:
         self._rec.noise_mm = detectors.noise_std(x)
         # samples of the trailing mean
         filter_samples = max(1, trace.n - trace.after(t_s - cfg.crossing_filter_s))
-        rest = detectors.rest_mm(t, x, None if self._moved else trace.p_kpa[start:], window_s,
-                                 filter_samples, self._rec.noise_mm, cfg)
+        rest = detectors.rest_mm(
+            t,
+            x,
+            None if self._moved else trace.p_kpa[start:],
+            window_s,
+            filter_samples,
+            self._rec.noise_mm,
+            cfg,
+        )
         if rest is not None:
             self._noise_seen = self._noise_seen or shows_noise(x)
         return rest
@@ -439,10 +498,12 @@ class Identifier:
         if self._p_entry_kpa is None or charged_s < cfg.supply_check_s or self._moved_toward_x2():
             return
         if self._pressure_never_rose():
-            raise self._error(FailureReason.SUPPLY_LOST,
-                              f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to at most '
-                              f'{self._p_max_kpa:.1f} kPa in {charged_s:.2f} s of charging '
-                              f'(< {cfg.supply_rise_kpa:g} kPa)')
+            raise self._error(
+                FailureReason.SUPPLY_LOST,
+                f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to at most '
+                f'{self._p_max_kpa:.1f} kPa in {charged_s:.2f} s of charging '
+                f'(< {cfg.supply_rise_kpa:g} kPa)',
+            )
         if self._supply_fell(t_s):
             raise self._supply_fell_error(t_s)
 
@@ -481,15 +542,18 @@ class Identifier:
         """This charge's pressure rose, then fell back (:func:`detectors.supply_fell`)."""
         if self._p_entry_kpa is None or not self._rec.trace.n:
             return False
-        return detectors.supply_fell(self._p_entry_kpa, self._p_max_kpa,
-                                     self._rec.pressure_now(t_s), self.config)
+        return detectors.supply_fell(
+            self._p_entry_kpa, self._p_max_kpa, self._rec.pressure_now(t_s), self.config
+        )
 
     def _supply_fell_error(self, t_s: float) -> IdentificationError:
-        return self._error(FailureReason.SUPPLY_LOST,
-                           f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to '
-                           f'{self._p_max_kpa:.1f} kPa, then fell to '
-                           f'{self._rec.pressure_now(t_s):.1f} kPa in '
-                           f'{self._charged_s(t_s):.2f} s of charging')
+        return self._error(
+            FailureReason.SUPPLY_LOST,
+            f'chamber pressure rose from {self._p_entry_kpa:.1f} kPa to '
+            f'{self._p_max_kpa:.1f} kPa, then fell to '
+            f'{self._rec.pressure_now(t_s):.1f} kPa in '
+            f'{self._charged_s(t_s):.2f} s of charging',
+        )
 
     def _deadline_error(self, t_s: float) -> IdentificationError:
         """Classify a missed deadline: a stem that does not move (or no pressure on charge) versus
@@ -497,32 +561,50 @@ class Identifier:
         rec = self._rec
         waited_s = t_s - self._entry_t
         x = rec.filtered(t_s) if rec.trace.n else math.nan
-        where = (f'travel {100.0 * rec.fraction(x):.1f} %' if rec.x2_mm is not None
-                 else f'travel {x:.3f} mm')
-        if ((self.step >= Step.FIND_X2 or self._retried)
-                and (not self._moved or self._at_rest(t_s))):
+        where = (
+            f'travel {100.0 * rec.fraction(x):.1f} %'
+            if rec.x2_mm is not None
+            else f'travel {x:.3f} mm'
+        )
+        if (self.step >= Step.FIND_X2 or self._retried) and (
+            not self._moved or self._at_rest(t_s)
+        ):
             charging = self.step in (Step.FIND_X2, Step.TIME_T_UP)
             if charging and self._pressure_never_rose():
-                return self._error(FailureReason.SUPPLY_LOST,
-                                   f'no pressure rise ({self._p_entry_kpa:.1f} -> '
-                                   f'{self._p_max_kpa:.1f} kPa) and no motion '
-                                   f'in {self._charged_s(t_s):.2f} s of charging')
+                return self._error(
+                    FailureReason.SUPPLY_LOST,
+                    f'no pressure rise ({self._p_entry_kpa:.1f} -> '
+                    f'{self._p_max_kpa:.1f} kPa) and no motion '
+                    f'in {self._charged_s(t_s):.2f} s of charging',
+                )
             if charging and self._supply_fell(t_s):
                 return self._supply_fell_error(t_s)
             unchanged_s = self._run.lasted_s(t_s)
-            hint = (f'the reading did not change at all for {unchanged_s:.2f} s: frozen sensor?'
-                    if unchanged_s >= waited_s else 'stuck stem?')
-            return self._error(FailureReason.NO_MOTION,
-                               f'the stem did not move on {"charge" if charging else "discharge"} '
-                               f'in {waited_s:.2f} s: {where}, moved less than '
-                               f'{self._motion_threshold_mm():.3f} mm ({hint})')
-        return self._error(FailureReason.TIMEOUT, f'not finished after {waited_s:.2f} s '
-                           f'(limit {self._step_limit() - self._entry_t:.2f} s), {where}')
+            hint = (
+                f'the reading did not change at all for {unchanged_s:.2f} s: frozen sensor?'
+                if unchanged_s >= waited_s
+                else 'stuck stem?'
+            )
+            return self._error(
+                FailureReason.NO_MOTION,
+                f'the stem did not move on {"charge" if charging else "discharge"} '
+                f'in {waited_s:.2f} s: {where}, moved less than '
+                f'{self._motion_threshold_mm():.3f} mm ({hint})',
+            )
+        return self._error(
+            FailureReason.TIMEOUT,
+            f'not finished after {waited_s:.2f} s '
+            f'(limit {self._step_limit() - self._entry_t:.2f} s), {where}',
+        )
 
 
-def identify_samples(samples: Iterable[Sequence[float]],
-                     config: IdentificationConfig | None = None, *, start_s: float | None = None,
-                     method: str = 'full') -> IdentificationResult:
+def identify_samples(
+    samples: Iterable[Sequence[float]],
+    config: IdentificationConfig | None = None,
+    *,
+    start_s: float | None = None,
+    method: str = 'full',
+) -> IdentificationResult:
     """Replay a recorded experiment through the same :class:`Identifier` and return its result.
 
     ``samples`` are rows ``(t_s, travel_mm)``, ``(t_s, travel_mm, chamber_pressure_kpa)`` or
@@ -537,8 +619,9 @@ def identify_samples(samples: Iterable[Sequence[float]],
         t_s, travel_mm, *rest = row
         if identifier.step == Step.NOT_STARTED:
             identifier.start(float(t_s) if start_s is None else start_s)
-        pressure_kpa = float(rest[0]) if rest and rest[0] is not None and math.isfinite(rest[0]) \
-            else None
+        pressure_kpa = (
+            float(rest[0]) if rest and rest[0] is not None and math.isfinite(rest[0]) else None
+        )
         charging = bool(rest[1]) if len(rest) > 1 else None
         identifier.update(float(t_s), float(travel_mm), pressure_kpa, charging)
         if identifier.done:
@@ -546,7 +629,9 @@ def identify_samples(samples: Iterable[Sequence[float]],
     if identifier.error is not None:
         raise identifier.error
     if identifier.result is None:
-        raise IdentificationError(FailureReason.INCOMPLETE,
-                                  f'the recording ends in step {identifier.step} '
-                                  f'({identifier.step_name}) after {identifier.elapsed_s:.2f} s')
+        raise IdentificationError(
+            FailureReason.INCOMPLETE,
+            f'the recording ends in step {identifier.step} '
+            f'({identifier.step_name}) after {identifier.elapsed_s:.2f} s',
+        )
     return identifier.result

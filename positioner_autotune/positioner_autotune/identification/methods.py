@@ -3,6 +3,7 @@
 The machine runs the steps; a :class:`Method` says where step 5 ends, whether the second stroke
 (steps 6-7) runs, how steps 2-3 judge the stem at rest, and reads T_up and T_down off the record.
 """
+
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
@@ -61,7 +62,8 @@ class Method(ABC):
         """The crossing event that ends step 5, and its fraction."""
 
     @abstractmethod
-    def read_off(self, record: Record, t95_s: float, down_to_s: float, down_half_s: float,
-                 fail: Fail) -> ReadOff:
+    def read_off(
+        self, record: Record, t95_s: float, down_to_s: float, down_half_s: float, fail: Fail
+    ) -> ReadOff:
         """T_up and the 35 % time, from the 95 % and step 5's last crossings (timed with fits of
         half-width ``down_half_s``)."""

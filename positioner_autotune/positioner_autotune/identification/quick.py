@@ -5,6 +5,7 @@ discharge; T_up is read back from step 3's charge, corrected from the chamber pr
 step 7's start from the discharging branch adds. Without the chamber pressure it goes on as
 ``full``. Steps 2-3 end sooner when the pressure shows the stem at rest. See docs/algorithm.md.
 """
+
 from __future__ import annotations
 
 import math
@@ -56,8 +57,9 @@ class Quick(Method):
         (:func:`detectors.at_end_stop` over settle_min_s)."""
         cfg, trace = record.config, record.trace
         start, onset = trace.after(t_s - cfg.settle_min_s), trace.after(onset_t)
-        if detectors.at_end_stop(trace.x, trace.p_kpa, start, onset,
-                                 detectors.motion_threshold_mm(cfg, record.noise_mm)):
+        if detectors.at_end_stop(
+            trace.x, trace.p_kpa, start, onset, detectors.motion_threshold_mm(cfg, record.noise_mm)
+        ):
             return cfg.settle_min_s
         return None
 
@@ -83,13 +85,18 @@ class Quick(Method):
         half_s = self._half_width_s(record, start_s, end_s)
         t05 = record.crossing_time(start_s, cfg.up_start_fraction, half_s)
         t65 = record.crossing_time(end_s, cfg.up_end_fraction, half_s)
-        p35_kpa = record.pressure_fit(record.crossing_time(mid_s, cfg.down_end_fraction, half_s),
-                                      half_s)[0]
+        p35_kpa = record.pressure_fit(
+            record.crossing_time(mid_s, cfg.down_end_fraction, half_s), half_s
+        )[0]
         charge_t = record.crossings['charge']
         stuck_s = onset_t - charge_t
         rate_kpa_s = record.pressure_rate(charge_t + 0.7 * stuck_s, onset_t)
-        if not (math.isfinite(p35_kpa) and math.isfinite(rate_kpa_s) and rate_kpa_s > 0.0
-                and stuck_s > 0.0):
+        if not (
+            math.isfinite(p35_kpa)
+            and math.isfinite(rate_kpa_s)
+            and rate_kpa_s > 0.0
+            and stuck_s > 0.0
+        ):
             return None
         return _ReadBack(start_s, end_s, float(t65 - t05), p35_kpa, rate_kpa_s)
 
@@ -102,14 +109,19 @@ class Quick(Method):
     def down_end(self, cfg: IdentificationConfig) -> tuple[str, float]:
         return 'quick_down_end', cfg.quick_down_end_fraction
 
-    def read_off(self, record: Record, t95_s: float, down_to_s: float, down_half_s: float,
-                 fail: Fail) -> ReadOff:
+    def read_off(
+        self, record: Record, t95_s: float, down_to_s: float, down_half_s: float, fail: Fail
+    ) -> ReadOff:
         up = self._up
         t35_s = _read_off_t35(record, t95_s, down_to_s, fail)
         t_up_s = _t_up_s(record, up, t95_s, down_to_s, down_half_s, fail)
-        return ReadOff(t35_s=t35_s, t_up_s=t_up_s, up_from_s=record.crossings['charge'],
-                       up_to_s=up.end_s, up_margin_s=self._half_width_s(record, up.start_s,
-                                                                          up.end_s))
+        return ReadOff(
+            t35_s=t35_s,
+            t_up_s=t_up_s,
+            up_from_s=record.crossings['charge'],
+            up_to_s=up.end_s,
+            up_margin_s=self._half_width_s(record, up.start_s, up.end_s),
+        )
 
 
 def _read_off_t35(record: Record, t95_s: float, t_end_s: float, fail: Fail) -> float:
@@ -122,22 +134,30 @@ def _read_off_t35(record: Record, t95_s: float, t_end_s: float, fail: Fail) -> f
     t = trace.t[lo:hi] - t95_s
     f = record.fraction(trace.x[lo:hi])
     if len(t) < MIN_WINDOW_SAMPLES:
-        raise fail(FailureReason.IMPLAUSIBLE, f'{len(t)} readings from the 95 % to the '
-                   f'{100 * cfg.quick_down_end_fraction:g} % crossing: too few to read 35 % off')
+        raise fail(
+            FailureReason.IMPLAUSIBLE,
+            f'{len(t)} readings from the 95 % to the '
+            f'{100 * cfg.quick_down_end_fraction:g} % crossing: too few to read 35 % off',
+        )
     fit = fits.first_order(t, f)
 
     def when_s(fraction: float) -> float:
         if not fit.reaches(fraction):
-            raise fail(FailureReason.IMPLAUSIBLE, f'the discharge from 95 % to '
-                       f'{100 * cfg.quick_down_end_fraction:g} % (rate {fit.lam:.4g}/s, '
-                       f'slope {fit.slope0:.4g}/s) never reaches {100 * fraction:g} %: '
-                       'not a one-way stroke?')
+            raise fail(
+                FailureReason.IMPLAUSIBLE,
+                f'the discharge from 95 % to '
+                f'{100 * cfg.quick_down_end_fraction:g} % (rate {fit.lam:.4g}/s, '
+                f'slope {fit.slope0:.4g}/s) never reaches {100 * fraction:g} %: '
+                'not a one-way stroke?',
+            )
         return fit.time_to_s(fraction)
+
     return float(t95_s + when_s(cfg.down_end_fraction) - when_s(cfg.down_start_fraction))
 
 
-def _t_up_s(record: Record, up: _ReadBack, t95_s: float, t_end_s: float, half_s: float,
-            fail: Fail) -> float:
+def _t_up_s(
+    record: Record, up: _ReadBack, t95_s: float, t_end_s: float, half_s: float, fail: Fail
+) -> float:
     """Step 3's 5 % -> 65 % time plus what step 7's start from the discharging branch adds: the
     climb across the friction band at the stuck charging rate, the climb over what the discharge
     lost while step 6's detector lagged, and the I/P transducer's reversal (docs/algorithm.md).
@@ -151,10 +171,16 @@ def _t_up_s(record: Record, up: _ReadBack, t95_s: float, t_end_s: float, half_s:
     fall_end_kpa_s = record.pressure_fit(t_end_s, half_s)[1]
     fall95_kpa_s = record.pressure_fit(t95_s, half_s)[1]
     p_discharging_kpa = record.bench_line_kpa(t95_s, t_end_s, cfg.down_end_fraction)
-    if not (math.isfinite(p_discharging_kpa) and math.isfinite(fall95_kpa_s)
-            and math.isfinite(fall_end_kpa_s)):
-        raise fail(FailureReason.IMPLAUSIBLE, 'no chamber pressure readings from the 95 % to the '
-                   f'{100 * cfg.quick_down_end_fraction:g} % crossing, which the quick T_up needs')
+    if not (
+        math.isfinite(p_discharging_kpa)
+        and math.isfinite(fall95_kpa_s)
+        and math.isfinite(fall_end_kpa_s)
+    ):
+        raise fail(
+            FailureReason.IMPLAUSIBLE,
+            'no chamber pressure readings from the 95 % to the '
+            f'{100 * cfg.quick_down_end_fraction:g} % crossing, which the quick T_up needs',
+        )
     band_kpa = max(up.p35_kpa - p_discharging_kpa, 0.0)
     end = cfg.quick_down_end_fraction
     to_5 = (end - cfg.up_start_fraction) / (cfg.down_start_fraction - end)

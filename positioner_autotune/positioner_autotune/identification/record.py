@@ -1,6 +1,7 @@
 """What an experiment has measured so far, shared by the step machine and the read-offs: the
 samples, the range x1..x2, the rough crossing times and the noise estimate, with the fits that
 time crossings and read the chamber pressure off them."""
+
 from __future__ import annotations
 
 import math
@@ -42,14 +43,17 @@ class Record:
         fraction) in ``span_s``: :func:`fits.half_width_s` against the present noise."""
         cfg = self.config
         band_mm = 2.0 * cfg.settle_noise_factor * max(self.noise_mm, cfg.resolution_mm)
-        return fits.half_width_s(span_s, travel, abs(self.x2_mm - self.x1_mm), band_mm,
-                                 cfg.crossing_fit_s)
+        return fits.half_width_s(
+            span_s, travel, abs(self.x2_mm - self.x1_mm), band_mm, cfg.crossing_fit_s
+        )
 
     def up_half_width_s(self) -> float:
         """Half-width of the fits that time step 7's crossings."""
         cfg = self.config
-        return self.half_width_s(self.crossings['up_end'] - self.crossings['charge'],
-                                 cfg.up_end_fraction - cfg.up_start_fraction)
+        return self.half_width_s(
+            self.crossings['up_end'] - self.crossings['charge'],
+            cfg.up_end_fraction - cfg.up_start_fraction,
+        )
 
     def crossing_time(self, rough_s: float, fraction: float, half_s: float) -> float:
         """Time the travel crossed ``fraction``, detected at ``rough_s``: a line fitted over
@@ -87,8 +91,9 @@ class Record:
         readings from ``from_s`` to ``to_s`` (nan without enough of them)."""
         trace = self.trace
         lo, hi = trace.after(from_s), trace.after(to_s)
-        fitted = fits.known_line(self.fraction(trace.x[lo:hi]), trace.p_kpa[lo:hi],
-                                 MIN_WINDOW_SAMPLES)
+        fitted = fits.known_line(
+            self.fraction(trace.x[lo:hi]), trace.p_kpa[lo:hi], MIN_WINDOW_SAMPLES
+        )
         if fitted is None:
             return math.nan
         slope_kpa, f_mean, p_mean_kpa = fitted

@@ -1,4 +1,5 @@
 """The samples of one experiment, stored for the detectors and the fits."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -23,15 +24,15 @@ class Trace:
 
     @property
     def t(self) -> np.ndarray:
-        return self._data[0, :self.n]
+        return self._data[0, : self.n]
 
     @property
     def x(self) -> np.ndarray:
-        return self._data[1, :self.n]
+        return self._data[1, : self.n]
 
     @property
     def p_kpa(self) -> np.ndarray:
-        return self._data[2, :self.n]
+        return self._data[2, : self.n]
 
     def after(self, t_s: float) -> int:
         """Index of the first sample later than ``t_s``."""
@@ -40,4 +41,4 @@ class Trace:
     def trailing_mean(self, values: np.ndarray, t_s: float, window_s: float) -> float:
         """Mean of ``values`` (a row of this trace) over the ``window_s`` before ``t_s``, at least
         the last sample."""
-        return float(values[min(self.after(t_s - window_s), self.n - 1):].mean())
+        return float(values[min(self.after(t_s - window_s), self.n - 1) :].mean())

@@ -1,4 +1,6 @@
-"""``positioner autotune``: call a running cell's autotune action and print the result; or a fleet's."""
+"""``positioner autotune``: call a running cell's autotune action and print the result; or a
+fleet's."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,26 +14,69 @@ from positioner_bringup.cell import namespace_path
 from positioner_bringup.errors import CellError
 from positioner_bringup.errors import CommandError
 from positioner_bringup.errors import PlantError
-from positioner_bringup.fleet import DISCOVERY_TIMEOUT_S, RESULT_FIELDS, CellRun, Fleet, Phase, table, watch_for_cells
+from positioner_bringup.fleet import (
+    DISCOVERY_TIMEOUT_S,
+    RESULT_FIELDS,
+    CellRun,
+    Fleet,
+    Phase,
+    table,
+    watch_for_cells,
+)
 from positioner_bringup.plant import cells_from_file
 from positioner_runtime.names import AUTOTUNE
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser('autotune', help="autotune a running cell (its 'autotune' action)")
-    parser.add_argument('-n', '--namespace', action='append', default=None,
-                        help='namespace of the cell; repeated: autotune these cells together')
-    fleet = parser.add_argument_group('fleet', 'autotune many cells at once (each its own goal; one failing touches no other)')
-    fleet.add_argument('--all', action='store_true', help='every cell on the graph (an autotune service of the type)')
+    parser = subparsers.add_parser(
+        'autotune', help="autotune a running cell (its 'autotune' action)"
+    )
+    parser.add_argument(
+        '-n',
+        '--namespace',
+        action='append',
+        default=None,
+        help='namespace of the cell; repeated: autotune these cells together',
+    )
+    fleet = parser.add_argument_group(
+        'fleet', 'autotune many cells at once (each its own goal; one failing touches no other)'
+    )
+    fleet.add_argument(
+        '--all',
+        action='store_true',
+        help='every cell on the graph (an autotune service of the type)',
+    )
     fleet.add_argument('--file', type=Path, metavar='PLANT.yaml', help="the cells of a plant file")
-    fleet.add_argument('--concurrency', type=positive_int, metavar='K', help='at most K autotunes at once (default: all)')
-    parser.add_argument('--basis', choices=('up', 'down', 'both'), help="rules basis (default: the node's)")
-    parser.add_argument('--no-apply', action='store_true', help='report only; leave the controller as it is')
-    parser.add_argument('--quick', action='store_true',
-                        help="identification method 'quick': T_up read back from the first charge, no second stroke")
-    parser.add_argument('--json', action='store_true', help='print the result as JSON (keys = response fields; a fleet: a list, '
-                                                            'each with its namespace too)')
-    parser.add_argument('--timeout', type=timeout_s, default=300.0, help='give up on a cell after this many seconds')
+    fleet.add_argument(
+        '--concurrency',
+        type=positive_int,
+        metavar='K',
+        help='at most K autotunes at once (default: all)',
+    )
+    parser.add_argument(
+        '--basis', choices=('up', 'down', 'both'), help="rules basis (default: the node's)"
+    )
+    parser.add_argument(
+        '--no-apply', action='store_true', help='report only; leave the controller as it is'
+    )
+    parser.add_argument(
+        '--quick',
+        action='store_true',
+        help="identification method 'quick': T_up read back from the first charge, no second "
+        "stroke",
+    )
+    parser.add_argument(
+        '--json',
+        action='store_true',
+        help='print the result as JSON (keys = response fields; a fleet: a list, '
+        'each with its namespace too)',
+    )
+    parser.add_argument(
+        '--timeout',
+        type=timeout_s,
+        default=300.0,
+        help='give up on a cell after this many seconds',
+    )
     parser.set_defaults(run=run)
 
 
@@ -58,15 +103,18 @@ def print_progress(msg) -> None:
 
 
 def call_autotune(node, executor, goal, feedback, timeout_s: float):
-    """Send ``goal`` to the node's namespace's autotune action and wait for the result (Ctrl-C cancels)."""
+    """Send ``goal`` to the node's namespace's autotune action and wait for the result (Ctrl-C
+    cancels)."""
     from rclpy.action import ActionClient
 
     from positioner_msgs.action import Autotune
 
     client = ActionClient(node, Autotune, AUTOTUNE)
     if not client.wait_for_server(timeout_sec=10.0):
-        raise CommandError(f"no autotune action at {node.get_namespace().rstrip('/')}/{AUTOTUNE}: "
-                           'is the cell running?')
+        raise CommandError(
+            f"no autotune action at {node.get_namespace().rstrip('/')}/{AUTOTUNE}: "
+            'is the cell running?'
+        )
     sent = client.send_goal_async(goal, feedback_callback=feedback)
     executor.spin_until_future_complete(sent, timeout_sec=10.0)
     handle = sent.result()
@@ -84,8 +132,10 @@ def call_autotune(node, executor, goal, feedback, timeout_s: float):
 
 
 def run(args: argparse.Namespace) -> int:
-    """One cell as before, or a fleet. rclpy's signal handler is left out: it would shut the context down on
-    Ctrl-C before the goals could be cancelled; the KeyboardInterrupt cancels them instead, on SIGTERM too
+    """One cell as before, or a fleet. rclpy's signal handler is left out: it would shut the
+    context down on
+    Ctrl-C before the goals could be cancelled; the KeyboardInterrupt cancels them instead, on
+    SIGTERM too
     and also when a shell started the command in the background (which leaves SIGINT ignored)."""
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, signal.default_int_handler)
@@ -106,14 +156,25 @@ def run_one(args: argparse.Namespace, namespace: str) -> int:
         namespace = namespace_path(namespace)
     except CellError as err:
         raise CommandError(str(err)) from err
-    rclpy.init(args=['--ros-args', '-r', f'__ns:={namespace}'], signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(
+        args=['--ros-args', '-r', f'__ns:={namespace}'],
+        signal_handler_options=SignalHandlerOptions.NO,
+    )
     try:
         node = rclpy.create_node('autotune_client')
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        result = call_autotune(node, executor, Autotune.Goal(apply=not args.no_apply, basis=args.basis or '',
-                                                         method='quick' if args.quick else ''),
-                               None if args.json else print_progress, args.timeout)
+        result = call_autotune(
+            node,
+            executor,
+            Autotune.Goal(
+                apply=not args.no_apply,
+                basis=args.basis or '',
+                method='quick' if args.quick else '',
+            ),
+            None if args.json else print_progress,
+            args.timeout,
+        )
     finally:
         rclpy.try_shutdown()
     fields = {name: getattr(result, name) for name in RESULT_FIELDS}
@@ -138,8 +199,11 @@ def fleet_namespaces(args: argparse.Namespace, node, executor) -> list[str]:
     if args.all:
         found = watch_for_cells(node, lambda: executor.spin_once(timeout_sec=0.1))
         if not found:
-            raise CommandError(f'--all: no cell on the graph in {DISCOVERY_TIMEOUT_S:g} s (no autotune service found): '
-                               'is a plant running?')
+            raise CommandError(
+                f'--all: no cell on the graph in {DISCOVERY_TIMEOUT_S:g} s (no autotune service '
+                'found): '
+                'is a plant running?'
+            )
         named += found
     return list(dict.fromkeys(named))
 
@@ -152,8 +216,16 @@ def run_fleet(args: argparse.Namespace) -> int:
     from positioner_msgs.action import Autotune
 
     def progress(run: CellRun) -> None:
-        step = f' step {run.step}: {run.step_name}' if run.phase is Phase.RUNNING and run.step >= 0 else ''
-        ending = '' if run.phase is not Phase.DONE else (' ok' if run.success else f" FAILED: {run.result.get('message')}")
+        step = (
+            f' step {run.step}: {run.step_name}'
+            if run.phase is Phase.RUNNING and run.step >= 0
+            else ''
+        )
+        ending = (
+            ''
+            if run.phase is not Phase.DONE
+            else (' ok' if run.success else f" FAILED: {run.result.get('message')}")
+        )
         print(f'  {run.namespace:16} {run.phase.value}{step}{ending}', flush=True)
 
     rclpy.init(args=['--ros-args'], signal_handler_options=SignalHandlerOptions.NO)
@@ -164,10 +236,24 @@ def run_fleet(args: argparse.Namespace) -> int:
         executor.add_node(node)
         namespaces = fleet_namespaces(args, node, executor)
         if not args.json:
-            print(f'autotuning {len(namespaces)} cells, at most {args.concurrency or len(namespaces)} at once', flush=True)
-        fleet = Fleet(node, executor, namespaces, goal=Autotune.Goal(apply=not args.no_apply, basis=args.basis or '',
-                                                                     method='quick' if args.quick else ''),
-                      concurrency=args.concurrency, timeout_s=args.timeout, on_change=None if args.json else progress)
+            print(
+                f'autotuning {len(namespaces)} cells, at most '
+                f'{args.concurrency or len(namespaces)} at once',
+                flush=True,
+            )
+        fleet = Fleet(
+            node,
+            executor,
+            namespaces,
+            goal=Autotune.Goal(
+                apply=not args.no_apply,
+                basis=args.basis or '',
+                method='quick' if args.quick else '',
+            ),
+            concurrency=args.concurrency,
+            timeout_s=args.timeout,
+            on_change=None if args.json else progress,
+        )
         started = time.monotonic()
         try:
             runs = fleet.run()
@@ -181,8 +267,14 @@ def run_fleet(args: argparse.Namespace) -> int:
     else:
         print(table(runs))
         failed = sum(not run.success for run in runs)
-        print(f'{len(runs) - failed} of {len(runs)} succeeded in {elapsed_s:.1f} s'
-              + (' (interrupted: running autotunes cancelled, their controllers restored)' if interrupted else ''))
+        print(
+            f'{len(runs) - failed} of {len(runs)} succeeded in {elapsed_s:.1f} s'
+            + (
+                ' (interrupted: running autotunes cancelled, their controllers restored)'
+                if interrupted
+                else ''
+            )
+        )
     if interrupted:
         return 130
     return 0 if all(run.success for run in runs) else 1

@@ -1,4 +1,6 @@
-"""``positioner bag repair BAG``: complete a bag a killed recorder left, as ``ros2 bag reindex`` does."""
+"""``positioner bag repair BAG``: complete a bag a killed recorder left, as ``ros2 bag reindex``
+does."""
+
 from __future__ import annotations
 
 import argparse
@@ -8,16 +10,24 @@ from positioner_bringup.errors import CommandError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser('bag', help='bag tools: repair a bag a killed recorder left',
-                                   description='Tools for rosbag2 bags.')
+    parser = subparsers.add_parser(
+        'bag',
+        help='bag tools: repair a bag a killed recorder left',
+        description='Tools for rosbag2 bags.',
+    )
     tools = parser.add_subparsers(dest='tool', metavar='TOOL', required=True)
     repair = tools.add_parser(
-        'repair', help='complete a bag a killed recorder left (as `ros2 bag reindex`)',
-        description='Turn what a killed recorder (SIGKILL, power loss) left into a complete, indexed bag with '
-                    'metadata.yaml: a sqlite3 database gets its write-ahead log folded in, an MCAP file cut '
-                    'short is written anew from its complete records (all but the last fraction of a second). '
-                    'A complete bag only gets its metadata.yaml rebuilt.')
-    repair.add_argument('bag', metavar='BAG', help='the bag directory, or its storage file (.mcap, .db3)')
+        'repair',
+        help='complete a bag a killed recorder left (as `ros2 bag reindex`)',
+        description='Turn what a killed recorder (SIGKILL, power loss) left into a complete, '
+        'indexed bag with '
+        'metadata.yaml: a sqlite3 database gets its write-ahead log folded in, an MCAP file cut '
+        'short is written anew from its complete records (all but the last fraction of a second). '
+        'A complete bag only gets its metadata.yaml rebuilt.',
+    )
+    repair.add_argument(
+        'bag', metavar='BAG', help='the bag directory, or its storage file (.mcap, .db3)'
+    )
     repair.set_defaults(run=run_repair)
 
 
@@ -26,7 +36,13 @@ def run_repair(args: argparse.Namespace) -> int:
         report = repair_bag(args.bag)
     except BagError as err:
         raise CommandError(str(err)) from err
-    how = (f'written anew from its complete records ({report.bytes_dropped} bytes cut short dropped)'
-           if report.rewritten else 'kept as it was')
-    print(f'{report.bag}: {report.message_count} messages; {report.storage_file.name} {how}; metadata.yaml written')
+    how = (
+        f'written anew from its complete records ({report.bytes_dropped} bytes cut short dropped)'
+        if report.rewritten
+        else 'kept as it was'
+    )
+    print(
+        f'{report.bag}: {report.message_count} messages; {report.storage_file.name} {how}; '
+        'metadata.yaml written'
+    )
     return 0

@@ -1,4 +1,5 @@
 """``positioner demo``: the main job of ``make demo``."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,15 +13,28 @@ from positioner_sim.presets import DEFAULT_PRESET, load_preset
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser('demo', help='cell + recording, autotune, steps, analysis, summary and plots',
-                                   description='Commission the simulated default actuator as a user would and '
-                                               'analyse the recorded bag.')
-    parser.add_argument('--actuator', default=DEFAULT_PRESET, help=f'Table 1 preset (default {DEFAULT_PRESET})')
-    parser.add_argument('-o', '--output', type=Path, default=Path('demo_output'),
-                        help='folder for the bag, summary.json and plots (default demo_output): created, or emptied '
-                             'of the previous demo output; a folder holding anything else is refused')
+    parser = subparsers.add_parser(
+        'demo',
+        help='cell + recording, autotune, steps, analysis, summary and plots',
+        description='Commission the simulated default actuator as a user would and '
+        'analyse the recorded bag.',
+    )
+    parser.add_argument(
+        '--actuator', default=DEFAULT_PRESET, help=f'Table 1 preset (default {DEFAULT_PRESET})'
+    )
+    parser.add_argument(
+        '-o',
+        '--output',
+        type=Path,
+        default=Path('demo_output'),
+        help='folder for the bag, summary.json and plots (default demo_output): created, or '
+        'emptied '
+        'of the previous demo output; a folder holding anything else is refused',
+    )
     add_storage_option(parser)
-    parser.add_argument('--real-time-factor', type=float, default=1.0, help='simulated seconds per wall second')
+    parser.add_argument(
+        '--real-time-factor', type=float, default=1.0, help='simulated seconds per wall second'
+    )
     parser.set_defaults(run=run)
 
 
@@ -33,11 +47,18 @@ def run(args: argparse.Namespace) -> int:
     except SimError as err:
         raise CommandError(str(err)) from err
     try:
-        summary = run_demo(args.output, actuator=args.actuator, real_time_factor=args.real_time_factor,
-                           storage=args.storage)
+        summary = run_demo(
+            args.output,
+            actuator=args.actuator,
+            real_time_factor=args.real_time_factor,
+            storage=args.storage,
+        )
     except RuntimeError as err:
         raise CommandError(str(err)) from err
     print()
     print(format_summary(summary))
-    print(f"\nwritten: {args.output / 'bag'}, {args.output / 'summary.json'}, " + ', '.join(summary['figures']))
+    print(
+        f"\nwritten: {args.output / 'bag'}, {args.output / 'summary.json'}, "
+        + ', '.join(summary['figures'])
+    )
     return 0

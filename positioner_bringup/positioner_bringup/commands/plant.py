@@ -1,4 +1,6 @@
-"""``positioner plant``: many cells on this host, in one process per node kind (or K of whole cells), until Ctrl-C."""
+"""``positioner plant``: many cells on this host, in one process per node kind (or K of whole
+cells), until Ctrl-C."""
+
 from __future__ import annotations
 
 import argparse
@@ -15,22 +17,49 @@ from positioner_bringup.plant_host import KINDS as NODE_KINDS
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        'plant', help='run many simulated cells (valve_01..) until Ctrl-C',
-        description='Start N cells, each its own namespace with the nodes, topics, services and parameters of '
-                    '`positioner cell`, hosted in one process per node kind (simulators, controllers, autotunes), '
-                    'or with --hosts K in K processes of whole cells.')
-    parser.add_argument('--cells', type=int, default=None, metavar='N', help='number of cells valve_01..valve_N')
-    parser.add_argument('--actuators', metavar='"NAME,NAME,..."',
-                        help='Table 1 presets cycled over the cells (default: R1-400 Polna for all)')
-    parser.add_argument('--file', type=Path, metavar='PLANT.yaml',
-                        help='a plant file: namespace -> preset, or geometry, and seed (instead of --cells)')
-    parser.add_argument('--hosts', type=int, default=None, metavar='K',
-                        help='K processes, each hosting whole cells (the cells dealt out in turn), so that every '
-                             "cell's 400 Hz state and drive stay within one process (default: one process per node kind)")
-    parser.add_argument('--only', metavar='KIND[,KIND]',
-                        help=f"run only these node kinds ({', '.join(NODE_KINDS)}): this machine's share of a plant "
-                             'whose other nodes run on other machines')
-    parser.add_argument('--record', metavar='BAG', help="also record every cell's topics into this rosbag2 bag directory")
+        'plant',
+        help='run many simulated cells (valve_01..) until Ctrl-C',
+        description='Start N cells, each its own namespace with the nodes, topics, services and '
+        'parameters of '
+        '`positioner cell`, hosted in one process per node kind (simulators, controllers, '
+        'autotunes), '
+        'or with --hosts K in K processes of whole cells.',
+    )
+    parser.add_argument(
+        '--cells', type=int, default=None, metavar='N', help='number of cells valve_01..valve_N'
+    )
+    parser.add_argument(
+        '--actuators',
+        metavar='"NAME,NAME,..."',
+        help='Table 1 presets cycled over the cells (default: R1-400 Polna for all)',
+    )
+    parser.add_argument(
+        '--file',
+        type=Path,
+        metavar='PLANT.yaml',
+        help='a plant file: namespace -> preset, or geometry, and seed (instead of --cells)',
+    )
+    parser.add_argument(
+        '--hosts',
+        type=int,
+        default=None,
+        metavar='K',
+        help='K processes, each hosting whole cells (the cells dealt out in turn), so that every '
+        "cell's 400 Hz state and drive stay within one process (default: one process per node "
+        "kind)",
+    )
+    parser.add_argument(
+        '--only',
+        metavar='KIND[,KIND]',
+        help=f"run only these node kinds ({', '.join(NODE_KINDS)}): this machine's share of a "
+        "plant "
+        'whose other nodes run on other machines',
+    )
+    parser.add_argument(
+        '--record',
+        metavar='BAG',
+        help="also record every cell's topics into this rosbag2 bag directory",
+    )
     add_storage_option(parser)
     parser.set_defaults(run=run)
 
@@ -50,7 +79,9 @@ def plant_cells(args: argparse.Namespace) -> dict[str, dict[str, object]]:
     if (args.file is None) == (args.cells is None):
         raise CommandError('give either --cells N or --file PLANT.yaml')
     if args.file is not None and args.actuators:
-        raise CommandError('--actuators goes with --cells; a plant file names each cell\'s actuator')
+        raise CommandError(
+            '--actuators goes with --cells; a plant file names each cell\'s actuator'
+        )
     try:
         if args.file is not None:
             return cells_from_file(args.file)
@@ -66,6 +97,13 @@ def run(args: argparse.Namespace) -> int:
     if args.hosts is not None and args.hosts < 1:
         raise CommandError(f'--hosts must be at least 1, got {args.hosts}')
     return run_until_stopped(
-        lambda: Cell(plant_nodes(cells, hosts=args.hosts, record=args.record, storage=args.storage, kinds=kinds)),
-        lambda plant: f'plant of {len(cells)} cells running: {", ".join(cells)}; processes: '
-                      f'{", ".join(plant.processes)} (Ctrl-C stops)')
+        lambda: Cell(
+            plant_nodes(
+                cells, hosts=args.hosts, record=args.record, storage=args.storage, kinds=kinds
+            )
+        ),
+        lambda plant: (
+            f'plant of {len(cells)} cells running: {", ".join(cells)}; processes: '
+            f'{", ".join(plant.processes)} (Ctrl-C stops)'
+        ),
+    )
