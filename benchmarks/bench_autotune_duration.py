@@ -2,11 +2,10 @@
 
 For every Table 1 preset and the geometry actuators of the tests, over noise seeds: simulated
 seconds of the experiment in virtual time (what a real valve would take) for method 'full' and
-'quick', their ratio, the Fig. 21 value for the chamber volume, and how far quick's T_up and
-T_down lie from full's on the same seed (goal: within 3 %; quick <= 0.6 x full wherever
-T_down >= 1 s). 'bound' is full's step 3 (the charge to x2) plus its whole T_down, as a fraction of
-full: the least a quick method timing all of 95 % -> 35 % would take, which quick's read-off at 65
-% undercuts.
+'quick', their ratio, the Fig. 21 value for the chamber volume, and how far quick's T_up and T_down
+lie from full's on the same seed (goal: within 3 %; quick <= 0.6 x full wherever T_down >= 1 s).
+'bound' is full's step 3 (the charge to x2) plus its whole T_down, as a fraction of full: the least
+a quick method timing all of 95 % -> 35 % would take, which quick's read-off at 65 % undercuts.
 
     python benchmarks/bench_autotune_duration.py [--seeds 0 1 2]
 """

@@ -1,6 +1,5 @@
 """Timing and cost of one cell's 400 Hz loop, seen from outside: actuator_sim,
-positioner_controller and
-positioner_autotune as processes, as ``positioner cell`` runs them.
+positioner_controller and positioner_autotune as processes, as ``positioner cell`` runs them.
 
 A probe takes every ``actuator/state`` and ``actuator/drive`` with its message info: the
 publisher's source stamp (when the message went out) and the probe's receive stamp (when the
@@ -21,12 +20,11 @@ Figures:
   and the drive crosses at least two (the sensor clock's, then the controller's on the state's
   arrival);
 * late drive steps, from the simulator's own diagnostics: the share of its steps that ran on an
-  older
-  drive than the one computed from the state before (the loop the virtual-time lab models exactly);
+  older drive than the one computed from the state before (the loop the virtual-time lab models
+  exactly);
 * CPU, % of one core: the idle cell (AUTO, no command) per process and in all, and the cell during
-  a
-  staircase of 10 % command steps every 2 s; first unobserved (the probe reads neither stream: the
-  cell's own cost), then ``observed_*`` with the probe taking both 400 Hz streams, which the
+  a staircase of 10 % command steps every 2 s; first unobserved (the probe reads neither stream:
+  the cell's own cost), then ``observed_*`` with the probe taking both 400 Hz streams, which the
   publishers then hand across a process boundary (what any recorder or viewer costs the cell).
 
 Measured: the cell as ``positioner cell`` runs it (``cell``: the three nodes in one process, the
@@ -98,9 +96,8 @@ def cpu_seconds(pid: int) -> float:
 
 class _Probe:
     """Stamps of states and drives, (sent, received) in s, polled from a thread of its own (the
-    events
-    executor cannot hand a callback its message info); diagnostics and commands on the events
-    executor."""
+    events executor cannot hand a callback its message info); diagnostics and commands on the
+    events executor."""
 
     def __init__(self, namespace: str) -> None:
         self.context = rclpy.Context()
@@ -165,8 +162,7 @@ class _Probe:
 
 def _sleep_to_deadlines(seconds: float, conn: Connection) -> None:
     """Sleep to 400 Hz absolute deadlines for ``seconds``, as the sensor clock does, and send how
-    late
-    each wake-up was (s)."""
+    late each wake-up was (s)."""
     wait = threading.Event().wait
     lateness = []
     deadline = time.monotonic()

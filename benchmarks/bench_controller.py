@@ -1,7 +1,7 @@
 """Cost of one PositionerController.update() against the 2.5 ms control period.
 
-Baseline, measured in the same run: the bare PI arithmetic of one cycle as a plain Python loop
-(no validation, ramp, modes or records), so the ratio is what the core's checks and structure cost.
+Baseline, measured in the same run: the bare PI arithmetic of one cycle as a plain Python loop (no
+validation, ramp, modes or records), so the ratio is what the core's checks and structure cost.
 Run: ``source ./env.sh && python benchmarks/bench_controller.py``
 """
 

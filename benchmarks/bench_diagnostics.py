@@ -5,8 +5,8 @@ Cells of several presets run a step programme under the autotuned settings (the 
 noise-free identified T_up, T_down), the plant and controller cores at 400 Hz as in the live cell,
 and :class:`positioner_controller.diagnostics.Diagnostics` fed every cycle. Each fault of the
 simulator (supply loss and drop, stuck stem, frozen sensor, noise burst, leak, a packing whose
-break-away friction doubled) is injected at a random time. Then: 10 minutes of
-fault-free steps spread over all ten presets, every alarm there a false one.
+break-away friction doubled) is injected at a random time. Then: 10 minutes of fault-free steps
+spread over all ten presets, every alarm there a false one.
 
 Stiction shows only when the stem breaks away: until its first slip the travel is that of a healthy
 valve at rest. The bench takes that moment from the model's truth, which a real cell has not (the
@@ -83,8 +83,7 @@ class SlipWatch:
 
 class Cell:
     """One virtual cell: plant, controller in AUTO under the autotuned settings, diagnostics, and
-    the
-    slips of its stem from the model's truth."""
+    the slips of its stem from the model's truth."""
 
     def __init__(self, params: ActuatorParams, seed: int) -> None:
         identified = identify_actuator(params, noise=False)
@@ -113,8 +112,7 @@ class Cell:
         level: Level = Level.WARN,
     ) -> list[tuple[float, str, Level]]:
         """Follow ``command_pct`` for ``duration_s``; return the alarms raised (t_s, detector,
-        level),
-        stopping early once a detector of ``stop_on`` reaches ``level``."""
+        level), stopping early once a detector of ``stop_on`` reaches ``level``."""
         alarms = []
         started_s, settle_s = self.sim.time_s, self.diagnostics.thresholds.hold_settle_s
         for _ in range(round(duration_s / CONTROL_PERIOD_S)):
@@ -167,8 +165,7 @@ def inject(
     name: str, preset: str, rng: np.random.Generator, seed: int
 ) -> tuple[bool, float, float, list, float]:
     """One injection: (detected, time to detect s, T_up s, false alarms before the fault, time to
-    the
-    stem's first slip beyond the stiction band s, nan if none came before the detection)."""
+    the stem's first slip beyond the stiction band s, nan if none came before the detection)."""
     faults, detectors, level = FAULTS[name]
     detectors = detectors if isinstance(detectors, tuple) else (detectors,)
     cell = Cell(load_preset(preset), seed)

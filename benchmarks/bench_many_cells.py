@@ -78,9 +78,8 @@ def children_silenced():
 
 class SimulatorTrips:
     """The fail-action figures every simulator under ``namespaces`` reports on /diagnostics (its
-    newest
-    status each): fail-safe trips and lease lapses since it started, and its worst drive age per
-    second."""
+    newest status each): fail-safe trips and lease lapses since it started, and its worst drive age
+    per second."""
 
     def __init__(self, node, namespaces: list[str]) -> None:
         self.names = {f"/{ns.strip('/')}/{SIM_NODE}: actuator" for ns in namespaces}

@@ -4,8 +4,8 @@ One publisher process sends both topics at 400 Hz (state with sensor QoS, status
 cell does) to two subscriber processes at once: the installed ``bag_recorder`` (writing a bag) and,
 as the baseline measured in the same run, a plain subscriber that only counts the same serialized
 messages with the same QoS. Prints messages/s, the CPU of each process (from /proc, over the
-publishing window) and their ratio, and the messages dropped: sent but missing from the bag.
-Run: ``source ./env.sh && python benchmarks/bench_recorder.py [--duration 300] [--storage sqlite3]
+publishing window) and their ratio, and the messages dropped: sent but missing from the bag. Run:
+``source ./env.sh && python benchmarks/bench_recorder.py [--duration 300] [--storage sqlite3]
 [--compress]``
 """
 

@@ -2,9 +2,9 @@
 """Speed of the actuator physics: one actuator at 400 Hz output, and a batch of N variants.
 
 Each figure is printed with a baseline measured in the same run: scipy.integrate.solve_ivp on the
-same model (same coefficients and ISO 6358 flows; friction as a Karnopp velocity band and the
-stops as stiff contact springs, since an ODE solver cannot take the sub-step's set-valued forms).
-Goals: one actuator >= 100x real time; a batch >= 1e7 plant sub-steps/s in total.
+same model (same coefficients and ISO 6358 flows; friction as a Karnopp velocity band and the stops
+as stiff contact springs, since an ODE solver cannot take the sub-step's set-valued forms). Goals:
+one actuator >= 100x real time; a batch >= 1e7 plant sub-steps/s in total.
 """
 
 from __future__ import annotations

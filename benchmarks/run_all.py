@@ -1,11 +1,11 @@
 """A quick pass of the benchmarks (``make bench``): each with short options, one table at the end.
 
-Every benchmark runs as its own process, as it runs alone, with ``--json`` added; its printout
-goes to a log of its own (the directory is printed first). The table gives each headline figure,
-its value, its goal and the baseline the benchmark measured in the same run, where there is one,
-and marks the goals missed. A benchmark is not a test: a missed goal is printed, not failed on;
-the exit status is non-zero only when a benchmark did not run to its end. The quick options take
-about 10 minutes on a quiet 2-core machine; the benchmarks' defaults measure longer, and
+Every benchmark runs as its own process, as it runs alone, with ``--json`` added; its printout goes
+to a log of its own (the directory is printed first). The table gives each headline figure, its
+value, its goal and the baseline the benchmark measured in the same run, where there is one, and
+marks the goals missed. A benchmark is not a test: a missed goal is printed, not failed on; the
+exit status is non-zero only when a benchmark did not run to its end. The quick options take about
+10 minutes on a quiet 2-core machine; the benchmarks' defaults measure longer, and
 ``bench_two_hosts.sh`` (root, two network namespaces) is left out.
 
     python benchmarks/run_all.py [--only NAME ...] [--logs DIR]

@@ -81,8 +81,8 @@ def _spin_in_thread(node, kind: str) -> tuple[threading.Event, threading.Thread]
 @pytest.fixture
 def spin():
     """``spin(node, kind='events')``: spin ``node`` on that executor of the suite in a thread of
-    its own;
-    at the end of the test the threads stop, then the nodes are destroyed. Returns the node."""
+    its own; at the end of the test the threads stop, then the nodes are destroyed. Returns the
+    node."""
     spun: list = []
 
     def start(node, kind: str = 'events'):
@@ -145,8 +145,7 @@ def wait():
 
 class Services:
     """The probe's calls to the services under ``prefix`` (a namespace), each awaited: the
-    parameter
-    services of any node there by its name, and any other service by its name."""
+    parameter services of any node there by its name, and any other service by its name."""
 
     def __init__(self, probe, prefix: str, available_s: float = 20.0) -> None:
         self.probe, self.prefix, self.available_s = (
@@ -157,11 +156,9 @@ class Services:
 
     def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
         """The response to ``request``. A parameter service's request (which does the same however
-        often
-        it arrives) is sent again every RESEND_S until one is answered: a server that found the
-        client a moment ago may answer before its response writer knows the client's reader, and on
-        a loaded
-        machine that answer is lost. Any other request is sent once."""
+        often it arrives) is sent again every RESEND_S until one is answered: a server that found
+        the client a moment ago may answer before its response writer knows the client's reader,
+        and on a loaded machine that answer is lost. Any other request is sent once."""
         client = self.probe.create_client(srv_type, f'{self.prefix}/{name}')
         assert client.wait_for_service(timeout_sec=self.available_s), f'{name} not available'
         futures = [client.call_async(request)]
@@ -214,8 +211,7 @@ def services():
 @pytest.fixture
 def one_line_exit():
     """``one_line_exit(process, returncode=1)``: wait for a node that must refuse to start; assert
-    it
-    exits with ``returncode`` and one line of output starting with its name, no traceback; the
+    it exits with ``returncode`` and one line of output starting with its name, no traceback; the
     line."""
 
     def check(process: subprocess.Popen, returncode: int = 1) -> str:
@@ -236,8 +232,7 @@ def outside_env() -> dict[str, str]:
     """This environment without the project's venv and install space: what a new shell starts with.
 
     The ROS wheels' bootstrap re-executes Python once with their libraries on LD_LIBRARY_PATH and
-    marks
-    that in the environment; another venv's Python must do it again for its own."""
+    marks that in the environment; another venv's Python must do it again for its own."""
     prefixes = tuple(
         str(p)
         for p in (REPO / '.venv', REPO / 'install', os.environ.get('VIRTUAL_ENV', REPO / '.venv'))

@@ -30,9 +30,8 @@ def interrupt_when(
     end_timeout_s: float = 60.0,
 ) -> tuple[str, str]:
     """Ctrl-C (SIGINT) ``process`` once ``predicate`` holds (asserting that it came within
-    ``timeout_s``),
-    as a user would; its (stdout, stderr) once it ended. A process that outlives the test is
-    killed."""
+    ``timeout_s``), as a user would; its (stdout, stderr) once it ended. A process that outlives
+    the test is killed."""
     try:
         assert wait_for(predicate, timeout_s, poll_s), (
             f'not reached within {timeout_s} s: nothing to interrupt'

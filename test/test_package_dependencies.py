@@ -1,12 +1,11 @@
 """Each Python package's package.xml declares what its code imports, so that ``rosdep install`` on
-a full
-ROS 2 install gives a working package; and declares nothing its code does not use.
+a full ROS 2 install gives a working package; and declares nothing its code does not use.
 
 The imports are read from the source (ast), not from a running interpreter, so an import inside a
 function or a launch file counts as much as one at the top of a module; the message types the
-recorder loads by name count too. ``setup.py`` is left out:
-setuptools is the ament_python build tool that colcon brings. positioner_msgs (CMake, interfaces
-only) has no Python and declares its interface dependencies for rosidl.
+recorder loads by name count too. ``setup.py`` is left out: setuptools is the ament_python build
+tool that colcon brings. positioner_msgs (CMake, interfaces only) has no Python and declares its
+interface dependencies for rosidl.
 """
 
 from __future__ import annotations

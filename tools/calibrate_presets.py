@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Calibrate the conductances of the Table 1 presets so that Algorithm 1 measures Table 2.
 
-For every preset, 2-D root finding (Broyden, on log C_charge and log C_discharge, starting from
-the Jacobian -I of T ~ 1/C) drives the noise-free Algorithm 1 of the autotune core, run on the
+For every preset, 2-D root finding (Broyden, on log C_charge and log C_discharge, starting from the
+Jacobian -I of T ~ 1/C) drives the noise-free Algorithm 1 of the autotune core, run on the
 simulator in virtual time, to the Table 2 T_up / T_down. Prints measured vs Table 2 for the current
 data file, then the calibrated values; `--write` stores them in positioner_sim/data/presets.yaml
 (calibration section only).

@@ -510,8 +510,7 @@ class AutotuneNode(Node):
 
     def _report(self, outcome: Outcome, *, cancelled: bool) -> Outcome:
         """Log how a request ended unless it succeeded (its success is logged with the settings);
-        keep it
-        for the diagnostics."""
+        keep it for the diagnostics."""
         if cancelled:
             self.get_logger().info(f'autotune cancelled: {outcome.message}')
         elif not outcome.success:

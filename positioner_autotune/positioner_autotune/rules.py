@@ -1,10 +1,10 @@
 """Rules R1-R8 of the heterogenic autotuner: controller settings from one identified time constant.
 
-Section 5.2 of the paper, fitted to an expert's tuning of ten actuators:
-R1 log kp linear in log T_up, R2 kp proportional to T_down, R3/R4 Ti proportional to T_up/T_down,
-R5/R6 Td proportional to T_up/T_down, R7 Tr exponential in T_up, R8 Tr proportional to T_down.
-A rules file holds the coefficients for one positioner (they depend on its I/P transducer),
-the clamp ranges of the controller's parameters and where the numbers came from.
+Section 5.2 of the paper, fitted to an expert's tuning of ten actuators: R1 log kp linear in log
+T_up, R2 kp proportional to T_down, R3/R4 Ti proportional to T_up/T_down, R5/R6 Td proportional to
+T_up/T_down, R7 Tr exponential in T_up, R8 Tr proportional to T_down. A rules file holds the
+coefficients for one positioner (they depend on its I/P transducer), the clamp ranges of the
+controller's parameters and where the numbers came from.
 """
 
 from __future__ import annotations
@@ -85,9 +85,9 @@ def _check_model(model: object) -> None:
 
 @dataclass(frozen=True)
 class Law:
-    """One rule: proportional y = a T, power y = a T^b, exponential y = a exp(b T), saturating
-    y = a T / (T + b) (T in s): a saturating law is a at T >> b and falls as (a / b) T below the
-    corner b."""
+    """One rule: proportional y = a T, power y = a T^b, exponential y = a exp(b T), saturating y =
+    a T / (T + b) (T in s): a saturating law is a at T >> b and falls as (a / b) T below the corner
+    b."""
 
     kind: str
     a: float
@@ -363,8 +363,7 @@ class ExpertRow:
 class FitStat:
     """How well one rule fits the expert: r2 in the space it was fitted in (log y for power and
     exponential laws, y for proportional ones, about the mean), rms of (rule - expert) / expert
-    over
-    the rows with a nonzero setting, and the number of rows."""
+    over the rows with a nonzero setting, and the number of rows."""
 
     rule: str
     basis: str
@@ -390,8 +389,8 @@ class FitQuality:
 
 def _fit_saturating(t: np.ndarray, log_y: np.ndarray) -> tuple[float, float]:
     """Least squares of log y = log a + log T - log(T + b): for each corner b the best log a is a
-    mean,
-    so only b is searched, on a log grid around the data's times and then by golden section."""
+    mean, so only b is searched, on a log grid around the data's times and then by golden
+    section."""
 
     def fitted(log_b: float) -> tuple[float, np.ndarray]:
         shape = np.log(t) - np.log(t + math.exp(log_b))

@@ -1,10 +1,10 @@
 """The valve signature test: a slow open-loop sweep of the stem up and down, and its hysteresis
 loop.
 
-Travel against chamber pressure gives the assembly's static characteristic (the paper's
-Fig. 18): the hysteresis band, the friction and the spring's bench range. With the pressure
-measured the sweep closes a slow P loop on it around a ramp; without it, it creeps and reports
-x1, x2 only. Why, and what each figure means: docs/diagnostics.md, "The valve signature".
+Travel against chamber pressure gives the assembly's static characteristic (the paper's Fig. 18):
+the hysteresis band, the friction and the spring's bench range. With the pressure measured the
+sweep closes a slow P loop on it around a ramp; without it, it creeps and reports x1, x2 only. Why,
+and what each figure means: docs/diagnostics.md, "The valve signature".
 
 An event-driven state machine like :class:`~positioner_autotune.identification.Identifier`: the
 caller feeds ``(t_s, travel_mm, chamber_pressure_kpa, supply_pressure_kpa)`` samples, applies the
@@ -44,19 +44,16 @@ class SignatureConfig:
     """Pressure ramp rate; 0 = the measured supply pressure over ``sweep_time_s``."""
     sweep_time_s: float = 60.0
     """At the default rate a ramp from 0 to the supply would take this long: the bench ranges (a
-    third to a
-    half of the supply on the presets) then take 20-30 s each way, far slower than any preset's
-    T_up (< 6 s)."""
+    third to a half of the supply on the presets) then take 20-30 s each way, far slower than any
+    preset's T_up (< 6 s)."""
     pressure_gain_per_kpa: float = 0.02
     """Drive per kPa of pressure error: the closed band's 0.02 costs a 1 kPa lag, and the loop's
-    bandwidth
-    (gain times the chamber's pressure rate per unit opening, ~2000 kPa/s on the AT63SR5) stays at
-    ~40 /s,
-    well inside what the I/P's 10 ms lag and the 2.5 ms sample allow (0.05 made the AT63 ring)."""
+    bandwidth (gain times the chamber's pressure rate per unit opening, ~2000 kPa/s on the AT63SR5)
+    stays at ~40 /s, well inside what the I/P's 10 ms lag and the 2.5 ms sample allow (0.05 made
+    the AT63 ring)."""
     creep_drive: float = 0.05
     """Without a pressure sensor: a constant drive just past the spool's 0.02 overlap (3 % open; at
-    1 %
-    the R1-400's sweep took 12 min)."""
+    1 % the R1-400's sweep took 12 min)."""
     travel_tolerance_mm: float = 0.05
     """A new extreme of the smoothed travel: beyond a few noise std of the smoothed 12-bit
     reading."""
@@ -64,8 +61,7 @@ class SignatureConfig:
     """Time constant of the travel and pressure smoothing the decisions (not the analysis) use."""
     margin_min_kpa: float = 10.0
     """The stem has stopped when the pressure moved on by this much without new motion (at least;
-    more
-    than any stick-slip rest between two slips of a high-friction valve)."""
+    more than any stick-slip rest between two slips of a high-friction valve)."""
     margin_fraction: float = 0.25
     """... or by this fraction of the pressure span the motion took, if larger."""
     quiet_min_s: float = 2.0

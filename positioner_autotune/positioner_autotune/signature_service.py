@@ -45,8 +45,7 @@ SERVICE_OF_SOURCE = {source: name for name, source in DRIVE_SERVICES.items()}
 
 class SignatureService:
     """Serves the signature test for an :class:`~positioner_autotune.autotune_node.AutotuneNode`,
-    through
-    its sampler, its controller clients and its lock."""
+    through its sampler, its controller clients and its lock."""
 
     def __init__(self, node) -> None:
         self._node = node

@@ -1,11 +1,11 @@
 """Rosbag2 bags as Jazzy's ``ros2 bag record`` writes them, through rosbags: a module a job.
 
-``typestore`` (the Jazzy types plus positioner_msgs), ``metadata`` (metadata.yaml),
-``directory`` (what a bag directory holds), ``storage`` (rosbags' MCAP and sqlite3 storages with
-what rosbag2 adds), ``writer`` (``BagWriter``), ``threaded_writer`` (a writer fed from any thread,
-flushed so that a kill loses at most half a second), ``repair`` (what a kill left, made a complete
-bag), ``reader`` (``open_reader``), ``stats`` (a recording's counts per topic), ``errors``.
-Used by the live recorder (positioner_bringup) and the offline analysis (positioner_lab).
+``typestore`` (the Jazzy types plus positioner_msgs), ``metadata`` (metadata.yaml), ``directory``
+(what a bag directory holds), ``storage`` (rosbags' MCAP and sqlite3 storages with what rosbag2
+adds), ``writer`` (``BagWriter``), ``threaded_writer`` (a writer fed from any thread, flushed so
+that a kill loses at most half a second), ``repair`` (what a kill left, made a complete bag),
+``reader`` (``open_reader``), ``stats`` (a recording's counts per topic), ``errors``. Used by the
+live recorder (positioner_bringup) and the offline analysis (positioner_lab).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """What a rosbag2 bag directory holds: metadata.yaml and storage files, and nothing else.
 
-``remove_bag`` deletes only what looks like a bag, so that ``--overwrite`` on a wrong path
-refuses rather than deletes.
+``remove_bag`` deletes only what looks like a bag, so that ``--overwrite`` on a wrong path refuses
+rather than deletes.
 """
 
 from __future__ import annotations

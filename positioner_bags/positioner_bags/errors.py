@@ -6,5 +6,5 @@ __all__ = ['BagError']
 
 
 class BagError(Exception):
-    """A bag cannot be written, read or repaired as asked; the message names the path, topic
-    or type."""
+    """A bag cannot be written, read or repaired as asked; the message names the path, topic or
+    type."""

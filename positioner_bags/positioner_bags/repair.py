@@ -2,8 +2,8 @@
 
 A recorder flushes its bag every half second (:mod:`positioner_bags.threaded_writer`): a kill
 leaves a sqlite3 database beside its write-ahead log, or an MCAP file without its summary and
-footer, cut somewhere in its last chunk. :func:`repair_bag` replays the log, or scans the MCAP
-file record by record up to the first one the kill cut short and writes it anew, then writes
+footer, cut somewhere in its last chunk. :func:`repair_bag` replays the log, or scans the MCAP file
+record by record up to the first one the kill cut short and writes it anew, then writes
 metadata.yaml from what the storage file holds.
 """
 
@@ -194,10 +194,10 @@ def repair_bag(path: Path | str) -> RepairReport:
 
     As ``ros2 bag reindex``, metadata.yaml is written from what the storage file holds. A sqlite3
     database is opened for writing, which replays its write-ahead log (every commit) and folds it
-    in. An MCAP file cut short is written anew from its complete records (everything up to the
-    last chunk the recorder flushed), with summary and indexes, and then replaces the damaged
-    file. A complete bag comes out as it was, with its metadata.yaml rebuilt. Nothing outside the
-    bag is touched.
+    in. An MCAP file cut short is written anew from its complete records (everything up to the last
+    chunk the recorder flushed), with summary and indexes, and then replaces the damaged file. A
+    complete bag comes out as it was, with its metadata.yaml rebuilt. Nothing outside the bag is
+    touched.
     """
     path = Path(path)
     if path.is_dir():

@@ -1,5 +1,5 @@
-"""The storage files: rosbags' MCAP and sqlite3 writers, plus what rosbag2 Jazzy writes and they
-do not.
+"""The storage files: rosbags' MCAP and sqlite3 writers, plus what rosbag2 Jazzy writes and they do
+not.
 
 Through rosbags: records, chunks, indexes and tables, the RIHS01 hashes, the QoS serialisation.
 Added here: the MCAP channel key ``topic_type_hash`` and the message ``publish_time`` (the
@@ -58,8 +58,8 @@ COMPRESSION = {'mcap': CompressionMode.STORAGE, 'sqlite3': CompressionMode.MESSA
 class _McapStorage(McapWriter):
     """rosbags' MCAP storage, with rosbag2's channel metadata and publish time, and ``flush``.
 
-    A chunk closes at 1 MiB (rosbags) or when flushed, whichever comes first. The header is on
-    the disk from the start: a file killed at any moment is an MCAP file.
+    A chunk closes at 1 MiB (rosbags) or when flushed, whichever comes first. The header is on the
+    disk from the start: a file killed at any moment is an MCAP file.
     """
 
     def __init__(self, path: Path, compression: CompressionMode) -> None:

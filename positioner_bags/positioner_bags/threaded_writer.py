@@ -1,11 +1,11 @@
 """A bag written from the subscription callbacks of a live recorder: ``ThreadedBagWriter``.
 
-It takes serialized messages from any thread, hands them to its writer thread through an
-unbounded queue, and counts per topic what arrived, what was written and what the publisher's
-sequence numbers say was lost. The writer thread owns a
-:class:`positioner_bags.writer.BagWriter` and flushes it every ``FLUSH_PERIOD_S``, which is what
-makes a recording survive a kill (and :func:`positioner_bags.repair.repair_bag` complete it). No
-ROS here: the recorder node (positioner_bringup) only wires its subscriptions to ``receive``.
+It takes serialized messages from any thread, hands them to its writer thread through an unbounded
+queue, and counts per topic what arrived, what was written and what the publisher's sequence
+numbers say was lost. The writer thread owns a :class:`positioner_bags.writer.BagWriter` and
+flushes it every ``FLUSH_PERIOD_S``, which is what makes a recording survive a kill (and
+:func:`positioner_bags.repair.repair_bag` complete it). No ROS here: the recorder node
+(positioner_bringup) only wires its subscriptions to ``receive``.
 """
 
 from __future__ import annotations
@@ -45,8 +45,8 @@ class _TopicCount:
     last_sequence: int | None = None
 
     def receive(self, sequence: int | None) -> None:
-        """Count one message; a sequence number beyond the next expected one means the ones
-        between were lost."""
+        """Count one message; a sequence number beyond the next expected one means the ones between
+        were lost."""
         self.received += 1
         if (
             sequence is not None
@@ -70,9 +70,9 @@ class ThreadedBagWriter:
     That thread owns the ``BagWriter`` from opening to closing (rosbags' sqlite3 storage works only
     in the thread that opened it); opening and ``add_topic`` wait for it and raise its errors. It
     flushes the bag every ``flush_period_s``, also while no message comes, so that a kill loses at
-    most that much. ``receive`` for one topic must come from one thread at a time (the
-    subscription callbacks of a node in one callback group). ``close`` writes what is queued, then
-    finalises the bag.
+    most that much. ``receive`` for one topic must come from one thread at a time (the subscription
+    callbacks of a node in one callback group). ``close`` writes what is queued, then finalises the
+    bag.
     """
 
     def __init__(
@@ -137,8 +137,8 @@ class ThreadedBagWriter:
         )
 
     def close(self) -> tuple[TopicStats, ...]:
-        """Write what is queued, finalise the bag and return the counts; closing again only
-        returns them."""
+        """Write what is queued, finalise the bag and return the counts; closing again only returns
+        them."""
         if not self._closed:
             self._closed = True
             try:
@@ -156,8 +156,8 @@ class ThreadedBagWriter:
         return self.stats()
 
     def _call(self, function: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
-        """Run ``function`` on the writer thread, after everything queued before, and return
-        its result."""
+        """Run ``function`` on the writer thread, after everything queued before, and return its
+        result."""
         future: Future = Future()
         self._queue.put(_Call(future, functools.partial(function, *args, **kwargs)))
         return future.result()

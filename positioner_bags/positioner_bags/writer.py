@@ -35,8 +35,8 @@ class BagWriter:
     it.
 
     Closing always finalises the bag (MCAP summary, sqlite3 commit, metadata.yaml), also when an
-    exception leaves the ``with`` block, so that whatever was written stays readable. (rosbags'
-    own Writer discards the bag then.)
+    exception leaves the ``with`` block, so that whatever was written stays readable. (rosbags' own
+    Writer discards the bag then.)
     """
 
     def __init__(
@@ -97,8 +97,8 @@ class BagWriter:
         timestamp_ns: int,
         publish_time_ns: int | None = None,
     ) -> None:
-        """Append one CDR-serialized message, stamped with its receive time and, if known, its
-        send time."""
+        """Append one CDR-serialized message, stamped with its receive time and, if known, its send
+        time."""
         try:
             connection = self._connections[topic]
         except KeyError:

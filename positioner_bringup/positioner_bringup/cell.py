@@ -7,8 +7,8 @@ the processes, names, namespaces and parameters are the same as under a full Jaz
 
 The nodes die with the runner however it dies. Each runs in a session of its own (a Ctrl-C in the
 terminal reaches the runner only, which stops the nodes in order), so the terminal's signals do not
-reach them; instead the kernel sends each one SIGTERM when the runner ends, even by SIGKILL
-(Linux ``PR_SET_PDEATHSIG``), and they stop cleanly on it: the recorder still closes its bag.
+reach them; instead the kernel sends each one SIGTERM when the runner ends, even by SIGKILL (Linux
+``PR_SET_PDEATHSIG``), and they stop cleanly on it: the recorder still closes its bag.
 """
 
 from __future__ import annotations
@@ -121,8 +121,7 @@ def cell_nodes(
     storage: str = 'mcap',
 ) -> list[NodeSpec]:
     """The nodes of one cell, a process each: simulator, controller, autotune (and the recorder
-    with
-    ``record``, into ``storage``)."""
+    with ``record``, into ``storage``)."""
     sim_parameters = {
         **actuator,
         'real_time_factor': real_time_factor,
@@ -251,9 +250,9 @@ def die_with_parent() -> Callable[[], None] | None:
     """A ``preexec_fn`` that has the child sent SIGTERM when its starter ends (Linux); None
     elsewhere.
 
-    It runs between fork and exec, so it only calls what was looked up before the fork. The
-    signal comes when the *thread* that started the child ends: start cells from a thread that
-    lives as long as they should.
+    It runs between fork and exec, so it only calls what was looked up before the fork. The signal
+    comes when the *thread* that started the child ends: start cells from a thread that lives as
+    long as they should.
     """
     if not sys.platform.startswith('linux'):
         return None

@@ -115,8 +115,7 @@ def await_tunable(node, executor, timeout_s: float = READY_TIMEOUT_S) -> None:
     the recorder has received both the actuator's state and the controller's status, as its
     diagnostics count them (it records what it receives, so the experiment's first samples are in
     the bag). The autotune itself waits for its own state subscription and for the actuator's drive
-    services.
-    Raises DemoError naming what did not come within ``timeout_s``.
+    services. Raises DemoError naming what did not come within ``timeout_s``.
     """
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.action import ActionClient

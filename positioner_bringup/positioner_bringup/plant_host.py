@@ -86,8 +86,7 @@ def hosted_nodes(
 ) -> Iterator[Node]:
     """The nodes of ``kinds`` for each cell, each given its namespace, params file (its kind's in
     ``params_files``, else config/'s) and overrides as its own ROS arguments; cell by cell, so that
-    a
-    cell's simulator is up before its controller."""
+    a cell's simulator is up before its controller."""
     modules = {kind: importlib.import_module(KINDS[kind]) for kind in kinds}
     shared = {
         kind: getattr(module, 'HOST_SHARED', dict)() for kind, module in modules.items()

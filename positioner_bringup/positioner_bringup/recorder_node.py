@@ -94,8 +94,7 @@ DRAIN_IDLE_SPINS = 3
 @dataclass
 class _Topic:
     """What the recorder knows of one topic: its type once given or discovered, its subscription,
-    and
-    whether the bag has it yet (with its publishers' QoS) or holds its first messages back."""
+    and whether the bag has it yet (with its publishers' QoS) or holds its first messages back."""
 
     msgtype: str | None
     message_class: Any = None
@@ -388,8 +387,8 @@ class BagRecorder(Node):
 
     def _receive(self, name: str, data: bytes, info: dict[str, Any]) -> None:
         """Hand one serialized message to the bag, stamped with its arrival (or the ROS clock under
-        sim
-        time) and its publisher's send time; held back while the topic's publishers are unknown."""
+        sim time) and its publisher's send time; held back while the topic's publishers are
+        unknown."""
         topic = self._topics[name]
         clock = self.get_clock()
         received_ns = info.get('received_timestamp') or 0
@@ -425,8 +424,8 @@ def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tupl
     """Record with a ``BagRecorder(**recorder_kwargs)`` until SIGINT or SIGTERM, then close the
     bag.
 
-    The signals only request the stop: spinning ends normally, what the middleware already
-    holds is taken, and the bag is finalised outside any exception path.
+    The signals only request the stop: spinning ends normally, what the middleware already holds is
+    taken, and the bag is finalised outside any exception path.
     """
     context = rclpy.Context()
     with stop_signals() as stop:

@@ -308,9 +308,8 @@ class PositionerControllerNode(Node):
         self, changed: Sequence[Parameter]
     ) -> tuple[DiagnosticThresholds, float]:
         """Diagnostics thresholds and nominal supply (0: the first reading) from the current
-        parameters
-        with ``changed`` applied; validated (DiagnosticsError, a ControllerError, names the bad
-        value)."""
+        parameters with ``changed`` applied; validated (DiagnosticsError, a ControllerError, names
+        the bad value)."""
         names = [DIAGNOSTICS_PREFIX + f.name for f in fields(DiagnosticThresholds)]
         values = {
             name: self.get_parameter(name).value
@@ -629,10 +628,9 @@ def _threshold_default(name: str) -> tuple[float | int, ParameterDescriptor]:
 
 def thresholds_of(values: dict[str, Any]) -> DiagnosticThresholds:
     """The thresholds the parameter ``values`` (``diagnostics.<field>``, ``t_up_s``, ``t_down_s``)
-    make:
-    a scaled threshold at 0 takes the core's value (scaled when both time constants are
-    identified),
-    every other value is explicit and wins. Raises DiagnosticsError naming a bad value."""
+    make: a scaled threshold at 0 takes the core's value (scaled when both time constants are
+    identified), every other value is explicit and wins. Raises DiagnosticsError naming a bad
+    value."""
     explicit = {}
     for field in fields(DiagnosticThresholds):
         value = values[DIAGNOSTICS_PREFIX + field.name]

@@ -57,8 +57,7 @@ ALARM_BITS = {name: 1 << bit for bit, name in enumerate(DETECTORS)}
 NO_MOTION_TIME_CONSTANTS = 2.0
 """A healthy stem under a near-full drive covers 60 % of its travel in one time constant of that
 direction (T_up charging 5 -> 65 %, T_down discharging 95 -> 35 %), so two of them without the
-band's
-worth of motion is a stem that does not move, with room for the break-away from rest."""
+band's worth of motion is a stem that does not move, with room for the break-away from rest."""
 
 
 @dataclass(frozen=True)
@@ -125,10 +124,8 @@ class DiagnosticThresholds:
         cls, t_up_s: float, t_down_s: float, **overrides: float
     ) -> DiagnosticThresholds:
         """Defaults whose times scale with the actuator: a healthy full-range step settles within
-        about
-        three times its slower time constant plus the ramp, so the time windows are multiples of
-        that
-        (never below the defaults' floors for fast actuators)."""
+        about three times its slower time constant plus the ramp, so the time windows are multiples
+        of that (never below the defaults' floors for fast actuators)."""
         if not (t_up_s > 0 and t_down_s > 0):
             raise DiagnosticsError(
                 f'time constants must be > 0, got T_up {t_up_s!r}, T_down {t_down_s!r}'
@@ -177,8 +174,7 @@ class DetectorStatus:
 
 def noise_std(x: np.ndarray) -> float:
     """White-noise std of ``x`` from its second differences (robust MAD, variance 6 sigma^2): blind
-    to a
-    motion whose speed changes smoothly, as a stroke's does at the sample rate."""
+    to a motion whose speed changes smoothly, as a stroke's does at the sample rate."""
     d = np.diff(x, 2)
     return (
         float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(6.0))
@@ -350,8 +346,7 @@ class Diagnostics:
     # --------------------------------------------------------------------------------
     def _pushed_s(self, s: CellSample, error: float) -> tuple[float, int]:
         """How long the drive has pushed hard one way while the travel stayed off the set point,
-        and
-        which way (+1 charge, -1 discharge, 0 not pushing); the travel's range over the push is
+        and which way (+1 charge, -1 discharge, 0 not pushing); the travel's range over the push is
         kept."""
         th = self.thresholds
         sign = 0
@@ -502,11 +497,9 @@ class Diagnostics:
 
     def _hold(self, s: CellSample) -> None:
         """Leak and stiction, judged while the set point holds still: the leak as soon as the
-        travel has
-        settled in the band (its drive is then the holding drive), stiction once the step is over
-        (a new
-        set point starts a new run of swings; the reversals of the holds before stay in the
-        window)."""
+        travel has settled in the band (its drive is then the holding drive), stiction once the
+        step is over (a new set point starts a new run of swings; the reversals of the holds before
+        stay in the window)."""
         th = self.thresholds
         if s.setpoint_pct != self._setpoint:
             self._setpoint, self._setpoint_since_s = s.setpoint_pct, s.t_s

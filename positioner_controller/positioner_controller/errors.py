@@ -1,5 +1,4 @@
-"""The errors of positioner_controller: one base, one class per core that can fail on its
-input."""
+"""The errors of positioner_controller: one base, one class per core that can fail on its input."""
 
 from __future__ import annotations
 

@@ -135,8 +135,7 @@ class PidSettings:
 
     def travel_cv(self, travel_mm: Any) -> Any:
         """Measured travel (a float or an array) on the CV scale, as a fraction: what the loop
-        compares
-        with the setpoint, and what an offline analysis of the stem travel must use."""
+        compares with the setpoint, and what an offline analysis of the stem travel must use."""
         return _travel_cv(_law_of(self), travel_mm)
 
 

@@ -9,16 +9,14 @@ A rosbag2 bag (MCAP or sqlite3, as ``positioner record`` writes it) is read into
   fed them (header stamp, travel, chamber pressure, charge in force), so the offline figures are
   the live ones.
 * :func:`find_steps` - command steps in AUTO, measured by
-  :func:`positioner_lab.metrics.step_metrics`
-  on the travel of ``actuator/state`` (every sample) put on the CV scale by the travel range and
-  action the status carries, each from the first status showing the new command (the controller
-  publishes one at each change) up to the next change.
+  :func:`positioner_lab.metrics.step_metrics` on the travel of ``actuator/state`` (every sample)
+  put on the CV scale by the travel range and action the status carries, each from the first status
+  showing the new command (the controller publishes one at each change) up to the next change.
 * :func:`static_characteristic` - travel against command where the bag holds a sweep up and down.
 
 Times are those of the recording (header stamps; the bag's receive time on ``std_msgs/Float64``
-topics). The percentages are those of
-``positioner/status``: the CV scale, 0..100 % of the identified range x1..x2 (by the controller's
-own
+topics). The percentages are those of ``positioner/status``: the CV scale, 0..100 % of the
+identified range x1..x2 (by the controller's own
 :meth:`~positioner_controller.pid.PidSettings.travel_cv`).
 """
 
@@ -75,8 +73,8 @@ def _quick_replay(
     samples: np.ndarray, sources: np.ndarray, config: IdentificationConfig | None
 ) -> IdentificationResult | None:
     """The result of a quick experiment recorded in ``samples`` (the sample before its span, then
-    the
-    span, whose forced drives are ``sources``), or None if the span is no successful quick one."""
+    the span, whose forced drives are ``sources``), or None if the span is no successful quick
+    one."""
     sequence = [
         int(v) for v in sources[np.concatenate(([True], np.diff(sources.astype(np.int64)) != 0))]
     ]
@@ -216,8 +214,7 @@ def _travel_pct(
     rec: Recording, index: int, t_from_s: float, t_to_s: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sample times and travel on the CV scale (%) of the states stamped in [t_from_s, t_to_s), by
-    the
-    travel range and action of status ``index``."""
+    the travel range and action of status ``index``."""
     st, states = rec.status, rec.states
     lo, hi = np.searchsorted(states.t_s, (t_from_s, t_to_s), side='left')
     settings = PidSettings(

@@ -1,6 +1,6 @@
 """The paper's method end to end in simulation: the expert tunes the presets, rules R1-R8 are
-fitted to
-the expert's settings, and the autotune with those rules is judged by the expert's own acceptance.
+fitted to the expert's settings, and the autotune with those rules is judged by the expert's own
+acceptance.
 
 * :func:`step_test` is the acceptance as a user runs it (``positioner step-test``): Algorithm 1 on
   the noisy actuator for the travel range (and the time constants), the settings given or, for an
@@ -91,8 +91,7 @@ def step_test(
 ) -> list[StepTest]:
     """Identify ``params`` (Algorithm 1, ``seed``), then accept the settings: ``tuned`` (kp, ti_s,
     td_s, tr_s), or the settings of each of a sequence of rules (all in one batch), or with None
-    the
-    packaged default rules."""
+    the packaged default rules."""
     identified = identify_actuator(params, seed=seed, noise=noise)
     if isinstance(tuned, Mapping):
         missing = [name for name in SETTINGS if name not in tuned]
@@ -173,8 +172,8 @@ def expert_row(expert: ExpertResult) -> ExpertRow:
 
 def rule_limits() -> dict[str, tuple[float, float]]:
     """The limits of fitted rules: the controller ranges, each highest lowered so that 150 % of it
-    is still a
-    valid controller setting (criterion (b) must stay testable on every autotuned result)."""
+    is still a valid controller setting (criterion (b) must stay testable on every autotuned
+    result)."""
     growth = max(ROBUSTNESS_FACTORS)
     return {name: (low, high / growth) for name, (low, high) in SETTING_RANGES.items()}
 
@@ -203,8 +202,7 @@ def calibrate(
     say: Callable[[str], None] = lambda line: None,
 ) -> Calibration:
     """The expert on each preset (Table 1 order by default), the fit of ``model``, and with
-    ``check``
-    the autotune checks; ``say`` gets a line of progress per actuator."""
+    ``check`` the autotune checks; ``say`` gets a line of progress per actuator."""
     names = list(presets) if presets else list(preset_names())
     params = {name: load_preset(name) for name in names}
     experts = []

@@ -1,6 +1,5 @@
 """PNG figures of a calibration, after the paper's Figs. 10-17 (each setting against T_up and
-against
-T_down, with the fitted rule) and Fig. 21 (autotune time against the chamber volume).
+against T_down, with the fitted rule) and Fig. 21 (autotune time against the chamber volume).
 
 Drawn on matplotlib's Agg canvas directly, without pyplot, as :mod:`positioner_lab.plots` does.
 """

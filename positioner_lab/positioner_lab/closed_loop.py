@@ -37,8 +37,8 @@ limit."""
 @dataclass(frozen=True)
 class Programme:
     """The CV command (fractions) every loop follows: ``levels[0]`` is approached from rest and
-    held
-    ``hold_s[0]`` unmeasured; then each next level is a step, held ``hold_s[i]`` and measured."""
+    held ``hold_s[0]`` unmeasured; then each next level is a step, held ``hold_s[i]`` and
+    measured."""
 
     levels: tuple[float, ...]
     hold_s: tuple[float, ...]

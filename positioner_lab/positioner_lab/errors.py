@@ -21,5 +21,5 @@ class ExpertError(LabError, ValueError):
 
 
 class BagAnalysisError(LabError, ValueError):
-    """A bag cannot be analysed (missing, empty, corrupt, not a cell's); the message names path
-    and topic."""
+    """A bag cannot be analysed (missing, empty, corrupt, not a cell's); the message names path and
+    topic."""

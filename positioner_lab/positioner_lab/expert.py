@@ -61,8 +61,7 @@ TIE_TOLERANCE = 1.03  # response times this close are a tie (see _choice)
 RAMP_TOLERANCE = 1.1  # the ramp may slow the 70 % steps by 10 %
 ACCEPTANCE_LEVELS = (0.1, 0.2, 0.9, 0.8, 0.9, 0.2, 0.1)
 """Approach 10 %, then 10 % up at the low end, 70 % up, 10 % down and up at the high end, 70 %
-down,
-10 % down at the low end: both ends of the range, where charging or venting is slowest, both
+down, 10 % down at the low end: both ends of the range, where charging or venting is slowest, both
 ways."""
 
 
@@ -120,8 +119,7 @@ def acceptance_programme(t_down_s: float, tr_max_s: float) -> Programme:
     """:data:`ACCEPTANCE_LEVELS` with holds scaled to the actuator: the ramp of the slowest ramp
     setting, then time to settle (1 T_down for 10 % steps, 2 T_down for 70 % ones; the settled
     responses of the simulated presets take at most about 0.3 and 1.3 T_down), then 1 s, of which
-    the
-    last 0.5 s are the steady-state window."""
+    the last 0.5 s are the steady-state window."""
     holds = [1.0 + 2.0 * t_down_s]
     for start, end in zip(ACCEPTANCE_LEVELS, ACCEPTANCE_LEVELS[1:]):
         size = abs(end - start)
@@ -298,8 +296,7 @@ def _margins(results: Sequence[ScenarioResult]) -> Margins:
 def response_time_s(settle_s: Sequence[float], hold_s: Sequence[float]) -> float:
     """Geometric mean of settling times, a step that never stays in its band counted as its whole
     hold: every step weighs by its relative speed, so the plant-limited large steps do not drown
-    the
-    small ones; nan without steps."""
+    the small ones; nan without steps."""
     times = [
         hold if math.isnan(settle) else max(settle, 1e-3) for settle, hold in zip(settle_s, hold_s)
     ]
@@ -390,10 +387,9 @@ def record_every(t_down_s: float) -> int:
 @dataclass(frozen=True)
 class SearchGrid:
     """The candidates of the first pass. Ti scales with T_up and Tr with T_down, as the dynamics
-    they
-    shape do. kp and Td are absolute: the I/P dead band and the sensor noise bound kp whatever the
-    size
-    (P alone leaves an error of dead band / kp), and Td answers the I/P lag and the sample time."""
+    they shape do. kp and Td are absolute: the I/P dead band and the sensor noise bound kp whatever
+    the size (P alone leaves an error of dead band / kp), and Td answers the I/P lag and the sample
+    time."""
 
     kp: tuple[float, ...] = (8.0, 12.0, 18.0, 27.0, 40.0, 60.0)
     ti_per_t_up: tuple[float, ...] = (16.0, 128.0, 1024.0)
@@ -477,8 +473,7 @@ def _rank(result: Acceptance) -> tuple[int, int, float]:
 
 def has_reserve(result: Acceptance) -> bool:
     """Passes, with the reserve checks, keeping RESERVE of the overshoot and steady-state error
-    limits of
-    (c), (d) and (e) unused."""
+    limits of (c), (d) and (e) unused."""
     m = result.margins
     unused = min(
         m.c_overshoot_pct / OVERSHOOT_LIMIT_PCT,
@@ -493,8 +488,7 @@ def _choice(results: Sequence[Acceptance]) -> Acceptance:
     """Of those with reserve and as fast as the fastest within TIE_TOLERANCE, the one nearest the
     centre of their spread (each setting in log scale, relative to its spread): a setting that
     hardly matters is set in the middle of where it does not, as far as can be from where it starts
-    to.
-    Without reserve anywhere, the first in the expert's order."""
+    to. Without reserve anywhere, the first in the expert's order."""
     reserved = [r for r in results if has_reserve(r)]
     if not reserved:
         return min(results, key=_rank)
@@ -508,8 +502,8 @@ def _choice(results: Sequence[Acceptance]) -> Acceptance:
 
 def ramped_candidates(nominal: Sequence[Acceptance]) -> list[Acceptance]:
     """Per (kp, Ti, Td), its ramp: of the ramps that slow the 70 % steps by at most RAMP_TOLERANCE
-    against the fastest ramp of the grid, the slowest among those missing the fewest criteria.
-    The candidates so ramped, in the expert's order (:func:`_rank`)."""
+    against the fastest ramp of the grid, the slowest among those missing the fewest criteria. The
+    candidates so ramped, in the expert's order (:func:`_rank`)."""
     groups: dict[tuple[float, float, float], list[Acceptance]] = {}
     for result in nominal:
         groups.setdefault(
@@ -539,11 +533,9 @@ def expert_search(
     substep_s: float | None = None,
 ) -> ExpertResult:
     """Tune ``params`` as the expert: the grid at nominal supply in one batch, each (kp, Ti, Td)
-    with its
-    ramp (:func:`ramped_candidates`), then the full acceptance of the first in the expert's order,
-    a batch
-    at a time until one passes with reserve (at most ``grid.rounds`` batches); :func:`_choice` of
-    them wins."""
+    with its ramp (:func:`ramped_candidates`), then the full acceptance of the first in the
+    expert's order, a batch at a time until one passes with reserve (at most ``grid.rounds``
+    batches); :func:`_choice` of them wins."""
     identified = identified or identify_actuator(params, seed=seed, noise=False)
     substep_s = substep_s or search_substep_s(params)
     candidates = grid.candidates(identified)

@@ -3,9 +3,8 @@
 All in percent of the travel range (the CV scale 0..100 %), as the paper's criteria are: overshoot
 below 0.5 %, steady-state error within +-0.1 %, aperiodic. The travel is smoothed over
 ``smoothing_s`` first, so that sensor noise alone does not count as overshoot or as leaving the
-band.
-:func:`step_metrics_array` computes the figures of N responses sampled at common times at once (the
-closed-loop batch); :func:`step_metrics` is its one-response case.
+band. :func:`step_metrics_array` computes the figures of N responses sampled at common times at
+once (the closed-loop batch); :func:`step_metrics` is its one-response case.
 """
 
 from __future__ import annotations

@@ -106,8 +106,7 @@ def plot_normalised_responses(
 
 def plot_static(rec: Recording, report: BagReport, png: str | Path) -> Path:
     """The report's travel against command, rising and falling, and below it their deviation from
-    the ideal
-    line (Fig. 18)."""
+    the ideal line (Fig. 18)."""
     static = report.static
     if static is None:
         raise BagAnalysisError(
@@ -169,11 +168,9 @@ def plot_signature(
     report: SignatureReport, png: str | Path, title: str = 'valve signature'
 ) -> Path:
     """The valve signature: travel against chamber pressure, rising and falling branches, with the
-    band,
-    the friction and the bench range marked (Fig. 18); beside it travel and pressure over the sweep
-    (as
-    Fig. 5 sets the two directions side by side). Without a pressure, the travel over time
-    alone."""
+    band, the friction and the bench range marked (Fig. 18); beside it travel and pressure over the
+    sweep (as Fig. 5 sets the two directions side by side). Without a pressure, the travel over
+    time alone."""
     fig = Figure(figsize=(12, 4.8), layout='constrained')
     loop, sweep = fig.subplots(1, 2, width_ratios=(1.2, 1))
     up, down = report.rising, report.falling

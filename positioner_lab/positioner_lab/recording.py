@@ -64,8 +64,7 @@ class StateSeries(_Series):
 @dataclass(frozen=True)
 class StatusSeries(_Series):
     """``positioner/status``: the controller's view at its status rate and at each change of
-    command or
-    mode; ``t_s`` is the header stamp (that of the sample the cycle ran on)."""
+    command or mode; ``t_s`` is the header stamp (that of the sample the cycle ran on)."""
 
     t_s: np.ndarray
     mode: np.ndarray  # Mode values

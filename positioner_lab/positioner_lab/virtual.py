@@ -2,10 +2,9 @@
 
 The identification is the autotune node's own core
 (:class:`positioner_autotune.identification.Identifier`); only the transport differs: here each
-drive request goes straight to the plant core, and each
-2.5 ms sample straight back. Who drives the plant is decided as in the live simulator, by
-:class:`VirtualIo` on the one rule of :mod:`positioner_sim.fail_safe`, so that the lab and the live
-cell agree on the fail action too.
+drive request goes straight to the plant core, and each 2.5 ms sample straight back. Who drives the
+plant is decided as in the live simulator, by :class:`VirtualIo` on the one rule of
+:mod:`positioner_sim.fail_safe`, so that the lab and the live cell agree on the fail action too.
 """
 
 from __future__ import annotations
@@ -33,8 +32,8 @@ SOURCE_OF_REQUEST = {
 
 class VirtualIo:
     """The live simulator's drive handling in virtual time: the controller's drive, the drive
-    requests
-    and the fail action, judged by :class:`~positioner_sim.fail_safe.FailSafe` on simulated time.
+    requests and the fail action, judged by :class:`~positioner_sim.fail_safe.FailSafe` on
+    simulated time.
 
     The owner of a forced source runs in the same loop (the identifier), so it cannot die: its
     lease is renewed every period. A controller that stops driving (``drive`` not called) for the
@@ -164,9 +163,8 @@ def signature(
     period_s: float = CONTROL_PERIOD_S,
 ) -> SignatureReport:
     """The valve signature sweep on ``sim`` from its present state, its drive applied as the
-    controller's
-    would be (the live node publishes it on ``actuator/drive``); raise the sweep's error on
-    failure."""
+    controller's would be (the live node publishes it on ``actuator/drive``); raise the sweep's
+    error on failure."""
     sweep = SignatureSweep(config, area_cm2)
     sim.set_drive_source(DriveSource.CONTROLLER)
     reading = sim.read()

@@ -1,9 +1,9 @@
 """Every topic, service, action and node name of a cell, written once.
 
-Topics and services are relative (resolved in the cell's namespace), but ``/diagnostics``, which
-is global as diagnostic aggregators expect. The nodes, the recorder, the offline lab (which looks
-a bag's topics up by these names), the CLI, the benchmarks and the tests import them from here.
-The drive services' short names and the source each puts in force are
+Topics and services are relative (resolved in the cell's namespace), but ``/diagnostics``, which is
+global as diagnostic aggregators expect. The nodes, the recorder, the offline lab (which looks a
+bag's topics up by these names), the CLI, the benchmarks and the tests import them from here. The
+drive services' short names and the source each puts in force are
 :data:`positioner_runtime.drive_services.DRIVE_SERVICES`; :func:`drive_service` names their
 services. No imports: a pure module any core, test or tool may load.
 """

@@ -1,12 +1,11 @@
 """A subscription that its owner polls from its own thread, instead of an executor calling it back.
 
-At 400 Hz an executor subscription wakes the executor's thread for every message besides Fast
-DDS's own receive thread; taking the messages from a thread that runs anyway (the simulator's
-sensor clock) costs a fraction of that (docs/performance.md, "Costs per message"). The
-subscription is a normal one of the node (``ros2 topic info -v`` lists it under the node),
-created through the same binding as ``Node.create_subscription``; it is only not registered with
-the node's executors, so nothing calls back, and it must be destroyed with :meth:`destroy` before
-the node.
+At 400 Hz an executor subscription wakes the executor's thread for every message besides Fast DDS's
+own receive thread; taking the messages from a thread that runs anyway (the simulator's sensor
+clock) costs a fraction of that (docs/performance.md, "Costs per message"). The subscription is a
+normal one of the node (``ros2 topic info -v`` lists it under the node), created through the same
+binding as ``Node.create_subscription``; it is only not registered with the node's executors, so
+nothing calls back, and it must be destroyed with :meth:`destroy` before the node.
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 and reader.
 
 Sensor data (best effort, keep last 5): a lost sample is superseded 2.5 ms later, and a reliable
-writer would keep the middleware busy with heartbeats (docs/performance.md, "Costs per message").
-A reliable reader (a ``QoSProfile(depth=10)``) matches neither stream.
+writer would keep the middleware busy with heartbeats (docs/performance.md, "Costs per message"). A
+reliable reader (a ``QoSProfile(depth=10)``) matches neither stream.
 """
 
 from __future__ import annotations

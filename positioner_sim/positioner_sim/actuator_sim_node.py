@@ -413,9 +413,8 @@ class ActuatorSimNode(Node):
 
     def _validate_parameters(self, parameters: Sequence[Parameter]) -> SetParametersResult:
         """Reject non-finite values, and faults the model refuses (a leak too fast for its
-        sub-step)
-        before they are set, not in the post-set callback; types, ranges and read-only are the
-        descriptors'."""
+        sub-step) before they are set, not in the post-set callback; types, ranges and read-only
+        are the descriptors'."""
         for parameter in parameters:
             if isinstance(parameter.value, float) and not math.isfinite(parameter.value):
                 return SetParametersResult(
@@ -734,8 +733,8 @@ START_ERRORS: tuple[type[Exception], ...] = (
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run actuator_sim alone (``ros2 run positioner_sim actuator_sim``); no callback blocks, so
-    the events executor
-    (services, parameters, diagnostics; the sensor clock is the node's own thread)."""
+    the events executor (services, parameters, diagnostics; the sensor clock is the node's own
+    thread)."""
     return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 

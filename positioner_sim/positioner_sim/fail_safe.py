@@ -121,8 +121,8 @@ class FailSafe:
 
     def renew(self, now_s: float) -> DriveSource:
         """Extend the lease of the forced source to ``now_s + forcing_lease_s``; the source
-        renewed.
-        SimError when nothing is forced (never, released, or lapsed: then the owner lost it)."""
+        renewed. SimError when nothing is forced (never, released, or lapsed: then the owner lost
+        it)."""
         self.source(now_s)  # a lease that ran out before this call lapsed first
         if self._forced is None:
             raise SimError(
@@ -198,8 +198,7 @@ class ScheduleClock:
         self, wall_s: float, lateness_s: float, period_wall_s: float, real_time_factor: float
     ) -> float:
         """Advance to a wake-up of the sensor clock at monotonic ``wall_s``, ``lateness_s`` after
-        its
-        first state was due; the new time."""
+        its first state was due; the new time."""
         if self._wall_s is not None:
             stalled_s = max(0.0, lateness_s - period_wall_s)
             self.now_s += max(0.0, wall_s - self._wall_s - stalled_s) * min(1.0, real_time_factor)

@@ -7,9 +7,9 @@ from the spring's rest position, growing as the chamber is charged. The equation
 * I/P pilot + booster, a proportional 3/3 valve: the spool s follows the drive u with a first-order
   lag; past an overlap dead band d it opens supply->chamber (s > 0) or chamber->exhaust (s < 0)
   in proportion, opening = max(|s| - d, 0) / (1 - d).
-* ISO 6358 mass flow through every path: qm = C rho0 p_up phi(r), r = p_down / p_up, with
-  phi = 1 when choked (r <= b), sqrt(1 - ((r - b) / (1 - b))^2) when subsonic, and linear in 1 - r
-  above r = 0.999 (the laminar range of ISO 6358-1:2013) so the flow is smooth through dp = 0.
+* ISO 6358 mass flow through every path: qm = C rho0 p_up phi(r), r = p_down / p_up, with phi = 1
+  when choked (r <= b), sqrt(1 - ((r - b) / (1 - b))^2) when subsonic, and linear in 1 - r above r
+  = 0.999 (the laminar range of ISO 6358-1:2013) so the flow is smooth through dp = 0.
 * Chamber, polytropic with V = V_dead + (V_swept / stroke) y:  dp/dt = n / V (R T0 qm_net - p
   dV/dt).
 * Stem: m dv/dt = A (p - p_atm) - (F0 + k y) - c v - F_friction; the spring preload F0 and rate k
@@ -197,10 +197,8 @@ _NON_NEGATIVE = frozenset(
 
 DEFAULT_CONDUCTANCE_DM3_S_BAR = (0.22, 0.16)
 """(charge, discharge) conductance of `params_from_geometry`: the geometric mean over the
-calibrated
-presets, which show no trend with size (log-log slope ~0, printed by tools/calibrate_presets.py),
-as
-befits one I/P transducer driving them all."""
+calibrated presets, which show no trend with size (log-log slope ~0, printed by
+tools/calibrate_presets.py), as befits one I/P transducer driving them all."""
 
 
 def params_from_geometry(
@@ -462,9 +460,9 @@ def _laminar_phi(b: Any) -> Any:
 def _check_substep(k: _Coefficients, extra_leak_c: np.ndarray, substep_s: float) -> None:
     """Raise SimError unless the explicit parts of a sub-step are stable and non-oscillating.
 
-    Pressure: in the laminar range the chamber relaxes with rate n R T0 C rho0 phi_l /
-    ((1 - 0.999) V); explicit Euler needs h below its time constant. Stem: symplectic Euler on
-    the spring plus gas stiffness n p_s A A_swept / V needs omega h <= 1.
+    Pressure: in the laminar range the chamber relaxes with rate n R T0 C rho0 phi_l / ((1 - 0.999)
+    V); explicit Euler needs h below its time constant. Stem: symplectic Euler on the spring plus
+    gas stiffness n p_s A A_swept / V needs omega h <= 1.
     """
     volume_min = k.dead_volume_m3 + k.swept_area_m2 * k.y_lo_m
     gain = k.polytropic_exponent * R_AIR_J_KG_K * T0_K / ((1 - LAMINAR_RATIO) * volume_min)

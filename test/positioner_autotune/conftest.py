@@ -26,8 +26,7 @@ def calls(probe, namespace, services):
 @pytest.fixture
 def cell(namespace, wait, probe, calls):
     """`positioner cell` running in ``namespace``; yields a function that starts it with options,
-    and
-    returns its process once its autotune service and its controller answer."""
+    and returns its process once its autotune service and its controller answer."""
     processes: list[subprocess.Popen] = []
 
     def start(*options: str) -> subprocess.Popen:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import signal
-import time
 
 import pytest
 from rclpy.action import ActionClient
@@ -16,9 +15,8 @@ pytestmark = pytest.mark.ros
 
 #: A slow actuator: its first charge lasts seconds, time to stop the autotune while it charges.
 ACTUATOR = 'R1-400 Polna'
-#: Issue 25: a stopped owner has cleaned up within 2 s, a killed one's lease lapsed within 3 s.
+#: A stopped owner has cleaned up within 2 s (a killed one: test_faults_in_cell, its lease lapses).
 CLEANUP_S = 2.0
-LAPSE_S = 3.0
 
 
 class Watch:
@@ -106,18 +104,3 @@ def test_sigterm_of_the_one_process_cell_mid_run_releases_the_actuator_and_resto
     output, _ = process.communicate(timeout=20.0)
     assert process.returncode == 0, output
     assert 'Traceback' not in output, output
-
-
-def test_sigkill_of_the_autotune_while_it_charges_gives_the_actuator_back_to_the_controller(
-    launch, probe, namespace, wait
-):
-    """The forcing lease (the simulator's forcing_lease_s, 1.2 s by default) lapses when its owner
-    dies: on main CHARGE stayed in force for good and the stem at its stop. Passes only with the
-    simulator's lease (branch failsafe)."""
-    processes = three_processes(launch, namespace)
-    watch = Watch(probe, namespace)
-    start_autotune(probe, namespace, wait, watch)
-    processes['autotune'].kill()
-    killed = time.monotonic()
-    assert wait(lambda: watch.sources[-1] == ActuatorState.CONTROLLER, LAPSE_S), watch.sources[-1]
-    assert time.monotonic() - killed < LAPSE_S

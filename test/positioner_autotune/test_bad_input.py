@@ -41,8 +41,7 @@ STATE_RATE_HZ = 200.0
 
 class FakeActuator:
     """actuator/state at 200 Hz (unless paused) with whatever travel the test sets, and drive
-    services that
-    only count (offered at once, or with ``services=False`` once the test calls
+    services that only count (offered at once, or with ``services=False`` once the test calls
     ``offer_services``)."""
 
     def __init__(self, probe, namespace: str, *, services: bool = True) -> None:
@@ -126,8 +125,8 @@ def bench(launch, probe, namespace, services) -> Bench:
 
 def test_a_silent_actuator_fails_the_autotune_after_the_discovery_wait_and_drives_nothing(bench):
     """Its publisher is on the graph but sends nothing: the autotune gives discovery
-    MATCH_TIMEOUT_S
-    (both sides must know each other before a best-effort sample flows), then fails naming it."""
+    MATCH_TIMEOUT_S (both sides must know each other before a best-effort sample flows), then fails
+    naming it."""
     bench.actuator.publishing = False
     time.sleep(1.5)  # older than stale_input_s (1 s)
     started = time.monotonic()

@@ -33,10 +33,9 @@ LN_95_35 = math.log(0.95 / 0.35)
 @dataclass
 class Plant:
     """Chamber pressure as a first-order lag toward supply (charge) or exhaust (discharge); the
-    stem
-    follows the pressure through the spring bench, stops at both ends, optionally rate-limited and
-    with a friction band (the stem sees the pressure through a backlash of band_kpa); the sensor
-    adds gaussian noise and 12-bit quantisation over its span. Exact between samples.
+    stem follows the pressure through the spring bench, stops at both ends, optionally rate-limited
+    and with a friction band (the stem sees the pressure through a backlash of band_kpa); the
+    sensor adds gaussian noise and 12-bit quantisation over its span. Exact between samples.
     """
 
     tau_up_s: float
@@ -153,8 +152,7 @@ def run(
 ):
     """Drive an Identifier with the plant in virtual time; return (identifier, recorded samples).
     ``meanwhile(identifier, plant, t_s)``, after each sample and before the identifier sees it, is
-    where
-    a test changes the plant (a fault in a given step)."""
+    where a test changes the plant (a fault in a given step)."""
     identifier = Identifier(config, method)
     plant.apply(identifier.start(plant.t_s))
     samples = []
@@ -462,9 +460,8 @@ def test_identify_fails_when_supply_is_lost_before_the_charge():
 
 def run_remote(plant: Plant, late_s: Callable[[Identifier, int], float]) -> Identifier:
     """Drive an Identifier through an actuator that reports its drive source and applies each
-    request at
-    the next sample, or ``late_s(identifier, charges)`` late (charges: the charge requests so
-    far)."""
+    request at the next sample, or ``late_s(identifier, charges)`` late (charges: the charge
+    requests so far)."""
     identifier = Identifier()
     pending = [(0, identifier.start(0.0))]
     charges = k = 0
@@ -486,8 +483,7 @@ def run_remote(plant: Plant, late_s: Callable[[Identifier, int], float]) -> Iden
 
 def test_the_supply_is_judged_from_when_the_actuator_reports_the_charge_in_force():
     """A remote actuator on a loaded host applies step 3's charge seconds late (a 4x simulator
-    falls
-    behind): no pressure rise before the charge took effect is a lost supply."""
+    falls behind): no pressure rise before the charge took effect is a lost supply."""
 
     def step_3_late(identifier: Identifier, _charges: int) -> float:
         return (
@@ -529,8 +525,7 @@ def test_identify_fails_when_the_sensor_freezes_after_showing_noise():
 def test_a_sensor_that_freezes_while_the_stem_charges_is_frozen_not_a_stem_at_rest(at_fraction):
     """Early in a slow charge the rest window is its shortest (settle_min_s, 0.1 s), shorter than
     frozen_window_s: readings bit-identical over it are a frozen sensor, never x2 (a busy-core cell
-    run
-    reported range_too_small for a sensor frozen at 7 % of an R1-400's stroke)."""
+    run reported range_too_small for a sensor frozen at 7 % of an R1-400's stroke)."""
 
     def freeze_in_step_3(identifier: Identifier, plant: Plant, t_s: float) -> None:
         if (
@@ -675,8 +670,7 @@ FULL_REQUESTS = [
 def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_kept(late_charges):
     """A loaded host now and then applies a request tens of ms late: the stem discharges below 5 %
     meanwhile and the charge from there takes longer. Such a charge is repeated (steps 6-7), at
-    most
-    late_charge_retries times, and T_up comes from the charge that took effect soonest."""
+    most late_charge_retries times, and T_up comes from the charge that took effect soonest."""
     config = IdentificationConfig()
     plant = plant_for(
         0.11, 0.25
@@ -705,8 +699,8 @@ def run_losing(
     plant: Plant, step: Step, from_s: float, lost_s: float, method: str = 'full'
 ) -> Identifier:
     """Like :func:`run`, but the readings of ``lost_s`` from ``from_s`` into the first ``step``
-    never
-    reach the identifier (a starved subscriber, a lossy link); the plant runs on meanwhile."""
+    never reach the identifier (a starved subscriber, a lossy link); the plant runs on
+    meanwhile."""
     identifier = Identifier(None, method)
     plant.apply(identifier.start(plant.t_s))
     entered_s = None
@@ -837,8 +831,8 @@ def test_quick_ends_step_3_soon_after_the_stem_reaches_its_end_stop():
 
 def test_quick_waits_out_a_stem_that_creeps_toward_a_balance_below_its_stop():
     """Supply below the top of the bench: the stem approaches its balance as the pressure
-    approaches the
-    supply, moving with it; no end stop is seen and the settle window decides, as in full."""
+    approaches the supply, moving with it; no end stop is seen and the settle window decides, as in
+    full."""
     kwargs = dict(bench_kpa=(80.0, 420.0), seed=2)
     full, _ = run(plant_for(2.4, 5.13, **kwargs), NO_IP_LAG)
     quick, _ = run(plant_for(2.4, 5.13, **kwargs), NO_IP_LAG, method='quick')

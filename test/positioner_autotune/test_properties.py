@@ -1,9 +1,7 @@
 """Properties of the autotune cores for any input (hypothesis): Algorithm 1 fed arbitrary finite
-samples,
-or a plant with random time constants, noise and glitches, never raises and never reports a time
-constant that is not finite and positive; the rules give finite settings within their limits for
-any
-positive time constants, and for any valid coefficients."""
+samples, or a plant with random time constants, noise and glitches, never raises and never reports
+a time constant that is not finite and positive; the rules give finite settings within their limits
+for any positive time constants, and for any valid coefficients."""
 
 from __future__ import annotations
 

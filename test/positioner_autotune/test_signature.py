@@ -82,9 +82,8 @@ def test_the_signature_measures_the_models_friction_band_and_bench_range(preset)
 
 def test_a_high_friction_valve_is_told_from_a_healthy_one():
     """Stiction 1.5 and h 8 %: the rests lie between the sliding and the break-away friction, so
-    the band
-    lies between 2 F_c / (F_s + F_c) h = 0.8 h and 2 F_s / (F_s + F_c) h = 1.2 h; the healthy
-    valve's is h = 3 %."""
+    the band lies between 2 F_c / (F_s + F_c) h = 0.8 h and 2 F_s / (F_s + F_c) h = 1.2 h; the
+    healthy valve's is h = 3 %."""
     healthy = load_preset('R1-400 Polna')
     sticky = with_overrides(healthy, hysteresis=0.08, stiction_ratio=1.5)
     good = signature(ActuatorSim(healthy, seed=2), area_cm2=healthy.area_cm2)

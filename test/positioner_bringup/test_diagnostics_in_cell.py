@@ -1,6 +1,5 @@
 """The valve diagnostics in running cells: each simulator fault raises its detector's
-`/diagnostics`
-status and its `positioner/status` alarm bit; a fault-free cell stays OK.
+`/diagnostics` status and its `positioner/status` alarm bit; a fault-free cell stays OK.
 
 Each cell is autotuned first (the fastest preset: 3 s), which also pushes T_up and T_down to the
 controller: its scaled thresholds are then short enough for a test (1 s deviation and saturation

@@ -1,7 +1,6 @@
 """Faults in running cells (`positioner cell` processes): the autotune fails naming the cause,
-within its
-step timeout, never hangs, and leaves the controller as it was; the cell recovers when the fault
-goes; one cell's autotune never touches another cell.
+within its step timeout, never hangs, and leaves the controller as it was; the cell recovers when
+the fault goes; one cell's autotune never touches another cell.
 
 test_autotune_node.py has the neighbours: supply lost *before* the autotune, a cancel, and a second
 request refused while one runs ('refused: an autotune is already running in this cell').
@@ -129,10 +128,8 @@ class RunningCell:
 
     def result_in_sim_time(self, future, sim_s: float, then_s: float) -> Autotune.Response:
         """The result, due within ``sim_s`` on the simulator's clock (the state stamps) and
-        ``then_s`` of
-        wall time after it: a simulator faster than real time falls behind its factor on a loaded
-        machine,
-        and the autotune times its steps by the stamps."""
+        ``then_s`` of wall time after it: a simulator faster than real time falls behind its factor
+        on a loaded machine, and the autotune times its steps by the stamps."""
         start_s = stamp_s(self.states[-1].header.stamp)
         due: list[float] = []
 
@@ -249,8 +246,7 @@ def test_a_stuck_stem_or_a_sensor_frozen_from_the_start_fails_as_no_motion_withi
     start_cell, wait, fault, hint
 ):
     """The stem must start moving within motion_start_timeout_s of the charge: 20 s of simulated
-    time,
-    here 5 s of wall time with the cell four times faster than real time (on the simulator's
+    time, here 5 s of wall time with the cell four times faster than real time (on the simulator's
     clock)."""
     cell = start_cell(FAST, real_time_factor=4.0)
     # a controller cycling at 1600 Hz answers late
@@ -405,10 +401,8 @@ def test_a_killed_controller_leaves_the_valve_vented_at_its_fail_position_with_a
     start_cell, wait, probe
 ):
     """SIGKILL of the controller, a process of its own, with the stem held at 60 %: the simulator's
-    I/P is
-    de-energised (FAIL_SAFE), the stem reaches x1 within 3 % of its range within 8 s, and
-    /diagnostics says
-    so with an ERROR, the trip counted."""
+    I/P is de-energised (FAIL_SAFE), the stem reaches x1 within 3 % of its range within 8 s, and
+    /diagnostics says so with an ERROR, the trip counted."""
     cell = start_cell(FAIL_SAFE_ACTUATOR)
     cell.set('positioner_controller', 'kp', 20.0)
     cell.set('positioner_controller', 'tr_s', 0.1)
@@ -452,9 +446,8 @@ def test_a_killed_controller_leaves_the_valve_vented_at_its_fail_position_with_a
 
 def test_a_stalled_simulator_or_a_stalled_cell_does_not_trip_the_fail_action(start_cell, wait):
     """SIGSTOP of the simulator (then of simulator and controller together) for 0.5 s: it catches
-    the lag up
-    on resuming, and the drive the stopped simulator could not have been sent never counts as
-    lost."""
+    the lag up on resuming, and the drive the stopped simulator could not have been sent never
+    counts as lost."""
     cell = start_cell(FAST)
     simulator, controller = cell.cell.processes[SIMULATOR], cell.cell.processes[CONTROLLER_PROCESS]
     for stopped in ([simulator], [simulator, controller]):
@@ -481,8 +474,7 @@ def test_an_autotune_killed_while_it_charges_leaves_the_actuator_to_the_controll
     start_cell, wait
 ):
     """Its lease not renewed, the CHARGE lapses; timed on the state stamps (system time), so that a
-    probe
-    behind on a loaded machine does not count."""
+    probe behind on a loaded machine does not count."""
     cell = start_cell(SLOW)
     call, started = cell.autotune()
     cell.wait_drive(started, ActuatorState.CHARGE)  # step 3

@@ -56,8 +56,7 @@ def recorded_values(bag: Path) -> dict[str, list[float]]:
 
 class NumberedPublisher:
     """Publishes 0, 1, 2, ... every 5 ms from a thread, as the cell does: actuator/state (sensor
-    QoS,
-    the number in travel_mm) and positioner/command (reliable)."""
+    QoS, the number in travel_mm) and positioner/command (reliable)."""
 
     def __init__(self, context: rclpy.Context, namespace: str) -> None:
         self.node = rclpy.create_node('numbers', namespace=namespace, context=context)

@@ -1,6 +1,5 @@
 """bag_recorder under bad parameters: one line naming the problem, exit status 1, no bag left
-behind;
-its parameters are read-only while it records."""
+behind; its parameters are read-only while it records."""
 
 from __future__ import annotations
 

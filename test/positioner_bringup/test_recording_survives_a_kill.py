@@ -1,8 +1,7 @@
 """A recorder killed mid-recording (SIGKILL: nothing of it runs any more) loses at most its last
-flush:
-`positioner bag repair` completes the bag, which opens in rosbags and in Foxglove's mcap reader
-(outside oracles), holds the 400 Hz state stream up to about half a second before the kill, and
-carries the metadata rosbag2 Jazzy writes."""
+flush: `positioner bag repair` completes the bag, which opens in rosbags and in Foxglove's mcap
+reader (outside oracles), holds the 400 Hz state stream up to about half a second before the kill,
+and carries the metadata rosbag2 Jazzy writes."""
 
 from __future__ import annotations
 

@@ -42,8 +42,8 @@ LAYOUTS = {'a process per node': ((), len(NODES)), 'one process': (('one_process
 @pytest.fixture(scope='module', params=list(LAYOUTS))
 def launched(request, ros2cli, tmp_path_factory):
     """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG` in a namespace of its
-    own, in each
-    layout; (namespace, the launch process, its output, the bag, how many processes it starts)."""
+    own, in each layout; (namespace, the launch process, its output, the bag, how many processes it
+    starts)."""
     arguments, processes = LAYOUTS[request.param]
     folder = tmp_path_factory.mktemp('launched')
     namespace, log = f'/t_{uuid.uuid4().hex[:8]}', folder / 'launch.txt'

@@ -31,8 +31,7 @@ def stream(
     frozen_at_s=math.inf,
 ):
     """Feed ``duration_s`` of samples; travel, set point and drive may be functions of t_s. Returns
-    the
-    changes (t_s, name, level) and the last t_s."""
+    the changes (t_s, name, level) and the last t_s."""
     rng = np.random.default_rng(seed)
     changes, frozen = [], None
     t_s = t0_s
@@ -222,10 +221,8 @@ def hunting_pct(t_s: float, level_pct: float, from_s: float, to_s: float) -> flo
 
 def test_hunting_counts_over_the_window_across_the_holds_of_successive_set_points():
     """Three reversals while one set point holds (below, above, below, back: 1.5-3.5 s at 50 %),
-    and more
-    once the next has settled (from 5.5 s at 60 %): one packing hunting, named in the second hold
-    although
-    neither alone reached four; the step between them counts for nothing."""
+    and more once the next has settled (from 5.5 s at 60 %): one packing hunting, named in the
+    second hold although neither alone reached four; the step between them counts for nothing."""
     th = DiagnosticThresholds(
         hold_settle_s=1.0, stiction_swing_pct=0.25, stiction_reversals=4, stiction_window_s=10.0
     )

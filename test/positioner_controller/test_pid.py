@@ -299,9 +299,8 @@ def test_gain_change_in_closed_loop_with_derivative_leaves_no_step_in_the_drive(
 
 def test_settings_pushed_in_manual_on_a_moving_stem_leave_the_return_to_auto_at_rest():
     """The end of an autotune: the stem still moving in MANUAL, new settings (another range, gains
-    and
-    Td) pushed, then AUTO with no cycle between them. The first AUTO cycle holds (drive 0 at the
-    stem), rather than inheriting the jump of D on the moving stem as an integral."""
+    and Td) pushed, then AUTO with no cycle between them. The first AUTO cycle holds (drive 0 at
+    the stem), rather than inheriting the jump of D on the moving stem as an integral."""
     controller = PositionerController(PAPER, Mode.MANUAL)
     for k in range(200):  # 100 mm/s, as a fast actuator's charge
         controller.update(DT_S, None, 1.0 + 0.25 * k)

@@ -1,8 +1,7 @@
 """Properties of the PID core through its public API, for any input (hypothesis): settings are
-valid or
-refused with ControllerSettingsError; any finite sequence of measurements, commands, time steps and
-mode changes gives a finite drive in [-1, 1] (None outside AUTO) and finite percentages; a refused
-sample leaves the controller exactly as it was."""
+valid or refused with ControllerSettingsError; any finite sequence of measurements, commands, time
+steps and mode changes gives a finite drive in [-1, 1] (None outside AUTO) and finite percentages;
+a refused sample leaves the controller exactly as it was."""
 
 from __future__ import annotations
 

@@ -51,8 +51,7 @@ TOO_FAST = dict(
     stroke_mm=10.0, area_cm2=20.0, volume_dm3=0.02, supply_kpa=600.0, bench_kpa=(100.0, 300.0)
 )
 """T_up 0.057 s, half AT63SR5's: near the 10 ms I/P lag and the 2.5 ms sample time no setting of
-the expert's
-grid meets (a)-(e)."""
+the expert's grid meets (a)-(e)."""
 
 
 def test_rules_settings_are_the_rules_at_the_identified_time_constants_on_the_identified_range():

@@ -1,7 +1,6 @@
 """A supply lost at any moment of Algorithm 1 is named as such: the simulator core and the
-identifier in
-virtual time, the supply cut in each step (and just after each charge began, when the stem stops
-short of x2 or never moves: a stuck stem or a small range to the travel alone)."""
+identifier in virtual time, the supply cut in each step (and just after each charge began, when the
+stem stops short of x2 or never moves: a stuck stem or a small range to the travel alone)."""
 
 from __future__ import annotations
 

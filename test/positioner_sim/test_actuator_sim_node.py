@@ -63,8 +63,8 @@ def calls(probe, namespace, services):
 
 def renewing(calls, predicate, period_s: float = 0.3):
     """``predicate``, polled by a wait, which also renews the forcing's lease every ``period_s``
-    (without
-    waiting for the answer), as the owner of a forced source does while it waits for the stem."""
+    (without waiting for the answer), as the owner of a forced source does while it waits for the
+    stem."""
     client = calls.probe.create_client(Trigger, f'{calls.prefix}/actuator/renew')
     last = [time.monotonic()]
 
@@ -167,9 +167,8 @@ def test_a_forced_source_is_leased_renewing_keeps_it_and_renewing_nothing_is_ref
     sim, calls, wait
 ):
     """Renewed every 0.3 s a charge outlives two leases; not renewed it lapses back to CONTROLLER
-    within
-    forcing_lease_s, and /diagnostics says the owner was lost. A renewal with nothing forced is
-    refused."""
+    within forcing_lease_s, and /diagnostics says the owner was lost. A renewal with nothing forced
+    is refused."""
     refused = calls.call(Trigger, 'actuator/renew', Trigger.Request())
     assert not refused.success and 'nothing is forced' in refused.message, refused.message
     assert calls.call(Trigger, 'actuator/charge', Trigger.Request()).success

@@ -62,8 +62,7 @@ class Sim:
 
     def keep_driving(self, drive: float, period_s: float = 0.02) -> None:
         """Publish ``drive`` every ``period_s`` from now on, as a live controller does (a drive
-        older
-        than the simulator's drive_timeout_s de-energises its I/P)."""
+        older than the simulator's drive_timeout_s de-energises its I/P)."""
         if self.held.data == drive:
             return
         self.held = Float64(data=drive)
@@ -207,11 +206,9 @@ def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carrie
     sim, wait, stall_s
 ):
     """A process stopped for a while (an overloaded host, a debugger) owes 400 states a second of
-    it. Up to the
-    catch-up cap of 400 (1 s) it publishes them all at once, each stamped with the instant it
-    stands for, the valve moving on meanwhile; it drops the lag beyond the cap, and goes on at 400
-    Hz with simulated time =
-    wall time."""
+    it. Up to the catch-up cap of 400 (1 s) it publishes them all at once, each stamped with the
+    instant it stands for, the valve moving on meanwhile; it drops the lag beyond the cap, and goes
+    on at 400 Hz with simulated time = wall time."""
     assert wait(lambda: sim.diagnostics, 5.0)
     before = sim.diagnostics[-1][1]
     first_state = len(sim.states)

@@ -1,7 +1,6 @@
 """Properties of the simulator core for any input (hypothesis): any preset, any finite drive
-sequence,
-any drive source, any valid faults, any time steps: the readings stay finite and physical; invalid
-input raises SimError and changes nothing."""
+sequence, any drive source, any valid faults, any time steps: the readings stay finite and
+physical; invalid input raises SimError and changes nothing."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""The detectors of the paper's Rule 2 as pure functions of readings: noise, motion, onset,
-rest, end stop, and the chamber pressure's rise and fall on charge (see docs/algorithm.md)."""
+"""The detectors of the paper's Rule 2 as pure functions of readings: noise, motion, onset, rest,
+end stop, and the chamber pressure's rise and fall on charge (see docs/algorithm.md)."""
 
 from __future__ import annotations
 
@@ -45,13 +45,13 @@ def rest_mm(
     noise_mm: float,
     cfg: IdentificationConfig,
 ) -> float | None:
-    """Travel where the stem rests over the readings ``t``, ``x`` of the last ``window_s``, or
-    None while it moves; ``noise_mm`` is their own noise estimate.
+    """Travel where the stem rests over the readings ``t``, ``x`` of the last ``window_s``, or None
+    while it moves; ``noise_mm`` is their own noise estimate.
 
-    A line fitted over the window must move less than settle_noise_factor noise std across it,
-    and the travel smoothed over ``filter_samples`` must stay near that line everywhere (a line
-    also fits a dip-and-return or a motion just starting at the window's end). With ``p_kpa``
-    (a stem that has not moved), the chamber pressure must have settled too.
+    A line fitted over the window must move less than settle_noise_factor noise std across it, and
+    the travel smoothed over ``filter_samples`` must stay near that line everywhere (a line also
+    fits a dip-and-return or a motion just starting at the window's end). With ``p_kpa`` (a stem
+    that has not moved), the chamber pressure must have settled too.
     """
     slope, t_mean, x_mean = line(t, x)
     if abs(slope) * (t[-1] - t[0]) > max(cfg.settle_noise_factor * noise_mm, cfg.resolution_mm):
@@ -75,8 +75,8 @@ def at_end_stop(
     enough to carry it ``threshold_mm`` further along the bench line it showed from reading
     ``onset`` (its motion's onset) to ``start``.
 
-    A stem still on its spring follows the chamber pressure by that line; a stem creeping toward
-    a balance near the supply moves with the pressure and is not at its stop.
+    A stem still on its spring follows the chamber pressure by that line; a stem creeping toward a
+    balance near the supply moves with the pressure and is not at its stop.
     """
     if not (
         start > onset

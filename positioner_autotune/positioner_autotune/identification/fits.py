@@ -1,7 +1,7 @@
 """The least-squares fits that time crossings and read the chamber pressure off the trace.
 
-Pure functions of arrays: a line, a trailing mean, a crossing timed by a local line, the bench
-line p(travel) and the first-order response of the quick T_down (see docs/algorithm.md).
+Pure functions of arrays: a line, a trailing mean, a crossing timed by a local line, the bench line
+p(travel) and the first-order response of the quick T_down (see docs/algorithm.md).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""Method ``full``: Algorithm 1 as the paper gives it, T_down timed 95 % -> 35 % and T_up on
-the second stroke (steps 6-7), which runs again when its charge took effect late."""
+"""Method ``full``: Algorithm 1 as the paper gives it, T_down timed 95 % -> 35 % and T_up on the
+second stroke (steps 6-7), which runs again when its charge took effect late."""
 
 from __future__ import annotations
 

@@ -153,8 +153,8 @@ class Identifier:
         return request
 
     def cancel(self, t_s: float) -> None:
-        """Stop the experiment at ``t_s``; :attr:`error` becomes CANCELLED (the caller releases
-        the actuator)."""
+        """Stop the experiment at ``t_s``; :attr:`error` becomes CANCELLED (the caller releases the
+        actuator)."""
         if self._t0 is None or self.done:
             return
         self._last_t = max(self._last_t, t_s)
@@ -241,8 +241,8 @@ class Identifier:
         return None
 
     def _time_t_up(self) -> bool:
-        """Time this step 7's T_up; False when its charge came late and steps 6-7 should run
-        again (:func:`full.charge_in_time`)."""
+        """Time this step 7's T_up; False when its charge came late and steps 6-7 should run again
+        (:func:`full.charge_in_time`)."""
         rec = self._rec
         charge_t = rec.crossings['charge']
         t_up_s = float(
@@ -366,8 +366,8 @@ class Identifier:
         A crossing in a gap is timed from the readings either side of it, up to the whole gap off:
         a sampler starved for up to 0.8 s in an overloaded process gave T_up 6-17 % long, and a
         simulator that stalls past its catch-up drops steps, its stem standing still while its
-        stamps run on. Up to ``max_gap_periods`` missing sample periods, or ``max_gap_fraction``
-        of the time constant if that is longer, pass: a real link may drop a reading now and then.
+        stamps run on. Up to ``max_gap_periods`` missing sample periods, or ``max_gap_fraction`` of
+        the time constant if that is longer, pass: a real link may drop a reading now and then.
         """
         cfg, trace = self.config, self._rec.trace
         lo = max(trace.after(from_s - margin_s) - 1, 0)
@@ -407,8 +407,8 @@ class Identifier:
         return abs(x - self._ref_mm) > self._motion_threshold_mm()
 
     def _onset(self) -> float:
-        """When the motion just detected began: the last reading of the step still within noise
-        of the reference."""
+        """When the motion just detected began: the last reading of the step still within noise of
+        the reference."""
         trace, first = self._rec.trace, self._entry_index
         band_mm = 3.0 * max(self._rec.noise_mm, self.config.resolution_mm)
         return detectors.onset_s(
@@ -422,11 +422,11 @@ class Identifier:
         """Travel where the stem has come to rest, or None while it moves (checked ten times a
         window).
 
-        After a motion the window is settle_fraction of the time since its onset, and at least
-        the time the stem took to cover the motion threshold (>> the settle threshold), so slow
-        motions are judged over long enough windows. Without motion (``quiet``, step 2 only) the
-        stem counts as resting after the method's quiet window, and, when the pressure is known,
-        once it has stopped too. The method may end step 3 sooner at the end stop.
+        After a motion the window is settle_fraction of the time since its onset, and at least the
+        time the stem took to cover the motion threshold (>> the settle threshold), so slow motions
+        are judged over long enough windows. Without motion (``quiet``, step 2 only) the stem
+        counts as resting after the method's quiet window, and, when the pressure is known, once it
+        has stopped too. The method may end step 3 sooner at the end stop.
         """
         cfg = self.config
         if self._moved:
@@ -491,8 +491,8 @@ class Identifier:
 
     def _check_supply(self, t_s: float) -> None:
         """Charging that has not moved the stem, and either never raised the chamber pressure or
-        raised it and lost it again (the supply went while the chamber was filling): the supply
-        is lost."""
+        raised it and lost it again (the supply went while the chamber was filling): the supply is
+        lost."""
         cfg = self.config
         charged_s = self._charged_s(t_s)
         if self._p_entry_kpa is None or charged_s < cfg.supply_check_s or self._moved_toward_x2():
@@ -609,9 +609,9 @@ def identify_samples(
 
     ``samples`` are rows ``(t_s, travel_mm)``, ``(t_s, travel_mm, chamber_pressure_kpa)`` or
     ``(t_s, travel_mm, chamber_pressure_kpa, charging)`` (tuples or a 2-D array; nan for no
-    pressure), in time order, recorded while the identifier's own requests drove the actuator;
-    pass the pressure if the live run had it, ``start_s`` if it started before the first sample
-    and the live run's ``method``, so that every decision repeats. Raises the identifier's
+    pressure), in time order, recorded while the identifier's own requests drove the actuator; pass
+    the pressure if the live run had it, ``start_s`` if it started before the first sample and the
+    live run's ``method``, so that every decision repeats. Raises the identifier's
     :class:`IdentificationError`, or INCOMPLETE when the recording ends first.
     """
     identifier = Identifier(config, method)

@@ -1,9 +1,9 @@
 """Method ``quick`` (the paper's outlook: a shorter experiment): no second stroke.
 
-Step 5 stops at quick_down_end_fraction and T_down is read off a first-order fit of that
-discharge; T_up is read back from step 3's charge, corrected from the chamber pressure for what
-step 7's start from the discharging branch adds. Without the chamber pressure it goes on as
-``full``. Steps 2-3 end sooner when the pressure shows the stem at rest. See docs/algorithm.md.
+Step 5 stops at quick_down_end_fraction and T_down is read off a first-order fit of that discharge;
+T_up is read back from step 3's charge, corrected from the chamber pressure for what step 7's start
+from the discharging branch adds. Without the chamber pressure it goes on as ``full``. Steps 2-3
+end sooner when the pressure shows the stem at rest. See docs/algorithm.md.
 """
 
 from __future__ import annotations
@@ -125,10 +125,9 @@ class Quick(Method):
 
 
 def _read_off_t35(record: Record, t95_s: float, t_end_s: float, fail: Fail) -> float:
-    """The 35 % time that makes ``t35 - t95_s`` the 95 % -> 35 % time of the first-order
-    response (:func:`fits.first_order`) fitted to the discharge from ``t95_s`` to ``t_end_s``;
-    both ends of T_down come from the fit, so that the noise of the reading at 95 % does not
-    enter."""
+    """The 35 % time that makes ``t35 - t95_s`` the 95 % -> 35 % time of the first-order response
+    (:func:`fits.first_order`) fitted to the discharge from ``t95_s`` to ``t_end_s``; both ends of
+    T_down come from the fit, so that the noise of the reading at 95 % does not enter."""
     cfg, trace = record.config, record.trace
     lo, hi = trace.after(t95_s), trace.after(t_end_s)
     t = trace.t[lo:hi] - t95_s
@@ -163,9 +162,9 @@ def _t_up_s(
     lost while step 6's detector lagged, and the I/P transducer's reversal (docs/algorithm.md).
 
     The discharging branch's pressure at 35 % comes from its bench line (the pressure against the
-    travel from 95 % to step 5's end is straight: spring and friction are constant along a
-    one-way stroke); the discharge rate at 5 % is extrapolated in travel from the rates at 95 %
-    and at step 5's end.
+    travel from 95 % to step 5's end is straight: spring and friction are constant along a one-way
+    stroke); the discharge rate at 5 % is extrapolated in travel from the rates at 95 % and at step
+    5's end.
     """
     cfg = record.config
     fall_end_kpa_s = record.pressure_fit(t_end_s, half_s)[1]

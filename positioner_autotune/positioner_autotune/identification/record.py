@@ -1,6 +1,6 @@
 """What an experiment has measured so far, shared by the step machine and the read-offs: the
-samples, the range x1..x2, the rough crossing times and the noise estimate, with the fits that
-time crossings and read the chamber pressure off them."""
+samples, the range x1..x2, the rough crossing times and the noise estimate, with the fits that time
+crossings and read the chamber pressure off them."""
 
 from __future__ import annotations
 
@@ -67,8 +67,8 @@ class Record:
         return fits.crossing_time(trace.t[lo:hi], trace.x[lo:hi], level_mm, centre, half_s)
 
     def pressure_fit(self, t_s: float, half_s: float) -> tuple[float, float]:
-        """Chamber pressure at ``t_s`` and its slope, from a line fitted over +-half_s (nan
-        without readings)."""
+        """Chamber pressure at ``t_s`` and its slope, from a line fitted over +-half_s (nan without
+        readings)."""
         trace = self.trace
         lo, hi = trace.after(t_s - half_s), trace.after(t_s + half_s)
         fitted = fits.known_line(trace.t[lo:hi], trace.p_kpa[lo:hi], 2)

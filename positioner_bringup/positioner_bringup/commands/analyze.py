@@ -1,6 +1,6 @@
 """``positioner analyze``: what a recorded cell bag holds: autotune experiments, steps, static
-characteristic,
-and the valve diagnostics' alarms (the controller's detector core replayed over the states)."""
+characteristic, and the valve diagnostics' alarms (the controller's detector core replayed over the
+states)."""
 
 from __future__ import annotations
 

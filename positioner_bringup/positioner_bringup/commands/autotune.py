@@ -133,10 +133,9 @@ def call_autotune(node, executor, goal, feedback, timeout_s: float):
 
 def run(args: argparse.Namespace) -> int:
     """One cell as before, or a fleet. rclpy's signal handler is left out: it would shut the
-    context down on
-    Ctrl-C before the goals could be cancelled; the KeyboardInterrupt cancels them instead, on
-    SIGTERM too
-    and also when a shell started the command in the background (which leaves SIGINT ignored)."""
+    context down on Ctrl-C before the goals could be cancelled; the KeyboardInterrupt cancels them
+    instead, on SIGTERM too and also when a shell started the command in the background (which
+    leaves SIGINT ignored)."""
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, signal.default_int_handler)
     namespaces = args.namespace or ['']

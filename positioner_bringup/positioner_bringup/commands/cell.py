@@ -64,10 +64,8 @@ def check_real_time_factor(value: float) -> float:
 
 def run_until_stopped(make_cell: Callable[[], Cell], running: Callable[[Cell], str]) -> int:
     """Start the cell (or plant), print ``running(cell)``, and run until Ctrl-C or SIGTERM (every
-    node
-    gets SIGINT and closes cleanly) or a node dies (CommandError). SIGINT is set explicitly too, as
-    a
-    shell starting the runner in the background (`&`) leaves it ignored."""
+    node gets SIGINT and closes cleanly) or a node dies (CommandError). SIGINT is set explicitly
+    too, as a shell starting the runner in the background (`&`) leaves it ignored."""
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, signal.default_int_handler)
     try:
