@@ -3,12 +3,13 @@
 <package format="3">
   <name>positioner_runtime</name>
   <version>0.1.0</version>
-  <description>What every positioner node main() shares: executor choice, a clean stop on SIGINT/SIGTERM, /diagnostics.</description>
+  <description>What every positioner node main() shares: executor choice, a clean stop on SIGINT/SIGTERM, /diagnostics, write protection, rate-limited logs.</description>
   <maintainer email="positioner@example.org">positioner maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>positioner_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 

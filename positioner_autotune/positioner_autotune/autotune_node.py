@@ -12,6 +12,13 @@ actuator is forced its lease is renewed (:class:`LeaseKeeper`, from a thread of 
 the sample callback), and a drive source that leaves the one requested (a lapsed lease, a release
 by someone else, the fail action) fails the experiment. A stop signal (``on_stop``, called by
 ``run_nodes``) cancels a running experiment and waits for its cleanup.
+
+One experiment runs at a time, and whatever cannot run is refused before it costs anything: an
+action goal while one runs, while the node stops or with ``write_protect``
+(:mod:`positioner_runtime.write_protect`, which also refuses every parameter write and the
+signature test) is rejected at goal time, without a goal handle or a thread; a service request gets
+the reason in its response. Each refusal is logged at most once a second (with the number left out)
+and counted on ``/diagnostics`` (``refusals``); none replaces the last result shown there.
 """
 
 from __future__ import annotations
@@ -66,6 +73,8 @@ from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
 from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE, source_name
 from positioner_runtime.node_main import EXECUTORS, receive_clock_on, run_node, spin_until_stopped
+from positioner_runtime.rate_limit import RateLimitedLog
+from positioner_runtime.write_protect import declare_write_protect
 from positioner_msgs.srv import Autotune
 
 # The controller settings the autotune owns, pushed together; the mode is switched separately. The
@@ -99,6 +108,7 @@ class Outcome:
     settings: dict[str, float] | None = None
     duration_s: float = 0.0
     controller_mode: str = ''  # the mode the controller is left in ('' not reached)
+    refused: bool = False  # before anything was touched: logged where refused, not a result
 
     def fill(self, response):
         response.success, response.message, response.duration_s = (
@@ -382,6 +392,9 @@ class AutotuneNode(Node):
             raise ValueError(checked.reason)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        # Every refusal of a request, goal or write: a peer decides how many there are.
+        self._refusals = RateLimitedLog(self.get_logger().warning)
+        self._protection = declare_write_protect(self, self._refusals)  # last: its check first
 
         self._busy = threading.Lock()
         self._stopping = threading.Event()  # set by on_stop: whatever runs is cancelled
@@ -389,6 +402,7 @@ class AutotuneNode(Node):
         self._clock_source = receive_clock_on(
             self, self._sampler
         )  # /clock off the multi-threaded executor
+        declare_write_protect(self._sampler, self._refusals, like=self._protection)
         requests = ReentrantCallbackGroup()
         self._client_group = ReentrantCallbackGroup()
         controller = self.get_parameter('controller_node').value
@@ -406,7 +420,7 @@ class AutotuneNode(Node):
             AutotuneAction,
             AUTOTUNE,
             execute_callback=self._on_goal,
-            goal_callback=lambda _goal: GoalResponse.ACCEPT,
+            goal_callback=self._on_goal_request,
             cancel_callback=lambda _goal: CancelResponse.ACCEPT,
             callback_group=requests,
         )
@@ -482,6 +496,14 @@ class AutotuneNode(Node):
             self._autotune(request.apply, request.basis, method=request.method), cancelled=False
         ).fill(response)
 
+    def _on_goal_request(self, _goal) -> GoalResponse:
+        """Reject at goal time what a run would refuse at once (write protected, stopping, an
+        experiment running): no goal handle, no thread, no work, and the reason logged at most once
+        a second. Two goals racing for a free cell are settled by the run's own lock."""
+        if self._why_refused('autotune', take_lock=False):
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
     def _on_goal(self, goal_handle) -> AutotuneAction.Result:
         def feedback(step: int, step_name: str, travel_pct: float, elapsed_s: float) -> None:
             goal_handle.publish_feedback(
@@ -510,7 +532,9 @@ class AutotuneNode(Node):
 
     def _report(self, outcome: Outcome, *, cancelled: bool) -> Outcome:
         """Log how a request ended unless it succeeded (its success is logged with the settings);
-        keep it for the diagnostics."""
+        keep it for the diagnostics. A refusal was logged where it was made."""
+        if outcome.refused:
+            return outcome
         if cancelled:
             self.get_logger().info(f'autotune cancelled: {outcome.message}')
         elif not outcome.success:
@@ -524,6 +548,8 @@ class AutotuneNode(Node):
             'rules': self._rules.model,
             'controller': self.get_parameter('controller_node').value,
             'running': experiment is not None,
+            'write_protect': str(self._protection.on).lower(),
+            'refusals': self._refusals.count,
             'last_result': 'none'
             if last is None
             else ('cancelled: ' if self._last_cancelled else '') + last.message,
@@ -567,16 +593,16 @@ class AutotuneNode(Node):
         restored."""
         basis = basis or self.get_parameter('basis').value
         if basis not in BASES:
-            return Outcome(
-                False, f"basis must be one of {', '.join(BASES)} or empty, got {basis!r}"
+            return self._refused(
+                f"basis must be one of {', '.join(BASES)} or empty, got {basis!r}"
             )
         try:
             method = method_of(method)
         except AutotuneError as err:
-            return Outcome(False, str(err))
-        refusal = self._refusal()
+            return self._refused(str(err))
+        refusal = self._refusal('autotune')
         if refusal:
-            return Outcome(False, refusal)
+            return Outcome(False, refusal, refused=True)
         self.get_logger().info(
             f'autotune started (apply {apply}, basis {basis!r}, method {method!r})'
         )
@@ -622,13 +648,31 @@ class AutotuneNode(Node):
         finally:
             self._busy.release()
 
-    def _refusal(self) -> str:
-        """Take the cell's experiment lock: '' when taken (the caller releases it), else why."""
+    def _refused(self, reason: str) -> Outcome:
+        """A request refused before it touched anything, logged at most once a second."""
+        self._refusals(reason)
+        return Outcome(False, reason, refused=True)
+
+    def _refusal(self, what: str) -> str:
+        """Take the cell's experiment lock: '' when taken (the caller releases it), else why
+        ``what`` is refused (logged at most once a second)."""
+        return self._why_refused(what, take_lock=True)
+
+    def _why_refused(self, what: str, *, take_lock: bool) -> str:
+        """Why ``what`` is refused now, logged ('' when it may run: with ``take_lock`` the lock is
+        then taken); the same cheap checks at goal time and when a request starts."""
+        reason = self._protection.refusal(what)  # logged by the protection
+        if reason:
+            return reason
         if self._stopping.is_set():
-            return 'refused: the autotune node is stopping'
-        if not self._busy.acquire(blocking=False):
-            return 'refused: an autotune or a signature test is already running in this cell'
-        return ''
+            reason = 'refused: the autotune node is stopping'
+        else:
+            free = self._busy.acquire(blocking=False) if take_lock else not self._busy.locked()
+            if not free:
+                reason = 'refused: an autotune or a signature test is already running in this cell'
+        if reason:
+            self._refusals(reason)
+        return reason
 
     @staticmethod
     def _mode_refusal(mode: object) -> str:

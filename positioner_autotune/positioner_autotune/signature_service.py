@@ -84,7 +84,7 @@ class SignatureService:
         except SignatureError as err:
             return _fail(response, f'refused: {err}', 0.0)
         node = self._node
-        refusal = node._refusal()
+        refusal = node._refusal('signature test')
         if refusal:
             return _fail(response, refusal, 0.0)
         try:

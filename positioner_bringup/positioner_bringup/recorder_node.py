@@ -49,6 +49,7 @@ from positioner_runtime.names import (
     STATUS_TOPIC,
 )
 from positioner_runtime.node_main import ignore_stop_signals, stop_signals
+from positioner_runtime.write_protect import declare_write_protect
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
@@ -175,7 +176,7 @@ class BagRecorder(Node):
     time (the ROS clock under sim time) and its publisher's send time, as Jazzy's recorder does.
     Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
     directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3),
-    ``compress``, ``overwrite``.
+    ``compress``, ``overwrite``; ``write_protect`` (positioner_runtime.write_protect).
     """
 
     def __init__(
@@ -215,6 +216,7 @@ class BagRecorder(Node):
             overwrite,
             read_only('replace a bag already at output (its metadata and storage files only)'),
         ).value
+        declare_write_protect(self)  # on: use_sim_time, the one writable parameter, is refused too
 
         self._topics: dict[str, _Topic] = {}
         for spec in specs:

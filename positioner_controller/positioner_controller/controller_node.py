@@ -24,7 +24,9 @@ the first sample back under the controller, so nothing winds up and the return i
 Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` (and
 ``DiagnosticThresholds.validate()``) and applied in the post-set callback, so parameter and
 controller never disagree. A SetParameters call is handled in one executor callback, so all its
-parameters reach the core before the next cycle.
+parameters reach the core before the next cycle. Started with ``write_protect: true``
+(:mod:`positioner_runtime.write_protect`) the node refuses every write before these checks; the set
+point stays operable.
 
 Each cycle also feeds the valve diagnostics core (:mod:`positioner_controller.diagnostics`, the one
 the fault campaign and ``positioner analyze`` run): its detectors are statuses on ``/diagnostics``
@@ -85,6 +87,7 @@ from positioner_runtime.names import (
 from positioner_runtime.node_main import run_node
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import stamp_s
+from positioner_runtime.write_protect import declare_write_protect
 
 #: Reliable keep-last publishers: compatible with reliable and best-effort subscribers alike.
 OUTPUT_QOS = QoSProfile(depth=10)
@@ -265,6 +268,7 @@ class PositionerControllerNode(Node):
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        self._protection = declare_write_protect(self)  # last: its check runs first
         self._drive_pub = self.create_publisher(Float64, DRIVE_TOPIC, STREAM_QOS)
         self._status_pub = self.create_publisher(PositionerStatus, STATUS_TOPIC, OUTPUT_QOS)
         self._diagnostics_pub = self.create_publisher(

@@ -23,6 +23,12 @@ forced source while its lease runs (``actuator/renew``). It is judged on a
 real time the simulator polls, so that a stall of the simulator's own process and the catch-up
 after it never count as a lost drive. The controller's mode comes from ``positioner/status``, taken
 (polled, no callback) only when a forcing is asked for: out of service, forcing is refused.
+
+Started with ``write_protect: true`` (:mod:`positioner_runtime.write_protect`) the simulator
+refuses every parameter write and all five drive services, ``release`` and ``renew`` too: the
+protection is fixed before the services exist, so nothing can have been forced through them and a
+release or renewal would have nothing to act on (the fail action is the drive's age, never a
+forcing); one rule for all five tells a peer that the actuator is protected.
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ from positioner_runtime.names import (
 from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
 from positioner_runtime.streams import STREAM_QOS
+from positioner_runtime.write_protect import declare_write_protect
 from positioner_sim.fail_safe import (
     DEFAULT_DRIVE_TIMEOUT_S,
     DEFAULT_FORCING_LEASE_S,
@@ -209,6 +216,7 @@ class ActuatorSimNode(Node):
         self._lapses_logged = 0
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        self._protection = declare_write_protect(self)  # last: its check runs first
 
         self._state_pub = self.create_publisher(ActuatorState, STATE_TOPIC, STREAM_QOS)
         self._clock_pub = (
@@ -515,6 +523,10 @@ class ActuatorSimNode(Node):
 
     def _drive_source_service(self, name: str, source: DriveSource):
         def serve(_request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            refusal = self._protection.refusal(drive_service(name))
+            if refusal:
+                response.success, response.message = False, refusal
+                return response
             mode = self._take_mode()
             with self._lock:  # from the next step on
                 now_s = self._schedule.now_s
@@ -542,6 +554,10 @@ class ActuatorSimNode(Node):
         return serve
 
     def _renew(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        refusal = self._protection.refusal(drive_service(RENEW_SERVICE))
+        if refusal:
+            response.success, response.message = False, refusal
+            return response
         with self._lock:
             now_s = self._schedule.now_s
             try:
