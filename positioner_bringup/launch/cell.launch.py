@@ -32,6 +32,7 @@ def one_process_cell(
     actuator: ParameterValue,
     real_time_factor: ParameterValue,
     use_sim_time: ParameterValue,
+    write_protect: ParameterValue,
 ) -> list[Node]:
     """The plant_host of this one cell, its command line from the cell runner's own plant_nodes."""
     from positioner_bringup.cell import plant_nodes
@@ -42,6 +43,7 @@ def one_process_cell(
         hosts=1,
         real_time_factor=real_time_factor.evaluate(context),
         use_sim_time=use_sim_time.evaluate(context),
+        write_protect=write_protect.evaluate(context),
         params_files={
             kind: LaunchConfiguration(argument).perform(context)
             for kind, argument in PARAMS_FILE_ARGUMENTS.items()
@@ -56,6 +58,7 @@ def generate_launch_description() -> LaunchDescription:
     actuator = ParameterValue(LaunchConfiguration('actuator'), value_type=str)
     real_time_factor = ParameterValue(LaunchConfiguration('real_time_factor'), value_type=float)
     use_sim_time = ParameterValue(LaunchConfiguration('use_sim_time'), value_type=bool)
+    write_protect = ParameterValue(LaunchConfiguration('write_protect'), value_type=bool)
     record = LaunchConfiguration('record')
     per_node = UnlessCondition(LaunchConfiguration('one_process'))
     return LaunchDescription(
@@ -83,6 +86,15 @@ def generate_launch_description() -> LaunchDescription:
                 description=(
                     'true: the simulator publishes /clock and the other nodes run on it '
                     '(use_sim_time)'
+                ),
+            ),
+            DeclareLaunchArgument(
+                'write_protect',
+                default_value='false',
+                description=(
+                    'true: every node starts write protected (read-only write_protect): each '
+                    'parameter write, autotune and signature request and drive service is '
+                    'refused; the set point stays operable'
                 ),
             ),
             DeclareLaunchArgument(
@@ -129,6 +141,7 @@ def generate_launch_description() -> LaunchDescription:
                         'actuator': actuator,
                         'real_time_factor': real_time_factor,
                         'publish_clock': use_sim_time,
+                        'write_protect': write_protect,
                     },
                 ],
             ),
@@ -139,7 +152,7 @@ def generate_launch_description() -> LaunchDescription:
                 condition=per_node,
                 parameters=[
                     LaunchConfiguration(PARAMS_FILE_ARGUMENTS['positioner_controller']),
-                    {'use_sim_time': use_sim_time},
+                    {'use_sim_time': use_sim_time, 'write_protect': write_protect},
                 ],
             ),
             Node(
@@ -149,13 +162,13 @@ def generate_launch_description() -> LaunchDescription:
                 condition=per_node,
                 parameters=[
                     LaunchConfiguration(PARAMS_FILE_ARGUMENTS['positioner_autotune']),
-                    {'use_sim_time': use_sim_time},
+                    {'use_sim_time': use_sim_time, 'write_protect': write_protect},
                 ],
             ),
             OpaqueFunction(
                 function=one_process_cell,
                 condition=IfCondition(LaunchConfiguration('one_process')),
-                args=[actuator, real_time_factor, use_sim_time],
+                args=[actuator, real_time_factor, use_sim_time, write_protect],
             ),
             Node(
                 package='positioner_bringup',
@@ -166,6 +179,7 @@ def generate_launch_description() -> LaunchDescription:
                     {
                         'output': ParameterValue(record, value_type=str),
                         'use_sim_time': use_sim_time,
+                        'write_protect': write_protect,
                     }
                 ],
             ),

@@ -30,6 +30,7 @@ from rclpy.validate_namespace import validate_namespace
 
 from positioner_bringup.errors import CellError
 from positioner_runtime.processes import STOP_TIMEOUT_S, stop_processes
+from positioner_runtime.write_protect import PARAMETER as WRITE_PROTECT
 
 
 @dataclass(frozen=True)
@@ -119,13 +120,16 @@ def cell_nodes(
     use_sim_time: bool = False,
     record: str | None = None,
     storage: str = 'mcap',
+    write_protect: bool = False,
 ) -> list[NodeSpec]:
     """The nodes of one cell, a process each: simulator, controller, autotune (and the recorder
-    with ``record``, into ``storage``)."""
+    with ``record``, into ``storage``); with ``write_protect``, each started write protected."""
+    protect = protection(write_protect)
     sim_parameters = {
         **actuator,
         'real_time_factor': real_time_factor,
         'publish_clock': use_sim_time,
+        **protect,
     }
     nodes = [
         NodeSpec(
@@ -136,15 +140,29 @@ def cell_nodes(
             follows_sim_time=False,
         ),
         NodeSpec(
-            'positioner_controller', 'positioner_controller', {}, 'positioner_controller.yaml'
+            'positioner_controller',
+            'positioner_controller',
+            dict(protect),
+            'positioner_controller.yaml',
         ),
-        NodeSpec('positioner_autotune', 'positioner_autotune', {}, 'positioner_autotune.yaml'),
+        NodeSpec(
+            'positioner_autotune', 'positioner_autotune', dict(protect), 'positioner_autotune.yaml'
+        ),
     ]
     if record:
         nodes.append(
-            NodeSpec('positioner_bringup', 'bag_recorder', {'output': record, 'storage': storage})
+            NodeSpec(
+                'positioner_bringup',
+                'bag_recorder',
+                {'output': record, 'storage': storage, **protect},
+            )
         )
     return nodes
+
+
+def protection(write_protect: bool) -> dict[str, object]:
+    """The parameters that start a node write protected (none when not: the node's default)."""
+    return {WRITE_PROTECT: True} if write_protect else {}
 
 
 def params_file(kind: str) -> str:
@@ -162,6 +180,7 @@ def plant_nodes(
     record: str | None = None,
     storage: str = 'mcap',
     params_files: Mapping[str, str] | None = None,
+    write_protect: bool = False,
 ) -> list[NodeSpec]:
     """The processes of a plant: ``plant_host`` processes hosting the nodes of its cells.
 
@@ -172,12 +191,16 @@ def plant_nodes(
     process. ``kinds`` (executable names) keeps only those nodes: the plant's share of one machine
     when the others run the rest. With ``record``, one recorder takes every cell's topics into one
     bag. ``params_files`` (kind -> path) replaces config/'s params file of those kinds.
+    ``write_protect`` starts every node write protected.
     """
     if hosts is not None and hosts < 1:
         raise CellError(f'a plant needs at least one host, got {hosts}')
     per_cell = {
         namespace: cell_nodes(
-            actuator, real_time_factor=real_time_factor, use_sim_time=use_sim_time
+            actuator,
+            real_time_factor=real_time_factor,
+            use_sim_time=use_sim_time,
+            write_protect=write_protect,
         )
         for namespace, actuator in cells.items()
     }
@@ -236,7 +259,12 @@ def plant_nodes(
             NodeSpec(
                 'positioner_bringup',
                 'bag_recorder',
-                {'output': record, 'storage': storage, 'topics': list(dict.fromkeys(topics))},
+                {
+                    'output': record,
+                    'storage': storage,
+                    'topics': list(dict.fromkeys(topics)),
+                    **protection(write_protect),
+                },
             )
         )
     return specs

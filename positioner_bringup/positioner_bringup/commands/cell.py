@@ -46,12 +46,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--record', metavar='BAG', help='also record the cell into this rosbag2 bag directory'
     )
     add_storage_option(parser)
+    add_write_protect_option(parser)
     parser.add_argument(
         '--process-per-node',
         action='store_true',
         help='each node its own process (default: the three nodes in one process)',
     )
     parser.set_defaults(run=run)
+
+
+def add_write_protect_option(parser: argparse.ArgumentParser) -> None:
+    """``--write-protect``, as ``positioner cell`` and ``positioner plant`` take it."""
+    parser.add_argument(
+        '--write-protect',
+        action='store_true',
+        help='start every node write protected: each parameter write, autotune and signature '
+        'request and drive service is refused (the set point stays operable); it cannot be '
+        'lifted while the nodes run',
+    )
 
 
 def check_real_time_factor(value: float) -> float:
@@ -86,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         'use_sim_time': args.use_sim_time,
         'record': args.record,
         'storage': args.storage,
+        'write_protect': args.write_protect,
     }
     actuator = actuator_node_parameters(args)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from positioner_bringup.cell import Cell, plant_nodes
 from positioner_bringup.errors import CommandError
-from positioner_bringup.commands.cell import run_until_stopped
+from positioner_bringup.commands.cell import add_write_protect_option, run_until_stopped
 from positioner_bringup.commands.record import add_storage_option
 from positioner_bringup.errors import PlantError
 from positioner_bringup.plant import cells_from_count, cells_from_file
@@ -61,6 +61,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="also record every cell's topics into this rosbag2 bag directory",
     )
     add_storage_option(parser)
+    add_write_protect_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -99,7 +100,12 @@ def run(args: argparse.Namespace) -> int:
     return run_until_stopped(
         lambda: Cell(
             plant_nodes(
-                cells, hosts=args.hosts, record=args.record, storage=args.storage, kinds=kinds
+                cells,
+                hosts=args.hosts,
+                record=args.record,
+                storage=args.storage,
+                kinds=kinds,
+                write_protect=args.write_protect,
             )
         ),
         lambda plant: (
