@@ -18,7 +18,8 @@ action goal while one runs, while the node stops or with ``write_protect``
 (:mod:`positioner_runtime.write_protect`, which also refuses every parameter write and the
 signature test) is rejected at goal time, without a goal handle or a thread; a service request gets
 the reason in its response. Each refusal is logged at most once a second (with the number left out)
-and counted on ``/diagnostics`` (``refusals``); none replaces the last result shown there.
+and counted on ``/diagnostics`` (``refusals``, ``last_refusal``: the reason a rejected goal could
+not be told); none replaces the last result shown there.
 """
 
 from __future__ import annotations
@@ -550,6 +551,7 @@ class AutotuneNode(Node):
             'running': experiment is not None,
             'write_protect': str(self._protection.on).lower(),
             'refusals': self._refusals.count,
+            'last_refusal': self._refusals.last or 'none',
             'last_result': 'none'
             if last is None
             else ('cancelled: ' if self._last_cancelled else '') + last.message,

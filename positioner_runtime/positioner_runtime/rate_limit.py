@@ -21,7 +21,8 @@ class RateLimitedLog:
     """``log(message)``: ``emit`` it unless another went out less than ``period_s`` ago.
 
     Thread-safe (the autotune's requests run on a multi-threaded executor). ``count`` is every
-    message offered, written or not; a written line carries the number left out since the last.
+    message offered, written or not, ``last`` the newest of them; a written line carries the number
+    left out since the last line.
     """
 
     def __init__(
@@ -35,11 +36,13 @@ class RateLimitedLog:
         self._last_s: float | None = None
         self._left_out = 0
         self.count = 0
+        self.last = ''
 
     def __call__(self, message: str) -> bool:
         """Log ``message`` or count it; whether it was written."""
         with self._lock:
             self.count += 1
+            self.last = message
             now_s = self._clock()
             if self._last_s is not None and now_s - self._last_s < self._period_s:
                 self._left_out += 1

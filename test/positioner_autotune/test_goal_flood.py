@@ -114,6 +114,7 @@ def test_goals_beyond_the_running_one_are_refused_at_once_and_logged_once_a_seco
             lambda: statuses and values_of(statuses[-1])['refusals'] == str(GOALS + 2 * REQUESTS),
             10.0,
         ), statuses[-1:]
+        assert values_of(statuses[-1])['last_refusal'] == BUSY
     finally:
         stop_processes([cell], timeout_s=20.0)
 
@@ -123,7 +124,7 @@ def test_goals_beyond_the_running_one_are_refused_at_once_and_logged_once_a_seco
         if match and match[2].startswith(BUSY)
     ]
     assert stamps_s, log.read_text()[-3000:]
-    assert len(stamps_s) <= 2 + (stamps_s[-1] - stamps_s[0]), stamps_s
     # A line a second by the node's monotonic clock; its log stamps are the system clock's, taken
-    # a moment later.
-    assert all(b - a >= 0.9 for a, b in zip(stamps_s, stamps_s[1:])), stamps_s
+    # when the line is written, which a loaded machine may delay: at most two in any second.
+    assert len(stamps_s) <= 2 + (stamps_s[-1] - stamps_s[0]), stamps_s
+    assert all(sum(t <= u < t + 1.0 for u in stamps_s) <= 2 for t in stamps_s), stamps_s

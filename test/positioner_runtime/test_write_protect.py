@@ -56,7 +56,7 @@ def test_the_log_writes_one_line_a_second_and_counts_the_lines_it_left_out():
     clock.now_s += 0.7
     assert log('refused: busy')
     assert lines[1] == 'refused: busy (199 more not logged in the last 1.1 s)', lines
-    assert log.count == 201
+    assert log.count == 201 and log.last == 'refused: busy'
     assert not log('refused: busy')  # within the second of the last line
 
 
