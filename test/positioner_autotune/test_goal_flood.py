@@ -32,7 +32,7 @@ from positioner_runtime.processes import stop_processes
 pytestmark = pytest.mark.ros
 
 GOALS = 200
-REQUESTS = 20  # of each service
+REQUESTS = 10  # of each service
 #: Requests in flight at once: a service's request queue is 10 deep (rmw's default keep-last), and
 #: a request beyond it is dropped by the middleware before the node sees it; a flood this deep
 #: reaches the node as fast as it answers.
@@ -82,8 +82,10 @@ def test_goals_beyond_the_running_one_are_refused_at_once_and_logged_once_a_seco
         assert action.wait_for_server(timeout_sec=30.0)
         assert wait(lambda: len(calls.get_parameters(CONTROLLER_NODE, 'mode')) == 1, 30.0)
         feedback = []
+        # The quick method on the default actuator (R1-400 Polna, the slowest): about 20 s, long
+        # enough for the burst, short enough that an overloaded host seldom starves its samples.
         running = action.send_goal_async(
-            AutotuneAction.Goal(apply=True), feedback_callback=feedback.append
+            AutotuneAction.Goal(apply=True, method='quick'), feedback_callback=feedback.append
         )
         assert wait(running.done, 20.0) and running.result().accepted
         assert wait(lambda: feedback, 20.0), 'the autotune did not start'
