@@ -1,3 +1,3 @@
 """What every positioner node's main() shares: executor choice, a clean stop on SIGINT/SIGTERM,
-/diagnostics; and, for the runners, tests and benchmarks that start nodes, stopping their
-processes."""
+/diagnostics, write protection and a rate-limited log for what peers can make it refuse; and, for
+the runners, tests and benchmarks that start nodes, stopping their processes."""
