@@ -17,8 +17,9 @@ write_protect:=true``, a params file, ``positioner cell --write-protect``, the l
 not the domain. Values given at start (``use_sim_time:=true`` among them) are declarations, which
 the protection lets through: it refuses writes of parameters already declared.
 
-The core (:class:`WriteProtection`) imports nothing of ROS; :func:`declare_write_protect` wires it
-to a node.
+The core (:class:`WriteProtection`) needs nothing of ROS and is tested without it;
+:func:`declare_write_protect`, the one part that takes a node (and rcl_interfaces' messages), wires
+it to one.
 """
 
 from __future__ import annotations
