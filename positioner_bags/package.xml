@@ -12,6 +12,7 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>  <!-- rosdep installs rosbags from PyPI (pip) -->
+  <exec_depend>python3-lz4</exec_depend>  <!-- rosbags' too: lz4 MCAP chunks, read bounded -->
 
   <test_depend>python3-pytest</test_depend>
   <!-- The tests read bags with outside oracles too, Foxglove's mcap and mcap-ros2-support (PyPI, requirements.in). -->

@@ -15,12 +15,23 @@ from positioner_bags.metadata import METADATA_FILE
 if TYPE_CHECKING:
     from pathlib import Path
 
-__all__ = ['STORAGE_SUFFIXES', 'is_bag_entry', 'remove_bag', 'storage_files']
+__all__ = ['ORIGINAL_SUFFIX', 'STORAGE_SUFFIXES', 'is_bag_entry', 'remove_bag', 'storage_files']
 
 STORAGE_SUFFIXES = {'.mcap': 'mcap', '.db3': 'sqlite3'}
+# A damaged MCAP file that repair wrote anew, kept beside it under its name plus this suffix.
+ORIGINAL_SUFFIX = '.orig'
 # What a bag directory may hold before ``overwrite`` removes it: metadata and storage files
-# (with the journal or write-ahead log a killed sqlite3 recording leaves).
-BAG_FILE_SUFFIXES = ('.mcap', '.db3', '.db3-journal', '.db3-wal', '.db3-shm', '.zstd', '.tmp')
+# (with the journal or write-ahead log a killed sqlite3 recording leaves, and what repair kept).
+BAG_FILE_SUFFIXES = (
+    '.mcap',
+    '.db3',
+    '.db3-journal',
+    '.db3-wal',
+    '.db3-shm',
+    '.zstd',
+    '.tmp',
+    ORIGINAL_SUFFIX,
+)
 
 
 def is_bag_entry(entry: Path) -> bool:

@@ -1,4 +1,11 @@
-"""Opening a rosbag2 bag for reading: rosbags' AnyReader on a bag directory or storage file."""
+"""Opening a rosbag2 bag for reading: rosbags' AnyReader on a bag directory or storage file.
+
+rosbags follows the lengths and offsets an MCAP file holds without checking them against the file
+(a crafted length is a MemoryError), and decompresses a chunk to whatever size its frame gives. So
+an MCAP file is walked first (:func:`positioner_bags.mcap_scan.check_structure`: record heads and
+the index rosbags follows), and rosbags' chunk decompression is bounded by the size each chunk
+declares.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +13,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import Reader
+from rosbags.rosbag2 import Reader, storage_mcap
 
 from positioner_bags.directory import STORAGE_SUFFIXES, storage_files
 from positioner_bags.errors import BagError
+from positioner_bags.mcap_scan import bounded_decompress, check_structure
 from positioner_bags.metadata import METADATA_FILE
 from positioner_bags.repair import left_by_a_kill
 
@@ -18,6 +26,12 @@ if TYPE_CHECKING:
 
 __all__ = ['open_reader']
 
+# rosbags' table of chunk decompressors, called with the chunk's data and the size it declares.
+for _compression in ('zstd', 'lz4'):
+    storage_mcap.DECOMPRESSORS[_compression] = lambda data, size, compression=_compression: (
+        bounded_decompress(data, compression, size)
+    )
+
 
 def open_reader(path: Path | str, default_typestore: Typestore | None = None) -> AnyReader:
     """rosbags' AnyReader (not opened yet) on the rosbag2 bag at ``path``: its directory or its
@@ -25,7 +39,8 @@ def open_reader(path: Path | str, default_typestore: Typestore | None = None) ->
 
     Whatever the name: rosbags takes every path named ``*.bag`` for a ROS 1 bag, a rule rosbag2
     does not have (and a ROS 1 bag cannot hold a ROS 2 cell). A bag a killed recorder left is
-    refused with the command that completes it.
+    refused with the command that completes it, an MCAP file whose records or index do not fit
+    in it with the command that keeps its intact parts.
     """
     path = Path(path)
     if not path.exists():
@@ -49,6 +64,14 @@ def open_reader(path: Path | str, default_typestore: Typestore | None = None) ->
             f'{damaged[0]} was not closed (a recorder that was killed?); '
             f'`positioner bag repair {path}` completes it'
         )
+    for file in files:
+        if STORAGE_SUFFIXES[file.suffix] == 'mcap':
+            try:
+                check_structure(file)
+            except BagError as err:
+                raise BagError(
+                    f'{err}; `positioner bag repair {path}` keeps its intact parts'
+                ) from None
     reader = AnyReader([path], default_typestore=default_typestore)
     if not reader.is2:  # the *.bag rule
         reader.is2, reader.readers = True, [Reader(path)]

@@ -11,6 +11,7 @@ publisher's send time; rosbags repeats the log time), the metadata stored inside
 from __future__ import annotations
 
 import os
+import zlib
 from io import BytesIO
 from typing import TYPE_CHECKING, Any
 
@@ -22,6 +23,7 @@ from rosbags.rosbag2.storage_mcap import (
     McapWriter,
     write_channel,
     write_record,
+    write_schema,
     write_string,
     write_uint16,
     write_uint32,
@@ -53,18 +55,31 @@ STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 # is compressed (MESSAGE, as `--compression-mode message`), which keeps the database indexed;
 # FILE would zstd the whole file.
 COMPRESSION = {'mcap': CompressionMode.STORAGE, 'sqlite3': CompressionMode.MESSAGE}
+# Where a chunk record holds the CRC of its records: after its opcode and length (9 bytes), its
+# start and end times and its records' size (24).
+CHUNK_CRC_OFFSET = 9 + 24
 
 
 class _McapStorage(McapWriter):
-    """rosbags' MCAP storage, with rosbag2's channel metadata and publish time, and ``flush``.
+    """rosbags' MCAP storage, with rosbag2's channel metadata and publish time, ``flush``, and what
+    lets a damaged file lose only its damaged chunks.
 
     A chunk closes at 1 MiB (rosbags) or when flushed, whichever comes first. The header is on the
-    disk from the start: a file killed at any moment is an MCAP file.
+    disk from the start: a file killed at any moment is an MCAP file. Each chunk carries the CRC-32
+    of its records (rosbags writes 0, "no CRC"), so that a reader or
+    :func:`positioner_bags.repair.repair_bag` tells a damaged chunk from an intact one. Schemas and
+    channels are written twice, before the chunk that uses them and inside it (rosbags: inside
+    only), so that a damaged first chunk does not take with it every later message of its
+    channels.
     """
 
     def __init__(self, path: Path, compression: CompressionMode) -> None:
         super().__init__(path, compression)
         self.bio.flush()
+
+    def add_msgtype(self, connection: Connection) -> None:
+        super().add_msgtype(connection)
+        write_schema(self.bio, self.schemas[-1])
 
     def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
         """A channel with both keys rosbag2 Jazzy writes and reads: offered_qos_profiles,
@@ -88,6 +103,7 @@ class _McapStorage(McapWriter):
             )
         )
         self.channel_stats[connection.id] = 0
+        write_channel(self.bio, self.channels[-1], self.schemas)
         write_channel(self.chunk.bio, self.channels[-1], self.schemas)
 
     def write(
@@ -115,6 +131,16 @@ class _McapStorage(McapWriter):
         write_record(chunk.bio, 0x05, record)
         if chunk.bio.tell() > 2**20:
             self.close_chunk()
+
+    def close_chunk(self) -> None:
+        """rosbags' chunk, with the CRC-32 of its records in place of its 0."""
+        crc = zlib.crc32(self.chunk.bio.getbuffer())
+        start = self.bio.tell()
+        super().close_chunk()
+        end = self.bio.tell()
+        self.bio.seek(start + CHUNK_CRC_OFFSET)
+        write_uint32(self.bio, crc)
+        self.bio.seek(end)
 
     def flush(self) -> None:
         """Close the pending chunk and hand the file to the disk: what was written survives a

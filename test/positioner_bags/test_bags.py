@@ -468,15 +468,22 @@ def test_a_killed_writer_keeps_what_it_flushed_and_repair_makes_it_a_complete_ba
         r'`positioner bag repair .*bag` completes it',
     ):
         open_reader(bag)
+    killed = (bag / 'bag.mcap').read_bytes() if storage == 'mcap' else None
     report = repair_bag(bag)
     assert (report.message_count, report.rewritten) == (1000, storage == 'mcap')
     assert numbers(bag) == [float(number) for number in range(1000)]  # the flushed half, whole
     with Reader(bag) as reader:
         assert reader.message_count == 1000 and reader.ros_distro == 'jazzy'
-    assert sorted(path.name for path in bag.iterdir()) == [
-        'bag.db3' if storage == 'sqlite3' else 'bag.mcap',
-        'metadata.yaml',
-    ]
+    if storage == 'mcap':  # written anew beside the file the kill left, which is kept
+        assert sorted(path.name for path in bag.iterdir()) == [
+            'bag.mcap',
+            'bag.mcap.orig',
+            'metadata.yaml',
+        ]
+        assert report.original == bag / 'bag.mcap.orig'
+        assert report.original.read_bytes() == killed
+    else:  # the log folded in
+        assert sorted(path.name for path in bag.iterdir()) == ['bag.db3', 'metadata.yaml']
     metadata = (bag / 'metadata.yaml').read_text()
     assert (
         repair_bag(bag).message_count == 1000 and (bag / 'metadata.yaml').read_text() == metadata
