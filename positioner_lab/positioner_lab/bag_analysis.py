@@ -23,7 +23,7 @@ identified range x1..x2 (by the controller's own
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -40,7 +40,7 @@ from positioner_autotune.rules import SETTINGS
 from positioner_controller.pid import ACTIONS, Mode, PidSettings
 from positioner_lab.errors import BagAnalysisError
 from positioner_lab.metrics import StepMetrics, step_metrics
-from positioner_lab.recording import Recording, StatusSeries, load_recording
+from positioner_lab.recording import Recording, StateSeries, StatusSeries, load_recording
 from positioner_sim.model import DriveSource
 
 
@@ -103,9 +103,6 @@ def find_experiments(
     second discharge too, which repeats it unless its step 2 ended early on an empty chamber).
     """
     s = rec.states
-    samples = np.column_stack(
-        (s.t_s, s.travel_mm, s.chamber_pressure_kpa, s.drive_source == DriveSource.CHARGE)
-    )
     reports = []
     for start, stop in _runs(s.drive_source != DriveSource.CONTROLLER):
         span = (float(s.t_s[start]), float(s.t_s[stop - 1]))
@@ -119,17 +116,29 @@ def find_experiments(
                 )
             )
             continue
-        quick = _quick_replay(samples[start - 1 : stop], s.drive_source[start:stop], config)
+        samples = _samples(s.select(slice(start - 1, stop)))
+        quick = _quick_replay(samples, s.drive_source[start:stop], config)
         if quick is not None:
             reports.append(ExperimentReport(*span, quick))
             continue
         try:
-            reports.append(
-                ExperimentReport(*span, identify_samples(samples[start - 1 : stop], config))
-            )
+            reports.append(ExperimentReport(*span, identify_samples(samples, config)))
         except IdentificationError as err:
             reports.append(ExperimentReport(*span, None, err.reason, err.message))
     return reports
+
+
+def _samples(states: StateSeries) -> np.ndarray:
+    """The identifier's samples of ``states``: time, travel, chamber pressure, charge in force (the
+    columns the live autotune node feeds it)."""
+    return np.column_stack(
+        (
+            states.t_s,
+            states.travel_mm,
+            states.chamber_pressure_kpa,
+            states.drive_source == DriveSource.CHARGE,
+        )
+    )
 
 
 class Response(NamedTuple):
@@ -351,6 +360,7 @@ class BagReport:
     experiments: tuple[ExperimentReport, ...]
     steps: tuple[StepReport, ...]
     static: StaticReport | None
+    skipped: dict[str, int] = field(default_factory=dict)  # malformed messages, per topic
 
     def as_dict(self) -> dict[str, Any]:
         """Plain values for JSON; nan (a figure never reached) becomes None."""
@@ -393,6 +403,7 @@ class BagReport:
                 'start_s': self.start_s,
                 'duration_s': self.duration_s,
                 'messages': self.counts,
+                'skipped_messages': self.skipped,
                 'experiments': experiments,
                 'steps': steps,
                 'static': static,
@@ -426,6 +437,7 @@ def analyze_recording(rec: Recording, config: IdentificationConfig | None = None
         tuple(find_experiments(rec, config)),
         tuple(find_steps(rec)),
         static_characteristic(rec),
+        dict(rec.skipped),
     )
 
 

@@ -11,24 +11,36 @@ sqlite3, as ``positioner record`` writes it), :func:`write_recording` writes one
 Times are header stamps on the stamped topics (the clock the nodes ran on, converted as the live
 nodes convert them) and the bag's receive time on ``std_msgs/Float64`` topics, which carry no
 stamp.
+
+Reading streams the bag: each message is decoded on its own and its numbers appended to compact
+columns (8 bytes a float, 1 a flag), so that memory grows by the samples kept, about 65 bytes per
+400 Hz state with its drive, never by a Python object per message. A message that does not decode,
+or holds what no live node would publish (a drive source or mode not defined, settings the
+controller refuses: an action other than direct/reverse, x1 = x2), is skipped and counted
+(:attr:`Recording.skipped`), as a live node refuses it; damage to the bag itself stops the reading
+with one line.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, fields
+from array import array
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, NamedTuple, Self
 
 import numpy as np
-from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.highlevel import AnyReader
 
 from positioner_bags import BagError, BagWriter, jazzy_typestore, open_reader
+from positioner_controller.errors import ControllerSettingsError
+from positioner_controller.pid import ACTIONS, Mode, PidSettings
 from positioner_lab.errors import BagAnalysisError
 from positioner_runtime.names import COMMAND_TOPIC, DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC
 from positioner_runtime.timestamps import stamp_s
+from positioner_sim.model import DriveSource
 
 ACTUATOR_STATE = 'positioner_msgs/msg/ActuatorState'
 POSITIONER_STATUS = 'positioner_msgs/msg/PositionerStatus'
@@ -138,6 +150,9 @@ class Recording:
     status: StatusSeries
     commands: ValueSeries
     drives: ValueSeries
+    # Messages of the bag not taken, per topic (relative to the namespace): they did not decode or
+    # held values no live node publishes.
+    skipped: dict[str, int] = field(default_factory=dict)
 
     @property
     def start_s(self) -> float:
@@ -177,7 +192,7 @@ def _open(path: Path) -> Iterator[AnyReader]:
         raise BagAnalysisError(str(err)) from err
     try:
         reader.open()
-    except (AnyReaderError, OSError) as err:
+    except Exception as err:  # noqa: BLE001 - rosbags raises anything on a damaged index
         raise BagAnalysisError(
             f'{path} is not a readable rosbag2 bag (truncated or corrupt?): {err}'
         ) from err
@@ -224,7 +239,8 @@ def load_recording(path: str | Path, namespace: str | None = None) -> Recording:
     """Read one cell's topics from the bag at ``path``; ``namespace`` may be omitted when it holds
     one cell.
 
-    Stamped samples not later than the ones before them are dropped, as the live nodes ignore them.
+    Stamped samples not later than the ones before them are dropped, as the live nodes ignore them;
+    malformed messages are skipped and counted in ``skipped``.
     """
     path = Path(path)
     with _open(path) as reader:
@@ -237,36 +253,127 @@ def load_recording(path: str | Path, namespace: str | None = None) -> Recording:
             for c in reader.connections
             if c.topic in named and _TOPICS[named[c.topic]].msgtype == c.msgtype
         ]
-        rows: dict[str, list[tuple]] = {topic: [] for topic in _TOPICS}
-        for connection, timestamp_ns, message in _messages(path, reader, connections):
+        columns = {topic: _Columns(spec.series) for topic, spec in _TOPICS.items()}
+        skipped: dict[str, int] = {}
+        for connection, timestamp_ns, raw in _raw_messages(path, reader, connections):
             topic = named[connection.topic]
-            cls = _TOPICS[topic].series
-            if cls is ValueSeries:
-                rows[topic].append((timestamp_ns * 1e-9, message.data))
-            else:  # the time as the live nodes compute it
-                rows[topic].append(
-                    (
-                        stamp_s(message.header.stamp),
-                        *(getattr(message, f.name) for f in fields(cls)[1:]),
-                    )
+            try:
+                row = _ROWS[_TOPICS[topic].series](
+                    reader.deserialize(raw, connection.msgtype), timestamp_ns
                 )
-    if not rows[STATE_TOPIC]:
+            except Exception:  # noqa: BLE001 - a damaged or hostile message raises anything
+                row = None
+            if row is None:
+                skipped[topic] = skipped.get(topic, 0) + 1
+            else:
+                columns[topic].append(row)
+    if not len(columns[STATE_TOPIC]):
         raise BagAnalysisError(f'{path}: {namespace}/{STATE_TOPIC} holds no messages')
-    series = {spec.field: series_of(spec.series, rows[topic]) for topic, spec in _TOPICS.items()}
+    series = {spec.field: columns[topic].series() for topic, spec in _TOPICS.items()}
     series['states'], series['status'] = (
         _in_time_order(series['states']),
         _in_time_order(series['status']),
     )
-    return Recording(path=path, namespace=namespace, **series)
+    return Recording(
+        path=path, namespace=namespace, skipped=dict(sorted(skipped.items())), **series
+    )
 
 
-def _messages(path: Path, reader: AnyReader, connections: list) -> Iterator[tuple[Any, int, Any]]:
-    """Decoded messages; whatever rosbags raises on damaged data becomes one BagAnalysisError."""
+class _Columns:
+    """The samples of one series as they are read: a compact array a column."""
+
+    def __init__(self, cls: type) -> None:
+        self.cls = cls
+        self.names = [f.name for f in fields(cls)]
+        self.columns = [array('B' if name in _DTYPES else 'd') for name in self.names]
+
+    def __len__(self) -> int:
+        return len(self.columns[0])
+
+    def append(self, row: tuple) -> None:
+        for column, value in zip(self.columns, row):
+            column.append(value)
+
+    def series(self) -> Any:
+        return self.cls(
+            **{
+                name: np.frombuffer(column, dtype=_DTYPES.get(name, float))
+                for name, column in zip(self.names, self.columns)
+            }
+        )
+
+
+def _value_row(message: Any, timestamp_ns: int) -> tuple:
+    return (timestamp_ns * 1e-9, float(message.data))
+
+
+_DRIVE_SOURCES = frozenset(DriveSource)
+
+
+def _state_row(message: Any, _: int) -> tuple | None:
+    """The time as the live nodes compute it, and the sensors; None for a drive source the
+    simulator has not."""
+    if message.drive_source not in _DRIVE_SOURCES:
+        return None
+    return (
+        stamp_s(message.header.stamp),
+        float(message.travel_mm),
+        float(message.chamber_pressure_kpa),
+        float(message.supply_pressure_kpa),
+        float(message.drive),
+        message.drive_source,
+    )
+
+
+_MODES = frozenset(Mode)
+_STATUS_FIELDS = [f.name for f in fields(StatusSeries)][1:]
+
+
+def _status_row(message: Any, _: int) -> tuple | None:
+    """None for a mode the controller has not, or settings it would refuse."""
+    if message.mode not in _MODES or not _valid_settings(
+        message.kp,
+        message.ti_s,
+        message.td_s,
+        message.tr_s,
+        message.x1_mm,
+        message.x2_mm,
+        message.action,
+    ):
+        return None
+    return (stamp_s(message.header.stamp), *(getattr(message, name) for name in _STATUS_FIELDS))
+
+
+@functools.lru_cache(maxsize=64)
+def _valid_settings(*values: Any) -> bool:
+    """The controller's own check of the settings a status carries (cached: they rarely
+    change)."""
+    *numbers, action = values
+    if action not in range(len(ACTIONS)):
+        return False
+    try:
+        PidSettings(*(float(number) for number in numbers), action=ACTIONS[action]).validate()
+    except ControllerSettingsError:
+        return False
+    return True
+
+
+_ROWS: dict[type, Callable[[Any, int], tuple | None]] = {
+    ValueSeries: _value_row,
+    StateSeries: _state_row,
+    StatusSeries: _status_row,
+}
+
+
+def _raw_messages(
+    path: Path, reader: AnyReader, connections: list
+) -> Iterator[tuple[Any, int, bytes]]:
+    """The bag's messages, one at a time; whatever rosbags raises on a damaged bag becomes one
+    BagAnalysisError."""
     iterator = reader.messages(connections=connections)
     while True:
         try:
-            connection, timestamp_ns, raw = next(iterator)
-            message = reader.deserialize(raw, connection.msgtype)
+            message = next(iterator)
         except StopIteration:
             return
         except Exception as err:  # noqa: BLE001 - damaged data raises anything from struct to sqlite errors
@@ -274,7 +381,7 @@ def _messages(path: Path, reader: AnyReader, connections: list) -> Iterator[tupl
                 f'{path} is truncated or corrupt: reading it failed with '
                 f'{type(err).__name__}: {err}'
             ) from err
-        yield connection, timestamp_ns, message
+        yield message
 
 
 def write_recording(rec: Recording, path: str | Path, *, storage: str = 'mcap') -> Path:
@@ -284,8 +391,8 @@ def write_recording(rec: Recording, path: str | Path, *, storage: str = 'mcap') 
     store = _typestore()
     header, stamp = store.types['std_msgs/msg/Header'], store.types['builtin_interfaces/msg/Time']
     records: list[tuple[int, str, bytes]] = []
-    for topic, (msgtype, cls, field) in _TOPICS.items():
-        series, message = getattr(rec, field), store.types[msgtype]
+    for topic, (msgtype, cls, attribute) in _TOPICS.items():
+        series, message = getattr(rec, attribute), store.types[msgtype]
         names = [f.name for f in fields(cls)]
         # Fields a series does not carry are written as 0 (PositionerStatus.alarms:
         # diagnostics_replay recomputes them).

@@ -50,6 +50,7 @@ def test_analyze_prints_json_with_the_expected_keys(bag, capsys):
         'start_s',
         'duration_s',
         'messages',
+        'skipped_messages',
         'experiments',
         'steps',
         'static',

@@ -465,6 +465,7 @@ def test_the_report_is_plain_json_with_nan_as_null(bag):
         'start_s',
         'duration_s',
         'messages',
+        'skipped_messages',
         'experiments',
         'steps',
         'static',

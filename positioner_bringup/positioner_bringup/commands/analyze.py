@@ -125,6 +125,12 @@ def format_report(report: BagReport) -> list[str]:
         f'from stamp {t0:.3f} s)',
         '         ' + ', '.join(f'{topic} {count}' for topic, count in report.counts.items()),
     ]
+    if report.skipped:
+        lines.append(
+            f'skipped  {sum(report.skipped.values())} malformed messages (not decodable or '
+            'holding values no live node publishes): '
+            + ', '.join(f'{topic} {count}' for topic, count in report.skipped.items())
+        )
     lines.append(f'experiments (Algorithm 1 replayed): {len(report.experiments) or "none"}')
     for number, e in enumerate(report.experiments, start=1):
         where = f'  {number:<3} at {e.t_start_s - t0:8.2f} s'
