@@ -7,6 +7,7 @@ receives on several threads feeds one through
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -87,7 +88,7 @@ class BagWriter:
                 rihs01=self.typestore.hash_rihs01(msgtype),
                 offered_qos_profiles=offered_qos,
             )
-        except (TypesysError, WriterError) as err:
+        except (TypesysError, WriterError, OSError) as err:
             raise BagError(f'cannot add {topic} ({msgtype}) to {self.path}: {err}') from err
 
     def write(
@@ -126,6 +127,15 @@ class BagWriter:
                 self._writer.close()
             except (OSError, WriterError, sqlite3.Error) as err:
                 raise BagError(f'cannot finalise bag {self.path}: {err}') from err
+
+    def abort(self) -> None:
+        """Close the storage file as it is, without index or metadata.yaml, as a kill leaves it
+        (:func:`positioner_bags.repair.repair_bag` completes it); closing again does nothing."""
+        if not self._closed:
+            self._closed = True
+            # On a full disk the last buffered bytes fail again: what was flushed is on the disk.
+            with contextlib.suppress(OSError, sqlite3.Error):
+                self._writer.abort()
 
     def __enter__(self) -> BagWriter:
         return self

@@ -3,7 +3,8 @@ rosbag2 bag.
 
 ``BagRecorder`` composes into any executor and has a ``close()``; ``record()`` runs one on its own
 until SIGINT or SIGTERM, as ``bag_recorder`` (what ``positioner cell --record`` starts) and
-``positioner record`` do.
+``positioner record`` do, or until writing the bag fails (a full disk): then it reports ERROR on
+/diagnostics at once and exits non-zero, the bag left as a kill leaves it.
 """
 
 from __future__ import annotations
@@ -16,7 +17,8 @@ from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.duration import Duration
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -39,6 +41,7 @@ from rosbags.interfaces import (
 )
 
 from positioner_bags import BagError, ThreadedBagWriter, TopicStats, format_stats
+from positioner_bags.threaded_writer import QUEUE_BYTES
 from positioner_runtime import diagnostics
 from positioner_runtime.names import (
     COMMAND_TOPIC,
@@ -53,7 +56,6 @@ from positioner_runtime.node_main import ignore_stop_signals, stop_signals
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from rclpy.duration import Duration
     from rclpy.subscription import Subscription
     from rclpy.topic_endpoint_info import TopicEndpointInfo
 
@@ -89,6 +91,13 @@ DISCOVERY_PERIOD_S = 0.1
 SPIN_TIMEOUT_S = 0.1
 # record(): after a stop request, spins that bring no message before the bag is closed.
 DRAIN_IDLE_SPINS = 3
+# How often the recorder looks for a failed write: with the writer's flush period (0.5 s), a full
+# disk is on /diagnostics within about 0.6 s.
+FAILURE_CHECK_PERIOD_S = 0.1
+# record(): how long a failed recorder waits for its ERROR status to reach the subscribers.
+FAILURE_REPORT_TIMEOUT_S = 2.0
+# The range of max_queue_bytes: at least a few large messages, at most what a host can spare.
+QUEUE_BYTES_RANGE = (2**20, 2**36)
 
 
 @dataclass
@@ -175,7 +184,10 @@ class BagRecorder(Node):
     time (the ROS clock under sim time) and its publisher's send time, as Jazzy's recorder does.
     Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
     directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3),
-    ``compress``, ``overwrite``.
+    ``compress``, ``overwrite``, ``max_queue_bytes`` (the bound of the queue to the writer thread;
+    messages beyond it are discarded, counted, and reported WARN on /diagnostics). A write that
+    fails stops the recording: ``failed`` holds the error, reported ERROR on /diagnostics within
+    FAILURE_CHECK_PERIOD_S.
     """
 
     def __init__(
@@ -186,6 +198,7 @@ class BagRecorder(Node):
         storage: str = 'mcap',
         compress: bool = False,
         overwrite: bool = False,
+        max_queue_bytes: int = QUEUE_BYTES,
         **node_kwargs: Any,
     ) -> None:
         super().__init__(RECORDER_NODE, **node_kwargs)
@@ -215,6 +228,16 @@ class BagRecorder(Node):
             overwrite,
             read_only('replace a bag already at output (its metadata and storage files only)'),
         ).value
+        low, high = QUEUE_BYTES_RANGE
+        max_queue_bytes = self.declare_parameter(
+            'max_queue_bytes',
+            max_queue_bytes,
+            read_only(
+                'bound of the queue to the writer thread, bytes (each message counted with 200 '
+                'bytes more); a message beyond it is discarded and counted (WARN on /diagnostics)',
+                integer_range=[IntegerRange(from_value=low, to_value=high, step=1)],
+            ),
+        ).value
 
         self._topics: dict[str, _Topic] = {}
         for spec in specs:
@@ -231,9 +254,15 @@ class BagRecorder(Node):
             for relative in BEST_EFFORT_TOPICS
             if name == self.resolve_topic_name(relative) or name.endswith(f'/{relative}')
         }
+        self._queue_bytes = max_queue_bytes
         self._recording = ThreadedBagWriter(
-            output, storage=storage, compress=compress, overwrite=overwrite
+            output,
+            storage=storage,
+            compress=compress,
+            overwrite=overwrite,
+            queue_bytes=max_queue_bytes,
         )
+        self.failed: Exception | None = None
         self.bag_path = self._recording.writer.path
         self.get_logger().info(
             f'recording {", ".join(self._topics)} into {self.bag_path} '
@@ -247,6 +276,7 @@ class BagRecorder(Node):
         self._diagnostics_timer = self.create_timer(
             diagnostics.PERIOD_S, self._publish_diagnostics
         )
+        self._failure_timer = self.create_timer(FAILURE_CHECK_PERIOD_S, self._check_writing)
 
     @property
     def received(self) -> int:
@@ -263,13 +293,14 @@ class BagRecorder(Node):
         if self._timer is not None:
             self.destroy_timer(self._timer)
             self.destroy_timer(self._diagnostics_timer)
+            self.destroy_timer(self._failure_timer)
             self._timer = None
             for name, topic in self._topics.items():
                 if topic.subscription is not None:
                     self.destroy_subscription(topic.subscription)
                     topic.subscription = None
-                if topic.held:  # publishers never seen in the graph: no offered QoS to store
-                    self._enter_bag(name, topic, ())
+                if topic.held and self.failed is None:  # publishers never seen in the graph:
+                    self._enter_bag(name, topic, ())  # no offered QoS to store
             self.get_logger().info(f'closing {self.bag_path}')
         return self._recording.close()
 
@@ -279,20 +310,50 @@ class BagRecorder(Node):
         finally:
             super().destroy_node()
 
+    def wait_for_diagnostics_delivered(self, timeout_s: float) -> bool:
+        """Whether every subscriber acknowledged the statuses published so far, within
+        ``timeout_s``."""
+        return self._diagnostics_pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
+    def _check_writing(self) -> None:
+        """A failed write stops the recording: reported ERROR at once, not at the next period."""
+        if self.failed is None and (error := self._recording.error) is not None:
+            self.failed = error
+            self.get_logger().error(
+                f'writing {self.bag_path} failed: {error}; recording stopped, what was written '
+                f'before is kept (`positioner bag repair {self.bag_path}` completes it)'
+            )
+            self._publish_diagnostics()
+
     def _publish_diagnostics(self) -> None:
         stats = self.stats()
         dropped = sum(s.dropped for s in stats)
-        level, message = (
-            (diagnostics.WARN, f'{dropped} messages dropped before reaching the recorder')
-            if dropped
-            else (diagnostics.OK, f'recording {len(stats)} topics')
-        )
+        discarded = sum(s.discarded for s in stats)
+        if self.failed is not None:
+            level, message = (
+                diagnostics.ERROR,
+                f'writing the bag failed, recording stopped: {self.failed}',
+            )
+        elif discarded:
+            level, message = (
+                diagnostics.WARN,
+                f'{discarded} messages discarded: the queue to the writer '
+                f'({self._queue_bytes} bytes) was full',
+            )
+        elif dropped:
+            level, message = (
+                diagnostics.WARN,
+                f'{dropped} messages dropped before reaching the recorder',
+            )
+        else:
+            level, message = diagnostics.OK, f'recording {len(stats)} topics'
         values = {
             'bag': self.bag_path,
+            'queued bytes': self._recording.queued_bytes,
             **{
                 f'{s.topic} {count}': getattr(s, count)
                 for s in stats
-                for count in ('received', 'written', 'dropped')
+                for count in ('received', 'written', 'dropped', 'discarded')
             },
         }
         diagnostics.publish(
@@ -425,7 +486,9 @@ def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tupl
     bag.
 
     The signals only request the stop: spinning ends normally, what the middleware already holds is
-    taken, and the bag is finalised outside any exception path.
+    taken, and the bag is finalised outside any exception path. A failed write ends the recording
+    too: once its ERROR status reached the subscribers (or FAILURE_REPORT_TIMEOUT_S passed), the
+    bag is closed as it is and closing raises the BagError.
     """
     context = rclpy.Context()
     with stop_signals() as stop:
@@ -435,9 +498,12 @@ def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tupl
             recorder = BagRecorder(context=context, **recorder_kwargs)
             try:
                 executor.add_node(recorder)
-                while not stop.is_set():
+                while not stop.is_set() and recorder.failed is None:
                     executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-                _drain(executor, recorder)
+                if recorder.failed is None:
+                    _drain(executor, recorder)
+                else:
+                    recorder.wait_for_diagnostics_delivered(FAILURE_REPORT_TIMEOUT_S)
             finally:
                 executor.shutdown()
                 recorder.destroy_node()  # closes the bag
@@ -448,7 +514,8 @@ def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tupl
 
 def main(args: Sequence[str] | None = None) -> int:
     """``bag_recorder [--ros-args -p output:=BAG -p storage:=sqlite3 -p compress:=true -p
-    topics:="[a, b]" -r __ns:=/cell]``."""
+    topics:="[a, b]" -p max_queue_bytes:=N -r __ns:=/cell]``; exits 1 with one line if the bag
+    cannot be written."""
     # record() sets its own handlers and puts these back: signals after it closed the bag do
     # nothing
     ignore_stop_signals()

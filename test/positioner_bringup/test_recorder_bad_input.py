@@ -23,6 +23,7 @@ pytestmark = pytest.mark.ros
             'is not NAME or NAME:package/msg/Type',
         ),
         (['-p', "topics:=['bad topic!']"], "topic 'bad topic!' is not a valid topic name"),
+        (['-p', 'max_queue_bytes:=10'], 'Parameter max_queue_bytes out of range. Min: 1048576'),
     ],
 )
 def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(

@@ -78,10 +78,12 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
         ['positioner', 'bag', 'repair', str(bag)], capture_output=True, text=True, timeout=120
     )
     assert done.returncode == 0, done.stderr
-    (storage_file,) = [path for path in bag.iterdir() if path.name != 'metadata.yaml']
-    assert (
-        storage_file.name == f'run.bag.{"mcap" if storage == "mcap" else "db3"}'
-    )  # no log, no leftovers
+    storage_file = bag / f'run.bag.{"mcap" if storage == "mcap" else "db3"}'
+    # No log, no leftovers; the MCAP file the kill left is kept beside the repaired one.
+    assert sorted(path.name for path in bag.iterdir()) == sorted(
+        ['metadata.yaml', storage_file.name]
+        + ([f'{storage_file.name}.orig'] if storage == 'mcap' else [])
+    )
 
     # rosbags: the bag directory, its metadata.yaml, the messages.
     with Reader(bag) as reader:
