@@ -43,6 +43,7 @@ ROSDEP_KEY_OF_IMPORT = {
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'rosbags': 'python3-rosbags-pip',
+    'lz4': 'python3-lz4',
 }
 
 

@@ -192,9 +192,9 @@ class _Chunk(NamedTuple):
     records_at: int  # offset of its (compressed) records in the body
 
 
-def _chunk_header(prefix: bytes | memoryview, length: int) -> _Chunk:
+def _chunk_header(prefix: bytes | memoryview, length: int | None) -> _Chunk:
     """The header of a chunk record of body ``length`` from the body's first bytes; its sizes must
-    add up to that length."""
+    add up to that length (None: to no length in particular)."""
     body = _Cursor(prefix)
     try:
         start_ns, end_ns, size, crc = body.u64(), body.u64(), body.u64(), body.u32()
@@ -206,7 +206,7 @@ def _chunk_header(prefix: bytes | memoryview, length: int) -> _Chunk:
     if (
         compression not in CHUNK_COMPRESSIONS
         or size > MAX_RECORD_BYTES
-        or body.at + compressed_size != length
+        or (length is not None and body.at + compressed_size != length)
     ):
         raise _Malformed
     return chunk
@@ -467,34 +467,50 @@ class McapScan:
     def _record(self, file: _File, at: int) -> _Record | _Unsound | None:
         """The record at ``at`` if it checks; _Unsound for a chunk to skip whole; None for
         damage."""
+        if file.read(at, 1) == bytes((CHUNK,)):
+            return self._chunk(file, at)
         head = file.head(at)
         if head is None:
             return None
         opcode, length = head
-        end = at + HEAD_BYTES + length
         if opcode == MESSAGE:  # no need to read a message of an unknown channel
             channel = file.read(at + HEAD_BYTES, 2)
             if channel is None or _U16.unpack(channel)[0] not in self._channels:
                 return None
-        body = file.read(at + HEAD_BYTES, length)
         try:
-            if opcode != CHUNK:
-                item = _parse(opcode, body)
-                return _Record(opcode, end, [] if item is None else [item])
-            chunk = _chunk_header(body[:_CHUNK_HEADER_BYTES], length)
+            item = _parse(opcode, file.read(at + HEAD_BYTES, length))
         except _Malformed:
             return None
+        return _Record(opcode, at + HEAD_BYTES + length, [] if item is None else [item])
+
+    def _chunk(self, file: _File, at: int) -> _Record | _Unsound | None:
+        """The chunk at ``at``, found by the sizes its header gives. Where those disagree with its
+        record length, the length is the damaged field if the chunk checks by its CRC or its
+        compression (a plain chunk without CRC is resynchronised into instead)."""
+        declared = _U64.unpack(file.read(at + 1, 8) or bytes(8))[0]
+        prefix = file.read(at + HEAD_BYTES, min(_CHUNK_HEADER_BYTES, file.size - at - HEAD_BYTES))
+        try:
+            chunk = _chunk_header(prefix if prefix is not None else b'', None)
+        except _Malformed:
+            return None
+        length = chunk.records_at + chunk.compressed_size
+        if length > min(MAX_RECORD_BYTES, file.size - at - HEAD_BYTES):
+            return None
+        body = file.read(at + HEAD_BYTES, length)
+        end = at + HEAD_BYTES + length
+        checked = bool(chunk.compression or chunk.crc)
         try:
             raw = bounded_decompress(
                 memoryview(body)[chunk.records_at :], chunk.compression, chunk.uncompressed_size
             )
             if chunk.crc and zlib.crc32(raw) != chunk.crc:
                 raise ValueError('CRC mismatch')
-            return _Record(CHUNK, end, _chunk_items(raw), chunk)
+            items = _chunk_items(raw)
         except (ValueError, _Malformed):
             # Nothing in a compressed or checksummed chunk can be trusted once it fails; a plain
             # unchecked one is resynchronised into, which keeps its records after the damage.
-            return _Unsound(end) if chunk.compression or chunk.crc else None
+            return _Unsound(end) if checked and declared == length else None
+        return _Record(CHUNK, end, items, chunk) if checked or declared == length else None
 
     def _resync(self, file: _File, start: int) -> int:
         """The offset of the next record from ``start`` on that checks, or the file's size."""

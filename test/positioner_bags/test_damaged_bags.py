@@ -174,8 +174,8 @@ def cell_bag(request, session, tmp_path_factory) -> Path:
 
 
 def crafted(cell_bag: Path, tmp_path: Path, closed: bool) -> tuple[Path, int]:
-    """A copy of ``cell_bag`` whose second chunk claims 2**62 bytes; the number of messages of its
-    other chunks. Closed: with its summary and metadata.yaml; else as a kill leaves it."""
+    """A copy of ``cell_bag`` whose second chunk claims 2**62 bytes; the number of messages.
+    Closed: with its summary and metadata.yaml; else as a kill leaves it."""
     bag = tmp_path / 'crafted'
     shutil.copytree(cell_bag, bag)
     data = bytearray((bag / 'cell.mcap').read_bytes())
@@ -186,8 +186,7 @@ def crafted(cell_bag: Path, tmp_path: Path, closed: bool) -> tuple[Path, int]:
         (bag / 'metadata.yaml').unlink()
     (bag / 'cell.mcap').write_bytes(bytes(data))
     with AnyReader([cell_bag]) as reader:
-        total = reader.message_count
-    return bag, total - 100
+        return bag, reader.message_count
 
 
 def test_a_crafted_record_length_gives_one_line_and_a_non_zero_exit(cell_bag, tmp_path):
@@ -202,15 +201,19 @@ def test_a_crafted_record_length_gives_one_line_and_a_non_zero_exit(cell_bag, tm
     assert f'`positioner bag repair {bag}` keeps its intact parts' in line
 
 
-def test_repair_skips_a_crafted_length_and_keeps_what_follows(cell_bag, tmp_path):
-    bag, others = crafted(cell_bag, tmp_path, closed=False)
+def test_repair_takes_a_chunk_by_its_checked_header_past_a_crafted_length(cell_bag, tmp_path):
+    """The chunk's own sizes give its true length, and its CRC (or decompression) checks it: the
+    crafted length costs nothing, and nothing after it is lost."""
+    bag, total = crafted(cell_bag, tmp_path, closed=False)
     done = subprocess.run(
         ['positioner', 'bag', 'repair', str(bag)], capture_output=True, text=True, timeout=120
     )
     assert done.returncode == 0 and done.stderr == '', done.stderr
-    assert f'{others} messages' in done.stdout  # all but the crafted chunk's 100
-    with AnyReader([bag]) as reader:
-        assert reader.message_count == others
+    assert f'{total} messages' in done.stdout
+    with AnyReader([bag]) as repaired, AnyReader([cell_bag]) as intact:
+        assert [(c.topic, t, bytes(raw)) for c, t, raw in repaired.messages()] == [
+            (c.topic, t, bytes(raw)) for c, t, raw in intact.messages()
+        ]
 
 
 # --- any damage --------------------------------------------------------------------------------
