@@ -88,7 +88,8 @@ class McapMessage(NamedTuple):
 
 
 class Damage(NamedTuple):
-    """Bytes the scan skipped: a record that failed, up to where the next one checks."""
+    """Bytes the scan skipped: a record that failed, up to where the next one checks (0 bytes: a
+    chunk found by its own sizes past a damaged record length)."""
 
     offset: int
     length: int
@@ -379,6 +380,7 @@ class _Record(NamedTuple):
     end: int
     items: list[Item]
     chunk: _Chunk | None = None
+    length_damaged: bool = False  # a chunk found by its header's sizes, not its record length
 
 
 class _Unsound(NamedTuple):
@@ -433,6 +435,8 @@ class McapScan:
                         self.damage.append(Damage(record.end, file.size - record.end))
                     self.complete = self.closed and agrees and not self.damage
                     return
+                if record.length_damaged:  # nothing lost, but no reader would find its way
+                    self.damage.append(Damage(at, 0))
                 self._note(file, at, record)
                 yield from record.items
                 at = record.end
@@ -510,7 +514,9 @@ class McapScan:
             # Nothing in a compressed or checksummed chunk can be trusted once it fails; a plain
             # unchecked one is resynchronised into, which keeps its records after the damage.
             return _Unsound(end) if checked and declared == length else None
-        return _Record(CHUNK, end, items, chunk) if checked or declared == length else None
+        if declared != length and not checked:
+            return None
+        return _Record(CHUNK, end, items, chunk, length_damaged=declared != length)
 
     def _resync(self, file: _File, start: int) -> int:
         """The offset of the next record from ``start`` on that checks, or the file's size."""

@@ -190,7 +190,7 @@ def crafted(cell_bag: Path, tmp_path: Path, closed: bool) -> tuple[Path, int]:
 
 
 def test_a_crafted_record_length_gives_one_line_and_a_non_zero_exit(cell_bag, tmp_path):
-    bag, _ = crafted(cell_bag, tmp_path, closed=True)
+    bag, total = crafted(cell_bag, tmp_path, closed=True)
     done = subprocess.run(
         ['positioner', 'analyze', str(bag)], capture_output=True, text=True, timeout=120
     )
@@ -199,6 +199,16 @@ def test_a_crafted_record_length_gives_one_line_and_a_non_zero_exit(cell_bag, tm
     assert line.startswith('positioner analyze: ') and 'claims 4611686018427387904 bytes' in line
     assert 'more than the' in line and 'the file has left' in line
     assert f'`positioner bag repair {bag}` keeps its intact parts' in line
+    # What the line says to do makes it a bag analyze reads, every message kept.
+    repaired = subprocess.run(
+        ['positioner', 'bag', 'repair', str(bag)], capture_output=True, text=True, timeout=120
+    )
+    assert repaired.returncode == 0 and 'written anew' in repaired.stdout, repaired.stderr
+    assert f'{total} messages' in repaired.stdout
+    done = subprocess.run(
+        ['positioner', 'analyze', str(bag)], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0 and done.stderr == '', done.stderr
 
 
 def test_repair_takes_a_chunk_by_its_checked_header_past_a_crafted_length(cell_bag, tmp_path):
