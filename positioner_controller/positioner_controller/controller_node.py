@@ -73,6 +73,7 @@ from positioner_controller.pid import (
     check_manual_drive,
 )
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.cdr import encode_float64
 from positioner_runtime.names import (
     COMMAND_TOPIC,
     CONTROLLER_NODE,
@@ -261,7 +262,6 @@ class PositionerControllerNode(Node):
         self._cycle = 0
         self._status_due = True  # a status on the next cycle, whatever the rate: a change to show
         self._window = _Window()
-        self._drive_msg = Float64()
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -513,8 +513,7 @@ class PositionerControllerNode(Node):
         window.busy_s.append(time.perf_counter() - started)
 
     def _publish_drive(self, drive: float) -> None:
-        self._drive_msg.data = drive
-        self._drive_pub.publish(self._drive_msg)
+        self._drive_pub.publish(encode_float64(drive))  # CDR bytes: rclpy converts no message
 
     def _publish_status(self, stamp, drive: float) -> None:
         """The controller's view at ``stamp`` (the sample's, or the watchdog's now when stale)."""

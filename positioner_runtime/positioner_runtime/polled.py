@@ -43,6 +43,13 @@ class PolledSubscription(Generic[MessageT]):
         it), or None."""
         return self._handle.take_message(self._msg_type, False)
 
+    def take_serialized(self) -> bytes | None:
+        """The oldest message not yet taken as the middleware's bytes (CDR), or None: no rclpy
+        message conversion, for a reader that decodes them itself
+        (:mod:`positioner_runtime.cdr`)."""
+        taken = self._handle.take_message(self._msg_type, True)
+        return None if taken is None else taken[0]
+
     def take_all(self) -> list[MessageT]:
         """Every message not yet taken, oldest first."""
         messages = []

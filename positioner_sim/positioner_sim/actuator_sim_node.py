@@ -51,7 +51,9 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime.cdr import StateEncoder, decode_float64
 from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
+from positioner_runtime.errors import StreamError
 from positioner_runtime.names import (
     DIAGNOSTICS_TOPIC,
     DRIVE_TOPIC,
@@ -125,10 +127,10 @@ def _descriptor(
     return descriptor
 
 
-def stamp_from_seconds(t_s: float) -> Time:
-    """builtin_interfaces/Time of a simulated time in seconds."""
+def stamp_parts(t_s: float) -> tuple[int, int]:
+    """(sec, nanosec) of builtin_interfaces/Time for a simulated time in seconds."""
     sec = math.floor(t_s)
-    return Time(sec=int(sec), nanosec=min(int(round((t_s - sec) * 1e9)), 999_999_999))
+    return int(sec), min(int(round((t_s - sec) * 1e9)), 999_999_999)
 
 
 class SensorClock:
@@ -224,8 +226,7 @@ class ActuatorSimNode(Node):
         self.create_service(Trigger, drive_service(RENEW_SERVICE), self._renew)
 
         self._lock = threading.Lock()  # the model, its time anchors and the figures below
-        self._state_msg = ActuatorState()
-        self._state_msg.header.frame_id = ActuatorState.FRAME_ID
+        self._state_encoder = StateEncoder(ActuatorState.FRAME_ID)  # published as CDR bytes
         self._anchor_time()
         self._steps_dropped = 0
         self._bad_drive_count = 0
@@ -465,13 +466,21 @@ class ActuatorSimNode(Node):
         """Apply the newest finite actuator/drive that arrived since the last step, if any, and the
         drive source in force at ``now_s`` (of the schedule clock)."""
         drive = None
-        for msg in self._drive_input.take_all():
-            if math.isfinite(msg.data):
-                drive = msg.data
+        while (data := self._drive_input.take_serialized()) is not None:  # decoded here: cheaper
+            try:
+                value = decode_float64(data)
+            except StreamError as err:
+                self._bad_drive_count += 1
+                self.get_logger().warning(
+                    f'ignoring an actuator/drive: {err}', throttle_duration_sec=1.0
+                )
+                continue
+            if math.isfinite(value):
+                drive = value
             else:
                 self._bad_drive_count += 1
                 self.get_logger().warning(
-                    f'ignoring non-finite drive {msg.data}', throttle_duration_sec=1.0
+                    f'ignoring non-finite drive {value}', throttle_duration_sec=1.0
                 )
         if drive is not None:
             self._sim.set_drive(min(1.0, max(-1.0, drive)))
@@ -612,29 +621,32 @@ class ActuatorSimNode(Node):
             self._steps_dropped += due - MAX_CATCH_UP_STEPS
             self._sim_origin_s -= (due - MAX_CATCH_UP_STEPS) * period_s
             due = MAX_CATCH_UP_STEPS
-        msg = self._state_msg
+        encode = self._state_encoder.encode
         for _ in range(due):
             self._take_drive(judged_s)
             reading = self._sim.advance(period_s)
             self._steps += 1
             self._steps_since_drive += 1
             if self._publish_clock:
-                stamp = stamp_from_seconds(self._sim.time_s)
+                sec, nanosec = stamp_parts(self._sim.time_s)
             else:
                 stamp_ns = self._ros_origin_ns + round(
                     (self._sim.time_s - self._sim_origin_s) / self._real_time_factor * 1e9
                 )
-                stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+                sec, nanosec = divmod(stamp_ns, 10**9)
             if self._clock_pub is not None:
-                self._clock_pub.publish(ClockMsg(clock=stamp))
-            msg.travel_mm, msg.chamber_pressure_kpa = (
-                reading.travel_mm,
-                reading.chamber_pressure_kpa,
+                self._clock_pub.publish(ClockMsg(clock=Time(sec=sec, nanosec=nanosec)))
+            self._state_pub.publish(
+                encode(
+                    sec,
+                    nanosec,
+                    reading.travel_mm,
+                    reading.chamber_pressure_kpa,
+                    reading.supply_pressure_kpa,
+                    reading.drive,
+                    reading.drive_source,
+                )
             )
-            msg.supply_pressure_kpa, msg.drive = reading.supply_pressure_kpa, reading.drive
-            msg.drive_source = int(reading.drive_source)
-            msg.header.stamp = stamp
-            self._state_pub.publish(msg)
 
     def _publish_diagnostics(self) -> None:
         with self._lock:
