@@ -73,7 +73,8 @@ from positioner_controller.pid import (
     check_manual_drive,
 )
 from positioner_msgs.msg import ActuatorState, PositionerStatus
-from positioner_runtime.cdr import encode_float64
+from positioner_runtime.cdr import encode_float64, state_sample
+from positioner_runtime.errors import StreamError
 from positioner_runtime.names import (
     COMMAND_TOPIC,
     CONTROLLER_NODE,
@@ -270,7 +271,9 @@ class PositionerControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, OUTPUT_QOS
         )
-        self.create_subscription(ActuatorState, STATE_TOPIC, self._on_state, STREAM_QOS)
+        self.create_subscription(
+            ActuatorState, STATE_TOPIC, self._on_state_serialized, STREAM_QOS, raw=True
+        )
         self.create_subscription(Float64, COMMAND_TOPIC, self._on_command, COMMAND_QOS)
         self.create_subscription(Float64, MANUAL_DRIVE_TOPIC, self._on_manual_drive, STREAM_QOS)
         if self._trigger == 'timer':
@@ -514,6 +517,20 @@ class PositionerControllerNode(Node):
 
     def _publish_drive(self, drive: float) -> None:
         self._drive_pub.publish(encode_float64(drive))  # CDR bytes: rclpy converts no message
+
+    def _on_state_serialized(self, data: bytes) -> None:
+        """An actuator/state as the middleware's bytes, read without rclpy's message conversion
+        (:mod:`positioner_runtime.cdr`); bytes that are no ActuatorState are refused and
+        counted."""
+        try:
+            sample = state_sample(data)
+        except StreamError as err:
+            self._window.rejected_states += 1
+            self.get_logger().warning(
+                f'actuator/state refused: {err}', throttle_duration_sec=WARN_THROTTLE_S
+            )
+            return
+        self._on_state(sample)
 
     def _publish_status(self, stamp, drive: float) -> None:
         """The controller's view at ``stamp`` (the sample's, or the watchdog's now when stale)."""

@@ -23,6 +23,7 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
+from builtin_interfaces.msg import Time
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64
 
@@ -148,6 +149,36 @@ def decode_state(data: bytes) -> StateFields:
     except UnicodeDecodeError as err:
         raise StreamError('positioner_msgs/ActuatorState: frame_id is not UTF-8') from err
     return StateFields(sec, nanosec, frame_id, *values.unpack_from(data, start))
+
+
+class SampleHeader(NamedTuple):
+    """``header`` of a :class:`StateSample`: its stamp a real ``builtin_interfaces/Time``, which
+    the reader may put in a message of its own."""
+
+    stamp: Time
+    frame_id: str
+
+
+class StateSample(NamedTuple):
+    """A serialized ``positioner_msgs/ActuatorState`` read into the attributes a reader of the
+    message uses (``sample.header.stamp``, ``sample.travel_mm``, ...), at a fraction of the cost
+    of rclpy's message conversion."""
+
+    header: SampleHeader
+    travel_mm: float
+    chamber_pressure_kpa: float
+    supply_pressure_kpa: float
+    drive: float
+    drive_source: int
+
+
+def state_sample(data: bytes) -> StateSample:
+    """The :class:`StateSample` of a serialized ``positioner_msgs/ActuatorState``."""
+    fields = decode_state(data)
+    return StateSample(
+        SampleHeader(Time(sec=fields.sec, nanosec=fields.nanosec), fields.frame_id),
+        *fields[3:],
+    )
 
 
 def _deserialize(data: bytes, msg_type: type) -> object:
