@@ -546,6 +546,76 @@ def _integrate(
     st.y_m, st.v_m_s, st.p_pa, st.spool = y, v, p, s
 
 
+_LAMINAR_GAIN = 1.0 / (1.0 - LAMINAR_RATIO)
+#: Sensor noise the single simulator draws at once: a numpy call per step cost a tenth of a step.
+_NOISE_ROWS = 400
+
+
+def _integrate_floats(
+    _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: float, h: float, n_steps: int
+) -> None:
+    """:func:`_integrate` on Python floats, the same equations with every operation of `_Ops` and
+    `_iso6358` written out in place.
+
+    A simulator steps one actuator 4000 sub-steps a second, and on floats the calls to those small
+    functions cost about as much as the arithmetic: written out, a step takes 0.5-0.7 of the time
+    (docs/performance.md, "Where a plant host's time goes"). Each expression keeps the operand
+    order of the original, and each written-out operation is the float op it replaces (``max(a,
+    b)`` is ``b if b > a else a``, NaN included), so the two give the same bits: the tests step
+    both over every preset, drive, fault and source and compare them exactly. Change the equations
+    in :func:`_integrate` and here together.
+    """
+    sqrt, copysign = math.sqrt, math.copysign
+    lag_gain = 1.0 - math.exp(-h / k.ip_lag_s)
+    open_gain = 1.0 / (1.0 - k.dead_band)
+    dead_band, swept, area, v_dead = k.dead_band, k.swept_area_m2, k.area_m2, k.dead_volume_m3
+    c_in, b_in, c_out, b_out = k.charge_c, k.charge_b, k.discharge_c, k.discharge_b
+    span_in, span_out = 1.0 - b_in, 1.0 - b_out
+    supply, leak, n_h = e.supply_abs_pa, e.leak_c, k.polytropic_exponent * h
+    preload, rate, coulomb, static = k.preload_n, k.rate_n_m, e.coulomb_n, e.static_n
+    mass_h = k.mass_kg / h
+    mass_h_damped = mass_h + k.damping_n_s_m
+    y_lo, y_hi = k.y_lo_m, k.y_hi_m
+    rt0 = R_AIR_J_KG_K * T0_K
+    laminar_hi = LAMINAR_RATIO
+    y, v, p, s = st.y_m, st.v_m_s, st.p_pa, st.spool
+    for _ in range(n_steps):
+        s = s + lag_gain * (u - s)
+        # _iso6358(supply, p, maximum(s - dead_band, 0.0) * open_gain * c_in, b_in)
+        opening = s - dead_band
+        c_rho = (0.0 if 0.0 > opening else opening) * open_gain * c_in
+        p_up = p if p > supply else supply
+        drop = (supply - p) / p_up
+        r = 1.0 - abs(drop)
+        r = b_in if r < b_in else laminar_hi if r > laminar_hi else r
+        x = (r - b_in) / span_in
+        laminar = drop * _LAMINAR_GAIN
+        laminar = -1.0 if laminar < -1.0 else 1.0 if laminar > 1.0 else laminar
+        q_in = c_rho * p_up * sqrt(1.0 - x * x) * laminar
+        # _iso6358(p, P_ATM_PA, maximum(-s - dead_band, 0.0) * open_gain * c_out + leak, b_out)
+        opening = -s - dead_band
+        c_rho = (0.0 if 0.0 > opening else opening) * open_gain * c_out + leak
+        p_up = P_ATM_PA if P_ATM_PA > p else p
+        drop = (p - P_ATM_PA) / p_up
+        r = 1.0 - abs(drop)
+        r = b_out if r < b_out else laminar_hi if r > laminar_hi else r
+        x = (r - b_out) / span_out
+        laminar = drop * _LAMINAR_GAIN
+        laminar = -1.0 if laminar < -1.0 else 1.0 if laminar > 1.0 else laminar
+        q_net = q_in - c_rho * p_up * sqrt(1.0 - x * x) * laminar
+        p = p + n_h * (rt0 * q_net - p * swept * v) / (v_dead + swept * y)
+        impulse = mass_h * v + area * (p - P_ATM_PA) - preload - rate * y
+        if abs(impulse) > (static if v == 0.0 else coulomb):
+            v = (impulse - coulomb * copysign(1.0, impulse)) / mass_h_damped
+        else:
+            v = 0.0
+        y_free = y + h * v
+        y = y_lo if y_free < y_lo else y_hi if y_free > y_hi else y_free
+        if not y == y_free:
+            v = 0.0
+    st.y_m, st.v_m_s, st.p_pa, st.spool = y, v, p, s
+
+
 def _applied_drive(ops: _Ops, source: Any, drive: Any) -> Any:
     """The drive in force: the controller's, or +1 / -1 / 0 forced by CHARGE / DISCHARGE / HOLD, or
     -1 when FAIL_SAFE (a de-energised 3/3 I/P's spring puts its spool on the exhaust side)."""
@@ -576,6 +646,7 @@ class _Engine:
         arrays = _coefficients(params)
         _check_substep(arrays, np.zeros(len(params)), substep_s)
         self.ops = _FLOAT_OPS if scalar else _ARRAY_OPS
+        self.integrate = _integrate_floats if scalar else _integrate
         self._arrays = arrays
         self.k = arrays._make(float(a[0]) for a in arrays) if scalar else arrays
         self.scalar = scalar
@@ -583,6 +654,7 @@ class _Engine:
         self.substep_s = substep_s
         self.noise = noise
         self.rng = np.random.default_rng(seed)
+        self._noise_rows: list[list[float]] = []  # the scalar path's next draws, last first
         self.time_s = 0.0
         zero = 0.0 if scalar else np.zeros(self.size)
         self.state = _State(self.k.y_lo_m + zero, zero, P_ATM_PA + zero, zero)
@@ -642,7 +714,9 @@ class _Engine:
         u = _applied_drive(self.ops, self.source, self.drive)
         n_steps = math.ceil(dt_s / self.substep_s - 1e-9)
         if n_steps:
-            _integrate(self.ops, self.k, self.effective, self.state, u, dt_s / n_steps, n_steps)
+            self.integrate(
+                self.ops, self.k, self.effective, self.state, u, dt_s / n_steps, n_steps
+            )
             self.time_s += dt_s
         self.reading = self.sense(u)
         return self.reading
@@ -654,9 +728,12 @@ class _Engine:
     def sense(self, u: Any) -> tuple[Any, ...]:
         """Sensor values now: travel with noise and 12-bit quantisation, pressures with noise."""
         ops, k, e = self.ops, self.k, self.effective
-        if self.noise:
-            z = self.rng.standard_normal(3 if self.scalar else (3, self.size))
-            z_travel, z_chamber, z_supply = z.tolist() if self.scalar else z
+        if self.noise and self.scalar:
+            if not self._noise_rows:  # the stream of one draw of 3 a step, drawn 400 steps at once
+                self._noise_rows = self.rng.standard_normal((_NOISE_ROWS, 3)).tolist()[::-1]
+            z_travel, z_chamber, z_supply = self._noise_rows.pop()
+        elif self.noise:
+            z_travel, z_chamber, z_supply = self.rng.standard_normal((3, self.size))
         else:
             z_travel = z_chamber = z_supply = 0.0
         noisy_mm = ops.clip(
