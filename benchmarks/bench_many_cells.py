@@ -5,14 +5,22 @@ kind, or with ``--hosts K`` K plant_host processes of whole cells) or as N `posi
 --process-per-node` (``--runner cells``: three processes per cell). For each N: the worst
 controller's control rate and missed cycles (from each controller's 1 Hz /diagnostics, over the
 window that starts with the autotunes), how many autotunes succeeded and their T_up against Table
-2, the CPU of the cells' processes (per cent of one core), and how busy the whole machine was
-(everything on it, other users included; /proc/stat). N = 1 is the baseline: CPU per cell relative
-to it shows how the cost grows. Holding 400 Hz means: every controller at >= 396 cycles/s with < 1
-% missed cycles, and every autotune succeeding with T_up within 3 % of Table 2.
+2, the CPU of the cells' processes (per cent of one core) idle (``--idle`` seconds before the
+autotunes) and over the window, the same CPU per control cycle the controllers ran (which a busy
+machine moves less than CPU per second: a starved cell runs fewer cycles), how busy the whole
+machine was (everything on it, other users included; /proc/stat), and the simulators' fail-safe
+trips. N = 1 is the baseline: CPU per cell relative to it shows how the cost grows. Holding 400 Hz
+means: every controller at >= 396 cycles/s with < 1 % missed cycles, no fail-safe trip, and every
+autotune succeeding with T_up within 3 % of Table 2.
 
     python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells] [--hosts K]
-    [--window 12]
-        [--actuator NAME]
+        [--window 12] [--idle 6] [--actuator NAME] [--autogroup-nice N]
+
+On a machine others share, Linux's autogroups give every session an equal share of the CPU
+whatever its processes' nice values, and each node process of a cell is a session of its own: the
+cells then get a few per cent each and measure the scheduler, not themselves. ``--autogroup-nice
+-10`` (root) gives the cells' and this probe's autogroups that nice
+(``/proc/PID/autogroup``), so that they get the CPU they ask for.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ import os
 import sys
 import time
 import uuid
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -49,6 +58,17 @@ def cpu_seconds(pid: int) -> float:
     """User + system CPU time of one process."""
     fields = open(f'/proc/{pid}/stat').read().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def set_autogroup_nice(pids: list[int], nice: int) -> None:
+    """The autogroup nice of each process's session (Linux, root to lower it); refused: said once,
+    the run goes on."""
+    for pid in pids:
+        try:
+            Path(f'/proc/{pid}/autogroup').write_text(str(nice))
+        except OSError as err:
+            print(f'--autogroup-nice: process {pid}: {err}', file=sys.stderr)
+            return
 
 
 def machine_ticks() -> tuple[int, int]:
@@ -93,8 +113,12 @@ class SimulatorTrips:
                 values = self.newest[status.name] = values_of(status)
                 self.worst_age_s = max(self.worst_age_s, float(values['drive_age_max_s']))
 
+    def count(self) -> int:
+        """Fail-safe trips of all the simulators since they started."""
+        return sum(int(v['fail_safe_trips']) for v in self.newest.values())
+
     def summary(self) -> str:
-        trips = sum(int(v['fail_safe_trips']) for v in self.newest.values())
+        trips = self.count()
         lapses = sum(int(v['lease_lapses']) for v in self.newest.values())
         return (
             f'fail-safe trips {trips}, lease lapses {lapses}, worst drive age '
@@ -120,6 +144,8 @@ class Probe:
         self.windows: dict[str, list[dict[str, str]]] = {
             f'/{ns}/{CONTROLLER_NODE}': [] for ns in namespaces
         }
+        self.idle_cycles = 0  # the controllers' cycles while ``counting_idle``
+        self.counting_idle = False
         self.node.create_subscription(
             DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 100
         )
@@ -132,12 +158,11 @@ class Probe:
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            if (
-                self.recording
-                and status.hardware_id in self.windows
-                and status.name.endswith(': control loop')
-            ):
-                self.windows[status.hardware_id].append(values_of(status))
+            if status.hardware_id in self.windows and status.name.endswith(': control loop'):
+                if self.recording:
+                    self.windows[status.hardware_id].append(values_of(status))
+                elif self.counting_idle:
+                    self.idle_cycles += int(values_of(status)['cycles'])
 
     def spin_until(self, predicate, timeout_s: float) -> bool:
         """Spin until ``predicate()`` or ``timeout_s``; its last value."""
@@ -153,7 +178,13 @@ class Probe:
 
 
 def measure(
-    count: int, actuator: str, window_s: float, runner: str, hosts: int | None
+    count: int,
+    actuator: str,
+    window_s: float,
+    runner: str,
+    hosts: int | None,
+    idle_s: float,
+    autogroup_nice: int | None = None,
 ) -> dict[str, float]:
     tag = uuid.uuid4().hex[:4]
     namespaces = [f'valve_{tag}_{k:02d}' for k in range(1, count + 1)]
@@ -166,6 +197,11 @@ def measure(
         with children_silenced():
             for cell in cells:
                 cell.__enter__()
+        if autogroup_nice is not None:
+            set_autogroup_nice(
+                [os.getpid(), *(p.pid for cell in cells for p in cell.processes.values())],
+                autogroup_nice,
+            )
         if not probe.spin_until(
             lambda: all(a.server_is_ready() for a in probe.actions.values()), 60.0
         ):
@@ -174,6 +210,12 @@ def measure(
             lambda: False, 3.0
         )  # every controller has its first actuator/state and diagnostics
         pids = [p.pid for cell in cells for p in cell.processes.values()]
+        idle0, idle_wall0 = sum(cpu_seconds(p) for p in pids), time.monotonic()
+        probe.counting_idle = True
+        probe.spin_until(lambda: False, idle_s)
+        probe.counting_idle = False
+        idle_wall_s = time.monotonic() - idle_wall0
+        idle_cpu_s = sum(cpu_seconds(p) for p in pids) - idle0
         cpu0, probe0 = sum(cpu_seconds(p) for p in pids), cpu_seconds(os.getpid())
         (busy0, total0), wall0 = machine_ticks(), time.monotonic()
         probe.recording = True
@@ -188,13 +230,14 @@ def measure(
         probe.spin_until(lambda: False, max(0.0, window_s - autotune_s))
         probe.recording = False
         elapsed_s = time.monotonic() - wall0
-        cpu_pct = 100.0 * (sum(cpu_seconds(p) for p in pids) - cpu0) / elapsed_s
+        cpu_s = sum(cpu_seconds(p) for p in pids) - cpu0
+        cpu_pct = 100.0 * cpu_s / elapsed_s
         probe_pct = 100.0 * (cpu_seconds(os.getpid()) - probe0) / elapsed_s
         busy1, total1 = machine_ticks()
         machine_pct = 100.0 * (busy1 - busy0) / max(1, total1 - total0)  # of all cores
         others_pct = max(0.0, machine_pct * os.cpu_count() - cpu_pct - probe_pct)  # of one core
         dead = [name for cell in cells for name, _ in cell.dead()]
-        trips = probe.trips.summary()
+        trips, trip_count = probe.trips.summary(), probe.trips.count()
     finally:
         for cell in cells:
             cell.stop()
@@ -203,8 +246,9 @@ def measure(
     t_up = [o.t_up_s for o in outcomes if o.success]
     table2_t_up_s = next(p.t_up_s for p in preset_table() if p.name == actuator)
     t_up_err = [abs(t / table2_t_up_s - 1.0) for t in t_up]
-    rates, missed = [], []
+    rates, missed, all_cycles = [], [], 0
     for windows in probe.windows.values():
+        all_cycles += sum(int(w['cycles']) for w in windows)
         full = windows[1:-1] or windows  # the first and last windows straddle the recording's ends
         cycles = sum(int(w['cycles']) for w in full)
         lost = sum(int(w['missed_cycles']) for w in full)
@@ -223,10 +267,16 @@ def measure(
         'missed_mean_pct': float(np.mean(missed)),
         'cpu_pct': cpu_pct,
         'cpu_per_cell_pct': cpu_pct / count,
+        'idle_per_cell_pct': 100.0 * idle_cpu_s / idle_wall_s / count,
+        # both windows' CPU over the cycles the controllers reported in them (the recorded
+        # diagnostics cover about the window; the idle count its own seconds)
+        'cpu_per_cycle_us': 1e6 * cpu_s / max(1, all_cycles),
+        'idle_per_cycle_us': 1e6 * idle_cpu_s / max(1, probe.idle_cycles),
         'machine_busy_pct': machine_pct,
         'others_pct': others_pct,
         'dead': len(dead),
         'trips': trips,
+        'trip_count': trip_count,
     }
 
 
@@ -251,7 +301,20 @@ def main() -> None:
         '--window', type=float, default=12.0, help='seconds measured from the autotune requests'
     )
     parser.add_argument(
+        '--idle',
+        type=float,
+        default=6.0,
+        help='seconds of idle cells measured before the autotune requests',
+    )
+    parser.add_argument(
         '--actuator', default='AT63SR5 Air Torque', help='Table 1 preset of every cell'
+    )
+    parser.add_argument(
+        '--autogroup-nice',
+        type=int,
+        default=None,
+        metavar='N',
+        help="the nice of the cells' and this probe's autogroups (a shared machine; see above)",
     )
     add_json_option(parser)
     args = parser.parse_args()
@@ -264,23 +327,33 @@ def main() -> None:
         f'positioner_controller, positioner_autotune ({args.actuator}, Table 2 T_up '
         f'{next(p.t_up_s for p in preset_table() if p.name == args.actuator):g} s), all '
         'autotuned at once; '
-        f'window {args.window:g} s'
+        f'idle {args.idle:g} s, then window {args.window:g} s'
+        + (f'; autogroup nice {args.autogroup_nice}' if args.autogroup_nice is not None else '')
     )
     header = (
         f"{'cells':>5} {'tuned':>5} {'tune s':>6} {'T_up s':>13} {'err %':>5} {'min Hz':>7} "
-        f"{'missed %':>14} "
-        f"{'CPU %':>6} {'per cell':>8} {'x N=1':>6} {'machine %':>9} {'others %':>8}  held"
+        f"{'missed %':>13} {'idle %':>6} {'CPU %':>6} {'per cell':>8} {'x N=1':>5} "
+        f"{'us/cyc':>11} {'machine %':>9} {'others %':>8} {'trips':>5}  held"
     )
     print(header)
     baseline = None
     held, figures = [], []
     for count in (int(c) for c in args.counts.split(',')):
-        r = measure(count, args.actuator, args.window, args.runner, args.hosts)
+        r = measure(
+            count,
+            args.actuator,
+            args.window,
+            args.runner,
+            args.hosts,
+            args.idle,
+            args.autogroup_nice,
+        )
         baseline = baseline or r['cpu_per_cell_pct']
         ok = (
             r['rate_min_hz'] >= HELD_RATE_HZ
             and r['missed_max_pct'] < HELD_MISSED_PCT
             and r['dead'] == 0
+            and r['trip_count'] == 0
             and r['t_up_held']
         )
         held.append((count, ok))
@@ -304,15 +377,21 @@ def main() -> None:
                 r['cpu_per_cell_pct'],
                 baseline=baseline if len(held) > 1 else None,
             ),
+            Figure(f'{count} cells: CPU per cell idle, % of a core', r['idle_per_cell_pct']),
+            Figure(f'{count} cells: CPU per control cycle, us', r['cpu_per_cycle_us']),
+            Figure(f'{count} cells: machine busy, % of all cores', r['machine_busy_pct']),
+            Figure(f'{count} cells: fail-safe trips', r['trip_count'], '== 0'),
         ]
         print(
             f"{r['cells']:5d} {r['autotuned']:5d} {r['autotune_s']:6.1f} "
             f"{r['t_up_min_s']:6.3f}-{r['t_up_max_s']:6.3f} {r['t_up_err_max_pct']:5.1f} "
             f"{r['rate_min_hz']:7.1f} "
-            f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} {r['cpu_pct']:6.0f} "
-            f"{r['cpu_per_cell_pct']:8.1f} {r['cpu_per_cell_pct'] / baseline:6.2f} "
+            f"{r['missed_mean_pct']:6.2f}/{r['missed_max_pct']:6.2f} "
+            f"{r['idle_per_cell_pct']:6.1f} {r['cpu_pct']:6.0f} "
+            f"{r['cpu_per_cell_pct']:8.1f} {r['cpu_per_cell_pct'] / baseline:5.2f} "
+            f"{r['idle_per_cycle_us']:5.0f}/{r['cpu_per_cycle_us']:5.0f} "
             f"{r['machine_busy_pct']:9.0f} "
-            f"{r['others_pct']:8.0f}  "
+            f"{r['others_pct']:8.0f} {r['trip_count']:5d}  "
             f"{'yes' if ok else 'no'}",
             flush=True,
         )
@@ -325,11 +404,12 @@ def main() -> None:
         + ', '.join(f'{v:.2f}' for v in os.getloadavg())
     )
     print(
-        'err %: worst |T_up / Table 2 - 1|. missed %: mean/worst controller. CPU %: of one core, '
-        'the cells\' processes. machine %: of all cores, '
-        'everything on the machine; others %: of one core, what is neither the cells nor this '
-        'probe '
-        '(other users of a shared machine).'
+        'err %: worst |T_up / Table 2 - 1|. missed %: mean/worst controller. idle %: the cells\' '
+        'CPU per cell before the autotunes; CPU %, per cell: of one core, the cells\' processes '
+        'over the window. us/cyc: the cells\' CPU per control cycle run, idle/window. machine %: '
+        'of all cores, everything on the machine; others %: of one core, what is neither the '
+        'cells nor this probe (other users of a shared machine). trips: fail-safe trips of the '
+        'simulators.'
     )
     write_json(args.json, figures)
 
