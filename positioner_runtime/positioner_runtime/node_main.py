@@ -51,7 +51,6 @@ from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 from rclpy.time_source import USE_SIM_TIME_NAME, TimeSource
 from rclpy.utilities import remove_ros_args
 
@@ -165,26 +164,10 @@ def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
     return source
 
 
-#: How often a spinning executor looks at its stop request (and the context) when it is busy.
-STOP_POLL_S = 0.1
-
-
 def spin_until_stopped(executor: Executor, context: Context, stop: StopRequest) -> None:
-    """Spin until ``stop`` is set or ``context`` shuts down, under any rclpy executor.
-
-    The events executor runs its callbacks in C++ for STOP_POLL_S at a time (its
-    ``spin_until_future_complete`` on a future never done) between two looks at ``stop``: its
-    ``spin_once`` returns to this loop after every single callback, and at 400 Hz of them that
-    round trip cost more than the callbacks (docs/performance.md, "Where a plant host's time
-    goes"). The other executors return from ``spin_once`` after each callback whatever the loop.
-    """
-    if isinstance(executor, _rclpy.EventsExecutor):
-        never = Future()
-        while context.ok() and not stop.is_set():
-            executor.spin_until_future_complete(never, timeout_sec=STOP_POLL_S)
-        return
+    """Spin until ``stop`` is set or ``context`` shuts down, under any rclpy executor."""
     while context.ok() and not stop.is_set():
-        executor.spin_once(timeout_sec=STOP_POLL_S)
+        executor.spin_once(timeout_sec=0.1)
 
 
 _RACED_STOP_SIGNALS = frozenset(
