@@ -17,7 +17,6 @@ by someone else, the fail action) fails the experiment. A stop signal (``on_stop
 from __future__ import annotations
 
 import math
-import os
 import sys
 import threading
 import time
@@ -60,6 +59,7 @@ from positioner_runtime.names import (
     drive_service,
     sampler_node,
 )
+from positioner_runtime.files import FileError, NotOursError, check_output, write_owned
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
@@ -87,6 +87,11 @@ OUT_OF_SERVICE_MODE = 'out_of_service'
 SECONDS_PARAMETERS = ('stale_input_s', 'service_timeout_s', 'renew_period_s')
 #: The drive sources a lease covers: unless renewed, the actuator falls back to CONTROLLER.
 LEASED_SOURCES = frozenset(DRIVE_SERVICES[name] for name in ('charge', 'discharge', 'hold'))
+#: What save_to writes, as positioner_runtime.files marks it: a file of this kind it may replace.
+SETTINGS_KIND = 'controller settings'
+#: save_to names a params file; any other name (a shell profile, authorized_keys, a cron entry) is
+#: refused, which keeps the files a peer can make the node create to YAML files.
+SAVE_SUFFIXES = ('.yaml', '.yml')
 
 
 @dataclass(frozen=True)
@@ -350,7 +355,8 @@ class AutotuneNode(Node):
             '',
             ParameterDescriptor(
                 description="after an applied autotune, write the controller's new settings as a "
-                "params YAML here"
+                "params YAML here (.yaml or .yml): a new file, or one the autotune wrote itself "
+                "and nobody has edited since"
             ),
         )
         self.declare_parameter(
@@ -443,6 +449,10 @@ class AutotuneNode(Node):
         self._pending_rules = (
             None  # rules of an earlier, refused call must not come in with this one
         )
+        rules_file = next(  # the one this call sets, else the current one
+            (p.value for p in parameters if p.name == 'rules_file'),
+            self.get_parameter('rules_file').value,
+        )
         for parameter in parameters:
             try:
                 if parameter.name == 'rules_file':
@@ -461,7 +471,7 @@ class AutotuneNode(Node):
                         f'got {parameter.value!r}'
                     )
                 elif parameter.name == 'save_to' and parameter.value:
-                    _check_writable(Path(parameter.value))
+                    _check_save_to(parameter.value, rules_file)
             except (RulesError, OSError, ValueError) as err:
                 self._pending_rules = None
                 return SetParametersResult(successful=False, reason=str(err))
@@ -599,8 +609,7 @@ class AutotuneNode(Node):
                     self._set_controller({**settings, **_identified(result)})
                 mode = self._mode_after(previous['mode'])
                 self._set_controller({'mode': mode})
-                if apply:
-                    self._save(settings, result)
+                unsaved = self._save(settings, result) if apply else ''
             except (IdentificationError, AutotuneNodeError) as err:
                 mode = self._restore(previous)
                 stopping = ' (the autotune node is stopping)' if self._stopping.is_set() else ''
@@ -610,7 +619,9 @@ class AutotuneNode(Node):
                     duration_s=time.monotonic() - started,
                     controller_mode=mode,
                 )
-            verb = 'applied' if apply else 'not applied (apply: false)'
+            verb = 'not applied (apply: false)'
+            if apply:
+                verb = f'applied (not saved: {unsaved})' if unsaved else 'applied'
             message = (
                 f'identified ({result.method}) T_up {result.t_up_s:.3f} s, T_down '
                 f'{result.t_down_s:.3f} s; settings '
@@ -770,22 +781,28 @@ class AutotuneNode(Node):
             return ''
         return str(mode)
 
-    def _save(self, settings: dict[str, float], result: IdentificationResult) -> None:
+    def _save(self, settings: dict[str, float], result: IdentificationResult) -> str:
+        """Write the applied settings to save_to, if set; why they were not saved, or ''."""
         path = self.get_parameter('save_to').value
         if not path:
-            return
+            return ''
         # The controller's full name: a relative key would only match a controller in the root
         # namespace.
         controller = self.resolve_service_name(self._set_params.srv_name).rsplit('/', 1)[0]
         values = {**settings, **_identified(result)}
-        try:
-            Path(path).write_text(
-                yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False)
+        rules_file = self.get_parameter('rules_file').value
+        try:  # checked again: the file may have appeared, or been edited, since save_to was set
+            write_owned(
+                path,
+                yaml.safe_dump({controller: {'ros__parameters': values}}, sort_keys=False),
+                SETTINGS_KIND,
+                inputs=(rules_file,) if rules_file else (),
             )
-        except OSError as err:  # the settings are applied all the same; only their copy is missing
-            self.get_logger().error(f'could not save the autotuned settings to {path}: {err}')
-            return
+        except FileError as err:  # applied all the same: only their copy is missing
+            self.get_logger().error(f'could not save the autotuned settings: {err}')
+            return str(err)
         self.get_logger().info(f'saved the autotuned settings to {path}')
+        return ''
 
     # --- controller parameters --------------------------------------------------------------
     def _controller_parameters(self, names: Sequence[str]) -> dict[str, object]:
@@ -846,17 +863,18 @@ def _seconds_descriptor(description: str) -> ParameterDescriptor:
     )
 
 
-def _check_writable(path: Path) -> None:
-    """Raise ValueError unless a file can be written at ``path``: an existing, writable folder."""
-    if (
-        path.is_dir()
-        or not path.parent.is_dir()
-        or not os.access(path.parent, os.W_OK)
-        or (path.exists() and not os.access(path, os.W_OK))
-    ):
-        raise ValueError(
-            f'save_to {str(path)!r}: cannot write a file there (no such folder, or not writable)'
-        )
+def _check_save_to(path: str, rules_file: str) -> None:
+    """Raise ValueError unless the settings can be saved at ``path``: a .yaml or .yml name in a
+    writable folder, new or a settings file the autotune wrote and nobody edited since, and not
+    the rules file."""
+    if Path(path).suffix not in SAVE_SUFFIXES:
+        raise ValueError(f'save_to: {path} must be a params file named *.yaml or *.yml')
+    try:
+        check_output(path, SETTINGS_KIND, inputs=(rules_file,) if rules_file else ())
+    except NotOursError as err:
+        raise ValueError(f'save_to: {err}; not overwritten: name a new file') from None
+    except FileError as err:
+        raise ValueError(f'save_to: {err}') from None
 
 
 def _to_parameter_value(value: object) -> ParameterValue:

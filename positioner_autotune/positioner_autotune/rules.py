@@ -10,6 +10,7 @@ controller's parameters and where the numbers came from.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -20,10 +21,12 @@ import numpy as np
 import yaml
 
 from positioner_autotune.errors import RulesError
+from positioner_runtime.files import FileError, read_text, write_owned
 
 __all__ = [
     'BASES',
     'DEFAULT_MODEL',
+    'EXPERT_TABLE_KIND',
     'ExpertRow',
     'FitQuality',
     'FitStat',
@@ -31,6 +34,8 @@ __all__ = [
     'Law',
     'MODELS',
     'RULE_NAMES',
+    'RULES_CAP_BYTES',
+    'RULES_KIND',
     'Rules',
     'RulesError',
     'SETTINGS',
@@ -76,11 +81,38 @@ RULE_NAMES = {
 }
 EXPERT_COLUMNS = ('actuator', 't_up_s', 't_down_s') + SETTINGS
 _TOP_KEYS = ('model', 'provenance', 'up', 'down', 'limits')
+#: The most a rules file may be: the shipped one is under 2 kB, so this leaves room for comments
+#: and bounds what a path set by anyone (the autotune's rules_file) can make the node read.
+RULES_CAP_BYTES = 64 * 1024
+#: The most an expert table may be: ten thousand actuators.
+EXPERT_TABLE_CAP_BYTES = 1024 * 1024
+#: The kinds of file positioner_runtime.files marks them with: a rules file, an expert table.
+RULES_KIND = 'rules'
+EXPERT_TABLE_KIND = 'expert table'
 
 
 def _check_model(model: object) -> None:
     if not isinstance(model, str) or model not in MODELS:
         raise RulesError(f"model: expected one of {', '.join(MODELS)}, got {model!r}")
+
+
+def _found(value: object) -> str:
+    """What a value read from a file is, by its type alone: an error never echoes a file's
+    content (a path set by a peer could name any file of the host)."""
+    if value is None:
+        return 'nothing'
+    if value == '':
+        return 'an empty text'
+    for types, name in (
+        (bool, 'true or false'),
+        ((int, float), 'a number'),
+        (str, 'a text'),
+        (list, 'a list'),
+        (dict, 'a mapping'),
+    ):
+        if isinstance(value, types):
+            return name
+    return f'a {type(value).__name__}'  # a date, a timestamp, !!binary bytes
 
 
 @dataclass(frozen=True)
@@ -209,17 +241,24 @@ class Rules:
 # --- files
 # ----------------------------------------------------------------------------------------
 def _number(value: object, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise RulesError(f'{key}: expected a finite number, got {value!r}')
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise RulesError(f'{key}: expected a finite number, got {_found(value)}')
+    if not math.isfinite(value):
+        raise RulesError(f'{key}: expected a finite number, got an infinite or NaN one')
     return float(value)
 
 
 def _mapping(value: object, key: str, allowed: Sequence[str]) -> Mapping[str, object]:
+    """``value`` if it is a mapping of exactly the keys ``allowed``; the error names the keys
+    expected, never one found (a key is the file's content too)."""
     if not isinstance(value, dict):
-        raise RulesError(f'{key}: expected a mapping, got {value!r}')
-    for name in value:
-        if name not in allowed:
-            raise RulesError(f"{key}.{name}: unknown key (expected {', '.join(allowed)})")
+        raise RulesError(f'{key}: expected a mapping, got {_found(value)}')
+    unknown = sum(name not in allowed for name in value)
+    if unknown:
+        raise RulesError(
+            f"{key}: {unknown} unknown key{'s' if unknown > 1 else ''} (expected "
+            f"{', '.join(allowed)})"
+        )
     missing = [name for name in allowed if name not in value]
     if missing:
         raise RulesError(f"{key}: missing {', '.join(missing)}")
@@ -229,9 +268,11 @@ def _mapping(value: object, key: str, allowed: Sequence[str]) -> Mapping[str, ob
 def _rules_from(data: object) -> Rules:
     top = _mapping(data, 'rules', _TOP_KEYS)
     model, provenance = top['model'], top['provenance']
-    _check_model(model)
+    if not isinstance(model, str) or model not in MODELS:  # as _check_model, quoting nothing
+        found = 'another name' if isinstance(model, str) else _found(model)
+        raise RulesError(f"model: expected one of {', '.join(MODELS)}, got {found}")
     if not isinstance(provenance, str) or not provenance.strip():
-        raise RulesError(f'provenance: expected a non-empty text, got {provenance!r}')
+        raise RulesError(f'provenance: expected a non-empty text, got {_found(provenance)}')
     laws = {}
     for basis in ('up', 'down'):
         entries = _mapping(top[basis], basis, SETTINGS)
@@ -247,7 +288,8 @@ def _rules_from(data: object) -> Rules:
     limits = {}
     for setting, pair in _mapping(top['limits'], 'limits', SETTINGS).items():
         if not isinstance(pair, list) or len(pair) != 2:
-            raise RulesError(f'limits.{setting}: expected [low, high], got {pair!r}')
+            found = f'a list of {len(pair)}' if isinstance(pair, list) else _found(pair)
+            raise RulesError(f'limits.{setting}: expected [low, high], got {found}')
         limits[setting] = (
             _number(pair[0], f'limits.{setting}[0]'),
             _number(pair[1], f'limits.{setting}[1]'),
@@ -255,24 +297,51 @@ def _rules_from(data: object) -> Rules:
     return Rules(model, laws['up'], laws['down'], limits, provenance)
 
 
+# What each error of PyYAML means, in words of ours: its own messages quote what they found.
+_YAML_PROBLEMS = (
+    (yaml.scanner.ScannerError, 'a character or token YAML cannot read'),
+    (yaml.parser.ParserError, 'a structure YAML cannot parse'),
+    (yaml.composer.ComposerError, 'an anchor undefined or defined twice'),
+    (yaml.constructor.ConstructorError, 'a tag or value safe YAML does not construct'),
+)
+
+
 def _parse_rules(text: str, where: str) -> Rules:
+    """The rules in ``text``; RulesError saying where and what is wrong, in terms of the keys and
+    types expected and the line and column, never quoting ``text``."""
     try:
-        return _rules_from(yaml.safe_load(text))
-    except yaml.YAMLError as err:
-        raise RulesError(f'{where}: not valid YAML: {err}') from err
+        data = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        at = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = next(
+            (words for kind, words in _YAML_PROBLEMS if isinstance(err, kind)), 'an error'
+        )
+        raise RulesError(f'{where}: not valid YAML{at}: {problem}') from None
+    except yaml.reader.ReaderError as err:
+        raise RulesError(
+            f'{where}: not valid YAML: character {err.position} is one YAML does not allow'
+        ) from None
+    except yaml.YAMLError:
+        raise RulesError(f'{where}: not valid YAML') from None
+    except RecursionError:
+        raise RulesError(f'{where}: not valid rules: nested too deeply') from None
+    except ValueError:  # a constructor's own: a number of thousands of digits, a bad date
+        raise RulesError(f'{where}: not valid YAML: a value safe YAML cannot construct') from None
+    try:
+        return _rules_from(data)
     except RulesError as err:
-        raise RulesError(f'{where}: {err}') from err
+        raise RulesError(f'{where}: {err}') from None
 
 
 def load_rules(path: str | Path) -> Rules:
     """Read and strictly validate a rules YAML file (unknown or missing keys, non-numbers are
-    errors)."""
+    errors). Only a regular file of at most RULES_CAP_BYTES is read, and no error quotes it: the
+    autotune node reads whatever path its rules_file parameter is set to."""
     try:
-        text = Path(path).read_text(encoding='utf-8')
-    except OSError as err:
-        raise RulesError(f'cannot read rules file {path}: {err.strerror or err}') from err
-    except UnicodeDecodeError as err:
-        raise RulesError(f'rules file {path} is not UTF-8 text: {err}') from err
+        text = read_text(path, RULES_CAP_BYTES)
+    except FileError as err:
+        raise RulesError(f'rules file {err}') from None
     return _parse_rules(text, f'rules file {path}')
 
 
@@ -309,8 +378,12 @@ _Dumper.add_representer(
 )
 
 
-def dump_rules(rules: Rules, path: str | Path) -> None:
-    """Write ``rules`` as a YAML file that :func:`load_rules` reads back equal."""
+def dump_rules(
+    rules: Rules, path: str | Path, *, force: bool = False, inputs: Sequence[str | Path] = ()
+) -> None:
+    """Write ``rules`` as a YAML file that :func:`load_rules` reads back equal, marked as
+    positioner's rules: over a file only if positioner wrote it as rules (or ``force``), never over
+    one of ``inputs`` (positioner_runtime.files.write_owned; its FileError otherwise)."""
 
     def law(entry: Law) -> dict[str, float]:
         return {'a': entry.a} if entry.kind == 'proportional' else {'a': entry.a, 'b': entry.b}
@@ -336,12 +409,8 @@ def dump_rules(rules: Rules, path: str | Path) -> None:
             for basis in ('up', 'down')
         ]
     )
-    try:
-        Path(path).write_text(
-            header + yaml.dump(data, Dumper=_Dumper, sort_keys=False), encoding='utf-8'
-        )
-    except OSError as err:
-        raise RulesError(f'cannot write rules file {path}: {err.strerror or err}') from err
+    text = header + yaml.dump(data, Dumper=_Dumper, sort_keys=False)
+    write_owned(path, text, RULES_KIND, force=force, inputs=inputs)
 
 
 # --- fitting
@@ -472,29 +541,25 @@ def fit_rules(
 def read_expert_csv(path: str | Path) -> list[ExpertRow]:
     """Read an expert table: a header with the columns of :class:`ExpertRow` (others ignored), one
     actuator a line; lines starting with '#' are comments. Times and kp, ti_s must be > 0, td_s and
-    tr_s >= 0."""
+    tr_s >= 0. At most EXPERT_TABLE_CAP_BYTES of a regular file is read; errors name the line and
+    column, never what the file holds."""
     try:
-        with open(path, newline='', encoding='utf-8') as stream:
-            lines = [
-                (number, line)
-                for number, line in enumerate(stream, 1)
-                if line.strip() and not line.lstrip().startswith('#')
-            ]
-    except OSError as err:
-        raise RulesError(f'cannot read expert table {path}: {err.strerror or err}') from err
-    except UnicodeDecodeError as err:
-        raise RulesError(f'expert table {path} is not UTF-8 text: {err}') from err
+        text = read_text(path, EXPERT_TABLE_CAP_BYTES)
+    except FileError as err:
+        raise RulesError(f'expert table {err}') from None
+    lines = [
+        (number, line)
+        for number, line in enumerate(io.StringIO(text, newline=''), 1)
+        if line.strip() and not line.lstrip().startswith('#')
+    ]
     if not lines:
         raise RulesError(f'expert table {path} is empty')
     records = list(csv.reader(line for _, line in lines))
     header = [name.strip() for name in records[0]]
     missing = [name for name in EXPERT_COLUMNS if name not in header]
     if missing:
-        raise RulesError(
-            f"expert table {path}: missing column(s) {', '.join(missing)} (header: "
-            f"{', '.join(header)})"
-        )
-    duplicated = sorted({name for name in header if header.count(name) > 1})
+        raise RulesError(f"expert table {path}: missing column(s) {', '.join(missing)}")
+    duplicated = [name for name in EXPERT_COLUMNS if header.count(name) > 1]
     if duplicated:
         raise RulesError(f"expert table {path}: duplicated column(s) {', '.join(duplicated)}")
     rows = []
@@ -502,7 +567,7 @@ def read_expert_csv(path: str | Path) -> list[ExpertRow]:
         where = f'expert table {path} line {number}'
         if len(record) != len(header):
             raise RulesError(f'{where}: {len(record)} fields, the header has {len(header)}')
-        cells = {name: cell.strip() for name, cell in zip(header, record)}
+        cells = {name: record[header.index(name)].strip() for name in EXPERT_COLUMNS}
         if not cells['actuator']:
             raise RulesError(f'{where}: empty actuator name')
         values = {}
@@ -510,14 +575,11 @@ def read_expert_csv(path: str | Path) -> list[ExpertRow]:
             try:
                 value = float(cells[name])
             except ValueError:
-                raise RulesError(
-                    f'{where} ({cells["actuator"]}): {name} {cells[name]!r} is not a number'
-                ) from None
+                raise RulesError(f'{where}: {name} is not a number') from None
             positive = name in ('t_up_s', 't_down_s', 'kp', 'ti_s')
             if not math.isfinite(value) or value < 0 or (positive and value == 0):
                 raise RulesError(
-                    f'{where} ({cells["actuator"]}): {name} must be finite and '
-                    f'{"> 0" if positive else ">= 0"}, got {cells[name]}'
+                    f'{where}: {name} must be finite and {"> 0" if positive else ">= 0"}'
                 )
             values[name] = value
         rows.append(ExpertRow(cells['actuator'], **values))

@@ -3,17 +3,20 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
 import pytest
+import yaml
 from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
 
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune, Signature
-from positioner_runtime.names import AUTOTUNE, CONTROLLER_NODE, SIM_NODE
+from positioner_runtime.files import owner_kind
+from positioner_runtime.names import AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
 from positioner_sim.presets import load_preset
 from rclpy.qos import qos_profile_sensor_data
 
@@ -160,6 +163,53 @@ def test_an_applied_autotune_leaves_the_controller_in_the_mode_of_the_request(ce
     assert after['mode'] == mode
     for name in TUNED:
         assert after[name] == pytest.approx(getattr(response, name), rel=1e-9), name
+
+
+def test_save_to_writes_a_new_file_or_its_own_and_never_over_a_foreign_one(
+    cell, calls, namespace, tmp_path
+):
+    """On main save_to took an existing foreign file and the next applied autotune wrote YAML over
+    it. Now: refused when set, and a foreign file that appears at the path afterwards is left as it
+    is (the settings are applied all the same); a file the autotune wrote is rewritten."""
+    cell('--actuator', 'AT63SR5 Air Torque')
+
+    def set_save_to(path) -> object:
+        (result,) = calls.set_parameters(AUTOTUNE_NODE, Parameter('save_to', value=str(path)))
+        return result
+
+    def applied_autotune():
+        response = calls.call(
+            Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'), timeout_s=60.0
+        )
+        assert response.success, response.message
+        return response
+
+    foreign_bytes = b'# my own notes\nkp: 1.0\n'
+    foreign = tmp_path / 'foreign.yaml'
+    foreign.write_bytes(foreign_bytes)
+    refused = set_save_to(foreign)
+    assert not refused.successful and "is not positioner's own controller settings file" in (
+        refused.reason
+    ), refused.reason
+
+    late = tmp_path / 'late.yaml'
+    assert set_save_to(late).successful
+    late.write_bytes(foreign_bytes)  # appears after save_to was accepted
+    response = applied_autotune()
+    assert late.read_bytes() == foreign_bytes and foreign.read_bytes() == foreign_bytes
+    assert f"applied (not saved: {late} exists and is not positioner's own" in response.message
+    assert controller_parameters(calls)['kp'] == pytest.approx(response.kp, rel=1e-9)
+
+    own = tmp_path / 'tuned.yaml'
+    assert set_save_to(own).successful
+    controller = f'{namespace}/{CONTROLLER_NODE}'
+    for _ in range(2):  # written, then rewritten: it is the autotune's own
+        response = applied_autotune()
+        data = own.read_bytes()
+        assert owner_kind(data) == 'controller settings'
+        saved = yaml.safe_load(data)[controller]['ros__parameters']
+        assert saved == pytest.approx({name: getattr(response, name) for name in TUNED}, rel=1e-12)
+    assert sorted(os.listdir(tmp_path)) == ['foreign.yaml', 'late.yaml', 'tuned.yaml']
 
 
 def test_out_of_service_refuses_the_autotune_and_the_signature_and_the_valve_stays(

@@ -7,11 +7,17 @@ core, where every rules file is read.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 import threading
 import time
+from importlib import resources
 
 import pytest
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
@@ -333,6 +339,84 @@ def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path)
     )  # the refused rules did not slip in with the next change
 
 
+def peak_rss_mb(pid: int) -> float:
+    """The peak resident memory of process ``pid`` so far (VmHWM), MB."""
+    with open(f'/proc/{pid}/status', encoding='ascii') as status:
+        for line in status:
+            if line.startswith('VmHWM:'):
+                return int(line.split()[1]) / 1024.0
+    raise AssertionError(f'no VmHWM in /proc/{pid}/status')
+
+
+def sparse_file(path, size_bytes: int = 1 << 30):
+    with open(path, 'wb') as stream:
+        stream.truncate(size_bytes)
+    return path
+
+
+def test_rules_file_never_returns_a_files_content_in_its_refusal(bench, tmp_path):
+    """Setting rules_file to any file is no way to read it: the refusal names the path and what is
+    wrong (the type found, the keys expected), never a word of the file."""
+    notes = tmp_path / 'notes.txt'
+    notes.write_text('the password is hunter2 SECRET\n')
+    config = tmp_path / 'config.yaml'
+    config.write_text('SECRET_KEY: hunter2\ndatabase: {password: hunter2}\n')
+    for path, reason in (
+        (notes, f'rules file {notes}: rules: expected a mapping, got a text'),
+        (config, f'rules file {config}: rules: 2 unknown keys (expected model, provenance'),
+    ):
+        (result,) = bench.set(AUTOTUNE_NODE, Parameter('rules_file', value=str(path)))
+        assert not result.successful and result.reason.startswith(reason), result.reason
+        assert 'SECRET' not in result.reason and 'hunter2' not in result.reason, result.reason
+    assert bench.get(AUTOTUNE_NODE, 'rules_file') == ['']
+
+
+def test_rules_file_refuses_a_huge_or_endless_file_at_once_without_reading_it(bench, tmp_path):
+    """A 1 GiB file took 5.4 s and 2 GB of the node's memory to refuse, /dev/zero never ended, a
+    FIFO blocked the parameter service: now each is refused within 3 s, the node's peak memory up
+    by less than 100 MB over all of them."""
+    huge = sparse_file(tmp_path / 'huge.yaml')
+    fifo = tmp_path / 'fifo.yaml'
+    os.mkfifo(fifo)
+    peak_before_mb = peak_rss_mb(bench.autotune.pid)
+    for path, reason in (
+        (huge, 'is larger than 64 kB, the most it may be'),
+        ('/dev/zero', 'is a character device, not a regular file'),
+        (fifo, 'is a FIFO, not a regular file'),
+    ):
+        started = time.monotonic()
+        (result,) = bench.set(AUTOTUNE_NODE, Parameter('rules_file', value=str(path)))
+        took_s = time.monotonic() - started
+        assert not result.successful and reason in result.reason, result.reason
+        assert took_s < 3.0, (path, took_s)
+    growth_mb = peak_rss_mb(bench.autotune.pid) - peak_before_mb
+    assert growth_mb < 100.0, growth_mb
+    assert bench.get(AUTOTUNE_NODE, 'rules_file') == ['']
+    (accepted,) = bench.set(AUTOTUNE_NODE, Parameter('basis', value='up'))
+    assert accepted.successful  # the parameter service is not stuck
+
+
+def test_save_to_refuses_a_foreign_file_a_link_or_another_name_than_yaml(bench, tmp_path):
+    foreign = tmp_path / 'notes.yaml'
+    foreign.write_bytes(b'# my notes\nkp: 1\n')
+    link = tmp_path / 'link.yaml'
+    link.symlink_to(tmp_path / 'nowhere.yaml')
+    rules = tmp_path / 'rules.yaml'
+    dump_rules(default_rules(), rules)
+    (accepted,) = bench.set(AUTOTUNE_NODE, Parameter('rules_file', value=str(rules)))
+    assert accepted.successful, accepted.reason
+    for path, reason in (
+        (foreign, f"{foreign} exists and is not positioner's own controller settings file"),
+        (link, f"{link} exists and is not positioner's own controller settings file"),
+        (rules, f'{rules} is the input {rules}'),  # its own rules file, even though positioner's
+        (tmp_path / '.bashrc', 'must be a params file named *.yaml or *.yml'),
+    ):
+        (result,) = bench.set(AUTOTUNE_NODE, Parameter('save_to', value=str(path)))
+        assert not result.successful and reason in result.reason, (path, result.reason)
+    assert foreign.read_bytes() == b'# my notes\nkp: 1\n'
+    assert bench.get(AUTOTUNE_NODE, 'save_to') == ['']
+
+
 @pytest.mark.parametrize(
     ('argument', 'named'),
     [
@@ -341,7 +425,10 @@ def test_rules_refused_in_an_atomic_set_are_never_applied_later(bench, tmp_path)
         ('stale_input_s:=-1.0', 'Parameter stale_input_s out of range'),
         ('service_timeout_s:=.inf', 'Parameter service_timeout_s out of range'),
         ('stale_input_s:=2', "'stale_input_s'"),  # an integer for a double
-        ('save_to:=/no/such/folder/tuned.yaml', "save_to '/no/such/folder/tuned.yaml'"),
+        (
+            'save_to:=/no/such/folder/tuned.yaml',
+            'save_to: /no/such/folder/tuned.yaml: no such folder /no/such/folder',
+        ),
     ],
 )
 def test_a_bad_start_up_value_exits_1_with_one_line_naming_it(
@@ -365,13 +452,16 @@ def laughs(depth: int) -> str:
     [
         (
             '!!python/object/apply:os.system ["touch WITNESS"]\n',
-            'not valid YAML: could not determine a constructor',
+            'not valid YAML at line 1, column 1: a tag or value safe YAML does not construct',
         ),
-        ('model: !!python/name:os.system\n', 'not valid YAML: could not determine a constructor'),
+        (
+            'model: !!python/name:os.system\n',
+            'not valid YAML at line 1, column 8: a tag or value safe YAML does not construct',
+        ),
         ('!!python/object/new:subprocess.Popen [["touch", "WITNESS"]]\n', 'not valid YAML'),
-        (laughs(9), r'rules\.a0: unknown key'),
-        ('', 'rules: expected a mapping, got None'),
-        ('- model\n- paper\n', r"rules: expected a mapping, got \['model', 'paper'\]"),
+        (laughs(9), r'rules: 9 unknown keys \(expected model, provenance, up, down, limits\)'),
+        ('', 'rules: expected a mapping, got nothing'),
+        ('- model\n- paper\n', 'rules: expected a mapping, got a list'),
     ],
     ids=['object-apply', 'python-name', 'object-new', 'billion-laughs', 'empty', 'list'],
 )
@@ -389,3 +479,125 @@ def test_a_rules_file_that_is_not_text_is_refused_as_such(tmp_path):
     path.write_bytes(b'model: paper\n\xff\xfe\x00garbage')
     with pytest.raises(RulesError, match='rules.yaml is not UTF-8 text'):
         load_rules(path)
+
+
+def default_rules_data() -> dict:
+    text = resources.files('positioner_autotune').joinpath('data/rules_default.yaml').read_text()
+    return yaml.safe_load(text)
+
+
+def rules_with(**changes) -> str:
+    """The shipped rules as YAML, with ``changes`` (key path with '__') made."""
+    data = default_rules_data()
+    for path, value in changes.items():
+        *parents, last = path.split('__')
+        node = data
+        for key in parents:
+            node = node[key]
+        node[last] = value
+    return yaml.safe_dump(data)
+
+
+@pytest.mark.parametrize(
+    'text',
+    [
+        'SECRET hunter2\n',
+        'SECRET: hunter2\n',
+        '- SECRET\n- hunter2\n',
+        '!SECRET hunter2\n',
+        'key: "SECRET hunter2\n',
+        '{SECRET: [hunter2}\n',
+        '*SECRET\n',
+        'a: 1\n SECRET: hunter2\n',
+        rules_with(model='SECRET'),
+        rules_with(provenance=['SECRET']),
+        rules_with(up__kp__SECRET=1.0),
+        rules_with(up__kp__a='SECRET'),
+        rules_with(limits__kp=['SECRET', 1.0]),
+        rules_with(limits__kp='SECRET'),
+    ],
+    ids=[
+        'text',
+        'mapping',
+        'list',
+        'tag',
+        'unterminated',
+        'unbalanced',
+        'alias',
+        'indentation',
+        'model',
+        'provenance',
+        'key',
+        'coefficient',
+        'limit',
+        'limits',
+    ],
+)
+def test_no_refusal_of_a_rules_file_quotes_it(tmp_path, text):
+    path = tmp_path / 'rules.yaml'
+    path.write_text(text)
+    with pytest.raises(RulesError) as refused:
+        load_rules(path)
+    assert 'SECRET' not in str(refused.value) and 'hunter2' not in str(refused.value), str(
+        refused.value
+    )
+
+
+@pytest.mark.parametrize(
+    ('text', 'match'),
+    [
+        ('[' * 60_000, 'nested too deeply'),
+        (rules_with(up__kp__a=1.0).replace('a: 1.0', 'a: 1' + '0' * 5000, 1), 'cannot construct'),
+    ],
+    ids=['deep', 'long-number'],
+)
+def test_a_rules_file_that_breaks_the_parser_is_a_rules_error(tmp_path, text, match):
+    path = tmp_path / 'rules.yaml'
+    path.write_text(text)
+    assert len(text) < 64 * 1024  # under the cap of a rules file: what is tested is the parser
+    with pytest.raises(RulesError, match=match):
+        load_rules(path)
+
+
+# In a child with its address space capped at 3 GiB, so that an unbounded read fails there rather
+# than exhausting the machine: the reason, the seconds taken and the growth of the peak RSS.
+LOAD_IN_A_CHILD = """
+import json, resource, sys, time
+resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+from positioner_autotune.rules import RulesError, load_rules
+
+def peak_mb():
+    with open('/proc/self/status') as status:
+        return next(int(l.split()[1]) for l in status if l.startswith('VmHWM:')) / 1024
+
+before_mb, started = peak_mb(), time.monotonic()
+try:
+    load_rules(sys.argv[1])
+    reason = None
+except RulesError as err:
+    reason = str(err)
+print(json.dumps({'reason': reason, 'took_s': time.monotonic() - started,
+                  'growth_mb': peak_mb() - before_mb}))
+"""
+
+
+@pytest.mark.parametrize('kind', ['1-GiB', 'dev-zero', 'fifo'])
+def test_load_rules_refuses_a_huge_or_endless_file_in_bounded_time_and_memory(tmp_path, kind):
+    path = {
+        '1-GiB': lambda: sparse_file(tmp_path / 'huge.yaml'),
+        'dev-zero': lambda: '/dev/zero',
+        'fifo': lambda: (os.mkfifo(tmp_path / 'fifo.yaml'), tmp_path / 'fifo.yaml')[1],
+    }[kind]()
+    try:
+        done = subprocess.run(
+            [sys.executable, '-c', LOAD_IN_A_CHILD, str(path)],
+            capture_output=True,
+            text=True,
+            timeout=30.0,  # a child that blocks on the FIFO (start-up on a busy machine: seconds)
+        )
+    except subprocess.TimeoutExpired:
+        pytest.fail(f'load_rules({path}) did not return within 30 s')
+    assert done.returncode == 0, done.stderr[-2000:]
+    outcome = json.loads(done.stdout)
+    assert outcome['reason'] is not None and str(path) in outcome['reason'], outcome
+    assert outcome['took_s'] < 3.0 and outcome['growth_mb'] < 100.0, outcome

@@ -208,23 +208,23 @@ def test_dumped_rules_load_back_equal(tmp_path):
 @pytest.mark.parametrize(
     ('changes', 'message'),
     [
-        ({'extra': 1}, r'rules.extra: unknown key'),
-        ({'up__kp__c': 1.0}, r'up.kp.c: unknown key \(expected a, b\)'),
-        ({'down__kp__b': 1.0}, r'down.kp.b: unknown key \(expected a\)'),
+        ({'extra': 1}, r'rules: 1 unknown key \(expected model, provenance, up, down, limits\)'),
+        ({'up__kp__c': 1.0}, r'up.kp: 1 unknown key \(expected a, b\)'),
+        ({'down__kp__b': 1.0}, r'down.kp: 1 unknown key \(expected a\)'),
         ({'up__tr_s__b': None}, r'up.tr_s: missing b'),
         ({'limits': None}, r'rules: missing limits'),
-        ({'up__kp__a': 'four'}, r"up.kp.a: expected a finite number, got 'four'"),
-        ({'up__kp__a': True}, r'up.kp.a: expected a finite number, got True'),
-        ({'down__td_s__a': math.inf}, r'down.td_s.a: expected a finite number, got inf'),
+        ({'up__kp__a': 'four'}, r'up.kp.a: expected a finite number, got a text$'),
+        ({'up__kp__a': True}, r'up.kp.a: expected a finite number, got true or false'),
+        ({'down__td_s__a': math.inf}, r'down.td_s.a: expected a finite number, got an infinite'),
         ({'down__td_s__a': -1.0}, r'down.td_s: coefficients must be finite with a >= 0'),
-        ({'limits__kp': [0.01]}, r'limits.kp: expected \[low, high\], got \[0.01\]'),
+        ({'limits__kp': [0.01]}, r'limits.kp: expected \[low, high\], got a list of 1'),
         (
             {'limits__kp': [10.0, 1.0]},
             r'limits.kp: expected finite 0 <= low <= high, got \[10.0, 1.0\]',
         ),
-        ({'model': 'fuzzy'}, r"model: expected one of paper, power, saturating, got 'fuzzy'"),
-        ({'provenance': ''}, r"provenance: expected a non-empty text, got ''"),
-        ({'down': [1, 2]}, r'down: expected a mapping, got \[1, 2\]'),
+        ({'model': 'fuzzy'}, r'model: expected one of paper, power, saturating, got another name'),
+        ({'provenance': ''}, r'provenance: expected a non-empty text, got an empty text'),
+        ({'down': [1, 2]}, r'down: expected a mapping, got a list'),
     ],
 )
 def test_load_rules_refuses_invalid_files_naming_the_key(tmp_path, changes, message):
@@ -234,13 +234,15 @@ def test_load_rules_refuses_invalid_files_naming_the_key(tmp_path, changes, mess
 
 
 def test_load_rules_refuses_unreadable_or_broken_files(tmp_path):
-    with pytest.raises(RulesError, match='cannot read rules file .*missing.yaml'):
+    with pytest.raises(
+        RulesError, match='rules file .*missing.yaml: cannot read it: No such file'
+    ):
         load_rules(tmp_path / 'missing.yaml')
     (tmp_path / 'broken.yaml').write_text('model: [paper\n')
     with pytest.raises(RulesError, match='broken.yaml: not valid YAML'):
         load_rules(tmp_path / 'broken.yaml')
     (tmp_path / 'list.yaml').write_text('- 1\n')
-    with pytest.raises(RulesError, match=r'list.yaml: rules: expected a mapping, got \[1\]'):
+    with pytest.raises(RulesError, match='list.yaml: rules: expected a mapping, got a list'):
         load_rules(tmp_path / 'list.yaml')
 
 
@@ -343,13 +345,13 @@ def test_read_expert_csv_takes_comments_blank_lines_and_extra_columns(tmp_path):
         ('actuator,t_up_s,kp\nA,1,2\n', 'missing column.s. t_down_s, ti_s, td_s, tr_s'),
         (EXPERT_HEADER + ',kp\nA,1,2,3,4,5,6,7\n', r'duplicated column.s. kp'),
         (EXPERT_HEADER + '\nA,1,2,3,4,5\n', 'line 2: 6 fields, the header has 7'),
-        (EXPERT_HEADER + '\nA,1,2,three,4,5,6\n', r"line 2 \(A\): kp 'three' is not a number"),
+        (EXPERT_HEADER + '\nA,1,2,three,4,5,6\n', r'line 2: kp is not a number'),
         (
             EXPERT_HEADER + '\n# c\nA,1,2,3,4,-5,6\n',
-            r'line 3 \(A\): td_s must be finite and >= 0, got -5',
+            r'line 3: td_s must be finite and >= 0$',
         ),
-        (EXPERT_HEADER + '\nA,0,2,3,4,5,6\n', r't_up_s must be finite and > 0, got 0'),
-        (EXPERT_HEADER + '\nA,1,inf,3,4,5,6\n', r't_down_s must be finite and > 0, got inf'),
+        (EXPERT_HEADER + '\nA,0,2,3,4,5,6\n', r'line 2: t_up_s must be finite and > 0$'),
+        (EXPERT_HEADER + '\nA,1,inf,3,4,5,6\n', r'line 2: t_down_s must be finite and > 0$'),
         (EXPERT_HEADER + '\n,1,2,3,4,5,6\n', 'line 2: empty actuator name'),
     ],
 )
@@ -361,7 +363,7 @@ def test_read_expert_csv_refuses_bad_tables_with_a_clear_message(tmp_path, text,
 
 
 def test_read_expert_csv_refuses_a_missing_file(tmp_path):
-    with pytest.raises(RulesError, match='cannot read expert table .*nope.csv'):
+    with pytest.raises(RulesError, match='expert table .*nope.csv: cannot read it: No such file'):
         read_expert_csv(tmp_path / 'nope.csv')
 
 
