@@ -20,6 +20,7 @@ import numpy as np
 
 from positioner_autotune.identification import IdentificationResult
 from positioner_lab.virtual import identify_actuator
+from positioner_runtime.files import write_atomic
 from positioner_sim.model import ActuatorParams, with_overrides
 from positioner_sim.presets import PresetInfo, load_preset, preset_table
 
@@ -102,7 +103,7 @@ def _write(calibrated: dict[str, ActuatorParams]) -> None:
             text, count = pattern.subn(rf'\g<1>{getattr(params, field):.4g}', text)
             if count != 1:
                 raise RuntimeError(f'{name}: {field} not found once in {SOURCE_DATA_FILE}')
-    SOURCE_DATA_FILE.write_text(text, encoding='utf-8')
+    write_atomic(SOURCE_DATA_FILE, text.encode('utf-8'))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from positioner_lab.fail_positions import markdown_table
+from positioner_runtime.files import write_atomic
 
 DOC = Path(__file__).resolve().parents[1] / 'docs' / 'safety.md'
 BEGIN, END = (
@@ -30,7 +31,8 @@ def main() -> int:
     text = DOC.read_text(encoding='utf-8')
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    DOC.write_text(f'{head}{BEGIN}\n{table}{END}{tail}', encoding='utf-8')
+    # Only the table between the markers is this tool's; the rest is kept as it was read.
+    write_atomic(DOC, f'{head}{BEGIN}\n{table}{END}{tail}'.encode('utf-8'))
     return 0
 
 

@@ -22,10 +22,11 @@ from positioner_bringup.errors import DemoError
 from positioner_autotune.rules import SETTINGS, TunedSettings
 from positioner_lab.bag_analysis import analyze_recording
 from positioner_bags import BagError, remove_bag
-from positioner_lab.plots import write_figures
+from positioner_lab.plots import figure_paths, write_figures
 from positioner_lab.recording import load_recording
 from positioner_lab.reference import fig21_tuning_time_s
 from positioner_lab.session import simulate_session
+from positioner_runtime.files import write_atomic
 from positioner_runtime.names import (
     AUTOTUNE,
     COMMAND_TOPIC,
@@ -243,9 +244,9 @@ def run_demo(
     say(f'cell stopped after {time.monotonic() - started:.0f} s; analysing {bag}')
     recording = load_recording(bag)
     report = analyze_recording(recording)
-    note_output(output, 'steps.png', 'summary.json')
-    figures = write_figures(recording, report, output / 'steps.png')
-    note_output(output, *(figure.name for figure in figures))  # how many, write_figures decides
+    steps_png = output / 'steps.png'
+    note_output(output, 'summary.json', *(path.name for path in figure_paths(report, steps_png)))
+    figures = write_figures(recording, report, steps_png)
     say('running the same programme in virtual time')
     virtual = simulate_session(
         load_preset(actuator),
@@ -254,7 +255,8 @@ def run_demo(
     )
     virtual_steps = analyze_recording(virtual.recording).as_dict()['steps']
     summary = summarise(report, actuator, result, [str(f) for f in figures], virtual_steps)
-    (output / 'summary.json').write_text(json.dumps(summary, indent=2))
+    # The folder is the demo's (prepare_output): atomic, so a killed demo leaves no half summary.
+    write_atomic(output / 'summary.json', json.dumps(summary, indent=2).encode())
     return summary
 
 

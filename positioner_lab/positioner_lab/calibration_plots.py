@@ -1,7 +1,8 @@
 """PNG figures of a calibration, after the paper's Figs. 10-17 (each setting against T_up and
 against T_down, with the fitted rule) and Fig. 21 (autotune time against the chamber volume).
 
-Drawn on matplotlib's Agg canvas directly, without pyplot, as :mod:`positioner_lab.plots` does.
+Drawn on matplotlib's Agg canvas directly, without pyplot, and written as
+:mod:`positioner_lab.plots` writes its figures (marked, atomically, only over positioner's own).
 """
 
 from __future__ import annotations
@@ -9,15 +10,15 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from positioner_autotune.rules import RULE_NAMES, SETTINGS
 from positioner_lab.calibration import Calibration, expert_row
+from positioner_lab.plots import FIGURE_KIND, save_figure
 from positioner_lab.reference import FIG21_POINTS, fig21_tuning_time_s
+from positioner_runtime.files import check_output
 from positioner_sim.presets import load_preset
 
-DPI = 100
 LABELS = {
     'kp': 'proportional gain kp',
     'ti_s': 'integral time Ti, s',
@@ -27,19 +28,15 @@ LABELS = {
 AXES = {'up': 'effective time constant T_up, s', 'down': 'effective time constant T_down, s'}
 
 
-def _save(fig: Figure, png: Path) -> Path:
-    FigureCanvasAgg(fig)
-    fig.savefig(png, format='png', dpi=DPI)
-    return png
-
-
 def figure_number(basis: str, setting: str) -> int:
     """Figs. 10-17 show R1-R8 in order: Fig. 10 is R1 (kp against T_up), Fig. 17 R8 (Tr against
     T_down)."""
     return 9 + int(RULE_NAMES[basis, setting][1:])
 
 
-def plot_rule(calibration: Calibration, basis: str, setting: str, png: str | Path) -> Path:
+def plot_rule(
+    calibration: Calibration, basis: str, setting: str, png: str | Path, *, force: bool = False
+) -> Path:
     """One setting of the experts against one time constant, log-log, with the fitted law."""
     law = (calibration.rules.up if basis == 'up' else calibration.rules.down)[setting]
     stat = calibration.quality.stat(basis, setting)
@@ -84,10 +81,10 @@ def plot_rule(calibration: Calibration, basis: str, setting: str, png: str | Pat
     )
     ax.grid(True, which='both', alpha=0.3)
     ax.legend(loc='best', fontsize='small')
-    return _save(fig, Path(png))
+    return save_figure(fig, png, force=force)
 
 
-def plot_tuning_time(calibration: Calibration, png: str | Path) -> Path:
+def plot_tuning_time(calibration: Calibration, png: str | Path, *, force: bool = False) -> Path:
     """The autotune's Algorithm 1 duration (virtual time) against the chamber volume, with Fig.
     21's line."""
     volumes = np.array(
@@ -121,23 +118,34 @@ def plot_tuning_time(calibration: Calibration, png: str | Path) -> Path:
     ax.set_title('Fig. 21: overall tuning time against the chamber volume')
     ax.grid(True, alpha=0.3)
     ax.legend(loc='best', fontsize='small')
-    return _save(fig, Path(png))
+    return save_figure(fig, png, force=force)
 
 
-def write_plots(calibration: Calibration, directory: str | Path) -> list[Path]:
-    """fig10..fig17 (the rules) and, with autotune checks, fig21 as PNG files in ``directory``."""
+def plot_paths(directory: str | Path, checks: bool) -> list[Path]:
+    """Where :func:`write_plots` draws in ``directory``: fig10..fig17 (the rules) and, with
+    autotune ``checks``, fig21."""
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    paths = [
-        plot_rule(
-            calibration,
-            basis,
-            setting,
-            directory / f'fig{figure_number(basis, setting)}_{setting}_vs_t_{basis}.png',
-        )
+    return [
+        directory / f'fig{figure_number(basis, setting)}_{setting}_vs_t_{basis}.png'
         for setting in SETTINGS
         for basis in ('up', 'down')
-    ]
+    ] + ([directory / 'fig21_tuning_time.png'] if checks else [])
+
+
+def write_plots(
+    calibration: Calibration, directory: str | Path, *, force: bool = False
+) -> list[Path]:
+    """fig10..fig17 (the rules) and, with autotune checks, fig21 as PNG files in ``directory``
+    (created if need be); every path is checked before the first is drawn
+    (positioner_runtime.files.FileError)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = plot_paths(directory, bool(calibration.checks))
+    for path in paths:
+        check_output(path, FIGURE_KIND, force=force)
+    rules = [(basis, setting) for setting in SETTINGS for basis in ('up', 'down')]
+    for (basis, setting), path in zip(rules, paths):
+        plot_rule(calibration, basis, setting, path, force=force)
     if calibration.checks:
-        paths.append(plot_tuning_time(calibration, directory / 'fig21_tuning_time.png'))
+        plot_tuning_time(calibration, paths[-1], force=force)
     return paths

@@ -2,11 +2,16 @@
 
 Drawn on matplotlib's Agg canvas directly, without pyplot: no display needed, no global figure
 state, so they are safe to draw from any thread. They draw what the analysis found (a
-:class:`BagReport`) and never compute it again.
+:class:`BagReport`) and never compute it again. Each PNG is written through
+:func:`positioner_runtime.files.write_owned`: marked as positioner's figure, atomically, over a
+file only if positioner drew it there (or ``force``), never over the recording it was drawn
+from.
 """
 
 from __future__ import annotations
 
+import io
+from collections.abc import Sequence
 from pathlib import Path
 
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -17,11 +22,14 @@ from positioner_lab.bag_analysis import BagReport, ExperimentReport, normalised_
 from positioner_lab.errors import BagAnalysisError
 from positioner_lab.metrics import SS_ERROR_LIMIT_PCT
 from positioner_lab.recording import Recording
+from positioner_runtime.files import check_output, write_owned
 
 SP_COLOUR, PV_COLOUR = 'green', 'red'  # Figs. 19 and 20
 CHARGE_COLOUR, DISCHARGE_COLOUR = 'tab:blue', 'tab:red'
 RISING_COLOUR, FALLING_COLOUR = 'tab:blue', 'tab:orange'
 DPI = 100
+#: The kind of file positioner_runtime.files marks a figure with (and replaces only if marked so).
+FIGURE_KIND = 'figure'
 
 
 def _title(rec: Recording) -> str:
@@ -29,14 +37,30 @@ def _title(rec: Recording) -> str:
     return f'{source}, namespace {rec.namespace}' if rec.namespace else source
 
 
-def _save(fig: Figure, png: str | Path) -> Path:
-    png = Path(png)
+def render_png(fig: Figure) -> bytes:
+    """``fig`` as PNG bytes."""
     FigureCanvasAgg(fig)
-    fig.savefig(png, format='png', dpi=DPI)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format='png', dpi=DPI)
+    return buffer.getvalue()
+
+
+def save_figure(
+    fig: Figure, png: str | Path, *, force: bool = False, inputs: Sequence[str | Path] = ()
+) -> Path:
+    """Write ``fig`` at ``png`` as positioner's figure (positioner_runtime.files.write_owned)."""
+    png = Path(png)
+    write_owned(png, render_png(fig), FIGURE_KIND, force=force, inputs=inputs)
     return png
 
 
-def plot_time_series(rec: Recording, report: BagReport, png: str | Path) -> Path:
+def _inputs(rec: Recording) -> tuple[Path, ...]:
+    return (rec.path,) if rec.path is not None else ()
+
+
+def plot_time_series(
+    rec: Recording, report: BagReport, png: str | Path, *, force: bool = False
+) -> Path:
     """Setpoint (green) and travel (red) over time, the report's autotune experiments shaded (Figs.
     19, 20).
 
@@ -67,11 +91,11 @@ def plot_time_series(rec: Recording, report: BagReport, png: str | Path) -> Path
     ax.set_title(_title(rec))
     ax.grid(True, alpha=0.3)
     ax.legend(loc='best', fontsize='small')
-    return _save(fig, png)
+    return save_figure(fig, png, force=force, inputs=_inputs(rec))
 
 
 def plot_normalised_responses(
-    rec: Recording, experiment: ExperimentReport, png: str | Path
+    rec: Recording, experiment: ExperimentReport, png: str | Path, *, force: bool = False
 ) -> Path:
     """Charge and discharge responses of one experiment over x1..x2, both from their onset (Fig.
     5)."""
@@ -101,10 +125,12 @@ def plot_normalised_responses(
     )
     ax.grid(True, alpha=0.3)
     ax.legend(loc='lower right', fontsize='small')
-    return _save(fig, png)
+    return save_figure(fig, png, force=force, inputs=_inputs(rec))
 
 
-def plot_static(rec: Recording, report: BagReport, png: str | Path) -> Path:
+def plot_static(
+    rec: Recording, report: BagReport, png: str | Path, *, force: bool = False
+) -> Path:
     """The report's travel against command, rising and falling, and below it their deviation from
     the ideal line (Fig. 18)."""
     static = report.static
@@ -140,32 +166,49 @@ def plot_static(rec: Recording, report: BagReport, png: str | Path) -> Path:
     bottom.set_ylabel(f'travel - command, %\n(dotted: +-{SS_ERROR_LIMIT_PCT:g} %)')
     for ax in (top, bottom):
         ax.grid(True, alpha=0.3)
-    return _save(fig, png)
+    return save_figure(fig, png, force=force, inputs=_inputs(rec))
 
 
-def write_figures(rec: Recording, report: BagReport, png: str | Path) -> list[Path]:
-    """The time series at ``png``; beside it ``<stem>_responses[_N].png`` per identified experiment
-    and ``<stem>_static.png`` when there is a sweep."""
+def figure_paths(report: BagReport, png: str | Path) -> list[Path]:
+    """Where :func:`write_figures` draws: the time series at ``png``; beside it
+    ``<stem>_responses[_N].png`` per identified experiment and ``<stem>_static.png`` when there is
+    a sweep."""
     png = Path(png)
 
     def beside(suffix: str) -> Path:
         return png.with_name(f'{png.stem}_{suffix}{png.suffix}')
 
-    paths = [plot_time_series(rec, report, png)]
+    identified = sum(experiment.ok for experiment in report.experiments)
+    return (
+        [png]
+        + [beside('responses' if n == 1 else f'responses_{n}') for n in range(1, identified + 1)]
+        + ([beside('static')] if report.static is not None else [])
+    )
+
+
+def write_figures(
+    rec: Recording, report: BagReport, png: str | Path, *, force: bool = False
+) -> list[Path]:
+    """Draw the figures at :func:`figure_paths`; every path is checked before the first is drawn,
+    so a refused one (positioner_runtime.files.FileError) leaves nothing half written."""
+    paths = figure_paths(report, png)
+    for path in paths:
+        check_output(path, FIGURE_KIND, force=force, inputs=_inputs(rec))
+    plot_time_series(rec, report, paths[0], force=force)
     identified = [experiment for experiment in report.experiments if experiment.ok]
-    for number, experiment in enumerate(identified, start=1):
-        paths.append(
-            plot_normalised_responses(
-                rec, experiment, beside('responses' if number == 1 else f'responses_{number}')
-            )
-        )
+    for experiment, path in zip(identified, paths[1:]):
+        plot_normalised_responses(rec, experiment, path, force=force)
     if report.static is not None:
-        paths.append(plot_static(rec, report, beside('static')))
+        plot_static(rec, report, paths[-1], force=force)
     return paths
 
 
 def plot_signature(
-    report: SignatureReport, png: str | Path, title: str = 'valve signature'
+    report: SignatureReport,
+    png: str | Path,
+    title: str = 'valve signature',
+    *,
+    force: bool = False,
 ) -> Path:
     """The valve signature: travel against chamber pressure, rising and falling branches, with the
     band, the friction and the bench range marked (Fig. 18); beside it travel and pressure over the
@@ -253,4 +296,4 @@ def plot_signature(
         f'{report.ramp_kpa_s:.2f} kPa/s, '
         f'{report.duration_s:.0f} s'
     )
-    return _save(fig, png)
+    return save_figure(fig, png, force=force)

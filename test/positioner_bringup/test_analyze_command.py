@@ -18,6 +18,7 @@ from positioner_bags import BagWriter
 from positioner_bringup.cli import main
 from positioner_lab.recording import load_recording, write_recording
 from positioner_lab.session import simulate_session
+from positioner_runtime.files import owner_kind
 from positioner_runtime.names import COMMAND_TOPIC, DRIVE_TOPIC, STATE_TOPIC, STATUS_TOPIC
 from positioner_sim.presets import load_preset
 
@@ -116,6 +117,55 @@ def test_analyze_plot_writes_the_figures_beside_the_path_given(bag, capsys, tmp_
         str(tmp_path / name) for name in ('cell.png', 'cell_responses.png', 'cell_static.png')
     ]
     assert all(Path(path).stat().st_size > 10_000 for path in document['figures'])
+
+
+FOREIGN = b'my own picture: not drawn by positioner\n'
+
+
+def test_analyze_plot_writes_over_its_own_figures_only_and_a_foreign_one_only_forced(
+    bag, capsys, tmp_path
+):
+    """On main --plot wrote over P and its siblings, whatever they were."""
+    figures = [tmp_path / name for name in ('cell.png', 'cell_responses.png', 'cell_static.png')]
+    sibling = figures[2]
+    sibling.write_bytes(FOREIGN)
+    assert main(['analyze', str(bag), '--plot', str(figures[0])]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"positioner analyze: {sibling} exists and is not positioner's own figure file (or it "
+        'was edited since): not overwritten (--force replaces it)\n'
+    )
+    assert sibling.read_bytes() == FOREIGN
+    assert not figures[0].exists()  # every path checked before the first figure is drawn
+    for force in (['--force'], []):  # forced over the foreign one, then over its own
+        assert analyze_json(capsys, str(bag), '--plot', str(figures[0]), *force)['figures'] == [
+            str(path) for path in figures
+        ]
+        assert all(owner_kind(path.read_bytes()) == 'figure' for path in figures)
+
+
+def test_analyze_never_draws_over_or_into_the_bag_it_reads_even_forced(bag, capsys, tmp_path):
+    """On main `--plot x.mcap` overwrote the bag it had just read."""
+    copied = shutil.copytree(bag, tmp_path / 'run')
+    storage = next(copied.glob('*.mcap'))
+    before = {path.name: path.read_bytes() for path in copied.iterdir()}
+    for source, plot in (
+        (storage, storage),
+        (copied, storage),
+        (copied, copied / 'metadata.yaml'),
+        (copied, copied / 'plot.png'),
+    ):
+        assert main(['analyze', str(source), '--plot', str(plot), '--force']) == 2
+        out, err = capsys.readouterr()
+        assert (
+            err
+            == (
+                f'positioner analyze: {plot} is the input {source}, or inside it: never written '
+                'over\n'
+            )
+            and out == ''
+        )
+    assert {path.name: path.read_bytes() for path in copied.iterdir()} == before
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])

@@ -100,13 +100,13 @@ def test_fit_rules_reports_a_bad_table_as_one_line_error(tmp_path, capsys):
     bad.write_text('actuator,t_up_s,t_down_s,kp,ti_s,td_s,tr_s\nR250,0.68,2.40,fast,6,0.01,7\n')
     assert main(['fit-rules', str(bad), '-o', str(tmp_path / 'rules.yaml')]) == 2
     err = capsys.readouterr().err
-    assert (
-        err
-        == f"positioner fit-rules: expert table {bad} line 2 (R250): kp 'fast' is not a number\n"
-    )
+    assert err == f'positioner fit-rules: expert table {bad} line 2: kp is not a number\n'
     assert not (tmp_path / 'rules.yaml').exists()
 
 
 def test_fit_rules_reports_an_unwritable_output(expert_csv, tmp_path, capsys):
-    assert main(['fit-rules', str(expert_csv), '-o', str(tmp_path / 'no' / 'rules.yaml')]) == 2
-    assert 'cannot write rules file' in capsys.readouterr().err
+    output = tmp_path / 'no' / 'rules.yaml'
+    assert main(['fit-rules', str(expert_csv), '-o', str(output)]) == 2
+    assert capsys.readouterr().err == (
+        f'positioner fit-rules: {output}: no such folder {output.parent}\n'
+    )

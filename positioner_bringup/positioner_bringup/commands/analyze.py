@@ -8,6 +8,7 @@ import argparse
 import json
 import math
 
+from positioner_bringup.commands.outputs import add_force_option, check_outputs, command_error
 from positioner_bringup.errors import CommandError
 from positioner_controller.diagnostics import DiagnosticThresholds, Level
 from positioner_lab.bag_analysis import BagReport, analyze_recording
@@ -15,6 +16,7 @@ from positioner_lab.diagnostics_replay import DiagnosticsReplay, replay_diagnost
 from positioner_lab.errors import BagAnalysisError
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, SS_ERROR_LIMIT_PCT
 from positioner_lab.recording import load_recording
+from positioner_runtime.errors import FileError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -39,12 +41,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--plot',
         metavar='PNG',
         help='write the time series here, the other figures beside it '
-        '(<stem>_responses.png, <stem>_static.png)',
+        '(<stem>_responses.png, <stem>_static.png); only new files or figures positioner drew',
     )
+    add_force_option(parser)
     parser.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plot:  # the siblings are known after the analysis; write_figures checks them too
+        from positioner_lab.plots import FIGURE_KIND
+
+        check_outputs([args.plot], FIGURE_KIND, force=args.force, inputs=[args.bag])
     try:
         rec = load_recording(args.bag, args.namespace)
     except BagAnalysisError as err:
@@ -58,8 +65,12 @@ def run(args: argparse.Namespace) -> int:
         )  # matplotlib only when figures are asked for
 
         try:
-            figures = [str(path) for path in write_figures(rec, report, args.plot)]
-        except (BagAnalysisError, OSError) as err:
+            figures = [
+                str(path) for path in write_figures(rec, report, args.plot, force=args.force)
+            ]
+        except FileError as err:
+            raise command_error(err) from None
+        except BagAnalysisError as err:
             raise CommandError(f'cannot write the figures at {args.plot}: {err}') from err
     if args.json:
         print(

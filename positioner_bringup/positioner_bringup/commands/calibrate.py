@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import io
 import time
 from pathlib import Path
 
@@ -13,15 +14,21 @@ from positioner_autotune.rules import (
     BASES,
     DEFAULT_MODEL,
     EXPERT_COLUMNS,
+    EXPERT_TABLE_KIND,
     MODELS,
+    RULES_KIND,
     RulesError,
     dump_rules,
 )
 from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.fit_rules import format_quality
+from positioner_bringup.commands.outputs import add_force_option, check_outputs, command_error
 from positioner_lab.calibration import RESPONSE_RATIO_LIMIT, Calibration, calibrate
-from positioner_lab.calibration_plots import write_plots
+from positioner_lab.calibration_plots import plot_paths, write_plots
 from positioner_lab.errors import ExpertError
+from positioner_lab.plots import FIGURE_KIND
+from positioner_runtime.errors import FileError
+from positioner_runtime.files import write_owned
 from positioner_sim.model import SimError
 from positioner_sim.presets import preset_names
 
@@ -69,6 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument('--no-check', action='store_true', help='skip the autotune checks')
     parser.add_argument('--seed', type=int, default=0, help='sensor noise seed (default 0)')
+    add_force_option(parser)
     parser.set_defaults(run=run)
 
 
@@ -120,20 +128,35 @@ def format_checks(calibration: Calibration) -> str:
     return '\n'.join(lines)
 
 
-def write_expert_csv(calibration: Calibration, path: Path) -> None:
-    """The fitted rows, in the format positioner fit-rules reads (it then fits the same rules)."""
+def write_expert_csv(calibration: Calibration, path: Path, *, force: bool = False) -> None:
+    """The fitted rows, in the format positioner fit-rules reads (it then fits the same rules),
+    marked as positioner's expert table (positioner_runtime.files.write_owned)."""
     excluded = [e.actuator for e in calibration.experts if not e.passed]
-    with open(path, 'w', newline='', encoding='utf-8') as stream:
-        stream.write(
-            '# simulated expert settings (positioner calibrate)'
-            + (f"; not meeting (a)-(e), so left out: {', '.join(excluded)}" if excluded else '')
-            + '\n'
-        )
-        writer = csv.writer(stream)
-        writer.writerow(EXPERT_COLUMNS)
-        for row in calibration.rows:
-            values = dataclasses.astuple(row)
-            writer.writerow([values[0], *(f'{value:.6g}' for value in values[1:])])
+    stream = io.StringIO(newline='')
+    stream.write(
+        '# simulated expert settings (positioner calibrate)'
+        + (f"; not meeting (a)-(e), so left out: {', '.join(excluded)}" if excluded else '')
+        + '\n'
+    )
+    writer = csv.writer(stream)
+    writer.writerow(EXPERT_COLUMNS)
+    for row in calibration.rows:
+        values = dataclasses.astuple(row)
+        writer.writerow([values[0], *(f'{value:.6g}' for value in values[1:])])
+    write_owned(path, stream.getvalue(), EXPERT_TABLE_KIND, force=force)
+
+
+def check_calibrate_outputs(args: argparse.Namespace) -> None:
+    """Every output refused before the calibration (minutes) rather than after it; a --plots
+    folder still to be created holds nothing to overwrite."""
+    if args.out is not None:
+        check_outputs([args.out], RULES_KIND, force=args.force)
+    if args.expert_csv is not None:
+        check_outputs([args.expert_csv], EXPERT_TABLE_KIND, force=args.force)
+    if args.plots is not None and (args.plots.exists() or args.plots.is_symlink()):
+        if not args.plots.is_dir():
+            raise CommandError(f'--plots {args.plots} is not a folder')
+        check_outputs(plot_paths(args.plots, not args.no_check), FIGURE_KIND, force=args.force)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -144,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
             f"unknown preset(s) {', '.join(unknown)}; valid: {', '.join(preset_names())}"
         )
     presets = [known[name.strip().lower()] for name in args.presets] if args.presets else None
+    check_calibrate_outputs(args)
     started = time.monotonic()
     try:
         calibration = calibrate(
@@ -166,18 +190,20 @@ def run(args: argparse.Namespace) -> int:
             '\nautotune checks (Algorithm 1 on the noisy actuator, then the rules, basis '
             f'{args.basis!r})\n' + format_checks(calibration)
         )
-    if args.out is not None:
-        try:
-            dump_rules(calibration.rules, args.out)
-        except RulesError as err:
-            raise CommandError(str(err)) from err
-        print(f'wrote {args.out}')
-    if args.expert_csv is not None:
-        write_expert_csv(calibration, args.expert_csv)
-        print(f'wrote {args.expert_csv}')
-    if args.plots is not None:
-        for path in write_plots(calibration, args.plots):
-            print(f'wrote {path}')
+    try:
+        if args.out is not None:
+            dump_rules(calibration.rules, args.out, force=args.force)
+            print(f'wrote {args.out}')
+        if args.expert_csv is not None:
+            write_expert_csv(calibration, args.expert_csv, force=args.force)
+            print(f'wrote {args.expert_csv}')
+        if args.plots is not None:
+            for path in write_plots(calibration, args.plots, force=args.force):
+                print(f'wrote {path}')
+    except FileError as err:
+        raise command_error(err) from None
+    except OSError as err:  # the --plots folder could not be created
+        raise CommandError(f'--plots {args.plots}: {err.strerror or err}') from None
     print(
         f"calibration {'passes' if calibration.passed else 'FAILS'} in "
         f"{time.monotonic() - started:.0f} s"

@@ -8,6 +8,7 @@ from pathlib import Path
 from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.cell import check_real_time_factor
 from positioner_bringup.commands.record import add_storage_option
+from positioner_runtime.errors import FileError
 from positioner_sim.model import SimError
 from positioner_sim.presets import DEFAULT_PRESET, load_preset
 
@@ -53,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
             real_time_factor=args.real_time_factor,
             storage=args.storage,
         )
-    except RuntimeError as err:
+    except (RuntimeError, FileError) as err:
         raise CommandError(str(err)) from err
     print()
     print(format_summary(summary))

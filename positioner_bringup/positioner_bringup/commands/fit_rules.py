@@ -10,14 +10,17 @@ from pathlib import Path
 from positioner_autotune.rules import (
     DEFAULT_MODEL,
     MODELS,
+    RULES_KIND,
     FitQuality,
     RulesError,
     dump_rules,
     fit_rules,
     read_expert_csv,
 )
+from positioner_bringup.commands.outputs import add_force_option, check_outputs, command_error
 from positioner_bringup.errors import CommandError
 from positioner_lab.calibration import rule_limits
+from positioner_runtime.errors import FileError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,8 +36,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'expert_csv', type=Path, metavar='EXPERT.csv', help='the expert tuning table'
     )
     parser.add_argument(
-        '-o', '--output', type=Path, metavar='RULES.yaml', help='write the fitted rules here'
+        '-o',
+        '--output',
+        type=Path,
+        metavar='RULES.yaml',
+        help='write the fitted rules here: a new file, or rules positioner wrote there',
     )
+    add_force_option(parser)
     parser.add_argument(
         '--model',
         choices=tuple(MODELS),
@@ -67,6 +75,9 @@ def format_quality(quality: FitQuality) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    inputs = [args.expert_csv]
+    if args.output is not None:
+        check_outputs([args.output], RULES_KIND, force=args.force, inputs=inputs)
     try:
         rows = read_expert_csv(args.expert_csv)
         rules, quality = fit_rules(
@@ -78,8 +89,8 @@ def run(args: argparse.Namespace) -> int:
     print(format_quality(quality))
     if args.output is not None:
         try:
-            dump_rules(rules, args.output)
-        except RulesError as err:
-            raise CommandError(str(err)) from err
+            dump_rules(rules, args.output, force=args.force, inputs=inputs)
+        except FileError as err:
+            raise command_error(err) from None
         print(f'wrote {args.output}')
     return 0

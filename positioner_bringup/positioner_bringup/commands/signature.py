@@ -16,7 +16,9 @@ from positioner_bringup.cell import namespace_path
 from positioner_bringup.errors import CellError
 from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.actuator_options import actuator_from_args, add_actuator_options
+from positioner_bringup.commands.outputs import add_force_option, check_outputs, command_error
 from positioner_bringup.commands.identify import seed
+from positioner_runtime.errors import FileError
 from positioner_runtime.names import SIGNATURE_CANCEL_SERVICE, SIGNATURE_SERVICE
 
 #: The response's scalar fields, in the order they print; the JSON keys.
@@ -69,8 +71,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='print one JSON object (keys = response fields; NaN = null)',
     )
     parser.add_argument(
-        '--plot', metavar='FILE.png', help='draw the loop (travel vs chamber pressure) here'
+        '--plot',
+        metavar='FILE.png',
+        help='draw the loop (travel vs chamber pressure) here: a new file or a figure positioner '
+        'drew',
     )
+    add_force_option(parser)
     parser.add_argument(
         '--timeout', type=non_negative, default=900.0, help='give up after this many seconds'
     )
@@ -121,6 +127,10 @@ def report_of(response) -> SignatureReport:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.plot:  # before the test, which strokes the valve for minutes
+        from positioner_lab.plots import FIGURE_KIND
+
+        check_outputs([args.plot], FIGURE_KIND, force=args.force)
     fields, report = run_virtual(args) if args.virtual else run_live(args)
     if args.json:
         print(
@@ -137,11 +147,15 @@ def run(args: argparse.Namespace) -> int:
     if args.plot and report is not None:
         from positioner_lab.plots import plot_signature
 
-        plot_signature(
-            report,
-            args.plot,
-            title=f"valve signature {fields.get('actuator', args.namespace or '/')}",
-        )
+        try:
+            plot_signature(
+                report,
+                args.plot,
+                title=f"valve signature {fields.get('actuator', args.namespace or '/')}",
+                force=args.force,
+            )
+        except FileError as err:
+            raise command_error(err) from None
     return 0 if fields['success'] else 1
 
 
