@@ -166,7 +166,9 @@ class Rules:
         self.validate()
 
     def validate(self) -> None:
-        """Raise :class:`RulesError` naming the first law or limit that does not fit the model."""
+        """Raise :class:`RulesError` naming the first law or limit that does not fit the model
+        (not its numbers: rules loaded from a file are checked here too, and no error quotes a
+        file)."""
         _check_model(self.model)
         for basis in ('up', 'down'):
             laws = getattr(self, basis)
@@ -182,17 +184,14 @@ class Rules:
                         f'{law.kind}'
                     )
                 if not (math.isfinite(law.a) and math.isfinite(law.b) and law.a >= 0):
-                    raise RulesError(
-                        f'{basis}.{setting}: coefficients must be finite with a >= 0, got {law}'
-                    )
+                    raise RulesError(f'{basis}.{setting}: coefficients must be finite with a >= 0')
                 if law.kind == 'proportional' and law.b != 1.0:
                     raise RulesError(
-                        f'{basis}.{setting}: a proportional law has no b, got b = {law.b}'
+                        f'{basis}.{setting}: a proportional law has no b (it must be 1)'
                     )
                 if law.kind == 'saturating' and not law.b > 0:
                     raise RulesError(
-                        f'{basis}.{setting}: a saturating law needs a corner time b > 0 s, got '
-                        f'{law.b}'
+                        f'{basis}.{setting}: a saturating law needs a corner time b > 0 s'
                     )
         if sorted(self.limits) != sorted(SETTINGS):
             raise RulesError(
@@ -201,10 +200,7 @@ class Rules:
             )
         for setting, (lowest, highest) in self.limits.items():
             if not (math.isfinite(lowest) and math.isfinite(highest) and 0 <= lowest <= highest):
-                raise RulesError(
-                    f'limits.{setting}: expected finite 0 <= low <= high, got [{lowest}, '
-                    f'{highest}]'
-                )
+                raise RulesError(f'limits.{setting}: expected finite 0 <= low <= high')
 
     def settings(
         self, t_up_s: float | None, t_down_s: float | None, basis: str = 'both'

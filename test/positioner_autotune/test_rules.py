@@ -188,7 +188,7 @@ def test_a_saturating_law_is_level_above_its_corner_time_and_proportional_below_
     saturating, _ = fit(expert_rows(PAPER_RULES, 'both'), model='saturating')
     for b in (0.0, -0.1):
         with pytest.raises(
-            RulesError, match=f'down.kp: a saturating law needs a corner time b > 0 s, got {b}'
+            RulesError, match='down.kp: a saturating law needs a corner time b > 0 s$'
         ):
             dataclasses.replace(
                 saturating, down={**saturating.down, 'kp': Law('saturating', 60.0, b)}
@@ -220,7 +220,7 @@ def test_dumped_rules_load_back_equal(tmp_path):
         ({'limits__kp': [0.01]}, r'limits.kp: expected \[low, high\], got a list of 1'),
         (
             {'limits__kp': [10.0, 1.0]},
-            r'limits.kp: expected finite 0 <= low <= high, got \[10.0, 1.0\]',
+            'limits.kp: expected finite 0 <= low <= high$',
         ),
         ({'model': 'fuzzy'}, r'model: expected one of paper, power, saturating, got another name'),
         ({'provenance': ''}, r'provenance: expected a non-empty text, got an empty text'),
