@@ -1,3 +1,3 @@
 """What every positioner node's main() shares: executor choice, a clean stop on SIGINT/SIGTERM,
-/diagnostics; and, for the runners, tests and benchmarks that start nodes, stopping their
-processes."""
+/diagnostics; for the runners, tests and benchmarks that start nodes, stopping their processes;
+and for every reader and writer of a path given from outside, ``files``."""
