@@ -13,6 +13,8 @@ import math
 import operator
 from dataclasses import asdict, dataclass
 
+from positioner_runtime.files import write_atomic
+
 GOAL_OPERATORS = {
     '<=': operator.le,
     '<': operator.lt,
@@ -56,9 +58,8 @@ def add_json_option(parser: argparse.ArgumentParser) -> None:
 
 def write_json(path: str | None, figures: list[Figure]) -> None:
     """Write ``figures`` to ``path`` (nothing when None: the benchmark was run alone)."""
-    if path:
-        with open(path, 'w', encoding='utf-8') as out:
-            json.dump([asdict(f) for f in figures], out)
+    if path:  # atomically: a benchmark killed meanwhile leaves no half file for run_all.py
+        write_atomic(path, json.dumps([asdict(f) for f in figures]).encode('utf-8'))
 
 
 def read_json(path: str) -> list[Figure]:
