@@ -172,15 +172,22 @@ def test_save_to_writes_a_new_file_or_its_own_and_never_over_a_foreign_one(
     it. Now: refused when set, and a foreign file that appears at the path afterwards is left as it
     is (the settings are applied all the same); a file the autotune wrote is rewritten."""
     cell('--actuator', 'AT63SR5 Air Torque')
+    # Three applied autotunes: on a loaded machine the controller may take over the default 2 s.
+    (slack,) = calls.set_parameters(AUTOTUNE_NODE, Parameter('service_timeout_s', value=10.0))
+    assert slack.successful, slack.reason
 
     def set_save_to(path) -> object:
         (result,) = calls.set_parameters(AUTOTUNE_NODE, Parameter('save_to', value=str(path)))
         return result
 
     def applied_autotune():
-        response = calls.call(
-            Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'), timeout_s=60.0
-        )
+        for _ in range(3):  # what is tested is the file: an overloaded host's failure (readings
+            # lost, a lease lapsed) is run again, as the message says
+            response = calls.call(
+                Autotune, AUTOTUNE, Autotune.Request(apply=True, method='quick'), timeout_s=60.0
+            )
+            if response.success:
+                break
         assert response.success, response.message
         return response
 
