@@ -16,6 +16,7 @@
     rate_hz: 400.0              # 2.5 ms, the paper's PID sample time: the actuator/state rate (read-only)
     trigger: sample             # sample: a cycle on each fresh actuator/state; timer: on a rate_hz timer (read-only)
     status_rate_hz: 25.0        # positioner/status rate, plus one at each command or mode change; 0: every cycle (read-only)
+    stamp_tolerance_s: 5.0      # an actuator/state stamped further from this node's clock is refused and counted
     # Valve diagnostics (/diagnostics statuses, PositionerStatus.alarms). The autotune sets t_up_s and t_down_s;
     # 0 = not identified: the scaled thresholds take the core's unscaled defaults.
     t_up_s: 0.0

@@ -19,6 +19,8 @@ from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from positioner_runtime.names import CLOCK_TOPIC
+
 #: The launch argument that names each node kind's params file.
 PARAMS_FILE_ARGUMENTS = {
     'actuator_sim': 'sim_params_file',
@@ -81,8 +83,8 @@ def generate_launch_description() -> LaunchDescription:
                 'use_sim_time',
                 default_value='false',
                 description=(
-                    'true: the simulator publishes /clock and the other nodes run on it '
-                    '(use_sim_time)'
+                    'true: the simulator publishes the cell\'s clock (<namespace>/clock) and the '
+                    'other nodes run on it (use_sim_time)'
                 ),
             ),
             DeclareLaunchArgument(
@@ -162,6 +164,7 @@ def generate_launch_description() -> LaunchDescription:
                 executable='bag_recorder',
                 namespace=namespace,
                 condition=IfCondition(NotEqualsSubstitution(record, '')),
+                remappings=[('/clock', CLOCK_TOPIC)],  # the cell's clock, on sim time
                 parameters=[
                     {
                         'output': ParameterValue(record, value_type=str),

@@ -29,6 +29,7 @@ from rclpy.exceptions import InvalidNamespaceException
 from rclpy.validate_namespace import validate_namespace
 
 from positioner_bringup.errors import CellError
+from positioner_runtime.names import CLOCK_TOPIC
 from positioner_runtime.processes import STOP_TIMEOUT_S, stop_processes
 
 
@@ -47,6 +48,9 @@ class NodeSpec:
     follows_sim_time: bool = (
         True  # takes the Cell's use_sim_time (not the simulator: it makes the clock)
     )
+    #: the clock it follows on sim time, /clock remapped to it: the cell's (in its namespace); the
+    #: suite's nodes follow their cell's clock themselves, the recorder by this remap
+    clock_topic: str = CLOCK_TOPIC
 
     @property
     def name(self) -> str:
@@ -68,6 +72,8 @@ class NodeSpec:
             args += ['-r', f'__ns:={namespace_path(namespace)}']
         if self.params_file:
             args += ['--params-file', str(config_path(self.params_file))]
+        if use_sim_time:
+            args += ['-r', f'/clock:={self.clock_topic}']
         return args + parameter_args(
             {**self.parameters, **({'use_sim_time': True} if use_sim_time else {})}
         )
@@ -224,6 +230,12 @@ def plant_nodes(
     else:
         shares = [names[i::hosts] for i in range(min(hosts, len(names)))]
         specs = [host(chosen, share, f'plant_host {i + 1}') for i, share in enumerate(shares)]
+    if record and use_sim_time and len(cells) > 1:
+        raise CellError(
+            'cells on sim time each run on their own simulator\'s clock (<namespace>/clock), so '
+            'one recorder of several has no one clock: record each cell on its own, or run the '
+            'plant on system time'
+        )
     if record:
         from positioner_bringup.recorder_node import DEFAULT_TOPICS  # rosbags: only when recording
 
@@ -237,6 +249,7 @@ def plant_nodes(
                 'positioner_bringup',
                 'bag_recorder',
                 {'output': record, 'storage': storage, 'topics': list(dict.fromkeys(topics))},
+                clock_topic=f"{namespace_path(next(iter(cells))).rstrip('/')}/{CLOCK_TOPIC}",
             )
         )
     return specs

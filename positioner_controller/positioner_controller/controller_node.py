@@ -21,6 +21,13 @@ came for STALE_PERIODS cycles. While the actuator's drive source is not the cont
 or its fail action) the loop is open: the core restarts from the stem each cycle, and once more on
 the first sample back under the controller, so nothing winds up and the return is bumpless.
 
+Every ``actuator/state`` is first checked against the node's clock (``stamp_tolerance_s``): a
+peer may publish one with any stamp, and one stamped days ahead, taken as the newest sample, made
+every real one after it look older. A sample time that goes back further than the stale window
+(a simulator restarted on sim time) restarts the loop and the diagnostics' windows, said and
+counted. Under ``use_sim_time`` the node follows its cell's clock (``<namespace>/clock``), never
+another cell's.
+
 Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` (and
 ``DiagnosticThresholds.validate()``) and applied in the post-set callback, so parameter and
 controller never disagree. A SetParameters call is handled in one executor callback, so all its
@@ -74,6 +81,7 @@ from positioner_controller.pid import (
 )
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.names import (
+    CLOCK_TOPIC,
     COMMAND_TOPIC,
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
@@ -82,9 +90,16 @@ from positioner_runtime.names import (
     STATE_TOPIC,
     STATUS_TOPIC,
 )
-from positioner_runtime.node_main import run_node
+from positioner_runtime.node_main import follow_cell_clock, run_node
 from positioner_runtime.streams import STREAM_QOS
-from positioner_runtime.timestamps import stamp_s
+from positioner_runtime.timestamps import (
+    STAMP_TOLERANCE_RANGE_S,
+    STAMP_TOLERANCE_S,
+    plausible_stamp,
+    stamp_ns,
+    stamp_offset_s,
+    stamp_s,
+)
 
 #: Reliable keep-last publishers: compatible with reliable and best-effort subscribers alike.
 OUTPUT_QOS = QoSProfile(depth=10)
@@ -119,6 +134,7 @@ TIME_CONSTANT_RANGE_S = (0.0, 1000.0)
 #: Parameter prefix of the diagnostics thresholds (``diagnostics.<DiagnosticThresholds field>``).
 DIAGNOSTICS_PREFIX = 'diagnostics.'
 SUPPLY_NOMINAL_PARAMETER = DIAGNOSTICS_PREFIX + 'supply_nominal_kpa'
+STAMP_TOLERANCE_PARAMETER = 'stamp_tolerance_s'
 #: The thresholds ``for_time_constants`` scales, read off the core itself (those a long time
 #: constant moves):
 #: their parameters default to 0, "scaled"; the others default to the core's value.
@@ -207,6 +223,15 @@ class PositionerControllerNode(Node):
             ),
         ).value
 
+        self._stamp_tolerance_s = self.declare_parameter(
+            STAMP_TOLERANCE_PARAMETER,
+            STAMP_TOLERANCE_S,
+            _float_descriptor(
+                'an actuator/state stamped further than this from this node\'s clock (ahead or '
+                'behind) is refused and counted: a forged stamp, or clocks not synchronised, s',
+                STAMP_TOLERANCE_RANGE_S,
+            ),
+        ).value
         for name in TIME_CONSTANT_PARAMETERS:
             self.declare_parameter(
                 name,
@@ -239,8 +264,8 @@ class PositionerControllerNode(Node):
         self._first_supply_kpa: float | None = (
             None  # the nominal when diagnostics.supply_nominal_kpa is 0
         )
-        self._diagnostics = self._new_diagnostics(self._candidate_thresholds([]))
         self._period_s = 1.0 / rate_hz
+        self._diagnostics = self._new_diagnostics(self._candidate_thresholds([]))
         self._status_every = (
             1 if status_rate_hz == 0.0 else max(1, round(rate_hz / status_rate_hz))
         )
@@ -261,10 +286,13 @@ class PositionerControllerNode(Node):
         self._cycle = 0
         self._status_due = True  # a status on the next cycle, whatever the rate: a change to show
         self._window = _Window()
+        self._implausible_stamps = self._clock_resets = 0  # since the start
         self._drive_msg = Float64()
 
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        self.add_post_set_parameters_callback(self._apply_stamp_tolerance)
+        follow_cell_clock(self)
         self._drive_pub = self.create_publisher(Float64, DRIVE_TOPIC, STREAM_QOS)
         self._status_pub = self.create_publisher(PositionerStatus, STATUS_TOPIC, OUTPUT_QOS)
         self._diagnostics_pub = self.create_publisher(
@@ -278,9 +306,9 @@ class PositionerControllerNode(Node):
         self.create_timer(STALE_PERIODS * self._period_s / WATCHDOG_TICKS, self._on_watchdog)
         self.create_timer(DIAGNOSTICS_PERIOD_S, self._publish_diagnostics)
         s = settings
+        clock = self.get_clock().ros_time_is_active and self.resolve_topic_name(CLOCK_TOPIC)
         self.get_logger().info(
-            f'controlling at {rate_hz:g} Hz on each {self._trigger}, on '
-            f'{"/clock" if self.get_clock().ros_time_is_active else "system time"}, '
+            f'controlling at {rate_hz:g} Hz on each {self._trigger}, on {clock or "system time"}, '
             f'mode {mode.name.lower()}: kp {s.kp:g}, ti_s {s.ti_s:g}, td_s {s.td_s:g}, tr_s '
             f'{s.tr_s:g}, '
             f'travel {s.x1_mm:g}..{s.x2_mm:g} mm ({s.action}); status at '
@@ -323,7 +351,11 @@ class PositionerControllerNode(Node):
         thresholds."""
         thresholds, nominal_kpa = candidate
         self._diagnostics_nominal_kpa = nominal_kpa
-        return Diagnostics(thresholds, nominal_supply_kpa=nominal_kpa or self._first_supply_kpa)
+        return Diagnostics(
+            thresholds,
+            nominal_supply_kpa=nominal_kpa or self._first_supply_kpa,
+            reorder_window_s=STALE_PERIODS * self._period_s,
+        )
 
     def _check_parameters(self, changed: list[Parameter]) -> SetParametersResult:
         try:
@@ -353,6 +385,11 @@ class PositionerControllerNode(Node):
             self._diagnostics = self._new_diagnostics((thresholds, nominal_kpa))
             self._status_due = True
 
+    def _apply_stamp_tolerance(self, changed: list[Parameter]) -> None:
+        for parameter in changed:
+            if parameter.name == STAMP_TOLERANCE_PARAMETER:
+                self._stamp_tolerance_s = parameter.value
+
     def _on_state(self, msg: ActuatorState) -> None:
         # Beyond the range x1_mm, x2_mm may take no valve travels: a sensor fault, which must not
         # reach the derivative (one 1e308 sample would leave it infinite) or the setpoint.
@@ -366,20 +403,34 @@ class PositionerControllerNode(Node):
             )
             return
         stamp = msg.header.stamp
-        stamp_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
-        dt_s = math.nan if self._stamp_ns is None else (stamp_ns - self._stamp_ns) * 1e-9
+        # Before the stamp orders anything: one stamped days ahead would otherwise be the newest
+        # sample, and every real one after it a clock reset.
+        offset_s = stamp_offset_s(stamp, self.get_clock().now().nanoseconds)
+        if not plausible_stamp(offset_s, self._stamp_tolerance_s):
+            self._window.implausible_stamps += 1
+            self._implausible_stamps += 1
+            side = 'ahead of' if offset_s > 0 else 'behind'
+            self.get_logger().warning(
+                f'actuator/state refused: stamped {abs(offset_s):.6g} s {side} this node\'s '
+                f'clock (beyond {STAMP_TOLERANCE_PARAMETER} {self._stamp_tolerance_s:g} s): a '
+                'forged stamp, or clocks not synchronised',
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
+            return
+        sample_ns = stamp_ns(stamp)
+        dt_s = math.nan if self._stamp_ns is None else (sample_ns - self._stamp_ns) * 1e-9
         if (
             -STALE_PERIODS * self._period_s <= dt_s <= 0.0
         ):  # a repeated or reordered sample: not fresh
             self._window.rejected_states += 1
             self.get_logger().warning(
-                f'actuator/state stamped {stamp_ns} ns ignored: not later than the last '
+                f'actuator/state stamped {sample_ns} ns ignored: not later than the last '
                 f'sample ({self._stamp_ns} ns)',
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
             return
         self._stamp_ns = (
-            stamp_ns  # (further back than the stale window: the sensor's clock was reset)
+            sample_ns  # (further back than the stale window: the sensor's clock was reset)
         )
         self._travel_mm = msg.travel_mm
         self._supply_kpa, self._chamber_kpa = msg.supply_pressure_kpa, msg.chamber_pressure_kpa
@@ -490,6 +541,7 @@ class PositionerControllerNode(Node):
         drive = output.drive
         self._publish_drive(drive)
         window.add_output(output)
+        resets = self._diagnostics.clock_resets
         changed = self._diagnostics.update(
             CellSample(
                 stamp_s(stamp),
@@ -503,6 +555,8 @@ class PositionerControllerNode(Node):
                 self._chamber_kpa,
             )
         )
+        if self._diagnostics.clock_resets != resets:
+            self._on_clock_reset(self._diagnostics.last_clock_jump_s)
         if changed:
             self._status_due = True
             self._publish_diagnostic_statuses(self._detector_statuses())
@@ -511,6 +565,17 @@ class PositionerControllerNode(Node):
             self._publish_status(stamp, drive)
         self._cycle += 1
         window.busy_s.append(time.perf_counter() - started)
+
+    def _on_clock_reset(self, jump_s: float) -> None:
+        """The sample time went back (a simulator restarted on sim time): the diagnostics core
+        restarted its windows; counted and said, never a reason to drop the samples after it."""
+        self._window.clock_resets += 1
+        self._clock_resets += 1
+        self.get_logger().warning(
+            f'actuator/state went back {jump_s:.6g} s (a restarted simulator?): the loop and the '
+            'valve diagnostics restart their windows from it',
+            throttle_duration_sec=WARN_THROTTLE_S,
+        )
 
     def _publish_drive(self, drive: float) -> None:
         self._drive_msg.data = drive
@@ -546,9 +611,21 @@ class PositionerControllerNode(Node):
         if stale:
             level = DiagnosticStatus.ERROR
             message = f'stale input: no actuator/state for over {STALE_PERIODS} periods'
-        elif window.missed_cycles or window.time_jumps:
+        elif (
+            window.missed_cycles
+            or window.time_jumps
+            or window.implausible_stamps
+            or window.clock_resets
+        ):
             level = DiagnosticStatus.WARN
             message = f'{window.missed_cycles} missed cycles, {window.time_jumps} time jumps'
+            if window.implausible_stamps:
+                message += (
+                    f', {window.implausible_stamps} actuator/state refused for their stamps '
+                    f'(beyond {STAMP_TOLERANCE_PARAMETER} of this node\'s clock)'
+                )
+            if window.clock_resets:
+                message += f', {window.clock_resets} sensor clock resets (sample time went back)'
         else:
             level, message = DiagnosticStatus.OK, 'running'
         name = self.get_fully_qualified_name()
@@ -558,6 +635,8 @@ class PositionerControllerNode(Node):
             'trigger': self._trigger,
             'rate_hz': f'{1.0 / self._period_s:g}',
             **window.figures(),
+            'implausible_stamps_total': str(self._implausible_stamps),
+            'clock_resets_total': str(self._clock_resets),
         }
         loop = DiagnosticStatus(
             level=level,
@@ -650,7 +729,7 @@ class _Window:
         self.periods_s: list[float] = []
         self.busy_s: list[float] = []
         self.missed_cycles = self.time_jumps = self.rejected_states = self.rejected_commands = 0
-        self.rejected_manual_drives = 0
+        self.rejected_manual_drives = self.implausible_stamps = self.clock_resets = 0
         self.saturated = self.outputs = 0
         self.max_abs_error_pct = 0.0
         self.last_error_pct = math.nan
@@ -680,6 +759,8 @@ class _Window:
             'rejected_commands': str(self.rejected_commands),
             'rejected_states': str(self.rejected_states),
             'rejected_manual_drives': str(self.rejected_manual_drives),
+            'implausible_stamps': str(self.implausible_stamps),
+            'clock_resets': str(self.clock_resets),
         }
 
 

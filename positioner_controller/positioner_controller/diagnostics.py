@@ -6,8 +6,8 @@ recording (the states and status of a bag, in time order); it reads only what a 
 travel, set point, drive, the controller's saturation flag, and the pressures when measured.
 Detectors ``travel_deviation``, ``drive_saturation``, ``supply_pressure``, ``travel_sensor``,
 ``leak`` and ``stiction`` (each a :class:`DetectorStatus`), counters of travel and reversals,
-windows scaled by :meth:`DiagnosticThresholds.for_time_constants`. What each detects and when:
-docs/diagnostics.md.
+windows scaled by :meth:`DiagnosticThresholds.for_time_constants`, and a sample time that went back
+restarts the windows (:meth:`Diagnostics.update`). What each detects and when: docs/diagnostics.md.
 """
 
 from __future__ import annotations
@@ -53,6 +53,11 @@ DETECTORS = (
 ALARM_BITS = {name: 1 << bit for bit, name in enumerate(DETECTORS)}
 """One bit per detector in WARN or ERROR: the compact alarm field of a status message."""
 
+
+REORDER_WINDOW_S = 0.05
+"""A sample this little older than the last is a repeated or reordered one (ignored): the
+controller's stale window at 400 Hz, within which it too takes a sample for a repeat. Further back,
+the sensor's clock went back."""
 
 NO_MOTION_TIME_CONSTANTS = 2.0
 """A healthy stem under a near-full drive covers 60 % of its travel in one time constant of that
@@ -238,11 +243,24 @@ class Diagnostics:
         thresholds: DiagnosticThresholds | None = None,
         *,
         nominal_supply_kpa: float | None = None,
+        reorder_window_s: float = REORDER_WINDOW_S,
     ) -> None:
         self.thresholds = (thresholds or DiagnosticThresholds()).validate()
         if nominal_supply_kpa is not None and not nominal_supply_kpa > 0:
             raise DiagnosticsError(f'nominal_supply_kpa must be > 0, got {nominal_supply_kpa!r}')
         self.nominal_supply_kpa = nominal_supply_kpa
+        if not reorder_window_s >= 0:
+            raise DiagnosticsError(f'reorder_window_s must be >= 0, got {reorder_window_s!r}')
+        self.reorder_window_s = reorder_window_s
+        self._last_t = -math.inf
+        self._clock_resets = 0
+        self._last_clock_jump_s = 0.0
+        # counters: they count the valve's life, across clock resets
+        self._travel = _Reversals(self.thresholds.counter_dead_band_pct)
+        self._start_windows()
+
+    def _start_windows(self) -> None:
+        """Every detector OK, every window and timer empty: as at the start, counters aside."""
         self._status = {name: DetectorStatus(name, Level.OK, 'ok') for name in DETECTORS}
         self._timers = {
             name: _Timer()
@@ -261,7 +279,6 @@ class Diagnostics:
         self._push_sign = 0
         self._push_since_s = 0.0
         self._push_lo_pct = self._push_hi_pct = math.nan
-        self._last_t = -math.inf
         # sensor
         self._run = IdenticalRun()
         self._recent: deque[tuple[float, float, float]] = deque()  # (t_s, travel_mm, travel_pct)
@@ -279,8 +296,6 @@ class Diagnostics:
         self._dt_s = 0.0
         self._reversal_times: deque[float] = deque()
         self._swings = _Reversals(self.thresholds.stiction_swing_pct)
-        # counters
-        self._travel = _Reversals(self.thresholds.counter_dead_band_pct)
 
     # --- reading it
     # -------------------------------------------------------------------------------
@@ -302,13 +317,31 @@ class Diagnostics:
     # --- feeding it
     # -------------------------------------------------------------------------------
     def update(self, sample: CellSample) -> list[DetectorStatus]:
-        """Take one sample (older than the last: ignored); return the statuses whose level
-        changed."""
+        """Take one sample; return the statuses whose level changed.
+
+        A sample at most ``reorder_window_s`` older than the last (or as old) is a repeated or
+        reordered one: ignored. One further back is a sensor clock that went back (a simulator
+        restarted on sim time, a forged stamp ahead before it): the windows restart from it, as at
+        the start (:attr:`clock_resets` counts it), since a sample older than the last can never
+        be ignored for good, or one stamp far ahead would silence every detector for as long.
+        """
         if not sample.t_s > self._last_t:
-            return []
+            jump_s = self._last_t - sample.t_s
+            if not jump_s > self.reorder_window_s:  # NaN too
+                return []
+            before = {name: s.level for name, s in self._status.items()}
+            self._clock_resets += 1
+            self._last_clock_jump_s = jump_s
+            self._start_windows()
+            self._last_t = -math.inf
+            return self._take(sample, before)
+        return self._take(sample, {name: s.level for name, s in self._status.items()})
+
+    def _take(self, sample: CellSample, before: dict[str, Level]) -> list[DetectorStatus]:
+        """Judge ``sample``, newer than the last; the statuses whose level differs from
+        ``before``."""
         self._dt_s = min(sample.t_s - self._last_t, 0.1)
         self._last_t = sample.t_s
-        before = {name: s.level for name, s in self._status.items()}
         self._sensor(sample)
         finite = math.isfinite(sample.travel_pct)
         if finite:
@@ -566,3 +599,14 @@ class Diagnostics:
     def reversals(self) -> int:
         """Direction changes of the travel, each past counter_dead_band_pct."""
         return self._travel.count
+
+    @property
+    def clock_resets(self) -> int:
+        """Samples so far that went back further than the reorder window: each restarted the
+        windows."""
+        return self._clock_resets
+
+    @property
+    def last_clock_jump_s(self) -> float:
+        """How far back the sample of the last clock reset went, s (0 before any)."""
+        return self._last_clock_jump_s

@@ -14,6 +14,7 @@ __all__ = [
     'AUTOTUNE',
     'AUTOTUNE_NODE',
     'AUTOTUNE_SAMPLER_NODE',
+    'CLOCK_TOPIC',
     'COMMAND_TOPIC',
     'CONTROLLER_NODE',
     'DIAGNOSTICS_TOPIC',
@@ -45,6 +46,10 @@ MANUAL_DRIVE_TOPIC = 'positioner/manual_drive'
 STATUS_TOPIC = 'positioner/status'
 #: diagnostic_msgs/DiagnosticArray of every node.
 DIAGNOSTICS_TOPIC = '/diagnostics'
+#: rosgraph_msgs/Clock, the cell's simulated time under ``use_sim_time``: its simulator publishes
+#: it and the cell's other nodes follow it. Relative, unlike ROS's ``/clock``, so that two cells
+#: on sim time on one domain never mix their clocks (``/clock`` itself for a cell at the root).
+CLOCK_TOPIC = 'clock'
 
 # --- services and actions ---------------------------------------------------------------------
 #: The autotune node's positioner_msgs/srv/Autotune service and action/Autotune action.

@@ -50,9 +50,13 @@ from rclpy.executors import (
 from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time_source import USE_SIM_TIME_NAME, TimeSource
 from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from positioner_runtime.names import CLOCK_TOPIC
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: How long the nodes' ``on_stop`` hooks may take together: a stopped owner cleans up within 2 s.
@@ -138,11 +142,45 @@ def _stop_nodes(nodes: Sequence[Node], spinner: Executor, context: Context) -> N
     hooks.join(timeout=STOP_HOOKS_TIMEOUT_S)
 
 
+#: What rclpy's own time source subscribes /clock with: only the newest tick matters.
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+class CellTimeSource(TimeSource):
+    """rclpy's time source on the cell's clock (:data:`~positioner_runtime.names.CLOCK_TOPIC`,
+    resolved in the node's namespace) instead of ``/clock``.
+
+    Each simulator publishes its simulated time in its own cell's namespace, so that two cells on
+    sim time on one domain (two simulators started at different moments, each from 0) never drive
+    each other's nodes; on ``/clock`` every follower took whichever clock came last. rclpy names
+    its topic in one private method, which this overrides (rclpy 7.1.6 is pinned); the QoS is
+    rclpy's own.
+    """
+
+    def _subscribe_to_clock_topic(self) -> None:
+        node = self._get_node()
+        if self._clock_sub is None and node is not None:
+            self._clock_sub = node.create_subscription(
+                ClockMsg, CLOCK_TOPIC, self.clock_callback, CLOCK_QOS
+            )
+
+
+def follow_cell_clock(node: Node) -> TimeSource:
+    """Drive ``node``'s clock, under ``use_sim_time``, from its cell's clock (see
+    :class:`CellTimeSource`) rather than ``/clock``. Call it in the node's constructor; its
+    ``use_sim_time`` parameter switches the subscription on and off as before."""
+    node._time_source.detach_node()  # its /clock subscription goes; the clock stays attached to it
+    source = CellTimeSource(node=node)
+    source.attach_clock(node.get_clock())
+    return source
+
+
 def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
-    """Drive ``node``'s clock, under ``use_sim_time``, from a /clock subscription of ``carrier``'s.
+    """Drive ``node``'s clock, under ``use_sim_time``, from a subscription of ``carrier``'s to the
+    cell's clock (``carrier`` in the same namespace; see :class:`CellTimeSource`).
 
     For a node on the multi-threaded executor, with a carrier on the events executor. At the 400 Hz
-    of a simulator's /clock, rclpy's multi-threaded executor (7.1.6) falls into a storm: a node
+    of a simulator's clock, rclpy's multi-threaded executor (7.1.6) falls into a storm: a node
     with nothing but its /clock subscription and a 1 Hz timer spun it 4000-6000 times a second at
     one whole core (about 9 % at 100 Hz; 5 % on the events executor at 400 Hz, measured here). In a
     process hosting a whole cell that storm held the interpreter lock 97 % of the time, and the
@@ -151,7 +189,7 @@ def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
     (rclpy has no public handle on a node's own time source, hence the one private attribute).
     """
     node._time_source.detach_node()  # its /clock subscription goes; the clock stays attached to it
-    source = TimeSource(node=carrier)
+    source = CellTimeSource(node=carrier)
     source.attach_clock(node.get_clock())
     source.ros_time_is_active = bool(node.get_parameter(USE_SIM_TIME_NAME).value)
 

@@ -3,7 +3,8 @@
 It owns an :class:`~positioner_sim.model.ActuatorSim` and only feeds it: drive from
 ``actuator/drive`` or from the charge/discharge/hold/release services, time from the steady wall
 clock scaled by ``real_time_factor``; it publishes the sensor reading on ``actuator/state`` and,
-with ``publish_clock``, the simulated time on ``/clock`` so the other nodes can run on
+with ``publish_clock``, the simulated time as the cell's clock (``<namespace>/clock``,
+:data:`~positioner_runtime.names.CLOCK_TOPIC`) so the cell's other nodes can run on
 ``use_sim_time``.
 
 The sensor clock is a thread of its own that sleeps to absolute deadlines, as a positioner's
@@ -53,6 +54,7 @@ from std_srvs.srv import Trigger
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
 from positioner_runtime.names import (
+    CLOCK_TOPIC,
     DIAGNOSTICS_TOPIC,
     DRIVE_TOPIC,
     SIM_NODE,
@@ -96,6 +98,9 @@ from positioner_sim.selection import select_actuator
 # thousands of states at once.
 MAX_CATCH_UP_STEPS = 400
 _DIAGNOSTICS_PERIOD_S = 1.0
+#: A step of the system clock beyond this re-anchors the stamps (between steps, the stamps' own
+#: reading of the present and the system clock's differ by microseconds).
+CLOCK_STEP_S = 0.5
 #: Steps after the last drive during which a controller counts as driving (its drive a step late if
 #: older).
 _DRIVING_STEPS = 20
@@ -212,7 +217,7 @@ class ActuatorSimNode(Node):
 
         self._state_pub = self.create_publisher(ActuatorState, STATE_TOPIC, STREAM_QOS)
         self._clock_pub = (
-            self.create_publisher(ClockMsg, '/clock', 10) if self._publish_clock else None
+            self.create_publisher(ClockMsg, CLOCK_TOPIC, 10) if self._publish_clock else None
         )
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._drive_input = PolledSubscription(self, Float64, DRIVE_TOPIC, STREAM_QOS)
@@ -237,12 +242,17 @@ class ActuatorSimNode(Node):
             self._publish_diagnostics,
             clock=Clock(clock_type=ClockType.STEADY_TIME),
         )
+        self.create_timer(
+            _DIAGNOSTICS_PERIOD_S,
+            self._follow_system_clock,
+            clock=Clock(clock_type=ClockType.STEADY_TIME),
+        )
         self._sensor_clock = sensor_clock or SensorClock()
         self._sensor_clock.add(self)
         self.get_logger().info(
             f'simulating {self._sim.params.name!r} ({self._sim.params.action} action) at '
             f'{self._rate_hz:g} Hz, real-time factor {self._real_time_factor:g}'
-            + (', publishing /clock' if self._publish_clock else '')
+            + (f', publishing {self._clock_pub.topic_name}' if self._clock_pub else '')
         )
 
     def destroy_node(self) -> None:
@@ -316,7 +326,11 @@ class ActuatorSimNode(Node):
         self.declare_parameter(
             'publish_clock',
             False,
-            _descriptor('publish /clock from the simulated time', read_only=True),
+            _descriptor(
+                "publish the simulated time as the cell's clock (<namespace>/clock, which the "
+                "cell's nodes follow under use_sim_time)",
+                read_only=True,
+            ),
         )
         self.declare_parameter(
             'drive_timeout_s',
@@ -560,6 +574,29 @@ class ActuatorSimNode(Node):
         """From here on, simulated time runs with wall time, scaled by real_time_factor."""
         self._wall_origin_s, self._sim_origin_s = time.monotonic(), self._sim.time_s
         self._ros_origin_ns = self.get_clock().now().nanoseconds
+
+    def _follow_system_clock(self) -> None:
+        """Re-anchor the stamps on the node's clock if it stepped (an NTP correction, a clock set
+        by hand) by more than CLOCK_STEP_S since they were anchored.
+
+        The states are stamped on the monotonic clock from one anchor, so that they stay evenly
+        spaced; a receiver checks each stamp against its own clock (``stamp_tolerance_s``), so
+        stamps left on a clock that stepped away would all be refused. Sim time has no such step:
+        its stamps are the simulated time.
+        """
+        if self._publish_clock:
+            return
+        with self._lock:
+            stamps_now_ns = self._ros_origin_ns + round(
+                (time.monotonic() - self._wall_origin_s) * 1e9
+            )
+            step_s = (self.get_clock().now().nanoseconds - stamps_now_ns) * 1e-9
+            if abs(step_s) <= CLOCK_STEP_S:
+                return
+            self._ros_origin_ns += round(step_s * 1e9)
+        self.get_logger().warning(
+            f'the system clock stepped {step_s:+.3f} s: the states\' stamps follow it from now on'
+        )
 
     def align_with(self, other: ActuatorSimNode) -> None:
         """Delay this simulator's sensor clock by less than a period so that its states fall due

@@ -12,9 +12,15 @@ from pathlib import Path
 
 import pytest
 
-from positioner_bringup.cell import NodeSpec, cell_nodes, namespace_path, ros_arg_value
+from positioner_bringup.cell import (
+    NodeSpec,
+    cell_nodes,
+    namespace_path,
+    plant_nodes,
+    ros_arg_value,
+)
 from positioner_bringup.errors import CellError
-from positioner_runtime.names import AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
+from positioner_runtime.names import AUTOTUNE_NODE, CLOCK_TOPIC, CONTROLLER_NODE, SIM_NODE
 
 
 def test_parameter_values_are_written_as_ros_args_yaml():
@@ -58,6 +64,20 @@ def test_sim_time_makes_the_simulator_publish_the_clock_and_the_others_follow_it
         'publish_clock': True,
     }
     assert '-p' in (cmd := nodes[1].command('', use_sim_time=True)) and 'use_sim_time:=true' in cmd
+
+
+def test_on_sim_time_the_recorder_follows_its_cells_clock_and_one_of_several_cells_is_refused():
+    """The suite's nodes follow their cell's clock themselves; the recorder, rosbag2's kind of
+    node, by a remap of /clock: its cell's (relative, in its namespace) or, recording one cell of
+    a plant from the root, that cell's."""
+    recorder = cell_nodes({}, use_sim_time=True, record='run.bag')[-1]
+    cmd = recorder.command('valve_01', use_sim_time=True)
+    assert cmd[cmd.index('/clock:=clock') - 1] == '-r' and CLOCK_TOPIC == 'clock'
+    assert '/clock:=clock' not in recorder.command('valve_01', use_sim_time=False)
+    (_, plant_recorder) = plant_nodes({'valve_01': {}}, hosts=1, record='run.bag')
+    assert '/clock:=/valve_01/clock' in plant_recorder.command(None, use_sim_time=True)
+    with pytest.raises(CellError, match='their own simulator.s clock'):
+        plant_nodes({'a': {}, 'b': {}}, use_sim_time=True, record='run.bag')
 
 
 def test_a_missing_executable_is_reported_with_its_path():
@@ -158,9 +178,13 @@ def test_a_cell_on_sim_time_has_the_simulator_make_the_clock_and_the_others_foll
         assert calls.get_parameters(AUTOTUNE_NODE, 'use_sim_time') == [True]
         clocks: list[float] = []
         probe.create_subscription(
-            Clock, '/clock', lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec), 10
+            Clock,
+            f'{namespace}/{CLOCK_TOPIC}',
+            lambda m: clocks.append(m.clock.sec + 1e-9 * m.clock.nanosec),
+            10,
         )
-        assert wait(lambda: len(clocks) > 10, 20.0), 'no /clock'
+        assert wait(lambda: len(clocks) > 10, 20.0), f'no {namespace}/{CLOCK_TOPIC}'
+        assert probe.count_publishers('/clock') == 0  # the cell's own clock, none on /clock
     finally:
         stop_processes([cell])
     assert cell.returncode == 0, cell.stdout.read()

@@ -1,5 +1,6 @@
 """The valve diagnostics in running cells: each simulator fault raises its detector's
-`/diagnostics` status and its `positioner/status` alarm bit; a fault-free cell stays OK.
+`/diagnostics` status and its `positioner/status` alarm bit; a fault-free cell stays OK; neither a
+forged stamp nor a simulator restarted on sim time silences them.
 
 Each cell is autotuned first (the fastest preset: 3 s), which also pushes T_up and T_down to the
 controller: its scaled thresholds are then short enough for a test (1 s deviation and saturation
@@ -8,6 +9,9 @@ windows, a stuck stem found within 2 T_up or 2 T_down, a leak judged over 0.5 s 
 
 from __future__ import annotations
 
+import subprocess
+import time
+
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
@@ -15,16 +19,20 @@ from std_msgs.msg import Float64
 
 from positioner_bringup.cell import Cell, cell_nodes
 from positioner_controller.diagnostics import ALARM_BITS, Level
-from positioner_msgs.msg import PositionerStatus
+from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_msgs.srv import Autotune
+from positioner_runtime.diagnostics import values_of
 from positioner_runtime.names import (
     AUTOTUNE,
     COMMAND_TOPIC,
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
     SIM_NODE,
+    STATE_TOPIC,
     STATUS_TOPIC,
 )
+from positioner_runtime.streams import STREAM_QOS
+from positioner_runtime.timestamps import stamp_s
 
 pytestmark = pytest.mark.ros
 
@@ -76,6 +84,23 @@ class DiagnosedCell:
         assert self.wait(lambda: abs(self.statuses[-1].error_pct) < band_pct, timeout_s), (
             self.statuses[-1]
         )
+
+    def loop_total(self, key: str) -> int:
+        """The newest control loop status's ``key`` (-1 before one came)."""
+        name = f'{self.namespace}/{CONTROLLER_NODE}: control loop'
+        loops = [values_of(s) for s in self.diagnostics if s.name == name]
+        return int(loops[-1].get(key, -1)) if loops else -1
+
+    def supply_alarm_within(self, timeout_s: float) -> float:
+        """Lose the supply; how long until a status showed the supply alarm (asserted within
+        ``timeout_s``)."""
+        self.set(SIM_NODE, 'fault_supply_factor', 0.0)
+        lost, since = time.monotonic(), len(self.statuses)
+        bit = PositionerStatus.ALARM_SUPPLY_PRESSURE
+        assert self.wait(lambda: any(s.alarms & bit for s in self.statuses[since:]), timeout_s), (
+            f'no supply alarm within {timeout_s} s of the supply lost'
+        )
+        return time.monotonic() - lost
 
     def detector_levels(self, detector: str, since: int = 0) -> list[int]:
         name = f'{self.namespace}/{CONTROLLER_NODE}: {detector}'
@@ -184,3 +209,73 @@ def test_a_fault_free_cell_stepping_stays_ok(start_cell, wait):
     assert values['reversals'] >= 2 and values['total_travel_pct'] >= 85.0, (
         values
     )  # 30 -> 70 -> 40 -> 60 at least
+
+
+@pytest.fixture
+def bare_cell(probe, fast_probe, namespace, wait, services):
+    """``bare_cell(use_sim_time=False)``: a running cell, a process per node, not autotuned (the
+    supply detector's time does not scale); its Cell and its DiagnosedCell."""
+    cells = []
+
+    def start(use_sim_time: bool = False) -> tuple[Cell, DiagnosedCell]:
+        cell = Cell(
+            cell_nodes({'actuator': FAST}, use_sim_time=use_sim_time),
+            namespace=namespace,
+            use_sim_time=use_sim_time,
+        )
+        cells.append(cell.__enter__())
+        running = DiagnosedCell(namespace, services(probe, namespace), fast_probe, wait)
+        assert wait(lambda: running.statuses and not running.statuses[-1].stale_input, 30.0), (
+            'the cell did not come up'
+        )
+        return cell, running
+
+    yield start
+    for cell in cells:
+        cell.stop()
+
+
+def test_one_state_stamped_11_days_ahead_then_a_lost_supply_raises_the_alarm_within_3_s(
+    bare_cell, fast_probe, wait
+):
+    _, cell = bare_cell()
+    forger = fast_probe.create_publisher(
+        ActuatorState, f'{cell.namespace}/{STATE_TOPIC}', STREAM_QOS
+    )
+    assert wait(lambda: forger.get_subscription_count() >= 1, 20.0)  # the controller's reader
+    forged = ActuatorState(travel_mm=10.0, supply_pressure_kpa=400.0)
+    forged.header.stamp = fast_probe.get_clock().now().to_msg()
+    forged.header.stamp.sec += 11 * 86400
+    # One state, sent until the controller surely matched its writer (its copies are repeats)
+    for _ in range(10):
+        forger.publish(forged)
+        time.sleep(0.05)
+    took_s = cell.supply_alarm_within(3.0)
+    assert took_s < 3.0
+    # it came, and was refused for its stamp
+    assert wait(lambda: cell.loop_total('implausible_stamps_total') >= 1, 5.0)
+    assert not any(stamp_s(s.header.stamp) > time.time() + 86400 for s in cell.statuses)
+
+
+def test_a_simulator_restarted_on_sim_time_restarts_the_diagnostics_and_they_still_alarm(
+    bare_cell, wait
+):
+    processes, cell = bare_cell(use_sim_time=True)
+    simulator = 'positioner_sim/actuator_sim'
+    # sim time runs a while, so that the restarted simulator's clock goes back further than the
+    # test lasts after it (a core that ignored older samples would stay blind all that time)
+    assert wait(lambda: stamp_s(cell.statuses[-1].header.stamp) > 10.0, 40.0)
+    processes.processes[simulator].kill()
+    processes.processes[simulator].wait()  # (sim time stops with it: nothing goes stale)
+    processes.processes[simulator] = subprocess.Popen(
+        cell_nodes({'actuator': FAST}, use_sim_time=True)[0].command(
+            cell.namespace, use_sim_time=False
+        ),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
+    # the new simulator's samples, on its new clock, run the loop
+    assert wait(lambda: stamp_s(cell.statuses[-1].header.stamp) < 3.0, 30.0)
+    assert not cell.statuses[-1].stale_input
+    cell.supply_alarm_within(3.0)
+    assert wait(lambda: cell.loop_total('clock_resets_total') >= 1, 5.0)  # counted

@@ -480,7 +480,6 @@ def test_the_loop_runs_on_sim_time(start, trigger):
         use_sim_time=True,
         trigger=trigger,
         status_rate_hz=0.0,
-        cli_args=['--ros-args', '-r', '/clock:=clock'],
         probe_travel_mm=None,
     )
     assert wait_for(
@@ -515,7 +514,7 @@ def test_the_loop_runs_on_sim_time(start, trigger):
 
 def test_the_watchdog_runs_on_sim_time_too(start):
     _, probe = start(
-        use_sim_time=True, cli_args=['--ros-args', '-r', '/clock:=clock'], probe_travel_mm=None
+        use_sim_time=True, probe_travel_mm=None
     )  # no samples: only the watchdog speaks, stale
     start_ns, end_ns = 2_000 * 10**9, 2_000 * 10**9 + 99 * 2_500_000
     assert wait_for(lambda: probe.clock_pub.get_subscription_count() == 1)
@@ -531,6 +530,83 @@ def test_the_watchdog_runs_on_sim_time_too(start):
     assert wait_for(lambda: len(on_sim_time()) >= 3, 5.0), len(on_sim_time())
     assert all(s.stale_input for s in on_sim_time())
     assert probe.drives and set(probe.drives) == {0.0}
+
+
+def loop_total(probe: Probe, key: str) -> int:
+    """The newest control loop status's value of ``key`` (-1 before one has it)."""
+    return next(
+        (int(values_of(d)[key]) for d in reversed(probe.diagnostics) if key in values_of(d)), -1
+    )
+
+
+def test_a_state_stamped_days_ahead_or_behind_is_refused_counted_and_runs_no_cycle(start):
+    controller, probe = start(status_rate_hz=0.0)
+    assert wait_for(lambda: probe.status() is not None and not probe.status().stale_input)
+    forged_ns = []
+    for days in (11, -11):
+        forged = stamped_state(probe, travel_mm=19.0)
+        forged.header.stamp.sec += days * 86400
+        forged_ns.append(stamp_ns(forged.header.stamp))
+        probe.state_pub.publish(forged)
+    assert wait_for(lambda: loop_total(probe, 'implausible_stamps_total') == 2, 5.0), [
+        values_of(d) for d in probe.diagnostics[-2:]
+    ]
+    counted = next(d for d in probe.diagnostics if int(values_of(d)['implausible_stamps']))
+    assert counted.level == DiagnosticStatus.WARN, counted
+    assert 'actuator/state refused for their stamps' in counted.message, counted.message
+    # no cycle ran on them, and the real stream went on as if they never came
+    assert not any(stamp_ns(s.header.stamp) in forged_ns for s in probe.statuses)
+    assert not any(s.travel_pct == pytest.approx(95.0) for s in probe.statuses)
+    last = len(probe.statuses)
+    assert wait_for(lambda: len(probe.statuses) > last + 40)
+    assert not any(s.stale_input for s in probe.statuses[last:])
+    # a wider tolerance takes them: it is the parameter that refuses
+    assert probe.set_parameters(stamp_tolerance_s=3600.0)[0].successful
+    assert not probe.set_parameters(stamp_tolerance_s=0.0)[0].successful  # out of its range
+
+
+def test_a_sensor_clock_that_goes_back_on_sim_time_restarts_the_windows_and_the_alarms_still_come(
+    start,
+):
+    """A simulator restarted on sim time counts from 0 again, its clock with it: the windows
+    restart, counted and said, and the detectors judge the new samples (here: a lost supply)."""
+    controller, probe = start(use_sim_time=True, status_rate_hz=0.0, probe_travel_mm=None)
+    assert wait_for(
+        lambda: (
+            probe.state_pub.get_subscription_count() == 1
+            and probe.clock_pub.get_subscription_count() == 1
+        )
+    )
+
+    def run(start_s: float, seconds: float, supply_kpa: Callable[[float], float]) -> None:
+        """States at 400 Hz of sim time from ``start_s``, each with its clock tick."""
+        for k in range(round(seconds * RATE_HZ)):
+            t_s = start_s + k / RATE_HZ
+            stamp = Time(sec=int(t_s), nanosec=round((t_s % 1) * 1e9) % 10**9)
+            probe.clock_pub.publish(Clock(clock=stamp))
+            state = ActuatorState(travel_mm=5.0, supply_pressure_kpa=supply_kpa(t_s))
+            state.header.stamp = stamp
+            probe.state_pub.publish(state)
+            time.sleep(0.002)
+
+    def supply_level() -> int:
+        name = f'{probe.controller_name}: supply_pressure'
+        levels = [s.level for s in probe.valve_diagnostics if s.name == name]
+        return ord(levels[-1]) if levels else -1
+
+    run(1000.0, 0.5, lambda t: 400.0)  # the first supply reading is the nominal
+    assert wait_for(lambda: probe.status() is not None and probe.status().stale_input is False)
+    run(0.0, 1.5, lambda t: 400.0 if t < 0.5 else 0.0)  # restarted at 0, its supply lost at 0.5 s
+    assert wait_for(lambda: supply_level() == DiagnosticStatus.ERROR[0], 5.0), supply_level()
+    assert wait_for(lambda: loop_total(probe, 'clock_resets_total') == 1, 5.0)
+    reported = next(d for d in probe.diagnostics if int(values_of(d)['clock_resets']))
+    assert reported.level == DiagnosticStatus.WARN and 'clock resets' in reported.message
+    # and the watchdog, on the clock that went back, still finds samples missing
+    for k in range(100):
+        t_s = 1.5 + k / RATE_HZ
+        probe.clock_pub.publish(Clock(clock=Time(sec=int(t_s), nanosec=round((t_s % 1) * 1e9))))
+        time.sleep(0.002)
+    assert wait_for(lambda: probe.status().stale_input, 5.0)
 
 
 def run_main(*ros_args: str, namespace: str | None = None) -> subprocess.Popen:

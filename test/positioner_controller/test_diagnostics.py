@@ -267,7 +267,58 @@ def test_thresholds_scale_with_the_time_constants_and_refuse_bad_values():
         Diagnostics(nominal_supply_kpa=0.0)
 
 
-def test_old_samples_are_ignored():
+def test_a_repeated_or_slightly_reordered_sample_is_ignored():
     d = Diagnostics()
-    stream(d, 0.1)
-    assert d.update(CellSample(0.0, 10.0, 50.0, 50.0, 0.0)) == []
+    _, last_s = stream(d, 0.1)
+    for t_s in (last_s, last_s - 0.01, last_s - d.reorder_window_s):
+        assert d.update(CellSample(t_s, 10.0, 50.0, 50.0, 0.0)) == []
+    assert d.clock_resets == 0
+
+
+def supply_lost_at(d: Diagnostics, t0_s: float) -> float:
+    """Stream half a second of lost supply from ``t0_s``; when the supply ERROR came (nan:
+    never)."""
+    changes, _ = stream(d, 0.5, t0_s=t0_s, supply_kpa=0.0)
+    return next(
+        (t for t, name, level in changes if name == 'supply_pressure' and level is Level.ERROR),
+        math.nan,
+    )
+
+
+def test_one_sample_stamped_11_days_ahead_costs_one_reset_and_the_supply_alarm_still_comes():
+    d = Diagnostics(nominal_supply_kpa=400.0)
+    steps = lambda t: 30.0 if t < 5 else 70.0  # noqa: E731
+    _, last_s = stream(d, 10.0, travel_pct=steps, setpoint_pct=steps)
+    travel_pct = d.total_travel_pct
+    d.update(CellSample(last_s + 11 * 86400.0, 10.0, 50.0, 50.0, 0.0, supply_kpa=400.0))
+    alarm_s = supply_lost_at(d, last_s)  # the real samples go on where they were
+    assert alarm_s == pytest.approx(last_s + d.thresholds.supply_time_s, abs=0.01), alarm_s
+    assert d.clock_resets == 1 and d.last_clock_jump_s == pytest.approx(11 * 86400.0, rel=1e-6)
+    assert d.total_travel_pct >= travel_pct  # the valve's counters count on across the reset
+
+
+def test_a_sensor_clock_that_restarts_at_zero_restarts_the_windows_and_they_judge_again():
+    d = Diagnostics(nominal_supply_kpa=400.0)
+    stream(d, 1.0, t0_s=1000.0, supply_kpa=lambda t: 400.0 if t < 1000.5 else 0.0)
+    assert d.status('supply_pressure').level is Level.ERROR
+    # a restarted simulator on sim time: its time starts again from 0, its supply back
+    changes, _ = stream(d, 0.5, t0_s=0.0, supply_kpa=400.0)
+    alarm_s = supply_lost_at(d, 0.5)
+    assert alarm_s == pytest.approx(0.5 + d.thresholds.supply_time_s, abs=0.01), alarm_s
+    assert (PERIOD_S, 'supply_pressure', Level.OK) in [
+        (round(t, 6), name, level) for t, name, level in changes
+    ]  # the alarm of the old time base ends with it, on the first sample of the new one
+    assert d.clock_resets == 1 and d.last_clock_jump_s == pytest.approx(1001.0, abs=0.01)
+    # every window restarted: the deviation timer too, so the first 3 s of an off set point
+    # raise nothing, then its WARN
+    d = Diagnostics(DiagnosticThresholds(deviation_time_s=3.0))
+    stream(d, 2.0, t0_s=100.0, travel_pct=50.0, setpoint_pct=55.0)
+    changes, _ = stream(d, 4.0, travel_pct=50.0, setpoint_pct=55.0)
+    ((t_s, name, level),) = changes
+    assert name == 'travel_deviation' and level is Level.WARN
+    assert t_s == pytest.approx(3.0, abs=0.01)
+
+
+def test_a_bad_reorder_window_is_refused():
+    with pytest.raises(DiagnosticsError, match='reorder_window_s must be >= 0'):
+        Diagnostics(reorder_window_s=-1.0)

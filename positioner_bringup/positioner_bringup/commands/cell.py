@@ -40,7 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         '--use-sim-time',
         action='store_true',
-        help='simulator publishes /clock; the others follow it',
+        help='simulator publishes <ns>/clock; the others follow it',
     )
     parser.add_argument(
         '--record', metavar='BAG', help='also record the cell into this rosbag2 bag directory'
