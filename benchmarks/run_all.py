@@ -34,6 +34,7 @@ QUICK = {
     'bench_diagnostics': ['--injections', '1'],
     'bench_diagnostics_cost': ['--seconds', '20'],
     'bench_cell_timing': ['--duration', '10', '--idle', '5', '--baseline'],
+    'bench_command_flood': ['--duration', '5'],
     'bench_recorder': ['--duration', '20'],
     'bench_sim_time': ['--duration', '5'],
     'bench_many_cells': ['--counts', '1,4', '--window', '12'],

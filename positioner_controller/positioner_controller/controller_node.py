@@ -26,7 +26,8 @@ peer may publish one with any stamp, and one stamped days ahead, taken as the ne
 every real one after it look older. A sample time that goes back further than the stale window
 (a simulator restarted on sim time) restarts the loop and the diagnostics' windows, said and
 counted. Under ``use_sim_time`` the node follows its cell's clock (``<namespace>/clock``), never
-another cell's.
+another cell's. The set point (``positioner/command``) is polled once a cycle, the newest valid
+one taken: a flood of commands costs the loop a bounded number of takes, never its samples.
 
 Parameters are validated in the on-set callback with the core's own ``PidSettings.validate()`` (and
 ``DiagnosticThresholds.validate()``) and applied in the post-set callback, so parameter and
@@ -91,6 +92,7 @@ from positioner_runtime.names import (
     STATUS_TOPIC,
 )
 from positioner_runtime.node_main import follow_cell_clock, run_node
+from positioner_runtime.polled import PolledSubscription
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import (
     STAMP_TOLERANCE_RANGE_S,
@@ -103,6 +105,9 @@ from positioner_runtime.timestamps import (
 
 #: Reliable keep-last publishers: compatible with reliable and best-effort subscribers alike.
 OUTPUT_QOS = QoSProfile(depth=10)
+#: The set point's: reliable, so that a single change is never lost; the reader keeps the newest
+#: ten, and each cycle takes at most those (the newest valid one wins), so a flood costs the loop
+#: ten takes a cycle, whatever its rate.
 COMMAND_QOS = QoSProfile(depth=10)
 #: Control periods without actuator/state after which the input is stale.
 STALE_PERIODS = 20
@@ -299,7 +304,7 @@ class PositionerControllerNode(Node):
             DiagnosticArray, DIAGNOSTICS_TOPIC, OUTPUT_QOS
         )
         self.create_subscription(ActuatorState, STATE_TOPIC, self._on_state, STREAM_QOS)
-        self.create_subscription(Float64, COMMAND_TOPIC, self._on_command, COMMAND_QOS)
+        self._command_input = PolledSubscription(self, Float64, COMMAND_TOPIC, COMMAND_QOS)
         self.create_subscription(Float64, MANUAL_DRIVE_TOPIC, self._on_manual_drive, STREAM_QOS)
         if self._trigger == 'timer':
             self.create_timer(self._period_s, self._on_timer)
@@ -314,6 +319,10 @@ class PositionerControllerNode(Node):
             f'travel {s.x1_mm:g}..{s.x2_mm:g} mm ({s.action}); status at '
             f'{rate_hz / self._status_every:g} Hz'
         )
+
+    def destroy_node(self) -> None:
+        self._command_input.destroy()
+        super().destroy_node()
 
     @property
     def controller(self) -> PositionerController:
@@ -452,23 +461,34 @@ class PositionerControllerNode(Node):
         if self._trigger == 'sample':
             self._cycle_once(dt_s, stamp)
 
-    def _on_command(self, msg: Float64) -> None:
-        try:
-            command_pct = check_command(msg.data)
-        except ControllerInputError as err:
-            self._window.rejected_commands += 1
-            kept = (
-                'no command received yet'
-                if self._command_pct is None
-                else f'keeping {self._command_pct} %'
-            )
-            self.get_logger().warning(
-                f'positioner/command rejected: {err}; {kept}',
-                throttle_duration_sec=WARN_THROTTLE_S,
-            )
-            return
-        if command_pct != self._command_pct:
-            self._command_pct, self._status_due = command_pct, True
+    def _take_commands(self) -> None:
+        """The newest valid ``positioner/command`` since the last cycle becomes the command.
+
+        Commands are polled, never called back: a flood of them (any peer may publish the set
+        point) then costs the loop at most COMMAND_QOS.depth takes a cycle, where a callback each
+        took the executor from the samples, 20 kHz of them for most of its time. Each one taken is
+        checked; a refused one is counted and keeps the command before it.
+        """
+        for _ in range(COMMAND_QOS.depth):
+            msg = self._command_input.take()
+            if msg is None:
+                return
+            try:
+                command_pct = check_command(msg.data)
+            except ControllerInputError as err:
+                self._window.rejected_commands += 1
+                kept = (
+                    'no command received yet'
+                    if self._command_pct is None
+                    else f'keeping {self._command_pct} %'
+                )
+                self.get_logger().warning(
+                    f'positioner/command rejected: {err}; {kept}',
+                    throttle_duration_sec=WARN_THROTTLE_S,
+                )
+                continue
+            if command_pct != self._command_pct:
+                self._command_pct, self._status_due = command_pct, True
 
     def _on_manual_drive(self, msg: Float64) -> None:
         """The owner's manual drive: kept for the cycles, and forwarded at once in MANUAL."""
@@ -508,6 +528,7 @@ class PositionerControllerNode(Node):
         self._quiet_ticks = 0 if fresh else self._quiet_ticks + 1
         if self._quiet_ticks < WATCHDOG_TICKS:
             return
+        self._take_commands()  # a stale loop still shows the newest command
         self._stale = self._restart = True
         self._publish_drive(HOLD_DRIVE)
         self._publish_status(self.get_clock().now().to_msg(), HOLD_DRIVE)
@@ -520,6 +541,7 @@ class PositionerControllerNode(Node):
         if self._last_cycle_wall_s is not None:
             window.periods_s.append(started - self._last_cycle_wall_s)
         self._last_cycle_wall_s = started
+        self._take_commands()
         if (
             not 0.0 < dt_s <= STALE_PERIODS * self._period_s
         ):  # first sample, clock reset or long pause
