@@ -17,6 +17,9 @@ message (each one a new command) and, last, a distinct value. Figures, from the 
   ``cell``), % of one core, during the flood, and ``quiet_`` before it.
 
     python benchmarks/bench_command_flood.py [--duration 10] [--rate 20000] [--layout cell]
+
+As root, ``chrt -f 10 python benchmarks/bench_command_flood.py`` runs the cell (and the probe) at
+real-time priority, as a cell on a loaded host would run; the flood stays at normal priority.
 """
 
 from __future__ import annotations
@@ -61,7 +64,10 @@ def cpu_s(pid: int) -> float:
 
 def flood(namespace: str, rate_hz: float, duration_s: float, conn: Connection) -> None:
     """Publish ``positioner/command`` at up to ``rate_hz`` for ``duration_s`` once a reader
-    matched, then LAST_COMMAND_PCT; send (messages published, seconds taken)."""
+    matched, then LAST_COMMAND_PCT; send (messages published, seconds taken). At normal priority
+    even under ``chrt``: a peer's publisher is no real-time process of the cell's host."""
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('command_flood', namespace=namespace, context=context)

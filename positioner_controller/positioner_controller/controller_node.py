@@ -414,7 +414,11 @@ class PositionerControllerNode(Node):
         stamp = msg.header.stamp
         # Before the stamp orders anything: one stamped days ahead would otherwise be the newest
         # sample, and every real one after it a clock reset.
-        offset_s = stamp_offset_s(stamp, self.get_clock().now().nanoseconds)
+        now_ns = self.get_clock().now().nanoseconds
+        if now_ns == 0:  # on sim time before the clock's first tick: nothing to judge it by
+            self._window.rejected_states += 1
+            return
+        offset_s = stamp_offset_s(stamp, now_ns)
         if not plausible_stamp(offset_s, self._stamp_tolerance_s):
             self._window.implausible_stamps += 1
             self._implausible_stamps += 1
@@ -464,10 +468,11 @@ class PositionerControllerNode(Node):
     def _take_commands(self) -> None:
         """The newest valid ``positioner/command`` since the last cycle becomes the command.
 
-        Commands are polled, never called back: a flood of them (any peer may publish the set
-        point) then costs the loop at most COMMAND_QOS.depth takes a cycle, where a callback each
-        took the executor from the samples, 20 kHz of them for most of its time. Each one taken is
-        checked; a refused one is counted and keeps the command before it.
+        Commands are polled, never called back: any peer may publish the set point, and a
+        callback per message would run in the executor thread that serves the 400 Hz samples, so
+        that a flood of them takes it from the samples. Polled, a flood costs the loop at most
+        COMMAND_QOS.depth takes a cycle, whatever its rate. Each one taken is checked; a refused
+        one is counted and keeps the command before it.
         """
         for _ in range(COMMAND_QOS.depth):
             msg = self._command_input.take()

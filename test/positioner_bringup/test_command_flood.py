@@ -4,7 +4,9 @@ whatever the commands' rate.
 
 The flood comes from a process of its own (the test's nodes would share its interpreter otherwise),
 one Python publisher as fast as it goes up to 20 kHz; the rate it reached is printed (``-s``).
-``benchmarks/bench_command_flood.py`` measures the same with the quiet baseline and the CPU.
+The loop is first watched as long without a flood: a machine so loaded that the loop misses 1 % of
+its cycles even then cannot show what a flood costs, and the test is skipped with its figures.
+``benchmarks/bench_command_flood.py`` measures the same with the controller's CPU.
 """
 
 from __future__ import annotations
@@ -65,6 +67,15 @@ def flood(namespace: str) -> None:
     rclpy.try_shutdown(context=context)
 
 
+def missed_pct(loops: list[tuple[float, dict[str, str]]], start_s: float, end_s: float):
+    """(cycles run, cycles missed, % missed, statuses) over the control loop statuses that arrived
+    from 1 s after ``start_s`` (each covers the second before it) to ``end_s``."""
+    during = [values for at_s, values in loops if start_s + 1.0 <= at_s <= end_s]
+    cycles = sum(int(values['cycles']) for values in during)
+    missed = sum(int(values['missed_cycles']) for values in during)
+    return cycles, missed, 100.0 * missed / max(1, cycles + missed), len(during)
+
+
 def test_20_khz_of_commands_for_10_s_keep_missed_cycles_under_1_pct_and_the_last_one_wins(
     fast_probe, namespace, wait
 ):
@@ -81,6 +92,9 @@ def test_20_khz_of_commands_for_10_s_keep_missed_cycles_under_1_pct_and_the_last
     )
     with Cell(cell_nodes({'actuator': FAST}), namespace=namespace):
         assert wait(lambda: statuses and not statuses[-1].stale_input, 30.0), 'no cell'
+        quiet_start = time.monotonic()
+        assert wait(lambda: loops and loops[-1][0] > quiet_start + FLOOD_S + 1.0, FLOOD_S + 10.0)
+        quiet = missed_pct(loops, quiet_start, loops[-1][0])
         publisher = subprocess.Popen(
             [sys.executable, __file__, namespace], stdout=subprocess.PIPE, text=True
         )
@@ -101,17 +115,17 @@ def test_20_khz_of_commands_for_10_s_keep_missed_cycles_under_1_pct_and_the_last
                 if publisher.poll() is None:
                     publisher.kill()
                     publisher.wait()
-    # each loop status covers the second before it: those of the flood's seconds
-    during = [values for at_s, values in loops if started + 1.0 <= at_s <= ended + 1.0]
-    cycles = sum(int(values['cycles']) for values in during)
-    missed = sum(int(values['missed_cycles']) for values in during)
-    missed_pct = 100.0 * missed / (cycles + missed)
-    print(
+    cycles, missed, flooded_pct, seconds = missed_pct(loops, started, ended + 1.0)
+    figures = (
         f'flood: {sent} commands in {took_s:.2f} s ({sent / took_s:.0f} Hz); the loop ran '
-        f'{cycles} cycles and missed {missed} ({missed_pct:.2f} %)'
+        f'{cycles} cycles and missed {missed} ({flooded_pct:.2f} %); without a flood before it '
+        f'{quiet[0]} and {quiet[1]} ({quiet[2]:.2f} %)'
     )
-    assert cycles > 0.9 * 400.0 * (len(during) - 1), (cycles, len(during))
-    assert missed_pct < 1.0, (cycles, missed)
+    print(figures)
+    if quiet[2] >= 1.0:
+        pytest.skip(f'the machine misses cycles without a flood too: {figures}')
+    assert cycles > 0.9 * 400.0 * seconds, figures  # the loop kept its rate, a status a second
+    assert flooded_pct < 1.0, figures
 
 
 if __name__ == '__main__':

@@ -254,11 +254,13 @@ def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished
         'process has died' not in output
         and output.count('process has finished cleanly') == processes
     ), output
+    info = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     topics = {
-        t['topic_metadata']['name']: t['message_count']
-        for t in yaml.safe_load((bag / 'metadata.yaml').read_text())[
-            'rosbag2_bagfile_information'
-        ]['topics_with_message_count']
+        t['topic_metadata']['name']: t['message_count'] for t in info['topics_with_message_count']
     }
     assert topics.get(f'{namespace}/{STATE_TOPIC}', 0) > 0, topics
     assert topics.get(f'{namespace}/{STATUS_TOPIC}', 0) > 0, topics
+    # recorded on the cell's sim time (its <namespace>/clock): seconds since the simulator started,
+    # not all 0 as on a clock that never came (no duration), nor the epoch
+    start_s = info['starting_time']['nanoseconds_since_epoch'] * 1e-9
+    assert 0.0 <= start_s < 3600.0 and info['duration']['nanoseconds'] > 0, info['starting_time']
