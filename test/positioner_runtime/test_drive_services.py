@@ -16,6 +16,8 @@ def test_every_request_of_the_identifier_is_a_service_the_simulator_serves():
 def test_the_simulators_drive_sources_are_numbered_as_the_state_message_reports_them():
     assert {source.name: source.value for source in DriveSource} == {
         name: getattr(ActuatorState, name)
-        for name in ('CONTROLLER', 'CHARGE', 'DISCHARGE', 'HOLD')
+        for name in ('CONTROLLER', 'CHARGE', 'DISCHARGE', 'HOLD', 'FAIL_SAFE')
     }
-    assert {DriveSource(source) for source in DRIVE_SERVICES.values()} == set(DriveSource)
+    # Every source but FAIL_SAFE has its service; FAIL_SAFE only the simulator's fail action sets.
+    served = {DriveSource(source) for source in DRIVE_SERVICES.values()}
+    assert served == set(DriveSource) - {DriveSource.FAIL_SAFE}
