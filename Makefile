@@ -31,8 +31,14 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 demo: setup
 	$(RUN) positioner demo
 
+# The tests that start no ROS node (marker `ros`) on both cores, then the ROS tests one at a time:
+# they time live 400 Hz loops, which a test beside them on the other core would disturb. Both
+# parts run, whichever fails.
 test: lint setup
-	$(RUN) pytest test
+	status=0; \
+	$(RUN) pytest test -m 'not ros' -n 2 || status=$$?; \
+	$(RUN) pytest test -m ros || status=$$?; \
+	exit $$status
 
 # ruff (pinned in requirements.txt, configured in ruff.toml): pyflakes' and pycodestyle's checks,
 # line length 99, and the formatter's layout.

@@ -45,19 +45,19 @@ def context():
 
 @pytest.fixture
 def probe():
-    """An rclpy node of the test, spun in a background thread (multi-threaded executor)."""
+    """An rclpy node of the test, spun in a background thread (single-threaded executor).
+
+    Not the multi-threaded executor: its threads keep the GIL from the test's own thread, which
+    then polls, publishes and calls every 60 ms instead of every 2.5 ms (measured: 51 of 1,200
+    publishes in 3 s got through), so a wait for a forced drive outlasts its lease."""
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
 
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'probe_{uuid.uuid4().hex[:6]}', context=context)
-    executor = MultiThreadedExecutor(num_threads=3, context=context)
-    executor.add_node(node)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    stop, thread = _spin_in_thread(node, 'single')
     yield node
-    executor.shutdown(timeout_sec=2.0)
+    stop.set()
     thread.join(timeout=5.0)  # before the node and the context it spins are destroyed under it
     node.destroy_node()
     rclpy.try_shutdown(context=context)
@@ -145,22 +145,32 @@ def wait():
 
 class Services:
     """The probe's calls to the services under ``prefix`` (a namespace), each awaited: the
-    parameter services of any node there by its name, and any other service by its name."""
+    parameter services of any node there by its name, and any other service by its name.
+
+    One client per service, kept for the test: a client created for each call must be discovered
+    again each time (more than a second on a loaded machine, longer than a forcing lease), and
+    its first answer may be lost (below)."""
 
     def __init__(self, probe, prefix: str, available_s: float = 20.0) -> None:
-        self.probe, self.prefix, self.available_s = (
-            probe,
-            prefix,
-            available_s,
-        )  # available_s: discovery
+        self.probe, self.prefix = probe, prefix
+        self.available_s = available_s  # discovery of each service
+        self._clients: dict[tuple[type, str], object] = {}
+
+    def client(self, srv_type, name: str):
+        """The kept client of service ``name`` (under the prefix), found within available_s."""
+        key = (srv_type, name)
+        if key not in self._clients:
+            client = self.probe.create_client(srv_type, f'{self.prefix}/{name}')
+            assert client.wait_for_service(timeout_sec=self.available_s), f'{name} not available'
+            self._clients[key] = client
+        return self._clients[key]
 
     def call(self, srv_type, name: str, request, timeout_s: float = 10.0):
         """The response to ``request``. A parameter service's request (which does the same however
         often it arrives) is sent again every RESEND_S until one is answered: a server that found
         the client a moment ago may answer before its response writer knows the client's reader,
         and on a loaded machine that answer is lost. Any other request is sent once."""
-        client = self.probe.create_client(srv_type, f'{self.prefix}/{name}')
-        assert client.wait_for_service(timeout_sec=self.available_s), f'{name} not available'
+        client = self.client(srv_type, name)
         futures = [client.call_async(request)]
         deadline = time.monotonic() + timeout_s
         resend = srv_type.__module__.startswith('rcl_interfaces.srv')

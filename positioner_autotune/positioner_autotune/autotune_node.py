@@ -36,6 +36,7 @@ import yaml
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import (
     FloatingPointRange,
+    IntegerRange,
     ParameterDescriptor,
     ParameterType,
     ParameterValue,
@@ -49,7 +50,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from positioner_autotune.errors import AutotuneError, AutotuneNodeError
+from positioner_autotune.errors import AutotuneError, AutotuneNodeError, FailureReason
 from positioner_autotune.identification import (
     DriveRequest,
     IdentificationError,
@@ -79,13 +80,11 @@ from positioner_runtime.write_protect import declare_write_protect
 from positioner_msgs.srv import Autotune
 
 # The controller settings the autotune owns, pushed together; the mode is switched separately. The
-# time
-# constants scale the controller's diagnostics thresholds.
+# time constants scale the controller's diagnostics thresholds.
 IDENTIFIED_PARAMETERS = ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')
 TUNED_PARAMETERS = SETTINGS + IDENTIFIED_PARAMETERS
 # Longest wait for an experiment's first sample while a publisher of actuator/state is on the
-# graph:
-# discovery must run both ways before a best-effort sample flows (`_await_first_sample`).
+# graph: discovery must run both ways before a best-effort sample flows (`_await_first_sample`).
 MATCH_TIMEOUT_S = 10.0
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait
 # overflows).
@@ -93,6 +92,10 @@ MAX_WAIT_S = 3600.0
 #: The controller's mode during an experiment, and the one it must refuse experiments in.
 EXPERIMENT_MODE = 'manual'
 OUT_OF_SERVICE_MODE = 'out_of_service'
+#: Runs of the identification after one that lost readings (readings_retries): a host loaded for
+#: a moment gives a whole run a moment later; one loaded for good fails with the reason.
+DEFAULT_READINGS_RETRIES = 2
+MAX_READINGS_RETRIES = 5
 #: The parameters that are durations in (0, MAX_WAIT_S].
 SECONDS_PARAMETERS = ('stale_input_s', 'service_timeout_s', 'renew_period_s')
 #: The drive sources a lease covers: unless renewed, the actuator falls back to CONTROLLER.
@@ -390,6 +393,16 @@ class AutotuneNode(Node):
                 "actuator; under a third of the actuator's forcing_lease_s"
             ),
         )
+        self.declare_parameter(
+            'readings_retries',
+            DEFAULT_READINGS_RETRIES,
+            ParameterDescriptor(
+                description='run the identification again, up to this many times, when a span '
+                'that timed T_up or T_down missed readings (readings_lost: an overloaded host, a '
+                'lossy link); every other failure fails at once',
+                integer_range=[IntegerRange(from_value=0, to_value=MAX_READINGS_RETRIES, step=1)],
+            ),
+        )
         self._rules = self._load_rules(self.get_parameter('rules_file').value)
         self._pending_rules: Rules | None = None
         checked = self._validate_parameters(
@@ -401,6 +414,7 @@ class AutotuneNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         # Every refusal of a request, goal or write: a peer decides how many there are.
         self._refusals = RateLimitedLog(self.get_logger().warning)
+        self._readings_repeats = 0  # identification runs repeated after lost readings
         self._protection = declare_write_protect(self, self._refusals)  # last: its check first
 
         self._busy = threading.Lock()
@@ -561,6 +575,7 @@ class AutotuneNode(Node):
             'running': experiment is not None,
             'write_protect': str(self._protection.on).lower(),
             'refusals': self._refusals.count,
+            'readings_repeats': self._readings_repeats,
             'last_refusal': self._refusals.last or 'none',
             'last_result': 'none'
             if last is None
@@ -629,7 +644,7 @@ class AutotuneNode(Node):
                 return Outcome(False, refusal, controller_mode=str(previous['mode']))
             try:
                 self._enter_experiment_mode()
-                result = self._identify(
+                result, repeats = self._identify_vouched(
                     feedback, lambda: self._stopping.is_set() or cancelled(), method
                 )
                 settings = asdict(self._rules.settings(result.t_up_s, result.t_down_s, basis))
@@ -655,6 +670,11 @@ class AutotuneNode(Node):
                 f'{result.t_down_s:.3f} s; settings '
                 + ', '.join(f'{k} {v:.4g}' for k, v in settings.items())
                 + f' {verb}; controller {mode}'
+                + (
+                    f'; identified by run {repeats + 1}, the earlier lost readings'
+                    if repeats
+                    else ''
+                )
             )
             self.get_logger().info(message)
             return Outcome(True, message, result, settings, time.monotonic() - started, mode)
@@ -707,6 +727,30 @@ class AutotuneNode(Node):
         someone changed it from EXPERIMENT_MODE during the run (out of service): theirs wins."""
         current = self._controller_parameters(('mode',))['mode']
         return requested_mode if current == EXPERIMENT_MODE else current
+
+    def _identify_vouched(
+        self, feedback, cancelled, method: str
+    ) -> tuple[IdentificationResult, int]:
+        """The first identification whose timed spans missed no readings, and how many runs
+        before it did; up to readings_retries runs again, then the last readings_lost fails.
+
+        A span with a gap times its crossing from the readings either side of it (a starved
+        sampler gave T_up 6-17 % long): such a run is never a result, and an overloaded host
+        usually gives a whole run a moment later. Each run starts afresh from the stem where the
+        last one released it."""
+        retries, repeats = self.get_parameter('readings_retries').value, 0
+        while True:
+            try:
+                return self._identify(feedback, cancelled, method), repeats
+            except IdentificationError as err:
+                if err.reason != FailureReason.READINGS_LOST or repeats == retries or cancelled():
+                    raise
+                repeats += 1
+                self._readings_repeats += 1
+                self.get_logger().warning(
+                    f'identification run {repeats} of at most {retries + 1} lost readings, '
+                    f'running it again: {err.message}'
+                )
 
     def _identify(self, feedback, cancelled, method: str) -> IdentificationResult:
         """Run Algorithm 1 on the live samples; once driven, the actuator is released whatever

@@ -3,7 +3,13 @@ the controller takes the newest command once a control cycle, and the loop keeps
 whatever the commands' rate.
 
 The flood comes from a process of its own (the test's nodes would share its interpreter otherwise),
-one Python publisher as fast as it goes up to 20 kHz; the rate it reached is printed (``-s``).
+one Python publisher as fast as it goes up to 20 kHz; the rate it reached is printed (``-s``). It
+runs under SCHED_IDLE, on CPU time no other process wants: a peer floods from a machine of its own,
+and on two cores a publisher flat out at normal priority takes the cell's core as well (seen: 5.3 %
+missed, none without the flood), which measures the sharing of a CPU, not what the controller does
+with 20 kHz of commands. Their reception in the cell's process (the middleware's threads) is not
+favoured: that is the flood's cost to the cell. A machine without the idle core for it cannot show
+the flood, and the test is skipped with the rate it reached.
 The loop is first watched as long without a flood: a machine so loaded that the loop misses 1 % of
 its cycles even then cannot show what a flood costs, and the test is skipped with its figures.
 ``benchmarks/bench_command_flood.py`` measures the same with the controller's CPU.
@@ -11,6 +17,7 @@ its cycles even then cannot show what a flood costs, and the test is skipped wit
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -35,6 +42,7 @@ pytestmark = pytest.mark.ros
 FAST = 'AT63SR5 Air Torque'
 FLOOD_RATE_HZ = 20_000.0
 FLOOD_S = 10.0
+FLOOD_MIN_RATE_HZ = 0.9 * FLOOD_RATE_HZ  # below this the flood shows too little
 LAST_COMMAND_PCT = 37.25  # the flood's last command: none of the others is this
 
 
@@ -44,6 +52,7 @@ def flood(namespace: str) -> None:
     they took."""
     import rclpy
 
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # any user may lower its own
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('command_flood', namespace=namespace, context=context)
@@ -124,6 +133,8 @@ def test_20_khz_of_commands_for_10_s_keep_missed_cycles_under_1_pct_and_the_last
     print(figures)
     if quiet[2] >= 1.0:
         pytest.skip(f'the machine misses cycles without a flood too: {figures}')
+    if sent / took_s < FLOOD_MIN_RATE_HZ:
+        pytest.skip(f'no idle core for the flood to reach {FLOOD_MIN_RATE_HZ:.0f} Hz: {figures}')
     assert cycles > 0.9 * 400.0 * seconds, figures  # the loop kept its rate, a status a second
     assert flooded_pct < 1.0, figures
 

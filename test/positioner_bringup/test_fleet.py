@@ -3,6 +3,7 @@ it."""
 
 from __future__ import annotations
 
+import io
 import json
 import re
 import signal
@@ -11,8 +12,11 @@ import uuid
 
 import pytest
 from polling import interrupt_when
+from rclpy.qos import qos_profile_sensor_data
 
 from positioner_bringup.cell import Cell, cell_nodes
+from positioner_bringup.commands.autotune import confirm_stroking
+from positioner_bringup.errors import CommandError
 from positioner_bringup.fleet import (
     DISCOVERY_SETTLE_S,
     DISCOVERY_TIMEOUT_S,
@@ -22,8 +26,15 @@ from positioner_bringup.fleet import (
     table,
     watch_for_cells,
 )
+from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune as AutotuneSrv
-from positioner_runtime.names import AUTOTUNE, AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
+from positioner_runtime.names import (
+    AUTOTUNE,
+    AUTOTUNE_NODE,
+    CONTROLLER_NODE,
+    SIM_NODE,
+    STATE_TOPIC,
+)
 from positioner_sim.presets import preset_table
 
 # What a record holds: the cell, then the Autotune response's fields in the interface's order.
@@ -153,9 +164,57 @@ def plant(tmp_path, probe, wait):
 
 
 def autotune(*options: str, timeout_s: float = 240.0) -> subprocess.CompletedProcess:
+    """The command as a script runs it: its input not a terminal."""
     return subprocess.run(
-        ['positioner', 'autotune', *options], capture_output=True, text=True, timeout=timeout_s
+        ['positioner', 'autotune', *options],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        stdin=subprocess.DEVNULL,
     )
+
+
+class Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+@pytest.mark.parametrize(
+    ('answer', 'strokes'), [('y\n', True), ('yes\n', True), ('\n', False), ('n\n', False)]
+)
+def test_all_lists_what_it_found_and_strokes_it_only_on_a_yes_at_the_terminal(answer, strokes):
+    stderr = io.StringIO()
+    found = ['/valve_1', '/valve_2']
+    if strokes:
+        confirm_stroking(found, False, Terminal(answer), stderr)
+    else:
+        with pytest.raises(CommandError, match='not confirmed: no valve was stroked'):
+            confirm_stroking(found, False, Terminal(answer), stderr)
+    lines = stderr.getvalue().splitlines()
+    assert lines[:3] == [
+        '--all found 2 cells; each valve strokes over its whole travel:',
+        '  /valve_1',
+        '  /valve_2',
+    ]
+    assert lines[3] == 'stroke these 2 valves? [y/N] '
+
+
+def test_all_at_no_terminal_needs_yes_and_strokes_nothing_without_it(plant, probe, wait):
+    _, names = plant([FAST])
+    sources: set[int] = set()
+    probe.create_subscription(
+        ActuatorState,
+        f'/{names[0]}/{STATE_TOPIC}',
+        lambda msg: sources.add(msg.drive_source),
+        qos_profile_sensor_data,
+    )
+    assert wait(lambda: sources, 10.0), 'no actuator/state'
+    done = autotune('--all', '--no-apply')
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f'  /{names[0]}\n' in done.stderr
+    assert done.stderr.rstrip().endswith('--all strokes every valve it found: confirm with --yes')
+    assert 'autotuning' not in done.stdout
+    assert sources == {ActuatorState.CONTROLLER}, sources  # the states of the whole command
 
 
 def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, services, probe):
@@ -180,7 +239,7 @@ def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, service
 
 def test_all_discovers_the_cells_and_concurrency_1_runs_them_one_after_another(plant):
     _, names = plant([FAST, FAST])
-    done = autotune('--all', '--no-apply', '--concurrency', '1')
+    done = autotune('--all', '--yes', '--no-apply', '--concurrency', '1')
     assert done.returncode == 0, done.stdout + done.stderr
     lines = done.stdout.splitlines()
     assert lines[0] == 'autotuning 2 cells, at most 1 at once', done.stdout

@@ -39,6 +39,13 @@ TMPFS = '2m'
 FRAME_ID = 'x' * 4000  # about 4 kB a message: the 2 MiB are full within seconds
 ERROR_WITHIN_S = 2.0
 FULL_BELOW_BYTES = 16 * 1024  # free space of a file system that a write has just filled
+#: At most 200 messages a second, 0.8 MB/s: the disk fills in seconds, over several of the writer's
+#: flushes (threaded_writer.FLUSH_PERIOD_S), so what was flushed before the failing write is most
+#: of the disk.
+PUBLISH_PERIOD_S = 0.005
+#: At least a quarter of the disk's 2 MiB reads back: the writes since the last flush may be lost
+#: (up to a fifth of the disk at this rate), and sqlite3 may store a 4 kB message on two pages.
+KEPT_AT_LEAST_BYTES = 2**19
 
 
 @pytest.fixture
@@ -112,7 +119,7 @@ class Bench:
             message.header.frame_id = FRAME_ID
             self.publisher.publish(message)
             self.sent += 1
-            time.sleep(0.002)
+            time.sleep(PUBLISH_PERIOD_S)
 
 
 def messages_in_complete_chunks(file: Path) -> int:
@@ -186,9 +193,9 @@ def test_a_recorder_on_a_full_disk_reports_error_within_2_s_and_exits_non_zero(
     repair_bag(copy)
     with AnyReader([copy]) as reader:
         numbers = [reader.deserialize(raw, c.msgtype).travel_mm for c, _, raw in reader.messages()]
-    # Every message from the first on, none missing, at least half the disk's worth.
+    # Every message from the first on, none missing, and most of what the disk held.
     assert numbers == [float(number) for number in range(len(numbers))]
-    assert len(numbers) * len(FRAME_ID) > 2**20
+    assert len(numbers) * len(FRAME_ID) > KEPT_AT_LEAST_BYTES, len(numbers)
     if flushed is not None:
         assert len(numbers) >= flushed  # every chunk the file holds whole, and more
 
@@ -229,7 +236,7 @@ def test_a_full_queue_discards_counts_and_warns(tmp_path, context):
         for _ in range(sent):  # within the histories of the publisher and the subscription
             bench.publisher.publish(message)
         assert wait_for(lambda: recorder.received == sent, 30.0)
-        assert writing.is_set()
+        assert wait_for(writing.is_set, 10.0)  # the writer thread took the first one, and holds
         fits = QUEUE_BYTES_RANGE[0] // cost
         warning = (
             f'{sent - fits} messages discarded: the queue to the writer '

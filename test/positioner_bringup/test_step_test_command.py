@@ -102,7 +102,7 @@ def test_step_test_autotunes_an_actuator_given_by_its_geometry(capsys):
         ([*GOOD, '--rules', 'x.yaml'], '--rules needs --autotune'),
         (
             ['--autotune', '--rules', '/nonexistent.yaml'],
-            'cannot read rules file /nonexistent.yaml',
+            'rules file /nonexistent.yaml: cannot read it',
         ),
         ([*GOOD, '--replicas', '0'], r'replicas=0 must be >= 1'),
     ],

@@ -140,10 +140,9 @@ def test_another_encapsulation_is_read_by_rclpys_deserializer():
 @pytest.mark.parametrize(
     'data',
     [
-        *(
-            serialize_message(message_of(StateFields(1, 2, 'stem', 1.0, 2.0, 3.0, 0.5, 1)))[:n]
-            for n in range(0, 61)
-        ),
+        # every cut of a whole state; ours, not rclpy's bytes: rclpy leaves the padding before the
+        # first float64 uninitialised, and test ids must be the same in every process (xdist)
+        *(StateEncoder('stem').encode(1, 2, 1.0, 2.0, 3.0, 0.5, 1)[:n] for n in range(0, 61)),
         # a frame_id's length far beyond the bytes, and one of no bytes (not even its NUL)
         b'\x00\x01\x00\x00' + struct.pack('<iII', 1, 2, 2**31) + b'\x00' * 64,
         b'\x00\x01\x00\x00' + struct.pack('<iII', 1, 2, 0) + b'\x00' * 64,

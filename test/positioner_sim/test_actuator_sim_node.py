@@ -61,20 +61,24 @@ def calls(probe, namespace, services):
     return services(probe, namespace, available_s=10.0)
 
 
-def renewing(calls, predicate, period_s: float = 0.3):
-    """``predicate``, polled by a wait, which also renews the forcing's lease every ``period_s``
-    (without waiting for the answer), as the owner of a forced source does while it waits for the
-    stem."""
-    client = calls.probe.create_client(Trigger, f'{calls.prefix}/actuator/renew')
-    last = [time.monotonic()]
+def renewing(calls, period_s: float = 0.3):
+    """A wrapper of predicates polled by a wait that also renews the forcing's lease every
+    ``period_s`` (without waiting for the answer), as the owner of a forced source does while it
+    waits for the stem. The renewal service is found before this returns: a client found while
+    the lease runs may take longer than the lease on a loaded machine, and the forcing ends."""
+    client = calls.client(Trigger, 'actuator/renew')
+    last = [-math.inf]
 
-    def renew_and_check():
-        if time.monotonic() - last[0] >= period_s:
-            client.call_async(Trigger.Request())
-            last[0] = time.monotonic()
-        return predicate()
+    def while_renewing(predicate):
+        def renew_and_check():
+            if time.monotonic() - last[0] >= period_s:
+                client.call_async(Trigger.Request())
+                last[0] = time.monotonic()
+            return predicate()
 
-    return renew_and_check
+        return renew_and_check
+
+    return while_renewing
 
 
 def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
@@ -122,13 +126,16 @@ def test_charge_moves_the_stem_and_release_hands_it_back_to_the_drive_topic(
 ):
     resting = sim[-1][1]
     assert resting.drive_source == ActuatorState.CONTROLLER and resting.chamber_pressure_kpa < 5.0
+    while_renewing = renewing(calls)
     response = calls.call(Trigger, drive_service('charge'), Trigger.Request())
     assert response.success
     # Reverse action (air-to-open): charging raises the chamber pressure and opens the valve.
     assert wait(
-        lambda: sim[-1][1].drive_source == ActuatorState.CHARGE and sim[-1][1].drive == 1.0
+        while_renewing(
+            lambda: sim[-1][1].drive_source == ActuatorState.CHARGE and sim[-1][1].drive == 1.0
+        )
     )
-    assert wait(renewing(calls, lambda: sim[-1][1].travel_mm > resting.travel_mm + 10.0), 20.0)
+    assert wait(while_renewing(lambda: sim[-1][1].travel_mm > resting.travel_mm + 10.0), 20.0)
     charged = sim[-1][1]
     assert charged.chamber_pressure_kpa > 150.0
 

@@ -7,6 +7,7 @@ import argparse
 import json
 import math
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -45,6 +46,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--all',
         action='store_true',
         help='every cell on the graph (an autotune service of the type)',
+    )
+    fleet.add_argument(
+        '--yes',
+        action='store_true',
+        help='with --all: stroke the cells found without asking (needed when not at a terminal)',
     )
     fleet.add_argument('--file', type=Path, metavar='PLANT.yaml', help="the cells of a plant file")
     fleet.add_argument(
@@ -200,11 +206,31 @@ def fleet_namespaces(args: argparse.Namespace, node, executor) -> list[str]:
         if not found:
             raise CommandError(
                 f'--all: no cell on the graph in {DISCOVERY_TIMEOUT_S:g} s (no autotune service '
-                'found): '
-                'is a plant running?'
+                'found): is a plant running?'
             )
         named += found
+        confirm_stroking(found, args.yes)
     return list(dict.fromkeys(named))
+
+
+def confirm_stroking(found: list[str], yes: bool, stdin=None, stderr=None) -> None:
+    """Before --all strokes the valves it found: list them, and go on only if the user says yes
+    at the terminal (or gave --yes). Discovery finds whatever is on the domain, so its list can
+    hold a valve nobody meant to move; at no terminal without --yes nothing is stroked."""
+    stdin, stderr = stdin or sys.stdin, stderr or sys.stderr
+    listing = '\n'.join(f'  {namespace}' for namespace in found)
+    print(
+        f'--all found {len(found)} cells; each valve strokes over its whole travel:\n{listing}',
+        file=stderr,
+        flush=True,
+    )
+    if yes:
+        return
+    if not stdin.isatty():
+        raise CommandError('--all strokes every valve it found: confirm with --yes')
+    print(f'stroke these {len(found)} valves? [y/N] ', end='', file=stderr, flush=True)
+    if stdin.readline().strip().lower() not in ('y', 'yes'):
+        raise CommandError('not confirmed: no valve was stroked')
 
 
 def run_fleet(args: argparse.Namespace) -> int:
