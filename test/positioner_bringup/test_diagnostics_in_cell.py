@@ -32,11 +32,14 @@ from positioner_runtime.names import (
     STATUS_TOPIC,
 )
 from positioner_runtime.streams import STREAM_QOS
-from positioner_runtime.timestamps import stamp_s
+from positioner_runtime.timestamps import STAMP_TOLERANCE_S, stamp_s
 
 pytestmark = pytest.mark.ros
 
 FAST = 'AT63SR5 Air Torque'
+#: Sim time run before the simulator restarts: its new clock, from 0, stays that far behind the
+#: old one, time for the controller to find it and for the alarm to be shown.
+OLD_CLOCK_S = 20.0
 
 
 class DiagnosedCell:
@@ -264,7 +267,7 @@ def test_a_simulator_restarted_on_sim_time_restarts_the_diagnostics_and_they_sti
     simulator = 'positioner_sim/actuator_sim'
     # sim time runs a while, so that the restarted simulator's clock goes back further than the
     # test lasts after it (a core that ignored older samples would stay blind all that time)
-    assert wait(lambda: stamp_s(cell.statuses[-1].header.stamp) > 10.0, 40.0)
+    assert wait(lambda: stamp_s(cell.statuses[-1].header.stamp) > OLD_CLOCK_S, 60.0)
     processes.processes[simulator].kill()
     processes.processes[simulator].wait()  # (sim time stops with it: nothing goes stale)
     processes.processes[simulator] = subprocess.Popen(
@@ -274,8 +277,16 @@ def test_a_simulator_restarted_on_sim_time_restarts_the_diagnostics_and_they_sti
         stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT,
     )
-    # the new simulator's samples, on its new clock, run the loop
-    assert wait(lambda: stamp_s(cell.statuses[-1].header.stamp) < 3.0, 30.0)
-    assert not cell.statuses[-1].stale_input
+    # the new simulator's samples, on its new clock, run the loop: once the controller found the
+    # new clock's publisher (discovery, seconds on a loaded host; until then a sample more than
+    # stamp_tolerance_s behind its clock is refused), its statuses go back by more than that
+    back_from_s = stamp_s(cell.statuses[-1].header.stamp) - STAMP_TOLERANCE_S
+    assert wait(
+        lambda: (
+            not (last := cell.statuses[-1]).stale_input
+            and stamp_s(last.header.stamp) < back_from_s
+        ),
+        30.0,
+    ), cell.statuses[-1]
     cell.supply_alarm_within(3.0)
     assert wait(lambda: cell.loop_total('clock_resets_total') >= 1, 5.0)  # counted
