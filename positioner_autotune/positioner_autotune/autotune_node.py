@@ -734,10 +734,9 @@ class AutotuneNode(Node):
         """The first identification whose timed spans missed no readings, and how many runs
         before it did; up to readings_retries runs again, then the last readings_lost fails.
 
-        A span with a gap times its crossing from the readings either side of it (a starved
-        sampler gave T_up 6-17 % long): such a run is never a result, and an overloaded host
-        usually gives a whole run a moment later. Each run starts afresh from the stem where the
-        last one released it."""
+        A run with a gap in a timed span is never a result (``Identifier._check_readings`` says
+        why), and a host overloaded for a moment usually gives a whole run a moment later. Each
+        run starts afresh from the stem where the last one released it."""
         retries, repeats = self.get_parameter('readings_retries').value, 0
         while True:
             try:
