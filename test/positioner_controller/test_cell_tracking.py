@@ -6,7 +6,6 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64
 
@@ -14,8 +13,7 @@ from positioner_lab.closed_loop import WIDE_BAND_PCT
 from positioner_lab.metrics import OVERSHOOT_LIMIT_PCT, step_metrics
 from positioner_lab.virtual import identify_actuator
 from positioner_msgs.msg import PositionerStatus
-from positioner_runtime.diagnostics import values_of
-from positioner_runtime.names import COMMAND_TOPIC, DIAGNOSTICS_TOPIC, SIM_NODE, STATUS_TOPIC
+from positioner_runtime.names import COMMAND_TOPIC, SIM_NODE, STATUS_TOPIC
 from positioner_runtime.timestamps import stamp_s
 from positioner_sim.presets import load_preset
 
@@ -38,7 +36,7 @@ HAND_SET = {
 
 
 def test_a_10_pct_step_on_at63sr5_is_tracked_without_overshoot(
-    launch, fast_probe, namespace, wait
+    launch, fast_probe, namespace, wait, diagnostic_counts
 ):
     travel = identify_actuator(
         load_preset(ACTUATOR), noise=False
@@ -62,17 +60,8 @@ def test_a_10_pct_step_on_at63sr5_is_tracked_without_overshoot(
     fast_probe.create_subscription(
         PositionerStatus, f'{namespace}/{STATUS_TOPIC}', statuses.append, DEEP_QOS
     )
-    late: list[tuple[float, int]] = []  # (arrival, steps the simulator ran on an old drive)
-    fast_probe.create_subscription(
-        DiagnosticArray,
-        DIAGNOSTICS_TOPIC,
-        lambda msg: late.extend(
-            (time.monotonic(), int(values_of(s)['late_drive_steps']))
-            for s in msg.status
-            if s.name == f'{namespace}/{SIM_NODE}: actuator'
-        ),
-        10,
-    )
+    # (arrival, steps the simulator ran on an old drive in the second before)
+    late = diagnostic_counts(fast_probe, f'{namespace}/{SIM_NODE}: actuator', 'late_drive_steps')
     command = fast_probe.create_publisher(Float64, f'{namespace}/{COMMAND_TOPIC}', 10)
     assert wait(lambda: len(statuses) > 100 and not statuses[-1].stale_input, 20.0), (
         'the loop did not start'

@@ -7,7 +7,6 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
@@ -16,9 +15,7 @@ from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
 from positioner_msgs.msg import ActuatorState
-from positioner_runtime.diagnostics import values_of
 from positioner_runtime.names import (
-    DIAGNOSTICS_TOPIC,
     DRIVE_TOPIC,
     SIM_NODE,
     STATE_TOPIC,
@@ -81,18 +78,11 @@ def renewing(calls, period_s: float = 0.3):
     return while_renewing
 
 
-def test_state_is_published_at_400_hz_measured_over_5_s(launch, fast_probe, namespace, wait):
-    dropped: list[tuple[float, int]] = []  # (arrival, the simulator's steps_dropped so far)
-    fast_probe.create_subscription(
-        DiagnosticArray,
-        DIAGNOSTICS_TOPIC,
-        lambda msg: dropped.extend(
-            (time.monotonic(), int(values_of(s)['steps_dropped']))
-            for s in msg.status
-            if s.name == f'{namespace}/{SIM_NODE}: actuator'
-        ),
-        10,
-    )
+def test_state_is_published_at_400_hz_measured_over_5_s(
+    launch, fast_probe, namespace, wait, diagnostic_counts
+):
+    # (arrival, the simulator's steps_dropped so far)
+    dropped = diagnostic_counts(fast_probe, f'{namespace}/{SIM_NODE}: actuator', 'steps_dropped')
     states = start_sim(launch, fast_probe, namespace, wait)
     assert wait(lambda: dropped, 10.0), 'no diagnostics from actuator_sim'
     dropped_before = dropped[-1][1]
