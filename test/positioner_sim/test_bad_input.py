@@ -45,7 +45,9 @@ class Sim:
         )
         self.probe, self.held, self.driving = probe, Float64(data=math.nan), None
         self.states: list[tuple[float, ActuatorState]] = []
-        self.diagnostics: list[tuple[float, dict[str, str]]] = []
+        # (arrival, the status's values, when it was sent: the array's stamp, the simulator's
+        # wall clock)
+        self.diagnostics: list[tuple[float, dict[str, str], float]] = []
         probe.create_subscription(
             ActuatorState,
             f'{namespace}/{STATE_TOPIC}',
@@ -56,9 +58,10 @@ class Sim:
         self.drive = probe.create_publisher(Float64, f'{namespace}/{DRIVE_TOPIC}', 10)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        sent_s = stamp_s(msg.header.stamp)
         for status in msg.status:
             if status.name.startswith(f'{self.namespace}/{SIM_NODE}'):
-                self.diagnostics.append((time.monotonic(), values_of(status)))
+                self.diagnostics.append((time.monotonic(), values_of(status), sent_s))
 
     def keep_driving(self, drive: float, period_s: float = 0.02) -> None:
         """Publish ``drive`` every ``period_s`` from now on, as a live controller does (a drive
@@ -90,7 +93,7 @@ class Sim:
         stamps_s = [stamp_s(msg.header.stamp) for _, msg in self.states[start:]]
         return (len(stamps_s) - 1) / (stamps_s[-1] - stamps_s[0])
 
-    def diagnostics_after(self, t_s: float) -> list[tuple[float, dict[str, str]]]:
+    def diagnostics_after(self, t_s: float) -> list[tuple[float, dict[str, str], float]]:
         """The diagnostics that arrived after monotonic time ``t_s``."""
         return [d for d in self.diagnostics if d[0] > t_s]
 
@@ -223,7 +226,9 @@ def test_a_stalled_simulator_catches_up_to_1_s_in_full_drops_the_rest_and_carrie
         lambda: len(sim.diagnostics_after(resumed_s)) >= 4 or sim.process.poll() is not None, 20.0
     )
     assert sim.process.poll() is None, sim.process.communicate()[0][-2000:]
-    (t0, first), _, (t1, last) = sim.diagnostics_after(resumed_s)[1:4]
+    # Timed by when the simulator sent them, not by their arrival: the probe, busy with the
+    # catch-up's burst of states, may take one late (seen: a rate of 1.2 read off arrivals).
+    (_, first, t0), _, (_, last, t1) = sim.diagnostics_after(resumed_s)[1:4]
     sim_rate = (float(last['sim_time_s']) - float(first['sim_time_s'])) / (t1 - t0)
     assert sim_rate == pytest.approx(1.0, abs=0.05)
     dropped = int(last['steps_dropped']) - int(before['steps_dropped'])
