@@ -11,6 +11,8 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>  <!-- the player's clock -->
+  <exec_depend>rosgraph_msgs</exec_depend>
   <!-- not imported: the recorder loads the message classes of its DEFAULT_TOPICS by their type names -->
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>positioner_msgs</exec_depend>

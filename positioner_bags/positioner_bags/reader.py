@@ -9,6 +9,7 @@ declares.
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -22,9 +23,11 @@ from positioner_bags.metadata import METADATA_FILE
 from positioner_bags.repair import left_by_a_kill
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+
     from rosbags.typesys.store import Typestore
 
-__all__ = ['open_reader']
+__all__ = ['open_reader', 'read_bag']
 
 # rosbags' table of chunk decompressors, called with the chunk's data and the size it declares.
 for _compression in ('zstd', 'lz4'):
@@ -76,3 +79,32 @@ def open_reader(path: Path | str, default_typestore: Typestore | None = None) ->
     if not reader.is2:  # the *.bag rule
         reader.is2, reader.readers = True, [Reader(path)]
     return reader
+
+
+@contextlib.contextmanager
+def read_bag(path: Path | str, default_typestore: Typestore | None = None) -> Iterator[AnyReader]:
+    """The bag at ``path`` open for reading (see :func:`open_reader`), closed after the block.
+
+    Whatever rosbags or the file system raises on the way in becomes one BagError naming the path
+    and what is wrong, never what the file holds: rosbags' messages quote a malformed
+    metadata.yaml (its YAML parser shows the offending line), and a bag may come from anybody.
+    """
+    path = Path(path)
+    try:
+        reader = open_reader(path, default_typestore=default_typestore)
+        reader.open()
+    except BagError:
+        raise
+    except OSError as err:  # permission denied, a folder where a file was expected, ...
+        raise BagError(
+            f'{err.filename or path}: cannot read it: {err.strerror or type(err).__name__}'
+        ) from None
+    except Exception as err:  # noqa: BLE001 - rosbags raises anything on malformed metadata
+        raise BagError(
+            f'{path} is not a readable rosbag2 bag: its metadata.yaml or a storage file is '
+            f'malformed ({type(err).__name__})'
+        ) from None
+    try:
+        yield reader
+    finally:
+        reader.close()

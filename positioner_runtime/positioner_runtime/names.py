@@ -20,6 +20,7 @@ __all__ = [
     'DIAGNOSTICS_TOPIC',
     'DRIVE_TOPIC',
     'MANUAL_DRIVE_TOPIC',
+    'PLAYER_NODE',
     'RECORDER_NODE',
     'SIGNATURE_CANCEL_SERVICE',
     'SIGNATURE_SERVICE',
@@ -63,6 +64,8 @@ SIM_NODE = 'actuator_sim'
 CONTROLLER_NODE = 'positioner_controller'
 AUTOTUNE_NODE = 'positioner_autotune'
 RECORDER_NODE = 'bag_recorder'
+#: ``positioner bag play``'s node: it publishes a bag's topics under their recorded names.
+PLAYER_NODE = 'bag_player'
 
 
 def drive_service(name: str) -> str:

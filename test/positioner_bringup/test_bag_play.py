@@ -1,0 +1,247 @@
+"""``positioner bag play`` on the graph: the bag's bytes under their remapped names with the
+recorded QoS and the bag's clock; Ctrl-C ends it with status 0; and a recorded autotune, replayed
+into a fresh domain and recorded again, is analysed to the same time constants."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import uuid
+
+import pytest
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
+
+from positioner_bags import BagWriter
+from positioner_bringup.cli import main
+from positioner_msgs.msg import ActuatorState
+from positioner_runtime.node_main import CLOCK_QOS
+from positioner_runtime.names import (
+    AUTOTUNE_NODE,
+    CONTROLLER_NODE,
+    SIM_NODE,
+    STATE_TOPIC,
+    STATUS_TOPIC,
+)
+
+pytestmark = pytest.mark.ros
+
+STATES = 400  # 1 s at 400 Hz
+PERIOD_NS = 2_500_000
+START_NS = 1_800_000_000_000_000_000
+LATCHED = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+# A process on a loaded machine: discovery and start-up take seconds.
+START_TIMEOUT_S = 60.0
+
+
+def unique(prefix: str) -> str:
+    return f'/{prefix}_{uuid.uuid4().hex[:8]}'
+
+
+@pytest.fixture
+def small_bag(tmp_path):
+    """1 s of numbered states (travel_mm 0, 1, ...; best effort, as recorded from the simulator)
+    and one latched status (transient local) in the namespace /cell."""
+    from rclpy.serialization import serialize_message
+
+    from positioner_bringup.recorder_node import bag_qos
+
+    bag = tmp_path / 'small'
+    with BagWriter(bag) as writer:
+        writer.add_topic(
+            f'/cell/{STATE_TOPIC}',
+            'positioner_msgs/msg/ActuatorState',
+            [bag_qos(qos_profile_sensor_data)],
+        )
+        writer.add_topic(f'/cell/{STATUS_TOPIC}', 'std_msgs/msg/Float64', [bag_qos(LATCHED)])
+        writer.write(f'/cell/{STATUS_TOPIC}', serialize_message(Float64(data=42.0)), START_NS)
+        for index in range(STATES):
+            data = serialize_message(ActuatorState(travel_mm=float(index)))
+            writer.write(f'/cell/{STATE_TOPIC}', data, START_NS + index * PERIOD_NS)
+    return bag
+
+
+def test_play_publishes_the_bags_bytes_remapped_with_its_qos_and_clock_and_stops_on_ctrl_c(
+    small_bag, fast_probe, wait
+):
+    bag = small_bag
+    target = unique('replayed')
+    foreign: list[ActuatorState] = []
+    statuses: list[float] = []
+    clock_ns: list[int] = []
+    run = {'last': -1, 'length': 0, 'longest': 0}
+
+    def receive(state: ActuatorState) -> None:
+        """Follow the longest run of states in bag order from the first: a whole pass is 400.
+        (Compared by content: the middleware pads the bytes it delivers to a multiple of 4.)"""
+        index = int(state.travel_mm)
+        if index != state.travel_mm or not 0 <= index < STATES:
+            foreign.append(state)
+            return
+        run['length'] = run['length'] + 1 if index == run['last'] + 1 else int(index == 0)
+        run['last'], run['longest'] = index, max(run['longest'], run['length'])
+
+    fast_probe.create_subscription(
+        ActuatorState, f'{target}/{STATE_TOPIC}', receive, qos_profile_sensor_data
+    )
+    fast_probe.create_subscription(
+        Clock,
+        f'{target}/clock',
+        lambda msg: clock_ns.append(msg.clock.sec * 10**9 + msg.clock.nanosec),
+        CLOCK_QOS,
+    )
+    player = subprocess.Popen(
+        [
+            'positioner',
+            'bag',
+            'play',
+            str(bag),
+            '--loop',
+            '--remap',
+            f'/cell:={target}',
+            '--clock',
+            '-n',
+            target,
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        # Looping: a whole pass in order within a few passes (a best-effort sample may be lost).
+        assert wait(lambda: run['longest'] == STATES, START_TIMEOUT_S), (run, len(foreign))
+        assert not foreign  # the bag's bytes, as recorded
+        publishers = fast_probe.get_publishers_info_by_topic(f'{target}/{STATE_TOPIC}')
+        assert [p.qos_profile.reliability for p in publishers] == [ReliabilityPolicy.BEST_EFFORT]
+        (status_publisher,) = fast_probe.get_publishers_info_by_topic(f'{target}/{STATUS_TOPIC}')
+        assert status_publisher.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        # A late joiner gets the latched status, as it would from the recorded publisher.
+        fast_probe.create_subscription(
+            Float64, f'{target}/{STATUS_TOPIC}', lambda msg: statuses.append(msg.data), LATCHED
+        )
+        assert wait(lambda: statuses, START_TIMEOUT_S) and statuses[0] == 42.0
+        assert wait(lambda: len(clock_ns) >= 10, START_TIMEOUT_S)
+        assert all(START_NS <= ns <= START_NS + STATES * PERIOD_NS for ns in clock_ns)
+    finally:
+        player.send_signal(signal.SIGINT)
+        out, err = player.communicate(timeout=30)
+    assert player.returncode == 0, out + err
+    assert 'Traceback' not in err, err
+    assert out.startswith(f'{bag}: ') and out.rstrip().endswith('(stopped)'), out
+
+
+def test_play_refuses_bad_options_in_one_line(small_bag, capsys, tmp_path):
+    bag = small_bag
+    for args, expected in (
+        (['--start-offset', '5'], 'start offset 5.0 s is outside the bag (0 to 0.998 s)'),
+        (['--topics', '/other'], 'not in the bag: /other'),
+        (['--remap', 'cell:=/x'], "remap 'cell:=/x' is not FROM:=TO"),
+    ):
+        assert main(['bag', 'play', str(bag), *args]) == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith('positioner bag play: ') and expected in err, err
+        assert err.count('\n') == 1
+    assert main(['bag', 'play', str(tmp_path / 'nothing')]) == 2
+    assert 'no bag at' in capsys.readouterr().err
+
+
+# --- end to end ----------------------------------------------------------------------------------
+ACTUATOR = 'AT63SR5 Air Torque'  # Table 2: T_up 0.11 s, T_down 0.25 s; its autotune takes seconds
+
+
+def analyzed(bag) -> dict:
+    """The one experiment ``positioner analyze --json`` finds in ``bag``."""
+    done = subprocess.run(
+        ['positioner', 'analyze', str(bag), '--json'], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    (experiment,) = json.loads(done.stdout)['experiments']
+    assert experiment['ok'], experiment
+    return experiment
+
+
+def fresh_domain_env() -> dict[str, str]:
+    """This environment on another domain than the session's (and the recorded cell's)."""
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    other = random.SystemRandom().choice([d for d in range(1, 201) if d != domain])
+    return {**os.environ, 'ROS_DOMAIN_ID': str(other)}
+
+
+def test_an_autotune_replayed_into_a_fresh_domain_and_recorded_again_analyses_the_same(
+    tmp_path, probe, wait
+):
+    namespace, original = unique('cell'), tmp_path / 'original'
+    cell = subprocess.Popen(
+        ['positioner', 'cell', '-n', namespace, '--actuator', ACTUATOR, '--record', str(original)],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        nodes = {(node, namespace) for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)}
+        assert wait(lambda: nodes <= set(probe.get_node_names_and_namespaces()), START_TIMEOUT_S)
+        tuned = subprocess.run(
+            ['positioner', 'autotune', '-n', namespace, '--json'],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=240,
+        )
+        assert tuned.returncode == 0, tuned.stdout + tuned.stderr
+    finally:
+        cell.send_signal(signal.SIGINT)
+        output, _ = cell.communicate(timeout=60)
+    assert cell.returncode == 0, output
+    before = analyzed(original)
+
+    # Replayed under another namespace into a domain of its own, while `positioner record`
+    # records it there.
+    env, replayed, again = fresh_domain_env(), unique('replayed'), tmp_path / 'again'
+    recorder = subprocess.Popen(
+        ['positioner', 'record', '-o', str(again), '-n', replayed],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        import rclpy
+
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=int(env['ROS_DOMAIN_ID']))
+        watcher = rclpy.create_node('watcher', context=context)
+        try:
+            # The recorder subscribes its typed topics at once: once they are on the graph, the
+            # replay's publishers match them as they appear.
+            assert wait(
+                lambda: watcher.get_subscriptions_info_by_topic(f'{replayed}/{STATE_TOPIC}'),
+                START_TIMEOUT_S,
+            ), 'the recorder did not subscribe'
+        finally:
+            watcher.destroy_node()
+            rclpy.try_shutdown(context=context)
+        played = subprocess.run(
+            ['positioner', 'bag', 'play', str(original), '--remap', f'{namespace}:={replayed}'],
+            env=env,
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert played.returncode == 0, played.stdout + played.stderr
+    finally:
+        recorder.send_signal(signal.SIGINT)
+        output, _ = recorder.communicate(timeout=60)
+    assert recorder.returncode == 0, output
+    after = analyzed(again)
+    for key in ('t_up_s', 't_down_s'):
+        assert after[key] == pytest.approx(before[key], rel=0.01), (key, before, after)
