@@ -4,8 +4,10 @@
 (what a bag directory holds), ``storage`` (rosbags' MCAP and sqlite3 storages with what rosbag2
 adds), ``writer`` (``BagWriter``), ``threaded_writer`` (a writer fed from any thread, flushed so
 that a kill loses at most half a second), ``repair`` (what a kill left, made a complete bag),
-``reader`` (``open_reader``), ``stats`` (a recording's counts per topic), ``errors``. Used by the
-live recorder (positioner_bringup) and the offline analysis (positioner_lab).
+``reader`` (``open_reader``, ``read_bag``), ``info`` (what ``ros2 bag info`` tells, as data),
+``playback`` (the replay's timing core: when each message goes out, and on which topic), ``stats``
+(a recording's counts per topic), ``errors``. Used by the live recorder, the bag commands
+(positioner_bringup) and the offline analysis (positioner_lab).
 """
 
 from __future__ import annotations

@@ -83,7 +83,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--topics',
         nargs='+',
         metavar='TOPIC',
-        help="replay only these topics, named as in the bag (`positioner bag info` lists them)",
+        help='replay only these topics, named as in the bag (`positioner bag info` lists them; '
+        'name BAG first, as this takes every name after it)',
     )
     play.add_argument(
         '--remap',
@@ -92,7 +93,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar='FROM:=TO',
         help='publish a topic, or every topic under a namespace, under another name: '
         '/valve_01:=/valve_02 moves a whole cell, /valve_01/actuator/state:=/state one topic '
-        '(absolute names; the first rule that matches a topic applies)',
+        '(absolute names; the first rule that matches a topic applies; name BAG first)',
     )
     play.add_argument(
         '--clock',
