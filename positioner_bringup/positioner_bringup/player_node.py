@@ -84,16 +84,25 @@ def publisher_qos(qos: ReplayQos) -> QoSProfile:
     )
 
 
+def _in_terminal_foreground() -> bool:
+    """stdin is a terminal, the controlling one of this process, which is in its foreground."""
+    try:
+        fd = sys.stdin.fileno()
+        return os.isatty(fd) and os.tcgetpgrp(fd) == os.getpgrp()
+    except (AttributeError, OSError, ValueError):  # no stdin, a replaced one, no controlling tty
+        return False
+
+
 @contextlib.contextmanager
 def _space_pauses(controls: PlayControls, stop: StopRequest) -> Iterator[None]:
     """While inside, the space key toggles the pause, if stdin is the terminal and this process
     is in its foreground (a background read would stop the process with SIGTTIN). The terminal is
     in cbreak mode meanwhile (keys arrive one at a time, Ctrl-C still signals) and restored after.
     """
-    fd = sys.stdin.fileno() if sys.stdin is not None else -1
-    if fd < 0 or not os.isatty(fd) or os.tcgetpgrp(fd) != os.getpgrp():
+    if not _in_terminal_foreground():
         yield
         return
+    fd = sys.stdin.fileno()
     saved = termios.tcgetattr(fd)
     done = threading.Event()
 

@@ -4,11 +4,15 @@ into a fresh domain and recorded again, is analysed to the same time constants."
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import pty
 import random
 import signal
 import subprocess
+import threading
+import time
 import uuid
 
 import pytest
@@ -17,7 +21,6 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
 from positioner_bags import BagWriter
-from positioner_bringup.cli import main
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.node_main import CLOCK_QOS
 from positioner_runtime.names import (
@@ -137,19 +140,94 @@ def test_play_publishes_the_bags_bytes_remapped_with_its_qos_and_clock_and_stops
     assert out.startswith(f'{bag}: ') and out.rstrip().endswith('(stopped)'), out
 
 
-def test_play_refuses_bad_options_in_one_line(small_bag, capsys, tmp_path):
-    bag = small_bag
+class Terminal:
+    """A command run at a terminal of its own (a pty it controls, in its foreground), as a user
+    starts it: what it prints is collected by a reader thread."""
+
+    def __init__(self, *command: str) -> None:
+        self.pid, self.fd = pty.fork()
+        if self.pid == 0:  # the child: the pty is its controlling terminal
+            os.execvp(command[0], list(command))
+        self.output = b''
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        with contextlib.suppress(OSError):  # EIO once the child has closed the terminal
+            while chunk := os.read(self.fd, 4096):
+                self.output += chunk
+
+    def type(self, keys: bytes) -> None:
+        os.write(self.fd, keys)
+
+    def wait(self, timeout_s: float) -> int:
+        """The exit status once the command ended (a signal: its negative number)."""
+        deadline = time.monotonic() + timeout_s
+        while (done := os.waitpid(self.pid, os.WNOHANG))[0] == 0:
+            assert time.monotonic() < deadline, self.output.decode(errors='replace')
+            time.sleep(0.05)  # polling the exit of a process: no event to wait on
+        self._reader.join(timeout=5.0)
+        os.close(self.fd)
+        return os.waitstatus_to_exitcode(done[1])
+
+
+def test_at_a_terminal_space_pauses_and_resumes_and_ctrl_c_stops_with_status_0(
+    small_bag, fast_probe, wait
+):
+    target = unique('paused')
+    clock_ns: list[int] = []
+    fast_probe.create_subscription(
+        Clock,
+        f'{target}/clock',
+        lambda msg: clock_ns.append(msg.clock.sec * 10**9 + msg.clock.nanosec),
+        CLOCK_QOS,
+    )
+    status = None
+    terminal = Terminal(
+        'positioner', 'bag', 'play', str(small_bag), '--loop', '--clock', '100', '-n', target
+    )
+    try:
+        assert wait(lambda: len(set(clock_ns)) >= 10, START_TIMEOUT_S), terminal.output
+        terminal.type(b' ')
+        assert wait(lambda: b'paused' in terminal.output, START_TIMEOUT_S), terminal.output
+        # Paused: the clock goes on ticking, at the bag time of the pause.
+        ticks = len(clock_ns)
+        assert wait(lambda: len(clock_ns) >= ticks + 20, START_TIMEOUT_S)
+        assert len(set(clock_ns[ticks + 5 :])) == 1, clock_ns[ticks:]
+        terminal.type(b' ')
+        assert wait(lambda: b'resumed' in terminal.output, START_TIMEOUT_S), terminal.output
+        ticks = len(clock_ns)
+        assert wait(lambda: len(set(clock_ns[ticks:])) >= 10, START_TIMEOUT_S)
+        terminal.type(b'\x03')  # Ctrl-C: the terminal sends SIGINT to its foreground
+        status = terminal.wait(30.0)
+    finally:
+        if status is None:  # failed on the way: no process left behind
+            os.kill(terminal.pid, signal.SIGKILL)
+            terminal.wait(30.0)
+    output = terminal.output.decode(errors='replace')
+    assert status == 0, output
+    assert 'Traceback' not in output and '(stopped)' in output, output
+
+
+def test_play_refuses_bad_options_in_one_line(small_bag, tmp_path):
+    """As a user runs it (in a process of its own: play makes the stop signals its own)."""
     for args, expected in (
-        (['--start-offset', '5'], 'start offset 5.0 s is outside the bag (0 to 0.998 s)'),
-        (['--topics', '/other'], 'not in the bag: /other'),
-        (['--remap', 'cell:=/x'], "remap 'cell:=/x' is not FROM:=TO"),
+        ([str(small_bag), '--start-offset', '5'], 'start offset 5.0 s is outside the bag (0 to'),
+        ([str(small_bag), '--topics', '/other'], 'not in the bag: /other'),
+        ([str(small_bag), '--remap', 'cell:=/x'], "remap 'cell:=/x' is not FROM:=TO"),
+        ([str(tmp_path / 'nothing')], 'no bag at'),
     ):
-        assert main(['bag', 'play', str(bag), *args]) == 2, args
-        err = capsys.readouterr().err
+        done = subprocess.run(
+            ['positioner', 'bag', 'play', *args],
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert done.returncode == 2 and done.stdout == '', (args, done.stdout + done.stderr)
+        err = done.stderr
         assert err.startswith('positioner bag play: ') and expected in err, err
-        assert err.count('\n') == 1
-    assert main(['bag', 'play', str(tmp_path / 'nothing')]) == 2
-    assert 'no bag at' in capsys.readouterr().err
+        assert err.count('\n') == 1, err
 
 
 # --- end to end ----------------------------------------------------------------------------------

@@ -158,6 +158,9 @@ def run_play(args: argparse.Namespace) -> int:
     from positioner_bringup.player_node import play_bag
     from positioner_runtime.node_main import ignore_stop_signals
 
+    # Signals do nothing but while the replay runs (it stops on them): one arriving as it ends,
+    # a terminal's second Ctrl-C, must not turn a clean stop into a KeyboardInterrupt.
+    ignore_stop_signals()
     try:
         options = PlayOptions(
             rate=args.rate,
@@ -169,8 +172,6 @@ def run_play(args: argparse.Namespace) -> int:
         report = play_bag(Path(args.bag), options, clock_hz=args.clock, namespace=args.namespace)
     except BagError as err:
         raise CommandError(str(err)) from err
-    finally:
-        ignore_stop_signals()  # the replay is over: a second Ctrl-C must not cut the exit short
     loops = f' in {report.loops_completed} passes' if args.loop else ''
     print(
         f'{args.bag}: {report.messages_sent} messages played{loops}'
