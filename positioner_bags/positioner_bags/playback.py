@@ -28,6 +28,7 @@ __all__ = [
     'DEFAULT_DEPTH',
     'MAX_WAIT_S',
     'BagMessage',
+    'ClockOutlet',
     'PlayControls',
     'PlayOptions',
     'PlayReport',
@@ -72,6 +73,13 @@ class PlayOptions(NamedTuple):
     loop: bool = False
     topics: frozenset[str] | None = None
     remaps: tuple[Remap, ...] = ()
+
+
+class ClockOutlet(NamedTuple):
+    """Where the bag's time goes, and how often: ``publish(bag_time_ns)`` every ``period_s``."""
+
+    period_s: float
+    publish: Callable[[int], None]
 
 
 class PlayReport(NamedTuple):
@@ -232,23 +240,22 @@ def play(
     stop: StopRequest,
     *,
     controls: PlayControls | None = None,
-    publish_clock: Callable[[int], None] | None = None,
-    clock_period_s: float = 0.025,
+    clock_outlet: ClockOutlet | None = None,
 ) -> PlayReport:
     """Send the bag's messages, each to the outlet of its topic, at their recorded spacing.
 
     ``messages(topics, from_ns)`` yields the bag's messages of ``topics`` logged at or after
     ``from_ns``, in log-time order (the reader); it is called again for each pass of a loop.
     ``outlets`` maps each bag topic to replay to the function that sends its bytes (the routes of
-    :func:`route`; a topic without one is skipped). ``publish_clock(bag_time_ns)`` is called every
-    ``clock_period_s`` of play time, also while paused (at the pause's bag time), so that a
-    subscriber on sim time sees the bag's time, and once before the first message. Returns when the
+    :func:`route`; a topic without one is skipped). ``clock_outlet`` gets the bag time every
+    period of play time, also while paused (the pause's bag time), so that a subscriber on sim
+    time sees the bag's time, and once before the first message. Returns when the
     bag (with ``loop``: never) is through, or within MAX_WAIT_S of ``stop`` being set.
     """
     controls = controls if controls is not None else PlayControls()
     from_ns = start_ns + round(options.offset_s * 1e9)
     timeline = Timeline(options.rate, from_ns, clock.now_s())
-    next_clock_s = -math.inf if publish_clock is not None else math.inf
+    next_clock_s = -math.inf if clock_outlet is not None else math.inf
     sent = loops = 0
     topics = frozenset(outlets)
     while True:
@@ -263,9 +270,9 @@ def play(
                 now_s = clock.now_s()
                 if controls.paused != timeline.paused:
                     (timeline.pause if controls.paused else timeline.resume)(now_s)
-                if now_s >= next_clock_s:
-                    publish_clock(timeline.bag_time_ns(now_s))
-                    next_clock_s = now_s + clock_period_s
+                if clock_outlet is not None and now_s >= next_clock_s:
+                    clock_outlet.publish(timeline.bag_time_ns(now_s))
+                    next_clock_s = now_s + clock_outlet.period_s
                 wait_s = math.inf if timeline.paused else timeline.due_s(log_time_ns) - now_s
                 if wait_s <= 0:
                     break

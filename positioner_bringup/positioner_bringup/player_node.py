@@ -32,6 +32,7 @@ from positioner_bags import BagError
 from positioner_bags.info import bag_info
 from positioner_bags.playback import (
     BagMessage,
+    ClockOutlet,
     PlayControls,
     PlayOptions,
     PlayReport,
@@ -183,8 +184,9 @@ def play_bag(
                             _MonotonicClock(),
                             stop,
                             controls=controls,
-                            publish_clock=publish_clock if clock_hz else None,
-                            clock_period_s=1.0 / clock_hz if clock_hz else 1.0,
+                            clock_outlet=ClockOutlet(1.0 / clock_hz, publish_clock)
+                            if clock_hz
+                            else None,
                         )
                     if not report.stopped:
                         for publisher in publishers.values():

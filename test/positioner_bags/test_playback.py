@@ -17,6 +17,7 @@ from positioner_bags import BagError
 from positioner_bags.playback import (
     MAX_WAIT_S,
     BagMessage,
+    ClockOutlet,
     PlayControls,
     PlayOptions,
     Remap,
@@ -140,8 +141,7 @@ def test_a_pause_stops_bag_time_and_the_rest_follows_at_its_spacing_after_the_re
     sent, _ = run(
         clock=clock,
         controls=controls,
-        publish_clock=lambda bag_ns: ticks.append((clock.now_s(), bag_ns)),
-        clock_period_s=0.1,
+        clock_outlet=ClockOutlet(0.1, lambda bag_ns: ticks.append((clock.now_s(), bag_ns))),
     )
     times = {data: t for _, t, data in sent}
     assert all(times[m.data] == pytest.approx(due_s(m), abs=TOLERANCE_S) for m in BAG[:31])
@@ -163,8 +163,9 @@ def test_the_clock_is_published_at_its_period_with_the_bag_time():
     run(
         PlayOptions(rate=2.0),
         clock=clock,
-        publish_clock=lambda bag_ns: ticks.append((clock.now_s() - begin_s, bag_ns)),
-        clock_period_s=0.025,
+        clock_outlet=ClockOutlet(
+            0.025, lambda bag_ns: ticks.append((clock.now_s() - begin_s, bag_ns))
+        ),
     )
     assert ticks[0] == (0.0, START_NS)  # before the first message
     gaps = [b[0] - a[0] for a, b in zip(ticks, ticks[1:])]
