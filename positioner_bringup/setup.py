@@ -14,6 +14,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
+        ('share/' + package_name + '/foxglove', glob('foxglove/*.json')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -27,6 +28,7 @@ setup(
             'positioner = positioner_bringup.cli:main',
             'bag_recorder = positioner_bringup.recorder_node:main',
             'plant_host = positioner_bringup.plant_host:main',
+            'foxglove_bridge = positioner_bringup.foxglove_node:main',
         ],
     },
 )

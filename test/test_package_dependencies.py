@@ -22,7 +22,8 @@ PYTHON_PACKAGES = sorted(p.parent.name for p in ROOT.glob('positioner_*/setup.py
 
 # The rosdep key of every top-level module the packages import, beyond the standard library and the
 # packages of this repository. ROS packages are their own key; the others are rosdistro's
-# rosdep/python.yaml keys (rosbags has no system package: its key installs it with pip).
+# rosdep/python.yaml keys (rosbags and foxglove-sdk have no system package: their keys install
+# them with pip).
 ROSDEP_KEY_OF_IMPORT = {
     **{
         name: name
@@ -43,6 +44,7 @@ ROSDEP_KEY_OF_IMPORT = {
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'rosbags': 'python3-rosbags-pip',
+    'foxglove': 'python3-foxglove-sdk-pip',
     'lz4': 'python3-lz4',
 }
 

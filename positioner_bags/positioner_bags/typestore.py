@@ -31,7 +31,14 @@ if TYPE_CHECKING:
     from rosbags.interfaces.typing import Typesdict
     from rosbags.typesys.store import Typestore
 
-__all__ = ['INTERFACE_PACKAGES', 'definition', 'ensure_type', 'jazzy_typestore', 'share_directory']
+__all__ = [
+    'INTERFACE_PACKAGES',
+    'definition',
+    'definition_encoding',
+    'ensure_type',
+    'jazzy_typestore',
+    'share_directory',
+]
 
 INTERFACE_PACKAGES = ('positioner_msgs',)
 IDL_SEPARATOR = '=' * 80 + '\n'
@@ -118,6 +125,11 @@ def definition(store: Typestore, msgtype: str) -> str:
     if msgtype.split('/')[1] == 'srv':
         return _idl_definition(store, msgtype)
     return store.generate_msgdef(msgtype, ros_version=2)[0]
+
+
+def definition_encoding(msgtype: str) -> str:
+    """The encoding of :func:`definition`'s text for ``msgtype``, as MCAP and Foxglove name it."""
+    return 'ros2idl' if msgtype.split('/')[1] == 'srv' else 'ros2msg'
 
 
 def _nested_types(store: Typestore, msgtype: str) -> Iterator[str]:

@@ -108,6 +108,14 @@ def generate_launch_description() -> LaunchDescription:
                 ),
             ),
             DeclareLaunchArgument(
+                'foxglove',
+                default_value='false',
+                description=(
+                    'true: also serve the cell to the Foxglove app on ws://127.0.0.1:8765, read '
+                    'only (foxglove_bridge, as `positioner cell --foxglove`)'
+                ),
+            ),
+            DeclareLaunchArgument(
                 'one_process',
                 default_value='false',
                 description=(
@@ -185,6 +193,13 @@ def generate_launch_description() -> LaunchDescription:
                         'write_protect': write_protect,
                     }
                 ],
+            ),
+            Node(
+                package='positioner_bringup',
+                executable='foxglove_bridge',
+                namespace=namespace,
+                condition=IfCondition(LaunchConfiguration('foxglove')),
+                parameters=[{'namespace': ParameterValue(namespace, value_type=str)}],
             ),
         ]
     )

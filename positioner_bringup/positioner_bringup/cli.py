@@ -22,6 +22,7 @@ COMMANDS: tuple[str, ...] = (
     'autotune',
     'record',
     'bag',
+    'foxglove',
     'analyze',
     'signature',
     'identify',

@@ -26,3 +26,8 @@ class HostError(BringupError, RuntimeError):
 
 class DemoError(BringupError, RuntimeError):
     """The demo cannot run as asked; the message says why and what to do."""
+
+
+class BridgeError(BringupError, ValueError):
+    """``positioner foxglove`` cannot serve as asked (an address that is none, a parameter name
+    that names no node); the message says why."""

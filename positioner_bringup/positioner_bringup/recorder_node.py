@@ -135,16 +135,18 @@ def message_class(msgtype: str) -> Any:
         raise BagError(f'type {msgtype!r} has no Python message class here: {err}') from err
 
 
-def recording_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
+def recording_qos(
+    publishers: Sequence[TopicEndpointInfo], depth: int = HISTORY_DEPTH
+) -> QoSProfile:
     """A subscription every publisher can serve: reliable and transient-local only if all of them
-    are."""
+    are; keeping ``depth`` messages (the Foxglove bridge keeps fewer than the recorder)."""
 
     def every(policy: str, value: object) -> bool:
         return all(getattr(publisher.qos_profile, policy) == value for publisher in publishers)
 
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=HISTORY_DEPTH,
+        depth=depth,
         reliability=ReliabilityPolicy.RELIABLE
         if every('reliability', ReliabilityPolicy.RELIABLE)
         else ReliabilityPolicy.BEST_EFFORT,

@@ -8,7 +8,9 @@ is empty can exhaust memory or time. Errors name the path and what is wrong with
 file holds.
 
 **Writes** land only on a new path or on a file positioner wrote itself. Every file written here
-carries a marker in itself: a first comment line in text, a ``tEXt`` chunk in a PNG. The marker
+carries a marker in itself: a first comment line in text, a ``tEXt`` chunk in a PNG, and in a
+format without comments (JSON) a string the writer places where the format allows one
+(:func:`embedded_marker`), whose hash is of the file with its own digits zeroed. The marker
 names the kind of file (``controller settings``, ``rules``, ``figure``, ...) and holds the SHA-256
 of the rest of the file. A file is positioner's to replace only while it carries the marker of the
 same kind and still matches its hash: one its user has edited since is theirs, and so is anything
@@ -42,6 +44,7 @@ __all__ = [
     'FileError',
     'NotOursError',
     'check_output',
+    'embedded_marker',
     'mark',
     'owner_kind',
     'read_bytes',
@@ -60,6 +63,11 @@ _TEXT_MARKER = re.compile(
     rb'# written by positioner: (?P<kind>[a-z][a-z -]*[a-z]); sha256 (?P<digest>[0-9a-f]{64})'
     rb' of the rest of this file [^\n]*'
 )
+_EMBEDDED_MARKER = re.compile(
+    rb'written by positioner: (?P<kind>[a-z][a-z -]*[a-z]); sha256 (?P<digest>[0-9a-f]{64})'
+    rb' of this file with these 64 digits zeroed'
+)
+_ZEROS = '0' * 64
 _PNG_MARKER = re.compile(rb'(?P<kind>[a-z][a-z -]*[a-z]); sha256 (?P<digest>[0-9a-f]{64})')
 # What the link of a new file may fail with on a file system without hard links (then: rename).
 _NO_LINKS = {errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK, errno.ENOSYS}
@@ -111,12 +119,27 @@ def _check_regular(path: str | Path, mode: int, size_bytes: int, cap_bytes: int)
 
 
 # --- markers ----------------------------------------------------------------------------------
+def embedded_marker(kind: str) -> str:
+    """The marker of ``kind`` for a text format without comments (a JSON layout): the writer puts
+    this string in the text where the format allows a string, and :func:`mark` fills in the hash of
+    the text."""
+    return (
+        f'written by positioner: {kind}; sha256 {_ZEROS} of this file with these 64 digits zeroed '
+        '(once edited, the file is yours: positioner leaves it alone)'
+    )
+
+
 def mark(data: str | bytes, kind: str) -> bytes:
     """``data`` with positioner's marker of ``kind``: text (str) gets a first comment line
-    (``#``, a comment in YAML and in the project's CSV), a PNG (bytes) a ``tEXt`` chunk after its
-    header."""
+    (``#``, a comment in YAML and in the project's CSV) unless it holds the
+    :func:`embedded_marker` of ``kind``, whose hash is then filled in; a PNG (bytes) a ``tEXt``
+    chunk after its header."""
     if not _KIND.fullmatch(kind):
         raise ValueError(f'kind {kind!r}: lower-case words, as "controller settings"')
+    if isinstance(data, str) and data.count(embedded_marker(kind)) == 1:
+        body = data.encode('utf-8')
+        zeroed = embedded_marker(kind).encode('ascii')
+        return body.replace(zeroed, zeroed.replace(_ZEROS.encode(), _digest(body).encode()))
     if isinstance(data, str):
         body = data.encode('utf-8')
         marker = (
@@ -148,6 +171,8 @@ def owner_kind(data: bytes) -> str | None:
     else:
         first, _, rest = data.partition(b'\n')
         found = _TEXT_MARKER.fullmatch(first)
+        if found is None and (found := _EMBEDDED_MARKER.search(data)) is not None:
+            rest = data[: found.start('digest')] + _ZEROS.encode() + data[found.end('digest') :]
     if found is None or found['digest'].decode() != _digest(rest):
         return None
     return found['kind'].decode()

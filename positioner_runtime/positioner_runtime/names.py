@@ -19,6 +19,7 @@ __all__ = [
     'CONTROLLER_NODE',
     'DIAGNOSTICS_TOPIC',
     'DRIVE_TOPIC',
+    'FOXGLOVE_NODE',
     'MANUAL_DRIVE_TOPIC',
     'PLAYER_NODE',
     'RECORDER_NODE',
@@ -66,6 +67,8 @@ AUTOTUNE_NODE = 'positioner_autotune'
 RECORDER_NODE = 'bag_recorder'
 #: ``positioner bag play``'s node: it publishes a bag's topics under their recorded names.
 PLAYER_NODE = 'bag_player'
+#: ``positioner foxglove``'s node: a Foxglove WebSocket server showing the cell's topics.
+FOXGLOVE_NODE = 'foxglove_bridge'
 
 
 def drive_service(name: str) -> str:

@@ -12,7 +12,7 @@ import argparse
 import signal
 from collections.abc import Callable
 
-from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
+from positioner_bringup.cell import Cell, NodeSpec, cell_nodes, namespace_path, plant_nodes
 from positioner_bringup.errors import CellError
 from positioner_bringup.errors import CommandError
 from positioner_bringup.commands.actuator_options import (
@@ -47,6 +47,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_storage_option(parser)
     add_write_protect_option(parser)
+    parser.add_argument(
+        '--foxglove',
+        action='store_true',
+        help='also serve the cell to the Foxglove app on ws://127.0.0.1:8765, read only (as '
+        '`positioner foxglove -n NAMESPACE` does)',
+    )
     parser.add_argument(
         '--process-per-node',
         action='store_true',
@@ -101,18 +107,31 @@ def run(args: argparse.Namespace) -> int:
         'write_protect': args.write_protect,
     }
     actuator = actuator_node_parameters(args)
+    # The Foxglove server of this cell, a process of its own as the recorder is.
+    foxglove = (
+        [
+            NodeSpec(
+                'positioner_bringup',
+                'foxglove_bridge',
+                {'namespace': namespace_path(args.namespace)},
+                follows_sim_time=False,
+            )
+        ]
+        if args.foxglove
+        else []
+    )
 
     def make_cell() -> (
         Cell
     ):  # run_until_stopped reports a namespace ROS refuses (CellError), in either layout
         if args.process_per_node:
             return Cell(
-                cell_nodes(actuator, **options),
+                cell_nodes(actuator, **options) + foxglove,
                 namespace=args.namespace,
                 use_sim_time=args.use_sim_time,
             )
         return Cell(
-            plant_nodes({args.namespace: actuator}, hosts=1, **options),
+            plant_nodes({args.namespace: actuator}, hosts=1, **options) + foxglove,
             use_sim_time=args.use_sim_time,
         )
 
