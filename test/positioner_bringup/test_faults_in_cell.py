@@ -416,6 +416,8 @@ def test_a_killed_controller_leaves_the_valve_vented_at_its_fail_position_with_a
         30.0,
     )
     assert abs(held_mm - x1_mm) > 0.3 * range_mm  # far from the fail position
+    # the stem can be there before the simulator's first status (1 Hz) has reached the probe
+    assert wait(lambda: cell.sim_diagnostics, 10.0), 'no /diagnostics from the simulator'
     assert cell.sim_values().get('fail_safe_trips') == '0'
     after = len(cell.states)
     cell.cell.processes[CONTROLLER_PROCESS].kill()

@@ -426,8 +426,11 @@ def test_the_default_status_rate_is_25_hz_with_one_more_at_each_command_change(s
     # within a few samples (counted, not timed: a loaded machine spaces them), far fewer than the
     # 16 of a status period
     shown_ns = stamp_ns(first.header.stamp)
-    assert shown_ns > sent_ns
-    assert sum(sent_ns < ns <= shown_ns for ns in probe.sent_ns) <= 8
+    # Either side of the command: the probe's timer thread stamps samples while this thread sends,
+    # so the first sample the controller takes after the command may be stamped before it (seen
+    # with the other core busy: 0.1 ms before).
+    early_ns, late_ns = sorted((sent_ns, shown_ns))
+    assert sum(early_ns < ns <= late_ns for ns in probe.sent_ns) <= 8
 
 
 def test_a_repeated_or_reordered_sample_is_no_control_cycle(start):
