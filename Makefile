@@ -31,14 +31,11 @@ $(BUILD_STAMP): $(VENV_STAMP) $(SOURCES)
 demo: setup
 	$(RUN) positioner demo
 
-# The tests that start no ROS node (marker `ros`) on both cores, then the ROS tests one at a time:
-# they time live 400 Hz loops, which a test beside them on the other core would disturb. Both
-# parts run, whichever fails.
+# Every test on both cores (pytest-xdist); the tests that share a module's cell go to one worker
+# together (test/conftest.py), and each worker has a ROS domain of its own. The ROS tests hold
+# beside a busy core, which the other worker is.
 test: lint setup
-	status=0; \
-	$(RUN) pytest test -m 'not ros' -n 2 || status=$$?; \
-	$(RUN) pytest test -m ros || status=$$?; \
-	exit $$status
+	$(RUN) pytest test -n 2 --dist loadgroup
 
 # ruff (pinned in requirements.txt, configured in ruff.toml): pyflakes' and pycodestyle's checks,
 # line length 99, and the formatter's layout.

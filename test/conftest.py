@@ -3,12 +3,15 @@ domains."""
 
 from __future__ import annotations
 
+import fcntl
 import os
 import random
 import subprocess
 import threading
 import time
 import uuid
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -21,9 +24,24 @@ REPO = Path(__file__).resolve().parents[1]
 RESEND_S = 2.0
 # Before rclpy loads: discovery on localhost only, and a domain of this session's own so that
 # concurrent test runs (and any other ROS graph on the machine) never see each other's topics.
+# pytest-xdist's workers inherit the session's domain and each takes the next ones (gw1: +1), so
+# that `positioner autotune --all` or a count of /diagnostics in one never sees the other's cells.
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(random.SystemRandom().randint(1, 200)))
+if 'PYTEST_XDIST_WORKER' in os.environ:
+    _worker = int(os.environ['PYTEST_XDIST_WORKER'].removeprefix('gw'))
+    os.environ['ROS_DOMAIN_ID'] = str(int(os.environ['ROS_DOMAIN_ID']) + _worker)
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist's ``--dist loadgroup`` (``make test``), the tests that share a fixture
+    wider than a test (a cell launched for the module) go to one worker together, so that it is
+    set up once; every other test goes to whichever worker is free."""
+    for item in items:
+        fixtures = item._fixtureinfo.name2fixturedefs.values()
+        if any(defs[-1].scope in ('class', 'module', 'package') for defs in fixtures):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
 
 
 @pytest.fixture
@@ -321,6 +339,32 @@ class Ros2Cli:
             self.command(*args), env=self.env(), capture_output=True, text=True, timeout=timeout_s
         )
 
+    def until(self, *args: str, expect: str, timeout_s: float = 60.0) -> str:
+        """``ros2 ARGS`` again until its output has ``expect`` (the nodes are still being
+        discovered); the output."""
+        outputs = []
+
+        def attempt() -> bool:
+            done = self.run(*args, timeout_s=timeout_s)
+            outputs.append(done.stdout + done.stderr)
+            return expect in outputs[-1]
+
+        assert wait_for(attempt, timeout_s, poll_s=0.5), outputs[-1]
+        return outputs[-1]
+
+    def until_each(
+        self, commands: Sequence[Sequence[str]], expect: str, timeout_s: float = 60.0
+    ) -> list[str]:
+        """``until`` of every command at once, their outputs in order: a call is mostly its
+        discovery wait (``--spin-time``) and takes a tenth of a core, so side by side they cost
+        the time of one."""
+        with ThreadPoolExecutor(len(commands)) as pool:
+            return list(
+                pool.map(
+                    lambda args: self.until(*args, expect=expect, timeout_s=timeout_s), commands
+                )
+            )
+
     def start(self, *args: str, output) -> subprocess.Popen:
         """``ros2 ARGS`` in a process group of its own, as a terminal starts it (Ctrl-C:
         ``os.killpg``)."""
@@ -345,13 +389,17 @@ def ros2cli() -> Ros2Cli:
     if not setup.is_file():
         pytest.skip(f'the upstream ros2 CLI is not beside this checkout: {setup} is absent')
     root = REPO / 'build' / 'ros2cli'  # a cache: `make clean` removes it with the rest of build/
-    done = subprocess.run(
-        [str(setup), str(REPO)],
-        env={**outside_env(), 'R2E_ROOT': str(root)},
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
+    root.parent.mkdir(parents=True, exist_ok=True)
+    # pytest-xdist's workers build it one at a time: the second finds it built
+    with (root.parent / 'ros2cli.lock').open('w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = subprocess.run(
+            [str(setup), str(REPO)],
+            env={**outside_env(), 'R2E_ROOT': str(root)},
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
     assert done.returncode == 0, done.stdout + done.stderr
     return Ros2Cli(root / 'env.sh')
 

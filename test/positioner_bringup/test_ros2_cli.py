@@ -63,20 +63,6 @@ def launched(request, ros2cli, tmp_path_factory):
         process.wait()
 
 
-def ros2_until(ros2cli, wait, *args: str, expect: str, timeout_s: float = 60.0) -> str:
-    """Run ``ros2 ARGS`` until its output contains ``expect`` (nodes are still being discovered);
-    the output."""
-    outputs = []
-
-    def attempt() -> bool:
-        done = ros2cli.run(*args, timeout_s=timeout_s)
-        outputs.append(done.stdout + done.stderr)
-        return expect in outputs[-1]
-
-    assert wait(attempt, timeout_s, poll_s=0.5), outputs[-1]
-    return outputs[-1]
-
-
 def test_every_launch_argument_has_a_description(ros2cli):
     done = ros2cli.run(*LAUNCH, '--show-args')
     assert done.returncode == 0, done.stdout + done.stderr
@@ -99,25 +85,18 @@ def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
     launched, ros2cli, probe, wait
 ):
     namespace, process, log, _, _ = launched
-    node = f'{namespace}/{SIM_NODE}'
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
-    assert 'Double value is: 2.0' in ros2_until(
-        ros2cli, wait, 'param', 'get', node, 'real_time_factor', *spin, expect='value is'
+    rate, *sim_times = ros2cli.until_each(
+        [('param', 'get', f'{namespace}/{SIM_NODE}', 'real_time_factor', *spin)]
+        + [
+            ('param', 'get', f'{namespace}/{name}', 'use_sim_time', *spin)
+            for name in (CONTROLLER_NODE, AUTOTUNE_NODE)
+        ],
+        expect='value is',
     )
-    for name in (CONTROLLER_NODE, AUTOTUNE_NODE):
-        assert 'Boolean value is: True' in ros2_until(
-            ros2cli,
-            wait,
-            'param',
-            'get',
-            f'{namespace}/{name}',
-            'use_sim_time',
-            *spin,
-            expect='value is',
-        )
-    echoed = ros2_until(
-        ros2cli,
-        wait,
+    assert 'Double value is: 2.0' in rate, rate
+    assert all('Boolean value is: True' in got for got in sim_times), sim_times
+    echoed = ros2cli.until(
         'topic',
         'echo',
         '--once',
@@ -149,39 +128,29 @@ def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
     assert process.poll() is None, log.read_text()
 
 
-def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(
-    launched, ros2cli, wait
-):
+def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(launched, ros2cli):
     namespace = launched[0]
-    for name in NODES:
-        node = f'{namespace}/{name}'
-        listed = ros2_until(
-            ros2cli,
-            wait,
-            'param',
-            'list',
-            node,
-            '--no-daemon',
-            '--spin-time',
-            '3',
-            expect='use_sim_time',
-        )
-        parameters = [line.strip() for line in listed.splitlines() if line.startswith('  ')]
-        described = ros2cli.run(
-            'param',
-            'describe',
-            node,
-            *parameters,
-            '--no-daemon',
-            '--spin-time',
-            '3',
-            '--timeout',
-            '10',
-        ).stdout
-        blocks = described.split('Parameter name: ')[1:]
-        assert sorted(block.split('\n')[0] for block in blocks) == sorted(parameters), described
+    spin = ('--no-daemon', '--spin-time', '3')
+    nodes = [f'{namespace}/{name}' for name in NODES]
+    listed = ros2cli.until_each(
+        [('param', 'list', node, *spin) for node in nodes], expect='use_sim_time'
+    )
+    parameters = [
+        [line.strip() for line in output.splitlines() if line.startswith('  ')]
+        for output in listed
+    ]
+    described = ros2cli.until_each(
+        [
+            ('param', 'describe', node, *names, *spin, '--timeout', '10')
+            for node, names in zip(nodes, parameters)
+        ],
+        expect='Parameter name: ',
+    )
+    for name, node, names, output in zip(NODES, nodes, parameters, described):
+        blocks = output.split('Parameter name: ')[1:]
+        assert sorted(block.split('\n')[0] for block in blocks) == sorted(names), output
         numeric = [block for block in blocks if re.search(r'Type: (integer|double)', block)]
-        assert numeric or name == RECORDER_NODE, described
+        assert numeric or name == RECORDER_NODE, output
         for block in numeric:
             assert 'Min value:' in block and 'Max value:' in block, f'{node}: {block}'
 
@@ -211,13 +180,11 @@ def test_a_late_topic_echo_of_the_status_keeps_up_and_reports_no_lost_message(
 
 
 def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps_the_old(
-    launched, ros2cli, wait
+    launched, ros2cli
 ):
     node = f'{launched[0]}/{CONTROLLER_NODE}'
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
-    refused = ros2_until(
-        ros2cli,
-        wait,
+    refused = ros2cli.until(
         'param',
         'set',
         node,
@@ -227,16 +194,10 @@ def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps
         expect='Setting parameter failed',
     )
     assert 'supply_lost_fraction < supply_low_fraction' in refused, refused
-    assert 'Double value is: 0.85' in ros2_until(
-        ros2cli,
-        wait,
-        'param',
-        'get',
-        node,
-        'diagnostics.supply_low_fraction',
-        *spin,
-        expect='value is',
+    kept = ros2cli.until(
+        'param', 'get', node, 'diagnostics.supply_low_fraction', *spin, expect='value is'
     )
+    assert 'Double value is: 0.85' in kept, kept
 
 
 def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished(launched, wait):

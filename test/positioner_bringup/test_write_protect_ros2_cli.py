@@ -59,86 +59,64 @@ def protected(request, ros2cli, tmp_path_factory):
             process.wait()
 
 
-def ros2_until(ros2cli, wait, *args: str, expect: str, timeout_s: float = 60.0) -> str:
-    """``ros2 ARGS`` until its output has ``expect`` (the nodes are being discovered); the
-    output."""
-    outputs = []
-
-    def attempt() -> bool:
-        done = ros2cli.run(*args, timeout_s=timeout_s)
-        outputs.append(done.stdout + done.stderr)
-        return expect in outputs[-1]
-
-    assert wait(attempt, timeout_s, poll_s=0.5), outputs[-1]
-    return outputs[-1]
-
-
 def test_the_launch_argument_is_described(ros2cli):
     done = ros2cli.run(*LAUNCH, '--show-args')
     assert f"'{PARAMETER}':" in done.stdout, done.stdout
 
 
 def test_ros2_param_set_is_refused_with_the_reason_and_cannot_lift_the_protection(
-    protected, ros2cli, wait
+    protected, ros2cli
 ):
     controller = f'{protected}/{CONTROLLER_NODE}'
-    for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE):
-        assert 'Boolean value is: True' in ros2_until(
-            ros2cli, wait, 'param', 'get', f'{protected}/{node}', PARAMETER, *SPIN, expect='is:'
-        )
-    refused = ros2_until(
-        ros2cli, wait, 'param', 'set', controller, 'kp', '5.0', *SPIN, expect='Setting parameter'
+    protections = ros2cli.until_each(
+        [
+            ('param', 'get', f'{protected}/{node}', PARAMETER, *SPIN)
+            for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)
+        ],
+        expect='is:',
     )
-    assert f'Setting parameter failed: {REASON_PREFIX}: setting kp refused' in refused, refused
-    lift = ros2_until(
-        ros2cli,
-        wait,
-        'param',
-        'set',
-        controller,
-        PARAMETER,
-        'false',
-        *SPIN,
+    assert all('Boolean value is: True' in got for got in protections), protections
+    refused, lift = ros2cli.until_each(
+        [
+            ('param', 'set', controller, 'kp', '5.0', *SPIN),
+            ('param', 'set', controller, PARAMETER, 'false', *SPIN),
+        ],
         expect='Setting parameter',
     )
+    assert f'Setting parameter failed: {REASON_PREFIX}: setting kp refused' in refused, refused
     assert 'Setting parameter failed' in lift and 'read-only' in lift, lift
-    assert 'Double value is: 9.6' in ros2_until(
-        ros2cli, wait, 'param', 'get', controller, 'kp', *SPIN, expect='is:'
+    kp, sim_time = ros2cli.until_each(
+        [
+            ('param', 'get', controller, 'kp', *SPIN),
+            ('param', 'get', controller, 'use_sim_time', *SPIN),
+        ],
+        expect='is:',
     )
-    assert 'Boolean value is: True' in ros2_until(
-        ros2cli, wait, 'param', 'get', controller, 'use_sim_time', *SPIN, expect='is:'
-    )
+    assert 'Double value is: 9.6' in kp, kp
+    assert 'Boolean value is: True' in sim_time, sim_time
 
 
-def test_ros2_service_call_and_action_send_goal_are_refused(protected, ros2cli, wait):
-    charge = ros2_until(
-        ros2cli,
-        wait,
-        'service',
-        'call',
-        f'{protected}/{drive_service("charge")}',
-        'std_srvs/srv/Trigger',
+def test_ros2_service_call_and_action_send_goal_are_refused(protected, ros2cli):
+    charge, autotune = ros2cli.until_each(
+        [
+            ('service', 'call', f'{protected}/{drive_service("charge")}', 'std_srvs/srv/Trigger'),
+            (
+                'service',
+                'call',
+                f'{protected}/{AUTOTUNE}',
+                'positioner_msgs/srv/Autotune',
+                '{apply: true}',
+            ),
+        ],
         expect='response:',
     )
     assert 'success=False' in charge and f'{REASON_PREFIX}: actuator/charge refused' in charge, (
         charge
     )
-    autotune = ros2_until(
-        ros2cli,
-        wait,
-        'service',
-        'call',
-        f'{protected}/{AUTOTUNE}',
-        'positioner_msgs/srv/Autotune',
-        '{apply: true}',
-        expect='response:',
-    )
     assert 'success=False' in autotune and f'{REASON_PREFIX}: autotune refused' in autotune, (
         autotune
     )
-    goal = ros2_until(
-        ros2cli,
-        wait,
+    goal = ros2cli.until(
         'action',
         'send_goal',
         f'{protected}/{AUTOTUNE}',
