@@ -29,7 +29,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import yaml
@@ -53,6 +53,7 @@ from std_srvs.srv import Trigger
 from positioner_autotune.errors import AutotuneError, AutotuneNodeError, FailureReason
 from positioner_autotune.identification import (
     DriveRequest,
+    IdentificationConfig,
     IdentificationError,
     IdentificationResult,
     Identifier,
@@ -92,10 +93,39 @@ MAX_WAIT_S = 3600.0
 #: The controller's mode during an experiment, and the one it must refuse experiments in.
 EXPERIMENT_MODE = 'manual'
 OUT_OF_SERVICE_MODE = 'out_of_service'
-#: Runs of the identification after one that lost readings (readings_retries): a host loaded for
-#: a moment gives a whole run a moment later; one loaded for good fails with the reason.
+#: Runs of the identification after one the identifier could not vouch for (readings_retries): a
+#: host loaded for a moment gives a whole run a moment later; one loaded for good fails with the
+#: reason.
 DEFAULT_READINGS_RETRIES = 2
 MAX_READINGS_RETRIES = 5
+#: The failures of a loaded host, run again: a timed span missed readings, or every step 7's charge
+#: came late or among missing readings. Every other failure is the valve's and fails at once.
+UNVOUCHED = frozenset((FailureReason.READINGS_LOST, FailureReason.CHARGE_LATE))
+#: The thresholds by which the identifier vouches for its timing, as parameters of this node: the
+#: IdentificationConfig fields (their defaults are its own), each with its upper limit and what it
+#: says. Sample periods are the sampler's median spacing (2.5 ms at 400 Hz).
+VOUCH_PARAMETERS: dict[str, tuple[float, str]] = {
+    'late_charge_periods': (
+        40.0,
+        "step 7's charge may take effect this many sample periods after its request",
+    ),
+    'late_charge_fraction': (0.5, '... or this fraction of T_up, if longer'),
+    'charge_gap_periods': (
+        40.0,
+        'readings missing where the charge took effect leave its instant unknown: at most this '
+        'many sample periods (or max_gap_fraction of T_up, if longer)',
+    ),
+    'late_charge_retries': (
+        5,
+        'steps 6-7 run again up to this many times when their charge cannot be vouched for; then '
+        'the run fails as charge_late',
+    ),
+    'max_gap_periods': (
+        40.0,
+        'a span that times T_up or T_down may miss readings for this many sample periods ...',
+    ),
+    'max_gap_fraction': (0.5, '... or this fraction of the time constant it times, if longer'),
+}
 #: The parameters that are durations in (0, MAX_WAIT_S].
 SECONDS_PARAMETERS = ('stale_input_s', 'service_timeout_s', 'renew_period_s')
 #: The drive sources a lease covers: unless renewed, the actuator falls back to CONTROLLER.
@@ -397,12 +427,17 @@ class AutotuneNode(Node):
             'readings_retries',
             DEFAULT_READINGS_RETRIES,
             ParameterDescriptor(
-                description='run the identification again, up to this many times, when a span '
-                'that timed T_up or T_down missed readings (readings_lost: an overloaded host, a '
+                description='run the identification again, up to this many times, when it could '
+                'not vouch for its timing (readings_lost: a span that timed T_up or T_down missed '
+                "readings; charge_late: every step 7's charge came late: an overloaded host, a "
                 'lossy link); every other failure fails at once',
                 integer_range=[IntegerRange(from_value=0, to_value=MAX_READINGS_RETRIES, step=1)],
             ),
         )
+        defaults = IdentificationConfig()
+        for name, (high, text) in VOUCH_PARAMETERS.items():
+            default = getattr(defaults, name)
+            self.declare_parameter(name, default, _vouch_descriptor(text, default, high))
         self._rules = self._load_rules(self.get_parameter('rules_file').value)
         self._pending_rules: Rules | None = None
         checked = self._validate_parameters(
@@ -671,7 +706,7 @@ class AutotuneNode(Node):
                 + ', '.join(f'{k} {v:.4g}' for k, v in settings.items())
                 + f' {verb}; controller {mode}'
                 + (
-                    f'; identified by run {repeats + 1}, the earlier lost readings'
+                    f'; identified by run {repeats + 1}, the earlier not vouched for'
                     if repeats
                     else ''
                 )
@@ -731,24 +766,25 @@ class AutotuneNode(Node):
     def _identify_vouched(
         self, feedback, cancelled, method: str
     ) -> tuple[IdentificationResult, int]:
-        """The first identification whose timed spans missed no readings, and how many runs
-        before it did; up to readings_retries runs again, then the last readings_lost fails.
+        """The first identification the identifier vouched for, and how many runs before it did;
+        up to readings_retries runs again, then the last failure of UNVOUCHED fails.
 
-        A run with a gap in a timed span is never a result (``Identifier._check_readings`` says
-        why), and a host overloaded for a moment usually gives a whole run a moment later. Each
-        run starts afresh from the stem where the last one released it."""
+        A run with a gap in a timed span, or whose every step 7 charged late, is never a result
+        (``Identifier._check_readings`` and ``full.charge_doubt`` say why), and a host overloaded
+        for a moment usually gives a whole run a moment later. Each run starts afresh from the stem
+        where the last one released it."""
         retries, repeats = self.get_parameter('readings_retries').value, 0
         while True:
             try:
                 return self._identify(feedback, cancelled, method), repeats
             except IdentificationError as err:
-                if err.reason != FailureReason.READINGS_LOST or repeats == retries or cancelled():
+                if err.reason not in UNVOUCHED or repeats == retries or cancelled():
                     raise
                 repeats += 1
                 self._readings_repeats += 1
                 self.get_logger().warning(
-                    f'identification run {repeats} of at most {retries + 1} lost readings, '
-                    f'running it again: {err.message}'
+                    f'identification run {repeats} of at most {retries + 1} not vouched for '
+                    f'({err.reason.value}), running it again: {err.message}'
                 )
 
     def _identify(self, feedback, cancelled, method: str) -> IdentificationResult:
@@ -756,7 +792,7 @@ class AutotuneNode(Node):
         happens."""
         sampler = self._sampler
         stale_s = self.get_parameter('stale_input_s').value
-        experiment = _Experiment(Identifier(method=method))
+        experiment = _Experiment(Identifier(self._identification_config(), method))
         driven = False  # nothing to release before the first drive request
         sampler.start_stream()
         try:
@@ -781,6 +817,14 @@ class AutotuneNode(Node):
             sampler.stop_stream()
             if driven:
                 self._release()
+
+    def _identification_config(self) -> IdentificationConfig:
+        """The identifier's settings: its defaults, with the vouching thresholds of this node's
+        parameters."""
+        return replace(
+            IdentificationConfig(),
+            **{name: self.get_parameter(name).value for name in VOUCH_PARAMETERS},
+        )
 
     @staticmethod
     def _watch(experiment: _Experiment, feedback, cancelled, stale_s: float) -> None:
@@ -949,6 +993,19 @@ def _seconds_descriptor(description: str) -> ParameterDescriptor:
     return ParameterDescriptor(
         description=f'{description}, s in (0, {MAX_WAIT_S:g}]',
         floating_point_range=[FloatingPointRange(from_value=0.0, to_value=MAX_WAIT_S)],
+    )
+
+
+def _vouch_descriptor(description: str, default: float, high: float) -> ParameterDescriptor:
+    """A vouching threshold of VOUCH_PARAMETERS in [0, high]: an integer range for a count."""
+    if isinstance(default, int):
+        return ParameterDescriptor(
+            description=f'{description}; 0..{high:g}',
+            integer_range=[IntegerRange(from_value=0, to_value=int(high), step=1)],
+        )
+    return ParameterDescriptor(
+        description=f'{description}; in [0, {high:g}]',
+        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=float(high))],
     )
 
 

@@ -31,6 +31,9 @@ class FailureReason(Enum):
     READINGS_LOST = (
         'readings_lost'  # a timed span misses readings (an overloaded host, a lossy link)
     )
+    # step 7's charge took effect too late after its request, or among missing readings, on every
+    # try (an overloaded host): the T_up it times would be long
+    CHARGE_LATE = 'charge_late'
 
 
 class IdentificationError(AutotuneError):

@@ -630,8 +630,9 @@ def test_invalid_config_is_refused_naming_the_value(changes, message):
 @pytest.mark.parametrize('reported', [True, False])
 def test_t_up_starts_when_the_actuator_reports_the_charge_in_force_not_at_the_request(reported):
     """A remote actuator (ROS service) applies a request some periods late; with its drive source
-    reported, that latency does not count into T_up."""
-    latency = 8  # periods, 20 ms
+    reported, that latency does not count into T_up. (Within what the identifier vouches for:
+    late_charge_fraction of 0.24 s is 9.6 ms; a charge later than that is test_vouched's.)"""
+    latency = 3  # periods, 7.5 ms
     plant = plant_for(0.24, 0.28)
     identifier = Identifier()
     pending = [(0, identifier.start(0.0))]
@@ -670,7 +671,8 @@ FULL_REQUESTS = [
 def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_kept(late_charges):
     """A loaded host now and then applies a request tens of ms late: the stem discharges below 5 %
     meanwhile and the charge from there takes longer. Such a charge is repeated (steps 6-7), at
-    most late_charge_retries times, and T_up comes from the charge that took effect soonest."""
+    most late_charge_retries times, and T_up comes from the first one in time; when none is, the
+    identification fails as charge_late instead of giving a long T_up."""
     config = IdentificationConfig()
     plant = plant_for(
         0.11, 0.25
@@ -689,8 +691,12 @@ def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_k
             identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S
         )
         assert identifier.result.t_up_s == pytest.approx(0.11, rel=0.02)
-    else:  # every charge late: the figure is still one of them, and says so by being long
-        assert identifier.result.t_up_s > 0.11 * 1.05
+    else:  # every charge late: no T_up is vouched for
+        assert identifier.result is None
+        assert identifier.error.reason is FailureReason.CHARGE_LATE
+        assert 'timed 3 times, none vouched for (charge latencies 40.0, 40.0, 40.0 ms)' in str(
+            identifier.error
+        ), identifier.error
 
 
 # --- readings lost
@@ -919,3 +925,162 @@ def test_an_unknown_method_is_refused_naming_the_valid_ones():
         AutotuneError, match=r"method must be one of full, quick or empty, got 'fast'"
     ):
         Identifier(method='fast')
+
+
+# --- vouched for: step 7's T_up only from a charge in time and at a known instant
+# ----------------------------------------------------------------------------------
+# A loaded host shows as readings that reach the identifier late or in bunches (a starved sampler,
+# a simulator catching up after a stall: its states go out together, stamped with their instants),
+# so the charge it asks for at the 5 % crossing lands late; and as readings missing at the charge
+# (a simulator that dropped steps, a queue that overflowed). The plant runs on regardless, as the
+# actuator does (full.charge_doubt).
+def repeated(n: int) -> list[DriveRequest]:
+    """The requests of a run whose steps 6-7 were run ``n`` times more."""
+    return (
+        FULL_REQUESTS[:-1]
+        + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * n
+        + [DriveRequest.RELEASE]
+    )
+
+
+def run_linked(
+    plant: Plant,
+    *,
+    bunch: Callable[[Identifier, int], int] = lambda _identifier, _tries: 1,
+    lose: Callable[[Identifier, Plant, int], bool] = lambda _identifier, _plant, _tries: False,
+) -> Identifier:
+    """Drive an Identifier through a link to ``plant``, which reports its drive source.
+
+    ``bunch(identifier, tries)`` (tries: the step-7 charges asked for so far) is how many readings
+    the link holds back and then delivers at once; a request goes out when the reading that asks
+    for it is delivered and is applied from the next sample on, as the simulator's services apply
+    it.
+    ``lose(identifier, plant, tries)`` drops the reading just taken.
+    """
+    identifier = Identifier()
+    pending = [(0, identifier.start(0.0))]
+    held: list[tuple[float, float, float, bool]] = []
+    tries = k = 0
+    while not identifier.done and plant.t_s < 100.0:
+        k += 1
+        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
+        charging = plant.drive is DriveRequest.CHARGE  # in force over the period just simulated
+        while pending and pending[0][0] <= k:
+            plant.apply(pending.pop(0)[1])
+        if lose(identifier, plant, tries):
+            continue
+        held.append((t_s, travel_mm, pressure_kpa, charging))
+        if len(held) < bunch(identifier, tries):
+            continue
+        for sample in held:
+            step = identifier.step
+            request = identifier.update(*sample)
+            if request is not None:
+                tries += request is DriveRequest.CHARGE and step == Step.DISCHARGE_TO_5
+                pending.append((k + 1, request))
+            if identifier.done:
+                break
+        held.clear()
+    for _, request in pending:  # the release
+        plant.apply(request)
+    return identifier
+
+
+def requests(plant: Plant) -> list[DriveRequest]:
+    return [request for _, request, _ in plant.requests]
+
+
+def bunched_near_5_percent(size: int, late_tries: int) -> Callable[[Identifier, int], int]:
+    """Readings in bunches of ``size`` while step 6 runs toward 5 %, for the first ``late_tries``
+    step-7 charges: the 5 % crossing reaches the identifier up to ``size`` periods late."""
+    return lambda identifier, tries: (
+        size if identifier.step == Step.DISCHARGE_TO_5 and tries < late_tries else 1
+    )
+
+
+@pytest.mark.parametrize(('t_up_s', 't_down_s'), [(0.11, 0.25), (0.68, 2.4)])
+def test_a_clean_link_is_vouched_for_at_the_first_step_7_and_times_t_up_unchanged(
+    t_up_s, t_down_s
+):
+    plant = plant_for(t_up_s, t_down_s)
+    identifier = run_linked(plant)
+    assert requests(plant) == FULL_REQUESTS
+    np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S)
+
+
+def test_late_bunched_readings_make_the_charge_late_and_step_7_is_run_again_until_in_time():
+    """AT63SR5's time constants: a 5 % crossing delivered 12 periods late (30 ms) adds about 8 % to
+    its T_up; such a step 7 is repeated and the next, delivered in time, gives the clean T_up."""
+    clean = run_linked(plant_for(0.11, 0.25)).result
+    plant = plant_for(0.11, 0.25)
+    identifier = run_linked(plant, bunch=bunched_near_5_percent(12, late_tries=1))
+    assert requests(plant) == repeated(1)
+    np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S)
+    assert identifier.result.t_up_s == pytest.approx(clean.t_up_s, abs=1.5 * PERIOD_S)
+
+
+def test_a_charge_late_on_every_try_fails_as_charge_late_and_gives_no_t_up():
+    """A host loaded for good (a simulator behind, a sampler starved): every 5 % crossing arrives
+    in a bunch of 12 readings; after late_charge_retries repeats the identification fails and
+    says by how much and against what."""
+    plant = plant_for(0.11, 0.25)
+    identifier = run_linked(plant, bunch=bunched_near_5_percent(12, late_tries=99))
+    assert requests(plant) == repeated(IdentificationConfig().late_charge_retries)
+    assert identifier.result is None
+    assert identifier.error.reason is FailureReason.CHARGE_LATE
+    message = str(identifier.error)
+    assert message.startswith(
+        'charge_late: step 7 (time T_up: charge, 5 % -> 65 %): timed 3 times'
+    )
+    assert 'at most 5.0 ms allowed against T_up' in message, message  # 2 periods > 4 % of 0.11 s
+
+
+def test_a_delay_small_against_a_slow_t_up_is_harmless_and_passes():
+    """The same 30 ms on R250's T_up of 0.68 s add about 0.7 %: within late_charge_fraction of it
+    (27 ms) plus the link's own period, vouched for at once."""
+    plant = plant_for(0.68, 2.4)
+    identifier = run_linked(plant, bunch=bunched_near_5_percent(10, late_tries=99))
+    assert requests(plant) == FULL_REQUESTS
+    assert identifier.result.t_up_s == pytest.approx(plant.true_t_up_s(), rel=0.01)
+
+
+def lost_at_the_charge(periods: int, lost_tries: int) -> Callable[[Identifier, Plant, int], bool]:
+    """Drop the first ``periods`` readings under step 7's charge, for the first ``lost_tries``
+    step-7 charges (a simulator that dropped steps, a sampler's queue overflowing)."""
+    lost: dict[int, int] = {}
+
+    def lose(identifier: Identifier, plant: Plant, tries: int) -> bool:
+        if identifier.step != Step.TIME_T_UP or plant.drive is not DriveRequest.CHARGE:
+            return False
+        if tries > lost_tries:
+            return False
+        lost[tries] = lost.get(tries, 0) + 1
+        return lost[tries] <= periods
+
+    return lose
+
+
+def test_readings_missing_where_the_charge_took_effect_repeat_step_7():
+    """Three readings missing at the charge leave the instant T_up starts at unknown by 7.5 ms
+    (7 % of AT63SR5's T_up), more than charge_gap_periods: step 7 runs again."""
+    plant = plant_for(0.11, 0.25)
+    identifier = run_linked(plant, lose=lost_at_the_charge(3, lost_tries=1))
+    assert requests(plant) == repeated(1)
+    np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S)
+
+
+def test_readings_missing_at_every_charge_fail_as_charge_late_naming_the_gap():
+    plant = plant_for(0.11, 0.25)
+    identifier = run_linked(plant, lose=lost_at_the_charge(3, lost_tries=99))
+    assert identifier.error.reason is FailureReason.CHARGE_LATE
+    assert '7.5 ms of readings missing where its charge took effect (at most 2.5 ms' in str(
+        identifier.error
+    ), identifier.error
+
+
+def test_one_reading_missing_at_the_charge_passes():
+    """One missing reading leaves 2.5 ms unknown: within charge_gap_periods, vouched for."""
+    plant = plant_for(0.11, 0.25)
+    identifier = run_linked(plant, lose=lost_at_the_charge(1, lost_tries=99))
+    assert requests(plant) == FULL_REQUESTS
+    np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=2.0 * PERIOD_S)

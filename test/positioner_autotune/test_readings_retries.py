@@ -1,6 +1,7 @@
-"""An identification that lost readings is run again, up to readings_retries times, and never
-becomes a result; any other failure fails at once. The node's own retry loop, with the live run
-replaced by a scripted one (a host overloaded for a moment cannot be made on demand)."""
+"""An identification that lost readings, or whose every step-7 charge came late, is run again, up
+to readings_retries times, and never becomes a result; any other failure fails at once. The node's
+own retry loop, with the live run replaced by a scripted one (a host overloaded for a moment cannot
+be made on demand)."""
 
 from __future__ import annotations
 
@@ -64,6 +65,20 @@ def test_no_retries_fails_at_the_first_lost_readings(node):
     with pytest.raises(IdentificationError):
         node._identify_vouched(None, lambda: False, 'full')
     assert runs == [1]
+
+
+def test_runs_whose_every_charge_came_late_are_run_again_like_lost_readings(node):
+    runs = scripted(node, [FailureReason.CHARGE_LATE, FailureReason.READINGS_LOST])
+    result, repeats = node._identify_vouched(None, lambda: False, 'full')
+    assert result is RESULT and repeats == 2 and runs == [1, 2, 3]
+
+
+def test_one_run_more_than_the_retries_fails_with_the_last_charge_late(node):
+    runs = scripted(node, [FailureReason.CHARGE_LATE] * (DEFAULT_READINGS_RETRIES + 1))
+    with pytest.raises(IdentificationError) as failed:
+        node._identify_vouched(None, lambda: False, 'full')
+    assert failed.value.reason == FailureReason.CHARGE_LATE
+    assert len(runs) == DEFAULT_READINGS_RETRIES + 1
 
 
 @pytest.mark.parametrize('reason', [FailureReason.SUPPLY_LOST, FailureReason.NO_MOTION])

@@ -11,15 +11,14 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 
-import numpy as np
 
 from positioner_autotune.errors import AutotuneError, FailureReason, IdentificationError
 from positioner_autotune.identification import detectors
 from positioner_autotune.identification.config import IdentificationConfig
-from positioner_autotune.identification.full import Full, charge_in_time
+from positioner_autotune.identification.full import Full, charge_doubt
 from positioner_autotune.identification.methods import Method
 from positioner_autotune.identification.quick import Quick
-from positioner_autotune.identification.record import Record
+from positioner_autotune.identification.record import Record, UpTry
 from positioner_autotune.identification.results import IdentificationResult
 from positioner_autotune.identification.steps import STEP_NAMES, DriveRequest, Step
 from positioner_autotune.identification.trace import MIN_WINDOW_SAMPLES
@@ -66,7 +65,7 @@ class Identifier:
         self._charge_seen = False  # the actuator reported this step's charge (3 or 7) in force
         self._reports_source = False  # the actuator says whether the charge is in force
         self._charge_request_t = 0.0  # when this step's charge was requested
-        self._charge_latencies_s: list[float] = []  # request -> in force, of each charge so far
+        self._charging_t = 0.0  # the first reading under it (its request until one is seen)
         # The present step's state, (re)set by _enter() at each step.
         self._limit_s = self.config.step_timeout_s  # how long it may take
         self._ref_mm = math.nan  # the travel it started from; motion is measured from it
@@ -132,8 +131,7 @@ class Identifier:
         self._reports_source = charging is not None
         if charging and self.step in (Step.FIND_X2, Step.TIME_T_UP) and not self._charge_seen:
             self._charge_seen = True
-            self._rec.crossings['charge'] = self._last_t
-            self._charge_latencies_s.append(self._last_t - self._charge_request_t)
+            self._rec.crossings['charge'], self._charging_t = self._last_t, t_s
         self._last_t = t_s
         if chamber_pressure_kpa is not None and math.isfinite(chamber_pressure_kpa):
             self._last_p_kpa = chamber_pressure_kpa
@@ -187,7 +185,7 @@ class Identifier:
                 rec.x1_mm, self._rest_x1 = x1, not self._moved
                 self._enter(Step.FIND_X2, t_s)
                 # until the actuator reports it in force
-                crossings['charge'] = self._charge_request_t = t_s
+                crossings['charge'] = self._charge_request_t = self._charging_t = t_s
                 return DriveRequest.CHARGE
         elif self.step == Step.FIND_X2:
             self._check_supply(t_s)
@@ -225,7 +223,7 @@ class Identifier:
             elif self.step == Step.DISCHARGE_TO_5 and f <= cfg.up_start_fraction:
                 self._enter(Step.TIME_T_UP, t_s)
                 # until the actuator reports it in force
-                crossings['charge'] = self._charge_request_t = t_s
+                crossings['charge'] = self._charge_request_t = self._charging_t = t_s
                 return DriveRequest.CHARGE
             elif self.step == Step.TIME_T_UP:
                 self._check_supply(t_s)
@@ -241,18 +239,28 @@ class Identifier:
         return None
 
     def _time_t_up(self) -> bool:
-        """Time this step 7's T_up; False when its charge came late and steps 6-7 should run again
-        (:func:`full.charge_in_time`)."""
-        rec = self._rec
+        """Time this step 7's T_up; False when its charge cannot be vouched for and steps 6-7
+        should run again (:func:`full.charge_doubt`), CHARGE_LATE when none of late_charge_retries
+        + 1 could."""
+        cfg, rec = self.config, self._rec
         charge_t = rec.crossings['charge']
         t_up_s = float(
-            rec.crossing_time(
-                rec.crossings['up_end'], self.config.up_end_fraction, rec.up_half_width_s()
-            )
+            rec.crossing_time(rec.crossings['up_end'], cfg.up_end_fraction, rec.up_half_width_s())
             - charge_t
         )
-        rec.t_up_tries.append((charge_t - self._charge_request_t, t_up_s, charge_t))
-        return charge_in_time(self.config, rec.t_up_tries, self._charge_latencies_s)
+        rec.t_up_tries.append(UpTry(self._charge_request_t, charge_t, self._charging_t, t_up_s))
+        doubt = charge_doubt(cfg, rec.t_up_tries[-1], rec.period_s())
+        if not doubt:
+            return True
+        if len(rec.t_up_tries) > cfg.late_charge_retries:
+            raise self._error(
+                FailureReason.CHARGE_LATE,
+                f'timed {len(rec.t_up_tries)} times, none vouched for (charge latencies '
+                + ', '.join(f'{1e3 * tried.latency_s:.1f}' for tried in rec.t_up_tries)
+                + f' ms); the last: {doubt}; an overloaded host: fewer cells at once '
+                '(positioner autotune --concurrency) or run it again',
+            )
+        return False
 
     def _book(self, t_s: float) -> None:
         """Add the time since the present step began to its duration."""
@@ -334,8 +342,7 @@ class Identifier:
                 f'{t_down_s:.6g} s: a time constant must be positive; spikes or '
                 'dropouts in the travel reading?',
             )
-        # the sampler's own period, for both spans
-        period_s = float(np.median(np.diff(rec.trace.t)))
+        period_s = rec.period_s()  # for both spans
         self._check_readings('T_down', t95, down_to, t_down_s, down_half_s, period_s)
         self._check_readings(
             'T_up', read_off.up_from_s, read_off.up_to_s, t_up_s, read_off.up_margin_s, period_s

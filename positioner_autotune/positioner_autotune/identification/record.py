@@ -5,12 +5,34 @@ crossings and read the chamber pressure off them."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from positioner_autotune.identification import fits
 from positioner_autotune.identification.config import IdentificationConfig
 from positioner_autotune.identification.trace import MIN_WINDOW_SAMPLES, Trace
+
+
+@dataclass(frozen=True)
+class UpTry:
+    """One step 7 as timed, on the readings' stamps: its charge's request, the last reading before
+    the charge was in force (where T_up starts) and the first under it."""
+
+    request_s: float  # the reading that asked for the charge (the 5 % crossing's detection)
+    charge_s: float  # the last reading before the actuator reported the charge in force
+    charging_s: float  # the first reading that reported it
+    t_up_s: float
+
+    @property
+    def latency_s(self) -> float:
+        """How long the stem went on discharging below 5 % after the request."""
+        return self.charge_s - self.request_s
+
+    def unknown_s(self, period_s: float) -> float:
+        """How much of the charge's instant the readings leave unknown: the readings missing
+        between the last reading before it and the first under it (0 when none is missing)."""
+        return max(self.charging_s - self.charge_s - period_s, 0.0)
 
 
 class Record:
@@ -23,8 +45,11 @@ class Record:
         self.x2_mm: float | None = None
         self.crossings: dict[str, float] = {}  # rough (detection) times of the threshold events
         self.noise_mm = 0.0  # the latest noise std estimate of the travel
-        # full: (charge latency s, T_up s, charge t) of each step 7
-        self.t_up_tries: list[tuple[float, float, float]] = []
+        self.t_up_tries: list[UpTry] = []  # full: each step 7, the last the one T_up comes from
+
+    def period_s(self) -> float:
+        """The sampler's own period: the median spacing of all readings so far."""
+        return float(np.median(np.diff(self.trace.t)))
 
     def fraction(self, x_mm: float | np.ndarray) -> float | np.ndarray:
         """Travel ``x_mm`` (a float or an array) in fractions of x1..x2: step 3's normalisation."""
