@@ -8,6 +8,10 @@ from positioner_autotune.identification.config import IdentificationConfig
 from positioner_autotune.identification.methods import Fail, Method, ReadOff
 from positioner_autotune.identification.record import Record, UpTry
 
+#: The stamps are whole nanoseconds: a latency or gap equal to its budget, read through a float
+#: median period, passes.
+STAMP_RESOLUTION_S = 1e-9
+
 
 class Full(Method):
     """T_down and T_up both timed between crossings; T_up from the step 7 whose charge is vouched
@@ -50,7 +54,7 @@ def charge_doubt(cfg: IdentificationConfig, tried: UpTry, period_s: float) -> st
         tried.latency_s,
         max(cfg.late_charge_periods * period_s, cfg.late_charge_fraction * tried.t_up_s),
     )
-    if late_s > allowed_late_s + 1e-9:
+    if late_s > allowed_late_s + STAMP_RESOLUTION_S:
         return (
             f'its charge took effect {1e3 * late_s:.1f} ms after the request (at most '
             f'{1e3 * allowed_late_s:.1f} ms allowed against T_up {tried.t_up_s:.3f} s): the stem '
@@ -58,7 +62,7 @@ def charge_doubt(cfg: IdentificationConfig, tried: UpTry, period_s: float) -> st
         )
     unknown_s = tried.unknown_s(period_s)
     allowed_unknown_s = max(cfg.charge_gap_periods * period_s, cfg.max_gap_fraction * tried.t_up_s)
-    if unknown_s > allowed_unknown_s + 1e-9:
+    if unknown_s > allowed_unknown_s + STAMP_RESOLUTION_S:
         return (
             f'{1e3 * unknown_s:.1f} ms of readings missing where its charge took effect (at most '
             f'{1e3 * allowed_unknown_s:.1f} ms allowed): the instant T_up starts at is unknown by '

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 
-
 from positioner_autotune.errors import AutotuneError, FailureReason, IdentificationError
 from positioner_autotune.identification import detectors
 from positioner_autotune.identification.config import IdentificationConfig
