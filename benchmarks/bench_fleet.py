@@ -1,13 +1,15 @@
 """Fleet commissioning of a mixed plant: all cells autotuned at once, total time against the
 slowest.
 
-Run 1: a plant (`positioner plant`'s hosts) of one cell per actuator, all autotuned at once with
-the Fleet behind `positioner autotune --all`; prints the table, the total wall time and its ratio
-to the slowest single autotune (its own `duration_s`). Run 2: the same plant less its last cell,
+Run 1: a plant (`positioner plant`'s hosts) of one cell per actuator, autotuned with the Fleet
+behind `positioner autotune --all`, as many at once as it measures the host can hold (or
+`--concurrency K`); prints the concurrency and why, the table, each T_up against Table 2 (3 % is
+the goal: a cell further off must have failed, not succeeded), the total wall time and its ratio to
+the slowest single autotune (its own `duration_s`). Run 2: the same plant less its last cell,
 plus that cell run as `positioner cell` processes, whose simulator is killed in the middle of its
 autotune (step 3): that cell must be reported failed and the others succeed.
 
-    python benchmarks/bench_fleet.py [--actuators "NAME,NAME,..."] [--no-kill]
+    python benchmarks/bench_fleet.py [--actuators "NAME,NAME,..."] [--concurrency K] [--no-kill]
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 from bench_many_cells import SimulatorTrips, children_silenced
 from figures import Figure, add_json_option, write_json
 from positioner_bringup.cell import Cell, cell_nodes, plant_nodes
-from positioner_bringup.fleet import CellRun, Fleet, table
+from positioner_bringup.fleet import CellRun, Fleet, choose_concurrency, measure_load, table
 from positioner_msgs.action import Autotune
 from positioner_runtime.names import AUTOTUNE
 from positioner_sim.presets import preset_table
@@ -40,9 +42,16 @@ DEFAULT_ACTUATORS = (
 )
 
 
-def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], float, str]:
-    """The Fleet over ``namespaces`` once their servers are up; its runs, its wall time and the
-    simulators' fail-action figures (SimulatorTrips) at its end."""
+#: The goal of a fleet's T_up against Table 2: a success further off is a wrong tuning.
+T_UP_GOAL = 0.03
+
+
+def autotune_all(
+    namespaces: list[str], on_change=None, concurrency: int | None = None
+) -> tuple[list[CellRun], float, str]:
+    """The Fleet over ``namespaces`` once their servers are up, at most ``concurrency`` at once
+    (None: as `positioner autotune` measures it); its runs, its wall time and the simulators'
+    fail-action figures (SimulatorTrips) at its end."""
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'bench_fleet_{uuid.uuid4().hex[:6]}', context=context)
@@ -59,9 +68,18 @@ def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], 
         end = time.monotonic() + 3.0  # the controllers and samplers have their first states
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.1)
+        if concurrency is None:
+            load = measure_load(node, lambda: executor.spin_once(timeout_sec=0.1), namespaces)
+            concurrency, why = choose_concurrency(len(namespaces), load)
+            print(f'at most {concurrency} at once: {why}', flush=True)
         started = time.monotonic()
         runs = Fleet(
-            node, executor, namespaces, goal=Autotune.Goal(apply=True), on_change=on_change
+            node,
+            executor,
+            namespaces,
+            goal=Autotune.Goal(apply=True),
+            concurrency=concurrency,
+            on_change=on_change,
         ).run()
         wall_s = time.monotonic() - started
         end = (
@@ -76,17 +94,23 @@ def autotune_all(namespaces: list[str], on_change=None) -> tuple[list[CellRun], 
         rclpy.try_shutdown(context=context)
 
 
-def report(runs: list[CellRun], wall_s: float, actuators: list[str], trips: str) -> float:
-    """Print the runs; return the total wall time over the slowest single autotune's."""
+def report(
+    runs: list[CellRun], wall_s: float, actuators: list[str], trips: str
+) -> tuple[float, int]:
+    """Print the runs; return the total wall time over the slowest single autotune's, and how many
+    succeeded with a T_up more than T_UP_GOAL off Table 2."""
     print(table(runs))
     print(f'simulators: {trips}')
     table2 = {p.name: p.t_up_s for p in preset_table()}
+    wrong = 0
     for run, actuator in zip(runs, actuators):
         if run.success:
+            off = run.result['t_up_s'] / table2[actuator] - 1
+            wrong += abs(off) > T_UP_GOAL
             print(
                 f"  {run.namespace:16} {actuator:20} T_up {run.result['t_up_s']:.3f} s, Table 2 "
-                f"{table2[actuator]:.2f} s "
-                f"({100 * (run.result['t_up_s'] / table2[actuator] - 1):+.1f} %)"
+                f"{table2[actuator]:.2f} s ({100 * off:+.1f} %)"
+                + (f' MORE THAN {100 * T_UP_GOAL:g} % OFF' if abs(off) > T_UP_GOAL else '')
             )
     slowest = max((run.result.get('duration_s', 0.0) for run in runs), default=0.0)
     print(
@@ -96,13 +120,16 @@ def report(runs: list[CellRun], wall_s: float, actuators: list[str], trips: str)
         'average ' + ', '.join(f'{v:.2f}' for v in os.getloadavg()),
         flush=True,
     )
-    return wall_s / slowest if slowest else float('nan')
+    return wall_s / slowest if slowest else float('nan'), wrong
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument(
         '--actuators', default=','.join(DEFAULT_ACTUATORS), help='one cell per preset named'
+    )
+    parser.add_argument(
+        '--concurrency', type=int, help='at most K at once (default: measured, as the command)'
     )
     parser.add_argument('--no-kill', action='store_true', help='run 1 only')
     add_json_option(parser)
@@ -121,15 +148,19 @@ def main() -> None:
         flush=True,
     )
     with children_silenced(), Cell(plant_nodes(cells)):
-        runs, wall_s, trips = autotune_all(names)
+        runs, wall_s, trips = autotune_all(names, concurrency=args.concurrency)
+    ratio, wrong = report(runs, wall_s, actuators, trips)
     figures = [
         Figure(
             f'fleet of {len(names)}: autotunes failed', sum(not r.success for r in runs), '== 0'
         ),
         Figure(
-            f'fleet of {len(names)}: total / slowest single autotune',
-            report(runs, wall_s, actuators, trips),
+            f'fleet of {len(names)}: successes with T_up more than {100 * T_UP_GOAL:g} % off '
+            'Table 2',
+            wrong,
+            '== 0',
         ),
+        Figure(f'fleet of {len(names)}: total / slowest single autotune', ratio),
     ]
     if args.no_kill:
         write_json(args.json, figures)
@@ -152,7 +183,7 @@ def main() -> None:
                 alone.processes['positioner_sim/actuator_sim'].kill()
                 killed.append(time.monotonic())
 
-        runs, wall_s, trips = autotune_all(names, on_change)
+        runs, wall_s, trips = autotune_all(names, on_change, args.concurrency)
     print(
         f"simulator of {victim} "
         f"{'killed at step 3' if killed else 'NOT killed (its autotune never reached step 3)'}"

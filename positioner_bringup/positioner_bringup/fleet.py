@@ -2,21 +2,24 @@
 
 Every cell is a goal of its own, sent by one client node from the caller's thread (rclpy 7.1's
 ActionClient files a goal after sending it, so an executor spinning in another thread could take
-the answer first and drop it). At most ``concurrency`` goals run at once; the next cell starts when
-one ends. A cell that fails (no server, goal refused, an aborted autotune, no result in time) is
-recorded with its reason and never touches the others. An interrupt cancels the running goals: each
-autotune node releases its actuator and restores its controller on cancel; the cells not yet
-started are reported as not started.
+the answer first and drop it). At most ``concurrency`` goals run at once (None: all); the next cell
+starts when one ends. ``positioner autotune`` chooses it, unless given, from what the host can hold
+(:func:`measure_load`, :func:`choose_concurrency`). A cell that fails (no server, goal refused, an
+aborted autotune, no result in time) is recorded with its reason and never touches the others. An
+interrupt cancels the running goals: each autotune node releases its actuator and restores its
+controller on cancel; the cells not yet started are reported as not started.
 """
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
-from positioner_runtime.names import AUTOTUNE
+from positioner_runtime.names import AUTOTUNE, DIAGNOSTICS_TOPIC, SIM_NODE, SIM_STATUS
 
 #: The fields of the Autotune srv response (and action result), in its order.
 RESULT_FIELDS = (
@@ -51,6 +54,119 @@ DISCOVERY_SETTLE_S = 3.0
 #: How long the graph is watched while no cell is on it (a new process's first discovery of a
 #: loaded host).
 DISCOVERY_TIMEOUT_S = 15.0
+
+
+#: CPU one stroking autotune adds to its plant: its sampler takes the cell's 400 Hz state and
+#: feeds the identifier (measured 0.046 core on the project's 2-core VM, the 8-cell mixed plant,
+#: 2026-12-24; the simulators and controllers run anyway).
+STROKE_CORES = 0.05
+#: Idle CPU left free beside the strokes: a 400 Hz sampler must get a core within a period or two,
+#: which a host used to the full no longer gives (its step-7 charges land tens of ms late, and the
+#: autotune repeats them or fails as charge_late).
+RESERVE_CORES = 0.25
+#: The plant is behind already when its simulators ran more than this fraction of their steps on
+#: a drive that came late (late_drive_steps / steps on /diagnostics): then one cell at a time.
+LATE_STEPS_LIMIT = 0.02
+#: How long the host's idle CPU and the cells' diagnostics are sampled before the first stroke:
+#: two of the simulators' 1 s diagnostics periods.
+LOAD_SAMPLE_S = 2.0
+
+
+@dataclass(frozen=True)
+class HostLoad:
+    """What the fleet measured before stroking: the host's idle CPU (None where /proc/stat is not
+    readable) and the fraction of the cells' simulator steps run on a late drive (None: no
+    simulator reported), over ``sample_s``."""
+
+    idle_cores: float | None
+    cores: int
+    late_steps: float | None
+    sample_s: float
+
+
+def choose_concurrency(cells: int, load: HostLoad) -> tuple[int, str]:
+    """How many of ``cells`` to stroke at once under ``load``, and why, as the output says it.
+
+    A plant whose loops already run late gets one stroke at a time; otherwise as many as the idle
+    CPU holds at STROKE_CORES each beside RESERVE_CORES left free, at least one. Nothing measured:
+    all at once, as before.
+    """
+    late = (
+        ''
+        if load.late_steps is None
+        else f'; {100 * load.late_steps:.1f} % of simulator steps on a late drive'
+    )
+    if load.late_steps is not None and load.late_steps > LATE_STEPS_LIMIT:
+        return 1, (
+            f'the plant is behind already: {100 * load.late_steps:.1f} % of its simulator steps '
+            f'ran on a late drive over {load.sample_s:g} s (more than '
+            f'{100 * LATE_STEPS_LIMIT:g} %)'
+        )
+    if load.idle_cores is None:
+        return cells, f'host load not measurable here{late}: all at once'
+    room = max(1, math.floor((load.idle_cores - RESERVE_CORES) / STROKE_CORES + 1e-9))
+    return min(cells, room), (
+        f'{load.idle_cores:.2f} of {load.cores} cores idle over {load.sample_s:g} s{late}: room '
+        f'for {room} at {STROKE_CORES:g} core each beside {RESERVE_CORES:g} core kept free'
+    )
+
+
+def cpu_ticks() -> tuple[int, int] | None:
+    """(idle, total) jiffies of all cores since boot; None where /proc/stat is not readable."""
+    try:
+        with open('/proc/stat', encoding='ascii') as stat:
+            values = [int(v) for v in stat.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return values[3] + values[4], sum(values)  # idle + iowait
+
+
+def measure_load(
+    node,
+    spin_once: Callable[[], None],
+    namespaces: Sequence[str],
+    sample_s: float = LOAD_SAMPLE_S,
+    clock: Callable[[], float] = time.monotonic,
+) -> HostLoad:
+    """The :class:`HostLoad` over ``sample_s``: this host's idle CPU from /proc/stat, and the late
+    drive steps the simulators of ``namespaces`` report on /diagnostics (their own host's, wherever
+    it runs; docs/diagnostics.md)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    wanted = {
+        '/'.join(('', *filter(None, ns.split('/')), f'{SIM_NODE}: {SIM_STATUS}'))
+        for ns in namespaces
+    }
+    counts = {'steps': 0, 'late_drive_steps': 0}
+
+    def on_diagnostics(msg) -> None:
+        for status in msg.status:
+            if status.name in wanted:
+                values = {kv.key: kv.value for kv in status.values}
+                for key in counts:
+                    counts[key] += int(values.get(key, 0))
+
+    subscription = node.create_subscription(
+        DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 100
+    )
+    try:
+        before, start_s = cpu_ticks(), clock()
+        while clock() - start_s < sample_s:
+            spin_once()
+        after, elapsed_s = cpu_ticks(), clock() - start_s
+    finally:
+        node.destroy_subscription(subscription)
+    cores = os.cpu_count() or 1
+    idle_cores = None
+    if before is not None and after is not None and after[1] > before[1]:
+        idle_cores = cores * (after[0] - before[0]) / (after[1] - before[1])
+    steps = counts['steps']
+    return HostLoad(
+        idle_cores=idle_cores,
+        cores=cores,
+        late_steps=counts['late_drive_steps'] / steps if steps else None,
+        sample_s=round(elapsed_s, 1),
+    )
 
 
 class Phase(Enum):

@@ -24,6 +24,7 @@ __all__ = [
     'SIGNATURE_CANCEL_SERVICE',
     'SIGNATURE_SERVICE',
     'SIM_NODE',
+    'SIM_STATUS',
     'STATE_TOPIC',
     'STATUS_TOPIC',
     'drive_service',
@@ -60,6 +61,8 @@ SIGNATURE_CANCEL_SERVICE = 'signature/cancel'
 
 # --- nodes ------------------------------------------------------------------------------------
 SIM_NODE = 'actuator_sim'
+#: The simulator's status on /diagnostics is named ``<its full node name>: SIM_STATUS``.
+SIM_STATUS = 'actuator'
 CONTROLLER_NODE = 'positioner_controller'
 AUTOTUNE_NODE = 'positioner_autotune'
 RECORDER_NODE = 'bag_recorder'

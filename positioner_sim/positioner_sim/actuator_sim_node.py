@@ -66,6 +66,7 @@ from positioner_runtime.names import (
     DIAGNOSTICS_TOPIC,
     DRIVE_TOPIC,
     SIM_NODE,
+    SIM_STATUS,
     STATE_TOPIC,
     STATUS_TOPIC,
     drive_service,
@@ -724,7 +725,8 @@ class ActuatorSimNode(Node):
             )
             settings = rule.settings
         status = DiagnosticStatus(
-            name=f'{self.get_fully_qualified_name()}: actuator', hardware_id=self._sim.params.name
+            name=f'{self.get_fully_qualified_name()}: {SIM_STATUS}',
+            hardware_id=self._sim.params.name,
         )
         faults = self._faults
         active = [

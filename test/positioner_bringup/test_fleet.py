@@ -304,7 +304,7 @@ def test_one_cell_lost_mid_run_and_one_missing_are_reported_failed_and_the_other
             goal=Autotune.Goal(apply=True),
             on_change=on_change,
         ).run()
-        assert killed, 'the victim never reached step 3'
+        assert killed, ('the victim never reached step 3', [run.result for run in runs])
         by_namespace = {run.namespace: run for run in runs}
         for ns in names:
             assert by_namespace[f'/{ns}'].success, by_namespace[f'/{ns}'].result
@@ -328,8 +328,15 @@ def test_ctrl_c_cancels_the_running_autotunes_and_their_controllers_are_restored
     before = {
         ns: services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, *TUNED) for ns in names
     }
-    fleet = subprocess.Popen(
-        ['positioner', 'autotune', *[a for ns in names for a in ('-n', ns)], '--json'],
+    fleet = subprocess.Popen(  # both at once whatever the host's load: two to cancel
+        [
+            'positioner',
+            'autotune',
+            *[a for ns in names for a in ('-n', ns)],
+            '--concurrency',
+            '2',
+            '--json',
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -21,6 +21,8 @@ from positioner_bringup.fleet import (
     CellRun,
     Fleet,
     Phase,
+    choose_concurrency,
+    measure_load,
     table,
     watch_for_cells,
 )
@@ -57,7 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         '--concurrency',
         type=positive_int,
         metavar='K',
-        help='at most K autotunes at once (default: all)',
+        help='at most K autotunes at once (default: as many as the host can hold, measured '
+        "from its idle CPU and the cells' late drive steps over 2 s)",
     )
     parser.add_argument(
         '--basis', choices=('up', 'down', 'both'), help="rules basis (default: the node's)"
@@ -213,6 +216,18 @@ def fleet_namespaces(args: argparse.Namespace, node, executor) -> list[str]:
     return list(dict.fromkeys(named))
 
 
+def fleet_concurrency(
+    args: argparse.Namespace, node, executor, namespaces: list[str]
+) -> tuple[int, str]:
+    """``--concurrency`` as given (no reason to print), else what the host can hold, measured over
+    a short sample (:func:`~positioner_bringup.fleet.choose_concurrency`), with the reason."""
+    if args.concurrency:
+        return args.concurrency, ''
+    load = measure_load(node, lambda: executor.spin_once(timeout_sec=0.1), namespaces)
+    concurrency, why = choose_concurrency(len(namespaces), load)
+    return concurrency, f': {why} (--concurrency K overrides)'
+
+
 def confirm_stroking(found: list[str], yes: bool, stdin=None, stderr=None) -> None:
     """Before --all strokes the valves it found: list them, and go on only if the user says yes
     at the terminal (or gave --yes). Discovery finds whatever is on the domain, so its list can
@@ -260,12 +275,13 @@ def run_fleet(args: argparse.Namespace) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         namespaces = fleet_namespaces(args, node, executor)
-        if not args.json:
-            print(
-                f'autotuning {len(namespaces)} cells, at most '
-                f'{args.concurrency or len(namespaces)} at once',
-                flush=True,
-            )
+        concurrency, why = fleet_concurrency(args, node, executor, namespaces)
+        # with --json on stderr: stdout is the JSON list alone
+        print(
+            f'autotuning {len(namespaces)} cells, at most {concurrency} at once{why}',
+            file=sys.stderr if args.json else sys.stdout,
+            flush=True,
+        )
         fleet = Fleet(
             node,
             executor,
@@ -275,7 +291,7 @@ def run_fleet(args: argparse.Namespace) -> int:
                 basis=args.basis or '',
                 method='quick' if args.quick else '',
             ),
-            concurrency=args.concurrency,
+            concurrency=concurrency,
             timeout_s=args.timeout,
             on_change=None if args.json else progress,
         )
