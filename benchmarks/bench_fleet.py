@@ -50,8 +50,9 @@ def autotune_all(
     namespaces: list[str], on_change=None, concurrency: int | None = None
 ) -> tuple[list[CellRun], float, str]:
     """The Fleet over ``namespaces`` once their servers are up, at most ``concurrency`` at once
-    (None: as `positioner autotune` measures it); its runs, its wall time and the simulators'
-    fail-action figures (SimulatorTrips) at its end."""
+    (None: as `positioner autotune` measures it); its runs, its wall time and the concurrency with
+    the simulators' fail-action figures (SimulatorTrips) at its end (printed by the caller: the
+    children's silencing covers this process's output too)."""
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node(f'bench_fleet_{uuid.uuid4().hex[:6]}', context=context)
@@ -68,10 +69,10 @@ def autotune_all(
         end = time.monotonic() + 3.0  # the controllers and samplers have their first states
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.1)
+        why = '--concurrency'
         if concurrency is None:
             load = measure_load(node, lambda: executor.spin_once(timeout_sec=0.1), namespaces)
             concurrency, why = choose_concurrency(len(namespaces), load)
-            print(f'at most {concurrency} at once: {why}', flush=True)
         started = time.monotonic()
         runs = Fleet(
             node,
@@ -87,7 +88,7 @@ def autotune_all(
         )  # a diagnostics period more: every simulator's figures after the autotunes
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.1)
-        return runs, wall_s, trips.summary()
+        return runs, wall_s, f'at most {concurrency} at once ({why}); {trips.summary()}'
     finally:
         executor.shutdown()
         node.destroy_node()
@@ -100,7 +101,7 @@ def report(
     """Print the runs; return the total wall time over the slowest single autotune's, and how many
     succeeded with a T_up more than T_UP_GOAL off Table 2."""
     print(table(runs))
-    print(f'simulators: {trips}')
+    print(f'concurrency, simulators: {trips}')
     table2 = {p.name: p.t_up_s for p in preset_table()}
     wrong = 0
     for run, actuator in zip(runs, actuators):
@@ -143,7 +144,7 @@ def main() -> None:
         for k, (ns, actuator) in enumerate(zip(names, actuators))
     }
     print(
-        f'run 1: a plant of {len(names)} cells, all autotuned at once; load average '
+        f'run 1: a plant of {len(names)} cells, autotuned; load average '
         + ', '.join(f'{v:.2f}' for v in os.getloadavg()),
         flush=True,
     )
