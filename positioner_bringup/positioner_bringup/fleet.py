@@ -66,6 +66,9 @@ STROKE_CORES = 0.05
 RESERVE_CORES = 0.25
 #: The plant is behind already when its simulators ran more than this fraction of their steps on
 #: a drive that came late (late_drive_steps / steps on /diagnostics): then one cell at a time.
+#: Between what a quiet 8-cell plant's loops miss (its controllers 0.28 % of their cycles) and the
+#: 4.2 % at which 12 cells gave one T_up 14.8 % long (docs/performance.md, "Many cells on one
+#: machine"); the VM shared with another test suite showed 10-60 %.
 LATE_STEPS_LIMIT = 0.02
 #: How long the host's idle CPU and the cells' diagnostics are sampled before the first stroke:
 #: two of the simulators' 1 s diagnostics periods.
