@@ -34,7 +34,12 @@ def late_cell(namespace, context, spin):
             AutotuneNode(
                 context=context,
                 namespace=namespace,
-                parameter_overrides=[Parameter('readings_retries', value=0)],
+                parameter_overrides=[
+                    Parameter('readings_retries', value=0),
+                    # a loaded machine's lost readings must not end the run first
+                    Parameter('max_gap_periods', value=VOUCH_PARAMETERS['max_gap_periods'][0]),
+                    Parameter('max_gap_fraction', value=VOUCH_PARAMETERS['max_gap_fraction'][0]),
+                ],
             ),
             'multi',
         )
