@@ -225,7 +225,7 @@ def fleet_concurrency(
         return args.concurrency, ''
     load = measure_load(node, lambda: executor.spin_once(timeout_sec=0.1), namespaces)
     concurrency, why = choose_concurrency(len(namespaces), load)
-    return concurrency, f': {why} (--concurrency K overrides)'
+    return concurrency, f': {why}; --concurrency K overrides'
 
 
 def confirm_stroking(found: list[str], yes: bool, stdin=None, stderr=None) -> None:
