@@ -706,6 +706,11 @@ class AutotuneNode(Node):
                 + ', '.join(f'{k} {v:.4g}' for k, v in settings.items())
                 + f' {verb}; controller {mode}'
                 + (
+                    f'; step 7 run {result.t_up_tries} times, the earlier charges not vouched for'
+                    if result.t_up_tries > 1
+                    else ''
+                )
+                + (
                     f'; identified by run {repeats + 1}, the earlier not vouched for'
                     if repeats
                     else ''

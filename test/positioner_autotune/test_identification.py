@@ -1004,7 +1004,7 @@ def test_a_clean_link_is_vouched_for_at_the_first_step_7_and_times_t_up_unchange
 ):
     plant = plant_for(t_up_s, t_down_s)
     identifier = run_linked(plant)
-    assert requests(plant) == FULL_REQUESTS
+    assert requests(plant) == FULL_REQUESTS and identifier.result.t_up_tries == 1
     np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S)
 
 
@@ -1014,7 +1014,7 @@ def test_late_bunched_readings_make_the_charge_late_and_step_7_is_run_again_unti
     clean = run_linked(plant_for(0.11, 0.25)).result
     plant = plant_for(0.11, 0.25)
     identifier = run_linked(plant, bunch=bunched_near_5_percent(12, late_tries=1))
-    assert requests(plant) == repeated(1)
+    assert requests(plant) == repeated(1) and identifier.result.t_up_tries == 2
     np.testing.assert_allclose(identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S)
     assert identifier.result.t_up_s == pytest.approx(clean.t_up_s, abs=1.5 * PERIOD_S)
 

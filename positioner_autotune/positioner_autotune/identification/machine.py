@@ -355,6 +355,7 @@ class Identifier:
             duration_s=float(t_s - self._t0),
             step_durations_s=tuple(float(d) for d in self._durations),
             method=self._strategy.name,
+            t_up_tries=len(rec.t_up_tries),
         )
 
     def _check_readings(

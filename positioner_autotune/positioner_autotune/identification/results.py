@@ -16,3 +16,6 @@ class IdentificationResult:
     duration_s: float  # whole experiment, start() to RELEASE
     step_durations_s: tuple[float, ...]  # steps 1..7 (quick: step 5 to 65 %, 0 for steps 6, 7)
     method: str = 'full'  # what was run: 'quick' without the chamber pressure runs 'full'
+    # full: the step 7s it took to time a T_up it vouches for (more than 1: late charges repeated);
+    # quick: 0
+    t_up_tries: int = 1
