@@ -12,7 +12,7 @@ from rclpy.parameter import Parameter
 from positioner_autotune.autotune_node import TUNED_PARAMETERS, VOUCH_PARAMETERS, AutotuneNode
 from positioner_autotune.identification import DriveRequest, IdentificationConfig, Step
 from positioner_bringup.cell import Cell, plant_nodes
-from positioner_runtime.names import CONTROLLER_NODE
+from positioner_runtime.names import CONTROLLER_NODE, STATE_TOPIC
 
 pytestmark = pytest.mark.ros
 
@@ -63,6 +63,11 @@ def test_an_autotune_whose_every_charge_came_late_applies_nothing(
     names = TUNED_PARAMETERS + ('mode',)
     assert wait(lambda: len(calls.get_parameters(CONTROLLER_NODE, *names)) == len(names), 30.0)
     before = calls.get_parameters(CONTROLLER_NODE, *names)
+    # this process's autotune node has discovered the simulator and the controller (a loaded
+    # machine takes seconds)
+    clients = [*late_cell._sampler.drive.values(), late_cell._get_params, late_cell._set_params]
+    assert wait(lambda: late_cell.count_publishers(f'{namespace}/{STATE_TOPIC}') > 0, 30.0)
+    assert wait(lambda: all(client.service_is_ready() for client in clients), 30.0)
 
     outcome = late_cell._autotune(apply=True, basis='')
 
