@@ -33,9 +33,13 @@ demo: setup
 
 # Every test on both cores (pytest-xdist); the tests that share a module's cell go to one worker
 # together (test/conftest.py), and each worker has a ROS domain of its own. The ROS tests hold
-# beside a busy core, which the other worker is.
+# beside a busy core, which the other worker is; those that need the other core idle (marker
+# `alone`) run after. Both parts run, whichever fails.
 test: lint setup
-	$(RUN) pytest test -n 2 --dist loadgroup
+	status=0; \
+	$(RUN) pytest test -m 'not alone' -n 2 --dist loadgroup || status=$$?; \
+	$(RUN) pytest test -m alone || status=$$?; \
+	exit $$status
 
 # ruff (pinned in requirements.txt, configured in ruff.toml): pyflakes' and pycodestyle's checks,
 # line length 99, and the formatter's layout.

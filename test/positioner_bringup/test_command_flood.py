@@ -37,7 +37,9 @@ from positioner_runtime.names import (
     STATUS_TOPIC,
 )
 
-pytestmark = pytest.mark.ros
+# alone: the flood stands in for a peer on a machine of its own, so it needs the idle core that
+# the other pytest-xdist worker would take
+pytestmark = [pytest.mark.ros, pytest.mark.alone]
 
 FAST = 'AT63SR5 Air Torque'
 FLOOD_RATE_HZ = 20_000.0
