@@ -6,6 +6,7 @@ rather than deletes.
 
 from __future__ import annotations
 
+import re
 import shutil
 from typing import TYPE_CHECKING
 
@@ -15,7 +16,13 @@ from positioner_bags.metadata import METADATA_FILE
 if TYPE_CHECKING:
     from pathlib import Path
 
-__all__ = ['ORIGINAL_SUFFIX', 'STORAGE_SUFFIXES', 'is_bag_entry', 'remove_bag', 'storage_files']
+__all__ = [
+    'ORIGINAL_SUFFIX',
+    'STORAGE_SUFFIXES',
+    'is_bag_entry',
+    'remove_bag',
+    'storage_files',
+]
 
 STORAGE_SUFFIXES = {'.mcap': 'mcap', '.db3': 'sqlite3'}
 # A damaged MCAP file that repair wrote anew, kept beside it under its name plus this suffix.
@@ -51,7 +58,16 @@ def remove_bag(path: Path) -> None:
 
 
 def storage_files(bag: Path) -> list[Path]:
-    """The storage files (.mcap, .db3) of the bag directory ``bag``."""
+    """The storage files (.mcap, .db3) of the bag directory ``bag``; a split bag's in rosbag2's
+    order, by their numbers (``<bag>_2`` before ``<bag>_10``)."""
     return sorted(
-        path for path in bag.iterdir() if path.is_file() and path.suffix in STORAGE_SUFFIXES
+        (path for path in bag.iterdir() if path.is_file() and path.suffix in STORAGE_SUFFIXES),
+        key=_file_order,
     )
+
+
+def _file_order(file: Path) -> tuple[str, int, str]:
+    """Sorts rosbag2's numbered storage files ``<bag>_<N>`` by N, other names by name."""
+    if numbered := re.fullmatch(r'(.*)_(\d+)', file.stem):
+        return numbered[1], int(numbered[2]), file.suffix
+    return file.stem, -1, file.suffix

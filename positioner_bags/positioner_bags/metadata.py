@@ -19,9 +19,11 @@ __all__ = [
     'METADATA_FILE',
     'ROSBAG2_VERSION',
     'ROS_DISTRO',
+    'StoredFile',
     'StoredTopic',
     'bag_information',
     'offered_qos',
+    'stored_parts',
     'to_yaml',
     'write_metadata',
 ]
@@ -46,26 +48,48 @@ class StoredTopic(NamedTuple):
     message_count: int
 
 
+class StoredFile(NamedTuple):
+    """One storage file as metadata.yaml lists it under ``files``: its name in the bag directory,
+    its message count and the receive times of its first and last message."""
+
+    name: str
+    message_count: int
+    start_ns: int
+    end_ns: int
+
+
+def _span(start_ns: int, end_ns: int, count: int) -> dict[str, Any]:
+    """rosbag2's starting_time and duration; (0, 0) for no message (rosbags' empty bag)."""
+    start_ns, duration_ns = (start_ns, max(0, end_ns - start_ns)) if count else (0, 0)
+    return {
+        'starting_time': {'nanoseconds_since_epoch': start_ns},
+        'duration': {'nanoseconds': duration_ns},
+    }
+
+
 def bag_information(
     storage: str,
-    file_name: str,
+    files: Sequence[StoredFile],
     topics: Sequence[StoredTopic],
-    start_ns: int,
-    end_ns: int,
     compression_mode: str = '',
 ) -> dict[str, Any]:
-    """``rosbag2_bagfile_information`` of one storage file, with the keys and values rosbag2 Jazzy
-    writes.
+    """``rosbag2_bagfile_information`` of the storage files ``files`` (in order: a split bag's
+    ``<bag>_0``, ``<bag>_1``, ...), with the keys and values rosbag2 Jazzy writes.
 
     ``compression_mode`` is rosbag2's: '' (none, or MCAP chunk compression) or 'message' (zstd).
     """
     count = sum(topic.message_count for topic in topics)
-    start_ns, duration_ns = (start_ns, max(0, end_ns - start_ns)) if count else (0, 0)
+    used = [file for file in files if file.message_count]
+    span = _span(
+        min((file.start_ns for file in used), default=0),
+        max((file.end_ns for file in used), default=0),
+        count,
+    )
     return {
         'version': ROSBAG2_VERSION,
         'storage_identifier': storage,
-        'duration': {'nanoseconds': duration_ns},
-        'starting_time': {'nanoseconds_since_epoch': start_ns},
+        'duration': span['duration'],
+        'starting_time': span['starting_time'],
         'message_count': count,
         'topics_with_message_count': [
             {
@@ -82,18 +106,43 @@ def bag_information(
         ],
         'compression_format': 'zstd' if compression_mode else '',
         'compression_mode': compression_mode,
-        'relative_file_paths': [file_name],
+        'relative_file_paths': [file.name for file in files],
         'files': [
             {
-                'path': file_name,
-                'starting_time': {'nanoseconds_since_epoch': start_ns},
-                'duration': {'nanoseconds': duration_ns},
-                'message_count': count,
+                'path': file.name,
+                **_span(file.start_ns, file.end_ns, file.message_count),
+                'message_count': file.message_count,
             }
+            for file in files
         ],
         'custom_data': {},
         'ros_distro': ROS_DISTRO,
     }
+
+
+def stored_parts(information: dict[str, Any]) -> tuple[list[StoredTopic], list[StoredFile]]:
+    """The topics and files of a ``rosbag2_bagfile_information`` :func:`bag_information` made."""
+    topics = [
+        StoredTopic(
+            entry['topic_metadata']['name'],
+            entry['topic_metadata']['type'],
+            entry['topic_metadata']['serialization_format'],
+            entry['topic_metadata']['offered_qos_profiles'],
+            entry['topic_metadata']['type_description_hash'],
+            entry['message_count'],
+        )
+        for entry in information['topics_with_message_count']
+    ]
+    files = [
+        StoredFile(
+            entry['path'],
+            entry['message_count'],
+            start := entry['starting_time']['nanoseconds_since_epoch'],
+            start + entry['duration']['nanoseconds'],
+        )
+        for entry in information['files']
+    ]
+    return topics, files
 
 
 def to_yaml(data: Any) -> str:

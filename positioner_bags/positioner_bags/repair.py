@@ -6,7 +6,9 @@ leaves a sqlite3 database beside its write-ahead log, or an MCAP file without it
 footer, cut somewhere in its last chunk. :func:`repair_bag` replays the log, or scans the MCAP file
 record by record (:class:`positioner_bags.mcap_scan.McapScan`: each damaged part skipped, every
 intact record after it kept) and writes it anew beside the original, which it keeps under
-``<name>.orig``; then it writes metadata.yaml from what the storage file holds.
+``<name>.orig``; then it writes metadata.yaml from what the storage file holds. A split bag
+(rosbag2's ``<bag>_0``, ``<bag>_1``, ...) has its files taken one by one: a kill leaves only the
+last one open, the closed ones are kept as they are, and metadata.yaml lists them all.
 """
 
 from __future__ import annotations
@@ -32,9 +34,11 @@ from positioner_bags.errors import BagError
 from positioner_bags.mcap_scan import MCAP_MAGIC, McapChannel, McapMessage, McapScan, McapSchema
 from positioner_bags.metadata import (
     ROSBAG2_VERSION,
+    StoredFile,
     StoredTopic,
     bag_information,
     offered_qos,
+    stored_parts,
     to_yaml,
     write_metadata,
 )
@@ -44,7 +48,7 @@ from positioner_bags.typestore import jazzy_typestore
 if TYPE_CHECKING:
     from rosbags.interfaces import Connection
 
-__all__ = ['RepairReport', 'left_by_a_kill', 'repair_bag']
+__all__ = ['FileRepair', 'RepairReport', 'left_by_a_kill', 'repair_bag']
 
 # Where repair_bag writes the repaired MCAP file before it takes the damaged one's place (inside
 # the bag).
@@ -52,17 +56,48 @@ REPAIR_DIRECTORY = '.repair'
 ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
 
 
-class RepairReport(NamedTuple):
-    """What :func:`repair_bag` did: the storage file, the messages it holds now, what was cut and
-    where the original is kept."""
+class FileRepair(NamedTuple):
+    """What :func:`repair_bag` did to one storage file: the messages it holds now, what was cut
+    and where the original is kept."""
 
-    bag: Path
     storage_file: Path
     message_count: int
     rewritten: bool  # MCAP not complete: written anew from its intact records
     bytes_dropped: int  # damaged records skipped, and the tail a kill cut short
     damaged_parts: int  # how many separate ranges of bytes that was
     original: Path | None  # the MCAP file as it was, when it was rewritten
+
+
+class RepairReport(NamedTuple):
+    """What :func:`repair_bag` did: the bag and each of its storage files, in order. The
+    properties are the bag's, or those of its last file (the one a kill leaves open)."""
+
+    bag: Path
+    files: tuple[FileRepair, ...]
+
+    @property
+    def storage_file(self) -> Path:
+        return self.files[-1].storage_file
+
+    @property
+    def message_count(self) -> int:
+        return sum(file.message_count for file in self.files)
+
+    @property
+    def rewritten(self) -> bool:
+        return self.files[-1].rewritten
+
+    @property
+    def bytes_dropped(self) -> int:
+        return self.files[-1].bytes_dropped
+
+    @property
+    def damaged_parts(self) -> int:
+        return self.files[-1].damaged_parts
+
+    @property
+    def original(self) -> Path | None:
+        return self.files[-1].original
 
 
 # --- repair --------------------------------------------------------------------------------------
@@ -80,50 +115,78 @@ def repair_bag(path: Path | str) -> RepairReport:
     """Turn what a killed recorder left at ``path`` (the bag directory or its storage file) into a
     complete bag.
 
-    As ``ros2 bag reindex``, metadata.yaml is written from what the storage file holds. A sqlite3
-    database is opened for writing, which replays its write-ahead log (every commit) and folds it
-    in. An MCAP file that is not complete (cut short, damaged, or its index disagreeing with its
-    data) is written anew from every record that checks, with summary and indexes, and takes the
-    file's name; the file as it was stays beside it as ``<name>.orig``. A complete bag comes out as
-    it was, with its metadata.yaml rebuilt. Nothing outside the bag is touched, nothing inside it
-    is overwritten.
+    As ``ros2 bag reindex``, metadata.yaml is written from what the storage files hold, each of a
+    split bag in its order. A sqlite3 database is opened for writing, which replays its write-ahead
+    log (every commit) and folds it in. An MCAP file that is not complete (cut short, damaged, or
+    its index disagreeing with its data) is written anew from every record that checks, with
+    summary and indexes, and takes the file's name; the file as it was stays beside it as
+    ``<name>.orig``. A complete file comes out as it was (a split bag's closed files), and a
+    complete bag with its metadata.yaml rebuilt. Nothing outside the bag is touched, nothing inside
+    it is overwritten.
     """
     path = Path(path)
     if path.is_dir():
         bag, files = path, storage_files(path)
-        if len(files) != 1:
+        if not files:
+            raise BagError(f'{bag} holds no storage file (.mcap, .db3); nothing to repair')
+        if len({file.suffix for file in files}) != 1:
             raise BagError(
-                f'{bag} holds {len(files)} storage files (.mcap, .db3); repair takes a bag of one'
+                f'{bag} holds both .mcap and .db3 files; a bag is of one storage: not repairing it'
             )
-        file = files[0]
     elif path.is_file() and path.suffix in STORAGE_SUFFIXES:
-        bag, file = path.parent, path
+        bag, files = path.parent, [path]
         if others := [
             entry.name
             for entry in bag.iterdir()
-            if entry != file and entry.name != REPAIR_DIRECTORY and not is_bag_entry(entry)
+            if entry != path and entry.name != REPAIR_DIRECTORY and not is_bag_entry(entry)
         ]:
             raise BagError(
-                f'{file} is not in a bag directory of its own ({bag} also holds '
+                f'{path} is not in a bag directory of its own ({bag} also holds '
                 f'{", ".join(sorted(others))}); not writing metadata.yaml there'
+            )
+        if len(storage_files(bag)) > 1:
+            raise BagError(
+                f'{path} is one file of the split bag {bag}; repair the bag: '
+                f'`positioner bag repair {bag}`'
             )
     else:
         raise BagError(f'no rosbag2 bag directory or storage file (.mcap, .db3) at {path}')
-    if STORAGE_SUFFIXES[file.suffix] == 'sqlite3':
-        information, scan, original = _repair_sqlite3(file), None, None
-    else:
-        information, scan, original = _repair_mcap(file)
-    write_metadata(bag, information)
-    damage = scan.damage if scan is not None else []
-    return RepairReport(
+    topics: dict[tuple[str, str], StoredTopic] = {}
+    stored: list[StoredFile] = []
+    repairs: list[FileRepair] = []
+    modes = set()
+    for file in files:
+        if STORAGE_SUFFIXES[file.suffix] == 'sqlite3':
+            information, scan, original = _repair_sqlite3(file), None, None
+        else:
+            information, scan, original = _repair_mcap(file)
+        file_topics, (file_entry,) = stored_parts(information)
+        for topic in file_topics:
+            key = (topic.name, topic.msgtype)
+            known = topics.get(key)
+            count = topic.message_count + (known.message_count if known else 0)
+            topics[key] = (known or topic)._replace(message_count=count)
+        stored.append(file_entry)
+        modes.add(information['compression_mode'])
+        damage = scan.damage if scan is not None else []
+        repairs.append(
+            FileRepair(
+                file,
+                information['message_count'],
+                original is not None,
+                sum(part.length for part in damage),
+                len(damage),
+                original,
+            )
+        )
+    # 'message' if any file has its messages compressed: an empty file cannot tell.
+    write_metadata(
         bag,
-        file,
-        information['message_count'],
-        original is not None,
-        sum(part.length for part in damage),
-        len(damage),
-        original,
+        bag_information(
+            STORAGE_SUFFIXES[files[0].suffix], stored, list(topics.values()), max(modes)
+        ),
     )
+    return RepairReport(bag, tuple(repairs))
 
 
 def _repair_sqlite3(file: Path) -> dict[str, Any]:
@@ -168,8 +231,9 @@ def _repair_sqlite3(file: Path) -> dict[str, Any]:
             # Compressed per message (zstd frames) or plain CDR: the bag says so only in the
             # metadata a kill lost.
             mode = 'message' if first is not None and bytes(first[0][:4]) == ZSTD_MAGIC else ''
+            count = sum(counts.values())
             information = bag_information(
-                'sqlite3', file.name, topics, start_ns or 0, end_ns or 0, mode
+                'sqlite3', [StoredFile(file.name, count, start_ns or 0, end_ns or 0)], topics, mode
             )
             store_sqlite3_metadata(connection, ROSBAG2_VERSION, to_yaml(information))
         finally:
@@ -206,7 +270,11 @@ def _repair_mcap(file: Path) -> tuple[dict[str, Any], McapScan, Path | None]:
             for channel in channels.values()
             if channel.schema_id in schemas
         ]
-        return bag_information('mcap', file.name, topics, start_ns, end_ns), scan, None
+        count = sum(topic.message_count for topic in topics)
+        information = bag_information(
+            'mcap', [StoredFile(file.name, count, start_ns, end_ns)], topics
+        )
+        return information, scan, None
     original = file.with_name(file.name + ORIGINAL_SUFFIX)
     if original.exists() or original.is_symlink():
         raise BagError(

@@ -5,7 +5,8 @@ Through rosbags: records, chunks, indexes and tables, the RIHS01 hashes, the QoS
 Added here: the MCAP channel key ``topic_type_hash`` and the message ``publish_time`` (the
 publisher's send time; rosbags repeats the log time), the metadata stored inside the bag, and
 ``flush``, which makes a recording survive a kill: it commits sqlite3 and closes the MCAP chunk
-(rosbags commits and closes its last chunk only when the bag is closed).
+(rosbags commits and closes its last chunk only when the bag is closed), and the split of a bag into
+numbered storage files (rosbags writes one file a bag).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import os
 import zlib
 from io import BytesIO
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer, WriterError
@@ -34,6 +35,7 @@ from rosbags.rosbag2.writer import zstd  # the zstd module rosbags compresses wi
 
 from positioner_bags.metadata import (
     ROS_DISTRO,
+    StoredFile,
     StoredTopic,
     bag_information,
     to_yaml,
@@ -43,6 +45,7 @@ from positioner_bags.metadata import (
 if TYPE_CHECKING:
     import sqlite3
     from pathlib import Path
+    from typing import Literal
 
     from rosbags.interfaces import Connection
 
@@ -60,6 +63,21 @@ COMPRESSION = {'mcap': CompressionMode.STORAGE, 'sqlite3': CompressionMode.MESSA
 CHUNK_CRC_OFFSET = 9 + 24
 
 
+class _StorageName(NamedTuple):
+    """The bag directory as rosbags' storages take it, with the name of the file to write there.
+
+    rosbags' storages write ``path / f'{path.name}.mcap'`` (or ``.db3``): one file a bag, named as
+    the bag. A split bag's files are rosbag2's ``<bag>_0``, ``<bag>_1``, ...: this stands in for
+    ``path`` with that name, the directory kept.
+    """
+
+    directory: Path
+    name: str
+
+    def __truediv__(self, file_name: str) -> Path:
+        return self.directory / file_name
+
+
 class _McapStorage(McapWriter):
     """rosbags' MCAP storage, with rosbag2's channel metadata and publish time, ``flush``, and what
     lets a damaged file lose only its damaged chunks.
@@ -73,9 +91,14 @@ class _McapStorage(McapWriter):
     channels.
     """
 
-    def __init__(self, path: Path, compression: CompressionMode) -> None:
-        super().__init__(path, compression)
+    def __init__(self, path: Path | _StorageName, compression: CompressionMode) -> None:
+        super().__init__(path, compression)  # type: ignore[arg-type]
         self.bio.flush()
+        self.offered_qos: dict[int, str] = {}
+
+    def size_bytes(self) -> int:
+        """The file's size once the pending chunk is written (uncompressed: an upper bound)."""
+        return self.bio.tell() + self.chunk.bio.tell()
 
     def add_msgtype(self, connection: Connection) -> None:
         super().add_msgtype(connection)
@@ -93,6 +116,7 @@ class _McapStorage(McapWriter):
             write_string(metadata, value)
         ext = connection.ext
         assert isinstance(ext, ConnectionExtRosbag2)
+        self.offered_qos[connection.id] = offered_qos_profiles
         self.channels.append(
             Channel(
                 connection.id,
@@ -160,12 +184,23 @@ class _Sqlite3Storage(Sqlite3Writer):
     .db3 file as rosbag2 does. Jazzy's sqlite3 schema has no publish time.
     """
 
-    def __init__(self, path: Path, compression: CompressionMode) -> None:
-        super().__init__(path, compression)
+    def __init__(self, path: Path | _StorageName, compression: CompressionMode) -> None:
+        super().__init__(path, compression)  # type: ignore[arg-type]
         self.conn.execute('UPDATE schema SET ros_distro = ?', (ROS_DISTRO,))
         self.conn.commit()
         self.conn.execute('PRAGMA journal_mode=WAL')
         self.conn.execute('PRAGMA synchronous=FULL')
+        self.offered_qos: dict[int, str] = {}
+
+    def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
+        self.offered_qos[connection.id] = offered_qos_profiles
+        super().add_connection(connection, offered_qos_profiles)
+
+    def size_bytes(self) -> int:
+        """The database's size with its write-ahead log (what was committed since the last
+        checkpoint)."""
+        wal = self.path.with_name(f'{self.path.name}-wal')
+        return self.path.stat().st_size + (wal.stat().st_size if wal.exists() else 0)
 
     def write(
         self,
@@ -198,9 +233,59 @@ def store_sqlite3_metadata(connection: sqlite3.Connection, version: int, metadat
 
 class Rosbag2Writer(Writer):
     """rosbags' bag writer on the storages above, closing with rosbag2's metadata (see
-    :func:`positioner_bags.metadata.bag_information`)."""
+    :func:`positioner_bags.metadata.bag_information`), and splitting the bag as rosbag2's
+    ``--max-bag-duration`` and ``--max-bag-size`` do.
+
+    With a limit (``max_file_duration_ns``, ``max_file_bytes``; 0 = none) the storage files are
+    numbered as rosbag2 numbers them, ``<bag>_0``, ``<bag>_1``, ...: a message that finds the open
+    file at a limit (its receive time that long after the file's first message, or the file that
+    large) goes into a new file, after the open one was closed complete (summary, index, its own
+    metadata inside), so that each closed file reads on its own and a kill leaves only the last
+    one to repair. metadata.yaml, written at close, lists every file. Without a limit the bag is
+    one file named as the bag, as rosbags names it.
+    """
 
     STORAGE_PLUGINS = {StoragePlugin.SQLITE3: _Sqlite3Storage, StoragePlugin.MCAP: _McapStorage}
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        version: Literal[8, 9],
+        storage_plugin: StoragePlugin,
+        max_file_duration_ns: int = 0,
+        max_file_bytes: int = 0,
+    ) -> None:
+        super().__init__(path, version=version, storage_plugin=storage_plugin)
+        self.max_file_duration_ns = max_file_duration_ns
+        self.max_file_bytes = max_file_bytes
+        self.closed_files: list[StoredFile] = []
+        self._file_counts: dict[int, int] = {}
+        self._file_start_ns, self._file_end_ns = 2**63 - 1, 0
+
+    @property
+    def numbered(self) -> bool:
+        """Whether the storage files are rosbag2's numbered ones (a limit was given)."""
+        return bool(self.max_file_duration_ns or self.max_file_bytes)
+
+    def open(self) -> None:
+        """Create the bag directory and its first storage file."""
+        try:
+            self.path.mkdir(mode=0o755, parents=True)
+        except FileExistsError:
+            raise WriterError(f'{self.path} exists already, not overwriting.') from None
+        self.storage = self._open_storage()
+
+    def _open_storage(self) -> _McapStorage | _Sqlite3Storage:
+        name = f'{self.path.name}_{len(self.closed_files)}' if self.numbered else self.path.name
+        plugin = self.STORAGE_PLUGINS[self.storage_plugin]
+        return plugin(_StorageName(self.path, name), self.compression_mode)
+
+    def add_connection(self, topic: str, msgtype: str, **kwargs: Any) -> Connection:
+        """rosbags' ``add_connection``; the connection counts from the open file on."""
+        connection = super().add_connection(topic, msgtype, **kwargs)
+        self._file_counts[connection.id] = 0
+        return connection
 
     def write(
         self,
@@ -209,48 +294,96 @@ class Rosbag2Writer(Writer):
         data: bytes | memoryview,
         publish_time_ns: int | None = None,
     ) -> None:
-        """rosbags' ``write``, passing the publisher's send time on to the storage."""
+        """rosbags' ``write``, passing the publisher's send time on to the storage; in a new file
+        when the open one is at a limit."""
         if self.storage is None or connection.id not in self.counts:
             raise WriterError(f'{self.path} is not open for writing {connection.topic}')
+        if self._at_limit(timestamp):
+            self.split()
         if self.compression_mode == CompressionMode.MESSAGE:
             data = zstd.compress(data)
         self.storage.write(connection, timestamp, data, publish_time_ns)
         self.counts[connection.id] += 1
+        self._file_counts[connection.id] += 1
         self.min_timestamp = min(timestamp, self.min_timestamp)
         self.max_timestamp = max(timestamp, self.max_timestamp)
+        self._file_start_ns = min(timestamp, self._file_start_ns)
+        self._file_end_ns = max(timestamp, self._file_end_ns)
+
+    def _at_limit(self, timestamp: int) -> bool:
+        """The open file holds messages and reached a limit: ``timestamp`` goes into the next."""
+        assert self.storage is not None
+        return any(self._file_counts.values()) and (
+            bool(self.max_file_duration_ns)
+            and timestamp - self._file_start_ns >= self.max_file_duration_ns
+            or bool(self.max_file_bytes)
+            and self.storage.size_bytes() >= self.max_file_bytes
+        )
+
+    def split(self) -> None:
+        """Close the open storage file complete and go on in the next, with every connection."""
+        assert self.storage is not None
+        closed = self.storage
+        self._close_storage()
+        self.storage = storage = self._open_storage()
+        types: set[str] = set()
+        for connection in self.connections:
+            if connection.msgtype not in types:
+                types.add(connection.msgtype)
+                storage.add_msgtype(connection)
+            storage.add_connection(connection, closed.offered_qos[connection.id])
+        self._file_counts = dict.fromkeys(self._file_counts, 0)
+        self._file_start_ns, self._file_end_ns = 2**63 - 1, 0
 
     def flush(self) -> None:
         if self.storage is not None:
             self.storage.flush()
 
-    def information(self) -> dict[str, Any]:
-        """What was written so far, as metadata.yaml states it."""
-        assert self.storage is not None
-        topics = [
+    def _topics(self, counts: dict[int, int]) -> list[StoredTopic]:
+        return [
             StoredTopic(
                 c.topic,
                 c.msgtype,
                 c.ext.serialization_format,
                 dump_qos_v9(c.ext.offered_qos_profiles),
                 c.digest,
-                self.counts[c.id],
+                counts[c.id],
             )
             for c in self.connections
             if isinstance(c.ext, ConnectionExtRosbag2)
         ]
-        mode = 'message' if self.compression_mode == CompressionMode.MESSAGE else ''
-        return bag_information(
-            self.storage_plugin.name.lower(),
+
+    def _open_file(self) -> StoredFile:
+        assert self.storage is not None
+        return StoredFile(
             self.storage.path.name,
-            topics,
-            self.min_timestamp,
-            self.max_timestamp,
-            mode,
+            sum(self._file_counts.values()),
+            self._file_start_ns,
+            self._file_end_ns,
         )
 
-    def close(self) -> None:
-        """Finalise the storage file with the bag's metadata inside, then write metadata.yaml."""
-        information = self.information()
+    @property
+    def _compression(self) -> str:
+        return 'message' if self.compression_mode == CompressionMode.MESSAGE else ''
+
+    def information(self) -> dict[str, Any]:
+        """What was written so far, every file, as metadata.yaml states it."""
+        return bag_information(
+            self.storage_plugin.name.lower(),
+            [*self.closed_files, self._open_file()],
+            self._topics(self.counts),
+            self._compression,
+        )
+
+    def _close_storage(self) -> None:
+        """Finalise the open storage file with its own metadata inside: it reads on its own."""
+        file = self._open_file()
+        information = bag_information(
+            self.storage_plugin.name.lower(),
+            [file],
+            self._topics(self._file_counts),
+            self._compression,
+        )
         storage, self.storage = self.storage, None
         assert storage is not None
         try:
@@ -258,4 +391,10 @@ class Rosbag2Writer(Writer):
         except BaseException:
             storage.abort()
             raise
+        self.closed_files.append(file)
+
+    def close(self) -> None:
+        """Finalise the open storage file, then write metadata.yaml listing every file."""
+        information = self.information()
+        self._close_storage()
         write_metadata(self.path, information)

@@ -8,6 +8,7 @@ receives on several threads feeds one through
 from __future__ import annotations
 
 import contextlib
+import math
 import sqlite3
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -37,7 +38,9 @@ class BagWriter:
 
     Closing always finalises the bag (MCAP summary, sqlite3 commit, metadata.yaml), also when an
     exception leaves the ``with`` block, so that whatever was written stays readable. (rosbags' own
-    Writer discards the bag then.)
+    Writer discards the bag then.) ``max_file_duration_s`` and ``max_file_bytes`` (0: no limit)
+    split the bag into rosbag2's numbered storage files, ``<bag>_0.mcap``, ``<bag>_1.mcap``, ...
+    (see :class:`positioner_bags.storage.Rosbag2Writer`).
     """
 
     def __init__(
@@ -48,10 +51,20 @@ class BagWriter:
         compress: bool = False,
         overwrite: bool = False,
         typestore: Typestore | None = None,
+        max_file_duration_s: float = 0.0,
+        max_file_bytes: int = 0,
     ) -> None:
         self.path = Path(path)
         if storage not in STORAGES:
             raise BagError(f'unknown storage {storage!r}; expected one of {", ".join(STORAGES)}')
+        if (
+            not (math.isfinite(max_file_duration_s) and max_file_duration_s >= 0)
+            or max_file_bytes < 0
+        ):
+            raise BagError(
+                f'the limits of a storage file must be 0 (none) or positive, not '
+                f'{max_file_duration_s} s and {max_file_bytes} bytes'
+            )
         if self.path.exists() or self.path.is_symlink():
             if not overwrite:
                 raise BagError(
@@ -61,7 +74,11 @@ class BagWriter:
         self.storage = storage
         self.typestore = typestore if typestore is not None else jazzy_typestore()
         self._writer = Rosbag2Writer(
-            self.path, version=ROSBAG2_VERSION, storage_plugin=STORAGES[storage]
+            self.path,
+            version=ROSBAG2_VERSION,
+            storage_plugin=STORAGES[storage],
+            max_file_duration_ns=round(max_file_duration_s * 1e9),
+            max_file_bytes=max_file_bytes,
         )
         if compress:
             self._writer.set_compression(COMPRESSION[storage], CompressionFormat.ZSTD)
