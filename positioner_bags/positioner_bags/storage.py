@@ -5,8 +5,8 @@ Through rosbags: records, chunks, indexes and tables, the RIHS01 hashes, the QoS
 Added here: the MCAP channel key ``topic_type_hash`` and the message ``publish_time`` (the
 publisher's send time; rosbags repeats the log time), the metadata stored inside the bag, and
 ``flush``, which makes a recording survive a kill: it commits sqlite3 and closes the MCAP chunk
-(rosbags commits and closes its last chunk only when the bag is closed), and the split of a bag into
-numbered storage files (rosbags writes one file a bag).
+(rosbags commits and closes its last chunk only when the bag is closed), and the split of a bag
+into numbered storage files (rosbags writes one file a bag).
 """
 
 from __future__ import annotations
