@@ -6,7 +6,8 @@ adds), ``writer`` (``BagWriter``), ``threaded_writer`` (a writer fed from any th
 that a kill loses at most half a second), ``repair`` (what a kill left, made a complete bag),
 ``reader`` (``open_reader``, ``read_bag``), ``info`` (what ``ros2 bag info`` tells, as data),
 ``playback`` (the replay's timing core: when each message goes out, and on which topic), ``stats``
-(a recording's counts per topic), ``errors``. Used by the live recorder, the bag commands
+(a recording's counts per topic), ``selection`` (the topics a recording takes by regular
+expression), ``errors``. Used by the live recorder, the bag commands
 (positioner_bringup) and the offline analysis (positioner_lab).
 """
 
@@ -16,6 +17,7 @@ from positioner_bags.directory import remove_bag
 from positioner_bags.errors import BagError
 from positioner_bags.reader import open_reader
 from positioner_bags.repair import RepairReport, repair_bag
+from positioner_bags.selection import TopicSelection
 from positioner_bags.stats import TopicStats, format_stats
 from positioner_bags.storage import STORAGES
 from positioner_bags.threaded_writer import ThreadedBagWriter
@@ -28,6 +30,7 @@ __all__ = [
     'BagWriter',
     'RepairReport',
     'ThreadedBagWriter',
+    'TopicSelection',
     'TopicStats',
     'format_stats',
     'jazzy_typestore',

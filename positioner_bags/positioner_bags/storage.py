@@ -191,16 +191,24 @@ class _Sqlite3Storage(Sqlite3Writer):
         self.conn.execute('PRAGMA journal_mode=WAL')
         self.conn.execute('PRAGMA synchronous=FULL')
         self.offered_qos: dict[int, str] = {}
+        self._committed_bytes = self._file_bytes()
+        self._pending_bytes = 0
 
     def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
         self.offered_qos[connection.id] = offered_qos_profiles
         super().add_connection(connection, offered_qos_profiles)
 
+    def _file_bytes(self) -> int:
+        """The database's size once its write-ahead log is folded in (the log file itself is
+        reused, not shrunk, so its size on the disk tells little)."""
+        ((pages,),) = self.conn.execute('PRAGMA page_count')
+        ((page_size,),) = self.conn.execute('PRAGMA page_size')
+        return pages * page_size
+
     def size_bytes(self) -> int:
-        """The database's size with its write-ahead log (what was committed since the last
-        checkpoint)."""
-        wal = self.path.with_name(f'{self.path.name}-wal')
-        return self.path.stat().st_size + (wal.stat().st_size if wal.exists() else 0)
+        """The database's size at the last commit plus the messages written since (asking
+        sqlite3 at every message would cost more than it tells)."""
+        return self._committed_bytes + self._pending_bytes
 
     def write(
         self,
@@ -210,9 +218,11 @@ class _Sqlite3Storage(Sqlite3Writer):
         publish_time_ns: int | None = None,
     ) -> None:
         super().write(connection, timestamp, data)
+        self._pending_bytes += len(data)
 
     def flush(self) -> None:
         self.conn.commit()
+        self._committed_bytes, self._pending_bytes = self._file_bytes(), 0
 
     def close(self, version: int, metadata: str) -> None:
         store_sqlite3_metadata(self.conn, version, metadata)

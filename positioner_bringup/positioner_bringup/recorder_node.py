@@ -40,7 +40,7 @@ from rosbags.interfaces import (
     QosTime,
 )
 
-from positioner_bags import BagError, ThreadedBagWriter, TopicStats, format_stats
+from positioner_bags import BagError, ThreadedBagWriter, TopicSelection, TopicStats, format_stats
 from positioner_bags.threaded_writer import QUEUE_BYTES
 from positioner_runtime import diagnostics
 from positioner_runtime.names import (
@@ -186,8 +186,11 @@ class BagRecorder(Node):
     receives before that is held back and written then. Each message is stamped with its receive
     time (the ROS clock under sim time) and its publisher's send time, as Jazzy's recorder does.
     Parameters (read-only, defaulting to the constructor's arguments): ``output`` (the bag
-    directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``storage`` (mcap, sqlite3),
-    ``compress``, ``overwrite``, ``max_queue_bytes`` (the bound of the queue to the writer thread;
+    directory, empty = ``rosbag2_<date>-<time>``), ``topics``, ``regex`` and ``exclude_regex``
+    (more topics, found in the graph, and topics left out:
+    :class:`positioner_bags.TopicSelection`), ``storage`` (mcap, sqlite3), ``compress``,
+    ``max_bag_duration`` and ``max_bag_size`` (rosbag2's split into numbered storage files; 0 =
+    none), ``overwrite``, ``max_queue_bytes`` (the bound of the queue to the writer thread;
     messages beyond it are discarded, counted, and reported WARN on /diagnostics). A write that
     fails stops the recording: ``failed`` holds the error, reported ERROR on /diagnostics within
     FAILURE_CHECK_PERIOD_S; ``write_protect`` (positioner_runtime.write_protect).
@@ -198,8 +201,12 @@ class BagRecorder(Node):
         *,
         output: str = '',
         topics: Sequence[str] = DEFAULT_TOPICS,
+        regex: str = '',
+        exclude_regex: str = '',
         storage: str = 'mcap',
         compress: bool = False,
+        max_bag_duration: float = 0.0,
+        max_bag_size: int = 0,
         overwrite: bool = False,
         max_queue_bytes: int = QUEUE_BYTES,
         **node_kwargs: Any,
@@ -222,9 +229,25 @@ class BagRecorder(Node):
                 type=ParameterType.PARAMETER_STRING_ARRAY,
             ),
         ).value
+        regex = self.declare_parameter(
+            'regex', regex, read_only('record also every topic whose whole name matches')
+        ).value
+        exclude_regex = self.declare_parameter(
+            'exclude_regex', exclude_regex, read_only('record no topic whose whole name matches')
+        ).value
         storage = self.declare_parameter('storage', storage, read_only('mcap | sqlite3')).value
         compress = self.declare_parameter(
             'compress', compress, read_only('zstd-compress the messages')
+        ).value
+        max_bag_duration = self.declare_parameter(
+            'max_bag_duration',
+            float(max_bag_duration),
+            read_only('start a new storage file after this many seconds; 0 = never'),
+        ).value
+        max_bag_size = self.declare_parameter(
+            'max_bag_size',
+            max_bag_size,
+            read_only('start a new storage file at this many bytes; 0 = never'),
         ).value
         overwrite = self.declare_parameter(
             'overwrite',
@@ -243,13 +266,16 @@ class BagRecorder(Node):
             ),
         ).value
 
+        self._selection = TopicSelection(regex, exclude_regex)
         self._topics: dict[str, _Topic] = {}
         for spec in specs:
             name, msgtype = parse_topic(spec)
             try:
-                self._topics[self.resolve_topic_name(name)] = _Topic(msgtype)
+                resolved = self.resolve_topic_name(name)
             except (NameValidationException, RuntimeError) as err:
                 raise BagError(f'topic {name!r} is not a valid topic name: {err}') from err
+            if not self._selection.excluded(resolved):
+                self._topics[resolved] = _Topic(msgtype)
         # A cell's sensor topic in this namespace or, for a plant's recorder, under any cell's
         # namespace.
         self._best_effort = {
@@ -265,11 +291,14 @@ class BagRecorder(Node):
             compress=compress,
             overwrite=overwrite,
             queue_bytes=max_queue_bytes,
+            max_file_duration_s=max_bag_duration,
+            max_file_bytes=max_bag_size,
         )
         self.failed: Exception | None = None
         self.bag_path = self._recording.writer.path
         self.get_logger().info(
-            f'recording {", ".join(self._topics)} into {self.bag_path} '
+            f'recording {", ".join(self._topics)}'
+            f'{f" and the topics matching {regex}" if regex else ""} into {self.bag_path} '
             f'({storage}{", zstd" if compress else ""})'
         )
         for name, topic in self._topics.items():
@@ -371,8 +400,11 @@ class BagRecorder(Node):
         )
 
     def _discover(self) -> None:
-        """Subscribe to topics whose publishers appeared; resubscribe where a publisher cannot
-        serve our QoS."""
+        """Take the new topics the regex selects; subscribe to topics whose publishers appeared;
+        resubscribe where a publisher cannot serve our QoS."""
+        for name, _ in self.get_topic_names_and_types():
+            if name not in self._topics and self._selection.included(name):
+                self._topics[name] = _Topic(None)
         for name, topic in self._topics.items():
             if topic.skipped:
                 continue
@@ -518,8 +550,9 @@ def record(*, args: Sequence[str] | None = None, **recorder_kwargs: Any) -> tupl
 
 def main(args: Sequence[str] | None = None) -> int:
     """``bag_recorder [--ros-args -p output:=BAG -p storage:=sqlite3 -p compress:=true -p
-    topics:="[a, b]" -p max_queue_bytes:=N -r __ns:=/cell]``; exits 1 with one line if the bag
-    cannot be written."""
+    topics:="[a, b]" -p regex:=RE -p exclude_regex:=RE -p max_bag_duration:=S -p max_bag_size:=B
+    -p max_queue_bytes:=N -r __ns:=/cell]``; exits 1 with one line if the bag cannot be
+    written."""
     # record() sets its own handlers and puts these back: signals after it closed the bag do
     # nothing
     ignore_stop_signals()

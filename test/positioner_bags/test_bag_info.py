@@ -5,11 +5,9 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from pathlib import Path
 
 import pytest
-import yaml
 from rclpy.serialization import serialize_message
 from rosbags.interfaces import (
     Qos,
@@ -70,37 +68,9 @@ def write_cell_bag(path: Path, storage: str, states: range = range(STATES), **op
 
 
 def write_split_bag(path: Path) -> Path:
-    """A bag of two MCAP files, the first second in one and the next in the other, with the
-    metadata.yaml rosbag2 writes for a split recording (the writer itself never splits)."""
-    half = STATES // 2
-    parts = [
-        write_cell_bag(path.parent / f'{path.name}_{number}', 'mcap', states)
-        for number, states in enumerate((range(half), range(half, STATES)))
-    ]
-    path.mkdir()
-    informations = []
-    for part in parts:
-        (part / f'{part.name}.mcap').rename(path / f'{part.name}.mcap')
-        informations.append(
-            yaml.safe_load((part / METADATA_FILE).read_text())['rosbag2_bagfile_information']
-        )
-        shutil.rmtree(part)
-    merged = dict(informations[0])
-    merged['relative_file_paths'] = [
-        name for i in informations for name in i['relative_file_paths']
-    ]
-    merged['files'] = [file for i in informations for file in i['files']]
-    merged['message_count'] = sum(i['message_count'] for i in informations)
-    merged['duration'] = {'nanoseconds': DURATION_NS}
-    merged['topics_with_message_count'] = [
-        {**entry, 'message_count': entry['message_count'] + other['message_count']}
-        for entry, other in zip(
-            informations[0]['topics_with_message_count'],
-            informations[1]['topics_with_message_count'],
-        )
-    ]
-    (path / METADATA_FILE).write_text(yaml.safe_dump({'rosbag2_bagfile_information': merged}))
-    return path
+    """A bag of two MCAP files, the first second in one and the next in the other, as the writer
+    splits a recording by duration."""
+    return write_cell_bag(path, 'mcap', max_file_duration_s=STATES // 2 * STATE_PERIOD_NS * 1e-9)
 
 
 def check_cell_facts(info, storage: str) -> None:

@@ -120,8 +120,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'into a complete, indexed bag with metadata.yaml: a sqlite3 database gets its write-ahead '
         'log folded in; an MCAP file cut short or damaged is written anew from every record that '
         'checks (a damaged chunk costs only itself; a kill, the last fraction of a second), and '
-        'the file as it was is kept beside it as <name>.orig. A complete bag only gets its '
-        'metadata.yaml rebuilt.',
+        'the file as it was is kept beside it as <name>.orig. A split bag (<bag>_0, <bag>_1, ...) '
+        'has each file taken so: its closed files are kept as they are, the one a kill left open '
+        'repaired, and metadata.yaml lists them all. A complete bag only gets its metadata.yaml '
+        'rebuilt.',
     )
     repair.add_argument(
         'bag', metavar='BAG', help='the bag directory, or its storage file (.mcap, .db3)'
@@ -185,16 +187,19 @@ def run_repair(args: argparse.Namespace) -> int:
         report = repair_bag(args.bag)
     except BagError as err:
         raise CommandError(str(err)) from err
-    how = (
-        f'written anew from its intact records ({report.bytes_dropped} bytes in '
-        f'{report.damaged_parts} damaged or cut-short part{"s" * (report.damaged_parts != 1)} '
-        f'skipped; the original kept as {report.original.name})'
-        if report.rewritten
-        else 'kept as it was'
-    )
+    done = [
+        f'{file.storage_file.name} '
+        + (
+            f'written anew from its intact records ({file.bytes_dropped} bytes in '
+            f'{file.damaged_parts} damaged or cut-short part{"s" * (file.damaged_parts != 1)} '
+            f'skipped; the original kept as {file.original.name})'
+            if file.rewritten and file.original is not None
+            else 'kept as it was'
+        )
+        for file in report.files
+    ]
     print(
-        f'{report.bag}: {report.message_count} messages; {report.storage_file.name} {how}; '
-        'metadata.yaml written'
+        f'{report.bag}: {report.message_count} messages; {"; ".join(done)}; metadata.yaml written'
     )
     return 0
 

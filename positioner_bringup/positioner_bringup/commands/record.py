@@ -6,6 +6,7 @@ import argparse
 
 from positioner_bags import STORAGES, BagError, format_stats
 from positioner_bringup.cell import namespace_path
+from positioner_bringup.commands.bag import positive
 from positioner_bringup.errors import CellError
 from positioner_bringup.errors import CommandError
 from positioner_bringup.recorder_node import DEFAULT_TOPICS, record
@@ -22,11 +23,26 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'topic.',
     )
     parser.add_argument(
-        'topics',
+        'topic_names',
         nargs='*',
         metavar='TOPIC[:TYPE]',
-        help='topics to record, relative ones in the namespace; without a type, it is taken from '
-        f'the publishers once they appear (default: {" ".join(DEFAULT_TOPICS)})',
+        help='topics to record, exact names, relative ones in the namespace; without a type, it '
+        'is taken from the publishers once they appear (default, unless --topics is given: '
+        f'{" ".join(DEFAULT_TOPICS)})',
+    )
+    parser.add_argument(
+        '--topics',
+        metavar='REGEX',
+        default='',
+        help='record also every topic whose whole absolute name matches the regular expression '
+        "REGEX (Python re; e.g. '/valve_0[1-4]/.*'), found in the graph as it appears",
+    )
+    parser.add_argument(
+        '--exclude',
+        metavar='REGEX',
+        default='',
+        help='record no topic whose whole absolute name matches the regular expression REGEX, '
+        "named or matched by --topics (e.g. '.*/actuator/drive')",
     )
     parser.add_argument(
         '-o',
@@ -37,9 +53,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_storage_option(parser)
     parser.add_argument(
-        '--compress',
-        action='store_true',
-        help='zstd: compressed MCAP chunks, or each message in sqlite3',
+        '--compression',
+        choices=('none', 'zstd'),
+        default='none',
+        help='zstd: compressed MCAP chunks (as rosbag2\'s zstd storage presets; every MCAP '
+        'reader opens them), or each message compressed in sqlite3 (as rosbag2\'s '
+        '--compression-mode message) (default: none)',
+    )
+    parser.add_argument(
+        '--max-bag-duration',
+        type=positive,
+        default=0.0,
+        metavar='S',
+        help='split the bag: a new storage file (<bag>_0, <bag>_1, ...) once the open one holds '
+        'S seconds of messages (default: no split)',
+    )
+    parser.add_argument(
+        '--max-bag-size',
+        type=positive,
+        default=0.0,
+        metavar='MB',
+        help='split the bag: a new storage file once the open one reaches MB megabytes (10^6 '
+        'bytes; MCAP counts its pending chunk uncompressed) (default: no split)',
     )
     parser.add_argument('--overwrite', action='store_true', help='replace an existing bag at BAG')
     parser.add_argument(
@@ -66,9 +101,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         stats = record(
             output=args.output,
-            topics=args.topics or DEFAULT_TOPICS,
+            topics=args.topic_names or (() if args.topics else DEFAULT_TOPICS),
+            regex=args.topics,
+            exclude_regex=args.exclude,
             storage=args.storage,
-            compress=args.compress,
+            compress=args.compression == 'zstd',
+            max_bag_duration=args.max_bag_duration,
+            max_bag_size=round(args.max_bag_size * 1e6),
             overwrite=args.overwrite,
             namespace=args.namespace,
         )
