@@ -54,6 +54,9 @@ __all__ = ['FileRepair', 'RepairReport', 'left_by_a_kill', 'repair_bag']
 # the bag).
 REPAIR_DIRECTORY = '.repair'
 ZSTD_MAGIC = b'\x28\xb5\x2f\xfd'
+# A sqlite3 file's write version, in its header: 2 while the database is in write-ahead-log mode.
+SQLITE_WRITE_VERSION_OFFSET = 18
+SQLITE_WAL_VERSION = b'\x02'
 
 
 class FileRepair(NamedTuple):
@@ -102,9 +105,14 @@ class RepairReport(NamedTuple):
 
 # --- repair --------------------------------------------------------------------------------------
 def left_by_a_kill(file: Path) -> bool:
-    """An MCAP file without its footer, or a sqlite3 database beside its write-ahead log."""
+    """An MCAP file without its footer, or a sqlite3 database beside its write-ahead log or still
+    in write-ahead-log mode (the writer leaves that mode when it closes the file; a database left
+    in it is one the writer never closed, and opening it, even read only, would write its log)."""
     if file.suffix == '.db3':
-        return file.with_name(f'{file.name}-wal').exists()
+        with file.open('rb') as stream:
+            stream.seek(SQLITE_WRITE_VERSION_OFFSET)
+            wal_mode = stream.read(1) == SQLITE_WAL_VERSION
+        return wal_mode or file.with_name(f'{file.name}-wal').exists()
     with file.open('rb') as stream:
         size = stream.seek(0, os.SEEK_END)
         stream.seek(max(0, size - len(MCAP_MAGIC)))
@@ -190,9 +198,16 @@ def repair_bag(path: Path | str) -> RepairReport:
 
 
 def _repair_sqlite3(file: Path) -> dict[str, Any]:
+    """The information of a sqlite3 file: a closed one read only (a split bag's closed files stay
+    as they are, byte for byte), one a kill left opened for writing, which replays its write-ahead
+    log (every commit) or rolls back a transaction cut short, and gets its metadata stored."""
+    killed = left_by_a_kill(file)
     try:
-        # Replays the write-ahead log, or rolls back a transaction cut short.
-        connection = sqlite3.connect(file)
+        connection = (
+            sqlite3.connect(file)
+            if killed
+            else sqlite3.connect(f'{file.resolve().as_uri()}?mode=ro', uri=True)
+        )
         try:
             tables = {
                 row[0]
@@ -205,7 +220,8 @@ def _repair_sqlite3(file: Path) -> dict[str, Any]:
                     f'{file} is not a rosbag2 sqlite3 database '
                     f'(tables: {", ".join(sorted(tables)) or "none"})'
                 )
-            connection.execute('PRAGMA journal_mode=DELETE')  # folds the log into the database
+            if killed:
+                connection.execute('PRAGMA journal_mode=DELETE')  # folds the log in
             counts = dict(
                 connection.execute('SELECT topic_id, count(*) FROM messages GROUP BY topic_id')
             )
@@ -235,7 +251,8 @@ def _repair_sqlite3(file: Path) -> dict[str, Any]:
             information = bag_information(
                 'sqlite3', [StoredFile(file.name, count, start_ns or 0, end_ns or 0)], topics, mode
             )
-            store_sqlite3_metadata(connection, ROSBAG2_VERSION, to_yaml(information))
+            if killed:
+                store_sqlite3_metadata(connection, ROSBAG2_VERSION, to_yaml(information))
         finally:
             connection.close()
     except sqlite3.Error as err:
