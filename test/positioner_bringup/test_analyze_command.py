@@ -186,6 +186,25 @@ def test_a_bag_the_recorders_writer_compressed_analyses_like_the_plain_one(
     assert {**packed, 'bag': None} == {**plain, 'bag': None}
 
 
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_bag_the_writer_split_analyses_as_one_recording_like_the_one_file_bag(
+    bag, capsys, tmp_path, storage
+):
+    split = tmp_path / 'split'
+    with (
+        AnyReader([bag]) as reader,
+        BagWriter(split, storage=storage, compress=True, max_file_duration_s=2.0) as writer,
+    ):
+        for connection in reader.connections:
+            writer.add_topic(connection.topic, connection.msgtype)
+        for connection, timestamp_ns, raw in reader.messages():
+            writer.write(connection.topic, raw, timestamp_ns)
+    files = sorted(path.name for path in split.iterdir() if path.name != 'metadata.yaml')
+    assert len(files) >= 5 and f'split_0.{"mcap" if storage == "mcap" else "db3"}' in files
+    plain, parts = analyze_json(capsys, str(bag)), analyze_json(capsys, str(split))
+    assert {**parts, 'bag': None} == {**plain, 'bag': None}
+
+
 def test_bad_bags_exit_2_with_one_line_naming_the_problem(bag, capsys, tmp_path):
     assert main(['analyze', str(tmp_path / 'missing')]) == 2
     assert capsys.readouterr().err == f'positioner analyze: no bag at {tmp_path / "missing"}\n'
