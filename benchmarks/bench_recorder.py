@@ -7,6 +7,13 @@ messages with the same QoS. Prints messages/s, the CPU of each process (from /pr
 publishing window) and their ratio, and the messages dropped: sent but missing from the bag. Run:
 ``source ./env.sh && python benchmarks/bench_recorder.py [--duration 300] [--storage sqlite3]
 [--compress]``
+
+``--plant N`` measures instead ``positioner record --compression zstd --max-bag-duration S`` of
+a whole plant, ``positioner plant --cells N`` (every cell's topics, as ``plant --record`` takes
+them), on ROS domain PLANT_DOMAIN (above the tests' 1..201, so that a suite running beside it
+sees none of it): the recorder's own counts (dropped by sequence gaps, discarded by a full queue,
+received but not written), the states missing in the bag counted by their stamps (each cell's
+simulator stamps on a 2.5 ms grid), the files, the recorder's CPU and the bag's size.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -27,6 +35,10 @@ from positioner_runtime.names import STATE_TOPIC, STATUS_TOPIC
 
 RATE_HZ = 400.0
 TOPICS = (STATE_TOPIC, STATUS_TOPIC)
+PLANT_DOMAIN = 215
+STATE_PERIOD_NS = 2_500_000
+# --plant: the plant's start-up (a process per node kind, discovery) before the recording starts.
+PLANT_START_TIMEOUT_S = 120.0
 
 
 def cpu_s(pid: int) -> float:
@@ -228,6 +240,136 @@ def run(duration_s: float, storage: str, compress: bool) -> list[Figure]:
     ]
 
 
+def stamp_gaps(bag: Path) -> tuple[int, int, int]:
+    """(states, states missing by their stamps, cells) of a plant's bag: per cell, every 2.5 ms
+    step from its first recorded state to its last that has no state."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        states = [c for c in reader.connections if c.topic.endswith(f'/{STATE_TOPIC}')]
+        stamps: dict[str, list[int]] = {c.topic: [] for c in states}
+        for connection, _, raw in reader.messages(connections=states):
+            stamp = reader.deserialize(raw, connection.msgtype).header.stamp
+            stamps[connection.topic].append(stamp.sec * 10**9 + stamp.nanosec)
+    missing = 0
+    for cell in stamps.values():
+        cell.sort()
+        missing += sum(
+            round((after - before) / STATE_PERIOD_NS) - 1 for before, after in zip(cell, cell[1:])
+        )
+    return sum(len(cell) for cell in stamps.values()), missing, len(stamps)
+
+
+def run_plant(duration_s: float, cells: int, storage: str, split_s: float) -> list[Figure]:
+    """Record an N-cell plant with zstd for ``duration_s``; print the counts; the figures."""
+    from positioner_bringup.recorder_node import DEFAULT_TOPICS
+
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(PLANT_DOMAIN)}
+    workdir = Path(tempfile.mkdtemp(prefix='bench_plant_recorder_'))
+    bag = workdir / 'plant'
+    names = [f'/valve_{number:02d}' for number in range(1, cells + 1)]
+    topics = list(
+        dict.fromkeys(
+            topic if topic.startswith('/') else f'{name}/{topic}'
+            for name in names
+            for topic in DEFAULT_TOPICS
+        )
+    )
+    plant = subprocess.Popen(
+        ['positioner', 'plant', '--cells', str(cells)],
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    recorder = None
+    try:
+        recorder = subprocess.Popen(
+            [
+                'positioner',
+                'record',
+                '-o',
+                str(bag),
+                '--storage',
+                storage,
+                '--compression',
+                'zstd',
+                '--max-bag-duration',
+                str(split_s),
+                *topics,
+            ],
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        # Measured from when every cell's state stream is in the bag (the recorder logs it).
+        logged: list[str] = []
+        reading = threading.Thread(target=lambda: logged.extend(recorder.stderr), daemon=True)
+        reading.start()
+        streams = {f'recording {name}/{STATE_TOPIC} ' for name in names}
+        started = time.monotonic()
+        while not all(any(stream in line for line in list(logged)) for stream in streams):
+            if time.monotonic() - started > PLANT_START_TIMEOUT_S or recorder.poll() is not None:
+                raise RuntimeError(f'the plant or the recorder did not start: {logged[-3:]}')
+            time.sleep(0.2)
+        cpu_start, wall_start = cpu_s(recorder.pid), time.perf_counter()
+        time.sleep(duration_s)
+        wall_s = time.perf_counter() - wall_start
+        cpu = cpu_s(recorder.pid) - cpu_start
+        rss = rss_mb(recorder.pid)
+        recorder.send_signal(signal.SIGINT)
+        out = recorder.stdout.read()
+        recorder.wait(timeout=120)
+        reading.join(timeout=10)
+    finally:
+        if recorder is not None and recorder.poll() is None:
+            recorder.kill()
+            recorder.wait()
+        plant.send_signal(signal.SIGINT)
+        try:
+            plant.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            plant.kill()
+            plant.wait()
+    if recorder.returncode != 0:
+        raise RuntimeError(f'the recorder failed: {"".join(logged[-5:])}')
+    rows = [line.split() for line in out.strip().splitlines()[1:] if not line.startswith('disc')]
+    received = sum(int(row[2]) for row in rows)
+    written = sum(int(row[3]) for row in rows)
+    sequence_gaps = sum(int(row[4]) for row in rows)
+    discarded_line = [line for line in out.splitlines() if line.startswith('discarded')]
+    states, missing, recorded_cells = stamp_gaps(bag)
+    files = sorted(path for path in bag.iterdir() if path.name != 'metadata.yaml')
+    bag_mb = sum(path.stat().st_size for path in files) / 1e6
+    dropped = sequence_gaps + (received - written) + missing
+    print(
+        f'bench_recorder --plant {cells}: {storage} + zstd, split every {split_s:g} s, '
+        f'{wall_s:.1f} s measured, {written} messages in {len(files)} files'
+    )
+    print(
+        f'recorder: received {received}, written {written}, dropped by sequence gaps '
+        f'{sequence_gaps}, {discarded_line[0] if discarded_line else "none discarded"}'
+    )
+    print(
+        f'states: {states} of {recorded_cells} cells, {missing} missing by their stamps; '
+        f'recorder CPU {100 * cpu / wall_s:.1f} % of one core, RSS {rss:.0f} MB; bag '
+        f'{bag_mb:.1f} MB ({1e3 * bag_mb / max(written, 1):.3f} kB/message)'
+    )
+    for path in files:
+        path.unlink()
+    (bag / 'metadata.yaml').unlink()
+    bag.rmdir()
+    workdir.rmdir()
+    return [
+        Figure(f'recorder, {cells}-cell plant, zstd, split: messages dropped', dropped, '== 0'),
+        Figure(
+            f'recorder, {cells}-cell plant, zstd, split: CPU, % of one core', 100 * cpu / wall_s
+        ),
+    ]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument(
@@ -235,6 +377,16 @@ def main() -> None:
     )
     parser.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap')
     parser.add_argument('--compress', action='store_true')
+    parser.add_argument(
+        '--plant',
+        type=int,
+        default=0,
+        metavar='N',
+        help='record `positioner plant --cells N` with zstd instead (see above)',
+    )
+    parser.add_argument(
+        '--split', type=float, default=10.0, metavar='S', help='--plant: --max-bag-duration S'
+    )
     parser.add_argument('--role', choices=('publisher', 'counter'), help=argparse.SUPPRESS)
     parser.add_argument('--namespace', help=argparse.SUPPRESS)
     parser.add_argument('--subscribers', type=int, default=2, help=argparse.SUPPRESS)
@@ -244,6 +396,8 @@ def main() -> None:
         publish(args.namespace, args.duration, args.subscribers)
     elif args.role == 'counter':
         count(args.namespace)
+    elif args.plant:
+        write_json(args.json, run_plant(args.duration, args.plant, args.storage, args.split))
     else:
         write_json(args.json, run(args.duration, args.storage, args.compress))
 
