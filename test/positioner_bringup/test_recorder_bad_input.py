@@ -24,6 +24,9 @@ pytestmark = pytest.mark.ros
         ),
         (['-p', "topics:=['bad topic!']"], "topic 'bad topic!' is not a valid topic name"),
         (['-p', 'max_queue_bytes:=10'], 'Parameter max_queue_bytes out of range. Min: 1048576'),
+        (['-p', 'max_bag_duration:=-1.0'], 'must be 0 (none) or positive, not -1.0 s'),
+        (['-p', 'max_bag_size:=-5'], 'must be 0 (none) or positive, not 0.0 s and -5 bytes'),
+        (['-p', 'exclude_regex:=('], "the exclude regex '(' is not a regular expression"),
     ],
 )
 def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(
