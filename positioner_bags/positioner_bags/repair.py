@@ -105,18 +105,21 @@ class RepairReport(NamedTuple):
 
 # --- repair --------------------------------------------------------------------------------------
 def left_by_a_kill(file: Path) -> bool:
-    """An MCAP file without its footer, or a sqlite3 database beside its write-ahead log or still
-    in write-ahead-log mode (the writer leaves that mode when it closes the file; a database left
-    in it is one the writer never closed, and opening it, even read only, would write its log)."""
+    """An MCAP file without its footer, or a sqlite3 database beside its write-ahead log."""
     if file.suffix == '.db3':
-        with file.open('rb') as stream:
-            stream.seek(SQLITE_WRITE_VERSION_OFFSET)
-            wal_mode = stream.read(1) == SQLITE_WAL_VERSION
-        return wal_mode or file.with_name(f'{file.name}-wal').exists()
+        return file.with_name(f'{file.name}-wal').exists()
     with file.open('rb') as stream:
         size = stream.seek(0, os.SEEK_END)
         stream.seek(max(0, size - len(MCAP_MAGIC)))
         return size < 2 * len(MCAP_MAGIC) or stream.read() != MCAP_MAGIC
+
+
+def _in_wal_mode(file: Path) -> bool:
+    """A sqlite3 database in write-ahead-log mode, which even a read-only connection writes a log
+    beside (the writer leaves that mode when it closes a file: one still in it it never closed)."""
+    with file.open('rb') as stream:
+        stream.seek(SQLITE_WRITE_VERSION_OFFSET)
+        return stream.read(1) == SQLITE_WAL_VERSION
 
 
 def repair_bag(path: Path | str) -> RepairReport:
@@ -201,7 +204,7 @@ def _repair_sqlite3(file: Path) -> dict[str, Any]:
     """The information of a sqlite3 file: a closed one read only (a split bag's closed files stay
     as they are, byte for byte), one a kill left opened for writing, which replays its write-ahead
     log (every commit) or rolls back a transaction cut short, and gets its metadata stored."""
-    killed = left_by_a_kill(file)
+    killed = left_by_a_kill(file) or _in_wal_mode(file)
     try:
         connection = (
             sqlite3.connect(file)

@@ -92,7 +92,7 @@ class _McapStorage(McapWriter):
     """
 
     def __init__(self, path: Path | _StorageName, compression: CompressionMode) -> None:
-        super().__init__(path, compression)  # type: ignore[arg-type]
+        super().__init__(path, compression)
         self.bio.flush()
         self.offered_qos: dict[int, str] = {}
 
@@ -185,7 +185,7 @@ class _Sqlite3Storage(Sqlite3Writer):
     """
 
     def __init__(self, path: Path | _StorageName, compression: CompressionMode) -> None:
-        super().__init__(path, compression)  # type: ignore[arg-type]
+        super().__init__(path, compression)
         self.conn.execute('UPDATE schema SET ros_distro = ?', (ROS_DISTRO,))
         self.conn.commit()
         self.conn.execute('PRAGMA journal_mode=WAL')
@@ -271,6 +271,7 @@ class Rosbag2Writer(Writer):
         self.max_file_bytes = max_file_bytes
         self.closed_files: list[StoredFile] = []
         self._file_counts: dict[int, int] = {}
+        self._file_messages = 0
         self._file_start_ns, self._file_end_ns = 2**63 - 1, 0
 
     @property
@@ -315,6 +316,7 @@ class Rosbag2Writer(Writer):
         self.storage.write(connection, timestamp, data, publish_time_ns)
         self.counts[connection.id] += 1
         self._file_counts[connection.id] += 1
+        self._file_messages += 1
         self.min_timestamp = min(timestamp, self.min_timestamp)
         self.max_timestamp = max(timestamp, self.max_timestamp)
         self._file_start_ns = min(timestamp, self._file_start_ns)
@@ -323,12 +325,12 @@ class Rosbag2Writer(Writer):
     def _at_limit(self, timestamp: int) -> bool:
         """The open file holds messages and reached a limit: ``timestamp`` goes into the next."""
         assert self.storage is not None
-        return any(self._file_counts.values()) and (
-            bool(self.max_file_duration_ns)
-            and timestamp - self._file_start_ns >= self.max_file_duration_ns
-            or bool(self.max_file_bytes)
-            and self.storage.size_bytes() >= self.max_file_bytes
-        )
+        if not self._file_messages:
+            return False
+        duration_ns = timestamp - self._file_start_ns
+        return bool(
+            self.max_file_duration_ns and duration_ns >= self.max_file_duration_ns
+        ) or bool(self.max_file_bytes and self.storage.size_bytes() >= self.max_file_bytes)
 
     def split(self) -> None:
         """Close the open storage file complete and go on in the next, with every connection."""
@@ -343,6 +345,7 @@ class Rosbag2Writer(Writer):
                 storage.add_msgtype(connection)
             storage.add_connection(connection, closed.offered_qos[connection.id])
         self._file_counts = dict.fromkeys(self._file_counts, 0)
+        self._file_messages = 0
         self._file_start_ns, self._file_end_ns = 2**63 - 1, 0
 
     def flush(self) -> None:
@@ -367,7 +370,7 @@ class Rosbag2Writer(Writer):
         assert self.storage is not None
         return StoredFile(
             self.storage.path.name,
-            sum(self._file_counts.values()),
+            self._file_messages,
             self._file_start_ns,
             self._file_end_ns,
         )
