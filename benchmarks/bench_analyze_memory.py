@@ -101,7 +101,7 @@ def build_bag(source: Path, target: Path, duration_s: float) -> None:
     files = storage_files(source) if source.is_dir() else [source]
     if file_compressed or any(file.suffix != '.mcap' for file in files):
         raise SystemExit(f'{source}: not an MCAP bag; this benchmark repeats MCAP bags only')
-    compressed = False  # zstd chunks, as `positioner record --compress` writes them
+    compressed = False  # zstd chunks, as `positioner record --compression zstd` writes them
     stamped = stamp_topics(typestore, connections)
     messages = []  # (log_time, publish_time, topic, data, stamp_ns or None)
     for file in files:
