@@ -162,5 +162,5 @@ def _check_consistent(
         raise BagError(
             f'{path}: its metadata disagrees with itself ({count} messages, {per_topic} over its '
             f'topics' + (f', {sum(per_file)} over its files' if per_file else '') + '); '
-            f'`positioner bag repair {path}` rebuilds metadata.yaml of a bag of one storage file'
+            f'`positioner bag repair {path}` rebuilds metadata.yaml from the storage files'
         )
