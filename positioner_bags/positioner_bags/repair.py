@@ -144,6 +144,15 @@ def repair_bag(path: Path | str) -> RepairReport:
             raise BagError(
                 f'{bag} holds both .mcap and .db3 files; a bag is of one storage: not repairing it'
             )
+        prefix = files[0].stem.rpartition('_')[0]
+        if len(files) > 1 and [file.stem for file in files] != [
+            f'{prefix}_{number}' for number in range(len(files))
+        ]:
+            raise BagError(
+                f'{bag} holds {len(files)} storage files that are not a split bag\'s '
+                f'<bag>_0, <bag>_1, ... ({", ".join(file.name for file in files)}); '
+                'not repairing it'
+            )
     elif path.is_file() and path.suffix in STORAGE_SUFFIXES:
         bag, files = path.parent, [path]
         if others := [

@@ -206,6 +206,18 @@ def test_a_split_bag_whose_last_file_a_kill_cut_is_repaired_keeping_the_closed_f
     assert all(f'run_{n}{suffix}' in printed for n in range(4))
 
 
+def test_repair_refuses_storage_files_that_are_not_a_split_bags(tmp_path):
+    bag = tmp_path / 'run'
+    write_states(bag, states=800, max_file_duration_s=1.0)
+    (bag / 'run_1.mcap').rename(bag / 'other.mcap')
+    (bag / 'metadata.yaml').unlink()
+    with pytest.raises(
+        BagError, match=r"not a split bag's <bag>_0, <bag>_1, ... \(other.mcap, run_0"
+    ):
+        repair_bag(bag)
+    assert not (bag / 'metadata.yaml').exists()
+
+
 def test_file_limits_that_are_not_a_size_or_a_duration_are_refused(tmp_path):
     for options in (
         {'max_file_duration_s': -1.0},
