@@ -156,7 +156,10 @@ def test_a_cell_recorded_split_by_duration_reads_back_whole_in_every_reader(tmp_
                 )
             )
     assert [stamp for part in per_file for stamp in part] == stamps
-    for earlier, later in zip(per_file, per_file[1:]):
+    # a file can hold no state: one a status or a diagnostic opened just before the stop (a state
+    # file missing in between would be a gap, failed above)
+    with_states = [part for part in per_file if part]
+    for earlier, later in zip(with_states, with_states[1:]):
         assert later[0] - earlier[-1] == pytest.approx(STATE_PERIOD_NS, abs=STAMP_TOLERANCE_NS)
 
     # The offline analysis: one recording of every message.
