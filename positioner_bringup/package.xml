@@ -29,6 +29,7 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>  <!-- rosdep installs foxglove-sdk from PyPI (pip) -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-aiohttp</exec_depend>  <!-- positioner hmi's web server -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -46,6 +46,7 @@ ROSDEP_KEY_OF_IMPORT = {
     'rosbags': 'python3-rosbags-pip',
     'foxglove': 'python3-foxglove-sdk-pip',
     'lz4': 'python3-lz4',
+    'aiohttp': 'python3-aiohttp',
 }
 
 

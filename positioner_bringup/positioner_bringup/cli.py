@@ -23,6 +23,7 @@ COMMANDS: tuple[str, ...] = (
     'record',
     'bag',
     'foxglove',
+    'hmi',
     'analyze',
     'signature',
     'identify',

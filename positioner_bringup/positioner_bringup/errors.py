@@ -31,3 +31,13 @@ class DemoError(BringupError, RuntimeError):
 class BridgeError(BringupError, ValueError):
     """``positioner foxglove`` cannot serve as asked (an address that is none, a parameter name
     that names no node); the message says why."""
+
+
+class HmiError(BringupError, ValueError):
+    """``positioner hmi`` cannot start or serve as asked (an address it must not bind without
+    users, a history database it cannot open); the message says why."""
+
+
+class UsersFileError(HmiError):
+    """A users file that cannot be read or written: the path, the line and what is wrong with it,
+    never what the file holds (a line of it is a password hash)."""

@@ -20,6 +20,7 @@ __all__ = [
     'DIAGNOSTICS_TOPIC',
     'DRIVE_TOPIC',
     'FOXGLOVE_NODE',
+    'HMI_NODE',
     'MANUAL_DRIVE_TOPIC',
     'PLAYER_NODE',
     'RECORDER_NODE',
@@ -69,6 +70,8 @@ RECORDER_NODE = 'bag_recorder'
 PLAYER_NODE = 'bag_player'
 #: ``positioner foxglove``'s node: a Foxglove WebSocket server showing the cell's topics.
 FOXGLOVE_NODE = 'foxglove_bridge'
+#: ``positioner hmi``'s node: the plant's web page.
+HMI_NODE = 'positioner_hmi'
 
 
 def drive_service(name: str) -> str:

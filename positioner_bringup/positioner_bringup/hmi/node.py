@@ -1,0 +1,328 @@
+"""The HMI's rclpy shell: one node, spun in a thread of its own, that finds the cells, feeds the
+:class:`~positioner_bringup.hmi.model.Plant` and carries out the web shell's writes.
+
+Everything that touches rclpy runs in the executor's thread. The web shell's requests come
+through a bounded queue (REQUEST_QUEUE; a full queue refuses the request) that a timer drains, and
+answer through ``concurrent.futures.Future`` that the asyncio loop awaits: an ActionClient's goal
+must be sent from the thread that spins it (see :mod:`positioner_bringup.fleet`). The 25 Hz
+statuses and /diagnostics of every cell are subscribed; a cell's 400 Hz ``actuator/state`` only
+while a valve page of it is open.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import queue
+import threading
+from collections.abc import Callable
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.srv import SetParameters
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64
+
+from positioner_bringup.fleet import RESULT_FIELDS, discover_cells
+from positioner_bringup.hmi.model import Plant, StatusSample
+from positioner_msgs.action import Autotune
+from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_runtime import diagnostics
+from positioner_runtime.names import (
+    AUTOTUNE,
+    COMMAND_TOPIC,
+    CONTROLLER_NODE,
+    DIAGNOSTICS_TOPIC,
+    HMI_NODE,
+    STATE_TOPIC,
+    STATUS_TOPIC,
+)
+from positioner_runtime.node_main import spin_until_stopped
+from positioner_runtime.streams import STREAM_QOS
+from positioner_runtime.timestamps import stamp_s
+
+#: How often the graph is searched for cells that came or went.
+DISCOVERY_PERIOD_S = 1.0
+#: How often the web shell's requests are taken, and how many may wait.
+REQUEST_PERIOD_S = 0.02
+REQUEST_QUEUE = 64
+
+
+def in_scope(namespace: str, scope: str) -> bool:
+    """Whether the cell ``namespace`` is one ``positioner hmi -n scope`` shows."""
+    scope = '/' + scope.strip('/')
+    return scope == '/' or namespace == scope or namespace.startswith(scope + '/')
+
+
+def _done(value: object = '') -> concurrent.futures.Future:
+    future: concurrent.futures.Future = concurrent.futures.Future()
+    future.set_result(value)
+    return future
+
+
+class _Cell:
+    """One cell's subscriptions and clients, made when it is found, destroyed when it goes."""
+
+    def __init__(self, node, namespace: str, plant: Plant) -> None:
+        base = namespace.rstrip('/')
+        self.node, self.namespace = node, namespace
+
+        def on_status(msg: PositionerStatus) -> None:
+            plant.on_status(
+                namespace,
+                StatusSample(
+                    stamp_s(msg.header.stamp),
+                    msg.mode,
+                    msg.command_pct,
+                    msg.setpoint_pct,
+                    msg.travel_pct,
+                    msg.drive,
+                    msg.kp,
+                    msg.ti_s,
+                    msg.td_s,
+                    msg.tr_s,
+                    msg.alarms,
+                ),
+            )
+
+        self.status = node.create_subscription(
+            PositionerStatus, f'{base}/{STATUS_TOPIC}', on_status, 10
+        )
+        self.command = node.create_publisher(Float64, f'{base}/{COMMAND_TOPIC}', 10)
+        self.parameters = node.create_client(
+            SetParameters, f'{base}/{CONTROLLER_NODE}/set_parameters'
+        )
+        self.autotune = ActionClient(node, Autotune, f'{base}/{AUTOTUNE}')
+        self.goal_handle = None
+        self.result: concurrent.futures.Future | None = None
+        self.state = None
+        self._plant = plant
+
+    def watch(self, watched: bool) -> None:
+        """Subscribe the 400 Hz state while anyone watches this valve, and only then."""
+        if watched and self.state is None:
+            plant, namespace = self._plant, self.namespace
+            self.state = self.node.create_subscription(
+                ActuatorState,
+                f'{namespace.rstrip("/")}/{STATE_TOPIC}',
+                lambda msg: plant.on_state(
+                    namespace,
+                    stamp_s(msg.header.stamp),
+                    msg.chamber_pressure_kpa,
+                    msg.supply_pressure_kpa,
+                    msg.drive,
+                ),
+                STREAM_QOS,
+            )
+        elif not watched and self.state is not None:
+            self.node.destroy_subscription(self.state)
+            self.state = None
+
+    def destroy(self) -> None:
+        if self.result is not None and not self.result.done():
+            self.result.set_result({'success': False, 'message': 'the cell left the domain'})
+        for entity in (self.status, self.state):
+            if entity is not None:
+                self.node.destroy_subscription(entity)
+        self.node.destroy_publisher(self.command)
+        self.node.destroy_client(self.parameters)
+        self.autotune.destroy()
+
+
+class RosBackend:
+    """The :class:`positioner_bringup.hmi.web.Backend` of a live domain; ``start()`` its
+    thread, ``stop()`` it."""
+
+    def __init__(self, plant: Plant, scope: str = '/') -> None:
+        self.plant, self._scope = plant, scope
+        self._requests: queue.Queue = queue.Queue(maxsize=REQUEST_QUEUE)
+        self._stop = threading.Event()
+        self._context = rclpy.Context()
+        rclpy.init(
+            args=['--ros-args'],
+            context=self._context,
+            signal_handler_options=SignalHandlerOptions.NO,
+        )
+        self.node = rclpy.create_node(HMI_NODE, context=self._context)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self.node)
+        self._cells: dict[str, _Cell] = {}
+        # valve pages open per cell: counted in the loop's thread, acted on in the ROS thread
+        self._watchers: dict[str, int] = {}
+        self._watchers_lock = threading.Lock()
+        self.node.create_subscription(
+            DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, diagnostics.QOS
+        )
+        self.node.create_timer(DISCOVERY_PERIOD_S, self._discover)
+        self.node.create_timer(REQUEST_PERIOD_S, self._take_requests)
+        self._thread = threading.Thread(
+            target=spin_until_stopped,
+            args=(self._executor, self._context, self._stop),
+            name='hmi-ros',
+            daemon=True,
+        )
+
+    def start(self) -> None:
+        self._discover()
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        for cell in self._cells.values():
+            cell.destroy()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self._context)
+
+    # --- in the ROS thread
+    def _discover(self) -> None:
+        found = {ns for ns in discover_cells(self.node) if in_scope(ns, self._scope)}
+        for namespace in found - self._cells.keys():
+            self._cells[namespace] = _Cell(self.node, namespace, self.plant)
+        for namespace in self._cells.keys() - found:
+            self._cells.pop(namespace).destroy()
+        self.plant.set_cells(found)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            self.plant.on_diagnostic(
+                status.name,
+                ord(status.level),
+                status.message,
+                diagnostics.values_of(status),
+                status.hardware_id,
+            )
+
+    def _take_requests(self) -> None:
+        with self._watchers_lock:
+            watched = {ns for ns, count in self._watchers.items() if count > 0}
+        for namespace, cell in self._cells.items():
+            cell.watch(namespace in watched)
+        while True:
+            try:
+                work, future = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                work(future)
+            except Exception as err:  # noqa: BLE001 - answered to the page, not raised in the executor
+                if not future.done():
+                    future.set_result(f'the HMI could not do it: {type(err).__name__}: {err}')
+
+    def _submit(self, work: Callable[[concurrent.futures.Future], None]):
+        """Run ``work(future)`` in the ROS thread; the future it answers."""
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        try:
+            self._requests.put_nowait((work, future))
+        except queue.Full:
+            future.set_result('the HMI is busy: too many requests waiting; try again')
+        return future
+
+    def _cell(self, namespace: str, future: concurrent.futures.Future) -> _Cell | None:
+        cell = self._cells.get(namespace)
+        if cell is None:
+            future.set_result(f'{namespace} is no longer on the domain')
+        return cell
+
+    # --- Backend
+    def publish_setpoint(self, namespace: str, value: float) -> concurrent.futures.Future:
+        def work(future):
+            if cell := self._cell(namespace, future):
+                cell.command.publish(Float64(data=value))
+                future.set_result('')
+
+        return self._submit(work)
+
+    def set_parameters(self, namespace: str, values: dict) -> concurrent.futures.Future:
+        def work(future):
+            cell = self._cell(namespace, future)
+            if cell is None:
+                return
+            if not cell.parameters.service_is_ready():
+                future.set_result(f'the controller of {namespace} does not answer')
+                return
+            request = SetParameters.Request(
+                parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+            )
+
+            def answered(call) -> None:
+                reasons = [r.reason for r in call.result().results if not r.successful]
+                future.set_result('; '.join(reasons))
+
+            cell.parameters.call_async(request).add_done_callback(answered)
+
+        return self._submit(work)
+
+    def start_autotune(self, namespace: str, method: str, apply: bool):
+        result: concurrent.futures.Future = concurrent.futures.Future()
+
+        def work(accepted):
+            cell = self._cell(namespace, accepted)
+            if cell is None:
+                return
+            if not cell.autotune.server_is_ready():
+                accepted.set_result(f'no autotune action at {namespace}/{AUTOTUNE}')
+                return
+
+            def feedback(msg) -> None:
+                fb = msg.feedback
+                self.plant.update_job(
+                    namespace,
+                    step={
+                        'step': fb.step,
+                        'name': fb.step_name,
+                        'travel_pct': fb.travel_pct if fb.travel_pct == fb.travel_pct else None,
+                        'elapsed_s': fb.elapsed_s,
+                    },
+                )
+
+            def ended(call) -> None:
+                cell.goal_handle = None
+                answer = call.result().result
+                if not result.done():
+                    result.set_result({name: getattr(answer, name) for name in RESULT_FIELDS})
+
+            def answered(call) -> None:
+                handle = call.result()
+                if handle is None or not handle.accepted:
+                    # the action gives no reason; the node's /diagnostics has its last one
+                    why = (self.plant.row(namespace) or {}).get('last_refusal')
+                    accepted.set_result(
+                        f'the autotune of {namespace} rejected the goal: '
+                        + (why or 'write protected, out of service or already running')
+                    )
+                    return
+                cell.goal_handle, cell.result = handle, result
+                handle.get_result_async().add_done_callback(ended)
+                accepted.set_result('')
+
+            goal = Autotune.Goal(apply=apply, method='' if method == 'full' else method)
+            cell.autotune.send_goal_async(goal, feedback_callback=feedback).add_done_callback(
+                answered
+            )
+
+        return self._submit(work), result
+
+    def cancel_autotune(self, namespace: str) -> concurrent.futures.Future:
+        def work(future):
+            cell = self._cell(namespace, future)
+            if cell is None:
+                return
+            if cell.goal_handle is None:
+                future.set_result('no autotune the HMI started is running there')
+                return
+            cell.goal_handle.cancel_goal_async().add_done_callback(
+                lambda _c: future.set_result('')
+            )
+
+        return self._submit(work)
+
+    def watch_state(self, namespace: str, watching: bool) -> None:
+        with self._watchers_lock:
+            count = self._watchers.get(namespace, 0) + (1 if watching else -1)
+            if count > 0:
+                self._watchers[namespace] = count
+            else:
+                self._watchers.pop(namespace, None)

@@ -1,0 +1,257 @@
+// positioner hmi: every page's script. Data is put in the page with textContent only (never as
+// HTML), and every write carries the session's CSRF token; the server decides who may do what.
+'use strict';
+
+let session = { user: null, role: null, csrf: null };
+
+function el(tag, text, cls) {
+  const node = document.createElement(tag);
+  if (text !== undefined && text !== null) node.textContent = String(text);
+  if (cls) node.className = cls;
+  return node;
+}
+
+function num(value, digits) {
+  return value === null || value === undefined ? '' : Number(value).toFixed(digits);
+}
+
+function utc(seconds) {
+  return new Date(seconds * 1000).toISOString().replace('T', ' ').replace(/\.\d+Z$/, 'Z');
+}
+
+function say(text, ok) {
+  const box = document.getElementById('message');
+  box.textContent = text || '';
+  box.className = ok ? 'ok' : '';
+}
+
+async function post(path, body) {
+  const response = await fetch(path, {
+    method: 'POST',
+    headers: { 'Content-Type': 'application/json', 'X-CSRF-Token': session.csrf || '' },
+    body: JSON.stringify(body || {}),
+    credentials: 'same-origin',
+  });
+  let data = {};
+  try { data = await response.json(); } catch (e) { /* an empty answer */ }
+  return { status: response.status, data };
+}
+
+async function loadSession() {
+  session = await (await fetch('/api/session')).json();
+  const who = document.getElementById('who');
+  who.textContent = session.user ? `${session.user} (${session.role})` : 'viewing (not signed in)';
+  document.getElementById('signin').hidden = !!session.user;
+  document.getElementById('signout').hidden = !session.user;
+  return session;
+}
+
+function valveName() {
+  const path = decodeURIComponent(location.pathname).replace(/^\/valve/, '').replace(/\/history$/, '');
+  return '/' + path.replace(/^\/+|\/+$/g, '');
+}
+
+function alarmBadges(alarms) {
+  const span = el('span');
+  for (const alarm of alarms) {
+    const badge = el('span', alarm.name, `sev-${alarm.severity}`);
+    badge.title = alarm.message;
+    span.appendChild(badge);
+  }
+  return span;
+}
+
+function lastAutotune(last) {
+  if (!last) return '';
+  return `T_up ${num(last.t_up_s, 3)} s, T_down ${num(last.t_down_s, 3)} s, kp ${num(last.kp, 3)}, ${utc(last.at_s)}`;
+}
+
+// --- the overview
+function overviewPage() {
+  const body = document.querySelector('#cells tbody');
+  const events = new EventSource('/events');
+  events.onmessage = (event) => {
+    const { cells } = JSON.parse(event.data);
+    document.getElementById('count').textContent = `${cells.length} cells on the domain`;
+    body.replaceChildren(...cells.map((row) => {
+      const tr = el('tr', null, row.in_alarm ? 'alarm' : '');
+      tr.dataset.ns = row.namespace;
+      const link = el('a', row.namespace);
+      link.href = '/valve' + row.namespace;
+      const name = el('td');
+      name.appendChild(link);
+      const alarms = el('td', null, 'alarms');
+      alarms.appendChild(alarmBadges(row.alarms));
+      const failSafe = el('td', row.fail_safe === null ? '' : row.fail_safe ? 'FAIL-SAFE' : 'no', row.fail_safe ? 'failsafe' : '');
+      tr.append(name, el('td', row.actuator, 'actuator'), el('td', row.mode, 'mode'),
+        el('td', num(row.command_pct, 1), 'num'), el('td', num(row.setpoint_pct, 1), 'num'),
+        el('td', num(row.travel_pct, 1), 'num travel'), alarms,
+        el('td', lastAutotune(row.last_autotune), 'last-autotune'), failSafe);
+      return tr;
+    }));
+  };
+}
+
+// --- a valve
+function plot(target, title, labels, colours, height) {
+  const series = [{}].concat(labels.map((label, i) => ({ label, stroke: colours[i], width: 1.5 })));
+  return new uPlot({ title, width: Math.min(900, window.innerWidth - 60), height, series,
+    scales: { x: { time: true } } }, [[], ...labels.map(() => [])], target);
+}
+
+function valvePage() {
+  const ns = valveName();
+  document.title = `positioner hmi: ${ns}`;
+  document.getElementById('title').textContent = ns;
+  document.getElementById('history-link').href = `/valve${ns}/history`;
+  const trend = plot(document.getElementById('trend'), 'travel, set point, command (%)',
+    ['travel', 'set point', 'command'], ['#1c7ed6', '#f08c00', '#868e96'], 260);
+  const pressure = plot(document.getElementById('pressure'), 'chamber and supply pressure (kPa), while watched',
+    ['chamber', 'supply'], ['#2f9e44', '#ae3ec9'], 180);
+  const data = [[], [], [], []];
+  const pdata = [[], [], []];
+  const keep = (columns, now) => {
+    while (columns[0].length && columns[0][0] < now - 60) columns.forEach((c) => c.shift());
+  };
+  const events = new EventSource('/events/valve' + ns);
+  events.onmessage = (event) => {
+    const view = JSON.parse(event.data);
+    if (!view.row) { say(`${ns} is no longer on the domain`); return; }
+    showValve(view.row);
+    showJob(view.job);
+    const status = view.trend.status;
+    for (const [t, travel, setpoint, command] of status) {
+      data[0].push(t); data[1].push(travel); data[2].push(setpoint); data[3].push(command);
+    }
+    const state = view.trend.state;
+    pdata.forEach((c) => c.splice(0));
+    for (const [t, chamber, supply] of state) { pdata[0].push(t); pdata[1].push(chamber); pdata[2].push(supply); }
+    if (data[0].length) { keep(data, data[0][data[0].length - 1]); trend.setData(data); }
+    if (pdata[0].length) pressure.setData(pdata);
+    document.body.dataset.lastStamp = data[0].length ? data[0][data[0].length - 1] : '';
+  };
+  const act = async (path, body, what) => {
+    say(`${what}...`, true);
+    const { status, data: answer } = await post(`/api/valve${ns}/${path}`, body);
+    if (status === 200 || status === 202) say(`${what}: ${answer.result}`, true);
+    else say(`${what} refused (${status}): ${answer.error || 'no reason given'}`);
+  };
+  document.getElementById('setpoint-form').onsubmit = (e) => {
+    e.preventDefault();
+    act('setpoint', { value: Number(document.getElementById('setpoint').value) }, 'set point');
+  };
+  document.getElementById('mode-form').onsubmit = (e) => {
+    e.preventDefault();
+    act('mode', { mode: document.getElementById('mode').value }, 'mode');
+  };
+  document.getElementById('autotune-form').onsubmit = (e) => {
+    e.preventDefault();
+    document.getElementById('steps').replaceChildren();
+    act('autotune', { method: document.getElementById('method').value,
+      apply: document.getElementById('apply').checked }, 'autotune');
+  };
+  document.getElementById('autotune-cancel').onclick = () => act('cancel', {}, 'cancel');
+  document.getElementById('settings-form').onsubmit = (e) => {
+    e.preventDefault();
+    const body = {};
+    for (const input of e.target.querySelectorAll('input')) {
+      if (input.value !== '') body[input.name] = Number(input.value);
+    }
+    act('settings', body, 'settings');
+  };
+}
+
+function showValve(row) {
+  const summary = `${row.actuator} | mode ${row.mode} | command ${num(row.command_pct, 1)} % | set point ${num(row.setpoint_pct, 1)} % | travel ${num(row.travel_pct, 1)} %`
+    + (row.fail_safe ? ' | FAIL-SAFE' : '') + (row.write_protect ? ' | write protected' : '')
+    + (row.autotune_running ? ` | autotune running ${row.autotune_step}` : '');
+  document.getElementById('summary').textContent = summary;
+  const alarms = document.getElementById('alarms');
+  alarms.replaceChildren(...(row.alarms.length ? row.alarms.map((a) => {
+    const li = el('li');
+    li.append(el('span', a.name, `sev-${a.severity}`), document.createTextNode(` ${a.message}`));
+    return li;
+  }) : [el('li', 'none')]));
+  if (row.fail_safe) alarms.appendChild(el('li', `fail-safe: ${row.sim_message}`, 'failsafe'));
+  const settings = document.querySelector('#settings tbody');
+  settings.replaceChildren(...[['kp', row.kp, 4], ['ti_s', row.ti_s, 3], ['td_s', row.td_s, 4], ['tr_s', row.tr_s, 3]]
+    .map(([name, value, digits]) => {
+      const tr = el('tr');
+      tr.append(el('th', name), el('td', num(value, digits), 'num'));
+      tr.lastChild.id = `setting-${name}`;
+      return tr;
+    }));
+}
+
+function showJob(job) {
+  const line = document.getElementById('job');
+  if (!job) { line.textContent = 'no autotune started from this HMI since it started'; return; }
+  line.textContent = `${job.method} autotune by ${job.user}: ${job.state}`;
+  document.getElementById('steps').replaceChildren(...job.steps.map((s) =>
+    el('li', `step ${s.step}: ${s.name} (${num(s.elapsed_s, 1)} s${s.travel_pct === null ? '' : `, travel ${num(s.travel_pct, 1)} %`})`, 'step')));
+  const result = document.getElementById('result');
+  if (!job.result) { result.textContent = ''; return; }
+  const r = job.result;
+  result.textContent = r.success
+    ? `done: T_up ${num(r.t_up_s, 3)} s, T_down ${num(r.t_down_s, 3)} s, kp ${num(r.kp, 4)}, ti ${num(r.ti_s, 3)} s, td ${num(r.td_s, 4)} s (${r.controller_mode})`
+    : `failed: ${r.message}`;
+  result.dataset.success = r.success ? 'true' : 'false';
+}
+
+// --- a valve's history
+async function historyPage() {
+  const ns = valveName();
+  document.getElementById('title').textContent = `${ns}: history`;
+  const answer = await fetch(`/api/valve${ns}/history`);
+  if (!answer.ok) { say((await answer.json()).error); return; }
+  const { autotunes, alarms } = await answer.json();
+  document.querySelector('#autotunes tbody').replaceChildren(...autotunes.map((a) => {
+    const tr = el('tr');
+    tr.append(el('td', utc(a.at_s)), el('td', a.user), el('td', a.method), el('td', a.success ? 'ok' : 'failed'),
+      el('td', num(a.t_up_s, 3), 'num'), el('td', num(a.t_down_s, 3), 'num'), el('td', num(a.kp, 4), 'num kp'),
+      el('td', num(a.ti_s, 3), 'num'), el('td', num(a.td_s, 4), 'num'), el('td', num(a.tr_s, 3), 'num'),
+      el('td', a.applied ? 'yes' : 'no'), el('td', a.message));
+    return tr;
+  }));
+  document.querySelector('#alarm-events tbody').replaceChildren(...alarms.map((a) => {
+    const tr = el('tr');
+    tr.append(el('td', utc(a.at_s)), el('td', a.alarm), el('td', a.severity, `sev-${a.severity}`), el('td', a.raised ? 'raised' : 'cleared'));
+    return tr;
+  }));
+  const ok = autotunes.filter((a) => a.success);
+  const chart = plot(document.getElementById('chart'), 'identified time constants (s)', ['T_up', 'T_down'], ['#1c7ed6', '#e8590c'], 220);
+  chart.setData([ok.map((a) => a.at_s), ok.map((a) => a.t_up_s), ok.map((a) => a.t_down_s)]);
+}
+
+// --- the audit log
+async function auditPage() {
+  const { audit: entries } = await (await fetch('/api/audit')).json();
+  document.querySelector('#audit tbody').replaceChildren(...entries.slice().reverse().map((a) => {
+    const tr = el('tr');
+    tr.append(el('td', utc(a.at_s)), el('td', a.user), el('td', a.role), el('td', a.valve),
+      el('td', a.action), el('td', a.detail), el('td', a.result));
+    return tr;
+  }));
+}
+
+// --- sign-in
+function loginPage() {
+  if (session.token_sign_in) document.getElementById('token-hint').hidden = false;
+  const signIn = async (name, password) => {
+    const { status, data } = await post('/api/login', { name, password });
+    if (status === 200) { location.href = '/'; return; }
+    say(`sign-in refused (${status}): ${data.error || ''}`);
+  };
+  const token = new URLSearchParams(location.hash.slice(1)).get('token');
+  if (token) { window.history.replaceState(null, '', '/login'); signIn('', token); }
+  document.getElementById('login-form').onsubmit = (e) => {
+    e.preventDefault();
+    signIn(document.getElementById('name').value, document.getElementById('password').value);
+  };
+}
+
+document.addEventListener('DOMContentLoaded', async () => {
+  await loadSession();
+  document.getElementById('signout').onclick = async () => { await post('/api/logout'); location.reload(); };
+  ({ overview: overviewPage, valve: valvePage, history: historyPage, audit: auditPage, login: loginPage })[document.body.dataset.page]();
+});

@@ -1,0 +1,498 @@
+"""The HMI's aiohttp shell: pages, JSON, Server-Sent Events and the writes, each write checked by
+:func:`positioner_bringup.hmi.auth.authorize` on the server and entered in the audit log.
+
+It talks to the plant through a :class:`Backend` (the rclpy shell, or a fake in the tests) whose
+calls run in the ROS thread and answer with ``concurrent.futures.Future``; reads come from the
+thread-safe :class:`~positioner_bringup.hmi.model.Plant`. The browser is served at its own pace:
+each event stream sends a snapshot every OVERVIEW_PERIOD_S (VALVE_PERIOD_S) if anything changed,
+never one message per status, so a slow client costs nothing but its own socket.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import math
+import time
+from collections.abc import Callable
+from importlib import resources
+from typing import Protocol
+
+from aiohttp import web
+
+from positioner_bringup.hmi.auth import (
+    Credentials,
+    Session,
+    Sessions,
+    SignInThrottle,
+    authorize,
+)
+from positioner_bringup.hmi.history import History
+from positioner_bringup.hmi.model import MODES, AutotuneJob, Plant, refusal
+
+#: Request bodies are a few fields of JSON.
+MAX_BODY_BYTES = 16 * 1024
+OVERVIEW_PERIOD_S = 0.25
+VALVE_PERIOD_S = 0.2
+#: Event streams open at once (each is a coroutine and a socket).
+MAX_STREAMS = 64
+#: Sign-ins checked at once (each a scrypt of 16 MiB in a worker thread).
+MAX_SIGNIN_CHECKS = 4
+#: How long a cell may take to answer a write or accept a goal.
+ANSWER_WAIT_S = 10.0
+#: How long a set point may take to show in the cell's status, published again each RESEND_S.
+SETPOINT_CONFIRM_S = 3.0
+SETPOINT_RESEND_S = 0.5
+COOKIE = 'positioner_hmi_session'
+SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s')
+STATIC_FILES = {
+    'uPlot.iife.min.js': 'application/javascript',
+    'uPlot.min.css': 'text/css',
+    'app.js': 'application/javascript',
+    'style.css': 'text/css',
+    'LICENSE.uPlot': 'text/plain',
+}
+PAGES = ('overview', 'valve', 'history', 'audit', 'login')
+SECURITY_HEADERS = {
+    'Content-Security-Policy': "default-src 'self'; script-src 'self'; style-src 'self' "
+    "'unsafe-inline'; img-src 'self' data:; frame-ancestors 'none'; form-action 'self'",
+    'X-Content-Type-Options': 'nosniff',
+    'X-Frame-Options': 'DENY',
+    'Referrer-Policy': 'no-referrer',
+}
+
+
+class Backend(Protocol):
+    """What the web shell asks of the plant; each call answers '' (done) or why not."""
+
+    plant: Plant
+
+    def publish_setpoint(self, namespace: str, value: float) -> concurrent.futures.Future: ...
+
+    def set_parameters(self, namespace: str, values: dict) -> concurrent.futures.Future: ...
+
+    def start_autotune(
+        self, namespace: str, method: str, apply: bool
+    ) -> tuple[concurrent.futures.Future, concurrent.futures.Future]:
+        """(accepted: '' or the reason, result: the Autotune result fields)."""
+
+    def cancel_autotune(self, namespace: str) -> concurrent.futures.Future: ...
+
+    def watch_state(self, namespace: str, watching: bool) -> None: ...
+
+
+class BadRequest(Exception):
+    """A request the HMI does not take; its message is the answer (never the body's content)."""
+
+
+def make_app(
+    backend: Backend,
+    history: History,
+    credentials: Credentials,
+    *,
+    clock: Callable[[], float] = time.monotonic,
+) -> web.Application:
+    """The HMI's application; see the module docstring."""
+    hmi = Hmi(backend, history, credentials, clock)
+    app = web.Application(client_max_size=MAX_BODY_BYTES, middlewares=[security_headers])
+    page = hmi.page
+    app.router.add_get('/', page('overview'))
+    app.router.add_get('/login', page('login'))
+    app.router.add_get('/audit', page('audit'))
+    app.router.add_get('/valve/{ns:.+}/history', page('history'))
+    app.router.add_get('/valve/{ns:.+}', page('valve'))
+    app.router.add_get('/static/{name}', hmi.static)
+    app.router.add_get('/api/session', hmi.session_info)
+    app.router.add_post('/api/login', hmi.login)
+    app.router.add_post('/api/logout', hmi.logout)
+    app.router.add_get('/api/cells', hmi.cells)
+    app.router.add_get('/api/audit', hmi.audit)
+    app.router.add_get('/audit.csv', hmi.audit_csv)
+    app.router.add_get('/events', hmi.overview_events)
+    app.router.add_get('/events/valve/{ns:.+}', hmi.valve_events)
+    app.router.add_get('/api/valve/{ns:.+}/history', hmi.valve_history)
+    app.router.add_post('/api/valve/{ns:.+}/setpoint', hmi.setpoint)
+    app.router.add_post('/api/valve/{ns:.+}/mode', hmi.mode)
+    app.router.add_post('/api/valve/{ns:.+}/settings', hmi.settings)
+    app.router.add_post('/api/valve/{ns:.+}/autotune', hmi.autotune)
+    app.router.add_post('/api/valve/{ns:.+}/cancel', hmi.cancel)
+    app.router.add_get('/api/valve/{ns:.+}', hmi.valve)
+    app.on_startup.append(hmi.startup)
+    app.on_shutdown.append(hmi.shutdown)
+    return app
+
+
+@web.middleware
+async def security_headers(request: web.Request, handler):
+    try:
+        response = await handler(request)
+    except BadRequest as err:
+        response = error(400, str(err))
+    response.headers.update(SECURITY_HEADERS)
+    response.headers.setdefault('Cache-Control', 'no-store')
+    return response
+
+
+def error(status: int, reason: str) -> web.Response:
+    return web.json_response({'error': reason}, status=status)
+
+
+def finite(value: object, what: str, low: float = -math.inf, high: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise BadRequest(f'{what} must be a number')
+    if not low <= value <= high:
+        raise BadRequest(f'{what} must be in [{low:g}, {high:g}]')
+    return float(value)
+
+
+class Hmi:
+    def __init__(self, backend: Backend, history: History, credentials: Credentials, clock):
+        self.backend, self.plant, self.history = backend, backend.plant, history
+        self.credentials, self.sessions = credentials, Sessions(clock)
+        self.throttle = SignInThrottle(clock)
+        self._signin_checks = asyncio.Semaphore(MAX_SIGNIN_CHECKS)
+        self._streams = 0
+        self._tasks: set[asyncio.Task] = set()
+        self._stopping = asyncio.Event()
+        root = resources.files('positioner_bringup.hmi') / 'static'
+        self._static = {name: (root / name).read_bytes() for name in STATIC_FILES}
+        self._pages = {name: (root / f'{name}.html').read_bytes() for name in PAGES}
+        for namespace in self.plant.namespaces():
+            self.plant.set_last_autotune(namespace, history.last_autotune(namespace))
+
+    async def startup(self, _app) -> None:
+        self.watch(self.store_events())
+
+    async def shutdown(self, _app) -> None:
+        self._stopping.set()
+        for task in list(self._tasks):
+            task.cancel()
+
+    # --- helpers
+    def session(self, request: web.Request) -> Session | None:
+        return self.sessions.get(request.cookies.get(COOKIE))
+
+    def known(self, request: web.Request) -> str:
+        """The valve of the request's path, if it is a cell on the graph (else 404)."""
+        namespace = '/' + request.match_info['ns'].strip('/')
+        if self.plant.row(namespace) is None:
+            raise web.HTTPNotFound(
+                text=json.dumps({'error': f'no cell {namespace} on the domain'}),
+                content_type='application/json',
+            )
+        return namespace
+
+    async def body(self, request: web.Request) -> dict:
+        if request.content_type != 'application/json':
+            raise BadRequest('send JSON (Content-Type: application/json)')
+        try:
+            data = json.loads(await request.read())
+        except (ValueError, UnicodeDecodeError):
+            raise BadRequest('the body is not JSON') from None
+        if not isinstance(data, dict):
+            raise BadRequest('the body must be a JSON object')
+        return data
+
+    async def answer(self, future: concurrent.futures.Future, what: str) -> str:
+        try:
+            return await asyncio.wait_for(asyncio.wrap_future(future), ANSWER_WAIT_S)
+        except TimeoutError:
+            return f'{what}: no answer from the cell within {ANSWER_WAIT_S:g} s'
+
+    def watch(self, coroutine) -> None:
+        task = asyncio.get_running_loop().create_task(coroutine)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def write(self, request: web.Request, action: str, run) -> web.Response:
+        """The frame of every write: the cell known, the session's right to ``action`` (401,
+        403), the body read, the HMI's own refusal (409), then ``run(namespace, body, session)``
+        -> (status, detail, result) whose outcome goes to the audit log with the refusals."""
+        namespace = self.known(request)
+        session = self.session(request)
+        decision = authorize(session, action, request.headers.get('X-CSRF-Token'))
+        if not decision.allowed:
+            if session is not None:
+                self.history.audit(
+                    session.user,
+                    session.role,
+                    namespace,
+                    action,
+                    '',
+                    f'refused: {decision.reason}',
+                )
+            return error(decision.status, decision.reason)
+        body = await self.body(request)
+        reason = refusal(self.plant.row(namespace), action, self.plant.job(namespace))
+        if reason:
+            self.history.audit(
+                session.user, session.role, namespace, action, '', f'refused: {reason}'
+            )
+            return error(409, reason)
+        status, detail, result = await run(namespace, body, session)
+        self.history.audit(session.user, session.role, namespace, action, detail, result)
+        if status != 200 and status != 202:
+            return error(status, result.removeprefix('refused: '))
+        return web.json_response(
+            {'result': result, 'job': self.plant.job(namespace)}, status=status
+        )
+
+    # --- pages and reads
+    def page(self, name: str):
+        async def handler(_request: web.Request) -> web.Response:
+            return web.Response(body=self._pages[name], content_type='text/html', charset='utf-8')
+
+        return handler
+
+    async def static(self, request: web.Request) -> web.Response:
+        name = request.match_info['name']
+        if name not in self._static:
+            raise web.HTTPNotFound()
+        response = web.Response(body=self._static[name], content_type=STATIC_FILES[name])
+        response.headers['Cache-Control'] = 'max-age=3600'
+        return response
+
+    async def session_info(self, request: web.Request) -> web.Response:
+        session = self.session(request)
+        return web.json_response(
+            {
+                'user': session and session.user,
+                'role': session and session.role,
+                'csrf': session and session.csrf,
+                'token_sign_in': self.credentials.token is not None,
+            }
+        )
+
+    async def cells(self, _request: web.Request) -> web.Response:
+        return web.json_response({'cells': self.plant.rows()})
+
+    async def valve(self, request: web.Request) -> web.Response:
+        namespace = self.known(request)
+        return web.json_response(self.valve_view(namespace, since_s=-math.inf))
+
+    def valve_view(self, namespace: str, since_s: float) -> dict:
+        return {
+            'row': self.plant.row(namespace),
+            'job': self.plant.job(namespace),
+            'trend': self.plant.trend(namespace, since_s),
+        }
+
+    async def valve_history(self, request: web.Request) -> web.Response:
+        namespace = self.known(request)
+        return web.json_response(
+            {
+                'autotunes': self.history.autotunes(namespace),
+                'alarms': self.history.alarms(namespace),
+            }
+        )
+
+    async def audit(self, _request: web.Request) -> web.Response:
+        return web.json_response({'audit': self.history.audit_log()})
+
+    async def audit_csv(self, _request: web.Request) -> web.Response:
+        response = web.Response(text=self.history.audit_csv(), content_type='text/csv')
+        response.headers['Content-Disposition'] = 'attachment; filename="positioner_audit.csv"'
+        return response
+
+    # --- live
+    async def stream(self, request: web.Request, period_s: float, snapshot) -> web.StreamResponse:
+        """Server-Sent Events: ``snapshot(first)`` every ``period_s`` while the plant changed."""
+        if self._streams >= MAX_STREAMS:
+            return error(503, f'at most {MAX_STREAMS} live views at once')
+        self._streams += 1
+        try:
+            response = web.StreamResponse(headers={'Content-Type': 'text/event-stream'})
+            response.headers.update(SECURITY_HEADERS)
+            response.headers['Cache-Control'] = 'no-store'
+            await response.prepare(request)
+            seen, first = -1, True
+            while not self._stopping.is_set():
+                version = self.plant.version
+                if version != seen:
+                    seen = version
+                    data = json.dumps(snapshot(first), allow_nan=False, default=str)
+                    await response.write(f'data: {data}\n\n'.encode())
+                    first = False
+                try:
+                    await asyncio.wait_for(self._stopping.wait(), period_s)
+                except TimeoutError:
+                    pass
+            return response
+        except (ConnectionResetError, asyncio.CancelledError):
+            return response
+        finally:
+            self._streams -= 1
+
+    async def overview_events(self, request: web.Request) -> web.StreamResponse:
+        return await self.stream(
+            request, OVERVIEW_PERIOD_S, lambda _first: {'cells': self.plant.rows()}
+        )
+
+    async def valve_events(self, request: web.Request) -> web.StreamResponse:
+        """The valve page's stream: its row, job and the trend points since the last message;
+        the 400 Hz state is subscribed while at least one such stream is open."""
+        namespace = self.known(request)
+        sent = {'since_s': -math.inf}
+
+        def snapshot(_first: bool) -> dict:
+            view = self.valve_view(namespace, sent['since_s'])
+            points = (view['trend'] or {}).get('status', [])
+            if points:
+                sent['since_s'] = points[-1][0]
+            return view
+
+        self.backend.watch_state(namespace, True)
+        try:
+            return await self.stream(request, VALVE_PERIOD_S, snapshot)
+        finally:
+            self.backend.watch_state(namespace, False)
+
+    # --- sign-in
+    async def login(self, request: web.Request) -> web.Response:
+        body = await self.body(request)
+        name, password = body.get('name', ''), body.get('password', '')
+        if not isinstance(name, str) or not isinstance(password, str) or len(password) > 1024:
+            raise BadRequest('name and password must be text')
+        async with self._signin_checks:
+            user = await asyncio.get_running_loop().run_in_executor(
+                None, self.credentials.check, name, password
+            )
+        keys = (f'client {request.remote}', f'name {name[:64]}')
+        if user is None:
+            await asyncio.sleep(self.throttle.failed(*keys))
+            return error(401, 'wrong name or password')
+        self.throttle.succeeded(*keys)
+        token, session = self.sessions.open(user)
+        response = web.json_response({'user': user.name, 'role': user.role, 'csrf': session.csrf})
+        response.set_cookie(COOKIE, token, httponly=True, samesite='Strict', path='/')
+        return response
+
+    async def logout(self, request: web.Request) -> web.Response:
+        self.sessions.close(request.cookies.get(COOKIE))
+        response = web.json_response({'user': None})
+        response.del_cookie(COOKIE, path='/')
+        return response
+
+    # --- writes
+    async def setpoint(self, request: web.Request) -> web.Response:
+        async def run(namespace: str, body: dict, _session: Session):
+            value = finite(body.get('value'), 'value', 0.0, 100.0)
+            detail = f'set point {value:g} %'
+            deadline = time.monotonic() + SETPOINT_CONFIRM_S
+            while time.monotonic() < deadline:
+                reason = await self.answer(self.backend.publish_setpoint(namespace, value), detail)
+                if reason:
+                    return 409, detail, f'refused: {reason}'
+                if await self.until(
+                    lambda: (
+                        abs((self.plant.row(namespace) or {}).get('command_pct') - value) < 1e-9
+                    ),
+                    SETPOINT_RESEND_S,
+                ):
+                    return 200, detail, 'ok'
+            return 504, detail, f'not seen in the status within {SETPOINT_CONFIRM_S:g} s'
+
+        return await self.write(request, 'setpoint', run)
+
+    async def until(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                if predicate():
+                    return True
+            except TypeError:  # no status yet (None)
+                pass
+            await asyncio.sleep(0.02)
+        return False
+
+    async def mode(self, request: web.Request) -> web.Response:
+        async def run(namespace: str, body: dict, _session: Session):
+            mode = body.get('mode')
+            if mode not in MODES:
+                raise BadRequest(f"mode must be one of {', '.join(MODES)}")
+            return await self.parameters(namespace, {'mode': mode}, f'mode {mode}')
+
+        return await self.write(request, 'mode', run)
+
+    async def settings(self, request: web.Request) -> web.Response:
+        async def run(namespace: str, body: dict, _session: Session):
+            unknown = set(body) - set(SETTINGS)
+            if unknown or not body:
+                raise BadRequest(f"settings are {', '.join(SETTINGS)}")
+            values = {key: finite(body[key], key, 0.0) for key in SETTINGS if key in body}
+            detail = ', '.join(f'{k} {v:g}' for k, v in values.items())
+            return await self.parameters(namespace, values, detail)
+
+        return await self.write(request, 'settings', run)
+
+    async def parameters(self, namespace: str, values: dict, detail: str):
+        reason = await self.answer(self.backend.set_parameters(namespace, values), detail)
+        return (409, detail, f'refused: {reason}') if reason else (200, detail, 'ok')
+
+    async def autotune(self, request: web.Request) -> web.Response:
+        async def run(namespace: str, body: dict, session: Session):
+            method, apply = body.get('method', 'full'), body.get('apply', True)
+            if method not in ('full', 'quick') or not isinstance(apply, bool):
+                raise BadRequest('method must be full or quick, apply true or false')
+            detail = f"{method}{', apply' if apply else ', report only'}"
+            job = AutotuneJob(namespace, session.user, method, apply, time.time())
+            reason = self.plant.start_job(job)
+            if reason:
+                return 409, detail, f'refused: {reason}'
+            accepted, result = self.backend.start_autotune(namespace, method, apply)
+            reason = await self.answer(accepted, 'the autotune goal')
+            if reason:
+                self.plant.update_job(
+                    namespace, state='done', result={'success': False, 'message': reason}
+                )
+                return 409, detail, f'refused: {reason}'
+            self.plant.update_job(namespace, state='running')
+            self.watch(self.autotune_result(job, session.role, result))
+            return 202, detail, 'started'
+
+        return await self.write(request, 'autotune', run)
+
+    async def autotune_result(
+        self, job: AutotuneJob, role: str, result: concurrent.futures.Future
+    ) -> None:
+        """Wait for an autotune's end: store it, audit it, show it."""
+        fields = await asyncio.wrap_future(result)
+        self.history.add_autotune(job.namespace, job.user, job.method, job.apply, fields)
+        outcome = (
+            f"ok: T_up {fields['t_up_s']:.3f} s, T_down {fields['t_down_s']:.3f} s, "
+            f"kp {fields['kp']:.4g}"
+            if fields.get('success')
+            else f"failed: {fields.get('message', '')}"
+        )
+        self.history.audit(job.user, role, job.namespace, 'autotune result', job.method, outcome)
+        self.plant.set_last_autotune(job.namespace, self.history.last_autotune(job.namespace))
+        self.plant.update_job(job.namespace, state='done', result=fields)
+
+    async def cancel(self, request: web.Request) -> web.Response:
+        async def run(namespace: str, _body: dict, _session: Session):
+            reason = await self.answer(self.backend.cancel_autotune(namespace), 'cancel')
+            if reason:
+                return 409, 'cancel autotune', f'refused: {reason}'
+            self.plant.update_job(namespace, state='cancelling')
+            return 200, 'cancel autotune', 'ok'
+
+        return await self.write(request, 'cancel', run)
+
+    # --- fed from the loop: alarm events into the history
+    async def store_events(self, period_s: float = 0.5) -> None:
+        """Move the plant's alarm events into the history, and show new cells' last autotune."""
+        known: set[str] = set()
+        while not self._stopping.is_set():
+            for event in self.plant.drain_events():
+                self.history.add_alarm(
+                    event.namespace, event.at_s, event.alarm, event.severity, event.raised
+                )
+            namespaces = set(self.plant.namespaces())
+            for namespace in namespaces - known:
+                self.plant.set_last_autotune(namespace, self.history.last_autotune(namespace))
+            known = namespaces
+            try:
+                await asyncio.wait_for(self._stopping.wait(), period_s)
+            except TimeoutError:
+                pass
