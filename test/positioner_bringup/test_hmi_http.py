@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import math
 import time
 
 import pytest
@@ -45,7 +46,7 @@ class FakeBackend:
     def __init__(self) -> None:
         self.plant = Plant()
         self.plant.set_cells(['/valve_01'])
-        self.status(mode=0)
+        self.status(mode=0, command=math.nan)  # a controller before its first command
         self.calls: list[tuple] = []
         self.result: concurrent.futures.Future = concurrent.futures.Future()
 
@@ -280,6 +281,9 @@ def test_pages_and_assets_are_served_locally_with_a_strict_policy(tmp_path):
             for name in ('uPlot.iife.min.js', 'uPlot.min.css', 'LICENSE.uPlot', 'app.js'):
                 assert (await client.get(f'/static/{name}')).status == 200
             assert (await client.get('/static/..%2Fweb.py')).status == 404
+            valve = await (await client.get('/api/valve/valve_01')).json()  # NaN: null
+            assert valve['row']['command_pct'] is None
+            assert valve['trend']['status'][0][3] is None
             await client.close()
 
     run(main())

@@ -307,15 +307,18 @@ class Plant:
             row = self._rows.get(namespace)
             return None if row is None else row.view()
 
-    def trend(self, namespace: str, since_s: float = -math.inf) -> dict | None:
-        """The trend's points newer than ``since_s`` (the statuses' and the state's stamps)."""
+    def trend(
+        self, namespace: str, since_s: float = -math.inf, state_since_s: float = -math.inf
+    ) -> dict | None:
+        """The trend's points newer than ``since_s`` (statuses) and ``state_since_s`` (state):
+        a page that has the older ones is sent the new ones only."""
         with self._lock:
             trend = self._trends.get(namespace)
             if trend is None:
                 return None
             return {
                 'status': [p for p in trend.status if p[0] > since_s],
-                'state': [p for p in trend.state if p[0] > since_s],
+                'state': [p for p in trend.state if p[0] > state_since_s],
             }
 
     def drain_events(self) -> list[AlarmEvent]:

@@ -103,6 +103,7 @@ def make_app(
     app.router.add_get('/valve/{ns:.+}/history', page('history'))
     app.router.add_get('/valve/{ns:.+}', page('valve'))
     app.router.add_get('/static/{name}', hmi.static)
+    app.router.add_get('/favicon.ico', no_icon)
     app.router.add_get('/api/session', hmi.session_info)
     app.router.add_post('/api/login', hmi.login)
     app.router.add_post('/api/logout', hmi.logout)
@@ -134,8 +135,33 @@ async def security_headers(request: web.Request, handler):
     return response
 
 
+async def no_icon(_request: web.Request) -> web.Response:
+    """No favicon: a browser asks for one on every page."""
+    return web.Response(status=204)
+
+
+def json_safe(value: object) -> object:
+    """``value`` with every NaN and infinity as None: JSON has neither (a status before its
+    first command has a NaN command)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(item) for item in value]
+    return value
+
+
+def dumps(value: object) -> str:
+    return json.dumps(json_safe(value), allow_nan=False)
+
+
+def reply(data: object, status: int = 200) -> web.Response:
+    return web.json_response(data, status=status, dumps=dumps)
+
+
 def error(status: int, reason: str) -> web.Response:
-    return web.json_response({'error': reason}, status=status)
+    return reply({'error': reason}, status)
 
 
 def finite(value: object, what: str, low: float = -math.inf, high: float = math.inf) -> float:
@@ -234,9 +260,7 @@ class Hmi:
         self.history.audit(session.user, session.role, namespace, action, detail, result)
         if status != 200 and status != 202:
             return error(status, result.removeprefix('refused: '))
-        return web.json_response(
-            {'result': result, 'job': self.plant.job(namespace)}, status=status
-        )
+        return reply({'result': result, 'job': self.plant.job(namespace)}, status=status)
 
     # --- pages and reads
     def page(self, name: str):
@@ -255,7 +279,7 @@ class Hmi:
 
     async def session_info(self, request: web.Request) -> web.Response:
         session = self.session(request)
-        return web.json_response(
+        return reply(
             {
                 'user': session and session.user,
                 'role': session and session.role,
@@ -265,22 +289,21 @@ class Hmi:
         )
 
     async def cells(self, _request: web.Request) -> web.Response:
-        return web.json_response({'cells': self.plant.rows()})
+        return reply({'cells': self.plant.rows()})
 
     async def valve(self, request: web.Request) -> web.Response:
         namespace = self.known(request)
-        return web.json_response(self.valve_view(namespace, since_s=-math.inf))
-
-    def valve_view(self, namespace: str, since_s: float) -> dict:
-        return {
-            'row': self.plant.row(namespace),
-            'job': self.plant.job(namespace),
-            'trend': self.plant.trend(namespace, since_s),
-        }
+        return reply(
+            {
+                'row': self.plant.row(namespace),
+                'job': self.plant.job(namespace),
+                'trend': self.plant.trend(namespace),
+            }
+        )
 
     async def valve_history(self, request: web.Request) -> web.Response:
         namespace = self.known(request)
-        return web.json_response(
+        return reply(
             {
                 'autotunes': self.history.autotunes(namespace),
                 'alarms': self.history.alarms(namespace),
@@ -288,7 +311,7 @@ class Hmi:
         )
 
     async def audit(self, _request: web.Request) -> web.Response:
-        return web.json_response({'audit': self.history.audit_log()})
+        return reply({'audit': self.history.audit_log()})
 
     async def audit_csv(self, _request: web.Request) -> web.Response:
         response = web.Response(text=self.history.audit_csv(), content_type='text/csv')
@@ -311,7 +334,7 @@ class Hmi:
                 version = self.plant.version
                 if version != seen:
                     seen = version
-                    data = json.dumps(snapshot(first), allow_nan=False, default=str)
+                    data = dumps(snapshot(first))
                     await response.write(f'data: {data}\n\n'.encode())
                     first = False
                 try:
@@ -333,13 +356,17 @@ class Hmi:
         """The valve page's stream: its row, job and the trend points since the last message;
         the 400 Hz state is subscribed while at least one such stream is open."""
         namespace = self.known(request)
-        sent = {'since_s': -math.inf}
+        sent = {'status': -math.inf, 'state': -math.inf}  # the newest point sent of each
 
         def snapshot(_first: bool) -> dict:
-            view = self.valve_view(namespace, sent['since_s'])
-            points = (view['trend'] or {}).get('status', [])
-            if points:
-                sent['since_s'] = points[-1][0]
+            view = {
+                'row': self.plant.row(namespace),
+                'job': self.plant.job(namespace),
+                'trend': self.plant.trend(namespace, sent['status'], sent['state']),
+            }
+            for kind, points in (view['trend'] or {}).items():
+                if points:
+                    sent[kind] = points[-1][0]
             return view
 
         self.backend.watch_state(namespace, True)
@@ -364,13 +391,13 @@ class Hmi:
             return error(401, 'wrong name or password')
         self.throttle.succeeded(*keys)
         token, session = self.sessions.open(user)
-        response = web.json_response({'user': user.name, 'role': user.role, 'csrf': session.csrf})
+        response = reply({'user': user.name, 'role': user.role, 'csrf': session.csrf})
         response.set_cookie(COOKIE, token, httponly=True, samesite='Strict', path='/')
         return response
 
     async def logout(self, request: web.Request) -> web.Response:
         self.sessions.close(request.cookies.get(COOKIE))
-        response = web.json_response({'user': None})
+        response = reply({'user': None})
         response.del_cookie(COOKIE, path='/')
         return response
 

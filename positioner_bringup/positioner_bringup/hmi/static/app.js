@@ -123,11 +123,11 @@ function valvePage() {
     for (const [t, travel, setpoint, command] of status) {
       data[0].push(t); data[1].push(travel); data[2].push(setpoint); data[3].push(command);
     }
-    const state = view.trend.state;
-    pdata.forEach((c) => c.splice(0));
-    for (const [t, chamber, supply] of state) { pdata[0].push(t); pdata[1].push(chamber); pdata[2].push(supply); }
+    for (const [t, chamber, supply] of view.trend.state) {
+      pdata[0].push(t); pdata[1].push(chamber); pdata[2].push(supply);
+    }
     if (data[0].length) { keep(data, data[0][data[0].length - 1]); trend.setData(data); }
-    if (pdata[0].length) pressure.setData(pdata);
+    if (pdata[0].length) { keep(pdata, pdata[0][pdata[0].length - 1]); pressure.setData(pdata); }
     document.body.dataset.lastStamp = data[0].length ? data[0][data[0].length - 1] : '';
   };
   const act = async (path, body, what) => {

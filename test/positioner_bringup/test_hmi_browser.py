@@ -1,0 +1,160 @@
+"""`positioner hmi` in a real browser (Debian's chromium, driven by Playwright) on a live plant
+of two cells: the overview lists both with their actuators; signed in with the access token as
+engineer, an autotune started from a valve's page shows its steps, its result and the new kp,
+which the history and the audit log then hold; a supply lost on that valve turns its row to
+alarm within 2 s. The 400 Hz state is subscribed only while the valve page is open.
+
+Screenshots go to the test's folder, and to $POSITIONER_HMI_SCREENSHOTS if set (docs/ takes them
+so)."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+from rclpy.parameter import Parameter
+
+from positioner_runtime.names import HMI_NODE, SIM_NODE, STATE_TOPIC
+
+pytestmark = pytest.mark.ros
+
+CHROMIUM = shutil.which('chromium') or '/usr/bin/chromium'
+FAST, SLOW = 'AT63SR5 Air Torque', 'R250 Polna'
+#: The plant's first statuses on a loaded machine; an autotune of the fast actuator takes ~3 s.
+START_S, AUTOTUNE_S = 60.0, 90.0
+
+
+@pytest.fixture
+def chromium() -> str:
+    if not os.access(CHROMIUM, os.X_OK):
+        reason = f'no chromium at {CHROMIUM} (apt-get install chromium; make setup does as root)'
+        if os.environ.get('CI'):
+            pytest.fail(f'CI: {reason}')
+        pytest.skip(reason)
+    return CHROMIUM
+
+
+@pytest.fixture
+def plant(tmp_path):
+    """Two cells under a namespace of the test's own; the plant process, stopped at the end."""
+    scope = f'/h{uuid.uuid4().hex[:6]}'
+    plant_file = tmp_path / 'plant.yaml'
+    plant_file.write_text(f'{scope[1:]}/valve_a: {FAST}\n{scope[1:]}/valve_b: {SLOW}\n')
+    process = subprocess.Popen(
+        ['positioner', 'plant', '--file', str(plant_file)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    yield scope
+    stop(process)
+
+
+def stop(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+@pytest.fixture
+def hmi(plant, tmp_path):
+    """``positioner hmi -n <plant>`` on a free port: (url, token, scope)."""
+    process = subprocess.Popen(
+        ['positioner', 'hmi', '--port', '0', '-n', plant, '--db', str(tmp_path / 'hmi.sqlite')],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    serving, token_line = process.stdout.readline(), process.stdout.readline()
+    url = re.search(r'serving (http://127\.0\.0\.1:\d+)/', serving)
+    token = re.search(r'#token=(\S+)', token_line)
+    assert url and token, serving + token_line + process.stdout.read()
+    yield url[1], token[1], plant
+    stop(process)
+
+
+def screenshot(page, tmp_path: Path, name: str) -> None:
+    page.screenshot(path=str(tmp_path / name), full_page=True)
+    folder = os.environ.get('POSITIONER_HMI_SCREENSHOTS')
+    if folder:
+        shutil.copyfile(tmp_path / name, Path(folder) / name)
+
+
+def hmi_state_subscriptions(probe, topic: str) -> int:
+    return sum(info.node_name == HMI_NODE for info in probe.get_subscriptions_info_by_topic(topic))
+
+
+def test_autotune_from_the_browser_then_a_lost_supply_shows_as_alarm(
+    chromium, hmi, probe, services, wait, tmp_path
+):
+    from playwright.sync_api import expect, sync_playwright
+
+    url, token, scope = hmi
+    valve_a, valve_b = f'{scope}/valve_a', f'{scope}/valve_b'
+    state_topic = f'{valve_a}/{STATE_TOPIC}'
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=chromium, args=['--no-sandbox'])
+        try:
+            page = browser.new_page(viewport={'width': 1280, 'height': 900})
+            errors: list[str] = []  # the page's script never fails
+            page.on('pageerror', lambda err: errors.append(str(err)))
+            page.on('console', lambda m: errors.append(m.text) if m.type == 'error' else None)
+            page.goto(url + '/')
+            row_a = page.locator(f'tr[data-ns="{valve_a}"]')
+            expect(row_a.locator('td.actuator')).to_have_text(FAST, timeout=START_S * 1000)
+            expect(page.locator(f'tr[data-ns="{valve_b}"] td.actuator')).to_have_text(
+                SLOW, timeout=START_S * 1000
+            )
+            expect(row_a.locator('td.mode')).to_have_text('auto')
+            assert hmi_state_subscriptions(probe, state_topic) == 0  # the overview: statuses only
+
+            page.goto(f'{url}/login#token={token}')
+            expect(page.locator('#who')).to_have_text('token (engineer)', timeout=10_000)
+
+            page.goto(f'{url}/valve{valve_a}')
+            assert wait(lambda: hmi_state_subscriptions(probe, state_topic) == 1, 10.0), errors
+            page.select_option('#method', 'quick')
+            page.click('#autotune-start')
+            expect(page.locator('#message')).to_contain_text('autotune: started', timeout=10_000)
+            expect(page.locator('#steps li')).not_to_have_count(0, timeout=AUTOTUNE_S * 1000)
+            result = page.locator('#result[data-success="true"]')
+            expect(result).to_contain_text('done: T_up', timeout=AUTOTUNE_S * 1000)
+            assert page.locator('#steps li').count() >= 2, page.locator('#steps').inner_text()
+            kp = re.search(r'kp (\S+),', result.inner_text())[1]
+            expect(page.locator('#setting-kp')).to_have_text(kp, timeout=5_000)  # applied
+            screenshot(page, tmp_path, 'hmi_valve.png')
+
+            page.goto(f'{url}/valve{valve_a}/history')
+            expect(page.locator('#autotunes tbody tr td.kp')).to_have_text(kp, timeout=5_000)
+            page.goto(f'{url}/audit')
+            audit = page.locator('#audit tbody')
+            expect(audit).to_contain_text('autotune result', timeout=5_000)
+            expect(audit).to_contain_text(f'kp {float(kp):.4g}')
+            assert wait(lambda: hmi_state_subscriptions(probe, state_topic) == 0, 10.0)
+
+            page.goto(url + '/')
+            expect(row_a).not_to_have_class('alarm', timeout=10_000)
+            cell = services(probe, valve_a)
+            results = cell.set_parameters(SIM_NODE, Parameter('fault_supply_factor', value=0.0))
+            assert results[0].successful, results[0].reason
+            injected = time.monotonic()
+            expect(row_a).to_have_class('alarm', timeout=2_000)
+            took_s = time.monotonic() - injected
+            expect(row_a.locator('td.alarms')).to_contain_text('supply_pressure')
+            expect(page.locator(f'tr[data-ns="{valve_b}"]')).not_to_have_class('alarm')
+            expect(row_a.locator('td.last-autotune')).to_contain_text(f'kp {float(kp):.3f}')
+            screenshot(page, tmp_path, 'hmi_overview.png')
+            print(f'supply lost -> alarm row in the browser: {took_s:.2f} s')
+            assert not errors, errors
+        finally:
+            browser.close()
