@@ -11,9 +11,19 @@ BUILD_STAMP := install/.positioner_build_stamp
 VENV_STAMP := $(VENV)/.positioner_requirements_stamp
 RUN := source ./env.sh &&
 
-.PHONY: setup demo test lint format bench clean distclean
+.PHONY: setup browser demo test lint format bench clean distclean
 
-setup: $(BUILD_STAMP)
+setup: $(BUILD_STAMP) browser
+
+# The HMI's browser test drives Debian's chromium through Playwright (whose own browser download
+# is not reachable here), so chromium is installed where it can be: as root, with apt-get, when it
+# is absent. It never fails the setup: without chromium that test skips saying why (fails in CI).
+browser:
+	@if ! command -v chromium >/dev/null && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  apt-get install -y -q chromium >/dev/null 2>&1 || \
+	  { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium >/dev/null 2>&1; } || \
+	  echo 'make setup: chromium not installed (apt-get failed): the HMI browser test will skip'; \
+	fi
 
 $(VENV_STAMP): requirements.txt scripts/fix_ros_cmake_paths.py
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import subprocess
 import time
 import uuid
@@ -21,6 +20,7 @@ from pathlib import Path
 import pytest
 from rclpy.parameter import Parameter
 
+from positioner_runtime.processes import stop_processes
 from positioner_runtime.names import HMI_NODE, SIM_NODE, STATE_TOPIC
 
 pytestmark = pytest.mark.ros
@@ -53,17 +53,7 @@ def plant(tmp_path):
         stderr=subprocess.DEVNULL,
     )
     yield scope
-    stop(process)
-
-
-def stop(process: subprocess.Popen) -> None:
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    stop_processes([process])
 
 
 @pytest.fixture
@@ -80,7 +70,7 @@ def hmi(plant, tmp_path):
     token = re.search(r'#token=(\S+)', token_line)
     assert url and token, serving + token_line + process.stdout.read()
     yield url[1], token[1], plant
-    stop(process)
+    stop_processes([process])
 
 
 def screenshot(page, tmp_path: Path, name: str) -> None:

@@ -20,8 +20,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.srv import SetParameters
 from rclpy.action import ActionClient
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64
 
@@ -39,15 +39,22 @@ from positioner_runtime.names import (
     STATE_TOPIC,
     STATUS_TOPIC,
 )
-from positioner_runtime.node_main import spin_until_stopped
-from positioner_runtime.streams import STREAM_QOS
+from positioner_runtime.node_main import EXECUTORS, spin_until_stopped
+from positioner_runtime.polled import PolledSubscription
 from positioner_runtime.timestamps import stamp_s
 
 #: How often the graph is searched for cells that came or went.
 DISCOVERY_PERIOD_S = 1.0
-#: How often the web shell's requests are taken, and how many may wait.
-REQUEST_PERIOD_S = 0.02
+#: How often the web shell's requests are taken (and how many may wait), and a watched valve's
+#: newest state: 50 Hz, which the trend decimates to STATE_PERIOD_S.
+TICK_PERIOD_S = 0.02
 REQUEST_QUEUE = 64
+#: A watched valve's 400 Hz state is polled, never called back: a reader of depth 1 keeps the
+#: newest, so the HMI handles 50 states a second whatever the rate (a callback per state cost the
+#: HMI 20 % of a core more).
+STATE_QOS = QoSProfile(
+    depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT
+)
 
 
 def in_scope(namespace: str, scope: str) -> bool:
@@ -103,29 +110,31 @@ class _Cell:
     def watch(self, watched: bool) -> None:
         """Subscribe the 400 Hz state while anyone watches this valve, and only then."""
         if watched and self.state is None:
-            plant, namespace = self._plant, self.namespace
-            self.state = self.node.create_subscription(
-                ActuatorState,
-                f'{namespace.rstrip("/")}/{STATE_TOPIC}',
-                lambda msg: plant.on_state(
-                    namespace,
-                    stamp_s(msg.header.stamp),
-                    msg.chamber_pressure_kpa,
-                    msg.supply_pressure_kpa,
-                    msg.drive,
-                ),
-                STREAM_QOS,
+            self.state = PolledSubscription(
+                self.node, ActuatorState, f'{self.namespace.rstrip("/")}/{STATE_TOPIC}', STATE_QOS
             )
         elif not watched and self.state is not None:
-            self.node.destroy_subscription(self.state)
+            self.state.destroy()
             self.state = None
+
+    def take_state(self) -> None:
+        """The newest state, if a page watches (the reader keeps one: the rest is never read)."""
+        msg = self.state.take() if self.state is not None else None
+        if msg is not None:
+            self._plant.on_state(
+                self.namespace,
+                stamp_s(msg.header.stamp),
+                msg.chamber_pressure_kpa,
+                msg.supply_pressure_kpa,
+                msg.drive,
+            )
 
     def destroy(self) -> None:
         if self.result is not None and not self.result.done():
             self.result.set_result({'success': False, 'message': 'the cell left the domain'})
-        for entity in (self.status, self.state):
-            if entity is not None:
-                self.node.destroy_subscription(entity)
+        self.node.destroy_subscription(self.status)
+        if self.state is not None:
+            self.state.destroy()
         self.node.destroy_publisher(self.command)
         self.node.destroy_client(self.parameters)
         self.autotune.destroy()
@@ -146,7 +155,8 @@ class RosBackend:
             signal_handler_options=SignalHandlerOptions.NO,
         )
         self.node = rclpy.create_node(HMI_NODE, context=self._context)
-        self._executor = SingleThreadedExecutor(context=self._context)
+        # the suite's events executor: a fifth of the CPU of the default ones per message
+        self._executor = EXECUTORS['events'](self._context)
         self._executor.add_node(self.node)
         self._cells: dict[str, _Cell] = {}
         # valve pages open per cell: counted in the loop's thread, acted on in the ROS thread
@@ -156,7 +166,7 @@ class RosBackend:
             DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, diagnostics.QOS
         )
         self.node.create_timer(DISCOVERY_PERIOD_S, self._discover)
-        self.node.create_timer(REQUEST_PERIOD_S, self._take_requests)
+        self.node.create_timer(TICK_PERIOD_S, self._tick)
         self._thread = threading.Thread(
             target=spin_until_stopped,
             args=(self._executor, self._context, self._stop),
@@ -195,11 +205,12 @@ class RosBackend:
                 status.hardware_id,
             )
 
-    def _take_requests(self) -> None:
+    def _tick(self) -> None:
         with self._watchers_lock:
             watched = {ns for ns, count in self._watchers.items() if count > 0}
         for namespace, cell in self._cells.items():
             cell.watch(namespace in watched)
+            cell.take_state()
         while True:
             try:
                 work, future = self._requests.get_nowait()

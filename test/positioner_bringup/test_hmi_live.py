@@ -1,0 +1,157 @@
+"""`positioner hmi` over real HTTP on live cells, signed in from a users file: an operator's set
+point reaches the controller, an autotune is not an operator's, out_of_service refuses set points
+and experiments with the reason, and a write-protected cell's refusal comes back with its own."""
+
+from __future__ import annotations
+
+import http.cookiejar
+import json
+import re
+import subprocess
+import urllib.error
+import urllib.request
+import uuid
+
+import pytest
+
+from positioner_bringup.hmi.auth import ENGINEER, OPERATOR, add_user
+from positioner_runtime.processes import stop_processes
+
+pytestmark = pytest.mark.ros
+
+START_S = 60.0
+
+
+class Client:
+    """One browser's worth of HTTP: its cookies and its CSRF token."""
+
+    def __init__(self, url: str) -> None:
+        self.url, self.csrf = url, ''
+        self.opener = urllib.request.build_opener(
+            urllib.request.HTTPCookieProcessor(http.cookiejar.CookieJar())
+        )
+
+    def request(self, path: str, body: dict | None = None) -> tuple[int, dict]:
+        data = None if body is None else json.dumps(body).encode()
+        request = urllib.request.Request(
+            self.url + path,
+            data=data,
+            headers={'Content-Type': 'application/json', 'X-CSRF-Token': self.csrf},
+        )
+        try:
+            with self.opener.open(request, timeout=30) as response:
+                return response.status, json.load(response)
+        except urllib.error.HTTPError as err:
+            return err.code, json.load(err)
+
+    def sign_in(self, name: str) -> None:
+        status, answer = self.request('/api/login', {'name': name, 'password': f'{name} pw'})
+        assert status == 200, answer
+        self.csrf = answer['csrf']
+
+
+@pytest.fixture
+def live(tmp_path):
+    """``live(*plant_options)``: a plant of one cell and an HMI of it with the users ann
+    (operator) and bob (engineer); (client factory, the cell's namespace, the HMI's url)."""
+    users = tmp_path / 'users'
+    add_user(users, 'ann', OPERATOR, 'ann pw')
+    add_user(users, 'bob', ENGINEER, 'bob pw')
+    started = []
+
+    def start(*options: str):
+        scope = f'/l{uuid.uuid4().hex[:6]}'
+        plant_file = tmp_path / f'{scope[1:]}.yaml'
+        plant_file.write_text(f'{scope[1:]}/valve: AT63SR5 Air Torque\n')
+        started.append(
+            subprocess.Popen(
+                ['positioner', 'plant', '--file', str(plant_file), *options],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
+        hmi = subprocess.Popen(
+            [
+                'positioner',
+                'hmi',
+                '--port',
+                '0',
+                '-n',
+                scope,
+                '--users',
+                str(users),
+                '--db',
+                str(tmp_path / f'{scope[1:]}.sqlite'),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        started.append(hmi)
+        line = hmi.stdout.readline()
+        url = re.search(r'serving (http://127\.0\.0\.1:\d+)/', line)
+        assert url, line + hmi.stdout.read()
+        return url[1], f'{scope}/valve'
+
+    yield start
+    stop_processes(reversed(started))
+
+
+def row_when(client: Client, namespace: str, wait, predicate) -> dict:
+    rows: list[dict] = []
+
+    def found() -> bool:
+        rows[:] = [
+            r for r in client.request('/api/cells')[1]['cells'] if r['namespace'] == namespace
+        ]
+        return bool(rows) and predicate(rows[0])
+
+    assert wait(found, START_S), rows
+    return rows[0]
+
+
+def test_roles_and_out_of_service_on_a_live_cell(live, wait):
+    url, valve = live()
+    ann, bob = Client(url), Client(url)
+    row_when(ann, valve, wait, lambda r: r['mode'] == 'auto' and r['actuator'])
+    ann.sign_in('ann')
+    bob.sign_in('bob')
+    api = f'/api/valve{valve}'
+    assert ann.request(f'{api}/setpoint', {'value': 30.0}) == (
+        200,
+        {'result': 'ok', 'job': None},
+    )
+    assert row_when(ann, valve, wait, lambda r: r['command_pct'] == 30.0)
+    status, answer = ann.request(f'{api}/autotune', {'method': 'quick'})
+    assert status == 403 and 'needs the role engineer' in answer['error']
+    assert ann.request(f'{api}/mode', {'mode': 'out_of_service'})[0] == 200
+    row_when(ann, valve, wait, lambda r: r['mode'] == 'out_of_service')
+    status, answer = ann.request(f'{api}/setpoint', {'value': 40.0})
+    assert status == 409 and 'out_of_service' in answer['error']
+    status, answer = bob.request(f'{api}/autotune', {'method': 'quick'})
+    assert status == 409 and 'out_of_service' in answer['error']
+    assert ann.request(f'{api}/mode', {'mode': 'auto'})[0] == 200
+    audit = ann.request('/api/audit')[1]['audit']
+    assert [(a['user'], a['action'], a['result'][:7]) for a in audit] == [
+        ('ann', 'setpoint', 'ok'),
+        ('ann', 'autotune', 'refused'),
+        ('ann', 'mode', 'ok'),
+        ('ann', 'setpoint', 'refused'),
+        ('bob', 'autotune', 'refused'),
+        ('ann', 'mode', 'ok'),
+    ]
+
+
+def test_a_write_protected_cell_refuses_with_its_own_reason(live, wait):
+    url, valve = live('--write-protect')
+    bob = Client(url)
+    row_when(bob, valve, wait, lambda r: r['write_protect'] and r['mode'] == 'auto')
+    bob.sign_in('bob')
+    api = f'/api/valve{valve}'
+    status, answer = bob.request(f'{api}/mode', {'mode': 'manual'})
+    assert status == 409 and answer['error'].startswith('write protected: setting mode'), answer
+    status, answer = bob.request(f'{api}/settings', {'kp': 2.0})
+    assert status == 409 and answer['error'].startswith('write protected: setting kp'), answer
+    status, answer = bob.request(f'{api}/autotune', {'method': 'quick'})
+    assert status == 409 and answer['error'].startswith('write protected:'), answer
+    assert bob.request(f'{api}/setpoint', {'value': 20.0})[0] == 200  # stays operable
