@@ -147,9 +147,9 @@ def main() -> None:
     write_json(
         args.json,
         [
-            Figure('hmi CPU % (overview, 8 cells)', result['overview_cpu'], '<= 25'),
-            Figure('hmi CPU % (overview + valve page)', result['both_cpu'], '<= 40'),
-            Figure('hmi trend lag p95 s', result['lag_p95'], '<= 0.5'),
+            Figure(f'hmi CPU % ({args.cells} cells, overview)', result['overview_cpu'], '<= 10'),
+            Figure(f'hmi CPU % ({args.cells} cells, + valve page)', result['both_cpu'], '<= 15'),
+            Figure('hmi trend lag p95 s', result['lag_p95'], '<= 0.4'),
         ],
     )
 

@@ -39,6 +39,7 @@ QUICK = {
     'bench_sim_time': ['--duration', '5'],
     'bench_many_cells': ['--counts', '1,4', '--window', '12'],
     'bench_fleet': ['--actuators', 'AT63SR5 Air Torque,3271 Samson,R250 Polna,R1-400 Polna'],
+    'bench_hmi': ['--duration', '10'],
 }
 """Each benchmark's quick options, in the order they run (virtual time, then live cells)."""
 

@@ -52,17 +52,18 @@ class Client:
 
 @pytest.fixture
 def live(tmp_path):
-    """``live(*plant_options)``: a plant of one cell and an HMI of it with the users ann
-    (operator) and bob (engineer); (client factory, the cell's namespace, the HMI's url)."""
+    """``live(*plant_options, actuator=...)``: a plant of one cell and an HMI of it with the
+    users ann (operator) and bob (engineer); (the HMI's url, the cell's namespace, the plant's
+    process)."""
     users = tmp_path / 'users'
     add_user(users, 'ann', OPERATOR, 'ann pw')
     add_user(users, 'bob', ENGINEER, 'bob pw')
     started = []
 
-    def start(*options: str):
+    def start(*options: str, actuator: str = 'AT63SR5 Air Torque'):
         scope = f'/l{uuid.uuid4().hex[:6]}'
         plant_file = tmp_path / f'{scope[1:]}.yaml'
-        plant_file.write_text(f'{scope[1:]}/valve: AT63SR5 Air Torque\n')
+        plant_file.write_text(f'{scope[1:]}/valve: {actuator}\n')
         started.append(
             subprocess.Popen(
                 ['positioner', 'plant', '--file', str(plant_file), *options],
@@ -91,7 +92,7 @@ def live(tmp_path):
         line = hmi.stdout.readline()
         url = re.search(r'serving (http://127\.0\.0\.1:\d+)/', line)
         assert url, line + hmi.stdout.read()
-        return url[1], f'{scope}/valve'
+        return url[1], f'{scope}/valve', started[-2]
 
     yield start
     stop_processes(reversed(started))
@@ -111,7 +112,7 @@ def row_when(client: Client, namespace: str, wait, predicate) -> dict:
 
 
 def test_roles_and_out_of_service_on_a_live_cell(live, wait):
-    url, valve = live()
+    url, valve, plant = live()
     ann, bob = Client(url), Client(url)
     row_when(ann, valve, wait, lambda r: r['mode'] == 'auto' and r['actuator'])
     ann.sign_in('ann')
@@ -140,10 +141,13 @@ def test_roles_and_out_of_service_on_a_live_cell(live, wait):
         ('bob', 'autotune', 'refused'),
         ('ann', 'mode', 'ok'),
     ]
+    stop_processes([plant])  # the cell leaves the domain: its row goes
+    assert wait(lambda: ann.request('/api/cells')[1]['cells'] == [], START_S)
+    assert ann.request(f'{api}/setpoint', {'value': 10.0})[0] == 404
 
 
 def test_a_write_protected_cell_refuses_with_its_own_reason(live, wait):
-    url, valve = live('--write-protect')
+    url, valve, _plant = live('--write-protect')
     bob = Client(url)
     row_when(bob, valve, wait, lambda r: r['write_protect'] and r['mode'] == 'auto')
     bob.sign_in('bob')
@@ -155,3 +159,26 @@ def test_a_write_protected_cell_refuses_with_its_own_reason(live, wait):
     status, answer = bob.request(f'{api}/autotune', {'method': 'quick'})
     assert status == 409 and answer['error'].startswith('write protected:'), answer
     assert bob.request(f'{api}/setpoint', {'value': 20.0})[0] == 200  # stays operable
+
+
+def test_an_autotune_cancelled_from_the_hmi_ends_as_cancelled_and_is_kept(live, wait):
+    url, valve, _plant = live(actuator='R1-400 Polna')  # its autotune takes about 20 s
+    bob = Client(url)
+    row_when(bob, valve, wait, lambda r: r['mode'] == 'auto' and r['actuator'])
+    bob.sign_in('bob')
+    api = f'/api/valve{valve}'
+    status, answer = bob.request(f'{api}/autotune', {'method': 'full', 'apply': True})
+    assert status == 202, answer
+
+    def job() -> dict:
+        return bob.request(api)[1]['job']
+
+    assert wait(lambda: len(job()['steps']) >= 2, 30.0), job()
+    status, answer = bob.request(f'{api}/setpoint', {'value': 10.0})
+    assert status == 409 and 'an autotune is running' in answer['error']
+    assert bob.request(f'{api}/cancel', {})[0] == 200
+    assert wait(lambda: job()['state'] == 'done', 30.0), job()
+    assert not job()['result']['success']
+    kept = bob.request(f'{api}/history')[1]['autotunes']
+    assert [a['success'] for a in kept] == [False]
+    assert row_when(bob, valve, wait, lambda r: r['mode'] == 'auto')  # restored by the cell

@@ -33,13 +33,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f'address to bind (default {DEFAULT_HOST}: this machine only; another address '
         'needs --users)',
     )
-    parser.add_argument('--port', type=int, default=DEFAULT_PORT, help='port (0: any free one)')
+    parser.add_argument(
+        '--port',
+        type=int,
+        default=DEFAULT_PORT,
+        help=f'port (default {DEFAULT_PORT}; 0: any free one)',
+    )
     parser.add_argument(
         '-n', '--namespace', default='', help='show only the cells under this namespace'
     )
     parser.add_argument(
         '--db',
         type=Path,
+        metavar='PATH',
         help='SQLite file of the history and the audit log (default: '
         '$XDG_STATE_HOME/positioner/hmi.sqlite)',
     )
@@ -52,9 +58,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=run)
     tools = parser.add_subparsers(dest='tool', metavar='TOOL')
     adduser = tools.add_parser('adduser', help='add a user to a users file (or change one)')
-    adduser.add_argument('file', type=Path, metavar='FILE')
-    adduser.add_argument('name', metavar='NAME')
-    adduser.add_argument('--role', choices=tuple(ROLES), required=True)
+    adduser.add_argument(
+        'file', type=Path, metavar='FILE', help='the users file (created if absent)'
+    )
+    adduser.add_argument('name', metavar='NAME', help='letters, digits, _ . - (at most 32)')
+    adduser.add_argument(
+        '--role',
+        choices=tuple(ROLES),
+        required=True,
+        help='operator: set point, mode; engineer: also autotune, settings',
+    )
+    adduser.description = 'The password is asked twice at a terminal, else read from stdin.'
     adduser.set_defaults(run=run_adduser)
 
 
