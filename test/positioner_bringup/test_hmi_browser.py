@@ -1,8 +1,9 @@
 """`positioner hmi` in a real browser (Debian's chromium, driven by Playwright) on a live plant
-of two cells: the overview lists both with their actuators; signed in with the access token as
-engineer, an autotune started from a valve's page shows its steps, its result and the new kp,
-which the history and the audit log then hold; a supply lost on that valve turns its row to
-alarm within 2 s. The 400 Hz state is subscribed only while the valve page is open.
+of two cells: the overview lists both with their actuators; a write before signing in is refused
+on the page with its reason; signed in with the access token as engineer, an autotune started
+from a valve's page shows its steps, its result and the new kp, which the history and the audit
+log then hold; a supply lost on that valve turns its row to alarm within 2 s. The 400 Hz state is
+subscribed only while the valve page is open.
 
 Screenshots go to the test's folder, and to $POSITIONER_HMI_SCREENSHOTS if set (docs/ takes them
 so)."""
@@ -107,6 +108,13 @@ def test_autotune_from_the_browser_then_a_lost_supply_shows_as_alarm(
             )
             expect(row_a.locator('td.mode')).to_have_text('auto')
             assert hmi_state_subscriptions(probe, state_topic) == 0  # the overview: statuses only
+
+            page.goto(f'{url}/valve{valve_a}')  # not signed in: viewing only
+            page.click('#autotune-start')
+            expect(page.locator('#message')).to_have_text(
+                'autotune refused (401): sign in as engineer to autotune', timeout=10_000
+            )
+            errors.clear()  # the browser logs the 401 asked for
 
             page.goto(f'{url}/login#token={token}')
             expect(page.locator('#who')).to_have_text('token (engineer)', timeout=10_000)

@@ -23,7 +23,7 @@ from positioner_bringup.hmi.auth import (
     load_users,
 )
 from positioner_bringup.hmi.history import History
-from positioner_bringup.hmi.model import Plant, StatusSample, refusal
+from positioner_bringup.hmi.model import AutotuneJob, Plant, StatusSample, refusal
 
 
 class Clock:
@@ -177,6 +177,9 @@ def test_the_hmi_refuses_with_the_reason_what_the_cell_would_refuse():
     plant.on_diagnostic('/a/positioner_autotune: autotune', 0, 'running', {'running': 'True'}, '')
     assert 'an autotune is running' in refusal(plant.row('/a'), 'setpoint')
     assert refusal(plant.row('/a'), 'cancel') == ''
+    plant.start_job(AutotuneJob('/a', 'bob', 'quick', True, 0.0))
+    plant.update_job('/a', state='done', result={'success': True})
+    assert refusal(plant.row('/a'), 'setpoint') == ''  # the result is in before the diagnostics
 
 
 def test_the_history_keeps_autotunes_alarms_and_the_audit_across_a_reopen(tmp_path):

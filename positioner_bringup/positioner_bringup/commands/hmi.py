@@ -9,10 +9,15 @@ import ipaddress
 import secrets
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from positioner_bringup.cell import namespace_path
 from positioner_bringup.errors import CellError, CommandError, HmiError
 from positioner_bringup.hmi.auth import ROLES
+
+if TYPE_CHECKING:
+    from positioner_bringup.hmi.auth import Credentials
+    from positioner_bringup.hmi.history import History
 
 DEFAULT_HOST = '127.0.0.1'
 DEFAULT_PORT = 8080
@@ -136,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         history.close()
 
 
-def serve(host, port, scope, credentials, history) -> int:
+def serve(host: str, port: int, scope: str, credentials: Credentials, history: History) -> int:
     """Run the HMI until SIGINT or SIGTERM: the rclpy node in its thread, aiohttp in this one."""
     import asyncio
     import signal

@@ -66,9 +66,9 @@ class User:
     password_hash: str
 
 
-def hash_password(password: str, salt: bytes | None = None) -> str:
+def hash_password(password: str) -> str:
     """``scrypt$N$r$p$salt$hash`` (base64) of ``password`` with a new random salt."""
-    salt = salt or secrets.token_bytes(16)
+    salt = secrets.token_bytes(16)
     digest = hashlib.scrypt(
         password.encode(), salt=salt, n=SCRYPT_N, r=SCRYPT_R, p=SCRYPT_P, maxmem=64 * 2**20
     )
@@ -77,12 +77,14 @@ def hash_password(password: str, salt: bytes | None = None) -> str:
 
 
 def verify_password(password: str, password_hash: str) -> bool:
-    """Whether ``password`` is the one ``password_hash`` was made from (constant-time compare)."""
+    """Whether ``password`` is the one ``password_hash`` was made from (constant-time compare).
+    The cost comes from the hash, bounded by ``maxmem``: a users file cannot make it exhaust the
+    server."""
     try:
         kind, n, r, p, salt, digest = password_hash.split('$')
         expected = base64.b64decode(digest, validate=True)
         got = hashlib.scrypt(
-            password.encode()[: MAX_PASSWORD_CHARS * 4],
+            password.encode(),
             salt=base64.b64decode(salt, validate=True),
             n=int(n),
             r=int(r),
@@ -93,10 +95,6 @@ def verify_password(password: str, password_hash: str) -> bool:
     except ValueError:
         return False
     return kind == 'scrypt' and hmac.compare_digest(got, expected)
-
-
-#: Checked for a name nobody has, so that an unknown name costs the same time as a wrong password.
-_DUMMY_HASH = hash_password(secrets.token_urlsafe(16))
 
 
 def parse_users(text: str, path: str | Path) -> dict[str, User]:
@@ -166,6 +164,8 @@ class Credentials:
         if (users is None) == (token is None):
             raise ValueError('either users or a token')
         self.users, self.token = users, token
+        # checked for a name nobody has: an unknown name costs the time of a wrong password
+        self._nobody = hash_password(secrets.token_urlsafe(16)) if users is not None else ''
 
     def check(self, name: str, password: str) -> User | None:
         """The user ``name`` if ``password`` is theirs (or, without users, the token); else None.
@@ -174,7 +174,7 @@ class Credentials:
             ok = hmac.compare_digest(password.encode(), self.token.encode())
             return User(TOKEN_USER, ENGINEER, '') if ok else None
         user = self.users.get(name)
-        ok = verify_password(password, user.password_hash if user else _DUMMY_HASH)
+        ok = verify_password(password, user.password_hash if user else self._nobody)
         return user if ok and user else None
 
 
@@ -238,7 +238,8 @@ def authorize(session: Session | None, action: str, csrf: str | None) -> Decisio
     without its CSRF token or with too low a role."""
     needed = ACTIONS[action]
     if session is None:
-        return Decision(401, f'sign in as {needed} or engineer to {action}')
+        roles = ' or '.join(role for role, rank in ROLES.items() if rank >= ROLES[needed])
+        return Decision(401, f'sign in as {roles} to {action}')
     if not csrf or not hmac.compare_digest(csrf.encode(), session.csrf.encode()):
         return Decision(403, 'missing or wrong CSRF token: reload the page')
     if ROLES[session.role] < ROLES[needed]:

@@ -281,6 +281,10 @@ class Plant:
                 job.steps.append(step)
             for key, value in changes.items():
                 setattr(job, key, value)
+            row = self._rows.get(namespace)
+            if job.state == 'done' and row is not None:
+                # its result is in: the autotune's 1 Hz /diagnostics would say so up to 1 s later
+                row.autotune_running, row.autotune_step = False, ''
             self._version += 1
 
     def job(self, namespace: str) -> dict | None:

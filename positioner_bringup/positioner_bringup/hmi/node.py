@@ -309,7 +309,7 @@ class RosBackend:
                 handle.get_result_async().add_done_callback(ended)
                 accepted.set_result('')
 
-            goal = Autotune.Goal(apply=apply, method='' if method == 'full' else method)
+            goal = Autotune.Goal(apply=apply, method=method)
             cell.autotune.send_goal_async(goal, feedback_callback=feedback).add_done_callback(
                 answered
             )

@@ -82,8 +82,15 @@ class Backend(Protocol):
     def watch_state(self, namespace: str, watching: bool) -> None: ...
 
 
-class BadRequest(Exception):
-    """A request the HMI does not take; its message is the answer (never the body's content)."""
+class Refusal(Exception):
+    """A request the HMI does not take: ``status`` and a message that is the answer (never the
+    body's content)."""
+
+    status = 400
+
+
+class NotFound(Refusal):
+    status = 404
 
 
 def make_app(
@@ -128,8 +135,8 @@ def make_app(
 async def security_headers(request: web.Request, handler):
     try:
         response = await handler(request)
-    except BadRequest as err:
-        response = error(400, str(err))
+    except Refusal as err:
+        response = error(err.status, str(err))
     response.headers.update(SECURITY_HEADERS)
     response.headers.setdefault('Cache-Control', 'no-store')
     return response
@@ -166,9 +173,9 @@ def error(status: int, reason: str) -> web.Response:
 
 def finite(value: object, what: str, low: float = -math.inf, high: float = math.inf) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise BadRequest(f'{what} must be a number')
+        raise Refusal(f'{what} must be a number')
     if not low <= value <= high:
-        raise BadRequest(f'{what} must be in [{low:g}, {high:g}]')
+        raise Refusal(f'{what} must be in [{low:g}, {high:g}]')
     return float(value)
 
 
@@ -184,8 +191,6 @@ class Hmi:
         root = resources.files('positioner_bringup.hmi') / 'static'
         self._static = {name: (root / name).read_bytes() for name in STATIC_FILES}
         self._pages = {name: (root / f'{name}.html').read_bytes() for name in PAGES}
-        for namespace in self.plant.namespaces():
-            self.plant.set_last_autotune(namespace, history.last_autotune(namespace))
 
     async def startup(self, _app) -> None:
         self.watch(self.store_events())
@@ -203,21 +208,18 @@ class Hmi:
         """The valve of the request's path, if it is a cell on the graph (else 404)."""
         namespace = '/' + request.match_info['ns'].strip('/')
         if self.plant.row(namespace) is None:
-            raise web.HTTPNotFound(
-                text=json.dumps({'error': f'no cell {namespace} on the domain'}),
-                content_type='application/json',
-            )
+            raise NotFound(f'no cell {namespace} on the domain')
         return namespace
 
     async def body(self, request: web.Request) -> dict:
         if request.content_type != 'application/json':
-            raise BadRequest('send JSON (Content-Type: application/json)')
+            raise Refusal('send JSON (Content-Type: application/json)')
         try:
             data = json.loads(await request.read())
         except (ValueError, UnicodeDecodeError):
-            raise BadRequest('the body is not JSON') from None
+            raise Refusal('the body is not JSON') from None
         if not isinstance(data, dict):
-            raise BadRequest('the body must be a JSON object')
+            raise Refusal('the body must be a JSON object')
         return data
 
     async def answer(self, future: concurrent.futures.Future, what: str) -> str:
@@ -250,7 +252,10 @@ class Hmi:
                 )
             return error(decision.status, decision.reason)
         body = await self.body(request)
-        reason = refusal(self.plant.row(namespace), action, self.plant.job(namespace))
+        row = self.plant.row(namespace)
+        if row is None:
+            raise NotFound(f'{namespace} left the domain')
+        reason = refusal(row, action, self.plant.job(namespace))
         if reason:
             self.history.audit(
                 session.user, session.role, namespace, action, '', f'refused: {reason}'
@@ -342,7 +347,7 @@ class Hmi:
                 except TimeoutError:
                     pass
             return response
-        except (ConnectionResetError, asyncio.CancelledError):
+        except ConnectionResetError:  # the page was closed
             return response
         finally:
             self._streams -= 1
@@ -380,7 +385,7 @@ class Hmi:
         body = await self.body(request)
         name, password = body.get('name', ''), body.get('password', '')
         if not isinstance(name, str) or not isinstance(password, str) or len(password) > 1024:
-            raise BadRequest('name and password must be text')
+            raise Refusal('name and password must be text')
         async with self._signin_checks:
             user = await asyncio.get_running_loop().run_in_executor(
                 None, self.credentials.check, name, password
@@ -437,7 +442,7 @@ class Hmi:
         async def run(namespace: str, body: dict, _session: Session):
             mode = body.get('mode')
             if mode not in MODES:
-                raise BadRequest(f"mode must be one of {', '.join(MODES)}")
+                raise Refusal(f"mode must be one of {', '.join(MODES)}")
             return await self.parameters(namespace, {'mode': mode}, f'mode {mode}')
 
         return await self.write(request, 'mode', run)
@@ -446,7 +451,7 @@ class Hmi:
         async def run(namespace: str, body: dict, _session: Session):
             unknown = set(body) - set(SETTINGS)
             if unknown or not body:
-                raise BadRequest(f"settings are {', '.join(SETTINGS)}")
+                raise Refusal(f"settings are {', '.join(SETTINGS)}")
             values = {key: finite(body[key], key, 0.0) for key in SETTINGS if key in body}
             detail = ', '.join(f'{k} {v:g}' for k, v in values.items())
             return await self.parameters(namespace, values, detail)
@@ -461,7 +466,7 @@ class Hmi:
         async def run(namespace: str, body: dict, session: Session):
             method, apply = body.get('method', 'full'), body.get('apply', True)
             if method not in ('full', 'quick') or not isinstance(apply, bool):
-                raise BadRequest('method must be full or quick, apply true or false')
+                raise Refusal('method must be full or quick, apply true or false')
             detail = f"{method}{', apply' if apply else ', report only'}"
             job = AutotuneJob(namespace, session.user, method, apply, time.time())
             reason = self.plant.start_job(job)

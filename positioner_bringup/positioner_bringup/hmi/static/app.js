@@ -104,8 +104,9 @@ function valvePage() {
   document.title = `positioner hmi: ${ns}`;
   document.getElementById('title').textContent = ns;
   document.getElementById('history-link').href = `/valve${ns}/history`;
-  const trend = plot(document.getElementById('trend'), 'travel, set point, command (%)',
-    ['travel', 'set point', 'command'], ['#1c7ed6', '#f08c00', '#868e96'], 260);
+  // travel last: drawn over the set point, which it follows
+  const trend = plot(document.getElementById('trend'), 'set point, command, travel (%)',
+    ['set point', 'command', 'travel'], ['#f08c00', '#868e96', '#1c7ed6'], 260);
   const pressure = plot(document.getElementById('pressure'), 'chamber and supply pressure (kPa), while watched',
     ['chamber', 'supply'], ['#2f9e44', '#ae3ec9'], 180);
   const data = [[], [], [], []];
@@ -121,7 +122,7 @@ function valvePage() {
     showJob(view.job);
     const status = view.trend.status;
     for (const [t, travel, setpoint, command] of status) {
-      data[0].push(t); data[1].push(travel); data[2].push(setpoint); data[3].push(command);
+      data[0].push(t); data[1].push(setpoint); data[2].push(command); data[3].push(travel);
     }
     for (const [t, chamber, supply] of view.trend.state) {
       pdata[0].push(t); pdata[1].push(chamber); pdata[2].push(supply);
