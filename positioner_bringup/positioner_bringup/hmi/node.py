@@ -284,7 +284,7 @@ class RosBackend:
                     step={
                         'step': fb.step,
                         'name': fb.step_name,
-                        'travel_pct': fb.travel_pct if fb.travel_pct == fb.travel_pct else None,
+                        'travel_pct': fb.travel_pct,  # NaN before the range is known: JSON null
                         'elapsed_s': fb.elapsed_s,
                     },
                 )

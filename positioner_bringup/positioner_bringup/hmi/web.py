@@ -180,7 +180,17 @@ def finite(value: object, what: str, low: float = -math.inf, high: float = math.
 
 
 class Hmi:
-    def __init__(self, backend: Backend, history: History, credentials: Credentials, clock):
+    """The application's handlers and what they share: the sessions, the sign-in throttle, the
+    count of open streams, the background tasks (alarm events into the history, autotune
+    results)."""
+
+    def __init__(
+        self,
+        backend: Backend,
+        history: History,
+        credentials: Credentials,
+        clock: Callable[[], float],
+    ) -> None:
         self.backend, self.plant, self.history = backend, backend.plant, history
         self.credentials, self.sessions = credentials, Sessions(clock)
         self.throttle = SignInThrottle(clock)
@@ -277,7 +287,7 @@ class Hmi:
     async def static(self, request: web.Request) -> web.Response:
         name = request.match_info['name']
         if name not in self._static:
-            raise web.HTTPNotFound()
+            raise NotFound(f'no file {name}')
         response = web.Response(body=self._static[name], content_type=STATIC_FILES[name])
         response.headers['Cache-Control'] = 'max-age=3600'
         return response
