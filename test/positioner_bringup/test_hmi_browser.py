@@ -19,6 +19,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+from hmi_process import start_hmi
 from rclpy.parameter import Parameter
 
 from positioner_runtime.processes import stop_processes
@@ -60,17 +61,10 @@ def plant(tmp_path):
 @pytest.fixture
 def hmi(plant, tmp_path):
     """``positioner hmi -n <plant>`` on a free port: (url, token, scope)."""
-    process = subprocess.Popen(
-        ['positioner', 'hmi', '--port', '0', '-n', plant, '--db', str(tmp_path / 'hmi.sqlite')],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+    process, url, token = start_hmi(
+        ['-n', plant, '--db', str(tmp_path / 'hmi.sqlite')], tmp_path / 'hmi.log'
     )
-    serving, token_line = process.stdout.readline(), process.stdout.readline()
-    url = re.search(r'serving (http://127\.0\.0\.1:\d+)/', serving)
-    token = re.search(r'#token=(\S+)', token_line)
-    assert url and token, serving + token_line + process.stdout.read()
-    yield url[1], token[1], plant
+    yield url, token, plant
     stop_processes([process])
 
 

@@ -289,11 +289,30 @@ def test_pages_and_assets_are_served_locally_with_a_strict_policy(tmp_path):
     run(main())
 
 
-@pytest.mark.parametrize('host', ['0.0.0.0', '192.168.1.5'])
-def test_binding_beyond_this_machine_without_users_is_refused(host):
-    import subprocess
+@pytest.mark.parametrize(
+    ('argv', 'message'),
+    [
+        (['--host', '0.0.0.0'], '--host 0.0.0.0 would let anyone who reaches it sign in'),
+        (['--host', '192.168.1.5'], 'give --users FILE'),
+        (['--host', 'localhost'], "--host 'localhost' is not an IP address"),
+        (['--port', '70000'], '--port must be in [0, 65535]'),
+        (['-n', '1bad'], "namespace '1bad' is not a ROS namespace"),
+        (['--users', '/nonexistent/users'], '/nonexistent/users: cannot read it'),
+    ],
+)
+def test_a_start_it_cannot_make_safely_is_refused_in_one_line(capsys, argv, message):
+    from positioner_bringup.cli import main
 
-    done = subprocess.run(
-        ['positioner', 'hmi', '--host', host], capture_output=True, text=True, timeout=60
-    )
-    assert done.returncode == 2 and '--users' in done.stderr, done.stderr
+    assert main(['hmi', *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('positioner hmi: ') and message in err and err.count('\n') == 1, err
+
+
+def test_a_users_file_with_a_bad_line_is_refused_without_quoting_it(capsys, tmp_path):
+    from positioner_bringup.cli import main
+
+    users = tmp_path / 'users'
+    users.write_text('ann operator my-secret-password\n')
+    assert main(['hmi', '--users', str(users)]) == 2
+    err = capsys.readouterr().err
+    assert 'line 1: the hash is not a scrypt' in err and 'my-secret' not in err, err

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import http.cookiejar
 import json
-import re
 import subprocess
 import urllib.error
 import urllib.request
 import uuid
 
 import pytest
+from hmi_process import start_hmi
 
 from positioner_bringup.hmi.auth import ENGINEER, OPERATOR, add_user
 from positioner_runtime.processes import stop_processes
@@ -71,28 +71,12 @@ def live(tmp_path):
                 stderr=subprocess.DEVNULL,
             )
         )
-        hmi = subprocess.Popen(
-            [
-                'positioner',
-                'hmi',
-                '--port',
-                '0',
-                '-n',
-                scope,
-                '--users',
-                str(users),
-                '--db',
-                str(tmp_path / f'{scope[1:]}.sqlite'),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
+        hmi, url, _token = start_hmi(
+            ['-n', scope, '--users', str(users), '--db', str(tmp_path / f'{scope[1:]}.sqlite')],
+            tmp_path / f'{scope[1:]}.log',
         )
         started.append(hmi)
-        line = hmi.stdout.readline()
-        url = re.search(r'serving (http://127\.0\.0\.1:\d+)/', line)
-        assert url, line + hmi.stdout.read()
-        return url[1], f'{scope}/valve', started[-2]
+        return url, f'{scope}/valve', started[-2]
 
     yield start
     stop_processes(reversed(started))
