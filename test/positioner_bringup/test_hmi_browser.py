@@ -11,7 +11,6 @@ so)."""
 from __future__ import annotations
 
 import os
-import re
 import shutil
 import subprocess
 import time
@@ -122,7 +121,10 @@ def test_autotune_from_the_browser_then_a_lost_supply_shows_as_alarm(
             result = page.locator('#result[data-success="true"]')
             expect(result).to_contain_text('done: T_up', timeout=AUTOTUNE_S * 1000)
             assert page.locator('#steps li').count() >= 2, page.locator('#steps').inner_text()
-            kp = re.search(r'kp (\S+),', result.inner_text())[1]
+            # the page rounds the result's kp: each view is held to its own rounding of it
+            kp_value = page.request.get(f'{url}/api/valve{valve_a}').json()['job']['result']['kp']
+            kp = f'{kp_value:.4f}'
+            assert f'kp {kp},' in result.inner_text()
             expect(page.locator('#setting-kp')).to_have_text(kp, timeout=5_000)  # applied
             screenshot(page, tmp_path, 'hmi_valve.png')
 
@@ -131,7 +133,7 @@ def test_autotune_from_the_browser_then_a_lost_supply_shows_as_alarm(
             page.goto(f'{url}/audit')
             audit = page.locator('#audit tbody')
             expect(audit).to_contain_text('autotune result', timeout=5_000)
-            expect(audit).to_contain_text(f'kp {float(kp):.4g}')
+            expect(audit).to_contain_text(f'kp {kp_value:.4g}')
             assert wait(lambda: hmi_state_subscriptions(probe, state_topic) == 0, 10.0)
 
             page.goto(url + '/')
@@ -144,7 +146,7 @@ def test_autotune_from_the_browser_then_a_lost_supply_shows_as_alarm(
             took_s = time.monotonic() - injected
             expect(row_a.locator('td.alarms')).to_contain_text('supply_pressure')
             expect(page.locator(f'tr[data-ns="{valve_b}"]')).not_to_have_class('alarm')
-            expect(row_a.locator('td.last-autotune')).to_contain_text(f'kp {float(kp):.3f}')
+            expect(row_a.locator('td.last-autotune')).to_contain_text(f'kp {kp_value:.3f}')
             screenshot(page, tmp_path, 'hmi_overview.png')
             print(f'supply lost -> alarm row in the browser: {took_s:.2f} s')
             assert not errors, errors
