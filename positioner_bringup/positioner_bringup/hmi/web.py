@@ -14,6 +14,7 @@ import asyncio
 import concurrent.futures
 import json
 import math
+import sys
 import time
 from collections.abc import Callable
 from importlib import resources
@@ -82,14 +83,14 @@ class Backend(Protocol):
     def watch_state(self, namespace: str, watching: bool) -> None: ...
 
 
-class Refusal(Exception):
+class HttpRefusal(Exception):
     """A request the HMI does not take: ``status`` and a message that is the answer (never the
     body's content)."""
 
     status = 400
 
 
-class NotFound(Refusal):
+class NotFound(HttpRefusal):
     status = 404
 
 
@@ -135,7 +136,7 @@ def make_app(
 async def security_headers(request: web.Request, handler):
     try:
         response = await handler(request)
-    except Refusal as err:
+    except HttpRefusal as err:
         response = error(err.status, str(err))
     response.headers.update(SECURITY_HEADERS)
     response.headers.setdefault('Cache-Control', 'no-store')
@@ -173,9 +174,9 @@ def error(status: int, reason: str) -> web.Response:
 
 def finite(value: object, what: str, low: float = -math.inf, high: float = math.inf) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise Refusal(f'{what} must be a number')
+        raise HttpRefusal(f'{what} must be a number')
     if not low <= value <= high:
-        raise Refusal(f'{what} must be in [{low:g}, {high:g}]')
+        raise HttpRefusal(f'{what} must be in [{low:g}, {high:g}]')
     return float(value)
 
 
@@ -223,13 +224,13 @@ class Hmi:
 
     async def body(self, request: web.Request) -> dict:
         if request.content_type != 'application/json':
-            raise Refusal('send JSON (Content-Type: application/json)')
+            raise HttpRefusal('send JSON (Content-Type: application/json)')
         try:
             data = json.loads(await request.read())
         except (ValueError, UnicodeDecodeError):
-            raise Refusal('the body is not JSON') from None
+            raise HttpRefusal('the body is not JSON') from None
         if not isinstance(data, dict):
-            raise Refusal('the body must be a JSON object')
+            raise HttpRefusal('the body must be a JSON object')
         return data
 
     async def answer(self, future: concurrent.futures.Future, what: str) -> str:
@@ -395,7 +396,7 @@ class Hmi:
         body = await self.body(request)
         name, password = body.get('name', ''), body.get('password', '')
         if not isinstance(name, str) or not isinstance(password, str) or len(password) > 1024:
-            raise Refusal('name and password must be text')
+            raise HttpRefusal('name and password must be text')
         async with self._signin_checks:
             user = await asyncio.get_running_loop().run_in_executor(
                 None, self.credentials.check, name, password
@@ -452,7 +453,7 @@ class Hmi:
         async def run(namespace: str, body: dict, _session: Session):
             mode = body.get('mode')
             if mode not in MODES:
-                raise Refusal(f"mode must be one of {', '.join(MODES)}")
+                raise HttpRefusal(f"mode must be one of {', '.join(MODES)}")
             return await self.parameters(namespace, {'mode': mode}, f'mode {mode}')
 
         return await self.write(request, 'mode', run)
@@ -461,7 +462,7 @@ class Hmi:
         async def run(namespace: str, body: dict, _session: Session):
             unknown = set(body) - set(SETTINGS)
             if unknown or not body:
-                raise Refusal(f"settings are {', '.join(SETTINGS)}")
+                raise HttpRefusal(f"settings are {', '.join(SETTINGS)}")
             values = {key: finite(body[key], key, 0.0) for key in SETTINGS if key in body}
             detail = ', '.join(f'{k} {v:g}' for k, v in values.items())
             return await self.parameters(namespace, values, detail)
@@ -476,7 +477,7 @@ class Hmi:
         async def run(namespace: str, body: dict, session: Session):
             method, apply = body.get('method', 'full'), body.get('apply', True)
             if method not in ('full', 'quick') or not isinstance(apply, bool):
-                raise Refusal('method must be full or quick, apply true or false')
+                raise HttpRefusal('method must be full or quick, apply true or false')
             detail = f"{method}{', apply' if apply else ', report only'}"
             job = AutotuneJob(namespace, session.user, method, apply, time.time())
             reason = self.plant.start_job(job)
@@ -525,7 +526,16 @@ class Hmi:
     async def store_events(self, period_s: float = 0.5) -> None:
         """Move the plant's alarm events into the history, and show new cells' last autotune."""
         known: set[str] = set()
+        dropped = 0
         while not self._stopping.is_set():
+            if self.plant.events_dropped > dropped:
+                print(
+                    f'positioner hmi: {self.plant.events_dropped - dropped} alarm events dropped '
+                    '(more than the pending bound in half a second), not in the history',
+                    file=sys.stderr,
+                    flush=True,
+                )
+                dropped = self.plant.events_dropped
             for event in self.plant.drain_events():
                 self.history.add_alarm(
                     event.namespace, event.at_s, event.alarm, event.severity, event.raised
