@@ -17,7 +17,12 @@ from datetime import datetime
 from typing import TYPE_CHECKING, Any
 
 import rclpy
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+)
 from rclpy.duration import Duration
 from rclpy.exceptions import NameValidationException, ParameterException
 from rclpy.executors import SingleThreadedExecutor
@@ -99,6 +104,9 @@ FAILURE_CHECK_PERIOD_S = 0.1
 FAILURE_REPORT_TIMEOUT_S = 2.0
 # The range of max_queue_bytes: at least a few large messages, at most what a host can spare.
 QUEUE_BYTES_RANGE = (2**20, 2**36)
+#: What the split limits take (0 = no split): up to a year a file, and a petabyte.
+SPLIT_DURATION_RANGE_S = (0.0, 365 * 86400.0)
+SPLIT_BYTES_RANGE = (0, 2**50)
 
 
 @dataclass
@@ -242,12 +250,26 @@ class BagRecorder(Node):
         max_bag_duration = self.declare_parameter(
             'max_bag_duration',
             float(max_bag_duration),
-            read_only('start a new storage file after this many seconds; 0 = never'),
+            read_only(
+                'start a new storage file after this many seconds; 0 = never',
+                floating_point_range=[
+                    FloatingPointRange(
+                        from_value=SPLIT_DURATION_RANGE_S[0], to_value=SPLIT_DURATION_RANGE_S[1]
+                    )
+                ],
+            ),
         ).value
         max_bag_size = self.declare_parameter(
             'max_bag_size',
             max_bag_size,
-            read_only('start a new storage file at this many bytes; 0 = never'),
+            read_only(
+                'start a new storage file at this many bytes; 0 = never',
+                integer_range=[
+                    IntegerRange(
+                        from_value=SPLIT_BYTES_RANGE[0], to_value=SPLIT_BYTES_RANGE[1], step=1
+                    )
+                ],
+            ),
         ).value
         overwrite = self.declare_parameter(
             'overwrite',

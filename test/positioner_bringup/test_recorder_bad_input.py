@@ -24,8 +24,8 @@ pytestmark = pytest.mark.ros
         ),
         (['-p', "topics:=['bad topic!']"], "topic 'bad topic!' is not a valid topic name"),
         (['-p', 'max_queue_bytes:=10'], 'Parameter max_queue_bytes out of range. Min: 1048576'),
-        (['-p', 'max_bag_duration:=-1.0'], 'must be 0 (none) or positive, not -1.0 s'),
-        (['-p', 'max_bag_size:=-5'], 'must be 0 (none) or positive, not 0.0 s and -5 bytes'),
+        (['-p', 'max_bag_duration:=-1.0'], 'Parameter max_bag_duration out of range Min: 0.0'),
+        (['-p', 'max_bag_size:=-5'], 'Parameter max_bag_size out of range. Min: 0'),
         (['-p', 'exclude_regex:=('], "the exclude regex '(' is not a regular expression"),
     ],
 )
