@@ -61,6 +61,7 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -123,6 +124,8 @@ WATCHDOG_TICKS = 2
 TRIGGERS = ('sample', 'timer')
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
+#: on_stop: how long the last status may take to be acknowledged by its subscribers.
+FINAL_STATUS_ACK_S = 0.5
 MODES = {mode.name.lower(): mode for mode in Mode}
 #: The PidSettings fields that are node parameters, with their descriptions.
 SETTING_PARAMETERS = {
@@ -304,6 +307,7 @@ class PositionerControllerNode(Node):
         follow_cell_clock(self)
         self._protection = declare_write_protect(self)  # last: its check runs first
         self._drive_pub = self.create_publisher(Float64, DRIVE_TOPIC, STREAM_QOS)
+        self._last_drive = HOLD_DRIVE  # the drive last published (on_stop's status)
         self._status_pub = self.create_publisher(PositionerStatus, STATUS_TOPIC, OUTPUT_QOS)
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, OUTPUT_QOS
@@ -608,6 +612,16 @@ class PositionerControllerNode(Node):
 
     def _publish_drive(self, drive: float) -> None:
         self._drive_pub.publish(encode_float64(drive))  # CDR bytes: rclpy converts no message
+        self._last_drive = drive
+
+    def on_stop(self, timeout_s: float) -> None:
+        """On SIGINT/SIGTERM (``run_nodes``), after the hooks of the nodes built after this one:
+        in a one-process cell the autotune's restores this controller's mode first. One last
+        status, acknowledged by its subscribers (up to ``timeout_s``), so that what they last see
+        is the mode the cell is left in: the next cycle's status may never come, the process
+        ending first."""
+        self._publish_status(self.get_clock().now().to_msg(), self._last_drive)
+        self._status_pub.wait_for_all_acked(Duration(seconds=min(timeout_s, FINAL_STATUS_ACK_S)))
 
     def _on_state_serialized(self, data: bytes) -> None:
         """An actuator/state as the middleware's bytes, read without rclpy's message conversion
