@@ -37,16 +37,13 @@ os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist's ``--dist loadgroup`` (``make test``), the tests that share a fixture
     wider than a test (a cell launched for the module) go to one worker together, so that it is
-    set up once; every other test goes to whichever worker is free. The groups, a whole module
-    each and the longest units to schedule, are handed out first (each in its own order), so that
-    the last minutes are short tests filling in, not one module keeping a worker alone."""
-    grouped = set()
+    set up once; every other test goes to whichever worker is free. The collection's order is
+    kept: it mixes the CPU-bound virtual-time tests with the live cells' waits (handing the
+    groups out first left the cores half idle, load average 1.5, for the first minutes)."""
     for item in items:
         fixtures = item._fixtureinfo.name2fixturedefs.values()
         if any(defs[-1].scope in ('class', 'module', 'package') for defs in fixtures):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
-            grouped.add(item.nodeid)
-    items.sort(key=lambda item: item.nodeid not in grouped)
 
 
 @pytest.fixture

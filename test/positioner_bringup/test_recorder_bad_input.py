@@ -4,7 +4,6 @@ behind; its parameters are read-only while it records."""
 from __future__ import annotations
 
 import pytest
-from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 
 from positioner_runtime.names import RECORDER_NODE
@@ -46,7 +45,7 @@ def test_a_bad_start_up_parameter_exits_1_with_one_line_naming_it(
 
 
 def test_the_parameters_of_a_running_recorder_are_read_only(
-    launch, probe, namespace, wait, tmp_path
+    launch, probe, namespace, services, tmp_path
 ):
     process = launch(
         'positioner_bringup',
@@ -55,19 +54,14 @@ def test_the_parameters_of_a_running_recorder_are_read_only(
         f'output:={tmp_path / "bag"}',
         namespace=namespace,
     )
-    client = probe.create_client(SetParameters, f'{namespace}/{RECORDER_NODE}/set_parameters')
-    assert client.wait_for_service(timeout_sec=20.0)
     changes = [
         Parameter('output', value=str(tmp_path / 'other')),
         Parameter('storage', value='sqlite3'),
         Parameter('compress', value=True),
         Parameter('topics', value=['/chatter']),
     ]
-    future = client.call_async(
-        SetParameters.Request(parameters=[p.to_parameter_msg() for p in changes])
-    )
-    assert wait(future.done)
-    assert [(r.successful, 'read-only' in r.reason) for r in future.result().results] == [
-        (False, True)
-    ] * 4
+    # sent again until answered: a first answer can be lost (Services.call; seen with the other
+    # core busy)
+    results = services(probe, namespace).set_parameters(RECORDER_NODE, *changes)
+    assert [(r.successful, 'read-only' in r.reason) for r in results] == [(False, True)] * 4
     assert process.poll() is None and not (tmp_path / 'other').exists()
