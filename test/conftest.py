@@ -358,8 +358,8 @@ class Ros2Cli:
         self, commands: Sequence[Sequence[str]], expect: str, timeout_s: float = 60.0
     ) -> list[str]:
         """``until`` of every command at once, their outputs in order: a call is mostly its
-        discovery wait (``--spin-time``) and takes a tenth of a core, so side by side they cost
-        the time of one."""
+        discovery wait (``--spin-time``) at a few per cent of a core, so side by side they
+        cost the time of one."""
         with ThreadPoolExecutor(len(commands)) as pool:
             return list(
                 pool.map(
