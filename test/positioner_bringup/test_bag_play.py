@@ -70,6 +70,8 @@ def small_bag(tmp_path):
     return bag
 
 
+# alone: it times a live stream, which failed beside two busy workers and a busy loop
+@pytest.mark.alone
 def test_play_publishes_the_bags_bytes_remapped_with_its_qos_and_clock_and_stops_on_ctrl_c(
     small_bag, fast_probe, wait
 ):

@@ -286,6 +286,8 @@ def bridge_subscribes(probe, topic: str) -> bool:
 
 
 @pytest.mark.ros
+# alone: it times a live stream, which failed beside two busy workers and a busy loop
+@pytest.mark.alone
 def test_the_state_streams_as_cdr_only_while_a_client_subscribes(
     namespace, processes, fast_probe, wait
 ):

@@ -78,6 +78,8 @@ def renewing(calls, period_s: float = 0.3):
     return while_renewing
 
 
+# alone: it times a live stream, which failed beside two busy workers and a busy loop
+@pytest.mark.alone
 def test_state_is_published_at_400_hz_measured_over_5_s(
     launch, fast_probe, namespace, wait, diagnostic_counts
 ):
