@@ -4,10 +4,11 @@ helpers."""
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 
 def wait_for(
@@ -42,3 +43,33 @@ def interrupt_when(
         if process.poll() is None:
             process.kill()
             process.communicate()
+
+
+@contextlib.contextmanager
+def interrupted_at_end(
+    argv: list[str], env: dict[str, str] | None = None, end_timeout_s: float = 60.0
+) -> Iterator[subprocess.Popen]:
+    """Run ``argv`` (stdout and stderr in one text) while the block runs, then Ctrl-C it as a user
+    would and assert that it ended with status 0 (its output in the message). A block that raises
+    leaves its own error, the process stopped; a process that outlives the test is killed."""
+    process = subprocess.Popen(
+        argv,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        yield process
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=end_timeout_s)
+        assert process.returncode == 0, output
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+            try:
+                process.communicate(timeout=end_timeout_s)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.communicate()

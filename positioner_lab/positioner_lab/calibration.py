@@ -82,7 +82,7 @@ def rules_settings(
 
 def step_test(
     params: ActuatorParams,
-    tuned: Mapping[str, float] | Sequence[Rules] | None = None,
+    tuned: Mapping[str, float] | Sequence[Mapping[str, float] | Rules] | None = None,
     *,
     basis: str = 'both',
     seed: int = 0,
@@ -90,21 +90,19 @@ def step_test(
     replicas: int = 2,
 ) -> list[StepTest]:
     """Identify ``params`` (Algorithm 1, ``seed``), then accept the settings: ``tuned`` (kp, ti_s,
-    td_s, tr_s), or the settings of each of a sequence of rules (all in one batch), or with None
-    the packaged default rules."""
+    td_s, tr_s), or each of a sequence of such settings and rules (the rules' settings at the
+    identified time constants), all in one batch, or with None the packaged default rules.
+
+    One batch of several candidates costs little more than one: the batch model's time goes to
+    numpy's cost per call, not per actuator."""
     identified = identify_actuator(params, seed=seed, noise=noise)
-    if isinstance(tuned, Mapping):
-        missing = [name for name in SETTINGS if name not in tuned]
-        if missing or len(tuned) != len(SETTINGS):
-            raise ExpertError(
-                f'step_test needs exactly the settings {list(SETTINGS)}, got {sorted(tuned)}'
-            )
-        candidates = [(None, controller_settings(tuned, identified))]
-    else:
-        candidates = [
-            (rules, rules_settings(rules, identified, basis))
-            for rules in (tuned or [default_rules()])
-        ]
+    each = [tuned] if isinstance(tuned, Mapping) else list(tuned or [default_rules()])
+    candidates = [
+        (None, given_settings(entry, identified))
+        if isinstance(entry, Mapping)
+        else (entry, rules_settings(entry, identified, basis))
+        for entry in each
+    ]
     results = accept(
         params,
         [settings for _, settings in candidates],
@@ -117,6 +115,17 @@ def step_test(
         StepTest(params.name, identified, settings, rules, acceptance)
         for (rules, settings), acceptance in zip(candidates, results)
     ]
+
+
+def given_settings(tuned: Mapping[str, float], identified: IdentificationResult) -> PidSettings:
+    """:func:`controller_settings` of exactly the four tuned settings; ExpertError naming them if
+    some are missing or others given."""
+    missing = [name for name in SETTINGS if name not in tuned]
+    if missing or len(tuned) != len(SETTINGS):
+        raise ExpertError(
+            f'step_test needs exactly the settings {list(SETTINGS)}, got {sorted(tuned)}'
+        )
+    return controller_settings(tuned, identified)
 
 
 @dataclass(frozen=True)

@@ -51,11 +51,12 @@ def test_runs_that_lost_readings_are_run_again_and_the_next_whole_one_is_the_res
     assert runs == list(range(1, DEFAULT_READINGS_RETRIES + 2))
 
 
-def test_one_run_more_than_the_retries_fails_with_readings_lost(node):
-    runs = scripted(node, [FailureReason.READINGS_LOST] * (DEFAULT_READINGS_RETRIES + 1))
+@pytest.mark.parametrize('reason', [FailureReason.READINGS_LOST, FailureReason.CHARGE_LATE])
+def test_one_run_more_than_the_retries_fails_with_the_last_runs_reason(node, reason):
+    runs = scripted(node, [reason] * (DEFAULT_READINGS_RETRIES + 1))
     with pytest.raises(IdentificationError) as failed:
         node._identify_vouched(None, lambda: False, 'full')
-    assert failed.value.reason == FailureReason.READINGS_LOST
+    assert failed.value.reason == reason
     assert len(runs) == DEFAULT_READINGS_RETRIES + 1
 
 
@@ -71,14 +72,6 @@ def test_runs_whose_every_charge_came_late_are_run_again_like_lost_readings(node
     runs = scripted(node, [FailureReason.CHARGE_LATE, FailureReason.READINGS_LOST])
     result, repeats = node._identify_vouched(None, lambda: False, 'full')
     assert result is RESULT and repeats == 2 and runs == [1, 2, 3]
-
-
-def test_one_run_more_than_the_retries_fails_with_the_last_charge_late(node):
-    runs = scripted(node, [FailureReason.CHARGE_LATE] * (DEFAULT_READINGS_RETRIES + 1))
-    with pytest.raises(IdentificationError) as failed:
-        node._identify_vouched(None, lambda: False, 'full')
-    assert failed.value.reason == FailureReason.CHARGE_LATE
-    assert len(runs) == DEFAULT_READINGS_RETRIES + 1
 
 
 @pytest.mark.parametrize('reason', [FailureReason.SUPPLY_LOST, FailureReason.NO_MOTION])

@@ -17,6 +17,7 @@ import uuid
 
 import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from polling import interrupted_at_end
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
 
@@ -258,14 +259,9 @@ def test_an_autotune_replayed_into_a_fresh_domain_and_recorded_again_analyses_th
     tmp_path, probe, wait
 ):
     namespace, original = unique('cell'), tmp_path / 'original'
-    cell = subprocess.Popen(
-        ['positioner', 'cell', '-n', namespace, '--actuator', ACTUATOR, '--record', str(original)],
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
+    with interrupted_at_end(
+        ['positioner', 'cell', '-n', namespace, '--actuator', ACTUATOR, '--record', str(original)]
+    ):
         nodes = {(node, namespace) for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)}
         assert wait(lambda: nodes <= set(probe.get_node_names_and_namespaces()), START_TIMEOUT_S)
         tuned = subprocess.run(
@@ -276,24 +272,12 @@ def test_an_autotune_replayed_into_a_fresh_domain_and_recorded_again_analyses_th
             timeout=240,
         )
         assert tuned.returncode == 0, tuned.stdout + tuned.stderr
-    finally:
-        cell.send_signal(signal.SIGINT)
-        output, _ = cell.communicate(timeout=60)
-    assert cell.returncode == 0, output
     before = analyzed(original)
 
     # Replayed under another namespace into a domain of its own, while `positioner record`
     # records it there.
     env, replayed, again = fresh_domain_env(), unique('replayed'), tmp_path / 'again'
-    recorder = subprocess.Popen(
-        ['positioner', 'record', '-o', str(again), '-n', replayed],
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
+    with interrupted_at_end(['positioner', 'record', '-o', str(again), '-n', replayed], env=env):
         import rclpy
 
         context = rclpy.Context()
@@ -318,10 +302,6 @@ def test_an_autotune_replayed_into_a_fresh_domain_and_recorded_again_analyses_th
             timeout=600,
         )
         assert played.returncode == 0, played.stdout + played.stderr
-    finally:
-        recorder.send_signal(signal.SIGINT)
-        output, _ = recorder.communicate(timeout=60)
-    assert recorder.returncode == 0, output
     after = analyzed(again)
     for key in ('t_up_s', 't_down_s'):
         assert after[key] == pytest.approx(before[key], rel=0.01), (key, before, after)

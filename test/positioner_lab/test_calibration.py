@@ -140,12 +140,13 @@ def test_shipped_rules_autotune_every_preset_within_the_criteria_and_near_the_ex
     preset,
 ):
     row = EXPERT[preset]
-    (expert,) = step_test(
+    # One batch for both: it costs little more than one of them (numpy's cost is per call).
+    expert, autotuned = step_test(
         load_preset(preset),
-        {'kp': row.kp, 'ti_s': row.ti_s, 'td_s': row.td_s, 'tr_s': row.tr_s},
+        [{'kp': row.kp, 'ti_s': row.ti_s, 'td_s': row.td_s, 'tr_s': row.tr_s}, default_rules()],
         seed=4,
     )
-    (autotuned,) = step_test(load_preset(preset), seed=4)
+    assert expert.rules is None and autotuned.rules is not None
     assert expert.passed and autotuned.passed, [
         r.scenario.name for r in autotuned.acceptance.scenarios if not r.passed
     ]
