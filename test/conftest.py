@@ -135,21 +135,22 @@ def fast_probe():
 
 @pytest.fixture
 def diagnostic_counts():
-    """``diagnostic_counts(node, status_name, key)``: a list that ``node``'s subscription to
-    /diagnostics fills with (arrival on the monotonic clock, int value of ``key``) of each status
-    named ``status_name`` (as ``<namespace>/<node>: <status>``)."""
+    """``diagnostic_counts(node, status_name, key, convert=int)``: a list that ``node``'s
+    subscription to /diagnostics fills with (arrival on the monotonic clock, ``convert`` of the
+    value of ``key``) of each status named ``status_name`` (as ``<namespace>/<node>:
+    <status>``)."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from positioner_runtime.diagnostics import values_of
     from positioner_runtime.names import DIAGNOSTICS_TOPIC
 
-    def watch(node, status_name: str, key: str) -> list[tuple[float, int]]:
-        counts: list[tuple[float, int]] = []
+    def watch(node, status_name: str, key: str, convert=int) -> list[tuple[float, object]]:
+        counts: list[tuple[float, object]] = []
         node.create_subscription(
             DiagnosticArray,
             DIAGNOSTICS_TOPIC,
             lambda msg: counts.extend(
-                (time.monotonic(), int(values_of(s)[key]))
+                (time.monotonic(), convert(values_of(s)[key]))
                 for s in msg.status
                 if s.name == status_name
             ),

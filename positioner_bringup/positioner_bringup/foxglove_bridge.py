@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import ipaddress
 import threading
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from foxglove import Schema
@@ -31,6 +32,8 @@ __all__ = [
     'DEFAULT_HOST',
     'DEFAULT_PORT',
     'MESSAGE_ENCODING',
+    'TOO_MANY_CALLS',
+    'CallSlots',
     'ChannelBook',
     'SchemaBook',
     'coerce_parameter_value',
@@ -52,6 +55,8 @@ MESSAGE_ENCODING = 'cdr'
 #: The separator of a Foxglove parameter's name: ``<node>.<parameter>``, as foxglove_bridge names
 #: a ROS 2 node's parameters.
 PARAMETER_SEPARATOR = '.'
+#: The refusal of a request over the bound of those in flight.
+TOO_MANY_CALLS = 'too many requests at once'
 
 
 def exposure_warning(host: str, allow_writes: bool) -> str:
@@ -232,6 +237,26 @@ class ChannelBook:
         with self._lock:
             advertised = self._topics.get(topic)
             return None if advertised is None else advertised.channel
+
+
+class CallSlots:
+    """The bound of the clients' requests in flight at once (service calls and parameter
+    requests, each on a thread of the SDK's): one more is refused at once, never queued, so that
+    a client cannot pile calls up. A slot is given back however its request ends (an answer, an
+    error, a timeout), whether or not its client is still there."""
+
+    def __init__(self, limit: int) -> None:
+        self._free = threading.BoundedSemaphore(limit)
+
+    @contextmanager
+    def slot(self) -> Iterator[None]:
+        """Hold a slot for the ``with`` block; BridgeError(TOO_MANY_CALLS) if none is free."""
+        if not self._free.acquire(blocking=False):
+            raise BridgeError(TOO_MANY_CALLS)
+        try:
+            yield
+        finally:
+            self._free.release()
 
 
 def parameter_name(node: str, name: str) -> str:

@@ -10,8 +10,11 @@ listener, called from the SDK's threads, only records who subscribed.
 The parameters of the nodes in scope are shown (Foxglove's Parameters capability, through each
 node's parameter services). Writes, parameter sets and the autotune, signature and cancel
 services, are exposed only with ``allow_writes``; a set a node refuses (write protection) comes
-back unchanged, its reason sent to the clients as a status message. The SDK's handlers block
-their thread on the ROS call, with a deadline, at most MAX_CONCURRENT_CALLS at once.
+back unchanged, its reason sent to the clients as a status message. The SDK runs each service
+handler on a thread of its blocking pool, not on one that serves the WebSocket: a handler blocks
+only itself on the ROS call, with a deadline, at most MAX_CONCURRENT_CALLS at once (CallSlots),
+while the streams, the parameters and other calls go on. A client that leaves mid-call stops
+nothing: the ROS call runs to its end, its answer is dropped and its slot given back.
 
 Every buffer is bounded: the middleware keeps STREAM_QOS's 5 samples of a 400 Hz stream and
 SUBSCRIPTION_DEPTH of any other topic, the SDK MESSAGE_BACKLOG messages per client (the oldest
@@ -49,6 +52,7 @@ from positioner_bringup.foxglove_bridge import (
     DEFAULT_HOST,
     DEFAULT_PORT,
     MESSAGE_ENCODING,
+    CallSlots,
     ChannelBook,
     SchemaBook,
     coerce_parameter_value,
@@ -156,7 +160,7 @@ class FoxgloveBridge(Node):
             self.get_logger().warning(warning)
         self.book = ChannelBook(SchemaBook(jazzy_typestore()), self._open_channel)
         self._foxglove_context = foxglove.Context()
-        self._calls = threading.BoundedSemaphore(MAX_CONCURRENT_CALLS)
+        self._calls = CallSlots(MAX_CONCURRENT_CALLS)
         self._watching: dict[str, Any] = {}
         self._parameter_clients: dict[str, AsyncParameterClient] = {}
         self._service_clients: dict[str, Any] = {}
@@ -249,16 +253,12 @@ class FoxgloveBridge(Node):
     def guarded(self, request, refused):
         """``request()``, within the bound of calls at once; ``refused`` (and a status to the
         clients) when over it or when the request fails."""
-        if not self._calls.acquire(blocking=False):
-            self.server.publish_status('too many requests at once', StatusLevel.Warning)
-            return refused
         try:
-            return request()
+            with self._calls.slot():
+                return request()
         except BridgeError as err:
             self.server.publish_status(str(err), StatusLevel.Warning)
             return refused
-        finally:
-            self._calls.release()
 
     def _node_values(self, node: str, names: Sequence[str]) -> dict[str, object]:
         """name -> value of ``node``'s parameters ``names`` (all of them if empty)."""
@@ -353,14 +353,10 @@ class FoxgloveBridge(Node):
         def handle(request: ServiceRequest) -> bytes:
             if request.encoding != MESSAGE_ENCODING:
                 raise BridgeError(f'{name} takes {MESSAGE_ENCODING}, not {request.encoding!r}')
-            if not self._calls.acquire(blocking=False):
-                raise BridgeError('too many requests at once')
-            try:
+            with self._calls.slot():
                 message = deserialize_message(request.payload, srv_class.Request)
                 future = self._service_clients[name].call_async(message)
                 return serialize_message(wait_future(future, SERVICE_TIMEOUT_S, name))
-            finally:
-                self._calls.release()
 
         return Service(
             name,

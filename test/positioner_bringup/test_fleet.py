@@ -13,6 +13,7 @@ import uuid
 import pytest
 from polling import interrupt_when
 from rclpy.qos import qos_profile_sensor_data
+from table2 import table2_t_up
 
 from positioner_bringup.cell import Cell, cell_nodes
 from positioner_bringup.commands.autotune import confirm_stroking
@@ -35,14 +36,12 @@ from positioner_runtime.names import (
     SIM_NODE,
     STATE_TOPIC,
 )
-from positioner_sim.presets import preset_table
 
 # What a record holds: the cell, then the Autotune response's fields in the interface's order.
 RECORD_KEYS = ['namespace', *AutotuneSrv.Response.get_fields_and_field_types()]
 
 FAST = 'AT63SR5 Air Torque'  # T_up 0.11 s: its autotune takes about 3 s
 SLOW = 'R1-400 Polna'  # T_up 2.4 s: its autotune about 20 s, time to act in the middle of it
-TABLE2_T_UP_S = {p.name: p.t_up_s for p in preset_table()}
 TUNED = ('kp', 'ti_s', 'td_s', 'tr_s', 'x1_mm', 'x2_mm', 'mode')
 
 
@@ -226,11 +225,7 @@ def test_a_mixed_plant_autotuned_at_once_all_succeed_near_table_2(plant, service
     assert all(list(r) == RECORD_KEYS for r in records)
     for record, actuator in zip(records, [FAST, 'R250 Polna', FAST]):
         assert record['success'], record['message']
-        # 3 % of Table 2 (the benchmark's goal), but at least 15 ms: on a loaded machine the state
-        # stream reaches the autotune late and in bursts, and 3 % of the fastest T_up is 1.3
-        # samples
-        t_up_s = TABLE2_T_UP_S[actuator]
-        assert record['t_up_s'] == pytest.approx(t_up_s, abs=max(0.03 * t_up_s, 0.015)), records
+        assert record['t_up_s'] == table2_t_up(actuator), records
     # applied: each controller has its own cell's settings
     for ns, record in zip(names, records):
         kp, mode = services(probe, f'/{ns}').get_parameters(CONTROLLER_NODE, 'kp', 'mode')

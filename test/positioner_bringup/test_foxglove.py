@@ -7,6 +7,7 @@ SDK serves) to a ``positioner foxglove`` beside a ``positioner cell``, as the ap
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import re
 import struct
@@ -14,9 +15,12 @@ import subprocess
 import time
 
 import pytest
+from table2 import table2_t_up
 
 from positioner_bringup.errors import BridgeError
 from positioner_bringup.foxglove_bridge import (
+    TOO_MANY_CALLS,
+    CallSlots,
     ChannelBook,
     SchemaBook,
     coerce_parameter_value,
@@ -34,19 +38,32 @@ from positioner_bringup.foxglove_layout import (
     shipped_layout,
     write_layout,
 )
+from positioner_bringup.foxglove_node import (
+    BRIDGED_SERVICES,
+    MAX_CONCURRENT_CALLS,
+    READ_ONLY_REASON,
+)
+from positioner_msgs.srv import Autotune, Signature
 from positioner_runtime.errors import NotOursError
 from positioner_runtime.files import mark, owner_kind
 from positioner_runtime.names import (
+    AUTOTUNE,
+    AUTOTUNE_NODE,
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
     DRIVE_TOPIC,
     FOXGLOVE_NODE,
+    SIGNATURE_CANCEL_SERVICE,
+    SIGNATURE_SERVICE,
     STATE_TOPIC,
+    STATUS_TOPIC,
 )
 
 SUBPROTOCOL = 'foxglove.sdk.v1'
 #: The opcode of a binary message-data frame (server to client).
 MESSAGE_DATA = 1
+#: The opcodes of a binary service call (client to server) and of its answer (server to client).
+SERVICE_CALL_REQUEST, SERVICE_CALL_RESPONSE = 2, 3
 LISTENING = re.compile(r'Foxglove server on ws://[\d.]+:(\d+)')
 
 
@@ -94,6 +111,24 @@ def test_only_the_cells_services_of_their_own_types_are_bridged():
         '/v1/autotune': 'positioner_msgs/srv/Autotune',
         '/v1/signature/cancel': 'std_srvs/srv/Trigger',
     }
+
+
+def test_calls_over_the_bound_are_refused_at_once_and_every_slot_comes_back():
+    slots = CallSlots(MAX_CONCURRENT_CALLS)
+
+    def all_slots() -> contextlib.ExitStack:
+        held = contextlib.ExitStack()
+        for _ in range(MAX_CONCURRENT_CALLS):
+            held.enter_context(slots.slot())
+        return held
+
+    with all_slots():
+        with pytest.raises(BridgeError, match=TOO_MANY_CALLS), slots.slot():
+            pass
+    with pytest.raises(ValueError), slots.slot():
+        raise ValueError('the call failed')
+    with all_slots():  # every one back: after an answer, a refusal and a failure
+        pass
 
 
 def test_parameter_names_and_values_as_a_ros_node_takes_them():
@@ -232,7 +267,8 @@ def listening_port(lines: list[str], wait) -> int:
 
 
 class Client:
-    """A Foxglove WebSocket client: the JSON and binary messages as the protocol has them."""
+    """A Foxglove WebSocket client: the JSON and binary messages as the protocol has them
+    (https://github.com/foxglove/ws-protocol/blob/main/docs/spec.md)."""
 
     def __init__(self, port: int) -> None:
         self.port = port
@@ -245,21 +281,38 @@ class Client:
         )
         assert self.ws.subprotocol == SUBPROTOCOL
         self.channels: dict[str, dict] = {}
+        self.services: dict[str, dict] = {}
         self.statuses: list[str] = []
+        self.server_info: dict = {}
+        self.arrivals: list[float] = []  # monotonic receipt of each message-data frame
+        self.answers: dict[int, bytes | str] = {}  # call id -> response payload, or failure
         return self
 
     async def __aexit__(self, *_exc):
         await self.ws.close()
 
     async def receive(self, timeout_s: float):
-        """The next message (JSON decoded, or bytes); advertisements and statuses are kept."""
+        """The next message (JSON decoded, or bytes); advertisements, statuses, the arrival of
+        each message and the answer of each service call are kept."""
         message = await asyncio.wait_for(self.ws.recv(), timeout_s)
         if isinstance(message, str):
             message = json.loads(message)
             if message['op'] == 'advertise':
                 self.channels.update({c['topic']: c for c in message['channels']})
+            elif message['op'] == 'advertiseServices':
+                self.services.update({s['name']: s for s in message['services']})
             elif message['op'] == 'status':
                 self.statuses.append(message['message'])
+            elif message['op'] == 'serverInfo':
+                self.server_info = message
+            elif message['op'] == 'serviceCallFailure':
+                self.answers[message['callId']] = message['message']
+        elif message[0] == MESSAGE_DATA:
+            self.arrivals.append(time.monotonic())
+        elif message[0] == SERVICE_CALL_RESPONSE:
+            _service, call, length = struct.unpack_from('<III', message, 1)
+            assert message[13 : 13 + length] == b'cdr'
+            self.answers[call] = message[13 + length :]
         return message
 
     async def until(self, predicate, timeout_s: float = 30.0):
@@ -277,6 +330,35 @@ class Client:
 
     async def send(self, **message) -> None:
         await self.ws.send(json.dumps(message))
+
+    async def subscribe(self, topic: str, subscription: int) -> None:
+        """Subscribe to the channel of ``topic`` (advertised)."""
+        channel = self.channels[topic]['id']
+        await self.send(op='subscribe', subscriptions=[{'id': subscription, 'channelId': channel}])
+
+    async def parameters(self, *names: str) -> dict:
+        """name -> value of the parameters named (all of them if none), as the server answers."""
+        request = f'get{time.monotonic_ns()}'
+        await self.send(op='getParameters', parameterNames=list(names), id=request)
+        reply = await self.until(lambda m: isinstance(m, dict) and m.get('id') == request)
+        return {p['name']: p.get('value') for p in reply['parameters']}
+
+    async def call(self, service: str | int, request, call: int) -> None:
+        """Send ``request`` (a ROS request message) as CDR to ``service`` (an advertised one's
+        name, or any id), as call ``call``; its answer comes to :attr:`answers`."""
+        from rclpy.serialization import serialize_message
+
+        service_id = self.services[service]['id'] if isinstance(service, str) else service
+        header = struct.pack('<BIII', SERVICE_CALL_REQUEST, service_id, call, 3)
+        await self.ws.send(header + b'cdr' + serialize_message(request))
+
+    async def answer(self, call: int, response_class, timeout_s: float):
+        """The answer to call ``call``: its response decoded, or the failure's message (str)."""
+        from rclpy.serialization import deserialize_message
+
+        await self.until(lambda _m: call in self.answers, timeout_s)
+        answer = self.answers.pop(call)
+        return answer if isinstance(answer, str) else deserialize_message(answer, response_class)
 
 
 def bridge_subscribes(probe, topic: str) -> bool:
@@ -318,9 +400,7 @@ def test_the_state_streams_as_cdr_only_while_a_client_subscribes(
             assert 'float64 travel_mm' in channel['schema']
             assert wait(lambda: len(seen) > 40, 30.0), 'the cell publishes no state'
             assert not bridge_subscribes(fast_probe, topic), 'subscribed before any client'
-            await client.send(
-                op='subscribe', subscriptions=[{'id': 7, 'channelId': channel['id']}]
-            )
+            await client.subscribe(topic, 7)
             states = []
             while len(states) < 200:
                 frame = await client.until(
@@ -341,34 +421,47 @@ def test_the_state_streams_as_cdr_only_while_a_client_subscribes(
 
 
 @pytest.mark.ros
-def test_a_parameter_set_on_a_write_protected_cell_is_refused_with_its_reason(
-    namespace, processes, wait
+@pytest.mark.parametrize(
+    'cell_options, bridge_options, refusal',
+    [
+        (['--write-protect'], ['--allow-writes'], '{kp} not set: write protected'),
+        ([], [], READ_ONLY_REASON),
+    ],
+    ids=['write-protected cell', 'read-only bridge'],
+)
+def test_a_parameter_set_is_refused_with_its_reason_and_a_read_only_bridge_offers_no_service(
+    namespace, processes, wait, cell_options, bridge_options, refusal
 ):
-    processes('cell', '-n', namespace, '--write-protect')
-    _, lines = processes('foxglove', '-n', namespace, '--port', '0', '--allow-writes')
+    processes('cell', '-n', namespace, *cell_options)
+    _, lines = processes('foxglove', '-n', namespace, '--port', '0', *bridge_options)
     port = listening_port(lines, wait)
     kp = f'{namespace}/{CONTROLLER_NODE}.kp'
-
-    async def values(client, *names: str) -> dict:
-        request = f'get{time.monotonic_ns()}'
-        await client.send(op='getParameters', parameterNames=list(names), id=request)
-        reply = await client.until(lambda m: isinstance(m, dict) and m.get('id') == request)
-        return {p['name']: p.get('value') for p in reply['parameters']}
+    refusal = refusal.format(kp=kp)
+    writes = bool(bridge_options)
 
     async def session():
         async with Client(port) as client:
             await client.until(lambda m: isinstance(m, dict) and m['op'] == 'serverInfo')
+            assert ('services' in client.server_info['capabilities']) == writes
             deadline = time.monotonic() + 30.0
-            while kp not in (before := await values(client)):  # the nodes' discovery
+            while kp not in (before := await client.parameters()):  # the nodes' discovery
                 assert time.monotonic() < deadline, f'{kp} never shown'
             await client.send(
                 op='setParameters', parameters=[{'name': kp, 'value': before[kp] * 2}], id='set'
             )
             reply = await client.until(lambda m: isinstance(m, dict) and m.get('id') == 'set')
-            assert {p['name']: p['value'] for p in reply['parameters']} == {kp: before[kp]}
-            if not any('write protected' in s for s in client.statuses):  # sent with the reply
-                await client.until(lambda _m: any('write protected' in s for s in client.statuses))
-            assert any(s.startswith(f'{kp} not set: write protected') for s in client.statuses)
+            answered = {p['name']: p['value'] for p in reply['parameters']}
+            assert answered.get(kp, before[kp]) == before[kp]  # read only: no values answered
+            if not any(s.startswith(refusal) for s in client.statuses):  # sent with the reply
+                await client.until(lambda _m: any(s.startswith(refusal) for s in client.statuses))
+            assert (await client.parameters(kp)) == {kp: before[kp]}
+            if not writes:  # the cell's services, seen by the bridge, neither offered nor called
+                assert await client.parameters(f'{namespace}/{AUTOTUNE_NODE}.basis')
+                assert client.services == {}
+                await client.call(1, Autotune.Request(apply=True), 1)
+                refused = await client.answer(1, Autotune.Response, 30.0)
+                assert isinstance(refused, str) and refused, refused
+                print(f'\nread only, a service call refused: {refused!r}')
 
     asyncio.run(session())
 
@@ -383,3 +476,134 @@ def test_binding_beyond_this_machine_warns_and_writes_need_their_flag(processes,
         ['positioner', 'foxglove', '--host', 'example.org'], capture_output=True, text=True
     )
     assert result.returncode == 2 and 'not an IP address' in result.stderr
+
+
+# --- the cell's services through the bridge ----------------------------------------------------
+FAST = 'AT63SR5 Air Torque'  # Table 2: T_up 0.11 s; its autotune takes seconds
+#: The longest gap between two states at the client that still counts as flowing: 400 of the
+#: state's 2.5 ms spacing. The test asserts that the autotune call lasts more than twice as long,
+#: so that a stream stalled for the call would fail it.
+STALL_BOUND_S = 1.0
+
+
+def largest_gap_s(times: list[float]) -> float:
+    return max(later - earlier for earlier, later in zip(times, times[1:]))
+
+
+@pytest.mark.ros
+# alone: it times a live stream, which failed beside two busy workers and a busy loop
+@pytest.mark.alone
+def test_the_autotune_and_the_signature_answer_through_the_bridge_while_the_state_streams(
+    namespace, processes, wait
+):
+    from std_srvs.srv import Trigger
+
+    processes('cell', '-n', namespace, '--actuator', FAST)
+    _, lines = processes('foxglove', '-n', namespace, '--port', '0', '--allow-writes')
+    port = listening_port(lines, wait)
+    state = f'{namespace}/{STATE_TOPIC}'
+    bridged = {f'{namespace}/{name}': srvtype for name, srvtype in BRIDGED_SERVICES.items()}
+    autotune, signature, cancel = (
+        f'{namespace}/{name}' for name in (AUTOTUNE, SIGNATURE_SERVICE, SIGNATURE_CANCEL_SERVICE)
+    )
+    mode = f'{namespace}/{CONTROLLER_NODE}.mode'
+
+    async def session():
+        async with Client(port) as client:
+            await client.until(
+                lambda _m: bridged.keys() <= client.services.keys() and state in client.channels,
+                60.0,
+            )
+            for name, srvtype in bridged.items():
+                service = client.services[name]
+                assert service['type'] == srvtype, service
+                for part in ('request', 'response'):
+                    schema = service[part]
+                    assert schema['encoding'] == 'cdr' and schema['schemaEncoding'] == 'ros2idl'
+                    assert schema['schemaName'] == f'{srvtype}_{part.capitalize()}'
+            assert 'boolean apply;' in client.services[autotune]['request']['schema']
+            response_schema = client.services[signature]['response']['schema']
+            assert 'sequence<double> rising_travel_pct;' in response_schema
+            await client.subscribe(state, 1)
+            await client.until(lambda _m: len(client.arrivals) >= 800, 60.0)  # 2 s of it
+            before_s, first = largest_gap_s(client.arrivals), len(client.arrivals)
+            started = time.monotonic()
+            await client.call(autotune, Autotune.Request(apply=True), 1)
+            # While it runs: a parameter request and another call are answered, before it.
+            assert mode in await client.parameters(mode)
+            assert 1 not in client.answers, 'the parameters waited for the autotune'
+            await client.call(cancel, Trigger.Request(), 2)
+            cancelled = await client.answer(2, Trigger.Response, 30.0)
+            assert cancelled.message == 'no signature test running', cancelled
+            assert 1 not in client.answers, 'the cancel waited for the autotune'
+            tuned = await client.answer(1, Autotune.Response, 120.0)
+            call_s = time.monotonic() - started
+            during = client.arrivals[first - 1 :]
+            during_s = largest_gap_s(during)
+            assert tuned.success, tuned.message
+            assert tuned.t_up_s == table2_t_up(FAST), tuned.message
+            assert tuned.controller_mode == 'auto'
+            assert call_s > 2 * STALL_BOUND_S, f'the autotune took {call_s:.2f} s only'
+            assert during_s < STALL_BOUND_S, f'a gap of {during_s:.3f} s in the stream'
+            rate_hz = (len(during) - 1) / call_s
+            print(
+                f'\nautotune through the bridge: {call_s:.2f} s (its own {tuned.duration_s:.2f} s)'
+                f', T_up {tuned.t_up_s:.3f} s; largest gap between states {before_s * 1e3:.1f} '
+                f'ms before, {during_s * 1e3:.1f} ms during ({rate_hz:.0f} states/s)'
+            )
+            first = len(client.arrivals)
+            await client.call(signature, Signature.Request(ramp_kpa_s=200.0), 3)
+            swept = await client.answer(3, Signature.Response, 120.0)
+            assert swept.success, swept.message
+            assert swept.controller_mode == 'auto'
+            for travel_pct in (swept.rising_travel_pct, swept.falling_travel_pct):
+                assert min(travel_pct) < 5.0 and max(travel_pct) > 95.0, list(travel_pct)
+            assert len(swept.rising_t_s) == len(swept.rising_pressure_kpa) > 100
+            gap_s = largest_gap_s(client.arrivals[first - 1 :])
+            assert gap_s < STALL_BOUND_S, f'a gap of {gap_s:.3f} s in the stream'
+            print(
+                f'signature through the bridge: {swept.duration_s:.2f} s, hysteresis '
+                f'{swept.hysteresis_pct:.2f} %; largest gap between states {gap_s * 1e3:.1f} ms'
+            )
+
+    asyncio.run(session())
+
+
+@pytest.mark.ros
+def test_a_client_gone_mid_autotune_leaves_it_to_end_and_the_bridge_serves_the_next(
+    namespace, processes, probe, diagnostic_counts, wait
+):
+    from positioner_msgs.msg import PositionerStatus
+
+    processes('cell', '-n', namespace, '--actuator', FAST)
+    bridge, lines = processes('foxglove', '-n', namespace, '--port', '0', '--allow-writes')
+    port = listening_port(lines, wait)
+    autotune = f'{namespace}/{AUTOTUNE}'
+    modes: list[int] = []
+    probe.create_subscription(
+        PositionerStatus, f'{namespace}/{STATUS_TOPIC}', lambda msg: modes.append(msg.mode), 10
+    )
+    results = diagnostic_counts(
+        probe, f'{namespace}/{AUTOTUNE_NODE}: autotune', 'last_result', convert=str
+    )
+
+    async def call(leave_mid_call: bool):
+        async with Client(port) as client:
+            await client.until(lambda _m: autotune in client.services, 60.0)
+            await client.call(autotune, Autotune.Request(apply=True), 1)
+            if leave_mid_call:  # once the controller is in the experiment's MANUAL
+                started = await asyncio.to_thread(
+                    wait, lambda: PositionerStatus.MANUAL in modes, 60.0
+                )
+                assert started and 1 not in client.answers, 'not left mid-call'
+                return None
+            return await client.answer(1, Autotune.Response, 120.0)
+
+    asyncio.run(call(leave_mid_call=True))
+    # The autotune ran to its end (its outcome in its diagnostics, once it let go of the cell).
+    assert wait(lambda: any(r.startswith('identified') for _t, r in results), 60.0), results[-1:]
+    assert bridge.poll() is None, ''.join(lines)
+    tuned = asyncio.run(call(leave_mid_call=False))
+    assert tuned.success, tuned.message
+    assert tuned.t_up_s == table2_t_up(FAST), tuned.message
+    assert not any('panicked' in line or 'Traceback' in line for line in lines), ''.join(lines)
