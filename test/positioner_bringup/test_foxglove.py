@@ -530,7 +530,7 @@ def test_the_autotune_and_the_signature_answer_through_the_bridge_while_the_stat
             started = time.monotonic()
             await client.call(autotune, Autotune.Request(apply=True), 1)
             # While it runs: a parameter request and another call are answered, before it.
-            assert mode in await client.parameters(mode)
+            assert mode in await client.parameters(mode), 'no parameters during the call'
             assert 1 not in client.answers, 'the parameters waited for the autotune'
             await client.call(cancel, Trigger.Request(), 2)
             cancelled = await client.answer(2, Trigger.Response, 30.0)
