@@ -19,6 +19,7 @@ from launch.substitutions import LaunchConfiguration, NotEqualsSubstitution
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+from positioner_bringup.foxglove_bridge import DEFAULT_HOST, DEFAULT_PORT
 from positioner_runtime.names import CLOCK_TOPIC
 
 #: The launch argument that names each node kind's params file.
@@ -111,9 +112,14 @@ def generate_launch_description() -> LaunchDescription:
                 'foxglove',
                 default_value='false',
                 description=(
-                    'true: also serve the cell to the Foxglove app on ws://127.0.0.1:8765, read '
-                    'only (foxglove_bridge, as `positioner cell --foxglove`)'
+                    f'true: also serve the cell to the Foxglove app on ws://{DEFAULT_HOST}:'
+                    '<foxglove_port>, read only (foxglove_bridge, as `positioner cell --foxglove`)'
                 ),
+            ),
+            DeclareLaunchArgument(
+                'foxglove_port',
+                default_value=str(DEFAULT_PORT),
+                description='TCP port of the Foxglove server with foxglove:=true, 0..65535',
             ),
             DeclareLaunchArgument(
                 'one_process',
@@ -199,7 +205,14 @@ def generate_launch_description() -> LaunchDescription:
                 executable='foxglove_bridge',
                 namespace=namespace,
                 condition=IfCondition(LaunchConfiguration('foxglove')),
-                parameters=[{'namespace': ParameterValue(namespace, value_type=str)}],
+                parameters=[
+                    {
+                        'namespace': ParameterValue(namespace, value_type=str),
+                        'port': ParameterValue(
+                            LaunchConfiguration('foxglove_port'), value_type=int
+                        ),
+                    }
+                ],
             ),
         ]
     )

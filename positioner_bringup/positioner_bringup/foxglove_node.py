@@ -39,7 +39,7 @@ from foxglove.websocket import (
     ServiceSchema,
     StatusLevel,
 )
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter as RosParameter
 from rclpy.parameter import parameter_value_to_python
@@ -48,6 +48,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from positioner_bags import jazzy_typestore
 from positioner_bringup.errors import BridgeError
+from positioner_bringup.commands import TCP_PORT_RANGE
 from positioner_bringup.foxglove_bridge import (
     DEFAULT_HOST,
     DEFAULT_PORT,
@@ -144,13 +145,21 @@ class FoxgloveBridge(Node):
     ) -> None:
         super().__init__(FOXGLOVE_NODE, **node_kwargs)
 
-        def read_only(name: str, value: Any, description: str) -> Any:
+        def read_only(name: str, value: Any, description: str, **ranges: Any) -> Any:
             return self.declare_parameter(
-                name, value, ParameterDescriptor(description=description, read_only=True)
+                name,
+                value,
+                ParameterDescriptor(description=description, read_only=True, **ranges),
             ).value
 
         host = read_only('host', host, 'address the WebSocket server binds to')
-        port = read_only('port', port, 'its port (0: any free one)')
+        low, high = TCP_PORT_RANGE
+        port = read_only(
+            'port',
+            port,
+            'its port (0: any free one)',
+            integer_range=[IntegerRange(from_value=low, to_value=high, step=1)],
+        )
         self._namespace = read_only('namespace', namespace, "topics shown: '' = all")
         self._allow_writes = read_only(
             'allow_writes', allow_writes, 'let clients set parameters and call the services'

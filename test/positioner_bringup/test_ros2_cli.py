@@ -3,20 +3,25 @@
 
 One cell is launched for the module in each layout (a process per node; ``one_process:=true``),
 with the arguments users type (``real_time_factor:=2``, an integer, for a double parameter), on
-simulated time and recording; the last test stops it as a terminal's Ctrl-C does.
+simulated time, recording and served to Foxglove; the last test stops it as a terminal's Ctrl-C
+does.
 """
 
 from __future__ import annotations
 
+import asyncio
 import os
 import re
 import signal
+import socket
 import subprocess
 import uuid
 
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
+from foxglove_client import Client
+from polling import wait_for
 from rclpy.qos import QoSProfile
 
 from positioner_runtime.names import (
@@ -24,6 +29,7 @@ from positioner_runtime.names import (
     AUTOTUNE_NODE,
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
+    FOXGLOVE_NODE,
     RECORDER_NODE,
     SIM_NODE,
     STATE_TOPIC,
@@ -34,18 +40,36 @@ pytestmark = pytest.mark.ros
 
 NODES = (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE, RECORDER_NODE)
 LAUNCH = ('launch', 'positioner_bringup', 'cell.launch.py')
-#: Each layout's launch arguments and the processes it starts (the recorder is a process of its own
-#: in both).
-LAYOUTS = {'a process per node': ((), len(NODES)), 'one process': (('one_process:=true',), 2)}
+#: Each layout's launch arguments and the processes it starts (the recorder and the Foxglove bridge
+#: are processes of their own in both).
+LAYOUTS = {
+    'a process per node': ((), len(NODES) + 1),
+    'one process': (('one_process:=true',), 3),
+}
+
+
+def free_port() -> int:
+    """A TCP port of 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as probe_socket:
+        probe_socket.bind(('127.0.0.1', 0))
+        return probe_socket.getsockname()[1]
+
+
+def listening(port: int) -> bool:
+    try:
+        socket.create_connection(('127.0.0.1', port), timeout=1.0).close()
+    except OSError:
+        return False
+    return True
 
 
 @pytest.fixture(scope='module', params=list(LAYOUTS))
 def launched(request, ros2cli, tmp_path_factory):
-    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG` in a namespace of its
-    own, in each layout; (namespace, the launch process, its output, the bag, how many processes it
-    starts)."""
+    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG foxglove:=true
+    foxglove_port:=PORT` in a namespace of its own, in each layout; (namespace, the launch
+    process, its output, the bag, how many processes it starts, the Foxglove port)."""
     arguments, processes = LAYOUTS[request.param]
-    folder = tmp_path_factory.mktemp('launched')
+    folder, port = tmp_path_factory.mktemp('launched'), free_port()
     namespace, log = f'/t_{uuid.uuid4().hex[:8]}', folder / 'launch.txt'
     with log.open('w') as output:
         process = ros2cli.start(
@@ -54,10 +78,12 @@ def launched(request, ros2cli, tmp_path_factory):
             'real_time_factor:=2',
             'use_sim_time:=true',
             f'record:={folder / "bag"}',
+            'foxglove:=true',
+            f'foxglove_port:={port}',
             *arguments,
             output=output,
         )
-    yield namespace, process, log, folder / 'bag', processes
+    yield namespace, process, log, folder / 'bag', processes, port
     if process.poll() is None:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait()
@@ -74,6 +100,8 @@ def test_every_launch_argument_has_a_description(ros2cli):
         'use_sim_time',
         'record',
         'one_process',
+        'foxglove',
+        'foxglove_port',
         'sim_params_file',
         'controller_params_file',
         'autotune_params_file',
@@ -84,7 +112,7 @@ def test_every_launch_argument_has_a_description(ros2cli):
 def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
     launched, ros2cli, probe, wait
 ):
-    namespace, process, log, _, _ = launched
+    namespace, process, log, *_ = launched
     spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
     rate, *sim_times = ros2cli.until_each(
         [('param', 'get', f'{namespace}/{SIM_NODE}', 'real_time_factor', *spin)]
@@ -200,8 +228,31 @@ def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps
     assert 'Double value is: 0.85' in kept, kept
 
 
+def test_foxglove_true_serves_the_cells_state_with_its_schema_on_the_port_given(launched, ros2cli):
+    namespace, *_, port = launched
+    state_topic = f'{namespace}/{STATE_TOPIC}'
+
+    async def advertised() -> dict:
+        async with Client(port) as client:
+            await client.until(lambda _message: state_topic in client.channels, 60.0)
+            return client.channels[state_topic]
+
+    assert wait_for(lambda: listening(port), 60.0, poll_s=0.2), f'nothing listens on {port}'
+    channel = asyncio.run(advertised())
+    assert channel['schemaName'] == 'positioner_msgs/msg/ActuatorState', channel
+    assert channel['encoding'] == 'cdr', channel
+    node = f'{namespace}/{FOXGLOVE_NODE}'
+    spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
+    value, described = ros2cli.until_each(
+        [('param', 'get', node, 'port', *spin), ('param', 'describe', node, 'port', *spin)],
+        expect='value',  # 'Integer value is: ...', 'Min value: ...'; not 'Node not found'
+    )
+    assert f'Integer value is: {port}' in value, value
+    assert 'Min value: 0' in described and 'Max value: 65535' in described, described
+
+
 def test_ctrl_c_ends_every_process_of_the_launch_cleanly_and_the_bag_is_finished(launched, wait):
-    namespace, process, log, bag, processes = launched
+    namespace, process, log, bag, processes, _ = launched
     assert process.poll() is None, log.read_text()
     os.killpg(
         process.pid, signal.SIGINT

@@ -7,6 +7,7 @@ import argparse
 
 from positioner_bringup.cell import namespace_path, parameter_args
 from positioner_bringup.commands.outputs import add_force_option, command_error
+from positioner_bringup.commands import check_port
 from positioner_bringup.errors import BridgeError, CellError, CommandError
 from positioner_bringup.foxglove_bridge import DEFAULT_HOST, DEFAULT_PORT, exposure_warning
 from positioner_runtime.errors import FileError
@@ -62,8 +63,7 @@ def foxglove_parameters(args: argparse.Namespace, namespace: str) -> dict[str, o
         exposure_warning(args.host, args.allow_writes)
     except BridgeError as err:
         raise CommandError(str(err)) from err
-    if not 0 <= args.port <= 65535:
-        raise CommandError(f'--port must be in [0, 65535], got {args.port}')
+    check_port(args.port)
     return {
         'host': args.host,
         'port': args.port,

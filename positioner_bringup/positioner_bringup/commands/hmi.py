@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from positioner_bringup.cell import namespace_path
+from positioner_bringup.commands import check_port
 from positioner_bringup.errors import CellError, CommandError, HmiError
 from positioner_bringup.hmi.auth import ROLES
 
@@ -115,8 +116,7 @@ def check_binding(host: str, users: Path | None) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_binding(args.host, args.users)
-    if not 0 <= args.port <= 65535:
-        raise CommandError(f'--port must be in [0, 65535], got {args.port}')
+    check_port(args.port)
     try:
         scope = namespace_path(args.namespace)
     except CellError as err:
