@@ -19,6 +19,7 @@ from pathlib import Path
 
 from positioner_bringup.cell import Cell, cell_nodes
 from positioner_bringup.errors import DemoError
+from positioner_bringup.fleet import RESULT_FIGURES
 from positioner_autotune.rules import SETTINGS, TunedSettings
 from positioner_lab.bag_analysis import analyze_recording
 from positioner_bags import BagError, remove_bag
@@ -268,20 +269,7 @@ def summarise(report, actuator: str, live, figures: list[str], virtual_steps: li
     offline = next((e for e in analysed['experiments'] if e['ok']), None)
     return {
         'actuator': actuator,
-        'live': {
-            name: getattr(live, name)
-            for name in (
-                'x1_mm',
-                'x2_mm',
-                't_up_s',
-                't_down_s',
-                'kp',
-                'ti_s',
-                'td_s',
-                'tr_s',
-                'duration_s',
-            )
-        },
+        'live': {name: getattr(live, name) for name in RESULT_FIGURES},
         'offline': None
         if offline is None
         else {k: offline[k] for k in ('x1_mm', 'x2_mm', 't_up_s', 't_down_s')},

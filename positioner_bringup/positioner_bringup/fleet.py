@@ -19,22 +19,14 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
+from positioner_msgs.action import Autotune
 from positioner_runtime.names import AUTOTUNE, DIAGNOSTICS_TOPIC, SIM_NODE, SIM_STATUS
 
-#: The fields of the Autotune srv response (and action result), in its order.
-RESULT_FIELDS = (
-    'success',
-    'message',
-    'x1_mm',
-    'x2_mm',
-    't_up_s',
-    't_down_s',
-    'kp',
-    'ti_s',
-    'td_s',
-    'tr_s',
-    'duration_s',
-    'controller_mode',
+#: The fields of the Autotune action result (and srv response), in its order; its figures (the
+#: numbers: the range, the time constants, the settings, the duration).
+RESULT_FIELDS = tuple(Autotune.Result.get_fields_and_field_types())
+RESULT_FIGURES = tuple(
+    name for name, kind in Autotune.Result.get_fields_and_field_types().items() if kind == 'double'
 )
 #: The result of a cell that never ran, as a response's defaults.
 NOT_RUN: dict[str, object] = {name: 0.0 for name in RESULT_FIELDS} | {

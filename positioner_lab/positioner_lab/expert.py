@@ -209,7 +209,7 @@ class ScenarioResult:
         return all(step.aperiodic for step in self._counted())
 
 
-def _meets(scenario: Scenario, step: StepMetrics, settle_wide_s: float) -> bool:
+def meets(scenario: Scenario, step: StepMetrics, settle_wide_s: float) -> bool:
     """Stable (settles into +-0.5 %, closed_loop.WIDE_BAND_PCT) and, with the nominal settings, (c)
     aperiodic with
     overshoot below 0.5 % and (d) |steady-state error| within 0.1 %."""
@@ -357,7 +357,7 @@ def accept(
             reach = reachable_fraction(params, settings, scenario.supply_factor) - REACH_MARGIN
             counts = tuple(end <= reach for _, end in programme.steps)
             failures = sum(
-                not _meets(scenario, step, settle)
+                not meets(scenario, step, settle)
                 for step, settle, c in zip(steps, stable, counts)
                 if c
             )

@@ -22,8 +22,9 @@ from positioner_bringup.hmi.auth import (
     authorize,
     load_users,
 )
+from positioner_bringup.hmi import steptest
 from positioner_bringup.hmi.history import History
-from positioner_bringup.hmi.model import AutotuneJob, Plant, StatusSample, refusal
+from positioner_bringup.hmi.model import Job, Plant, StatusSample, refusal
 
 
 class Clock:
@@ -177,9 +178,100 @@ def test_the_hmi_refuses_with_the_reason_what_the_cell_would_refuse():
     plant.on_diagnostic('/a/positioner_autotune: autotune', 0, 'running', {'running': 'True'}, '')
     assert 'an autotune is running' in refusal(plant.row('/a'), 'setpoint')
     assert refusal(plant.row('/a'), 'cancel') == ''
-    plant.start_job(AutotuneJob('/a', 'bob', 'quick', True, 0.0))
+    plant.start_job(Job('/a', 'bob', 'autotune', {'method': 'quick', 'apply': True}, 0.0))
     plant.update_job('/a', state='done', result={'success': True})
     assert refusal(plant.row('/a'), 'setpoint') == ''  # the result is in before the diagnostics
+
+
+def test_one_experiment_at_a_time_and_a_step_test_only_in_auto():
+    plant = Plant()
+    plant.set_cells(['/a'])
+    plant.on_status('/a', status(mode=1))
+    assert 'set the mode to auto' in refusal(plant.row('/a'), 'steptest')
+    assert refusal(plant.row('/a'), 'signature') == ''  # the signature takes MANUAL itself
+    plant.on_status('/a', status(mode=2))
+    for action in ('signature', 'steptest'):
+        assert 'out_of_service' in refusal(plant.row('/a'), action)
+    plant.on_status('/a', status(mode=0))
+    assert refusal(plant.row('/a'), 'steptest') == ''
+    assert 'nothing the HMI can cancel' in refusal(plant.row('/a'), 'cancel')
+    signature = Job('/a', 'bob', 'signature', {}, 0.0, plot=None)
+    assert plant.start_job(signature) == ''
+    job = plant.job('/a')
+    for action in ('autotune', 'signature', 'steptest', 'setpoint', 'settings'):
+        assert refusal(plant.row('/a'), action, job).startswith('a signature test is running')
+    assert refusal(plant.row('/a'), 'mode', job) == ''
+    assert refusal(plant.row('/a'), 'cancel', job) == ''
+    refused = plant.start_job(Job('/a', 'ann', 'steptest', {}, 0.0))
+    assert refused == 'a signature test started by bob is running on /a'
+    big = {'rising': {'travel_pct': [0.0] * 1000}}
+    plant.update_job('/a', state='done', result={'success': True}, plot=big)
+    assert plant.job('/a')['has_plot'] and 'plot' not in plant.job('/a')  # not in snapshots
+    assert plant.job_plot('/a') == {'id': signature.id, **big}
+    plant.on_diagnostic(
+        '/a/positioner_autotune: autotune', 0, 'ready', {'write_protect': 'true'}, ''
+    )
+    for action in ('signature', 'steptest'):
+        assert refusal(plant.row('/a'), action).startswith('write protected: the ')
+
+
+def test_the_trend_carries_the_drive_and_a_step_test_records_every_status():
+    plant = Plant()
+    plant.set_cells(['/a'])
+    plant.start_recording('/a')
+    for k in range(50):
+        plant.on_status('/a', StatusSample(k / 25, 0, 10, 9, 8, -0.25, 1, 1, 0, 1, 0))
+    plant.on_status('/a', StatusSample(1.0, 0, 10, 9, 8, -0.25, 1, 1, 0, 1, 0))  # not newer
+    assert plant.trend('/a')['status'][-1] == (1.92, 8, 9, 10, -0.25)  # t, travel, sp, cmd, drive
+    assert len(plant.recorded('/a')) == 50 and len(plant.recorded('/a', since_s=1.9)) == 2
+    assert plant.recorded('/a')[0] == (0.0, 10, 9, 8)  # t, command, set point, travel
+    assert len(plant.stop_recording('/a')) == 50 and plant.recorded('/a') == []
+
+
+def first_order(steps, tau_s=0.1, period_s=0.04, overshoot=0.0):
+    """(t, command, set point, travel) of a first-order travel (with an optional overshoot
+    bump) after each (t0, from, to, hold) step."""
+    samples = []
+    for t0, start, end, hold in steps:
+        for k in range(int(hold / period_s)):
+            t = k * period_s
+            bump = overshoot * (end - start) * (t / tau_s / 3) * math.exp(1 - t / tau_s / 3)
+            travel = end + (start - end) * math.exp(-t / tau_s) + bump
+            samples.append((t0 + t, end, end, travel))
+    return samples
+
+
+def test_a_step_tests_plan_is_the_acceptances_and_its_figures_come_from_the_metrics():
+    plan = steptest.plan(0.25, 1.0)  # the AT63SR5's T_down
+    assert [s.to_pct for s in plan] == pytest.approx([10, 20, 90, 80, 90, 20, 10])
+    assert plan[0].from_pct is None and plan[1].from_pct == pytest.approx(10)
+    assert sum(s.timeout_s for s in plan) < 20.0  # a fast actuator's test
+    assert plan[1].timeout_s == pytest.approx(1.0 + 0.1 * 1.0 + 0.25)  # ramp, 1 T_down, 1 s
+    slow = steptest.plan(None, 0.0)  # no autotune known: the slowest preset's T_down
+    assert max(s.timeout_s for s in slow) == steptest.MAX_STEP_S
+
+    samples = first_order([(0.0, 10.0, 20.0, 2.0)])
+    assert steptest.step_start(samples, 20.0, -1.0) == 0.0
+    assert steptest.step_start(samples, 30.0, -1.0) is None
+    assert not steptest.settled(samples[:10], 20.0, 0.0)  # 0.4 s: not long enough
+    assert steptest.settled(samples, 20.0, 0.0)
+    step = steptest.Step(10.0, 20.0, 2.0)
+    clean = steptest.figures(samples, step, 0.0, samples[-1][0])
+    # in +-0.5 % of a 10 % step: exp(-t / 0.1) < 0.05 from t = 0.30 s, sampled each 0.04 s
+    assert clean['settle_s'] == pytest.approx(0.32, abs=0.041) and clean['meets']
+    assert clean['overshoot_pct'] == pytest.approx(0.0, abs=1e-9)
+    assert clean['settle_tight_s'] > clean['settle_s']
+    bumped = first_order([(0.0, 10.0, 20.0, 2.0)], overshoot=0.2)  # ~1.5 % beyond at 0.3 s
+    over = steptest.figures(bumped, step, 0.0, bumped[-1][0])
+    assert 1.0 < over['overshoot_pct'] < 2.0 and not over['meets']
+    stuck = [(t, c, s, 15.0) for t, c, s, _x in samples]  # never gets there
+    missed = steptest.figures(stuck, step, 0.0, stuck[-1][0])
+    assert math.isnan(missed['settle_s']) and not missed['meets']
+    assert steptest.figures(samples[:2], step, 0.0, 0.04)['problem'].startswith('fewer than 3')
+    line = steptest.summary([clean, over, missed])
+    assert line.startswith('1 of 3 steps meet (c), (d)') and 'a step did not settle' in line
+    plot = steptest.plot_data(first_order([(5.0, 10.0, 20.0, 1.0)]))
+    assert plot['t_s'][0] == 0.0 and len(plot['travel_pct']) == 25
 
 
 def test_the_history_keeps_autotunes_alarms_and_the_audit_across_a_reopen(tmp_path):
@@ -198,3 +290,51 @@ def test_the_history_keeps_autotunes_alarms_and_the_audit_across_a_reopen(tmp_pa
     assert csv[0] == 'time_utc,user,role,valve,action,detail,result'
     assert csv[1].startswith('2025-12-17T') and "'=cmd|calc" in csv[1]  # no formula
     assert math.isclose(history.autotunes('/a')[0]['t_up_s'], 0.11)
+
+
+def test_signatures_are_kept_with_absent_figures_as_null_and_bounded(tmp_path, monkeypatch):
+    from positioner_bringup.hmi import history as module
+
+    db = tmp_path / 'hmi.sqlite'
+    history = History(db)
+    history.add_signature(
+        '/a',
+        'bob',
+        {
+            'success': True,
+            'hysteresis_pct': 1.25,
+            'friction_kpa': 5.0,
+            'friction_n': math.nan,
+            'bench_low_kpa': 40.0,
+            'bench_high_kpa': 160.0,
+        },
+    )
+    history.add_signature('/a', 'bob', {'success': False, 'message': 'refused: busy'})
+    history.close()
+    history = History(db)
+    ok, failed = history.signatures('/a')
+    assert ok['friction_kpa'] == 5.0 and ok['friction_n'] is None and ok['success'] == 1
+    assert failed['message'] == 'refused: busy' and failed['hysteresis_pct'] is None
+    assert history.signatures('/b') == []
+    monkeypatch.setattr(module, 'MAX_ROWS', 3)
+    for k in range(5):
+        history.add_signature('/a', 'bob', {'success': True, 'friction_kpa': float(k)})
+    assert [s['friction_kpa'] for s in history.signatures('/a')] == [2.0, 3.0, 4.0]
+
+
+def test_a_history_file_of_an_older_hmi_gets_the_new_columns(tmp_path):
+    import sqlite3
+
+    db = tmp_path / 'old.sqlite'
+    old = sqlite3.connect(db)
+    old.execute(
+        'CREATE TABLE autotunes (id INTEGER PRIMARY KEY, at_s, valve, user, method, '
+        'success, message, t_up_s, t_down_s, kp, ti_s, td_s, tr_s, applied)'
+    )
+    old.execute("INSERT INTO autotunes (at_s, valve, success, kp) VALUES (1.0, '/a', 1, 2.5)")
+    old.commit()
+    old.close()
+    history = History(db)
+    assert history.last_autotune('/a')['kp'] == 2.5
+    history.add_autotune('/a', 'bob', 'full', True, {'success': True, 'kp': 3.0, 'x2_mm': 20.0})
+    assert [(a['kp'], a['x2_mm']) for a in history.autotunes('/a')] == [(2.5, None), (3.0, 20.0)]

@@ -15,7 +15,8 @@ from aiohttp.test_utils import TestClient, TestServer
 from positioner_bringup.hmi import auth
 from positioner_bringup.hmi.auth import ENGINEER, OPERATOR, Credentials, User, hash_password
 from positioner_bringup.hmi.history import History
-from positioner_bringup.hmi.model import Plant, StatusSample
+from positioner_bringup.commands.signature import FIELDS as SIGNATURE_FIELDS
+from positioner_bringup.hmi.model import Plant, StatusSample, done_future
 from positioner_bringup.hmi.web import make_app
 
 RESULT = {
@@ -32,46 +33,94 @@ RESULT = {
     'duration_s': 3.0,
     'controller_mode': 'auto',
 }
-
-
-def done(value=''):
-    future = concurrent.futures.Future()
-    future.set_result(value)
-    return future
+SIGNATURE = dict.fromkeys(SIGNATURE_FIELDS, math.nan) | {
+    'success': True,
+    'message': 'ok',
+    'hysteresis_pct': 1.5,
+    'friction_kpa': 6.25,
+    'friction_n': 19.5,
+    'bench_low_kpa': 40.0,
+    'bench_high_kpa': 160.0,
+    'absent_reason': '',
+    'controller_mode': 'auto',
+    'plot': {
+        branch: {'travel_pct': [0.0, 50.0, 100.0], 'pressure_kpa': [40.0, 100.0, 160.0]}
+        for branch in ('rising', 'falling')
+    },
+}
 
 
 class FakeBackend:
-    """A plant of one cell /valve_01 whose writes succeed, and whose autotune ends when told."""
+    """A plant of one cell /valve_01 whose writes succeed, and whose autotune and signature end
+    when told."""
 
     def __init__(self) -> None:
         self.plant = Plant()
         self.plant.set_cells(['/valve_01'])
-        self.status(mode=0, command=math.nan)  # a controller before its first command
+        self.mode, self.command, self.travel = 0, math.nan, 0.0  # before its first command
+        self.status()
         self.calls: list[tuple] = []
         self.result: concurrent.futures.Future = concurrent.futures.Future()
+        self.signature: concurrent.futures.Future = concurrent.futures.Future()
 
-    def status(self, mode: int = 0, command: float = 0.0) -> None:
+    def status(self, mode: int | None = None, command: float | None = None) -> None:
+        """A status of the valve, with the mode and command given (else the last ones)."""
+        self.mode = self.mode if mode is None else mode
+        self.command = self.command if command is None else command
         self.plant.on_status(
             '/valve_01',
-            StatusSample(time.time(), mode, command, command, 0.0, 0.0, 9.6, 61, 0.07, 15.2, 0),
+            StatusSample(
+                time.time(),
+                self.mode,
+                self.command,
+                self.command,
+                self.travel,
+                0.0,
+                9.6,
+                61,
+                0.07,
+                15.2,
+                0,
+            ),
         )
+
+    async def follow(self, stop: asyncio.Event, tau_s: float = 0.1) -> None:
+        """A controller in AUTO at 25 Hz whose travel follows the command, first order."""
+        last = time.monotonic()
+        while not stop.is_set():
+            await asyncio.sleep(0.04)
+            now = time.monotonic()
+            if self.mode == 0 and math.isfinite(self.command):
+                self.travel = self.command + (self.travel - self.command) * math.exp(
+                    -(now - last) / tau_s
+                )
+            last = now
+            self.status()
 
     def publish_setpoint(self, namespace, value):
         self.calls.append(('setpoint', namespace, value))
         self.status(command=value)
-        return done()
+        return done_future()
 
     def set_parameters(self, namespace, values):
         self.calls.append(('parameters', namespace, values))
-        return done('write protected: setting kp refused' if 'kp' in values else '')
+        return done_future('write protected: setting kp refused' if 'kp' in values else '')
 
     def start_autotune(self, namespace, method, apply):
         self.calls.append(('autotune', namespace, method, apply))
         self.plant.update_job(namespace, step={'step': 1, 'name': 'x1', 'travel_pct': None})
-        return done(), self.result
+        return done_future(), self.result
 
     def cancel_autotune(self, namespace):
-        return done()
+        return done_future()
+
+    def start_signature(self, namespace, ramp_kpa_s, area_cm2):
+        self.calls.append(('signature', namespace, ramp_kpa_s, area_cm2))
+        return done_future(), self.signature
+
+    def cancel_signature(self, namespace):
+        self.calls.append(('cancel signature', namespace))
+        return done_future()
 
     def watch_state(self, namespace, watching):
         pass
@@ -107,9 +156,30 @@ class Hmi:
         assert response.status == 200, await response.text()
         return client, (await response.json())['csrf']
 
+    async def job_when(self, client: TestClient, predicate, timeout_s: float = 60.0) -> dict:
+        """The valve's job once ``predicate(job)`` holds."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            job = (await (await client.get('/api/valve/valve_01')).json())['job']
+            if predicate(job):
+                return job
+            await asyncio.sleep(0.01)
+        raise AssertionError(f'not within {timeout_s:g} s: {job}')
+
+    async def job_done(self, client: TestClient) -> dict:
+        return await self.job_when(client, lambda job: job['state'] == 'done')
+
     async def __aexit__(self, *exc):
         await self.server.close()
         self.history.close()
+
+
+async def write(client: TestClient, csrf: str | None, action: str, body: dict):
+    """POST ``body`` to the valve's ``action`` with the CSRF token (none if None): (status, the
+    JSON answer)."""
+    headers = {} if csrf is None else {'X-CSRF-Token': csrf}
+    response = await client.post(f'/api/valve/valve_01/{action}', json=body, headers=headers)
+    return response.status, await response.json()
 
 
 def run(coroutine):
@@ -120,11 +190,16 @@ def test_an_unauthenticated_write_is_401_and_changes_nothing(tmp_path):
     async def main():
         async with Hmi(tmp_path / 'h.sqlite') as hmi:
             client = await hmi.client()
-            for path, body in (('autotune', {'method': 'quick'}), ('setpoint', {'value': 40})):
-                response = await client.post(f'/api/valve/valve_01/{path}', json=body)
-                assert response.status == 401, path
-                assert 'sign in' in (await response.json())['error']
-            assert hmi.backend.calls == []
+            for path, body in (
+                ('autotune', {'method': 'quick'}),
+                ('setpoint', {'value': 40}),
+                ('signature', {'ramp_kpa_s': 100.0}),
+                ('steptest', {}),
+            ):
+                status, answer = await write(client, None, path, body)
+                assert status == 401, path
+                assert 'sign in' in answer['error']
+            assert hmi.backend.calls == [] and hmi.history.audit_log() == []
             viewed = await client.get('/api/cells')  # viewing needs nobody
             assert viewed.status == 200 and (await viewed.json())['cells'][0]['namespace']
             await client.close()
@@ -136,19 +211,16 @@ def test_an_operators_autotune_is_403_and_audited(tmp_path):
     async def main():
         async with Hmi(tmp_path / 'h.sqlite') as hmi:
             client, csrf = await hmi.signed_in('ann')
-            response = await client.post(
-                '/api/valve/valve_01/autotune', json={}, headers={'X-CSRF-Token': csrf}
-            )
-            assert response.status == 403
-            assert 'needs the role engineer' in (await response.json())['error']
+            for action in ('autotune', 'signature', 'steptest'):
+                status, answer = await write(client, csrf, action, {})
+                assert status == 403
+                assert 'needs the role engineer' in answer['error']
+                entry = hmi.history.audit_log()[-1]
+                assert (entry['user'], entry['action']) == ('ann', action)
+                assert entry['result'].startswith(f'refused: {action} needs the role engineer')
             assert hmi.backend.calls == []
-            entry = hmi.history.audit_log()[-1]
-            assert (entry['user'], entry['action']) == ('ann', 'autotune')
-            assert entry['result'].startswith('refused: autotune needs the role engineer')
-            ok = await client.post(
-                '/api/valve/valve_01/setpoint', json={'value': 40}, headers={'X-CSRF-Token': csrf}
-            )
-            assert ok.status == 200, await ok.text()
+            status, answer = await write(client, csrf, 'setpoint', {'value': 40})
+            assert status == 200, answer
             assert hmi.history.audit_log()[-1]['detail'] == 'set point 40 %'
             await client.close()
 
@@ -159,12 +231,14 @@ def test_a_write_without_its_csrf_token_is_403(tmp_path):
     async def main():
         async with Hmi(tmp_path / 'h.sqlite') as hmi:
             client, csrf = await hmi.signed_in('bob')
-            for headers in ({}, {'X-CSRF-Token': csrf[:-1] + 'x'}):
-                response = await client.post(
-                    '/api/valve/valve_01/setpoint', json={'value': 40}, headers=headers
-                )
-                assert response.status == 403
-                assert 'CSRF' in (await response.json())['error']
+            for action, body in (
+                ('setpoint', {'value': 40}),
+                ('signature', {}),
+                ('steptest', {}),
+            ):
+                for token in (None, csrf[:-1] + 'x'):
+                    status, answer = await write(client, token, action, body)
+                    assert status == 403 and 'CSRF' in answer['error'], (action, answer)
             assert hmi.backend.calls == []
             await client.close()
 
@@ -234,22 +308,12 @@ def test_an_autotune_is_kept_in_the_history_across_a_restart_of_the_hmi(tmp_path
     async def first():
         async with Hmi(db) as hmi:
             client, csrf = await hmi.signed_in('bob')
-            response = await client.post(
-                '/api/valve/valve_01/autotune',
-                json={'method': 'quick', 'apply': True},
-                headers={'X-CSRF-Token': csrf},
-            )
-            assert response.status == 202, await response.text()
-            again = await client.post(
-                '/api/valve/valve_01/autotune', json={}, headers={'X-CSRF-Token': csrf}
-            )
-            assert again.status == 409 and 'running' in (await again.json())['error']
+            status, answer = await write(client, csrf, 'autotune', {'method': 'quick'})
+            assert status == 202, answer
+            status, answer = await write(client, csrf, 'autotune', {})
+            assert status == 409 and 'running' in answer['error']
             hmi.backend.result.set_result(RESULT)
-            for _ in range(200):
-                job = (await (await client.get('/api/valve/valve_01')).json())['job']
-                if job['state'] == 'done':
-                    break
-                await asyncio.sleep(0.01)
+            job = await hmi.job_done(client)
             assert job['result']['kp'] == 4.25 and job['steps'][0]['name'] == 'x1'
             await client.close()
 
@@ -262,11 +326,151 @@ def test_an_autotune_is_kept_in_the_history_across_a_restart_of_the_hmi(tmp_path
             assert cells['cells'][0]['last_autotune']['t_up_s'] == 0.11
             audit = await (await client.get('/audit.csv')).text()
             assert 'bob,engineer,/valve_01,autotune,"quick, apply",started' in audit
-            assert 'autotune result,quick,"ok: T_up 0.110 s, T_down 0.210 s, kp 4.25"' in audit
+            assert (
+                'autotune result,"quick, apply","ok: T_up 0.110 s, T_down 0.210 s, kp 4.25"'
+                in audit
+            )
             await client.close()
 
     run(first())
     run(second())
+
+
+def test_a_signature_shows_its_result_and_plot_and_is_kept_across_a_restart(tmp_path):
+    db = tmp_path / 'h.sqlite'
+
+    async def first():
+        async with Hmi(db) as hmi:
+            hmi.backend.plant.on_diagnostic(
+                '/valve_01/actuator_sim: actuator', 0, 'ok', {}, 'R250 Polna'
+            )
+            client, csrf = await hmi.signed_in('bob')
+            status, answer = await write(client, csrf, 'signature', {'ramp_kpa_s': 'fast'})
+            assert status == 400 and 'ramp_kpa_s must be a number' in answer['error']
+            status, answer = await write(client, csrf, 'signature', {'ramp_kpa_s': 50})
+            assert status == 202, answer
+            assert hmi.backend.calls == [('signature', '/valve_01', 50.0, 250.0)]  # the preset's
+            for action, body in (('autotune', {}), ('signature', {}), ('setpoint', {'value': 5})):
+                status, answer = await write(client, csrf, action, body)
+                assert status == 409 and 'a signature test' in answer['error'], answer
+            job = (await (await client.get('/api/valve/valve_01')).json())['job']
+            assert (job['kind'], job['state'], job['has_plot']) == ('signature', 'running', False)
+            assert await write(client, csrf, 'cancel', {}) == (
+                200,
+                {'result': 'ok', 'job': {**job, 'state': 'cancelling'}},
+            )
+            assert hmi.backend.calls[-1] == ('cancel signature', '/valve_01')
+            hmi.backend.signature.set_result(dict(SIGNATURE))
+            job = await hmi.job_done(client)
+            assert job['result']['friction_kpa'] == 6.25 and job['has_plot']
+            assert 'plot' not in job['result']  # sent once, on its own
+            plot = await (await client.get('/api/valve/valve_01/plot')).json()
+            assert plot['id'] == job['id'] and plot['rising']['pressure_kpa'] == [40, 100, 160]
+            await client.close()
+
+    async def second():
+        async with Hmi(db) as hmi:
+            client = await hmi.client()
+            history = await (await client.get('/api/valve/valve_01/history')).json()
+            [kept] = history['signatures']
+            assert kept['user'] == 'bob' and kept['success'] == 1
+            assert math.isclose(kept['friction_n'], 19.5) and kept['bench_high_kpa'] == 160.0
+            assert (await client.get('/api/valve/valve_01/plot')).status == 404  # not kept
+            audit = [(a['action'], a['result']) for a in hmi.history.audit_log()]
+            assert audit == [
+                ('signature', 'started'),
+                (
+                    'autotune',
+                    'refused: a signature test is running on /valve_01: wait for it or cancel it',
+                ),
+                (
+                    'signature',
+                    'refused: a signature test is running on /valve_01: wait for it or cancel it',
+                ),
+                (
+                    'setpoint',
+                    'refused: a signature test is running on /valve_01: wait for it or cancel it',
+                ),
+                ('cancel', 'ok'),
+                ('signature result', 'ok: hysteresis 1.50 %, friction 6.25 kPa'),
+            ]
+            await client.close()
+
+    run(first())
+    run(second())
+
+
+def test_a_step_test_steps_measures_and_restores_the_set_point(tmp_path):
+    async def main():
+        async with Hmi(tmp_path / 'h.sqlite') as hmi:
+            client, csrf = await hmi.signed_in('bob')
+            status, answer = await write(client, csrf, 'steptest', {})
+            assert status == 409 and 'no set point yet' in answer['error']
+            stop = asyncio.Event()
+            plant = asyncio.get_running_loop().create_task(hmi.backend.follow(stop))
+            try:
+                assert (await write(client, csrf, 'setpoint', {'value': 42.5}))[0] == 200
+                hmi.backend.status(mode=1)  # manual
+                status, answer = await write(client, csrf, 'steptest', {})
+                assert status == 409 and 'set the mode to auto' in answer['error']
+                hmi.backend.status(mode=0)
+                status, answer = await write(client, csrf, 'steptest', {})
+                assert status == 202, answer
+                job = await hmi.job_done(client)
+                assert job['result']['success'], job['result']
+                steps = job['result']['steps']
+                assert [(s['from_pct'], s['to_pct']) for s in steps] == [
+                    (10, 20),
+                    (20, 90),
+                    (90, 80),
+                    (80, 90),
+                    (90, 20),
+                    (20, 10),
+                ]
+                for step in steps:  # first order, 0.1 s: no overshoot, in 0.5 % in ~0.5 s
+                    assert step['meets'] and step['overshoot_pct'] < 0.01, step
+                    assert 0.0 < step['settle_s'] < 1.5 and abs(step['ss_error_pct']) < 0.05
+                assert job['result']['message'].endswith('set point 42.5 % restored')
+                assert hmi.backend.command == 42.5
+                sent = [c[2] for c in hmi.backend.calls if c[0] == 'setpoint']
+                assert sent[1:] == [10, 20, 90, 80, 90, 20, 10, 42.5]
+                plot = await (await client.get('/api/valve/valve_01/plot')).json()
+                assert max(plot['travel_pct']) > 85 and plot['t_s'][0] == 0.0
+
+                # cancelled during its second step: the set point of before again
+                status, answer = await write(client, csrf, 'steptest', {})
+                assert status == 202, answer
+                await hmi.job_when(client, lambda job: len(job['steps']) >= 2)
+                assert (await write(client, csrf, 'cancel', {}))[0] == 200
+                job = await hmi.job_done(client)
+                assert not job['result']['success']
+                assert job['result']['message'] == 'cancelled; set point 42.5 % restored'
+                assert hmi.backend.command == 42.5
+            finally:
+                stop.set()
+                await plant
+            audit = [(a['action'], a['result'][:9]) for a in hmi.history.audit_log()]
+            assert audit[-2:] == [('cancel', 'ok'), ('steptest result', 'failed: c')]
+            await client.close()
+
+    async def stopped():  # the HMI stopped during a step test: the set point of before again
+        backend = FakeBackend()
+        stop = asyncio.Event()
+        plant = asyncio.get_running_loop().create_task(backend.follow(stop))
+        try:
+            async with Hmi(tmp_path / 'h.sqlite', backend) as hmi:
+                client, csrf = await hmi.signed_in('bob')
+                assert (await write(client, csrf, 'setpoint', {'value': 33.0}))[0] == 200
+                assert (await write(client, csrf, 'steptest', {}))[0] == 202
+                await hmi.job_when(client, lambda job: len(job['steps']) >= 2)
+                await client.close()
+            assert backend.command == 33.0
+        finally:
+            stop.set()
+            await plant
+
+    run(main())
+    run(stopped())
 
 
 def test_pages_and_assets_are_served_locally_with_a_strict_policy(tmp_path):

@@ -29,13 +29,15 @@ from positioner_runtime.files import read_text, write_atomic
 OPERATOR, ENGINEER = 'operator', 'engineer'
 #: Each role's rank: a role may do what any role of a lower or equal rank may.
 ROLES = {OPERATOR: 1, ENGINEER: 2}
-#: The role each write needs: an operator runs the valve, an engineer also tunes it.
+#: The role each write needs: an operator runs the valve, an engineer also tunes and tests it.
 ACTIONS = {
     'setpoint': OPERATOR,
     'mode': OPERATOR,
     'cancel': OPERATOR,  # stopping a stroke is an operator's to do, whoever started it
     'autotune': ENGINEER,
     'settings': ENGINEER,
+    'signature': ENGINEER,
+    'steptest': ENGINEER,
 }
 #: The name the access token signs in as.
 TOKEN_USER = 'token'

@@ -1,6 +1,7 @@
-"""The HMI's memory in one SQLite file: every autotune result and alarm event per valve, and the
-audit log of every write (who, when, which valve, what, the result). It outlives the HMI: a
-restart on the same file shows the history and the audit as they were.
+"""The HMI's memory in one SQLite file: every autotune result, signature and alarm event per
+valve, and the audit log of every write (who, when, which valve, what, the result). It outlives
+the HMI: a restart on the same file shows the history and the audit as they were; a file of an
+older HMI gets the columns added since.
 
 One connection, used from the asyncio loop's thread only (its writes are a row each, well under a
 millisecond). Each table keeps its newest MAX_ROWS rows, so a long-running plant cannot fill the
@@ -11,41 +12,45 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import os
 import sqlite3
 import time
 from pathlib import Path
 
 from positioner_bringup.errors import HmiError
+from positioner_bringup.fleet import RESULT_FIELDS
 
 #: Rows each table keeps (the oldest go first).
 MAX_ROWS = 100_000
 #: Rows a page or an export reads at most.
 MAX_READ = 10_000
 AUDIT_COLUMNS = ('at_s', 'user', 'role', 'valve', 'action', 'detail', 'result')
-AUTOTUNE_COLUMNS = (
-    'at_s',
-    'valve',
-    'user',
-    'method',
-    'success',
-    'message',
-    't_up_s',
-    't_down_s',
-    'kp',
-    'ti_s',
-    'td_s',
-    'tr_s',
-    'applied',
+#: Every field of the autotune's result, and who asked for it how.
+AUTOTUNE_COLUMNS = ('at_s', 'valve', 'user', 'method', 'applied', *RESULT_FIELDS)
+#: The signature's figures a valve's wear shows in (positioner_msgs/srv/Signature).
+SIGNATURE_FIGURES = (
+    'hysteresis_pct',
+    'friction_kpa',
+    'friction_n',
+    'bench_low_kpa',
+    'bench_high_kpa',
 )
+SIGNATURE_COLUMNS = ('at_s', 'valve', 'user', 'success', 'message', *SIGNATURE_FIGURES)
 ALARM_COLUMNS = ('at_s', 'valve', 'alarm', 'severity', 'raised')
-SCHEMA = f"""
-CREATE TABLE IF NOT EXISTS audit (id INTEGER PRIMARY KEY, {', '.join(AUDIT_COLUMNS)});
-CREATE TABLE IF NOT EXISTS autotunes (id INTEGER PRIMARY KEY, {', '.join(AUTOTUNE_COLUMNS)});
-CREATE TABLE IF NOT EXISTS alarms (id INTEGER PRIMARY KEY, {', '.join(ALARM_COLUMNS)});
-CREATE INDEX IF NOT EXISTS autotunes_valve ON autotunes (valve, id);
-CREATE INDEX IF NOT EXISTS alarms_valve ON alarms (valve, id);
-"""
+TABLES = {
+    'audit': AUDIT_COLUMNS,
+    'autotunes': AUTOTUNE_COLUMNS,
+    'signatures': SIGNATURE_COLUMNS,
+    'alarms': ALARM_COLUMNS,
+}
+SCHEMA = ''.join(
+    f"CREATE TABLE IF NOT EXISTS {table} (id INTEGER PRIMARY KEY, {', '.join(columns)});\n"
+    for table, columns in TABLES.items()
+) + ''.join(
+    f'CREATE INDEX IF NOT EXISTS {table}_valve ON {table} (valve, id);\n'
+    for table in ('autotunes', 'signatures', 'alarms')
+)
 
 
 def default_path() -> Path:
@@ -63,6 +68,7 @@ class History:
             self._db = sqlite3.connect(path, isolation_level=None)
             self._db.execute('PRAGMA journal_mode=WAL')
             self._db.executescript(SCHEMA)
+            self._add_missing_columns()
         except sqlite3.Error as err:
             raise HmiError(f'{path}: cannot open the history database: {err}') from None
         except OSError as err:
@@ -70,6 +76,14 @@ class History:
 
     def close(self) -> None:
         self._db.close()
+
+    def _add_missing_columns(self) -> None:
+        """A file of an older HMI lacks the columns added since: they are added (empty)."""
+        for table, columns in TABLES.items():
+            have = {row[1] for row in self._db.execute(f'PRAGMA table_info({table})')}
+            for column in columns:
+                if column not in have:
+                    self._db.execute(f'ALTER TABLE {table} ADD COLUMN {column}')
 
     def _insert(self, table: str, columns: tuple[str, ...], values: dict) -> None:
         marks = ', '.join('?' for _ in columns)
@@ -128,12 +142,8 @@ class History:
             'user': user,
             'method': method,
             'applied': applied,
-            **{k: result.get(k) for k in AUTOTUNE_COLUMNS if k in result},
+            **_figures(result, RESULT_FIELDS),
         }
-        record['success'] = bool(result.get('success'))
-        record.setdefault('message', '')
-        for key in AUTOTUNE_COLUMNS:
-            record.setdefault(key, None)
         self._insert('autotunes', AUTOTUNE_COLUMNS, record)
         return record
 
@@ -146,6 +156,20 @@ class History:
         )
         return rows[0] if rows else None
 
+    def add_signature(self, valve: str, user: str, result: dict) -> dict:
+        """A signature's outcome (the service's response fields); NaN figures as NULL."""
+        record = {
+            'at_s': self._clock(),
+            'valve': valve,
+            'user': user,
+            **_figures(result, SIGNATURE_COLUMNS[3:]),
+        }
+        self._insert('signatures', SIGNATURE_COLUMNS, record)
+        return record
+
+    def signatures(self, valve: str, limit: int = MAX_READ) -> list[dict]:
+        return self._select('signatures', SIGNATURE_COLUMNS, 'WHERE valve = ?', (valve,), limit)
+
     def add_alarm(self, valve: str, at_s: float, alarm: str, severity: str, raised: bool) -> None:
         self._insert(
             'alarms',
@@ -155,6 +179,20 @@ class History:
 
     def alarms(self, valve: str, limit: int = MAX_READ) -> list[dict]:
         return self._select('alarms', ALARM_COLUMNS, 'WHERE valve = ?', (valve,), limit)
+
+
+def _figures(result: dict, names) -> dict:
+    """``result``'s ``names``, each None when absent or not finite; success a bool, message
+    text."""
+    record = {}
+    for name in names:
+        value = result.get(name)
+        if isinstance(value, float) and not math.isfinite(value):
+            value = None
+        record[name] = value
+    record['success'] = bool(result.get('success'))
+    record['message'] = str(result.get('message') or '')
+    return record
 
 
 def _cell(value: object) -> object:

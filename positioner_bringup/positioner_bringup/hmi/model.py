@@ -9,6 +9,7 @@ every buffer is bounded (the trends by time, the events by count).
 
 from __future__ import annotations
 
+import concurrent.futures
 import math
 import threading
 import time
@@ -30,8 +31,13 @@ TREND_PERIOD_S = 0.1
 STATE_PERIOD_S = 0.05
 #: Alarm events waiting for the history store; beyond it the oldest are dropped (and counted).
 MAX_PENDING_EVENTS = 1000
-#: The steps of an autotune kept for its page (Algorithm 1 has 7; feedback comes every 0.5 s).
+#: The steps of a job kept for its page (Algorithm 1 has 7; feedback comes every 0.5 s).
 MAX_JOB_STEPS = 64
+#: The experiments the HMI runs on a valve, one at a time per valve, each as a :class:`Job`, and
+#: how the page names one.
+JOB_KINDS = {'autotune': 'an autotune', 'signature': 'a signature test', 'steptest': 'a step test'}
+#: The statuses a step test keeps of its valve (25 Hz: 80 s).
+MAX_RECORDED = 2000
 
 
 @dataclass(frozen=True)
@@ -113,28 +119,35 @@ class Row:
 
 
 @dataclass
-class AutotuneJob:
-    """An autotune the HMI started: who, its steps as the feedback came, its end."""
+class Job:
+    """An experiment the HMI started on a valve (a kind of :data:`JOB_KINDS`): who, with which
+    options, its steps as they came, its end. ``plot`` (the signature's branches, the step test's
+    response) is large: it is sent once, on its own (:meth:`Plant.job_plot`), never in the
+    page's snapshots."""
 
     namespace: str
     user: str
-    method: str
-    apply: bool
+    kind: str
+    options: dict
     started_s: float  # wall clock
     state: str = 'sending'  # sending, running, cancelling, done
     steps: list[dict] = field(default_factory=list)
     result: dict | None = None
+    plot: dict | None = None
+    id: int = 0  # given by Plant.start_job: the page fetches a plot once per job
 
     def view(self) -> dict:
-        return asdict(self)
+        data = asdict(self)
+        data['has_plot'] = data.pop('plot') is not None
+        return data
 
 
 class Trend:
-    """The last TREND_S of one cell: (t, travel, set point, command) from the statuses, (t,
-    chamber kPa, supply kPa, drive) from the decimated state."""
+    """The last TREND_S of one cell: (t, travel, set point, command, drive) from the statuses,
+    (t, chamber kPa, supply kPa, drive) from the decimated state."""
 
     def __init__(self) -> None:
-        self.status: deque[tuple[float, float, float, float]] = deque(
+        self.status: deque[tuple[float, float, float, float, float]] = deque(
             maxlen=int(TREND_S / TREND_PERIOD_S) + 1
         )
         self.state: deque[tuple[float, float, float, float]] = deque(
@@ -145,6 +158,13 @@ class Trend:
 def _keep_last_minute(points: deque) -> None:
     while points and points[0][0] < points[-1][0] - TREND_S:
         points.popleft()
+
+
+def done_future(value: object = '') -> concurrent.futures.Future:
+    """A future already answered ``value`` (a backend's '' for done)."""
+    future: concurrent.futures.Future = concurrent.futures.Future()
+    future.set_result(value)
+    return future
 
 
 def split_status_name(name: str) -> tuple[str, str, str] | None:
@@ -166,7 +186,10 @@ class Plant:
         self._trends: dict[str, Trend] = {}
         self._events: deque[AlarmEvent] = deque(maxlen=MAX_PENDING_EVENTS)
         self.events_dropped = 0
-        self._jobs: dict[str, AutotuneJob] = {}
+        self._jobs: dict[str, Job] = {}
+        self._job_ids = 0
+        #: namespace -> (t, command, set point, travel) of every status while a step test records
+        self._recording: dict[str, deque[tuple[float, float, float, float]]] = {}
         self._version = 0
 
     # --- fed by the rclpy shell -------------------------------------------------------------
@@ -209,9 +232,20 @@ class Plant:
             trend = self._trends[namespace].status
             if not trend or sample.stamp_s - trend[-1][0] >= TREND_PERIOD_S:
                 trend.append(
-                    (sample.stamp_s, sample.travel_pct, sample.setpoint_pct, sample.command_pct)
+                    (
+                        sample.stamp_s,
+                        sample.travel_pct,
+                        sample.setpoint_pct,
+                        sample.command_pct,
+                        sample.drive,
+                    )
                 )
                 _keep_last_minute(trend)
+            recording = self._recording.get(namespace)
+            if recording is not None and (not recording or sample.stamp_s > recording[-1][0]):
+                recording.append(
+                    (sample.stamp_s, sample.command_pct, sample.setpoint_pct, sample.travel_pct)
+                )
             self._version += 1
 
     def on_state(
@@ -259,13 +293,18 @@ class Plant:
                 self._rows[namespace].last_autotune = record
                 self._version += 1
 
-    # --- the HMI's autotunes ----------------------------------------------------------------
-    def start_job(self, job: AutotuneJob) -> str:
-        """Register ``job``; the reason it may not run ('' if it may)."""
+    # --- the HMI's experiments --------------------------------------------------------------
+    def start_job(self, job: Job) -> str:
+        """Register ``job``; the reason it may not run ('' if it may): one at a time per valve."""
         with self._lock:
             running = self._jobs.get(job.namespace)
             if running is not None and running.state != 'done':
-                return f'an autotune started by {running.user} is running on {job.namespace}'
+                return (
+                    f'{JOB_KINDS[running.kind]} started by {running.user} is running on '
+                    f'{job.namespace}'
+                )
+            self._job_ids += 1
+            job.id = self._job_ids
             self._jobs[job.namespace] = job
             self._version += 1
             return ''
@@ -291,6 +330,28 @@ class Plant:
         with self._lock:
             job = self._jobs.get(namespace)
             return None if job is None else job.view()
+
+    def job_plot(self, namespace: str) -> dict | None:
+        """The plot data of the cell's last job: (its id, the data), None without."""
+        with self._lock:
+            job = self._jobs.get(namespace)
+            return None if job is None or job.plot is None else {'id': job.id, **job.plot}
+
+    def start_recording(self, namespace: str) -> None:
+        """Keep every status of the cell (t, command, set point, travel) from now (a step
+        test's)."""
+        with self._lock:
+            self._recording[namespace] = deque(maxlen=MAX_RECORDED)
+
+    def stop_recording(self, namespace: str) -> list[tuple[float, float, float, float]]:
+        """End the recording; what it kept."""
+        with self._lock:
+            return list(self._recording.pop(namespace, ()))
+
+    def recorded(self, namespace: str, since_s: float = -math.inf) -> list[tuple]:
+        """The recording's samples newer than ``since_s``."""
+        with self._lock:
+            return [p for p in self._recording.get(namespace, ()) if p[0] > since_s]
 
     # --- read by the web shell --------------------------------------------------------------
     @property
@@ -332,23 +393,38 @@ class Plant:
             return events
 
 
+#: The writes that need the valve idle (no experiment running), that out_of_service refuses, that
+#: a write-protected cell refuses as a whole, and that need the controller in AUTO.
+NEEDS_IDLE = ('setpoint', 'autotune', 'settings', 'signature', 'steptest')
+NOT_OUT_OF_SERVICE = ('setpoint', 'autotune', 'signature', 'steptest')
+EXPERIMENTS = ('autotune', 'signature', 'steptest')
+NEEDS_AUTO = ('steptest',)
+
+
 def refusal(row: dict, action: str, job: dict | None = None) -> str:
     """Why the HMI refuses ``action`` on the cell of ``row`` before asking it ('' if it does not):
     what the cell would refuse anyway, said at once with its reason. The cell still has the last
     word: a write it refuses comes back with its own reason."""
-    running = row['autotune_running'] or (job is not None and job['state'] != 'done')
-    if action in ('setpoint', 'autotune', 'settings') and running:
-        return f"an autotune is running on {row['namespace']}: wait for it or cancel it"
-    if action in ('setpoint', 'autotune') and row['mode'] == 'out_of_service':
+    own = job is not None and job['state'] != 'done'
+    running = JOB_KINDS[job['kind']] if own else 'an autotune' if row['autotune_running'] else ''
+    if action in NEEDS_IDLE and running:
+        return f"{running} is running on {row['namespace']}: wait for it or cancel it"
+    if action in NOT_OUT_OF_SERVICE and row['mode'] == 'out_of_service':
         return (
             f"{row['namespace']} is out_of_service: the controller holds the stem and refuses "
             f'{"set points" if action == "setpoint" else "experiments"}; set the mode first'
         )
-    if action == 'autotune' and row['write_protect']:
+    if action in EXPERIMENTS and row['write_protect']:
         return (
-            f'{REASON_PREFIX}: the autotune of {row["namespace"]} refused; its nodes were started '
-            'write protected, which cannot be changed while they run'
+            f'{REASON_PREFIX}: the {JOB_KINDS[action].split(" ", 1)[1]} of {row["namespace"]} '
+            'refused; its nodes were started write protected, which cannot be changed while they '
+            'run'
+        )
+    if action in NEEDS_AUTO and row['mode'] != 'auto':
+        return (
+            f"{row['namespace']} is in {row['mode'] or 'no known mode'}: a step test moves the "
+            'set point, which only AUTO follows; set the mode to auto first'
         )
     if action == 'cancel' and not running:
-        return f"no autotune is running on {row['namespace']}"
+        return f"nothing the HMI can cancel is running on {row['namespace']}"
     return ''

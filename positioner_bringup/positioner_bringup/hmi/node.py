@@ -24,11 +24,14 @@ from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64
+from std_srvs.srv import Trigger
 
+from positioner_bringup.commands.signature import FIELDS as SIGNATURE_FIELDS
 from positioner_bringup.fleet import RESULT_FIELDS, discover_cells
 from positioner_bringup.hmi.model import Plant, StatusSample
 from positioner_msgs.action import Autotune
 from positioner_msgs.msg import ActuatorState, PositionerStatus
+from positioner_msgs.srv import Signature
 from positioner_runtime import diagnostics
 from positioner_runtime.names import (
     AUTOTUNE,
@@ -36,6 +39,8 @@ from positioner_runtime.names import (
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
     HMI_NODE,
+    SIGNATURE_CANCEL_SERVICE,
+    SIGNATURE_SERVICE,
     STATE_TOPIC,
     STATUS_TOPIC,
 )
@@ -61,12 +66,6 @@ def in_scope(namespace: str, scope: str) -> bool:
     """Whether the cell ``namespace`` is one ``positioner hmi -n scope`` shows."""
     scope = '/' + scope.strip('/')
     return scope == '/' or namespace == scope or namespace.startswith(scope + '/')
-
-
-def _done(value: object = '') -> concurrent.futures.Future:
-    future: concurrent.futures.Future = concurrent.futures.Future()
-    future.set_result(value)
-    return future
 
 
 class _Cell:
@@ -102,7 +101,10 @@ class _Cell:
             SetParameters, f'{base}/{CONTROLLER_NODE}/set_parameters'
         )
         self.autotune = ActionClient(node, Autotune, f'{base}/{AUTOTUNE}')
+        self.signature = node.create_client(Signature, f'{base}/{SIGNATURE_SERVICE}')
+        self.signature_cancel = node.create_client(Trigger, f'{base}/{SIGNATURE_CANCEL_SERVICE}')
         self.goal_handle = None
+        #: the result of the experiment the HMI runs on the cell (autotune or signature)
         self.result: concurrent.futures.Future | None = None
         self.state = None
         self._plant = plant
@@ -137,6 +139,8 @@ class _Cell:
             self.state.destroy()
         self.node.destroy_publisher(self.command)
         self.node.destroy_client(self.parameters)
+        self.node.destroy_client(self.signature)
+        self.node.destroy_client(self.signature_cancel)
         self.autotune.destroy()
 
 
@@ -231,10 +235,21 @@ class RosBackend:
             future.set_result('the HMI is busy: too many requests waiting; try again')
         return future
 
-    def _cell(self, namespace: str, future: concurrent.futures.Future) -> _Cell | None:
+    def _cell(
+        self,
+        namespace: str,
+        future: concurrent.futures.Future,
+        ready: Callable[[_Cell], bool] | None = None,
+        missing: str = '',
+    ) -> _Cell | None:
+        """The cell, if it is still on the domain and ``ready(cell)``; else None, ``future``
+        answered with why not (``missing`` when it is not ready)."""
         cell = self._cells.get(namespace)
         if cell is None:
             future.set_result(f'{namespace} is no longer on the domain')
+        elif ready is not None and not ready(cell):
+            future.set_result(missing)
+            return None
         return cell
 
     # --- Backend
@@ -248,11 +263,13 @@ class RosBackend:
 
     def set_parameters(self, namespace: str, values: dict) -> concurrent.futures.Future:
         def work(future):
-            cell = self._cell(namespace, future)
+            cell = self._cell(
+                namespace,
+                future,
+                lambda c: c.parameters.service_is_ready(),
+                f'the controller of {namespace} does not answer',
+            )
             if cell is None:
-                return
-            if not cell.parameters.service_is_ready():
-                future.set_result(f'the controller of {namespace} does not answer')
                 return
             request = SetParameters.Request(
                 parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
@@ -270,11 +287,13 @@ class RosBackend:
         result: concurrent.futures.Future = concurrent.futures.Future()
 
         def work(accepted):
-            cell = self._cell(namespace, accepted)
+            cell = self._cell(
+                namespace,
+                accepted,
+                lambda c: c.autotune.server_is_ready(),
+                f'no autotune action at {namespace}/{AUTOTUNE}',
+            )
             if cell is None:
-                return
-            if not cell.autotune.server_is_ready():
-                accepted.set_result(f'no autotune action at {namespace}/{AUTOTUNE}')
                 return
 
             def feedback(msg) -> None:
@@ -327,6 +346,60 @@ class RosBackend:
             cell.goal_handle.cancel_goal_async().add_done_callback(
                 lambda _c: future.set_result('')
             )
+
+        return self._submit(work)
+
+    def start_signature(self, namespace: str, ramp_kpa_s: float, area_cm2: float):
+        """(sent: '' or why not, result: the response's fields and its branches under
+        ``plot``)."""
+        result: concurrent.futures.Future = concurrent.futures.Future()
+
+        def work(sent):
+            cell = self._cell(
+                namespace,
+                sent,
+                lambda c: c.signature.service_is_ready(),
+                f'no signature service at {namespace}/{SIGNATURE_SERVICE}',
+            )
+            if cell is None:
+                return
+
+            def answered(call) -> None:
+                response = call.result()
+                fields = {name: getattr(response, name) for name in SIGNATURE_FIELDS}
+                fields['plot'] = {
+                    branch: {
+                        name: list(getattr(response, f'{branch}_{name}'))
+                        for name in ('travel_pct', 'pressure_kpa')
+                    }
+                    for branch in ('rising', 'falling')
+                }
+                if not result.done():
+                    result.set_result(fields)
+
+            request = Signature.Request(ramp_kpa_s=ramp_kpa_s, area_cm2=area_cm2)
+            cell.result = result
+            cell.signature.call_async(request).add_done_callback(answered)
+            sent.set_result('')
+
+        return self._submit(work), result
+
+    def cancel_signature(self, namespace: str) -> concurrent.futures.Future:
+        def work(future):
+            cell = self._cell(
+                namespace,
+                future,
+                lambda c: c.signature_cancel.service_is_ready(),
+                f'no signature cancel service at {namespace}/{SIGNATURE_CANCEL_SERVICE}',
+            )
+            if cell is None:
+                return
+
+            def answered(call) -> None:
+                response = call.result()
+                future.set_result('' if response.success else response.message)
+
+            cell.signature_cancel.call_async(Trigger.Request()).add_done_callback(answered)
 
         return self._submit(work)
 

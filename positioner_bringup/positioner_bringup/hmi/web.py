@@ -29,8 +29,10 @@ from positioner_bringup.hmi.auth import (
     SignInThrottle,
     authorize,
 )
+from positioner_bringup.hmi import steptest
 from positioner_bringup.hmi.history import History
-from positioner_bringup.hmi.model import MODES, AutotuneJob, Plant, refusal
+from positioner_bringup.hmi.model import MODES, Job, Plant, done_future, refusal
+from positioner_sim.presets import load_preset, preset_names
 
 #: Request bodies are a few fields of JSON.
 MAX_BODY_BYTES = 16 * 1024
@@ -47,6 +49,12 @@ SETPOINT_CONFIRM_S = 3.0
 SETPOINT_RESEND_S = 0.5
 COOKIE = 'positioner_hmi_session'
 SETTINGS = ('kp', 'ti_s', 'td_s', 'tr_s')
+#: A signature's ramp rate at most (kPa/s): the whole supply in well under a second.
+MAX_RAMP_KPA_S = 10_000.0
+#: How often a step test looks at the recorded travel.
+STEP_POLL_S = 0.05
+#: How long a stopping HMI waits for its step tests to send back their set points.
+RESTORE_WAIT_S = SETPOINT_CONFIRM_S + 1.0
 STATIC_FILES = {
     'uPlot.iife.min.js': 'application/javascript',
     'uPlot.min.css': 'text/css',
@@ -79,6 +87,14 @@ class Backend(Protocol):
         """(accepted: '' or the reason, result: the Autotune result fields)."""
 
     def cancel_autotune(self, namespace: str) -> concurrent.futures.Future: ...
+
+    def start_signature(
+        self, namespace: str, ramp_kpa_s: float, area_cm2: float
+    ) -> tuple[concurrent.futures.Future, concurrent.futures.Future]:
+        """(sent: '' or the reason, result: the Signature response fields, its branches under
+        ``plot``)."""
+
+    def cancel_signature(self, namespace: str) -> concurrent.futures.Future: ...
 
     def watch_state(self, namespace: str, watching: bool) -> None: ...
 
@@ -121,10 +137,13 @@ def make_app(
     app.router.add_get('/events', hmi.overview_events)
     app.router.add_get('/events/valve/{ns:.+}', hmi.valve_events)
     app.router.add_get('/api/valve/{ns:.+}/history', hmi.valve_history)
+    app.router.add_get('/api/valve/{ns:.+}/plot', hmi.job_plot)
     app.router.add_post('/api/valve/{ns:.+}/setpoint', hmi.setpoint)
     app.router.add_post('/api/valve/{ns:.+}/mode', hmi.mode)
     app.router.add_post('/api/valve/{ns:.+}/settings', hmi.settings)
     app.router.add_post('/api/valve/{ns:.+}/autotune', hmi.autotune)
+    app.router.add_post('/api/valve/{ns:.+}/signature', hmi.signature)
+    app.router.add_post('/api/valve/{ns:.+}/steptest', hmi.step_test)
     app.router.add_post('/api/valve/{ns:.+}/cancel', hmi.cancel)
     app.router.add_get('/api/valve/{ns:.+}', hmi.valve)
     app.on_startup.append(hmi.startup)
@@ -172,6 +191,12 @@ def error(status: int, reason: str) -> web.Response:
     return reply({'error': reason}, status)
 
 
+def actuator_area_cm2(actuator: str) -> float:
+    """The diaphragm area of the cell's actuator if it is a preset the HMI knows, else 0
+    (unknown: the signature's friction is then in kPa only)."""
+    return load_preset(actuator).area_cm2 if actuator in preset_names() else 0.0
+
+
 def finite(value: object, what: str, low: float = -math.inf, high: float = math.inf) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise HttpRefusal(f'{what} must be a number')
@@ -182,8 +207,8 @@ def finite(value: object, what: str, low: float = -math.inf, high: float = math.
 
 class Hmi:
     """The application's handlers and what they share: the sessions, the sign-in throttle, the
-    count of open streams, the background tasks (alarm events into the history, autotune
-    results)."""
+    count of open streams, the background tasks (alarm events into the history, the results of
+    the experiments, the step tests)."""
 
     def __init__(
         self,
@@ -198,6 +223,7 @@ class Hmi:
         self._signin_checks = asyncio.Semaphore(MAX_SIGNIN_CHECKS)
         self._streams = 0
         self._tasks: set[asyncio.Task] = set()
+        self._step_tests: set[asyncio.Task] = set()
         self._stopping = asyncio.Event()
         root = resources.files('positioner_bringup.hmi') / 'static'
         self._static = {name: (root / name).read_bytes() for name in STATIC_FILES}
@@ -207,7 +233,11 @@ class Hmi:
         self.watch(self.store_events())
 
     async def shutdown(self, _app) -> None:
+        """Stop the streams and background tasks; a running step test first sends its valve's
+        set point back (for at most RESTORE_WAIT_S)."""
         self._stopping.set()
+        if self._step_tests:
+            await asyncio.wait(self._step_tests, timeout=RESTORE_WAIT_S)
         for task in list(self._tasks):
             task.cancel()
 
@@ -239,10 +269,11 @@ class Hmi:
         except TimeoutError:
             return f'{what}: no answer from the cell within {ANSWER_WAIT_S:g} s'
 
-    def watch(self, coroutine) -> None:
+    def watch(self, coroutine) -> asyncio.Task:
         task = asyncio.get_running_loop().create_task(coroutine)
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
+        return task
 
     async def write(self, request: web.Request, action: str, run) -> web.Response:
         """The frame of every write: the cell known, the session's right to ``action`` (401,
@@ -322,9 +353,19 @@ class Hmi:
         return reply(
             {
                 'autotunes': self.history.autotunes(namespace),
+                'signatures': self.history.signatures(namespace),
                 'alarms': self.history.alarms(namespace),
             }
         )
+
+    async def job_plot(self, request: web.Request) -> web.Response:
+        """The plot of the valve's last experiment (a signature's branches, a step test's
+        response), sent once rather than in every snapshot: ``{'id': the job's, ...}``."""
+        namespace = self.known(request)
+        plot = self.plant.job_plot(namespace)
+        if plot is None:
+            raise NotFound(f'no plot of an experiment on {namespace}')
+        return reply(plot)
 
     async def audit(self, _request: web.Request) -> web.Response:
         return reply({'audit': self.history.audit_log()})
@@ -422,21 +463,27 @@ class Hmi:
         async def run(namespace: str, body: dict, _session: Session):
             value = finite(body.get('value'), 'value', 0.0, 100.0)
             detail = f'set point {value:g} %'
-            deadline = time.monotonic() + SETPOINT_CONFIRM_S
-            while time.monotonic() < deadline:
-                reason = await self.answer(self.backend.publish_setpoint(namespace, value), detail)
-                if reason:
-                    return 409, detail, f'refused: {reason}'
-                if await self.until(
-                    lambda: (
-                        abs((self.plant.row(namespace) or {}).get('command_pct') - value) < 1e-9
-                    ),
-                    SETPOINT_RESEND_S,
-                ):
-                    return 200, detail, 'ok'
-            return 504, detail, f'not seen in the status within {SETPOINT_CONFIRM_S:g} s'
+            status, result = await self.send_setpoint(namespace, value)
+            return status, detail, result
 
         return await self.write(request, 'setpoint', run)
+
+    async def send_setpoint(self, namespace: str, value: float) -> tuple[int, str]:
+        """Publish the set point until the controller's status shows it (each SETPOINT_RESEND_S,
+        for at most SETPOINT_CONFIRM_S): (200, 'ok') or the status and why not."""
+        deadline = time.monotonic() + SETPOINT_CONFIRM_S
+        while time.monotonic() < deadline:
+            reason = await self.answer(
+                self.backend.publish_setpoint(namespace, value), f'set point {value:g} %'
+            )
+            if reason:
+                return 409, f'refused: {reason}'
+            if await self.until(
+                lambda: abs((self.plant.row(namespace) or {}).get('command_pct') - value) < 1e-9,
+                SETPOINT_RESEND_S,
+            ):
+                return 200, 'ok'
+        return 504, f'not seen in the status within {SETPOINT_CONFIRM_S:g} s'
 
     async def until(self, predicate, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
@@ -473,52 +520,213 @@ class Hmi:
         reason = await self.answer(self.backend.set_parameters(namespace, values), detail)
         return (409, detail, f'refused: {reason}') if reason else (200, detail, 'ok')
 
+    async def experiment(
+        self, namespace: str, session: Session, kind: str, options: dict, detail: str, start
+    ):
+        """The frame of every experiment: one at a time per valve (:meth:`Plant.start_job`),
+        ``start()`` -> (accepted: a future of '' or the reason, the result: an awaitable of
+        its fields), then :meth:`experiment_result` in the background: (status, detail, result)
+        for :meth:`write`."""
+        job = Job(namespace, session.user, kind, options, time.time())
+        reason = self.plant.start_job(job)
+        if reason:
+            return 409, detail, f'refused: {reason}'
+        accepted, result = start(job)
+        reason = await self.answer(accepted, f'the {kind}')
+        if reason:
+            self.plant.update_job(
+                namespace, state='done', result={'success': False, 'message': reason}
+            )
+            return 409, detail, f'refused: {reason}'
+        self.plant.update_job(namespace, state='running')
+        task = self.watch(self.experiment_result(job, session.role, detail, result))
+        if kind == 'steptest':  # a stopping HMI lets it send the set point back
+            self._step_tests.add(task)
+            task.add_done_callback(self._step_tests.discard)
+        return 202, detail, 'started'
+
+    async def experiment_result(self, job: Job, role: str, detail: str, result) -> None:
+        """Wait for an experiment's end: store it, audit it, show it."""
+        try:
+            fields = await result
+        except asyncio.CancelledError:
+            raise
+        except Exception as err:  # noqa: BLE001 - the job ends with the reason, the HMI goes on
+            fields = {'success': False, 'message': f'the HMI failed: {type(err).__name__}: {err}'}
+        plot = fields.pop('plot', None)
+        outcome = self.store_result(job, fields)
+        self.history.audit(job.user, role, job.namespace, f'{job.kind} result', detail, outcome)
+        self.plant.update_job(job.namespace, state='done', result=fields, plot=plot)
+
+    def store_result(self, job: Job, fields: dict) -> str:
+        """Keep an experiment's result in the history; the audit's outcome line of it."""
+        ok = bool(fields.get('success'))
+        if job.kind == 'autotune':
+            self.history.add_autotune(
+                job.namespace, job.user, job.options['method'], job.options['apply'], fields
+            )
+            self.plant.set_last_autotune(job.namespace, self.history.last_autotune(job.namespace))
+            return (
+                f"ok: T_up {fields['t_up_s']:.3f} s, T_down {fields['t_down_s']:.3f} s, "
+                f"kp {fields['kp']:.4g}"
+                if ok
+                else f"failed: {fields.get('message', '')}"
+            )
+        if job.kind == 'signature':
+            self.history.add_signature(job.namespace, job.user, fields)
+            return (
+                f"ok: hysteresis {fields['hysteresis_pct']:.2f} %, friction "
+                f"{fields['friction_kpa']:.2f} kPa"
+                if ok
+                else f"failed: {fields.get('message', '')}"
+            )
+        return f"{'ok' if ok else 'failed'}: {fields.get('message', '')}"
+
     async def autotune(self, request: web.Request) -> web.Response:
         async def run(namespace: str, body: dict, session: Session):
             method, apply = body.get('method', 'full'), body.get('apply', True)
             if method not in ('full', 'quick') or not isinstance(apply, bool):
                 raise HttpRefusal('method must be full or quick, apply true or false')
+
+            def start(_job):
+                accepted, result = self.backend.start_autotune(namespace, method, apply)
+                return accepted, asyncio.wrap_future(result)
+
             detail = f"{method}{', apply' if apply else ', report only'}"
-            job = AutotuneJob(namespace, session.user, method, apply, time.time())
-            reason = self.plant.start_job(job)
-            if reason:
-                return 409, detail, f'refused: {reason}'
-            accepted, result = self.backend.start_autotune(namespace, method, apply)
-            reason = await self.answer(accepted, 'the autotune goal')
-            if reason:
-                self.plant.update_job(
-                    namespace, state='done', result={'success': False, 'message': reason}
-                )
-                return 409, detail, f'refused: {reason}'
-            self.plant.update_job(namespace, state='running')
-            self.watch(self.autotune_result(job, session.role, result))
-            return 202, detail, 'started'
+            options = {'method': method, 'apply': apply}
+            return await self.experiment(namespace, session, 'autotune', options, detail, start)
 
         return await self.write(request, 'autotune', run)
 
-    async def autotune_result(
-        self, job: AutotuneJob, role: str, result: concurrent.futures.Future
-    ) -> None:
-        """Wait for an autotune's end: store it, audit it, show it."""
-        fields = await asyncio.wrap_future(result)
-        self.history.add_autotune(job.namespace, job.user, job.method, job.apply, fields)
-        outcome = (
-            f"ok: T_up {fields['t_up_s']:.3f} s, T_down {fields['t_down_s']:.3f} s, "
-            f"kp {fields['kp']:.4g}"
-            if fields.get('success')
-            else f"failed: {fields.get('message', '')}"
+    async def signature(self, request: web.Request) -> web.Response:
+        async def run(namespace: str, body: dict, session: Session):
+            ramp = finite(body.get('ramp_kpa_s', 0.0), 'ramp_kpa_s', 0.0, MAX_RAMP_KPA_S)
+            area = actuator_area_cm2((self.plant.row(namespace) or {}).get('actuator', ''))
+
+            def start(_job):
+                sent, result = self.backend.start_signature(namespace, ramp, area)
+                return sent, asyncio.wrap_future(result)
+
+            detail = (
+                f"ramp {f'{ramp:g} kPa/s' if ramp else 'the supply over 60 s'}, "
+                f"area {f'{area:g} cm2' if area else 'unknown'}"
+            )
+            options = {'ramp_kpa_s': ramp, 'area_cm2': area}
+            return await self.experiment(namespace, session, 'signature', options, detail, start)
+
+        return await self.write(request, 'signature', run)
+
+    async def step_test(self, request: web.Request) -> web.Response:
+        async def run(namespace: str, _body: dict, session: Session):
+            row = self.plant.row(namespace) or {}
+            before = row.get('command_pct')
+            if before is None:
+                return (
+                    409,
+                    'step test',
+                    (
+                        f'refused: {namespace} has had no set point yet, so there is none to come '
+                        'back to: set one first'
+                    ),
+                )
+            last = self.history.last_autotune(namespace) or {}
+            plan = steptest.plan(last.get('t_down_s'), row.get('tr_s') or 0.0)
+            detail = f'{len(plan) - 1} steps, then the set point {before:g} % again'
+
+            def start(job: Job):
+                return done_future(), self.run_step_test(job, plan, before)
+
+            options = {'restore_pct': before, 'steps': len(plan) - 1}
+            return await self.experiment(namespace, session, 'steptest', options, detail, start)
+
+        return await self.write(request, 'steptest', run)
+
+    async def run_step_test(self, job: Job, plan, before_pct: float) -> dict:
+        """Send the plan's set points one by one, each until it settled or its timeout, then the
+        set point of before, whatever happened (the last step, a cancel, the mode leaving AUTO,
+        the cell leaving, the HMI stopping); the result's fields, its response under ``plot``."""
+        namespace = job.namespace
+        self.plant.start_recording(namespace)
+        steps: list[dict] = []
+        why = ''
+        try:
+            why = await self.step_sequence(job, plan, steps)
+        finally:
+            status, restored = await self.send_setpoint(namespace, before_pct)
+            samples = self.plant.stop_recording(namespace)
+        back = (
+            f'set point {before_pct:g} % restored'
+            if status == 200
+            else f'the set point {before_pct:g} % NOT confirmed: {restored}'
         )
-        self.history.audit(job.user, role, job.namespace, 'autotune result', job.method, outcome)
-        self.plant.set_last_autotune(job.namespace, self.history.last_autotune(job.namespace))
-        self.plant.update_job(job.namespace, state='done', result=fields)
+        measured = [step for step in steps if step['from_pct'] is not None]
+        message = f"{why or steptest.summary(measured)}; {back}"
+        return {
+            'success': not why and status == 200,
+            'message': message,
+            'steps': measured,
+            'plot': steptest.plot_data(samples),
+        }
+
+    async def step_sequence(self, job: Job, plan, steps: list[dict]) -> str:
+        """The steps of :meth:`run_step_test`; why it stopped early ('' if it did not)."""
+        namespace = job.namespace
+        for step in plan:
+
+            def interrupted() -> str:
+                row, current = self.plant.row(namespace), self.plant.job(namespace)
+                if self._stopping.is_set():
+                    return 'stopped: the HMI is stopping'
+                if row is None:
+                    return f'stopped: {namespace} left the domain'
+                if current is None or current['state'] == 'cancelling':
+                    return 'cancelled'
+                if row['mode'] != 'auto':
+                    return f"stopped: the controller left AUTO (now {row['mode']})"
+                return ''
+
+            if why := interrupted():
+                return why
+            sent_s = (self.plant.row(namespace) or {}).get('status_stamp_s') or 0.0
+            status, reason = await self.send_setpoint(namespace, step.to_pct)
+            if status != 200:
+                return f'stopped: the set point {step.to_pct:g} %: {reason}'
+            samples = self.plant.recorded(namespace)
+            t0 = steptest.step_start(samples, step.to_pct, sent_s)
+            while t0 is None and not interrupted():  # the status that showed it was not recorded
+                await asyncio.sleep(STEP_POLL_S)
+                t0 = steptest.step_start(self.plant.recorded(namespace), step.to_pct, sent_s)
+            deadline = time.monotonic() + step.timeout_s
+            while time.monotonic() < deadline and not (why := interrupted()):
+                if steptest.settled(self.plant.recorded(namespace, t0), step.to_pct, t0):
+                    break
+                await asyncio.sleep(STEP_POLL_S)
+            samples = self.plant.recorded(namespace)
+            figures = steptest.figures(samples, step, t0, samples[-1][0] if samples else t0)
+            steps.append(figures)
+            self.plant.update_job(namespace, step=figures)
+            if why:
+                return why
+        return ''
 
     async def cancel(self, request: web.Request) -> web.Response:
         async def run(namespace: str, _body: dict, _session: Session):
-            reason = await self.answer(self.backend.cancel_autotune(namespace), 'cancel')
+            job = self.plant.job(namespace)
+            kind = job['kind'] if job is not None and job['state'] != 'done' else 'autotune'
+            if kind == 'steptest':
+                reason = ''
+            else:
+                cancel = (
+                    self.backend.cancel_signature
+                    if kind == 'signature'
+                    else self.backend.cancel_autotune
+                )
+                reason = await self.answer(cancel(namespace), 'cancel')
+            detail = f'cancel {kind}'
             if reason:
-                return 409, 'cancel autotune', f'refused: {reason}'
+                return 409, detail, f'refused: {reason}'
             self.plant.update_job(namespace, state='cancelling')
-            return 200, 'cancel autotune', 'ok'
+            return 200, detail, 'ok'
 
         return await self.write(request, 'cancel', run)
 

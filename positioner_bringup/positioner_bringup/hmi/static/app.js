@@ -93,11 +93,14 @@ function overviewPage() {
 }
 
 // --- a valve
-function plot(target, title, labels, colours, height) {
-  const series = [{}].concat(labels.map((label, i) => ({ label, stroke: colours[i], width: 1.5 })));
+function plot(target, title, labels, colours, height, xTime = true, xLabel = '') {
+  const series = [{ label: xLabel }].concat(labels.map((label, i) => ({ label, stroke: colours[i], width: 1.5, spanGaps: true })));
   return new uPlot({ title, width: Math.min(900, window.innerWidth - 60), height, series,
-    scales: { x: { time: true } } }, [[], ...labels.map(() => [])], target);
+    scales: { x: { time: xTime } } }, [[], ...labels.map(() => [])], target);
 }
+
+const KINDS = { autotune: 'autotune', signature: 'signature test', steptest: 'step test' };
+let plotted = { id: null, chart: null };
 
 function valvePage() {
   const ns = valveName();
@@ -107,9 +110,11 @@ function valvePage() {
   // travel last: drawn over the set point, which it follows
   const trend = plot(document.getElementById('trend'), 'set point, command, travel (%)',
     ['set point', 'command', 'travel'], ['#f08c00', '#868e96', '#1c7ed6'], 260);
+  const drive = plot(document.getElementById('drive'), 'controller drive (-1..1)', ['drive'], ['#c2255c'], 120);
   const pressure = plot(document.getElementById('pressure'), 'chamber and supply pressure (kPa), while watched',
     ['chamber', 'supply'], ['#2f9e44', '#ae3ec9'], 180);
   const data = [[], [], [], []];
+  const ddata = [[], []];
   const pdata = [[], [], []];
   const keep = (columns, now) => {
     while (columns[0].length && columns[0][0] < now - 60) columns.forEach((c) => c.shift());
@@ -119,15 +124,19 @@ function valvePage() {
     const view = JSON.parse(event.data);
     if (!view.row) { say(`${ns} is no longer on the domain`); return; }
     showValve(view.row);
-    showJob(view.job);
+    showJob(view.job, ns);
     const status = view.trend.status;
-    for (const [t, travel, setpoint, command] of status) {
+    for (const [t, travel, setpoint, command, driven] of status) {
       data[0].push(t); data[1].push(setpoint); data[2].push(command); data[3].push(travel);
+      ddata[0].push(t); ddata[1].push(driven);
     }
     for (const [t, chamber, supply] of view.trend.state) {
       pdata[0].push(t); pdata[1].push(chamber); pdata[2].push(supply);
     }
-    if (data[0].length) { keep(data, data[0][data[0].length - 1]); trend.setData(data); }
+    if (data[0].length) {
+      const now = data[0][data[0].length - 1];
+      keep(data, now); trend.setData(data); keep(ddata, now); drive.setData(ddata);
+    }
     if (pdata[0].length) { keep(pdata, pdata[0][pdata[0].length - 1]); pressure.setData(pdata); }
     document.body.dataset.lastStamp = data[0].length ? data[0][data[0].length - 1] : '';
   };
@@ -151,7 +160,15 @@ function valvePage() {
     act('autotune', { method: document.getElementById('method').value,
       apply: document.getElementById('apply').checked }, 'autotune');
   };
-  document.getElementById('autotune-cancel').onclick = () => act('cancel', {}, 'cancel');
+  document.getElementById('signature-form').onsubmit = (e) => {
+    e.preventDefault();
+    act('signature', { ramp_kpa_s: Number(document.getElementById('ramp').value || 0) }, 'signature');
+  };
+  document.getElementById('steptest-form').onsubmit = (e) => {
+    e.preventDefault();
+    act('steptest', {}, 'step test');
+  };
+  document.getElementById('job-cancel').onclick = () => act('cancel', {}, 'cancel');
   document.getElementById('settings-form').onsubmit = (e) => {
     e.preventDefault();
     const body = {};
@@ -163,7 +180,7 @@ function valvePage() {
 }
 
 function showValve(row) {
-  const summary = `${row.actuator} | mode ${row.mode} | command ${num(row.command_pct, 1)} % | set point ${num(row.setpoint_pct, 1)} % | travel ${num(row.travel_pct, 1)} %`
+  const summary = `${row.actuator} | mode ${row.mode} | command ${num(row.command_pct, 1)} % | set point ${num(row.setpoint_pct, 1)} % | travel ${num(row.travel_pct, 1)} % | drive ${num(row.drive, 3)}`
     + (row.fail_safe ? ' | FAIL-SAFE' : '') + (row.write_protect ? ' | write protected' : '')
     + (row.autotune_running ? ` | autotune running ${row.autotune_step}` : '');
   document.getElementById('summary').textContent = summary;
@@ -184,19 +201,82 @@ function showValve(row) {
     }));
 }
 
-function showJob(job) {
+function rows(target, entries) {
+  target.replaceChildren(...entries.map((cells) => {
+    const tr = el('tr');
+    tr.append(...cells.map(([text, cls]) => el('td', text, cls)));
+    return tr;
+  }));
+}
+
+function showJob(job, ns) {
   const line = document.getElementById('job');
-  if (!job) { line.textContent = 'no autotune started from this HMI since it started'; return; }
-  line.textContent = `${job.method} autotune by ${job.user}: ${job.state}`;
-  document.getElementById('steps').replaceChildren(...job.steps.map((s) =>
-    el('li', `step ${s.step}: ${s.name} (${num(s.elapsed_s, 1)} s${s.travel_pct === null ? '' : `, travel ${num(s.travel_pct, 1)} %`})`, 'step')));
   const result = document.getElementById('result');
-  if (!job.result) { result.textContent = ''; return; }
+  const sigTable = document.getElementById('signature-result');
+  const stepTable = document.getElementById('steptest-result');
+  if (!job) { line.textContent = 'no experiment started from this HMI since it started'; return; }
+  const elapsed = job.state === 'done' ? '' : ` (${num(Date.now() / 1000 - job.started_s, 0)} s)`;
+  const how = job.kind === 'autotune' ? `${job.options.method} ` : '';
+  line.textContent = `${how}${KINDS[job.kind]} by ${job.user}: ${job.state}${elapsed}`;
+  line.dataset.kind = job.kind;
+  line.dataset.state = job.state;
+  document.getElementById('steps').replaceChildren(...(job.kind === 'autotune' ? job.steps : []).map((s) =>
+    el('li', `step ${s.step}: ${s.name} (${num(s.elapsed_s, 1)} s${s.travel_pct === null ? '' : `, travel ${num(s.travel_pct, 1)} %`})`, 'step')));
+  stepTable.hidden = job.kind !== 'steptest';
+  if (job.kind === 'steptest') {
+    rows(stepTable.querySelector('tbody'), job.steps.filter((s) => s.from_pct !== null).map((s) => [
+      [num(s.from_pct, 1), 'num'], [num(s.to_pct, 1), 'num'], [num(s.overshoot_pct, 3), 'num'],
+      [s.settle_s === null ? 'not settled' : num(s.settle_s, 2), 'num settle'],
+      [s.settle_tight_s === null ? 'not settled' : num(s.settle_tight_s, 2), 'num'],
+      [num(s.ss_error_pct, 3), 'num'], [num(s.t63_s, 2), 'num'], [s.meets ? 'met' : 'missed']]));
+  }
+  sigTable.hidden = !(job.kind === 'signature' && job.result && job.result.success);
+  if (!job.result) { result.textContent = ''; delete result.dataset.success; return; }
   const r = job.result;
-  result.textContent = r.success
-    ? `done: T_up ${num(r.t_up_s, 3)} s, T_down ${num(r.t_down_s, 3)} s, kp ${num(r.kp, 4)}, ti ${num(r.ti_s, 3)} s, td ${num(r.td_s, 4)} s (${r.controller_mode})`
-    : `failed: ${r.message}`;
   result.dataset.success = r.success ? 'true' : 'false';
+  if (job.kind === 'autotune') {
+    result.textContent = r.success
+      ? `done: T_up ${num(r.t_up_s, 3)} s, T_down ${num(r.t_down_s, 3)} s, kp ${num(r.kp, 4)}, ti ${num(r.ti_s, 3)} s, td ${num(r.td_s, 4)} s (${r.controller_mode})`
+      : `failed: ${r.message}`;
+  } else if (job.kind === 'signature') {
+    result.textContent = r.success ? `done in ${num(r.duration_s, 1)} s (${r.controller_mode})${r.absent_reason ? `; ${r.absent_reason}` : ''}` : `failed: ${r.message}`;
+    rows(sigTable.querySelector('tbody'), [
+      ['hysteresis %', r.hysteresis_pct, 3], ['friction kPa', r.friction_kpa, 2], ['friction N', r.friction_n, 1],
+      ['bench range kPa', r.bench_low_kpa === null ? null : `${num(r.bench_low_kpa, 1)} .. ${num(r.bench_high_kpa, 1)}`],
+      ['travel start kPa', r.travel_start_kpa, 1], ['travel end kPa', r.travel_end_kpa, 1], ['ramp kPa/s', r.ramp_kpa_s, 2],
+    ].map(([name, value, digits]) => [[name], [digits === undefined ? (value ?? '') : num(value, digits), `num sig-${name.split(' ')[0]}`]]));
+  } else {
+    result.textContent = `${r.success ? 'done' : 'ended'}: ${r.message}`;
+  }
+  if (job.has_plot && plotted.id !== job.id) drawJobPlot(job, ns);
+}
+
+async function drawJobPlot(job, ns) {
+  plotted.id = job.id;
+  const answer = await fetch(`/api/valve${ns}/plot`);
+  if (!answer.ok) return;
+  const data = await answer.json();
+  const target = document.getElementById('job-plot');
+  if (plotted.chart) plotted.chart.destroy();
+  target.replaceChildren();
+  if (job.kind === 'signature') {
+    // one x of both branches' pressures, sorted; each branch null where the other's points are
+    const points = [];
+    for (const [index, branch] of [data.rising, data.falling].entries()) {
+      branch.pressure_kpa.forEach((p, i) => points.push([p, index, branch.travel_pct[i]]));
+    }
+    points.sort((a, b) => a[0] - b[0]);
+    const columns = [points.map((p) => p[0]), points.map((p) => (p[1] === 0 ? p[2] : null)),
+      points.map((p) => (p[1] === 1 ? p[2] : null))];
+    plotted.chart = plot(target, 'signature: travel (%) against chamber pressure (kPa)', ['rising', 'falling'],
+      ['#e8590c', '#1c7ed6'], 300, false, 'kPa');
+    plotted.chart.setData(columns);
+  } else {
+    plotted.chart = plot(target, 'step test: command, set point, travel (%) against time (s)',
+      ['command', 'set point', 'travel'], ['#868e96', '#f08c00', '#1c7ed6'], 280, false, 's');
+    plotted.chart.setData([data.t_s, data.command_pct, data.setpoint_pct, data.travel_pct]);
+  }
+  target.dataset.plotted = job.kind;
 }
 
 // --- a valve's history
@@ -205,7 +285,7 @@ async function historyPage() {
   document.getElementById('title').textContent = `${ns}: history`;
   const answer = await fetch(`/api/valve${ns}/history`);
   if (!answer.ok) { say((await answer.json()).error); return; }
-  const { autotunes, alarms } = await answer.json();
+  const { autotunes, signatures, alarms } = await answer.json();
   document.querySelector('#autotunes tbody').replaceChildren(...autotunes.map((a) => {
     const tr = el('tr');
     tr.append(el('td', utc(a.at_s)), el('td', a.user), el('td', a.method), el('td', a.success ? 'ok' : 'failed'),
@@ -214,6 +294,10 @@ async function historyPage() {
       el('td', a.applied ? 'yes' : 'no'), el('td', a.message));
     return tr;
   }));
+  rows(document.querySelector('#signatures tbody'), signatures.map((s) => [
+    [utc(s.at_s)], [s.user], [s.success ? 'ok' : 'failed'], [num(s.hysteresis_pct, 3), 'num'],
+    [num(s.friction_kpa, 2), 'num friction'], [num(s.friction_n, 1), 'num'], [num(s.bench_low_kpa, 1), 'num'],
+    [num(s.bench_high_kpa, 1), 'num'], [s.message]]));
   document.querySelector('#alarm-events tbody').replaceChildren(...alarms.map((a) => {
     const tr = el('tr');
     tr.append(el('td', utc(a.at_s)), el('td', a.alarm), el('td', a.severity, `sev-${a.severity}`), el('td', a.raised ? 'raised' : 'cleared'));
@@ -222,6 +306,14 @@ async function historyPage() {
   const ok = autotunes.filter((a) => a.success);
   const chart = plot(document.getElementById('chart'), 'identified time constants (s)', ['T_up', 'T_down'], ['#1c7ed6', '#e8590c'], 220);
   chart.setData([ok.map((a) => a.at_s), ok.map((a) => a.t_up_s), ok.map((a) => a.t_down_s)]);
+  // friction in N when every signature had the area, else in kPa: a rising friction is wear
+  const measured = signatures.filter((s) => s.success && s.friction_kpa !== null);
+  const inNewton = measured.length > 0 && measured.every((s) => s.friction_n !== null);
+  const unit = inNewton ? 'N' : 'kPa';
+  const friction = plot(document.getElementById('friction-chart'), `friction (${unit}) from the signatures`,
+    [`friction ${unit}`], ['#c2255c'], 220);
+  friction.setData([measured.map((s) => s.at_s), measured.map((s) => (inNewton ? s.friction_n : s.friction_kpa))]);
+  document.getElementById('friction-chart').dataset.points = String(measured.length);
 }
 
 // --- the audit log
