@@ -343,8 +343,13 @@ function loginPage() {
   };
 }
 
+// A form is never submitted by the browser itself: a click before the page's handlers are in
+// place (they wait for the session) would otherwise reload the page and lose the action.
+document.addEventListener('submit', (e) => e.preventDefault(), true);
+
 document.addEventListener('DOMContentLoaded', async () => {
   await loadSession();
   document.getElementById('signout').onclick = async () => { await post('/api/logout'); location.reload(); };
-  ({ overview: overviewPage, valve: valvePage, history: historyPage, audit: auditPage, login: loginPage })[document.body.dataset.page]();
+  await ({ overview: overviewPage, valve: valvePage, history: historyPage, audit: auditPage, login: loginPage })[document.body.dataset.page]();
+  document.body.dataset.ready = 'true'; // the session known, every handler in place
 });
