@@ -1,9 +1,10 @@
 """`positioner hmi` in a real browser (Debian's chromium, driven by Playwright) on a live plant
 of two cells: the overview lists both with their actuators; a write before signing in is refused
 on the page with its reason; signed in with the access token as engineer, an autotune started
-from a valve's page shows its steps, its result and the new kp, which the history and the audit
-log then hold; a supply lost on that valve turns its row to alarm within 2 s. The 400 Hz state is
-subscribed only while the valve page is open.
+from a valve's page shows its steps, its result and the new kp, a signature its figures and its
+loop, a step test its table and response with the set point of before restored, which the
+history (with the friction plot) and the audit log then hold; a supply lost on that valve turns
+its row to alarm within 2 s. The 400 Hz state is subscribed only while the valve page is open.
 
 Screenshots go to the test's folder, and to $POSITIONER_HMI_SCREENSHOTS if set (docs/ takes them
 so)."""

@@ -1,6 +1,7 @@
 """`positioner hmi` over real HTTP on live cells, signed in from a users file: an operator's set
-point reaches the controller, an autotune is not an operator's, out_of_service refuses set points
-and experiments with the reason, and a write-protected cell's refusal comes back with its own."""
+point reaches the controller, an autotune, a signature or a step test is not an operator's, a step
+test needs AUTO, out_of_service refuses set points and experiments with the reason, and a
+write-protected cell's refusal comes back with its own."""
 
 from __future__ import annotations
 
@@ -107,22 +108,34 @@ def test_roles_and_out_of_service_on_a_live_cell(live, wait):
         {'result': 'ok', 'job': None},
     )
     assert row_when(ann, valve, wait, lambda r: r['command_pct'] == 30.0)
-    status, answer = ann.request(f'{api}/autotune', {'method': 'quick'})
-    assert status == 403 and 'needs the role engineer' in answer['error']
+    for action in ('autotune', 'signature', 'steptest'):
+        status, answer = ann.request(f'{api}/{action}', {})
+        assert status == 403 and 'needs the role engineer' in answer['error'], action
+    assert ann.request(f'{api}/mode', {'mode': 'manual'})[0] == 200
+    row_when(ann, valve, wait, lambda r: r['mode'] == 'manual')
+    status, answer = bob.request(f'{api}/steptest', {})
+    assert status == 409 and 'set the mode to auto' in answer['error'], answer
     assert ann.request(f'{api}/mode', {'mode': 'out_of_service'})[0] == 200
     row_when(ann, valve, wait, lambda r: r['mode'] == 'out_of_service')
     status, answer = ann.request(f'{api}/setpoint', {'value': 40.0})
     assert status == 409 and 'out_of_service' in answer['error']
-    status, answer = bob.request(f'{api}/autotune', {'method': 'quick'})
-    assert status == 409 and 'out_of_service' in answer['error']
+    for action in ('autotune', 'signature', 'steptest'):
+        status, answer = bob.request(f'{api}/{action}', {})
+        assert status == 409 and 'out_of_service' in answer['error'], action
     assert ann.request(f'{api}/mode', {'mode': 'auto'})[0] == 200
     audit = ann.request('/api/audit')[1]['audit']
     assert [(a['user'], a['action'], a['result'][:7]) for a in audit] == [
         ('ann', 'setpoint', 'ok'),
         ('ann', 'autotune', 'refused'),
+        ('ann', 'signature', 'refused'),
+        ('ann', 'steptest', 'refused'),
+        ('ann', 'mode', 'ok'),
+        ('bob', 'steptest', 'refused'),
         ('ann', 'mode', 'ok'),
         ('ann', 'setpoint', 'refused'),
         ('bob', 'autotune', 'refused'),
+        ('bob', 'signature', 'refused'),
+        ('bob', 'steptest', 'refused'),
         ('ann', 'mode', 'ok'),
     ]
     stop_processes([plant])  # the cell leaves the domain: its row goes
@@ -140,8 +153,9 @@ def test_a_write_protected_cell_refuses_with_its_own_reason(live, wait):
     assert status == 409 and answer['error'].startswith('write protected: setting mode'), answer
     status, answer = bob.request(f'{api}/settings', {'kp': 2.0})
     assert status == 409 and answer['error'].startswith('write protected: setting kp'), answer
-    status, answer = bob.request(f'{api}/autotune', {'method': 'quick'})
-    assert status == 409 and answer['error'].startswith('write protected:'), answer
+    for action in ('autotune', 'signature', 'steptest'):
+        status, answer = bob.request(f'{api}/{action}', {})
+        assert status == 409 and answer['error'].startswith('write protected:'), answer
     assert bob.request(f'{api}/setpoint', {'value': 20.0})[0] == 200  # stays operable
 
 
