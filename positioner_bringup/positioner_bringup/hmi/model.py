@@ -10,12 +10,13 @@ every buffer is bounded (the trends by time, the events by count).
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import math
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 from positioner_controller.diagnostics import ALARM_BITS
 from positioner_runtime.names import AUTOTUNE_NODE, CONTROLLER_NODE, SIM_NODE
@@ -137,8 +138,11 @@ class Job:
     id: int = 0  # given by Plant.start_job: the page fetches a plot once per job
 
     def view(self) -> dict:
-        data = asdict(self)
-        data['has_plot'] = data.pop('plot') is not None
+        """The job as JSON data, without its plot (copied in every snapshot: kept small)."""
+        data = {
+            f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self) if f.name != 'plot'
+        }
+        data['has_plot'] = self.plot is not None
         return data
 
 

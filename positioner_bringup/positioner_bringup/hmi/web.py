@@ -671,31 +671,30 @@ class Hmi:
     async def step_sequence(self, job: Job, plan, steps: list[dict]) -> str:
         """The steps of :meth:`run_step_test`; why it stopped early ('' if it did not)."""
         namespace = job.namespace
+
+        def interrupted() -> str:
+            row, current = self.plant.row(namespace), self.plant.job(namespace)
+            if self._stopping.is_set():
+                return 'stopped: the HMI is stopping'
+            if row is None:
+                return f'stopped: {namespace} left the domain'
+            if current is None or current['state'] == 'cancelling':
+                return 'cancelled'
+            if row['mode'] != 'auto':
+                return f"stopped: the controller left AUTO (now {row['mode']})"
+            return ''
+
         for step in plan:
-
-            def interrupted() -> str:
-                row, current = self.plant.row(namespace), self.plant.job(namespace)
-                if self._stopping.is_set():
-                    return 'stopped: the HMI is stopping'
-                if row is None:
-                    return f'stopped: {namespace} left the domain'
-                if current is None or current['state'] == 'cancelling':
-                    return 'cancelled'
-                if row['mode'] != 'auto':
-                    return f"stopped: the controller left AUTO (now {row['mode']})"
-                return ''
-
             if why := interrupted():
                 return why
             sent_s = (self.plant.row(namespace) or {}).get('status_stamp_s') or 0.0
             status, reason = await self.send_setpoint(namespace, step.to_pct)
             if status != 200:
                 return f'stopped: the set point {step.to_pct:g} %: {reason}'
-            samples = self.plant.recorded(namespace)
-            t0 = steptest.step_start(samples, step.to_pct, sent_s)
-            while t0 is None and not interrupted():  # the status that showed it was not recorded
-                await asyncio.sleep(STEP_POLL_S)
-                t0 = steptest.step_start(self.plant.recorded(namespace), step.to_pct, sent_s)
+            # the status that showed the set point is in the recording (one lock feeds both)
+            t0 = steptest.step_start(self.plant.recorded(namespace), step.to_pct, sent_s)
+            if t0 is None:  # its stamp was not newer than the last one recorded
+                t0 = (self.plant.row(namespace) or {}).get('status_stamp_s') or sent_s
             deadline = time.monotonic() + step.timeout_s
             while time.monotonic() < deadline and not (why := interrupted()):
                 if steptest.settled(self.plant.recorded(namespace, t0), step.to_pct, t0):

@@ -215,6 +215,11 @@ function showJob(job, ns) {
   const sigTable = document.getElementById('signature-result');
   const stepTable = document.getElementById('steptest-result');
   if (!job) { line.textContent = 'no experiment started from this HMI since it started'; return; }
+  if (plotted.chart && plotted.id !== job.id) { // another job: the last one's plot goes
+    plotted.chart.destroy(); plotted = { id: null, chart: null };
+    const target = document.getElementById('job-plot');
+    target.replaceChildren(); delete target.dataset.plotted;
+  }
   const elapsed = job.state === 'done' ? '' : ` (${num(Date.now() / 1000 - job.started_s, 0)} s)`;
   const how = job.kind === 'autotune' ? `${job.options.method} ` : '';
   line.textContent = `${how}${KINDS[job.kind]} by ${job.user}: ${job.state}${elapsed}`;
@@ -256,6 +261,7 @@ async function drawJobPlot(job, ns) {
   const answer = await fetch(`/api/valve${ns}/plot`);
   if (!answer.ok) return;
   const data = await answer.json();
+  if (data.id !== plotted.id) return; // a newer job's
   const target = document.getElementById('job-plot');
   if (plotted.chart) plotted.chart.destroy();
   target.replaceChildren();
