@@ -136,15 +136,16 @@ class History:
 
     # --- per valve
     def add_autotune(self, valve: str, user: str, method: str, applied: bool, result: dict):
-        record = {
-            'at_s': self._clock(),
-            'valve': valve,
-            'user': user,
-            'method': method,
-            'applied': applied,
-            **_figures(result, RESULT_FIELDS),
-        }
-        self._insert('autotunes', AUTOTUNE_COLUMNS, record)
+        """An autotune's result (the action's result fields)."""
+        return self._add_result('autotunes', valve, user, result, method=method, applied=applied)
+
+    def _add_result(self, table: str, valve: str, user: str, result: dict, **asked) -> dict:
+        """A row of ``table``: when, the valve, who, what was ``asked``, and the rest of its
+        columns from ``result`` (None where absent or not finite)."""
+        columns = TABLES[table]
+        record = {'at_s': self._clock(), 'valve': valve, 'user': user, **asked}
+        record |= _figures(result, [c for c in columns if c not in record])
+        self._insert(table, columns, record)
         return record
 
     def autotunes(self, valve: str, limit: int = MAX_READ) -> list[dict]:
@@ -157,15 +158,8 @@ class History:
         return rows[0] if rows else None
 
     def add_signature(self, valve: str, user: str, result: dict) -> dict:
-        """A signature's outcome (the service's response fields); NaN figures as NULL."""
-        record = {
-            'at_s': self._clock(),
-            'valve': valve,
-            'user': user,
-            **_figures(result, SIGNATURE_COLUMNS[3:]),
-        }
-        self._insert('signatures', SIGNATURE_COLUMNS, record)
-        return record
+        """A signature's outcome (the service's response fields)."""
+        return self._add_result('signatures', valve, user, result)
 
     def signatures(self, valve: str, limit: int = MAX_READ) -> list[dict]:
         return self._select('signatures', SIGNATURE_COLUMNS, 'WHERE valve = ?', (valve,), limit)

@@ -283,19 +283,20 @@ class RosBackend:
 
         return self._submit(work)
 
-    def start_autotune(self, namespace: str, method: str, apply: bool):
+    def _experiment(self, namespace: str, ready, missing: str, begin):
+        """(accepted, result) of an experiment: ``begin(cell, accepted, result)`` in the ROS
+        thread once the cell is there and ``ready(cell)`` (else ``accepted`` says why not)."""
         result: concurrent.futures.Future = concurrent.futures.Future()
 
         def work(accepted):
-            cell = self._cell(
-                namespace,
-                accepted,
-                lambda c: c.autotune.server_is_ready(),
-                f'no autotune action at {namespace}/{AUTOTUNE}',
-            )
-            if cell is None:
-                return
+            cell = self._cell(namespace, accepted, ready, missing)
+            if cell is not None:
+                begin(cell, accepted, result)
 
+        return self._submit(work), result
+
+    def start_autotune(self, namespace: str, method: str, apply: bool):
+        def begin(cell: _Cell, accepted, result) -> None:
             def feedback(msg) -> None:
                 fb = msg.feedback
                 self.plant.update_job(
@@ -333,7 +334,12 @@ class RosBackend:
                 answered
             )
 
-        return self._submit(work), result
+        return self._experiment(
+            namespace,
+            lambda c: c.autotune.server_is_ready(),
+            f'no autotune action at {namespace}/{AUTOTUNE}',
+            begin,
+        )
 
     def cancel_autotune(self, namespace: str) -> concurrent.futures.Future:
         def work(future):
@@ -352,18 +358,8 @@ class RosBackend:
     def start_signature(self, namespace: str, ramp_kpa_s: float, area_cm2: float):
         """(sent: '' or why not, result: the response's fields and its branches under
         ``plot``)."""
-        result: concurrent.futures.Future = concurrent.futures.Future()
 
-        def work(sent):
-            cell = self._cell(
-                namespace,
-                sent,
-                lambda c: c.signature.service_is_ready(),
-                f'no signature service at {namespace}/{SIGNATURE_SERVICE}',
-            )
-            if cell is None:
-                return
-
+        def begin(cell: _Cell, sent, result) -> None:
             def answered(call) -> None:
                 response = call.result()
                 fields = {name: getattr(response, name) for name in SIGNATURE_FIELDS}
@@ -382,7 +378,12 @@ class RosBackend:
             cell.signature.call_async(request).add_done_callback(answered)
             sent.set_result('')
 
-        return self._submit(work), result
+        return self._experiment(
+            namespace,
+            lambda c: c.signature.service_is_ready(),
+            f'no signature service at {namespace}/{SIGNATURE_SERVICE}',
+            begin,
+        )
 
     def cancel_signature(self, namespace: str) -> concurrent.futures.Future:
         def work(future):

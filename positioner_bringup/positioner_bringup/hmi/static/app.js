@@ -95,8 +95,15 @@ function overviewPage() {
 // --- a valve
 function plot(target, title, labels, colours, height, xTime = true, xLabel = '') {
   const series = [{ label: xLabel }].concat(labels.map((label, i) => ({ label, stroke: colours[i], width: 1.5, spanGaps: true })));
+  // one point (a valve's first autotune): an hour either side, not uPlot's span of years (it
+  // widens a single time to 1000 days before asking)
+  const pad = xTime ? 3600 : 1;
+  const range = (u, min, max) => {
+    const xs = u.data[0];
+    return xs.length && xs[0] === xs[xs.length - 1] ? [xs[0] - pad, xs[0] + pad] : [min, max];
+  };
   return new uPlot({ title, width: Math.min(900, window.innerWidth - 60), height, series,
-    scales: { x: { time: xTime } } }, [[], ...labels.map(() => [])], target);
+    scales: { x: { time: xTime, range } } }, [[], ...labels.map(() => [])], target);
 }
 
 const KINDS = { autotune: 'autotune', signature: 'signature test', steptest: 'step test' };
