@@ -37,8 +37,8 @@ MAX_JOB_STEPS = 64
 #: The experiments the HMI runs on a valve, one at a time per valve, each as a :class:`Job`, and
 #: how the page names one.
 JOB_KINDS = {'autotune': 'an autotune', 'signature': 'a signature test', 'steptest': 'a step test'}
-#: The statuses a step test keeps of its valve (25 Hz: 80 s).
-MAX_RECORDED = 2000
+#: The statuses a step test keeps of its valve (25 Hz: 200 s, the slowest preset's whole test).
+MAX_RECORDED = 5000
 
 
 @dataclass(frozen=True)
