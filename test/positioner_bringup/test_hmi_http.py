@@ -350,6 +350,7 @@ def test_a_signature_shows_its_result_and_plot_and_is_kept_across_a_restart(tmp_
             status, answer = await write(client, csrf, 'signature', {'ramp_kpa_s': 50})
             assert status == 202, answer
             assert hmi.backend.calls == [('signature', '/valve_01', 50.0, 250.0)]  # the preset's
+            assert all(isinstance(value, float) for value in hmi.backend.calls[0][2:])
             for action, body in (('autotune', {}), ('signature', {}), ('setpoint', {'value': 5})):
                 status, answer = await write(client, csrf, action, body)
                 assert status == 409 and 'a signature test' in answer['error'], answer

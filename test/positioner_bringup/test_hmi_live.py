@@ -159,7 +159,9 @@ def test_a_write_protected_cell_refuses_with_its_own_reason(live, wait):
     assert bob.request(f'{api}/setpoint', {'value': 20.0})[0] == 200  # stays operable
 
 
-def test_an_autotune_cancelled_from_the_hmi_ends_as_cancelled_and_is_kept(live, wait):
+def test_an_autotune_and_a_signature_cancelled_from_the_hmi_end_as_cancelled_and_are_kept(
+    live, wait
+):
     url, valve, _plant = live(actuator='R1-400 Polna')  # its autotune takes about 20 s
     bob = Client(url)
     row_when(bob, valve, wait, lambda r: r['mode'] == 'auto' and r['actuator'])
@@ -180,3 +182,23 @@ def test_an_autotune_cancelled_from_the_hmi_ends_as_cancelled_and_is_kept(live, 
     kept = bob.request(f'{api}/history')[1]['autotunes']
     assert [a['success'] for a in kept] == [False]
     assert row_when(bob, valve, wait, lambda r: r['mode'] == 'auto')  # restored by the cell
+
+    # a signature at the default ramp (the supply over 60 s: minutes), cancelled once the cell
+    # has taken the controller to MANUAL for it
+    status, answer = bob.request(f'{api}/signature', {})
+    assert status == 202, answer
+    assert job()['kind'] == 'signature'
+    row_when(bob, valve, wait, lambda r: r['mode'] == 'manual')
+    assert bob.request(f'{api}/cancel', {})[0] == 200
+    assert wait(lambda: job()['state'] == 'done', 30.0), job()
+    result = job()['result']
+    assert not result['success'] and 'cancel' in result['message'], result
+    assert row_when(bob, valve, wait, lambda r: r['mode'] == 'auto')  # restored by the cell
+    [signature] = bob.request(f'{api}/history')[1]['signatures']
+    assert not signature['success'] and signature['friction_kpa'] is None
+    audit = [(a['action'], a['result'][:6]) for a in bob.request('/api/audit')[1]['audit']]
+    assert audit[-3:] == [
+        ('signature', 'starte'),
+        ('cancel', 'ok'),
+        ('signature result', 'failed'),
+    ]

@@ -373,7 +373,8 @@ class RosBackend:
                 if not result.done():
                     result.set_result(fields)
 
-            request = Signature.Request(ramp_kpa_s=ramp_kpa_s, area_cm2=area_cm2)
+            # floats: rclpy checks no field types by default, and an int here is a crash
+            request = Signature.Request(ramp_kpa_s=float(ramp_kpa_s), area_cm2=float(area_cm2))
             cell.result = result
             cell.signature.call_async(request).add_done_callback(answered)
             sent.set_result('')

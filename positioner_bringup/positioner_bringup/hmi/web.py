@@ -193,8 +193,9 @@ def error(status: int, reason: str) -> web.Response:
 
 def actuator_area_cm2(actuator: str) -> float:
     """The diaphragm area of the cell's actuator if it is a preset the HMI knows, else 0
-    (unknown: the signature's friction is then in kPa only)."""
-    return load_preset(actuator).area_cm2 if actuator in preset_names() else 0.0
+    (unknown: the signature's friction is then in kPa only); a float (Table 1 gives 400 for the
+    R1-400: an int in a float64 field of a request crashed rclpy's conversion)."""
+    return float(load_preset(actuator).area_cm2) if actuator in preset_names() else 0.0
 
 
 def finite(value: object, what: str, low: float = -math.inf, high: float = math.inf) -> float:
