@@ -1,6 +1,7 @@
 """`positioner hmi` over real HTTP on live cells, signed in from a users file: an operator's set
-point reaches the controller, an autotune is not an operator's, out_of_service refuses set points
-and experiments with the reason, and a write-protected cell's refusal comes back with its own."""
+point reaches the controller, an autotune, a signature or a step test is not an operator's, a step
+test needs AUTO, out_of_service refuses set points and experiments with the reason, and a
+write-protected cell's refusal comes back with its own."""
 
 from __future__ import annotations
 
@@ -107,22 +108,34 @@ def test_roles_and_out_of_service_on_a_live_cell(live, wait):
         {'result': 'ok', 'job': None},
     )
     assert row_when(ann, valve, wait, lambda r: r['command_pct'] == 30.0)
-    status, answer = ann.request(f'{api}/autotune', {'method': 'quick'})
-    assert status == 403 and 'needs the role engineer' in answer['error']
+    for action in ('autotune', 'signature', 'steptest'):
+        status, answer = ann.request(f'{api}/{action}', {})
+        assert status == 403 and 'needs the role engineer' in answer['error'], action
+    assert ann.request(f'{api}/mode', {'mode': 'manual'})[0] == 200
+    row_when(ann, valve, wait, lambda r: r['mode'] == 'manual')
+    status, answer = bob.request(f'{api}/steptest', {})
+    assert status == 409 and 'set the mode to auto' in answer['error'], answer
     assert ann.request(f'{api}/mode', {'mode': 'out_of_service'})[0] == 200
     row_when(ann, valve, wait, lambda r: r['mode'] == 'out_of_service')
     status, answer = ann.request(f'{api}/setpoint', {'value': 40.0})
     assert status == 409 and 'out_of_service' in answer['error']
-    status, answer = bob.request(f'{api}/autotune', {'method': 'quick'})
-    assert status == 409 and 'out_of_service' in answer['error']
+    for action in ('autotune', 'signature', 'steptest'):
+        status, answer = bob.request(f'{api}/{action}', {})
+        assert status == 409 and 'out_of_service' in answer['error'], action
     assert ann.request(f'{api}/mode', {'mode': 'auto'})[0] == 200
     audit = ann.request('/api/audit')[1]['audit']
     assert [(a['user'], a['action'], a['result'][:7]) for a in audit] == [
         ('ann', 'setpoint', 'ok'),
         ('ann', 'autotune', 'refused'),
+        ('ann', 'signature', 'refused'),
+        ('ann', 'steptest', 'refused'),
+        ('ann', 'mode', 'ok'),
+        ('bob', 'steptest', 'refused'),
         ('ann', 'mode', 'ok'),
         ('ann', 'setpoint', 'refused'),
         ('bob', 'autotune', 'refused'),
+        ('bob', 'signature', 'refused'),
+        ('bob', 'steptest', 'refused'),
         ('ann', 'mode', 'ok'),
     ]
     stop_processes([plant])  # the cell leaves the domain: its row goes
@@ -140,12 +153,15 @@ def test_a_write_protected_cell_refuses_with_its_own_reason(live, wait):
     assert status == 409 and answer['error'].startswith('write protected: setting mode'), answer
     status, answer = bob.request(f'{api}/settings', {'kp': 2.0})
     assert status == 409 and answer['error'].startswith('write protected: setting kp'), answer
-    status, answer = bob.request(f'{api}/autotune', {'method': 'quick'})
-    assert status == 409 and answer['error'].startswith('write protected:'), answer
+    for action in ('autotune', 'signature', 'steptest'):
+        status, answer = bob.request(f'{api}/{action}', {})
+        assert status == 409 and answer['error'].startswith('write protected:'), answer
     assert bob.request(f'{api}/setpoint', {'value': 20.0})[0] == 200  # stays operable
 
 
-def test_an_autotune_cancelled_from_the_hmi_ends_as_cancelled_and_is_kept(live, wait):
+def test_an_autotune_and_a_signature_cancelled_from_the_hmi_end_as_cancelled_and_are_kept(
+    live, wait
+):
     url, valve, _plant = live(actuator='R1-400 Polna')  # its autotune takes about 20 s
     bob = Client(url)
     row_when(bob, valve, wait, lambda r: r['mode'] == 'auto' and r['actuator'])
@@ -166,3 +182,23 @@ def test_an_autotune_cancelled_from_the_hmi_ends_as_cancelled_and_is_kept(live, 
     kept = bob.request(f'{api}/history')[1]['autotunes']
     assert [a['success'] for a in kept] == [False]
     assert row_when(bob, valve, wait, lambda r: r['mode'] == 'auto')  # restored by the cell
+
+    # a signature at the default ramp (the supply over 60 s: minutes), cancelled once the cell
+    # has taken the controller to MANUAL for it
+    status, answer = bob.request(f'{api}/signature', {})
+    assert status == 202, answer
+    assert job()['kind'] == 'signature'
+    row_when(bob, valve, wait, lambda r: r['mode'] == 'manual')
+    assert bob.request(f'{api}/cancel', {})[0] == 200
+    assert wait(lambda: job()['state'] == 'done', 30.0), job()
+    result = job()['result']
+    assert not result['success'] and 'cancel' in result['message'], result
+    assert row_when(bob, valve, wait, lambda r: r['mode'] == 'auto')  # restored by the cell
+    [signature] = bob.request(f'{api}/history')[1]['signatures']
+    assert not signature['success'] and signature['friction_kpa'] is None
+    audit = [(a['action'], a['result'][:6]) for a in bob.request('/api/audit')[1]['audit']]
+    assert audit[-3:] == [
+        ('signature', 'starte'),
+        ('cancel', 'ok'),
+        ('signature result', 'failed'),
+    ]
