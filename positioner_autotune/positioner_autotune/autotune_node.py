@@ -454,6 +454,10 @@ class AutotuneNode(Node):
 
         self._busy = threading.Lock()
         self._stopping = threading.Event()  # set by on_stop: whatever runs is cancelled
+        # For MATCH_TIMEOUT_S from its start the node's discovery may not have found the cell's
+        # other nodes yet (_discovery_wait_s), the simulator until it was first seen.
+        self._started_s = time.monotonic()
+        self._state_publisher_seen = False
         self._sampler = _Sampler(self.get_name(), self.get_namespace(), self.context)
         self._clock_source = receive_clock_on(
             self, self._sampler
@@ -627,7 +631,7 @@ class AutotuneNode(Node):
             values['actuator_state_age_s'] = f'{state_age_s:.3f}'
             no_state = state_age_s > self.get_parameter('stale_input_s').value
         else:
-            publishers = self.count_publishers(self._sampler.resolve_topic_name(STATE_TOPIC))
+            publishers = self._state_publishers(self._sampler.resolve_topic_name(STATE_TOPIC))
             values['actuator_state_publishers'] = str(publishers)
             no_state = publishers == 0
         if experiment is not None:
@@ -868,24 +872,35 @@ class AutotuneNode(Node):
                 client, timeout_s, ': is the actuator (simulator) serving its drive services?'
             )
 
+    def _state_publishers(self, topic: str) -> int:
+        """How many publishers of ``topic`` (actuator/state) this node's graph knows; remembers
+        that one was seen."""
+        publishers = self.count_publishers(topic)
+        self._state_publisher_seen = self._state_publisher_seen or publishers > 0
+        return publishers
+
     def _await_first_sample(self, stale_s: float) -> None:
         """Wait for a fresh actuator/state on the stream just subscribed to.
 
-        With no publisher on the graph the wait is ``stale_s``. A publisher on the graph gets
-        MATCH_TIMEOUT_S from the subscription on to deliver a first sample: discovery must run both
-        ways (this subscription can match the publisher before the publisher knows this reader, and
-        a best-effort writer sends only to the readers it knows), which on a loaded machine takes
-        longer than ``stale_input_s``. Once samples flow, ``stale_s`` is the limit again (the loop
-        of `_identify`).
+        With no publisher on the graph the wait is ``stale_s``, or, while this node has never seen
+        one, until MATCH_TIMEOUT_S after its start: a cell whose autotune is asked for as soon as
+        it is up (a loaded machine, seen in the suite) has a controller that already sees the
+        simulator and an autotune node whose discovery has not found it yet. A publisher on the
+        graph gets MATCH_TIMEOUT_S from the subscription on to deliver a first sample: discovery
+        must run both ways (this subscription can match the publisher before the publisher knows
+        this reader, and a best-effort writer sends only to the readers it knows), which on a
+        loaded machine takes longer than ``stale_input_s``. Once samples flow, ``stale_s`` is the
+        limit again (the loop of `_identify`).
         """
         sampler, started = self._sampler, time.monotonic()
         topic = sampler.resolve_topic_name(STATE_TOPIC)
+        alone_limit_s = stale_s if self._state_publisher_seen else self._discovery_wait_s(stale_s)
         alone_since = None  # since when no publisher has been on the graph
         while sampler.latest is None or time.monotonic() - sampler.latest_wall_s > stale_s:
             now = time.monotonic()
             if self._stopping.is_set():
                 raise AutotuneNodeError('the autotune node is stopping')
-            if self.count_publishers(topic):
+            if self._state_publishers(topic):
                 alone_since = None
                 if now - started >= max(MATCH_TIMEOUT_S, stale_s):
                     raise AutotuneNodeError(
@@ -895,9 +910,9 @@ class AutotuneNode(Node):
                     )
             else:
                 alone_since = now if alone_since is None else alone_since
-                if now - alone_since >= stale_s:
+                if now - alone_since >= alone_limit_s:
                     raise AutotuneNodeError(
-                        f'no actuator/state received within {stale_s:g} s: '
+                        f'no actuator/state received within {alone_limit_s:.3g} s: '
                         'is the actuator (simulator) running?'
                     )
             time.sleep(0.01)
@@ -964,10 +979,16 @@ class AutotuneNode(Node):
         if not result.successful:
             raise AutotuneNodeError(f'controller refused {sorted(values)}: {result.reason}')
 
+    def _discovery_wait_s(self, timeout_s: float) -> float:
+        """``timeout_s``, or, for a node started less than MATCH_TIMEOUT_S ago, until then: its
+        discovery may not have found the cell's other nodes yet (seen on a loaded machine: a cell
+        autotuned as soon as it was up failed with the controller's services not available)."""
+        return max(timeout_s, self._started_s + MATCH_TIMEOUT_S - time.monotonic())
+
     def _await_service(self, client, timeout_s: float, hint: str = '') -> None:
-        """Wait up to ``timeout_s`` for ``client``'s server; AutotuneNodeError naming the service
-        (its full name) if none."""
-        if not client.wait_for_service(timeout_sec=timeout_s):
+        """Wait up to ``timeout_s`` (:meth:`_discovery_wait_s`) for ``client``'s server;
+        AutotuneNodeError naming the service (its full name) if none."""
+        if not client.wait_for_service(timeout_sec=self._discovery_wait_s(timeout_s)):
             raise AutotuneNodeError(
                 f'service {self.resolve_service_name(client.srv_name)} not available{hint}'
             )

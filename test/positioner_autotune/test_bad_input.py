@@ -161,6 +161,10 @@ def test_no_actuator_on_the_graph_fails_the_autotune_after_stale_input_s_and_dri
         ),
         10,
     )
+    # the autotune node has seen the actuator (before it ever has, it waits for its discovery)
+    assert wait(
+        lambda: statuses and values_of(statuses[-1]).get('actuator_state_publishers') == '1', 15.0
+    ), statuses[-1:]
     bench.actuator.withdraw()
     # the autotune node itself sees no publisher any more (its diagnostics count them)
     assert wait(

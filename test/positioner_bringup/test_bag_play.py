@@ -255,6 +255,9 @@ def fresh_domain_env() -> dict[str, str]:
     return {**os.environ, 'ROS_DOMAIN_ID': str(other)}
 
 
+# alone: a replay of best-effort 400 Hz streams into a live recorder; beside two busy workers and a
+# busy loop the re-recorded experiment came out incomplete once
+@pytest.mark.alone
 def test_an_autotune_replayed_into_a_fresh_domain_and_recorded_again_analyses_the_same(
     tmp_path, probe, wait
 ):
