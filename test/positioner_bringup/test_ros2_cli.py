@@ -142,7 +142,9 @@ def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
         lambda msg: seen.update(s.name.split(':')[0] for s in msg.status),
         QoSProfile(depth=50),
     )
-    assert wait(lambda: {f'{namespace}/{name}' for name in NODES} <= seen, 20.0), seen
+    # 60 s: on a loaded machine (a clean clone's suite, one worker building the upstream CLI) the
+    # controller's first diagnostics after this subscription were not seen within 20 s once
+    assert wait(lambda: {f'{namespace}/{name}' for name in NODES} <= seen, 60.0), seen
 
     done = ros2cli.run(
         'service',

@@ -14,6 +14,7 @@ from __future__ import annotations
 import concurrent.futures
 import queue
 import threading
+import time
 from collections.abc import Callable
 
 import rclpy
@@ -54,6 +55,8 @@ DISCOVERY_PERIOD_S = 1.0
 #: newest state: 50 Hz, which the trend decimates to STATE_PERIOD_S.
 TICK_PERIOD_S = 0.02
 REQUEST_QUEUE = 64
+#: How long a request waits for the signature services of a cell whose clients it just made.
+SIGNATURE_DISCOVERY_S = 5.0
 #: A watched valve's 400 Hz state is polled, never called back: a reader of depth 1 keeps the
 #: newest, so the HMI handles 50 states a second whatever the rate (a callback per state cost the
 #: HMI 20 % of a core more).
@@ -101,13 +104,26 @@ class _Cell:
             SetParameters, f'{base}/{CONTROLLER_NODE}/set_parameters'
         )
         self.autotune = ActionClient(node, Autotune, f'{base}/{AUTOTUNE}')
-        self.signature = node.create_client(Signature, f'{base}/{SIGNATURE_SERVICE}')
-        self.signature_cancel = node.create_client(Trigger, f'{base}/{SIGNATURE_CANCEL_SERVICE}')
+        # Made when first asked for and kept: two idle clients a cell cost the HMI a third more
+        # CPU with 8 cells (6.2 -> 9.3-9.9 % of a core, bench_hmi.py).
+        self.signature = self.signature_cancel = None
         self.goal_handle = None
         #: the result of the experiment the HMI runs on the cell (autotune or signature)
         self.result: concurrent.futures.Future | None = None
         self.state = None
         self._plant = plant
+
+    def signature_clients(self) -> float:
+        """Make the signature and cancel clients if not yet; how long a request may wait for
+        them to be discovered (SIGNATURE_DISCOVERY_S if just made, else 0)."""
+        if self.signature is not None:
+            return 0.0
+        base = self.namespace.rstrip('/')
+        self.signature = self.node.create_client(Signature, f'{base}/{SIGNATURE_SERVICE}')
+        self.signature_cancel = self.node.create_client(
+            Trigger, f'{base}/{SIGNATURE_CANCEL_SERVICE}'
+        )
+        return SIGNATURE_DISCOVERY_S
 
     def watch(self, watched: bool) -> None:
         """Subscribe the 400 Hz state while anyone watches this valve, and only then."""
@@ -139,8 +155,9 @@ class _Cell:
             self.state.destroy()
         self.node.destroy_publisher(self.command)
         self.node.destroy_client(self.parameters)
-        self.node.destroy_client(self.signature)
-        self.node.destroy_client(self.signature_cancel)
+        for client in (self.signature, self.signature_cancel):
+            if client is not None:
+                self.node.destroy_client(client)
         self.autotune.destroy()
 
 
@@ -163,6 +180,9 @@ class RosBackend:
         self._executor = EXECUTORS['events'](self._context)
         self._executor.add_node(self.node)
         self._cells: dict[str, _Cell] = {}
+        # requests waiting, each tick, for a client just made to be discovered: (work, future); at
+        # most REQUEST_QUEUE, as the queue they came from
+        self._waiting: list[tuple[Callable, concurrent.futures.Future]] = []
         # valve pages open per cell: counted in the loop's thread, acted on in the ROS thread
         self._watchers: dict[str, int] = {}
         self._watchers_lock = threading.Lock()
@@ -215,16 +235,23 @@ class RosBackend:
         for namespace, cell in self._cells.items():
             cell.watch(namespace in watched)
             cell.take_state()
+        waiting, self._waiting = self._waiting, []
+        for work, future in waiting:
+            self._run(work, future)
         while True:
             try:
                 work, future = self._requests.get_nowait()
             except queue.Empty:
                 return
-            try:
-                work(future)
-            except Exception as err:  # noqa: BLE001 - answered to the page, not raised in the executor
-                if not future.done():
-                    future.set_result(f'the HMI could not do it: {type(err).__name__}: {err}')
+            self._run(work, future)
+
+    @staticmethod
+    def _run(work: Callable[[concurrent.futures.Future], None], future) -> None:
+        try:
+            work(future)
+        except Exception as err:  # noqa: BLE001 - answered to the page, not raised in the executor
+            if not future.done():
+                future.set_result(f'the HMI could not do it: {type(err).__name__}: {err}')
 
     def _submit(self, work: Callable[[concurrent.futures.Future], None]):
         """Run ``work(future)`` in the ROS thread; the future it answers."""
@@ -251,6 +278,27 @@ class RosBackend:
             future.set_result(missing)
             return None
         return cell
+
+    def _signature_work(self, namespace: str, ready, missing: str, then) -> Callable:
+        """A request's work that needs the cell's signature clients: ``then(cell, future)`` once
+        ``ready(cell)``, checked each tick for up to SIGNATURE_DISCOVERY_S after the clients were
+        made (a client is discovered a moment after it is made); else ``missing``."""
+        deadline: list[float] = []
+
+        def work(future) -> None:
+            cell = self._cell(namespace, future)
+            if cell is None:
+                return
+            if not deadline:
+                deadline.append(time.monotonic() + cell.signature_clients())
+            if ready(cell):
+                then(cell, future)
+            elif time.monotonic() < deadline[0] and len(self._waiting) < REQUEST_QUEUE:
+                self._waiting.append((work, future))
+            else:
+                future.set_result(missing)
+
+        return work
 
     # --- Backend
     def publish_setpoint(self, namespace: str, value: float) -> concurrent.futures.Future:
@@ -379,31 +427,31 @@ class RosBackend:
             cell.signature.call_async(request).add_done_callback(answered)
             sent.set_result('')
 
-        return self._experiment(
+        result: concurrent.futures.Future = concurrent.futures.Future()
+        work = self._signature_work(
             namespace,
             lambda c: c.signature.service_is_ready(),
             f'no signature service at {namespace}/{SIGNATURE_SERVICE}',
-            begin,
+            lambda cell, sent: begin(cell, sent, result),
         )
+        return self._submit(work), result
 
     def cancel_signature(self, namespace: str) -> concurrent.futures.Future:
-        def work(future):
-            cell = self._cell(
-                namespace,
-                future,
-                lambda c: c.signature_cancel.service_is_ready(),
-                f'no signature cancel service at {namespace}/{SIGNATURE_CANCEL_SERVICE}',
-            )
-            if cell is None:
-                return
-
+        def cancel(cell: _Cell, future) -> None:
             def answered(call) -> None:
                 response = call.result()
                 future.set_result('' if response.success else response.message)
 
             cell.signature_cancel.call_async(Trigger.Request()).add_done_callback(answered)
 
-        return self._submit(work)
+        return self._submit(
+            self._signature_work(
+                namespace,
+                lambda c: c.signature_cancel.service_is_ready(),
+                f'no signature cancel service at {namespace}/{SIGNATURE_CANCEL_SERVICE}',
+                cancel,
+            )
+        )
 
     def watch_state(self, namespace: str, watching: bool) -> None:
         with self._watchers_lock:
