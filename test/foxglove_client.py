@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 import struct
 import time
 
@@ -14,6 +15,15 @@ SUBPROTOCOL = 'foxglove.sdk.v1'
 MESSAGE_DATA = 1
 #: The opcodes of a binary service call (client to server) and of its answer (server to client).
 SERVICE_CALL_REQUEST, SERVICE_CALL_RESPONSE = 2, 3
+
+
+def listening(port: int) -> bool:
+    """Whether a server accepts connections on 127.0.0.1:``port`` now."""
+    try:
+        socket.create_connection(('127.0.0.1', port), timeout=1.0).close()
+    except OSError:
+        return False
+    return True
 
 
 class Client:

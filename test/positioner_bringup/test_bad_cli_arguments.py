@@ -98,6 +98,10 @@ def test_a_value_of_the_wrong_form_is_an_argparse_error(capsys, argv, message):
             "positioner cell: namespace '1st_valve' is not a ROS namespace",
         ),
         (
+            ['cell', '-n', '1st_valve', '--foxglove'],
+            "positioner cell: namespace '1st_valve' is not a ROS namespace",
+        ),
+        (
             ['autotune', '-n', 'valve 01!'],
             "positioner autotune: namespace 'valve 01!' is not a ROS namespace",
         ),

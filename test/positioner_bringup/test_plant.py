@@ -3,6 +3,7 @@ cell of its own."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -11,10 +12,12 @@ import uuid
 
 import numpy as np
 import pytest
+from foxglove_client import Client, listening
 from rclpy.qos import qos_profile_sensor_data
 
 from positioner_bringup.cell import plant_nodes
 from positioner_bringup.errors import CellError
+from positioner_bringup.foxglove_bridge import DEFAULT_PORT
 from positioner_bringup.errors import PlantError
 from positioner_bringup.plant import cells_from_count, cells_from_file
 from positioner_msgs.msg import ActuatorState
@@ -25,6 +28,7 @@ from positioner_runtime.names import (
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
     DRIVE_TOPIC,
+    FOXGLOVE_NODE,
     SIM_NODE,
     STATE_TOPIC,
     STATUS_TOPIC,
@@ -352,11 +356,22 @@ def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
     assert f'plant of 3 cells running: {", ".join(names)}' in output
 
 
-def test_plant_cells_n_names_them_valve_01_to_n(probe, wait):
-    process = start_plant('--cells', '2', '--actuators', 'AT63SR5 Air Torque')
+def test_plant_cells_n_names_them_valve_01_to_n_and_foxglove_serves_them_all(probe, wait):
+    process = start_plant('--cells', '2', '--actuators', 'AT63SR5 Air Torque', '--foxglove')
     try:
         expected = {(node, f'/valve_0{k}') for k in (1, 2) for node in CELL_NODES}
+        expected.add((FOXGLOVE_NODE, '/'))  # one server for the plant, on the default port
         assert wait(lambda: expected <= set(probe.get_node_names_and_namespaces()), 60.0)
+        topics = {f'/valve_0{k}/{STATE_TOPIC}' for k in (1, 2)}
+
+        async def advertised() -> dict:
+            async with Client(DEFAULT_PORT) as client:
+                await client.until(lambda _message: topics <= client.channels.keys(), 60.0)
+                return client.channels
+
+        assert wait(lambda: listening(DEFAULT_PORT), 30.0), f'nothing listens on {DEFAULT_PORT}'
+        channels = asyncio.run(advertised())
+        assert {channels[t]['schemaName'] for t in topics} == {'positioner_msgs/msg/ActuatorState'}
     finally:
         output = stop_plant(process)
     assert process.returncode == 0, output

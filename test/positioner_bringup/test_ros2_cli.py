@@ -20,7 +20,7 @@ import uuid
 import pytest
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from foxglove_client import Client
+from foxglove_client import Client, listening
 from polling import wait_for
 from rclpy.qos import QoSProfile
 
@@ -53,14 +53,6 @@ def free_port() -> int:
     with socket.socket() as probe_socket:
         probe_socket.bind(('127.0.0.1', 0))
         return probe_socket.getsockname()[1]
-
-
-def listening(port: int) -> bool:
-    try:
-        socket.create_connection(('127.0.0.1', port), timeout=1.0).close()
-    except OSError:
-        return False
-    return True
 
 
 @pytest.fixture(scope='module', params=list(LAYOUTS))

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from positioner_bringup.cell import Cell, NodeSpec, cell_nodes, namespace_path, plant_nodes
 from positioner_bringup.errors import CellError
 from positioner_bringup.errors import CommandError
+from positioner_bringup.foxglove_bridge import DEFAULT_HOST, DEFAULT_PORT
 from positioner_bringup.commands.actuator_options import (
     actuator_node_parameters,
     add_actuator_options,
@@ -47,18 +48,38 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_storage_option(parser)
     add_write_protect_option(parser)
-    parser.add_argument(
-        '--foxglove',
-        action='store_true',
-        help='also serve the cell to the Foxglove app on ws://127.0.0.1:8765, read only (as '
-        '`positioner foxglove -n NAMESPACE` does)',
-    )
+    add_foxglove_option(parser, 'the cell', '`positioner foxglove -n NAMESPACE`')
     parser.add_argument(
         '--process-per-node',
         action='store_true',
         help='each node its own process (default: the three nodes in one process)',
     )
     parser.set_defaults(run=run)
+
+
+def add_foxglove_option(parser: argparse.ArgumentParser, what: str, as_command: str) -> None:
+    """``--foxglove`` of ``cell`` and ``plant``: also serve ``what`` to the Foxglove app."""
+    parser.add_argument(
+        '--foxglove',
+        action='store_true',
+        help=f'also serve {what} to the Foxglove app on ws://{DEFAULT_HOST}:{DEFAULT_PORT}, read '
+        f'only (as {as_command} does)',
+    )
+
+
+def foxglove_nodes(enabled: bool, namespace: str) -> list[NodeSpec]:
+    """The Foxglove server of ``--foxglove`` (none without it), showing ``namespace``'s topics
+    ('' the domain's): a process of its own, as the recorder is."""
+    if not enabled:
+        return []
+    return [
+        NodeSpec(
+            'positioner_bringup',
+            'foxglove_bridge',
+            {'namespace': namespace},
+            follows_sim_time=False,
+        )
+    ]
 
 
 def add_write_protect_option(parser: argparse.ArgumentParser) -> None:
@@ -107,23 +128,11 @@ def run(args: argparse.Namespace) -> int:
         'write_protect': args.write_protect,
     }
     actuator = actuator_node_parameters(args)
-    # The Foxglove server of this cell, a process of its own as the recorder is.
-    foxglove = (
-        [
-            NodeSpec(
-                'positioner_bringup',
-                'foxglove_bridge',
-                {'namespace': namespace_path(args.namespace)},
-                follows_sim_time=False,
-            )
-        ]
-        if args.foxglove
-        else []
-    )
 
     def make_cell() -> (
         Cell
     ):  # run_until_stopped reports a namespace ROS refuses (CellError), in either layout
+        foxglove = foxglove_nodes(args.foxglove, namespace_path(args.namespace))
         if args.process_per_node:
             return Cell(
                 cell_nodes(actuator, **options) + foxglove,

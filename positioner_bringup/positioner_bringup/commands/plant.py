@@ -8,7 +8,12 @@ from pathlib import Path
 
 from positioner_bringup.cell import Cell, plant_nodes
 from positioner_bringup.errors import CommandError
-from positioner_bringup.commands.cell import add_write_protect_option, run_until_stopped
+from positioner_bringup.commands.cell import (
+    add_foxglove_option,
+    add_write_protect_option,
+    foxglove_nodes,
+    run_until_stopped,
+)
 from positioner_bringup.commands.record import add_storage_option
 from positioner_bringup.errors import PlantError
 from positioner_bringup.plant import cells_from_count, cells_from_file
@@ -62,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_storage_option(parser)
     add_write_protect_option(parser)
+    add_foxglove_option(parser, "every cell (the domain's topics)", '`positioner foxglove`')
     parser.set_defaults(run=run)
 
 
@@ -107,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
                 kinds=kinds,
                 write_protect=args.write_protect,
             )
+            + foxglove_nodes(args.foxglove, '')
         ),
         lambda plant: (
             f'plant of {len(cells)} cells running: {", ".join(cells)}; processes: '
