@@ -458,24 +458,49 @@ def test_identify_fails_when_supply_is_lost_before_the_charge():
     np.testing.assert_allclose(plant.t_s, QUIET_S + 3.0, atol=0.1)  # quiet_s, then supply_check_s
 
 
-def run_remote(plant: Plant, late_s: Callable[[Identifier, int], float]) -> Identifier:
-    """Drive an Identifier through an actuator that reports its drive source and applies each
-    request at the next sample, or ``late_s(identifier, charges)`` late (charges: the charge
-    requests so far)."""
+def run_linked(
+    plant: Plant,
+    *,
+    late_s: Callable[[Identifier, int], float] = lambda _identifier, _charges: 0.0,
+    bunch: Callable[[Identifier, int], int] = lambda _identifier, _tries: 1,
+    lose: Callable[[Identifier, Plant, int], bool] = lambda _identifier, _plant, _tries: False,
+) -> Identifier:
+    """Drive an Identifier through a link to ``plant``, which reports its drive source.
+
+    A request goes out when the reading that asks for it is delivered and is applied from the
+    next sample on, as the simulator's services apply it, or a charge ``late_s(identifier,
+    charges)`` late (charges: the charge requests so far).
+    ``bunch(identifier, tries)`` (tries: the step-7 charges asked for so far) is how many readings
+    the link holds back and then delivers at once.
+    ``lose(identifier, plant, tries)`` drops the reading just taken.
+    """
     identifier = Identifier()
     pending = [(0, identifier.start(0.0))]
-    charges = k = 0
+    held: list[tuple[float, float, float, bool]] = []
+    charges = tries = k = 0
     while not identifier.done and plant.t_s < 100.0:
         k += 1
         t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
         charging = plant.drive is DriveRequest.CHARGE  # in force over the period just simulated
         while pending and pending[0][0] <= k:
             plant.apply(pending.pop(0)[1])
-        request = identifier.update(t_s, travel_mm, pressure_kpa, charging)
-        if request is not None:
-            charges += request is DriveRequest.CHARGE
-            late = request is DriveRequest.CHARGE and late_s(identifier, charges) or 0.0
-            pending.append((k + max(1, round(late / PERIOD_S)), request))
+        if lose(identifier, plant, tries):
+            continue
+        held.append((t_s, travel_mm, pressure_kpa, charging))
+        if len(held) < bunch(identifier, tries):
+            continue
+        for sample in held:
+            step = identifier.step
+            request = identifier.update(*sample)
+            if request is not None:
+                charge = request is DriveRequest.CHARGE
+                charges += charge
+                tries += charge and step == Step.DISCHARGE_TO_5
+                late = charge and late_s(identifier, charges) or 0.0
+                pending.append((k + max(1, round(late / PERIOD_S)), request))
+            if identifier.done:
+                break
+        held.clear()
     for _, request in pending:  # the release
         plant.apply(request)
     return identifier
@@ -490,8 +515,8 @@ def test_the_supply_is_judged_from_when_the_actuator_reports_the_charge_in_force
             2.0 * IdentificationConfig().supply_check_s if identifier.step == Step.FIND_X2 else 0.0
         )
 
-    assert run_remote(plant_for(0.24, 0.28), step_3_late).result is not None
-    lost = run_remote(plant_for(0.24, 0.28, supply_kpa=0.0), step_3_late)
+    assert run_linked(plant_for(0.24, 0.28), late_s=step_3_late).result is not None
+    lost = run_linked(plant_for(0.24, 0.28, supply_kpa=0.0), late_s=step_3_late)
     assert lost.error.reason is FailureReason.SUPPLY_LOST and 'in 3.0' in str(lost.error), (
         lost.error
     )
@@ -667,6 +692,19 @@ FULL_REQUESTS = [
 ]
 
 
+def repeated(n: int) -> list[DriveRequest]:
+    """The requests of a run whose steps 6-7 were run ``n`` times more."""
+    return (
+        FULL_REQUESTS[:-1]
+        + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * n
+        + [DriveRequest.RELEASE]
+    )
+
+
+def requests(plant: Plant) -> list[DriveRequest]:
+    return [request for _, request, _ in plant.requests]
+
+
 @pytest.mark.parametrize('late_charges', [1, 2, 3])
 def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_kept(late_charges):
     """A loaded host now and then applies a request tens of ms late: the stem discharges below 5 %
@@ -677,15 +715,11 @@ def test_a_step_7_charge_that_came_late_is_timed_again_and_the_most_timely_one_k
     plant = plant_for(
         0.11, 0.25
     )  # AT63SR5's time constants: 40 ms late add about 10 % to its T_up
-    identifier = run_remote(
-        plant, lambda _, charges: 0.04 if 2 <= charges <= 1 + late_charges else 0.0
+    identifier = run_linked(
+        plant, late_s=lambda _, charges: 0.04 if 2 <= charges <= 1 + late_charges else 0.0
     )
     retries = min(late_charges, config.late_charge_retries)
-    assert [request for _, request, _ in plant.requests] == (
-        FULL_REQUESTS[:-1]
-        + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * retries
-        + [DriveRequest.RELEASE]
-    )
+    assert requests(plant) == repeated(retries)
     if late_charges <= config.late_charge_retries:  # the last charge was timely: its T_up is kept
         np.testing.assert_allclose(
             identifier.result.t_up_s, plant.true_t_up_s(), atol=1.5 * PERIOD_S
@@ -934,62 +968,6 @@ def test_an_unknown_method_is_refused_naming_the_valid_ones():
 # so the charge it asks for at the 5 % crossing lands late; and as readings missing at the charge
 # (a simulator that dropped steps, a queue that overflowed). The plant runs on regardless, as the
 # actuator does (full.charge_doubt).
-def repeated(n: int) -> list[DriveRequest]:
-    """The requests of a run whose steps 6-7 were run ``n`` times more."""
-    return (
-        FULL_REQUESTS[:-1]
-        + [DriveRequest.DISCHARGE, DriveRequest.CHARGE] * n
-        + [DriveRequest.RELEASE]
-    )
-
-
-def run_linked(
-    plant: Plant,
-    *,
-    bunch: Callable[[Identifier, int], int] = lambda _identifier, _tries: 1,
-    lose: Callable[[Identifier, Plant, int], bool] = lambda _identifier, _plant, _tries: False,
-) -> Identifier:
-    """Drive an Identifier through a link to ``plant``, which reports its drive source.
-
-    ``bunch(identifier, tries)`` (tries: the step-7 charges asked for so far) is how many readings
-    the link holds back and then delivers at once; a request goes out when the reading that asks
-    for it is delivered and is applied from the next sample on, as the simulator's services apply
-    it.
-    ``lose(identifier, plant, tries)`` drops the reading just taken.
-    """
-    identifier = Identifier()
-    pending = [(0, identifier.start(0.0))]
-    held: list[tuple[float, float, float, bool]] = []
-    tries = k = 0
-    while not identifier.done and plant.t_s < 100.0:
-        k += 1
-        t_s, travel_mm, pressure_kpa = plant.advance(PERIOD_S)
-        charging = plant.drive is DriveRequest.CHARGE  # in force over the period just simulated
-        while pending and pending[0][0] <= k:
-            plant.apply(pending.pop(0)[1])
-        if lose(identifier, plant, tries):
-            continue
-        held.append((t_s, travel_mm, pressure_kpa, charging))
-        if len(held) < bunch(identifier, tries):
-            continue
-        for sample in held:
-            step = identifier.step
-            request = identifier.update(*sample)
-            if request is not None:
-                tries += request is DriveRequest.CHARGE and step == Step.DISCHARGE_TO_5
-                pending.append((k + 1, request))
-            if identifier.done:
-                break
-        held.clear()
-    for _, request in pending:  # the release
-        plant.apply(request)
-    return identifier
-
-
-def requests(plant: Plant) -> list[DriveRequest]:
-    return [request for _, request, _ in plant.requests]
-
-
 def bunched_near_5_percent(size: int, late_tries: int) -> Callable[[Identifier, int], int]:
     """Readings in bunches of ``size`` while step 6 runs toward 5 %, for the first ``late_tries``
     step-7 charges: the 5 % crossing reaches the identifier up to ``size`` periods late."""

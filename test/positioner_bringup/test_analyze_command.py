@@ -169,19 +169,22 @@ def test_analyze_never_draws_over_or_into_the_bag_it_reads_even_forced(bag, caps
     assert {path.name: path.read_bytes() for path in copied.iterdir()} == before
 
 
-@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
-def test_a_bag_the_recorders_writer_compressed_analyses_like_the_plain_one(
-    bag, capsys, tmp_path, storage
-):
-    compressed = tmp_path / 'zstd'
-    with (
-        AnyReader([bag]) as reader,
-        BagWriter(compressed, storage=storage, compress=True) as writer,
-    ):
+def rewritten(bag, target, **writer_options):
+    """``target``: every message of ``bag`` written again by the recorder's BagWriter with
+    ``writer_options`` (storage, compression, splitting)."""
+    with AnyReader([bag]) as reader, BagWriter(target, **writer_options) as writer:
         for connection in reader.connections:
             writer.add_topic(connection.topic, connection.msgtype)
         for connection, timestamp_ns, raw in reader.messages():
             writer.write(connection.topic, raw, timestamp_ns)
+    return target
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_bag_the_recorders_writer_compressed_analyses_like_the_plain_one(
+    bag, capsys, tmp_path, storage
+):
+    compressed = rewritten(bag, tmp_path / 'zstd', storage=storage, compress=True)
     plain, packed = analyze_json(capsys, str(bag)), analyze_json(capsys, str(compressed))
     assert {**packed, 'bag': None} == {**plain, 'bag': None}
 
@@ -190,15 +193,9 @@ def test_a_bag_the_recorders_writer_compressed_analyses_like_the_plain_one(
 def test_a_bag_the_writer_split_analyses_as_one_recording_like_the_one_file_bag(
     bag, capsys, tmp_path, storage
 ):
-    split = tmp_path / 'split'
-    with (
-        AnyReader([bag]) as reader,
-        BagWriter(split, storage=storage, compress=True, max_file_duration_s=2.0) as writer,
-    ):
-        for connection in reader.connections:
-            writer.add_topic(connection.topic, connection.msgtype)
-        for connection, timestamp_ns, raw in reader.messages():
-            writer.write(connection.topic, raw, timestamp_ns)
+    split = rewritten(
+        bag, tmp_path / 'split', storage=storage, compress=True, max_file_duration_s=2.0
+    )
     files = sorted(path.name for path in split.iterdir() if path.name != 'metadata.yaml')
     assert len(files) >= 5 and f'split_0.{"mcap" if storage == "mcap" else "db3"}' in files
     plain, parts = analyze_json(capsys, str(bag)), analyze_json(capsys, str(split))
