@@ -1,8 +1,9 @@
 """Many cells on one machine: N cells, all autotuned at once.
 
-The cells run as `positioner plant` runs them (``--runner plant``: one plant_host process per node
-kind, or with ``--hosts K`` K plant_host processes of whole cells) or as N `positioner cell
---process-per-node` (``--runner cells``: three processes per cell). For each N: the worst
+The cells run as `positioner plant` runs them (``--runner plant``: plant_host processes of whole
+cells, one per core or ``--hosts K``, or with ``--by-kind`` one per node kind) or as N
+`positioner cell --process-per-node` (``--runner cells``: three processes per cell). For each N:
+the worst
 controller's control rate and missed cycles (from each controller's 1 Hz /diagnostics, over the
 window that starts with the autotunes), how many autotunes succeeded and their T_up against Table
 2, the CPU of the cells' processes (per cent of one core) idle (``--idle`` seconds before the
@@ -13,8 +14,8 @@ trips. N = 1 is the baseline: CPU per cell relative to it shows how the cost gro
 means: every controller at >= 396 cycles/s with < 1 % missed cycles, no fail-safe trip, and every
 autotune succeeding with T_up within 3 % of Table 2.
 
-    python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells] [--hosts K]
-        [--window 12] [--idle 6] [--actuator NAME] [--autogroup-nice N]
+    python benchmarks/bench_many_cells.py [--counts 1,2,4,8,12] [--runner plant|cells]
+        [--hosts K | --by-kind] [--window 12] [--idle 6] [--actuator NAME] [--autogroup-nice N]
 
 On a machine others share, Linux's autogroups give every session an equal share of the CPU
 whatever its processes' nice values, and each node process of a cell is a session of its own: the
@@ -183,6 +184,7 @@ def measure(
     window_s: float,
     runner: str,
     hosts: int | None,
+    by_kind: bool,
     idle_s: float,
     autogroup_nice: int | None = None,
 ) -> dict[str, float]:
@@ -190,7 +192,8 @@ def measure(
     namespaces = [f'valve_{tag}_{k:02d}' for k in range(1, count + 1)]
     probe = Probe(namespaces)
     if runner == 'plant':
-        cells = [Cell(plant_nodes({ns: {'actuator': actuator} for ns in namespaces}, hosts=hosts))]
+        plant = {ns: {'actuator': actuator} for ns in namespaces}
+        cells = [Cell(plant_nodes(plant, hosts=hosts, by_kind=by_kind))]
     else:
         cells = [Cell(cell_nodes({'actuator': actuator}), namespace=ns) for ns in namespaces]
     try:
@@ -287,15 +290,21 @@ def main() -> None:
         '--runner',
         choices=('plant', 'cells'),
         default='plant',
-        help='plant: one process per node kind (positioner plant); cells: three per cell '
-        '(positioner cell)',
+        help="plant: positioner plant's hosts (below); cells: three processes per cell "
+        '(positioner cell --process-per-node)',
     )
-    parser.add_argument(
+    layout = parser.add_mutually_exclusive_group()
+    layout.add_argument(
         '--hosts',
         type=int,
         default=None,
         metavar='K',
-        help='with --runner plant: K processes of whole cells (default: one per node kind)',
+        help='with --runner plant: K processes of whole cells (default: one per core)',
+    )
+    layout.add_argument(
+        '--by-kind',
+        action='store_true',
+        help='with --runner plant: one process per node kind (positioner plant --by-kind)',
     )
     parser.add_argument(
         '--window', type=float, default=12.0, help='seconds measured from the autotune requests'
@@ -322,7 +331,14 @@ def main() -> None:
     load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
     print(
         f'{os.cpu_count()} cores, load average {load}; runner {args.runner}'
-        f'{f" in {args.hosts} hosts of whole cells" if args.hosts else ""}; every cell: '
+        + (
+            ''
+            if args.runner != 'plant'
+            else ' by node kind'
+            if args.by_kind
+            else f' in {args.hosts or "one per core"} hosts of whole cells'
+        )
+        + '; every cell: '
         'actuator_sim, '
         f'positioner_controller, positioner_autotune ({args.actuator}, Table 2 T_up '
         f'{next(p.t_up_s for p in preset_table() if p.name == args.actuator):g} s), all '
@@ -345,6 +361,7 @@ def main() -> None:
             args.window,
             args.runner,
             args.hosts,
+            args.by_kind,
             args.idle,
             args.autogroup_nice,
         )

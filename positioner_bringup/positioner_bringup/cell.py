@@ -176,10 +176,20 @@ def params_file(kind: str) -> str:
     return next(node.params_file for node in cell_nodes({}) if node.executable == kind)
 
 
+def whole_cell_hosts(cell_count: int) -> int:
+    """How many hosts of whole cells a plant gets by default: one per core, as the cells go.
+
+    A host runs its cells' loops one after the other in one thread, handed over in-process, so
+    a core per host keeps them off each other's interpreter lock (docs/performance.md, "Many
+    cells on one machine")."""
+    return max(1, min(os.cpu_count() or 1, cell_count))
+
+
 def plant_nodes(
     cells: dict[str, dict[str, object]],
     *,
     hosts: int | None = None,
+    by_kind: bool = False,
     kinds: Sequence[str] | None = None,
     real_time_factor: float = 1.0,
     use_sim_time: bool = False,
@@ -191,16 +201,23 @@ def plant_nodes(
     """The processes of a plant: ``plant_host`` processes hosting the nodes of its cells.
 
     ``cells`` maps each namespace to its actuator_sim parameters (as :func:`cell_nodes` takes
-    them), so each hosted node has the parameters it would have in a cell of its own. ``hosts``
-    None: one host per node kind, hosting that node of every cell; ``hosts`` K: K hosts of whole
-    cells, the cells dealt out in turn, so that a cell's 400 Hz state and drive stay within one
-    process. ``kinds`` (executable names) keeps only those nodes: the plant's share of one machine
-    when the others run the rest. With ``record``, one recorder takes every cell's topics into one
-    bag. ``params_files`` (kind -> path) replaces config/'s params file of those kinds.
-    ``write_protect`` starts every node write protected.
+    them), so each hosted node has the parameters it would have in a cell of its own. The cells
+    are dealt out in turn to ``hosts`` hosts of whole cells (default: :func:`whole_cell_hosts`), so
+    that a cell's 400 Hz state and drive stay within one process and its simulator hands each
+    state to its controller there (positioner_runtime.handover): the cheapest layout, and a host
+    that dies takes only its own cells. ``by_kind``: one host per node kind instead, hosting that
+    node of every cell. ``kinds`` (executable names) keeps only those nodes, by kind unless
+    ``hosts`` is given: the plant's share of one machine when the others run the rest. With
+    ``record``, one recorder takes every cell's topics into one bag. ``params_files`` (kind ->
+    path) replaces config/'s params file of those kinds. ``write_protect`` starts every node write
+    protected.
     """
     if hosts is not None and hosts < 1:
         raise CellError(f'a plant needs at least one host, got {hosts}')
+    if by_kind and hosts is not None:
+        raise CellError('a plant is hosted by node kind or in hosts of whole cells, not both')
+    if hosts is None and not by_kind and kinds is None:
+        hosts = whole_cell_hosts(len(cells))
     per_cell = {
         namespace: cell_nodes(
             actuator,

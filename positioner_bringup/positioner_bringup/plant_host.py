@@ -3,9 +3,10 @@
 A cell costs most of its CPU in what each process carries besides its node: a DDS participant with
 its discovery and receive threads, an executor, an interpreter, and a wake-up of a receive thread
 for every message that crosses from one process to another. A plant host pays the first once for
-all its cells; hosting whole cells also saves the last, as the middleware hands a message to a
-reader of the same process in the writer's own thread: the 400 Hz state and drive never leave the
-process. Each hosted node is still the node a cell runs, under the cell's namespace, with the same
+all its cells; hosting whole cells also saves the last, as the 400 Hz state and drive never leave
+the process, and each simulator hands its states to its cell's controller directly, one wake-up
+of the executor for all the host's cells a period (:mod:`positioner_runtime.handover`). Each
+hosted node is still the node a cell runs, under the cell's namespace, with the same
 name, topics, services, actions and parameters: its kind's params file (config/'s, or the one
 ``--params KIND FILE`` names) and the cell's own overrides (``--cell NAMESPACE JSON``, the JSON an
 object of kind -> that node's parameters).
@@ -15,8 +16,8 @@ object of kind -> that node's parameters).
 
 Each node spins on its kind's executor (``EXECUTOR`` in its node module: the events executor for
 simulators and controllers, a multi-threaded one with a thread per autotune for autotunes), one per
-kind of executor, and the simulators share what their ``HOST_SHARED`` gives (one sensor clock
-thread).
+kind of executor, and the nodes of a kind share what its ``HOST_SHARED`` gives (the simulators
+one sensor clock thread, with the controllers the handover of the states).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from rclpy.node import Node
 
 from positioner_bringup.cell import config_path, namespace_path, parameter_args, params_file
 from positioner_bringup.errors import HostError
+from positioner_runtime.handover import StateHandover
 from positioner_runtime.node_main import run_nodes
 
 # The node kinds a host runs: executable name (as a cell runs it) -> its node module.
@@ -40,6 +42,11 @@ KINDS = {
     'positioner_controller': 'positioner_controller.controller_node',
     'positioner_autotune': 'positioner_autotune.autotune_node',
 }
+
+
+#: The kinds whose nodes, hosted together, take the state stream in-process
+#: (:mod:`positioner_runtime.handover`).
+WHOLE_LOOP = frozenset({'actuator_sim', 'positioner_controller'})
 
 
 def cell_overrides(text: str) -> dict[str, dict[str, object]]:
@@ -88,9 +95,11 @@ def hosted_nodes(
     ``params_files``, else config/'s) and overrides as its own ROS arguments; cell by cell, so that
     a cell's simulator is up before its controller."""
     modules = {kind: importlib.import_module(KINDS[kind]) for kind in kinds}
+    handover = StateHandover() if WHOLE_LOOP <= set(kinds) else None
     shared = {
-        kind: getattr(module, 'HOST_SHARED', dict)() for kind, module in modules.items()
-    }  # one sensor clock
+        kind: module.HOST_SHARED(handover) if hasattr(module, 'HOST_SHARED') else {}
+        for kind, module in modules.items()
+    }  # one sensor clock; each cell's states handed to its controller in-process
     files = {
         kind: (params_files or {}).get(kind) or config_path(params_file(kind)) for kind in kinds
     }

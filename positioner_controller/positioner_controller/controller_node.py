@@ -49,7 +49,7 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import fields, replace
 from typing import Any
 
@@ -86,6 +86,7 @@ from positioner_controller.pid import (
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.cdr import encode_float64, state_sample
 from positioner_runtime.errors import StreamError
+from positioner_runtime.handover import StateHandover
 from positioner_runtime.names import (
     CLOCK_TOPIC,
     COMMAND_TOPIC,
@@ -180,7 +181,15 @@ def _float_descriptor(
 class PositionerControllerNode(Node):
     """Owns a :class:`PositionerController` and runs it at ``rate_hz`` on the node's clock."""
 
-    def __init__(self, node_name: str = CONTROLLER_NODE, **node_options: Any) -> None:
+    def __init__(
+        self,
+        node_name: str = CONTROLLER_NODE,
+        *,
+        state_handover: StateHandover | None = None,
+        **node_options: Any,
+    ) -> None:
+        """``state_handover``: in a host of whole cells, where this cell's simulator hands over
+        its states (:mod:`positioner_runtime.handover`), instead of this node's subscription."""
         super().__init__(node_name, **node_options)
         for name, description in SETTING_PARAMETERS.items():
             default = getattr(DEFAULT_SETTINGS, name)
@@ -312,9 +321,15 @@ class PositionerControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, OUTPUT_QOS
         )
-        self.create_subscription(
-            ActuatorState, STATE_TOPIC, self._on_state_serialized, STREAM_QOS, raw=True
-        )
+        self._handover = state_handover
+        if state_handover is None:
+            self._state_input = None
+            self.create_subscription(
+                ActuatorState, STATE_TOPIC, self._on_state_serialized, STREAM_QOS, raw=True
+            )
+        else:  # on the graph as ever, never taken: the states come from the handover
+            self._state_input = PolledSubscription(self, ActuatorState, STATE_TOPIC, STREAM_QOS)
+            state_handover.connect(self.get_namespace(), self._on_state_serialized, self._wake)
         self._command_input = PolledSubscription(self, Float64, COMMAND_TOPIC, COMMAND_QOS)
         self.create_subscription(Float64, MANUAL_DRIVE_TOPIC, self._on_manual_drive, STREAM_QOS)
         if self._trigger == 'timer':
@@ -331,8 +346,20 @@ class PositionerControllerNode(Node):
             f'{rate_hz / self._status_every:g} Hz'
         )
 
+    def _wake(self, drain: Callable[[], None]) -> bool:
+        """Have this node's executor run ``drain`` in its thread (the events executor takes a
+        task from any thread; it has no guard conditions); False before the node is spun."""
+        executor = self.executor
+        if executor is None:
+            return False
+        executor.create_task(drain)
+        return True
+
     def destroy_node(self) -> None:
         self._command_input.destroy()
+        if self._handover is not None:
+            self._handover.disconnect(self.get_namespace())
+            self._state_input.destroy()
         super().destroy_node()
 
     @property
@@ -823,6 +850,15 @@ class _Window:
 # How a process runs this node, alone (main) or with others (positioner_bringup's plant_host).
 NODE = PositionerControllerNode
 EXECUTOR = 'events'
+
+
+def host_shared(state_handover: StateHandover | None = None) -> dict[str, object]:
+    """What the controllers of one host share, as keyword arguments of NODE: in a host of whole
+    cells, the handover of their simulators' states."""
+    return {} if state_handover is None else {'state_handover': state_handover}
+
+
+HOST_SHARED = host_shared
 START_ERRORS: tuple[type[Exception], ...] = (
     ControllerError,
     ParameterException,

@@ -61,6 +61,7 @@ from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.cdr import StateEncoder, decode_float64
 from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
 from positioner_runtime.errors import StreamError
+from positioner_runtime.handover import StateHandover
 from positioner_runtime.names import (
     CLOCK_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -157,8 +158,11 @@ class SensorClock:
     once each.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, after_round: Callable[[], None] | None = None) -> None:
+        """``after_round``: called in this thread after each round of steps (a host's
+        :class:`StateHandover`'s ``round_done``)."""
         self._members: list[ActuatorSimNode] = []
+        self._after_round = after_round
         self._round = threading.Lock()  # the members, and one round of steps
         self._stopping = threading.Event()
         self._thread = threading.Thread(target=self._run, name='sensor_clock', daemon=True)
@@ -196,15 +200,24 @@ class SensorClock:
                 for member in self._members:
                     if member.next_state_wall_s() <= now:
                         member.step()
+            if self._after_round is not None:
+                self._after_round()
 
 
 class ActuatorSimNode(Node):
     """Publishes ``actuator/state`` at ``publish_rate_hz`` of simulated time; see the module
     docstring."""
 
-    def __init__(self, *, sensor_clock: SensorClock | None = None, **node_kwargs) -> None:
+    def __init__(
+        self,
+        *,
+        sensor_clock: SensorClock | None = None,
+        state_handover: StateHandover | None = None,
+        **node_kwargs,
+    ) -> None:
         """``sensor_clock``: the thread that steps this simulator, shared with others (a plant
-        host); own if None."""
+        host); own if None. ``state_handover``: where a host of whole cells hands each state
+        published to the controller of this cell (:mod:`positioner_runtime.handover`)."""
         super().__init__(SIM_NODE, **node_kwargs)
         self._declare_parameters()
         self._sim = ActuatorSim(
@@ -241,6 +254,8 @@ class ActuatorSimNode(Node):
 
         self._lock = threading.Lock()  # the model, its time anchors and the figures below
         self._state_encoder = StateEncoder(ActuatorState.FRAME_ID)  # published as CDR bytes
+        self._handover = state_handover
+        self._handover_key = self.get_namespace()
         self._anchor_time()
         self._steps_dropped = 0
         self._bad_drive_count = 0
@@ -690,17 +705,18 @@ class ActuatorSimNode(Node):
                 sec, nanosec = divmod(stamp_ns, 10**9)
             if self._clock_pub is not None:
                 self._clock_pub.publish(ClockMsg(clock=Time(sec=sec, nanosec=nanosec)))
-            self._state_pub.publish(
-                encode(
-                    sec,
-                    nanosec,
-                    reading.travel_mm,
-                    reading.chamber_pressure_kpa,
-                    reading.supply_pressure_kpa,
-                    reading.drive,
-                    reading.drive_source,
-                )
+            data = encode(
+                sec,
+                nanosec,
+                reading.travel_mm,
+                reading.chamber_pressure_kpa,
+                reading.supply_pressure_kpa,
+                reading.drive,
+                reading.drive_source,
             )
+            self._state_pub.publish(data)
+            if self._handover is not None:
+                self._handover.put(self._handover_key, data)
 
     def _publish_diagnostics(self) -> None:
         with self._lock:
@@ -789,8 +805,20 @@ class ActuatorSimNode(Node):
 
 # How a process runs this node, alone (main) or with others (positioner_bringup's plant_host).
 NODE = ActuatorSimNode
-#: What the simulators of one host share, as keyword arguments of NODE: one sensor clock thread.
-HOST_SHARED: Callable[[], dict[str, object]] = lambda: {'sensor_clock': SensorClock()}  # noqa: E731
+
+
+def host_shared(state_handover: StateHandover | None = None) -> dict[str, object]:
+    """What the simulators of one host share, as keyword arguments of NODE: one sensor clock
+    thread, and in a host of whole cells the handover of their states to the controllers."""
+    if state_handover is None:
+        return {'sensor_clock': SensorClock()}
+    return {
+        'sensor_clock': SensorClock(after_round=state_handover.round_done),
+        'state_handover': state_handover,
+    }
+
+
+HOST_SHARED = host_shared
 EXECUTOR = 'events'
 START_ERRORS: tuple[type[Exception], ...] = (
     ValueError,

@@ -15,7 +15,7 @@ import pytest
 from foxglove_client import Client, listening
 from rclpy.qos import qos_profile_sensor_data
 
-from positioner_bringup.cell import plant_nodes
+from positioner_bringup.cell import plant_nodes, whole_cell_hosts
 from positioner_bringup.errors import CellError
 from positioner_bringup.foxglove_bridge import DEFAULT_PORT
 from positioner_bringup.errors import PlantError
@@ -114,9 +114,9 @@ def hosted_cells(host) -> dict[str, dict[str, dict[str, object]]]:
     }
 
 
-def test_a_plant_is_one_host_per_node_kind_each_node_with_its_cells_parameters():
+def test_a_plant_by_kind_is_one_host_per_node_kind_each_node_with_its_cells_parameters():
     hosts = plant_nodes(
-        {'valve_01': {'actuator': 'R250 Polna'}, 'valve_02': {}}, record='plant.bag'
+        {'valve_01': {'actuator': 'R250 Polna'}, 'valve_02': {}}, by_kind=True, record='plant.bag'
     )
     assert [h.name for h in hosts] == [f'plant_host {kind}' for kind in CELL_NODES] + [
         'positioner_bringup/bag_recorder'
@@ -164,6 +164,17 @@ def test_hosts_of_whole_cells_deal_the_cells_out_and_give_sim_time_to_all_but_th
     assert '/actuator/state:positioner_msgs/msg/ActuatorState' in one_cell[1].parameters['topics']
     with pytest.raises(CellError, match='at least one host'):
         plant_nodes(cells, hosts=0)
+    with pytest.raises(CellError, match='not both'):
+        plant_nodes(cells, hosts=2, by_kind=True)
+
+
+def test_a_plant_is_hosted_in_whole_cells_one_host_per_core_by_default(monkeypatch):
+    monkeypatch.setattr(os, 'cpu_count', lambda: 2)
+    cells = {f'valve_0{k}': {} for k in range(1, 6)}
+    assert [h.name for h in plant_nodes(cells)] == ['plant_host 1', 'plant_host 2']
+    assert [h.name for h in plant_nodes({'valve_01': {}})] == ['plant_host 1']
+    monkeypatch.setattr(os, 'cpu_count', lambda: None)  # unknown: one host
+    assert [list(hosted_cells(h)) for h in plant_nodes(cells)] == [[f'/{ns}' for ns in cells]]
 
 
 def test_only_keeps_the_hosts_of_those_kinds_for_this_machines_share_of_a_plant():
@@ -176,7 +187,7 @@ def test_only_keeps_the_hosts_of_those_kinds_for_this_machines_share_of_a_plant(
 
 def test_a_kinds_params_file_goes_to_the_hosts_of_that_kind():
     files = {'positioner_controller': '/srv/valves/controller.yaml'}
-    by_kind = plant_nodes({'valve_01': {}, 'valve_02': {}}, params_files=files)
+    by_kind = plant_nodes({'valve_01': {}, 'valve_02': {}}, by_kind=True, params_files=files)
     assert ['--params' in h.arguments for h in by_kind] == [False, True, False]
     assert by_kind[1].arguments[-3:] == (
         '--params',
@@ -254,6 +265,54 @@ def test_plant_host_gives_its_nodes_the_params_file_named_and_their_cells_overri
     assert host.returncode == 0, output
 
 
+def test_a_host_of_whole_cells_hands_each_state_to_its_controller_in_process(
+    probe, fast_probe, wait
+):
+    """The controller of a hosted cell runs on the states its simulator hands it (one wake-up of
+    the host's executor a round, positioner_runtime.handover), not on the topic: its loop keeps
+    400 Hz with no cycle missed, its subscription is still on the graph, and states a peer
+    publishes on the cell's topic never reach it (a stream of out-of-range ones would each be
+    refused and counted)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from positioner_runtime.diagnostics import values_of
+
+    namespace = f'/h_{uuid.uuid4().hex[:6]}'
+    loops: list[dict[str, str]] = []
+    loop_name = f'{namespace}/{CONTROLLER_NODE}: control loop'
+    fast_probe.create_subscription(
+        DiagnosticArray,
+        DIAGNOSTICS_TOPIC,
+        lambda m: loops.extend(values_of(s) for s in m.status if s.name == loop_name),
+        50,
+    )
+    forged = fast_probe.create_publisher(
+        ActuatorState, f'{namespace}/{STATE_TOPIC}', qos_profile_sensor_data
+    )
+    host = plant_host('actuator_sim', 'positioner_controller', '--cell', namespace, '{}')
+    try:
+        assert wait(lambda: len(loops) >= 2, 30.0), 'no control loop diagnostics'
+        readers = probe.get_subscriptions_info_by_topic(f'{namespace}/{STATE_TOPIC}')
+        assert CONTROLLER_NODE in {reader.node_name for reader in readers}
+        assert wait(lambda: forged.get_subscription_count() >= 1, 30.0)
+        since = len(loops)
+        state = ActuatorState(travel_mm=1e6)  # beyond TRAVEL_LIMITS_MM: refused if it came in
+
+        def two_windows_of_forgery() -> bool:
+            for _ in range(20):
+                forged.publish(state)
+            return len(loops) >= since + 2
+
+        assert wait(two_windows_of_forgery, 30.0), 'the diagnostics stopped'
+        for window in loops[since:]:
+            assert int(window['rejected_states']) == 0, window
+            assert int(window['missed_cycles']) == 0, window
+            assert 396 <= int(window['cycles']) <= 404, window
+    finally:
+        output = stop_plant(host)
+    assert host.returncode == 0, output
+
+
 @pytest.fixture
 def plant_file(tmp_path):
     """A mixed three-cell plant file in namespaces of the test's own."""
@@ -286,7 +345,7 @@ def stop_plant(process: subprocess.Popen) -> str:
 
 @pytest.mark.parametrize(
     ('layout', 'processes'),
-    [((), 3), (('--hosts', '2'), 2)],
+    [(('--by-kind',), 3), (('--hosts', '2'), 2)],
     ids=['a process per node kind', 'two hosts of whole cells'],
 )
 def test_a_mixed_plant_comes_up_as_its_cells_with_their_parameters(
@@ -385,6 +444,7 @@ def test_plant_cells_n_names_them_valve_01_to_n_and_foxglove_serves_them_all(pro
         (('--cells', '2', '--actuators', 'R250 Polna,Nope'), "cell 'valve_02'"),
         (('--cells', '2', '--only', 'actuator_sim,bag_recorder'), 'node kinds are actuator_sim'),
         (('--cells', '2', '--hosts', '0'), '--hosts must be at least 1, got 0'),
+        (('--cells', '2', '--hosts', '2', '--by-kind'), '--by-kind and --hosts are two layouts'),
     ],
 )
 def test_a_bad_plant_is_refused_before_anything_starts(options, message):
@@ -402,9 +462,10 @@ def test_a_bad_plant_is_refused_before_anything_starts(options, message):
 def test_a_plant_killed_by_sigkill_leaves_no_host_running(plant_file, wait, children_of, running):
     plant, _ = plant_file
     process = start_plant('--file', str(plant))
+    count = whole_cell_hosts(3)  # one a core
     try:
-        assert wait(lambda: len(children_of(process.pid)) == 3, 30.0), (
-            'the plant did not start its three hosts'
+        assert wait(lambda: len(children_of(process.pid)) == count, 30.0), (
+            f'the plant did not start its {count} hosts'
         )
         hosts = children_of(process.pid)
         process.send_signal(signal.SIGKILL)

@@ -25,10 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         'plant',
         help='run many simulated cells (valve_01..) until Ctrl-C',
         description='Start N cells, each its own namespace with the nodes, topics, services and '
-        'parameters of '
-        '`positioner cell`, hosted in one process per node kind (simulators, controllers, '
-        'autotunes), '
-        'or with --hosts K in K processes of whole cells.',
+        'parameters of `positioner cell`, hosted in processes of whole cells (one per core, or '
+        '--hosts K), or with --by-kind in one process per node kind (simulators, controllers, '
+        'autotunes).',
     )
     parser.add_argument(
         '--cells', type=int, default=None, metavar='N', help='number of cells valve_01..valve_N'
@@ -50,8 +49,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar='K',
         help='K processes, each hosting whole cells (the cells dealt out in turn), so that every '
-        "cell's 400 Hz state and drive stay within one process (default: one process per node "
-        "kind)",
+        "cell's 400 Hz state and drive stay within one process (default: one per core, at most "
+        'one per cell)',
+    )
+    parser.add_argument(
+        '--by-kind',
+        action='store_true',
+        help='one process per node kind instead, each hosting that node of every cell (the '
+        'layout of --only)',
     )
     parser.add_argument(
         '--only',
@@ -103,11 +108,14 @@ def run(args: argparse.Namespace) -> int:
     kinds = node_kinds(args.only)
     if args.hosts is not None and args.hosts < 1:
         raise CommandError(f'--hosts must be at least 1, got {args.hosts}')
+    if args.by_kind and args.hosts is not None:
+        raise CommandError('--by-kind and --hosts are two layouts: give one')
     return run_until_stopped(
         lambda: Cell(
             plant_nodes(
                 cells,
                 hosts=args.hosts,
+                by_kind=args.by_kind,
                 record=args.record,
                 storage=args.storage,
                 kinds=kinds,
