@@ -99,6 +99,7 @@ from positioner_runtime.names import (
 )
 from positioner_runtime.node_main import follow_cell_clock, run_node
 from positioner_runtime.polled import PolledSubscription
+from positioner_runtime.rate_limit import RateLimitedLog
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import (
     STAMP_TOLERANCE_RANGE_S,
@@ -191,6 +192,20 @@ class PositionerControllerNode(Node):
         """``state_handover``: in a host of whole cells, where this cell's simulator hands over
         its states (:mod:`positioner_runtime.handover`), instead of this node's subscription."""
         super().__init__(node_name, **node_options)
+        # What a peer can make this node say at will (states, commands, manual drives it sends):
+        # a line per WARN_THROTTLE_S and site, the rest counted. Not rclpy's throttle, which
+        # looks up the caller's source file before it throttles: about 0.6 ms a refused message.
+        warn = self.get_logger().warning
+        (
+            self._warn_travel,
+            self._warn_stamp,
+            self._warn_order,
+            self._warn_bytes,
+            self._warn_clock_reset,
+            self._warn_command,
+            self._warn_manual,
+            self._warn_manual_mode,
+        ) = (RateLimitedLog(warn, WARN_THROTTLE_S) for _ in range(8))
         for name, description in SETTING_PARAMETERS.items():
             default = getattr(DEFAULT_SETTINGS, name)
             descriptor = (
@@ -443,10 +458,9 @@ class PositionerControllerNode(Node):
         low_mm, high_mm = TRAVEL_LIMITS_MM
         if not low_mm <= msg.travel_mm <= high_mm:  # NaN fails too
             self._window.rejected_states += 1
-            self.get_logger().warning(
+            self._warn_travel(
                 f'actuator/state travel_mm={msg.travel_mm} ignored: not within '
-                f'[{low_mm:g}, {high_mm:g}] mm',
-                throttle_duration_sec=WARN_THROTTLE_S,
+                f'[{low_mm:g}, {high_mm:g}] mm'
             )
             return
         stamp = msg.header.stamp
@@ -457,11 +471,10 @@ class PositionerControllerNode(Node):
             self._window.implausible_stamps += 1
             self._implausible_stamps += 1
             side = 'ahead of' if offset_s > 0 else 'behind'
-            self.get_logger().warning(
+            self._warn_stamp(
                 f'actuator/state refused: stamped {abs(offset_s):.6g} s {side} this node\'s '
                 f'clock (beyond {STAMP_TOLERANCE_PARAMETER} {self._stamp_tolerance_s:g} s): a '
-                'forged stamp, or clocks not synchronised',
-                throttle_duration_sec=WARN_THROTTLE_S,
+                'forged stamp, or clocks not synchronised'
             )
             return
         sample_ns = stamp_ns(stamp)
@@ -470,10 +483,9 @@ class PositionerControllerNode(Node):
             -STALE_PERIODS * self._period_s <= dt_s <= 0.0
         ):  # a repeated or reordered sample: not fresh
             self._window.rejected_states += 1
-            self.get_logger().warning(
+            self._warn_order(
                 f'actuator/state stamped {sample_ns} ns ignored: not later than the last '
-                f'sample ({self._stamp_ns} ns)',
-                throttle_duration_sec=WARN_THROTTLE_S,
+                f'sample ({self._stamp_ns} ns)'
             )
             return
         self._stamp_ns = (
@@ -520,10 +532,7 @@ class PositionerControllerNode(Node):
                     if self._command_pct is None
                     else f'keeping {self._command_pct} %'
                 )
-                self.get_logger().warning(
-                    f'positioner/command rejected: {err}; {kept}',
-                    throttle_duration_sec=WARN_THROTTLE_S,
-                )
+                self._warn_command(f'positioner/command rejected: {err}; {kept}')
                 continue
             if command_pct != self._command_pct:
                 self._command_pct, self._status_due = command_pct, True
@@ -534,16 +543,12 @@ class PositionerControllerNode(Node):
             drive = check_manual_drive(msg.data)
         except ControllerInputError as err:
             self._window.rejected_manual_drives += 1
-            self.get_logger().warning(
-                f'{MANUAL_DRIVE_TOPIC} rejected: {err}', throttle_duration_sec=WARN_THROTTLE_S
-            )
+            self._warn_manual(f'{MANUAL_DRIVE_TOPIC} rejected: {err}')
             return
         if self._core.mode is not Mode.MANUAL:
             self._window.rejected_manual_drives += 1
             mode = self._core.mode.name.lower()
-            self.get_logger().warning(
-                f'{MANUAL_DRIVE_TOPIC} ignored: mode {mode}', throttle_duration_sec=WARN_THROTTLE_S
-            )
+            self._warn_manual_mode(f'{MANUAL_DRIVE_TOPIC} ignored: mode {mode}')
             return
         self._manual_drive, self._manual_cycle = drive, self._cycle
         if not self._stale:
@@ -631,10 +636,9 @@ class PositionerControllerNode(Node):
         restarted its windows; counted and said, never a reason to drop the samples after it."""
         self._window.clock_resets += 1
         self._clock_resets += 1
-        self.get_logger().warning(
+        self._warn_clock_reset(
             f'actuator/state went back {jump_s:.6g} s (a restarted simulator?): the loop and the '
-            'valve diagnostics restart their windows from it',
-            throttle_duration_sec=WARN_THROTTLE_S,
+            'valve diagnostics restart their windows from it'
         )
 
     def _publish_drive(self, drive: float) -> None:
@@ -658,9 +662,7 @@ class PositionerControllerNode(Node):
             sample = state_sample(data)
         except StreamError as err:
             self._window.rejected_states += 1
-            self.get_logger().warning(
-                f'actuator/state refused: {err}', throttle_duration_sec=WARN_THROTTLE_S
-            )
+            self._warn_bytes(f'actuator/state refused: {err}')
             return
         self._on_state(sample)
 

@@ -74,6 +74,7 @@ from positioner_runtime.names import (
 )
 from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
+from positioner_runtime.rate_limit import RateLimitedLog
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.write_protect import declare_write_protect
 from positioner_sim.fail_safe import (
@@ -259,6 +260,9 @@ class ActuatorSimNode(Node):
         self._anchor_time()
         self._steps_dropped = 0
         self._bad_drive_count = 0
+        # any peer may publish actuator/drive: a line a second, the rest counted (not rclpy's
+        # throttle, which costs about 0.6 ms a call, throttled or not)
+        self._warn_drive = RateLimitedLog(self.get_logger().warning)
         self._steps_since_drive = _DRIVING_STEPS + 1
         self._late_drive_steps = 0
         self._steps = 0
@@ -509,17 +513,13 @@ class ActuatorSimNode(Node):
                 value = decode_float64(data)
             except StreamError as err:
                 self._bad_drive_count += 1
-                self.get_logger().warning(
-                    f'ignoring an actuator/drive: {err}', throttle_duration_sec=1.0
-                )
+                self._warn_drive(f'ignoring an actuator/drive: {err}')
                 continue
             if math.isfinite(value):
                 drive = value
             else:
                 self._bad_drive_count += 1
-                self.get_logger().warning(
-                    f'ignoring non-finite drive {value}', throttle_duration_sec=1.0
-                )
+                self._warn_drive(f'ignoring non-finite drive {value}')
         if drive is not None:
             self._sim.set_drive(min(1.0, max(-1.0, drive)))
             self._steps_since_drive = 0

@@ -255,3 +255,26 @@ def test_a_malformed_remap_stops_the_node_with_one_line(launch, namespace, one_l
         'positioner_controller', 'positioner_controller', '-r', 'no rule', namespace=namespace
     )
     assert "Couldn't parse remap rule: '-r no rule'" in one_line_exit(process, returncode=2)
+
+
+def test_a_flood_of_refused_states_costs_one_log_line_and_counts_the_rest(context, monkeypatch):
+    """Any peer may publish actuator/state: each refusal is counted in the loop's diagnostics,
+    but a flood writes one line per WARN_THROTTLE_S, built by the node's own rate limit, before
+    rclpy's logger is reached (which looks up its caller's source file on every call, throttled
+    or not: about 0.6 ms each, most of a core for a flood of 1 kHz)."""
+    from rclpy.impl.rcutils_logger import RcutilsLogger
+
+    from positioner_controller.controller_node import PositionerControllerNode
+
+    lines: list[str] = []
+    monkeypatch.setattr(
+        RcutilsLogger, 'warning', lambda _self, message, **_kw: lines.append(message)
+    )
+    node = PositionerControllerNode(context=context)
+    try:
+        for _ in range(1000):
+            node._on_state(ActuatorState(travel_mm=1e6))
+        assert node._window.rejected_states == 1000
+        assert len(lines) == 1 and 'travel_mm=1000000.0 ignored' in lines[0], lines[:3]
+    finally:
+        node.destroy_node()

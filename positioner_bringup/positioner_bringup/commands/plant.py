@@ -26,8 +26,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help='run many simulated cells (valve_01..) until Ctrl-C',
         description='Start N cells, each its own namespace with the nodes, topics, services and '
         'parameters of `positioner cell`, hosted in processes of whole cells (one per core, or '
-        '--hosts K), or with --by-kind in one process per node kind (simulators, controllers, '
-        'autotunes).',
+        '--hosts K), or in one process per node kind (simulators, controllers, autotunes) with '
+        '--by-kind.',
     )
     parser.add_argument(
         '--cells', type=int, default=None, metavar='N', help='number of cells valve_01..valve_N'
