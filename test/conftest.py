@@ -319,6 +319,12 @@ class Ros2Cli:
     """The upstream ``ros2`` command line of ``env_sh`` (../shared/ros2cli/setup.sh), on this
     session's domain."""
 
+    #: Options of a ``ros2`` call that finds the cell's nodes itself, without a daemon. Its
+    #: DirectNode spins the whole ``--spin-time`` before it answers, found or not, and
+    #: :meth:`until` calls again while the answer lacks what it expects: a short wait, repeated
+    #: the few times discovery takes longer, costs less than a long one every time.
+    NO_DAEMON = ('--no-daemon', '--spin-time', '1')
+
     def __init__(self, env_sh: Path) -> None:
         self.env_sh = env_sh
 

@@ -105,7 +105,7 @@ def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
     launched, ros2cli, probe, wait
 ):
     namespace, process, log, *_ = launched
-    spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
+    spin = (*ros2cli.NO_DAEMON, '--timeout', '10')
     rate, *sim_times = ros2cli.until_each(
         [('param', 'get', f'{namespace}/{SIM_NODE}', 'real_time_factor', *spin)]
         + [
@@ -152,7 +152,7 @@ def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
 
 def test_param_describe_shows_a_range_for_every_numeric_parameter_of_every_node(launched, ros2cli):
     namespace = launched[0]
-    spin = ('--no-daemon', '--spin-time', '3')
+    spin = ros2cli.NO_DAEMON
     nodes = [f'{namespace}/{name}' for name in NODES]
     listed = ros2cli.until_each(
         [('param', 'list', node, *spin) for node in nodes], expect='use_sim_time'
@@ -205,7 +205,7 @@ def test_param_set_refuses_a_bad_diagnostics_threshold_with_the_reason_and_keeps
     launched, ros2cli
 ):
     node = f'{launched[0]}/{CONTROLLER_NODE}'
-    spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
+    spin = (*ros2cli.NO_DAEMON, '--timeout', '10')
     refused = ros2cli.until(
         'param',
         'set',
@@ -236,7 +236,7 @@ def test_foxglove_true_serves_the_cells_state_with_its_schema_on_the_port_given(
     assert channel['schemaName'] == 'positioner_msgs/msg/ActuatorState', channel
     assert channel['encoding'] == 'cdr', channel
     node = f'{namespace}/{FOXGLOVE_NODE}'
-    spin = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
+    spin = (*ros2cli.NO_DAEMON, '--timeout', '10')
     value, described = ros2cli.until_each(
         [('param', 'get', node, 'port', *spin), ('param', 'describe', node, 'port', *spin)],
         expect='value',  # 'Integer value is: ...', 'Min value: ...'; not 'Node not found'

@@ -31,7 +31,6 @@ pytestmark = pytest.mark.ros
 
 LAUNCH = ('launch', 'positioner_bringup', 'cell.launch.py')
 LAYOUTS = {'a process per node': (), 'one process': ('one_process:=true',)}
-SPIN = ('--no-daemon', '--spin-time', '3', '--timeout', '10')
 FOLLOW_BAND_PCT = 2.0
 
 
@@ -68,9 +67,10 @@ def test_ros2_param_set_is_refused_with_the_reason_and_cannot_lift_the_protectio
     protected, ros2cli
 ):
     controller = f'{protected}/{CONTROLLER_NODE}'
+    spin = (*ros2cli.NO_DAEMON, '--timeout', '10')
     protections = ros2cli.until_each(
         [
-            ('param', 'get', f'{protected}/{node}', PARAMETER, *SPIN)
+            ('param', 'get', f'{protected}/{node}', PARAMETER, *spin)
             for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)
         ],
         expect='is:',
@@ -78,8 +78,8 @@ def test_ros2_param_set_is_refused_with_the_reason_and_cannot_lift_the_protectio
     assert all('Boolean value is: True' in got for got in protections), protections
     refused, lift = ros2cli.until_each(
         [
-            ('param', 'set', controller, 'kp', '5.0', *SPIN),
-            ('param', 'set', controller, PARAMETER, 'false', *SPIN),
+            ('param', 'set', controller, 'kp', '5.0', *spin),
+            ('param', 'set', controller, PARAMETER, 'false', *spin),
         ],
         expect='Setting parameter',
     )
@@ -87,8 +87,8 @@ def test_ros2_param_set_is_refused_with_the_reason_and_cannot_lift_the_protectio
     assert 'Setting parameter failed' in lift and 'read-only' in lift, lift
     kp, sim_time = ros2cli.until_each(
         [
-            ('param', 'get', controller, 'kp', *SPIN),
-            ('param', 'get', controller, 'use_sim_time', *SPIN),
+            ('param', 'get', controller, 'kp', *spin),
+            ('param', 'get', controller, 'use_sim_time', *spin),
         ],
         expect='is:',
     )
