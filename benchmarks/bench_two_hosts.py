@@ -82,8 +82,8 @@ def main() -> int:
     tag = uuid.uuid4().hex[:4]
     namespaces = [f'/link_{tag}_{k:02d}' for k in range(1, args.cells + 1)]
     sim_host, controller_host, autotune_host = plant_nodes(
-        {ns: {'actuator': args.actuator} for ns in namespaces}
-    )
+        {ns: {'actuator': args.actuator} for ns in namespaces}, by_kind=True
+    )  # a host per node kind, in the network namespace its kind runs in
     processes = [
         start(sim_host.command(None, False), None),
         start(controller_host.command(None, False), args.control_ns),
