@@ -324,6 +324,8 @@ class Ros2Cli:
     #: :meth:`until` calls again while the answer lacks what it expects: a short wait, repeated
     #: the few times discovery takes longer, costs less than a long one every time.
     NO_DAEMON = ('--no-daemon', '--spin-time', '1')
+    #: How long one call of :meth:`until` may take: a refused call answers in a second or two.
+    ATTEMPT_S = 20.0
 
     def __init__(self, env_sh: Path) -> None:
         self.env_sh = env_sh
@@ -350,11 +352,20 @@ class Ros2Cli:
 
     def until(self, *args: str, expect: str, timeout_s: float = 60.0) -> str:
         """``ros2 ARGS`` again until its output has ``expect`` (the nodes are still being
-        discovered); the output."""
+        discovered); the output. A call not answered within ATTEMPT_S is made again too: a
+        service server that found the caller a moment ago may answer before its response writer
+        knows the caller's reader, and ``ros2 service call`` then waits for that lost answer
+        for ever."""
         outputs = []
+        attempt_s = min(self.ATTEMPT_S, timeout_s)
 
         def attempt() -> bool:
-            done = self.run(*args, timeout_s=timeout_s)
+            try:
+                done = self.run(*args, timeout_s=attempt_s)
+            except subprocess.TimeoutExpired as err:
+                said = (err.stdout or b'').decode(errors='replace')
+                outputs.append(f'no answer within {attempt_s:g} s: {said}')
+                return False
             outputs.append(done.stdout + done.stderr)
             return expect in outputs[-1]
 
