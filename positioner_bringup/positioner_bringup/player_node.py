@@ -47,18 +47,22 @@ from positioner_runtime.names import CLOCK_TOPIC, PLAYER_NODE
 from positioner_runtime.node_main import CLOCK_QOS, stop_signals
 
 if TYPE_CHECKING:
-    from collections.abc import Collection, Iterator, Sequence
+    from collections.abc import Collection, Iterator, Mapping, Sequence
     from pathlib import Path
+
+    from rclpy.publisher import Publisher
 
     from positioner_bags.playback import StopRequest
 
-__all__ = ['play_bag', 'publisher_qos']
+__all__ = ['play_bag', 'publisher_qos', 'wait_for_readers']
 
 #: After the last message, how long each reliable publisher may take to have it acknowledged by
 #: every subscriber, so that leaving the process does not take the bag's end with it.
 FINAL_ACK_TIMEOUT_S = 2.0
 #: How often the key reader looks for the end of the replay.
 KEY_POLL_S = 0.1
+#: How often a replay waiting for its readers looks at its publishers' matches.
+READER_POLL_S = 0.05
 
 
 class _MonotonicClock:
@@ -123,6 +127,31 @@ def _space_pauses(controls: PlayControls, stop: StopRequest) -> Iterator[None]:
         termios.tcsetattr(fd, termios.TCSADRAIN, saved)
 
 
+def wait_for_readers(
+    publishers: Mapping[str, Publisher], timeout_s: float, stop: StopRequest
+) -> None:
+    """Until every publisher has a reader matched, ``timeout_s`` passes or ``stop`` is set; the
+    topics still without one said on stderr (they are played all the same).
+
+    A publisher created just now matches a reader only once the two participants have discovered
+    each other, which on a loaded machine can take seconds; a best-effort message sent before
+    that reaches nobody (a recorder started beside the replay missed all but its last half
+    second so once)."""
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set():
+        unread = [topic for topic, pub in publishers.items() if pub.get_subscription_count() < 1]
+        if not unread:
+            return
+        if time.monotonic() >= deadline:
+            print(
+                f'no reader matched within {timeout_s:g} s: {", ".join(sorted(unread))} '
+                '(played all the same)',
+                file=sys.stderr,
+            )
+            return
+        time.sleep(READER_POLL_S)
+
+
 def play_bag(
     path: Path,
     options: PlayOptions,
@@ -130,12 +159,15 @@ def play_bag(
     clock_hz: float | None = None,
     namespace: str = '',
     args: Sequence[str] | None = None,
+    wait_for_readers_s: float = 0.0,
 ) -> PlayReport:
     """Replay the bag at ``path`` until its end (``loop``: until stopped) or SIGINT/SIGTERM.
 
     ``clock_hz``: publish the bag's time on ``clock`` (``/clock`` at the root; the player's
-    ``namespace`` puts it where that cell's nodes on sim time listen) this often. BagError for a
-    bag that cannot be read, or options that do not fit it.
+    ``namespace`` puts it where that cell's nodes on sim time listen) this often.
+    ``wait_for_readers_s``: first wait up to this long until every topic's publisher has matched
+    a reader (:func:`wait_for_readers`). BagError for a bag that cannot be read, or options that
+    do not fit it.
     """
     with stop_signals() as stop:  # from the first moment: Ctrl-C while the bag opens ends cleanly
         info = bag_info(path)
@@ -174,6 +206,8 @@ def play_bag(
                         sec, nanosec = divmod(bag_time_ns, 10**9)
                         clock.publish(ClockMsg(clock=Time(sec=sec, nanosec=nanosec)))
 
+                    if wait_for_readers_s > 0:
+                        wait_for_readers(publishers, wait_for_readers_s, stop)
                     controls = PlayControls()
                     with _space_pauses(controls, stop):
                         report = play(

@@ -212,6 +212,22 @@ def test_at_a_terminal_space_pauses_and_resumes_and_ctrl_c_stops_with_status_0(
     assert 'Traceback' not in output and '(stopped)' in output, output
 
 
+def test_play_waits_for_readers_up_to_its_limit_and_says_which_had_none(small_bag):
+    """No reader anywhere (a domain of its own): the wait ends at its limit, names every topic
+    played, and the bag is played all the same."""
+    done = subprocess.run(
+        ['positioner', 'bag', 'play', str(small_bag), '--wait-for-readers', '0.5'],
+        env=fresh_domain_env(),
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert 'no reader matched within 0.5 s: ' in done.stderr, done.stderr
+    assert 'messages played' in done.stdout, done.stdout
+
+
 def test_play_refuses_bad_options_in_one_line(small_bag, tmp_path):
     """As a user runs it (in a process of its own: play makes the stop signals its own)."""
     for args, expected in (
@@ -297,7 +313,18 @@ def test_an_autotune_replayed_into_a_fresh_domain_and_recorded_again_analyses_th
             watcher.destroy_node()
             rclpy.try_shutdown(context=context)
         played = subprocess.run(
-            ['positioner', 'bag', 'play', str(original), '--remap', f'{namespace}:={replayed}'],
+            # the recorder's participant is discovered within a second or two, sometimes three:
+            # the states sent before would be lost (all but the last 0.5 s of 3.4, seen once)
+            [
+                'positioner',
+                'bag',
+                'play',
+                str(original),
+                '--remap',
+                f'{namespace}:={replayed}',
+                '--wait-for-readers',
+                '30',
+            ],
             env=env,
             stdin=subprocess.DEVNULL,
             capture_output=True,

@@ -112,6 +112,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="namespace of the player node and its clock (the bag's topics keep their recorded "
         'names; --remap renames them)',
     )
+    play.add_argument(
+        '--wait-for-readers',
+        type=offset,
+        default=0.0,
+        metavar='S',
+        help='before the first message, wait up to S seconds until every topic played has a '
+        "reader matched (a recorder started beside: a new publisher's discovery can take "
+        'seconds, and best-effort messages sent before it are lost; default 0: at once)',
+    )
     play.set_defaults(run=run_play)
     repair = tools.add_parser(
         'repair',
@@ -140,7 +149,8 @@ def positive(text: str) -> float:
 
 
 def offset(text: str) -> float:
-    """argparse type of --start-offset: a finite number of seconds >= 0."""
+    """argparse type of --start-offset and --wait-for-readers: a finite number of seconds >=
+    0."""
     value = float(text)
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f'{text} is not a number of seconds >= 0')
@@ -171,7 +181,13 @@ def run_play(args: argparse.Namespace) -> int:
             topics=frozenset(args.topics) if args.topics else None,
             remaps=tuple(parse_remap(spec) for spec in args.remap),
         )
-        report = play_bag(Path(args.bag), options, clock_hz=args.clock, namespace=args.namespace)
+        report = play_bag(
+            Path(args.bag),
+            options,
+            clock_hz=args.clock,
+            namespace=args.namespace,
+            wait_for_readers_s=args.wait_for_readers,
+        )
     except BagError as err:
         raise CommandError(str(err)) from err
     loops = f' in {report.loops_completed} passes' if args.loop else ''
