@@ -1,9 +1,8 @@
 """Many cells on one machine: N cells, all autotuned at once.
 
 The cells run as `positioner plant` runs them (``--runner plant``: plant_host processes of whole
-cells, one per core or ``--hosts K``, or with ``--by-kind`` one per node kind) or as N
-`positioner cell --process-per-node` (``--runner cells``: three processes per cell). For each N:
-the worst
+cells, one per core or ``--hosts K``, or with ``--by-kind`` one per node kind) or as N `positioner
+cell --process-per-node` (``--runner cells``: three processes per cell). For each N: the worst
 controller's control rate and missed cycles (from each controller's 1 Hz /diagnostics, over the
 window that starts with the autotunes), how many autotunes succeeded and their T_up against Table
 2, the CPU of the cells' processes (per cent of one core) idle (``--idle`` seconds before the
@@ -329,16 +328,14 @@ def main() -> None:
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     load = ', '.join(f'{v:.2f}' for v in os.getloadavg())
+    if args.runner != 'plant':
+        hosted = ''
+    elif args.by_kind:
+        hosted = ' by node kind'
+    else:
+        hosted = f' in {args.hosts or "one per core"} hosts of whole cells'
     print(
-        f'{os.cpu_count()} cores, load average {load}; runner {args.runner}'
-        + (
-            ''
-            if args.runner != 'plant'
-            else ' by node kind'
-            if args.by_kind
-            else f' in {args.hosts or "one per core"} hosts of whole cells'
-        )
-        + '; every cell: '
+        f'{os.cpu_count()} cores, load average {load}; runner {args.runner}{hosted}; every cell: '
         'actuator_sim, '
         f'positioner_controller, positioner_autotune ({args.actuator}, Table 2 T_up '
         f'{next(p.t_up_s for p in preset_table() if p.name == args.actuator):g} s), all '

@@ -6,8 +6,9 @@ controller's executor a wake-up, a take and a decode of its own; most of a hoste
 CPU outside its control cycle (docs/performance.md, "Where a plant host's time goes"). Here, as
 rclcpp's intra-process communication does, the simulator hands each state it publishes to its
 controller directly: the sensor clock thread puts the bytes it published, and once per round of
-steps (every simulator of the host due) one guard condition wakes the controllers' executor, which
-runs each cell's control cycle on its states in order. The states still go out on the topic for
+steps (every simulator of the host due) it hands the controllers' executor one task, which runs
+each cell's control cycle on its states in order (the events executor has no guard conditions,
+and takes a task from any thread). The states still go out on the topic for
 every other reader (recorders, the autotune, ``ros2 topic echo``); the hosted controller's own
 subscription stays on the graph but is not taken, so a second publisher on that cell's topic (a
 stray simulator, a forged state) does not reach it.
@@ -37,8 +38,8 @@ Wake = Callable[[Callable[[], None]], bool]
 
 
 class StateHandover:
-    """Simulators put, per cell namespace; the controllers' executor drains on one guard
-    condition."""
+    """Simulators put, per cell namespace; the controllers' executor drains, one task a
+    round."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
