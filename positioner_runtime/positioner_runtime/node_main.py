@@ -61,6 +61,8 @@ from positioner_runtime.names import CLOCK_TOPIC
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: How long the nodes' ``on_stop`` hooks may take together: a stopped owner cleans up within 2 s.
 STOP_HOOKS_TIMEOUT_S = 1.5
+#: How long the stop waits for callbacks still running on worker threads before it destroys nodes.
+FINISH_CALLBACKS_TIMEOUT_S = 2.0
 
 # Each takes the context and the number of nodes it will spin: the multi-threaded executor keeps
 # one
@@ -202,6 +204,29 @@ def receive_clock_on(node: Node, carrier: Node) -> TimeSource:
     return source
 
 
+def finish_callbacks(
+    executor: Executor, timeout_s: float = FINISH_CALLBACKS_TIMEOUT_S, poll_s: float = 0.01
+) -> int:
+    """Wait, at most ``timeout_s``, for the callbacks that ``executor`` handed to worker threads
+    to return; how many still run then. Call it once nothing spins ``executor`` any more.
+
+    Only the multi-threaded executor runs callbacks outside the thread that spins it: an
+    autotune's action, once its stop hook has cancelled it, still publishes the goal's last status
+    from a worker thread, and a node destroyed under it raises there ("feedback publisher is
+    invalid"). rclpy 7.1.6's ``Executor.shutdown(timeout_sec)`` does not wait (it tests the flag it
+    has just set), so the tasks in flight, the executor's private ``_futures`` (rclpy is pinned),
+    are polled here; their ``add_done_callback`` would need the executor to spin.
+    """
+    if not isinstance(executor, MultiThreadedExecutor):
+        return 0
+    deadline = time.monotonic() + timeout_s
+    running = [task for task in executor._futures if not task.done()]
+    while running and time.monotonic() < deadline:
+        time.sleep(poll_s)
+        running = [task for task in running if not task.done()]
+    return len(running)
+
+
 def spin_until_stopped(executor: Executor, context: Context, stop: StopRequest) -> None:
     """Spin until ``stop`` is set or ``context`` shuts down, under any rclpy executor."""
     while context.ok() and not stop.is_set():
@@ -285,6 +310,7 @@ def run_nodes(
     nodes: list[Node] = []
     threads: list[threading.Thread] = []
     halt = threading.Event()  # the executors' own stop: after the stop hooks
+    spinners: list[Executor] = []
     try:
         for node in make_nodes(options):
             nodes.append(node)
@@ -294,7 +320,6 @@ def run_nodes(
                 executor(options, node) if callable(executor) else executor
             )
             groups.setdefault(chosen, []).append(node)
-        spinners = []
         for chosen, members in groups.items():
             spinners.append(EXECUTORS[chosen](context, len(members)))
             for node in members:
@@ -323,6 +348,13 @@ def run_nodes(
         halt.set()
         for thread in threads:
             thread.join()
+        for spinner in spinners:
+            if running := finish_callbacks(spinner):
+                print(
+                    f'{prog}: {running} callback(s) still running after '
+                    f'{FINISH_CALLBACKS_TIMEOUT_S:g} s; destroying the nodes under them',
+                    file=sys.stderr,
+                )
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()

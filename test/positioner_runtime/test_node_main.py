@@ -12,11 +12,17 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
 import pytest
+import rclpy
 from ament_index_python.packages import get_package_prefix
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+
+from positioner_runtime.node_main import finish_callbacks
 
 pytestmark = pytest.mark.ros
 
@@ -106,3 +112,86 @@ def test_the_stop_flag_takes_signals_as_fast_as_they_come(tmp_path, wait):
         if process.poll() is None:
             process.kill()
             process.wait()
+
+
+# A node on the multi-threaded executor whose callback still runs on a worker thread after its
+# stop hook has returned, as an autotune's action publishes the goal's last status after the
+# experiment released the valve: the stop must let it finish before it destroys the node.
+TAIL_CHILD = textwrap.dedent('''
+    import threading, time
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from positioner_runtime.node_main import run_nodes
+
+    class Tail(Node):
+        def __init__(self):
+            super().__init__('callback_tail')
+            self.publisher = self.create_publisher(String, 'tail', 1)
+            self.stopping = threading.Event()
+            self.timer = self.create_timer(0.01, self.work)
+
+        def work(self):
+            self.timer.cancel()
+            print('ready', flush=True)
+            self.stopping.wait()
+            time.sleep(0.3)  # the callback's tail, after its stop hook has returned
+            try:
+                self.publisher.publish(String(data='last'))
+                print('published', flush=True)
+            except Exception as err:
+                print('not published:', type(err).__name__, flush=True)
+
+        def on_stop(self, timeout_s):
+            self.stopping.set()
+
+    raise SystemExit(run_nodes(lambda _options: [Tail()], ['tail'], executor='multi'))
+''')
+
+
+def test_the_stop_lets_a_worker_threads_callback_finish_before_it_destroys_the_node(
+    tmp_path, wait
+):
+    log = tmp_path / 'output.txt'
+    with log.open('w') as output:
+        process = subprocess.Popen(
+            [sys.executable, '-c', TAIL_CHILD], stdout=output, stderr=subprocess.STDOUT
+        )
+    try:
+        assert wait(lambda: 'ready' in log.read_text() or process.poll() is not None, 30.0), (
+            log.read_text()
+        )
+        process.send_signal(signal.SIGTERM)
+        assert process.wait(timeout=30.0) == 0, log.read_text()
+        assert 'published' in log.read_text().splitlines(), log.read_text()
+        assert 'Traceback' not in log.read_text(), log.read_text()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def test_finish_callbacks_waits_for_a_worker_thread_and_gives_up_at_its_limit():
+    context = Context()
+    rclpy.init(context=context)
+    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    node = rclpy.create_node('finish_callbacks', context=context)
+    started, release = threading.Event(), threading.Event()
+
+    def work():
+        timer.cancel()
+        started.set()
+        release.wait(30.0)
+
+    timer = node.create_timer(0.01, work)
+    executor.add_node(node)
+    try:
+        while not started.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        assert finish_callbacks(executor, timeout_s=0.05) == 1  # still blocked: one left running
+        threading.Timer(0.05, release.set).start()
+        assert finish_callbacks(executor, timeout_s=30.0) == 0
+    finally:
+        release.set()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
