@@ -7,6 +7,7 @@ import fcntl
 import os
 import random
 import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -39,11 +40,17 @@ def pytest_collection_modifyitems(config, items):
     wider than a test (a cell launched for the module) go to one worker together, so that it is
     set up once; every other test goes to whichever worker is free. The collection's order is
     kept: it mixes the CPU-bound virtual-time tests with the live cells' waits (handing the
-    groups out first left the cores half idle, load average 1.5, for the first minutes)."""
+    groups out first left the cores half idle, load average 1.5, for the first minutes).
+
+    When a test collected needs the upstream ``ros2`` CLI, its build starts now, in the
+    background (:func:`start_ros2cli_build`): it took 75 s of a worker's time in the first such
+    test's setup, while the other worker ran on alone."""
     for item in items:
         fixtures = item._fixtureinfo.name2fixturedefs.values()
         if any(defs[-1].scope in ('class', 'module', 'package') for defs in fixtures):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    if any('ros2cli' in item.fixturenames for item in items):
+        start_ros2cli_build()
 
 
 @pytest.fixture
@@ -405,23 +412,77 @@ def ros2cli() -> Ros2Cli:
     Skipped only where ``../shared/ros2cli`` is not beside the checkout (a user's clone); CI has
     it.
     """
-    setup = REPO.parent / 'shared' / 'ros2cli' / 'setup.sh'
-    if not setup.is_file():
-        pytest.skip(f'the upstream ros2 CLI is not beside this checkout: {setup} is absent')
-    root = REPO / 'build' / 'ros2cli'  # a cache: `make clean` removes it with the rest of build/
-    root.parent.mkdir(parents=True, exist_ok=True)
-    # pytest-xdist's workers build it one at a time: the second finds it built
-    with (root.parent / 'ros2cli.lock').open('w') as lock:
+    if not ROS2CLI_SETUP.is_file():
+        pytest.skip(
+            f'the upstream ros2 CLI is not beside this checkout: {ROS2CLI_SETUP} is absent'
+        )
+    # One build at a time (the background one, or another worker's): the next finds it built.
+    with ros2cli_lock() as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         done = subprocess.run(
-            [str(setup), str(REPO)],
-            env={**outside_env(), 'R2E_ROOT': str(root)},
+            [str(ROS2CLI_SETUP), str(REPO)],
+            env={**outside_env(), 'R2E_ROOT': str(ROS2CLI_ROOT)},
             capture_output=True,
             text=True,
             timeout=900,
         )
     assert done.returncode == 0, done.stdout + done.stderr
-    return Ros2Cli(root / 'env.sh')
+    return Ros2Cli(ROS2CLI_ROOT / 'env.sh')
+
+
+ROS2CLI_SETUP = REPO.parent / 'shared' / 'ros2cli' / 'setup.sh'
+#: Where it is built: a cache, which `make clean` removes with the rest of build/.
+ROS2CLI_ROOT = REPO / 'build' / 'ros2cli'
+
+
+def ros2cli_lock():
+    """The lock file that orders the builds (opened; flock it)."""
+    ROS2CLI_ROOT.parent.mkdir(parents=True, exist_ok=True)
+    return (ROS2CLI_ROOT.parent / 'ros2cli.lock').open('w')
+
+
+def start_ros2cli_build() -> None:
+    """Build the upstream CLI in a process of its own (:data:`BUILD_UNLESS_LOCKED`), unless a build
+    holds the lock already (another worker started one). The fixture then waits for the lock and
+    runs the setup again, in about 2 s once built, reporting any failure itself."""
+    if not ROS2CLI_SETUP.is_file():
+        return
+    ros2cli_lock().close()  # the folder and the lock file
+    with (ROS2CLI_ROOT.parent / 'ros2cli_background.log').open('w') as log:
+        _BACKGROUND_BUILDS.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    '-S',  # the standard library only: no venv, no ROS bootstrap
+                    '-c',
+                    BUILD_UNLESS_LOCKED,
+                    str(ROS2CLI_ROOT.parent / 'ros2cli.lock'),
+                    str(ROS2CLI_SETUP),
+                    str(REPO),
+                ],
+                env={**outside_env(), 'R2E_ROOT': str(ROS2CLI_ROOT)},
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        )
+
+
+#: ``LOCK COMMAND...``: run the command holding the lock, or nothing if another holds it. The
+#: command does not inherit the lock (``subprocess`` closes it), so that nothing it leaves running
+#: could hold the fixture's wait for ever.
+BUILD_UNLESS_LOCKED = """
+import fcntl, subprocess, sys
+with open(sys.argv[1], 'w') as lock:
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise SystemExit(0)
+    raise SystemExit(subprocess.run(sys.argv[2:], stdin=subprocess.DEVNULL).returncode)
+"""
+#: The background builds started (kept, so that none is collected as if it had ended).
+_BACKGROUND_BUILDS: list[subprocess.Popen] = []
 
 
 def children_of(pid: int) -> list[int]:

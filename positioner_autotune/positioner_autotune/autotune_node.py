@@ -71,6 +71,8 @@ from positioner_runtime.names import (
 )
 from positioner_runtime.files import FileError, NotOursError, check_output, write_owned
 from positioner_runtime.timestamps import stamp_s
+from positioner_runtime.cdr import StateSample, state_sample
+from positioner_runtime.errors import StreamError
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
@@ -213,17 +215,19 @@ class _Sampler(Node):
       for
     /clock under ``use_sim_time``, which it receives for the autotune node: `receive_clock_on`),
     and its name starts with ``_``, which makes it a hidden node (``ros2 node list`` shows it with
-    ``-a`` only): it is a part of the autotune node, not a node of its own.
+    ``-a`` only): it is a part of the autotune node, not a node of its own. It takes the states as
+    the middleware's bytes and reads them with :mod:`positioner_runtime.cdr`, as the controller
+    does: rclpy's message conversion was the larger part of each sample's cost.
     """
 
     def __init__(self, name: str, namespace: str, context) -> None:
         super().__init__(sampler_node(name), namespace=namespace, context=context)
         self.experiment: _Experiment | None = None
-        self.latest: ActuatorState | None = None
+        self.latest: StateSample | None = None
+        # Bytes on actuator/state that are no ActuatorState: a peer decides how many there are.
+        self.refused_states = RateLimitedLog(self.get_logger().warning)
         self.latest_wall_s = 0.0
-        self.sample_hook: Callable[[ActuatorState], None] | None = (
-            None  # the signature test's feed
-        )
+        self.sample_hook: Callable[[StateSample], None] | None = None  # the signature test's feed
         self._subscription = None
         self.drive = {
             name: self.create_client(Trigger, drive_service(name)) for name in DRIVE_SERVICES
@@ -245,7 +249,7 @@ class _Sampler(Node):
         self.latest = None
         if self._subscription is None:
             self._subscription = self.create_subscription(
-                ActuatorState, STATE_TOPIC, self._on_state, SAMPLE_QOS
+                ActuatorState, STATE_TOPIC, self._on_state_serialized, SAMPLE_QOS, raw=True
             )
 
     def stop_stream(self) -> None:
@@ -266,7 +270,15 @@ class _Sampler(Node):
         self._thread.join(timeout=5.0)
         super().destroy_node()
 
-    def _on_state(self, msg: ActuatorState) -> None:
+    def _on_state_serialized(self, data: bytes) -> None:
+        try:
+            sample = state_sample(data)
+        except StreamError as err:
+            self.refused_states(f'actuator/state refused: {err}')
+            return
+        self._on_state(sample)
+
+    def _on_state(self, msg: StateSample) -> None:
         self.latest, self.latest_wall_s = msg, time.monotonic()
         hook = self.sample_hook
         if hook is not None:

@@ -30,6 +30,7 @@ from positioner_runtime.names import (
     SIGNATURE_CANCEL_SERVICE,
     SIGNATURE_SERVICE,
 )
+from positioner_runtime.cdr import StateSample
 from positioner_runtime.timestamps import stamp_s
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Signature
@@ -126,7 +127,7 @@ class SignatureService:
                     sampler.drive['release'], Trigger.Request()
                 )  # the drive published here acts
 
-                def feed(msg: ActuatorState) -> None:
+                def feed(msg: StateSample) -> None:
                     if msg.drive_source == ActuatorState.CONTROLLER:
                         on_controller[0] = True
                     elif on_controller[0] and not sweep.done:

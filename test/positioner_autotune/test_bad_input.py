@@ -53,6 +53,7 @@ class FakeActuator:
     def __init__(self, probe, namespace: str, *, services: bool = True) -> None:
         self.travel_mm = 5.0
         self.publishing = True
+        self.garbage: bytes | None = None  # published after each state when set
         self.requests: list[str] = []
         self._probe = probe
         self._publisher = probe.create_publisher(
@@ -71,6 +72,8 @@ class FakeActuator:
                 )
                 msg.header.stamp = probe.get_clock().now().to_msg()
                 self._publisher.publish(msg)
+                if self.garbage is not None:
+                    self._publisher.publish(self.garbage)
 
         probe.create_timer(1.0 / STATE_RATE_HZ, publish)
         self._namespace = namespace
@@ -227,6 +230,27 @@ def test_a_sensor_sending_only_nan_fails_the_autotune_in_stale_input_s_and_resto
     assert took_s < 1.0 + 2.0, took_s  # stale_input_s, plus the calls around the experiment
     assert bench.actuator.requests == ['discharge', 'release']
     assert bench.get(CONTROLLER_NODE, 'mode') == ['auto']
+
+
+def test_bytes_that_are_no_state_are_refused_and_logged_and_the_autotune_fails_as_without_them(
+    bench,
+):
+    """The sampler reads the states' bytes itself (positioner_runtime.cdr): a peer's garbage on
+    actuator/state is refused with a line in the log, and the experiment judges the rest."""
+    bench.actuator.travel_mm = math.nan
+    bench.actuator.garbage = b'\x00\x01\x00\x00\x07'  # no ActuatorState: 5 bytes
+    response = bench.call(Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=15.0)
+    assert not response.success
+    assert 'no actuator/state with a finite travel for 1 s during step 1' in response.message, (
+        response.message
+    )
+    assert bench.actuator.requests == ['discharge', 'release']
+    bench.autotune.send_signal(2)
+    output, _ = bench.autotune.communicate(timeout=10.0)
+    assert bench.autotune.returncode == 0, output
+    refusals = [line for line in output.splitlines() if 'actuator/state refused' in line]
+    assert 1 <= len(refusals) <= 3, output  # a line a second at most, however many came
+    assert 'too short for a positioner_msgs/ActuatorState' in refusals[0], refusals
 
 
 def test_a_failed_autotune_is_logged_and_shown_on_diagnostics(bench, probe, namespace, wait):

@@ -18,6 +18,7 @@ from positioner_autotune.identification import (
     IdentificationError,
     Identifier,
 )
+from positioner_autotune.identification.trace import Trace
 from positioner_autotune.rules import BASES, MODELS, SETTINGS, Law, Rules, default_rules
 
 CONFIG = IdentificationConfig()
@@ -195,3 +196,29 @@ def test_any_valid_rules_give_settings_within_their_limits_for_any_positive_time
     rules, t_up_s, t_down_s, basis
 ):
     assert_within_limits(rules, rules.settings(t_up_s, t_down_s, basis))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(0.0, 0.1), min_size=1, max_size=300),
+    st.lists(st.floats(-1e6, 1e6), min_size=300, max_size=300),
+    st.floats(-1.0, 40.0),
+    st.floats(0.0, 0.5),
+)
+def test_the_traces_look_up_and_trailing_mean_are_numpys(steps_s, values, t_s, window_s):
+    """Trace.after and Trace.trailing_mean, plain Python for speed, give what numpy's
+    searchsorted and mean give: the same index, and the same mean (exactly below eight samples,
+    where numpy sums in order; to a few ulps beyond, where it sums in pairs)."""
+    trace = Trace()
+    for t, value in zip(np.cumsum(steps_s), values):
+        trace.append(float(t), value, math.nan)
+    assert trace.after(t_s) == int(np.searchsorted(trace.t, t_s, side='right'))
+    start = min(int(np.searchsorted(trace.t, t_s - window_s, side='right')), trace.n - 1)
+    expected = float(trace.x[start:].mean())
+    mean = trace.trailing_mean(trace.x, t_s, window_s)
+    if trace.n - start < 8:
+        assert mean == expected
+    else:
+        assert math.isclose(mean, expected, rel_tol=1e-12, abs_tol=1e-9 * max(map(abs, values)))
+    assert math.isnan(trace.trailing_mean(trace.p_kpa, t_s, window_s))
+    assert math.isnan(Trace().trailing_mean(Trace().x, t_s, window_s))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import bisect
+import math
+
 import numpy as np
 
 #: Fewest readings a detector or fit window must hold to judge anything.
@@ -10,7 +13,12 @@ MIN_WINDOW_SAMPLES = 8
 
 class Trace:
     """The experiment's samples in growing arrays (amortised O(1) append, O(log n) look-up by
-    time)."""
+    time).
+
+    The step machine looks samples up by time and averages a few of them for every new one, so
+    those two are plain Python: for a handful of elements numpy's per-call cost (3 us a
+    ``searchsorted``, 10 us a ``mean``) was most of the autotune's work on each 400 Hz sample.
+    """
 
     def __init__(self) -> None:
         self._data = np.empty((3, 4096))
@@ -36,9 +44,11 @@ class Trace:
 
     def after(self, t_s: float) -> int:
         """Index of the first sample later than ``t_s``."""
-        return int(np.searchsorted(self.t, t_s, side='right'))
+        return bisect.bisect_right(self._data[0], t_s, 0, self.n)
 
     def trailing_mean(self, values: np.ndarray, t_s: float, window_s: float) -> float:
         """Mean of ``values`` (a row of this trace) over the ``window_s`` before ``t_s``, at least
-        the last sample."""
-        return float(values[min(self.after(t_s - window_s), self.n - 1) :].mean())
+        the last sample (nan before the first): summed in order, as numpy sums fewer than
+        eight."""
+        window = values[min(self.after(t_s - window_s), self.n - 1) :].tolist()
+        return sum(window) / len(window) if window else math.nan
