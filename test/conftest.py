@@ -420,8 +420,8 @@ def ros2cli() -> Ros2Cli:
     with ros2cli_lock() as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         done = subprocess.run(
-            [str(ROS2CLI_SETUP), str(REPO)],
-            env={**outside_env(), 'R2E_ROOT': str(ROS2CLI_ROOT)},
+            ros2cli_setup(),
+            env=ros2cli_setup_env(),
             capture_output=True,
             text=True,
             timeout=900,
@@ -433,6 +433,16 @@ def ros2cli() -> Ros2Cli:
 ROS2CLI_SETUP = REPO.parent / 'shared' / 'ros2cli' / 'setup.sh'
 #: Where it is built: a cache, which `make clean` removes with the rest of build/.
 ROS2CLI_ROOT = REPO / 'build' / 'ros2cli'
+
+
+def ros2cli_setup() -> list[str]:
+    """The command that builds the upstream CLI beside this checkout (once; then ~2 s)."""
+    return [str(ROS2CLI_SETUP), str(REPO)]
+
+
+def ros2cli_setup_env() -> dict[str, str]:
+    """Its environment: a new shell's, building into :data:`ROS2CLI_ROOT`."""
+    return {**outside_env(), 'R2E_ROOT': str(ROS2CLI_ROOT)}
 
 
 def ros2cli_lock():
@@ -448,7 +458,7 @@ def start_ros2cli_build() -> None:
     if not ROS2CLI_SETUP.is_file():
         return
     ros2cli_lock().close()  # the folder and the lock file
-    with (ROS2CLI_ROOT.parent / 'ros2cli_background.log').open('w') as log:
+    with (ROS2CLI_ROOT.parent / 'ros2cli_background.log').open('a') as log:
         _BACKGROUND_BUILDS.append(
             subprocess.Popen(
                 [
@@ -457,10 +467,9 @@ def start_ros2cli_build() -> None:
                     '-c',
                     BUILD_UNLESS_LOCKED,
                     str(ROS2CLI_ROOT.parent / 'ros2cli.lock'),
-                    str(ROS2CLI_SETUP),
-                    str(REPO),
+                    *ros2cli_setup(),
                 ],
-                env={**outside_env(), 'R2E_ROOT': str(ROS2CLI_ROOT)},
+                env=ros2cli_setup_env(),
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,

@@ -24,7 +24,8 @@ the controller in MANUAL) defines ``on_stop(timeout_s)``: on the stop signal :fu
 calls it, the last node built first, while every executor still spins, so that the node can cancel
 what it runs, release what it forced and restore what it changed through its own service calls,
 before any node is destroyed. The hooks get STOP_HOOKS_TIMEOUT_S between them; the process then
-ends whatever they did.
+ends whatever they did, once the callbacks still running on worker threads have returned (at most
+FINISH_CALLBACKS_TIMEOUT_S: :func:`finish_callbacks`).
 """
 
 from __future__ import annotations

@@ -758,6 +758,13 @@ class ActuatorSimNode(Node):
             if on
         ]
         lapsed = 'none' if lapse is None else f'{lapse.source.name} {now_s - lapse.at_s:.1f} s ago'
+        # A cell is one writer of each stream. More: a second simulator or controller in this
+        # namespace (a cell started twice, on this host or another), or a peer writing into it;
+        # the stem then follows whichever drive came last, and readers get two valves' states.
+        state_writers, drive_writers = (
+            self.count_publishers(STATE_TOPIC),
+            self.count_publishers(DRIVE_TOPIC),
+        )
         problems = []  # the worst first
         if reading.drive_source == DriveSource.FAIL_SAFE:
             problems.append(
@@ -767,6 +774,12 @@ class ActuatorSimNode(Node):
             )
         if owner_lost:
             problems.append(f'forcing owner lost: the lease of {lapsed} lapsed to CONTROLLER')
+        for topic, writers in ((STATE_TOPIC, state_writers), (DRIVE_TOPIC, drive_writers)):
+            if writers > 1:
+                problems.append(
+                    f'{writers} publishers of {topic}, not one: a second simulator or controller '
+                    "in this cell's namespace (started twice?) or a peer"
+                )
         if active:
             problems.append(f"faults injected: {', '.join(active)}")
         status.level = (
@@ -796,6 +809,8 @@ class ActuatorSimNode(Node):
                 ('lease_lapses', str(lapses)),
                 ('lease_left_s', f'{lease_left_s:.3f}'),
                 ('last_lease_lapse', lapsed),
+                ('state_publishers', str(state_writers)),
+                ('drive_publishers', str(drive_writers)),
             )
         ]
         array = DiagnosticArray(status=[status])

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from polling import wait_for
@@ -48,6 +48,7 @@ class Sim:
         # (arrival, the status's values, when it was sent: the array's stamp, the simulator's
         # wall clock)
         self.diagnostics: list[tuple[float, dict[str, str], float]] = []
+        self.levels: list[tuple[bytes, str]] = []  # each status's level and message
         probe.create_subscription(
             ActuatorState,
             f'{namespace}/{STATE_TOPIC}',
@@ -62,6 +63,7 @@ class Sim:
         for status in msg.status:
             if status.name.startswith(f'{self.namespace}/{SIM_NODE}'):
                 self.diagnostics.append((time.monotonic(), values_of(status), sent_s))
+                self.levels.append((status.level, status.message))
 
     def keep_driving(self, drive: float, period_s: float = 0.02) -> None:
         """Publish ``drive`` every ``period_s`` from now on, as a live controller does (a drive
@@ -126,6 +128,30 @@ def test_non_finite_drives_are_ignored_and_counted_and_out_of_range_ones_clipped
     sim.keep_driving(-1e300)
     assert wait(lambda: sim.states[-1][1].drive == -1.0)
     assert sim.process.poll() is None
+
+
+def test_a_second_writer_of_either_stream_is_a_warning_until_it_goes(sim, fast_probe, wait):
+    """A cell is one writer of actuator/state (its simulator) and one of actuator/drive (here the
+    probe, as the controller): a second of either (a cell started twice in one namespace, a peer)
+    is counted and warned about, and the warning ends with it."""
+
+    def writers() -> tuple[str, str] | None:
+        values = sim.diagnostics[-1][1] if sim.diagnostics else {}
+        return values.get('state_publishers'), values.get('drive_publishers')
+
+    assert wait(lambda: writers() == ('1', '1') and sim.levels[-1][0] == DiagnosticStatus.OK, 10.0)
+    second_sim = fast_probe.create_publisher(
+        ActuatorState, f'{sim.namespace}/{STATE_TOPIC}', BURST_QOS
+    )
+    second_controller = fast_probe.create_publisher(Float64, f'{sim.namespace}/{DRIVE_TOPIC}', 10)
+    assert wait(lambda: writers() == ('2', '2'), 10.0), sim.diagnostics[-1:]
+    level, message = sim.levels[-1]
+    assert level == DiagnosticStatus.WARN, message
+    assert '2 publishers of actuator/state, not one' in message, message
+    assert '2 publishers of actuator/drive, not one' in message, message
+    fast_probe.destroy_publisher(second_sim)
+    fast_probe.destroy_publisher(second_controller)
+    assert wait(lambda: writers() == ('1', '1') and sim.levels[-1][0] == DiagnosticStatus.OK, 10.0)
 
 
 DOUBLE_PARAMETERS = {  # name: (default, values its descriptor or the model refuses)
