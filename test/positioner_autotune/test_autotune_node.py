@@ -12,6 +12,7 @@ import yaml
 from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
 
+from actions import in_executor, send_goal
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_msgs.srv import Autotune, Signature
@@ -121,8 +122,11 @@ def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_reque
     action = ActionClient(probe, AutotuneAction, f'{namespace}/{AUTOTUNE}')
     assert action.wait_for_server(timeout_sec=10.0)
     feedback = []
-    goal = action.send_goal_async(
-        AutotuneAction.Goal(apply=True), feedback_callback=lambda m: feedback.append(m.feedback)
+    goal = send_goal(
+        probe,
+        action,
+        AutotuneAction.Goal(apply=True),
+        feedback_callback=lambda m: feedback.append(m.feedback),
     )
     assert wait(goal.done)
     handle = goal.result()
@@ -132,9 +136,9 @@ def test_a_cancelled_autotune_leaves_the_controller_as_it_was_and_a_second_reque
     second = calls.call(Autotune, AUTOTUNE, Autotune.Request(apply=True))
     assert not second.success and 'already running' in second.message
 
-    cancel = handle.cancel_goal_async()
+    cancel = in_executor(probe, handle.cancel_goal_async)
     assert wait(cancel.done)
-    result = handle.get_result_async()
+    result = in_executor(probe, handle.get_result_async)
     assert wait(result.done, 15.0)
     assert not result.result().result.success and 'cancel' in result.result().result.message
     assert controller_parameters(calls) == before

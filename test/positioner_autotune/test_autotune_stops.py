@@ -8,6 +8,7 @@ import pytest
 from rclpy.action import ActionClient
 from rclpy.qos import qos_profile_sensor_data
 
+from actions import send_goal
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 
@@ -58,7 +59,7 @@ def start_autotune(probe, namespace: str, wait, watch: Watch) -> None:
     action = ActionClient(probe, AutotuneAction, f'{namespace}/autotune')
     assert action.wait_for_server(timeout_sec=30.0), 'no autotune action'
     assert wait(lambda: watch.modes and watch.modes[-1] == PositionerStatus.AUTO, 20.0)
-    goal = action.send_goal_async(AutotuneAction.Goal(apply=True))
+    goal = send_goal(probe, action, AutotuneAction.Goal(apply=True))
     assert wait(goal.done, 10.0) and goal.result().accepted
     assert wait(watch.charging_in_manual, 20.0), 'the autotune did not start charging'
 

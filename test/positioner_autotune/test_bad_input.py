@@ -24,6 +24,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from std_srvs.srv import Trigger
 
+from actions import in_executor, send_goal
 from positioner_autotune.autotune_node import MATCH_TIMEOUT_S
 from positioner_autotune.rules import RulesError, default_rules, dump_rules, load_rules
 from positioner_msgs.action import Autotune as AutotuneAction
@@ -286,12 +287,12 @@ def test_a_cancelled_autotune_is_logged(bench, probe, namespace, wait):
     action = ActionClient(probe, AutotuneAction, f'{namespace}/{AUTOTUNE}')
     assert action.wait_for_server(timeout_sec=10.0)
     feedback = []
-    goal = action.send_goal_async(
-        AutotuneAction.Goal(apply=True), feedback_callback=feedback.append
+    goal = send_goal(
+        probe, action, AutotuneAction.Goal(apply=True), feedback_callback=feedback.append
     )
     assert wait(goal.done) and goal.result().accepted and wait(lambda: feedback, 10.0)
-    assert wait(goal.result().cancel_goal_async().done)
-    result = goal.result().get_result_async()
+    assert wait(in_executor(probe, goal.result().cancel_goal_async).done)
+    result = in_executor(probe, goal.result().get_result_async)
     assert wait(result.done, 15.0) and not result.result().result.success
     bench.autotune.send_signal(2)
     output, _ = bench.autotune.communicate(timeout=10.0)

@@ -17,6 +17,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.action import ActionClient
 
+from actions import in_executor, send_goal
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.srv import Autotune, Signature
 from positioner_runtime.diagnostics import values_of
@@ -84,19 +85,22 @@ def test_goals_beyond_the_running_one_are_refused_at_once_and_logged_once_a_seco
         feedback = []
         # The quick method on the default actuator (R1-400 Polna, the slowest): about 20 s, long
         # enough for the burst, short enough that an overloaded host seldom starves its samples.
-        running = action.send_goal_async(
-            AutotuneAction.Goal(apply=True, method='quick'), feedback_callback=feedback.append
+        running = send_goal(
+            probe,
+            action,
+            AutotuneAction.Goal(apply=True, method='quick'),
+            feedback_callback=feedback.append,
         )
         assert wait(running.done, 20.0) and running.result().accepted
         assert wait(lambda: feedback, 20.0), 'the autotune did not start'
-        result = running.result().get_result_async()
+        result = in_executor(probe, running.result().get_result_async)
 
         autotune = probe.create_client(Autotune, f'{namespace}/{AUTOTUNE}')
         signature = probe.create_client(Signature, f'{namespace}/{SIGNATURE_SERVICE}')
         assert autotune.wait_for_service(timeout_sec=10.0)
         assert signature.wait_for_service(timeout_sec=10.0)
         goals, goals_per_s = burst(
-            lambda: action.send_goal_async(AutotuneAction.Goal(apply=True)), GOALS
+            lambda: send_goal(probe, action, AutotuneAction.Goal(apply=True)), GOALS
         )
         requests = burst(lambda: autotune.call_async(Autotune.Request(apply=True)), REQUESTS)[0]
         requests += burst(lambda: signature.call_async(Signature.Request()), REQUESTS)[0]

@@ -17,6 +17,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
+from actions import send_goal
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_msgs.srv import Autotune, Signature
@@ -98,7 +99,7 @@ def assert_no_write_goes_through(calls, probe, namespace, wait, tmp_path) -> Non
     assert not signature.success and signature.message.startswith(REASON_PREFIX), signature.message
     action = ActionClient(probe, AutotuneAction, f'{namespace}/{AUTOTUNE}')
     assert action.wait_for_server(timeout_sec=20.0)
-    goal = action.send_goal_async(AutotuneAction.Goal(apply=True))
+    goal = send_goal(probe, action, AutotuneAction.Goal(apply=True))
     assert wait(goal.done, 20.0)
     assert not goal.result().accepted
     assert calls.get_parameters(CONTROLLER_NODE, 'kp', 'mode') == before

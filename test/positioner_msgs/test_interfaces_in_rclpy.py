@@ -8,10 +8,11 @@ import time
 import pytest
 import rclpy
 from rclpy.action import ActionClient, ActionServer, CancelResponse
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from polling import wait_for
 
+from actions import in_executor, send_goal
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_msgs.srv import Autotune
@@ -21,19 +22,28 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture
 def graph():
-    """Two nodes spinning in a background executor; yields (server_node, client_node)."""
+    """Two nodes spinning in background executors; yields (server_node, client_node).
+
+    The server on a multi-threaded executor (an action's execute callback blocks while a cancel
+    comes in), the client on a single-threaded one, so that its action calls, made in its
+    executor's thread (``actions.in_executor``), never race its responses."""
     context = rclpy.Context()
     rclpy.init(context=context)
     server = rclpy.create_node('msgs_server', namespace='msgs_test', context=context)
     client = rclpy.create_node('msgs_client', namespace='msgs_test', context=context)
-    executor = MultiThreadedExecutor(num_threads=4, context=context)
-    executor.add_node(server)
-    executor.add_node(client)
-    thread = threading.Thread(target=executor.spin, daemon=True)
-    thread.start()
+    executors = (
+        MultiThreadedExecutor(num_threads=4, context=context),
+        SingleThreadedExecutor(context=context),
+    )
+    threads = []
+    for executor, node in zip(executors, (server, client)):
+        executor.add_node(node)
+        threads.append(threading.Thread(target=executor.spin, daemon=True))
+        threads[-1].start()
     yield server, client
-    executor.shutdown()
-    thread.join(timeout=5)  # before anything it spins is destroyed under it
+    for executor, thread in zip(executors, threads):
+        executor.shutdown()
+        thread.join(timeout=5)  # before anything it spins is destroyed under it
     server.destroy_node()
     client.destroy_node()
     rclpy.shutdown(context=context)
@@ -124,23 +134,25 @@ def test_autotune_action_sends_feedback_returns_result_and_can_be_cancelled(grap
     assert action.wait_for_server(timeout_sec=10.0)
 
     feedback: list[AutotuneAction.Feedback] = []
-    goal_future = action.send_goal_async(
+    goal_future = send_goal(
+        client,
+        action,
         AutotuneAction.Goal(apply=True, basis='both'),
         feedback_callback=lambda msg: feedback.append(msg.feedback),
     )
     assert wait_for(goal_future.done)
-    result_future = goal_future.result().get_result_async()
+    result_future = in_executor(client, goal_future.result().get_result_async)
     assert wait_for(result_future.done)
     assert result_future.result().result.success and result_future.result().result.tr_s == 15.2
     assert wait_for(lambda: len(feedback) == 2)
     assert [f.step for f in feedback] == [1, 2]
 
-    goal_future = action.send_goal_async(AutotuneAction.Goal(basis='wait'))
+    goal_future = send_goal(client, action, AutotuneAction.Goal(basis='wait'))
     assert wait_for(goal_future.done)
     handle = goal_future.result()
-    cancel_future = handle.cancel_goal_async()
+    cancel_future = in_executor(client, handle.cancel_goal_async)
     assert wait_for(cancel_future.done)
     assert len(cancel_future.result().goals_canceling) == 1
-    result_future = handle.get_result_async()
+    result_future = in_executor(client, handle.get_result_async)
     assert wait_for(result_future.done)
     assert result_future.result().result.message == 'cancelled'
