@@ -8,12 +8,14 @@ included.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
 import textwrap
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -88,16 +90,28 @@ STORM_CHILD = textwrap.dedent('''
 ''')
 
 
-def test_the_stop_flag_takes_signals_as_fast_as_they_come(tmp_path, wait):
-    log = tmp_path / 'output.txt'
+@contextlib.contextmanager
+def python_child(code: str, log: Path, wait) -> Iterator[subprocess.Popen]:
+    """``python -c code``, its output in ``log``, once it has printed 'ready'; killed after if it
+    still runs."""
     with log.open('w') as output:
         process = subprocess.Popen(
-            [sys.executable, '-c', STORM_CHILD], stdout=output, stderr=subprocess.STDOUT
+            [sys.executable, '-c', code], stdout=output, stderr=subprocess.STDOUT
         )
     try:
         assert wait(lambda: 'ready' in log.read_text() or process.poll() is not None, 30.0), (
             log.read_text()
         )
+        yield process
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def test_the_stop_flag_takes_signals_as_fast_as_they_come(tmp_path, wait):
+    log = tmp_path / 'output.txt'
+    with python_child(STORM_CHILD, log, wait) as process:
         sent, deadline = 0, time.monotonic() + 30.0
         while process.poll() is None and time.monotonic() < deadline:
             try:
@@ -108,10 +122,6 @@ def test_the_stop_flag_takes_signals_as_fast_as_they_come(tmp_path, wait):
         assert process.wait(timeout=30.0) == 0, log.read_text()
         assert sent > 1000 and 'stopped True' in log.read_text(), (sent, log.read_text())
         assert 'Traceback' not in log.read_text(), log.read_text()
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
 
 
 # A node on the multi-threaded executor whose callback still runs on a worker thread after its
@@ -152,22 +162,11 @@ def test_the_stop_lets_a_worker_threads_callback_finish_before_it_destroys_the_n
     tmp_path, wait
 ):
     log = tmp_path / 'output.txt'
-    with log.open('w') as output:
-        process = subprocess.Popen(
-            [sys.executable, '-c', TAIL_CHILD], stdout=output, stderr=subprocess.STDOUT
-        )
-    try:
-        assert wait(lambda: 'ready' in log.read_text() or process.poll() is not None, 30.0), (
-            log.read_text()
-        )
+    with python_child(TAIL_CHILD, log, wait) as process:
         process.send_signal(signal.SIGTERM)
         assert process.wait(timeout=30.0) == 0, log.read_text()
         assert 'published' in log.read_text().splitlines(), log.read_text()
         assert 'Traceback' not in log.read_text(), log.read_text()
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
 
 
 def test_finish_callbacks_waits_for_a_worker_thread_and_gives_up_at_its_limit():
