@@ -720,6 +720,9 @@ class ActuatorSimNode(Node):
 
     def _publish_diagnostics(self) -> None:
         with self._lock:
+            # The array's stamp is the instant of sim_time_s, taken with it: a reader times the
+            # simulator's clock by them; the work below (graph queries) may wait on a busy host.
+            stamp = self.get_clock().now().to_msg()
             reading, sim_time_s, steps, late = (
                 self._sim.read(),
                 self._sim.time_s,
@@ -814,7 +817,7 @@ class ActuatorSimNode(Node):
             )
         ]
         array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
+        array.header.stamp = stamp
         self._diagnostics_pub.publish(array)
 
 

@@ -88,7 +88,9 @@ INVALID = {  # the values refused, and the call that refuses them
         lambda sim, value: sim.set_faults(Faults(noise_factor=value)),
     ),
     'leak': (
-        st.one_of(st.just(math.nan), negative, st.floats(min_value=20.0)),
+        # too fast for every preset's chamber: the largest (37-13 Masoneilan, R1000 Polna) still
+        # integrate 50 dm3/(s bar); hypothesis found 38-13 Masoneilan taking 20
+        st.one_of(st.just(math.nan), negative, st.floats(min_value=100.0)),
         lambda sim, value: sim.set_faults(Faults(leak_conductance_dm3_s_bar=value)),
     ),
 }
