@@ -17,9 +17,9 @@ from rclpy.task import Future
 
 
 def in_executor(node: Node, request: Callable[[], Future]) -> Future:
-    """Call ``request`` (an ActionClient's ``send_goal_async``, or a goal handle's
-    ``get_result_async`` or ``cancel_goal_async``) in the thread that spins ``node``; a future
-    done with its result."""
+    """Call ``request`` (an ActionClient's or a GoalSender's ``send_goal_async``, or a goal
+    handle's ``get_result_async`` or ``cancel_goal_async``) in the thread that spins ``node``; a
+    future done with its result, or its exception."""
     outcome = Future()
 
     def send() -> None:
@@ -28,7 +28,15 @@ def in_executor(node: Node, request: Callable[[], Future]) -> Future:
         except Exception as err:  # the test sees it in the outcome, not lost in a task
             outcome.set_exception(err)
             return
-        sent.add_done_callback(lambda done: outcome.set_result(done.result()))
+
+        def hand_over(done: Future) -> None:
+            error = done.exception()
+            if error is None:
+                outcome.set_result(done.result())
+            else:
+                outcome.set_exception(error)
+
+        sent.add_done_callback(hand_over)
 
     node.executor.create_task(send)
     return outcome

@@ -72,6 +72,7 @@ from positioner_runtime.names import (
 from positioner_runtime.files import FileError, NotOursError, check_output, write_owned
 from positioner_runtime.timestamps import stamp_s
 from positioner_runtime.cdr import StateSample, state_sample
+from positioner_runtime.answers import NotAnswered, call_resending
 from positioner_runtime.errors import StreamError
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
@@ -89,9 +90,6 @@ TUNED_PARAMETERS = SETTINGS + IDENTIFIED_PARAMETERS
 # Longest wait for an experiment's first sample while a publisher of actuator/state is on the
 # graph: discovery must run both ways before a best-effort sample flows (`_await_first_sample`).
 MATCH_TIMEOUT_S = 10.0
-#: How long a call to the controller or the actuator waits for its answer before it sends the
-#: request again (``_call``): a lost first answer costs this, not the whole service_timeout_s.
-RESEND_S = 0.5
 # Longest stale_input_s and service_timeout_s: beyond this a wait is a hang (and Event.wait
 # overflows).
 MAX_WAIT_S = 3600.0
@@ -1010,36 +1008,16 @@ class AutotuneNode(Node):
 
     def _call(self, client, request):
         """Call a service from a request thread (never from the executor's sample callback),
-        within ``service_timeout_s``, sending the request again every RESEND_S while it is
-        unanswered.
-
-        The services called so are idempotent (the controller's parameters, read and set
-        atomically; the actuator's release). The resend is for a ROS 2 race: a server that has
-        just discovered this client may answer before its response writer has matched the
-        client's reader, and the middleware drops the answer ("failed to send response
-        (timeout)"); seen on a cell autotuned as soon as it was up, which failed with the
-        controller not reachable.
-        """
+        within ``service_timeout_s``, sending the request again while it is unanswered
+        (`answers.call_resending`: a lost first answer cost a cell autotuned as soon as it was
+        up its controller). The services called so are idempotent: the controller's parameters,
+        read and set atomically, and the actuator's release and drive."""
         timeout_s = self.get_parameter('service_timeout_s').value
         self._await_service(client, timeout_s)
-        deadline = time.monotonic() + timeout_s
-        answered = threading.Event()
-        futures = []
-        while not answered.is_set():
-            remaining_s = deadline - time.monotonic()
-            if remaining_s <= 0.0:
-                for future in futures:
-                    client.remove_pending_request(future)
-                raise AutotuneNodeError(
-                    f'service {client.srv_name} did not answer within {timeout_s:g} s'
-                )
-            futures.append(client.call_async(request))
-            futures[-1].add_done_callback(lambda _f: answered.set())
-            answered.wait(min(RESEND_S, remaining_s))
-        for future in futures:
-            if not future.done():
-                client.remove_pending_request(future)
-        return next(future.result() for future in futures if future.done())
+        try:
+            return call_resending(client, request, timeout_s)
+        except NotAnswered as err:
+            raise AutotuneNodeError(str(err)) from None
 
 
 def _identified(result: IdentificationResult) -> dict[str, float]:

@@ -2,12 +2,14 @@
 
 Every cell is a goal of its own, sent by one client node from the caller's thread (rclpy 7.1's
 ActionClient files a goal after sending it, so an executor spinning in another thread could take
-the answer first and drop it). At most ``concurrency`` goals run at once (None: all); the next cell
-starts when one ends. ``positioner autotune`` chooses it, unless given, from what the host can hold
-(:func:`measure_load`, :func:`choose_concurrency`). A cell that fails (no server, goal refused, an
-aborted autotune, no result in time) is recorded with its reason and never touches the others. An
-interrupt cancels the running goals: each autotune node releases its actuator and restores its
-controller on cancel; the cells not yet started are reported as not started.
+the answer first and drop it), through a GoalSender: a goal whose answer the middleware drops is
+known accepted all the same (`positioner_runtime.answers`). At most ``concurrency`` goals run at
+once (None: all); the next cell starts when one ends. ``positioner autotune`` chooses it, unless
+given, from what the host can hold (:func:`measure_load`, :func:`choose_concurrency`). A cell that
+fails (no server, goal refused, an aborted autotune, no result in time) is recorded with its
+reason and never touches the others. An interrupt cancels the running goals: each autotune node
+releases its actuator and restores its controller on cancel; the cells not yet started are
+reported as not started.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from positioner_msgs.action import Autotune
+from positioner_runtime.answers import GoalSender
 from positioner_runtime.names import AUTOTUNE, DIAGNOSTICS_TOPIC, SIM_NODE, SIM_STATUS
 
 #: The fields of the Autotune action result (and srv response), in its order; its figures (the
@@ -254,18 +257,14 @@ class Fleet:
         timeout_s: float = 300.0,
         on_change: Callable[[CellRun], None] | None = None,
     ) -> None:
-        from rclpy.action import ActionClient
-
-        from positioner_msgs.action import Autotune
-
         if concurrency is not None and concurrency < 1:
             raise ValueError(f'concurrency must be at least 1, got {concurrency}')
         self._node, self._executor, self._goal, self._timeout_s = node, executor, goal, timeout_s
         self._concurrency = concurrency or len(namespaces)
         self._on_change = on_change or (lambda _run: None)
         self.runs = [CellRun('/' + ns.strip('/')) for ns in namespaces]
-        self._clients = {
-            run.namespace: ActionClient(node, Autotune, f'{run.namespace.rstrip("/")}/{AUTOTUNE}')
+        self._senders = {
+            run.namespace: GoalSender(node, Autotune, f'{run.namespace.rstrip("/")}/{AUTOTUNE}')
             for run in self.runs
         }
 
@@ -308,14 +307,14 @@ class Fleet:
             for run in self.runs
         )
         for run in self.runs:
-            client = self._clients[run.namespace]
+            sender = self._senders[run.namespace]
             if run.phase is Phase.PENDING and active < self._concurrency:
                 active += 1
                 self._set(run, Phase.WAITING)
             if run.phase is Phase.WAITING:
-                if client.server_is_ready():
-                    run._goal_future = client.send_goal_async(
-                        self._goal, feedback_callback=self._feedback(run)
+                if sender.client.server_is_ready():
+                    run._goal_future = sender.send_goal_async(
+                        self._goal, feedback_callback=self._feedback(run), timeout_s=ANSWER_WAIT_S
                     )
                     self._set(run, Phase.SENT)
                 elif now - run.since_s > SERVER_WAIT_S:
@@ -325,22 +324,21 @@ class Fleet:
                         f'within {SERVER_WAIT_S:g} s: is the cell running?',
                     )
             elif run.phase is Phase.SENT and run._goal_future.done():
-                handle = run._goal_future.result()
-                if handle is None or not handle.accepted:
+                if (error := run._goal_future.exception()) is not None:
+                    self._finish(run, message=f'the autotune goal was {error}')
+                elif not (handle := run._goal_future.result()).accepted:
                     self._finish(run, message='the autotune goal was not accepted')
                 else:
                     run._goal_handle, run._result_future = handle, handle.get_result_async()
                     self._set(run, Phase.RUNNING)
-            elif run.phase is Phase.SENT and now - run.since_s > ANSWER_WAIT_S:
-                self._finish(
-                    run, message=f'the autotune goal was not answered within {ANSWER_WAIT_S:g} s'
-                )
             elif (
                 run.phase is Phase.CANCELLING
                 and run._result_future is None
                 and run._goal_future.done()
             ):
-                handle = run._goal_future.result()  # cancelled before its goal was answered
+                # cancelled before its goal was answered
+                lost = run._goal_future.exception() is not None
+                handle = None if lost else run._goal_future.result()
                 if handle is None or not handle.accepted:
                     self._finish(run, message=run.cancel_reason)
                 else:

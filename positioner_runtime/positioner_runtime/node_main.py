@@ -66,8 +66,7 @@ STOP_HOOKS_TIMEOUT_S = 1.5
 FINISH_CALLBACKS_TIMEOUT_S = 2.0
 
 # Each takes the context and the number of nodes it will spin: the multi-threaded executor keeps
-# one
-# thread per node besides three, as each autotune holds one for the whole of a 20-80 s request.
+# one thread per node besides three, as each autotune holds one for the whole of a 20-80 s request.
 EXECUTORS: dict[str, Callable[..., Executor]] = {
     'events': lambda context, nodes=1: EventsExecutor(context=context),
     'single': lambda context, nodes=1: SingleThreadedExecutor(context=context),

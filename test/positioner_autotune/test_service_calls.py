@@ -16,8 +16,9 @@ import rclpy
 from rcl_interfaces.srv import GetParameters
 from rclpy.callback_groups import ReentrantCallbackGroup
 
-from positioner_autotune.autotune_node import RESEND_S, AutotuneNode
+from positioner_autotune.autotune_node import AutotuneNode
 from positioner_autotune.errors import AutotuneNodeError
+from positioner_runtime.answers import RESEND_S
 from positioner_runtime.names import CONTROLLER_NODE
 
 pytestmark = pytest.mark.ros

@@ -27,6 +27,7 @@ from positioner_bringup.fleet import (
     watch_for_cells,
 )
 from positioner_bringup.plant import cells_from_file
+from positioner_runtime.answers import GoalSender
 from positioner_runtime.names import AUTOTUNE
 
 
@@ -114,20 +115,20 @@ def print_progress(msg) -> None:
 def call_autotune(node, executor, goal, feedback, timeout_s: float):
     """Send ``goal`` to the node's namespace's autotune action and wait for the result (Ctrl-C
     cancels)."""
-    from rclpy.action import ActionClient
-
     from positioner_msgs.action import Autotune
 
-    client = ActionClient(node, Autotune, AUTOTUNE)
-    if not client.wait_for_server(timeout_sec=10.0):
+    sender = GoalSender(node, Autotune, AUTOTUNE)
+    if not sender.client.wait_for_server(timeout_sec=10.0):
         raise CommandError(
             f"no autotune action at {node.get_namespace().rstrip('/')}/{AUTOTUNE}: "
             'is the cell running?'
         )
-    sent = client.send_goal_async(goal, feedback_callback=feedback)
-    executor.spin_until_future_complete(sent, timeout_sec=10.0)
+    sent = sender.send_goal_async(goal, feedback_callback=feedback)
+    executor.spin_until_future_complete(sent)  # done at the latest at the sender's timeout
+    if (error := sent.exception()) is not None:
+        raise CommandError(f'the autotune goal was {error}')
     handle = sent.result()
-    if handle is None or not handle.accepted:
+    if not handle.accepted:
         raise CommandError('the autotune goal was not accepted')
     result_future = handle.get_result_async()
     try:

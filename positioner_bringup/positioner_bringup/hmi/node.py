@@ -20,7 +20,6 @@ from collections.abc import Callable
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.srv import SetParameters
-from rclpy.action import ActionClient
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -34,6 +33,7 @@ from positioner_msgs.action import Autotune
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_msgs.srv import Signature
 from positioner_runtime import diagnostics
+from positioner_runtime.answers import GoalSender
 from positioner_runtime.names import (
     AUTOTUNE,
     COMMAND_TOPIC,
@@ -103,7 +103,7 @@ class _Cell:
         self.parameters = node.create_client(
             SetParameters, f'{base}/{CONTROLLER_NODE}/set_parameters'
         )
-        self.autotune = ActionClient(node, Autotune, f'{base}/{AUTOTUNE}')
+        self.autotune = GoalSender(node, Autotune, f'{base}/{AUTOTUNE}')
         # Made when first asked for and kept: two idle clients a cell cost the HMI a third more
         # CPU with 8 cells (6.2 -> 9.3-9.9 % of a core, bench_hmi.py).
         self.signature = self.signature_cancel = None
@@ -364,8 +364,11 @@ class RosBackend:
                     result.set_result({name: getattr(answer, name) for name in RESULT_FIELDS})
 
             def answered(call) -> None:
+                if (error := call.exception()) is not None:
+                    accepted.set_result(f'the autotune goal to {namespace} was {error}')
+                    return
                 handle = call.result()
-                if handle is None or not handle.accepted:
+                if not handle.accepted:
                     # the action gives no reason; the node's /diagnostics has its last one
                     why = (self.plant.row(namespace) or {}).get('last_refusal')
                     accepted.set_result(
@@ -384,7 +387,7 @@ class RosBackend:
 
         return self._experiment(
             namespace,
-            lambda c: c.autotune.server_is_ready(),
+            lambda c: c.autotune.client.server_is_ready(),
             f'no autotune action at {namespace}/{AUTOTUNE}',
             begin,
         )
