@@ -28,6 +28,7 @@ ROSDEP_KEY_OF_IMPORT = {
     **{
         name: name
         for name in (
+            'action_msgs',
             'ament_index_python',
             'builtin_interfaces',
             'diagnostic_msgs',
@@ -38,6 +39,7 @@ ROSDEP_KEY_OF_IMPORT = {
             'rosgraph_msgs',
             'std_msgs',
             'std_srvs',
+            'unique_identifier_msgs',
         )
     },
     'numpy': 'python3-numpy',
