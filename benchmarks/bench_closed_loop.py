@@ -5,19 +5,25 @@ at once).
 Figure: loop-periods per wall second, i.e. candidates x 2.5 ms control periods simulated per
 second. Baseline, measured in the same run: the plain per-candidate Python loop the batch replaces,
 one ActuatorSim and one PositionerController stepped together, candidate after candidate, at the
-same sub-step. Run: ``source ./env.sh && python benchmarks/bench_closed_loop.py [--quick]``
+same sub-step. Also the shipped rules' step test of a slow preset (R1000 Polna: 28 loops of the
+acceptance programme, what the slowest tests of the suite run), with the batch's sub-steps compiled
+by numba against numpy's generic equations (the same bits), measured in turn in the same run.
+Run: ``source ./env.sh && python benchmarks/bench_closed_loop.py [--quick]``
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from unittest import mock
 
 from figures import Figure, add_json_option, write_json
 
 from positioner_controller.pid import PidSettings, PositionerController
+from positioner_lab.calibration import step_test
 from positioner_lab.closed_loop import Loop, Programme, run_closed_loop, search_substep_s
 from positioner_lab.virtual import CONTROL_PERIOD_S, identify_actuator
+from positioner_sim import model
 from positioner_sim.model import DEFAULT_SUBSTEP_S, ActuatorSim
 from positioner_sim.presets import DEFAULT_PRESET, load_preset
 
@@ -66,12 +72,25 @@ def batch_loop(
     return periods / (time.perf_counter() - started)
 
 
+def step_test_s(preset: str, compiled: bool) -> float:
+    """Wall seconds of the shipped rules' step test of ``preset`` (seed 4, as the suite's), on
+    the compiled batch or on numpy's generic equations."""
+    started = time.perf_counter()
+    if compiled:
+        step_test(load_preset(preset), seed=4)
+    else:
+        with mock.patch.object(model, '_batch_kernel', lambda: None):
+            step_test(load_preset(preset), seed=4)
+    return time.perf_counter() - started
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--quick', action='store_true', help='shorter runs')
     add_json_option(parser)
     args = parser.parse_args()
     params = load_preset(DEFAULT_PRESET)
+    model.ActuatorBatch([params]).advance(CONTROL_PERIOD_S, 0.0)  # numba loaded, not timed
     identified = identify_actuator(params, noise=False)
     programme = Programme((0.2, 0.3, 0.9), (1.0, 1.0, 2.0) if args.quick else (2.0, 3.0, 5.0))
     print(
@@ -102,6 +121,24 @@ def main() -> int:
                 baseline=baseline,
             )
         )
+    preset = 'R1000 Polna'
+    times: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(1 if args.quick else 2):
+        for compiled in (False, True):
+            times[compiled].append(step_test_s(preset, compiled))
+    print(
+        f'\nstep test of the shipped rules on {preset}: numpy batch '
+        f'{", ".join(f"{t:.1f}" for t in times[False])} s, compiled '
+        f'{", ".join(f"{t:.1f}" for t in times[True])} s -> '
+        f'{min(times[True]) / min(times[False]):.2f} of the time'
+    )
+    figures.append(
+        Figure(
+            f'step test of the shipped rules on {preset}, compiled batch, s',
+            min(times[True]),
+            baseline=min(times[False]),
+        )
+    )
     write_json(args.json, figures)
     return 0
 

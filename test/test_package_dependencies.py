@@ -43,6 +43,7 @@ ROSDEP_KEY_OF_IMPORT = {
         )
     },
     'numpy': 'python3-numpy',
+    'numba': 'python3-numba',
     'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib',
     'rosbags': 'python3-rosbags-pip',

@@ -423,8 +423,8 @@ class PidBatch:
 
     def _measurement(self, travel_mm: np.ndarray) -> np.ndarray:
         travel_mm = np.broadcast_to(np.asarray(travel_mm, dtype=float), (len(self),))
-        bad = np.flatnonzero(~np.isfinite(travel_mm))
-        if bad.size:
+        if not np.isfinite(travel_mm).all():  # the cheap test each cycle, the names on a failure
+            bad = np.flatnonzero(~np.isfinite(travel_mm))
             raise ControllerInputError(
                 f'travel_mm of controllers {bad.tolist()} not finite: {travel_mm[bad].tolist()}'
             )

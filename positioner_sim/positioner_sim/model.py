@@ -25,6 +25,7 @@ fast path of the single `ActuatorSim`) or on numpy arrays of shape (N,) (`Actuat
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields, replace
@@ -554,31 +555,95 @@ _NOISE_ROWS = 400
 def _integrate_floats(
     _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: float, h: float, n_steps: int
 ) -> None:
-    """:func:`_integrate` on Python floats, the same equations with every operation of `_Ops` and
-    `_iso6358` written out in place.
+    """:func:`_integrate` on Python floats: the coefficients it derives, then :func:`_substeps`."""
+    st.y_m, st.v_m_s, st.p_pa, st.spool = _substeps(
+        st.y_m,
+        st.v_m_s,
+        st.p_pa,
+        st.spool,
+        u,
+        h,
+        n_steps,
+        *_substep_coefficients(math.exp, k, e, h),
+    )
 
-    A simulator steps one actuator 4000 sub-steps a second, and on floats the calls to those small
-    functions cost about as much as the arithmetic: written out, a step takes 0.5-0.7 of the time
-    (docs/performance.md, "Where a plant host's time goes"). Each expression keeps the operand
-    order of the original, and each written-out operation is the float op it replaces (``max(a,
-    b)`` is ``b if b > a else a``, NaN included), so the two give the same bits: the tests step
-    both over every preset, drive, fault and source and compare them exactly. Change the equations
-    in :func:`_integrate` and here together.
-    """
-    sqrt, copysign = math.sqrt, math.copysign
-    lag_gain = 1.0 - math.exp(-h / k.ip_lag_s)
-    open_gain = 1.0 / (1.0 - k.dead_band)
-    dead_band, swept, area, v_dead = k.dead_band, k.swept_area_m2, k.area_m2, k.dead_volume_m3
-    c_in, b_in, c_out, b_out = k.charge_c, k.charge_b, k.discharge_c, k.discharge_b
-    span_in, span_out = 1.0 - b_in, 1.0 - b_out
-    supply, leak, n_h = e.supply_abs_pa, e.leak_c, k.polytropic_exponent * h
-    preload, rate, coulomb, static = k.preload_n, k.rate_n_m, e.coulomb_n, e.static_n
+
+def _substep_coefficients(exp: Callable[[Any], Any], k: _Coefficients, e: _Effective, h: float):
+    """The coefficients of :func:`_substeps` after (y, v, p, s, u, h, n_steps), as
+    :func:`_integrate` derives them; floats or arrays."""
     mass_h = k.mass_kg / h
-    mass_h_damped = mass_h + k.damping_n_s_m
-    y_lo, y_hi = k.y_lo_m, k.y_hi_m
-    rt0 = R_AIR_J_KG_K * T0_K
-    laminar_hi = LAMINAR_RATIO
-    y, v, p, s = st.y_m, st.v_m_s, st.p_pa, st.spool
+    return (
+        1.0 - exp(-h / k.ip_lag_s),
+        1.0 / (1.0 - k.dead_band),
+        k.dead_band,
+        k.swept_area_m2,
+        k.area_m2,
+        k.dead_volume_m3,
+        k.charge_c,
+        k.charge_b,
+        k.discharge_c,
+        k.discharge_b,
+        e.supply_abs_pa,
+        e.leak_c,
+        k.polytropic_exponent * h,
+        k.preload_n,
+        k.rate_n_m,
+        e.coulomb_n,
+        e.static_n,
+        mass_h,
+        mass_h + k.damping_n_s_m,
+        k.y_lo_m,
+        k.y_hi_m,
+    )
+
+
+def _substeps(
+    y: float,
+    v: float,
+    p: float,
+    s: float,
+    u: float,
+    h: float,
+    n_steps: int,
+    lag_gain: float,
+    open_gain: float,
+    dead_band: float,
+    swept: float,
+    area: float,
+    v_dead: float,
+    c_in: float,
+    b_in: float,
+    c_out: float,
+    b_out: float,
+    supply: float,
+    leak: float,
+    n_h: float,
+    preload: float,
+    rate: float,
+    coulomb: float,
+    static: float,
+    mass_h: float,
+    mass_h_damped: float,
+    y_lo: float,
+    y_hi: float,
+) -> tuple[float, float, float, float]:
+    """:func:`_integrate`'s sub-steps on floats, every operation of `_Ops` and `_iso6358` written
+    out in place; the new (y, v, p, s).
+
+    The single simulator runs it as Python, 4000 sub-steps a second: there the calls to those
+    small functions cost about as much as the arithmetic, and written out a step takes 0.5-0.7 of
+    the time (docs/performance.md, "Where a plant host's time goes"). ``ActuatorBatch`` runs it
+    compiled by numba, once per actuator (:func:`_batch_substeps`): numpy's cost per call made a
+    batch of 28 step tests spend 180 us a period in `_integrate`. Each expression keeps the
+    operand order of the original, and each written-out operation is the float op it replaces
+    (``max(a, b)`` is ``b if b > a else a``, NaN included), so that both give `_integrate`'s bits:
+    the tests step them side by side over every preset, drive, fault and source and compare them
+    exactly. Change the equations in :func:`_integrate` and here together.
+    """
+    sqrt, copysign = math.sqrt, math.copysign  # locals: the Python path looks them up faster
+    rt0, p_atm = R_AIR_J_KG_K * T0_K, P_ATM_PA
+    laminar_hi, laminar_gain = LAMINAR_RATIO, _LAMINAR_GAIN
+    span_in, span_out = 1.0 - b_in, 1.0 - b_out
     for _ in range(n_steps):
         s = s + lag_gain * (u - s)
         # _iso6358(supply, p, maximum(s - dead_band, 0.0) * open_gain * c_in, b_in)
@@ -589,22 +654,22 @@ def _integrate_floats(
         r = 1.0 - abs(drop)
         r = b_in if r < b_in else laminar_hi if r > laminar_hi else r
         x = (r - b_in) / span_in
-        laminar = drop * _LAMINAR_GAIN
+        laminar = drop * laminar_gain
         laminar = -1.0 if laminar < -1.0 else 1.0 if laminar > 1.0 else laminar
         q_in = c_rho * p_up * sqrt(1.0 - x * x) * laminar
         # _iso6358(p, P_ATM_PA, maximum(-s - dead_band, 0.0) * open_gain * c_out + leak, b_out)
         opening = -s - dead_band
         c_rho = (0.0 if 0.0 > opening else opening) * open_gain * c_out + leak
-        p_up = P_ATM_PA if P_ATM_PA > p else p
-        drop = (p - P_ATM_PA) / p_up
+        p_up = p_atm if p_atm > p else p
+        drop = (p - p_atm) / p_up
         r = 1.0 - abs(drop)
         r = b_out if r < b_out else laminar_hi if r > laminar_hi else r
         x = (r - b_out) / span_out
-        laminar = drop * _LAMINAR_GAIN
+        laminar = drop * laminar_gain
         laminar = -1.0 if laminar < -1.0 else 1.0 if laminar > 1.0 else laminar
         q_net = q_in - c_rho * p_up * sqrt(1.0 - x * x) * laminar
         p = p + n_h * (rt0 * q_net - p * swept * v) / (v_dead + swept * y)
-        impulse = mass_h * v + area * (p - P_ATM_PA) - preload - rate * y
+        impulse = mass_h * v + area * (p - p_atm) - preload - rate * y
         if abs(impulse) > (static if v == 0.0 else coulomb):
             v = (impulse - coulomb * copysign(1.0, impulse)) / mass_h_damped
         else:
@@ -613,20 +678,110 @@ def _integrate_floats(
         y = y_lo if y_free < y_lo else y_hi if y_free > y_hi else y_free
         if not y == y_free:
             v = 0.0
-    st.y_m, st.v_m_s, st.p_pa, st.spool = y, v, p, s
+    return y, v, p, s
+
+
+#: `_substeps` compiled, set by :func:`_batch_kernel` (a global, so that numba caches the kernel
+#: that calls it instead of compiling it again in every process).
+_substeps_compiled: Callable[..., tuple[float, float, float, float]] | None = None
+
+
+def _batch_substeps(y, v, p, s, u, h, n_steps, c) -> None:
+    """:func:`_substeps` for each actuator of the arrays, in place, with its coefficients in the
+    columns of ``c`` (those of :func:`_substep_coefficients` in its rows); compiled by numba."""
+    for i in range(y.shape[0]):
+        y[i], v[i], p[i], s[i] = _substeps_compiled(
+            y[i],
+            v[i],
+            p[i],
+            s[i],
+            u[i],
+            h,
+            n_steps,
+            c[0, i],
+            c[1, i],
+            c[2, i],
+            c[3, i],
+            c[4, i],
+            c[5, i],
+            c[6, i],
+            c[7, i],
+            c[8, i],
+            c[9, i],
+            c[10, i],
+            c[11, i],
+            c[12, i],
+            c[13, i],
+            c[14, i],
+            c[15, i],
+            c[16, i],
+            c[17, i],
+            c[18, i],
+            c[19, i],
+            c[20, i],
+        )
+
+
+@functools.cache
+def _batch_kernel() -> Callable[..., None] | None:
+    """:func:`_batch_substeps` compiled by numba (cached on disk beside this module, or in the
+    user's cache when that is read-only: about 0.7 s to load, 1 s to import numba), or None
+    without numba, whose wheels exist for the platforms rclpy's do but may lag a new Python."""
+    global _substeps_compiled
+    try:
+        import numba
+    except ImportError:
+        return None
+    _substeps_compiled = numba.njit(cache=True, nogil=True)(_substeps)
+    return numba.njit(cache=True, nogil=True)(_batch_substeps)
+
+
+class _CompiledIntegrator:
+    """:func:`_integrate` on arrays through the compiled :func:`_batch_substeps`, with the same
+    bits; one per batch, keeping its coefficients while the faults and the sub-step stay (derived
+    each period, they cost as much as the compiled sub-steps)."""
+
+    def __init__(self) -> None:
+        self._kept: tuple[_Coefficients, _Effective, float, np.ndarray] | None = None
+
+    def __call__(
+        self, _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any, h: float, n: int
+    ) -> None:
+        size = st.y_m.shape[0]
+        kept = self._kept
+        if kept is None or kept[0] is not k or kept[1] is not e or kept[2] != h:
+            values = _substep_coefficients(np.exp, k, e, h)
+            coefficients = np.empty((len(values), size))
+            for row, value in zip(coefficients, values):
+                row[:] = value
+            kept = self._kept = (k, e, h, coefficients)
+        state = [np.array(x, dtype=np.float64) for x in (st.y_m, st.v_m_s, st.p_pa, st.spool)]
+        drive = np.ascontiguousarray(np.broadcast_to(u, (size,)), dtype=np.float64)
+        _batch_kernel()(*state, drive, h, n, kept[3])
+        st.y_m, st.v_m_s, st.p_pa, st.spool = state
+
+
+#: The drive each source forces, by its number; CONTROLLER's entry is replaced by its drive.
+_FORCED_DRIVE = tuple(
+    {
+        DriveSource.CONTROLLER: 0.0,
+        DriveSource.CHARGE: 1.0,
+        DriveSource.DISCHARGE: -1.0,
+        DriveSource.HOLD: 0.0,
+        DriveSource.FAIL_SAFE: -1.0,
+    }[source]
+    for source in sorted(DriveSource)
+)
+_FORCED_DRIVE_ARRAY = np.array(_FORCED_DRIVE)
+_CONTROLLER = int(DriveSource.CONTROLLER)  # an IntEnum member's lookup costs a call
 
 
 def _applied_drive(ops: _Ops, source: Any, drive: Any) -> Any:
     """The drive in force: the controller's, or +1 / -1 / 0 forced by CHARGE / DISCHARGE / HOLD, or
     -1 when FAIL_SAFE (a de-energised 3/3 I/P's spring puts its spool on the exhaust side)."""
-    forced = ops.where(
-        source == DriveSource.CHARGE,
-        1.0,
-        ops.where(
-            (source == DriveSource.DISCHARGE) | (source == DriveSource.FAIL_SAFE), -1.0, 0.0
-        ),
-    )
-    return ops.where(source == DriveSource.CONTROLLER, drive, forced)
+    if ops is _FLOAT_OPS:
+        return drive if source == _CONTROLLER else _FORCED_DRIVE[source]
+    return np.where(source == _CONTROLLER, drive, _FORCED_DRIVE_ARRAY[source])
 
 
 class _Engine:
@@ -646,7 +801,13 @@ class _Engine:
         arrays = _coefficients(params)
         _check_substep(arrays, np.zeros(len(params)), substep_s)
         self.ops = _FLOAT_OPS if scalar else _ARRAY_OPS
-        self.integrate = _integrate_floats if scalar else _integrate
+        self.integrate = (
+            _integrate_floats
+            if scalar
+            else _CompiledIntegrator()
+            if _batch_kernel() is not None
+            else _integrate
+        )
         self._arrays = arrays
         self.k = arrays._make(float(a[0]) for a in arrays) if scalar else arrays
         self.scalar = scalar
@@ -871,8 +1032,8 @@ class ActuatorBatch:
         """Integrate dt_s seconds at the given controller drives (clipped to [-1, 1]); read
         sensors."""
         u = np.broadcast_to(np.asarray(drive, dtype=float), (len(self),))
-        bad = np.flatnonzero(~np.isfinite(u))
-        if bad.size:
+        if not np.isfinite(u).all():  # the cheap test each period, the names on a failure
+            bad = np.flatnonzero(~np.isfinite(u))
             raise SimError(f'drive must be finite; actuators {bad.tolist()} got {u[bad].tolist()}')
         self._engine.drive = np.clip(u, -1.0, 1.0)
         return BatchReading(*self._engine.advance(dt_s))

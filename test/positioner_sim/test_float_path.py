@@ -1,16 +1,18 @@
-"""The single simulator's written-out float path gives the generic equations' bits: any preset, any
-drive sequence, fault and drive source, stepped side by side and compared exactly; its sensor
-noise, drawn many steps at once, is the seed's stream of one draw a step."""
+"""The written-out float equations give the generic equations' bits, run as Python by the single
+simulator and compiled by numba for the batch: any preset, any drive sequence, fault and drive
+source, stepped side by side and compared exactly; the single simulator's sensor noise, drawn many
+steps at once, is the seed's stream of one draw a step."""
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from positioner_sim import model
-from positioner_sim.model import ActuatorSim, DriveSource, Faults
+from positioner_sim.model import ActuatorBatch, ActuatorSim, DriveSource, Faults
 from positioner_sim.presets import load_preset, preset_names
 
 PERIOD_S = 0.0025
@@ -63,6 +65,42 @@ def test_the_float_path_steps_exactly_as_the_generic_equations(
         for _ in range(steps_each):
             assert fast.advance(PERIOD_S) == generic.advance(PERIOD_S)
             assert bits(fast) == bits(generic)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    names=st.lists(st.sampled_from(preset_names()), min_size=1, max_size=6),
+    drive_sequence=drives,
+    steps_each=st.integers(1, 120),
+    fault_list=st.lists(faults, min_size=6, max_size=6),
+    sources=st.lists(st.sampled_from(list(DriveSource)), min_size=6, max_size=6),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_the_compiled_batch_steps_exactly_as_the_generic_equations(
+    names, drive_sequence, steps_each, fault_list, sources, seed
+):
+    params = [load_preset(name) for name in names]
+    compiled, generic = ActuatorBatch(params, seed=seed), ActuatorBatch(params, seed=seed)
+    assert isinstance(compiled._engine.integrate, model._CompiledIntegrator)  # numba: a dependency
+    generic._engine.integrate = model._integrate
+    for batch in (compiled, generic):
+        batch.set_faults(fault_list[: len(names)])
+    for k, drive in enumerate(drive_sequence):
+        if k == len(drive_sequence) // 2:
+            for batch in (compiled, generic):
+                batch.set_drive_source(sources[: len(names)])
+        drives_now = [drive * (-1) ** i for i in range(len(names))]
+        for _ in range(steps_each):
+            ours, theirs = (
+                compiled.advance(PERIOD_S, drives_now),
+                generic.advance(PERIOD_S, drives_now),
+            )
+            for field in dataclasses.fields(ours):
+                ours_bits = getattr(ours, field.name).tobytes()
+                assert ours_bits == getattr(theirs, field.name).tobytes(), field.name
+            for name in ('y_m', 'v_m_s', 'p_pa', 'spool'):
+                ours_bits = getattr(compiled._engine.state, name).tobytes()
+                assert ours_bits == getattr(generic._engine.state, name).tobytes(), name
 
 
 def test_noise_drawn_many_steps_at_once_is_the_stream_of_one_draw_a_step(monkeypatch):
