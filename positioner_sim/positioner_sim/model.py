@@ -552,20 +552,34 @@ _LAMINAR_GAIN = 1.0 / (1.0 - LAMINAR_RATIO)
 _NOISE_ROWS = 400
 
 
-def _integrate_floats(
-    _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: float, h: float, n_steps: int
-) -> None:
-    """:func:`_integrate` on Python floats: the coefficients it derives, then :func:`_substeps`."""
-    st.y_m, st.v_m_s, st.p_pa, st.spool = _substeps(
-        st.y_m,
-        st.v_m_s,
-        st.p_pa,
-        st.spool,
-        u,
-        h,
-        n_steps,
-        *_substep_coefficients(math.exp, k, e, h),
-    )
+class _KeptCoefficients:
+    """The coefficients of :func:`_substeps` (:func:`_substep_coefficients`), derived again only
+    when the faults or the sub-step change: derived each period, they cost the single simulator a
+    tenth of its step and the compiled batch as much as its sub-steps."""
+
+    def __init__(self, exp: Callable[[Any], Any]) -> None:
+        self._exp = exp
+        self._kept: tuple[_Coefficients, _Effective, float, Any] | None = None
+
+    def __call__(self, k: _Coefficients, e: _Effective, h: float) -> Any:
+        kept = self._kept
+        if kept is None or kept[0] is not k or kept[1] is not e or kept[2] != h:
+            kept = self._kept = (k, e, h, _substep_coefficients(self._exp, k, e, h))
+        return kept[3]
+
+
+class _FloatIntegrator:
+    """:func:`_integrate` on Python floats: :func:`_substeps` as Python, one per simulator."""
+
+    def __init__(self) -> None:
+        self._coefficients = _KeptCoefficients(math.exp)
+
+    def __call__(
+        self, _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: float, h: float, n: int
+    ) -> None:
+        st.y_m, st.v_m_s, st.p_pa, st.spool = _substeps(
+            st.y_m, st.v_m_s, st.p_pa, st.spool, u, h, n, *self._coefficients(k, e, h)
+        )
 
 
 def _substep_coefficients(exp: Callable[[Any], Any], k: _Coefficients, e: _Effective, h: float):
@@ -738,26 +752,25 @@ def _batch_kernel() -> Callable[..., None] | None:
 
 class _CompiledIntegrator:
     """:func:`_integrate` on arrays through the compiled :func:`_batch_substeps`, with the same
-    bits; one per batch, keeping its coefficients while the faults and the sub-step stay (derived
-    each period, they cost as much as the compiled sub-steps)."""
+    bits; one per batch."""
 
     def __init__(self) -> None:
-        self._kept: tuple[_Coefficients, _Effective, float, np.ndarray] | None = None
+        self._coefficients = _KeptCoefficients(np.exp)
+        self._matrix: tuple[Any, np.ndarray] | None = None
 
     def __call__(
         self, _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any, h: float, n: int
     ) -> None:
         size = st.y_m.shape[0]
-        kept = self._kept
-        if kept is None or kept[0] is not k or kept[1] is not e or kept[2] != h:
-            values = _substep_coefficients(np.exp, k, e, h)
-            coefficients = np.empty((len(values), size))
-            for row, value in zip(coefficients, values):
+        values = self._coefficients(k, e, h)
+        if self._matrix is None or self._matrix[0] is not values:
+            matrix = np.empty((len(values), size))
+            for row, value in zip(matrix, values):
                 row[:] = value
-            kept = self._kept = (k, e, h, coefficients)
+            self._matrix = (values, matrix)
         state = [np.array(x, dtype=np.float64) for x in (st.y_m, st.v_m_s, st.p_pa, st.spool)]
         drive = np.ascontiguousarray(np.broadcast_to(u, (size,)), dtype=np.float64)
-        _batch_kernel()(*state, drive, h, n, kept[3])
+        _batch_kernel()(*state, drive, h, n, self._matrix[1])
         st.y_m, st.v_m_s, st.p_pa, st.spool = state
 
 
@@ -802,7 +815,7 @@ class _Engine:
         _check_substep(arrays, np.zeros(len(params)), substep_s)
         self.ops = _FLOAT_OPS if scalar else _ARRAY_OPS
         self.integrate = (
-            _integrate_floats
+            _FloatIntegrator()
             if scalar
             else _CompiledIntegrator()
             if _batch_kernel() is not None

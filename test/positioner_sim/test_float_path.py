@@ -52,7 +52,7 @@ def test_the_float_path_steps_exactly_as_the_generic_equations(
 ):
     params = load_preset(name)
     fast, generic = ActuatorSim(params, seed=seed), ActuatorSim(params, seed=seed)
-    assert fast._engine.integrate is model._integrate_floats
+    assert isinstance(fast._engine.integrate, model._FloatIntegrator)
     generic._engine.integrate = model._integrate
     for sim in (fast, generic):
         sim.set_faults(fault)
