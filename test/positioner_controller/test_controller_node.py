@@ -62,7 +62,8 @@ class Probe(Node):
         self, namespace: str, context: rclpy.Context, travel_mm: float | None = 5.0
     ) -> None:
         super().__init__('probe', namespace=namespace, context=context)
-        self.travel_mm = travel_mm  # None: publish no actuator/state
+        self._stream_lock = threading.Lock()
+        self._travel_mm = travel_mm
         self.sent_ns: list[int] = []  # the stamps of the states published
         self.drive_source = ActuatorState.CONTROLLER
         self.drives: list[float] = []
@@ -94,9 +95,25 @@ class Probe(Node):
                     else self.valve_diagnostics
                 ).append(status)
 
+    @property
+    def travel_mm(self) -> float | None:
+        """The travel of the states the probe publishes at RATE_HZ; None: it publishes none."""
+        return self._travel_mm
+
+    @travel_mm.setter
+    def travel_mm(self, travel_mm: float | None) -> None:
+        """Holds for every state published once it returns: a publish under way ends first.
+        Without the lock, a publish checked before a stop could be stamped and sent after it,
+        once the controller had gone stale, and count as a cycle: the likely cause of two cycles
+        for one fresh sample, seen once on a loaded machine."""
+        with self._stream_lock:
+            self._travel_mm = travel_mm
+
     def _publish_state(self) -> None:
-        if self.travel_mm is not None:
-            msg = stamped_state(self, travel_mm=self.travel_mm, drive_source=self.drive_source)
+        with self._stream_lock:
+            if self._travel_mm is None:
+                return
+            msg = stamped_state(self, travel_mm=self._travel_mm, drive_source=self.drive_source)
             self.state_pub.publish(msg)
             self.sent_ns.append(stamp_ns(msg.header.stamp))
 
