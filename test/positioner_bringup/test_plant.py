@@ -296,8 +296,17 @@ def test_a_host_of_whole_cells_hands_each_state_to_its_controller_in_process(
     host = plant_host('actuator_sim', 'positioner_controller', '--cell', namespace, '{}')
     try:
         assert wait(lambda: len(loops) >= 2, 30.0), 'no control loop diagnostics'
-        readers = probe.get_subscriptions_info_by_topic(f'{namespace}/{STATE_TOPIC}')
-        assert CONTROLLER_NODE in {reader.node_name for reader in readers}
+        # The probe's graph may learn of the subscription after the diagnostics already flow.
+        assert wait(
+            lambda: (
+                CONTROLLER_NODE
+                in {
+                    r.node_name
+                    for r in probe.get_subscriptions_info_by_topic(f'{namespace}/{STATE_TOPIC}')
+                }
+            ),
+            30.0,
+        ), 'the controller has no actuator/state subscription on the graph'
         assert wait(lambda: forged.get_subscription_count() >= 1, 30.0)
         since = len(loops)
         state = ActuatorState(travel_mm=1e6)  # beyond TRAVEL_LIMITS_MM: refused if it came in
