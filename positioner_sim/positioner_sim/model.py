@@ -553,18 +553,18 @@ _NOISE_ROWS = 400
 
 
 class _KeptCoefficients:
-    """The coefficients of :func:`_substeps` (:func:`_substep_coefficients`), derived again only
+    """The coefficients of :func:`_substeps` as ``derive(k, e, h)`` gives them, derived again only
     when the faults or the sub-step change: derived each period, they cost the single simulator a
     tenth of its step and the compiled batch as much as its sub-steps."""
 
-    def __init__(self, exp: Callable[[Any], Any]) -> None:
-        self._exp = exp
+    def __init__(self, derive: Callable[[_Coefficients, _Effective, float], Any]) -> None:
+        self._derive = derive
         self._kept: tuple[_Coefficients, _Effective, float, Any] | None = None
 
     def __call__(self, k: _Coefficients, e: _Effective, h: float) -> Any:
         kept = self._kept
         if kept is None or kept[0] is not k or kept[1] is not e or kept[2] != h:
-            kept = self._kept = (k, e, h, _substep_coefficients(self._exp, k, e, h))
+            kept = self._kept = (k, e, h, self._derive(k, e, h))
         return kept[3]
 
 
@@ -572,7 +572,7 @@ class _FloatIntegrator:
     """:func:`_integrate` on Python floats: :func:`_substeps` as Python, one per simulator."""
 
     def __init__(self) -> None:
-        self._coefficients = _KeptCoefficients(math.exp)
+        self._coefficients = _KeptCoefficients(functools.partial(_substep_coefficients, math.exp))
 
     def __call__(
         self, _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: float, h: float, n: int
@@ -750,27 +750,27 @@ def _batch_kernel() -> Callable[..., None] | None:
     return numba.njit(cache=True, nogil=True)(_batch_substeps)
 
 
+def _coefficient_rows(k: _Coefficients, e: _Effective, h: float) -> np.ndarray:
+    """:func:`_substep_coefficients` on arrays, one row each: the ``c`` of
+    :func:`_batch_substeps`."""
+    return np.asarray(
+        np.broadcast_arrays(*_substep_coefficients(np.exp, k, e, h)), dtype=np.float64
+    )
+
+
 class _CompiledIntegrator:
     """:func:`_integrate` on arrays through the compiled :func:`_batch_substeps`, with the same
     bits; one per batch."""
 
     def __init__(self) -> None:
-        self._coefficients = _KeptCoefficients(np.exp)
-        self._matrix: tuple[Any, np.ndarray] | None = None
+        self._coefficients = _KeptCoefficients(_coefficient_rows)
 
     def __call__(
         self, _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: Any, h: float, n: int
     ) -> None:
-        size = st.y_m.shape[0]
-        values = self._coefficients(k, e, h)
-        if self._matrix is None or self._matrix[0] is not values:
-            matrix = np.empty((len(values), size))
-            for row, value in zip(matrix, values):
-                row[:] = value
-            self._matrix = (values, matrix)
         state = [np.array(x, dtype=np.float64) for x in (st.y_m, st.v_m_s, st.p_pa, st.spool)]
-        drive = np.ascontiguousarray(np.broadcast_to(u, (size,)), dtype=np.float64)
-        _batch_kernel()(*state, drive, h, n, self._matrix[1])
+        drive = np.ascontiguousarray(np.broadcast_to(u, st.y_m.shape), dtype=np.float64)
+        _batch_kernel()(*state, drive, h, n, self._coefficients(k, e, h))
         st.y_m, st.v_m_s, st.p_pa, st.spool = state
 
 
