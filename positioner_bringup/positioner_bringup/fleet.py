@@ -23,7 +23,13 @@ from enum import Enum
 
 from positioner_msgs.action import Autotune
 from positioner_runtime.answers import GoalSender
-from positioner_runtime.names import AUTOTUNE, DIAGNOSTICS_TOPIC, SIM_NODE, SIM_STATUS
+from positioner_runtime.names import (
+    AUTOTUNE,
+    AUTOTUNE_NODE,
+    DIAGNOSTICS_TOPIC,
+    SIM_NODE,
+    SIM_STATUS,
+)
 
 #: The fields of the Autotune action result (and srv response), in its order; its figures (the
 #: numbers: the range, the time constants, the settings, the duration).
@@ -43,9 +49,10 @@ AUTOTUNE_SRV_TYPE = 'positioner_msgs/srv/Autotune'
 SERVER_WAIT_S = 10.0
 #: How long a sent goal may take to be accepted, and a cancelled one to end.
 ANSWER_WAIT_S = 10.0
-#: Discovery brings a plant's cells in over a moment: the cells found count once unchanged this
-#: long.
-DISCOVERY_SETTLE_S = 3.0
+#: Discovery brings a plant's cells in over a moment: the graph counts as settled once unchanged
+#: this long. Longer than Fast DDS's participant announcement period (3 s): a host whose first
+#: announcements a loaded client missed is announced again within it.
+DISCOVERY_SETTLE_S = 4.0
 #: How long the graph is watched while no cell is on it (a new process's first discovery of a
 #: loaded host).
 DISCOVERY_TIMEOUT_S = 15.0
@@ -216,6 +223,16 @@ def discover_cells(node) -> list[str]:
     )
 
 
+def cells_pending(node, found: Sequence[str]) -> set[str]:
+    """Namespaces with an autotune node on the graph whose autotune service is not yet seen: a
+    host's nodes and its endpoints are discovered apart, so such a cell is on its way."""
+    return {
+        namespace or '/'
+        for name, namespace in node.get_node_names_and_namespaces()
+        if name == AUTOTUNE_NODE
+    } - set(found)
+
+
 def watch_for_cells(
     node,
     spin_once: Callable[[], None],
@@ -224,19 +241,25 @@ def watch_for_cells(
     timeout_s: float = DISCOVERY_TIMEOUT_S,
     clock: Callable[[], float] = time.monotonic,
 ) -> list[str]:
-    """The cells on the graph once the set found has not changed for ``settle_s``; ``[]`` if none
-    in ``timeout_s``.
+    """The cells on the graph once it has settled: no cell or autotune node new for
+    ``settle_s``, and every autotune node's service seen; what was found at ``timeout_s``
+    otherwise (``[]``: none).
 
     An empty graph never counts as settled: a client started right after its plant may see nothing
     for seconds, and that must not read as "no plant".
     """
     found: list[str] = []
+    pending: set[str] = set()
     start_s = stable_since_s = clock()
-    while clock() - start_s < timeout_s and (not found or clock() - stable_since_s < settle_s):
+    while clock() - start_s < timeout_s and (
+        not found or pending or clock() - stable_since_s < settle_s
+    ):
         spin_once()
         now_found = discover_cells(node)
-        if now_found != found:
-            found, stable_since_s = now_found, clock()
+        now_pending = cells_pending(node, now_found)
+        if now_found != found or now_pending - pending:
+            stable_since_s = clock()
+        found, pending = now_found, now_pending
     return found
 
 

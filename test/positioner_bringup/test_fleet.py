@@ -78,20 +78,32 @@ def test_discovery_takes_the_namespaces_with_an_autotune_service_of_its_type():
 
 
 class SlowGraph:
-    """A graph on a fake clock: cell ``/a`` appears at ``a_s``, cell ``/b`` at ``b_s`` (None:
-    never)."""
+    """A graph on a fake clock: cell ``/a``'s autotune service appears at ``a_s``, cell ``/b``'s
+    at ``b_s`` (None: never); the cells' nodes at ``nodes_s`` (by default with their services)."""
 
-    def __init__(self, a_s: float | None, b_s: float | None) -> None:
-        self.now_s, self.appear_s = 0.0, {'/a': a_s, '/b': b_s}
+    def __init__(
+        self, a_s: float | None, b_s: float | None, nodes_s: dict[str, float] | None = None
+    ) -> None:
+        self.now_s, self.services_s = 0.0, {'/a': a_s, '/b': b_s}
+        self.nodes_s = nodes_s or self.services_s
 
     def spin_once(self) -> None:
         self.now_s += 0.1
 
+    def _there(self, appear_s: dict[str, float | None]) -> list[str]:
+        return [ns for ns, at_s in appear_s.items() if at_s is not None and self.now_s >= at_s]
+
     def get_service_names_and_types(self):
         return [
             (f'{ns}/{AUTOTUNE}', ['positioner_msgs/srv/Autotune'])
-            for ns, at_s in self.appear_s.items()
-            if at_s is not None and self.now_s >= at_s
+            for ns in self._there(self.services_s)
+        ]
+
+    def get_node_names_and_namespaces(self):
+        return [
+            (node, ns)
+            for ns in self._there(self.nodes_s)
+            for node in (SIM_NODE, CONTROLLER_NODE, AUTOTUNE_NODE)
         ]
 
 
@@ -119,6 +131,24 @@ def test_all_watches_an_empty_graph_until_its_timeout_and_a_found_one_until_it_s
     graph = SlowGraph(a_s, b_s)
     assert watch_for_cells(graph, graph.spin_once, clock=lambda: graph.now_s) == found
     assert graph.now_s <= returned_by_s
+
+
+@pytest.mark.parametrize(
+    ('b_s', 'found', 'returned_by_s'),
+    [
+        # its service discovered long after its nodes: waited for
+        (0.5 + 2 * DISCOVERY_SETTLE_S, ['/a', '/b'], 0.5 + 3 * DISCOVERY_SETTLE_S + 0.2),
+        # never: the cells found are returned at the timeout
+        (None, ['/a'], DISCOVERY_TIMEOUT_S + 0.2),
+    ],
+)
+def test_all_waits_for_the_service_of_a_cell_whose_autotune_node_it_sees(
+    b_s, found, returned_by_s
+):
+    graph = SlowGraph(0.5, b_s, nodes_s={'/a': 0.5, '/b': 0.5})
+    assert watch_for_cells(graph, graph.spin_once, clock=lambda: graph.now_s) == found
+    assert graph.now_s <= returned_by_s
+    assert graph.now_s >= min(returned_by_s - 0.3, DISCOVERY_TIMEOUT_S)
 
 
 def write_plant(tmp_path, actuators: list[str]) -> tuple[str, list[str]]:
