@@ -74,6 +74,7 @@ from positioner_runtime.timestamps import stamp_s
 from positioner_runtime.cdr import StateSample, state_sample
 from positioner_runtime.answers import NotAnswered, call_resending
 from positioner_runtime.errors import StreamError
+from positioner_runtime.handover import StateHandover, handover_kwargs
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
@@ -218,11 +219,19 @@ class _Sampler(Node):
     and its name starts with ``_``, which makes it a hidden node (``ros2 node list`` shows it with
     ``-a`` only): it is a part of the autotune node, not a node of its own. It takes the states as
     the middleware's bytes and reads them with :mod:`positioner_runtime.cdr`, as the controller
-    does: rclpy's message conversion was the larger part of each sample's cost.
+    does: rclpy's message conversion was the larger part of each sample's cost. In a host of
+    whole cells it takes them from the handover instead (``state_handover``,
+    :meth:`~positioner_runtime.handover.StateHandover.tap`), the bytes the simulator published,
+    called from the controllers' executor right after the cell's controller: no delivery and no
+    wake-up of its own thread per sample.
     """
 
-    def __init__(self, name: str, namespace: str, context) -> None:
+    def __init__(
+        self, name: str, namespace: str, context, state_handover: StateHandover | None = None
+    ) -> None:
         super().__init__(sampler_node(name), namespace=namespace, context=context)
+        self._handover = state_handover
+        self._tapped = False
         self.experiment: _Experiment | None = None
         self.latest: StateSample | None = None
         # Bytes on actuator/state that are no ActuatorState: a peer decides how many there are.
@@ -248,23 +257,28 @@ class _Sampler(Node):
     def start_stream(self) -> None:
         """Subscribe to actuator/state (a fresh sample is then awaited by the caller)."""
         self.latest = None
-        if self._subscription is None:
+        if self.streaming:
+            return
+        if self._handover is not None and self._handover.tap(
+            self.get_namespace(), self._on_state_serialized, SAMPLE_QOS.depth
+        ):
+            self._tapped = True
+        else:
             self._subscription = self.create_subscription(
                 ActuatorState, STATE_TOPIC, self._on_state_serialized, SAMPLE_QOS, raw=True
             )
 
     def stop_stream(self) -> None:
+        if self._tapped:
+            self._handover.untap(self.get_namespace(), self._on_state_serialized)
+            self._tapped = False
         if self._subscription is not None:
             self.destroy_subscription(self._subscription)
             self._subscription = None
 
     @property
     def streaming(self) -> bool:
-        return self._subscription is not None
-
-    def matched(self) -> bool:
-        """Whether the stream's subscription has matched a publisher (discovery takes a moment)."""
-        return self._subscription is not None and self._subscription.get_publisher_count() > 0
+        return self._tapped or self._subscription is not None
 
     def destroy_node(self) -> None:
         self._stop.set()
@@ -380,7 +394,9 @@ class LeaseKeeper:
 class AutotuneNode(Node):
     """Service and action ``autotune``; see the module docstring."""
 
-    def __init__(self, **node_kwargs) -> None:
+    def __init__(self, *, state_handover: StateHandover | None = None, **node_kwargs) -> None:
+        """``state_handover``: in a host of whole cells, where the sampler takes the cell's
+        states while it strokes (:mod:`positioner_runtime.handover`)."""
         super().__init__(AUTOTUNE_NODE, **node_kwargs)
         self.declare_parameter(
             'controller_node',
@@ -471,7 +487,9 @@ class AutotuneNode(Node):
         # other nodes yet (_discovery_wait_s), the simulator until it was first seen.
         self._started_s = time.monotonic()
         self._state_publisher_seen = False
-        self._sampler = _Sampler(self.get_name(), self.get_namespace(), self.context)
+        self._sampler = _Sampler(
+            self.get_name(), self.get_namespace(), self.context, state_handover
+        )
         self._clock_source = receive_clock_on(
             self, self._sampler
         )  # /clock off the multi-threaded executor
@@ -1079,6 +1097,7 @@ def _from_parameter_value(value: ParameterValue) -> object:
 # multi-threaded executor, as a 20-80 s request must not block the others.
 NODE = AutotuneNode
 EXECUTOR = 'multi'
+HOST_SHARED = handover_kwargs  # in a host of whole cells, the sampler's states in-process
 START_ERRORS: tuple[type[Exception], ...] = (RulesError, OSError, ValueError, ParameterException)
 
 

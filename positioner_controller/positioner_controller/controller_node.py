@@ -86,7 +86,7 @@ from positioner_controller.pid import (
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.cdr import encode_float64, state_sample
 from positioner_runtime.errors import StreamError
-from positioner_runtime.handover import StateHandover
+from positioner_runtime.handover import StateHandover, handover_kwargs
 from positioner_runtime.names import (
     CLOCK_TOPIC,
     COMMAND_TOPIC,
@@ -854,13 +854,7 @@ NODE = PositionerControllerNode
 EXECUTOR = 'events'
 
 
-def host_shared(state_handover: StateHandover | None = None) -> dict[str, object]:
-    """What the controllers of one host share, as keyword arguments of NODE: in a host of whole
-    cells, the handover of their simulators' states."""
-    return {} if state_handover is None else {'state_handover': state_handover}
-
-
-HOST_SHARED = host_shared
+HOST_SHARED = handover_kwargs  # in a host of whole cells, the handover of the states
 START_ERRORS: tuple[type[Exception], ...] = (
     ControllerError,
     ParameterException,

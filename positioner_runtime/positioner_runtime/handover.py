@@ -13,10 +13,17 @@ every other reader (recorders, the autotune, ``ros2 topic echo``); the hosted co
 subscription stays on the graph but is not taken, so a second publisher on that cell's topic (a
 stray simulator, a forged state) does not reach it.
 
-Bounded: at most :data:`MAX_PENDING` states wait per cell; a controllers' executor that stalled
-gets the newest ones, as the topic's KEEP_LAST reader would, and its controllers count the gap in
-their stamps as missed cycles. The controllers share the host's events executor, whose thread runs
-:meth:`StateHandover.drain` as a task: a cycle never runs beside another callback of its node.
+An autotune hosted beside them takes the same states while it strokes the valve (:meth:`tap`):
+its 400 Hz sampler then costs the host no wake-up of a thread of its own and no delivery through
+the middleware, the larger part of a stroking autotune's CPU; its samples are the controller's,
+handed over in the same task right after them.
+
+Bounded: at most :data:`MAX_PENDING` states wait per cell for its controller; a controllers'
+executor that stalled gets the newest ones, as the topic's KEEP_LAST reader would, and its
+controllers count the gap in their stamps as missed cycles. A tap keeps as many as its own
+subscription would (its ``depth``). The controllers share the host's events executor, whose thread
+runs :meth:`StateHandover.drain` as a task: a cycle never runs beside another callback of its
+node.
 """
 
 from __future__ import annotations
@@ -38,13 +45,12 @@ Wake = Callable[[Callable[[], None]], bool]
 
 
 class StateHandover:
-    """Simulators put, per cell namespace; the controllers' executor drains, one task a
-    round."""
+    """Simulators put, per cell namespace; the controllers' executor drains, one task a round."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
-        self._consumers: dict[str, Consumer] = {}
-        self._pending: dict[str, deque[bytes]] = {}
+        # per namespace: the controller's reader first, then the taps, each with its own queue
+        self._readers: dict[str, list[tuple[Consumer, deque[bytes]]]] = {}
         self._wakes: dict[str, Wake] = {}
         self._woken = False
 
@@ -53,28 +59,45 @@ class StateHandover:
         bytes of one state in the executor thread that ``wake`` has run :meth:`drain` (any
         controller's: they share one executor)."""
         with self._lock:
-            self._consumers[namespace] = consume
-            self._pending[namespace] = deque(maxlen=MAX_PENDING)
+            self._readers[namespace] = [(consume, deque(maxlen=MAX_PENDING))]
             self._wakes[namespace] = wake
 
     def disconnect(self, namespace: str) -> None:
+        """The controller of ``namespace`` and every tap of that cell take no more states."""
         with self._lock:
-            self._consumers.pop(namespace, None)
-            self._pending.pop(namespace, None)
+            self._readers.pop(namespace, None)
             self._wakes.pop(namespace, None)
+
+    def tap(self, namespace: str, consume: Consumer, depth: int) -> bool:
+        """``consume`` takes every state of ``namespace`` from the next one on, after its
+        controller, in the same thread, keeping at most ``depth`` waiting; False (nothing tapped)
+        if no controller of that cell takes its states here."""
+        with self._lock:
+            readers = self._readers.get(namespace)
+            if readers is None:
+                return False
+            readers.append((consume, deque(maxlen=depth)))
+            return True
+
+    def untap(self, namespace: str, consume: Consumer) -> None:
+        """``consume`` takes no more states (the waiting ones are dropped)."""
+        with self._lock:
+            readers = self._readers.get(namespace, [])
+            readers[1:] = [reader for reader in readers[1:] if reader[0] != consume]
 
     def put(self, namespace: str, data: bytes) -> None:
         """A state the simulator of ``namespace`` published (sensor clock thread)."""
         with self._lock:
-            pending = self._pending.get(namespace)
-            if pending is not None:
+            for _consume, pending in self._readers.get(namespace, ()):
                 pending.append(data)
 
     def round_done(self) -> None:
         """Every simulator due has stepped: wake the controllers' executor once, if any state
         waits and it was not woken already."""
         with self._lock:
-            if self._woken or not any(self._pending.values()):
+            if self._woken or not any(
+                pending for readers in self._readers.values() for _consume, pending in readers
+            ):
                 return
             self._woken = True
             wake = next(iter(self._wakes.values()))
@@ -83,16 +106,22 @@ class StateHandover:
                 self._woken = False
 
     def drain(self) -> None:
-        """Run each controller on its waiting states, oldest first (the executor thread)."""
+        """Run each cell's controller, then its taps, on their waiting states, oldest first (the
+        executor thread)."""
         with self._lock:
             self._woken = False
-            work = [
-                (self._consumers[namespace], list(pending))
-                for namespace, pending in self._pending.items()
-                if pending
-            ]
-            for pending in self._pending.values():
-                pending.clear()
+            work = []
+            for readers in self._readers.values():
+                for consume, pending in readers:
+                    if pending:
+                        work.append((consume, list(pending)))
+                        pending.clear()
         for consume, states in work:
             for data in states:
                 consume(data)
+
+
+def handover_kwargs(state_handover: StateHandover | None) -> dict[str, object]:
+    """A node kind's ``HOST_SHARED``: in a host of whole cells, the handover as the keyword
+    argument ``state_handover`` of its NODE; nothing otherwise."""
+    return {} if state_handover is None else {'state_handover': state_handover}

@@ -325,6 +325,59 @@ def test_a_host_of_whole_cells_hands_each_state_to_its_controller_in_process(
     assert host.returncode == 0, output
 
 
+def test_a_hosted_autotune_samples_the_states_handed_over_not_the_topic(probe, fast_probe, wait):
+    """In a host of whole cells the autotune's sampler taps the handover while it strokes
+    (positioner_runtime.handover): no subscription of its own joins the graph, and states a peer
+    publishes on the cell's topic meanwhile (under the controller's drive source, which through a
+    subscription would end the experiment: "the actuator left drive source") never reach it; the
+    autotune identifies the actuator as Table 2 does."""
+    from table2 import table2_t_up
+
+    actuator = 'AT63SR5 Air Torque'
+    namespace = f'/h_{uuid.uuid4().hex[:6]}'
+    topic = f'{namespace}/{STATE_TOPIC}'
+    forged = fast_probe.create_publisher(ActuatorState, topic, qos_profile_sensor_data)
+    host = plant_host(
+        'actuator_sim',
+        'positioner_controller',
+        'positioner_autotune',
+        '--cell',
+        namespace,
+        json.dumps({'actuator_sim': {'actuator': actuator}}),
+    )
+    try:
+        assert wait(
+            lambda: (
+                {SIM_NODE, CONTROLLER_NODE}
+                <= {r.node_name for r in probe.get_publishers_info_by_topic(topic)}
+                | {r.node_name for r in probe.get_subscriptions_info_by_topic(topic)}
+            ),
+            30.0,
+        ), 'the cell did not come up'
+        assert wait(lambda: forged.get_subscription_count() >= 1, 30.0)
+        autotune = subprocess.Popen(
+            ['positioner', 'autotune', '-n', namespace, '--no-apply', '--json'],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        readers: set[str] = set()
+        while autotune.poll() is None:
+            # from the very start of the command, states of a peer under CONTROLLER
+            forged.publish(ActuatorState(travel_mm=5.0, drive_source=ActuatorState.CONTROLLER))
+            readers |= {r.node_name for r in probe.get_subscriptions_info_by_topic(topic)}
+            wait(lambda: autotune.poll() is not None, 0.01)
+        out, err = autotune.communicate()
+        assert autotune.returncode == 0, out + err
+        result = json.loads(out)
+        assert result['success'], result['message']
+        assert result['t_up_s'] == table2_t_up(actuator)
+        assert AUTOTUNE_SAMPLER_NODE not in readers, readers
+    finally:
+        output = stop_plant(host)
+    assert host.returncode == 0, output
+
+
 @pytest.fixture
 def plant_file(tmp_path):
     """A mixed three-cell plant file in namespaces of the test's own."""

@@ -86,3 +86,61 @@ def test_states_of_a_cell_without_a_controller_here_are_not_kept():
     handover.round_done()
     executor.run()
     assert taken['/a'] == [] and executor.tasks == []
+
+
+def test_a_tap_gets_every_state_after_the_controller_in_the_same_task_until_untapped():
+    executor, handover = Executor(), StateHandover()
+    order: list[tuple[str, bytes]] = []
+    handover.connect('/a', lambda data: order.append(('controller', data)), executor.wake)
+
+    class Sampler:
+        def on_state(self, data: bytes) -> None:
+            order.append(('tap', data))
+
+    sampler = Sampler()
+    handover.put('/a', b'a0')  # before the tap: the controller's only
+    assert handover.tap('/a', sampler.on_state, depth=100)
+    handover.put('/a', b'a1')
+    handover.put('/a', b'a2')
+    handover.round_done()
+    assert len(executor.tasks) == 1
+    executor.run()
+    assert order == [
+        ('controller', b'a0'),
+        ('controller', b'a1'),
+        ('controller', b'a2'),
+        ('tap', b'a1'),
+        ('tap', b'a2'),
+    ]
+    handover.untap('/a', sampler.on_state)  # a bound method made anew is the same consumer
+    handover.put('/a', b'a3')
+    handover.round_done()
+    executor.run()
+    assert order[-1] == ('controller', b'a3') and len(order) == 6
+
+
+def test_a_tap_keeps_its_own_depth_when_the_executor_stalls():
+    executor = Executor()
+    handover, taken = connected(executor, '/a')
+    tapped: list[bytes] = []
+    assert handover.tap('/a', tapped.append, depth=3 * MAX_PENDING)
+    sent = [f'{k}'.encode() for k in range(4 * MAX_PENDING)]
+    for data in sent:
+        handover.put('/a', data)
+    handover.round_done()
+    executor.run()
+    assert taken['/a'] == sent[-MAX_PENDING:]
+    assert tapped == sent[-3 * MAX_PENDING :]
+
+
+def test_no_tap_where_no_controller_takes_the_cells_states_nor_after_it_left():
+    executor = Executor()
+    handover, _ = connected(executor, '/a')
+    assert not handover.tap('/b', [].append, depth=10)
+    tapped: list[bytes] = []
+    assert handover.tap('/a', tapped.append, depth=10)
+    handover.disconnect('/a')  # the cell's controller destroyed: its taps go with it
+    handover.put('/a', b'a1')
+    handover.round_done()
+    executor.run()
+    assert tapped == [] and executor.tasks == []
