@@ -156,7 +156,10 @@ class SensorClock:
     90 us of CPU here, a third of a whole simulator step): one wake then serves every simulator
     due. The simulators added are put in phase with the first, so each period's states of the whole
     host go out together and their readers (a controller host) are woken once for all of them, not
-    once each.
+    once each. A clock of more than one simulator (a plant host's) runs their physics compiled
+    (:meth:`ActuatorSim.compile`, the same bits): it saves about 10 us of CPU a step each, and the
+    1.7 s numba costs once in the process is paid back within minutes, where a cell of its own, as
+    tests start and stop them, would pay it each time.
     """
 
     def __init__(self, after_round: Callable[[], None] | None = None) -> None:
@@ -173,8 +176,12 @@ class SensorClock:
             if self._members:
                 node.align_with(self._members[0])
             self._members.append(node)
+            members = list(self._members)
         if not self._thread.is_alive() and not self._stopping.is_set():
             self._thread.start()
+        if len(members) > 1:
+            for member in members:
+                member.compile_physics()
 
     def remove(self, node: ActuatorSimNode) -> None:
         """Stop stepping ``node`` (at once: never again after this returns); the thread ends with
@@ -194,8 +201,12 @@ class SensorClock:
             if not wakes:
                 return
             delay_s = min(wake for wake, _ in wakes) - time.monotonic()
-            if delay_s > 0.0 and self._stopping.wait(delay_s):
-                return
+            if delay_s > 0.0:
+                # not self._stopping.wait: an Event's wake costs a third more CPU here (43 against
+                # 33 us), and a stop waits at most a period
+                time.sleep(delay_s)
+                if self._stopping.is_set():
+                    return
             with self._round:
                 now = time.monotonic()
                 for member in self._members:
@@ -226,6 +237,7 @@ class ActuatorSimNode(Node):
             seed=self.get_parameter('seed').value,
             noise=self.get_parameter('noise').value,
         )
+        self._physics_compiled = False  # compile_physics: a sensor clock of many simulators'
         self._faults = self._faults_from(self._parameter_values())
         self._sim.set_faults(self._faults)
         self._rate_hz = float(self.get_parameter('publish_rate_hz').value)
@@ -639,6 +651,12 @@ class ActuatorSimNode(Node):
             f'the system clock stepped {step_s:+.3f} s: the states\' stamps follow it from now on'
         )
 
+    def compile_physics(self) -> None:
+        """Step the model compiled from now on (the same bits: a step in flight finishes on the
+        integrator it began with), if numba is there; once."""
+        if not self._physics_compiled:
+            self._physics_compiled = self._sim.compile()
+
     def align_with(self, other: ActuatorSimNode) -> None:
         """Delay this simulator's sensor clock by less than a period so that its states fall due
         with ``other``'s."""
@@ -814,6 +832,7 @@ class ActuatorSimNode(Node):
                 ('last_lease_lapse', lapsed),
                 ('state_publishers', str(state_writers)),
                 ('drive_publishers', str(drive_writers)),
+                ('physics', 'compiled' if self._physics_compiled else 'python'),
             )
         ]
         array = DiagnosticArray(status=[status])

@@ -569,15 +569,17 @@ class _KeptCoefficients:
 
 
 class _FloatIntegrator:
-    """:func:`_integrate` on Python floats: :func:`_substeps` as Python, one per simulator."""
+    """:func:`_integrate` on Python floats: ``substeps`` (:func:`_substeps` as Python, or
+    compiled), one per simulator."""
 
-    def __init__(self) -> None:
+    def __init__(self, substeps: Callable[..., tuple[float, float, float, float]]) -> None:
+        self.substeps = substeps
         self._coefficients = _KeptCoefficients(functools.partial(_substep_coefficients, math.exp))
 
     def __call__(
         self, _ops: _Ops, k: _Coefficients, e: _Effective, st: _State, u: float, h: float, n: int
     ) -> None:
-        st.y_m, st.v_m_s, st.p_pa, st.spool = _substeps(
+        st.y_m, st.v_m_s, st.p_pa, st.spool = self.substeps(
             st.y_m, st.v_m_s, st.p_pa, st.spool, u, h, n, *self._coefficients(k, e, h)
         )
 
@@ -646,9 +648,10 @@ def _substeps(
 
     The single simulator runs it as Python, 4000 sub-steps a second: there the calls to those
     small functions cost about as much as the arithmetic, and written out a step takes 0.5-0.7 of
-    the time (docs/performance.md, "Where a plant host's time goes"). ``ActuatorBatch`` runs it
-    compiled by numba, once per actuator (:func:`_batch_substeps`): numpy's cost per call made a
-    batch of 28 step tests spend 180 us a period in `_integrate`. Each expression keeps the
+    the time (docs/performance.md, "Where a plant host's time goes"); a plant host's simulators
+    run it compiled by numba (:meth:`ActuatorSim.compile`). ``ActuatorBatch`` runs it compiled,
+    once per actuator (:func:`_batch_substeps`): numpy's cost per call made a batch of 28 step
+    tests spend 180 us a period in `_integrate`. Each expression keeps the
     operand order of the original, and each written-out operation is the float op it replaces
     (``max(a, b)`` is ``b if b > a else a``, NaN included), so that both give `_integrate`'s bits:
     the tests step them side by side over every preset, drive, fault and source and compare them
@@ -737,16 +740,27 @@ def _batch_substeps(y, v, p, s, u, h, n_steps, c) -> None:
 
 
 @functools.cache
-def _batch_kernel() -> Callable[..., None] | None:
-    """:func:`_batch_substeps` compiled by numba (cached on disk beside this module, or in the
-    user's cache when that is read-only: about 0.7 s to load, 1 s to import numba), or None
-    without numba, whose wheels exist for the platforms rclpy's do but may lag a new Python."""
+def _compiled_substeps() -> Callable[..., tuple[float, float, float, float]] | None:
+    """:func:`_substeps` compiled by numba (cached on disk beside this module, or in the user's
+    cache when that is read-only: about 0.7 s to load, 1 s to import numba), or None without
+    numba, whose wheels exist for the platforms rclpy's do but may lag a new Python."""
     global _substeps_compiled
     try:
         import numba
     except ImportError:
         return None
     _substeps_compiled = numba.njit(cache=True, nogil=True)(_substeps)
+    return _substeps_compiled
+
+
+@functools.cache
+def _batch_kernel() -> Callable[..., None] | None:
+    """:func:`_batch_substeps` compiled by numba (cached as :func:`_compiled_substeps`), or None
+    without numba."""
+    if _compiled_substeps() is None:
+        return None
+    import numba
+
     return numba.njit(cache=True, nogil=True)(_batch_substeps)
 
 
@@ -815,7 +829,7 @@ class _Engine:
         _check_substep(arrays, np.zeros(len(params)), substep_s)
         self.ops = _FLOAT_OPS if scalar else _ARRAY_OPS
         self.integrate = (
-            _FloatIntegrator()
+            _FloatIntegrator(_substeps)
             if scalar
             else _CompiledIntegrator()
             if _batch_kernel() is not None
@@ -973,6 +987,16 @@ class ActuatorSim:
             faults.leak_conductance_dm3_s_bar,
             faults.breakaway_factor,
         )
+
+    def compile(self) -> bool:
+        """Run the sub-steps compiled by numba from now on, with the same bits (3-4 times faster
+        a step), if numba is there; whether they now run compiled. The first call in a process
+        imports numba and loads its code, about 1.7 s of CPU: worth it for a process that steps
+        simulators for long (a plant host), not for one started to be stopped (a test's cell)."""
+        compiled = _compiled_substeps()
+        if compiled is not None:
+            self._engine.integrate = _FloatIntegrator(compiled)
+        return compiled is not None
 
     def advance(self, dt_s: float) -> Reading:
         """Integrate dt_s seconds in sub-steps and return the sensor reading at the end."""

@@ -30,6 +30,7 @@ from positioner_runtime.names import (
     DRIVE_TOPIC,
     FOXGLOVE_NODE,
     SIM_NODE,
+    SIM_STATUS,
     STATE_TOPIC,
     STATUS_TOPIC,
 )
@@ -323,6 +324,42 @@ def test_a_host_of_whole_cells_hands_each_state_to_its_controller_in_process(
     finally:
         output = stop_plant(host)
     assert host.returncode == 0, output
+
+
+def test_a_host_of_more_than_one_simulator_runs_their_physics_compiled_and_one_alone_does_not(
+    fast_probe, wait
+):
+    """A sensor clock of many simulators compiles their physics (ActuatorSim.compile, the same
+    bits: test_float_path), which pays for numba's start-up only where the process steps them for
+    long; a cell of its own (a plant_host of one) keeps them in Python."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from positioner_runtime.diagnostics import values_of
+
+    tag = uuid.uuid4().hex[:6]
+    pair, alone = [f'/c_{tag}_{k}' for k in (1, 2)], f'/c_{tag}_alone'
+    physics: dict[str, str] = {}
+    fast_probe.create_subscription(
+        DiagnosticArray,
+        DIAGNOSTICS_TOPIC,
+        lambda m: physics.update(
+            {s.name: values_of(s).get('physics') for s in m.status if s.name.startswith('/c_')}
+        ),
+        50,
+    )
+    hosts = [
+        plant_host('actuator_sim', '--cell', pair[0], '{}', '--cell', pair[1], '{}'),
+        plant_host('actuator_sim', '--cell', alone, '{}'),
+    ]
+    names = {ns: f'{ns}/{SIM_NODE}: {SIM_STATUS}' for ns in (*pair, alone)}
+    try:
+        assert wait(lambda: set(names.values()) <= set(physics), 30.0), physics
+        # the pair's second simulator compiles them both as it joins the clock
+        assert wait(lambda: all(physics[names[ns]] == 'compiled' for ns in pair), 30.0), physics
+        assert physics[names[alone]] == 'python', physics
+    finally:
+        outputs = [stop_plant(host) for host in hosts]
+    assert [host.returncode for host in hosts] == [0, 0], outputs
 
 
 def test_a_hosted_autotune_samples_the_states_handed_over_not_the_topic(probe, fast_probe, wait):

@@ -47,24 +47,28 @@ def bits(sim: ActuatorSim) -> bytes:
     source=st.sampled_from(list(DriveSource)),
     seed=st.integers(0, 2**31 - 1),
 )
-def test_the_float_path_steps_exactly_as_the_generic_equations(
+def test_the_float_path_as_python_and_compiled_steps_exactly_as_the_generic_equations(
     name, drive_sequence, steps_each, fault, source, seed
 ):
     params = load_preset(name)
-    fast, generic = ActuatorSim(params, seed=seed), ActuatorSim(params, seed=seed)
-    assert isinstance(fast._engine.integrate, model._FloatIntegrator)
+    fast, compiled, generic = (ActuatorSim(params, seed=seed) for _ in range(3))
+    assert fast._engine.integrate.substeps is model._substeps
+    assert compiled.compile()  # numba: a dependency
+    assert compiled._engine.integrate.substeps is not model._substeps
     generic._engine.integrate = model._integrate
-    for sim in (fast, generic):
+    sims = (fast, compiled, generic)
+    for sim in sims:
         sim.set_faults(fault)
     for k, drive in enumerate(drive_sequence):
         if k == len(drive_sequence) // 2:
-            for sim in (fast, generic):
+            for sim in sims:
                 sim.set_drive_source(source)
-        for sim in (fast, generic):
+        for sim in sims:
             sim.set_drive(drive)
         for _ in range(steps_each):
-            assert fast.advance(PERIOD_S) == generic.advance(PERIOD_S)
-            assert bits(fast) == bits(generic)
+            readings = [sim.advance(PERIOD_S) for sim in sims]
+            assert readings[0] == readings[1] == readings[2]
+            assert bits(fast) == bits(compiled) == bits(generic)
 
 
 @settings(max_examples=25, deadline=None)
