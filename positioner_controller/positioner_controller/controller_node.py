@@ -54,6 +54,7 @@ from dataclasses import fields, replace
 from typing import Any
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -84,7 +85,7 @@ from positioner_controller.pid import (
     check_manual_drive,
 )
 from positioner_msgs.msg import ActuatorState, PositionerStatus
-from positioner_runtime.cdr import encode_float64, state_sample
+from positioner_runtime.cdr import StateFields, decode_state, encode_float64
 from positioner_runtime.errors import StreamError
 from positioner_runtime.handover import StateHandover, handover_kwargs
 from positioner_runtime.names import (
@@ -104,6 +105,7 @@ from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import (
     STAMP_TOLERANCE_RANGE_S,
     STAMP_TOLERANCE_S,
+    Stamp,
     plausible_stamp,
     stamp_ns,
     stamp_offset_s,
@@ -329,6 +331,7 @@ class PositionerControllerNode(Node):
         self.add_post_set_parameters_callback(self._apply_parameters)
         self.add_post_set_parameters_callback(self._apply_stamp_tolerance)
         follow_cell_clock(self)
+        self._clock_handle = self.get_clock().handle
         self._protection = declare_write_protect(self)  # last: its check runs first
         self._drive_pub = self.create_publisher(Float64, DRIVE_TOPIC, STREAM_QOS)
         self._last_drive = HOLD_DRIVE  # the drive last published (on_stop's status)
@@ -452,21 +455,22 @@ class PositionerControllerNode(Node):
             if parameter.name == STAMP_TOLERANCE_PARAMETER:
                 self._stamp_tolerance_s = parameter.value
 
-    def _on_state(self, msg: ActuatorState) -> None:
+    def _on_state(self, state: StateFields) -> None:
+        """One ``actuator/state``; ``state`` is also the stamp (its ``sec``, ``nanosec``) that
+        orders it, times the cycle and stamps the status."""
         # Beyond the range x1_mm, x2_mm may take no valve travels: a sensor fault, which must not
         # reach the derivative (one 1e308 sample would leave it infinite) or the setpoint.
         low_mm, high_mm = TRAVEL_LIMITS_MM
-        if not low_mm <= msg.travel_mm <= high_mm:  # NaN fails too
+        if not low_mm <= state.travel_mm <= high_mm:  # NaN fails too
             self._window.rejected_states += 1
             self._warn_travel(
-                f'actuator/state travel_mm={msg.travel_mm} ignored: not within '
+                f'actuator/state travel_mm={state.travel_mm} ignored: not within '
                 f'[{low_mm:g}, {high_mm:g}] mm'
             )
             return
-        stamp = msg.header.stamp
         # Before the stamp orders anything: one stamped days ahead would otherwise be the newest
         # sample, and every real one after it a clock reset.
-        offset_s = stamp_offset_s(stamp, self.get_clock().now().nanoseconds)
+        offset_s = stamp_offset_s(state, self._now_ns())
         if not plausible_stamp(offset_s, self._stamp_tolerance_s):
             self._window.implausible_stamps += 1
             self._implausible_stamps += 1
@@ -477,7 +481,7 @@ class PositionerControllerNode(Node):
                 'forged stamp, or clocks not synchronised'
             )
             return
-        sample_ns = stamp_ns(stamp)
+        sample_ns = stamp_ns(state)
         dt_s = math.nan if self._stamp_ns is None else (sample_ns - self._stamp_ns) * 1e-9
         if (
             -STALE_PERIODS * self._period_s <= dt_s <= 0.0
@@ -491,8 +495,8 @@ class PositionerControllerNode(Node):
         self._stamp_ns = (
             sample_ns  # (further back than the stale window: the sensor's clock was reset)
         )
-        self._travel_mm = msg.travel_mm
-        self._supply_kpa, self._chamber_kpa = msg.supply_pressure_kpa, msg.chamber_pressure_kpa
+        self._travel_mm = state.travel_mm
+        self._supply_kpa, self._chamber_kpa = state.supply_pressure_kpa, state.chamber_pressure_kpa
         if (
             self._first_supply_kpa is None
             and math.isfinite(self._supply_kpa)
@@ -504,12 +508,12 @@ class PositionerControllerNode(Node):
         self._samples += 1
         if self._stale:
             self._stale, self._restart = False, True
-        forced = msg.drive_source != ActuatorState.CONTROLLER
+        forced = state.drive_source != ActuatorState.CONTROLLER
         if forced or self._forced:  # open loop (forced, fail action), or the first sample back
             self._restart = True
         self._forced = forced
         if self._trigger == 'sample':
-            self._cycle_once(dt_s, stamp)
+            self._cycle_once(dt_s, state)
 
     def _take_commands(self) -> None:
         """The newest valid ``positioner/command`` since the last cycle becomes the command.
@@ -576,7 +580,7 @@ class PositionerControllerNode(Node):
         self._publish_drive(HOLD_DRIVE)
         self._publish_status(self.get_clock().now().to_msg(), HOLD_DRIVE)
 
-    def _cycle_once(self, dt_s: float, stamp) -> None:
+    def _cycle_once(self, dt_s: float, stamp: Stamp) -> None:
         """One control cycle on the latest sample: ``dt_s`` since the last one (nan: none
         before)."""
         started = time.perf_counter()
@@ -641,6 +645,14 @@ class PositionerControllerNode(Node):
             'valve diagnostics restart their windows from it'
         )
 
+    def _now_ns(self) -> int:
+        """This node's clock (system or sim time) in ns: what ``get_clock().now().nanoseconds``
+        gives, without building the two rclpy ``Time`` objects of that call (a few us each cycle
+        it checks a stamp)."""
+        clock = self._clock_handle
+        with clock:
+            return clock.get_now().nanoseconds
+
     def _publish_drive(self, drive: float) -> None:
         self._drive_pub.publish(encode_float64(drive))  # CDR bytes: rclpy converts no message
         self._last_drive = drive
@@ -659,14 +671,14 @@ class PositionerControllerNode(Node):
         (:mod:`positioner_runtime.cdr`); bytes that are no ActuatorState are refused and
         counted."""
         try:
-            sample = state_sample(data)
+            state = decode_state(data)
         except StreamError as err:
             self._window.rejected_states += 1
             self._warn_bytes(f'actuator/state refused: {err}')
             return
-        self._on_state(sample)
+        self._on_state(state)
 
-    def _publish_status(self, stamp, drive: float) -> None:
+    def _publish_status(self, stamp: Stamp, drive: float) -> None:
         """The controller's view at ``stamp`` (the sample's, or the watchdog's now when stale)."""
         s, out = self._core.settings, self._output
         msg = PositionerStatus(
@@ -686,7 +698,7 @@ class PositionerControllerNode(Node):
             action=ACTIONS.index(s.action),
             alarms=self._diagnostics.alarm_bits,
         )
-        msg.header.stamp = stamp
+        msg.header.stamp = TimeMsg(sec=stamp.sec, nanosec=stamp.nanosec)
         msg.header.frame_id = ActuatorState.FRAME_ID
         self._status_pub.publish(msg)
 

@@ -257,6 +257,8 @@ class Diagnostics:
         self._last_clock_jump_s = 0.0
         # counters: they count the valve's life, across clock resets
         self._travel = _Reversals(self.thresholds.counter_dead_band_pct)
+        # the level before this sample of each detector whose level it changed
+        self._changed: dict[str, Level] = {}
         self._start_windows()
 
     def _start_windows(self) -> None:
@@ -329,17 +331,20 @@ class Diagnostics:
             jump_s = self._last_t - sample.t_s
             if not jump_s > self.reorder_window_s:  # NaN too
                 return []
-            before = {name: s.level for name, s in self._status.items()}
+            # every detector restarts OK: those that were not have changed so far
+            self._changed = {n: s.level for n, s in self._status.items() if s.level != Level.OK}
             self._clock_resets += 1
             self._last_clock_jump_s = jump_s
             self._start_windows()
             self._last_t = -math.inf
-            return self._take(sample, before)
-        return self._take(sample, {name: s.level for name, s in self._status.items()})
+        else:
+            self._changed = {}
+        return self._take(sample)
 
-    def _take(self, sample: CellSample, before: dict[str, Level]) -> list[DetectorStatus]:
-        """Judge ``sample``, newer than the last; the statuses whose level differs from
-        ``before``."""
+    def _take(self, sample: CellSample) -> list[DetectorStatus]:
+        """Judge ``sample``, newer than the last; the statuses whose level differs from their
+        level before it (``_changed``, kept by :meth:`_set`: a sample that changes no level
+        looks at no detector it did not judge)."""
         self._dt_s = min(sample.t_s - self._last_t, 0.1)
         self._last_t = sample.t_s
         self._sensor(sample)
@@ -357,7 +362,10 @@ class Diagnostics:
                 )
             self._setpoint = math.nan
         self._saturation(sample)
-        return [s for name, s in self._status.items() if s.level != before[name]]
+        changed = self._changed
+        if not changed:
+            return []
+        return [s for name, s in self._status.items() if s.level != changed.get(name, s.level)]
 
     def _set(
         self,
@@ -370,6 +378,8 @@ class Diagnostics:
         old = self._status[name]
         if level == old.level and level == Level.OK:
             return
+        if level != old.level:
+            self._changed.setdefault(name, old.level)
         since = old.since_s if level == old.level else since_s
         self._status[name] = DetectorStatus(
             name, level, message, tuple((k, f'{v:.4g}') for k, v in (values or {}).items()), since

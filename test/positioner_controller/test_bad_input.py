@@ -15,6 +15,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
 
 from positioner_msgs.msg import ActuatorState, PositionerStatus
@@ -271,9 +272,10 @@ def test_a_flood_of_refused_states_costs_one_log_line_and_counts_the_rest(contex
         RcutilsLogger, 'warning', lambda _self, message, **_kw: lines.append(message)
     )
     node = PositionerControllerNode(context=context)
+    refused = serialize_message(ActuatorState(travel_mm=1e6))
     try:
         for _ in range(1000):
-            node._on_state(ActuatorState(travel_mm=1e6))
+            node._on_state_serialized(refused)
         assert node._window.rejected_states == 1000
         assert len(lines) == 1 and 'travel_mm=1000000.0 ignored' in lines[0], lines[:3]
     finally:
