@@ -340,6 +340,7 @@ class PositionerControllerNode(Node):
             DiagnosticArray, DIAGNOSTICS_TOPIC, OUTPUT_QOS
         )
         self._handover = state_handover
+        self._handover_key = self.get_namespace()
         if state_handover is None:
             self._state_input = None
             self.create_subscription(
@@ -347,7 +348,7 @@ class PositionerControllerNode(Node):
             )
         else:  # on the graph as ever, never taken: the states come from the handover
             self._state_input = PolledSubscription(self, ActuatorState, STATE_TOPIC, STREAM_QOS)
-            state_handover.connect(self.get_namespace(), self._on_state_serialized, self._wake)
+            state_handover.connect(self._handover_key, self._on_state_serialized, self._wake)
         self._command_input = PolledSubscription(self, Float64, COMMAND_TOPIC, COMMAND_QOS)
         self.create_subscription(Float64, MANUAL_DRIVE_TOPIC, self._on_manual_drive, STREAM_QOS)
         if self._trigger == 'timer':
@@ -654,7 +655,10 @@ class PositionerControllerNode(Node):
             return clock.get_now().nanoseconds
 
     def _publish_drive(self, drive: float) -> None:
-        self._drive_pub.publish(encode_float64(drive))  # CDR bytes: rclpy converts no message
+        data = encode_float64(drive)  # CDR bytes: rclpy converts no message
+        self._drive_pub.publish(data)
+        if self._handover is not None:  # the hosted simulator's, in-process
+            self._handover.put_drive(self._handover_key, data)
         self._last_drive = drive
 
     def on_stop(self, timeout_s: float) -> None:

@@ -1,4 +1,5 @@
-"""Intra-process delivery of ``actuator/state`` from a simulator to the controller of its cell.
+"""Intra-process delivery of ``actuator/state`` from a simulator to the controller of its cell,
+and of ``actuator/drive`` back.
 
 In a host of whole cells (``plant_host actuator_sim positioner_controller ...``) the simulator and
 the controller of a cell share one process. Through the middleware each state would cost the
@@ -17,6 +18,13 @@ An autotune hosted beside them takes the same states while it strokes the valve 
 its 400 Hz sampler then costs the host no wake-up of a thread of its own and no delivery through
 the middleware, the larger part of a stroking autotune's CPU; its samples are the controller's,
 handed over in the same task right after them.
+
+The other way, each drive the controller publishes is handed to its cell's simulator
+(:meth:`put_drive`, :meth:`take_drive`): the newest one waits for the simulator's next step, as
+the newest sample of its KEEP_LAST reader would, without the middleware's delivery into that
+reader and the two takes a step of polling it. The drive still goes out on the topic for every
+other reader; the hosted simulator's subscription stays on the graph (it counts the topic's
+writers) but is not taken, so a peer's drive does not reach the valve.
 
 Bounded: at most :data:`MAX_PENDING` states wait per cell for its controller; a controllers'
 executor that stalled gets the newest ones, as the topic's KEEP_LAST reader would, and its
@@ -53,6 +61,7 @@ class StateHandover:
         self._readers: dict[str, list[tuple[Consumer, deque[bytes]]]] = {}
         self._wakes: dict[str, Wake] = {}
         self._woken = False
+        self._drives: dict[str, bytes] = {}  # per namespace: the newest drive not yet taken
 
     def connect(self, namespace: str, consume: Consumer, wake: Wake) -> None:
         """The controller of ``namespace`` takes its states through ``consume``, called with the
@@ -90,6 +99,18 @@ class StateHandover:
         with self._lock:
             for _consume, pending in self._readers.get(namespace, ()):
                 pending.append(data)
+
+    def put_drive(self, namespace: str, data: bytes) -> None:
+        """A drive the controller of ``namespace`` published (its executor's thread); it replaces
+        one not yet taken."""
+        with self._lock:
+            self._drives[namespace] = data
+
+    def take_drive(self, namespace: str) -> bytes | None:
+        """The newest drive of ``namespace`` put since the last take, or None (the sensor clock's
+        thread)."""
+        with self._lock:
+            return self._drives.pop(namespace, None)
 
     def round_done(self) -> None:
         """Every simulator due has stepped: wake the controllers' executor once, if any state

@@ -9,13 +9,15 @@ with ``publish_clock``, the simulated time as the cell's clock (``<namespace>/cl
 
 The sensor clock is a thread of its own that sleeps to absolute deadlines, as a positioner's
 sampling interrupt fires: each period it takes the newest ``actuator/drive`` (polled, so a drive
-wakes no executor), integrates one period under it and publishes the reading. A drive the
-controller computed from state k is therefore applied over step k + 1 when it arrives within the
-period, as the virtual loop of ``positioner_lab`` applies it; steps that ran on an older drive are
-counted (``late_drive_steps`` in the diagnostics). An rclpy timer on the events executor costs
-about 5 % of a core at 400 Hz doing nothing, the thread a fraction of that, and it keeps the stream
-even while the executor serves services and parameters. Everything that touches the model holds one
-lock, so a service or a parameter change takes effect between two steps, never inside one.
+wakes no executor; in a host of whole cells, the one its own controller handed over in-process,
+:mod:`positioner_runtime.handover`), integrates one period under it and publishes the reading. A
+drive the controller computed from state k is therefore applied over step k + 1 when it arrives
+within the period, as the virtual loop of ``positioner_lab`` applies it; steps that ran on an older
+drive are counted (``late_drive_steps`` in the diagnostics). An rclpy timer on the events executor
+costs about 5 % of a core at 400 Hz doing nothing, the thread a fraction of that, and it keeps the
+stream even while the executor serves services and parameters. Everything that touches the model
+holds one lock, so a service or a parameter change takes effect between two steps, never inside
+one.
 
 Who drives the I/P is :class:`~positioner_sim.fail_safe.FailSafe`'s: the controller's drive while
 it is fresh (else the fail action, FAIL_SAFE: the I/P de-energised, the stem vented to x1), a
@@ -229,7 +231,8 @@ class ActuatorSimNode(Node):
     ) -> None:
         """``sensor_clock``: the thread that steps this simulator, shared with others (a plant
         host); own if None. ``state_handover``: where a host of whole cells hands each state
-        published to the controller of this cell (:mod:`positioner_runtime.handover`)."""
+        published to the controller of this cell, and takes the drive that controller published
+        instead of this node's subscription (:mod:`positioner_runtime.handover`)."""
         super().__init__(SIM_NODE, **node_kwargs)
         self._declare_parameters()
         self._sim = ActuatorSim(
@@ -520,7 +523,12 @@ class ActuatorSimNode(Node):
         """Apply the newest finite actuator/drive that arrived since the last step, if any, and the
         drive source in force at ``now_s`` (of the schedule clock)."""
         drive = None
-        while (data := self._drive_input.take_serialized()) is not None:  # decoded here: cheaper
+        if self._handover is None:  # the bytes, decoded here: cheaper
+            arrived = iter(self._drive_input.take_serialized, None)
+        else:  # the hosted controller's, handed over; a peer's on the topic is never taken
+            data = self._handover.take_drive(self._handover_key)
+            arrived = () if data is None else (data,)
+        for data in arrived:
             try:
                 value = decode_float64(data)
             except StreamError as err:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import signal
 import subprocess
@@ -266,61 +267,74 @@ def test_plant_host_gives_its_nodes_the_params_file_named_and_their_cells_overri
     assert host.returncode == 0, output
 
 
-def test_a_host_of_whole_cells_hands_each_state_to_its_controller_in_process(
-    probe, fast_probe, wait
-):
+def test_a_host_of_whole_cells_hands_states_and_drives_over_in_process(probe, fast_probe, wait):
     """The controller of a hosted cell runs on the states its simulator hands it (one wake-up of
-    the host's executor a round, positioner_runtime.handover), not on the topic: its loop runs,
-    its subscription is still on the graph, and states a peer publishes on the cell's topic never
-    reach it (a stream of out-of-range ones would each be refused and counted).
+    the host's executor a round, positioner_runtime.handover), and the simulator applies the
+    drives its controller hands back, not the topics: the loop runs, both subscriptions are still
+    on the graph, and what a peer publishes on the cell's topics never reaches either (a stream
+    of out-of-range states or of NaN drives would each be refused and counted), though the
+    simulator names the peer as a second drive writer.
 
     How many of the 400 cycles a second it keeps is the machine's to say (a starved host drops
     the oldest states, as the topic's keep-last reader would; seen: 38 of 400 in a window beside
     the suite's other worker): bench_many_cells.py measures that, and this test asks only that
     the loop runs on the states handed over, a quarter of them at the least."""
     from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64
 
     from positioner_runtime.diagnostics import values_of
 
     namespace = f'/h_{uuid.uuid4().hex[:6]}'
     loops: list[dict[str, str]] = []
+    sims: list[dict[str, str]] = []
     loop_name = f'{namespace}/{CONTROLLER_NODE}: control loop'
-    fast_probe.create_subscription(
-        DiagnosticArray,
-        DIAGNOSTICS_TOPIC,
-        lambda m: loops.extend(values_of(s) for s in m.status if s.name == loop_name),
-        50,
-    )
+    sim_name = f'{namespace}/{SIM_NODE}: {SIM_STATUS}'
+
+    def on_diagnostics(msg: DiagnosticArray) -> None:
+        loops.extend(values_of(s) for s in msg.status if s.name == loop_name)
+        sims.extend(values_of(s) for s in msg.status if s.name == sim_name)
+
+    fast_probe.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 50)
     forged = fast_probe.create_publisher(
         ActuatorState, f'{namespace}/{STATE_TOPIC}', qos_profile_sensor_data
+    )
+    forged_drive = fast_probe.create_publisher(
+        Float64, f'{namespace}/{DRIVE_TOPIC}', qos_profile_sensor_data
     )
     host = plant_host('actuator_sim', 'positioner_controller', '--cell', namespace, '{}')
     try:
         assert wait(lambda: len(loops) >= 2, 30.0), 'no control loop diagnostics'
-        # The probe's graph may learn of the subscription after the diagnostics already flow.
-        assert wait(
-            lambda: (
-                CONTROLLER_NODE
-                in {
-                    r.node_name
-                    for r in probe.get_subscriptions_info_by_topic(f'{namespace}/{STATE_TOPIC}')
-                }
-            ),
-            30.0,
-        ), 'the controller has no actuator/state subscription on the graph'
+        # The probe's graph may learn of the subscriptions after the diagnostics already flow.
+        for topic, node in ((STATE_TOPIC, CONTROLLER_NODE), (DRIVE_TOPIC, SIM_NODE)):
+            assert wait(
+                lambda: (
+                    node
+                    in {
+                        r.node_name
+                        for r in probe.get_subscriptions_info_by_topic(f'{namespace}/{topic}')
+                    }
+                ),
+                30.0,
+            ), f'the {node} has no {topic} subscription on the graph'
         assert wait(lambda: forged.get_subscription_count() >= 1, 30.0)
-        since = len(loops)
+        assert wait(lambda: forged_drive.get_subscription_count() >= 1, 30.0)
+        since, sims_since = len(loops), len(sims)
         state = ActuatorState(travel_mm=1e6)  # beyond TRAVEL_LIMITS_MM: refused if it came in
+        drive = Float64(data=math.nan)  # refused and counted if the simulator took it
 
         def two_windows_of_forgery() -> bool:
             for _ in range(20):
                 forged.publish(state)
-            return len(loops) >= since + 2
+                forged_drive.publish(drive)
+            return len(loops) >= since + 2 and len(sims) >= sims_since + 2
 
         assert wait(two_windows_of_forgery, 30.0), 'the diagnostics stopped'
         for window in loops[since:]:
             assert int(window['rejected_states']) == 0, window
             assert 100 <= int(window['cycles']) <= 404, window
+        for window in sims[sims_since:]:
+            assert window['bad_drive_messages'] == '0', window
+        assert sims[-1]['drive_publishers'] == '2', sims[-1]
     finally:
         output = stop_plant(host)
     assert host.returncode == 0, output

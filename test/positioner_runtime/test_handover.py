@@ -144,3 +144,14 @@ def test_no_tap_where_no_controller_takes_the_cells_states_nor_after_it_left():
     handover.round_done()
     executor.run()
     assert tapped == [] and executor.tasks == []
+
+
+def test_a_simulator_takes_the_newest_drive_of_its_own_controller_once():
+    handover = StateHandover()
+    assert handover.take_drive('/a') is None  # no controller has driven yet
+    handover.put_drive('/a', b'd1')
+    handover.put_drive('/a', b'd2')  # two cycles before a step: the newest counts
+    handover.put_drive('/b', b'b1')
+    assert handover.take_drive('/a') == b'd2'
+    assert handover.take_drive('/a') is None  # taken: no fresh drive until the next is put
+    assert handover.take_drive('/b') == b'b1'
