@@ -74,7 +74,7 @@ from positioner_runtime.timestamps import stamp_s
 from positioner_runtime.cdr import StateSample, state_sample
 from positioner_runtime.answers import NotAnswered, call_resending
 from positioner_runtime.errors import StreamError
-from positioner_runtime.handover import StateHandover, handover_kwargs
+from positioner_runtime.handover import CellHandover, handover_kwargs
 from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
@@ -220,17 +220,17 @@ class _Sampler(Node):
     ``-a`` only): it is a part of the autotune node, not a node of its own. It takes the states as
     the middleware's bytes and reads them with :mod:`positioner_runtime.cdr`, as the controller
     does: rclpy's message conversion was the larger part of each sample's cost. In a host of
-    whole cells it takes them from the handover instead (``state_handover``,
-    :meth:`~positioner_runtime.handover.StateHandover.tap`), the bytes the simulator published,
+    whole cells it takes them from the handover instead (``cell_handover``,
+    :meth:`~positioner_runtime.handover.CellHandover.tap`), the bytes the simulator published,
     called from the controllers' executor right after the cell's controller: no delivery and no
     wake-up of its own thread per sample.
     """
 
     def __init__(
-        self, name: str, namespace: str, context, state_handover: StateHandover | None = None
+        self, name: str, namespace: str, context, cell_handover: CellHandover | None = None
     ) -> None:
         super().__init__(sampler_node(name), namespace=namespace, context=context)
-        self._handover = state_handover
+        self._handover = cell_handover
         self._tapped = False
         self.experiment: _Experiment | None = None
         self.latest: StateSample | None = None
@@ -394,8 +394,8 @@ class LeaseKeeper:
 class AutotuneNode(Node):
     """Service and action ``autotune``; see the module docstring."""
 
-    def __init__(self, *, state_handover: StateHandover | None = None, **node_kwargs) -> None:
-        """``state_handover``: in a host of whole cells, where the sampler takes the cell's
+    def __init__(self, *, cell_handover: CellHandover | None = None, **node_kwargs) -> None:
+        """``cell_handover``: in a host of whole cells, where the sampler takes the cell's
         states while it strokes (:mod:`positioner_runtime.handover`)."""
         super().__init__(AUTOTUNE_NODE, **node_kwargs)
         self.declare_parameter(
@@ -488,7 +488,7 @@ class AutotuneNode(Node):
         self._started_s = time.monotonic()
         self._state_publisher_seen = False
         self._sampler = _Sampler(
-            self.get_name(), self.get_namespace(), self.context, state_handover
+            self.get_name(), self.get_namespace(), self.context, cell_handover
         )
         self._clock_source = receive_clock_on(
             self, self._sampler

@@ -33,7 +33,7 @@ from rclpy.node import Node
 
 from positioner_bringup.cell import config_path, namespace_path, parameter_args, params_file
 from positioner_bringup.errors import HostError
-from positioner_runtime.handover import StateHandover
+from positioner_runtime.handover import CellHandover
 from positioner_runtime.node_main import run_nodes
 
 # The node kinds a host runs: executable name (as a cell runs it) -> its node module.
@@ -95,7 +95,7 @@ def hosted_nodes(
     ``params_files``, else config/'s) and overrides as its own ROS arguments; cell by cell, so that
     a cell's simulator is up before its controller."""
     modules = {kind: importlib.import_module(KINDS[kind]) for kind in kinds}
-    handover = StateHandover() if WHOLE_LOOP <= set(kinds) else None
+    handover = CellHandover() if WHOLE_LOOP <= set(kinds) else None
     shared = {
         kind: module.HOST_SHARED(handover) if hasattr(module, 'HOST_SHARED') else {}
         for kind, module in modules.items()

@@ -87,7 +87,7 @@ from positioner_controller.pid import (
 from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.cdr import StateFields, decode_state, encode_float64
 from positioner_runtime.errors import StreamError
-from positioner_runtime.handover import StateHandover, handover_kwargs
+from positioner_runtime.handover import CellHandover, handover_kwargs
 from positioner_runtime.names import (
     CLOCK_TOPIC,
     COMMAND_TOPIC,
@@ -188,11 +188,12 @@ class PositionerControllerNode(Node):
         self,
         node_name: str = CONTROLLER_NODE,
         *,
-        state_handover: StateHandover | None = None,
+        cell_handover: CellHandover | None = None,
         **node_options: Any,
     ) -> None:
-        """``state_handover``: in a host of whole cells, where this cell's simulator hands over
-        its states (:mod:`positioner_runtime.handover`), instead of this node's subscription."""
+        """``cell_handover``: in a host of whole cells, where this cell's simulator hands over
+        its states (:mod:`positioner_runtime.handover`), instead of this node's subscription, and
+        where this node hands it each drive it publishes."""
         super().__init__(node_name, **node_options)
         # What a peer can make this node say at will (states, commands, manual drives it sends):
         # a line per WARN_THROTTLE_S and site, the rest counted. Not rclpy's throttle, which
@@ -339,16 +340,16 @@ class PositionerControllerNode(Node):
         self._diagnostics_pub = self.create_publisher(
             DiagnosticArray, DIAGNOSTICS_TOPIC, OUTPUT_QOS
         )
-        self._handover = state_handover
+        self._handover = cell_handover
         self._handover_key = self.get_namespace()
-        if state_handover is None:
+        if cell_handover is None:
             self._state_input = None
             self.create_subscription(
                 ActuatorState, STATE_TOPIC, self._on_state_serialized, STREAM_QOS, raw=True
             )
         else:  # on the graph as ever, never taken: the states come from the handover
             self._state_input = PolledSubscription(self, ActuatorState, STATE_TOPIC, STREAM_QOS)
-            state_handover.connect(self._handover_key, self._on_state_serialized, self._wake)
+            cell_handover.connect(self._handover_key, self._on_state_serialized, self._wake)
         self._command_input = PolledSubscription(self, Float64, COMMAND_TOPIC, COMMAND_QOS)
         self.create_subscription(Float64, MANUAL_DRIVE_TOPIC, self._on_manual_drive, STREAM_QOS)
         if self._trigger == 'timer':

@@ -30,7 +30,7 @@ Bounded: at most :data:`MAX_PENDING` states wait per cell for its controller; a 
 executor that stalled gets the newest ones, as the topic's KEEP_LAST reader would, and its
 controllers count the gap in their stamps as missed cycles. A tap keeps as many as its own
 subscription would (its ``depth``). The controllers share the host's events executor, whose thread
-runs :meth:`StateHandover.drain` as a task: a cycle never runs beside another callback of its
+runs :meth:`CellHandover.drain` as a task: a cycle never runs beside another callback of its
 node.
 """
 
@@ -52,8 +52,9 @@ Consumer = Callable[[bytes], None]
 Wake = Callable[[Callable[[], None]], bool]
 
 
-class StateHandover:
-    """Simulators put, per cell namespace; the controllers' executor drains, one task a round."""
+class CellHandover:
+    """The states of a host's cells, put by their simulators per cell namespace and drained by
+    the controllers' executor one task a round, and their drives the other way."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
@@ -72,10 +73,12 @@ class StateHandover:
             self._wakes[namespace] = wake
 
     def disconnect(self, namespace: str) -> None:
-        """The controller of ``namespace`` and every tap of that cell take no more states."""
+        """The controller of ``namespace`` and every tap of that cell take no more states; its
+        drive not yet taken is dropped."""
         with self._lock:
             self._readers.pop(namespace, None)
             self._wakes.pop(namespace, None)
+            self._drives.pop(namespace, None)
 
     def tap(self, namespace: str, consume: Consumer, depth: int) -> bool:
         """``consume`` takes every state of ``namespace`` from the next one on, after its
@@ -142,7 +145,7 @@ class StateHandover:
                 consume(data)
 
 
-def handover_kwargs(state_handover: StateHandover | None) -> dict[str, object]:
+def handover_kwargs(cell_handover: CellHandover | None) -> dict[str, object]:
     """A node kind's ``HOST_SHARED``: in a host of whole cells, the handover as the keyword
-    argument ``state_handover`` of its NODE; nothing otherwise."""
-    return {} if state_handover is None else {'state_handover': state_handover}
+    argument ``cell_handover`` of its NODE; nothing otherwise."""
+    return {} if cell_handover is None else {'cell_handover': cell_handover}

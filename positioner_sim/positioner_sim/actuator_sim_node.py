@@ -63,7 +63,7 @@ from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.cdr import StateEncoder, decode_float64
 from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
 from positioner_runtime.errors import StreamError
-from positioner_runtime.handover import StateHandover
+from positioner_runtime.handover import CellHandover
 from positioner_runtime.names import (
     CLOCK_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -166,7 +166,7 @@ class SensorClock:
 
     def __init__(self, after_round: Callable[[], None] | None = None) -> None:
         """``after_round``: called in this thread after each round of steps (a host's
-        :class:`StateHandover`'s ``round_done``)."""
+        :class:`CellHandover`'s ``round_done``)."""
         self._members: list[ActuatorSimNode] = []
         self._after_round = after_round
         self._round = threading.Lock()  # the members, and one round of steps
@@ -226,11 +226,11 @@ class ActuatorSimNode(Node):
         self,
         *,
         sensor_clock: SensorClock | None = None,
-        state_handover: StateHandover | None = None,
+        cell_handover: CellHandover | None = None,
         **node_kwargs,
     ) -> None:
         """``sensor_clock``: the thread that steps this simulator, shared with others (a plant
-        host); own if None. ``state_handover``: where a host of whole cells hands each state
+        host); own if None. ``cell_handover``: where a host of whole cells hands each state
         published to the controller of this cell, and takes the drive that controller published
         instead of this node's subscription (:mod:`positioner_runtime.handover`)."""
         super().__init__(SIM_NODE, **node_kwargs)
@@ -270,7 +270,7 @@ class ActuatorSimNode(Node):
 
         self._lock = threading.Lock()  # the model, its time anchors and the figures below
         self._state_encoder = StateEncoder(ActuatorState.FRAME_ID)  # published as CDR bytes
-        self._handover = state_handover
+        self._handover = cell_handover
         self._handover_key = self.get_namespace()
         self._anchor_time()
         self._steps_dropped = 0
@@ -852,14 +852,14 @@ class ActuatorSimNode(Node):
 NODE = ActuatorSimNode
 
 
-def host_shared(state_handover: StateHandover | None = None) -> dict[str, object]:
+def host_shared(cell_handover: CellHandover | None = None) -> dict[str, object]:
     """What the simulators of one host share, as keyword arguments of NODE: one sensor clock
     thread, and in a host of whole cells the handover of their states to the controllers."""
-    if state_handover is None:
+    if cell_handover is None:
         return {'sensor_clock': SensorClock()}
     return {
-        'sensor_clock': SensorClock(after_round=state_handover.round_done),
-        'state_handover': state_handover,
+        'sensor_clock': SensorClock(after_round=cell_handover.round_done),
+        'cell_handover': cell_handover,
     }
 
 

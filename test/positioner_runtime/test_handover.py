@@ -3,7 +3,7 @@ bounds."""
 
 from __future__ import annotations
 
-from positioner_runtime.handover import MAX_PENDING, StateHandover
+from positioner_runtime.handover import MAX_PENDING, CellHandover
 
 
 class Executor:
@@ -26,7 +26,7 @@ class Executor:
 
 
 def connected(executor: Executor, *namespaces: str):
-    handover, taken = StateHandover(), {ns: [] for ns in namespaces}
+    handover, taken = CellHandover(), {ns: [] for ns in namespaces}
     for ns in namespaces:
         handover.connect(ns, taken[ns].append, executor.wake)
     return handover, taken
@@ -89,7 +89,7 @@ def test_states_of_a_cell_without_a_controller_here_are_not_kept():
 
 
 def test_a_tap_gets_every_state_after_the_controller_in_the_same_task_until_untapped():
-    executor, handover = Executor(), StateHandover()
+    executor, handover = Executor(), CellHandover()
     order: list[tuple[str, bytes]] = []
     handover.connect('/a', lambda data: order.append(('controller', data)), executor.wake)
 
@@ -147,7 +147,7 @@ def test_no_tap_where_no_controller_takes_the_cells_states_nor_after_it_left():
 
 
 def test_a_simulator_takes_the_newest_drive_of_its_own_controller_once():
-    handover = StateHandover()
+    handover = CellHandover()
     assert handover.take_drive('/a') is None  # no controller has driven yet
     handover.put_drive('/a', b'd1')
     handover.put_drive('/a', b'd2')  # two cycles before a step: the newest counts
