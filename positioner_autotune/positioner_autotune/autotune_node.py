@@ -255,7 +255,8 @@ class _Sampler(Node):
         self._thread.start()
 
     def start_stream(self) -> None:
-        """Subscribe to actuator/state (a fresh sample is then awaited by the caller)."""
+        """Take actuator/state: tapped in the cell's handover in a host of whole cells, else
+        subscribed (a fresh sample is then awaited by the caller)."""
         self.latest = None
         if self.streaming:
             return

@@ -63,7 +63,7 @@ from positioner_msgs.msg import ActuatorState, PositionerStatus
 from positioner_runtime.cdr import StateEncoder, decode_float64
 from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE
 from positioner_runtime.errors import StreamError
-from positioner_runtime.handover import CellHandover
+from positioner_runtime.handover import CellHandover, handover_kwargs
 from positioner_runtime.names import (
     CLOCK_TOPIC,
     DIAGNOSTICS_TOPIC,
@@ -854,13 +854,9 @@ NODE = ActuatorSimNode
 
 def host_shared(cell_handover: CellHandover | None = None) -> dict[str, object]:
     """What the simulators of one host share, as keyword arguments of NODE: one sensor clock
-    thread, and in a host of whole cells the handover of their states to the controllers."""
-    if cell_handover is None:
-        return {'sensor_clock': SensorClock()}
-    return {
-        'sensor_clock': SensorClock(after_round=cell_handover.round_done),
-        'cell_handover': cell_handover,
-    }
+    thread, and in a host of whole cells the handover of their states and drives."""
+    after_round = None if cell_handover is None else cell_handover.round_done
+    return {'sensor_clock': SensorClock(after_round), **handover_kwargs(cell_handover)}
 
 
 HOST_SHARED = host_shared
