@@ -169,6 +169,39 @@ def diagnostic_counts():
 
 
 @pytest.fixture
+def recorder_first_reports():
+    """``recorder_first_reports(node, bag)``: a dict that ``node``'s subscription to /diagnostics
+    fills with topic -> the wall-clock ns (``time.time_ns``, the clock of a bag's receive stamps)
+    at which the recorder writing ``bag`` first reported a message received on the topic.
+
+    A recorder's subscription shown in the graph is not yet matched by every publisher (on a loaded
+    machine that takes seconds more): what it reports received is what its bag holds."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from positioner_runtime.diagnostics import values_of
+    from positioner_runtime.names import DIAGNOSTICS_TOPIC
+
+    suffix = ' received'
+
+    def watch(node, bag: Path) -> dict[str, int]:
+        first: dict[str, int] = {}
+
+        def on_diagnostics(msg: DiagnosticArray) -> None:
+            arrived_ns = time.time_ns()
+            for status in msg.status:
+                if status.hardware_id != str(bag):
+                    continue
+                for key, value in values_of(status).items():
+                    if key.endswith(suffix) and int(value) > 0:
+                        first.setdefault(key.removesuffix(suffix), arrived_ns)
+
+        node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10)
+        return first
+
+    return watch
+
+
+@pytest.fixture
 def launch():
     """Start installed executables (``lib/<package>/<executable>``); all are stopped at the end."""
     from ament_index_python.packages import get_package_prefix

@@ -596,16 +596,22 @@ def test_a_plant_killed_by_sigkill_leaves_no_host_running(plant_file, wait, chil
         process.communicate(timeout=10)
 
 
-def test_plant_record_takes_every_cells_topics_into_one_bag(plant_file, tmp_path, wait):
+def test_plant_record_takes_every_cells_topics_into_one_bag(
+    plant_file, tmp_path, wait, probe, recorder_first_reports
+):
     import yaml
 
     plant, names = plant_file
     bag = tmp_path / 'plant.bag'
+    reported = recorder_first_reports(probe, bag)
     process = start_plant('--file', str(plant), '--record', str(bag))
     try:
-        assert wait(lambda: bag.exists(), 60.0), 'the recorder did not start'
-        # the recorder flushes every 0.5 s: wait for about two seconds of every cell's stream on
-        # the disk
+        # Until the recorder has every cell's streams: one host may come up seconds after another.
+        recorded = {f'/{ns}/{topic}' for ns in names for topic in (STATE_TOPIC, STATUS_TOPIC)}
+        assert wait(lambda: recorded <= reported.keys(), 90.0), (
+            f'the recorder reported none of {sorted(recorded - reported.keys())}'
+        )
+        # the recorder flushes every 0.5 s: its streams are on the disk while it records
         assert wait(lambda: sum(f.stat().st_size for f in bag.iterdir()) > 200_000, 60.0), (
             'nothing recorded'
         )

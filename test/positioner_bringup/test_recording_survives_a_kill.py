@@ -36,7 +36,7 @@ def stamp_ns(stamp) -> int:
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within_its_last_second(
-    launch, fast_probe, namespace, wait, tmp_path, storage
+    launch, fast_probe, namespace, wait, tmp_path, storage, recorder_first_reports
 ):
     launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
     state_topic = f'{namespace}/{STATE_TOPIC}'
@@ -51,6 +51,7 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
     )
     assert wait(lambda: len(seen) > 10, 20.0), 'actuator_sim published nothing'
     bag = tmp_path / 'run.bag'  # rosbags would take this name for a ROS 1 bag
+    reported = recorder_first_reports(fast_probe, bag)
     recorder = subprocess.Popen(
         ['positioner', 'record', '-o', str(bag), '-n', namespace, '--storage', storage],
         stdout=subprocess.DEVNULL,
@@ -58,9 +59,10 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
         text=True,
     )
     try:
-        assert wait(
-            lambda: len(fast_probe.get_subscriptions_info_by_topic(state_topic)) >= 2, 30.0
-        ), 'the recorder never subscribed to the state stream'
+        # Its subscription in the graph is not enough: the publisher may match it seconds later.
+        assert wait(lambda: state_topic in reported, 60.0), (
+            'the recorder never reported a state received'
+        )
         recording_from = len(seen)
         assert wait(lambda: len(seen) >= recording_from + RECORDED_S * STATE_HZ, 60.0)
         killed_ns = time.time_ns()
@@ -116,7 +118,10 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
         f'\n{storage}: recorded {recorded_s:.2f} s, the bag ends {lost_s:.3f} s before the kill, '
         f'{len(stamps)} states'
     )
-    assert recorded_s >= RECORDED_S / 2 and lost_s <= ALLOWED_LOSS_S
+    # The bag begins no later than the recorder reported it had begun, and holds the RECORDED_S
+    # the test saw after that, but for what the kill may lose.
+    assert logged[0] <= reported[state_topic] and lost_s <= ALLOWED_LOSS_S
+    assert recorded_s >= RECORDED_S - ALLOWED_LOSS_S
     expected = {
         stamp
         for stamp, arrived in seen
