@@ -44,8 +44,11 @@ def stamp_ns(stamp) -> int:
     return stamp.sec * 10**9 + stamp.nanosec
 
 
-def test_a_cell_recorded_split_by_duration_reads_back_whole_in_every_reader(tmp_path, probe, wait):
+def test_a_cell_recorded_split_by_duration_reads_back_whole_in_every_reader(
+    tmp_path, probe, wait, recorder_first_reports
+):
     namespace, bag = f'/split_{uuid.uuid4().hex[:8]}', tmp_path / 'run'
+    reported = recorder_first_reports(probe, bag)
     state_topic = f'{namespace}/{STATE_TOPIC}'
     seen: list[int] = []
     probe.create_subscription(
@@ -91,9 +94,11 @@ def test_a_cell_recorded_split_by_duration_reads_back_whole_in_every_reader(tmp_
             stderr=subprocess.PIPE,
             text=True,
         )
-        assert wait(
-            lambda: len(probe.get_subscriptions_info_by_topic(state_topic)) >= 3, START_TIMEOUT_S
-        ), 'the recorder never subscribed to the state stream'  # the controller, the probe, it
+        # What it received, not its subscription in the graph, which the publisher may match
+        # seconds later.
+        assert wait(lambda: state_topic in reported, START_TIMEOUT_S), (
+            'the recorder never reported a state received'
+        )
         recording_from = len(seen)
         assert wait(lambda: len(seen) >= recording_from + RECORDED_S * 400, 60.0)
         recorder.send_signal(signal.SIGINT)
