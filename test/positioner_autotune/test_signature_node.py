@@ -23,12 +23,13 @@ pytestmark = pytest.mark.ros
 def test_the_signature_command_measures_the_valve_and_restores_the_controller(
     cell, calls, probe, namespace, wait, tmp_path
 ):
-    """3271 Samson at the default ramp (10 kPa/s, ~30 s): the model's band h = 2 % of x1..x2 and
-    bench 40 + 80 y / 15 kPa at the stops y = 0.3 and 14.6 mm (41.6, 117.9 kPa); tolerances as the
+    """3271 Samson at the default ramp (10 kPa/s, ~30 s of the cell's time; on sim time at 4 times
+    real time, every node on the simulator's clock): the model's band h = 2 % of x1..x2 and bench
+    40 + 80 y / 15 kPa at the stops y = 0.3 and 14.6 mm (41.6, 117.9 kPa); tolerances as the
     virtual-time test's (test_signature.py), where this preset measures 2.10 % and 41.6-117.9
     kPa."""
     params = load_preset('3271 Samson')
-    cell('--actuator', params.name)
+    cell('--actuator', params.name, '--use-sim-time', '--real-time-factor', '4')
     png = tmp_path / 'signature.png'
     done = subprocess.run(
         [
