@@ -168,37 +168,46 @@ def diagnostic_counts():
     return watch
 
 
-@pytest.fixture
-def recorder_first_reports():
-    """``recorder_first_reports(node, bag)``: a dict that ``node``'s subscription to /diagnostics
-    fills with topic -> the wall-clock ns (``time.time_ns``, the clock of a bag's receive stamps)
-    at which the recorder writing ``bag`` first reported a message received on the topic.
+class RecorderReports:
+    """What the recorder writing one bag reported on /diagnostics, per topic: ``first_ns``, the
+    wall-clock ns (``time.time_ns``, the clock of a bag's receive stamps) at which it first
+    reported a message received, and ``received``, the count it reported last.
 
     A recorder's subscription shown in the graph is not yet matched by every publisher (on a loaded
-    machine that takes seconds more): what it reports received is what its bag holds."""
-    from diagnostic_msgs.msg import DiagnosticArray
+    machine that takes seconds more), and a message another subscriber heard may still be on its
+    way to the recorder: what the recorder reports received is what its bag holds."""
 
-    from positioner_runtime.diagnostics import values_of
-    from positioner_runtime.names import DIAGNOSTICS_TOPIC
+    SUFFIX = ' received'
 
-    suffix = ' received'
+    def __init__(self, node, bag: Path) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
 
-    def watch(node, bag: Path) -> dict[str, int]:
-        first: dict[str, int] = {}
+        from positioner_runtime.names import DIAGNOSTICS_TOPIC
 
-        def on_diagnostics(msg: DiagnosticArray) -> None:
-            arrived_ns = time.time_ns()
-            for status in msg.status:
-                if status.hardware_id != str(bag):
-                    continue
-                for key, value in values_of(status).items():
-                    if key.endswith(suffix) and int(value) > 0:
-                        first.setdefault(key.removesuffix(suffix), arrived_ns)
+        self.bag = str(bag)
+        self.first_ns: dict[str, int] = {}
+        self.received: dict[str, int] = {}
+        node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
 
-        node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, 10)
-        return first
+    def _on_diagnostics(self, msg) -> None:
+        from positioner_runtime.diagnostics import values_of
 
-    return watch
+        arrived_ns = time.time_ns()
+        for status in msg.status:
+            if status.hardware_id != self.bag:
+                continue
+            for key, value in values_of(status).items():
+                if key.endswith(self.SUFFIX) and int(value) > 0:
+                    topic = key.removesuffix(self.SUFFIX)
+                    self.first_ns.setdefault(topic, arrived_ns)
+                    self.received[topic] = int(value)
+
+
+@pytest.fixture
+def recorder_reports():
+    """``recorder_reports(node, bag)``: the :class:`RecorderReports` of the recorder writing
+    ``bag``, which ``node``'s subscription to /diagnostics (``node`` spun) keeps."""
+    return RecorderReports
 
 
 @pytest.fixture

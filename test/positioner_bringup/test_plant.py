@@ -597,13 +597,13 @@ def test_a_plant_killed_by_sigkill_leaves_no_host_running(plant_file, wait, chil
 
 
 def test_plant_record_takes_every_cells_topics_into_one_bag(
-    plant_file, tmp_path, wait, probe, recorder_first_reports
+    plant_file, tmp_path, wait, probe, recorder_reports
 ):
     import yaml
 
     plant, names = plant_file
     bag = tmp_path / 'plant.bag'
-    reported = recorder_first_reports(probe, bag)
+    reported = recorder_reports(probe, bag).first_ns
     process = start_plant('--file', str(plant), '--record', str(bag))
     try:
         # Until the recorder has every cell's streams: one host may come up seconds after another.

@@ -76,7 +76,8 @@ class NumberedPublisher:
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join()
+        if self._thread.ident is not None:  # started
+            self._thread.join()
         self.node.destroy_node()
 
     def _publish(self) -> None:
@@ -126,23 +127,16 @@ def recorder_command(entry: str, namespace: str, bag: Path) -> list[str]:
     [('positioner record', signal.SIGINT), ('bag_recorder', signal.SIGTERM)],
 )
 def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signal(
-    tmp_path, context, entry, stop_signal
+    tmp_path, context, entry, stop_signal, recorder_reports
 ):
     namespace, bag = unique_namespace(), tmp_path / 'bag'
+    topics = {f'{namespace}/{STATE_TOPIC}', f'{namespace}/{COMMAND_TOPIC}'}
     publisher = NumberedPublisher(context, namespace)
-    # A listener beside the recorder: once it has heard a number, so (on this machine) has the
-    # recorder.
-    heard = {STATE_TOPIC: -1.0, COMMAND_TOPIC: -1.0}
+    # What the recorder reports received (its /diagnostics, once a second), not what a listener
+    # beside it heard: on a loaded machine a message another reader has may still be on its way
+    # to the recorder when the signal comes.
     listener = rclpy.create_node('listener', namespace=namespace, context=context)
-    listener.create_subscription(
-        ActuatorState,
-        STATE_TOPIC,
-        lambda msg: heard.__setitem__(STATE_TOPIC, msg.travel_mm),
-        qos_profile_sensor_data,
-    )
-    listener.create_subscription(
-        Float64, COMMAND_TOPIC, lambda msg: heard.__setitem__(COMMAND_TOPIC, msg.data), 10
-    )
+    reports = recorder_reports(listener, bag)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(listener)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -154,14 +148,18 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
         text=True,
     )
     try:
-        assert wait_for(lambda: publisher.subscribed(2)), (
+        assert wait_for(lambda: publisher.subscribed(1)), (
             'the recorder never subscribed to both topics'
         )
         publisher.start()
-        assert wait_for(lambda: publisher.sent >= 200)
-        sent_before_signal = publisher.sent
-        # Publishing goes on through the signal; the numbers sent before it must have arrived.
-        assert wait_for(lambda: min(heard.values()) >= sent_before_signal - 1)
+        assert wait_for(
+            lambda: (
+                topics <= reports.received.keys()
+                and min(reports.received[topic] for topic in topics) >= 200
+            )
+        ), f'the recorder reported {reports.received} received'
+        # Publishing goes on through the signal; what the recorder received before it is kept.
+        received_before_signal = dict(reports.received)
         process.send_signal(stop_signal)
         out, err = process.communicate(timeout=20)
     finally:
@@ -174,13 +172,13 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
     assert process.returncode == 0, err
 
     values = recorded_values(bag)
-    assert set(values) == {f'{namespace}/{STATE_TOPIC}', f'{namespace}/{COMMAND_TOPIC}'}
+    assert set(values) == topics
     printed = {
         line.split()[0]: [int(count) for count in line.split()[2:]]
         for line in out.splitlines()[1:]
     }
     for topic, numbers in values.items():
-        assert len(numbers) >= sent_before_signal > 100
+        assert len(numbers) >= received_before_signal[topic] >= 200
         assert numbers == [float(number) for number in range(len(numbers))], f'{topic} has gaps'
         assert printed[topic] == [len(numbers), len(numbers), 0]
 

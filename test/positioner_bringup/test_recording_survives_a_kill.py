@@ -36,7 +36,7 @@ def stamp_ns(stamp) -> int:
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within_its_last_second(
-    launch, fast_probe, namespace, wait, tmp_path, storage, recorder_first_reports
+    launch, fast_probe, namespace, wait, tmp_path, storage, recorder_reports
 ):
     launch('positioner_sim', 'actuator_sim', '-p', 'actuator:=R1-400 Polna', namespace=namespace)
     state_topic = f'{namespace}/{STATE_TOPIC}'
@@ -51,7 +51,7 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
     )
     assert wait(lambda: len(seen) > 10, 20.0), 'actuator_sim published nothing'
     bag = tmp_path / 'run.bag'  # rosbags would take this name for a ROS 1 bag
-    reported = recorder_first_reports(fast_probe, bag)
+    reported = recorder_reports(fast_probe, bag).first_ns
     recorder = subprocess.Popen(
         ['positioner', 'record', '-o', str(bag), '-n', namespace, '--storage', storage],
         stdout=subprocess.DEVNULL,

@@ -2,7 +2,7 @@
 (../shared/ros2cli).
 
 One cell is launched for the module in each layout (a process per node; ``one_process:=true``),
-with the arguments users type (``real_time_factor:=4``, an integer, for a double parameter), on
+with the arguments users type (``real_time_factor:=2``, an integer, for a double parameter), on
 simulated time, recording and served to Foxglove; the last test stops it as a terminal's Ctrl-C
 does.
 """
@@ -57,7 +57,7 @@ def free_port() -> int:
 
 @pytest.fixture(scope='module', params=list(LAYOUTS))
 def launched(request, ros2cli, tmp_path_factory):
-    """`ros2 launch ... real_time_factor:=4 use_sim_time:=true record:=BAG foxglove:=true
+    """`ros2 launch ... real_time_factor:=2 use_sim_time:=true record:=BAG foxglove:=true
     foxglove_port:=PORT` in a namespace of its own, in each layout; (namespace, the launch
     process, its output, the bag, how many processes it starts, the Foxglove port)."""
     arguments, processes = LAYOUTS[request.param]
@@ -67,7 +67,7 @@ def launched(request, ros2cli, tmp_path_factory):
         process = ros2cli.start(
             *LAUNCH,
             f'namespace:={namespace}',
-            'real_time_factor:=4',
+            'real_time_factor:=2',
             'use_sim_time:=true',
             f'record:={folder / "bag"}',
             'foxglove:=true',
@@ -114,7 +114,7 @@ def test_typed_launch_arguments_bring_up_a_working_cell_on_sim_time(
         ],
         expect='value is',
     )
-    assert 'Double value is: 4.0' in rate, rate
+    assert 'Double value is: 2.0' in rate, rate
     assert all('Boolean value is: True' in got for got in sim_times), sim_times
     echoed = ros2cli.until(
         'topic',
