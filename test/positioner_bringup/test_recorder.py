@@ -163,12 +163,13 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
         process.send_signal(stop_signal)
         out, err = process.communicate(timeout=20)
     finally:
+        if process.poll() is None:  # first: nothing after may leave it running
+            process.kill()
+            process.wait()
         publisher.stop()
         executor.shutdown()
         spinner.join()
         listener.destroy_node()
-        if process.poll() is None:
-            process.kill()
     assert process.returncode == 0, err
 
     values = recorded_values(bag)
