@@ -11,7 +11,7 @@ import sys
 import threading
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -169,22 +169,22 @@ def diagnostic_counts():
 
 
 class RecorderReports:
-    """What the recorder writing one bag reported on /diagnostics, per topic: ``first_ns``, the
-    wall-clock ns (``time.time_ns``, the clock of a bag's receive stamps) at which it first
-    reported a message received, and ``received``, the count it reported last.
+    """What the recorder writing one bag reported on /diagnostics of ``topics``: ``first_ns``, per
+    topic the wall-clock ns (``time.time_ns``, the clock of a bag's receive stamps) at which it
+    first reported a message received, and ``received``, the count it reported last.
 
     A recorder's subscription shown in the graph is not yet matched by every publisher (on a loaded
     machine that takes seconds more), and a message another subscriber heard may still be on its
     way to the recorder: what the recorder reports received is what its bag holds."""
 
-    SUFFIX = ' received'
-
-    def __init__(self, node, bag: Path) -> None:
+    def __init__(self, node, bag: Path, topics: Iterable[str]) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
+        from positioner_bringup.recorder_node import count_key
         from positioner_runtime.names import DIAGNOSTICS_TOPIC
 
         self.bag = str(bag)
+        self._keys = {topic: count_key(topic, 'received') for topic in topics}
         self.first_ns: dict[str, int] = {}
         self.received: dict[str, int] = {}
         node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
@@ -196,17 +196,17 @@ class RecorderReports:
         for status in msg.status:
             if status.hardware_id != self.bag:
                 continue
-            for key, value in values_of(status).items():
-                if key.endswith(self.SUFFIX) and int(value) > 0:
-                    topic = key.removesuffix(self.SUFFIX)
+            values = values_of(status)
+            for topic, key in self._keys.items():
+                if int(values.get(key, 0)) > 0:
                     self.first_ns.setdefault(topic, arrived_ns)
-                    self.received[topic] = int(value)
+                    self.received[topic] = int(values[key])
 
 
 @pytest.fixture
 def recorder_reports():
-    """``recorder_reports(node, bag)``: the :class:`RecorderReports` of the recorder writing
-    ``bag``, which ``node``'s subscription to /diagnostics (``node`` spun) keeps."""
+    """``recorder_reports(node, bag, topics)``: the :class:`RecorderReports` of the recorder
+    writing ``bag``, which ``node``'s subscription to /diagnostics (``node`` spun) keeps."""
     return RecorderReports
 
 

@@ -124,10 +124,11 @@ def await_tunable(node, executor, timeout_s: float = READY_TIMEOUT_S) -> None:
 
     from positioner_msgs.action import Autotune
     from positioner_msgs.msg import PositionerStatus
+    from positioner_bringup.recorder_node import count_key
     from positioner_runtime.diagnostics import values_of
 
     recorded_keys = {
-        f'{node.resolve_topic_name(topic)} received': topic
+        count_key(node.resolve_topic_name(topic), 'received'): topic
         for topic in (STATE_TOPIC, STATUS_TOPIC)
     }
     recorded: set[str] = set()

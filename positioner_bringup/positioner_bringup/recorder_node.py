@@ -107,6 +107,13 @@ QUEUE_BYTES_RANGE = (2**20, 2**36)
 #: What the split limits take (0 = no split): up to a year a file, and a petabyte.
 SPLIT_DURATION_RANGE_S = (0.0, 365 * 86400.0)
 SPLIT_BYTES_RANGE = (0, 2**50)
+#: What the recorder counts of each topic and reports on /diagnostics (TopicStats' fields).
+REPORTED_COUNTS = ('received', 'written', 'dropped', 'discarded')
+
+
+def count_key(topic: str, count: str) -> str:
+    """The /diagnostics key of the recorder's ``count`` (one of REPORTED_COUNTS) of ``topic``."""
+    return f'{topic} {count}'
 
 
 @dataclass
@@ -406,9 +413,9 @@ class BagRecorder(Node):
             'bag': self.bag_path,
             'queued bytes': self._recording.queued_bytes,
             **{
-                f'{s.topic} {count}': getattr(s, count)
+                count_key(s.topic, count): getattr(s, count)
                 for s in stats
-                for count in ('received', 'written', 'dropped', 'discarded')
+                for count in REPORTED_COUNTS
             },
         }
         diagnostics.publish(

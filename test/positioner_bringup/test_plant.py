@@ -603,11 +603,11 @@ def test_plant_record_takes_every_cells_topics_into_one_bag(
 
     plant, names = plant_file
     bag = tmp_path / 'plant.bag'
-    reported = recorder_reports(probe, bag).first_ns
+    recorded = {f'/{ns}/{topic}' for ns in names for topic in (STATE_TOPIC, STATUS_TOPIC)}
+    reported = recorder_reports(probe, bag, recorded).first_ns
     process = start_plant('--file', str(plant), '--record', str(bag))
     try:
         # Until the recorder has every cell's streams: one host may come up seconds after another.
-        recorded = {f'/{ns}/{topic}' for ns in names for topic in (STATE_TOPIC, STATUS_TOPIC)}
         assert wait(lambda: recorded <= reported.keys(), 90.0), (
             f'the recorder reported none of {sorted(recorded - reported.keys())}'
         )

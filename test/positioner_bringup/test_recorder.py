@@ -136,7 +136,7 @@ def test_a_signalled_recorder_closes_a_bag_holding_every_message_up_to_the_signa
     # beside it heard: on a loaded machine a message another reader has may still be on its way
     # to the recorder when the signal comes.
     listener = rclpy.create_node('listener', namespace=namespace, context=context)
-    reports = recorder_reports(listener, bag)
+    reports = recorder_reports(listener, bag, topics)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(listener)
     spinner = threading.Thread(target=executor.spin, daemon=True)

@@ -28,7 +28,12 @@ from rclpy.serialization import serialize_message
 
 from positioner_bags import repair_bag
 from positioner_bags.threaded_writer import QUEUE_ITEM_OVERHEAD_BYTES
-from positioner_bringup.recorder_node import HISTORY_DEPTH, QUEUE_BYTES_RANGE, BagRecorder
+from positioner_bringup.recorder_node import (
+    HISTORY_DEPTH,
+    QUEUE_BYTES_RANGE,
+    BagRecorder,
+    count_key,
+)
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime.diagnostics import values_of
 from positioner_runtime.names import DIAGNOSTICS_TOPIC, RECORDER_NODE
@@ -246,7 +251,7 @@ def test_a_full_queue_discards_counts_and_warns(tmp_path, context):
         assert wait_for(lambda: any(s.message == warning for _, s in bench.statuses), 10.0)
         status = next(s for _, s in bench.statuses if s.message == warning)
         assert status.level == DiagnosticStatus.WARN
-        assert values_of(status)[f'{namespace}/big discarded'] == str(sent - fits)
+        assert values_of(status)[count_key(f'{namespace}/big', 'discarded')] == str(sent - fits)
     finally:
         release.set()
         executor.shutdown()

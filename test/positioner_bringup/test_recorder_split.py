@@ -48,8 +48,8 @@ def test_a_cell_recorded_split_by_duration_reads_back_whole_in_every_reader(
     tmp_path, probe, wait, recorder_reports
 ):
     namespace, bag = f'/split_{uuid.uuid4().hex[:8]}', tmp_path / 'run'
-    reported = recorder_reports(probe, bag).first_ns
     state_topic = f'{namespace}/{STATE_TOPIC}'
+    reported = recorder_reports(probe, bag, [state_topic]).first_ns
     seen: list[int] = []
     probe.create_subscription(
         ActuatorState,

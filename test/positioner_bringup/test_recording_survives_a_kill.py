@@ -51,7 +51,7 @@ def test_a_recorder_killed_mid_recording_leaves_a_bag_repair_completes_to_within
     )
     assert wait(lambda: len(seen) > 10, 20.0), 'actuator_sim published nothing'
     bag = tmp_path / 'run.bag'  # rosbags would take this name for a ROS 1 bag
-    reported = recorder_reports(fast_probe, bag).first_ns
+    reported = recorder_reports(fast_probe, bag, [state_topic]).first_ns
     recorder = subprocess.Popen(
         ['positioner', 'record', '-o', str(bag), '-n', namespace, '--storage', storage],
         stdout=subprocess.DEVNULL,
