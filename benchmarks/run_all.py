@@ -37,6 +37,7 @@ QUICK = {
     'bench_command_flood': ['--duration', '5'],
     'bench_recorder': ['--duration', '20'],
     'bench_sim_time': ['--duration', '5'],
+    'bench_discovery': ['--starts', '5'],
     'bench_sampler': ['--window', '10', '--runs', '3'],
     'bench_many_cells': ['--counts', '1,4', '--window', '12'],
     'bench_layouts': ['--rounds', '2', '--window', '10', '--settle', '12'],

@@ -1,9 +1,12 @@
 """The params files in positioner_bringup's config/ restate what each node does without them: every
 value there is the node's own default, so a file that drifted from the code cannot change a cell
-silently, and a user who edits one starts from the truth."""
+silently, and a user who edits one starts from the truth. Its Fast DDS profile loads."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -47,3 +50,32 @@ def test_a_params_file_holds_its_nodes_defaults(params_file, launch, probe, name
         name: (type(value).__name__, type(defaults[name]).__name__)
         for name, value in in_file.items()
     }
+
+
+def test_the_installed_fast_discovery_profile_loads_where_a_broken_one_is_reported(tmp_path):
+    """Fast DDS reads the profile when the first participant is made and only prints its errors
+    (an ``XMLPARSER Error`` line), so the check is that line: absent with the installed file,
+    present with a broken copy."""
+    installed = (
+        Path(get_package_share_directory('positioner_bringup')) / 'config' / 'fast_discovery.xml'
+    )
+    broken = tmp_path / 'broken.xml'
+    broken.write_text(installed.read_text().replace('</profiles>', ''))
+
+    def participant_output(profile: Path) -> str:
+        done = subprocess.run(
+            [
+                sys.executable,
+                '-c',
+                "import rclpy; rclpy.init(); rclpy.create_node('profile_check').destroy_node()",
+            ],
+            env={**os.environ, 'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile)},
+            capture_output=True,
+            text=True,
+            timeout=60.0,
+        )
+        assert done.returncode == 0, done.stdout + done.stderr
+        return done.stdout + done.stderr
+
+    assert 'XMLPARSER' in participant_output(broken)
+    assert 'XMLPARSER' not in participant_output(installed)
