@@ -92,9 +92,9 @@ def test_a_bad_request_is_refused_with_the_reason_and_nothing_changes(
 
 
 def test_a_failed_signature_restores_the_controller_and_the_drive(cell, calls, wait):
-    """A stuck stem: the ramp reaches 95 % of the 600 kPa supply (5.7 s at 100 kPa/s) with no
-    motion."""
-    cell('--actuator', '3271 Samson')
+    """A stuck stem: the ramp reaches 95 % of the 600 kPa supply (5.7 s at 100 kPa/s of the cell's
+    time; on sim time at 4 times real time, as the first test) with no motion."""
+    cell('--actuator', '3271 Samson', '--use-sim-time', '--real-time-factor', '4')
     (result,) = calls.set_parameters(SIM_NODE, Parameter('fault_stuck', value=True))
     assert result.successful, result.reason
     response = calls.call(
