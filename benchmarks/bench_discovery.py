@@ -24,9 +24,8 @@ from pathlib import Path
 
 from figures import Figure, add_json_option, write_json
 
-FAST_PROFILE = (
-    Path(__file__).resolve().parents[1] / 'positioner_bringup' / 'config' / 'fast_discovery.xml'
-)
+from positioner_bringup.cell import FAST_DISCOVERY_PROFILE, config_path
+
 #: Fast DDS's defaults, as a profile: ``FASTRTPS_DEFAULT_PROFILES_FILE`` names a file either way,
 #: so that a value already in the environment is never used.
 DEFAULT_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
@@ -99,7 +98,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         default_profile = Path(folder) / 'defaults.xml'
         default_profile.write_text(DEFAULT_PROFILE)
-        profiles = {'default (3 s)': default_profile, 'fast_discovery.xml (0.25 s)': FAST_PROFILE}
+        profiles = {
+            'default (3 s)': default_profile,
+            f'{FAST_DISCOVERY_PROFILE} (0.25 s)': config_path(FAST_DISCOVERY_PROFILE),
+        }
         took: dict[str, list[float]] = {name: [] for name in profiles}
         for _ in range(args.starts):
             for name, profile in profiles.items():

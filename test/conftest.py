@@ -33,12 +33,19 @@ if 'PYTEST_XDIST_WORKER' in os.environ:
     _worker = int(os.environ['PYTEST_XDIST_WORKER'].removeprefix('gw'))
     os.environ['ROS_DOMAIN_ID'] = str(int(os.environ['ROS_DOMAIN_ID']) + _worker)
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
-# Participants announce themselves every 0.25 s, not every 3 s (docs/usage.md, "Discovery"): a
-# test's nodes started together find each other in about a second, not 3.5 s.
-os.environ.setdefault(
-    'FASTRTPS_DEFAULT_PROFILES_FILE',
-    str(REPO / 'positioner_bringup' / 'config' / 'fast_discovery.xml'),
-)
+
+
+def _fast_discovery_profile() -> str:
+    """The installed profile whose participants announce themselves every 0.25 s, not every 3 s
+    (docs/usage.md, "Discovery"): a test's nodes started together find each other in about a
+    second, not 3.5 s. Imported here, after the environment above is set."""
+    from positioner_bringup.cell import FAST_DISCOVERY_PROFILE, config_path
+
+    return str(config_path(FAST_DISCOVERY_PROFILE))
+
+
+if 'FASTRTPS_DEFAULT_PROFILES_FILE' not in os.environ:
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = _fast_discovery_profile()
 
 
 def pytest_collection_modifyitems(config, items):

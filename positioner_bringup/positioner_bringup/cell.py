@@ -80,8 +80,13 @@ class NodeSpec:
         )
 
 
+#: The Fast DDS profile of ``config/`` whose participants announce themselves every 0.25 s
+#: (docs/usage.md, "Discovery"): opt-in for users, the test suite's default.
+FAST_DISCOVERY_PROFILE = 'fast_discovery.xml'
+
+
 def config_path(file_name: str) -> Path:
-    """A params file of positioner_bringup's ``config/``, installed."""
+    """A file of positioner_bringup's ``config/`` (a params file, the DDS profile), installed."""
     return Path(get_package_share_directory('positioner_bringup')) / 'config' / file_name
 
 

@@ -13,6 +13,8 @@ import pytest
 import yaml
 from ament_index_python.packages import get_package_share_directory
 
+from positioner_bringup.cell import FAST_DISCOVERY_PROFILE, config_path
+
 pytestmark = pytest.mark.ros
 
 NODES = {  # params file: (package, executable = node name)
@@ -56,9 +58,7 @@ def test_the_installed_fast_discovery_profile_loads_where_a_broken_one_is_report
     """Fast DDS reads the profile when the first participant is made and only prints its errors
     (an ``XMLPARSER Error`` line), so the check is that line: absent with the installed file,
     present with a broken copy."""
-    installed = (
-        Path(get_package_share_directory('positioner_bringup')) / 'config' / 'fast_discovery.xml'
-    )
+    installed = config_path(FAST_DISCOVERY_PROFILE)
     broken = tmp_path / 'broken.xml'
     broken.write_text(installed.read_text().replace('</profiles>', ''))
 
