@@ -25,9 +25,9 @@ browser:
 	  echo 'make setup: chromium not installed (apt-get failed): the HMI browser test will skip'; \
 	fi
 
-$(VENV_STAMP): requirements.txt scripts/fix_ros_cmake_paths.py
+$(VENV_STAMP): requirements.txt scripts/install_requirements.sh scripts/fix_ros_cmake_paths.py
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
-	$(VPY) -m pip install --quiet --disable-pip-version-check --no-input -r requirements.txt
+	scripts/install_requirements.sh $(VPY)
 	$(VPY) scripts/fix_ros_cmake_paths.py $(VENV)
 	touch $@
 

@@ -4,6 +4,7 @@ domains."""
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import random
 import subprocess
@@ -500,6 +501,19 @@ def ros2cli_setup_env() -> dict[str, str]:
     return {**outside_env(), 'R2E_ROOT': str(ROS2CLI_ROOT)}
 
 
+def ros2cli_preinstall() -> list[list[str]]:
+    """Commands that install the project's lock into the upstream CLI's venv before its setup
+    does: ``scripts/install_requirements.sh`` (uv) took 18 s where the setup's own ``pip install``
+    took 68-74 s of the parallel pass's first two minutes. The setup then finds every requirement
+    satisfied; it does the whole job without them. Its venv as the setup makes it: the standard
+    library's, from the project venv's interpreter."""
+    venv = ROS2CLI_ROOT / 'venv'
+    python = venv / 'bin' / 'python'
+    create = [os.path.realpath(REPO / '.venv' / 'bin' / 'python3'), '-m', 'venv', str(venv)]
+    install = [str(REPO / 'scripts' / 'install_requirements.sh'), str(python)]
+    return [install] if python.exists() else [create, install]
+
+
 def ros2cli_lock():
     """The lock file that orders the builds (opened; flock it)."""
     ROS2CLI_ROOT.parent.mkdir(parents=True, exist_ok=True)
@@ -522,7 +536,7 @@ def start_ros2cli_build() -> None:
                     '-c',
                     BUILD_UNLESS_LOCKED,
                     str(ROS2CLI_ROOT.parent / 'ros2cli.lock'),
-                    *ros2cli_setup(),
+                    json.dumps([*ros2cli_preinstall(), ros2cli_setup()]),
                 ],
                 env=ros2cli_setup_env(),
                 stdin=subprocess.DEVNULL,
@@ -533,17 +547,21 @@ def start_ros2cli_build() -> None:
         )
 
 
-#: ``LOCK COMMAND...``: run the command holding the lock, or nothing if another holds it. The
-#: command does not inherit the lock (``subprocess`` closes it), so that nothing it leaves running
-#: could hold the fixture's wait for ever.
+#: ``LOCK COMMANDS``: run the commands (a JSON list) one after another holding the lock, or nothing
+#: if another holds it; the last one's status, the others' helps it may do without. No command
+#: inherits the lock (``subprocess`` closes it), so that nothing one leaves running could hold the
+#: fixture's wait for ever.
 BUILD_UNLESS_LOCKED = """
-import fcntl, subprocess, sys
+import fcntl, json, subprocess, sys
 with open(sys.argv[1], 'w') as lock:
     try:
         fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         raise SystemExit(0)
-    raise SystemExit(subprocess.run(sys.argv[2:], stdin=subprocess.DEVNULL).returncode)
+    *helps, command = json.loads(sys.argv[2])
+    for help in helps:
+        subprocess.run(help, stdin=subprocess.DEVNULL)
+    raise SystemExit(subprocess.run(command, stdin=subprocess.DEVNULL).returncode)
 """
 #: The background builds started (kept, so that none is collected as if it had ended).
 _BACKGROUND_BUILDS: list[subprocess.Popen] = []
