@@ -2,13 +2,17 @@
 `/diagnostics` status and its `positioner/status` alarm bit; a fault-free cell stays OK; neither a
 forged stamp nor a simulator restarted on sim time silences them.
 
-Each cell is autotuned first (the fastest preset: 3 s), which also pushes T_up and T_down to the
-controller: its scaled thresholds are then short enough for a test (1 s deviation and saturation
-windows, a stuck stem found within 2 T_up or 2 T_down, a leak judged over 0.5 s of holding).
+Each cell's controller starts with what the autotune would push to it (the fastest preset,
+identified on the virtual simulator by the same identifier and rules, without the 3 s of strokes
+and the service calls a live autotune takes): with its T_up and T_down the scaled thresholds are
+short enough for a test (1 s deviation and saturation windows, a stuck stem found within 2 T_up or
+2 T_down, a leak judged over 0.5 s of holding).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import subprocess
 import time
 
@@ -17,13 +21,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
 
+from positioner_autotune.autotune_node import IDENTIFIED_PARAMETERS
+from positioner_autotune.rules import default_rules
 from positioner_bringup.cell import Cell, cell_nodes
 from positioner_controller.diagnostics import ALARM_BITS, Level
+from positioner_lab.virtual import identify_actuator
 from positioner_msgs.msg import ActuatorState, PositionerStatus
-from positioner_msgs.srv import Autotune
 from positioner_runtime.diagnostics import values_of
 from positioner_runtime.names import (
-    AUTOTUNE,
     COMMAND_TOPIC,
     CONTROLLER_NODE,
     DIAGNOSTICS_TOPIC,
@@ -33,13 +38,15 @@ from positioner_runtime.names import (
 )
 from positioner_runtime.streams import STREAM_QOS
 from positioner_runtime.timestamps import STAMP_TOLERANCE_S, stamp_s
+from positioner_sim.presets import load_preset
 
 pytestmark = pytest.mark.ros
 
 FAST = 'AT63SR5 Air Torque'
 #: Sim time run before the simulator restarts: its new clock, from 0, stays that far behind the
-#: old one, time for the controller to find it and for the alarm to be shown.
-OLD_CLOCK_S = 20.0
+#: old one, time for the controller to find it (0.6-0.9 s after the restart beside a busy core,
+#: the new clock then at 0.1-0.6 s) and for the alarm to be shown.
+OLD_CLOCK_S = 12.0
 
 
 class DiagnosedCell:
@@ -65,13 +72,6 @@ class DiagnosedCell:
     def set(self, node: str, name: str, value) -> None:
         (result,) = self.services.set_parameters(node, Parameter(name, value=value))
         assert result.successful, result.reason
-
-    def autotune(self) -> Autotune.Response:
-        response = self.services.call(
-            Autotune, AUTOTUNE, Autotune.Request(apply=True), timeout_s=60.0
-        )
-        assert response.success, response.message
-        return response
 
     def command(self, pct: float, timeout_s: float = 10.0) -> None:
         """Until the controller shows ``pct`` as its command (the publisher may need discovery
@@ -110,22 +110,40 @@ class DiagnosedCell:
         return [ord(s.level) for s in self.diagnostics[since:] if s.name == name]
 
 
+@functools.cache
+def autotuned() -> dict[str, float]:
+    """The controller parameters an autotune of FAST pushes: the rules' settings and the
+    identified range and time constants."""
+    identified = identify_actuator(load_preset(FAST))
+    settings = dataclasses.asdict(default_rules().settings(identified.t_up_s, identified.t_down_s))
+    return {
+        **settings,
+        **{name: float(getattr(identified, name)) for name in IDENTIFIED_PARAMETERS},
+    }
+
+
 @pytest.fixture
 def start_cell(probe, fast_probe, namespace, wait, services):
     cells = []
 
     def start() -> DiagnosedCell:
-        cell = Cell(cell_nodes({'actuator': FAST}), namespace=namespace)
+        tuned = autotuned()
+        nodes = [
+            dataclasses.replace(node, parameters={**node.parameters, **tuned})
+            if node.executable == 'positioner_controller'
+            else node
+            for node in cell_nodes({'actuator': FAST})
+        ]
+        cell = Cell(nodes, namespace=namespace)
         cells.append(cell.__enter__())
         running = DiagnosedCell(namespace, services(probe, namespace), fast_probe, wait)
         assert wait(lambda: running.statuses and not running.statuses[-1].stale_input, 30.0), (
             'the cell did not come up'
         )
-        response = running.autotune()
         assert running.services.get_parameters(CONTROLLER_NODE, 't_up_s', 't_down_s') == [
-            response.t_up_s,
-            response.t_down_s,
-        ]  # the autotune pushed the time constants with the settings
+            pytest.approx(tuned['t_up_s'], rel=1e-12),
+            pytest.approx(tuned['t_down_s'], rel=1e-12),
+        ]  # the thresholds scale with these
         return running
 
     yield start
