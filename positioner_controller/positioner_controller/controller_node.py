@@ -61,7 +61,6 @@ from rcl_interfaces.msg import (
     ParameterDescriptor,
     SetParametersResult,
 )
-from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -127,8 +126,6 @@ WATCHDOG_TICKS = 2
 TRIGGERS = ('sample', 'timer')
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0
-#: on_stop: how long the last status may take to be acknowledged by its subscribers.
-FINAL_STATUS_ACK_S = 0.5
 MODES = {mode.name.lower(): mode for mode in Mode}
 #: The PidSettings fields that are node parameters, with their descriptions.
 SETTING_PARAMETERS = {
@@ -664,11 +661,13 @@ class PositionerControllerNode(Node):
     def on_stop(self, timeout_s: float) -> None:
         """On SIGINT/SIGTERM (``run_nodes``), after the hooks of the nodes built after this one:
         in a one-process cell the autotune's restores this controller's mode first. One last
-        status, acknowledged by its subscribers (up to ``timeout_s``), so that what they last see
-        is the mode the cell is left in: the next cycle's status may never come, the process
-        ending first."""
+        status, so that what its subscribers last see is the mode the cell is left in: the next
+        cycle's status may never come, the process ending first. rmw_fastrtps publishes
+        synchronously: the sample has left when ``publish`` returns (a last message published
+        just before ``os._exit`` arrived 10 times of 10). Waiting for the subscribers'
+        acknowledgements would wait for Fast DDS's next heartbeat instead (none came within 2 s),
+        and took every stop of a controller with a subscriber 0.5 s."""
         self._publish_status(self.get_clock().now().to_msg(), self._last_drive)
-        self._status_pub.wait_for_all_acked(Duration(seconds=min(timeout_s, FINAL_STATUS_ACK_S)))
 
     def _on_state_serialized(self, data: bytes) -> None:
         """An actuator/state as the middleware's bytes, read without rclpy's message conversion

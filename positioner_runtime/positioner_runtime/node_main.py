@@ -266,12 +266,10 @@ def exit_process(status: int) -> NoReturn:
     interpreter's finalisation, which took 0.2 s of every node's stop (a terminal's Ctrl-C, each
     cell a test stops): Fast DDS 2.14's participant factory sleeps 100 ms in its destructor at
     exit, after every participant is gone, and tearing the modules down took about 90 ms more.
-    What finalisation still owes the process comes first: its other threads are waited for, the
-    atexit handlers run (coverage's, for one) and the buffered output is flushed."""
-    current = threading.current_thread()
-    for thread in threading.enumerate():
-        if thread is not current and not thread.daemon:
-            thread.join()
+    What finalisation still owes the process comes first, by the interpreter's own two calls: the
+    threads' exit hooks (a thread pool's stop) and the wait for the threads that are no daemons,
+    then the atexit handlers (coverage's, for one); then the buffered output is flushed."""
+    threading._shutdown()
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):  # closed, or a pipe nobody reads any more
