@@ -25,10 +25,10 @@ not be told); none replaces the last result shown there.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import NoReturn
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -79,13 +79,7 @@ from positioner_msgs.action import Autotune as AutotuneAction
 from positioner_msgs.msg import ActuatorState
 from positioner_runtime import diagnostics
 from positioner_runtime.drive_services import DRIVE_SERVICES, RENEW_SERVICE, source_name
-from positioner_runtime.node_main import (
-    EXECUTORS,
-    exit_process,
-    receive_clock_on,
-    run_node,
-    spin_until_stopped,
-)
+from positioner_runtime.node_main import EXECUTORS, receive_clock_on, run_node, spin_until_stopped
 from positioner_runtime.rate_limit import RateLimitedLog
 from positioner_runtime.write_protect import declare_write_protect
 from positioner_msgs.srv import Autotune
@@ -1108,10 +1102,10 @@ HOST_SHARED = handover_kwargs  # in a host of whole cells, the sampler's states 
 START_ERRORS: tuple[type[Exception], ...] = (RulesError, OSError, ValueError, ParameterException)
 
 
-def main(argv: Sequence[str] | None = None) -> NoReturn:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run the node alone (``ros2 run positioner_autotune positioner_autotune``)."""
-    exit_process(run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS))
+    return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -26,7 +26,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import Any
 
 import foxglove
 from foxglove import Schema
@@ -72,7 +72,7 @@ from positioner_runtime.names import (
     SIGNATURE_CANCEL_SERVICE,
     SIGNATURE_SERVICE,
 )
-from positioner_runtime.node_main import exit_process, run_node
+from positioner_runtime.node_main import run_node
 from positioner_runtime.streams import STREAM_QOS
 
 #: How often the graph is searched for topics, services and nodes that came or went.
@@ -374,7 +374,7 @@ class FoxgloveBridge(Node):
         )
 
 
-def main(argv: Sequence[str] | None = None) -> NoReturn:
+def main(argv: Sequence[str] | None = None) -> int:
     """``foxglove_bridge --ros-args -p host:=... -p port:=... -p namespace:=...``, as ``positioner
     cell --foxglove`` starts it beside a cell."""
-    exit_process(run_node(FoxgloveBridge, argv, errors=(BridgeError,)))
+    return run_node(FoxgloveBridge, argv, errors=(BridgeError,))

@@ -27,7 +27,6 @@ import importlib
 import json
 import sys
 from collections.abc import Iterator, Mapping, Sequence
-from typing import NoReturn
 from pathlib import Path
 
 from rclpy.node import Node
@@ -35,7 +34,7 @@ from rclpy.node import Node
 from positioner_bringup.cell import config_path, namespace_path, parameter_args, params_file
 from positioner_bringup.errors import HostError
 from positioner_runtime.handover import CellHandover
-from positioner_runtime.node_main import exit_process, run_nodes
+from positioner_runtime.node_main import run_nodes
 
 # The node kinds a host runs: executable name (as a cell runs it) -> its node module.
 KINDS = {
@@ -120,7 +119,7 @@ def hosted_nodes(
                 raise HostError(f'cell {namespace}: {kind}: {err}') from err
 
 
-def main(argv: Sequence[str] | None = None) -> NoReturn:
+def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='plant_host', description=__doc__.split('\n\n')[0])
     parser.add_argument(
         'kinds',
@@ -154,16 +153,14 @@ def main(argv: Sequence[str] | None = None) -> NoReturn:
             files,
         )
 
-    exit_process(
-        run_nodes(
-            make_nodes,
-            argv,
-            errors=(HostError, argparse.ArgumentTypeError),
-            parser=parser,
-            executor=executor_of,
-        )
+    return run_nodes(
+        make_nodes,
+        argv,
+        errors=(HostError, argparse.ArgumentTypeError),
+        parser=parser,
+        executor=executor_of,
     )
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

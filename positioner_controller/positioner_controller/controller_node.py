@@ -47,10 +47,11 @@ a positive value is the user's and wins.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import fields, replace
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
@@ -96,7 +97,7 @@ from positioner_runtime.names import (
     STATE_TOPIC,
     STATUS_TOPIC,
 )
-from positioner_runtime.node_main import exit_process, follow_cell_clock, run_node
+from positioner_runtime.node_main import follow_cell_clock, run_node
 from positioner_runtime.polled import PolledSubscription
 from positioner_runtime.rate_limit import RateLimitedLog
 from positioner_runtime.streams import STREAM_QOS
@@ -876,11 +877,11 @@ START_ERRORS: tuple[type[Exception], ...] = (
 )  # one line, status 1
 
 
-def main(argv: Sequence[str] | None = None) -> NoReturn:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run one controller node (``--executor events|single``); ROS arguments pass through to
     rclpy."""
-    exit_process(run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS))
+    return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -31,9 +31,6 @@ FINISH_CALLBACKS_TIMEOUT_S: :func:`finish_callbacks`).
 from __future__ import annotations
 
 import argparse
-import atexit
-import contextlib
-import os
 import signal
 import sys
 import threading
@@ -41,7 +38,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, NoReturn, Protocol
+from typing import Any, Protocol
 
 import rclpy
 from rclpy.context import Context
@@ -259,22 +256,6 @@ def ignore_stop_signals() -> None:
     sys.unraisablehook = _drop_raced_stop_signals
     for signum in STOP_SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
-
-
-def exit_process(status: int) -> NoReturn:
-    """End a node's process with ``status`` once :func:`run_nodes` has returned, without the
-    interpreter's finalisation, which took 0.2 s of every node's stop (a terminal's Ctrl-C, each
-    cell a test stops): Fast DDS 2.14's participant factory sleeps 100 ms in its destructor at
-    exit, after every participant is gone, and tearing the modules down took about 90 ms more.
-    What finalisation still owes the process comes first, by the interpreter's own two calls: the
-    threads' exit hooks (a thread pool's stop) and the wait for the threads that are no daemons,
-    then the atexit handlers (coverage's, for one); then the buffered output is flushed."""
-    threading._shutdown()
-    atexit._run_exitfuncs()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):  # closed, or a pipe nobody reads any more
-            stream.flush()
-    os._exit(status)
 
 
 def run_node(

@@ -37,10 +37,10 @@ forcing); one rule for all five tells a peer that the actuator is protected.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import NoReturn
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -74,7 +74,7 @@ from positioner_runtime.names import (
     STATUS_TOPIC,
     drive_service,
 )
-from positioner_runtime.node_main import exit_process, run_node
+from positioner_runtime.node_main import run_node
 from positioner_runtime.polled import PolledSubscription
 from positioner_runtime.rate_limit import RateLimitedLog
 from positioner_runtime.streams import STREAM_QOS
@@ -867,12 +867,12 @@ START_ERRORS: tuple[type[Exception], ...] = (
 )  # a bad parameter: one line, status 1
 
 
-def main(argv: Sequence[str] | None = None) -> NoReturn:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run actuator_sim alone (``ros2 run positioner_sim actuator_sim``); no callback blocks, so
     the events executor (services, parameters, diagnostics; the sensor clock is the node's own
     thread)."""
-    exit_process(run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS))
+    return run_node(NODE, argv, executor=EXECUTOR, errors=START_ERRORS)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

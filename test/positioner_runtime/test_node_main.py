@@ -9,7 +9,6 @@ included.
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
 import subprocess
 import sys
@@ -195,42 +194,3 @@ def test_finish_callbacks_waits_for_a_worker_thread_and_gives_up_at_its_limit():
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
-
-
-# What the interpreter's finalisation would still have done when a node calls exit_process: a
-# thread that is no daemon finishes its write, a thread pool never shut down lets the process end,
-# an atexit handler runs and the output nobody flushed arrives, with the status given.
-EXIT_CHILD = textwrap.dedent('''
-    import atexit, sys, threading, time
-    from concurrent.futures import ThreadPoolExecutor
-    from positioner_runtime.node_main import exit_process
-
-    out = sys.argv[1]
-
-    def late_write():
-        time.sleep(0.3)
-        with open(out + '.thread', 'w') as f:
-            f.write('written')
-
-    threading.Thread(target=late_write).start()
-    ThreadPoolExecutor(2).submit(time.sleep, 0.01)
-    atexit.register(lambda: open(out + '.atexit', 'w').close())
-    sys.stdout.write('unflushed')  # no newline: still in the buffer
-    exit_process(3)
-''')
-
-
-def test_exit_process_finishes_what_finalisation_would_and_ends_with_the_status(tmp_path):
-    out = tmp_path / 'marks'
-    buffered = {k: v for k, v in os.environ.items() if k != 'PYTHONUNBUFFERED'}  # env.sh sets it
-    done = subprocess.run(
-        [sys.executable, '-c', EXIT_CHILD, str(out)],
-        capture_output=True,
-        text=True,
-        timeout=30.0,
-        env=buffered,
-    )
-    assert done.returncode == 3, done.stderr
-    assert done.stdout == 'unflushed', done.stdout
-    assert (tmp_path / 'marks.thread').read_text() == 'written'
-    assert (tmp_path / 'marks.atexit').exists()
