@@ -96,6 +96,21 @@ def row_when(client: Client, namespace: str, wait, predicate) -> dict:
     return rows[0]
 
 
+def started(client: Client, path: str, body: dict, wait) -> tuple[int, dict]:
+    """POST an experiment until the HMI has found the cell's action server: until then it answers
+    409 "no ... action at", which on a loaded host came after the status showed the cell up (seen
+    with another core busy). Any other answer ends the wait; the last one."""
+    answers: list[tuple[int, dict]] = []
+
+    def answered() -> bool:
+        answers.append(client.request(path, body))
+        status, answer = answers[-1]
+        return not (status == 409 and ' action at ' in answer.get('error', ''))
+
+    assert wait(answered, START_S, poll_s=0.5), answers[-1]
+    return answers[-1]
+
+
 def test_roles_and_out_of_service_on_a_live_cell(live, wait):
     url, valve, plant = live()
     ann, bob = Client(url), Client(url)
@@ -167,7 +182,7 @@ def test_an_autotune_and_a_signature_cancelled_from_the_hmi_end_as_cancelled_and
     row_when(bob, valve, wait, lambda r: r['mode'] == 'auto' and r['actuator'])
     bob.sign_in('bob')
     api = f'/api/valve{valve}'
-    status, answer = bob.request(f'{api}/autotune', {'method': 'full', 'apply': True})
+    status, answer = started(bob, f'{api}/autotune', {'method': 'full', 'apply': True}, wait)
     assert status == 202, answer
 
     def job() -> dict:
