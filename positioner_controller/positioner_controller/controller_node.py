@@ -667,7 +667,7 @@ class PositionerControllerNode(Node):
         synchronously: the sample has left when ``publish`` returns (a last message published
         just before ``os._exit`` arrived 10 times of 10). Waiting for the subscribers'
         acknowledgements would wait for Fast DDS's next heartbeat instead (none came within 2 s),
-        and took every stop of a controller with a subscriber 0.5 s."""
+        holding every stop of a controller with a subscriber for the whole of that wait."""
         self._publish_status(self.get_clock().now().to_msg(), self._last_drive)
 
     def _on_state_serialized(self, data: bytes) -> None:
