@@ -357,7 +357,9 @@ def test_a_parameter_set_is_refused_with_its_reason_and_a_read_only_bridge_offer
                 await client.until(lambda _m: any(s.startswith(refusal) for s in client.statuses))
             assert (await client.parameters(kp)) == {kp: before[kp]}
             if not writes:  # the cell's services, seen by the bridge, neither offered nor called
-                assert await client.parameters(f'{namespace}/{AUTOTUNE_NODE}.basis')
+                basis, deadline = f'{namespace}/{AUTOTUNE_NODE}.basis', time.monotonic() + 30.0
+                while not await client.parameters(basis):  # found apart from the controller
+                    assert time.monotonic() < deadline, f'{basis} never shown'
                 assert client.services == {}
                 await client.call(1, Autotune.Request(apply=True), 1)
                 refused = await client.answer(1, Autotune.Response, 30.0)
